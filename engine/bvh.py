@@ -1,0 +1,496 @@
+"""BVH reading: hierarchy, channels and motion, from ``.bvh`` or ``.bvh.gz``.
+
+The grammar is the usual one (Biovision, as written by MotionBuilder, Blender,
+Bandai Namco, CMU's converters)::
+
+    HIERARCHY
+    ROOT <name> { OFFSET x y z  CHANNELS n <ch>...  (JOINT <name> {...} | End Site { OFFSET x y z })* }
+    MOTION
+    Frames: <n>
+    Frame Time: <seconds>
+    <n rows of channel values>
+
+Any number of channels per joint (each of X/Y/Z position and X/Y/Z rotation at
+most once, in any order) and several ROOTs are accepted; names may contain
+spaces ("Bip01 L Thigh"). Every problem is a :class:`~engine.errors.BvhError`
+naming the file, the line and what was expected there.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import BvhError
+
+#: Channel names, lower-cased, mapped to (kind, axis): kind 0 = position, 1 = rotation.
+CHANNEL_KINDS = {
+    "xposition": (0, 0),
+    "yposition": (0, 1),
+    "zposition": (0, 2),
+    "xrotation": (1, 0),
+    "yrotation": (1, 1),
+    "zrotation": (1, 2),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Hierarchy:
+    """A parsed BVH skeleton, nodes in file order (end sites included).
+
+    ``names[i]`` is the node name (end sites are called ``<parent>_end``),
+    ``parents[i]`` the parent index (-1 for a root), ``offsets[i]`` the OFFSET
+    in the file's units, ``channels[i]`` the node's channel names as written,
+    ``channel_start[i]`` the index of its first channel in a motion row, and
+    ``is_end_site[i]`` marks End Site nodes.
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: tuple[tuple[str, ...], ...]
+    channel_start: np.ndarray
+    is_end_site: np.ndarray
+    text: str = field(repr=False, default="")
+
+    @property
+    def n_channels(self) -> int:
+        """Values in one motion row."""
+        return int(sum(len(c) for c in self.channels))
+
+    @property
+    def joint_indices(self) -> np.ndarray:
+        """Node indices of the joints (end sites excluded), in file order."""
+        return np.flatnonzero(~self.is_end_site)
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Joint names in file order, end sites excluded."""
+        return [self.names[i] for i in self.joint_indices]
+
+    def joint_parents(self) -> np.ndarray:
+        """Parent of each joint as an index into :attr:`joint_names` (-1 for roots)."""
+        node_to_joint = np.full(len(self.names), -1, dtype=np.int64)
+        node_to_joint[self.joint_indices] = np.arange(len(self.joint_indices))
+        parents = self.parents[self.joint_indices]
+        return np.where(parents >= 0, node_to_joint[np.maximum(parents, 0)], -1)
+
+    def joint_offsets(self) -> np.ndarray:
+        """OFFSET of each joint (end sites excluded), ``(n_joints, 3)``."""
+        return self.offsets[self.joint_indices]
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """A BVH clip: hierarchy, channel values and world positions.
+
+    ``channels`` is ``(n_frames, n_channels)`` float64 as in the file (degrees
+    for rotations, file units for positions); ``positions`` is
+    ``(n_frames, n_joints, 3)`` float64 world positions of the joints named in
+    ``names`` (file order, end sites excluded), in the file's units; ``fps``
+    is frames per second (1 / Frame Time, snapped to a whole number when the
+    file's Frame Time is a rounded 1/N).
+    """
+
+    source: str
+    hierarchy: Hierarchy
+    channels: np.ndarray
+    frame_time: float
+    positions: np.ndarray
+
+    @property
+    def names(self) -> list[str]:
+        return self.hierarchy.joint_names
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.channels.shape[0])
+
+    @property
+    def fps(self) -> float:
+        return fps_from_frame_time(self.frame_time)
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to one frame past the last frame."""
+        return self.n_frames / self.fps
+
+    def end_site_positions(self) -> np.ndarray:
+        """World positions of every node, end sites included, ``(n_frames, n_nodes, 3)``."""
+        from engine.kinematics import forward_kinematics
+
+        return forward_kinematics(self.hierarchy, self.channels, end_sites=True)
+
+
+def fps_from_frame_time(frame_time: float) -> float:
+    """Frames per second for a Frame Time; 0.0333333 gives 30.0, not 30.00003."""
+    fps = 1.0 / frame_time
+    nearest = round(fps)
+    if nearest > 0 and abs(fps - nearest) <= 1e-4 * nearest:
+        return float(nearest)
+    return fps
+
+
+class _Tokens:
+    """Whitespace-separated tokens of the hierarchy part, each with its 1-based line number.
+
+    Braces are tokens of their own wherever they stand (``End Site { OFFSET 0 0 0 }``).
+    """
+
+    def __init__(self, lines: list[bytes], source: str) -> None:
+        self.lines = lines
+        self.source = source
+        self.items: list[tuple[str, int]] = []
+        self.pos = 0
+        self.motion_line: int | None = None  # index of the line after MOTION
+        for number, raw in enumerate(lines, start=1):
+            words = (
+                raw.decode("utf-8", errors="replace")
+                .replace("{", " { ")
+                .replace("}", " } ")
+                .split()
+            )
+            if words and words[0].upper() == "MOTION":
+                self.motion_line = number
+                break
+            self.items.extend((w, number) for w in words)
+
+    @property
+    def line(self) -> int:
+        """Line of the next token (or of the end)."""
+        if self.pos < len(self.items):
+            return self.items[self.pos][1]
+        return self.motion_line if self.motion_line is not None else max(len(self.lines), 1)
+
+    def peek(self) -> str | None:
+        return self.items[self.pos][0] if self.pos < len(self.items) else None
+
+    def take(self) -> tuple[str, int]:
+        if self.pos >= len(self.items):
+            raise self.error(self._end_message())
+        item = self.items[self.pos]
+        self.pos += 1
+        return item
+
+    def rest_of_line(self, line: int) -> list[str]:
+        """Tokens left on ``line``, up to a brace."""
+        out = []
+        while self.pos < len(self.items) and self.items[self.pos][1] == line:
+            if self.items[self.pos][0] in "{}":
+                break
+            out.append(self.items[self.pos][0])
+            self.pos += 1
+        return out
+
+    def _end_message(self) -> str:
+        return "found MOTION" if self.motion_line is not None else "found end of file"
+
+    def error(self, message: str, line: int | None = None) -> BvhError:
+        return BvhError(self.source, self.line if line is None else line, message)
+
+
+def _float(text: str, tokens: _Tokens, line: int, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise tokens.error(f"expected a number for {what}, found {text!r}", line) from None
+    if not np.isfinite(value):
+        raise tokens.error(f"expected a finite number for {what}, found {text!r}", line)
+    return value
+
+
+class _Builder:
+    def __init__(self) -> None:
+        self.names: list[str] = []
+        self.parents: list[int] = []
+        self.offsets: list[tuple[float, ...]] = []
+        self.channels: list[tuple[str, ...]] = []
+        self.end_site: list[bool] = []
+
+
+def _parse_node(
+    tk: _Tokens, b: _Builder, name: str, parent: int, is_end: bool, opened_at: int
+) -> None:
+    """Parse ``{ ... }`` of one node whose keyword and name have been read."""
+    if tk.peek() != "{":
+        found = tk.peek()
+        raise tk.error(
+            f"expected '{{' to open {name!r}, "
+            + (f"found {found!r}" if found else tk._end_message())
+        )
+    tk.take()
+    index = len(b.names)
+    b.names.append(name)
+    b.parents.append(parent)
+    b.offsets.append((0.0, 0.0, 0.0))
+    b.channels.append(())
+    b.end_site.append(is_end)
+    seen_offset = False
+    while True:
+        if tk.peek() is None:
+            raise tk.error(
+                f"expected '}}' to close {name!r} (opened at line {opened_at}), {tk._end_message()}"
+            )
+        key, line = tk.take()
+        upper = key.upper()
+        if key == "}":
+            break
+        if upper == "OFFSET":
+            values = tk.rest_of_line(line)
+            if len(values) != 3:
+                raise tk.error(f"expected 'OFFSET x y z' in {name!r}", line)
+            b.offsets[index] = tuple(_float(v, tk, line, f"the OFFSET of {name!r}") for v in values)
+            seen_offset = True
+        elif upper == "CHANNELS":
+            if is_end:
+                raise tk.error(f"expected no CHANNELS in the End Site of {name!r}", line)
+            b.channels[index] = _parse_channels(tk.rest_of_line(line), tk, line, name)
+        elif upper == "JOINT":
+            if is_end:
+                raise tk.error(f"expected OFFSET or '}}' in the End Site of {name!r}", line)
+            child = " ".join(tk.rest_of_line(line))
+            if not child:
+                raise tk.error("expected a joint name after JOINT", line)
+            _parse_node(tk, b, child, index, False, line)
+        elif upper == "END" and (tk.peek() or "").upper() == "SITE":
+            tk.take()
+            if is_end:
+                raise tk.error(f"expected OFFSET or '}}' in the End Site of {name!r}", line)
+            _parse_node(tk, b, f"{name}_end", index, True, line)
+        else:
+            raise tk.error(
+                f"expected OFFSET, CHANNELS, JOINT, End Site or '}}' in {name!r}, found {key!r}",
+                line,
+            )
+    if not seen_offset:
+        raise tk.error(f"expected an OFFSET in {name!r} (opened at line {opened_at})", opened_at)
+
+
+def _parse_channels(words: list[str], tk: _Tokens, line: int, name: str) -> tuple[str, ...]:
+    try:
+        count = int(words[0])
+    except (IndexError, ValueError):
+        raise tk.error(f"expected 'CHANNELS <count> <names...>' in {name!r}", line) from None
+    names = tuple(words[1:])
+    if count < 0 or len(names) != count:
+        raise tk.error(f"expected {count} channel names in {name!r}, found {len(names)}", line)
+    seen = set()
+    for ch in names:
+        kind = CHANNEL_KINDS.get(ch.lower())
+        if kind is None:
+            raise tk.error(
+                f"expected a channel name (Xposition, Yposition, Zposition, Xrotation, "
+                f"Yrotation, Zrotation) in {name!r}, found {ch!r}",
+                line,
+            )
+        if kind in seen:
+            raise tk.error(
+                f"expected each channel at most once in {name!r}, found {ch!r} twice", line
+            )
+        seen.add(kind)
+    return names
+
+
+def parse_hierarchy(data: bytes | str, source: str = "<hierarchy>") -> tuple[Hierarchy, int | None]:
+    """Parse the HIERARCHY part; return it and the index of the line after MOTION.
+
+    The index is ``None`` when the text ends without MOTION.
+
+    Accepts a hierarchy on its own (as announced on the wire) as well as a whole file.
+    """
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    lines = data.split(b"\n")
+    if not data.strip():
+        raise BvhError(source, 1, "expected 'HIERARCHY', found an empty file")
+    tk = _Tokens(lines, source)
+    first = tk.peek()
+    if first is None or first.upper() != "HIERARCHY":
+        found = " ".join(w for w, ln in tk.items[:6] if ln == tk.line) if first else "MOTION"
+        raise tk.error(f"expected 'HIERARCHY', found {found[:40]!r}")
+    tk.take()
+    b = _Builder()
+    while tk.peek() is not None:
+        key, line = tk.take()
+        if key.upper() == "ROOT":
+            name = " ".join(tk.rest_of_line(line))
+            if not name:
+                raise tk.error("expected a joint name after ROOT", line)
+            _parse_node(tk, b, name, -1, False, line)
+        elif key == "}":
+            raise tk.error("expected ROOT or MOTION, found an unmatched '}'", line)
+        else:
+            raise tk.error(f"expected ROOT or MOTION, found {key!r}", line)
+    if not b.names:
+        raise tk.error("expected a ROOT joint in the hierarchy")
+    motion_line = tk.motion_line
+    channel_counts = [len(c) for c in b.channels]
+    start = np.concatenate([[0], np.cumsum(channel_counts)[:-1]]).astype(np.int64)
+    arrays = [
+        np.asarray(b.parents, dtype=np.int64),
+        np.asarray(b.offsets, dtype=np.float64).reshape(-1, 3),
+        start,
+        np.asarray(b.end_site, dtype=bool),
+    ]
+    for a in arrays:
+        a.flags.writeable = False  # shared between the clips of a session (see the cache)
+    text_end = len(lines) if motion_line is None else motion_line - 1
+    hierarchy = Hierarchy(
+        names=tuple(b.names),
+        parents=arrays[0],
+        offsets=arrays[1],
+        channels=tuple(b.channels),
+        channel_start=arrays[2],
+        is_end_site=arrays[3],
+        text=b"\n".join(lines[:text_end]).decode("utf-8", errors="replace"),
+    )
+    return hierarchy, motion_line
+
+
+_HIERARCHY_CACHE: dict[bytes, tuple[Hierarchy, int | None]] = {}
+_HIERARCHY_CACHE_SIZE = 64
+
+
+def _cached_hierarchy(data: bytes, source: str) -> tuple[Hierarchy, int | None]:
+    """``parse_hierarchy``, remembering recent results by their exact text.
+
+    The clips of one capture session share a hierarchy byte for byte; parsing
+    it once per session instead of once per file halves the load time of a
+    folder of short clips. Only successful parses are kept.
+    """
+    end = data.find(b"MOTION")
+    if end < 0:
+        return parse_hierarchy(data, source)
+    key = data[: end + 6]
+    hit = _HIERARCHY_CACHE.get(key)
+    if hit is None:
+        hit = parse_hierarchy(data, source)
+        if len(_HIERARCHY_CACHE) >= _HIERARCHY_CACHE_SIZE:
+            _HIERARCHY_CACHE.pop(next(iter(_HIERARCHY_CACHE)))
+        _HIERARCHY_CACHE[key] = hit
+    return hit
+
+
+def _header_value(lines: list[bytes], index: int, source: str, label: str) -> tuple[str, int]:
+    """Find the next non-empty line at or after ``index``; check it starts with ``label``."""
+    while index < len(lines) and not lines[index].strip():
+        index += 1
+    if index >= len(lines):
+        raise BvhError(source, index, f"expected '{label} <value>' after MOTION, found end of file")
+    text = lines[index].decode("utf-8", errors="replace").strip()
+    if not text.lower().startswith(label.lower()):
+        raise BvhError(source, index + 1, f"expected '{label} <value>', found {text[:40]!r}")
+    return text[len(label) :].strip(), index + 1
+
+
+def parse_bvh(data: bytes | str, source: str = "<bvh>") -> Motion:
+    """Parse a whole BVH text into a :class:`Motion` (world positions included)."""
+    from engine.kinematics import forward_kinematics
+
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    hierarchy, motion_line = _cached_hierarchy(data, source)
+    lines = data.split(b"\n")
+    if motion_line is None:
+        raise BvhError(source, len(lines), "expected MOTION after the hierarchy, found end of file")
+    value, nxt = _header_value(lines, motion_line, source, "Frames:")
+    try:
+        n_frames = int(value)
+    except ValueError:
+        raise BvhError(source, nxt, f"expected a whole number of frames, found {value!r}") from None
+    if n_frames < 0:
+        raise BvhError(source, nxt, f"expected a frame count >= 0, found {n_frames}")
+    value, nxt = _header_value(lines, nxt, source, "Frame Time:")
+    try:
+        frame_time = float(value)
+    except ValueError:
+        raise BvhError(source, nxt, f"expected a frame time in seconds, found {value!r}") from None
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise BvhError(source, nxt, f"expected a frame time > 0 seconds, found {value!r}")
+    channels = _parse_rows(lines, nxt, n_frames, hierarchy.n_channels, source)
+    positions = forward_kinematics(hierarchy, channels)
+    return Motion(source, hierarchy, channels, frame_time, positions)
+
+
+def _parse_rows(
+    lines: list[bytes], first: int, n_frames: int, width: int, source: str
+) -> np.ndarray:
+    """Read ``n_frames`` rows of ``width`` finite numbers starting at line index ``first``.
+
+    numpy's C reader does the work; when it refuses, or the count is off, a slow
+    scan finds the line to name in the error.
+    """
+    body = b"\n".join(lines[first:])
+    try:
+        values = np.loadtxt(
+            io.BytesIO(body), dtype=np.float64, comments=None, ndmin=2, encoding="latin-1"
+        )
+    except ValueError:
+        values = None
+    if values is not None and values.size == 0:
+        values = values.reshape(0, width)
+    if values is None or values.shape != (n_frames, width) or not np.isfinite(values).all():
+        _locate_bad_row(lines, first, n_frames, width, source)
+    return values
+
+
+def _locate_bad_row(lines: list[bytes], first: int, n_frames: int, width: int, source: str) -> None:
+    """Slow path: name the line, frame and value that broke the motion section."""
+    frame = 0
+    for index in range(first, len(lines)):
+        row = lines[index].split()
+        if not row:
+            continue
+        if frame == n_frames:
+            raise BvhError(
+                source, index + 1, f"expected {n_frames} frames as 'Frames:' says, found more rows"
+            )
+        if len(row) != width:
+            raise BvhError(
+                source, index + 1, f"expected {width} values in frame {frame}, found {len(row)}"
+            )
+        for col, tok in enumerate(row):
+            try:
+                ok = np.isfinite(float(tok))
+            except ValueError:
+                ok = False
+            if not ok:
+                text = tok.decode("utf-8", errors="replace")
+                raise BvhError(
+                    source,
+                    index + 1,
+                    f"expected a finite number for value {col} of frame {frame}, found {text!r}",
+                )
+        frame += 1
+    if frame < n_frames:
+        raise BvhError(
+            source,
+            len(lines),
+            f"truncated motion: expected {n_frames} frames as 'Frames:' says, found {frame}",
+        )
+    raise BvhError(source, None, "expected a motion section numpy can read")  # pragma: no cover
+
+
+def read_bvh_bytes(path: str | Path) -> bytes:
+    """The bytes of a ``.bvh`` file, decompressed when it is gzip (by magic, not by name)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise BvhError(str(path), None, f"cannot read the file: {exc.strerror or exc}") from exc
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            return gzip.decompress(raw)
+        except (OSError, EOFError, zlib.error) as exc:
+            raise BvhError(str(path), None, f"expected a valid gzip file: {exc}") from exc
+    return raw
+
+
+def load_bvh(path: str | Path) -> Motion:
+    """Load a ``.bvh`` or ``.bvh.gz`` file: hierarchy, channels and world positions (paper eq. 1)."""
+    return parse_bvh(read_bvh_bytes(path), str(path))

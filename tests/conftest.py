@@ -1,0 +1,174 @@
+"""Shared fixtures: the real clips of ../shared/data/bandai-namco and a real MQTT broker."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import os
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("MOCAPREC_DATA", ROOT.parent / "shared" / "data" / "bandai-namco"))
+
+
+def manifest() -> list[dict[str, str]]:
+    """Rows of the dataset manifest (path, dataset, content, style, frames, fps)."""
+    with open(DATA / "manifest.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def clips(
+    content: str, dataset: str = "dataset-2", style: str | None = None, n: int = 3
+) -> list[Path]:
+    """The first ``n`` clips of a content (and style), as paths."""
+    rows = [
+        r
+        for r in manifest()
+        if r["content"] == content
+        and r["dataset"] == dataset
+        and (style is None or r["style"] == style)
+    ]
+    return [DATA / r["path"] for r in rows[:n]]
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if not (DATA / "manifest.csv").is_file():
+        pytest.fail(f"the Bandai Namco clips are expected at {DATA} (or set MOCAPREC_DATA)")
+    return DATA
+
+
+# --- a real MQTT broker --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Broker:
+    host: str
+    port: int
+    kind: str  # "mosquitto" or "amqtt"
+
+    @property
+    def url(self) -> str:
+        return f"mqtt://{self.host}:{self.port}"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for_port(port: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise RuntimeError(f"no MQTT broker came up on 127.0.0.1:{port} within {timeout} s")
+
+
+def find_mosquitto() -> str | None:
+    return shutil.which("mosquitto") or next(
+        (p for p in ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto") if os.access(p, os.X_OK)),
+        None,
+    )
+
+
+def _start_amqtt(port: int):
+    """An in-process amqtt broker on its own event loop thread; returns a stop function."""
+    from amqtt.broker import Broker as AmqttBroker
+
+    loop = asyncio.new_event_loop()
+    started = threading.Event()
+    holder: dict = {}
+
+    def run() -> None:
+        asyncio.set_event_loop(loop)
+
+        async def start() -> None:
+            config = {
+                "listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{port}"}},
+                "plugins": {
+                    "amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}
+                },
+            }
+            broker = AmqttBroker(config)
+            await broker.start()
+            holder["broker"] = broker
+            started.set()
+
+        loop.run_until_complete(start())
+        loop.run_forever()
+        loop.close()
+
+    thread = threading.Thread(target=run, name="amqtt-broker", daemon=True)
+    thread.start()
+    if not started.wait(10):
+        raise RuntimeError("the in-process amqtt broker did not start")
+
+    def stop() -> None:
+        fut = asyncio.run_coroutine_threadsafe(holder["broker"].shutdown(), loop)
+        fut.result(10)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)
+
+    return stop
+
+
+@pytest.fixture(scope="session")
+def mqtt_broker(tmp_path_factory) -> Broker:
+    """A real MQTT broker on a free loopback port for the whole test session.
+
+    Mosquitto when it is installed (on PATH or in /usr/sbin); otherwise an
+    in-process amqtt broker, so that the suite runs on a fresh machine. Under
+    CI (``CI=true``) a missing mosquitto is a failure: CI installs it.
+    ``MOCAPREC_TEST_BROKER=amqtt`` forces the fallback (to check it).
+    """
+    port = free_port()
+    exe = find_mosquitto()
+    forced = os.environ.get("MOCAPREC_TEST_BROKER")
+    if exe is None or forced == "amqtt":
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("CI=true but mosquitto is not installed (apt-get install -y mosquitto)")
+        stop = _start_amqtt(port)  # listening once start() returned; a bare probe upsets amqtt
+        yield Broker("127.0.0.1", port, "amqtt")
+        stop()
+        return
+    folder = tmp_path_factory.mktemp("mosquitto")
+    conf = folder / "mosquitto.conf"
+    conf.write_text(
+        f"listener {port} 127.0.0.1\n"
+        "allow_anonymous true\n"
+        "set_tcp_nodelay true\n"
+        "persistence false\n"
+        "max_queued_messages 10000\n"
+        f"log_dest file {folder / 'mosquitto.log'}\n"
+    )
+    proc = subprocess.Popen(
+        [exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        _wait_for_port(port)
+    except RuntimeError:
+        proc.kill()
+        err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+        raise RuntimeError(f"mosquitto did not start: {err}") from None
+    yield Broker("127.0.0.1", port, "mosquitto")
+    proc.terminate()
+    try:
+        proc.wait(5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+    if proc.stderr:
+        proc.stderr.close()

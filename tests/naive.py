@@ -1,0 +1,169 @@
+"""Slow, obviously correct references for the fast kernels (plain Python loops).
+
+Each follows the text of the paper / DESIGN.md directly, without sharing code
+with the kernels it checks.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def rot(axis: str, degrees: float) -> np.ndarray:
+    a = math.radians(degrees)
+    c, s = math.cos(a), math.sin(a)
+    if axis == "X":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=float)
+    if axis == "Y":
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=float)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=float)
+
+
+def forward_kinematics(names, parents, offsets, channels, values) -> np.ndarray:
+    """World positions of every node, frame by frame, joint by joint (paper eq. 1)."""
+    n_frames = len(values)
+    out = np.zeros((n_frames, len(names), 3))
+    for f in range(n_frames):
+        world = [None] * len(names)
+        col = 0
+        for j in range(len(names)):
+            t = list(offsets[j])
+            r = np.eye(3)
+            for ch in channels[j]:
+                v = values[f][col]
+                col += 1
+                axis, kind = ch[0].upper(), ch[1:].lower()
+                if kind == "position":
+                    t["XYZ".index(axis)] = v
+                else:
+                    r = r @ rot(axis, v)
+            p = parents[j]
+            if p < 0:
+                world[j] = r
+                out[f, j] = t
+            else:
+                world[j] = world[p] @ r
+                out[f, j] = out[f, p] + world[p] @ np.array(t)
+    return out
+
+
+def unit(v):
+    n = math.sqrt(sum(x * x for x in v))
+    return [x / n for x in v]
+
+
+def dot(a, b):
+    return sum(x * y for x, y in zip(a, b, strict=True))
+
+
+def cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def sub(a, b):
+    return [x - y for x, y in zip(a, b, strict=True)]
+
+
+def horizontal(v, up):
+    d = dot(v, up)
+    return [x - d * u for x, u in zip(v, up, strict=True)]
+
+
+def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
+    """The four rules of DESIGN.md per joint per frame, in plain Python."""
+    from engine.skeleton import MODEL_INDEX as I
+
+    pos = [[list(map(float, p)) for p in frame] for frame in pos]
+    up = list(map(float, up))
+    high = {j: r for j, r in scheme.high_ref}
+    far = {j: (r, lam) for j, r, lam in scheme.far_ref}
+    w = max(1, round(scheme.root_window * fps))
+    wt = max(1, round(scheme.root_turn_window * fps))
+
+    def left_of(t):
+        return unit(horizontal(sub(pos[t][I["l_hip"]], pos[t][I["r_hip"]]), up))
+
+    out = np.zeros((len(pos), 16), dtype=np.uint8)
+    for t in range(len(pos)):
+        left = left_of(t)
+        fwd = cross(left, up)
+        root = pos[t][0]
+        for name, j in I.items():
+            if name == "root":
+                continue
+            rel = sub(pos[t][j], root)
+            m = scheme.lean_margin * scale if name in scheme.lean_joints else 0.0
+            front = dot(rel, fwd) > m
+            lft = dot(rel, left) > m
+            hi = dot(sub(pos[t][j], pos[t][I[high[name]]]), up) > 0
+            ref, lam = far[name]
+            d = sub(pos[t][j], pos[t][I[ref]])
+            fr = dot(d, d) > (lam * scale) ** 2
+            out[t, j] = 8 * front + 4 * lft + 2 * hi + fr
+        code = 0
+        s = max(0, t - w)
+        if s < t:
+            dt = (t - s) / fps
+            v = [x / (dt * scale) for x in sub(root, pos[s][0])]
+            if dot(v, fwd) > scheme.root_forward_speed:
+                code += 8
+            if dot(v, up) > scheme.root_rise_speed:
+                code += 2
+            h = horizontal(v, up)
+            if math.sqrt(dot(h, h)) > scheme.root_fast_speed:
+                code += 1
+        s = max(0, t - wt)
+        if s < t:
+            a, b = left_of(s), left_of(t)
+            turn = math.atan2(dot(cross(a, b), up), dot(a, b))
+            if turn * fps / (t - s) > scheme.root_turn_rate:
+                code += 4
+        out[t, 0] = code
+    return out
+
+
+def runs(seq):
+    """Runs of equal values as [code, start, length] lists."""
+    out = []
+    for i, c in enumerate(seq):
+        if out and out[-1][0] == c:
+            out[-1][2] += 1
+        else:
+            out.append([int(c), i, 1])
+    return out
+
+
+def absorbed(seq, min_frames):
+    """Kept runs (>= min_frames), first starting at 0, equal neighbours merged, lengths to the next."""
+    kept = [r for r in runs(seq) if r[2] >= min_frames]
+    merged = []
+    for code, start, _ in kept:
+        if merged and merged[-1][0] == code:
+            continue
+        merged.append([code, 0 if not merged else start])
+    out = []
+    for i, (code, start) in enumerate(merged):
+        end = merged[i + 1][1] if i + 1 < len(merged) else len(seq)
+        out.append([code, start, end - start])
+    return out
+
+
+def bvhio_positions(plain: Path) -> tuple[np.ndarray, list[str]]:
+    """World positions of every joint of a plain .bvh by bvhio (the independent reference)."""
+    with warnings.catch_warnings():
+        # PyGLM (bvhio's maths) announces a rename of its import; not ours to fix
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        import bvhio
+    root = bvhio.readAsHierarchy(str(plain))
+    layout = root.layout()
+    frames = root.getKeyframeRange()[1] + 1
+    out = np.zeros((frames, len(layout), 3))
+    for f in range(frames):
+        root.loadPose(f)
+        for k, (joint, _, _) in enumerate(layout):
+            out[f, k] = joint.PositionWorld
+    return out, [j.Name for j, _, _ in layout]
