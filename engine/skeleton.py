@@ -1,0 +1,355 @@
+"""The 16-joint model (paper §3.1, fig. 1) and the mapping of source skeletons onto it.
+
+Model joints, in the order used everywhere (arrays, JSON, the wire)::
+
+    root, spine, neck, head,
+    l_shoulder, l_elbow, l_hand, r_shoulder, r_elbow, r_hand,
+    l_hip, l_knee, l_foot, r_hip, r_knee, r_foot
+
+"shoulder" is the shoulder *joint* (the top of the upper arm), not the
+clavicle; "hip" is the top of the thigh; "spine" is the chest, where neck and
+arms branch off. Source joints are found by name (case-insensitive, for the
+Bandai, Mixamo, CMU, Rokoko, VMC/Unity and 3ds Max Biped conventions: ``Hand_L``,
+``LeftHand``, ``mixamorig:LeftHand``, ``lhand``, ``l_wrist``, ``Bip01 L Hand`` …)
+and by structure where names leave a choice (spine = the joint where neck and
+both arms meet), or given explicitly by a JSON mapping file
+``{"root": "Hips", "spine": "Chest", ...}``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import SkeletonError
+
+MODEL_JOINTS: tuple[str, ...] = (
+    "root",
+    "spine",
+    "neck",
+    "head",
+    "l_shoulder",
+    "l_elbow",
+    "l_hand",
+    "r_shoulder",
+    "r_elbow",
+    "r_hand",
+    "l_hip",
+    "l_knee",
+    "l_foot",
+    "r_hip",
+    "r_knee",
+    "r_foot",
+)
+MODEL_INDEX: dict[str, int] = {name: i for i, name in enumerate(MODEL_JOINTS)}
+N_MODEL = len(MODEL_JOINTS)
+
+# Base names per sided model part, best first. "shoulder" comes last for the
+# shoulder joint: in Bandai, Mixamo, Rokoko and Unity skeletons it names the
+# clavicle, and is the shoulder joint only where nothing better exists.
+_SIDED_BASES: dict[str, tuple[str, ...]] = {
+    "shoulder": ("upperarm", "uparm", "arm", "humerus", "shoulder"),
+    "elbow": ("lowerarm", "forearm", "loarm", "radius", "elbow"),
+    "hand": ("hand", "wrist"),
+    "hip": ("upperleg", "upleg", "thigh", "femur", "hip"),
+    "knee": ("lowerleg", "leg", "shin", "calf", "tibia", "loleg", "knee"),
+    "foot": ("foot", "ankle"),
+}
+_CENTRE_BASES: dict[str, tuple[str, ...]] = {
+    "root": ("hips", "pelvis", "hip", "root"),
+    "neck": ("neck", "lowerneck", "neck1", "upperneck"),
+    "head": ("head",),
+}
+_SPINE_BASES = ("chest", "upperchest", "spine3", "spine2", "thorax", "upperback", "spine1", "spine")
+_PREFIXES = ("mixamorig", "bip01", "bip001", "character1", "character", "armature")
+
+
+def _normalise(name: str) -> str:
+    name = name.rsplit(":", 1)[-1].rsplit("|", 1)[-1]
+    key = re.sub(r"[^a-z0-9]", "", name.lower())
+    for prefix in _PREFIXES:
+        if key.startswith(prefix) and len(key) > len(prefix):
+            return key[len(prefix) :]
+    return key
+
+
+def _splits(name: str) -> list[tuple[str | None, str]]:
+    """Possible (side, base) readings of a joint name; side is 'l', 'r' or None."""
+    key = _normalise(name)
+    out: list[tuple[str | None, str]] = [(None, key)]
+    for word, side in (("left", "l"), ("right", "r")):
+        if word in key:
+            out.append((side, key.replace(word, "", 1)))
+    raw = name.rsplit(":", 1)[-1].lower()
+    # separated one-letter sides: Hand_L, l_wrist, Bip01 L Thigh, hand.l
+    for side in ("l", "r"):
+        if re.search(rf"(^|[^a-z]){side}([^a-z]|$)", raw):
+            base = re.sub(rf"(^|[^a-z]){side}([^a-z]|$)", r"\1\2", raw, count=1)
+            base = _normalise(base)
+            out.append((side, base))
+    # glued one-letter sides: lhand, rfoot, LHipJoint, HandL
+    if len(key) > 1 and key[0] in "lr":
+        out.append((key[0], key[1:]))
+    if len(key) > 1 and key[-1] in "lr":
+        out.append((key[-1], key[:-1]))
+    return out
+
+
+@dataclass(frozen=True)
+class SkeletonMap:
+    """Which source joint stands for each model joint.
+
+    ``indices[k]`` is the index, among the source joints (file order, end
+    sites excluded), of model joint ``MODEL_JOINTS[k]``; ``source_names`` are
+    all source joint names.
+    """
+
+    indices: tuple[int, ...]
+    source_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.indices) != N_MODEL:
+            raise ValueError(f"a SkeletonMap needs {N_MODEL} indices, got {len(self.indices)}")
+
+    @property
+    def mapping(self) -> dict[str, str]:
+        """``{model joint: source joint name}``."""
+        return {m: self.source_names[i] for m, i in zip(MODEL_JOINTS, self.indices, strict=True)}
+
+    def model_positions(self, positions: np.ndarray) -> np.ndarray:
+        """``(n_frames, 16, 3)`` model joint positions from ``(n_frames, n_source, 3)``."""
+        return np.ascontiguousarray(positions[:, list(self.indices)])
+
+
+def _ancestors(index: int, parents: np.ndarray) -> list[int]:
+    chain = []
+    while index >= 0:
+        chain.append(index)
+        index = int(parents[index])
+    return chain
+
+
+def _depth(index: int, parents: np.ndarray) -> int:
+    return len(_ancestors(index, parents))
+
+
+def _is_descendant(child: int, ancestor: int, parents: np.ndarray) -> bool:
+    return ancestor in _ancestors(child, parents)[1:]
+
+
+def _common_ancestor(indices: Sequence[int], parents: np.ndarray) -> int | None:
+    chains = [_ancestors(i, parents) for i in indices]
+    shared = set(chains[0]).intersection(*chains[1:])
+    for node in chains[0]:
+        if node in shared:
+            return node
+    return None
+
+
+def map_skeleton(
+    names: Sequence[str],
+    parents: Sequence[int] | np.ndarray,
+    mapping: Mapping[str, str] | None = None,
+) -> SkeletonMap:
+    """Map source joints (names in file order, parent indices, -1 for roots) onto the model.
+
+    With ``mapping`` (``{model joint: source name}``) only the given names are
+    used for those joints; missing model joints are still found by name.
+    Raises :class:`SkeletonError` naming the model joints that could not be
+    found and the source joints seen.
+    """
+    names = tuple(names)
+    parents = np.asarray(parents, dtype=np.int64)
+    found: dict[str, int] = {}
+    if mapping:
+        unknown = [m for m in mapping if m not in MODEL_INDEX]
+        if unknown:
+            raise SkeletonError(
+                f"mapping names {unknown} which are not model joints; model joints are "
+                f"{', '.join(MODEL_JOINTS)}"
+            )
+        for model, source in mapping.items():
+            if source not in names:
+                raise SkeletonError(
+                    f"mapping says {model} = {source!r}, but the skeleton has no such joint; "
+                    f"source joints: {', '.join(names)}"
+                )
+            found[model] = names.index(source)
+
+    readings = [_splits(n) for n in names]
+
+    def candidates(side: str | None, bases: tuple[str, ...]) -> list[int]:
+        """Joints whose name reads as one of ``bases`` (best first, then nearest the root)."""
+        ranked = []
+        for j, options in enumerate(readings):
+            ranks = [bases.index(base) for s, base in options if s == side and base in bases]
+            if ranks:
+                ranked.append((min(ranks), _depth(j, parents), j))
+        return [j for _, _, j in sorted(ranked)]
+
+    for part, bases in _SIDED_BASES.items():
+        for side in ("l", "r"):
+            model = f"{side}_{part}"
+            if model in found:
+                continue
+            options = candidates(side, bases)
+            # a limb joint must sit below the joint before it in its chain
+            before = {"elbow": "shoulder", "hand": "elbow", "knee": "hip", "foot": "knee"}.get(part)
+            if before and f"{side}_{before}" in found:
+                above = found[f"{side}_{before}"]
+                options = [j for j in options if _is_descendant(j, above, parents)] or options
+            if options:
+                found[model] = options[0]
+    # Where 'shoulder' had to stand for the shoulder joint but a child of it
+    # is the upper arm, the name meant the clavicle.
+    for side in ("l", "r"):
+        s, e = found.get(f"{side}_shoulder"), found.get(f"{side}_elbow")
+        if mapping and f"{side}_shoulder" in mapping:
+            continue
+        if s is None or e is None or (side, "shoulder") not in readings[s]:
+            continue
+        if parents[e] >= 0 and parents[e] != s and _is_descendant(int(parents[e]), s, parents):
+            found[f"{side}_shoulder"] = int(parents[e])
+
+    for model in ("head", "neck"):
+        if model not in found:
+            options = candidates(None, _CENTRE_BASES[model])
+            if options:
+                found[model] = options[0]
+    if "neck" not in found and "head" in found and parents[found["head"]] >= 0:
+        found["neck"] = int(parents[found["head"]])
+
+    if "root" not in found:
+        options = [j for j in candidates(None, _CENTRE_BASES["root"])]
+        hips = [found[k] for k in ("l_hip", "r_hip") if k in found]
+        if len(hips) == 2:
+            meet = _common_ancestor(hips, parents)
+            # the hips' meeting point when no named root sits on their chains
+            named = [j for j in options if all(_is_descendant(h, j, parents) for h in hips)]
+            if named:
+                found["root"] = named[0]
+            elif meet is not None:
+                found["root"] = meet
+        elif options:
+            found["root"] = options[0]
+
+    if "spine" not in found:
+        upper = [found[k] for k in ("neck", "l_shoulder", "r_shoulder") if k in found]
+        meet = _common_ancestor(upper, parents) if len(upper) == 3 else None
+        if meet is not None and meet != found.get("root") and meet not in upper:
+            found["spine"] = meet
+        else:
+            options = candidates(None, _SPINE_BASES)
+            if options:
+                found["spine"] = options[0]
+
+    missing = [m for m in MODEL_JOINTS if m not in found]
+    if missing:
+        raise SkeletonError(
+            f"cannot map the skeleton onto the 16-joint model: no joint found for "
+            f"{', '.join(missing)}; source joints: {', '.join(names)} "
+            f'(give a mapping file: {{"model joint": "source joint", ...}})'
+        )
+    dupes = {}
+    for m in MODEL_JOINTS:
+        dupes.setdefault(found[m], []).append(m)
+    clash = [v for v in dupes.values() if len(v) > 1]
+    if clash:
+        pairs = "; ".join(f"{' and '.join(v)} = {names[found[v[0]]]!r}" for v in clash)
+        raise SkeletonError(
+            f"cannot map the skeleton: one source joint stands for two model joints ({pairs})"
+        )
+    return SkeletonMap(tuple(found[m] for m in MODEL_JOINTS), names)
+
+
+def load_mapping(path: str | Path) -> dict[str, str]:
+    """Read a JSON mapping file ``{model joint: source joint name}``."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SkeletonError(f"{path}: cannot read the mapping file: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise SkeletonError(f"{path}:{exc.lineno}: expected a JSON object: {exc.msg}") from exc
+    if not isinstance(data, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in data.items()
+    ):
+        raise SkeletonError(f"{path}: expected a JSON object of model joint -> source joint names")
+    return data
+
+
+# --- up axis and body scale ------------------------------------------------------------
+
+AXES: dict[str, np.ndarray] = {
+    f"{sign}{axis}": np.eye(3)[i] * (1.0 if sign == "+" else -1.0)
+    for i, axis in enumerate("xyz")
+    for sign in "+-"
+}
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    """Unit vector of an axis name: ``+y``, ``-z``, ``y`` (= ``+y``), case-insensitive."""
+    key = axis.strip().lower()
+    if len(key) == 1:
+        key = "+" + key
+    if key not in AXES:
+        raise ValueError(f"expected an axis like +y, -z or x, got {axis!r}")
+    return AXES[key].copy()
+
+
+def detect_up_axis(model_positions: np.ndarray) -> str:
+    """The capture's up axis, from posed frames: the mean root→head direction, snapped to ±x/±y/±z.
+
+    A BVH rest pose need not be upright (the Bandai one lies along X), so the
+    posed positions, not the offsets, decide.
+    """
+    pos = np.asarray(model_positions, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[1:] != (N_MODEL, 3) or pos.shape[0] == 0:
+        raise ValueError(f"expected model positions of shape (n_frames>0, 16, 3), got {pos.shape}")
+    trunk = pos[:, MODEL_INDEX["head"]] - pos[:, MODEL_INDEX["root"]]
+    norms = np.linalg.norm(trunk, axis=1, keepdims=True)
+    mean = (trunk / np.where(norms > 0, norms, 1.0)).mean(axis=0)
+    i = int(np.argmax(np.abs(mean)))
+    return ("+" if mean[i] >= 0 else "-") + "xyz"[i]
+
+
+def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: SkeletonMap) -> float:
+    """Body scale: hip→knee→foot bone length along the source chain, mean of both legs (file units).
+
+    ``offsets`` and ``parents`` are per source joint (end sites excluded).
+    """
+    lengths = []
+    for side in ("l", "r"):
+        hip, foot = (
+            smap.indices[MODEL_INDEX[f"{side}_hip"]],
+            smap.indices[MODEL_INDEX[f"{side}_foot"]],
+        )
+        length, j = 0.0, foot
+        while j != hip and j >= 0:
+            length += float(np.linalg.norm(offsets[j]))
+            j = int(parents[j])
+        if j == hip:
+            lengths.append(length)
+    if not lengths or min(lengths) <= 0:
+        raise SkeletonError(
+            "cannot measure the leg length: feet are not below the hips in the hierarchy"
+        )
+    return float(np.mean(lengths))
+
+
+def leg_length_from_positions(model_positions: np.ndarray) -> float:
+    """Body scale from positions alone (live input): median hip–knee plus knee–foot distance."""
+    pos = np.asarray(model_positions, dtype=np.float64)
+    parts = []
+    for side in ("l", "r"):
+        hip, knee, foot = (pos[:, MODEL_INDEX[f"{side}_{p}"]] for p in ("hip", "knee", "foot"))
+        parts.append(np.linalg.norm(knee - hip, axis=1) + np.linalg.norm(foot - knee, axis=1))
+    value = float(np.median(np.concatenate(parts)))
+    if not np.isfinite(value) or value <= 0:
+        raise SkeletonError("cannot measure the leg length from the positions")
+    return value

@@ -1,0 +1,220 @@
+"""The 16-joint model: mapping by names and structure, mapping files, up axis, body scale."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import DATA
+
+from engine import (
+    MODEL_JOINTS,
+    SkeletonError,
+    clip_features,
+    detect_up_axis,
+    load_bvh,
+    map_skeleton,
+)
+from engine.skeleton import leg_length_from_positions
+
+BANDAI = {
+    "root": "Hips", "spine": "Chest", "neck": "Neck", "head": "Head",
+    "l_shoulder": "UpperArm_L", "l_elbow": "LowerArm_L", "l_hand": "Hand_L",
+    "r_shoulder": "UpperArm_R", "r_elbow": "LowerArm_R", "r_hand": "Hand_R",
+    "l_hip": "UpperLeg_L", "l_knee": "LowerLeg_L", "l_foot": "Foot_L",
+    "r_hip": "UpperLeg_R", "r_knee": "LowerLeg_R", "r_foot": "Foot_R",
+}  # fmt: skip
+
+
+def test_bandai_skeleton(data_dir):
+    m = load_bvh(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz")
+    smap = map_skeleton(m.names, m.hierarchy.joint_parents())
+    assert smap.mapping == BANDAI
+    assert list(smap.mapping) == list(MODEL_JOINTS)
+
+
+def tree(spec: list[tuple[str, str | None]]) -> tuple[list[str], list[int]]:
+    names = [n for n, _ in spec]
+    return names, [names.index(p) if p else -1 for _, p in spec]
+
+
+def limbs(side_word: str, parts: list[str], parent: str) -> list[tuple[str, str | None]]:
+    out, prev = [], parent
+    for p in parts:
+        name = p.format(s=side_word)
+        out.append((name, prev))
+        prev = name
+    return out
+
+
+MIXAMO = (
+    [("mixamorig:Hips", None), ("mixamorig:Spine", "mixamorig:Hips"), ("mixamorig:Spine1", "mixamorig:Spine"),
+     ("mixamorig:Spine2", "mixamorig:Spine1"), ("mixamorig:Neck", "mixamorig:Spine2"),
+     ("mixamorig:Head", "mixamorig:Neck"), ("mixamorig:HeadTop_End", "mixamorig:Head")]
+    + limbs("Left", ["mixamorig:{s}Shoulder", "mixamorig:{s}Arm", "mixamorig:{s}ForeArm", "mixamorig:{s}Hand",
+                     "mixamorig:{s}HandIndex1"], "mixamorig:Spine2")
+    + limbs("Right", ["mixamorig:{s}Shoulder", "mixamorig:{s}Arm", "mixamorig:{s}ForeArm", "mixamorig:{s}Hand"],
+            "mixamorig:Spine2")
+    + limbs("Left", ["mixamorig:{s}UpLeg", "mixamorig:{s}Leg", "mixamorig:{s}Foot", "mixamorig:{s}ToeBase"],
+            "mixamorig:Hips")
+    + limbs("Right", ["mixamorig:{s}UpLeg", "mixamorig:{s}Leg", "mixamorig:{s}Foot", "mixamorig:{s}ToeBase"],
+            "mixamorig:Hips")
+)  # fmt: skip
+CMU = (
+    [("Hips", None), ("LowerBack", "Hips"), ("Spine", "LowerBack"), ("Spine1", "Spine"), ("Neck", "Spine1"),
+     ("Neck1", "Neck"), ("Head", "Neck1")]
+    + limbs("Left", ["LHipJoint", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase"], "Hips")
+    + limbs("Right", ["RHipJoint", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase"], "Hips")
+    + limbs("Left", ["{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}FingerBase", "{s}HandIndex1"], "Spine1")
+    + [("LThumb", "LeftHand")]
+    + limbs("Right", ["{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}FingerBase", "{s}HandIndex1"], "Spine1")
+    + [("RThumb", "RightHand")]
+)  # fmt: skip
+CMU_ASF = (
+    [("root", None), ("lowerback", "root"), ("upperback", "lowerback"), ("thorax", "upperback"),
+     ("lowerneck", "thorax"), ("upperneck", "lowerneck"), ("head", "upperneck")]
+    + limbs("l", ["{s}hipjoint", "{s}femur", "{s}tibia", "{s}foot", "{s}toes"], "root")
+    + limbs("r", ["{s}hipjoint", "{s}femur", "{s}tibia", "{s}foot", "{s}toes"], "root")
+    + limbs("l", ["{s}clavicle", "{s}humerus", "{s}radius", "{s}wrist", "{s}hand", "{s}fingers"], "thorax")
+    + limbs("r", ["{s}clavicle", "{s}humerus", "{s}radius", "{s}wrist", "{s}hand", "{s}fingers"], "thorax")
+)  # fmt: skip
+ROKOKO = (
+    [("Hips", None), ("Spine1", "Hips"), ("Spine2", "Spine1"), ("Spine3", "Spine2"), ("Spine4", "Spine3"),
+     ("Neck", "Spine4"), ("Head", "Neck")]
+    + limbs("Left", ["{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe"], "Hips")
+    + limbs("Right", ["{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe"], "Hips")
+    + limbs("Left", ["{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand"], "Spine4")
+    + limbs("Right", ["{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand"], "Spine4")
+)  # fmt: skip
+VMC = (
+    [("Hips", None), ("Spine", "Hips"), ("Chest", "Spine"), ("UpperChest", "Chest"), ("Neck", "UpperChest"),
+     ("Head", "Neck")]
+    + limbs("Left", ["{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toes"], "Hips")
+    + limbs("Right", ["{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toes"], "Hips")
+    + limbs("Left", ["{s}Shoulder", "{s}UpperArm", "{s}LowerArm", "{s}Hand"], "UpperChest")
+    + limbs("Right", ["{s}Shoulder", "{s}UpperArm", "{s}LowerArm", "{s}Hand"], "UpperChest")
+)  # fmt: skip
+BIPED = (
+    [("Bip01 Pelvis", None), ("Bip01 Spine", "Bip01 Pelvis"), ("Bip01 Spine1", "Bip01 Spine"),
+     ("Bip01 Neck", "Bip01 Spine1"), ("Bip01 Head", "Bip01 Neck")]
+    + limbs("L", ["Bip01 {s} Clavicle", "Bip01 {s} UpperArm", "Bip01 {s} Forearm", "Bip01 {s} Hand"], "Bip01 Neck")
+    + limbs("R", ["Bip01 {s} Clavicle", "Bip01 {s} UpperArm", "Bip01 {s} Forearm", "Bip01 {s} Hand"], "Bip01 Neck")
+    + limbs("L", ["Bip01 {s} Thigh", "Bip01 {s} Calf", "Bip01 {s} Foot"], "Bip01 Pelvis")
+    + limbs("R", ["Bip01 {s} Thigh", "Bip01 {s} Calf", "Bip01 {s} Foot"], "Bip01 Pelvis")
+)  # fmt: skip
+
+
+def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Left", right="Right"):
+    out = {
+        "root": prefix + root,
+        "spine": prefix + spine,
+        "neck": prefix + neck,
+        "head": prefix + head,
+    }
+    for side, word in (("l", left), ("r", right)):
+        for model, pat in (
+            ("shoulder", sh),
+            ("elbow", el),
+            ("hand", ha),
+            ("hip", hip),
+            ("knee", kn),
+            ("foot", ft),
+        ):
+            out[f"{side}_{model}"] = prefix + pat.format(s=word)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("spec", "want"),
+    [
+        (MIXAMO, expected("mixamorig:", "Hips", "Spine2", "Neck", "Head", "{s}Arm", "{s}ForeArm", "{s}Hand",
+                          "{s}UpLeg", "{s}Leg", "{s}Foot")),
+        (CMU, expected("", "Hips", "Spine1", "Neck", "Head", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}UpLeg",
+                       "{s}Leg", "{s}Foot")),
+        (CMU_ASF, expected("", "root", "thorax", "lowerneck", "head", "{s}humerus", "{s}radius", "{s}hand",
+                           "{s}femur", "{s}tibia", "{s}foot", "l", "r")),
+        (ROKOKO, expected("", "Hips", "Spine4", "Neck", "Head", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}Thigh",
+                          "{s}Shin", "{s}Foot")),
+        (VMC, expected("", "Hips", "UpperChest", "Neck", "Head", "{s}UpperArm", "{s}LowerArm", "{s}Hand",
+                       "{s}UpperLeg", "{s}LowerLeg", "{s}Foot")),
+        (BIPED, expected("Bip01 ", "Pelvis", "Spine1", "Neck", "Head", "{s} UpperArm", "{s} Forearm", "{s} Hand",
+                         "{s} Thigh", "{s} Calf", "{s} Foot", "L", "R")),
+    ],
+    ids=["mixamo", "cmu-bvh", "cmu-asf", "rokoko", "vmc", "biped"],
+)  # fmt: skip
+def test_common_skeleton_conventions(spec, want):
+    names, parents = tree(spec)
+    assert map_skeleton(names, parents).mapping == want
+
+
+def test_shoulder_named_joint_is_the_joint_when_there_is_no_upper_arm():
+    names, parents = tree(
+        [("pelvis", None), ("chest", "pelvis"), ("neck", "chest"), ("head", "neck")]
+        + limbs("l", ["{s}_shoulder", "{s}_elbow", "{s}_wrist"], "chest")
+        + limbs("r", ["{s}_shoulder", "{s}_elbow", "{s}_wrist"], "chest")
+        + limbs("l", ["{s}_hip", "{s}_knee", "{s}_ankle"], "pelvis")
+        + limbs("r", ["{s}_hip", "{s}_knee", "{s}_ankle"], "pelvis")
+    )
+    got = map_skeleton(names, parents).mapping
+    assert got["l_shoulder"] == "l_shoulder"
+    assert got["r_hand"] == "r_wrist"
+    assert got["l_foot"] == "l_ankle"
+    assert got["spine"] == "chest"
+
+
+def test_unmappable_skeleton_lists_missing_and_seen():
+    names, parents = tree([("body", None), ("arm_thing", "body"), ("Head", "body")])
+    with pytest.raises(SkeletonError) as info:
+        map_skeleton(names, parents)
+    text = str(info.value)
+    assert "l_hand" in text and "r_foot" in text and "root" in text
+    assert "head," not in text.split("source joints")[0]  # head was found
+    assert "body, arm_thing, Head" in text
+
+
+def test_mapping_file_overrides_names(tmp_path, data_dir):
+    m = load_bvh(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz")
+    path = tmp_path / "map.json"
+    path.write_text(
+        json.dumps({"spine": "Spine", "l_shoulder": "Shoulder_L", "r_shoulder": "Shoulder_R"})
+    )
+    clip = clip_features(m, mapping=path)
+    assert clip.smap.mapping["spine"] == "Spine"
+    assert clip.smap.mapping["l_shoulder"] == "Shoulder_L"
+    assert clip.smap.mapping["l_elbow"] == "LowerArm_L"  # the rest still by name
+    path.write_text(json.dumps({"spine": "NoSuchJoint"}))
+    with pytest.raises(SkeletonError, match="NoSuchJoint"):
+        clip_features(m, mapping=path)
+    path.write_text(json.dumps({"torso": "Chest"}))
+    with pytest.raises(SkeletonError, match="torso"):
+        clip_features(m, mapping=path)
+    path.write_text("{not json")
+    with pytest.raises(SkeletonError, match=r"map\.json:1"):
+        clip_features(m, mapping=path)
+
+
+def test_up_axis_from_posed_frames_not_the_rest_pose(data_dir):
+    m = load_bvh(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz")
+    clip = clip_features(m)
+    assert clip.up_axis == "+y"
+    # the rest pose lies along X: the offsets alone would say x
+    h = m.hierarchy
+    chain = h.joint_offsets()[[m.names.index(n) for n in ("Spine", "Chest", "Neck", "Head")]]
+    assert np.argmax(np.abs(chain.sum(axis=0))) == 0
+    # the same motion captured Z-up, or upside down, is detected as such
+    pos = clip.model_positions
+    z_up = pos[..., [0, 2, 1]] * [1, -1, 1]
+    assert detect_up_axis(z_up) == "+z"
+    assert detect_up_axis(-pos) == "-y"
+    assert clip_features(m, up="-z").up_axis == "-z"  # overridable
+
+
+def test_body_scale_is_leg_length(data_dir):
+    clip = clip_features(load_bvh(DATA / "dataset-2" / "dataset-2_run_normal_001.bvh.gz"))
+    # UpperLeg->LowerLeg 39.0811 and LowerLeg->Foot 40.9854 cm in the Bandai skeleton
+    assert clip.body.scale == pytest.approx(39.0811 + 40.9854, abs=1e-3)
+    # from positions alone (live input) the same within a millimetre
+    assert leg_length_from_positions(clip.model_positions) == pytest.approx(
+        clip.body.scale, abs=0.1
+    )
