@@ -1,0 +1,74 @@
+"""A clip from file to keyspaces: mapping, up axis, body scale, codes, keyspaces.
+
+This is the one place where the steps of the data flow are put together for a
+whole clip, so that the CLI, the library and the tests all see the same result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from engine.bvh import Motion, load_bvh
+from engine.features import BodyParams, PartitionScheme, space_codes
+from engine.keyspaces import Keyspaces, keyspaces
+from engine.skeleton import (
+    SkeletonMap,
+    axis_vector,
+    detect_up_axis,
+    leg_length_from_offsets,
+    load_mapping,
+    map_skeleton,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class ClipFeatures:
+    """A clip's temporal-spatial features.
+
+    ``model_positions`` ``(n_frames, 16, 3)`` in file units; ``up_axis`` like
+    ``+y``; ``body`` the up vector, leg length (file units) and fps; ``codes``
+    ``(n_frames, 16)`` uint8; ``keyspaces`` per model joint.
+    """
+
+    motion: Motion
+    smap: SkeletonMap
+    up_axis: str
+    body: BodyParams
+    scheme: PartitionScheme
+    model_positions: np.ndarray
+    codes: np.ndarray
+    keyspaces: Keyspaces
+
+
+def clip_features(
+    motion: Motion,
+    scheme: PartitionScheme | None = None,
+    *,
+    mapping: dict[str, str] | str | Path | None = None,
+    up: str | None = None,
+) -> ClipFeatures:
+    """Features of a loaded clip. ``mapping`` is a dict or a JSON mapping file; ``up`` overrides detection."""
+    scheme = scheme or PartitionScheme()
+    if mapping is not None and not isinstance(mapping, dict):
+        mapping = load_mapping(mapping)
+    h = motion.hierarchy
+    smap = map_skeleton(motion.names, h.joint_parents(), mapping)
+    model = smap.model_positions(motion.positions)
+    if up is None:
+        up = detect_up_axis(model) if motion.n_frames else "+y"
+    up_vec = axis_vector(up)
+    scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
+    body = BodyParams(tuple(float(x) for x in up_vec), scale, motion.fps)
+    codes = space_codes(model, body, scheme)
+    ks = keyspaces(codes, motion.fps, scheme.noise_frames(motion.fps), final=True)
+    return ClipFeatures(
+        motion, smap, up if len(up) == 2 else "+" + up, body, scheme, model, codes, ks
+    )
+
+
+def load_clip(path: str | Path, scheme: PartitionScheme | None = None, **kwargs) -> ClipFeatures:
+    """:func:`load_bvh` then :func:`clip_features`."""
+    return clip_features(load_bvh(path), scheme, **kwargs)

@@ -1,0 +1,208 @@
+"""Online temporal-spatial features: push one frame, get that frame's keyspace events.
+
+After every pushed frame, :meth:`OnlineKeyspaces.state` equals the batch
+:func:`engine.keyspaces.keyspaces` of the prefix (``final=False``), and
+:attr:`OnlineKeyspaces.codes` equals :func:`engine.features.space_codes` of the
+prefix: the same kernel computes the codes, and the run bookkeeping below is
+the incremental form of :func:`engine.keyspaces.absorb`.
+
+Events of a frame, per joint:
+
+* ``enter``: the code changed; a new raw run starts (tentative).
+* ``keyspace``: the run lasted ε (``noise_seconds``) and is now a keyspace
+  (the first keyspace of a stream starts at frame 0, absorbing what came before).
+* ``resume``: the run lasted ε with the same code as the keyspace before it,
+  so the noise in between is absorbed and that keyspace continues.
+* ``noise``: a run ended shorter than ε; it is space noise, absorbed into the
+  keyspace before it (``start``/``length`` give the withdrawn frames).
+
+Noise can be withdrawn only within ε of its start, so a consumer that waits ε
+after an ``enter`` never sees a keyspace disappear.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.bvh import Hierarchy
+from engine.features import BodyParams, CodeComputer, PartitionScheme
+from engine.keyspaces import JointKeyspaces, Keyspaces
+from engine.kinematics import forward_kinematics, layout_of
+from engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
+
+
+@dataclass(frozen=True)
+class KeyspaceEvent:
+    """One change in one joint's keyspaces.
+
+    ``kind`` is enter, keyspace, resume or noise (module docstring); ``start``
+    and ``length`` are frames since the stream's first frame; ``time`` is
+    ``start`` in seconds.
+    """
+
+    kind: str
+    joint: str
+    code: int
+    start: int
+    length: int
+    time: float
+
+
+class RunTracker:
+    """The run bookkeeping of :func:`engine.keyspaces.keyspaces`, one frame of codes at a time.
+
+    ``min_frames`` is ε in frames; ``fps`` only converts frames to seconds in events.
+    """
+
+    def __init__(self, min_frames: int, fps: float, n_joints: int = N_MODEL) -> None:
+        if min_frames < 1:
+            raise ValueError(f"min_frames must be >= 1, got {min_frames}")
+        self.min_frames = int(min_frames)
+        self.fps = float(fps)
+        self.n_frames = 0
+        self._raw: list[list[list[int]]] = [[] for _ in range(n_joints)]  # [code, start, length]
+        self._kept: list[list[list[int]]] = [[] for _ in range(n_joints)]  # [code, start]
+
+    def advance(self, codes: np.ndarray) -> list[KeyspaceEvent]:
+        """Take the codes of the next frame (one per joint); return the events of that frame."""
+        t = self.n_frames
+        self.n_frames = t + 1
+        events: list[KeyspaceEvent] = []
+        m = self.min_frames
+        fps = self.fps
+        for j, raw in enumerate(self._raw):
+            c = int(codes[j])
+            name = MODEL_JOINTS[j] if len(self._raw) == N_MODEL else str(j)
+            if raw and raw[-1][0] == c:
+                run = raw[-1]
+                run[2] += 1
+            else:
+                if raw and raw[-1][2] < m:
+                    old = raw[-1]
+                    events.append(
+                        KeyspaceEvent("noise", name, old[0], old[1], old[2], old[1] / fps)
+                    )
+                run = [c, t, 1]
+                raw.append(run)
+                events.append(KeyspaceEvent("enter", name, c, t, 1, t / fps))
+            if run[2] == m:
+                kept = self._kept[j]
+                if not kept:
+                    kept.append([c, 0])
+                    events.append(KeyspaceEvent("keyspace", name, c, 0, t + 1, 0.0))
+                elif kept[-1][0] == c:
+                    start = kept[-1][1]
+                    events.append(
+                        KeyspaceEvent("resume", name, c, start, t + 1 - start, start / fps)
+                    )
+                else:
+                    kept.append([c, run[1]])
+                    events.append(KeyspaceEvent("keyspace", name, c, run[1], m, run[1] / fps))
+        return events
+
+    def joint_state(self, j: int) -> JointKeyspaces:
+        """Keyspaces of joint ``j`` so far (the batch result with ``final=False``)."""
+        n = self.n_frames
+        raw = np.array(self._raw[j], dtype=np.int64).reshape(-1, 3)
+        short = raw[:, 2] < self.min_frames
+        if short.size:
+            short[-1] = False
+        kept = np.array(self._kept[j], dtype=np.int64).reshape(-1, 2)
+        lengths = np.diff(np.concatenate([kept[:, 1], [n]])) if kept.size else np.zeros(0, np.int64)
+        absorbed = np.column_stack([kept, lengths]).astype(np.int64).reshape(-1, 3)
+        return JointKeyspaces(raw, raw[short], absorbed)
+
+
+class OnlineKeyspaces:
+    """Frame-by-frame codes and keyspaces of one performer.
+
+    Args:
+        scheme: the partition rules.
+        body: up axis, leg length (capture units) and frame rate.
+        keep_codes: keep every frame's codes (16 bytes a frame) for
+            :attr:`codes`; the keyspaces are kept either way.
+    """
+
+    def __init__(
+        self, scheme: PartitionScheme, body: BodyParams, *, keep_codes: bool = True
+    ) -> None:
+        self.scheme = scheme
+        self.body = body
+        self._computer = CodeComputer(scheme, body)
+        self.min_frames = scheme.noise_frames(body.fps)
+        self._window = self._computer.history
+        self._history = np.zeros((self._window + 1, N_MODEL, 3), dtype=np.float64)
+        self._keep_codes = keep_codes
+        self._codes = np.zeros((256 if keep_codes else 0, N_MODEL), dtype=np.uint8)
+        self._runs = RunTracker(self.min_frames, body.fps)
+
+    @property
+    def n_frames(self) -> int:
+        return self._runs.n_frames
+
+    @property
+    def codes(self) -> np.ndarray:
+        """Codes of every frame so far, ``(n_frames, 16)`` uint8."""
+        if not self._keep_codes:
+            raise RuntimeError("this OnlineKeyspaces was made with keep_codes=False")
+        return self._codes[: self.n_frames]
+
+    def push(self, frame: np.ndarray) -> list[KeyspaceEvent]:
+        """Add one frame of 16 model joint positions ``(16, 3)``; return its events."""
+        frame = np.asarray(frame, dtype=np.float64)
+        if frame.shape != (N_MODEL, 3):
+            raise ValueError(f"a frame must have shape (16, 3), got {frame.shape}")
+        if not np.isfinite(frame).all():
+            raise ValueError(f"frame {self.n_frames} has a NaN or infinite coordinate")
+        t = self.n_frames
+        w = self._window
+        if t <= w:
+            self._history[t] = frame
+            codes = self._computer.codes(self._history[: t + 1], first=t)[0]
+        else:
+            self._history[:-1] = self._history[1:]
+            self._history[-1] = frame
+            codes = self._computer.codes(self._history, first=w)[0]
+        if self._keep_codes:
+            if t == self._codes.shape[0]:
+                self._codes = np.concatenate([self._codes, np.zeros_like(self._codes)])
+            self._codes[t] = codes
+        return self._runs.advance(codes)
+
+    def state(self) -> Keyspaces:
+        """Keyspaces of the prefix so far (equal to the batch result with ``final=False``)."""
+        joints = tuple(self._runs.joint_state(j) for j in range(N_MODEL))
+        return Keyspaces(joints, self.n_frames, float(self.body.fps), self.min_frames)
+
+
+class OnlineChannels:
+    """Online features from BVH channel rows: forward kinematics per frame, then keyspaces.
+
+    ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model.
+    """
+
+    def __init__(
+        self,
+        hierarchy: Hierarchy,
+        smap: SkeletonMap,
+        scheme: PartitionScheme,
+        body: BodyParams,
+        **kwargs,
+    ) -> None:
+        self.hierarchy = hierarchy
+        self.smap = smap
+        self._layout = layout_of(hierarchy)
+        self._model = np.asarray(smap.indices, dtype=np.int64)
+        self.keyspaces = OnlineKeyspaces(scheme, body, **kwargs)
+
+    def push_channels(self, row: np.ndarray) -> list[KeyspaceEvent]:
+        """Add one row of channel values (as in a BVH MOTION line); return its events."""
+        row = np.asarray(row, dtype=np.float64).reshape(1, -1)
+        if row.shape[1] != self._layout.n_channels:
+            raise ValueError(
+                f"a channel row must have {self._layout.n_channels} values, got {row.shape[1]}"
+            )
+        positions = forward_kinematics(self.hierarchy, row, layout=self._layout)
+        return self.keyspaces.push(positions[0, self._model])

@@ -1,0 +1,154 @@
+"""The online form equals the batch result on every prefix of real clips; rates do not matter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import DATA
+
+from engine import BodyParams, OnlineChannels, OnlineKeyspaces, keyspaces, load_clip, space_codes
+from engine.skeleton import MODEL_JOINTS
+
+CLIPS = [
+    "dataset-2/dataset-2_walk_normal_001.bvh.gz",
+    "dataset-2/dataset-2_run_exhausted_001.bvh.gz",
+    "dataset-2/dataset-2_raise-up-left-hand_active_001.bvh.gz",
+    "dataset-1/dataset-1_kick_normal_001.bvh.gz",
+]
+
+
+def assert_same(online, batch):
+    assert online.n_frames == batch.n_frames
+    for j, name in enumerate(MODEL_JOINTS):
+        for part in ("raw", "noise", "absorbed"):
+            got, want = getattr(online[j], part), getattr(batch[j], part)
+            assert got.tolist() == want.tolist(), f"{name} {part} at frame {batch.n_frames}"
+
+
+@pytest.mark.parametrize("path", CLIPS)
+def test_online_equals_batch_on_every_prefix(path, data_dir):
+    clip = load_clip(DATA / path)
+    pos = clip.model_positions[:300]
+    online = OnlineKeyspaces(clip.scheme, clip.body)
+    m = clip.scheme.noise_frames(clip.body.fps)
+    n_events = 0
+    for t in range(len(pos)):
+        n_events += len(online.push(pos[t]))
+        prefix_codes = space_codes(pos[: t + 1], clip.body, clip.scheme)
+        np.testing.assert_array_equal(online.codes, prefix_codes)
+        assert_same(online.state(), keyspaces(prefix_codes, clip.body.fps, m, final=False))
+    assert n_events > 16
+    np.testing.assert_array_equal(online.codes, clip.codes[: len(pos)])
+
+
+def test_online_from_bvh_channel_rows(data_dir):
+    clip = load_clip(DATA / CLIPS[1])
+    m = clip.motion
+    online = OnlineChannels(m.hierarchy, clip.smap, clip.scheme, clip.body)
+    for row in m.channels:
+        online.push_channels(row)
+    np.testing.assert_array_equal(online.keyspaces.codes, clip.codes)
+    assert_same(
+        online.keyspaces.state(),
+        keyspaces(clip.codes, m.fps, clip.keyspaces.min_frames, final=False),
+    )
+    with pytest.raises(ValueError, match="132 values"):
+        online.push_channels(m.channels[0][:-1])
+
+
+def test_bad_frames_are_refused_and_leave_the_state_alone(data_dir):
+    clip = load_clip(DATA / CLIPS[0])
+    online = OnlineKeyspaces(clip.scheme, clip.body)
+    online.push(clip.model_positions[0])
+    bad = clip.model_positions[1].copy()
+    bad[4, 0] = np.inf
+    with pytest.raises(ValueError, match="frame 1"):
+        online.push(bad)
+    with pytest.raises(ValueError, match=r"\(16, 3\)"):
+        online.push(np.zeros((15, 3)))
+    assert online.n_frames == 1
+    online.push(clip.model_positions[1])
+    np.testing.assert_array_equal(online.codes, clip.codes[:2])
+
+
+# --- independent of the capture rate -----------------------------------------------------
+
+
+def upsample(pos: np.ndarray, factor: int) -> np.ndarray:
+    """Positions at ``factor`` times the rate, linearly interpolated between the frames."""
+    n = pos.shape[0]
+    t_new = np.arange((n - 1) * factor + 1) / factor
+    lo = np.floor(t_new).astype(int)
+    hi = np.minimum(lo + 1, n - 1)
+    w = (t_new - lo)[:, None, None]
+    return pos[lo] * (1 - w) + pos[hi] * w
+
+
+def timeline(absorbed: np.ndarray, n: int) -> np.ndarray:
+    """The absorbed keyspace code of each frame."""
+    out = np.full(n, -1)
+    for code, start, length in absorbed:
+        out[start : start + length] = code
+    return out
+
+
+def spans(ks, fps: float, n: int, min_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per 30 fps frame: distance (in 30 fps frames) to the nearest keyspace boundary, and the
+    duration (seconds) of the run that made the keyspace holding it (before absorbing noise)."""
+    absorbed, raw = ks.absorbed, ks.raw
+    starts = absorbed[:, 1] / fps
+    kept = raw[raw[:, 2] >= min_frames]
+    core = {int(s): int(length) for _, s, length in kept}
+    first = int(kept[0, 2]) if len(kept) else 0
+    lengths = (
+        np.array([first if i == 0 else core[int(s)] for i, s in enumerate(absorbed[:, 1])]) / fps
+    )
+    t = np.arange(n) / 30.0
+    nearest = (
+        np.min(np.abs(t[:, None] - starts[None, 1:]), axis=1) * 30
+        if len(starts) > 1
+        else np.full(n, 1e9)
+    )
+    holder = np.searchsorted(starts, t + 1e-9, side="right") - 1
+    return nearest, lengths[holder]
+
+
+@pytest.mark.parametrize("path", CLIPS[:3])
+def test_120_fps_and_30_fps_give_the_same_keyspaces(path, data_dir):
+    """The same motion at 120 fps and at 30 fps: the same keyspace codes at the same times, up
+    to one 30 fps frame at keyspace boundaries. The one thing a rate can change is a keyspace
+    within a frame of the noise threshold ε, which one rate keeps and the other absorbs."""
+    clip = load_clip(DATA / path)
+    slow = clip.model_positions
+    fast = upsample(slow, 4)
+    body30 = clip.body
+    body120 = BodyParams(body30.up, body30.scale, 120.0)
+    c30 = space_codes(slow, body30, clip.scheme)
+    c120 = space_codes(fast, body120, clip.scheme)
+    np.testing.assert_array_equal(c120[::4], c30)  # the shared instants agree exactly
+    k30 = keyspaces(c30, 30.0, clip.scheme.noise_frames(30.0))
+    k120 = keyspaces(c120, 120.0, clip.scheme.noise_frames(120.0))
+    n = len(slow)
+    borderline = clip.scheme.noise_seconds + 2 / 30 + 1e-9
+    agree = []
+    for j, name in enumerate(MODEL_JOINTS):
+        a, b = k30[j].absorbed, k120[j].absorbed
+        ta, tb = timeline(a, n), timeline(b, 4 * (n - 1) + 1)[::4]
+        near_a, dur_a = spans(k30[j], 30.0, n, k30.min_frames)
+        near_b, dur_b = spans(k120[j], 120.0, n, k120.min_frames)
+        differ = np.flatnonzero(ta != tb)
+        explained = (
+            (near_a[differ] <= 1)
+            | (near_b[differ] <= 1)
+            | (dur_a[differ] <= borderline)
+            | (dur_b[differ] <= borderline)
+        )
+        assert explained.all(), f"{name}: frames {differ[~explained][:10]} differ"
+        agree.append(1 - len(differ) / n)
+        if len(a) == len(b):  # no borderline keyspace: same codes, starts within one frame
+            assert a[:, 0].tolist() == b[:, 0].tolist(), name
+            np.testing.assert_allclose(
+                a[:, 1] / 30.0, b[:, 1] / 120.0, atol=1 / 30 + 1e-9, err_msg=name
+            )
+    print(f"{path}: {np.mean(agree):.3f} of joint-frames agree")
+    assert np.mean(agree) > 0.95, agree
