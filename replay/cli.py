@@ -1,0 +1,220 @@
+"""The ``mocaprec`` command line.
+
+Thin by design: ``main(argv)`` parses, calls library functions and prints;
+``format_*`` functions build the text and the ``--json`` documents, so tests
+call ``main([...])`` and read its JSON.
+
+JSON schemas (stable; keys may be added, never renamed or removed):
+
+``inspect --json``::
+
+    {"file": str, "frames": int, "fps": float, "duration": float (s),
+     "joints": [source joint names, file order, end sites excluded],
+     "hierarchy": [{"name", "parent" (name or null), "offset": [x, y, z], "channels": [...]}],
+     "mapping": {model joint: source joint}, "up_axis": "+y", "leg_length": float (file units)}
+
+``features --json``::
+
+    {"file", "frames", "fps", "up_axis", "leg_length",
+     "code_bits": {"front": 8, "left": 4, "high": 2, "far": 1},
+     "noise_frames": int, "scheme": {PartitionScheme.to_dict()},
+     "joints": {model joint: {"source": str,
+                              "codes": [int per frame],
+                              "keyspaces": [[code, start, length], ...],   # frames
+                              "seconds": [length / fps per keyspace],     # space speed
+                              "noise": [[code, start, length], ...],
+                              "absorbed": [[code, start, length], ...]}}}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from engine.bvh import load_bvh
+from engine.clip import ClipFeatures, clip_features
+from engine.errors import MocapError
+from engine.features import PartitionScheme
+from engine.samples import resolve, sample_names, sample_path
+from engine.skeleton import MODEL_JOINTS
+
+FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
+
+
+def _features_of(args: argparse.Namespace) -> ClipFeatures:
+    path = resolve(args.file)
+    motion = load_bvh(path)
+    scheme = PartitionScheme() if args.noise is None else PartitionScheme(noise_seconds=args.noise)
+    return clip_features(motion, scheme, mapping=args.mapping, up=args.up)
+
+
+def inspect_document(clip: ClipFeatures) -> dict:
+    """The ``inspect --json`` document."""
+    m = clip.motion
+    h = m.hierarchy
+    nodes = []
+    for i, name in enumerate(h.names):
+        if h.is_end_site[i]:
+            continue
+        p = int(h.parents[i])
+        nodes.append(
+            {
+                "name": name,
+                "parent": h.names[p] if p >= 0 else None,
+                "offset": [float(x) for x in h.offsets[i]],
+                "channels": list(h.channels[i]),
+            }
+        )
+    return {
+        "file": m.source,
+        "frames": m.n_frames,
+        "fps": m.fps,
+        "duration": m.duration,
+        "joints": m.names,
+        "hierarchy": nodes,
+        "mapping": clip.smap.mapping,
+        "up_axis": clip.up_axis,
+        "leg_length": clip.body.scale,
+    }
+
+
+def format_inspect(doc: dict) -> str:
+    """Text form of an inspect document."""
+    lines = [
+        f"{doc['file']}",
+        f"  {doc['frames']} frames at {doc['fps']:g} fps ({doc['duration']:.2f} s), "
+        f"{len(doc['joints'])} joints, up axis {doc['up_axis']}, "
+        f"leg length {doc['leg_length']:.4g} file units",
+        "  16-joint model:",
+    ]
+    for model, source in doc["mapping"].items():
+        lines.append(f"    {model:<11} = {source}")
+    return "\n".join(lines)
+
+
+def features_document(clip: ClipFeatures) -> dict:
+    """The ``features --json`` document."""
+    fps = clip.body.fps
+    joints = {}
+    for k, model in enumerate(MODEL_JOINTS):
+        ks = clip.keyspaces[k]
+        joints[model] = {
+            "source": clip.smap.mapping[model],
+            "codes": clip.codes[:, k].tolist(),
+            "keyspaces": ks.raw.tolist(),
+            "seconds": [round(float(x), 6) for x in ks.speed(fps)[1]],
+            "noise": ks.noise.tolist(),
+            "absorbed": ks.absorbed.tolist(),
+        }
+    return {
+        "file": clip.motion.source,
+        "frames": clip.motion.n_frames,
+        "fps": fps,
+        "up_axis": clip.up_axis,
+        "leg_length": clip.body.scale,
+        "code_bits": {"front": 8, "left": 4, "high": 2, "far": 1},
+        "noise_frames": clip.keyspaces.min_frames,
+        "scheme": clip.scheme.to_dict(),
+        "joints": joints,
+    }
+
+
+def code_letters(code: int) -> str:
+    """A space code as four letters: F(ront) L(eft) H(igh) X (far), '.' where the bit is 0."""
+    return "".join(ch if code & bit else "." for ch, bit in zip("FLHX", (8, 4, 2, 1), strict=True))
+
+
+def format_features(doc: dict, width: int = 100) -> str:
+    """Text form of a features document: one line per joint with its absorbed keyspaces."""
+    fps = doc["fps"]
+    lines = [
+        f"{doc['file']}: {doc['frames']} frames at {fps:g} fps, up {doc['up_axis']}, "
+        f"noise < {doc['noise_frames']} frames",
+        f"{'joint':<11} {'raw':>4} {'noise':>5}  keyspaces after noise (F front, L left, H high, X far; seconds)",
+    ]
+    for model, j in doc["joints"].items():
+        seq = " ".join(f"{code_letters(c)}:{n / fps:.2f}" for c, _, n in j["absorbed"])
+        room = width - 25
+        if len(seq) > room:
+            seq = seq[: room - 3].rsplit(" ", 1)[0] + " …"
+        lines.append(f"{model:<11} {len(j['keyspaces']):>4} {len(j['noise']):>5}  {seq}")
+    return "\n".join(lines)
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    doc = inspect_document(_features_of(args))
+    print(json.dumps(doc) if args.json else format_inspect(doc))
+    return 0
+
+
+def _cmd_features(args: argparse.Namespace) -> int:
+    clip = _features_of(args)
+    doc = features_document(clip)
+    if args.plot:
+        from replay.plots import plot_keyspaces
+
+        plot_keyspaces(clip, args.plot)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(format_features(doc))
+        if args.plot:
+            print(f"keyspace timeline written to {args.plot}")
+    return 0
+
+
+def _cmd_samples(args: argparse.Namespace) -> int:
+    for name in sample_names():
+        print(f"sample:{name:<18} {sample_path(name)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mocaprec",
+        description="Streaming motion recognition with temporal-spatial keyspaces.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def clip_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("file", metavar="FILE", help=FILE_HELP)
+        p.add_argument("--json", action="store_true", help="print one JSON document")
+        p.add_argument(
+            "--mapping", metavar="JSON", help="explicit {model joint: source joint} mapping file"
+        )
+        p.add_argument(
+            "--up", metavar="AXIS", help="up axis (+y, -z, x, ...) instead of detecting it"
+        )
+        p.add_argument(
+            "--noise", type=float, metavar="SECONDS", help="space noise threshold ε in seconds"
+        )
+
+    p = sub.add_parser("inspect", help="skeleton, mapping onto the 16 joints, frames, fps, up axis")
+    clip_options(p)
+    p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser("features", help="per-joint space codes, keyspaces, space speed and noise")
+    clip_options(p)
+    p.add_argument("--plot", metavar="OUT.png", help="draw a keyspace timeline of the 16 joints")
+    p.set_defaults(func=_cmd_features)
+
+    p = sub.add_parser("samples", help="list the clips shipped with mocaprec")
+    p.set_defaults(func=_cmd_samples)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status (0 ok, 1 bad input, 2 bad usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (MocapError, FileNotFoundError, ValueError, ImportError) as exc:
+        print(f"mocaprec: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

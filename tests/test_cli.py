@@ -1,0 +1,119 @@
+"""The command line: JSON schemas, text output, plots, and one clear line per error."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import DATA
+
+from engine import MODEL_JOINTS, load_clip
+from replay.cli import main
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_inspect_json(capsys, data_dir):
+    path = DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz"
+    code, out, err = run(capsys, "inspect", str(path), "--json")
+    assert code == 0 and err == ""
+    doc = json.loads(out)
+    assert doc["frames"] == 273 and doc["fps"] == 30.0
+    assert doc["joints"][:2] == ["joint_Root", "Hips"] and len(doc["joints"]) == 22
+    assert list(doc["mapping"]) == list(MODEL_JOINTS)
+    assert doc["mapping"]["l_shoulder"] == "UpperArm_L"
+    assert doc["up_axis"] == "+y"
+    assert doc["duration"] == pytest.approx(273 / 30)
+    assert doc["hierarchy"][1] == {
+        "name": "Hips",
+        "parent": "joint_Root",
+        "offset": pytest.approx([-0.726466, 93.3139, -2.00062]),  # this session's calibration
+        "channels": ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"],
+    }
+
+
+def test_inspect_text_of_a_sample(capsys):
+    code, out, _ = run(capsys, "inspect", "sample:run")
+    assert code == 0
+    assert "68 frames at 30 fps" in out and "l_elbow     = LowerArm_L" in out
+
+
+def test_features_json_matches_the_library(capsys, data_dir):
+    path = DATA / "dataset-2" / "dataset-2_run_normal_002.bvh.gz"
+    code, out, _ = run(capsys, "features", str(path), "--json")
+    assert code == 0
+    doc = json.loads(out)
+    clip = load_clip(path)
+    assert doc["frames"] == clip.motion.n_frames and doc["fps"] == 30.0
+    assert doc["code_bits"] == {"front": 8, "left": 4, "high": 2, "far": 1}
+    assert list(doc["joints"]) == list(MODEL_JOINTS)
+    for k, name in enumerate(MODEL_JOINTS):
+        j = doc["joints"][name]
+        assert j["codes"] == clip.codes[:, k].tolist()
+        assert j["keyspaces"] == clip.keyspaces[name].raw.tolist()
+        assert j["noise"] == clip.keyspaces[name].noise.tolist()
+        assert j["absorbed"] == clip.keyspaces[name].absorbed.tolist()
+        assert sum(length for _, _, length in j["keyspaces"]) == doc["frames"]
+        np.testing.assert_allclose(j["seconds"], np.array(j["keyspaces"])[:, 2] / 30, atol=1e-6)
+    assert doc["scheme"]["noise_seconds"] == 0.1
+
+
+def test_features_noise_option_and_text(capsys):
+    code, out, _ = run(capsys, "features", "sample:walk", "--noise", "0.3")
+    assert code == 0
+    assert "noise < 9 frames" in out
+    assert out.splitlines()[2].startswith("root")
+
+
+def test_features_plot_writes_a_png(capsys, tmp_path):
+    png = tmp_path / "k.png"
+    code, out, _ = run(capsys, "features", "sample:raise-left-hand", "--plot", str(png))
+    assert code == 0 and f"written to {png}" in out
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_samples_lists_shipped_clips(capsys):
+    code, out, _ = run(capsys, "samples")
+    assert code == 0
+    names = [line.split()[0] for line in out.splitlines()]
+    assert {"sample:walk", "sample:run", "sample:raise-left-hand", "sample:wave-both-hands"} <= set(
+        names
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["inspect", "/no/such/file.bvh"], "cannot read the file"),
+        (["features", "sample:nope"], "no sample clip 'nope'"),
+        (["inspect", "sample:walk", "--up", "sideways"], "expected an axis"),
+        (["features", "sample:walk", "--noise", "-1"], "noise_seconds"),
+    ],
+)
+def test_errors_are_one_clear_line(capsys, args, words):
+    code, out, err = run(capsys, *args)
+    assert code == 1 and out == ""
+    assert err.count("\n") == 1 and err.startswith("mocaprec: error: ") and words in err
+
+
+def test_broken_file_error_names_line(capsys, tmp_path):
+    bad = tmp_path / "bad.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n}\n")
+    code, _, err = run(capsys, "inspect", str(bad))
+    assert code == 1 and f"{bad}:4: expected 'OFFSET x y z'" in err
+
+
+def test_unmappable_skeleton_error(capsys, tmp_path):
+    bad = tmp_path / "blob.bvh"
+    bad.write_text(
+        "HIERARCHY\nROOT blob\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zposition\n"
+        "  End Site\n  {\n    OFFSET 0 1 0\n  }\n}\nMOTION\nFrames: 1\nFrame Time: 0.1\n0 0 0\n"
+    )
+    code, _, err = run(capsys, "features", str(bad))
+    assert code == 1 and "no joint found for root" in err and "source joints: blob" in err
