@@ -167,3 +167,33 @@ def bvhio_positions(plain: Path) -> tuple[np.ndarray, list[str]]:
         for k, (joint, _, _) in enumerate(layout):
             out[f, k] = joint.PositionWorld
     return out, [j.Name for j, _, _ in layout]
+
+
+def dtw_da(a, b, w, threshold, normalise):
+    """DA(A→B) of the paper by a full matrix, no shortcuts."""
+    n, m = len(a), len(b)
+
+    def d(i, j):
+        return math.sqrt(sum(wk * (x - y) ** 2 for wk, x, y in zip(w, a[i], b[j], strict=True)))
+
+    starts = [j for j in range(m) if d(0, j) <= threshold]
+    ends = [j for j in range(m) if d(n - 1, j) <= threshold]
+    if not starts or not ends:
+        return math.inf
+    b0, e = starts[0], ends[-1]
+    big = [[math.inf] * m for _ in range(n)]
+    big[0][b0] = d(0, b0)
+    for i in range(1, n):
+        for j in range(m):
+            prev = min(big[i - 1][k] for k in (j, j - 1, j - 2) if k >= 0)
+            if prev < math.inf:
+                big[i][j] = d(i, j) + prev
+    value = big[0][b0] if n == 1 else big[n - 1][e]
+    return value / n if normalise else value
+
+
+def dtw(a, b, w, threshold, normalise=True):
+    """D = ½ (DA(A→B) + DA(B→A)); empty against empty is 0, against anything else ∞."""
+    if len(a) == 0 or len(b) == 0:
+        return 0.0 if len(a) == len(b) else math.inf
+    return 0.5 * (dtw_da(a, b, w, threshold, normalise) + dtw_da(b, a, w, threshold, normalise))

@@ -1,0 +1,248 @@
+"""Per-joint DTW over keyspace sequences (paper §3.3).
+
+Each keyspace is an element vector: its four rule bits (front, left, high,
+far) and ``log(seconds)`` of its duration. With weights ``w``::
+
+    d(i, j)   = sqrt(Σ_k w_k (a_ik − b_jk)²)
+    DA(i, j)  = d(i, j) + min(DA(i−1, j), DA(i−1, j−1), DA(i−1, j−2)),   DA(0, b) = d(0, b)
+    b         = first j with d(0, j)   ≤ threshold
+    e         = last  j with d(N−1, j) ≤ threshold
+    DA(A→B)   = DA(N−1, e)  (∞ when there is no b or no e, or e is out of reach)
+    D(A, B)   = ½ (DA(A→B) + DA(B→A))
+
+The default divides each DA by the length of its first sequence, so that
+clips of different lengths rank fairly; ``DtwSettings(normalise=False)`` is
+the paper's form. A one-element sequence matches at ``b``.
+
+With these steps row i of A reaches at most column b + 2i of B: a sequence of
+n elements spans at most 2n − 1 elements of the other. A sequence more than
+about twice as long as the other (after its start ``b``) therefore cannot
+reach its ``e`` and the distance is ∞: very unequal keyspace counts mean
+"dissimilar", by construction.
+
+The kernels keep two rolling rows, stop a pair as soon as a whole row exceeds
+its bound (early abandoning: later cells only add), and take all candidates
+of one query in one call over a flat array plus offsets, since the sequences
+are short and per-call overhead would dominate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine._numba import kernel
+
+N_FEATURES = 5  # front, left, high, far, log seconds
+
+
+@dataclass(frozen=True)
+class DtwSettings:
+    """Settings of the per-joint DTW.
+
+    Attributes:
+        bit_weight: w of each rule bit (a differing bit adds this under the root).
+        duration_weight: w of log(seconds); 0.25 makes a keyspace twice as long
+            as another cost 0.35, about a third of one differing bit.
+        threshold: largest element distance d at which the first and last
+            keyspaces of one sequence may meet the other (paper's boundary
+            threshold); 1.0 allows one differing bit with equal durations.
+        normalise: divide each DA by its sequence length (default) or not (paper).
+    """
+
+    bit_weight: float = 1.0
+    duration_weight: float = 0.25
+    threshold: float = 1.2
+    normalise: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("bit_weight", "duration_weight", "threshold"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+
+    def scale(self) -> np.ndarray:
+        """sqrt(w) per element feature: distances are Euclidean on scaled features."""
+        return np.sqrt(np.array([self.bit_weight] * 4 + [self.duration_weight]))
+
+    def to_dict(self) -> dict:
+        return {
+            "bit_weight": self.bit_weight,
+            "duration_weight": self.duration_weight,
+            "threshold": self.threshold,
+            "normalise": self.normalise,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> DtwSettings:
+        return cls(**data)
+
+
+def element_features(absorbed: np.ndarray, fps: float) -> np.ndarray:
+    """Element vectors ``(k, 5)`` of absorbed keyspaces rows ``(code, start, length)``."""
+    absorbed = np.asarray(absorbed, dtype=np.int64).reshape(-1, 3)
+    out = np.empty((absorbed.shape[0], N_FEATURES), dtype=np.float64)
+    codes = absorbed[:, 0]
+    for k, shift in enumerate((3, 2, 1, 0)):
+        out[:, k] = (codes >> shift) & 1
+    out[:, 4] = np.log(np.maximum(absorbed[:, 2], 1) / fps)
+    return out
+
+
+@kernel
+def _dist(a, i, b, j):  # pragma: no cover
+    s = 0.0
+    for k in range(a.shape[1]):
+        x = a[i, k] - b[j, k]
+        s += x * x
+    return math.sqrt(s)
+
+
+@kernel
+def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
+    """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells)."""
+    n = a.shape[0]
+    m = b.shape[0]
+    inf = np.inf
+    start = -1
+    for j in range(m):
+        if _dist(a, 0, b, j) <= threshold:
+            start = j
+            break
+    if start < 0:
+        return inf, m
+    end = -1
+    for j in range(m - 1, -1, -1):
+        if _dist(a, n - 1, b, j) <= threshold:
+            end = j
+            break
+    cells = 2 * m
+    norm = float(n) if normalise else 1.0
+    limit = bound * norm
+    if n == 1:
+        v = _dist(a, 0, b, start)
+        return (v / norm if v <= limit else inf), cells + 1
+    if end < start or end > start + 2 * (n - 1):
+        return inf, cells
+    for j in range(m):
+        prev[j] = inf
+    prev[start] = _dist(a, 0, b, start)
+    for i in range(1, n):
+        lo = start
+        hi = min(m - 1, start + 2 * i)
+        best = inf
+        for j in range(m):
+            cur[j] = inf
+        for j in range(lo, hi + 1):
+            p = prev[j]
+            if j >= 1 and prev[j - 1] < p:
+                p = prev[j - 1]
+            if j >= 2 and prev[j - 2] < p:
+                p = prev[j - 2]
+            if p < inf:
+                v = p + _dist(a, i, b, j)
+                cur[j] = v
+                if v < best:
+                    best = v
+        cells += hi - lo + 1
+        if best > limit:
+            return inf, cells
+        for j in range(m):
+            prev[j] = cur[j]
+    v = prev[end]
+    return (v / norm if v <= limit else inf), cells
+
+
+@kernel
+def _symmetric(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        return (0.0 if a.shape[0] == b.shape[0] else np.inf), 0
+    d1, c1 = _da(a, b, threshold, normalise, 2.0 * bound, prev, cur)
+    if d1 == np.inf:
+        return np.inf, c1
+    d2, c2 = _da(b, a, threshold, normalise, 2.0 * bound - d1, prev, cur)
+    if d2 == np.inf:
+        return np.inf, c1 + c2
+    return 0.5 * (d1 + d2), c1 + c2
+
+
+@kernel
+def _batch(query, lib, offsets, candidates, bounds, threshold, normalise, out):  # pragma: no cover
+    """D(query, clip c) for each candidate c into ``out``; returns the cells computed."""
+    longest = query.shape[0]
+    for c in candidates:
+        length = offsets[c + 1] - offsets[c]
+        if length > longest:
+            longest = length
+    prev = np.empty(longest + 1)
+    cur = np.empty(longest + 1)
+    cells = 0
+    for k in range(candidates.shape[0]):
+        c = candidates[k]
+        seq = lib[offsets[c] : offsets[c + 1]]
+        d, n = _symmetric(query, seq, threshold, normalise, bounds[k], prev, cur)
+        out[k] = d
+        cells += n
+    return cells
+
+
+def _prepare(seq: np.ndarray, name: str) -> np.ndarray:
+    a = np.ascontiguousarray(seq, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != N_FEATURES:
+        raise ValueError(f"{name} must have shape (k, {N_FEATURES}), got {a.shape}")
+    return a
+
+
+def dtw_distance(
+    a: np.ndarray, b: np.ndarray, settings: DtwSettings | None = None, bound: float = np.inf
+) -> float:
+    """D(A, B) of two element sequences ``(k, 5)`` (unscaled features); ∞ if dissimilar or past ``bound``."""
+    s = settings or DtwSettings()
+    scale = s.scale()
+    a = _prepare(a, "a") * scale
+    b = _prepare(b, "b") * scale
+    n = max(a.shape[0], b.shape[0]) + 1
+    d, _ = _symmetric(
+        a, b, float(s.threshold), bool(s.normalise), float(bound), np.empty(n), np.empty(n)
+    )
+    return float(d)
+
+
+def dtw_batch(
+    query: np.ndarray,
+    lib: np.ndarray,
+    offsets: np.ndarray,
+    candidates: np.ndarray,
+    settings: DtwSettings,
+    bounds: np.ndarray | None = None,
+) -> tuple[np.ndarray, int]:
+    """D(query, clip c) for clips ``candidates`` of a packed list (``lib[offsets[c]:offsets[c+1]]``).
+
+    ``query`` and ``lib`` are *scaled* features (``element_features(...) * settings.scale()``).
+    Returns the distances and the number of DTW cells computed.
+    """
+    query = _prepare(query, "query")
+    lib = _prepare(lib, "lib")
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    candidates = np.ascontiguousarray(candidates, dtype=np.int64)
+    if offsets.ndim != 1 or (
+        candidates.size and (candidates.min() < 0 or candidates.max() >= offsets.size - 1)
+    ):
+        raise ValueError(f"candidates must index the {offsets.size - 1} clips of offsets")
+    if bounds is None:
+        bounds = np.full(candidates.shape[0], np.inf)
+    bounds = np.ascontiguousarray(bounds, dtype=np.float64)
+    out = np.empty(candidates.shape[0], dtype=np.float64)
+    cells = _batch(
+        query,
+        lib,
+        offsets,
+        candidates,
+        bounds,
+        float(settings.threshold),
+        bool(settings.normalise),
+        out,
+    )
+    return out, int(cells)
