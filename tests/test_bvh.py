@@ -6,10 +6,11 @@ import gzip
 
 import numpy as np
 import pytest
-from conftest import DATA, clips
 
 from engine import BvhError, MocapError, load_bvh, parse_bvh, parse_hierarchy
 from engine.bvh import fps_from_frame_time
+
+from conftest import DATA, clips
 
 WALK = DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz"
 

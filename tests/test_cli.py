@@ -6,10 +6,11 @@ import json
 
 import numpy as np
 import pytest
-from conftest import DATA
 
 from engine import MODEL_JOINTS, load_clip
 from replay.cli import main
+
+from conftest import DATA
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-import naive
-from conftest import DATA
 from engine import load_clip
 from engine.dtw import DtwSettings, dtw_batch, dtw_distance, element_features
+
+import naive
+from conftest import DATA
 
 
 def elements(codes_and_frames, fps=30.0):

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 
-import naive
 import numpy as np
 import pytest
-from conftest import DATA, manifest
 
 from engine import BodyParams, PartitionScheme, code_bits, load_clip, space_codes
 from engine.keyspaces import runs
 from engine.skeleton import MODEL_INDEX as I
+
+import naive
+from conftest import DATA, manifest
 
 UP_Y = (0.0, 1.0, 0.0)
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import naive
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -10,6 +9,8 @@ from hypothesis import strategies as st
 from engine.keyspaces import absorb, joint_keyspaces, keyspaces, noise, runs
 from engine.online import RunTracker
 from engine.skeleton import MODEL_JOINTS
+
+import naive
 
 
 def test_runs_by_hand():

@@ -6,12 +6,13 @@ import gzip
 import itertools
 import math
 
-import naive
 import numpy as np
 import pytest
-from conftest import DATA, manifest
 
 from engine import forward_kinematics, load_bvh, parse_bvh
+
+import naive
+from conftest import DATA, manifest
 
 
 def reference_clips() -> list:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DATA
 
 from engine import BodyParams, OnlineChannels, OnlineKeyspaces, keyspaces, load_clip, space_codes
 from engine.skeleton import MODEL_JOINTS
+
+from conftest import DATA
 
 CLIPS = [
     "dataset-2/dataset-2_walk_normal_001.bvh.gz",

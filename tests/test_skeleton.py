@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-from conftest import DATA
 
 from engine import (
     MODEL_JOINTS,
@@ -17,6 +16,8 @@ from engine import (
     map_skeleton,
 )
 from engine.skeleton import leg_length_from_positions
+
+from conftest import DATA
 
 BANDAI = {
     "root": "Hips", "spine": "Chest", "neck": "Neck", "head": "Head",
