@@ -1,0 +1,176 @@
+"""Learning the tree from library clip pairs (paper §4.1) and its learning curve (§4.2, fig. 4)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.dtw import dtw_batch
+from engine.library import Library, TreeModel
+from engine.skeleton import MODEL_JOINTS, N_MODEL
+from engine.tree import classify, id3, joint_weights, learn_thresholds
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """How the tree is learned.
+
+    Attributes:
+        pairs: training pairs of library clips.
+        same_fraction: share of pairs whose clips have the same label (the
+            rest differ); a random pair would almost never share a label.
+        max_depth: levels of the tree; None for the paper's ID3 with only its three
+            stopping rules. On the Bandai clips (4,000 pairs) the full tree has
+            about 1,200 nodes and 16 levels: the cascade then walks deep and is
+            slower than a shallow tree with no better labels, so the default
+            stops at 3 levels (7 joints tested at most).
+        reject_quantile: the rejection distance is this quantile of the
+            ranked distances of same-label training pairs.
+        seed: random seed of the pair sampling.
+    """
+
+    pairs: int = 4000
+    same_fraction: float = 0.5
+    max_depth: int | None = 3
+    reject_quantile: float = 0.95
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.pairs < 2:
+            raise ValueError(f"pairs must be >= 2, got {self.pairs}")
+        if not 0 < self.same_fraction < 1:
+            raise ValueError(f"same_fraction must be in (0, 1), got {self.same_fraction}")
+        if not 0 < self.reject_quantile <= 1:
+            raise ValueError(f"reject_quantile must be in (0, 1], got {self.reject_quantile}")
+
+
+def sample_pairs(
+    labels: list[str], n: int, same_fraction: float, rng: np.random.Generator
+) -> np.ndarray:
+    """``(n', 2)`` distinct clip pairs, about ``same_fraction`` of them with equal labels."""
+    labels_arr = np.asarray(labels)
+    by_label = {
+        lab: np.flatnonzero(labels_arr == lab) for lab in sorted(set(labels))
+    }  # no hash order
+    groups = [g for g in by_label.values() if g.size >= 2]
+    pairs = set()
+    n_same = round(n * same_fraction) if groups else 0
+    tries = 0
+    while len(pairs) < n_same and tries < 20 * n:
+        tries += 1
+        g = groups[rng.integers(len(groups))]
+        a, b = rng.choice(g, 2, replace=False)
+        pairs.add((int(min(a, b)), int(max(a, b))))
+    tries = 0
+    count = len(labels)
+    while len(pairs) < n and tries < 20 * n:
+        tries += 1
+        a, b = rng.integers(count, size=2)
+        if a != b and labels[a] != labels[b]:
+            pairs.add((int(min(a, b)), int(max(a, b))))
+    return np.array(sorted(pairs), dtype=np.int64).reshape(-1, 2)
+
+
+def pair_distances(library: Library, pairs: np.ndarray) -> np.ndarray:
+    """Per-joint D ``(n_pairs, 16)`` of clip pairs; one kernel call per first clip and joint."""
+    out = np.empty((len(pairs), N_MODEL))
+    order = np.argsort(pairs[:, 0], kind="stable")
+    firsts, starts = np.unique(pairs[order, 0], return_index=True)
+    ends = np.append(starts[1:], len(order))
+    for a, s, e in zip(firsts, starts, ends, strict=True):
+        rows = order[s:e]
+        partners = pairs[rows, 1]
+        for j in range(N_MODEL):
+            query = library.scaled(j)[library.offsets[j, a] : library.offsets[j, a + 1]]
+            d, _ = dtw_batch(query, library.scaled(j), library.offsets[j], partners, library.dtw)
+            out[rows, j] = d
+    return out
+
+
+def fit(
+    distances: np.ndarray, same: np.ndarray, library: Library, settings: TrainSettings
+) -> TreeModel:
+    """τ per joint, the ID3 tree, weights and rejection distance from pair distances."""
+    taus = learn_thresholds(distances, same)
+    attributes = (distances > taus).astype(np.int8)  # 0 = similar, 1 = different
+    tree = id3(attributes, same, list(range(N_MODEL)), settings.max_depth)
+    weights = joint_weights(tree)
+    ranked = (np.minimum(distances, library.dtw.cap) * weights).sum(axis=1)
+    same_ranked = ranked[same]
+    reject = (
+        float(np.quantile(same_ranked, settings.reject_quantile)) if same_ranked.size else math.inf
+    )
+    return TreeModel(
+        tuple(float(t) for t in taus),
+        tree,
+        tuple(float(w) for w in weights),
+        reject,
+        len(same),
+    )
+
+
+def train(library: Library, settings: TrainSettings | None = None) -> Library:
+    """The library with a learned model (needs at least two labels)."""
+    settings = settings or TrainSettings()
+    labels = library.labels
+    if len(set(labels)) < 2:
+        raise ValueError("training needs clips of at least two labels")
+    rng = np.random.default_rng(settings.seed)
+    pairs = sample_pairs(labels, settings.pairs, settings.same_fraction, rng)
+    d = pair_distances(library, pairs)
+    same = np.array([labels[a] == labels[b] for a, b in pairs])
+    return library.with_model(fit(d, same, library, settings))
+
+
+def learning_curve(
+    library: Library,
+    sizes: list[int],
+    *,
+    repeats: int = 5,
+    test_pairs: int = 2000,
+    settings: TrainSettings | None = None,
+) -> list[dict]:
+    """Paper §4.2: tree accuracy on held-apart pairs vs training-set size (pairs).
+
+    Pairs are drawn once; the test pairs never share a clip with the training pool.
+    Each size is trained ``repeats`` times on random subsets of the pool.
+    """
+    settings = settings or TrainSettings()
+    rng = np.random.default_rng(settings.seed)
+    labels = library.labels
+    n = len(labels)
+    clips = rng.permutation(n)
+    held = set(clips[: n // 3].tolist())
+    pool_size = max(sizes) * 2
+    pairs = sample_pairs(labels, pool_size + test_pairs * 3, settings.same_fraction, rng)
+    is_test = np.array([a in held and b in held for a, b in pairs])
+    is_train = np.array([a not in held and b not in held for a, b in pairs])
+    test, train_pool = pairs[is_test][:test_pairs], pairs[is_train]
+    d_test, d_pool = pair_distances(library, test), pair_distances(library, train_pool)
+    y_test = np.array([labels[a] == labels[b] for a, b in test])
+    y_pool = np.array([labels[a] == labels[b] for a, b in train_pool])
+    rows = []
+    for size in sizes:
+        accs = []
+        for _ in range(repeats):
+            pick = rng.choice(len(train_pool), size=min(size, len(train_pool)), replace=False)
+            model = fit(d_pool[pick], y_pool[pick], library, settings)
+            taus = np.asarray(model.taus)
+            predictions = [
+                classify(
+                    model.tree, {MODEL_JOINTS[j]: bool(row[j] <= taus[j]) for j in range(N_MODEL)}
+                )
+                for row in d_test
+            ]
+            accs.append(float(np.mean(np.array(predictions) == y_test)))
+        rows.append(
+            {
+                "train_pairs": int(min(size, len(train_pool))),
+                "accuracy": float(np.mean(accs)),
+                "std": float(np.std(accs)),
+                "test_pairs": len(test),
+            }
+        )
+    return rows
