@@ -28,6 +28,7 @@ are short and per-call overhead would dominate.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -50,14 +51,19 @@ class DtwSettings:
             keyspaces of one sequence may meet the other (paper's boundary
             threshold); 1.0 allows one differing bit with equal durations.
         normalise: divide each DA by its sequence length (default) or not (paper).
+        cap: what a dissimilar joint (D = ∞) counts as when joint distances are
+            summed to rank clips; with normalised D a differing bit costs 1.
     """
 
     bit_weight: float = 1.0
     duration_weight: float = 0.25
     threshold: float = 1.2
     normalise: bool = True
+    cap: float = 3.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.cap) and self.cap > 0):
+            raise ValueError(f"cap must be a finite distance > 0, got {self.cap}")
         for name in ("bit_weight", "duration_weight", "threshold"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -73,6 +79,7 @@ class DtwSettings:
             "duration_weight": self.duration_weight,
             "threshold": self.threshold,
             "normalise": self.normalise,
+            "cap": self.cap,
         }
 
     @classmethod
@@ -246,3 +253,108 @@ def dtw_batch(
         out,
     )
     return out, int(cells)
+
+
+@functools.cache
+def min_hamming_table() -> np.ndarray:
+    """MINHAM[c, m]: fewest differing bits between code c and any code in the 16-bit set m."""
+    pop = np.array([bin(x).count("1") for x in range(16)], dtype=np.uint8)
+    table = np.full((16, 1 << 16), 4, dtype=np.uint8)
+    for c in range(16):
+        dist = pop[np.arange(16) ^ c]
+        for other in range(16):
+            has = (np.arange(1 << 16) >> other) & 1
+            table[c] = np.where(has.astype(bool), np.minimum(table[c], dist[other]), table[c])
+    table[:, 0] = 4
+    return table
+
+
+def element_codes(elements: np.ndarray) -> np.ndarray:
+    """Space codes of element vectors (from their four bits)."""
+    e = np.asarray(elements)
+    return (8 * e[:, 0] + 4 * e[:, 1] + 2 * e[:, 2] + e[:, 3]).round().astype(np.int64)
+
+
+@kernel
+def _reachable(a, b, threshold):  # pragma: no cover
+    """Whether DA(A→B) is finite without a bound: b and e exist and e can be reached."""
+    na, nb = a.shape[0], b.shape[0]
+    start = -1
+    for j in range(nb):
+        if _dist(a, 0, b, j) <= threshold:
+            start = j
+            break
+    if start < 0:
+        return False
+    if na == 1:
+        return True
+    end = -1
+    for j in range(nb - 1, -1, -1):
+        if _dist(a, na - 1, b, j) <= threshold:
+            end = j
+            break
+    return end >= start and end <= start + 2 * (na - 1)
+
+
+@kernel
+def _lower_bounds(
+    query, qcodes, lib, codes, offsets, masks, candidates, threshold, normalise, bit_w, table, out
+):  # pragma: no cover
+    """A lower bound of D(query, c) per candidate: exact ∞ where a boundary has no match, else
+    from code sets (each element costs at least sqrt(w · bits differing from the nearest code
+    present on the other side)). O(N + M) per pair."""
+    n = query.shape[0]
+    qmask = 0
+    for i in range(n):
+        qmask |= 1 << qcodes[i]
+    for k in range(candidates.shape[0]):
+        c = candidates[k]
+        lo, hi = offsets[c], offsets[c + 1]
+        m = hi - lo
+        if n == 0 or m == 0:
+            out[k] = 0.0 if n == m else np.inf
+            continue
+        seq = lib[lo:hi]
+        if not (_reachable(query, seq, threshold) and _reachable(seq, query, threshold)):
+            out[k] = np.inf
+            continue
+        s1 = 0.0
+        for i in range(n):
+            s1 += math.sqrt(bit_w * table[qcodes[i], masks[c]])
+        s2 = 0.0
+        for i in range(lo, hi):
+            s2 += math.sqrt(bit_w * table[codes[i], qmask])
+        if normalise:
+            s1 /= n
+            s2 /= m
+        out[k] = 0.5 * (s1 + s2)
+
+
+def lower_bounds(
+    query: np.ndarray,
+    lib: np.ndarray,
+    lib_codes: np.ndarray,
+    offsets: np.ndarray,
+    masks: np.ndarray,
+    candidates: np.ndarray,
+    settings: DtwSettings,
+) -> np.ndarray:
+    """Lower bounds of D(query, c) for ``candidates`` (scaled features, as :func:`dtw_batch`)."""
+    query = _prepare(query, "query")
+    qcodes = element_codes(query / settings.scale()) if len(query) else np.zeros(0, np.int64)
+    out = np.empty(len(candidates))
+    _lower_bounds(
+        query,
+        qcodes,
+        _prepare(lib, "lib"),
+        np.ascontiguousarray(lib_codes, dtype=np.int64),
+        np.ascontiguousarray(offsets, dtype=np.int64),
+        np.ascontiguousarray(masks, dtype=np.int64),
+        np.ascontiguousarray(candidates, dtype=np.int64),
+        float(settings.threshold),
+        bool(settings.normalise),
+        float(settings.bit_weight),
+        min_hamming_table(),
+        out,
+    )
+    return out

@@ -172,3 +172,35 @@ def mqtt_broker(tmp_path_factory) -> Broker:
         proc.wait(5)
     if proc.stderr:
         proc.stderr.close()
+
+
+# --- a small real library, built once -------------------------------------------------
+
+SMALL_CONTENTS = ("walk", "run", "raise-up-left-hand", "wave-both-hands", "walk-turn-left")
+
+
+def small_rows(styles: tuple[str, ...] = ("active", "normal"), per: int = 6) -> list[dict]:
+    """``per`` dataset-2 clips of each of a few contents and styles."""
+    out = []
+    for content in SMALL_CONTENTS:
+        for style in styles:
+            rows = [
+                r
+                for r in manifest()
+                if r["dataset"] == "dataset-2" and r["content"] == content and r["style"] == style
+            ]
+            out.extend(rows[:per])
+    return out
+
+
+@pytest.fixture(scope="session")
+def small_library(tmp_path_factory):
+    """(library file, Library) of 60 real clips with a learned tree."""
+    from engine.library import build_library, save_library
+    from engine.training import TrainSettings, train
+
+    lib = build_library([(DATA / r["path"], r["content"]) for r in small_rows()])
+    lib = train(lib, TrainSettings(pairs=600))
+    path = tmp_path_factory.mktemp("lib") / "small.lib"
+    save_library(lib, path)
+    return path, lib

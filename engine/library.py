@@ -1,0 +1,347 @@
+"""The clip library: labelled clips as 16 packed index lists of keyspace elements (paper §3.3).
+
+One file, written atomically (temp file + rename), read without pickle::
+
+    header        uint8   JSON (below), UTF-8
+    elements_00   float64 (T_0, 5)   joint 0's element vectors of every clip, clip after clip
+    ...
+    elements_15   float64 (T_15, 5)
+    offsets       int64   (16, n_clips + 1): clip c of joint j is elements_j[offsets[j, c]:offsets[j, c + 1]]
+
+Header: ``{"format": "mocaprec-library", "version": 1, "scheme": {...},
+"dtw": {...}, "model": {...} | null, "clips": [{"id", "source", "label",
+"frames", "fps"}, ...]}``; ``model`` holds the learned per-joint thresholds
+τ, the ID3 tree, the joint weights and the rejection distance.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import re
+import tempfile
+import zipfile
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from engine.clip import ClipFeatures, load_clip
+from engine.dtw import N_FEATURES, DtwSettings, element_features
+from engine.errors import LibraryError, MocapError
+from engine.features import PartitionScheme
+from engine.keyspaces import keyspaces
+from engine.skeleton import MODEL_JOINTS, N_MODEL
+
+FORMAT = "mocaprec-library"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class ClipInfo:
+    """A library clip: ``id`` (file stem), ``source`` (path as given), ``label``, ``frames``, ``fps``."""
+
+    id: str
+    source: str
+    label: str
+    frames: int
+    fps: float
+
+
+@dataclass(frozen=True)
+class TreeModel:
+    """What training learned: τ per joint (distance units), the ID3 tree, weights, rejection.
+
+    ``weights`` rank admitted clips by Σ_j w_j · min(D_j, cap); ``reject`` is
+    the ranked distance beyond which a nearest clip says "unknown".
+    """
+
+    taus: tuple[float, ...]
+    tree: dict
+    weights: tuple[float, ...]
+    reject: float
+    pairs: int
+
+    def to_dict(self) -> dict:
+        return {
+            "taus": dict(zip(MODEL_JOINTS, self.taus, strict=True)),
+            "tree": self.tree,
+            "weights": dict(zip(MODEL_JOINTS, self.weights, strict=True)),
+            "reject": self.reject,
+            "pairs": self.pairs,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TreeModel:
+        return cls(
+            taus=tuple(float(data["taus"][j]) for j in MODEL_JOINTS),
+            tree=data["tree"],
+            weights=tuple(float(data["weights"][j]) for j in MODEL_JOINTS),
+            reject=float(data["reject"]),
+            pairs=int(data["pairs"]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Library:
+    """Labelled clips as 16 packed index lists; see the module docstring for the file."""
+
+    clips: tuple[ClipInfo, ...]
+    scheme: PartitionScheme
+    dtw: DtwSettings
+    elements: tuple[np.ndarray, ...]
+    offsets: np.ndarray
+    model: TreeModel | None = None
+    cache: dict = field(default_factory=dict, repr=False, compare=False)  # derived arrays
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    @property
+    def labels(self) -> list[str]:
+        return [c.label for c in self.clips]
+
+    def sequence(self, joint: int, clip: int) -> np.ndarray:
+        """Element vectors ``(k, 5)`` of one clip and joint (unscaled)."""
+        o = self.offsets[joint]
+        return self.elements[joint][o[clip] : o[clip + 1]]
+
+    def scaled(self, joint: int) -> np.ndarray:
+        """Joint's flat element array scaled by the DTW weights (computed once)."""
+        if "scaled" not in self.cache:
+            scale = self.dtw.scale()
+            self.cache["scaled"] = [np.ascontiguousarray(e * scale) for e in self.elements]
+        return self.cache["scaled"][joint]
+
+    def subset(self, indices: Sequence[int]) -> Library:
+        """A library of some of the clips (same scheme and settings, no model)."""
+        idx = list(indices)
+        elements, offsets = [], np.zeros((N_MODEL, len(idx) + 1), dtype=np.int64)
+        for j in range(N_MODEL):
+            parts = [self.sequence(j, c) for c in idx]
+            elements.append(np.concatenate(parts) if parts else np.zeros((0, N_FEATURES)))
+            offsets[j, 1:] = np.cumsum([len(p) for p in parts])
+        return Library(
+            tuple(self.clips[c] for c in idx), self.scheme, self.dtw, tuple(elements), offsets
+        )
+
+    def with_model(self, model: TreeModel | None) -> Library:
+        return replace(self, model=model, cache=self.cache)
+
+    def header(self) -> dict:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "scheme": self.scheme.to_dict(),
+            "dtw": self.dtw.to_dict(),
+            "model": self.model.to_dict() if self.model else None,
+            "clips": [c.__dict__ for c in self.clips],
+        }
+
+
+# --- from clips to elements ----------------------------------------------------------------
+
+
+def clip_sequences(clip: ClipFeatures, start: int = 0, end: int | None = None) -> list[np.ndarray]:
+    """The 16 element sequences of frames ``start..end`` of a clip (codes use the frames before)."""
+    codes = clip.codes[start:end]
+    fps = clip.body.fps
+    ks = keyspaces(codes, fps, clip.scheme.noise_frames(fps), final=True)
+    return [element_features(ks[j].absorbed, fps) for j in range(N_MODEL)]
+
+
+def pack(sequences: Sequence[Sequence[np.ndarray]]) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """Per-clip lists of 16 sequences → 16 flat arrays and ``(16, n + 1)`` offsets."""
+    n = len(sequences)
+    offsets = np.zeros((N_MODEL, n + 1), dtype=np.int64)
+    elements = []
+    for j in range(N_MODEL):
+        parts = [s[j] for s in sequences]
+        offsets[j, 1:] = np.cumsum([len(p) for p in parts])
+        elements.append(
+            np.concatenate(parts).astype(np.float64) if parts else np.zeros((0, N_FEATURES))
+        )
+    return tuple(elements), offsets
+
+
+def clip_id(path: str | Path) -> str:
+    name = Path(path).name
+    for suffix in (".gz", ".bvh"):
+        if name.lower().endswith(suffix):
+            name = name[: -len(suffix)]
+    return name
+
+
+def build_library(
+    items: Iterable[tuple[Path, str]],
+    scheme: PartitionScheme | None = None,
+    dtw: DtwSettings | None = None,
+    *,
+    wrap: Callable[[list], Iterable] = lambda xs: xs,
+    on_error: Callable[[Path, Exception], None] | None = None,
+) -> Library:
+    """A library (without a model) of ``(path, label)`` items. ``wrap`` may draw progress.
+
+    A clip that does not load is reported to ``on_error`` and left out; without
+    ``on_error`` the error is raised.
+    """
+    scheme = scheme or PartitionScheme()
+    dtw = dtw or DtwSettings()
+    items = list(items)
+    infos, seqs = [], []
+    for path, label in wrap(items):
+        try:
+            clip = load_clip(path, scheme)
+        except MocapError as exc:
+            if on_error is None:
+                raise
+            on_error(path, exc)
+            continue
+        infos.append(ClipInfo(clip_id(path), str(path), label, clip.motion.n_frames, clip.body.fps))
+        seqs.append(clip_sequences(clip))
+    if not infos:
+        raise LibraryError("no clip could be loaded: the library would be empty")
+    ids = Counter(c.id for c in infos)
+    if max(ids.values()) > 1:
+        # the same file name in two folders: make ids unique by the folder
+        infos = [
+            replace(c, id=f"{Path(c.source).parent.name}/{c.id}") if ids[c.id] > 1 else c
+            for c in infos
+        ]
+    elements, offsets = pack(seqs)
+    return Library(tuple(infos), scheme, dtw, elements, offsets)
+
+
+# --- labels ---------------------------------------------------------------------------------
+
+BVH_SUFFIXES = (".bvh", ".bvh.gz")
+
+
+def find_clips(paths: Iterable[str | Path]) -> list[Path]:
+    """BVH files among ``paths``: files as given, folders searched recursively (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out.extend(sorted(q for q in p.rglob("*") if q.name.lower().endswith(BVH_SUFFIXES)))
+        elif p.exists():
+            out.append(p)
+        else:
+            raise LibraryError(f"{p}: no such file or folder")
+    return out
+
+
+def labels_from_csv(csv_path: str | Path, column: str) -> dict[Path, str]:
+    """``{resolved path: label}`` from a CSV with a ``path`` column (relative to the CSV's folder)."""
+    csv_path = Path(csv_path)
+    try:
+        with open(csv_path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            fields = reader.fieldnames or []
+            if "path" not in fields or column not in fields:
+                raise LibraryError(
+                    f"{csv_path}: expected columns 'path' and {column!r}, found {fields}"
+                )
+            return {(csv_path.parent / row["path"]).resolve(): row[column] for row in reader}
+    except OSError as exc:
+        raise LibraryError(f"{csv_path}: cannot read the labels: {exc.strerror or exc}") from exc
+
+
+def label_from_json(path: Path) -> str:
+    """Bandai sidecar: ``<clip>.json`` ``{"content": i}`` indexing ``content_label.txt`` beside it
+    (whose names carry the dataset as a prefix, ``dataset-2_walk``: the label is ``walk``)."""
+    sidecar = path.with_name(clip_id(path) + ".json")
+    names = path.parent / "content_label.txt"
+    try:
+        index = int(json.loads(sidecar.read_text())["content"])
+        labels = [ln.strip() for ln in names.read_text().splitlines() if ln.strip()]
+        return re.sub(r"^dataset-\d+_", "", labels[index])
+    except (OSError, ValueError, KeyError, IndexError, TypeError) as exc:
+        raise LibraryError(f"{sidecar}: no content label ({exc})") from exc
+
+
+NAME_PATTERN = r"^(?:dataset-\d+_)?(?P<label>[^_]+)"
+
+
+def label_from_name(path: Path, pattern: str = NAME_PATTERN) -> str:
+    """Label from the file name: the ``label`` group of ``pattern`` (default: the part before '_')."""
+    m = re.search(pattern, clip_id(path))
+    if not m:
+        raise LibraryError(f"{path}: the name does not match {pattern!r}")
+    return m.group("label") if "label" in m.groupdict() else m.group(0)
+
+
+# --- the file -------------------------------------------------------------------------------
+
+
+def save_library(library: Library, path: str | Path) -> Path:
+    """Write atomically: a temp file in the same folder, flushed, then renamed over ``path``."""
+    path = Path(path)
+    header = np.frombuffer(json.dumps(library.header()).encode("utf-8"), dtype=np.uint8)
+    arrays = {"header": header, "offsets": library.offsets}
+    for j, e in enumerate(library.elements):
+        arrays[f"elements_{j:02d}"] = e
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_library(path: str | Path) -> Library:
+    """Read a library; :class:`LibraryError` says whether it is missing, truncated, corrupt or newer."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise LibraryError(f"{path}: cannot read the library: {exc.strerror or exc}") from exc
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+        what = "truncated" if raw[:2] == b"PK" else "corrupt (not a mocaprec library)"
+        raise LibraryError(f"{path}: the library file is {what}: {exc}") from exc
+    if "header" not in arrays:
+        raise LibraryError(f"{path}: corrupt library: no header")
+    try:
+        header = json.loads(arrays["header"].tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LibraryError(f"{path}: corrupt library header: {exc}") from exc
+    if header.get("format") != FORMAT:
+        raise LibraryError(f"{path}: not a mocaprec library (format {header.get('format')!r})")
+    version = header.get("version")
+    if not isinstance(version, int) or version > VERSION:
+        raise LibraryError(
+            f"{path}: library format version {version} is newer than this mocaprec reads ({VERSION}); "
+            "upgrade mocaprec or rebuild the library"
+        )
+    try:
+        clips = tuple(ClipInfo(**c) for c in header["clips"])
+        offsets = arrays["offsets"]
+        elements = tuple(arrays[f"elements_{j:02d}"] for j in range(N_MODEL))
+        n = len(clips)
+        if offsets.shape != (N_MODEL, n + 1):
+            raise ValueError(f"offsets have shape {offsets.shape}, expected ({N_MODEL}, {n + 1})")
+        for j, e in enumerate(elements):
+            if e.ndim != 2 or e.shape[1] != N_FEATURES or offsets[j, -1] != e.shape[0]:
+                raise ValueError(
+                    f"elements_{j:02d} has shape {e.shape}, offsets say {offsets[j, -1]} rows"
+                )
+            if np.any(np.diff(offsets[j]) < 0):
+                raise ValueError(f"offsets of joint {j} decrease")
+        scheme = PartitionScheme.from_dict(header["scheme"])
+        dtw = DtwSettings.from_dict(header["dtw"])
+        model = TreeModel.from_dict(header["model"]) if header.get("model") else None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LibraryError(f"{path}: corrupt library: {exc}") from exc
+    return Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model)

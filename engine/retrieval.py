@@ -1,0 +1,301 @@
+"""Nearest library clips for a query (paper §4): exhaustive, tree cascade, and exact.
+
+A clip's ranked distance to the query is ``Σ_j w_j · min(D_j, cap)`` over the
+16 per-joint DTW distances, with the weights the tree learned (uniform
+without a model). Three ways to find the nearest:
+
+* ``all`` — the paper's baseline: every joint of every clip.
+* ``cascade`` — the paper's method: every clip walks the learned tree from its
+  root, computing only the joint of each node it reaches; a *different* leaf
+  skips the clip, a *same* leaf admits it, and admitted clips are ranked.
+  Candidates at one node are computed in one kernel call.
+* ``exact`` — beyond the paper: clips in order of a cheap lower bound,
+  per-joint DTW abandoned against the current k-th best; returns the same
+  top-K as ``all`` (ties broken by clip order in both).
+
+The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
+the nearest distance is beyond the library's learned rejection distance.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engine.dtw import dtw_batch, element_codes, lower_bounds
+from engine.library import Library
+from engine.skeleton import MODEL_JOINTS, N_MODEL
+
+MODES = ("cascade", "exact", "all")
+UNKNOWN = "unknown"
+
+
+@dataclass(frozen=True)
+class Match:
+    """A library clip near the query: index, id, label, ranked distance, per-joint D computed."""
+
+    clip: int
+    id: str
+    label: str
+    distance: float
+    joints: dict[str, float]
+
+
+@dataclass
+class QueryResult:
+    """Nearest clips (nearest first), the kNN label and confidence, and what it cost."""
+
+    matches: list[Match]
+    label: str
+    confidence: float
+    stats: dict = field(default_factory=dict)
+
+
+class _Distances:
+    """Per-joint distances of the query to the library's clips, computed on demand."""
+
+    def __init__(self, library: Library, sequences: list[np.ndarray]) -> None:
+        self.lib = library
+        scale = library.dtw.scale()
+        self.query = [
+            np.ascontiguousarray(np.asarray(s, dtype=np.float64).reshape(-1, 5) * scale)
+            for s in sequences
+        ]
+        self.d = np.full((len(library), N_MODEL), np.nan)
+        self.cells = 0
+        self.calls = 0
+
+    def compute(
+        self, joint: int, clips: np.ndarray, bounds: np.ndarray | None = None
+    ) -> np.ndarray:
+        """D of ``joint`` for ``clips`` (computing the missing ones). With ``bounds``, a result
+        past its bound is ∞: only the exact mode, which drops such clips, passes bounds."""
+        need = np.isnan(self.d[clips, joint])
+        todo = clips[need]
+        if todo.size:
+            b = None if bounds is None else bounds[need]
+            out, cells = dtw_batch(
+                self.query[joint],
+                self.lib.scaled(joint),
+                self.lib.offsets[joint],
+                todo,
+                self.lib.dtw,
+                b,
+            )
+            self.cells += cells
+            self.calls += 1
+            self.d[todo, joint] = out
+        return self.d[clips, joint]
+
+
+def weights_of(library: Library) -> np.ndarray:
+    if library.model is None:
+        return np.full(N_MODEL, 1.0 / N_MODEL)
+    return np.asarray(library.model.weights, dtype=np.float64)
+
+
+def ranked(d: np.ndarray, w: np.ndarray, cap: float) -> np.ndarray:
+    """Σ_j w_j · min(D_j, cap) per row of ``d`` (clips × 16), in joint order; joints of weight 0 skipped."""
+    used = w > 0
+    return (np.minimum(d[:, used], cap) * w[used]).sum(axis=1)
+
+
+def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
+    """Distance-weighted vote of the matches; 'unknown' beyond the rejection distance."""
+    if not matches or (reject is not None and matches[0].distance > reject):
+        return UNKNOWN, 0.0
+    votes: Counter = Counter()
+    for m in matches:
+        votes[m.label] += 1.0 / (m.distance + 1e-3)
+    label, score = votes.most_common(1)[0]
+    return label, float(score / sum(votes.values()))
+
+
+def query(
+    library: Library, sequences: list[np.ndarray], *, top: int = 5, mode: str = "cascade"
+) -> QueryResult:
+    """The ``top`` nearest clips to a query given as 16 element sequences (unscaled)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if len(sequences) != N_MODEL:
+        raise ValueError(f"a query needs {N_MODEL} element sequences, got {len(sequences)}")
+    if top < 1:
+        raise ValueError(f"top must be >= 1, got {top}")
+    if mode == "cascade" and library.model is None:
+        raise ValueError("the cascade needs a library with a learned tree (build it with training)")
+    started = time.perf_counter()
+    dist = _Distances(library, sequences)
+    w = weights_of(library)
+    cap = library.dtw.cap
+    n = len(library)
+    every = np.arange(n)
+    stats: dict = {"mode": mode, "candidates": n}
+    if mode == "all":
+        for j in range(N_MODEL):
+            dist.compute(j, every)
+        totals = ranked(dist.d, w, cap)
+        order = np.lexsort((every, totals))[:top]
+        picked = [(int(c), float(totals[c])) for c in order]
+    elif mode == "cascade":
+        picked = _cascade(library, dist, w, cap, top, stats)
+    else:
+        picked = _exact(library, dist, w, cap, top, stats)
+    matches = [
+        Match(
+            c,
+            library.clips[c].id,
+            library.clips[c].label,
+            d,
+            {
+                MODEL_JOINTS[j]: float(dist.d[c, j])
+                for j in range(N_MODEL)
+                if not np.isnan(dist.d[c, j])
+            },
+        )
+        for c, d in picked
+    ]
+    reject = library.model.reject if library.model else None
+    label, confidence = knn_label(matches, reject)
+    stats.update(
+        {
+            "dtw_cells": dist.cells,
+            "joint_distances": int(np.count_nonzero(~np.isnan(dist.d))),
+            "kernel_calls": dist.calls,
+            "seconds": time.perf_counter() - started,
+        }
+    )
+    return QueryResult(matches, label, confidence, stats)
+
+
+def _cascade(
+    library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
+) -> list:
+    model = library.model
+    taus = np.asarray(model.taus)
+    skipped: dict[int, int] = {}
+    admitted: list[np.ndarray] = []
+    frontier = [(model.tree, np.arange(len(library)), 0)]
+    while frontier:
+        node, clips, depth = frontier.pop()
+        if clips.size == 0:
+            continue
+        if "leaf" in node:
+            if node["leaf"] == "same":
+                admitted.append(clips)
+            else:
+                skipped[depth] = skipped.get(depth, 0) + int(clips.size)
+            continue
+        j = MODEL_JOINTS.index(node["joint"])
+        d = dist.compute(j, clips)
+        similar = d <= taus[j]
+        frontier.append((node["branches"]["similar"], clips[similar], depth + 1))
+        frontier.append((node["branches"]["different"], clips[~similar], depth + 1))
+    chosen = np.sort(np.concatenate(admitted)) if admitted else np.zeros(0, dtype=np.int64)
+    stats["admitted"] = int(chosen.size)
+    stats["skipped_at_level"] = {str(k): v for k, v in sorted(skipped.items())}
+    if chosen.size == 0:
+        return []
+    # rank the admitted clips exactly as `all` would rank them, without computing them all
+    return _top_k(library, dist, w, cap, top, chosen, stats)
+
+
+def _exact(
+    library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
+) -> list:
+    return _top_k(library, dist, w, cap, top, np.arange(len(library)), stats)
+
+
+def _top_k(
+    library: Library,
+    dist: _Distances,
+    w: np.ndarray,
+    cap: float,
+    top: int,
+    clips: np.ndarray,
+    stats: dict,
+) -> list:
+    """The ``top`` of ``clips`` by ranked distance, exactly: lower bounds first, DTW abandoned
+    against the current k-th best."""
+    n = len(clips)
+    used = [int(j) for j in np.argsort(-w) if w[j] > 0]
+    codes, masks = _code_index(library)
+    lb = np.zeros((len(library), N_MODEL))
+    for j in used:
+        known = dist.d[clips, j]
+        fresh = np.isnan(known)
+        bound = np.where(fresh, 0.0, np.minimum(known, cap))
+        if fresh.any():
+            bound[fresh] = np.minimum(
+                lower_bounds(
+                    dist.query[j],
+                    library.scaled(j),
+                    codes[j],
+                    library.offsets[j],
+                    masks[j],
+                    clips[fresh],
+                    library.dtw,
+                ),
+                cap,
+            )
+        lb[clips, j] = bound
+    lb_total = np.zeros(len(library))
+    lb_total[clips] = (lb[np.ix_(clips, used)] * w[used]).sum(axis=1)
+    order = clips[np.lexsort((clips, lb_total[clips]))]
+    best: list[tuple[float, int]] = []  # (total, clip), sorted
+    slack = 1e-9  # keep exact ties: the totals are summed in another order than the bounds
+    entered = abandoned = 0
+    chunk = 32
+    for start in range(0, n, chunk):
+        kth = best[-1][0] if len(best) >= top else np.inf
+        block = order[start : start + chunk]
+        if lb_total[block[0]] > kth + slack:
+            break  # in lower-bound order: no later clip can enter the top-K
+        block = block[lb_total[block] <= kth + slack]
+        entered += int(block.size)
+        partial = lb_total[block].copy()  # lower bound of each total, tightened joint by joint
+        for j in used:
+            kth = best[-1][0] if len(best) >= top else np.inf
+            alive = partial <= kth + slack
+            block, partial = block[alive], partial[alive]
+            abandoned += int((~alive).sum())
+            if block.size == 0:
+                break
+            room = (kth + slack - (partial - w[j] * lb[block, j])) / w[j]
+            bounds = np.where(room >= cap, np.inf, room)
+            d = dist.compute(j, block, bounds)
+            d = np.where(np.isnan(d), np.inf, d)
+            partial = partial - w[j] * lb[block, j] + w[j] * np.minimum(d, cap)
+        if block.size:
+            totals = ranked(dist.d[block], w, cap)
+            for c, t in zip(block, totals, strict=True):
+                best.append((float(t), int(c)))
+            best.sort()
+            del best[top:]
+    stats["pruned_by_lower_bound"] = n - entered
+    stats["abandoned"] = int(abandoned)
+    return [(c, t) for t, c in best]
+
+
+def _code_index(library: Library) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per joint: element codes (flat) and each clip's 16-bit set of codes (cached on the library)."""
+    cached = library.cache.get("codes")
+    if cached is None:
+        codes, masks = [], []
+        for j in range(N_MODEL):
+            c = (
+                element_codes(library.elements[j])
+                if len(library.elements[j])
+                else np.zeros(0, np.int64)
+            )
+            codes.append(c)
+            o = library.offsets[j]
+            m = np.zeros(len(library), dtype=np.int64)
+            bits = np.left_shift(1, c)
+            for k in range(len(library)):
+                m[k] = np.bitwise_or.reduce(bits[o[k] : o[k + 1]]) if o[k + 1] > o[k] else 0
+            masks.append(m)
+        cached = library.cache["codes"] = (codes, masks)
+    return cached

@@ -1,0 +1,152 @@
+"""The library file: contents, labels, atomic writes, and every way a file can be bad."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from engine import LibraryError, load_clip
+from engine.library import (
+    VERSION,
+    build_library,
+    clip_sequences,
+    find_clips,
+    label_from_json,
+    label_from_name,
+    labels_from_csv,
+    load_library,
+    save_library,
+)
+from engine.skeleton import N_MODEL
+
+from conftest import DATA, small_rows
+
+
+def test_round_trip_keeps_everything(small_library, tmp_path):
+    path, lib = small_library
+    again = load_library(path)
+    assert again.clips == lib.clips
+    assert again.scheme == lib.scheme and again.dtw == lib.dtw
+    assert again.model == lib.model
+    np.testing.assert_array_equal(again.offsets, lib.offsets)
+    for a, b in zip(again.elements, lib.elements, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with np.load(path, allow_pickle=False) as npz:  # plain arrays, no pickle needed
+        assert set(npz.files) == {"header", "offsets", *(f"elements_{j:02d}" for j in range(16))}
+
+
+def test_index_lists_hold_each_clips_absorbed_keyspaces(small_library, data_dir):
+    _, lib = small_library
+    assert lib.offsets.shape == (N_MODEL, len(lib) + 1)
+    for c in (0, 17, len(lib) - 1):
+        clip = load_clip(lib.clips[c].source, lib.scheme)
+        for j, seq in enumerate(clip_sequences(clip)):
+            np.testing.assert_array_equal(lib.sequence(j, c), seq)
+    info = lib.clips[0]
+    assert info.frames == clip_frames(info.source) and info.fps == 30.0
+    assert info.id == "dataset-2_walk_active_001" and info.label == "walk"
+
+
+def clip_frames(source: str) -> int:
+    return load_clip(source).motion.n_frames
+
+
+def test_labels_from_csv_json_and_names(data_dir):
+    csv_labels = labels_from_csv(DATA / "manifest.csv", "content")
+    path = DATA / "dataset-2" / "dataset-2_walk-turn-left_normal_003.bvh.gz"
+    assert csv_labels[path.resolve()] == "walk-turn-left"
+    assert label_from_json(path) == "walk-turn-left"
+    assert label_from_name(path) == "walk-turn-left"
+    assert label_from_name(DATA / "dataset-1" / "dataset-1_kick_normal_001.bvh.gz") == "kick"
+    assert label_from_name(path, r"_(?P<label>[a-z]+)_\d+$") == "normal"
+    assert labels_from_csv(DATA / "manifest.csv", "style")[path.resolve()] == "normal"
+    with pytest.raises(LibraryError, match="expected columns"):
+        labels_from_csv(DATA / "manifest.csv", "mood")
+
+
+def test_find_clips_searches_folders(tmp_path, data_dir):
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    for name in ("x.bvh", "a/y.bvh.gz", "a/b/z.BVH", "a/notes.txt"):
+        (tmp_path / name).write_text("")
+    assert [p.relative_to(tmp_path).as_posix() for p in find_clips([tmp_path])] == [
+        "a/b/z.BVH",
+        "a/y.bvh.gz",
+        "x.bvh",
+    ]
+    with pytest.raises(LibraryError, match="no such file"):
+        find_clips([tmp_path / "nothere"])
+
+
+def test_bad_clips_are_reported_and_left_out(tmp_path, data_dir):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\n")
+    good = DATA / small_rows()[0]["path"]
+    errors = []
+    lib = build_library(
+        [(good, "walk"), (bad, "walk")], on_error=lambda p, e: errors.append((p, str(e)))
+    )
+    assert len(lib) == 1 and errors[0][0] == bad and "broken.bvh" in errors[0][1]
+    with pytest.raises(LibraryError, match="empty"):
+        build_library([(bad, "walk")], on_error=lambda p, e: None)
+
+
+def test_write_is_atomic(small_library, tmp_path, monkeypatch):
+    _path, lib = small_library
+    target = tmp_path / "lib.npz"
+    save_library(lib.subset(range(5)), target)
+    before = target.read_bytes()
+
+    def explode(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", explode)
+    with pytest.raises(OSError, match="disk full"):
+        save_library(lib, target)
+    assert target.read_bytes() == before  # the old library is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lib.npz"]  # no temp file left
+
+
+def rewrite_header(src, dst, change):
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "header.npy":
+                with np.load(src, allow_pickle=False) as npz:
+                    header = json.loads(npz["header"].tobytes())
+                change(header)
+                buf = __import__("io").BytesIO()
+                np.save(buf, np.frombuffer(json.dumps(header).encode(), dtype=np.uint8))
+                data = buf.getvalue()
+            zout.writestr(item, data)
+
+
+def test_bad_library_files_say_which(small_library, tmp_path):
+    path, _ = small_library
+    raw = path.read_bytes()
+    cases = {
+        "truncated": (raw[: len(raw) // 2], "truncated"),
+        "corrupt": (b"not a library at all" * 10, "corrupt"),
+        "empty": (b"", "corrupt"),
+    }
+    for name, (data, words) in cases.items():
+        p = tmp_path / f"{name}.lib"
+        p.write_bytes(data)
+        with pytest.raises(LibraryError, match=words):
+            load_library(p)
+    newer = tmp_path / "newer.lib"
+    rewrite_header(path, newer, lambda h: h.update(version=VERSION + 1))
+    with pytest.raises(LibraryError, match=f"version {VERSION + 1} is newer"):
+        load_library(newer)
+    other = tmp_path / "other.lib"
+    rewrite_header(path, other, lambda h: h.update(format="something-else"))
+    with pytest.raises(LibraryError, match="not a mocaprec library"):
+        load_library(other)
+    shrunk = tmp_path / "shrunk.lib"
+    rewrite_header(path, shrunk, lambda h: h["clips"].pop())
+    with pytest.raises(LibraryError, match="offsets have shape"):
+        load_library(shrunk)
+    with pytest.raises(LibraryError, match="cannot read"):
+        load_library(tmp_path / "missing.lib")

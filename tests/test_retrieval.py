@@ -1,0 +1,104 @@
+"""Retrieval: all, cascade and exact on a real library; exact always equals all."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine import load_clip
+from engine.library import clip_sequences
+from engine.retrieval import UNKNOWN, knn_label, query
+
+from conftest import DATA, manifest
+
+
+def held_apart(n=12):
+    """Clips of the small library's contents in a style it does not hold."""
+    rows = [r for r in manifest() if r["dataset"] == "dataset-2" and r["style"] == "masculine"]
+    picked = []
+    for content in ("walk", "run", "raise-up-left-hand", "wave-both-hands"):
+        picked += [r for r in rows if r["content"] == content][: n // 4]
+    return picked
+
+
+def test_exact_returns_the_top_k_of_all_every_time(small_library, data_dir):
+    _, lib = small_library
+    checked = 0
+    for r in held_apart():
+        clip = load_clip(DATA / r["path"], lib.scheme)
+        for start, end in ((0, None), (10, 70), (0, 40)):
+            seqs = clip_sequences(clip, start, end)
+            for top in (1, 5):
+                a = query(lib, seqs, top=top, mode="all")
+                e = query(lib, seqs, top=top, mode="exact")
+                assert [m.clip for m in e.matches] == [m.clip for m in a.matches]
+                np.testing.assert_allclose(
+                    [m.distance for m in e.matches], [m.distance for m in a.matches]
+                )
+                assert e.stats["joint_distances"] <= a.stats["joint_distances"]
+                checked += 1
+    assert checked == 72
+
+
+def test_cascade_follows_the_tree(small_library, data_dir):
+    _, lib = small_library
+    right = 0
+    queries = held_apart()
+    for r in queries:
+        seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme))
+        c = query(lib, seqs, top=5, mode="cascade")
+        a = query(lib, seqs, top=5, mode="all")
+        s = c.stats
+        assert s["candidates"] == len(lib)
+        assert s["admitted"] + sum(s["skipped_at_level"].values()) == len(lib)
+        assert s["joint_distances"] < a.stats["joint_distances"] == 16 * len(lib)
+        # the cascade ranks what it admits by the same distance as `all`, nearest first
+        full = {m.clip: m.distance for m in query(lib, seqs, top=len(lib), mode="all").matches}
+        assert [m.distance for m in c.matches] == sorted(m.distance for m in c.matches)
+        for m in c.matches:
+            assert m.distance == pytest.approx(full[m.clip])
+        right += c.label == r["content"]
+    assert right >= 0.75 * len(queries)
+
+
+def test_a_clip_finds_itself_first(small_library, data_dir):
+    _, lib = small_library
+    for c in (0, 25, 50):
+        seqs = clip_sequences(load_clip(lib.clips[c].source, lib.scheme))
+        for mode in ("all", "exact", "cascade"):
+            res = query(lib, seqs, top=3, mode=mode)
+            assert res.matches[0].clip == c and res.matches[0].distance == 0.0
+            assert res.label == lib.clips[c].label and 0 < res.confidence <= 1
+
+
+def test_knn_label_and_rejection():
+    from engine.retrieval import Match
+
+    ms = [
+        Match(0, "a", "walk", 0.1, {}),
+        Match(1, "b", "run", 0.2, {}),
+        Match(2, "c", "walk", 0.3, {}),
+    ]
+    label, conf = knn_label(ms, reject=1.0)
+    assert label == "walk" and 0.5 < conf < 1
+    assert knn_label(ms, reject=0.05) == (UNKNOWN, 0.0)
+    assert knn_label([], reject=None) == (UNKNOWN, 0.0)
+
+
+def test_an_unlike_query_is_unknown(small_library):
+    _, lib = small_library
+    strange = [
+        np.array([[1.0, 1.0, 1.0, 1.0, 3.0]] * 9) for _ in range(16)
+    ]  # all bits set, 20 s each
+    res = query(lib, strange, top=5, mode="all")
+    assert res.label == UNKNOWN
+
+
+def test_bad_queries(small_library):
+    _, lib = small_library
+    with pytest.raises(ValueError, match="mode"):
+        query(lib, [np.zeros((1, 5))] * 16, mode="fast")
+    with pytest.raises(ValueError, match="16 element sequences"):
+        query(lib, [np.zeros((1, 5))] * 3)
+    with pytest.raises(ValueError, match="learned tree"):
+        query(lib.with_model(None), [np.zeros((1, 5))] * 16, mode="cascade")
