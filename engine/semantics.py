@@ -1,0 +1,236 @@
+"""Semantic rules over the recent codes of feet, hands and root (paper §3.4).
+
+Over the last ``window`` seconds, with runs shorter than ε (space noise) ignored:
+
+* **steps**: each foot's front bit alternates (front of the root / behind it)
+  at least ``min_alternations`` times, and the two feet are in anti-phase
+  (one in front while the other is behind) on at least ``min_anti_phase`` of
+  the frames — the paper's "left foot moves from S_dk to S_dj and back, the
+  right the other way".
+* **cadence**: alternations per second of the feet (space speed of the front bit).
+* **walk**: steps, and the root moves forward (front bit) on most frames but
+  is not fast (far bit) on most.
+* **run**: the root is fast (far bit: faster than the scheme's
+  ``root_fast_speed``) on most frames while moving forward; or steps at a
+  running cadence (slow runners: the Bandai elderly runs are no faster than
+  a walk, but step 2.5 times a second where walks step 1.25–2).
+* **idle**: no steps and the root neither moves forward nor fast on most frames.
+* **raise-left-hand / raise-right-hand / raise-both-hands**: the hand is high
+  (above its shoulder) for a sustained run of at least ``raised_seconds``,
+  while not stepping.
+* otherwise **unknown**.
+
+Online, a label changes only after the new one has held for ``dwell`` seconds
+(hysteresis). :func:`label_timeline` runs the online labeler over a clip, so
+batch and live labels agree by construction.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.skeleton import MODEL_INDEX
+
+LOCOMOTION = ("walk", "run")
+LABELS = (
+    "walk",
+    "run",
+    "idle",
+    "raise-left-hand",
+    "raise-right-hand",
+    "raise-both-hands",
+    "unknown",
+)
+
+
+@dataclass(frozen=True)
+class RuleSettings:
+    """Thresholds of the semantic rules (seconds and fractions of frames).
+
+    Attributes:
+        window: seconds of codes the rules look at.
+        min_alternations: front-bit changes each foot needs in the window (2 = a stride).
+        min_anti_phase: fraction of frames with the feet's front bits opposite.
+        moving: fraction of frames with the root's front bit for "moving forward".
+        fast: fraction of frames with the root's far bit for "running".
+        run_cadence: front-bit alternations per second and foot that make
+            steps a run whatever the speed.
+        still: at most this fraction of frames moving, for idle.
+        raised_seconds: a hand high at least this long is raised.
+        dwell: seconds a new label must hold before an online label changes.
+    """
+
+    window: float = 2.0
+    min_alternations: int = 2
+    min_anti_phase: float = 0.45
+    moving: float = 0.6
+    fast: float = 0.5
+    run_cadence: float = 2.2
+    still: float = 0.2
+    raised_seconds: float = 0.5
+    dwell: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("window", "raised_seconds"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
+        for name in ("min_anti_phase", "moving", "fast", "still"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be a fraction in [0, 1], got {getattr(self, name)}")
+        if self.dwell < 0 or self.min_alternations < 0:
+            raise ValueError("dwell and min_alternations must be >= 0")
+
+
+def _clean(bits: np.ndarray, min_frames: int) -> np.ndarray:
+    """A bit series with runs shorter than ``min_frames`` (noise) given to the run before them
+    (leading noise to the first kept run), as keyspaces absorb noise."""
+    out = bits.copy()
+    if len(out) == 0:
+        return out
+    edges = np.concatenate([[0], np.flatnonzero(out[1:] != out[:-1]) + 1, [len(out)]])
+    runs = list(itertools.pairwise(edges))
+    kept = [bits[s] for s, e in runs if e - s >= min_frames]
+    if not kept:
+        return out
+    prev = kept[0]
+    for s, e in runs:
+        if e - s >= min_frames:
+            prev = bits[s]
+        out[s:e] = prev
+    return out
+
+
+def _bit(codes: np.ndarray, joint: str, shift: int) -> np.ndarray:
+    return (codes[:, MODEL_INDEX[joint]] >> shift) & 1
+
+
+def _longest(bits: np.ndarray) -> int:
+    best = run = 0
+    for b in bits:
+        run = run + 1 if b else 0
+        best = max(best, run)
+    return best
+
+
+def evaluate(
+    codes: np.ndarray, fps: float, min_frames: int, rules: RuleSettings
+) -> tuple[str, float, dict]:
+    """The rule label of a window of codes ``(n, 16)``, its confidence (0..1) and the measures."""
+    n = len(codes)
+    if n == 0:
+        return "unknown", 0.0, {}
+    lf = _clean(_bit(codes, "l_foot", 3), min_frames)
+    rf = _clean(_bit(codes, "r_foot", 3), min_frames)
+    alt_l = int(np.count_nonzero(lf[1:] != lf[:-1]))
+    alt_r = int(np.count_nonzero(rf[1:] != rf[:-1]))
+    anti = float(np.mean(lf != rf))
+    forward = float(np.mean(_bit(codes, "root", 3)))
+    fast = float(np.mean(_bit(codes, "root", 0)))
+    seconds = n / fps
+    measures = {
+        "alternations": [alt_l, alt_r],
+        "anti_phase": anti,
+        "cadence": (alt_l + alt_r) / 2 / seconds,
+        "forward": forward,
+        "fast": fast,
+    }
+    steps = min(alt_l, alt_r) >= rules.min_alternations and anti >= rules.min_anti_phase
+    if fast >= rules.fast and (steps or forward >= rules.moving):
+        return "run", float(min(1.0, (forward + fast) / 2)), measures
+    if steps and forward >= rules.moving and measures["cadence"] >= rules.run_cadence:
+        return "run", float(min(1.0, (anti + forward) / 2)), measures
+    if steps and forward >= rules.moving:
+        return "walk", float(min(1.0, (anti + forward) / 2 + 0.25)), measures
+    raised = []
+    for side in ("left", "right"):
+        high = _clean(_bit(codes, f"{side[0]}_hand", 1), min_frames)
+        if _longest(high) >= rules.raised_seconds * fps:
+            raised.append(side)
+    measures["raised"] = raised
+    if raised and not steps:
+        label = "raise-both-hands" if len(raised) == 2 else f"raise-{raised[0]}-hand"
+        return label, 0.8, measures
+    if not steps and forward <= rules.still and fast <= rules.still:
+        return "idle", float(1.0 - max(forward, fast)), measures
+    return "unknown", 0.0, measures
+
+
+class SemanticLabeler:
+    """Online rule labels with hysteresis: push each frame's codes, read ``label``."""
+
+    def __init__(self, fps: float, min_frames: int, rules: RuleSettings | None = None) -> None:
+        self.rules = rules or RuleSettings()
+        self.fps = float(fps)
+        self.min_frames = int(min_frames)
+        self.size = max(1, round(self.rules.window * fps))
+        self._buf = np.zeros((self.size, 16), dtype=np.uint8)
+        self.n_frames = 0
+        self.label = "unknown"
+        self.confidence = 0.0
+        self._candidate = "unknown"
+        self._since = 0
+
+    def push(self, codes: np.ndarray) -> tuple[str, float] | None:
+        """Add one frame's codes; return ``(label, confidence)`` when the label changes."""
+        t = self.n_frames
+        self._buf[t % self.size] = codes
+        self.n_frames = t + 1
+        if self.n_frames < self.size:
+            window = self._buf[: self.n_frames]
+        else:
+            k = self.n_frames % self.size
+            window = np.concatenate([self._buf[k:], self._buf[:k]])
+        label, confidence, _ = evaluate(window, self.fps, self.min_frames, self.rules)
+        if label != self._candidate:
+            self._candidate, self._since = label, t
+        held = (t - self._since + 1) / self.fps
+        if label == self.label:
+            self.confidence = confidence
+            return None
+        if held >= self.rules.dwell or self.n_frames == 1:
+            self.label, self.confidence = label, confidence
+            return label, confidence
+        return None
+
+
+def label_timeline(
+    codes: np.ndarray, fps: float, min_frames: int, rules: RuleSettings | None = None
+) -> list[tuple[float, str, float]]:
+    """Label changes over a clip: ``[(seconds, label, confidence), ...]`` (the online labeler)."""
+    labeler = SemanticLabeler(fps, min_frames, rules)
+    out = []
+    for t, row in enumerate(codes):
+        change = labeler.push(row)
+        if change:
+            out.append((t / fps, change[0], change[1]))
+    return out
+
+
+def clip_label(
+    codes: np.ndarray, fps: float, min_frames: int, rules: RuleSettings | None = None
+) -> str:
+    """One label for a whole clip: the activity held longest, else idle/unknown.
+
+    Activities (walk, run, raise-…) win over idle: a clip of a raised hand
+    is mostly standing still around the raise. An activity counts when it
+    held for ``dwell`` or was still the label when the clip ended (short clips).
+    """
+    rules = rules or RuleSettings()
+    timeline = label_timeline(codes, fps, min_frames, rules)
+    end = len(codes) / fps
+    held: dict[str, float] = {}
+    for (t, label, _), nxt in zip(timeline, [*timeline[1:], (end, "", 0.0)], strict=True):
+        held[label] = held.get(label, 0.0) + nxt[0] - t
+    final = timeline[-1][1] if timeline else "unknown"
+    active = {
+        k: v
+        for k, v in held.items()
+        if k not in ("idle", "unknown") and (v >= rules.dwell - 1e-9 or k == final)
+    }
+    if active:
+        return max(active, key=active.get)
+    return "idle" if "idle" in held else "unknown"

@@ -1,0 +1,70 @@
+"""Semantic rules (paper §3.4) on real clips, and the online labeler's hysteresis."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from engine import load_clip
+from engine.semantics import RuleSettings, SemanticLabeler, clip_label, evaluate, label_timeline
+
+from conftest import DATA, manifest
+
+
+def label_of(path):
+    c = load_clip(path)
+    return clip_label(c.codes, c.body.fps, c.keyspaces.min_frames)
+
+
+@pytest.mark.parametrize(
+    ("content", "want"),
+    [("walk", "walk"), ("run", "run"), ("raise-up-left-hand", "raise-left-hand"),
+     ("raise-up-right-hand", "raise-right-hand"), ("wave-both-hands", "raise-both-hands")],
+)  # fmt: skip
+def test_rules_label_real_clips(content, want, data_dir):
+    rows = [r for r in manifest() if r["dataset"] == "dataset-2" and r["content"] == content][::9][
+        :12
+    ]
+    got = [label_of(DATA / r["path"]) for r in rows]
+    assert np.mean([g == want for g in got]) >= 0.8, got
+
+
+def test_walk_measures_mean_what_they_say(data_dir):
+    c = load_clip(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz")
+    label, conf, m = evaluate(c.codes[120:180], 30.0, 3, RuleSettings())
+    assert label == "walk" and conf > 0.5
+    assert min(m["alternations"]) >= 2 and m["anti_phase"] > 0.5 and m["forward"] > 0.9
+    assert 0.8 < m["cadence"] < 2.2  # front-bit changes per second and foot
+    r = load_clip(DATA / "dataset-2" / "dataset-2_run_normal_001.bvh.gz")
+    assert evaluate(r.codes[-60:], 30.0, 3, RuleSettings())[0] == "run"
+
+
+def test_standing_still_is_idle():
+    codes = np.zeros((90, 16), dtype=np.uint8)
+    codes[:, 12] = 4  # left foot left of the root, right foot not: no steps
+    assert evaluate(codes, 30.0, 3, RuleSettings())[0] == "idle"
+
+
+def test_hysteresis_holds_a_label_for_the_dwell():
+    labeler = SemanticLabeler(30.0, 3, RuleSettings(window=1.0, dwell=0.5))
+    still = np.zeros(16, dtype=np.uint8)
+    changes = [labeler.push(still) for _ in range(30)]
+    assert changes[0] == ("idle", 1.0) and all(c is None for c in changes[1:])
+    raised = still.copy()
+    raised[6] = 2  # the left hand high
+    out = [labeler.push(raised) for _ in range(45)]
+    first = next(i for i, c in enumerate(out) if c)
+    # high for 0.5 s makes the window's label raise-left-hand; it must then hold 0.5 s more
+    assert out[first][0] == "raise-left-hand" and first >= 0.5 * 30 + 0.5 * 30 - 2
+    assert labeler.label == "raise-left-hand"
+
+
+def test_timeline_of_a_sample():
+    from engine.samples import sample_path
+
+    c = load_clip(sample_path("walk"))
+    timeline = label_timeline(c.codes, 30.0, 3)
+    assert timeline[0][1] in ("idle", "unknown") and timeline[-1][1] == "walk"
+    assert all(a[0] < b[0] for a, b in itertools.pairwise(timeline))
