@@ -202,6 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("samples", help="list the clips shipped with mocaprec")
     p.set_defaults(func=_cmd_samples)
+
+    from replay.cli_retrieval import add_commands
+
+    add_commands(sub)
     return parser
 
 

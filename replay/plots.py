@@ -67,3 +67,66 @@ def plot_keyspaces(clip: ClipFeatures, out: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_tree(tree: dict, out: str | Path) -> Path:
+    """The learned decision tree: joints at the nodes, similar/different on the edges."""
+    plt = _pyplot()
+    positions: dict[int, tuple[float, float]] = {}
+    labels: dict[int, str] = {}
+    edges: list[tuple[int, int, str]] = []
+    leaves = [0]
+
+    def place(node: dict, depth: int) -> int:
+        key = len(positions)
+        positions[key] = (0.0, -depth)
+        if "leaf" in node:
+            positions[key] = (float(leaves[0]), -depth)
+            leaves[0] += 1
+            labels[key] = f"{node['leaf']}\nn={node['n']}"
+            return key
+        kids = [(v, place(node["branches"][v], depth + 1)) for v in ("similar", "different")]
+        xs = [positions[k][0] for _, k in kids]
+        positions[key] = (sum(xs) / len(xs), -depth)
+        labels[key] = f"{node['joint']}\ngain {node['gain']:.2f}"
+        edges.extend((key, k, v) for v, k in kids)
+        return key
+
+    place(tree, 0)
+    width = max(6.0, 1.1 * leaves[0])
+    depth = 1 - min(y for _, y in positions.values())
+    fig, ax = plt.subplots(figsize=(min(width, 40), 1.4 * depth + 1), layout="constrained")
+    for a, b, v in edges:
+        (xa, ya), (xb, yb) = positions[a], positions[b]
+        ax.plot([xa, xb], [ya, yb], color="tab:green" if v == "similar" else "tab:red", lw=1)
+        ax.text((xa + xb) / 2, (ya + yb) / 2, "sim" if v == "similar" else "diff", fontsize=6)
+    for k, (x, y) in positions.items():
+        leaf = labels[k].startswith(("same", "different"))
+        color = ("#cdeccd" if labels[k].startswith("same") else "#f4cccc") if leaf else "#dde6f7"
+        ax.text(x, y, labels[k], ha="center", va="center", fontsize=7,
+                bbox={"boxstyle": "round", "fc": color, "ec": "grey"})  # fmt: skip
+    ax.set_axis_off()
+    ax.set_title("learned decision tree (paper §4): joints tested in order, green = similar")
+    out = Path(out)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_learning_curve(rows: list[dict], out: str | Path) -> Path:
+    """Accuracy on held-apart pairs against training-set size (paper fig. 4)."""
+    plt = _pyplot()
+    x = [r["train_pairs"] for r in rows]
+    y = [r["accuracy"] for r in rows]
+    e = [r["std"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    ax.errorbar(x, y, yerr=e, marker="o", capsize=3)
+    ax.set_xscale("log")
+    ax.set_xlabel("training pairs")
+    ax.set_ylabel("accuracy on held-apart pairs")
+    ax.set_title("decision tree learning curve (paper fig. 4)")
+    ax.grid(alpha=0.3)
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

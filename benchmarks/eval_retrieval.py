@@ -1,0 +1,296 @@
+"""The paper's tables on the Bandai clips: retrieval quality (Table 3) and query time (Table 2).
+
+Run from the project root::
+
+    python benchmarks/eval_retrieval.py      # prints the tables, writes benchmarks/results/eval_retrieval.json
+
+Split (never the same clip, never the same capture session): the Hips OFFSET of
+the dataset-2 clips falls into two groups of styles, {active, elderly,
+exhausted} and {masculine, normal} — most likely two sessions or performers.
+The library is built (and its tree learned) on one group and queried with the
+clips of the other, in both directions.
+
+* Table 3 analogue: precision and recall per content of the kNN label (top 5)
+  for ``cascade``, ``exact`` and ``all``, and for the baseline a Python user
+  would pick instead: kNN-DTW with dtaidistance on root-relative joint
+  positions in the body frame (leg lengths), on a subset of the queries (it
+  is slow); the cascade on the same subset beside it. Also the semantic
+  rules' precision and recall for walk and run.
+* Table 2 analogue: query time for N = 200 and N = 800 library clips and query
+  windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
+  side by side in one run, with DTW cells, and the agreement of the modes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from engine import load_clip  # noqa: E402
+from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.progress import progress  # noqa: E402
+from engine.retrieval import Match, knn_label, query  # noqa: E402
+from engine.semantics import clip_label  # noqa: E402
+from engine.skeleton import MODEL_INDEX  # noqa: E402
+from engine.training import TrainSettings, train  # noqa: E402
+from engine.tree import depth_order  # noqa: E402
+
+DATA = Path(os.environ.get("MOCAPREC_DATA", ROOT.parent / "shared" / "data" / "bandai-namco"))
+GROUPS = {"A": ("active", "elderly", "exhausted"), "B": ("masculine", "normal")}
+MODES = ("cascade", "exact", "all")
+
+
+def rows_of(group: str) -> list[dict]:
+    with open(DATA / "manifest.csv", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["dataset"] == "dataset-2"]
+    return [r for r in rows if r["style"] in GROUPS[group]]
+
+
+def stratified(rows: list[dict], per_content: int, rng: np.random.Generator) -> list[dict]:
+    by: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        by[r["content"]].append(r)
+    out = []
+    for content in sorted(by):
+        group = by[content]
+        pick = rng.choice(len(group), size=min(per_content, len(group)), replace=False)
+        out.extend(group[i] for i in sorted(pick))
+    return out
+
+
+def precision_recall(truth: list[str], predicted: list[str]) -> dict:
+    out = {}
+    for c in sorted(set(truth)):
+        tp = sum(t == c and p == c for t, p in zip(truth, predicted, strict=True))
+        n_pred = sum(p == c for p in predicted)
+        n_true = sum(t == c for t in truth)
+        out[c] = {
+            "precision": tp / n_pred if n_pred else 0.0,
+            "recall": tp / n_true if n_true else 0.0,
+            "queries": n_true,
+        }
+    out["_accuracy"] = float(np.mean([t == p for t, p in zip(truth, predicted, strict=True)]))
+    return out
+
+
+def body_frame_positions(clip) -> np.ndarray:
+    """Root-relative model joints in each frame's body frame, in leg lengths, flattened (n, 45)."""
+    p = clip.model_positions / clip.body.scale
+    up = np.asarray(clip.body.up)
+    rel = p[:, 1:] - p[:, :1]
+    d = p[:, MODEL_INDEX["l_hip"]] - p[:, MODEL_INDEX["r_hip"]]
+    left = d - (d @ up)[:, None] * up
+    left /= np.linalg.norm(left, axis=1, keepdims=True)
+    fwd = np.cross(left, up)
+    frame = np.stack([left, np.broadcast_to(up, left.shape), fwd], axis=1)  # (n, 3, 3)
+    return np.einsum("nij,nkj->nki", frame, rel).reshape(len(p), -1)
+
+
+def baseline_query(lib_series: list[np.ndarray], labels: list[str], series: np.ndarray, top: int):
+    from dtaidistance import dtw_ndim
+
+    started = time.perf_counter()
+    block = ((0, 1), (1, len(lib_series) + 1))
+    d = np.asarray(
+        dtw_ndim.distance_matrix_fast(
+            [series, *lib_series], block=block, parallel=False, compact=True
+        )
+    )
+    seconds = time.perf_counter() - started
+    order = np.argsort(d, kind="stable")[:top]
+    matches = [Match(int(i), str(i), labels[i], float(d[i]), {}) for i in order]
+    label, _ = knn_label(matches, None)
+    return label, seconds
+
+
+def direction(train_group: str, query_group: str, args, rng) -> dict:
+    train_rows = rows_of(train_group)
+    lib = build_library(
+        [(DATA / r["path"], r["content"]) for r in train_rows],
+        wrap=lambda xs: progress(xs, label=f"library {train_group}"),
+    )
+    lib = train(lib, TrainSettings())
+    queries = stratified(rows_of(query_group), args.queries, rng)
+    truth, predicted = [], {m: [] for m in MODES}
+    rules_truth, rules_pred = [], []
+    agree_clip = agree_label = exact_same = 0
+    seconds = {m: [] for m in MODES}
+    clips_cache = {}
+    for r in progress(queries, label=f"queries {query_group}"):
+        clip = load_clip(DATA / r["path"], lib.scheme)
+        clips_cache[r["path"]] = clip
+        seqs = clip_sequences(clip)
+        results = {m: query(lib, seqs, top=args.top, mode=m) for m in MODES}
+        truth.append(r["content"])
+        for m in MODES:
+            predicted[m].append(results[m].label)
+            seconds[m].append(results[m].stats["seconds"])
+        a, c = results["all"], results["cascade"]
+        agree_clip += bool(c.matches) and c.matches[0].clip == a.matches[0].clip
+        agree_label += bool(c.matches) and c.matches[0].label == a.matches[0].label
+        exact_same += [x.clip for x in results["exact"].matches] == [x.clip for x in a.matches]
+        rules_truth.append(r["content"])
+        rules_pred.append(clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames))
+    n = len(queries)
+    out = {
+        "library": {"group": train_group, "styles": GROUPS[train_group], "clips": len(lib)},
+        "queries": {"group": query_group, "styles": GROUPS[query_group], "clips": n},
+        "tree_order": depth_order(lib.model.tree),
+        "table3": {m: precision_recall(truth, predicted[m]) for m in MODES},
+        "median_ms": {m: 1000 * float(np.median(seconds[m])) for m in MODES},
+        "cascade_top1_clip_agreement": agree_clip / n,
+        "cascade_top1_label_agreement": agree_label / n,
+        "exact_equals_all_topk": exact_same / n,
+        "rules": {
+            c: v
+            for c, v in precision_recall(rules_truth, rules_pred).items()
+            if c in ("walk", "run")
+        },
+    }
+    # walk-turn-left/right are walks too: report the rules' walk both ways
+    lenient_truth = ["walk" if t.startswith("walk") else t for t in rules_truth]
+    out["rules_walk_including_turns"] = precision_recall(lenient_truth, rules_pred).get("walk")
+    # the baseline on a subset, with the cascade on the same subset beside it
+    base_rows = stratified(queries, args.baseline_queries, rng)
+    lib_series = [body_frame_positions(load_clip(DATA / r["path"])) for r in train_rows]
+    labels = [r["content"] for r in train_rows]
+    b_truth, b_pred, c_pred, b_sec, c_sec = [], [], [], [], []
+    for r in progress(base_rows, label="dtaidistance"):
+        clip = clips_cache[r["path"]]
+        label, sec = baseline_query(lib_series, labels, body_frame_positions(clip), args.top)
+        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade")
+        b_truth.append(r["content"])
+        b_pred.append(label)
+        b_sec.append(sec)
+        c_pred.append(res.label)
+        c_sec.append(res.stats["seconds"])
+    out["baseline"] = {
+        "method": "dtaidistance dtw_ndim kNN (top 5, distance-weighted), root-relative body-frame positions",
+        "queries": len(base_rows),
+        "dtaidistance": precision_recall(b_truth, b_pred),
+        "cascade_same_queries": precision_recall(b_truth, c_pred),
+        "median_ms": {
+            "dtaidistance": 1000 * float(np.median(b_sec)),
+            "cascade": 1000 * float(np.median(c_sec)),
+        },
+        "speedup": float(np.median(b_sec) / np.median(c_sec)),
+    }
+    return out
+
+
+def timing_table(args, rng) -> dict:
+    """Table 2: N = 200 and 800 library clips, query windows of 40/90/150/240 frames."""
+    train_rows = rows_of("A")
+    long_rows = [r for r in rows_of("B") if int(r["frames"]) >= 240]
+    query_rows = [
+        long_rows[i]
+        for i in rng.choice(
+            len(long_rows), size=min(args.timing_queries, len(long_rows)), replace=False
+        )
+    ]
+    query_clips = [load_clip(DATA / r["path"]) for r in query_rows]
+    table = {}
+    full = build_library([(DATA / r["path"], r["content"]) for r in train_rows])
+    for n in (200, 800):
+        pick = np.sort(rng.choice(len(full), size=n, replace=False))
+        lib = train(full.subset(pick), TrainSettings())
+        for length in (40, 90, 150, 240):
+            per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
+            for clip in query_clips:
+                seqs = clip_sequences(clip, 0, length)
+                for m in MODES:
+                    query(lib, seqs, top=args.top, mode=m)  # warm
+                    best = min((query(lib, seqs, top=args.top, mode=m) for _ in range(args.repeats)),
+                               key=lambda r: r.stats["seconds"])  # fmt: skip
+                    per_mode[m]["ms"].append(1000 * best.stats["seconds"])
+                    per_mode[m]["cells"].append(best.stats["dtw_cells"])
+                    per_mode[m]["joint_distances"].append(best.stats["joint_distances"])
+            row = {m: {k: float(np.median(v)) for k, v in per_mode[m].items()} for m in MODES}
+            row["all_over_cascade"] = row["all"]["ms"] / row["cascade"]["ms"]
+            row["all_over_exact"] = row["all"]["ms"] / row["exact"]["ms"]
+            table[f"N={n} A({length})"] = row
+    return table
+
+
+def print_report(report: dict) -> None:
+    for key in ("A->B", "B->A"):
+        d = report[key]
+        print(f"\n== library {d['library']['group']} {d['library']['styles']} ({d['library']['clips']} clips), "
+              f"queries {d['queries']['group']} {d['queries']['styles']} ({d['queries']['clips']} clips)")  # fmt: skip
+        print(f"tree order: {d['tree_order']}")
+        contents = [c for c in d["table3"]["all"] if not c.startswith("_")]
+        print(f"{'content':<22}" + "".join(f"{m + ' P':>10}{m + ' R':>10}" for m in MODES))
+        for c in contents:
+            print(f"{c:<22}" + "".join(
+                f"{d['table3'][m][c]['precision']:>10.2f}{d['table3'][m][c]['recall']:>10.2f}" for m in MODES))  # fmt: skip
+        print(f"{'accuracy':<22}" + "".join(f"{d['table3'][m]['_accuracy']:>20.3f}" for m in MODES))
+        print(f"median ms per query: {d['median_ms']}")
+        print(f"cascade top-1 label agreement with all {d['cascade_top1_label_agreement']:.3f} "
+              f"(clip {d['cascade_top1_clip_agreement']:.3f}); exact = all top-K {d['exact_equals_all_topk']:.3f}")  # fmt: skip
+        b = d["baseline"]
+        print(f"baseline ({b['queries']} queries): dtaidistance accuracy {b['dtaidistance']['_accuracy']:.3f} "
+              f"at {b['median_ms']['dtaidistance']:.0f} ms, cascade {b['cascade_same_queries']['_accuracy']:.3f} "
+              f"at {b['median_ms']['cascade']:.2f} ms ({b['speedup']:.0f}x)")  # fmt: skip
+        for c in ("walk", "run"):
+            print(f"  {c:<5} dtaidistance P {b['dtaidistance'][c]['precision']:.2f} R {b['dtaidistance'][c]['recall']:.2f}"
+                  f"  cascade P {b['cascade_same_queries'][c]['precision']:.2f} R {b['cascade_same_queries'][c]['recall']:.2f}")  # fmt: skip
+        r = d["rules"]
+        print(f"semantic rules: walk P {r['walk']['precision']:.2f} R {r['walk']['recall']:.2f}, "
+              f"run P {r['run']['precision']:.2f} R {r['run']['recall']:.2f}; walk incl. turns "
+              f"P {d['rules_walk_including_turns']['precision']:.2f} R {d['rules_walk_including_turns']['recall']:.2f}")  # fmt: skip
+    print("\n== query time (Table 2 analogue), median ms, DTW cells")
+    for key, row in report["table2"].items():
+        print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
+              + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument(
+        "--queries", type=int, default=20, help="query clips per content and direction"
+    )
+    parser.add_argument(
+        "--baseline-queries", type=int, default=4, help="of those, per content, for dtaidistance"
+    )
+    parser.add_argument(
+        "--timing-queries", type=int, default=8, help="clips cut into the Table 2 windows"
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="timings per query (best kept)")
+    parser.add_argument("--top", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "eval_retrieval.json"
+    )
+    args = parser.parse_args(argv)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    rng = np.random.default_rng(args.seed)
+    report = {
+        "machine": platform.platform(),
+        "python": platform.python_version(),
+        "command": "python benchmarks/eval_retrieval.py " + " ".join(argv or sys.argv[1:]),
+        "A->B": direction("A", "B", args, rng),
+        "B->A": direction("B", "A", args, rng),
+        "table2": timing_table(args, rng),
+    }
+    print_report(report)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
+    print(f"\nwritten to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

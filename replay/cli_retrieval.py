@@ -1,0 +1,292 @@
+"""``mocaprec library build|info|curve``, ``mocaprec query`` and ``mocaprec label``.
+
+JSON (stable; keys may be added, never renamed or removed):
+
+``query --json``, one object per line per query file::
+
+    {"query": path, "label": str, "confidence": float, "mode": str,
+     "window": [start s, end s] | null,
+     "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
+     "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
+               "admitted" / "skipped_at_level" (cascade), "pruned_by_lower_bound" (exact/cascade)}}
+
+``label --json``::
+
+    {"file", "label" (whole clip), "timeline": [{"t": s, "label", "confidence"}]}
+
+``library info --json``::
+
+    {"file", "clips", "labels": {label: count}, "elements": {joint: count}, "bytes",
+     "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+from engine.clip import load_clip
+from engine.errors import LibraryError
+from engine.library import (
+    build_library,
+    clip_sequences,
+    find_clips,
+    label_from_json,
+    label_from_name,
+    labels_from_csv,
+    load_library,
+    save_library,
+)
+from engine.progress import progress
+from engine.retrieval import MODES, query
+from engine.samples import resolve
+from engine.semantics import RuleSettings, clip_label, label_timeline
+from engine.skeleton import MODEL_JOINTS
+from engine.training import TrainSettings, learning_curve, train
+from engine.tree import depth_order, format_tree, tree_size
+
+
+def _labelled(args: argparse.Namespace) -> list[tuple[Path, str]]:
+    files = find_clips(resolve(p) for p in args.paths)
+    if not files:
+        raise LibraryError(f"no .bvh or .bvh.gz files in {', '.join(args.paths)}")
+    if args.labels:
+        table = labels_from_csv(args.labels, args.label_column)
+        out = []
+        for f in files:
+            label = table.get(f.resolve())
+            if label is None:
+                raise LibraryError(f"{f}: not listed in {args.labels}")
+            out.append((f, label))
+        return out
+    if args.label_from == "json":
+        return [(f, label_from_json(f)) for f in files]
+    return [(f, label_from_name(f, args.name_pattern)) for f in files]
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    items = _labelled(args)
+    skipped: list[str] = []
+    lib = build_library(
+        items,
+        wrap=lambda xs: progress(xs, label="clips  "),
+        on_error=lambda path, exc: skipped.append(str(exc)),
+    )
+    if not args.no_train and len(set(lib.labels)) >= 2:
+        lib = train(lib, TrainSettings(pairs=args.pairs, max_depth=args.max_depth))
+    save_library(lib, args.output)
+    for line in skipped:
+        print(f"skipped: {line}")
+    counts = Counter(lib.labels)
+    print(
+        f"{args.output}: {len(lib)} clips, {len(counts)} labels"
+        + (", tree learned" if lib.model else "")
+    )
+    return 0
+
+
+def info_document(path: str) -> dict:
+    lib = load_library(path)
+    model = None
+    if lib.model:
+        m = lib.model
+        nodes, depth = tree_size(m.tree)
+        model = m.to_dict() | {"order": depth_order(m.tree), "nodes": nodes, "depth": depth}
+    return {
+        "file": str(path),
+        "clips": len(lib),
+        "labels": dict(sorted(Counter(lib.labels).items())),
+        "elements": {j: int(lib.offsets[k, -1]) for k, j in enumerate(MODEL_JOINTS)},
+        "bytes": Path(path).stat().st_size,
+        "scheme": lib.scheme.to_dict(),
+        "dtw": lib.dtw.to_dict(),
+        "model": model,
+    }
+
+
+def format_info(doc: dict) -> str:
+    lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
+    for label, n in doc["labels"].items():
+        lines.append(f"  {label:<24} {n:>5}")
+    m = doc["model"]
+    if m is None:
+        lines.append("no tree learned (the cascade needs one; build with at least two labels)")
+        return "\n".join(lines)
+    lines.append(
+        f"tree: {m['nodes']} nodes, {m['depth']} levels, from {m['pairs']} pairs; "
+        f"query order {', '.join(m['order'])}; unknown beyond {m['reject']:.3f}"
+    )
+    lines.append("  τ and weight per joint: " + ", ".join(
+        f"{j} {m['taus'][j]:.2f}/{m['weights'][j]:.2f}" for j in MODEL_JOINTS if m["weights"][j] > 0
+    ))  # fmt: skip
+    lines.append(format_tree(m["tree"], "  "))
+    return "\n".join(lines)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    doc = info_document(args.library)
+    if args.plot:
+        if doc["model"] is None:
+            raise LibraryError(f"{args.library}: no tree to draw")
+        from replay.plots import plot_tree
+
+        plot_tree(doc["model"]["tree"], args.plot)
+    print(json.dumps(doc) if args.json else format_info(doc))
+    return 0
+
+
+def _cmd_curve(args: argparse.Namespace) -> int:
+    lib = load_library(args.library)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows = learning_curve(
+        lib, sizes, repeats=args.repeats, settings=TrainSettings(max_depth=args.max_depth)
+    )
+    if args.plot:
+        from replay.plots import plot_learning_curve
+
+        plot_learning_curve(rows, args.plot)
+    if args.json:
+        print(json.dumps({"library": args.library, "curve": rows}))
+    else:
+        print(
+            f"{'training pairs':>15} {'accuracy':>9} {'± std':>7}   (held-apart pairs: {rows[0]['test_pairs']})"
+        )
+        for r in rows:
+            print(f"{r['train_pairs']:>15} {r['accuracy']:>9.3f} {r['std']:>7.3f}")
+    return 0
+
+
+def query_document(
+    lib, file: str, top: int, mode: str, start: float | None, end: float | None
+) -> dict:
+    clip = load_clip(resolve(file), lib.scheme)
+    fps = clip.body.fps
+    first = 0 if start is None else max(0, round(start * fps))
+    last = None if end is None else round(end * fps)
+    if last is not None and last <= first:
+        raise ValueError(f"{file}: --end must come after --start")
+    result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode)
+    return {
+        "query": str(file),
+        "label": result.label,
+        "confidence": result.confidence,
+        "mode": mode,
+        "window": None
+        if start is None and end is None
+        else [first / fps, (last or clip.motion.n_frames) / fps],
+        "matches": [
+            {
+                "clip": m.id,
+                "label": m.label,
+                "distance": m.distance,
+                "source": lib.clips[m.clip].source,
+                "joints": m.joints,
+            }
+            for m in result.matches
+        ],
+        "stats": result.stats,
+    }
+
+
+def format_query(doc: dict) -> str:
+    s = doc["stats"]
+    lines = [
+        f"{doc['query']}: {doc['label']} (confidence {doc['confidence']:.2f}) — {doc['mode']}, "
+        f"{s['candidates']} candidates, {s['joint_distances']} joint distances, "
+        f"{s['dtw_cells']:,} DTW cells, {1000 * s['seconds']:.1f} ms"
+    ]
+    if "skipped_at_level" in s:
+        lines.append(f"  skipped at tree level: {s['skipped_at_level']}, admitted {s['admitted']}")
+    for rank, m in enumerate(doc["matches"]):
+        lines.append(f"  {rank}. {m['clip']:<44} {m['label']:<22} {m['distance']:.4f}")
+    return "\n".join(lines)
+
+
+def _cmd_query(args: argparse.Namespace) -> int:
+    lib = load_library(args.library)
+    for f in args.files:
+        doc = query_document(lib, f, args.top, args.mode, args.start, args.end)
+        print(json.dumps(doc) if args.json else format_query(doc))
+    return 0
+
+
+def _cmd_label(args: argparse.Namespace) -> int:
+    clip = load_clip(resolve(args.file))
+    rules = RuleSettings(window=args.window)
+    fps, m = clip.body.fps, clip.keyspaces.min_frames
+    timeline = label_timeline(clip.codes, fps, m, rules)
+    doc = {
+        "file": str(args.file),
+        "label": clip_label(clip.codes, fps, m, rules),
+        "timeline": [{"t": t, "label": lab, "confidence": c} for t, lab, c in timeline],
+    }
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{doc['file']}: {doc['label']}")
+        for row in doc["timeline"]:
+            print(f"  {row['t']:7.2f} s  {row['label']:<18} {row['confidence']:.2f}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    lib = sub.add_parser("library", help="build, describe and evaluate clip libraries")
+    lsub = lib.add_subparsers(dest="library_command", required=True, metavar="SUBCOMMAND")
+
+    p = lsub.add_parser("build", help="build a library of labelled clips (and learn its tree)")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
+    p.add_argument(
+        "--labels", metavar="CSV", help="CSV with a 'path' column (relative to the CSV) and labels"
+    )
+    p.add_argument(
+        "--label-column", default="content", metavar="COL", help="label column of the CSV"
+    )
+    p.add_argument("--label-from", choices=("name", "json"), default="name",
+                   help="without --labels: from the file name (default) or the Bandai JSON sidecars")  # fmt: skip
+    p.add_argument("--name-pattern", default=r"^(?:dataset-\d+_)?(?P<label>[^_]+)",
+                   help="regex with a 'label' group, for --label-from name")  # fmt: skip
+    p.add_argument("--pairs", type=int, default=4000, help="training pairs for the tree")
+    p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3,
+                   help="tree levels, or 'none' for the paper's full ID3")  # fmt: skip
+    p.add_argument("--no-train", action="store_true", help="do not learn a tree")
+    p.set_defaults(func=_cmd_build)
+
+    p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the tree")
+    p.set_defaults(func=_cmd_info)
+
+    p = lsub.add_parser("curve", help="the tree's learning curve (paper fig. 4)")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument(
+        "--sizes", default="10,20,40,70,100,200,400,1000", help="training-set sizes (pairs)"
+    )
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="OUT.png")
+    p.set_defaults(func=_cmd_curve)
+
+    p = sub.add_parser("query", help="nearest library clips of each query file")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument("files", nargs="+", metavar="FILES", help="BVH files or sample:NAME")
+    p.add_argument("--top", type=int, default=5)
+    p.add_argument("--mode", choices=MODES, default="cascade")
+    p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
+    p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
+    p.add_argument("--json", action="store_true", help="one JSON object per line per query file")
+    p.set_defaults(func=_cmd_query)
+
+    p = sub.add_parser("label", help="semantic rule labels (walk, run, idle, raise-…) over time")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument(
+        "--window", type=float, default=2.0, metavar="S", help="seconds the rules look back"
+    )
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_label)

@@ -1,0 +1,116 @@
+"""mocaprec library build/info/curve, query and label through main()."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from engine.library import load_library
+from replay.cli import main
+
+from conftest import DATA, small_rows
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_dir):
+    files = [DATA / r["path"] for r in small_rows(per=4)]
+    lib = tmp_path / "lib.npz"
+    code, out, err = run(capsys, "library", "build", *files, "-o", lib, "--labels", DATA / "manifest.csv",
+                         "--label-column", "content", "--pairs", "300")  # fmt: skip
+    assert code == 0, err
+    assert "40 clips, 5 labels, tree learned" in out
+    assert "clips" in err  # the progress line
+
+    code, out, _ = run(capsys, "library", "info", lib, "--json")
+    doc = json.loads(out)
+    assert doc["clips"] == 40 and doc["labels"]["walk"] == 8
+    assert doc["model"]["depth"] <= 3 and doc["model"]["order"][0] == doc["model"]["tree"]["joint"]
+    assert set(doc["model"]["taus"]) == set(doc["elements"])
+    png = tmp_path / "tree.png"
+    code, out, _ = run(capsys, "library", "info", lib, "--plot", png)
+    assert code == 0 and "tree:" in out and png.stat().st_size > 5000
+
+    query_file = DATA / "dataset-2" / "dataset-2_run_masculine_001.bvh.gz"
+    code, out, _ = run(capsys, "query", lib, query_file, "sample:walk", "--json", "--top", "3")
+    lines = [json.loads(line) for line in out.splitlines()]
+    assert [d["query"] for d in lines] == [str(query_file), "sample:walk"]
+    for d in lines:
+        assert {"query", "label", "confidence", "matches", "stats"} <= set(d)
+        assert len(d["matches"]) == 3 and {"clip", "label", "distance"} <= set(d["matches"][0])
+        assert [m["distance"] for m in d["matches"]] == sorted(m["distance"] for m in d["matches"])
+        assert {"candidates", "dtw_cells", "seconds"} <= set(d["stats"])
+    assert lines[0]["label"] == "run" and lines[1]["label"] == "walk"
+
+    code, out, _ = run(
+        capsys, "query", lib, "sample:walk", "--mode", "exact", "--start", "1", "--end", "3"
+    )
+    assert code == 0 and "exact" in out and "walk" in out
+
+    curve_png = tmp_path / "curve.png"
+    code, out, _ = run(
+        capsys,
+        "library",
+        "curve",
+        lib,
+        "--sizes",
+        "10,40",
+        "--repeats",
+        "2",
+        "--json",
+        "--plot",
+        curve_png,
+    )
+    doc = json.loads(out)
+    assert [r["train_pairs"] for r in doc["curve"]] == [10, 40]
+    assert all(0 <= r["accuracy"] <= 1 for r in doc["curve"]) and curve_png.stat().st_size > 5000
+
+
+def test_build_from_a_folder_with_json_sidecar_labels(capsys, tmp_path, data_dir):
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for r in small_rows(per=2):
+        src = DATA / r["path"]
+        (folder / src.name).write_bytes(src.read_bytes())
+        (folder / src.name.replace(".bvh.gz", ".json")).write_bytes(
+            src.with_name(src.name.replace(".bvh.gz", ".json")).read_bytes()
+        )
+    (folder / "content_label.txt").write_bytes(
+        (DATA / "dataset-2" / "content_label.txt").read_bytes()
+    )
+    lib = tmp_path / "lib.npz"
+    code, _out, err = run(
+        capsys, "library", "build", folder, "-o", lib, "--label-from", "json", "--pairs", "100"
+    )
+    assert code == 0, err
+    assert sorted(set(load_library(lib).labels)) == sorted(
+        ["walk", "run", "raise-up-left-hand", "wave-both-hands", "walk-turn-left"]
+    )
+
+
+def test_label_command(capsys):
+    code, out, _ = run(capsys, "label", "sample:run", "--json")
+    doc = json.loads(out)
+    assert code == 0 and doc["label"] == "run" and doc["timeline"][-1]["label"] == "run"
+    code, out, _ = run(capsys, "label", "sample:raise-left-hand")
+    assert out.splitlines()[0].endswith("raise-left-hand")
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["query", "/no/lib.npz", "sample:walk"], "cannot read the library"),
+        (["library", "build", "/no/folder", "-o", "x.npz"], "no such file or folder"),
+        (["library", "info", "README.md"], "corrupt"),
+    ],
+)
+def test_retrieval_errors_are_one_line(capsys, args, words):
+    code, _out, err = run(capsys, *args)
+    assert (
+        code == 1 and err.startswith("mocaprec: error: ") and words in err and err.count("\n") == 1
+    )
