@@ -30,11 +30,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from naive import bvhio_positions  # noqa: E402  (the tests' reference reader)
-
 from engine import OnlineKeyspaces, keyspaces, load_bvh, load_clip, space_codes  # noqa: E402
 from engine import bvh as bvh_module  # noqa: E402
 from engine.progress import progress  # noqa: E402
+
+from naive import bvhio_positions  # noqa: E402  (the tests' reference reader)
 
 DATA = Path(os.environ.get("MOCAPREC_DATA", ROOT.parent / "shared" / "data" / "bandai-namco"))
 

@@ -197,3 +197,35 @@ def dtw(a, b, w, threshold, normalise=True):
     if len(a) == 0 or len(b) == 0:
         return 0.0 if len(a) == len(b) else math.inf
     return 0.5 * (dtw_da(a, b, w, threshold, normalise) + dtw_da(b, a, w, threshold, normalise))
+
+
+def id3(rows, classes, attributes):
+    """Plain ID3 of the paper: rows are dicts attribute -> value (0 similar / 1 different)."""
+
+    def ent(ys):
+        if not ys:
+            return 0.0
+        p = sum(ys) / len(ys)
+        return -sum(q * math.log2(q) for q in (p, 1 - p) if q > 0)
+
+    if not rows:
+        return {"leaf": "different"}
+    if all(classes) or not any(classes):
+        return {"leaf": "same" if classes[0] else "different"}
+    if not attributes:
+        return {"leaf": "same" if sum(classes) / len(classes) > 0.5 else "different"}
+    best, best_gain = None, -1.0
+    for a in attributes:
+        g = ent(classes)
+        for v in (0, 1):
+            ys = [y for r, y in zip(rows, classes, strict=True) if r[a] == v]
+            g -= len(ys) / len(classes) * ent(ys)
+        if g > best_gain + 1e-12:
+            best, best_gain = a, g
+    node = {"joint": best, "branches": {}}
+    for v, name in ((0, "similar"), (1, "different")):
+        sub = [(r, y) for r, y in zip(rows, classes, strict=True) if r[best] == v]
+        node["branches"][name] = id3(
+            [r for r, _ in sub], [y for _, y in sub], [a for a in attributes if a != best]
+        )
+    return node
