@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, flat_query, tree_arrays
 from engine.dtw import dtw_batch, element_codes, lower_bounds
 from engine.library import Library
 from engine.skeleton import MODEL_JOINTS, N_MODEL
@@ -115,9 +116,19 @@ def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
 
 
 def query(
-    library: Library, sequences: list[np.ndarray], *, top: int = 5, mode: str = "cascade"
+    library: Library,
+    sequences: list[np.ndarray],
+    *,
+    top: int = 5,
+    mode: str = "cascade",
+    fused: bool = True,
 ) -> QueryResult:
-    """The ``top`` nearest clips to a query given as 16 element sequences (unscaled)."""
+    """The ``top`` nearest clips to a query given as 16 element sequences (unscaled).
+
+    ``fused`` runs the cascade and the exact mode as one kernel call per query
+    (:mod:`engine.cascade`); ``fused=False`` runs them node by node / joint by
+    joint in Python, the slower reference the tests compare with.
+    """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if len(sequences) != N_MODEL:
@@ -140,9 +151,9 @@ def query(
         order = np.lexsort((every, totals))[:top]
         picked = [(int(c), float(totals[c])) for c in order]
     elif mode == "cascade":
-        picked = _cascade(library, dist, w, cap, top, stats)
+        picked = (_cascade_fused if fused else _cascade)(library, dist, w, cap, top, stats)
     else:
-        picked = _exact(library, dist, w, cap, top, stats)
+        picked = (_exact_fused if fused else _exact)(library, dist, w, cap, top, stats)
     matches = [
         Match(
             c,
@@ -168,6 +179,69 @@ def query(
         }
     )
     return QueryResult(matches, label, confidence, stats)
+
+
+def _fused_inputs(library: Library, dist: _Distances, w: np.ndarray):
+    qflat, qoff = flat_query(dist.query)
+    lflat, loff = flat_library(library)
+    order = np.array([j for j in np.argsort(-w, kind="stable") if w[j] > 0], dtype=np.int64)
+    return qflat, qoff, lflat, loff, order
+
+
+def _cascade_fused(
+    library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
+) -> list:
+    model = library.model
+    arrays = library.cache.get("tree")
+    if arrays is None:
+        arrays = library.cache["tree"] = tree_arrays(model.tree)
+    joint, leaf, sim, diff, depth = arrays
+    qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
+    best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
+    skipped = np.zeros(int(depth.max()) + 1, dtype=np.int64)
+    counters = np.zeros(3, dtype=np.int64)
+    count = _cascade_kernel(
+        qflat, qoff, lflat, loff, np.asarray(model.taus), w, order, joint, leaf, sim, diff, depth, float(cap),
+        float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, skipped,
+        counters,
+    )  # fmt: skip
+    dist.cells += int(counters[0])
+    dist.calls += 1
+    stats["admitted"] = int(counters[2])
+    stats["skipped_at_level"] = {str(k): int(v) for k, v in enumerate(skipped) if v}
+    return [(int(best_c[i]), float(best_d[i])) for i in range(count)]
+
+
+def _exact_fused(
+    library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
+) -> list:
+    n = len(library)
+    qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
+    codes, masks = _code_index(library)
+    every = np.arange(n)
+    lb_total = np.zeros(n)
+    for j in order:
+        lb = lower_bounds(
+            dist.query[j],
+            library.scaled(j),
+            codes[j],
+            library.offsets[j],
+            masks[j],
+            every,
+            library.dtw,
+        )
+        lb_total += w[j] * np.minimum(lb, cap)
+    by_bound = np.lexsort((every, lb_total)).astype(np.int64)
+    best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
+    counters = np.zeros(3, dtype=np.int64)
+    count = _exact_kernel(
+        qflat, qoff, lflat, loff, w, order, lb_total, by_bound, float(cap), float(library.dtw.threshold),
+        bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, counters,
+    )  # fmt: skip
+    dist.cells += int(counters[0])
+    dist.calls += 1 + len(order)
+    stats["pruned_by_lower_bound"] = n - int(counters[2])
+    return [(int(best_c[i]), float(best_d[i])) for i in range(count)]
 
 
 def _cascade(

@@ -102,3 +102,21 @@ def test_bad_queries(small_library):
         query(lib, [np.zeros((1, 5))] * 3)
     with pytest.raises(ValueError, match="learned tree"):
         query(lib.with_model(None), [np.zeros((1, 5))] * 16, mode="cascade")
+
+
+def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
+    """One kernel call per query gives what the node-by-node Python cascade and the
+    joint-by-joint Python exact search give."""
+    _, lib = small_library
+    for r in held_apart():
+        seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme))
+        for mode in ("cascade", "exact"):
+            fused = query(lib, seqs, top=5, mode=mode)
+            slow = query(lib, seqs, top=5, mode=mode, fused=False)
+            assert [m.clip for m in fused.matches] == [m.clip for m in slow.matches], mode
+            np.testing.assert_allclose(
+                [m.distance for m in fused.matches], [m.distance for m in slow.matches]
+            )
+            assert fused.stats["kernel_calls"] < slow.stats["kernel_calls"] or mode == "exact"
+        c = query(lib, seqs, top=5, mode="cascade")
+        assert c.stats["admitted"] + sum(c.stats["skipped_at_level"].values()) == len(lib)

@@ -1,0 +1,290 @@
+"""The tree cascade and the exact top-K as single numba kernels (one call per query).
+
+The Python versions in :mod:`engine.retrieval` call a kernel per tree node or
+per joint and block of clips; with ~1,000 short sequences per joint the calls
+cost more than the DTW cells. Here every clip walks the tree inside one
+kernel, the similar/different test of a node abandons its DTW at τ_j (only
+"≤ τ_j or not" matters there), and admitted clips are ranked against the
+running k-th best with abandoning, exactly as :func:`engine.retrieval.ranked`
+ranks them (the same capped, weighted sum in joint order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine._numba import kernel
+from engine.dtw import _symmetric
+from engine.skeleton import MODEL_JOINTS, N_MODEL
+
+
+def tree_arrays(tree: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes in preorder: joint index (-1 at leaves), leaf value (1 same, 0 different, -1 internal),
+    child for similar, child for different, depth."""
+    joint, leaf, sim, diff, depth = [], [], [], [], []
+
+    def add(node: dict, d: int) -> int:
+        k = len(joint)
+        joint.append(-1)
+        leaf.append(-1)
+        sim.append(-1)
+        diff.append(-1)
+        depth.append(d)
+        if "leaf" in node:
+            leaf[k] = 1 if node["leaf"] == "same" else 0
+            return k
+        joint[k] = MODEL_JOINTS.index(node["joint"])
+        sim[k] = add(node["branches"]["similar"], d + 1)
+        diff[k] = add(node["branches"]["different"], d + 1)
+        return k
+
+    add(tree, 0)
+    return tuple(np.asarray(a, dtype=np.int64) for a in (joint, leaf, sim, diff, depth))
+
+
+@kernel
+def _insert(best_d, best_c, count, top, total, clip):  # pragma: no cover
+    """Insert (total, clip) into the sorted top-K arrays; returns the new count."""
+    if count == top and not total < best_d[top - 1]:
+        return count
+    k = count if count < top else top - 1
+    while k > 0 and best_d[k - 1] > total:
+        if k < top:
+            best_d[k] = best_d[k - 1]
+            best_c[k] = best_c[k - 1]
+        k -= 1
+    best_d[k] = total
+    best_c[k] = clip
+    return count + 1 if count < top else count
+
+
+@kernel
+def _rank_clip(
+    c, qflat, qoff, lflat, loff, d, order, weights, cap, threshold, normalise, kth, prev, cur
+):  # pragma: no cover
+    """The ranked distance of clip c, or ∞ once it cannot beat ``kth``. Fills ``d[c]``; returns
+    (total, cells, joint distances computed)."""
+    slack = 1e-9
+    cells = 0
+    computed = 0
+    partial = 0.0
+    for j in order:  # weighted joints, heaviest first
+        if not np.isnan(d[c, j]):
+            partial += weights[j] * min(d[c, j], cap)
+    for j in order:
+        if not np.isnan(d[c, j]):
+            continue
+        room = (kth + slack - partial) / weights[j]
+        if room < 0.0:
+            return np.inf, cells, computed
+        bound = np.inf if room >= cap else room
+        a = qflat[qoff[j] : qoff[j + 1]]
+        b = lflat[loff[j, c] : loff[j, c + 1]]
+        v, n = _symmetric(a, b, threshold, normalise, bound, prev, cur)
+        cells += n
+        computed += 1
+        if v == np.inf and bound < np.inf:
+            return np.inf, cells, computed  # past its bound: cannot enter the top-K
+        d[c, j] = v
+        partial += weights[j] * min(v, cap)
+        if partial > kth + slack:
+            return np.inf, cells, computed
+    total = 0.0
+    for j in range(weights.shape[0]):  # the same sum, in the same order, as `ranked`
+        if weights[j] > 0:
+            total += min(d[c, j], cap) * weights[j]
+    return total, cells, computed
+
+
+@kernel
+def _cascade_kernel(
+    qflat,
+    qoff,
+    lflat,
+    loff,
+    taus,
+    weights,
+    order,
+    node_joint,
+    node_leaf,
+    node_sim,
+    node_diff,
+    node_depth,
+    cap,
+    threshold,
+    normalise,
+    top,
+    d,
+    best_d,
+    best_c,
+    skipped,
+    stats,
+):  # pragma: no cover
+    n_clips = loff.shape[1] - 1
+    longest = 1
+    for j in range(qoff.shape[0] - 1):
+        longest = max(longest, qoff[j + 1] - qoff[j])
+        for c in range(n_clips):
+            longest = max(longest, loff[j, c + 1] - loff[j, c])
+    prev = np.empty(longest + 1)
+    cur = np.empty(longest + 1)
+    cells = 0
+    computed = 0
+    admitted = np.empty(n_clips, dtype=np.int64)
+    known = np.empty(n_clips)
+    n_admitted = 0
+    for c in range(n_clips):
+        node = 0
+        while node_leaf[node] < 0:
+            j = node_joint[node]
+            v = d[c, j]
+            if np.isnan(v):
+                a = qflat[qoff[j] : qoff[j + 1]]
+                b = lflat[loff[j, c] : loff[j, c + 1]]
+                v, n = _symmetric(a, b, threshold, normalise, taus[j], prev, cur)
+                cells += n
+                computed += 1
+                if v <= taus[j]:
+                    d[c, j] = v  # exact; a value past τ_j was abandoned and stays unknown
+            node = node_sim[node] if v <= taus[j] else node_diff[node]
+        if node_leaf[node] == 0:
+            skipped[node_depth[node]] += 1
+            continue
+        # what the walk already knows of the ranked distance: a lower bound
+        part = 0.0
+        for j in order:
+            if not np.isnan(d[c, j]):
+                part += weights[j] * min(d[c, j], cap)
+        admitted[n_admitted] = c
+        known[n_admitted] = part
+        n_admitted += 1
+    # rank the most promising first, so that the k-th best tightens early and the
+    # rest abandon after a joint or two; ties in clip order, as `all` breaks them
+    count = 0
+    for k in np.argsort(known[:n_admitted], kind="mergesort"):
+        c = admitted[k]
+        kth = best_d[top - 1] if count == top else np.inf
+        if known[k] > kth + 1e-9:
+            continue
+        total, n, m = _rank_clip(
+            c,
+            qflat,
+            qoff,
+            lflat,
+            loff,
+            d,
+            order,
+            weights,
+            cap,
+            threshold,
+            normalise,
+            kth,
+            prev,
+            cur,
+        )
+        cells += n
+        computed += m
+        if total < np.inf:
+            count = _insert_tie(best_d, best_c, count, top, total, c)
+    stats[0] = cells
+    stats[1] = computed
+    stats[2] = n_admitted
+    return count
+
+
+@kernel
+def _exact_kernel(
+    qflat,
+    qoff,
+    lflat,
+    loff,
+    weights,
+    order,
+    lb_total,
+    by_bound,
+    cap,
+    threshold,
+    normalise,
+    top,
+    d,
+    best_d,
+    best_c,
+    stats,
+):  # pragma: no cover
+    n_clips = loff.shape[1] - 1
+    longest = 1
+    for j in range(qoff.shape[0] - 1):
+        longest = max(longest, qoff[j + 1] - qoff[j])
+        for c in range(n_clips):
+            longest = max(longest, loff[j, c + 1] - loff[j, c])
+    prev = np.empty(longest + 1)
+    cur = np.empty(longest + 1)
+    count = 0
+    cells = 0
+    computed = 0
+    entered = 0
+    for c in by_bound:  # clips in lower-bound order
+        kth = best_d[top - 1] if count == top else np.inf
+        if lb_total[c] > kth + 1e-9:
+            break  # no later clip can enter the top-K
+        entered += 1
+        total, n, k = _rank_clip(
+            c,
+            qflat,
+            qoff,
+            lflat,
+            loff,
+            d,
+            order,
+            weights,
+            cap,
+            threshold,
+            normalise,
+            kth,
+            prev,
+            cur,
+        )
+        cells += n
+        computed += k
+        if total < np.inf:
+            count = _insert_tie(best_d, best_c, count, top, total, c)
+    stats[0] = cells
+    stats[1] = computed
+    stats[2] = entered
+    return count
+
+
+@kernel
+def _insert_tie(best_d, best_c, count, top, total, clip):  # pragma: no cover
+    """Insert ordered by (total, clip): clips arrive in bound order here, not index order."""
+    if count == top and (
+        total > best_d[top - 1] or (total == best_d[top - 1] and clip > best_c[top - 1])
+    ):
+        return count
+    k = count if count < top else top - 1
+    while k > 0 and (best_d[k - 1] > total or (best_d[k - 1] == total and best_c[k - 1] > clip)):
+        if k < top:
+            best_d[k] = best_d[k - 1]
+            best_c[k] = best_c[k - 1]
+        k -= 1
+    best_d[k] = total
+    best_c[k] = clip
+    return count + 1 if count < top else count
+
+
+def flat_library(library) -> tuple[np.ndarray, np.ndarray]:
+    """All joints' scaled elements in one array and ``(16, n + 1)`` offsets into it (cached)."""
+    cached = library.cache.get("flat")
+    if cached is None:
+        parts = [library.scaled(j) for j in range(N_MODEL)]
+        starts = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+        flat = np.ascontiguousarray(np.concatenate(parts)) if starts[-1] else np.zeros((0, 5))
+        offsets = np.ascontiguousarray(library.offsets + starts[:-1, None])
+        cached = library.cache["flat"] = (flat, offsets)
+    return cached
+
+
+def flat_query(query: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    offsets = np.concatenate([[0], np.cumsum([len(q) for q in query])]).astype(np.int64)
+    flat = np.ascontiguousarray(np.concatenate(query)) if offsets[-1] else np.zeros((0, 5))
+    return flat, offsets
