@@ -49,7 +49,9 @@ class DtwSettings:
             as another cost 0.35, about a third of one differing bit.
         threshold: largest element distance d at which the first and last
             keyspaces of one sequence may meet the other (paper's boundary
-            threshold); 1.0 allows one differing bit with equal durations.
+            threshold); 1.0 allows one differing bit with equal durations, 2.0
+            (the default, best across capture sessions of the Bandai clips)
+            up to four, or two with very different durations.
         normalise: divide each DA by its sequence length (default) or not (paper).
         cap: what a dissimilar joint (D = ∞) counts as when joint distances are
             summed to rank clips; with normalised D a differing bit costs 1.
@@ -57,7 +59,7 @@ class DtwSettings:
 
     bit_weight: float = 1.0
     duration_weight: float = 0.25
-    threshold: float = 1.2
+    threshold: float = 2.0
     normalise: bool = True
     cap: float = 3.0
 

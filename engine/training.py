@@ -28,6 +28,12 @@ class TrainSettings:
             stops at 3 levels (7 joints tested at most).
         reject_quantile: the rejection distance is this quantile of the
             ranked distances of same-label training pairs.
+        same_recall: None learns τ_j by information gain (the paper's
+            criterion for a split); a fraction makes τ_j the distance within
+            which that share of same-label pairs fall, so that "different"
+            rarely skips a clip of the query's label (what a cascade needs).
+            0.8 gave the best cascade labels and agreement with ``all`` across
+            the two capture sessions of the Bandai clips.
         seed: random seed of the pair sampling.
     """
 
@@ -35,6 +41,7 @@ class TrainSettings:
     same_fraction: float = 0.5
     max_depth: int | None = 3
     reject_quantile: float = 0.95
+    same_recall: float | None = 0.8
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -94,6 +101,14 @@ def fit(
 ) -> TreeModel:
     """τ per joint, the ID3 tree, weights and rejection distance from pair distances."""
     taus = learn_thresholds(distances, same)
+    if settings.same_recall is not None and same.any():
+        capped = np.where(np.isfinite(distances[same]), distances[same], np.inf)
+        taus = np.quantile(capped, settings.same_recall, axis=0, method="higher")
+        taus = np.where(
+            np.isfinite(taus),
+            taus,
+            np.nanmax(np.where(np.isfinite(distances), distances, np.nan), axis=0),
+        )
     attributes = (distances > taus).astype(np.int8)  # 0 = similar, 1 = different
     tree = id3(attributes, same, list(range(N_MODEL)), settings.max_depth)
     weights = joint_weights(tree)
