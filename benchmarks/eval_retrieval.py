@@ -224,6 +224,35 @@ def timing_table(args, rng) -> dict:
     return table
 
 
+def targets(report: dict) -> list[dict]:
+    """The issue's targets, what was reached, and by how much a missed one was missed."""
+    out = []
+
+    def add(name, reached, target, higher_is_better=True):
+        met = reached >= target if higher_is_better else reached <= target
+        out.append({"target": name, "reached": round(reached, 4), "goal": target, "met": bool(met),
+                    "short_by": 0.0 if met else round(abs(target - reached), 4)})  # fmt: skip
+
+    for key in ("A->B", "B->A"):
+        d = report[key]
+        for c in ("walk", "run"):
+            for what in ("precision", "recall"):
+                add(f"{key} cascade {c} {what}", d["table3"]["cascade"][c][what], 0.95)
+        add(
+            f"{key} cascade top-1 label agreement with all", d["cascade_top1_label_agreement"], 0.99
+        )
+        add(f"{key} exact returns all's top-K", d["exact_equals_all_topk"], 1.0)
+        b = d["baseline"]
+        add(f"{key} cascade speed-up over dtaidistance", b["speedup"], 50.0)
+        for c in ("walk", "run"):
+            add(f"{key} cascade {c} precision minus dtaidistance's (same queries)",
+                b["cascade_same_queries"][c]["precision"] - b["dtaidistance"][c]["precision"], 0.0)  # fmt: skip
+    for key, row in report["table2"].items():
+        if key.startswith("N=800"):
+            add(f"{key} all / cascade time", row["all_over_cascade"], 10.0)
+    return out
+
+
 def print_report(report: dict) -> None:
     for key in ("A->B", "B->A"):
         d = report[key]
@@ -250,6 +279,10 @@ def print_report(report: dict) -> None:
         print(f"semantic rules: walk P {r['walk']['precision']:.2f} R {r['walk']['recall']:.2f}, "
               f"run P {r['run']['precision']:.2f} R {r['run']['recall']:.2f}; walk incl. turns "
               f"P {d['rules_walk_including_turns']['precision']:.2f} R {d['rules_walk_including_turns']['recall']:.2f}")  # fmt: skip
+    print("\n== targets")
+    for t in report["targets"]:
+        mark = "met " if t["met"] else f"MISSED by {t['short_by']}"
+        print(f"  {mark:<18} {t['target']}: {t['reached']} (goal {t['goal']})")
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
@@ -285,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         "B->A": direction("B", "A", args, rng),
         "table2": timing_table(args, rng),
     }
+    report["targets"] = targets(report)
     print_report(report)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")

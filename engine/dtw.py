@@ -299,37 +299,53 @@ def _reachable(a, b, threshold):  # pragma: no cover
 
 
 @kernel
+def _pair_lower_bound(
+    a, acodes, amask, b, bcodes, bmask, threshold, normalise, bit_w, table
+):  # pragma: no cover
+    """A lower bound of D(A, B): exactly ∞ where a boundary has no match or cannot be reached,
+    else from code sets: each element costs at least sqrt(w · bits it differs in from the
+    nearest code present on the other side). O(N + M)."""
+    n = a.shape[0]
+    m = b.shape[0]
+    if n == 0 or m == 0:
+        return 0.0 if n == m else np.inf
+    if not (_reachable(a, b, threshold) and _reachable(b, a, threshold)):
+        return np.inf
+    s1 = 0.0
+    for i in range(n):
+        s1 += math.sqrt(bit_w * table[acodes[i], bmask])
+    s2 = 0.0
+    for i in range(m):
+        s2 += math.sqrt(bit_w * table[bcodes[i], amask])
+    if normalise:
+        s1 /= n
+        s2 /= m
+    return 0.5 * (s1 + s2)
+
+
+@kernel
 def _lower_bounds(
     query, qcodes, lib, codes, offsets, masks, candidates, threshold, normalise, bit_w, table, out
 ):  # pragma: no cover
-    """A lower bound of D(query, c) per candidate: exact ∞ where a boundary has no match, else
-    from code sets (each element costs at least sqrt(w · bits differing from the nearest code
-    present on the other side)). O(N + M) per pair."""
-    n = query.shape[0]
+    """:func:`_pair_lower_bound` of the query and each candidate."""
     qmask = 0
-    for i in range(n):
+    for i in range(query.shape[0]):
         qmask |= 1 << qcodes[i]
     for k in range(candidates.shape[0]):
         c = candidates[k]
         lo, hi = offsets[c], offsets[c + 1]
-        m = hi - lo
-        if n == 0 or m == 0:
-            out[k] = 0.0 if n == m else np.inf
-            continue
-        seq = lib[lo:hi]
-        if not (_reachable(query, seq, threshold) and _reachable(seq, query, threshold)):
-            out[k] = np.inf
-            continue
-        s1 = 0.0
-        for i in range(n):
-            s1 += math.sqrt(bit_w * table[qcodes[i], masks[c]])
-        s2 = 0.0
-        for i in range(lo, hi):
-            s2 += math.sqrt(bit_w * table[codes[i], qmask])
-        if normalise:
-            s1 /= n
-            s2 /= m
-        out[k] = 0.5 * (s1 + s2)
+        out[k] = _pair_lower_bound(
+            query,
+            qcodes,
+            qmask,
+            lib[lo:hi],
+            codes[lo:hi],
+            masks[c],
+            threshold,
+            normalise,
+            bit_w,
+            table,
+        )
 
 
 def lower_bounds(
