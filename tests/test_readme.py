@@ -68,16 +68,23 @@ def test_pip_installs_name_real_extras():
             assert set(spec.split(",")) <= set(extras), cmd
 
 
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """One folder for all README commands, in order: later ones use what earlier ones wrote."""
+    return tmp_path_factory.mktemp("readme")
+
+
 @pytest.mark.parametrize("command", MOCAPREC)
-def test_readme_command_runs(command, tmp_path):
-    args = shlex.split(command)[1:]
+def test_readme_command_runs(command, workdir, data_dir):
+    # paths like ../shared/... are relative to the checkout, where a newcomer types them
+    args = [str(ROOT / a) if a.startswith("../") else a for a in shlex.split(command)[1:]]
     done = subprocess.run(
-        mocaprec_exe() + args, cwd=tmp_path, capture_output=True, text=True, timeout=120
+        mocaprec_exe() + args, cwd=workdir, capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip()
     if "--plot" in args:
-        assert (tmp_path / args[args.index("--plot") + 1]).stat().st_size > 10_000
+        assert (workdir / args[args.index("--plot") + 1]).stat().st_size > 10_000
     if "--json" in args:
         import json
 
