@@ -43,19 +43,14 @@ def tree_arrays(tree: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
 
 
 @kernel
-def _insert(best_d, best_c, count, top, total, clip):  # pragma: no cover
-    """Insert (total, clip) into the sorted top-K arrays; returns the new count."""
-    if count == top and not total < best_d[top - 1]:
-        return count
-    k = count if count < top else top - 1
-    while k > 0 and best_d[k - 1] > total:
-        if k < top:
-            best_d[k] = best_d[k - 1]
-            best_c[k] = best_c[k - 1]
-        k -= 1
-    best_d[k] = total
-    best_c[k] = clip
-    return count + 1 if count < top else count
+def _rows(qoff, loff):  # pragma: no cover
+    """The two rolling DTW rows, long enough for any query or library sequence."""
+    longest = 1
+    for j in range(qoff.shape[0] - 1):
+        longest = max(longest, qoff[j + 1] - qoff[j])
+        for c in range(loff.shape[1] - 1):
+            longest = max(longest, loff[j, c + 1] - loff[j, c])
+    return np.empty(longest + 1), np.empty(longest + 1)
 
 
 @kernel
@@ -121,13 +116,7 @@ def _cascade_kernel(
     stats,
 ):  # pragma: no cover
     n_clips = loff.shape[1] - 1
-    longest = 1
-    for j in range(qoff.shape[0] - 1):
-        longest = max(longest, qoff[j + 1] - qoff[j])
-        for c in range(n_clips):
-            longest = max(longest, loff[j, c + 1] - loff[j, c])
-    prev = np.empty(longest + 1)
-    cur = np.empty(longest + 1)
+    prev, cur = _rows(qoff, loff)
     cells = 0
     computed = 0
     admitted = np.empty(n_clips, dtype=np.int64)
@@ -185,7 +174,7 @@ def _cascade_kernel(
         cells += n
         computed += m
         if total < np.inf:
-            count = _insert_tie(best_d, best_c, count, top, total, c)
+            count = _insert(best_d, best_c, count, top, total, c)
     stats[0] = cells
     stats[1] = computed
     stats[2] = n_admitted
@@ -211,14 +200,7 @@ def _exact_kernel(
     best_c,
     stats,
 ):  # pragma: no cover
-    n_clips = loff.shape[1] - 1
-    longest = 1
-    for j in range(qoff.shape[0] - 1):
-        longest = max(longest, qoff[j + 1] - qoff[j])
-        for c in range(n_clips):
-            longest = max(longest, loff[j, c + 1] - loff[j, c])
-    prev = np.empty(longest + 1)
-    cur = np.empty(longest + 1)
+    prev, cur = _rows(qoff, loff)
     count = 0
     cells = 0
     computed = 0
@@ -247,7 +229,7 @@ def _exact_kernel(
         cells += n
         computed += k
         if total < np.inf:
-            count = _insert_tie(best_d, best_c, count, top, total, c)
+            count = _insert(best_d, best_c, count, top, total, c)
     stats[0] = cells
     stats[1] = computed
     stats[2] = entered
@@ -255,8 +237,9 @@ def _exact_kernel(
 
 
 @kernel
-def _insert_tie(best_d, best_c, count, top, total, clip):  # pragma: no cover
-    """Insert ordered by (total, clip): clips arrive in bound order here, not index order."""
+def _insert(best_d, best_c, count, top, total, clip):  # pragma: no cover
+    """Insert (total, clip) into the top-K arrays ordered by (total, clip), as `all` orders
+    equal totals; returns the new count."""
     if count == top and (
         total > best_d[top - 1] or (total == best_d[top - 1] and clip > best_c[top - 1])
     ):
