@@ -10,7 +10,7 @@ import numpy as np
 from engine.dtw import dtw_batch
 from engine.library import Library, TreeModel
 from engine.skeleton import MODEL_JOINTS, N_MODEL
-from engine.tree import classify, id3, joint_weights, learn_thresholds
+from engine.tree import classify, id3, joint_weights, learn_thresholds, simplify
 
 
 @dataclass(frozen=True)
@@ -110,8 +110,9 @@ def fit(
             np.nanmax(np.where(np.isfinite(distances), distances, np.nan), axis=0),
         )
     attributes = (distances > taus).astype(np.int8)  # 0 = similar, 1 = different
-    tree = id3(attributes, same, list(range(N_MODEL)), settings.max_depth)
-    weights = joint_weights(tree)
+    grown = id3(attributes, same, list(range(N_MODEL)), settings.max_depth)
+    weights = joint_weights(grown)  # every split's gain counts, deciding or not
+    tree = simplify(grown)  # the same decisions with fewer DTWs in the cascade
     ranked = (np.minimum(distances, library.dtw.cap) * weights).sum(axis=1)
     same_ranked = ranked[same]
     reject = (

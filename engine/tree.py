@@ -110,6 +110,24 @@ def id3(
     }
 
 
+def leaf_values(tree: dict) -> set[str]:
+    if "leaf" in tree:
+        return {tree["leaf"]}
+    return set().union(*(leaf_values(c) for c in tree["branches"].values()))
+
+
+def simplify(tree: dict) -> dict:
+    """The same decisions with fewer tests: a subtree whose leaves all say the same becomes
+    one leaf. ID3 grows such subtrees (a split can gain information without changing any
+    decision); in a cascade each of their nodes is a DTW computed for nothing."""
+    if "leaf" in tree:
+        return tree
+    values = leaf_values(tree)
+    if len(values) == 1:
+        return {"leaf": values.pop(), "n": tree["n"], "p_same": tree["p_same"]}
+    return {**tree, "branches": {k: simplify(v) for k, v in tree["branches"].items()}}
+
+
 def classify(tree: dict, similar: dict[str, bool]) -> bool:
     """Follow the tree with per-joint similarity; True for a 'same' leaf."""
     node = tree

@@ -96,3 +96,29 @@ def test_thresholds_separate_same_from_different():
     d[:10, 3] = np.inf
     taus = learn_thresholds(d, same)
     assert ((taus >= 0.45) & (taus < 0.65)).all(), taus
+
+
+def test_simplify_keeps_every_decision_and_drops_idle_tests():
+    from engine.tree import simplify
+
+    rng = np.random.default_rng(4)
+    n = 300
+    same = rng.random(n) < 0.5
+    x = rng.integers(0, 2, (n, 16)).astype(np.int8)
+    x[:, 12] = np.where(rng.random(n) < 0.9, ~same, same)
+    grown = id3(x, same, list(range(16)), max_depth=4)
+    small = simplify(grown)
+    assert tree_size(small)[0] < tree_size(grown)[0]
+    for row in rng.integers(0, 2, (500, 16)):
+        sim = {j: not row[k] for k, j in enumerate(MODEL_JOINTS)}
+        assert classify(small, sim) == classify(grown, sim)
+
+    # no internal node is left whose leaves all agree
+    def check(node):
+        if "leaf" in node:
+            return {node["leaf"]}
+        values = set().union(*(check(c) for c in node["branches"].values()))
+        assert len(values) == 2
+        return values
+
+    check(small)
