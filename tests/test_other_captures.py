@@ -1,0 +1,83 @@
+"""A clip as another capture system would write it: CMU-style names, 120 fps, metres,
+three rotation channels in another order. Everything downstream must not notice."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_kinematics import rewrite
+
+from engine import load_bvh, load_clip
+from engine.library import clip_sequences
+from engine.retrieval import query
+from engine.semantics import clip_label
+
+from conftest import DATA
+
+CMU_NAMES = {
+    "joint_Root": "Reference", "Hips": "Hips", "Spine": "LowerBack", "Chest": "Spine1", "Neck": "Neck",
+    "Head": "Head", "Shoulder_L": "LeftShoulder", "UpperArm_L": "LeftArm", "LowerArm_L": "LeftForeArm",
+    "Hand_L": "LeftHand", "Shoulder_R": "RightShoulder", "UpperArm_R": "RightArm",
+    "LowerArm_R": "RightForeArm", "Hand_R": "RightHand", "UpperLeg_L": "LeftUpLeg", "LowerLeg_L": "LeftLeg",
+    "Foot_L": "LeftFoot", "Toes_L": "LeftToeBase", "UpperLeg_R": "RightUpLeg", "LowerLeg_R": "RightLeg",
+    "Foot_R": "RightFoot", "Toes_R": "RightToeBase",
+}  # fmt: skip
+
+
+def as_other_capture(path, tmp_path, factor=4, unit=0.01):
+    """The clip at ``factor`` times its rate, in metres, with CMU names and ZYX rotations."""
+    m = load_bvh(path)
+    text = rewrite(m, dict.fromkeys(m.names, "ZYX"), m.n_frames)
+    header, motion = text.split("MOTION\n")
+    rows = np.array([[float(v) for v in line.split()] for line in motion.strip().split("\n")[2:]])
+    for old, new in CMU_NAMES.items():
+        header = header.replace(f"JOINT {old}\n", f"JOINT {new}\n").replace(
+            f"ROOT {old}\n", f"ROOT {new}\n"
+        )
+    # positions to metres: OFFSET lines and the position channels of the top two joints (columns 0-2, 6-8)
+    lines = []
+    for line in header.split("\n"):
+        if line.strip().startswith("OFFSET"):
+            pad = line[: len(line) - len(line.lstrip())]
+            line = pad + "OFFSET " + " ".join(f"{float(v) * unit:.9f}" for v in line.split()[1:])
+        lines.append(line)
+    header = "\n".join(lines)
+    rows[:, [0, 1, 2, 6, 7, 8]] *= unit
+    angles = [c for c in range(rows.shape[1]) if c not in (0, 1, 2, 6, 7, 8)]
+    rows[:, angles] = np.degrees(np.unwrap(np.radians(rows[:, angles]), axis=0))
+    t = np.arange((len(rows) - 1) * factor + 1) / factor
+    fast = np.stack(
+        [np.interp(t, np.arange(len(rows)), rows[:, c]) for c in range(rows.shape[1])], axis=1
+    )
+    out = tmp_path / (path.name.replace(".bvh.gz", "") + "_cmu120.bvh")
+    out.write_text(
+        header
+        + f"MOTION\nFrames: {len(fast)}\nFrame Time: {m.frame_time / factor:.7f}\n"
+        + "\n".join(" ".join(f"{v:.6f}" for v in r) for r in fast)
+        + "\n"
+    )
+    return out
+
+
+@pytest.mark.parametrize(
+    ("name", "content"), [("walk_masculine_001", "walk"), ("run_masculine_002", "run")]
+)
+def test_other_capture_is_read_mapped_and_recognised(
+    name, content, tmp_path, small_library, data_dir
+):
+    src = DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz"
+    other = as_other_capture(src, tmp_path)
+    clip = load_clip(other)
+    original = load_clip(src)
+    assert clip.motion.fps == 120.0
+    assert clip.smap.mapping["l_hip"] == "LeftUpLeg" and clip.smap.mapping["spine"] == "Spine1"
+    assert clip.up_axis == "+y"
+    assert clip.body.scale == pytest.approx(original.body.scale / 100, rel=1e-6)  # metres
+    # the same motion: the same codes at the shared instants
+    assert np.mean(clip.codes[::4] == original.codes) > 0.995
+    assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
+    _, lib = small_library
+    res = query(lib, clip_sequences(clip), top=5, mode="cascade")
+    assert res.label == content
+    again = query(lib, clip_sequences(original), top=5, mode="cascade")
+    assert [m.label for m in res.matches][:3] == [m.label for m in again.matches][:3]
