@@ -167,6 +167,10 @@ def query_document(
     last = None if end is None else round(end * fps)
     if last is not None and last <= first:
         raise ValueError(f"{file}: --end must come after --start")
+    if first >= clip.motion.n_frames:
+        raise ValueError(
+            f"{file}: --start {start} s is past the end of the clip ({clip.motion.duration:.2f} s)"
+        )
     result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode)
     return {
         "query": str(file),

@@ -93,6 +93,14 @@ def test_build_from_a_folder_with_json_sidecar_labels(capsys, tmp_path, data_dir
     )
 
 
+def test_query_window_outside_the_clip(capsys, small_library):
+    path, _ = small_library
+    code, out, err = run(capsys, "query", path, "sample:run", "--start", "30")
+    assert code == 1 and "past the end of the clip (2.27 s)" in err
+    code, _out, err = run(capsys, "query", path, "sample:run", "--start", "2", "--end", "1")
+    assert code == 1 and "--end must come after --start" in err
+
+
 def test_label_command(capsys):
     code, out, _ = run(capsys, "label", "sample:run", "--json")
     doc = json.loads(out)
@@ -107,6 +115,7 @@ def test_label_command(capsys):
         (["query", "/no/lib.npz", "sample:walk"], "cannot read the library"),
         (["library", "build", "/no/folder", "-o", "x.npz"], "no such file or folder"),
         (["library", "info", "README.md"], "corrupt"),
+        (["query", "README.md", "sample:walk"], "corrupt"),
     ],
 )
 def test_retrieval_errors_are_one_line(capsys, args, words):
