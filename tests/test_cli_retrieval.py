@@ -95,7 +95,7 @@ def test_build_from_a_folder_with_json_sidecar_labels(capsys, tmp_path, data_dir
 
 def test_query_window_outside_the_clip(capsys, small_library):
     path, _ = small_library
-    code, out, err = run(capsys, "query", path, "sample:run", "--start", "30")
+    code, _out, err = run(capsys, "query", path, "sample:run", "--start", "30")
     assert code == 1 and "past the end of the clip (2.27 s)" in err
     code, _out, err = run(capsys, "query", path, "sample:run", "--start", "2", "--end", "1")
     assert code == 1 and "--end must come after --start" in err
