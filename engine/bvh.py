@@ -426,6 +426,10 @@ def _parse_rows(
     scan finds the line to name in the error.
     """
     body = b"\n".join(lines[first:])
+    if not body.strip():
+        if n_frames:
+            _locate_bad_row(lines, first, n_frames, width, source)
+        return np.zeros((0, width))
     try:
         values = np.loadtxt(
             io.BytesIO(body), dtype=np.float64, comments=None, ndmin=2, encoding="latin-1"

@@ -103,6 +103,16 @@ def test_grammar_variations_and_hand_computed_positions():
     )
 
 
+def test_zero_frames_and_windows_line_endings(tmp_path, data_dir):
+    text = walk_text()
+    empty = text.split("MOTION")[0] + "MOTION\nFrames: 0\nFrame Time: 0.0333333\n"
+    m = parse_bvh(empty, "empty-motion")
+    assert m.n_frames == 0 and m.positions.shape == (0, 22, 3)
+    crlf = tmp_path / "crlf.bvh"
+    crlf.write_bytes(text.replace("\n", "\r\n").encode())
+    np.testing.assert_array_equal(load_bvh(crlf).positions, load_bvh(WALK).positions)
+
+
 def test_hierarchy_alone_parses():
     text = TINY.split("MOTION")[0]
     h, motion_line = parse_hierarchy(text)
