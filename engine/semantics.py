@@ -221,6 +221,8 @@ def clip_label(
     """
     rules = rules or RuleSettings()
     timeline = label_timeline(codes, fps, min_frames, rules)
+    if not timeline:
+        return "unknown"  # no frames
     end = len(codes) / fps
     held: dict[str, float] = {}
     for (t, label, _), nxt in zip(timeline, [*timeline[1:], (end, "", 0.0)], strict=True):

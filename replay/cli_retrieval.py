@@ -167,6 +167,8 @@ def query_document(
     last = None if end is None else round(end * fps)
     if last is not None and last <= first:
         raise ValueError(f"{file}: --end must come after --start")
+    if clip.motion.n_frames == 0:
+        raise ValueError(f"{file}: the clip has no frames to query with")
     if first >= clip.motion.n_frames:
         raise ValueError(
             f"{file}: --start {start} s is past the end of the clip ({clip.motion.duration:.2f} s)"

@@ -68,3 +68,9 @@ def test_timeline_of_a_sample():
     timeline = label_timeline(c.codes, 30.0, 3)
     assert timeline[0][1] in ("idle", "unknown") and timeline[-1][1] == "walk"
     assert all(a[0] < b[0] for a, b in itertools.pairwise(timeline))
+
+
+def test_no_frames_is_unknown():
+    empty = np.zeros((0, 16), dtype=np.uint8)
+    assert clip_label(empty, 30.0, 3) == "unknown"
+    assert label_timeline(empty, 30.0, 3) == []
