@@ -10,7 +10,7 @@ import numpy as np
 from engine.dtw import dtw_batch
 from engine.library import Library, TreeModel
 from engine.skeleton import MODEL_JOINTS, N_MODEL
-from engine.tree import classify, id3, joint_weights, learn_thresholds, simplify
+from engine.tree import classify, gain, id3, joint_weights, learn_thresholds, simplify
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,12 @@ class TrainSettings:
             rarely skips a clip of the query's label (what a cascade needs).
             0.8 gave the best cascade labels and agreement with ``all`` across
             the two capture sessions of the Bandai clips.
+        weight_mix: share of the ranking weights that comes from each joint's
+            own information gain over the training pairs; the rest comes from the
+            gains of the tree's splits (DESIGN). A tree learned on one capture
+            session tests few joints, and ranking by those alone matched runs to
+            waves across sessions; a 0.3 share of every joint's own gain raised
+            cross-session accuracy (see the README's results).
         seed: random seed of the pair sampling.
     """
 
@@ -42,6 +48,7 @@ class TrainSettings:
     max_depth: int | None = 3
     reject_quantile: float = 0.95
     same_recall: float | None = 0.8
+    weight_mix: float = 0.3
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -49,6 +56,8 @@ class TrainSettings:
             raise ValueError(f"pairs must be >= 2, got {self.pairs}")
         if not 0 < self.same_fraction < 1:
             raise ValueError(f"same_fraction must be in (0, 1), got {self.same_fraction}")
+        if not 0 <= self.weight_mix <= 1:
+            raise ValueError(f"weight_mix must be in [0, 1], got {self.weight_mix}")
         if not 0 < self.reject_quantile <= 1:
             raise ValueError(f"reject_quantile must be in (0, 1], got {self.reject_quantile}")
 
@@ -112,6 +121,10 @@ def fit(
     attributes = (distances > taus).astype(np.int8)  # 0 = similar, 1 = different
     grown = id3(attributes, same, list(range(N_MODEL)), settings.max_depth)
     weights = joint_weights(grown)  # every split's gain counts, deciding or not
+    if settings.weight_mix > 0:
+        own = np.array([gain(attributes[:, j], same) for j in range(N_MODEL)])
+        if own.sum() > 0:
+            weights = (1 - settings.weight_mix) * weights + settings.weight_mix * own / own.sum()
     tree = simplify(grown)  # the same decisions with fewer DTWs in the cascade
     ranked = (np.minimum(distances, library.dtw.cap) * weights).sum(axis=1)
     same_ranked = ranked[same]
