@@ -279,7 +279,11 @@ def element_codes(elements: np.ndarray) -> np.ndarray:
 
 @kernel
 def _reachable(a, b, threshold):  # pragma: no cover
-    """Whether DA(A→B) is finite without a bound: b and e exist and e can be reached."""
+    """Whether DA(A→B) is finite without a bound: b and e exist and e can be reached.
+
+    The b/e search repeats the one at the top of :func:`_da` on purpose: sharing it as a
+    helper returning a tuple cost 15 % of every DTW call (measured).
+    """
     na, nb = a.shape[0], b.shape[0]
     start = -1
     for j in range(nb):
