@@ -10,7 +10,7 @@ One file, written atomically (temp file + rename), read without pickle::
 
 Header: ``{"format": "mocaprec-library", "version": 1, "scheme": {...},
 "dtw": {...}, "model": {...} | null, "clips": [{"id", "source", "label",
-"frames", "fps"}, ...]}``; ``model`` holds the learned per-joint thresholds
+"frames", "fps", "start"}, ...]}``; ``model`` holds the learned per-joint thresholds
 τ, the ID3 tree, the joint weights and the rejection distance.
 """
 
@@ -43,13 +43,19 @@ VERSION = 1
 
 @dataclass(frozen=True)
 class ClipInfo:
-    """A library clip: ``id`` (file stem), ``source`` (path as given), ``label``, ``frames``, ``fps``."""
+    """A library clip: ``id`` (file stem), ``source`` (path as given), ``label``, ``frames``, ``fps``.
+
+    A library of segments (``build_library(segment=...)``) holds windows of
+    clips: ``start`` is the window's first frame in its source clip and the
+    id is ``<file stem>@<start seconds>``.
+    """
 
     id: str
     source: str
     label: str
     frames: int
     fps: float
+    start: int = 0
 
 
 @dataclass(frozen=True)
@@ -183,14 +189,27 @@ def build_library(
     *,
     wrap: Callable[[list], Iterable] = lambda xs: xs,
     on_error: Callable[[Path, Exception], None] | None = None,
+    segment: float | None = None,
+    segment_hop: float | None = None,
 ) -> Library:
     """A library (without a model) of ``(path, label)`` items. ``wrap`` may draw progress.
 
     A clip that does not load is reported to ``on_error`` and left out; without
     ``on_error`` the error is raised.
+
+    With ``segment`` (seconds) every clip is cut into windows of that length
+    every ``segment_hop`` seconds (default: half a segment), each an entry:
+    live queries are windows of a stream, and a window is nearer to a window
+    of the same motion than to a whole clip with its start and end. A clip
+    shorter than a segment stays whole.
     """
     scheme = scheme or PartitionScheme()
     dtw = dtw or DtwSettings()
+    if segment is not None and not segment > 0:
+        raise ValueError(f"segment must be > 0 seconds, got {segment}")
+    hop = segment_hop or (segment / 2 if segment else None)
+    if hop is not None and not hop > 0:
+        raise ValueError(f"segment_hop must be > 0 seconds, got {hop}")
     items = list(items)
     infos, seqs = [], []
     for path, label in wrap(items):
@@ -201,8 +220,21 @@ def build_library(
                 raise
             on_error(path, exc)
             continue
-        infos.append(ClipInfo(clip_id(path), str(path), label, clip.motion.n_frames, clip.body.fps))
-        seqs.append(clip_sequences(clip))
+        n, fps = clip.motion.n_frames, clip.body.fps
+        if segment is None or n <= round(segment * fps):
+            infos.append(ClipInfo(clip_id(path), str(path), label, n, fps))
+            seqs.append(clip_sequences(clip))
+            continue
+        w = round(segment * fps)
+        step = max(1, round(hop * fps))
+        starts = list(range(0, n - w + 1, step))
+        if starts[-1] != n - w:
+            starts.append(n - w)  # the clip's end is a window too
+        for first in starts:
+            infos.append(
+                ClipInfo(f"{clip_id(path)}@{first / fps:.2f}", str(path), label, w, fps, first)
+            )
+            seqs.append(clip_sequences(clip, first, first + w))
     if not infos:
         raise LibraryError("no clip could be loaded: the library would be empty")
     ids = Counter(c.id for c in infos)
@@ -288,9 +320,12 @@ def save_library(library: Library, path: str | Path) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez_compressed(fh, **arrays)
             fh.flush()
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; a library is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

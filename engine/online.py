@@ -102,6 +102,13 @@ class RunTracker:
                     events.append(KeyspaceEvent("keyspace", name, c, run[1], m, run[1] / fps))
         return events
 
+    def forget(self) -> None:
+        """Drop all but the latest run and keyspace of each joint (all :meth:`advance` reads)."""
+        for runs in (self._raw, self._kept):
+            for r in runs:
+                if len(r) > 1:
+                    del r[:-1]
+
     def joint_state(self, j: int) -> JointKeyspaces:
         """Keyspaces of joint ``j`` so far (the batch result with ``final=False``)."""
         n = self.n_frames
@@ -122,11 +129,18 @@ class OnlineKeyspaces:
         scheme: the partition rules.
         body: up axis, leg length (capture units) and frame rate.
         keep_codes: keep every frame's codes (16 bytes a frame) for
-            :attr:`codes`; the keyspaces are kept either way.
+            :attr:`codes`; :attr:`last_codes` holds the latest frame's either way.
+        keep_runs: keep every run for :meth:`state`; a long-lived live session
+            passes False so that memory stays flat (events are the same).
     """
 
     def __init__(
-        self, scheme: PartitionScheme, body: BodyParams, *, keep_codes: bool = True
+        self,
+        scheme: PartitionScheme,
+        body: BodyParams,
+        *,
+        keep_codes: bool = True,
+        keep_runs: bool = True,
     ) -> None:
         self.scheme = scheme
         self.body = body
@@ -137,6 +151,9 @@ class OnlineKeyspaces:
         self._keep_codes = keep_codes
         self._codes = np.zeros((256 if keep_codes else 0, N_MODEL), dtype=np.uint8)
         self._runs = RunTracker(self.min_frames, body.fps)
+        self._keep_runs = keep_runs
+        #: codes of the latest pushed frame, ``(16,)`` uint8
+        self.last_codes = np.zeros(N_MODEL, dtype=np.uint8)
 
     @property
     def n_frames(self) -> int:
@@ -169,10 +186,16 @@ class OnlineKeyspaces:
             if t == self._codes.shape[0]:
                 self._codes = np.concatenate([self._codes, np.zeros_like(self._codes)])
             self._codes[t] = codes
-        return self._runs.advance(codes)
+        self.last_codes = codes
+        events = self._runs.advance(codes)
+        if not self._keep_runs:
+            self._runs.forget()
+        return events
 
     def state(self) -> Keyspaces:
         """Keyspaces of the prefix so far (equal to the batch result with ``final=False``)."""
+        if not self._keep_runs:
+            raise RuntimeError("this OnlineKeyspaces was made with keep_runs=False")
         joints = tuple(self._runs.joint_state(j) for j in range(N_MODEL))
         return Keyspaces(joints, self.n_frames, float(self.body.fps), self.min_frames)
 

@@ -40,6 +40,12 @@ class TrainSettings:
             session tests few joints, and ranking by those alone matched runs to
             waves across sessions; a 0.3 share of every joint's own gain raised
             cross-session accuracy (see the README's results).
+        uniform_mix: share of the ranking weights spread evenly over the 16
+            joints, after ``weight_mix``. Gains favour the feet so strongly
+            that hands get almost no weight; for 2-second windows of hand
+            motions (a library of segments for live queries) a 0.5 share
+            lifted window kNN accuracy from 0.42 to 0.60 over the 10 contents
+            across sessions (``library build --segment`` uses 0.5).
         seed: random seed of the pair sampling.
     """
 
@@ -49,6 +55,7 @@ class TrainSettings:
     reject_quantile: float = 0.95
     same_recall: float | None = 0.8
     weight_mix: float = 0.3
+    uniform_mix: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -58,14 +65,25 @@ class TrainSettings:
             raise ValueError(f"same_fraction must be in (0, 1), got {self.same_fraction}")
         if not 0 <= self.weight_mix <= 1:
             raise ValueError(f"weight_mix must be in [0, 1], got {self.weight_mix}")
+        if not 0 <= self.uniform_mix <= 1:
+            raise ValueError(f"uniform_mix must be in [0, 1], got {self.uniform_mix}")
         if not 0 < self.reject_quantile <= 1:
             raise ValueError(f"reject_quantile must be in (0, 1], got {self.reject_quantile}")
 
 
 def sample_pairs(
-    labels: list[str], n: int, same_fraction: float, rng: np.random.Generator
+    labels: list[str],
+    n: int,
+    same_fraction: float,
+    rng: np.random.Generator,
+    sources: list[str] | None = None,
 ) -> np.ndarray:
-    """``(n', 2)`` distinct clip pairs, about ``same_fraction`` of them with equal labels."""
+    """``(n', 2)`` distinct clip pairs, about ``same_fraction`` of them with equal labels.
+
+    With ``sources`` (a library of segments), two segments of one source clip
+    are never paired: they would teach the tree what one take looks like,
+    not what one content looks like across takes.
+    """
     labels_arr = np.asarray(labels)
     by_label = {
         lab: np.flatnonzero(labels_arr == lab) for lab in sorted(set(labels))
@@ -78,6 +96,8 @@ def sample_pairs(
         tries += 1
         g = groups[rng.integers(len(groups))]
         a, b = rng.choice(g, 2, replace=False)
+        if sources is not None and sources[a] == sources[b]:
+            continue
         pairs.add((int(min(a, b)), int(max(a, b))))
     tries = 0
     count = len(labels)
@@ -125,6 +145,8 @@ def fit(
         own = np.array([gain(attributes[:, j], same) for j in range(N_MODEL)])
         if own.sum() > 0:
             weights = (1 - settings.weight_mix) * weights + settings.weight_mix * own / own.sum()
+    if settings.uniform_mix > 0:
+        weights = (1 - settings.uniform_mix) * weights + settings.uniform_mix / N_MODEL
     tree = simplify(grown)  # the same decisions with fewer DTWs in the cascade
     ranked = (np.minimum(distances, library.dtw.cap) * weights).sum(axis=1)
     same_ranked = ranked[same]
@@ -147,7 +169,8 @@ def train(library: Library, settings: TrainSettings | None = None) -> Library:
     if len(set(labels)) < 2:
         raise ValueError("training needs clips of at least two labels")
     rng = np.random.default_rng(settings.seed)
-    pairs = sample_pairs(labels, settings.pairs, settings.same_fraction, rng)
+    sources = [c.source for c in library.clips]
+    pairs = sample_pairs(labels, settings.pairs, settings.same_fraction, rng, sources)
     d = pair_distances(library, pairs)
     same = np.array([labels[a] == labels[b] for a, b in pairs])
     return library.with_model(fit(d, same, library, settings))
@@ -173,7 +196,8 @@ def learning_curve(
     clips = rng.permutation(n)
     held = set(clips[: n // 3].tolist())
     pool_size = max(sizes) * 2
-    pairs = sample_pairs(labels, pool_size + test_pairs * 3, settings.same_fraction, rng)
+    sources = [c.source for c in library.clips]
+    pairs = sample_pairs(labels, pool_size + test_pairs * 3, settings.same_fraction, rng, sources)
     is_test = np.array([a in held and b in held for a, b in pairs])
     is_train = np.array([a not in held and b not in held for a, b in pairs])
     test, train_pool = pairs[is_test][:test_pairs], pairs[is_train]

@@ -73,9 +73,14 @@ def _cmd_build(args: argparse.Namespace) -> int:
         items,
         wrap=lambda xs: progress(xs, label="clips  "),
         on_error=lambda path, exc: skipped.append(str(exc)),
+        segment=args.segment,
+        segment_hop=args.segment_hop,
     )
     if not args.no_train and len(set(lib.labels)) >= 2:
-        lib = train(lib, TrainSettings(pairs=args.pairs, max_depth=args.max_depth))
+        uniform = args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
+        lib = train(
+            lib, TrainSettings(pairs=args.pairs, max_depth=args.max_depth, uniform_mix=uniform)
+        )
     save_library(lib, args.output)
     for line in skipped:
         print(f"skipped: {line}")
@@ -260,6 +265,12 @@ def add_commands(sub) -> None:
     p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3,
                    help="tree levels, or 'none' for the paper's full ID3")  # fmt: skip
     p.add_argument("--no-train", action="store_true", help="do not learn a tree")
+    p.add_argument("--segment", type=float, metavar="S",
+                   help="store windows of S seconds instead of whole clips (for live queries of that window)")  # fmt: skip
+    p.add_argument("--uniform-mix", type=float, metavar="F",
+                   help="share of ranking weight spread evenly over the joints (default 0; 0.5 with --segment)")  # fmt: skip
+    p.add_argument("--segment-hop", type=float, metavar="S",
+                   help="seconds between segment starts (default: half a segment)")  # fmt: skip
     p.set_defaults(func=_cmd_build)
 
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")

@@ -102,7 +102,7 @@ def test_write_is_atomic(small_library, tmp_path, monkeypatch):
     def explode(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(np, "savez", explode)
+    monkeypatch.setattr(np, "savez_compressed", explode)
     with pytest.raises(OSError, match="disk full"):
         save_library(lib, target)
     assert target.read_bytes() == before  # the old library is intact
@@ -150,3 +150,35 @@ def test_bad_library_files_say_which(small_library, tmp_path):
         load_library(shrunk)
     with pytest.raises(LibraryError, match="cannot read"):
         load_library(tmp_path / "missing.lib")
+
+
+def test_a_library_of_segments_holds_windows_of_each_clip(data_dir, tmp_path):
+    walk = DATA / "dataset-2/dataset-2_walk_normal_001.bvh.gz"  # 273 frames at 30 fps
+    run = DATA / "dataset-2/dataset-2_run_normal_001.bvh.gz"  # 68 frames: shorter than a segment
+    lib = build_library([(walk, "walk"), (run, "run")], segment=2.5, segment_hop=1.0)
+    walks = [c for c in lib.clips if c.label == "walk"]
+    assert [c.start for c in walks] == [*range(0, 181, 30), 198]  # the end is a window too
+    assert {c.frames for c in walks} == {75}
+    assert walks[1].id == "dataset-2_walk_normal_001@1.00"
+    runs = [c for c in lib.clips if c.label == "run"]
+    assert len(runs) == 1 and runs[0].frames == 68 and runs[0].start == 0
+    clip = load_clip(walk)
+    k = lib.clips.index(walks[3])
+    for j, seq in enumerate(clip_sequences(clip, 90, 165)):
+        np.testing.assert_array_equal(lib.sequence(j, k), seq)
+    save_library(lib, tmp_path / "seg.lib")
+    assert load_library(tmp_path / "seg.lib").clips == lib.clips
+    with pytest.raises(ValueError, match="segment"):
+        build_library([(walk, "walk")], segment=0.0)
+
+
+def test_library_files_are_ordinary_files(small_library, tmp_path):
+    import os
+    import stat
+
+    _, lib = small_library
+    path = save_library(lib.subset(range(3)), tmp_path / "x.lib")
+    mode = stat.S_IMODE(path.stat().st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask  # not mkstemp's 0600

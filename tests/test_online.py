@@ -153,3 +153,15 @@ def test_120_fps_and_30_fps_give_the_same_keyspaces(path, data_dir):
             )
     print(f"{path}: {np.mean(agree):.3f} of joint-frames agree")
     assert np.mean(agree) > 0.95, agree
+
+
+def test_a_live_session_forgets_old_runs_but_gives_the_same_events(data_dir):
+    clip = load_clip(DATA / CLIPS[0])
+    full = OnlineKeyspaces(clip.scheme, clip.body)
+    lean = OnlineKeyspaces(clip.scheme, clip.body, keep_codes=False, keep_runs=False)
+    for t, frame in enumerate(clip.model_positions):
+        assert lean.push(frame) == full.push(frame), f"frame {t}"
+        np.testing.assert_array_equal(lean.last_codes, clip.codes[t])
+    assert max(len(r) for r in lean._runs._raw) == 1  # memory stays flat
+    with pytest.raises(RuntimeError, match="keep_runs"):
+        lean.state()

@@ -122,3 +122,26 @@ def test_simplify_keeps_every_decision_and_drops_idle_tests():
         return values
 
     check(small)
+
+
+def test_pairs_never_join_two_segments_of_one_take():
+    from engine.training import sample_pairs
+
+    labels = ["walk"] * 6 + ["run"] * 6
+    sources = [f"take{i // 3}" for i in range(12)]  # three segments per take
+    pairs = sample_pairs(labels, 40, 0.5, np.random.default_rng(0), sources)
+    assert len(pairs) > 10
+    assert all(sources[a] != sources[b] for a, b in pairs)
+    same = [labels[a] == labels[b] for a, b in pairs]
+    assert any(same) and not all(same)
+
+
+def test_uniform_mix_spreads_part_of_the_weight_evenly(small_library):
+    from engine.training import TrainSettings, train
+
+    _, lib = small_library
+    plain = np.array(train(lib, TrainSettings(pairs=300)).model.weights)
+    mixed = np.array(train(lib, TrainSettings(pairs=300, uniform_mix=0.5)).model.weights)
+    np.testing.assert_allclose(mixed, 0.5 * plain + 0.5 / 16)
+    with pytest.raises(ValueError, match="uniform_mix"):
+        TrainSettings(uniform_mix=1.5)
