@@ -1,0 +1,429 @@
+"""The recognizer: many performers' sessions behind bounded queues, as an async context manager.
+
+::
+
+    async with Recognizer(library, SessionSettings()) as rec:
+        rec.feed(Frame("alice", t, index, joints))   # from any transport, never blocks
+        async for event in rec.events():              # LabelEvent, MatchEvent, StateEvent
+            ...
+
+Frames go into one bounded queue per performer; when it is full the oldest
+frame is dropped and counted. A task drains the queues a few frames per
+performer at a time, yielding to the event loop in between so sockets keep
+being read. Window queries run in a worker thread (the numba kernels release
+the GIL), at most one per performer at a time: a query that comes due while
+the previous one still runs is skipped and counted, so a slow query never
+stalls frame intake. Every event stream (:meth:`events`) has its own bounded
+queue; a consumer that falls behind loses its oldest events, counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import Counter, deque
+from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engine.bvh import parse_hierarchy
+from engine.errors import MocapError
+from engine.features import PartitionScheme
+from engine.kinematics import forward_kinematics, layout_of
+from engine.library import Library
+from engine.retrieval import query
+from engine.semantics import RuleSettings
+from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
+from stream.session import LabelChange, Session, SessionSettings, WindowQuery
+from stream.wire import Channels, Frame, Hierarchy
+
+log = logging.getLogger("mocaprec.recognizer")
+
+BATCH = 16  # frames per performer per turn of the drain loop
+PERCENTILES = (50, 90, 99)
+
+
+@dataclass(frozen=True)
+class LabelEvent:
+    """A rule label (on change, or repeated); ``arrived`` is the perf_counter time its frame came in."""
+
+    performer: str
+    t: float
+    label: str
+    confidence: float
+    repeat: bool
+    arrived: float
+
+
+@dataclass(frozen=True)
+class MatchEvent:
+    """The result of one window query: ``doc`` is the JSON document published over MQTT."""
+
+    performer: str
+    t: float
+    doc: dict
+    arrived: float
+
+
+@dataclass(frozen=True)
+class StateEvent:
+    """A performer became ``active`` (first frame) or ``lost`` (silent past the timeout, or shutdown)."""
+
+    performer: str
+    state: str
+
+
+@dataclass
+class PerformerStats:
+    frames_in: int = 0
+    dropped_queue: int = 0
+    queries: int = 0
+    queries_skipped: int = 0
+    query_seconds: deque = field(default_factory=lambda: deque(maxlen=2000))
+
+
+class _Channels:
+    """A performer's announced hierarchy: channel rows → model positions."""
+
+    def __init__(self, text: str, performer: str) -> None:
+        self.text = text
+        self.hierarchy, _ = parse_hierarchy(text, f"hierarchy of {performer}")
+        h = self.hierarchy
+        self.smap = map_skeleton(h.joint_names, h.joint_parents())
+        self.layout = layout_of(h)
+        self.indices = list(self.smap.indices)
+        self.scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), self.smap)
+        self.up: str | None = None
+
+    def positions(self, values: np.ndarray) -> np.ndarray:
+        if values.size != self.layout.n_channels:
+            raise ValueError(
+                f"a channel row of this hierarchy has {self.layout.n_channels} values, got {values.size}"
+            )
+        pos = forward_kinematics(self.hierarchy, values.reshape(1, -1), layout=self.layout)
+        model = pos[:, self.indices]
+        if self.up is None:
+            self.up = detect_up_axis(model)
+        return model[0]
+
+
+class Recognizer:
+    """Sessions for every performer that sends frames; see the module docstring.
+
+    ``library`` may be None: then only rule labels are produced.
+    """
+
+    def __init__(
+        self,
+        library: Library | None = None,
+        settings: SessionSettings | None = None,
+        *,
+        scheme: PartitionScheme | None = None,
+        rules: RuleSettings | None = None,
+        event_queue: int = 4096,
+    ) -> None:
+        self.library = library
+        self.settings = settings or SessionSettings()
+        if library is not None:
+            scheme = scheme or library.scheme
+            if self.settings.mode == "cascade" and library.model is None:
+                raise ValueError("the cascade needs a library with a learned tree")
+        self.scheme = scheme or PartitionScheme()
+        self.rules = rules or RuleSettings()
+        self.sessions: dict[str, Session] = {}
+        self.stats: dict[str, PerformerStats] = {}
+        self.malformed: Counter = Counter()
+        self.events_dropped = 0
+        self._event_queue = event_queue
+        self._queues: dict[str, deque] = {}
+        self._channels: dict[str, _Channels] = {}
+        self._last_seen: dict[str, float] = {}
+        self._inflight: set[str] = set()
+        self._subscribers: list[_EventStream] = []
+        self._wake = asyncio.Event()
+        self._tasks: list[asyncio.Task] = []
+        self._executor: ThreadPoolExecutor | None = None
+        self._log_times: dict[str, float] = {}
+        self._closed = False
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    async def __aenter__(self) -> Recognizer:
+        self._loop = asyncio.get_running_loop()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocaprec-query")
+        self._tasks = [
+            asyncio.create_task(self._drain(), name="mocaprec-drain"),
+            asyncio.create_task(self._watch(), name="mocaprec-timeouts"),
+        ]
+        if self.library is not None and len(self.library):
+            # The first query loads (or compiles) the numba kernels: seconds, not
+            # milliseconds. Pay it here rather than on a performer's first window.
+            lib = self.library
+            seqs = [lib.sequence(j, 0) for j in range(N_MODEL)]
+            await self._loop.run_in_executor(
+                self._executor,
+                lambda: query(lib, seqs, top=self.settings.top, mode=self.settings.mode),
+            )
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Process what is queued, close every session (``lost``), stop the worker."""
+        if self._closed:
+            return
+        self._closed = True
+        self._process_all()
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+        await asyncio.sleep(0)  # let finished queries deliver their events
+        for performer in list(self.sessions):
+            self._close_session(performer)
+        for s in self._subscribers:
+            s.close()
+
+    # -- input ----------------------------------------------------------------------------
+
+    def feed(self, packet) -> None:
+        """Take one decoded packet (:class:`Frame`, :class:`Channels`, :class:`Hierarchy`)."""
+        now = time.perf_counter()
+        if isinstance(packet, Hierarchy):
+            known = self._channels.get(packet.performer)
+            if known is not None and known.text == packet.text:
+                return  # announced again (senders repeat it over UDP)
+            try:
+                self._channels[packet.performer] = _Channels(packet.text, packet.performer)
+            except (MocapError, ValueError) as exc:
+                self.bad_packet("hierarchy", str(exc))
+            return
+        if not isinstance(packet, Frame | Channels):
+            self.bad_packet("unknown", f"not a frame: {type(packet).__name__}")
+            return
+        p = packet.performer
+        q = self._queues.get(p)
+        if q is None:
+            q = self._queues[p] = deque(maxlen=self.settings.queue)
+            self.stats.setdefault(p, PerformerStats())
+        st = self.stats[p]
+        st.frames_in += 1
+        if len(q) == q.maxlen:
+            st.dropped_queue += 1
+        q.append((packet, now))
+        self._last_seen[p] = now
+        self._wake.set()
+
+    def bad_packet(self, reason: str, message: str) -> None:
+        """Count a malformed packet by reason; log it at most once a second per reason."""
+        self.malformed[reason] += 1
+        now = time.monotonic()
+        if now - self._log_times.get(reason, -1e9) >= 1.0:
+            self._log_times[reason] = now
+            log.warning(
+                "malformed packet (%s, %d so far): %s", reason, self.malformed[reason], message
+            )
+
+    # -- output ---------------------------------------------------------------------------
+
+    def events(self, maxsize: int | None = None) -> AsyncIterator:
+        """A new stream of every event from now on (each stream has its own bounded queue)."""
+        s = _EventStream(self, maxsize or self._event_queue)
+        self._subscribers.append(s)
+        return s
+
+    def _emit(self, event) -> None:
+        for s in self._subscribers:
+            s.put(event)
+
+    # -- work -----------------------------------------------------------------------------
+
+    async def _drain(self) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            while self._process_some():
+                await asyncio.sleep(0)
+
+    def _process_all(self) -> None:
+        while self._process_some():
+            pass
+
+    def _process_some(self) -> bool:
+        """Up to BATCH frames of every performer with frames waiting; False when all are empty."""
+        busy = False
+        for _p, q in list(self._queues.items()):
+            for _ in range(min(BATCH, len(q))):
+                busy = True
+                packet, arrived = q.popleft()
+                self._process(packet, arrived)
+        return busy
+
+    def _session(self, p: str, packet) -> Session | None:
+        s = self.sessions.get(p)
+        if s is not None:
+            return s
+        kwargs = {}
+        if isinstance(packet, Channels):
+            ch = self._channels[p]
+            kwargs = {"scale": ch.scale, "up": ch.up}
+        s = self.sessions[p] = Session(p, self.settings, self.scheme, self.rules, **kwargs)
+        self._emit(StateEvent(p, "active"))
+        return s
+
+    def _process(self, packet, arrived: float) -> None:
+        p = packet.performer
+        if isinstance(packet, Channels):
+            ch = self._channels.get(p)
+            if ch is None:
+                self.bad_packet("no_hierarchy", f"{p}: channels before a hierarchy was announced")
+                return
+            try:
+                joints = ch.positions(packet.values)
+            except ValueError as exc:
+                self.bad_packet("arguments", f"{p}: {exc}")
+                return
+        else:
+            joints = (
+                packet.joints * self.settings.units if self.settings.units != 1.0 else packet.joints
+            )
+        session = self._session(p, packet)
+        for out in session.push(packet.t, packet.index, joints):
+            if isinstance(out, LabelChange):
+                self._emit(LabelEvent(p, out.t, out.label, out.confidence, out.repeat, arrived))
+            elif isinstance(out, WindowQuery) and self.library is not None:
+                self._submit(out, arrived)
+
+    def _submit(self, wq: WindowQuery, arrived: float) -> None:
+        st = self.stats[wq.performer]
+        if wq.performer in self._inflight or self._executor is None:
+            st.queries_skipped += 1
+            return
+        self._inflight.add(wq.performer)
+        fut = self._loop.run_in_executor(self._executor, self._run_query, wq)
+        fut.add_done_callback(lambda f: self._query_done(wq, arrived, f))
+
+    def _run_query(self, wq: WindowQuery) -> dict:
+        s = self.settings
+        result = query(self.library, wq.sequences, top=s.top, mode=s.mode)
+        return {
+            "t": wq.t,
+            "window": {
+                "start": wq.start,
+                "end": wq.t,
+                "frames": wq.frames,
+                "first_frame": wq.first_frame,
+                "last_frame": wq.last_frame,
+                "session_frame": wq.session_frame,
+                "fps": wq.fps,
+            },
+            "knn": {"label": result.label, "confidence": round(result.confidence, 6)},
+            "matches": [
+                {"clip": m.id, "label": m.label, "distance": m.distance} for m in result.matches
+            ],
+            "stats": {
+                k: v
+                for k, v in result.stats.items()
+                if isinstance(v, int | float | str | list) and k != "mode"
+            },
+        }
+
+    def _query_done(self, wq: WindowQuery, arrived: float, fut) -> None:
+        self._inflight.discard(wq.performer)
+        if fut.cancelled():
+            return
+        exc = fut.exception()
+        if exc is not None:
+            log.error("query of %s failed: %s", wq.performer, exc)
+            return
+        doc = fut.result()
+        st = self.stats.get(wq.performer)
+        if st is not None:
+            st.queries += 1
+            st.query_seconds.append(doc["stats"].get("seconds", 0.0))
+        self._emit(MatchEvent(wq.performer, wq.t, doc, arrived))
+
+    async def _watch(self) -> None:
+        period = min(0.25, self.settings.timeout / 4)
+        while True:
+            await asyncio.sleep(period)
+            now = time.perf_counter()
+            for p, seen in list(self._last_seen.items()):
+                if now - seen > self.settings.timeout and not self._queues[p]:
+                    self._close_session(p)
+
+    def _close_session(self, p: str) -> None:
+        self._last_seen.pop(p, None)
+        if self.sessions.pop(p, None) is not None:
+            self._emit(StateEvent(p, "lost"))
+
+    # -- reporting ------------------------------------------------------------------------
+
+    def snapshot(self) -> dict:
+        """Counters per performer and malformed packets by reason (the ``--stats`` document)."""
+        out: dict = {"performers": {}, "malformed": dict(self.malformed)}
+        out["events_dropped"] = self.events_dropped + sum(s.dropped for s in self._subscribers)
+        for p, st in self.stats.items():
+            session = self.sessions.get(p)
+            counts = dict(session.counts) if session else {}
+            qs = np.array(st.query_seconds, dtype=np.float64)
+            out["performers"][p] = {
+                "frames_in": st.frames_in,
+                "dropped_queue": st.dropped_queue,
+                "queued": len(self._queues.get(p, ())),
+                **counts,
+                "queries": st.queries,
+                "queries_skipped": st.queries_skipped,
+                "query_ms": {
+                    f"p{q}": round(float(np.percentile(qs, q)) * 1e3, 3) for q in PERCENTILES
+                }
+                if qs.size
+                else {},
+                "label": session.label if session else "lost",
+            }
+        return out
+
+
+class _EventStream:
+    """One consumer's bounded queue of events; iterate with ``async for``."""
+
+    def __init__(self, rec: Recognizer, maxsize: int) -> None:
+        self._rec = rec
+        self._q: deque = deque(maxlen=maxsize)
+        self._ready = asyncio.Event()
+        self._closed = False
+        self.dropped = 0
+
+    def put(self, event) -> None:
+        if len(self._q) == self._q.maxlen:
+            self.dropped += 1
+        self._q.append(event)
+        self._ready.set()
+
+    def close(self) -> None:
+        self._closed = True
+        self._ready.set()
+
+    def __aiter__(self) -> _EventStream:
+        return self
+
+    async def __anext__(self):
+        while not self._q:
+            if self._closed:
+                raise StopAsyncIteration
+            self._ready.clear()
+            await self._ready.wait()
+        return self._q.popleft()
+
+    def aclose_stream(self) -> None:
+        if self in self._rec._subscribers:
+            self._rec._subscribers.remove(self)
+        self.close()

@@ -1,0 +1,246 @@
+"""One performer's online session: frames in, labels and window queries out.
+
+Pure and synchronous (no sockets, no asyncio), so that it can be tested frame
+by frame and reused by any transport. Per frame, in capture time:
+
+1. ordering: a frame whose capture time is not after the previous one is a
+   duplicate (same time) or out of order, dropped and counted; a gap longer
+   than ``gap`` seconds starts the features afresh (a *reset*);
+2. the first ``probe_frames`` frames measure the frame rate (median interval)
+   and the leg length; they are then pushed like every later frame;
+3. codes and keyspaces (:class:`engine.online.OnlineKeyspaces`, identical to
+   the batch path), rule labels with hysteresis
+   (:class:`engine.semantics.SemanticLabeler`): a label is emitted on change
+   and repeated every ``label_repeat`` seconds;
+4. every ``hop`` seconds, once ``window`` seconds of frames are there, the
+   codes of the last ``window`` seconds become a :class:`WindowQuery`, the
+   same sequences :func:`engine.library.clip_sequences` cuts offline from a
+   clip (``mocaprec query --start --end``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.dtw import element_features
+from engine.features import BodyParams, PartitionScheme
+from engine.keyspaces import keyspaces
+from engine.online import OnlineKeyspaces
+from engine.semantics import RuleSettings, SemanticLabeler
+from engine.skeleton import N_MODEL, axis_vector, leg_length_from_positions
+
+MODES = ("cascade", "exact", "all")
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """How the service treats every performer's stream.
+
+    Attributes:
+        window: seconds of frames in a nearest-clip query.
+        hop: seconds of capture time between two queries.
+        top: nearest clips reported per query.
+        mode: ``cascade`` (the paper's), ``exact`` or ``all`` (engine.retrieval).
+        gap: a jump of more than this many seconds in capture time resets the
+            session's features and window (a dropped frame or two does not).
+        timeout: seconds without any frame (wall clock) after which a
+            performer is closed and reported ``lost``.
+        queue: frames held per performer before the oldest are dropped.
+        fps: the senders' frame rate in frames per second; None measures it
+            from the first frames' capture times.
+        units: metres per unit of incoming positions (0.01 for centimetres).
+        up: the up axis of incoming positions (wire format: ``+y``).
+        label_repeat: seconds of capture time between repeats of an unchanged label.
+        probe_frames: frames that measure the rate and the leg length.
+    """
+
+    window: float = 2.0
+    hop: float = 0.5
+    top: int = 5
+    mode: str = "cascade"
+    gap: float = 0.5
+    timeout: float = 3.0
+    queue: int = 1024
+    fps: float | None = None
+    units: float = 1.0
+    up: str = "+y"
+    label_repeat: float = 1.0
+    probe_frames: int = 8
+
+    def __post_init__(self) -> None:
+        for name in ("window", "hop", "gap", "timeout", "units", "label_repeat"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v}")
+        if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be > 0 frames per second, got {self.fps}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.top < 1 or self.queue < 1 or self.probe_frames < 2:
+            raise ValueError("top and queue must be >= 1 and probe_frames >= 2")
+        axis_vector(self.up)
+
+
+@dataclass(frozen=True, eq=False)
+class WindowQuery:
+    """The last ``window`` seconds of one performer, ready for the library.
+
+    ``sequences`` are the 16 element sequences; ``first_frame``/``last_frame``
+    the sender's frame indices and ``start``/``t`` the capture times of the
+    window's first and last frames; ``session_frame`` is the session frame
+    number of the first frame (since the last reset), so that
+    ``first / fps`` is where the same window starts in a replayed clip.
+    """
+
+    performer: str
+    t: float
+    start: float
+    first_frame: int
+    last_frame: int
+    session_frame: int
+    frames: int
+    fps: float
+    sequences: list
+
+
+@dataclass(frozen=True)
+class LabelChange:
+    """A rule label at capture time ``t``; ``repeat`` when it did not change."""
+
+    performer: str
+    t: float
+    label: str
+    confidence: float
+    repeat: bool
+
+
+class Session:
+    """Online features, labels and window queries of one performer.
+
+    ``scale`` is the leg length in the units of the frames when known (the
+    channels form knows it from the hierarchy's offsets, as offline); else
+    it is measured from the first frames.
+    """
+
+    def __init__(
+        self,
+        performer: str,
+        settings: SessionSettings | None = None,
+        scheme: PartitionScheme | None = None,
+        rules: RuleSettings | None = None,
+        *,
+        scale: float | None = None,
+        up: str | None = None,
+    ) -> None:
+        self.performer = performer
+        self.settings = settings or SessionSettings()
+        self.scheme = scheme or PartitionScheme()
+        self.rules = rules or RuleSettings()
+        self._scale = scale
+        self._up = up or self.settings.up
+        self.body: BodyParams | None = None
+        self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "resets": 0, "labels": 0}
+        self.label = "unknown"
+        self.confidence = 0.0
+        self._last_t = -math.inf
+        self._probe: list[tuple[float, int, np.ndarray]] = []
+        self._online: OnlineKeyspaces | None = None
+
+    # -- per frame ------------------------------------------------------------------------
+
+    def push(self, t: float, index: int, joints: np.ndarray) -> list:
+        """Take one frame ``(16, 3)`` at capture time ``t`` (s); return its outputs."""
+        if t <= self._last_t:
+            self.counts["duplicate" if t == self._last_t else "out_of_order"] += 1
+            return []
+        out: list = []
+        if self.body is not None and t - self._last_t > self.settings.gap:
+            self.counts["resets"] += 1
+            self._start()
+        self._last_t = t
+        self.counts["frames"] += 1
+        if self.body is None:
+            self._probe.append((t, index, np.array(joints, dtype=np.float64)))
+            if len(self._probe) < self.settings.probe_frames:
+                return out
+            self._calibrate()
+            probe, self._probe = self._probe, []
+            for pt, pi, pj in probe:
+                self._frame(pt, pi, pj, out)
+            return out
+        self._frame(t, index, joints, out)
+        return out
+
+    def _calibrate(self) -> None:
+        times = np.array([p[0] for p in self._probe])
+        fps = self.settings.fps or float(1.0 / np.median(np.diff(times)))
+        positions = np.stack([p[2] for p in self._probe])
+        scale = self._scale or leg_length_from_positions(positions)
+        up = tuple(float(x) for x in axis_vector(self._up))
+        self.body = BodyParams(up, scale, fps)
+        self._start()
+
+    def _start(self) -> None:
+        body = self.body
+        assert body is not None
+        self._online = OnlineKeyspaces(self.scheme, body, keep_codes=False, keep_runs=False)
+        self.min_frames = self._online.min_frames
+        self._labeler = SemanticLabeler(body.fps, self.min_frames, self.rules)
+        self.window_frames = max(2, round(self.settings.window * body.fps))
+        w = self.window_frames
+        self._codes = np.zeros((w, N_MODEL), dtype=np.uint8)
+        self._times = np.zeros(w, dtype=np.float64)
+        self._index = np.zeros(w, dtype=np.int64)
+        self._n = 0
+        self._next_query = -math.inf
+        self._label_sent = -math.inf
+
+    def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
+        online = self._online
+        online.push(joints)
+        codes = online.last_codes
+        k = self._n % self.window_frames
+        self._codes[k] = codes
+        self._times[k] = t
+        self._index[k] = index
+        self._n += 1
+        change = self._labeler.push(codes)
+        if change is not None:
+            self.label, self.confidence = change
+            self.counts["labels"] += 1
+            self._label_sent = t
+            out.append(LabelChange(self.performer, t, self.label, self.confidence, False))
+        elif t - self._label_sent >= self.settings.label_repeat - 1e-9:
+            self.confidence = self._labeler.confidence
+            self._label_sent = t
+            out.append(LabelChange(self.performer, t, self.label, self.confidence, True))
+        if self._n >= self.window_frames and t >= self._next_query - 1e-9:
+            out.append(self._window_query())
+            hop = self.settings.hop
+            if self._next_query == -math.inf:
+                self._next_query = t
+            while self._next_query <= t + 1e-9:
+                self._next_query += hop
+
+    def _window_query(self) -> WindowQuery:
+        w = self.window_frames
+        k = self._n % w
+        order = np.concatenate([np.arange(k, w), np.arange(0, k)])
+        codes = self._codes[order]
+        fps = self.body.fps
+        ks = keyspaces(codes, fps, self.min_frames, final=True)
+        seqs = [element_features(ks[j].absorbed, fps) for j in range(N_MODEL)]
+        return WindowQuery(
+            self.performer,
+            float(self._times[order[-1]]),
+            float(self._times[order[0]]),
+            int(self._index[order[0]]),
+            int(self._index[order[-1]]),
+            self._n - w,
+            w,
+            fps,
+            seqs,
+        )

@@ -1,0 +1,482 @@
+"""The wire format, version 1: the one module that encodes and decodes it.
+
+Everything that goes over a socket is built and read here: the service's
+transports, the listener and the replayer all call these functions, so a
+sender and the receiver cannot disagree. The README's "Wire format" section
+documents the same layout for independent clients.
+
+In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
+
+* OSC ``/mocap/v1/<performer>/frame`` type tags ``,di`` + 48 ``f``: capture
+  time (s, float64), frame index (int32), then x, y, z of the 16 model joints
+  in :data:`engine.skeleton.MODEL_JOINTS` order, metres, Y up. Bundles (also
+  nested) of such messages are read element by element.
+* OSC ``/mocap/v1/<performer>/hierarchy ,s`` (BVH HIERARCHY text) and
+  ``/mocap/v1/<performer>/channels ,di`` + n ``f`` (one BVH MOTION row).
+* OSC VMC ``/VMC/Ext/Bone/Pos ,sfffffff`` (bone, local position, local
+  rotation quaternion x y z w), ``/VMC/Ext/Root/Pos`` likewise, ``/VMC/Ext/T ,f``.
+* MQTT ``mocap/v1/<performer>/frame``: JSON ``{"t", "frame", "joints": [[x, y, z] × 16]}``
+  or the binary payload below; ``mocap/v1/<performer>/hierarchy`` (text,
+  retained); ``mocap/v1/<performer>/channels``: JSON ``{"t", "frame", "channels": [...]}``
+  or binary.
+* Binary payload (little-endian): ``b"MOCP"``, uint8 version (1), uint8 kind
+  (1 positions, 2 channels), uint16 count of values, float64 t, int32 frame,
+  then ``count`` float32 (48 for positions). 20 bytes of header.
+
+Out:
+
+* OSC ``/recog/v1/<performer>/label ,sf`` (rule label, confidence 0..1),
+  ``/recog/v1/<performer>/knn ,sf``, ``/recog/v1/<performer>/match ,isfs``
+  (rank from 0, clip id, distance, clip label),
+  ``/recog/v1/<performer>/stats ,iiiiff`` (candidates, joint distances, DTW
+  cells, window frames, query seconds, window end t),
+  ``/recog/v1/<performer>/state ,s`` (``active`` or ``lost``).
+* MQTT ``recog/v1/<performer>/label`` JSON ``{"label", "confidence", "t"}``
+  (QoS 1, retained), ``recog/v1/<performer>/match`` JSON ``{"t", "window",
+  "knn", "matches", "stats"}``, ``recog/v1/<performer>/state`` (retained) and
+  ``recog/v1/$state`` ``online``/``offline`` (retained, the last will).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.errors import TransportError
+from engine.skeleton import N_MODEL
+
+VERSION = 1
+N_FLOATS = 3 * N_MODEL
+PERFORMER = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+
+IN_PREFIX = "/mocap/v1/"
+OUT_PREFIX = "/recog/v1/"
+MQTT_IN = "mocap/v1"
+MQTT_OUT = "recog/v1"
+VMC_BONE = "/VMC/Ext/Bone/Pos"
+VMC_ROOT = "/VMC/Ext/Root/Pos"
+VMC_TIME = "/VMC/Ext/T"
+
+BINARY_MAGIC = b"MOCP"
+KIND_POSITIONS = 1
+KIND_CHANNELS = 2
+_BIN_HEAD = struct.Struct("<4sBBHdi")
+_BUNDLE = b"#bundle\0"
+
+
+class WireError(TransportError):
+    """A packet that is not wire format v1; ``reason`` is a short key used in the counters."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        self.reason = reason
+        super().__init__(message)
+
+
+# --- decoded packets -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """Positions of the 16 model joints ``(16, 3)`` float64 at capture time ``t`` (s)."""
+
+    performer: str
+    t: float
+    index: int
+    joints: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Channels:
+    """One row of BVH channel values at capture time ``t`` (s)."""
+
+    performer: str
+    t: float
+    index: int
+    values: np.ndarray
+
+
+@dataclass(frozen=True)
+class Hierarchy:
+    """A performer's BVH HIERARCHY text, announced before its channel rows."""
+
+    performer: str
+    text: str
+
+
+@dataclass(frozen=True)
+class VmcBone:
+    """One VMC bone (or the root, ``bone == ""``): local position and rotation (x, y, z, w)."""
+
+    bone: str
+    position: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class VmcTime:
+    """VMC's ``/VMC/Ext/T``: the sender's time in seconds."""
+
+    t: float
+
+
+# --- OSC primitives --------------------------------------------------------------------------
+
+
+def _osc_string(text: str) -> bytes:
+    raw = text.encode("utf-8") + b"\0"
+    return raw + b"\0" * (-len(raw) % 4)
+
+
+def osc_message(address: str, tags: str, *args) -> bytes:
+    """Encode one OSC message; ``tags`` without the comma (``"sf"``), one per argument."""
+    if len(tags) != len(args):
+        raise ValueError(f"{len(tags)} type tags for {len(args)} arguments")
+    out = [_osc_string(address), _osc_string("," + tags)]
+    for tag, arg in zip(tags, args, strict=True):
+        if tag == "s":
+            out.append(_osc_string(str(arg)))
+        elif tag == "i":
+            out.append(struct.pack(">i", int(arg)))
+        elif tag == "f":
+            out.append(struct.pack(">f", float(arg)))
+        elif tag == "d":
+            out.append(struct.pack(">d", float(arg)))
+        else:
+            raise ValueError(f"unsupported OSC type tag {tag!r}")
+    return b"".join(out)
+
+
+def osc_bundle(messages: list[bytes], timetag: int = 1) -> bytes:
+    """An OSC bundle of encoded messages (timetag 1 = "immediately")."""
+    parts = [_BUNDLE, struct.pack(">Q", timetag)]
+    for m in messages:
+        parts.append(struct.pack(">i", len(m)))
+        parts.append(m)
+    return b"".join(parts)
+
+
+def _read_string(data: bytes, pos: int) -> tuple[str, int]:
+    end = data.find(b"\0", pos)
+    if end < 0:
+        raise WireError("truncated", "an OSC string has no terminating NUL")
+    text = data[pos:end].decode("utf-8", errors="replace")
+    return text, end + 1 + (-(end + 1 - pos) % 4)
+
+
+_ARG = {"i": struct.Struct(">i"), "f": struct.Struct(">f"), "d": struct.Struct(">d")}
+_ARG["h"] = struct.Struct(">q")
+_ARG["t"] = struct.Struct(">Q")
+
+
+def parse_message(data: bytes) -> tuple[str, str, list]:
+    """Decode one OSC message: ``(address, tags without comma, arguments)``."""
+    if not data.startswith(b"/"):
+        raise WireError("address", "an OSC message must start with '/'")
+    address, pos = _read_string(data, 0)
+    if pos >= len(data) or data[pos : pos + 1] != b",":
+        raise WireError("type_tags", f"{address}: no type tag string")
+    tags, pos = _read_string(data, pos)
+    tags = tags[1:]
+    args: list = []
+    for tag in tags:
+        if tag == "s":
+            if pos >= len(data):
+                raise WireError("truncated", f"{address}: message ends before its arguments")
+            text, pos = _read_string(data, pos)
+            args.append(text)
+        elif tag in _ARG:
+            s = _ARG[tag]
+            if pos + s.size > len(data):
+                raise WireError("truncated", f"{address}: message ends before its arguments")
+            args.append(s.unpack_from(data, pos)[0])
+            pos += s.size
+        elif tag == "b":
+            if pos + 4 > len(data):
+                raise WireError("truncated", f"{address}: message ends before its arguments")
+            (n,) = struct.unpack_from(">i", data, pos)
+            args.append(bytes(data[pos + 4 : pos + 4 + n]))
+            pos += 4 + n + (-n % 4)
+        elif tag in "TF":
+            args.append(tag == "T")
+        elif tag in "NI":
+            args.append(None)
+        else:
+            raise WireError("type_tags", f"{address}: unsupported OSC type tag {tag!r}")
+    return address, tags, args
+
+
+def split_packet(data: bytes) -> tuple[list[bytes], list[str]]:
+    """The messages of a datagram (itself, or a bundle's elements, nested) and errors of truncation."""
+    if not data.startswith(_BUNDLE):
+        return [data], []
+    messages: list[bytes] = []
+    errors: list[str] = []
+    pos = 16
+    if len(data) < 16:
+        return [], ["truncated"]
+    while pos < len(data):
+        if pos + 4 > len(data):
+            errors.append("truncated")
+            break
+        (n,) = struct.unpack_from(">i", data, pos)
+        pos += 4
+        if n <= 0 or pos + n > len(data):
+            errors.append("truncated")
+            break
+        inner, err = split_packet(data[pos : pos + n])
+        messages.extend(inner)
+        errors.extend(err)
+        pos += n
+    return messages, errors
+
+
+# --- frames in -------------------------------------------------------------------------------
+
+_FRAME_TAGS = _osc_string(",di" + "f" * N_FLOATS)
+_FRAME_ARGS = struct.Struct(f">di{N_FLOATS}f")
+
+
+def check_performer(name: str) -> str:
+    """The performer name if it is valid on the wire, else ``WireError``."""
+    if not PERFORMER.fullmatch(name):
+        raise WireError(
+            "performer", f"performer {name!r} must be 1-64 of letters, digits, '-', '_', '.'"
+        )
+    return name
+
+
+def _check_frame(performer: str, t: float, joints: np.ndarray) -> None:
+    if not math.isfinite(t):
+        raise WireError("nan", f"{performer}: capture time is {t}")
+    if not np.isfinite(joints).all():
+        raise WireError("nan", f"{performer}: a joint coordinate is NaN or infinite")
+
+
+def encode_frame(performer: str, t: float, index: int, joints: np.ndarray) -> bytes:
+    """OSC ``/mocap/v1/<performer>/frame ,di`` + 48 f."""
+    flat = np.asarray(joints, dtype=np.float64).reshape(-1)
+    if flat.size != N_FLOATS:
+        raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
+    return (
+        _osc_string(f"{IN_PREFIX}{performer}/frame")
+        + _FRAME_TAGS
+        + _FRAME_ARGS.pack(float(t), int(index), *flat.tolist())
+    )
+
+
+def encode_hierarchy(performer: str, text: str) -> bytes:
+    """OSC ``/mocap/v1/<performer>/hierarchy ,s``."""
+    return osc_message(f"{IN_PREFIX}{performer}/hierarchy", "s", text)
+
+
+def encode_channels(performer: str, t: float, index: int, values: np.ndarray) -> bytes:
+    """OSC ``/mocap/v1/<performer>/channels ,di`` + n f."""
+    vals = np.asarray(values, dtype=np.float64).reshape(-1)
+    n = vals.size
+    return (
+        _osc_string(f"{IN_PREFIX}{performer}/channels")
+        + _osc_string(",di" + "f" * n)
+        + struct.pack(f">di{n}f", float(t), int(index), *vals.tolist())
+    )
+
+
+def _performer_kind(address: str) -> tuple[str, str]:
+    rest = address[len(IN_PREFIX) :]
+    performer, _, kind = rest.rpartition("/")
+    return check_performer(performer), kind
+
+
+def decode_osc_message(data: bytes):
+    """One OSC message → a :class:`Frame`, :class:`Channels`, :class:`Hierarchy`,
+    :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is wrong."""
+    # Fast path: the fixed-layout frame message is 0.5 µs with one unpack.
+    if data.startswith(b"/mocap/v1/"):
+        end = data.find(b"\0", 10)
+        if end > 0:
+            pos = end + 1 + (-(end + 1) % 4)
+            if (
+                data.startswith(_FRAME_TAGS, pos)
+                and len(data) == pos + len(_FRAME_TAGS) + _FRAME_ARGS.size
+            ):
+                address = data[:end].decode("utf-8", errors="replace")
+                if address.endswith("/frame"):
+                    performer = check_performer(address[len(IN_PREFIX) : -len("/frame")])
+                    vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
+                    joints = np.array(vals[2:], dtype=np.float64).reshape(N_MODEL, 3)
+                    _check_frame(performer, vals[0], joints)
+                    return Frame(performer, vals[0], vals[1], joints)
+    address, tags, args = parse_message(data)
+    if address.startswith(IN_PREFIX):
+        performer, kind = _performer_kind(address)
+        if kind == "frame":
+            if tags != "di" + "f" * N_FLOATS:
+                raise WireError(
+                    "arguments",
+                    f"{address}: expected type tags ,di + {N_FLOATS} f, got ,{tags[:12]}… "
+                    f"({len(tags)} arguments)",
+                )
+            joints = np.array(args[2:], dtype=np.float64).reshape(N_MODEL, 3)
+            _check_frame(performer, args[0], joints)
+            return Frame(performer, args[0], args[1], joints)
+        if kind == "channels":
+            if len(tags) < 3 or tags[:2] != "di" or set(tags[2:]) != {"f"}:
+                raise WireError("arguments", f"{address}: expected type tags ,di + floats")
+            values = np.array(args[2:], dtype=np.float64)
+            _check_frame(performer, args[0], values)
+            return Channels(performer, args[0], args[1], values)
+        if kind == "hierarchy":
+            if tags != "s":
+                raise WireError("arguments", f"{address}: expected type tags ,s")
+            return Hierarchy(performer, args[0])
+        raise WireError("address", f"{address}: unknown message (frame, channels or hierarchy)")
+    if address in (VMC_BONE, VMC_ROOT):
+        if len(tags) < 8 or tags[0] != "s" or set(tags[1:8]) != {"f"}:
+            raise WireError("arguments", f"{address}: expected type tags ,sfffffff")
+        vals = np.array(args[1:8], dtype=np.float64)
+        if not np.isfinite(vals).all():
+            raise WireError("nan", f"{address}: a NaN or infinite value")
+        name = "" if address == VMC_ROOT else args[0]
+        return VmcBone(name, tuple(vals[:3].tolist()), tuple(vals[3:7].tolist()))
+    if address == VMC_TIME:
+        if tags != "f" or not math.isfinite(args[0]):
+            raise WireError("arguments", f"{address}: expected one finite float")
+        return VmcTime(float(args[0]))
+    if address.startswith("/VMC/"):
+        return None  # other VMC messages (blend shapes, devices) carry nothing we use
+    raise WireError("address", f"{address}: not a wire v1 address")
+
+
+# --- MQTT payloads ---------------------------------------------------------------------------
+
+
+def mqtt_topic(kind: str, performer: str, prefix: str = MQTT_IN) -> str:
+    return f"{prefix}/{performer}/{kind}"
+
+
+def encode_binary(t: float, index: int, values: np.ndarray, kind: int = KIND_POSITIONS) -> bytes:
+    """The compact binary payload (header + little-endian float32)."""
+    vals = np.asarray(values, dtype="<f4").reshape(-1)
+    return (
+        _BIN_HEAD.pack(BINARY_MAGIC, VERSION, kind, vals.size, float(t), int(index))
+        + vals.tobytes()
+    )
+
+
+def encode_json_frame(t: float, index: int, joints: np.ndarray) -> bytes:
+    """The JSON frame payload ``{"t", "frame", "joints"}`` (float64 kept exactly)."""
+    rows = np.asarray(joints, dtype=np.float64).reshape(N_MODEL, 3).tolist()
+    return json.dumps({"t": float(t), "frame": int(index), "joints": rows}).encode()
+
+
+def encode_json_channels(t: float, index: int, values: np.ndarray) -> bytes:
+    vals = np.asarray(values, dtype=np.float64).reshape(-1).tolist()
+    return json.dumps({"t": float(t), "frame": int(index), "channels": vals}).encode()
+
+
+def _decode_binary(performer: str, payload: bytes, want: int):
+    if len(payload) < _BIN_HEAD.size:
+        raise WireError("truncated", f"{performer}: binary payload shorter than its header")
+    magic, version, kind, count, t, index = _BIN_HEAD.unpack_from(payload)
+    if magic != BINARY_MAGIC or version != VERSION:
+        raise WireError("payload", f"{performer}: not a v1 binary payload")
+    if kind != want:
+        raise WireError("payload", f"{performer}: binary payload of kind {kind}, expected {want}")
+    if len(payload) != _BIN_HEAD.size + 4 * count:
+        raise WireError("truncated", f"{performer}: binary payload length does not match its count")
+    values = np.frombuffer(payload, dtype="<f4", offset=_BIN_HEAD.size).astype(np.float64)
+    _check_frame(performer, t, values)
+    return t, index, values
+
+
+def _decode_json(performer: str, payload: bytes, key: str):
+    try:
+        doc = json.loads(payload)
+        t = float(doc["t"])
+        index = int(doc["frame"])
+        values = np.asarray(doc[key], dtype=np.float64)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise WireError(
+            "payload", f"{performer}: JSON payload needs t, frame, {key}: {exc}"
+        ) from None
+    _check_frame(performer, t, values)
+    return t, index, values
+
+
+def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
+    """One MQTT message on ``<prefix>/<performer>/<kind>`` → Frame, Channels or Hierarchy."""
+    if not topic.startswith(prefix + "/"):
+        raise WireError("address", f"{topic}: not under {prefix}/")
+    performer, _, kind = topic[len(prefix) + 1 :].rpartition("/")
+    check_performer(performer)
+    payload = bytes(payload)
+    if kind == "hierarchy":
+        return Hierarchy(performer, payload.decode("utf-8", errors="replace"))
+    if kind not in ("frame", "channels"):
+        raise WireError("address", f"{topic}: unknown kind {kind!r} (frame, channels or hierarchy)")
+    want = KIND_POSITIONS if kind == "frame" else KIND_CHANNELS
+    if payload.startswith(b"{"):
+        t, index, values = _decode_json(
+            performer, payload, "joints" if kind == "frame" else "channels"
+        )
+    else:
+        t, index, values = _decode_binary(performer, payload, want)
+    if kind == "channels":
+        return Channels(performer, t, index, values.reshape(-1))
+    if values.size != N_FLOATS:
+        raise WireError("arguments", f"{topic}: a frame has {N_FLOATS} values, got {values.size}")
+    return Frame(performer, t, index, values.reshape(N_MODEL, 3))
+
+
+# --- out -------------------------------------------------------------------------------------
+
+
+def osc_label(performer: str, label: str, confidence: float) -> bytes:
+    return osc_message(f"{OUT_PREFIX}{performer}/label", "sf", label, confidence)
+
+
+def osc_state(performer: str, state: str) -> bytes:
+    return osc_message(f"{OUT_PREFIX}{performer}/state", "s", state)
+
+
+def osc_match_messages(performer: str, doc: dict) -> list[bytes]:
+    """The knn, match (one per clip) and stats messages of one window query document."""
+    p = f"{OUT_PREFIX}{performer}"
+    out = [osc_message(f"{p}/knn", "sf", doc["knn"]["label"], doc["knn"]["confidence"])]
+    for rank, m in enumerate(doc["matches"]):
+        out.append(osc_message(f"{p}/match", "isfs", rank, m["clip"], m["distance"], m["label"]))
+    s = doc["stats"]
+    out.append(
+        osc_message(
+            f"{p}/stats",
+            "iiiiff",
+            s.get("candidates", 0),
+            s.get("joint_distances", 0),
+            s.get("dtw_cells", 0),
+            doc["window"]["frames"],
+            s.get("seconds", 0.0),
+            doc["t"],
+        )
+    )
+    return out
+
+
+def decode_output(data: bytes) -> list[tuple[str, str, list]]:
+    """The ``(performer, kind, args)`` of the recognizer messages in a datagram (for listeners)."""
+    messages, _ = split_packet(data)
+    out = []
+    for m in messages:
+        address, _, args = parse_message(m)
+        if not address.startswith(OUT_PREFIX):
+            raise WireError("address", f"{address}: not a /recog/v1 address")
+        performer, _, kind = address[len(OUT_PREFIX) :].rpartition("/")
+        out.append((performer, kind, args))
+    return out
+
+
+def json_label(label: str, confidence: float, t: float) -> bytes:
+    return json.dumps({"label": label, "confidence": round(float(confidence), 6), "t": t}).encode()

@@ -1,0 +1,103 @@
+"""A performer's session frame by frame: the same labels and windows as the offline path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.clip import load_clip
+from engine.library import clip_sequences
+from engine.samples import sample_path
+from engine.semantics import label_timeline
+from stream.session import LabelChange, Session, SessionSettings, WindowQuery
+
+from conftest import DATA
+
+
+def play(session: Session, clip, scale: float = 0.01, fps: float | None = None, first: int = 0):
+    fps = fps or clip.body.fps
+    out = []
+    for i, frame in enumerate(clip.model_positions):
+        out.extend(session.push((first + i) / fps, first + i, frame * scale))
+    return out
+
+
+@pytest.mark.parametrize("name", ["walk", "run", "wave-both-hands"])
+def test_labels_and_windows_equal_the_offline_path(name):
+    clip = load_clip(sample_path(name))
+    session = Session(name, SessionSettings(window=2.0, hop=0.5))
+    out = play(session, clip)
+    fps = clip.body.fps
+    labels = [
+        (round(o.t * fps), o.label) for o in out if isinstance(o, LabelChange) and not o.repeat
+    ]
+    offline = label_timeline(clip.codes, fps, clip.scheme.noise_frames(fps))
+    assert labels == [(round(t * fps), lab) for t, lab, _ in offline]
+    windows = [o for o in out if isinstance(o, WindowQuery)]
+    assert windows, "a window query every hop once 2 s are there"
+    assert all(w.frames == 60 for w in windows)
+    starts = [w.first_frame for w in windows]
+    assert starts == list(range(0, 15 * len(starts), 15))  # every 0.5 s of capture time
+    for w in windows:
+        want = clip_sequences(clip, w.first_frame, w.last_frame + 1)
+        for got, exp in zip(w.sequences, want, strict=True):
+            np.testing.assert_array_equal(got, exp)
+
+
+def test_rate_and_body_are_measured_from_the_first_frames():
+    clip = load_clip(sample_path("walk"))
+    session = Session("w")
+    play(session, clip)
+    assert session.body.fps == pytest.approx(30.0)
+    assert session.body.scale == pytest.approx(clip.body.scale * 0.01, rel=1e-9)
+    declared = Session("w", SessionSettings(fps=29.0))
+    play(declared, clip)
+    assert declared.body.fps == 29.0
+
+
+def test_labels_repeat_every_second_of_capture_time():
+    clip = load_clip(sample_path("walk"))
+    out = play(Session("w", SessionSettings(label_repeat=1.0)), clip)
+    times = [o.t for o in out if isinstance(o, LabelChange)]
+    assert max(np.diff(times)) <= 1.0 + 1 / 30 + 1e-9
+    assert any(o.repeat for o in out if isinstance(o, LabelChange))
+
+
+def test_duplicates_and_out_of_order_frames_are_dropped_and_counted():
+    clip = load_clip(sample_path("run"))
+    s = Session("r")
+    frames = clip.model_positions * 0.01
+    order = list(range(40)) + [39, 39, 20, 5] + list(range(40, len(frames)))
+    for i in order:
+        s.push(i / 30, i, frames[i])
+    assert s.counts["duplicate"] == 2 and s.counts["out_of_order"] == 2
+    assert s.counts["frames"] == len(frames)
+    reference = Session("r")
+    for i in range(len(frames)):
+        reference.push(i / 30, i, frames[i])
+    assert s.label == reference.label and s.confidence == reference.confidence
+
+
+def test_a_gap_resets_the_features_and_the_window():
+    clip = load_clip(DATA / "dataset-2/dataset-2_walk_normal_002.bvh.gz")
+    s = Session("g", SessionSettings(gap=0.5))
+    frames = clip.model_positions * 0.01
+    out = []
+    for i in range(120):
+        out.extend(s.push(i / 30, i, frames[i]))
+    for i in range(120, len(frames)):  # one second missing after frame 119
+        out.extend(s.push(i / 30 + 1.0, i, frames[i]))
+    assert s.counts["resets"] == 1
+    windows = [o for o in out if isinstance(o, WindowQuery)]
+    after = [w for w in windows if w.first_frame >= 120]
+    assert after and after[0].first_frame == 120 and after[0].session_frame == 0
+    assert not any(w.first_frame < 120 <= w.last_frame for w in windows)  # no window spans the gap
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="window"):
+        SessionSettings(window=0)
+    with pytest.raises(ValueError, match="mode"):
+        SessionSettings(mode="fast")
+    with pytest.raises(ValueError, match="axis"):
+        SessionSettings(up="w")

@@ -1,0 +1,267 @@
+"""Wire format v1: our encoder against python-osc's decoder and back, bundles, MQTT payloads, bad packets."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from pythonosc import osc_bundle_builder
+from pythonosc.osc_bundle import OscBundle
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
+
+from engine.clip import load_clip
+from engine.samples import sample_path
+from stream import wire
+from stream.vmc import PARENTS, VmcAssembler, multiply, rotate
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return load_clip(sample_path("walk"))
+
+
+def joints_of(walk, t: int) -> np.ndarray:
+    return walk.model_positions[t] * 0.01
+
+
+def python_osc_frame(performer: str, t: float, index: int, joints: np.ndarray) -> bytes:
+    b = OscMessageBuilder(f"/mocap/v1/{performer}/frame")
+    b.add_arg(t, "d")
+    b.add_arg(index, "i")
+    for x in joints.reshape(-1):
+        b.add_arg(float(x), "f")
+    return b.build().dgram
+
+
+def test_our_frame_is_what_python_osc_reads_and_writes(walk):
+    joints = joints_of(walk, 40)
+    ours = wire.encode_frame("alice", 1.25, 40, joints)
+    theirs = python_osc_frame("alice", 1.25, 40, joints)
+    assert ours == theirs  # byte for byte: an independent client can be written against it
+    msg = OscMessage(ours)
+    assert msg.address == "/mocap/v1/alice/frame" and len(msg.params) == 50
+    assert msg.params[0] == 1.25 and msg.params[1] == 40
+    frame = wire.decode_osc_message(theirs)
+    assert (frame.performer, frame.t, frame.index) == ("alice", 1.25, 40)
+    np.testing.assert_array_equal(frame.joints, joints.astype(np.float32).astype(np.float64))
+
+
+def test_generic_path_agrees_with_the_fast_path(walk):
+    joints = joints_of(walk, 3)
+    data = wire.encode_frame("p1", 0.5, 3, joints)
+    fast = wire.decode_osc_message(data)
+    address, tags, args = wire.parse_message(data)
+    assert address == "/mocap/v1/p1/frame" and tags == "di" + "f" * 48
+    np.testing.assert_array_equal(np.array(args[2:]).reshape(16, 3), fast.joints)
+
+
+def test_bundles_nested_and_truncated(walk):
+    frames = [wire.encode_frame("bob", i / 30, i, joints_of(walk, i)) for i in range(5)]
+    b = osc_bundle_builder.OscBundleBuilder(osc_bundle_builder.IMMEDIATELY)
+    for f in frames[:3]:
+        b.add_content(OscMessage(f))
+    inner = b.build()
+    outer = osc_bundle_builder.OscBundleBuilder(osc_bundle_builder.IMMEDIATELY)
+    outer.add_content(inner)
+    outer.add_content(OscMessage(frames[3]))
+    data = outer.build().dgram
+    messages, errors = wire.split_packet(data)
+    assert errors == [] and [wire.decode_osc_message(m).index for m in messages] == [0, 1, 2, 3]
+    ours = wire.osc_bundle(frames)
+    assert OscBundle(ours).num_contents == 5
+    cut = ours[:-100]  # the last element loses its end
+    messages, errors = wire.split_packet(cut)
+    assert len(messages) == 4 and errors == ["truncated"]
+    assert wire.split_packet(b"#bundle\0" + b"\0" * 4) == ([], ["truncated"])
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"garbage", "address"),
+        (wire.osc_message("/other/thing", "i", 1), "address"),
+        (wire.osc_message("/mocap/v1/al/frame", "di", 0.0, 1), "arguments"),
+        (wire.osc_message("/mocap/v1/al/frame", "d" + "f" * 49, *([0.0] * 50)), "arguments"),
+        (
+            wire.osc_message("/mocap/v1/al/frame", "di" + "f" * 47, 0.0, 1, *([0.0] * 47)),
+            "arguments",
+        ),
+        (
+            wire.osc_message("/mocap/v1/al/frame", "di" + "f" * 48, math.nan, 1, *([0.0] * 48)),
+            "nan",
+        ),
+        (
+            wire.osc_message(
+                "/mocap/v1/al/frame", "di" + "f" * 48, 0.0, 1, math.inf, *([0.0] * 47)
+            ),
+            "nan",
+        ),
+        (
+            wire.osc_message("/mocap/v1/a b/frame", "di" + "f" * 48, 0.0, 1, *([0.0] * 48)),
+            "performer",
+        ),
+        (wire.osc_message("/mocap/v1/al/dance", "i", 1), "address"),
+        (wire.osc_message("/mocap/v1/al/hierarchy", "i", 1), "arguments"),
+        (wire.osc_message("/VMC/Ext/Bone/Pos", "sff", "Hips", 0.0, 0.0), "arguments"),
+        (wire.encode_frame("al", 0.0, 1, np.zeros(48))[:-9], "truncated"),
+        (b"/mocap/v1/al/frame\0\0", "type_tags"),
+    ],
+)
+def test_bad_messages_name_their_reason(data, reason):
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_osc_message(data)
+    assert err.value.reason == reason
+
+
+def test_channels_and_hierarchy_messages(walk):
+    text = walk.motion.hierarchy.text
+    h = wire.decode_osc_message(wire.encode_hierarchy("carol", text))
+    assert h == wire.Hierarchy("carol", text)
+    row = walk.motion.channels[10]
+    ch = wire.decode_osc_message(wire.encode_channels("carol", 0.3, 10, row))
+    assert ch.index == 10 and ch.values.shape == row.shape
+    np.testing.assert_array_equal(ch.values, row.astype(np.float32))
+    assert len(OscMessage(wire.encode_channels("carol", 0.3, 10, row)).params) == 2 + row.size
+
+
+def test_mqtt_payloads_json_exact_and_binary_float32(walk):
+    joints = joints_of(walk, 7)
+    f = wire.decode_mqtt("mocap/v1/dan/frame", wire.encode_json_frame(0.2, 7, joints))
+    assert f.performer == "dan" and f.index == 7
+    np.testing.assert_array_equal(f.joints, joints)  # JSON keeps float64 exactly
+    payload = wire.encode_binary(0.2, 7, joints)
+    assert len(payload) == 20 + 48 * 4 and payload[:4] == b"MOCP"
+    g = wire.decode_mqtt("mocap/v1/dan/frame", payload)
+    assert g.t == 0.2 and g.index == 7
+    np.testing.assert_array_equal(g.joints, joints.astype("<f4"))
+    row = walk.motion.channels[7]
+    c = wire.decode_mqtt(
+        "mocap/v1/dan/channels", wire.encode_binary(0.2, 7, row, wire.KIND_CHANNELS)
+    )
+    np.testing.assert_array_equal(c.values, row.astype("<f4"))
+    c = wire.decode_mqtt("mocap/v1/dan/channels", wire.encode_json_channels(0.2, 7, row))
+    np.testing.assert_array_equal(c.values, row)
+    h = wire.decode_mqtt("mocap/v1/dan/hierarchy", walk.motion.hierarchy.text.encode())
+    assert h.text == walk.motion.hierarchy.text
+
+
+@pytest.mark.parametrize(
+    ("topic", "payload", "reason"),
+    [
+        ("other/dan/frame", b"{}", "address"),
+        ("mocap/v1/dan/dance", b"{}", "address"),
+        ("mocap/v1/dan/frame", b"{not json", "payload"),
+        ("mocap/v1/dan/frame", json.dumps({"t": 0, "frame": 1}).encode(), "payload"),
+        (
+            "mocap/v1/dan/frame",
+            json.dumps({"t": 0, "frame": 1, "joints": [[0, 0, 0]]}).encode(),
+            "arguments",
+        ),
+        ("mocap/v1/dan/frame", b'{"t": NaN, "frame": 1, "joints": []}', "nan"),
+        ("mocap/v1/dan/frame", b"MOCP\x01", "truncated"),
+        ("mocap/v1/dan/frame", wire.encode_binary(0, 1, np.zeros(48))[:-4], "truncated"),
+        (
+            "mocap/v1/dan/frame",
+            wire.encode_binary(0, 1, np.zeros(48), wire.KIND_CHANNELS),
+            "payload",
+        ),
+        ("mocap/v1/dan/frame", b"XXXX" + wire.encode_binary(0, 1, np.zeros(48))[4:], "payload"),
+    ],
+)
+def test_bad_mqtt_payloads_name_their_reason(topic, payload, reason):
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_mqtt(topic, payload)
+    assert err.value.reason == reason
+
+
+def test_output_messages_read_by_python_osc():
+    doc = {
+        "t": 3.5,
+        "window": {"frames": 60},
+        "knn": {"label": "walk", "confidence": 0.75},
+        "matches": [{"clip": "a@1.00", "label": "walk", "distance": 0.25}],
+        "stats": {"candidates": 300, "joint_distances": 900, "dtw_cells": 4000, "seconds": 0.002},
+    }
+    msgs = [OscMessage(m) for m in wire.osc_match_messages("eve", doc)]
+    assert [m.address for m in msgs] == [
+        "/recog/v1/eve/knn",
+        "/recog/v1/eve/match",
+        "/recog/v1/eve/stats",
+    ]
+    assert msgs[0].params == ["walk", 0.75]
+    assert msgs[1].params == [0, "a@1.00", 0.25, "walk"]
+    assert msgs[2].params[:4] == [300, 900, 4000, 60]
+    label = OscMessage(wire.osc_label("eve", "run", 0.5))
+    assert label.address == "/recog/v1/eve/label" and label.params == ["run", 0.5]
+    assert wire.decode_output(wire.osc_state("eve", "lost")) == [("eve", "state", ["lost"])]
+
+
+# --- VMC --------------------------------------------------------------------------------
+
+VMC_OF_MODEL = {
+    "root": "Hips",
+    "spine": "Chest",
+    "neck": "Neck",
+    "head": "Head",
+    "l_shoulder": "LeftUpperArm",
+    "l_elbow": "LeftLowerArm",
+    "l_hand": "LeftHand",
+    "r_shoulder": "RightUpperArm",
+    "r_elbow": "RightLowerArm",
+    "r_hand": "RightHand",
+    "l_hip": "LeftUpperLeg",
+    "l_knee": "LeftLowerLeg",
+    "l_foot": "LeftFoot",
+    "r_hip": "RightUpperLeg",
+    "r_knee": "RightLowerLeg",
+    "r_foot": "RightFoot",
+}
+
+
+def conjugate(q):
+    return np.array([-q[0], -q[1], -q[2], q[3]])
+
+
+def vmc_bundle(joints: np.ndarray, rng, t: float) -> bytes:
+    """A VMC sender's bundle for model positions (metres, right-handed): random local rotations."""
+    from engine.skeleton import MODEL_JOINTS
+
+    unity = joints.copy()
+    unity[:, 2] *= -1  # right-handed → Unity's left-handed
+    world = {VMC_OF_MODEL[m]: unity[k] for k, m in enumerate(MODEL_JOINTS)}
+    world["LeftShoulder"] = world["LeftUpperArm"]  # a zero-length clavicle
+    world["RightShoulder"] = world["RightUpperArm"]
+    world["Spine"] = (world["Hips"] + world["Chest"]) / 2
+    rot = {"": np.array([0.0, 0.0, 0.0, 1.0])}
+    pos = {"": np.zeros(3)}
+    msgs = [wire.osc_message("/VMC/Ext/Root/Pos", "sfffffff", "root", 0, 0, 0, 0, 0, 0, 1)]
+    for name, parent in PARENTS.items():
+        if name not in world:
+            continue  # a sender without UpperChest
+        parent = parent if parent in world or parent == "" else PARENTS[parent]
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        local_pos = rotate(conjugate(rot[parent]), world[name] - pos[parent])
+        rot[name] = multiply(rot[parent], q)
+        pos[name] = world[name]
+        msgs.append(wire.osc_message("/VMC/Ext/Bone/Pos", "sfffffff", name, *local_pos, *q))
+    msgs.append(wire.osc_message("/VMC/Ext/T", "f", t))
+    return wire.osc_bundle(msgs)
+
+
+def test_vmc_bones_become_model_frames(walk):
+    rng = np.random.default_rng(3)
+    asm = VmcAssembler("vtuber")
+    for t in (0, 50, 120):
+        joints = joints_of(walk, t)
+        messages, errors = wire.split_packet(vmc_bundle(joints, rng, t / 30))
+        assert not errors
+        for m in messages:
+            asm.add(wire.decode_osc_message(m))
+        frame = asm.frame(now=99.0)
+        assert frame.performer == "vtuber" and frame.t == pytest.approx(t / 30)
+        np.testing.assert_allclose(frame.joints, joints, atol=2e-6)  # float32 on the wire
+    assert asm.frame(now=100.0) is None  # nothing new
