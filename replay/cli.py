@@ -175,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mocaprec",
         description="Streaming motion recognition with temporal-spatial keyspaces.",
+        fromfile_prefix_chars="@",  # mocaprec @ARGS reads arguments from a file, one per line
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -203,9 +204,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("samples", help="list the clips shipped with mocaprec")
     p.set_defaults(func=_cmd_samples)
 
-    from replay.cli_retrieval import add_commands
+    from replay import cli_replay, cli_retrieval, cli_stream
 
-    add_commands(sub)
+    cli_retrieval.add_commands(sub)
+    cli_stream.add_commands(sub)
+    cli_replay.add_commands(sub)
     return parser
 
 

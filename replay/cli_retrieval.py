@@ -77,7 +77,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
         segment_hop=args.segment_hop,
     )
     if not args.no_train and len(set(lib.labels)) >= 2:
-        uniform = args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
+        uniform = (
+            args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
+        )
         lib = train(
             lib, TrainSettings(pairs=args.pairs, max_depth=args.max_depth, uniform_mix=uniform)
         )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import inspect
 import os
 import shutil
 import socket
@@ -44,6 +45,22 @@ def data_dir() -> Path:
     if not (DATA / "manifest.csv").is_file():
         pytest.fail(f"the Bandai Namco clips are expected at {DATA} (or set MOCAPREC_DATA)")
     return DATA
+
+
+# --- async tests without a plugin -------------------------------------------------------
+
+ASYNC_TEST_TIMEOUT = 120  # seconds: a hung socket test fails instead of hanging CI
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """Run ``async def`` tests in a fresh event loop, bounded in time."""
+    if not inspect.iscoroutinefunction(pyfuncitem.obj):
+        return None
+    names = pyfuncitem._fixtureinfo.argnames
+    kwargs = {name: pyfuncitem.funcargs[name] for name in names}
+    asyncio.run(asyncio.wait_for(pyfuncitem.obj(**kwargs), ASYNC_TEST_TIMEOUT))
+    return True
 
 
 # --- a real MQTT broker --------------------------------------------------------------
@@ -125,6 +142,66 @@ def _start_amqtt(port: int):
     return stop
 
 
+class BrokerProcess:
+    """A broker on a fixed loopback port that can be stopped and started again (fault tests)."""
+
+    def __init__(self, folder: Path, port: int | None = None) -> None:
+        self.folder = folder
+        self.port = port or free_port()
+        self.exe = find_mosquitto()
+        forced = os.environ.get("MOCAPREC_TEST_BROKER")
+        if self.exe is None or forced == "amqtt":
+            if os.environ.get("CI", "").lower() == "true":
+                pytest.fail("CI=true but mosquitto is not installed (apt-get install -y mosquitto)")
+            self.exe = None
+        self.kind = "mosquitto" if self.exe else "amqtt"
+        self._proc = None
+        self._stop_amqtt = None
+
+    @property
+    def broker(self) -> Broker:
+        return Broker("127.0.0.1", self.port, self.kind)
+
+    def start(self) -> None:
+        if self.exe is None:
+            self._stop_amqtt = _start_amqtt(self.port)  # listening once it returns
+            return
+        conf = self.folder / "mosquitto.conf"
+        conf.write_text(
+            f"listener {self.port} 127.0.0.1\n"
+            "allow_anonymous true\n"
+            "set_tcp_nodelay true\n"
+            "persistence false\n"
+            "max_queued_messages 10000\n"
+            f"log_dest file {self.folder / 'mosquitto.log'}\n"
+        )
+        self._proc = subprocess.Popen(
+            [self.exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        try:
+            _wait_for_port(self.port)
+        except RuntimeError:
+            self._proc.kill()
+            err = self._proc.stderr.read().decode(errors="replace") if self._proc.stderr else ""
+            raise RuntimeError(f"mosquitto did not start: {err}") from None
+
+    def stop(self) -> None:
+        if self._stop_amqtt is not None:
+            self._stop_amqtt()
+            self._stop_amqtt = None
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        if proc.stderr:
+            proc.stderr.close()
+
+
 @pytest.fixture(scope="session")
 def mqtt_broker(tmp_path_factory) -> Broker:
     """A real MQTT broker on a free loopback port for the whole test session.
@@ -134,44 +211,19 @@ def mqtt_broker(tmp_path_factory) -> Broker:
     CI (``CI=true``) a missing mosquitto is a failure: CI installs it.
     ``MOCAPREC_TEST_BROKER=amqtt`` forces the fallback (to check it).
     """
-    port = free_port()
-    exe = find_mosquitto()
-    forced = os.environ.get("MOCAPREC_TEST_BROKER")
-    if exe is None or forced == "amqtt":
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("CI=true but mosquitto is not installed (apt-get install -y mosquitto)")
-        stop = _start_amqtt(port)  # listening once start() returned; a bare probe upsets amqtt
-        yield Broker("127.0.0.1", port, "amqtt")
-        stop()
-        return
-    folder = tmp_path_factory.mktemp("mosquitto")
-    conf = folder / "mosquitto.conf"
-    conf.write_text(
-        f"listener {port} 127.0.0.1\n"
-        "allow_anonymous true\n"
-        "set_tcp_nodelay true\n"
-        "persistence false\n"
-        "max_queued_messages 10000\n"
-        f"log_dest file {folder / 'mosquitto.log'}\n"
-    )
-    proc = subprocess.Popen(
-        [exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
-    try:
-        _wait_for_port(port)
-    except RuntimeError:
-        proc.kill()
-        err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
-        raise RuntimeError(f"mosquitto did not start: {err}") from None
-    yield Broker("127.0.0.1", port, "mosquitto")
-    proc.terminate()
-    try:
-        proc.wait(5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
-    if proc.stderr:
-        proc.stderr.close()
+    proc = BrokerProcess(tmp_path_factory.mktemp("mosquitto"))
+    proc.start()
+    yield proc.broker
+    proc.stop()
+
+
+@pytest.fixture
+def restartable_broker(tmp_path) -> BrokerProcess:
+    """A broker of its own for one test, which the test may stop and start again."""
+    proc = BrokerProcess(tmp_path)
+    proc.start()
+    yield proc
+    proc.stop()
 
 
 # --- a small real library, built once -------------------------------------------------

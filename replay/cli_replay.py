@@ -1,0 +1,134 @@
+"""``mocaprec replay`` and ``mocaprec demo``."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import re
+import signal
+import sys
+from pathlib import Path
+
+from engine.errors import TransportError
+from engine.library import clip_id
+from engine.samples import resolve
+from replay.player import UNIT_CHOICES, MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from stream.osc import parse_address
+
+
+def performer_name(path: str) -> str:
+    """A wire-safe performer name from a file name."""
+    name = re.sub(r"[^A-Za-z0-9_.\-]", "-", clip_id(path))[:64]
+    return name or "performer"
+
+
+def _report(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+async def _replay(args: argparse.Namespace) -> int:
+    units = None
+    if args.units:
+        units = UNIT_CHOICES.get(args.units) or float(args.units)
+    settings = ReplaySettings(
+        speed=args.speed,
+        loop=args.loop,
+        fps=args.fps,
+        form=args.form,
+        start=args.start,
+        end=args.end,
+        units=units,
+    )
+    paths = [str(resolve(p)) for p in args.files]
+    clips = load_clips(paths, settings, _report)
+    if not clips:
+        _report("mocaprec: error: none of the files could be played")
+        return 1
+    if args.performer:
+        tracks = [Track(args.performer, clips, settings)]  # one performer: a playlist
+    else:
+        names: dict[str, int] = {}
+        tracks = []
+        for clip in clips:
+            name = performer_name(Path(clip.path).name)
+            names[name] = names.get(name, 0) + 1
+            if names[name] > 1:
+                name = f"{name}-{names[name]}"
+            tracks.append(Track(name, [clip], settings))
+    if args.mqtt:
+        sink = MqttSink(args.mqtt, _report, binary=args.payload == "binary", retries=args.retries)
+        where = args.mqtt
+    else:
+        host, port = parse_address(args.osc, 9000)
+        sink = OscSink(host, port, _report)
+        where = f"{host}:{port}"
+    try:
+        await sink.open()
+    except TransportError as exc:
+        _report(f"mocaprec: error: {exc}")
+        return 1
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    who = ", ".join(f"{t.performer} ({t.frames_per_pass} frames at {t.fps:g} fps)" for t in tracks)
+    _report(f"mocaprec replay: {settings.form} to {where}: {who}")
+    try:
+        progresses = await replay(tracks, sink, show_progress=not args.quiet, stop=stop)
+    finally:
+        await sink.close()
+    frames = sum(p.frames for p in progresses)
+    late = sum(p.late for p in progresses)
+    _report(f"mocaprec replay: sent {frames} frames, {late} late")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    return asyncio.run(_replay(args))
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from replay.demo import main_demo
+
+    return main_demo(args.speed)
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("replay", help="play BVH files as live streams (OSC or MQTT)")
+    p.add_argument(
+        "files", nargs="+", metavar="FILES", help="BVH files (.bvh, .bvh.gz) or sample:NAME"
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--osc", default="127.0.0.1:9000", metavar="HOST:PORT", help="send OSC here (default)"
+    )
+    g.add_argument("--mqtt", metavar="URL", help="publish to this MQTT broker instead")
+    p.add_argument("--performer", metavar="NAME",
+                   help="one performer playing the files in sequence (default: one per file)")  # fmt: skip
+    p.add_argument(
+        "--speed", type=float, default=1.0, help="1 = real time; 0 = as fast as possible"
+    )
+    p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
+    p.add_argument("--fps", type=float, metavar="N", help="resample to N frames per second")
+    p.add_argument("--form", choices=("positions", "channels"), default="positions")
+    p.add_argument("--start", type=float, metavar="S", help="play each file from S seconds")
+    p.add_argument("--end", type=float, metavar="S", help="play each file up to S seconds")
+    p.add_argument(
+        "--units",
+        metavar="U",
+        help="file units: m, cm, mm, in or metres per unit (default: guessed)",
+    )
+    p.add_argument(
+        "--payload", choices=("json", "binary"), default="json", help="MQTT frame payload"
+    )
+    p.add_argument("--retries", type=int, default=5, help="MQTT connection attempts")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser(
+        "demo", help="replay shipped clips into an in-process service and print live labels"
+    )
+    p.add_argument("--speed", type=float, default=1.0, help="playback rate (2 = twice as fast)")
+    p.set_defaults(func=_cmd_demo)

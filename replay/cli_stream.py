@@ -1,0 +1,424 @@
+"""``mocaprec serve`` and ``mocaprec listen``: the service and a client that prints what it says.
+
+``listen --json`` prints one object per line::
+
+    {"performer": str, "kind": "label", "label": str, "confidence": float, "t": float | null}
+    {"performer": str, "kind": "match", "knn": {...}, "matches": [{"clip", "label", "distance"}], ...}
+    {"performer": str, "kind": "state", "state": "active" | "lost"}
+
+(over OSC, ``match`` gathers the knn, match and stats messages of one query;
+``t`` of a label is known over MQTT only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+
+import aiomqtt
+
+from engine.library import load_library
+from stream import wire
+from stream.mqtt import BrokerAddress, check_broker, client
+from stream.osc import parse_address
+from stream.recognizer import LabelEvent, MatchEvent
+from stream.service import Service, ServiceSettings
+from stream.session import MODES, SessionSettings
+
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+
+def session_settings(args: argparse.Namespace) -> SessionSettings:
+    units = UNITS.get(args.units)
+    if units is None:
+        try:
+            units = float(args.units)
+        except ValueError:
+            raise ValueError(
+                f"--units must be m, cm, mm or metres per unit, got {args.units!r}"
+            ) from None
+    return SessionSettings(
+        window=args.window,
+        hop=args.hop,
+        top=args.top,
+        mode=args.mode,
+        fps=args.fps,
+        units=units,
+        up=args.up,
+        timeout=args.timeout,
+        queue=args.queue,
+    )
+
+
+def format_event(event) -> str:
+    """One line of ``serve``'s live output."""
+    if isinstance(event, LabelEvent):
+        return f"{event.t:8.2f} s  {event.performer:<12} label  {event.label:<18} {event.confidence:.2f}"
+    if isinstance(event, MatchEvent):
+        d = event.doc
+        near = ", ".join(f"{m['clip']} ({m['distance']:.2f})" for m in d["matches"][:3])
+        return (
+            f"{event.t:8.2f} s  {event.performer:<12} knn    {d['knn']['label']:<18} "
+            f"{d['knn']['confidence']:.2f}  nearest: {near}"
+        )
+    return f"{'':>10}  {event.performer:<12} {event.state}"
+
+
+def format_stats(snapshot: dict) -> str:
+    lines = [
+        "performer     frames  dropped  order  resets  labels  queries  skipped  query ms p50/p99"
+    ]
+    for p, s in snapshot["performers"].items():
+        q = s.get("query_ms") or {}
+        lines.append(
+            f"{p:<12} {s['frames_in']:>7} {s['dropped_queue']:>8} "
+            f"{s.get('duplicate', 0) + s.get('out_of_order', 0):>6} {s.get('resets', 0):>7} "
+            f"{s.get('labels', 0):>7} {s['queries']:>8} {s['queries_skipped']:>8}  "
+            f"{q.get('p50', float('nan')):.2f}/{q.get('p99', float('nan')):.2f}"
+        )
+    transports = []
+    if "osc" in snapshot:
+        o = snapshot["osc"]
+        transports.append(f"OSC {o['datagrams']} datagrams, kernel drops {o['kernel_drops']}")
+    if "mqtt" in snapshot:
+        m = snapshot["mqtt"]
+        transports.append(
+            f"MQTT {'connected' if m['connected'] else 'AWAY'} ({m['connects']} connects), "
+            f"{m['received']} in, {m['published']} out, {m['publish_dropped']} dropped"
+        )
+    if transports:
+        lines.append("; ".join(transports))
+    if snapshot["malformed"]:
+        lines.append(
+            "malformed: " + ", ".join(f"{k} {v}" for k, v in sorted(snapshot["malformed"].items()))
+        )
+    return "\n".join(lines)
+
+
+async def _serve(args: argparse.Namespace) -> int:
+    library = load_library(args.library) if args.library else None
+    settings = ServiceSettings(
+        osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
+        osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
+        mqtt=args.mqtt,
+    )
+    if args.mqtt:
+        await check_broker(BrokerAddress.parse(args.mqtt))
+    async with Service(library, settings, session_settings(args)) as svc:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, svc.stop)
+        where = []
+        if svc.osc_port is not None:
+            where.append(f"OSC on {settings.osc_in[0]}:{svc.osc_port}")
+        if settings.mqtt:
+            where.append(f"MQTT {settings.mqtt} ({settings.mqtt_in}/+/frame)")
+        out = f", events to {settings.osc_out[0]}:{settings.osc_out[1]}" if settings.osc_out else ""
+        lib = (
+            f"library {args.library} ({len(library)} clips)"
+            if library
+            else "rules only (no library)"
+        )
+        print(
+            f"mocaprec serve: listening on {' and '.join(where) or 'nothing'}{out}; {lib}",
+            flush=True,
+        )
+        printer = None
+        if not args.quiet:
+            events = svc.recognizer.events()
+
+            async def show() -> None:
+                async for e in events:
+                    if isinstance(e, LabelEvent) and e.repeat:
+                        continue
+                    print(
+                        json.dumps(event_document(e)) if args.json else format_event(e), flush=True
+                    )
+
+            printer = asyncio.create_task(show())
+        ticker = None
+        if args.stats:
+
+            async def tick() -> None:
+                while True:
+                    await asyncio.sleep(args.stats)
+                    print(format_stats(svc.snapshot()), flush=True)
+
+            ticker = asyncio.create_task(tick())
+        try:
+            if args.duration:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(svc.stopped.wait(), args.duration)
+            else:
+                await svc.stopped.wait()
+        finally:
+            if ticker:
+                ticker.cancel()
+    if printer:
+        with contextlib.suppress(asyncio.CancelledError, TimeoutError):
+            await asyncio.wait_for(printer, 2)
+    snap = svc.snapshot()
+    if args.stats:
+        print(format_stats(snap), flush=True)
+    print(
+        f"mocaprec serve: stopped ({sum(p['frames_in'] for p in snap['performers'].values())} frames)"
+    )
+    return 0
+
+
+def event_document(event) -> dict:
+    """The ``--json`` line of an event (the same shape ``listen --json`` prints)."""
+    if isinstance(event, LabelEvent):
+        return {
+            "performer": event.performer,
+            "kind": "label",
+            "label": event.label,
+            "confidence": round(event.confidence, 6),
+            "t": event.t,
+        }
+    if isinstance(event, MatchEvent):
+        return {"performer": event.performer, "kind": "match", **event.doc}
+    return {"performer": event.performer, "kind": "state", "state": event.state}
+
+
+# --- listen ----------------------------------------------------------------------------------
+
+
+def osc_documents(data: bytes) -> list[dict]:
+    """Documents of the recognizer messages in one datagram (a query's bundle is one ``match``)."""
+    docs: list[dict] = []
+    match: dict | None = None
+    for performer, kind, args in wire.decode_output(data):
+        if kind == "label":
+            docs.append(
+                {
+                    "performer": performer,
+                    "kind": "label",
+                    "label": args[0],
+                    "confidence": args[1],
+                    "t": None,
+                }
+            )
+        elif kind == "state":
+            docs.append({"performer": performer, "kind": "state", "state": args[0]})
+        elif kind == "knn":
+            match = {
+                "performer": performer,
+                "kind": "match",
+                "knn": {"label": args[0], "confidence": args[1]},
+                "matches": [],
+            }
+            docs.append(match)
+        elif kind == "match" and match is not None:
+            match["matches"].append({"clip": args[1], "label": args[3], "distance": args[2]})
+        elif kind == "stats" and match is not None:
+            keys = ("candidates", "joint_distances", "dtw_cells", "frames", "seconds", "t")
+            stats = dict(zip(keys, args, strict=False))
+            match["t"] = stats.pop("t", None)
+            match["stats"] = stats
+    return docs
+
+
+def format_document(doc: dict) -> str:
+    if doc["kind"] == "label":
+        t = f"{doc['t']:8.2f} s" if doc.get("t") is not None else " " * 10
+        return f"{t}  {doc['performer']:<12} label  {doc['label']:<18} {doc['confidence']:.2f}"
+    if doc["kind"] == "match":
+        near = ", ".join(f"{m['clip']} ({m['distance']:.2f})" for m in doc["matches"][:3])
+        return (
+            f"{'':>10}  {doc['performer']:<12} knn    {doc['knn']['label']:<18} "
+            f"{doc['knn']['confidence']:.2f}  nearest: {near}"
+        )
+    return f"{'':>10}  {doc['performer']:<12} {doc['state']}"
+
+
+class _Printer:
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.count = 0
+        self.done = asyncio.Event()
+
+    def show(self, doc: dict) -> None:
+        if self.done.is_set():
+            return
+        if self.args.performer and doc["performer"] != self.args.performer:
+            return
+        print(json.dumps(doc) if self.args.json else format_document(doc), flush=True)
+        self.count += 1
+        if self.args.count and self.count >= self.args.count:
+            self.done.set()
+
+
+class _OscListener(asyncio.DatagramProtocol):
+    def __init__(self, printer: _Printer) -> None:
+        self.printer = printer
+        self.bad = 0
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        try:
+            docs = osc_documents(data)
+        except wire.WireError as exc:
+            self.bad += 1
+            print(
+                f"mocaprec listen: ignored a datagram from {addr[0]}:{addr[1]}: {exc}",
+                file=sys.stderr,
+            )
+            return
+        for doc in docs:
+            self.printer.show(doc)
+
+
+async def _listen(args: argparse.Namespace) -> int:
+    printer = _Printer(args)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, printer.done.set)
+    deadline = args.seconds
+
+    async def until_done() -> None:
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(printer.done.wait(), deadline)
+
+    if args.mqtt:
+        address = BrokerAddress.parse(args.mqtt)
+        try:
+            async with client(address) as c:
+                who = args.performer or "+"
+                for kind in ("label", "match", "state"):
+                    await c.subscribe(f"{args.prefix}/{who}/{kind}", qos=1)
+                print(
+                    f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {args.mqtt}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+                async def read() -> None:
+                    async for m in c.messages:
+                        parts = str(m.topic).split("/")
+                        performer, kind = parts[-2], parts[-1]
+                        payload = bytes(m.payload)
+                        if kind == "state":
+                            printer.show(
+                                {"performer": performer, "kind": "state", "state": payload.decode()}
+                            )
+                            continue
+                        try:
+                            doc = json.loads(payload)
+                        except ValueError:
+                            continue
+                        printer.show({"performer": performer, "kind": kind, **doc})
+
+                reader = asyncio.create_task(read())
+                await until_done()
+                reader.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await reader
+        except (aiomqtt.MqttError, OSError) as exc:
+            print(
+                f"mocaprec: error: cannot reach the MQTT broker at {args.mqtt}: {exc}",
+                file=sys.stderr,
+            )
+            return 1
+        return 0
+    host, port = parse_address(args.osc, 9001)
+    try:
+        transport, _proto = await loop.create_datagram_endpoint(
+            lambda: _OscListener(printer), local_addr=(host, port)
+        )
+    except OSError as exc:
+        print(f"mocaprec: error: cannot listen for OSC on {host}:{port}: {exc}", file=sys.stderr)
+        return 1
+    bound = transport.get_extra_info("sockname")
+    print(f"mocaprec listen: OSC on {bound[0]}:{bound[1]}", file=sys.stderr, flush=True)
+    try:
+        await until_done()
+    finally:
+        transport.close()
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="mocaprec: %(message)s"
+    )
+    return asyncio.run(_serve(args))
+
+
+def _cmd_listen(args: argparse.Namespace) -> int:
+    return asyncio.run(_listen(args))
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser(
+        "serve", help="recognize OSC/MQTT streams live and publish labels and nearest clips"
+    )
+    p.add_argument(
+        "--library",
+        metavar="LIB",
+        help="clip library for nearest clips (without: rule labels only)",
+    )
+    p.add_argument(
+        "--osc-in",
+        default="127.0.0.1:9000",
+        metavar="HOST:PORT",
+        help="OSC frames in ('none': off; port 0: any)",
+    )
+    p.add_argument(
+        "--osc-out",
+        default="127.0.0.1:9001",
+        metavar="HOST:PORT",
+        help="OSC events out ('none': off)",
+    )
+    p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
+    p.add_argument(
+        "--window", type=float, default=2.0, metavar="S", help="seconds per nearest-clip query"
+    )
+    p.add_argument("--hop", type=float, default=0.5, metavar="S", help="seconds between queries")
+    p.add_argument("--top", type=int, default=5, metavar="K", help="nearest clips per query")
+    p.add_argument("--mode", choices=MODES, default="cascade")
+    p.add_argument("--fps", type=float, metavar="N", help="senders' frame rate (default: measured)")
+    p.add_argument(
+        "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"
+    )
+    p.add_argument("--up", default="+y", metavar="AXIS", help="up axis of incoming positions")
+    p.add_argument(
+        "--timeout", type=float, default=3.0, metavar="S", help="silence before a performer is lost"
+    )
+    p.add_argument(
+        "--queue", type=int, default=1024, metavar="N", help="frames queued per performer"
+    )
+    p.add_argument(
+        "--stats",
+        type=float,
+        nargs="?",
+        const=5.0,
+        metavar="S",
+        help="print statistics every S seconds (5)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--json", action="store_true", help="print events as JSON lines")
+    p.add_argument("--quiet", action="store_true", help="do not print events")
+    p.add_argument(
+        "-v", "--verbose", action="store_true", help="log connections and malformed packets"
+    )
+    p.set_defaults(func=_cmd_serve)
+
+    p = sub.add_parser("listen", help="print the labels and nearest clips a service publishes")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--osc", default="127.0.0.1:9001", metavar="HOST:PORT", help="receive OSC events here"
+    )
+    g.add_argument("--mqtt", metavar="URL", help="subscribe at this MQTT broker instead")
+    p.add_argument("--prefix", default=wire.MQTT_OUT, help="MQTT topic prefix of events")
+    p.add_argument("--performer", metavar="NAME", help="only this performer")
+    p.add_argument("--json", action="store_true", help="one JSON object per line")
+    p.add_argument("--count", type=int, metavar="N", help="stop after N events")
+    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    p.set_defaults(func=_cmd_listen)

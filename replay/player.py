@@ -1,0 +1,449 @@
+"""BVH files played as live streams, over the same wire the service reads.
+
+A :class:`Track` is one performer's playlist: clips one after another with
+continuous frame indices and capture times (``index / fps``), each later clip
+moved along the ground so that its root starts where the previous one ended
+(a jump of the root would read as a burst of speed). Positions are sent in
+metres with Y up, as the wire format says: the file's units are guessed from
+its leg length (metres, centimetres, millimetres or inches, whichever makes
+the leg nearest 0.85 m) unless given, and a Z-up or X-up capture is rotated.
+
+Pacing: frame k is due at ``start + k / (fps · speed)`` on the monotonic
+clock, so lateness never accumulates (a late frame is sent at once and
+counted, the next is due on the original schedule). ``speed=0`` sends
+without pacing, in order, yielding to the event loop every few frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from engine.bvh import Motion, load_bvh
+from engine.clip import clip_features
+from engine.errors import MocapError, TransportError
+from engine.skeleton import axis_vector, leg_length_from_offsets
+from stream import wire
+
+UNIT_CHOICES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+TYPICAL_LEG = 0.85  # metres, hip to ankle of an adult
+
+
+def guess_units(leg_length: float) -> float:
+    """Metres per file unit: the common unit that makes ``leg_length`` nearest a typical leg."""
+    return min(UNIT_CHOICES.values(), key=lambda u: abs(math.log(leg_length * u / TYPICAL_LEG)))
+
+
+def rotation_to_y_up(up: np.ndarray) -> np.ndarray:
+    """The rotation (3×3, exact for axis vectors) that takes ``up`` to +Y."""
+    y = np.array([0.0, 1.0, 0.0])
+    up = np.asarray(up, dtype=np.float64)
+    if np.allclose(up, y):
+        return np.eye(3)
+    if np.allclose(up, -y):
+        return np.diag([1.0, -1.0, -1.0])
+    k = np.cross(up, y)
+    k /= np.linalg.norm(k)
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + kx + kx @ kx  # Rodrigues at 90 degrees
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    """How files are played.
+
+    Attributes:
+        speed: playback rate (1 = real time); 0 sends without pacing.
+        loop: start the playlist again at its end (times keep increasing).
+        fps: resample to this frame rate (frames per second); None keeps the file's.
+        form: ``positions`` (16 model joints) or ``channels`` (BVH rows, hierarchy first).
+        start, end: seconds of each file to play (None: from the start / to the end).
+        units: metres per file unit; None guesses from the leg length.
+        stitch: move each later clip of a playlist to where the previous one ended.
+    """
+
+    speed: float = 1.0
+    loop: bool = False
+    fps: float | None = None
+    form: str = "positions"
+    start: float | None = None
+    end: float | None = None
+    units: float | None = None
+    stitch: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed) and self.speed >= 0):
+            raise ValueError(f"speed must be >= 0, got {self.speed}")
+        if self.fps is not None and not self.fps > 0:
+            raise ValueError(f"fps must be > 0, got {self.fps}")
+        if self.form not in ("positions", "channels"):
+            raise ValueError(f"form must be positions or channels, got {self.form!r}")
+        if self.start is not None and self.end is not None and self.end <= self.start:
+            raise ValueError("--end must come after --start")
+
+
+@dataclass(eq=False)
+class Clip:
+    """One file ready to send: ``frames`` are model positions (metres, Y up) or channel rows."""
+
+    path: str
+    fps: float
+    frames: np.ndarray
+    hierarchy: str = ""
+    root_channels: tuple[int, int, int] | None = None  # Xposition, Yposition, Zposition columns
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+
+    @property
+    def duration(self) -> float:
+        return len(self.frames) / self.fps
+
+
+def _resample(values: np.ndarray, fps: float, target: float, linear: bool) -> np.ndarray:
+    n = values.shape[0]
+    if n < 2 or target == fps:
+        return values
+    times = np.arange(0.0, (n - 1) / fps + 1e-9, 1.0 / target)
+    x = times * fps
+    if not linear:  # channel rows hold angles: interpolating across a wrap would be wrong
+        return values[np.minimum(np.rint(x).astype(np.int64), n - 1)]
+    lo = np.minimum(np.floor(x).astype(np.int64), n - 2)
+    frac = (x - lo).reshape((-1,) + (1,) * (values.ndim - 1))
+    return values[lo] * (1 - frac) + values[lo + 1] * frac
+
+
+def prepare(motion: Motion, settings: ReplaySettings) -> Clip:
+    """Cut, convert and resample one loaded file as ``settings`` ask."""
+    fps = motion.fps
+    first = 0 if settings.start is None else max(0, round(settings.start * fps))
+    last = (
+        motion.n_frames if settings.end is None else min(motion.n_frames, round(settings.end * fps))
+    )
+    if first >= last:
+        raise ValueError(f"{motion.source}: nothing to play between --start and --end")
+    feats = clip_features(motion)
+    target = settings.fps or fps
+    if settings.form == "positions":
+        h = motion.hierarchy
+        leg = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), feats.smap)
+        units = settings.units or guess_units(leg)
+        rot = rotation_to_y_up(axis_vector(feats.up_axis))
+        pos = feats.model_positions[first:last] * units
+        if not np.array_equal(rot, np.eye(3)):
+            pos = pos @ rot.T
+        return Clip(str(motion.source), target, _resample(pos, fps, target, True))
+    rows = motion.channels[first:last]
+    root = motion.hierarchy.channels[0]
+    cols = None
+    names = [c.lower() for c in root]
+    if all(f"{a}position" in names for a in "xyz"):
+        base = int(motion.hierarchy.channel_start[0])
+        cols = tuple(base + names.index(f"{a}position") for a in "xyz")
+    return Clip(
+        str(motion.source),
+        target,
+        _resample(rows, fps, target, False),
+        motion.hierarchy.text,
+        cols,
+        axis_vector(feats.up_axis),
+    )
+
+
+def load_clips(
+    paths: Sequence[str | Path], settings: ReplaySettings, report: Callable[[str], None]
+) -> list[Clip]:
+    """Load what loads; report each file that does not (with the loader's error)."""
+    out = []
+    for p in paths:
+        try:
+            out.append(prepare(load_bvh(p), settings))
+        except (MocapError, OSError, ValueError) as exc:
+            report(f"mocaprec replay: skipped {p}: {exc}")
+    return out
+
+
+def _ground(vec: np.ndarray, up: np.ndarray) -> np.ndarray:
+    return vec - np.dot(vec, up) * up
+
+
+class Track:
+    """One performer's playlist as a sequence of frames with continuous times."""
+
+    def __init__(self, performer: str, clips: list[Clip], settings: ReplaySettings) -> None:
+        if not clips:
+            raise ValueError(f"{performer}: nothing to play")
+        fps = {round(c.fps, 6) for c in clips}
+        if len(fps) > 1:
+            raise ValueError(
+                f"{performer}: the files of one playlist need one frame rate, got {sorted(fps)} "
+                "(resample with --fps)"
+            )
+        if settings.form == "channels" and len({c.hierarchy for c in clips}) > 1:
+            raise ValueError(f"{performer}: channels playlists need one skeleton for all files")
+        self.performer = wire.check_performer(performer)
+        self.clips = clips
+        self.settings = settings
+        self.fps = clips[0].fps
+        self.frames_per_pass = sum(len(c.frames) for c in clips)
+        #: (start frame, clip path) of each clip in one pass
+        self.segments: list[tuple[int, str]] = []
+
+    def frames(self):
+        """Yield ``(index, t, values)`` forever with ``loop``, else once through the playlist."""
+        index = 0
+        prev_end = None  # root of the last frame sent, after its clip's shift
+        while True:
+            for clip in self.clips:
+                frames = clip.frames
+                shift = np.zeros(3)
+                if self.settings.stitch and prev_end is not None:
+                    shift = _ground(prev_end - self._root(clip, frames[0]), clip.up)
+                moved = bool(shift.any())
+                if len(self.segments) < len(self.clips):
+                    self.segments.append((index, clip.path))
+                for row in frames:
+                    if moved:
+                        row = self._shifted(clip, row, shift)
+                    yield index, index / self.fps, row
+                    index += 1
+                prev_end = self._root(clip, frames[-1]) + shift
+            if not self.settings.loop:
+                return
+
+    def _shifted(self, clip: Clip, row: np.ndarray, shift: np.ndarray) -> np.ndarray:
+        if self.settings.form == "positions":
+            return row + shift
+        row = row.copy()
+        if clip.root_channels is not None:
+            row[list(clip.root_channels)] += shift
+        return row
+
+    def _root(self, clip: Clip, row: np.ndarray) -> np.ndarray:
+        if self.settings.form == "positions":
+            return np.asarray(row[0], dtype=np.float64)
+        if clip.root_channels is None:
+            return np.zeros(3)
+        return np.asarray(row[list(clip.root_channels)], dtype=np.float64)
+
+
+class OscSink:
+    """Sends frames over UDP; reports once when nobody listens (and keeps sending)."""
+
+    def __init__(self, host: str, port: int, report: Callable[[str], None]) -> None:
+        self.address = (host, port)
+        self.report = report
+        self.sent = 0
+        self.refused = 0
+        self._transport = None
+
+    async def open(self) -> OscSink:
+        loop = asyncio.get_running_loop()
+        sink = self
+
+        class Proto(asyncio.DatagramProtocol):
+            def error_received(self, exc: Exception) -> None:
+                sink.refused += 1
+                if sink.refused == 1:
+                    sink.report(
+                        f"mocaprec replay: nobody is listening on {sink.address[0]}:{sink.address[1]} "
+                        f"({exc.__class__.__name__}); still sending"
+                    )
+
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                Proto, remote_addr=self.address
+            )
+        except OSError as exc:
+            raise TransportError(
+                f"cannot send OSC to {self.address[0]}:{self.address[1]}: {exc}"
+            ) from exc
+        return self
+
+    async def hierarchy(self, performer: str, text: str) -> None:
+        self._transport.sendto(wire.encode_hierarchy(performer, text))
+
+    async def frame(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
+        self._transport.sendto(wire.encode_frame(performer, t, index, joints))
+        self.sent += 1
+
+    async def channels(self, performer: str, t: float, index: int, values: np.ndarray) -> None:
+        self._transport.sendto(wire.encode_channels(performer, t, index, values))
+        self.sent += 1
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+
+class MqttSink:
+    """Publishes frames at QoS 0 (JSON or the binary payload); the hierarchy retained at QoS 1."""
+
+    def __init__(
+        self, url: str, report: Callable[[str], None], *, binary: bool = False, retries: int = 5
+    ) -> None:
+        from stream.mqtt import BrokerAddress
+
+        self.address = BrokerAddress.parse(url)
+        self.url = url
+        self.report = report
+        self.binary = binary
+        self.retries = retries
+        self.sent = 0
+        self._client = None
+        self._stack = None
+
+    async def open(self) -> MqttSink:
+        import contextlib
+
+        import aiomqtt
+
+        from stream.mqtt import client
+
+        delay = 0.5
+        for attempt in range(1, self.retries + 1):
+            stack = contextlib.AsyncExitStack()
+            try:
+                self._client = await stack.enter_async_context(client(self.address))
+                self._stack = stack
+                return self
+            except aiomqtt.MqttError as exc:
+                await stack.aclose()
+                if attempt == self.retries:
+                    raise TransportError(
+                        f"cannot reach the MQTT broker at {self.url} after {attempt} attempts: {exc}"
+                    ) from exc
+                self.report(
+                    f"mocaprec replay: MQTT broker {self.url} refused ({exc}); retrying in {delay:.1f} s"
+                )
+                await asyncio.sleep(delay)
+                delay = min(delay * 2, 5.0)
+        raise AssertionError("unreachable")
+
+    async def hierarchy(self, performer: str, text: str) -> None:
+        await self._client.publish(
+            wire.mqtt_topic("hierarchy", performer), text.encode(), qos=1, retain=True
+        )
+
+    async def frame(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
+        payload = (
+            wire.encode_binary(t, index, joints)
+            if self.binary
+            else wire.encode_json_frame(t, index, joints)
+        )
+        await self._client.publish(wire.mqtt_topic("frame", performer), payload, qos=0)
+        self.sent += 1
+
+    async def channels(self, performer: str, t: float, index: int, values: np.ndarray) -> None:
+        payload = (
+            wire.encode_binary(t, index, values, wire.KIND_CHANNELS)
+            if self.binary
+            else wire.encode_json_channels(t, index, values)
+        )
+        await self._client.publish(wire.mqtt_topic("channels", performer), payload, qos=0)
+        self.sent += 1
+
+    async def close(self) -> None:
+        if self._stack is not None:
+            await self._stack.aclose()
+
+
+@dataclass
+class Progress:
+    """What a play loop has done so far (read by the progress line)."""
+
+    frames: int = 0
+    late: int = 0
+    t: float = 0.0
+    started: float = field(default_factory=time.monotonic)
+
+
+LATE = 0.5  # frame periods behind schedule that count a frame as late
+ANNOUNCE_EVERY = 1.0  # seconds between hierarchy announcements over OSC (UDP may lose one)
+
+
+async def play(
+    track: Track, sink, progress: Progress | None = None, stop: asyncio.Event | None = None
+) -> Progress:
+    """Send the track's frames through ``sink`` on schedule; return what was sent."""
+    progress = progress or Progress()
+    s = track.settings
+    channels = s.form == "channels"
+    period = 1.0 / (track.fps * s.speed) if s.speed > 0 else 0.0
+    start = time.monotonic()
+    progress.started = start
+    next_announce = start
+    for index, t, row in track.frames():
+        if stop is not None and stop.is_set():
+            break
+        if channels and time.monotonic() >= next_announce:
+            await sink.hierarchy(track.performer, track.clips[0].hierarchy)
+            # MQTT keeps it (retained); over UDP one announcement may be lost
+            next_announce = (
+                time.monotonic() + ANNOUNCE_EVERY if isinstance(sink, OscSink) else math.inf
+            )
+        if period:
+            due = start + progress.frames * period
+            wait = due - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(wait)
+            elif -wait > LATE * period:
+                progress.late += 1
+        elif progress.frames % 64 == 63:
+            await asyncio.sleep(0)
+        if channels:
+            await sink.channels(track.performer, t, index, row)
+        else:
+            await sink.frame(track.performer, t, index, row)
+        progress.frames += 1
+        progress.t = t
+    return progress
+
+
+def progress_line(tracks: list[Track], progresses: list[Progress]) -> str:
+    frames = sum(p.frames for p in progresses)
+    late = sum(p.late for p in progresses)
+    elapsed = max(1e-9, time.monotonic() - min(p.started for p in progresses))
+    t = max(p.t for p in progresses)
+    return f"\r  {t:7.2f} s  frame {frames:>7}  {frames / elapsed:8.1f} frames/s  late {late}"
+
+
+async def replay(
+    tracks: list[Track],
+    sink,
+    *,
+    show_progress: bool = True,
+    stop: asyncio.Event | None = None,
+    out=sys.stderr,
+) -> list[Progress]:
+    """Play every track at once through one sink; a progress line on ``out`` twice a second."""
+    progresses = [Progress() for _ in tracks]
+    jobs = [
+        asyncio.create_task(play(tr, sink, pr, stop))
+        for tr, pr in zip(tracks, progresses, strict=True)
+    ]
+    ticker = None
+    if show_progress:
+
+        async def tick() -> None:
+            while True:
+                await asyncio.sleep(0.5)
+                out.write(progress_line(tracks, progresses))
+                out.flush()
+
+        ticker = asyncio.create_task(tick())
+    try:
+        await asyncio.gather(*jobs)
+    finally:
+        if ticker is not None:
+            ticker.cancel()
+            out.write(progress_line(tracks, progresses) + "\n")
+            out.flush()
+        for j in jobs:
+            j.cancel()
+    return progresses

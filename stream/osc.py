@@ -1,0 +1,178 @@
+"""OSC over UDP: frames in (wire v1 and VMC), recognizer events out.
+
+Datagrams are decoded in ``datagram_received`` (the fixed-layout frame message
+by one ``struct`` unpack) and handed to the recognizer, which only queues
+them; nothing here blocks the socket. A bad message is counted by reason and
+the rest of its datagram (a bundle's other elements) is still read.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import time
+
+from engine.errors import TransportError
+from stream import wire
+from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from stream.vmc import VmcAssembler
+
+RCVBUF = 4 << 20  # bytes: room for a burst while the loop is busy with other work
+READ_BATCH = 256  # datagrams read per readiness callback
+
+
+def parse_address(text: str, default_port: int) -> tuple[str, int]:
+    """``host:port``, ``:port`` or ``host`` → ``(host, port)``; ``ValueError`` says what was expected."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = text, str(default_port)
+    host = host or "127.0.0.1"
+    try:
+        number = int(port)
+    except ValueError:
+        raise ValueError(f"expected HOST:PORT, got {text!r}") from None
+    if not 0 <= number < 65536:
+        raise ValueError(f"port must be 0..65535, got {number}")
+    return host, number
+
+
+class OscInput:
+    """Reads datagrams into the recognizer. VMC bundles become frames of ``vmc_performer``.
+
+    The socket is read directly, up to :data:`READ_BATCH` datagrams each time
+    it is readable, rather than through asyncio's datagram transport (one
+    datagram per loop turn): under a flood the kernel buffer is emptied into
+    the recognizer's bounded queues, which drop the *oldest* frames and count
+    them, instead of the kernel silently dropping the newest.
+    ``kernel_drops`` reads what the kernel still dropped (Linux).
+    """
+
+    def __init__(self, rec: Recognizer, sock: socket.socket, vmc_performer: str = "vmc") -> None:
+        self.rec = rec
+        self.sock = sock
+        self.datagrams = 0
+        self.vmc = VmcAssembler(vmc_performer)
+        self._loop = asyncio.get_running_loop()
+        sock.setblocking(False)
+        self._loop.add_reader(sock.fileno(), self._readable)
+        self._inode = os.fstat(sock.fileno()).st_ino
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def close(self) -> None:
+        if self.sock.fileno() >= 0:
+            self._loop.remove_reader(self.sock.fileno())
+            self.sock.close()
+
+    def _readable(self) -> None:
+        recv = self.sock.recvfrom
+        for _ in range(READ_BATCH):
+            try:
+                data, addr = recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # e.g. ICMP errors reported on the socket
+                self.rec.bad_packet("socket", str(exc))
+                return
+            self.datagram_received(data, addr)
+
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped on this socket (from /proc/net/udp), None where unknown."""
+        try:
+            with open("/proc/net/udp") as fh:
+                for line in fh.readlines()[1:]:
+                    cols = line.split()
+                    if len(cols) > 12 and cols[9] == str(self._inode):
+                        return int(cols[-1])
+        except OSError:
+            return None
+        return None
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.datagrams += 1
+        messages, errors = wire.split_packet(data)
+        for reason in errors:
+            self.rec.bad_packet(reason, f"datagram from {addr[0]}:{addr[1]}: truncated bundle")
+        vmc = False
+        for m in messages:
+            try:
+                packet = wire.decode_osc_message(m)
+            except wire.WireError as exc:
+                self.rec.bad_packet(exc.reason, f"from {addr[0]}:{addr[1]}: {exc}")
+                continue
+            if isinstance(packet, wire.VmcBone | wire.VmcTime):
+                self.vmc.add(packet)
+                vmc = True
+            elif packet is not None:
+                self.rec.feed(packet)
+        if vmc:
+            try:
+                frame = self.vmc.frame(time.monotonic())
+            except ValueError as exc:
+                self.rec.bad_packet("vmc", f"from {addr[0]}:{addr[1]}: {exc}")
+            else:
+                if frame is not None:
+                    self.rec.feed(frame)
+
+
+async def open_input(rec: Recognizer, host: str, port: int, **kwargs) -> OscInput:
+    """Bind the OSC input; ``port`` 0 takes a free one (read it from ``.port``)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise TransportError(f"cannot listen for OSC on {host}:{port}: {exc}") from exc
+    return OscInput(rec, sock, **kwargs)
+
+
+class _Sender(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.errors = 0
+
+    def error_received(self, exc: Exception) -> None:
+        self.errors += 1  # nobody listening on loopback: ICMP port unreachable; keep sending
+
+
+class OscOutput:
+    """Sends recognizer events to one UDP address (``/recog/v1/...``)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.address = (host, port)
+        self.sent = 0
+        self._transport: asyncio.DatagramTransport | None = None
+        self._protocol: _Sender | None = None
+
+    async def open(self) -> OscOutput:
+        loop = asyncio.get_running_loop()
+        try:
+            self._transport, self._protocol = await loop.create_datagram_endpoint(
+                _Sender, remote_addr=self.address
+            )
+        except OSError as exc:
+            raise TransportError(
+                f"cannot send OSC to {self.address[0]}:{self.address[1]}: {exc}"
+            ) from exc
+        return self
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    def send(self, data: bytes) -> None:
+        if self._transport is not None and not self._transport.is_closing():
+            self._transport.sendto(data)
+            self.sent += 1
+
+    def publish(self, event) -> None:
+        """Encode and send one event."""
+        if isinstance(event, LabelEvent):
+            self.send(wire.osc_label(event.performer, event.label, event.confidence))
+        elif isinstance(event, MatchEvent):
+            self.send(wire.osc_bundle(wire.osc_match_messages(event.performer, event.doc)))
+        elif isinstance(event, StateEvent):
+            self.send(wire.osc_state(event.performer, event.state))

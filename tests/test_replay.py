@@ -1,0 +1,254 @@
+"""Replay: what arrives is what is in the file, on time, in order; bad files and absent receivers."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import time
+
+import aiomqtt
+import numpy as np
+import pytest
+
+from engine.bvh import load_bvh
+from engine.clip import load_clip
+from engine.samples import sample_path
+from replay.cli import main
+from replay.player import (
+    MqttSink,
+    OscSink,
+    ReplaySettings,
+    Track,
+    guess_units,
+    load_clips,
+    prepare,
+    replay,
+    rotation_to_y_up,
+)
+from stream import wire
+
+from conftest import free_port
+
+
+class Catch(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.packets: list[tuple[float, object]] = []
+
+    def datagram_received(self, data, addr) -> None:
+        now = time.monotonic()
+        messages, _ = wire.split_packet(data)
+        for m in messages:
+            self.packets.append((now, wire.decode_osc_message(m)))
+
+
+async def catcher():
+    """A receiver with room for a whole unpaced clip (it shares the loop with the sender)."""
+    loop = asyncio.get_running_loop()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    sock.bind(("127.0.0.1", 0))
+    transport, proto = await loop.create_datagram_endpoint(Catch, sock=sock)
+    return transport, proto, transport.get_extra_info("sockname")[1]
+
+
+def frames_of(proto: Catch, kind=wire.Frame) -> list:
+    return [p for _, p in proto.packets if isinstance(p, kind)]
+
+
+async def capture(
+    samples: list[str], settings: ReplaySettings, performer: str
+) -> tuple[Catch, Track]:
+    """Replay shipped clips as one performer's playlist into a bare receiver."""
+    transport, proto, port = await catcher()
+    clips = load_clips([sample_path(s) for s in samples], settings, pytest.fail)
+    track = Track(performer, clips, settings)
+    sink = await OscSink("127.0.0.1", port, pytest.fail).open()
+    await replay([track], sink, show_progress=False)
+    await asyncio.sleep(0.2)
+    await sink.close()
+    transport.close()
+    return proto, track
+
+
+async def test_positions_arrive_bit_exact_after_encoding():
+    clip = load_clip(sample_path("run"))
+    proto, _ = await capture(["run"], ReplaySettings(speed=0), "exact")
+    got = frames_of(proto)
+    assert [f.index for f in got] == list(range(clip.motion.n_frames))  # all, in order
+    assert [f.t for f in got] == [i / 30 for i in range(clip.motion.n_frames)]
+    sent = (clip.model_positions * 0.01).astype(
+        np.float32
+    )  # centimetres → metres, float32 on the wire
+    np.testing.assert_array_equal(np.stack([f.joints for f in got]), sent)
+
+
+async def test_channels_announce_the_hierarchy_first_and_send_the_file_rows():
+    motion = load_bvh(sample_path("run"))
+    proto, _ = await capture(["run"], ReplaySettings(speed=0, form="channels"), "rows")
+    first = proto.packets[0][1]
+    assert isinstance(first, wire.Hierarchy) and first.text == motion.hierarchy.text
+    rows = frames_of(proto, wire.Channels)
+    np.testing.assert_array_equal(
+        np.stack([r.values for r in rows]), motion.channels.astype(np.float32)
+    )
+
+
+async def test_mqtt_frames_equal_the_file(mqtt_broker):
+    got: list = []
+    ready = asyncio.Event()
+
+    async def collect():
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as c:
+            await c.subscribe("mocap/v1/mq/#", qos=0)
+            ready.set()
+            async for m in c.messages:
+                got.append(wire.decode_mqtt(str(m.topic), bytes(m.payload)))
+
+    task = asyncio.create_task(collect())
+    await asyncio.wait_for(ready.wait(), 10)
+    settings = ReplaySettings(speed=4)
+    clip = load_clip(sample_path("run"))
+    track = Track("mq", load_clips([sample_path("run")], settings, pytest.fail), settings)
+    sink = await MqttSink(mqtt_broker.url, pytest.fail).open()
+    await replay([track], sink, show_progress=False)
+    await sink.close()
+    for _ in range(100):
+        if len(got) >= clip.motion.n_frames:
+            break
+        await asyncio.sleep(0.02)
+    task.cancel()
+    assert [f.index for f in got] == list(range(clip.motion.n_frames))
+    np.testing.assert_array_equal(
+        np.stack([f.joints for f in got]), clip.model_positions * 0.01
+    )  # JSON: exact
+
+
+async def test_pacing_keeps_real_time_within_two_percent_over_ten_seconds():
+    transport, proto, port = await catcher()
+    settings = ReplaySettings(speed=1.0, loop=True)
+    track = Track("clock", load_clips([sample_path("run")], settings, pytest.fail), settings)
+    sink = await OscSink("127.0.0.1", port, pytest.fail).open()
+    stop = asyncio.Event()
+    job = asyncio.create_task(replay([track], sink, show_progress=False, stop=stop))
+    await asyncio.sleep(10.2)
+    stop.set()
+    await job
+    await sink.close()
+    transport.close()
+    arrivals = np.array([a for a, p in proto.packets if isinstance(p, wire.Frame)])
+    times = np.array([p.t for _, p in proto.packets if isinstance(p, wire.Frame)])
+    assert times[-1] >= 10.0
+    rate = (arrivals[-1] - arrivals[0]) / (times[-1] - times[0])
+    assert abs(rate - 1.0) < 0.02
+    lag = (arrivals - arrivals[0]) - (times - times[0])
+    assert abs(lag[-1]) < 0.05  # no accumulated lag at the end
+    assert np.all(np.diff(times) > 0)  # loops keep time going forward
+
+
+async def test_a_playlist_has_continuous_times_and_a_stitched_root():
+    proto, track = await capture(["walk", "run"], ReplaySettings(speed=0), "list")
+    clips = track.clips
+    got = frames_of(proto)
+    n_walk = len(clips[0].frames)
+    assert len(got) == n_walk + len(clips[1].frames)
+    dt = np.diff([f.t for f in got])
+    np.testing.assert_allclose(dt, 1 / 30, rtol=1e-9)
+    assert track.segments == [(0, clips[0].path), (n_walk, clips[1].path)]
+    step = np.linalg.norm((got[n_walk].joints[0] - got[n_walk - 1].joints[0])[[0, 2]])
+    assert step < 0.01  # the run starts where the walk ended (on the ground)
+
+
+def test_units_and_up_axis():
+    assert guess_units(85.0) == 0.01 and guess_units(0.9) == 1.0 and guess_units(870.0) == 0.001
+    assert guess_units(34.0) == 0.0254
+    for up in ([0, 0, 1], [0, 0, -1], [1, 0, 0], [0, -1, 0], [0, 1, 0]):
+        r = rotation_to_y_up(np.array(up, dtype=float))
+        np.testing.assert_allclose(r @ np.array(up, dtype=float), [0, 1, 0], atol=1e-12)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) == pytest.approx(1.0)
+    motion = load_bvh(sample_path("walk"))
+    clip = prepare(motion, ReplaySettings(start=1.0, end=2.0, fps=60))
+    assert len(clip.frames) == 59 and clip.fps == 60  # resampled between frames 30 and 59
+
+
+def test_replay_cli_reports_bad_files_and_plays_the_rest(tmp_path, capsys):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5)
+        port = rx.getsockname()[1]
+        code = main(
+            [
+                "replay",
+                str(bad),
+                "sample:run",
+                "--osc",
+                f"127.0.0.1:{port}",
+                "--speed",
+                "0",
+                "--quiet",
+            ]
+        )
+        assert code == 0
+        first = wire.decode_osc_message(rx.recv(65536))
+    err = capsys.readouterr().err
+    assert f"skipped {bad}" in err and "broken.bvh:4" in err
+    assert first.performer == "run" and first.index == 0
+    assert main(["replay", str(bad), "--speed", "0"]) == 1
+    assert "none of the files could be played" in capsys.readouterr().err
+
+
+def test_replay_cli_says_when_nobody_listens_and_when_the_broker_refuses(capsys):
+    port = free_port()
+    assert (
+        main(["replay", "sample:run", "--osc", f"127.0.0.1:{port}", "--speed", "0", "--quiet"]) == 0
+    )
+    err = capsys.readouterr().err
+    assert f"nobody is listening on 127.0.0.1:{port}" in err
+    code = main(
+        [
+            "replay",
+            "sample:run",
+            "--mqtt",
+            f"mqtt://127.0.0.1:{free_port()}",
+            "--retries",
+            "2",
+            "--quiet",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "refused" in err and "retrying" in err and "after 2 attempts" in err
+
+
+def test_several_files_play_as_several_performers(capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5)
+        port = rx.getsockname()[1]
+        assert (
+            main(
+                [
+                    "replay",
+                    "sample:run",
+                    "sample:run-2",
+                    "--osc",
+                    f"127.0.0.1:{port}",
+                    "--speed",
+                    "0",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
+        seen = set()
+        try:
+            while True:
+                seen.add(wire.decode_osc_message(rx.recv(65536)).performer)
+                rx.settimeout(0.3)
+        except TimeoutError:
+            pass
+    assert seen == {"run", "run-2"}
+    assert json.loads(json.dumps(sorted(seen)))  # names are plain wire-safe strings

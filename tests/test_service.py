@@ -1,0 +1,322 @@
+"""The service end to end over real sockets on 127.0.0.1 and a real broker.
+
+Real clips are sent frame by frame (the replayer's sinks, i.e. the wire
+encoder); what comes out is read as an independent client would.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+
+import aiomqtt
+import numpy as np
+import pytest
+
+from engine.clip import load_clip
+from engine.library import load_library
+from engine.samples import sample_path
+from replay.cli import main
+from replay.demo import demo_library_path
+from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from stream import wire
+from stream.service import Service, ServiceSettings
+from stream.session import SessionSettings
+
+TIMEOUT = 30  # seconds any single test may wait on the network
+
+
+@pytest.fixture(scope="module")
+def demo_lib():
+    return load_library(demo_library_path())
+
+
+class Inbox(asyncio.DatagramProtocol):
+    """A bare UDP receiver of the service's OSC output."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, str, list]] = []
+        self.changed = asyncio.Event()
+
+    def datagram_received(self, data, addr) -> None:
+        self.items.extend(wire.decode_output(data))
+        self.changed.set()
+
+    def of(self, performer: str, kind: str) -> list[list]:
+        return [a for p, k, a in self.items if p == performer and k == kind]
+
+    async def wait_for(self, predicate, timeout: float = TIMEOUT) -> None:
+        async def loop():
+            while not predicate():
+                self.changed.clear()
+                await self.changed.wait()
+
+        await asyncio.wait_for(loop(), timeout)
+
+
+async def inbox() -> tuple[asyncio.DatagramTransport, Inbox, int]:
+    loop = asyncio.get_running_loop()
+    transport, box = await loop.create_datagram_endpoint(Inbox, local_addr=("127.0.0.1", 0))
+    return transport, box, transport.get_extra_info("sockname")[1]
+
+
+def tracks(names: dict[str, str], settings: ReplaySettings) -> list[Track]:
+    out = []
+    for performer, sample in names.items():
+        clips = load_clips([sample_path(sample)], settings, pytest.fail)
+        out.append(Track(performer, clips, settings))
+    return out
+
+
+def rule_labels(box: Inbox, performer: str) -> list[str]:
+    labels = [a[0] for a in box.of(performer, "label")]
+    return [lab for i, lab in enumerate(labels) if i == 0 or lab != labels[i - 1]]
+
+
+async def test_osc_in_labels_and_matches_out_over_osc(demo_lib):
+    transport, box, port = await inbox()
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    async with Service(demo_lib, settings) as svc:
+        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        await replay(
+            tracks({"walker": "walk", "runner": "run-2"}, ReplaySettings(speed=4)),
+            sink,
+            show_progress=False,
+        )
+        await sink.close()
+        await box.wait_for(lambda: box.of("walker", "knn") and box.of("runner", "knn"))
+        snap = svc.snapshot()
+    await box.wait_for(lambda: ["lost"] in box.of("walker", "state"))
+    transport.close()
+    assert rule_labels(box, "walker")[-1] == "walk"
+    assert "walk" in rule_labels(box, "walker") and "run" not in rule_labels(box, "walker")
+    assert rule_labels(box, "runner")[-1] == "run"
+    knn = [a[0] for a in box.of("walker", "knn")]
+    assert knn.count("walk") / len(knn) >= 0.8
+    assert box.of("walker", "match") and box.of("walker", "stats")
+    assert box.of("walker", "state")[0] == ["active"]
+    p = snap["performers"]["walker"]
+    assert p["frames_in"] == p["frames"] == load_clip(sample_path("walk")).motion.n_frames
+    assert snap["malformed"] == {}
+
+
+async def mqtt_collect(broker, topics: list[str], out: list, ready: asyncio.Event):
+    async with aiomqtt.Client(broker.host, broker.port) as c:
+        for t in topics:
+            await c.subscribe(t, qos=1)
+        ready.set()
+        async for m in c.messages:
+            out.append((str(m.topic), bytes(m.payload), m.retain))
+
+
+async def test_mqtt_in_labels_and_matches_out_equal_offline_queries(mqtt_broker, demo_lib, capsys):
+    got: list = []
+    ready = asyncio.Event()
+    collector = asyncio.create_task(mqtt_collect(mqtt_broker, ["recog/v1/#"], got, ready))
+    await asyncio.wait_for(ready.wait(), TIMEOUT)
+    settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=mqtt_broker.url)
+    async with Service(demo_lib, settings, SessionSettings(top=5)) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        sink = await MqttSink(mqtt_broker.url, pytest.fail).open()
+        await replay(
+            tracks({"mq-walker": "walk"}, ReplaySettings(speed=4)), sink, show_progress=False
+        )
+        await sink.close()
+        for _ in range(200):
+            if sum(t.endswith("/match") for t, _, _ in got) >= 10:
+                break
+            await asyncio.sleep(0.05)
+    await asyncio.sleep(0.3)
+    collector.cancel()
+    labels = [json.loads(p)["label"] for t, p, _ in got if t == "recog/v1/mq-walker/label"]
+    assert labels and labels[-1] == "walk"
+    assert ("recog/v1/$state", b"online", False) in got or (
+        "recog/v1/$state",
+        b"online",
+        True,
+    ) in got
+    assert got[-1][0] == "recog/v1/$state" and got[-1][1] == b"offline"
+    matches = [json.loads(p) for t, p, _ in got if t == "recog/v1/mq-walker/match"]
+    assert len(matches) >= 10
+    capsys.readouterr()
+    for doc in matches:
+        w = doc["window"]
+        start, end = w["first_frame"] / w["fps"], (w["last_frame"] + 1) / w["fps"]
+        assert main(["query", str(demo_library_path()), "sample:walk", "--start", str(start),
+                     "--end", str(end), "--top", "5", "--json"]) == 0  # fmt: skip
+        offline = json.loads(capsys.readouterr().out)
+        assert [m["clip"] for m in doc["matches"]] == [m["clip"] for m in offline["matches"]]
+        np.testing.assert_allclose(
+            [m["distance"] for m in doc["matches"]],
+            [m["distance"] for m in offline["matches"]],
+            rtol=1e-9,
+        )
+        assert doc["knn"]["label"] == offline["label"]
+
+
+async def test_channels_form_over_osc_and_mqtt(mqtt_broker, demo_lib):
+    transport, box, port = await inbox()
+    settings = ServiceSettings(
+        osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), mqtt=mqtt_broker.url
+    )
+    form = ReplaySettings(speed=0, form="channels")
+    async with Service(demo_lib, settings) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        osc = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        mq = await MqttSink(mqtt_broker.url, pytest.fail, binary=True).open()
+        await asyncio.gather(
+            replay(tracks({"ch-osc": "run-2"}, form), osc, show_progress=False),
+            replay(tracks({"ch-mqtt": "walk"}, form), mq, show_progress=False),
+        )
+        await osc.close()
+        await mq.close()
+        await box.wait_for(lambda: rule_labels(box, "ch-mqtt")[-1:] == ["walk"])
+        snap = svc.snapshot()
+    transport.close()
+    assert rule_labels(box, "ch-osc")[-1] == "run"
+    assert snap["performers"]["ch-osc"]["frames"] == load_clip(sample_path("run-2")).motion.n_frames
+    assert snap["malformed"] == {}
+
+
+async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
+    transport, box, port = await inbox()
+    clip = load_clip(sample_path("run-2"))
+    frames = [
+        wire.encode_frame("mixed", i / 30, i, f * 0.01) for i, f in enumerate(clip.model_positions)
+    ]
+    async with Service(
+        demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    ) as svc:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        to = ("127.0.0.1", svc.osc_port)
+        for i, f in enumerate(frames):
+            tx.sendto(f, to)
+            if i % 10 == 3:
+                tx.sendto(b"\x00garbage" * (i % 7 + 1), to)
+            if i % 10 == 6:
+                tx.sendto(
+                    wire.osc_bundle([frames[0], f])[:-17], to
+                )  # truncated: frame 0 again (dropped), cut
+            if i % 25 == 9:
+                tx.sendto(wire.osc_message("/mocap/v1/mixed/frame", "di", 0.0, 1), to)
+            await asyncio.sleep(0.001)
+        tx.close()
+        await box.wait_for(lambda: rule_labels(box, "mixed")[-1:] == ["run"])
+        for _ in range(100):
+            snap = svc.snapshot()
+            if snap["performers"]["mixed"]["frames"] == len(frames):
+                break
+            await asyncio.sleep(0.02)
+    transport.close()
+    p = snap["performers"]["mixed"]
+    assert p["frames"] == len(frames)  # every good frame processed
+    n = len(frames)
+    assert snap["malformed"]["address"] == sum(1 for i in range(n) if i % 10 == 3)
+    assert snap["malformed"]["truncated"] == sum(1 for i in range(n) if i % 10 == 6)
+    assert snap["malformed"]["arguments"] == sum(1 for i in range(n) if i % 25 == 9)
+    assert p["out_of_order"] + p["duplicate"] == sum(1 for i in range(n) if i % 10 == 6)
+
+
+async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(demo_lib):
+    transport, box, port = await inbox()
+    clip = load_clip(sample_path("walk"))
+    positions = clip.model_positions * 0.01
+    session = SessionSettings(queue=64, fps=30.0)
+    async with Service(
+        demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port)), session
+    ) as svc:
+        to = ("127.0.0.1", svc.osc_port)
+        sent = 30000  # as fast as a thread can send: far beyond 10x a 30 fps stream
+
+        def flood() -> None:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+                for i in range(sent):
+                    tx.sendto(
+                        wire.encode_frame("flood", i / 30, i, positions[i % len(positions)]), to
+                    )
+
+        thread = threading.Thread(target=flood)
+        thread.start()
+        peak = 0
+        while thread.is_alive():
+            q = svc.recognizer._queues.get("flood")
+            peak = max(peak, len(q) if q else 0)
+            await asyncio.sleep(0.001)
+        thread.join()
+        await asyncio.sleep(0.5)
+        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        await replay(tracks({"calm": "walk"}, ReplaySettings(speed=8)), sink, show_progress=False)
+        await sink.close()
+        await box.wait_for(lambda: rule_labels(box, "calm")[-1:] == ["walk"])
+        await asyncio.sleep(0.2)
+        snap = svc.snapshot()
+    transport.close()
+    f = snap["performers"]["flood"]
+    assert peak <= 64  # memory bounded by the queue
+    assert f["dropped_queue"] > 0  # the flood overflowed our queue, not (only) the kernel's
+    kernel = snap["osc"]["kernel_drops"] or 0
+    assert f["frames_in"] + kernel <= sent
+    assert (
+        f["frames_in"]
+        == f["dropped_queue"] + f["frames"] + f["queued"] + f["duplicate"] + f["out_of_order"]
+    )
+    assert snap["performers"]["calm"]["frames"] == clip.motion.n_frames  # the service lived on
+
+
+async def test_broker_stopped_and_restarted_mid_stream(restartable_broker, demo_lib):
+    broker = restartable_broker.broker
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None, mqtt=broker.url)
+    async with Service(demo_lib, settings) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        restartable_broker.stop()
+        for _ in range(200):
+            if not svc.mqtt.connected.is_set():
+                break
+            await asyncio.sleep(0.05)
+        assert not svc.mqtt.connected.is_set()
+        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        await replay(tracks({"outage": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
+        await sink.close()
+        await asyncio.sleep(0.3)
+        waiting = svc.snapshot()["mqtt"]["waiting"]
+        assert waiting > 0  # events held for the broker, counted, not lost silently
+        restartable_broker.start()
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        assert svc.mqtt.connects == 2
+        got: list = []
+        ready = asyncio.Event()
+        collector = asyncio.create_task(mqtt_collect(broker, ["recog/v1/#"], got, ready))
+        await asyncio.wait_for(ready.wait(), TIMEOUT)
+        for _ in range(100):
+            if any(t == "recog/v1/outage/label" for t, _, _ in got) and (
+                "recog/v1/$state", b"online", True) in got:  # fmt: skip
+                break
+            await asyncio.sleep(0.05)
+        collector.cancel()
+        snap = svc.snapshot()
+    labels = [json.loads(p)["label"] for t, p, r in got if t == "recog/v1/outage/label" and r]
+    assert labels[-1:] == ["walk"]  # republished, retained, after the outage
+    assert ("recog/v1/$state", b"online", True) in got
+    assert snap["performers"]["outage"]["frames"] == load_clip(sample_path("walk")).motion.n_frames
+
+
+async def test_vmc_frames_are_recognized(demo_lib):
+    from test_wire import vmc_bundle
+
+    transport, box, port = await inbox()
+    clip = load_clip(sample_path("walk"))
+    rng = np.random.default_rng(5)
+    settings = ServiceSettings(
+        osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), vmc_performer="vtuber"
+    )
+    async with Service(demo_lib, settings) as svc:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i, f in enumerate(clip.model_positions):
+            tx.sendto(vmc_bundle(f * 0.01, rng, i / 30), ("127.0.0.1", svc.osc_port))
+            if i % 20 == 0:
+                await asyncio.sleep(0.005)
+        tx.close()
+        await box.wait_for(lambda: rule_labels(box, "vtuber")[-1:] == ["walk"])
+    transport.close()
