@@ -381,6 +381,27 @@ class CodeComputer:
             ],
             dtype=np.float64,
         )
+        self._args = (
+            self.window,
+            self.turn_window,
+            self.up,
+            float(body.scale),
+            float(body.fps),
+            self.high_ref,
+            self.far_ref,
+            self.far_lam,
+            self.margin,
+            self.thresholds,
+        )
+        self._one = np.zeros((1, N_MODEL), dtype=np.uint8)
+
+    def last_codes(self, positions: np.ndarray) -> np.ndarray:
+        """Codes ``(16,)`` of the last frame of ``positions`` (float64, C-contiguous).
+
+        The live path: no allocation, the result is valid until the next call.
+        """
+        _codes_kernel(positions, positions.shape[0] - 1, *self._args, self._one)
+        return self._one[0]
 
     def codes(self, positions: np.ndarray, first: int = 0) -> np.ndarray:
         """Codes ``(n - first, 16)`` uint8 of frames ``first..n-1`` of ``positions`` (n, 16, 3).

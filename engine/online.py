@@ -122,6 +122,47 @@ class RunTracker:
         return JointKeyspaces(raw, raw[short], absorbed)
 
 
+class OnlineCodes:
+    """Frame-by-frame space codes of one performer (what :class:`OnlineKeyspaces` builds on).
+
+    The root's rules look back over a few frames of history; that history is
+    a ring written twice (at ``k`` and ``k + h``), so the last ``h`` frames are
+    always one contiguous slice and a push copies one frame, not the window.
+    """
+
+    def __init__(self, scheme: PartitionScheme, body: BodyParams) -> None:
+        self._computer = CodeComputer(scheme, body)
+        self.history = self._computer.history + 1  # frames a code depends on, itself included
+        self._ring = np.zeros((2 * self.history, N_MODEL, 3), dtype=np.float64)
+        self.n_frames = 0
+
+    def push(self, frame: np.ndarray, *, check: bool = True) -> np.ndarray:
+        """Codes ``(16,)`` uint8 of one more frame of model positions ``(16, 3)``.
+
+        The codes are valid until the next push. ``check=False`` skips the
+        shape and finiteness checks, for callers that made them already (the
+        wire decoder does).
+        """
+        if check:
+            frame = np.asarray(frame, dtype=np.float64)
+            if frame.shape != (N_MODEL, 3):
+                raise ValueError(f"a frame must have shape (16, 3), got {frame.shape}")
+            if not np.isfinite(frame).all():
+                raise ValueError(f"frame {self.n_frames} has a NaN or infinite coordinate")
+        t = self.n_frames
+        h = self.history
+        if t < h:
+            self._ring[t] = frame
+            codes = self._computer.last_codes(self._ring[: t + 1])
+        else:
+            k = t % h
+            self._ring[k] = frame
+            self._ring[k + h] = frame
+            codes = self._computer.last_codes(self._ring[k + 1 : k + h + 1])
+        self.n_frames = t + 1
+        return codes
+
+
 class OnlineKeyspaces:
     """Frame-by-frame codes and keyspaces of one performer.
 
@@ -144,10 +185,8 @@ class OnlineKeyspaces:
     ) -> None:
         self.scheme = scheme
         self.body = body
-        self._computer = CodeComputer(scheme, body)
+        self._online_codes = OnlineCodes(scheme, body)
         self.min_frames = scheme.noise_frames(body.fps)
-        self._window = self._computer.history
-        self._history = np.zeros((self._window + 1, N_MODEL, 3), dtype=np.float64)
         self._keep_codes = keep_codes
         self._codes = np.zeros((256 if keep_codes else 0, N_MODEL), dtype=np.uint8)
         self._runs = RunTracker(self.min_frames, body.fps)
@@ -168,25 +207,13 @@ class OnlineKeyspaces:
 
     def push(self, frame: np.ndarray) -> list[KeyspaceEvent]:
         """Add one frame of 16 model joint positions ``(16, 3)``; return its events."""
-        frame = np.asarray(frame, dtype=np.float64)
-        if frame.shape != (N_MODEL, 3):
-            raise ValueError(f"a frame must have shape (16, 3), got {frame.shape}")
-        if not np.isfinite(frame).all():
-            raise ValueError(f"frame {self.n_frames} has a NaN or infinite coordinate")
         t = self.n_frames
-        w = self._window
-        if t <= w:
-            self._history[t] = frame
-            codes = self._computer.codes(self._history[: t + 1], first=t)[0]
-        else:
-            self._history[:-1] = self._history[1:]
-            self._history[-1] = frame
-            codes = self._computer.codes(self._history, first=w)[0]
+        codes = self._online_codes.push(frame)
         if self._keep_codes:
             if t == self._codes.shape[0]:
                 self._codes = np.concatenate([self._codes, np.zeros_like(self._codes)])
             self._codes[t] = codes
-        self.last_codes = codes
+        self.last_codes = codes.copy()
         events = self._runs.advance(codes)
         if not self._keep_runs:
             self._runs.forget()

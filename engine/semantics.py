@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine._numba import kernel
 from engine.skeleton import MODEL_INDEX
 
 LOCOMOTION = ("walk", "run")
@@ -62,6 +63,9 @@ class RuleSettings:
         still: at most this fraction of frames moving, for idle.
         raised_seconds: a hand high at least this long is raised.
         dwell: seconds a new label must hold before an online label changes.
+        rate: rule evaluations per second online (at most one per frame):
+            labels change on a 30 Hz grid whatever the capture rate, and a
+            120 fps stream costs a quarter of the evaluations.
     """
 
     window: float = 2.0
@@ -73,9 +77,10 @@ class RuleSettings:
     still: float = 0.2
     raised_seconds: float = 0.5
     dwell: float = 0.5
+    rate: float = 30.0
 
     def __post_init__(self) -> None:
-        for name in ("window", "raised_seconds"):
+        for name in ("window", "raised_seconds", "rate"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
         for name in ("min_anti_phase", "moving", "fast", "still"):
@@ -116,6 +121,129 @@ def _longest(bits: np.ndarray) -> int:
     return best
 
 
+def window_measures(codes: np.ndarray, min_frames: int) -> tuple:
+    """What the rules read of a window of codes ``(n, 16)`` (the plain numpy form).
+
+    ``(alternations left, right, anti-phase, forward, fast, longest high run
+    of the left hand, of the right hand)``: counts and longest runs in frames,
+    the rest fractions of frames. :func:`_ring_measures` is the same in one
+    compiled pass over the online labeler's ring buffer.
+    """
+    lf = _clean(_bit(codes, "l_foot", 3), min_frames)
+    rf = _clean(_bit(codes, "r_foot", 3), min_frames)
+    lh = _clean(_bit(codes, "l_hand", 1), min_frames)
+    rh = _clean(_bit(codes, "r_hand", 1), min_frames)
+    return (
+        int(np.count_nonzero(lf[1:] != lf[:-1])),
+        int(np.count_nonzero(rf[1:] != rf[:-1])),
+        float(np.mean(lf != rf)),
+        float(np.mean(_bit(codes, "root", 3))),
+        float(np.mean(_bit(codes, "root", 0))),
+        _longest(lh),
+        _longest(rh),
+    )
+
+
+@kernel
+def _clean_ring(ring, start, n, col, shift, min_frames, out):  # pragma: no cover
+    """Bit ``shift`` of column ``col`` over ``n`` rows of a ring from ``start``, cleaned like _clean."""
+    size = ring.shape[0]
+    for i in range(n):
+        out[i] = (ring[(start + i) % size, col] >> shift) & 1
+    first = -1
+    i = 0
+    while i < n:
+        j = i
+        while j < n and out[j] == out[i]:
+            j += 1
+        if j - i >= min_frames:
+            first = out[i]
+            break
+        i = j
+    if first < 0:
+        return
+    prev = first
+    i = 0
+    while i < n:
+        v = out[i]
+        j = i
+        while j < n and out[j] == v:
+            j += 1
+        if j - i >= min_frames:
+            prev = v
+        else:
+            for k in range(i, j):
+                out[k] = prev
+        i = j
+
+
+@kernel
+def _ring_measures(ring, start, n, min_frames, cols, scratch):  # pragma: no cover
+    """window_measures of ``n`` rows of a ring buffer from row ``start``, without copying it."""
+    lf, rf, lh, rh = scratch[0], scratch[1], scratch[2], scratch[3]
+    _clean_ring(ring, start, n, cols[0], 3, min_frames, lf)
+    _clean_ring(ring, start, n, cols[1], 3, min_frames, rf)
+    _clean_ring(ring, start, n, cols[2], 1, min_frames, lh)
+    _clean_ring(ring, start, n, cols[3], 1, min_frames, rh)
+    alt_l = 0
+    alt_r = 0
+    anti = 0
+    for i in range(n):
+        if i > 0:
+            alt_l += lf[i] != lf[i - 1]
+            alt_r += rf[i] != rf[i - 1]
+        anti += lf[i] != rf[i]
+    size = ring.shape[0]
+    forward = 0
+    fast = 0
+    for i in range(n):
+        c = ring[(start + i) % size, cols[4]]
+        forward += (c >> 3) & 1
+        fast += c & 1
+    best_l = 0
+    best_r = 0
+    run_l = 0
+    run_r = 0
+    for i in range(n):
+        run_l = run_l + 1 if lh[i] else 0
+        run_r = run_r + 1 if rh[i] else 0
+        best_l = max(best_l, run_l)
+        best_r = max(best_r, run_r)
+    return alt_l, alt_r, anti / n, forward / n, fast / n, best_l, best_r
+
+
+def decide(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[str, float, dict]:
+    """The rule label and confidence from :func:`window_measures` of ``n`` frames."""
+    alt_l, alt_r, anti, forward, fast, high_l, high_r = measures
+    seconds = n / fps
+    out = {
+        "alternations": [int(alt_l), int(alt_r)],
+        "anti_phase": float(anti),
+        "cadence": (alt_l + alt_r) / 2 / seconds,
+        "forward": float(forward),
+        "fast": float(fast),
+    }
+    steps = min(alt_l, alt_r) >= rules.min_alternations and anti >= rules.min_anti_phase
+    if fast >= rules.fast and (steps or forward >= rules.moving):
+        return "run", float(min(1.0, (forward + fast) / 2)), out
+    if steps and forward >= rules.moving and out["cadence"] >= rules.run_cadence:
+        return "run", float(min(1.0, (anti + forward) / 2)), out
+    if steps and forward >= rules.moving:
+        return "walk", float(min(1.0, (anti + forward) / 2 + 0.25)), out
+    raised = [
+        side
+        for side, longest in (("left", high_l), ("right", high_r))
+        if longest >= rules.raised_seconds * fps
+    ]
+    out["raised"] = raised
+    if raised and not steps:
+        label = "raise-both-hands" if len(raised) == 2 else f"raise-{raised[0]}-hand"
+        return label, 0.8, out
+    if not steps and forward <= rules.still and fast <= rules.still:
+        return "idle", float(1.0 - max(forward, fast)), out
+    return "unknown", 0.0, out
+
+
 def evaluate(
     codes: np.ndarray, fps: float, min_frames: int, rules: RuleSettings
 ) -> tuple[str, float, dict]:
@@ -123,40 +251,12 @@ def evaluate(
     n = len(codes)
     if n == 0:
         return "unknown", 0.0, {}
-    lf = _clean(_bit(codes, "l_foot", 3), min_frames)
-    rf = _clean(_bit(codes, "r_foot", 3), min_frames)
-    alt_l = int(np.count_nonzero(lf[1:] != lf[:-1]))
-    alt_r = int(np.count_nonzero(rf[1:] != rf[:-1]))
-    anti = float(np.mean(lf != rf))
-    forward = float(np.mean(_bit(codes, "root", 3)))
-    fast = float(np.mean(_bit(codes, "root", 0)))
-    seconds = n / fps
-    measures = {
-        "alternations": [alt_l, alt_r],
-        "anti_phase": anti,
-        "cadence": (alt_l + alt_r) / 2 / seconds,
-        "forward": forward,
-        "fast": fast,
-    }
-    steps = min(alt_l, alt_r) >= rules.min_alternations and anti >= rules.min_anti_phase
-    if fast >= rules.fast and (steps or forward >= rules.moving):
-        return "run", float(min(1.0, (forward + fast) / 2)), measures
-    if steps and forward >= rules.moving and measures["cadence"] >= rules.run_cadence:
-        return "run", float(min(1.0, (anti + forward) / 2)), measures
-    if steps and forward >= rules.moving:
-        return "walk", float(min(1.0, (anti + forward) / 2 + 0.25)), measures
-    raised = []
-    for side in ("left", "right"):
-        high = _clean(_bit(codes, f"{side[0]}_hand", 1), min_frames)
-        if _longest(high) >= rules.raised_seconds * fps:
-            raised.append(side)
-    measures["raised"] = raised
-    if raised and not steps:
-        label = "raise-both-hands" if len(raised) == 2 else f"raise-{raised[0]}-hand"
-        return label, 0.8, measures
-    if not steps and forward <= rules.still and fast <= rules.still:
-        return "idle", float(1.0 - max(forward, fast)), measures
-    return "unknown", 0.0, measures
+    return decide(window_measures(codes, min_frames), n, fps, rules)
+
+
+_COLUMNS = np.array(
+    [MODEL_INDEX[j] for j in ("l_foot", "r_foot", "l_hand", "r_hand", "root")], dtype=np.int64
+)
 
 
 class SemanticLabeler:
@@ -168,23 +268,25 @@ class SemanticLabeler:
         self.min_frames = int(min_frames)
         self.size = max(1, round(self.rules.window * fps))
         self._buf = np.zeros((self.size, 16), dtype=np.uint8)
+        self._scratch = np.zeros((4, self.size), dtype=np.uint8)
         self.n_frames = 0
         self.label = "unknown"
         self.confidence = 0.0
         self._candidate = "unknown"
         self._since = 0
+        self.stride = max(1, round(self.fps / self.rules.rate))
 
     def push(self, codes: np.ndarray) -> tuple[str, float] | None:
         """Add one frame's codes; return ``(label, confidence)`` when the label changes."""
         t = self.n_frames
         self._buf[t % self.size] = codes
         self.n_frames = t + 1
-        if self.n_frames < self.size:
-            window = self._buf[: self.n_frames]
-        else:
-            k = self.n_frames % self.size
-            window = np.concatenate([self._buf[k:], self._buf[:k]])
-        label, confidence, _ = evaluate(window, self.fps, self.min_frames, self.rules)
+        if t % self.stride:
+            return None
+        n = min(self.n_frames, self.size)
+        start = 0 if self.n_frames < self.size else self.n_frames % self.size
+        measures = _ring_measures(self._buf, start, n, self.min_frames, _COLUMNS, self._scratch)
+        label, confidence, _ = decide(measures, n, self.fps, self.rules)
         if label != self._candidate:
             self._candidate, self._since = label, t
         held = (t - self._since + 1) / self.fps

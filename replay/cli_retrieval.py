@@ -95,7 +95,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def info_document(path: str) -> dict:
-    lib = load_library(path)
+    lib = load_library(resolve(path, "library"))
     model = None
     if lib.model:
         m = lib.model
@@ -106,7 +106,7 @@ def info_document(path: str) -> dict:
         "clips": len(lib),
         "labels": dict(sorted(Counter(lib.labels).items())),
         "elements": {j: int(lib.offsets[k, -1]) for k, j in enumerate(MODEL_JOINTS)},
-        "bytes": Path(path).stat().st_size,
+        "bytes": resolve(path, "library").stat().st_size,
         "scheme": lib.scheme.to_dict(),
         "dtw": lib.dtw.to_dict(),
         "model": model,
@@ -145,7 +145,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_curve(args: argparse.Namespace) -> int:
-    lib = load_library(args.library)
+    lib = load_library(resolve(args.library, "library"))
     sizes = [int(s) for s in args.sizes.split(",")]
     rows = learning_curve(
         lib, sizes, repeats=args.repeats, settings=TrainSettings(max_depth=args.max_depth)
@@ -218,7 +218,7 @@ def format_query(doc: dict) -> str:
 
 
 def _cmd_query(args: argparse.Namespace) -> int:
-    lib = load_library(args.library)
+    lib = load_library(resolve(args.library, "library"))
     for f in args.files:
         doc = query_document(lib, f, args.top, args.mode, args.start, args.end)
         print(json.dumps(doc) if args.json else format_query(doc))

@@ -23,6 +23,7 @@ import sys
 import aiomqtt
 
 from engine.library import load_library
+from engine.samples import resolve
 from stream import wire
 from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
@@ -101,7 +102,7 @@ def format_stats(snapshot: dict) -> str:
 
 
 async def _serve(args: argparse.Namespace) -> int:
-    library = load_library(args.library) if args.library else None
+    library = load_library(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
         osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
@@ -109,7 +110,7 @@ async def _serve(args: argparse.Namespace) -> int:
     )
     if args.mqtt:
         await check_broker(BrokerAddress.parse(args.mqtt))
-    async with Service(library, settings, session_settings(args)) as svc:
+    async with Service(library, settings, session_settings(args), workers=args.workers) as svc:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -126,7 +127,7 @@ async def _serve(args: argparse.Namespace) -> int:
             else "rules only (no library)"
         )
         print(
-            f"mocaprec serve: listening on {' and '.join(where) or 'nothing'}{out}; {lib}",
+            f"mocaprec serve: listening for {' and '.join(where) or 'nothing'}{out}; {lib}",
             flush=True,
         )
         printer = None
@@ -393,6 +394,12 @@ def add_commands(sub) -> None:
     )
     p.add_argument(
         "--queue", type=int, default=1024, metavar="N", help="frames queued per performer"
+    )
+    p.add_argument(
+        "--workers",
+        choices=("process", "thread"),
+        default="process",
+        help="where window queries run (a process keeps them off the frame path)",
     )
     p.add_argument(
         "--stats",

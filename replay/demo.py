@@ -15,12 +15,11 @@ import contextlib
 import sys
 from collections import Counter
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 from engine.bvh import load_bvh
 from engine.library import load_library
-from engine.samples import sample_path
+from engine.samples import library_path, sample_path
 from replay.player import OscSink, ReplaySettings, Track, prepare, replay
 from stream.recognizer import LabelEvent, MatchEvent
 from stream.service import Service, ServiceSettings
@@ -32,7 +31,7 @@ PERFORMER = "demo"
 
 
 def demo_library_path() -> Path:
-    return Path(str(resources.files("engine.samples") / "demo.lib"))
+    return library_path("demo")
 
 
 @dataclass

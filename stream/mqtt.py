@@ -157,14 +157,17 @@ class MqttLink:
     async def _serve(self, c: aiomqtt.Client) -> None:
         reader = asyncio.create_task(self._read(c))
         writer = asyncio.create_task(self._write(c))
-        done, pending = await asyncio.wait({reader, writer}, return_when=asyncio.FIRST_COMPLETED)
-        for t in pending:
-            t.cancel()
-        for t in pending:
-            with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
-                await t
+        try:
+            done, _ = await asyncio.wait({reader, writer}, return_when=asyncio.FIRST_COMPLETED)
+        finally:  # also when we are cancelled (shutdown): never leave the two behind
+            for t in (reader, writer):
+                t.cancel()
+            for t in (reader, writer):
+                with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                    await t
         for t in done:
-            t.result()  # re-raise MqttError into the reconnect loop
+            if not t.cancelled() and t.exception() is not None:
+                raise t.exception()  # MqttError into the reconnect loop
 
     async def _read(self, c: aiomqtt.Client) -> None:
         prefix = self.in_prefix

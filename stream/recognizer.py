@@ -22,10 +22,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import multiprocessing
+import sys
 import time
 from collections import Counter, deque
 from collections.abc import AsyncIterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +46,22 @@ from stream.wire import Channels, Frame, Hierarchy
 log = logging.getLogger("mocaprec.recognizer")
 
 BATCH = 16  # frames per performer per turn of the drain loop
+# The query thread holds the GIL between its kernels; with the default 5 ms
+# switch interval a frame could wait that long behind it (p99 frame-to-label
+# was 19 ms at 32 performers). 0.5 ms keeps intake responsive.
+SWITCH_INTERVAL = 0.0005  # seconds
+
+# A standing body (metres, Y up) that walks forward: loads the per-frame kernels at start.
+_STANDING = np.array(
+    [
+        [0, 1.0, 0], [0, 1.3, 0], [0, 1.5, 0], [0, 1.65, 0],
+        [0.2, 1.45, 0], [0.25, 1.2, 0], [0.3, 0.95, 0],
+        [-0.2, 1.45, 0], [-0.25, 1.2, 0], [-0.3, 0.95, 0],
+        [0.1, 0.95, 0], [0.1, 0.5, 0], [0.1, 0.08, 0],
+        [-0.1, 0.95, 0], [-0.1, 0.5, 0], [-0.1, 0.08, 0],
+    ],
+    dtype=np.float64,
+)  # fmt: skip
 PERCENTILES = (50, 90, 99)
 
 
@@ -111,10 +129,66 @@ class _Channels:
         return model[0]
 
 
+# --- the query worker (a process by default; the same functions serve a thread) -----------
+
+_WORKER: dict = {}
+
+
+def _process_context():
+    # forkserver: the worker does not inherit this process's threads and event loop
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _worker_init(library: Library, settings: SessionSettings) -> None:
+    _WORKER["library"] = library
+    _WORKER["settings"] = settings
+
+
+def _worker_warm() -> None:
+    lib, s = _WORKER["library"], _WORKER["settings"]
+    if len(lib):
+        query(lib, [lib.sequence(j, 0) for j in range(N_MODEL)], top=s.top, mode=s.mode)
+
+
+def _worker_query(wq: WindowQuery) -> dict:
+    return window_document(_WORKER["library"], _WORKER["settings"], wq)
+
+
+def window_document(library: Library, settings: SessionSettings, wq: WindowQuery) -> dict:
+    """Query the library with a window; the match document published for it."""
+    result = query(library, wq.sequences(), top=settings.top, mode=settings.mode)
+    return {
+        "t": wq.t,
+        "window": {
+            "start": wq.start,
+            "end": wq.t,
+            "frames": wq.frames,
+            "first_frame": wq.first_frame,
+            "last_frame": wq.last_frame,
+            "session_frame": wq.session_frame,
+            "fps": wq.fps,
+        },
+        "knn": {"label": result.label, "confidence": round(result.confidence, 6)},
+        "matches": [
+            {"clip": m.id, "label": m.label, "distance": m.distance} for m in result.matches
+        ],
+        "stats": {
+            k: v
+            for k, v in result.stats.items()
+            if isinstance(v, int | float | str | list) and k != "mode"
+        },
+    }
+
+
 class Recognizer:
     """Sessions for every performer that sends frames; see the module docstring.
 
-    ``library`` may be None: then only rule labels are produced.
+    ``library`` may be None: then only rule labels are produced. ``workers``:
+    window queries run in a ``thread`` (the default) or a separate
+    ``process``: no GIL shared with frame intake, and a second core does the
+    DTW (``mocaprec serve`` uses it; a script that asks for it needs the usual
+    ``if __name__ == "__main__":`` guard of multiprocessing).
     """
 
     def __init__(
@@ -125,7 +199,11 @@ class Recognizer:
         scheme: PartitionScheme | None = None,
         rules: RuleSettings | None = None,
         event_queue: int = 4096,
+        workers: str = "thread",
     ) -> None:
+        if workers not in ("process", "thread"):
+            raise ValueError(f"workers must be process or thread, got {workers!r}")
+        self.workers = workers
         self.library = library
         self.settings = settings or SessionSettings()
         if library is not None:
@@ -140,6 +218,7 @@ class Recognizer:
         self.events_dropped = 0
         self._event_queue = event_queue
         self._queues: dict[str, deque] = {}
+        self._ready: deque[str] = deque()
         self._channels: dict[str, _Channels] = {}
         self._last_seen: dict[str, float] = {}
         self._inflight: set[str] = set()
@@ -149,25 +228,38 @@ class Recognizer:
         self._executor: ThreadPoolExecutor | None = None
         self._log_times: dict[str, float] = {}
         self._closed = False
+        #: CPU seconds spent turning queued frames into labels and queries (benchmarks read it)
+        self.work_seconds = 0.0
 
     # -- lifecycle ------------------------------------------------------------------------
 
     async def __aenter__(self) -> Recognizer:
         self._loop = asyncio.get_running_loop()
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocaprec-query")
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL))
+        warm = Session("warm-up", self.settings, self.scheme, self.rules)
+        for i in range(warm.settings.probe_frames + 4):
+            warm.push(i / 120, i, _STANDING + np.array([0.0, 0.0, 0.01 * i]))
+        if self.library is not None:
+            if self.workers == "process":
+                self._executor = ProcessPoolExecutor(
+                    max_workers=1,
+                    mp_context=_process_context(),
+                    initializer=_worker_init,
+                    initargs=(self.library, self.settings),
+                )
+            else:
+                self._executor = ThreadPoolExecutor(
+                    max_workers=1, thread_name_prefix="mocaprec-query"
+                )
+                _worker_init(self.library, self.settings)
+            # The first query loads (or compiles) the numba kernels: seconds, not
+            # milliseconds. Pay it here rather than on a performer's first window.
+            await self._loop.run_in_executor(self._executor, _worker_warm)
         self._tasks = [
             asyncio.create_task(self._drain(), name="mocaprec-drain"),
             asyncio.create_task(self._watch(), name="mocaprec-timeouts"),
         ]
-        if self.library is not None and len(self.library):
-            # The first query loads (or compiles) the numba kernels: seconds, not
-            # milliseconds. Pay it here rather than on a performer's first window.
-            lib = self.library
-            seqs = [lib.sequence(j, 0) for j in range(N_MODEL)]
-            await self._loop.run_in_executor(
-                self._executor,
-                lambda: query(lib, seqs, top=self.settings.top, mode=self.settings.mode),
-            )
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -191,6 +283,7 @@ class Recognizer:
             self._close_session(performer)
         for s in self._subscribers:
             s.close()
+        sys.setswitchinterval(self._switch)
 
     # -- input ----------------------------------------------------------------------------
 
@@ -216,7 +309,9 @@ class Recognizer:
             self.stats.setdefault(p, PerformerStats())
         st = self.stats[p]
         st.frames_in += 1
-        if len(q) == q.maxlen:
+        if not q:
+            self._ready.append(p)  # performers with frames waiting, so draining is O(waiting)
+        elif len(q) == q.maxlen:
             st.dropped_queue += 1
         q.append((packet, now))
         self._last_seen[p] = now
@@ -259,13 +354,20 @@ class Recognizer:
 
     def _process_some(self) -> bool:
         """Up to BATCH frames of every performer with frames waiting; False when all are empty."""
-        busy = False
-        for _p, q in list(self._queues.items()):
+        ready = self._ready
+        if not ready:
+            return False
+        started = time.thread_time()  # CPU time: a preempted process is not slower code
+        for _ in range(len(ready)):  # each performer with frames waiting, once, round robin
+            p = ready.popleft()
+            q = self._queues[p]
             for _ in range(min(BATCH, len(q))):
-                busy = True
                 packet, arrived = q.popleft()
                 self._process(packet, arrived)
-        return busy
+            if q:
+                ready.append(p)
+        self.work_seconds += time.thread_time() - started
+        return True
 
     def _session(self, p: str, packet) -> Session | None:
         s = self.sessions.get(p)
@@ -308,33 +410,8 @@ class Recognizer:
             st.queries_skipped += 1
             return
         self._inflight.add(wq.performer)
-        fut = self._loop.run_in_executor(self._executor, self._run_query, wq)
+        fut = self._loop.run_in_executor(self._executor, _worker_query, wq)
         fut.add_done_callback(lambda f: self._query_done(wq, arrived, f))
-
-    def _run_query(self, wq: WindowQuery) -> dict:
-        s = self.settings
-        result = query(self.library, wq.sequences, top=s.top, mode=s.mode)
-        return {
-            "t": wq.t,
-            "window": {
-                "start": wq.start,
-                "end": wq.t,
-                "frames": wq.frames,
-                "first_frame": wq.first_frame,
-                "last_frame": wq.last_frame,
-                "session_frame": wq.session_frame,
-                "fps": wq.fps,
-            },
-            "knn": {"label": result.label, "confidence": round(result.confidence, 6)},
-            "matches": [
-                {"clip": m.id, "label": m.label, "distance": m.distance} for m in result.matches
-            ],
-            "stats": {
-                k: v
-                for k, v in result.stats.items()
-                if isinstance(v, int | float | str | list) and k != "mode"
-            },
-        }
 
     def _query_done(self, wq: WindowQuery, arrived: float, fut) -> None:
         self._inflight.discard(wq.performer)

@@ -8,8 +8,8 @@ by frame and reused by any transport. Per frame, in capture time:
    than ``gap`` seconds starts the features afresh (a *reset*);
 2. the first ``probe_frames`` frames measure the frame rate (median interval)
    and the leg length; they are then pushed like every later frame;
-3. codes and keyspaces (:class:`engine.online.OnlineKeyspaces`, identical to
-   the batch path), rule labels with hysteresis
+3. codes (:class:`engine.online.OnlineCodes`, identical to the batch path),
+   rule labels with hysteresis
    (:class:`engine.semantics.SemanticLabeler`): a label is emitted on change
    and repeated every ``label_repeat`` seconds;
 4. every ``hop`` seconds, once ``window`` seconds of frames are there, the
@@ -28,7 +28,7 @@ import numpy as np
 from engine.dtw import element_features
 from engine.features import BodyParams, PartitionScheme
 from engine.keyspaces import keyspaces
-from engine.online import OnlineKeyspaces
+from engine.online import OnlineCodes
 from engine.semantics import RuleSettings, SemanticLabeler
 from engine.skeleton import N_MODEL, axis_vector, leg_length_from_positions
 
@@ -88,7 +88,9 @@ class SessionSettings:
 class WindowQuery:
     """The last ``window`` seconds of one performer, ready for the library.
 
-    ``sequences`` are the 16 element sequences; ``first_frame``/``last_frame``
+    ``codes`` are the window's codes ``(frames, 16)``; :meth:`sequences` makes
+    the 16 element sequences of them (in the query worker, not on the frame
+    path); ``first_frame``/``last_frame``
     the sender's frame indices and ``start``/``t`` the capture times of the
     window's first and last frames; ``session_frame`` is the session frame
     number of the first frame (since the last reset), so that
@@ -103,7 +105,13 @@ class WindowQuery:
     session_frame: int
     frames: int
     fps: float
-    sequences: list
+    min_frames: int
+    codes: np.ndarray
+
+    def sequences(self) -> list[np.ndarray]:
+        """The window's 16 element sequences (as :func:`engine.library.clip_sequences` cuts them)."""
+        ks = keyspaces(self.codes, self.fps, self.min_frames, final=True)
+        return [element_features(ks[j].absorbed, self.fps) for j in range(N_MODEL)]
 
 
 @dataclass(frozen=True)
@@ -147,7 +155,7 @@ class Session:
         self.confidence = 0.0
         self._last_t = -math.inf
         self._probe: list[tuple[float, int, np.ndarray]] = []
-        self._online: OnlineKeyspaces | None = None
+        self._online: OnlineCodes | None = None
 
     # -- per frame ------------------------------------------------------------------------
 
@@ -186,8 +194,8 @@ class Session:
     def _start(self) -> None:
         body = self.body
         assert body is not None
-        self._online = OnlineKeyspaces(self.scheme, body, keep_codes=False, keep_runs=False)
-        self.min_frames = self._online.min_frames
+        self._online = OnlineCodes(self.scheme, body)
+        self.min_frames = self.scheme.noise_frames(body.fps)
         self._labeler = SemanticLabeler(body.fps, self.min_frames, self.rules)
         self.window_frames = max(2, round(self.settings.window * body.fps))
         w = self.window_frames
@@ -199,9 +207,7 @@ class Session:
         self._label_sent = -math.inf
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
-        online = self._online
-        online.push(joints)
-        codes = online.last_codes
+        codes = self._online.push(joints, check=False)  # the wire decoder checked them
         k = self._n % self.window_frames
         self._codes[k] = codes
         self._times[k] = t
@@ -229,10 +235,6 @@ class Session:
         w = self.window_frames
         k = self._n % w
         order = np.concatenate([np.arange(k, w), np.arange(0, k)])
-        codes = self._codes[order]
-        fps = self.body.fps
-        ks = keyspaces(codes, fps, self.min_frames, final=True)
-        seqs = [element_features(ks[j].absorbed, fps) for j in range(N_MODEL)]
         return WindowQuery(
             self.performer,
             float(self._times[order[-1]]),
@@ -241,6 +243,7 @@ class Session:
             int(self._index[order[-1]]),
             self._n - w,
             w,
-            fps,
-            seqs,
+            self.body.fps,
+            self.min_frames,
+            self._codes[order],
         )

@@ -307,8 +307,10 @@ def decode_osc_message(data: bytes):
                 if address.endswith("/frame"):
                     performer = check_performer(address[len(IN_PREFIX) : -len("/frame")])
                     vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
+                    # a NaN or ±inf anywhere makes the sum non-finite (float32s cannot overflow it)
+                    if not math.isfinite(sum(vals)):
+                        _check_frame(performer, vals[0], np.array(vals[2:], dtype=np.float64))
                     joints = np.array(vals[2:], dtype=np.float64).reshape(N_MODEL, 3)
-                    _check_frame(performer, vals[0], joints)
                     return Frame(performer, vals[0], vals[1], joints)
     address, tags, args = parse_message(data)
     if address.startswith(IN_PREFIX):

@@ -182,3 +182,25 @@ def test_library_files_are_ordinary_files(small_library, tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert mode == 0o666 & ~umask  # not mkstemp's 0600
+
+
+def test_the_shipped_demo_library_is_what_its_command_builds(
+    tmp_path, data_dir, monkeypatch, capsys
+):
+    from pathlib import Path
+
+    from engine.samples import library_path
+    from replay.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    if DATA.resolve() != (root.parent / "shared" / "data" / "bandai-namco").resolve():
+        pytest.skip("the args file names the clips under ../shared/data/bandai-namco")
+    monkeypatch.chdir(root)
+    out = tmp_path / "demo.lib"
+    assert main(["@engine/samples/demo-library.args", "-o", str(out)]) == 0
+    capsys.readouterr()
+    built, shipped = load_library(out), load_library(library_path("demo"))
+    assert built.clips == shipped.clips and built.model == shipped.model
+    np.testing.assert_array_equal(built.offsets, shipped.offsets)
+    for a, b in zip(built.elements, shipped.elements, strict=True):
+        np.testing.assert_array_equal(a, b)

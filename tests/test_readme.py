@@ -6,6 +6,7 @@ import re
 import shlex
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -34,7 +35,14 @@ def mocaprec_exe() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "replay.cli"]
 
 
-MOCAPREC = [c for c in shell_commands() if c.startswith("mocaprec ")]
+def live_commands() -> list[str]:
+    """The serve / listen / replay lines of the block after ``<!-- live-session -->``."""
+    block = README.split("<!-- live-session -->", 1)[1].split("```sh\n", 1)[1].split("```", 1)[0]
+    return [re.sub(r"\s+#.*$", "", line).strip() for line in block.splitlines() if line.strip()]
+
+
+LIVE = live_commands()
+MOCAPREC = [c for c in shell_commands() if c.startswith("mocaprec ") and c not in LIVE]
 
 
 def test_readme_has_the_two_front_door_commands():
@@ -89,6 +97,50 @@ def test_readme_command_runs(command, workdir, data_dir):
         import json
 
         json.loads(done.stdout)
+
+
+def test_readme_live_session_runs(workdir):
+    """The three terminals of the README at once (on free ports instead of 9000/9001)."""
+    import signal
+    import socket
+
+    serve_cmd, listen_cmd, replay_cmd = LIVE
+    assert serve_cmd.startswith("mocaprec serve") and listen_cmd.startswith("mocaprec listen")
+    assert replay_cmd.startswith("mocaprec replay")
+    ports = []
+    for _ in range(2):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    p_in, p_out = (f"127.0.0.1:{p}" for p in ports)
+
+    def start(cmd: str, *extra: str) -> subprocess.Popen:
+        args = mocaprec_exe() + shlex.split(cmd)[1:] + list(extra)
+        return subprocess.Popen(
+            args, cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+
+    listen = start(listen_cmd, "--osc", p_out)
+    serve = start(serve_cmd, "--osc-in", p_in, "--osc-out", p_out)
+    try:
+        assert "listening for OSC on" in serve.stdout.readline()
+        assert "OSC on" in listen.stderr.readline()
+        args = shlex.split(replay_cmd)[1:] + ["--osc", p_in, "--quiet"]
+        done = subprocess.run(
+            mocaprec_exe() + args, cwd=workdir, capture_output=True, text=True, timeout=120
+        )
+        assert done.returncode == 0, done.stderr
+    finally:
+        serve.send_signal(signal.SIGTERM)  # first: its shutdown says "lost" to the listener
+        _, serve_err = serve.communicate(timeout=30)
+        time.sleep(0.3)
+        listen.send_signal(signal.SIGTERM)
+        listen_out, _ = listen.communicate(timeout=30)
+    assert serve.returncode == 0 and listen.returncode == 0, serve_err
+    heard = [line.split() for line in listen_out.splitlines() if "alice" in line]
+    labels = [w[w.index("label") + 1] for w in heard if "label" in w]
+    assert "walk" in labels and labels[-1] == "run"
+    assert any("knn" in w for w in heard) and any("lost" in w for w in heard)
 
 
 def test_readme_python_runs(capsys):

@@ -40,7 +40,7 @@ def test_labels_and_windows_equal_the_offline_path(name):
     assert starts == list(range(0, 15 * len(starts), 15))  # every 0.5 s of capture time
     for w in windows:
         want = clip_sequences(clip, w.first_frame, w.last_frame + 1)
-        for got, exp in zip(w.sequences, want, strict=True):
+        for got, exp in zip(w.sequences(), want, strict=True):
             np.testing.assert_array_equal(got, exp)
 
 

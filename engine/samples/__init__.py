@@ -1,6 +1,7 @@
 """Real clips shipped with the package (Bandai Namco Research Inc., CC BY-NC 4.0; see README.md here).
 
-Any command that takes a BVH path also takes ``sample:NAME``.
+Any command that takes a BVH path also takes ``sample:NAME``, and any that
+takes a library file takes ``sample:demo`` (the demo's library).
 """
 
 from __future__ import annotations
@@ -25,9 +26,18 @@ def sample_path(name: str) -> Path:
     return path
 
 
-def resolve(arg: str | Path) -> Path:
-    """A path as given, or the shipped clip for ``sample:NAME``."""
+def library_path(name: str) -> Path:
+    """Path of a shipped library by name (``demo``)."""
+    path = Path(str(resources.files(__name__) / f"{name}.lib"))
+    if not path.is_file():
+        raise FileNotFoundError(f"no sample library {name!r}; the shipped library is sample:demo")
+    return path
+
+
+def resolve(arg: str | Path, kind: str = "clip") -> Path:
+    """A path as given, or the shipped clip (``kind="clip"``) or library for ``sample:NAME``."""
     text = str(arg)
     if text.startswith(PREFIX):
-        return sample_path(text[len(PREFIX) :])
+        name = text[len(PREFIX) :]
+        return library_path(name) if kind == "library" else sample_path(name)
     return Path(arg)

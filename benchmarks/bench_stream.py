@@ -1,0 +1,271 @@
+"""Sustained streaming into one service, against the bare transports, in one run.
+
+Run from the project root (needs mosquitto for the MQTT rows)::
+
+    python benchmarks/bench_stream.py          # table, and benchmarks/results/bench_stream.json
+
+For OSC over loopback and MQTT through a local mosquitto, with 1, 8 and 32
+performers each sending a real walk at 120 fps from a separate process
+(paced, so the offered load is the same in every row):
+
+* mocaprec: ``Service`` with the shipped demo library (rule labels, and a
+  cascade query of the last 2 s every 0.5 s per performer): frames in,
+  dropped (our queues, the kernel's, or never delivered), p50/p99 latency from
+  a frame's arrival to the label event it triggers (every label event,
+  repeats included) and from a window's last frame to its match event, CPU
+  seconds per frame of the whole process and of our per-frame work (decode
+  excluded: the recognizer's own time turning queued frames into labels and
+  queries).
+* baseline: a bare python-osc ``AsyncIOOSCUDPServer`` with a dispatcher that
+  only counts, and a bare aiomqtt subscriber that only counts, fed by the same
+  sender: their CPU seconds per frame is the cost of the transport alone.
+
+The ratio ``work / bare`` is what mocaprec's per-frame work costs relative to
+receiving the frame at all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _live import Mosquitto, start_sender  # noqa: E402
+
+from engine.library import load_library  # noqa: E402
+from replay.demo import demo_library_path  # noqa: E402
+from stream.recognizer import LabelEvent, MatchEvent  # noqa: E402
+from stream.service import Service, ServiceSettings  # noqa: E402
+
+
+def cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def pct(values: list[float], q: float) -> float | None:
+    return round(float(np.percentile(values, q)) * 1e3, 3) if values else None
+
+
+async def wait_sender(proc) -> dict:
+    while proc.poll() is None:
+        await asyncio.sleep(0.05)
+    return json.loads(proc.stdout.read())
+
+
+async def run_mocaprec(
+    transport: str, performers: int, fps: float, seconds: float, broker, workers: str = "process"
+) -> dict:
+    lib = load_library(demo_library_path())
+    settings = ServiceSettings(
+        osc_in=("127.0.0.1", 0) if transport == "osc" else None,
+        osc_out=None,
+        mqtt=broker.url if transport == "mqtt" else None,
+    )
+    label_lat: list[float] = []
+    steady_lat: list[float] = []  # after each performer's first second (sessions starting up)
+    match_lat: list[float] = []
+    async with Service(lib, settings, workers=workers) as svc:
+        if svc.mqtt is not None:
+            await asyncio.wait_for(svc.mqtt.connected.wait(), 10)
+        events = svc.recognizer.events(maxsize=100000)
+
+        async def collect() -> None:
+            async for e in events:
+                now = time.perf_counter()
+                if isinstance(e, LabelEvent):
+                    label_lat.append(now - e.arrived)
+                    if e.t >= 1.0:
+                        steady_lat.append(now - e.arrived)
+                elif isinstance(e, MatchEvent):
+                    match_lat.append(now - e.arrived)
+
+        collector = asyncio.create_task(collect())
+        target = ("127.0.0.1", svc.osc_port) if transport == "osc" else ("127.0.0.1", broker.port)
+        c0, w0 = cpu(), svc.recognizer.work_seconds
+        sender = start_sender(transport, target, performers, fps, seconds)
+        sent = await wait_sender(sender)
+        await asyncio.sleep(1.0)  # drain
+        c1, w1 = cpu(), svc.recognizer.work_seconds
+        snap = svc.snapshot()
+    collector.cancel()
+    perf = snap["performers"].values()
+    frames_in = sum(p["frames_in"] for p in perf)
+    processed = sum(p.get("frames", 0) for p in perf)
+    kernel = (snap.get("osc") or {}).get("kernel_drops") or 0
+    queries = sum(p["queries"] for p in perf)
+    skipped = sum(p["queries_skipped"] for p in perf)
+    return {
+        "sent": sent["sent"],
+        "sender_late_ticks": sent["late_ticks"],
+        "frames_in": frames_in,
+        "processed": processed,
+        "dropped_queue": sum(p["dropped_queue"] for p in perf),
+        "dropped_kernel": kernel,
+        "lost": sent["sent"] - frames_in,
+        "malformed": snap["malformed"],
+        "frames_per_second": round(processed / seconds, 1),
+        "label_ms": {"p50": pct(label_lat, 50), "p99": pct(label_lat, 99), "n": len(label_lat)},
+        "label_ms_steady": {
+            "p50": pct(steady_lat, 50),
+            "p99": pct(steady_lat, 99),
+            "n": len(steady_lat),
+        },
+        "match_ms": {"p50": pct(match_lat, 50), "p99": pct(match_lat, 99), "n": len(match_lat)},
+        "queries": queries,
+        "queries_skipped": skipped,
+        "cpu_us_per_frame": round((c1 - c0) / max(processed, 1) * 1e6, 2),
+        "work_us_per_frame": round((w1 - w0) / max(processed, 1) * 1e6, 2),
+    }
+
+
+async def run_bare(transport: str, performers: int, fps: float, seconds: float, broker) -> dict:
+    count = 0
+    if transport == "osc":
+        from pythonosc.dispatcher import Dispatcher
+        from pythonosc.osc_server import AsyncIOOSCUDPServer
+
+        def handler(address, *args) -> None:
+            nonlocal count
+            count += 1
+
+        d = Dispatcher()
+        d.map("/mocap/v1/*", handler)
+        server = AsyncIOOSCUDPServer(("127.0.0.1", 0), d, asyncio.get_running_loop())
+        transport_, _ = await server.create_serve_endpoint()
+        target = transport_.get_extra_info("sockname")
+        c0 = cpu()
+        sender = start_sender("osc", target, performers, fps, seconds)
+        sent = await wait_sender(sender)
+        await asyncio.sleep(1.0)
+        c1 = cpu()
+        transport_.close()
+    else:
+        import aiomqtt
+
+        from stream.mqtt import BrokerAddress, client
+
+        async with client(BrokerAddress.parse(broker.url)) as c:
+            await c.subscribe("mocap/v1/+/frame", qos=0)
+
+            async def read() -> None:
+                nonlocal count
+                async for _ in c.messages:
+                    count += 1
+
+            reader = asyncio.create_task(read())
+            c0 = cpu()
+            sender = start_sender("mqtt", ("127.0.0.1", broker.port), performers, fps, seconds)
+            sent = await wait_sender(sender)
+            await asyncio.sleep(1.0)
+            c1 = cpu()
+            reader.cancel()
+            _ = aiomqtt
+    return {
+        "sent": sent["sent"],
+        "received": count,
+        "lost": sent["sent"] - count,
+        "cpu_us_per_frame": round((c1 - c0) / max(count, 1) * 1e6, 2),
+    }
+
+
+async def main_async(args) -> dict:
+    rows = []
+    with Mosquitto() as broker:
+        for transport in args.transports.split(","):
+            for n in [int(x) for x in args.performers.split(",")]:
+                ours = await run_mocaprec(transport, n, args.fps, args.seconds, broker)
+                bare = await run_bare(transport, n, args.fps, args.seconds, broker)
+                ratio = round(ours["work_us_per_frame"] / bare["cpu_us_per_frame"], 3)
+                row = {"transport": transport, "performers": n, "fps": args.fps, "mocaprec": ours, "bare": bare,
+                       "work_over_bare": ratio}  # fmt: skip
+                rows.append(row)
+                print(format_row(row), flush=True)
+    return {"rows": rows}
+
+
+HEADER = (
+    "transport performers  offered/s  processed/s  dropped  label p50/p99 ms (steady p99)  "
+    "match p50/p99 ms  work us/frame  bare us/frame  work/bare"
+)
+
+
+def format_row(r: dict) -> str:
+    m, b = r["mocaprec"], r["bare"]
+    dropped = m["dropped_queue"] + m["dropped_kernel"] + max(m["lost"] - m["dropped_kernel"], 0)
+    return (
+        f"{r['transport']:<9} {r['performers']:>10} {r['performers'] * r['fps']:>10.0f} "
+        f"{m['frames_per_second']:>12.1f} {dropped:>8}  "
+        f"{m['label_ms']['p50']:>6}/{m['label_ms']['p99']:<7} ({m['label_ms_steady']['p99']:>6})     "
+        f"{m['match_ms']['p50']:>6}/{m['match_ms']['p99']:<8}  "
+        f"{m['work_us_per_frame']:>13} {b['cpu_us_per_frame']:>14} {r['work_over_bare']:>10}"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--fps", type=float, default=120.0)
+    ap.add_argument("--performers", default="1,8,32")
+    ap.add_argument("--transports", default="osc,mqtt")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_stream.json"))
+    args = ap.parse_args()
+    print(HEADER)
+    doc = asyncio.run(main_async(args))
+    doc["machine"] = {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpus": __import__("os").cpu_count(),
+    }
+    doc["command"] = "python benchmarks/bench_stream.py " + " ".join(sys.argv[1:])
+    doc["targets"] = targets(doc["rows"])
+    for t in doc["targets"]:
+        print(f"target {t['target']}: {'met' if t['met'] else 'MISSED'} ({t['value']})")
+    Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"written to {args.out}")
+
+
+def targets(rows: list[dict]) -> list[dict]:
+    out = []
+    for r in rows:
+        if r["performers"] != 32:
+            continue
+        m = r["mocaprec"]
+        dropped = m["dropped_queue"] + max(m["lost"], 0)
+        out.append(
+            {
+                "target": f"{r['transport']}: 32 performers at 120 fps with no drops",
+                "met": dropped == 0,
+                "value": f"{dropped} dropped of {m['sent']}",
+            }
+        )
+        out.append(
+            {
+                "target": f"{r['transport']}: p99 frame-to-label under 10 ms",
+                "met": (m["label_ms"]["p99"] or 1e9) < 10,
+                "value": f"{m['label_ms']['p99']} ms over all label events, {m['label_ms_steady']['p99']} ms after each performer's first second",
+            }
+        )
+        out.append(
+            {
+                "target": f"{r['transport']}: per-frame work under 25% of the bare transport's",
+                "met": r["work_over_bare"] < 0.25,
+                "value": f"{r['work_over_bare']:.0%}",
+            }
+        )
+    return out
+
+
+if __name__ == "__main__":
+    main()
