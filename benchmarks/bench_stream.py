@@ -180,6 +180,33 @@ async def run_bare(transport: str, performers: int, fps: float, seconds: float, 
     }
 
 
+def decode_costs(n: int = 20000) -> dict:
+    """µs to decode one frame message: our fast path vs python-osc's parser, same datagram."""
+    from pythonosc.osc_message import OscMessage
+
+    from engine.bvh import load_bvh
+    from engine.samples import sample_path
+    from replay.player import ReplaySettings, prepare
+    from stream import wire
+
+    frame = prepare(load_bvh(sample_path("walk")), ReplaySettings()).frames[10]
+    data = wire.encode_frame("p00", 1.0, 10, frame)
+    out = {}
+    for name, fn in (
+        ("mocaprec", lambda: wire.decode_osc_message(data)),
+        ("python-osc", lambda: OscMessage(data).params),
+    ):
+        best = 1e9
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best = min(best, time.perf_counter() - t0)
+        out[name] = round(best / n * 1e6, 2)
+    out["ratio"] = round(out["python-osc"] / out["mocaprec"], 1)
+    return out
+
+
 async def main_async(args) -> dict:
     rows = []
     with Mosquitto() as broker:
@@ -192,7 +219,12 @@ async def main_async(args) -> dict:
                        "work_over_bare": ratio}  # fmt: skip
                 rows.append(row)
                 print(format_row(row), flush=True)
-    return {"rows": rows}
+    decode = decode_costs()
+    print(
+        f"decode one frame message: mocaprec {decode['mocaprec']} us, "
+        f"python-osc {decode['python-osc']} us ({decode['ratio']}x)"
+    )
+    return {"rows": rows, "decode_us": decode}
 
 
 HEADER = (

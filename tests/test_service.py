@@ -320,3 +320,25 @@ async def test_vmc_frames_are_recognized(demo_lib):
         tx.close()
         await box.wait_for(lambda: rule_labels(box, "vtuber")[-1:] == ["walk"])
     transport.close()
+
+
+async def test_a_silent_performer_is_lost_and_comes_back_active():
+    from stream.recognizer import Recognizer, StateEvent
+
+    clip = load_clip(sample_path("run"))
+    frames = clip.model_positions * 0.01
+    async with Recognizer(None, SessionSettings(timeout=0.3)) as rec:
+        events = rec.events()
+        for i in range(30):
+            rec.feed(wire.Frame("quiet", i / 30, i, frames[i]))
+        await asyncio.sleep(1.0)  # silent for longer than the timeout
+        assert "quiet" not in rec.sessions
+        for i in range(30, 40):
+            rec.feed(wire.Frame("quiet", i / 30 + 5.0, i, frames[i]))
+        await asyncio.sleep(0.1)
+        assert "quiet" in rec.sessions
+    states = []
+    async for e in events:
+        if isinstance(e, StateEvent):
+            states.append(e.state)
+    assert states == ["active", "lost", "active", "lost"]  # the last one at shutdown
