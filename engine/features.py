@@ -40,6 +40,7 @@ speed 0.84–2.1 leg lengths/s, vertical speed ±0.39, hips' heading rate over 1
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -178,7 +179,14 @@ class PartitionScheme:
     # -- arrays for the kernel ---------------------------------------------------------
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(high_ref, far_ref, far_lambda, margin)`` indexed by model joint (root row unused)."""
+        """``(high_ref, far_ref, far_lambda, margin)`` indexed by model joint (root row unused).
+
+        Computed once per scheme (a live session starts in microseconds); the
+        kernels only read them.
+        """
+        return _scheme_arrays(self)
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         margin = np.zeros(N_MODEL, dtype=np.float64)
         for joint in self.lean_joints:
             margin[MODEL_INDEX[joint]] = self.lean_margin
@@ -243,13 +251,19 @@ class BodyParams:
     fps: float
 
     def __post_init__(self) -> None:
-        u = np.asarray(self.up, dtype=np.float64)
-        if u.shape != (3,) or not np.isclose(np.linalg.norm(u), 1.0):
+        if len(self.up) != 3 or not math.isclose(math.hypot(*self.up), 1.0, rel_tol=1e-6):
             raise ValueError(f"up must be a unit 3-vector, got {self.up}")
         if not (math.isfinite(self.scale) and self.scale > 0):
             raise ValueError(f"scale must be a leg length > 0 in capture units, got {self.scale}")
         if not (math.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"fps must be > 0 frames per second, got {self.fps}")
+
+
+@functools.lru_cache(maxsize=64)
+def _scheme_arrays(
+    scheme: PartitionScheme,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    return scheme._arrays()
 
 
 @kernel

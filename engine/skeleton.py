@@ -345,11 +345,11 @@ def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: Skel
 def leg_length_from_positions(model_positions: np.ndarray) -> float:
     """Body scale from positions alone (live input): median hip–knee plus knee–foot distance."""
     pos = np.asarray(model_positions, dtype=np.float64)
-    parts = []
-    for side in ("l", "r"):
-        hip, knee, foot = (pos[:, MODEL_INDEX[f"{side}_{p}"]] for p in ("hip", "knee", "foot"))
-        parts.append(np.linalg.norm(knee - hip, axis=1) + np.linalg.norm(foot - knee, axis=1))
-    value = float(np.median(np.concatenate(parts)))
+    i = MODEL_INDEX
+    upper = [i["l_hip"], i["l_knee"], i["r_hip"], i["r_knee"]]
+    lower = [i["l_knee"], i["l_foot"], i["r_knee"], i["r_foot"]]
+    bones = np.linalg.norm(pos[:, lower] - pos[:, upper], axis=2)  # (n, 4)
+    value = float(np.median(np.concatenate([bones[:, 0] + bones[:, 1], bones[:, 2] + bones[:, 3]])))
     if not np.isfinite(value) or value <= 0:
         raise SkeletonError("cannot measure the leg length from the positions")
     return value

@@ -20,7 +20,9 @@ by frame and reused by any transport. Per frame, in capture time:
 
 from __future__ import annotations
 
+import itertools
 import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -183,8 +185,10 @@ class Session:
         return out
 
     def _calibrate(self) -> None:
-        times = np.array([p[0] for p in self._probe])
-        fps = self.settings.fps or float(1.0 / np.median(np.diff(times)))
+        times = [p[0] for p in self._probe]
+        fps = self.settings.fps or 1.0 / statistics.median(
+            b - a for a, b in itertools.pairwise(times)
+        )
         positions = np.stack([p[2] for p in self._probe])
         scale = self._scale or leg_length_from_positions(positions)
         up = tuple(float(x) for x in axis_vector(self._up))
