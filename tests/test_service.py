@@ -342,3 +342,32 @@ async def test_a_silent_performer_is_lost_and_comes_back_active():
         if isinstance(e, StateEvent):
             states.append(e.state)
     assert states == ["active", "lost", "active", "lost"]  # the last one at shutdown
+
+
+@pytest.mark.parametrize("form", ["positions", "channels"])
+async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, demo_lib):
+    """CMU names, metres, ZYX rotations, 120 fps: the live path must not notice."""
+    from test_other_captures import as_other_capture
+
+    from conftest import DATA
+
+    path = as_other_capture(DATA / "dataset-2/dataset-2_walk_masculine_002.bvh.gz", tmp_path)
+    transport, box, port = await inbox()
+    settings = ReplaySettings(speed=4, form=form)
+    async with Service(
+        demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    ) as svc:
+        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        clips = load_clips([path], settings, pytest.fail)
+        assert clips[0].fps == pytest.approx(120.0)
+        await replay([Track("cmu", clips, settings)], sink, show_progress=False)
+        await sink.close()
+        await box.wait_for(
+            lambda: box.of("cmu", "knn") and rule_labels(box, "cmu")[-1:] == ["walk"]
+        )
+        snap = svc.snapshot()
+    transport.close()
+    assert snap["malformed"] == {}
+    assert snap["performers"]["cmu"]["frames"] == len(clips[0].frames)
+    knn = [a[0] for a in box.of("cmu", "knn")]
+    assert knn.count("walk") / len(knn) >= 0.7, knn
