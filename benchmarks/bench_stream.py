@@ -207,6 +207,31 @@ def decode_costs(n: int = 20000) -> dict:
     return out
 
 
+async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
+    """Our per-frame work with no sockets and no other process: frames fed straight in."""
+    from engine.bvh import load_bvh
+    from engine.samples import sample_path
+    from replay.player import ReplaySettings, prepare
+    from stream.recognizer import Recognizer
+    from stream.wire import Frame
+
+    walk = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=120)).frames
+    out = {}
+    for name, lib in (
+        ("rules only", None),
+        ("with the demo library", load_library(demo_library_path())),
+    ):
+        async with Recognizer(lib) as rec:
+            for i in range(frames):
+                if i == 20:
+                    w0 = rec.work_seconds
+                for k in range(performers):
+                    rec.feed(Frame(f"p{k}", i / 120, i, walk[i % len(walk)]))
+                rec._process_all()
+            out[name] = round((rec.work_seconds - w0) / ((frames - 20) * performers) * 1e6, 2)
+    return out
+
+
 async def main_async(args) -> dict:
     rows = []
     with Mosquitto() as broker:
@@ -224,7 +249,9 @@ async def main_async(args) -> dict:
         f"decode one frame message: mocaprec {decode['mocaprec']} us, "
         f"python-osc {decode['python-osc']} us ({decode['ratio']}x)"
     )
-    return {"rows": rows, "decode_us": decode}
+    alone = await in_process_work()
+    print(f"per-frame work without sockets (32 performers, us): {alone}")
+    return {"rows": rows, "decode_us": decode, "work_us_without_sockets": alone}
 
 
 HEADER = (

@@ -107,6 +107,7 @@ async def _serve(args: argparse.Namespace) -> int:
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
         osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
         mqtt=args.mqtt,
+        vmc_performer=args.vmc_performer,
     )
     if args.mqtt:
         await check_broker(BrokerAddress.parse(args.mqtt))
@@ -394,6 +395,9 @@ def add_commands(sub) -> None:
     )
     p.add_argument(
         "--queue", type=int, default=1024, metavar="N", help="frames queued per performer"
+    )
+    p.add_argument(
+        "--vmc-performer", default="vmc", metavar="NAME", help="performer name of VMC frames"
     )
     p.add_argument(
         "--workers",
