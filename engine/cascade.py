@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine._numba import kernel
-from engine.dtw import _symmetric
+from engine.dtw import N_FEATURES, _symmetric
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 
@@ -261,7 +261,7 @@ def flat_library(library) -> tuple[np.ndarray, np.ndarray]:
     if cached is None:
         parts = [library.scaled(j) for j in range(N_MODEL)]
         starts = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
-        flat = np.ascontiguousarray(np.concatenate(parts)) if starts[-1] else np.zeros((0, 5))
+        flat = np.ascontiguousarray(np.concatenate(parts)) if starts[-1] else np.zeros((0, N_FEATURES))
         offsets = np.ascontiguousarray(library.offsets + starts[:-1, None])
         cached = library.cache["flat"] = (flat, offsets)
     return cached
@@ -269,5 +269,5 @@ def flat_library(library) -> tuple[np.ndarray, np.ndarray]:
 
 def flat_query(query: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     offsets = np.concatenate([[0], np.cumsum([len(q) for q in query])]).astype(np.int64)
-    flat = np.ascontiguousarray(np.concatenate(query)) if offsets[-1] else np.zeros((0, 5))
+    flat = np.ascontiguousarray(np.concatenate(query)) if offsets[-1] else np.zeros((0, N_FEATURES))
     return flat, offsets

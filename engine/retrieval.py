@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, flat_query, tree_arrays
-from engine.dtw import dtw_batch, element_codes, lower_bounds
+from engine.dtw import N_FEATURES, dtw_batch, element_codes, lower_bounds
 from engine.library import Library
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
@@ -62,7 +62,7 @@ class _Distances:
         self.lib = library
         scale = library.dtw.scale()
         self.query = [
-            np.ascontiguousarray(np.asarray(s, dtype=np.float64).reshape(-1, 5) * scale)
+            np.ascontiguousarray(np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) * scale)
             for s in sequences
         ]
         self.d = np.full((len(library), N_MODEL), np.nan)
