@@ -261,7 +261,9 @@ def flat_library(library) -> tuple[np.ndarray, np.ndarray]:
     if cached is None:
         parts = [library.scaled(j) for j in range(N_MODEL)]
         starts = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
-        flat = np.ascontiguousarray(np.concatenate(parts)) if starts[-1] else np.zeros((0, N_FEATURES))
+        flat = (
+            np.ascontiguousarray(np.concatenate(parts)) if starts[-1] else np.zeros((0, N_FEATURES))
+        )
         offsets = np.ascontiguousarray(library.offsets + starts[:-1, None])
         cached = library.cache["flat"] = (flat, offsets)
     return cached
