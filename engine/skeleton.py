@@ -19,7 +19,9 @@ both arms meet), or given explicitly by a JSON mapping file
 from __future__ import annotations
 
 import json
+import math
 import re
+import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -348,8 +350,12 @@ def leg_length_from_positions(model_positions: np.ndarray) -> float:
     i = MODEL_INDEX
     upper = [i["l_hip"], i["l_knee"], i["r_hip"], i["r_knee"]]
     lower = [i["l_knee"], i["l_foot"], i["r_knee"], i["r_foot"]]
-    bones = np.linalg.norm(pos[:, lower] - pos[:, upper], axis=2)  # (n, 4)
-    value = float(np.median(np.concatenate([bones[:, 0] + bones[:, 1], bones[:, 2] + bones[:, 3]])))
-    if not np.isfinite(value) or value <= 0:
+    d = pos[:, lower] - pos[:, upper]
+    bones = np.sqrt((d * d).sum(axis=2))  # (n, 4)
+    legs = np.concatenate([bones[:, 0] + bones[:, 1], bones[:, 2] + bones[:, 3]]).tolist()
+    value = (
+        statistics.median(legs) if legs else math.nan
+    )  # a live session's few frames: no numpy median
+    if not math.isfinite(value) or value <= 0:
         raise SkeletonError("cannot measure the leg length from the positions")
-    return value
+    return float(value)

@@ -6,8 +6,10 @@ by frame and reused by any transport. Per frame, in capture time:
 1. ordering: a frame whose capture time is not after the previous one is a
    duplicate (same time) or out of order, dropped and counted; a gap longer
    than ``gap`` seconds starts the features afresh (a *reset*);
-2. the first ``probe_frames`` frames measure the frame rate (median interval)
-   and the leg length; they are then pushed like every later frame;
+2. the first two frames give the frame rate and the leg length and the
+   features start; after ``probe_frames`` frames the median interval and
+   leg length confirm them (or, after a frame lost among the first two,
+   start the features afresh on the right rate);
 3. codes (:class:`engine.online.OnlineCodes`, identical to the batch path),
    rule labels with hysteresis
    (:class:`engine.semantics.SemanticLabeler`): a label is emitted on change
@@ -156,7 +158,7 @@ class Session:
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
-        self._probe: list[tuple[float, int, np.ndarray]] = []
+        self._probe: list[tuple[float, int, np.ndarray]] | None = []
         self._online: OnlineCodes | None = None
 
     # -- per frame ------------------------------------------------------------------------
@@ -172,28 +174,46 @@ class Session:
             self._start()
         self._last_t = t
         self.counts["frames"] += 1
-        if self.body is None:
+        probing = self._probe is not None
+        if probing:
             self._probe.append((t, index, np.array(joints, dtype=np.float64)))
-            if len(self._probe) < self.settings.probe_frames:
+        if self.body is None:
+            # Start on the second frame (one interval), so that many performers
+            # starting together do not all start at once on their 8th frame;
+            # the first probe_frames confirm the rate and the leg length below.
+            if len(self._probe) < 2:
                 return out
-            self._calibrate()
-            probe, self._probe = self._probe, []
-            for pt, pi, pj in probe:
+            self.body = self._measure(self._probe)
+            self._start()
+            for pt, pi, pj in self._probe:
                 self._frame(pt, pi, pj, out)
             return out
         self._frame(t, index, joints, out)
+        if probing and len(self._probe) >= self.settings.probe_frames:
+            probe, self._probe = self._probe, None
+            body = self._measure(probe)
+            if not self._same_body(self.body, body):  # e.g. a frame lost between the first two
+                self.counts["resets"] += 1
+                self.body = body
+                self._start()
+                for pt, pi, pj in probe:
+                    self._frame(pt, pi, pj, out)
         return out
 
-    def _calibrate(self) -> None:
-        times = [p[0] for p in self._probe]
+    @staticmethod
+    def _same_body(a: BodyParams, b: BodyParams) -> bool:
+        return math.isclose(a.fps, b.fps, rel_tol=0.01) and math.isclose(
+            a.scale, b.scale, rel_tol=0.01
+        )
+
+    def _measure(self, probe: list) -> BodyParams:
+        """Frame rate (median interval) and leg length of the first frames."""
+        times = [p[0] for p in probe]
         fps = self.settings.fps or 1.0 / statistics.median(
             b - a for a, b in itertools.pairwise(times)
         )
-        positions = np.stack([p[2] for p in self._probe])
-        scale = self._scale or leg_length_from_positions(positions)
-        up = tuple(float(x) for x in axis_vector(self._up))
-        self.body = BodyParams(up, scale, fps)
-        self._start()
+        scale = self._scale or leg_length_from_positions(np.stack([p[2] for p in probe]))
+        return BodyParams(tuple(float(x) for x in axis_vector(self._up)), scale, fps)
 
     def _start(self) -> None:
         body = self.body

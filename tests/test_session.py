@@ -101,3 +101,17 @@ def test_settings_are_checked():
         SessionSettings(mode="fast")
     with pytest.raises(ValueError, match="axis"):
         SessionSettings(up="w")
+
+
+def test_a_frame_lost_among_the_first_two_is_corrected_by_the_probe():
+    clip = load_clip(sample_path("walk"))
+    frames = clip.model_positions * 0.01
+    s = Session("w")
+    for i in [0, *range(2, 60)]:  # frame 1 never arrives: the first interval says 15 fps
+        s.push(i / 30, i, frames[i])
+    assert s.body.fps == pytest.approx(30.0)
+    assert s.counts["resets"] == 1
+    ok = Session("w")
+    for i in range(60):
+        ok.push(i / 30, i, frames[i])
+    assert ok.counts["resets"] == 0 and ok.body.fps == pytest.approx(30.0)
