@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine._numba import kernel
 from engine.bvh import Hierarchy
-from engine.features import BodyParams, CodeComputer, PartitionScheme
+from engine.features import BodyParams, CodeComputer, PartitionScheme, _codes_kernel
 from engine.keyspaces import JointKeyspaces, Keyspaces
 from engine.kinematics import forward_kinematics, layout_of
 from engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
@@ -122,6 +123,59 @@ class RunTracker:
         return JointKeyspaces(raw, raw[short], absorbed)
 
 
+@kernel
+def _push_kernel(
+    ring,
+    t,
+    h,
+    frame,
+    window,
+    turn_window,
+    up,
+    scale,
+    fps,
+    high_ref,
+    far_ref,
+    far_lam,
+    margin,
+    thresholds,
+    out,
+    row,
+    out2,
+    row2,
+):  # pragma: no cover
+    """One frame into the ring (twice once it wraps), its codes into ``out[row]`` and ``out2[row2]``."""
+    if t < h:
+        for j in range(frame.shape[0]):
+            for a in range(3):
+                ring[t, j, a] = frame[j, a]
+        pos = ring[: t + 1]
+    else:
+        k = t % h
+        for j in range(frame.shape[0]):
+            for a in range(3):
+                ring[k, j, a] = frame[j, a]
+                ring[k + h, j, a] = frame[j, a]
+        pos = ring[k + 1 : k + h + 1]
+    _codes_kernel(
+        pos,
+        pos.shape[0] - 1,
+        window,
+        turn_window,
+        up,
+        scale,
+        fps,
+        high_ref,
+        far_ref,
+        far_lam,
+        margin,
+        thresholds,
+        out[row : row + 1],
+    )
+    for j in range(out.shape[1]):
+        out2[row2, j] = out[row, j]
+
+
 class OnlineCodes:
     """Frame-by-frame space codes of one performer (what :class:`OnlineKeyspaces` builds on).
 
@@ -161,6 +215,27 @@ class OnlineCodes:
             codes = self._computer.last_codes(self._ring[k + 1 : k + h + 1])
         self.n_frames = t + 1
         return codes
+
+    def push_into(
+        self, frame: np.ndarray, out: np.ndarray, row: int, out2: np.ndarray, row2: int
+    ) -> None:
+        """:meth:`push` (unchecked) writing the codes into ``out[row]`` and ``out2[row2]``.
+
+        The live session's form: one compiled call per frame for the ring,
+        the codes and both places that keep them (its window and the rules').
+        """
+        _push_kernel(
+            self._ring,
+            self.n_frames,
+            self.history,
+            frame,
+            *self._computer._args,
+            out,
+            row,
+            out2,
+            row2,
+        )
+        self.n_frames += 1
 
 
 class OnlineKeyspaces:

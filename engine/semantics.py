@@ -268,6 +268,8 @@ class SemanticLabeler:
         self.min_frames = int(min_frames)
         self.size = max(1, round(self.rules.window * fps))
         self._buf = np.zeros((self.size, 16), dtype=np.uint8)
+        #: the codes of the last ``size`` frames, a ring (row ``n % size`` is frame n)
+        self.ring = self._buf
         self._scratch = np.zeros((4, self.size), dtype=np.uint8)
         self.n_frames = 0
         self.label = "unknown"
@@ -276,10 +278,19 @@ class SemanticLabeler:
         self._since = 0
         self.stride = max(1, round(self.fps / self.rules.rate))
 
+    @property
+    def next_row(self) -> int:
+        """The row of the ring the next frame's codes go to (for :meth:`push_written`)."""
+        return self.n_frames % self.size
+
     def push(self, codes: np.ndarray) -> tuple[str, float] | None:
         """Add one frame's codes; return ``(label, confidence)`` when the label changes."""
+        self._buf[self.n_frames % self.size] = codes
+        return self.push_written()
+
+    def push_written(self) -> tuple[str, float] | None:
+        """:meth:`push` for codes already written into ``ring[next_row]`` by the caller."""
         t = self.n_frames
-        self._buf[t % self.size] = codes
         self.n_frames = t + 1
         if t % self.stride:
             return None

@@ -206,6 +206,7 @@ class Recognizer:
         self.workers = workers
         self.library = library
         self.settings = settings or SessionSettings()
+        self._units = self.settings.units
         if library is not None:
             scheme = scheme or library.scheme
             if self.settings.mode == "cascade" and library.model is None:
@@ -383,6 +384,12 @@ class Recognizer:
 
     def _process(self, packet, arrived: float) -> None:
         p = packet.performer
+        if type(packet) is Frame and self._units == 1.0:  # the common case first
+            session = self.sessions.get(p) or self._session(p, packet)
+            outs = session.push(packet.t, packet.index, packet.joints)
+            if outs:
+                self._deliver(p, outs, arrived)
+            return
         if isinstance(packet, Channels):
             ch = self._channels.get(p)
             if ch is None:
@@ -398,7 +405,10 @@ class Recognizer:
                 packet.joints * self.settings.units if self.settings.units != 1.0 else packet.joints
             )
         session = self._session(p, packet)
-        for out in session.push(packet.t, packet.index, joints):
+        self._deliver(p, session.push(packet.t, packet.index, joints), arrived)
+
+    def _deliver(self, p: str, outs: list, arrived: float) -> None:
+        for out in outs:
             if isinstance(out, LabelChange):
                 self._emit(LabelEvent(p, out.t, out.label, out.confidence, out.repeat, arrived))
             elif isinstance(out, WindowQuery) and self.library is not None:

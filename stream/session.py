@@ -158,6 +158,8 @@ class Session:
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
+        self._gap = self.settings.gap
+        self._repeat = self.settings.label_repeat - 1e-9
         self._probe: list[tuple[float, int, np.ndarray]] | None = []
         self._online: OnlineCodes | None = None
 
@@ -165,6 +167,13 @@ class Session:
 
     def push(self, t: float, index: int, joints: np.ndarray) -> list:
         """Take one frame ``(16, 3)`` at capture time ``t`` (s); return its outputs."""
+        last = self._last_t
+        if self._probe is None and last < t <= last + self._gap:  # the steady state, first
+            self._last_t = t
+            self.counts["frames"] += 1
+            out: list = []
+            self._frame(t, index, joints, out)
+            return out
         if t <= self._last_t:
             self.counts["duplicate" if t == self._last_t else "out_of_order"] += 1
             return []
@@ -231,19 +240,20 @@ class Session:
         self._label_sent = -math.inf
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
-        codes = self._online.push(joints, check=False)  # the wire decoder checked them
         k = self._n % self.window_frames
-        self._codes[k] = codes
+        labeler = self._labeler
+        # the wire decoder checked the frame; one compiled call writes the codes to both rings
+        self._online.push_into(joints, self._codes, k, labeler.ring, labeler.next_row)
         self._times[k] = t
         self._index[k] = index
         self._n += 1
-        change = self._labeler.push(codes)
+        change = labeler.push_written()
         if change is not None:
             self.label, self.confidence = change
             self.counts["labels"] += 1
             self._label_sent = t
             out.append(LabelChange(self.performer, t, self.label, self.confidence, False))
-        elif t - self._label_sent >= self.settings.label_repeat - 1e-9:
+        elif t - self._label_sent >= self._repeat:
             self.confidence = self._labeler.confidence
             self._label_sent = t
             out.append(LabelChange(self.performer, t, self.label, self.confidence, True))

@@ -165,3 +165,18 @@ def test_a_live_session_forgets_old_runs_but_gives_the_same_events(data_dir):
     assert max(len(r) for r in lean._runs._raw) == 1  # memory stays flat
     with pytest.raises(RuntimeError, match="keep_runs"):
         lean.state()
+
+
+def test_the_live_one_call_push_writes_the_same_codes_to_both_rings(data_dir):
+    from engine.online import OnlineCodes
+
+    clip = load_clip(DATA / CLIPS[1])
+    plain, fused = OnlineCodes(clip.scheme, clip.body), OnlineCodes(clip.scheme, clip.body)
+    a = np.zeros((7, 16), dtype=np.uint8)
+    b = np.zeros((5, 16), dtype=np.uint8)
+    for t, frame in enumerate(clip.model_positions):  # well past the ring's wrap
+        want = plain.push(frame).copy()
+        fused.push_into(np.ascontiguousarray(frame), a, t % 7, b, t % 5)
+        np.testing.assert_array_equal(a[t % 7], want)
+        np.testing.assert_array_equal(b[t % 5], want)
+    np.testing.assert_array_equal(want, clip.codes[-1])
