@@ -124,54 +124,19 @@ class RunTracker:
 
 
 @kernel
-def _push_kernel(
-    ring,
-    t,
-    h,
-    frame,
-    window,
-    turn_window,
-    up,
-    scale,
-    fps,
-    high_ref,
-    far_ref,
-    far_lam,
-    margin,
-    thresholds,
-    out,
-    row,
-    out2,
-    row2,
-):  # pragma: no cover
-    """One frame into the ring (twice once it wraps), its codes into ``out[row]`` and ``out2[row2]``."""
-    if t < h:
-        for j in range(frame.shape[0]):
-            for a in range(3):
-                ring[t, j, a] = frame[j, a]
-        pos = ring[: t + 1]
-    else:
-        k = t % h
-        for j in range(frame.shape[0]):
-            for a in range(3):
-                ring[k, j, a] = frame[j, a]
+def _push_kernel(ring, t, h, frame, window, turn_window, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
+    """One frame into the ring (twice once it wraps), its codes into ``out[row]`` and ``out2[row2]``.
+
+    The arguments from ``window`` to ``thresholds`` are those of :func:`_codes_kernel`.
+    """
+    k = t % h
+    for j in range(frame.shape[0]):
+        for a in range(3):
+            ring[k if t >= h else t, j, a] = frame[j, a]
+            if t >= h:
                 ring[k + h, j, a] = frame[j, a]
-        pos = ring[k + 1 : k + h + 1]
-    _codes_kernel(
-        pos,
-        pos.shape[0] - 1,
-        window,
-        turn_window,
-        up,
-        scale,
-        fps,
-        high_ref,
-        far_ref,
-        far_lam,
-        margin,
-        thresholds,
-        out[row : row + 1],
-    )
+    pos = ring[k + 1 : k + h + 1] if t >= h else ring[: t + 1]
+    _codes_kernel(pos, pos.shape[0] - 1, window, turn_window, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out[row : row + 1])  # fmt: skip
     for j in range(out.shape[1]):
         out2[row2, j] = out[row, j]
 
