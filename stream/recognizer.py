@@ -41,7 +41,7 @@ from engine.retrieval import query
 from engine.semantics import RuleSettings
 from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
 from stream.session import LabelChange, Session, SessionSettings, WindowQuery
-from stream.wire import Channels, Frame, Hierarchy
+from stream.wire import Channels, Frame, Hierarchy, WireError, validated
 
 log = logging.getLogger("mocaprec.recognizer")
 
@@ -303,6 +303,12 @@ class Recognizer:
         if not isinstance(packet, Frame | Channels):
             self.bad_packet("unknown", f"not a frame: {type(packet).__name__}")
             return
+        if not packet.checked:  # from the Python API, not from a decoder
+            try:
+                packet = validated(packet)
+            except WireError as exc:
+                self.bad_packet(exc.reason, str(exc))
+                return
         p = packet.performer
         q = self._queues.get(p)
         if q is None:
@@ -362,9 +368,12 @@ class Recognizer:
         for _ in range(len(ready)):  # each performer with frames waiting, once, round robin
             p = ready.popleft()
             q = self._queues[p]
-            for _ in range(min(BATCH, len(q))):
-                packet, arrived = q.popleft()
-                self._process(packet, arrived)
+            try:
+                for _ in range(min(BATCH, len(q))):
+                    packet, arrived = q.popleft()
+                    self._process(packet, arrived)
+            except Exception as exc:  # a bug must not end intake for every performer
+                self.bad_packet("internal", f"{p}: {exc!r}")
             if q:
                 ready.append(p)
         self.work_seconds += time.thread_time() - started

@@ -145,6 +145,6 @@ class VmcAssembler:
             joints[k] = world[name]
         joints[:, 2] *= -1.0  # left-handed Unity → right-handed, y up
         t = self._t if self._t is not None else now  # once a sender gives times, only its times
-        frame = Frame(self.performer, t, self._index, joints)
+        frame = Frame(self.performer, t, self._index, joints, True)  # from checked bones
         self._index += 1
         return frame

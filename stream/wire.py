@@ -43,7 +43,7 @@ import json
 import math
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -82,22 +82,28 @@ class WireError(TransportError):
 
 @dataclass(frozen=True, eq=False)
 class Frame:
-    """Positions of the 16 model joints ``(16, 3)`` float64 at capture time ``t`` (s)."""
+    """Positions of the 16 model joints ``(16, 3)`` float64 at capture time ``t`` (s).
+
+    ``checked`` says the decoder validated it (name, finite values, shape);
+    the recognizer validates any other frame (the Python API's) itself.
+    """
 
     performer: str
     t: float
     index: int
     joints: np.ndarray
+    checked: bool = field(default=False, repr=False)
 
 
 @dataclass(frozen=True, eq=False)
 class Channels:
-    """One row of BVH channel values at capture time ``t`` (s)."""
+    """One row of BVH channel values at capture time ``t`` (s); ``checked`` as for :class:`Frame`."""
 
     performer: str
     t: float
     index: int
     values: np.ndarray
+    checked: bool = field(default=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -257,6 +263,33 @@ def _check_frame(performer: str, t: float, joints: np.ndarray) -> None:
         raise WireError("nan", f"{performer}: a joint coordinate is NaN or infinite")
 
 
+def validated(packet: Frame | Channels) -> Frame | Channels:
+    """A frame or channel row made outside the decoders, checked like a decoded one.
+
+    ``WireError`` names the performer and what is wrong (name, shape, NaN).
+    """
+    check_performer(str(packet.performer))
+    t = float(packet.t)
+    if isinstance(packet, Frame):
+        try:
+            values = np.ascontiguousarray(packet.joints, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise WireError("arguments", f"{packet.performer}: joints are not numbers") from None
+        if values.shape != (N_MODEL, 3):
+            raise WireError(
+                "arguments", f"{packet.performer}: joints must be (16, 3), got {values.shape}"
+            )
+    else:
+        try:
+            values = np.ascontiguousarray(packet.values, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise WireError("arguments", f"{packet.performer}: channels are not numbers") from None
+    _check_frame(packet.performer, t, values)
+    if isinstance(packet, Frame):
+        return replace(packet, t=t, joints=values, checked=True)
+    return replace(packet, t=t, values=values, checked=True)
+
+
 def encode_frame(performer: str, t: float, index: int, joints: np.ndarray) -> bytes:
     """OSC ``/mocap/v1/<performer>/frame ,di`` + 48 f."""
     flat = np.asarray(joints, dtype=np.float64).reshape(-1)
@@ -311,7 +344,7 @@ def decode_osc_message(data: bytes):
                     if not math.isfinite(sum(vals)):
                         _check_frame(performer, vals[0], np.array(vals[2:], dtype=np.float64))
                     joints = np.array(vals[2:], dtype=np.float64).reshape(N_MODEL, 3)
-                    return Frame(performer, vals[0], vals[1], joints)
+                    return Frame(performer, vals[0], vals[1], joints, True)
     address, tags, args = parse_message(data)
     if address.startswith(IN_PREFIX):
         performer, kind = _performer_kind(address)
@@ -324,13 +357,13 @@ def decode_osc_message(data: bytes):
                 )
             joints = np.array(args[2:], dtype=np.float64).reshape(N_MODEL, 3)
             _check_frame(performer, args[0], joints)
-            return Frame(performer, args[0], args[1], joints)
+            return Frame(performer, args[0], args[1], joints, True)
         if kind == "channels":
             if len(tags) < 3 or tags[:2] != "di" or set(tags[2:]) != {"f"}:
                 raise WireError("arguments", f"{address}: expected type tags ,di + floats")
             values = np.array(args[2:], dtype=np.float64)
             _check_frame(performer, args[0], values)
-            return Channels(performer, args[0], args[1], values)
+            return Channels(performer, args[0], args[1], values, True)
         if kind == "hierarchy":
             if tags != "s":
                 raise WireError("arguments", f"{address}: expected type tags ,s")
@@ -428,10 +461,10 @@ def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
     else:
         t, index, values = _decode_binary(performer, payload, want)
     if kind == "channels":
-        return Channels(performer, t, index, values.reshape(-1))
+        return Channels(performer, t, index, values.reshape(-1), True)
     if values.size != N_FLOATS:
         raise WireError("arguments", f"{topic}: a frame has {N_FLOATS} values, got {values.size}")
-    return Frame(performer, t, index, values.reshape(N_MODEL, 3))
+    return Frame(performer, t, index, np.ascontiguousarray(values.reshape(N_MODEL, 3)), True)
 
 
 # --- out -------------------------------------------------------------------------------------

@@ -371,3 +371,28 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
     assert snap["performers"]["cmu"]["frames"] == len(clips[0].frames)
     knn = [a[0] for a in box.of("cmu", "knn")]
     assert knn.count("walk") / len(knn) >= 0.7, knn
+
+
+async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_on():
+    from stream.recognizer import LabelEvent, Recognizer
+
+    clip = load_clip(sample_path("run-2"))
+    frames = clip.model_positions * 0.01
+    async with Recognizer(None) as rec:
+        events = rec.events()
+        for i, f in enumerate(frames):
+            rec.feed(wire.Frame("api", i / 30, i, f))
+            if i == 10:
+                rec.feed(wire.Frame("api", i / 30 + 0.01, i, f[:15]))  # a joint short
+                bad = f.copy()
+                bad[3, 1] = np.nan
+                rec.feed(wire.Frame("api", i / 30 + 0.02, i, bad))
+                rec.feed(wire.Frame("a/b", i / 30, i, f))  # not a wire name
+                rec.feed(wire.Channels("api", i / 30, i, np.zeros(4)))  # no hierarchy
+            await asyncio.sleep(0)
+        await asyncio.sleep(0.1)
+        snap = rec.snapshot()
+    assert snap["malformed"] == {"arguments": 1, "nan": 1, "performer": 1, "no_hierarchy": 1}
+    assert snap["performers"]["api"]["frames"] == len(frames)
+    labels = [e.label for e in [e async for e in events] if isinstance(e, LabelEvent)]
+    assert labels[-1] == "run"
