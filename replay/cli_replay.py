@@ -13,8 +13,9 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
-from replay.player import UNIT_CHOICES, MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
 from stream.osc import parse_address
+from stream.session import metres_per_unit
 
 
 def performer_name(path: str) -> str:
@@ -28,9 +29,7 @@ def _report(line: str) -> None:
 
 
 async def _replay(args: argparse.Namespace) -> int:
-    units = None
-    if args.units:
-        units = UNIT_CHOICES.get(args.units) or float(args.units)
+    units = metres_per_unit(args.units) if args.units else None
     settings = ReplaySettings(
         speed=args.speed,
         loop=args.loop,

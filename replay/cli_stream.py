@@ -29,20 +29,11 @@ from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
 from stream.recognizer import LabelEvent, MatchEvent
 from stream.service import Service, ServiceSettings
-from stream.session import MODES, SessionSettings
-
-UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+from stream.session import MODES, SessionSettings, metres_per_unit
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
-    units = UNITS.get(args.units)
-    if units is None:
-        try:
-            units = float(args.units)
-        except ValueError:
-            raise ValueError(
-                f"--units must be m, cm, mm or metres per unit, got {args.units!r}"
-            ) from None
+    units = metres_per_unit(args.units)
     return SessionSettings(
         window=args.window,
         hop=args.hop,

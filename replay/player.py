@@ -31,14 +31,14 @@ from engine.clip import clip_features
 from engine.errors import MocapError, TransportError
 from engine.skeleton import axis_vector, leg_length_from_offsets
 from stream import wire
+from stream.session import UNITS
 
-UNIT_CHOICES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 TYPICAL_LEG = 0.85  # metres, hip to ankle of an adult
 
 
 def guess_units(leg_length: float) -> float:
     """Metres per file unit: the common unit that makes ``leg_length`` nearest a typical leg."""
-    return min(UNIT_CHOICES.values(), key=lambda u: abs(math.log(leg_length * u / TYPICAL_LEG)))
+    return min(UNITS.values(), key=lambda u: abs(math.log(leg_length * u / TYPICAL_LEG)))
 
 
 def rotation_to_y_up(up: np.ndarray) -> np.ndarray:

@@ -216,7 +216,6 @@ class Recognizer:
         self.sessions: dict[str, Session] = {}
         self.stats: dict[str, PerformerStats] = {}
         self.malformed: Counter = Counter()
-        self.events_dropped = 0
         self._event_queue = event_queue
         self._queues: dict[str, deque] = {}
         self._ready: deque[str] = deque()
@@ -466,7 +465,7 @@ class Recognizer:
     def snapshot(self) -> dict:
         """Counters per performer and malformed packets by reason (the ``--stats`` document)."""
         out: dict = {"performers": {}, "malformed": dict(self.malformed)}
-        out["events_dropped"] = self.events_dropped + sum(s.dropped for s in self._subscribers)
+        out["events_dropped"] = sum(s.dropped for s in self._subscribers)
         for p, st in self.stats.items():
             session = self.sessions.get(p)
             counts = dict(session.counts) if session else {}
@@ -518,8 +517,3 @@ class _EventStream:
             self._ready.clear()
             await self._ready.wait()
         return self._q.popleft()
-
-    def aclose_stream(self) -> None:
-        if self in self._rec._subscribers:
-            self._rec._subscribers.remove(self)
-        self.close()

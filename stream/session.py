@@ -33,10 +33,34 @@ from engine.dtw import element_features
 from engine.features import BodyParams, PartitionScheme
 from engine.keyspaces import keyspaces
 from engine.online import OnlineCodes
+from engine.retrieval import MODES
 from engine.semantics import RuleSettings, SemanticLabeler
 from engine.skeleton import N_MODEL, axis_vector, leg_length_from_positions
 
-MODES = ("cascade", "exact", "all")
+__all__ = [
+    "MODES",
+    "UNITS",
+    "LabelChange",
+    "Session",
+    "SessionSettings",
+    "WindowQuery",
+    "metres_per_unit",
+]
+
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
+
+
+def metres_per_unit(text: str) -> float:
+    """``m``, ``cm``, ``mm``, ``in`` or a number of metres per unit; ``ValueError`` says which."""
+    if text in UNITS:
+        return UNITS[text]
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"units must be m, cm, mm, in or metres per unit (> 0), got {text!r}")
+    return value
 
 
 @dataclass(frozen=True)

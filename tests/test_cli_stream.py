@@ -127,7 +127,12 @@ def test_the_demo_recognizes_what_it_played():
 
 
 @pytest.mark.parametrize(
-    "bad", [["serve", "--units", "furlongs"], ["replay", "sample:run", "--speed", "-1"]]
+    "bad",
+    [
+        ["serve", "--units", "furlongs"],
+        ["replay", "sample:run", "--speed", "-1"],
+        ["replay", "sample:run", "--units", "furlongs"],
+    ],
 )
 def test_bad_options_are_one_line_errors(bad, capsys):
     assert main(bad) == 1
