@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from engine import load_clip
+from engine.samples import sample_path
 from engine.semantics import RuleSettings, SemanticLabeler, clip_label, evaluate, label_timeline
 
 from conftest import DATA, manifest
@@ -74,3 +75,23 @@ def test_no_frames_is_unknown():
     empty = np.zeros((0, 16), dtype=np.uint8)
     assert clip_label(empty, 30.0, 3) == "unknown"
     assert label_timeline(empty, 30.0, 3) == []
+
+
+def test_compiled_ring_measures_equal_the_numpy_measures():
+    """The labeler's one-pass kernel over its ring against the plain numpy form."""
+    from engine.semantics import _COLUMNS, _ring_measures, window_measures
+
+    rng = np.random.default_rng(4)
+    walk = load_clip(sample_path("walk")).codes
+    cases = [rng.integers(0, 16, size=(n, 16)).astype(np.uint8) for n in (1, 2, 7, 60)]
+    cases += [np.repeat(rng.integers(0, 16, size=(12, 16)), 5, axis=0).astype(np.uint8)]
+    cases += [walk[s : s + 60] for s in (0, 37, 200)]
+    for codes in cases:
+        n = len(codes)
+        for start in {0, n // 3, n - 1}:
+            ring = np.roll(codes, start, axis=0)  # frame i sits at row (start + i) % n
+            scratch = np.zeros((4, n), dtype=np.uint8)
+            for min_frames in (1, 3):
+                got = _ring_measures(ring, start, n, min_frames, _COLUMNS, scratch)
+                want = window_measures(codes, min_frames)
+                assert np.allclose(got, want), (n, start, min_frames)
