@@ -42,10 +42,12 @@ class TrainSettings:
             cross-session accuracy (see the README's results).
         uniform_mix: share of the ranking weights spread evenly over the 16
             joints, after ``weight_mix``. Gains favour the feet so strongly
-            that hands get almost no weight; for 2-second windows of hand
-            motions (a library of segments for live queries) a 0.5 share
-            lifted window kNN accuracy from 0.42 to 0.60 over the 10 contents
-            across sessions (``library build --segment`` uses 0.5).
+            that hands get little weight (``mocaprec library info`` shows
+            them). For 2-second windows against a library of segments, a 0.5
+            share lifted kNN accuracy across sessions from 0.63 to 0.64 (a
+            third of session A) and from 0.49 to 0.60 (the demo library's 60
+            clips), by ``benchmarks/eval_windows.py``; ``library build
+            --segment`` uses 0.5.
         seed: random seed of the pair sampling.
     """
 

@@ -1,0 +1,106 @@
+"""Live-style queries: 2-second windows against whole clips or against segments, across sessions.
+
+Run from the project root::
+
+    python benchmarks/eval_windows.py        # table, and benchmarks/results/eval_windows.json
+
+The service queries the last 2 s of a stream; this measures what library
+serves that best. Library: every third dataset-2 clip of session A (active,
+elderly, exhausted); queries: 2 s windows, one every second, of 60 clips of
+session B (masculine, normal), with the window cut as the service cuts it
+(``clip_sequences`` of the frames). kNN label of the top 3, accuracy over the
+10 contents, for a library of whole clips and one of 2 s segments (every
+second), each with the learned weights alone (``uniform_mix=0``) and with half
+the weight spread evenly (``uniform_mix=0.5``, the default of ``--segment``);
+and the same for the 60 clips the shipped demo library is built from
+(``engine/samples/demo-library.args``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import random
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from eval_retrieval import DATA, rows_of  # noqa: E402
+
+from engine.clip import load_clip  # noqa: E402
+from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.retrieval import query  # noqa: E402
+from engine.training import TrainSettings, train  # noqa: E402
+
+
+def windows(clip, seconds: float = 2.0):
+    fps = clip.body.fps
+    w = round(seconds * fps)
+    n = clip.motion.n_frames
+    for start in range(0, max(1, n - w + 1), round(fps)):
+        yield clip_sequences(clip, start, start + w)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--queries", type=int, default=60, help="session B clips cut into windows")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "eval_windows.json"))
+    args = ap.parse_args()
+    items = [(DATA / r["path"], r["content"]) for r in rows_of("A")[::3]]
+    rng = random.Random(args.seed)
+    picked = rng.sample(rows_of("B"), args.queries)
+    queries = [(load_clip(DATA / r["path"]), r["content"]) for r in picked]
+    args_file = ROOT / "engine" / "samples" / "demo-library.args"
+    demo = [
+        DATA / line.split("bandai-namco/", 1)[1]
+        for line in args_file.read_text().splitlines()
+        if line.endswith(".bvh.gz")
+    ]
+    labels = {DATA / r["path"]: r["content"] for r in rows_of("A")}
+    setups = [
+        ("whole clips", items, None),
+        ("2 s segments", items, 2.0),
+        ("demo's 60 clips, segments", [(p, labels[p]) for p in demo], 2.0),
+    ]
+    rows = []
+    for name, chosen, segment in setups:
+        base = build_library(chosen, segment=segment, segment_hop=1.0 if segment else None)
+        for uniform in (0.0, 0.5):
+            lib = train(base, TrainSettings(pairs=2000, uniform_mix=uniform))
+            ok = n = 0
+            started = time.perf_counter()
+            for clip, label in queries:
+                for seqs in windows(clip):
+                    ok += query(lib, seqs, top=3, mode="cascade").label == label
+                    n += 1
+            row = {
+                "library": name,
+                "entries": len(lib),
+                "uniform_mix": uniform,
+                "windows": n,
+                "accuracy": round(ok / n, 3),
+                "ms_per_query": round((time.perf_counter() - started) / n * 1e3, 2),
+            }
+            rows.append(row)
+            print(
+                f"{row['library']:<26} {row['entries']:>5} entries  uniform_mix {uniform:.1f}  "
+                f"{n} windows  accuracy {row['accuracy']:.3f}  {row['ms_per_query']} ms/query",
+                flush=True,
+            )
+    doc = {
+        "rows": rows,
+        "command": "python benchmarks/eval_windows.py " + " ".join(sys.argv[1:]),
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+    }
+    Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"written to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
