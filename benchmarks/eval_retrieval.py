@@ -121,7 +121,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         [(DATA / r["path"], r["content"]) for r in train_rows],
         wrap=lambda xs: progress(xs, label=f"library {train_group}"),
     )
-    lib = train(lib, TrainSettings())
+    lib = train(lib, TrainSettings(uniform_mix=args.uniform_mix))
     queries = stratified(rows_of(query_group), args.queries, rng)
     truth, predicted = [], {m: [] for m in MODES}
     rules_truth, rules_pred = [], []
@@ -205,7 +205,7 @@ def timing_table(args, rng) -> dict:
     full = build_library([(DATA / r["path"], r["content"]) for r in train_rows])
     for n in (200, 800):
         pick = np.sort(rng.choice(len(full), size=n, replace=False))
-        lib = train(full.subset(pick), TrainSettings())
+        lib = train(full.subset(pick), TrainSettings(uniform_mix=args.uniform_mix))
         for length in (40, 90, 150, 240):
             per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
             for clip in query_clips:
@@ -303,6 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="timings per query (best kept)")
     parser.add_argument("--top", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--uniform-mix", type=float, default=0.0, help="TrainSettings.uniform_mix of the libraries"
+    )
     parser.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "eval_retrieval.json"
     )
