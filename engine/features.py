@@ -21,13 +21,25 @@ head), which stand right above the root: without a margin their front and
 left bits flicker with every sway; with it they mean "leaning forward/left".
 
 The root cannot be placed relative to itself, so its bits describe its motion
-in the body frame of the current frame: front = moving forward faster than
-``root_forward_speed``, high = rising faster than ``root_rise_speed``, far =
-moving horizontally faster than ``root_fast_speed`` (running), all over the
-last ``root_window`` seconds; left = turning left faster than
-``root_turn_rate`` over the last ``root_turn_window`` seconds, about one
-stride, so that the swing of the pelvis with every step cancels (the
-shoulders are no help: they twist when one arm is raised).
+in the body frame of the current frame:
+
+=========  ====================================================================
+front (8)  moving forward faster than ``root_forward_speed``
+left (4)   turning left faster than ``root_turn_rate``
+high (2)   turning right faster than ``root_turn_rate`` (the slot of "high":
+           the root has no reference to be above)
+far (1)    moving fast: horizontally faster than ``root_fast_speed``
+           (running) or upwards faster than ``root_rise_speed`` (a jump)
+=========  ====================================================================
+
+Speeds are measured over the last ``root_window`` seconds, the heading
+change over the last ``root_turn_window`` seconds, about one stride, so that
+the swing of the pelvis with every step cancels (the shoulders are no help:
+they twist when one arm is raised). DESIGN.md has high = rising and only left
+turns: then a right turn reads as a straight walk, and walk-turn-right clips
+were retrieved as walks; rising moved into far, which it marked almost only
+where far was set already (runs: rising on 24 % of frames, fast on 87 %;
+every other Bandai content rising on at most 3 %).
 
 space code = 8·front + 4·left + 2·high + far.
 
@@ -114,10 +126,10 @@ class PartitionScheme:
         root_turn_window: seconds over which the heading change is measured;
             about one stride, so that the swing of the hips cancels.
         root_forward_speed: body units per second; root front bit threshold.
-        root_turn_rate: radians per second of heading change to the left;
-            root left bit threshold.
-        root_rise_speed: body units per second upwards; root high bit
-            threshold (a walk's bob stays below it, a jump does not).
+        root_turn_rate: radians per second of heading change; root left bit
+            (turning left) and high bit (turning right) threshold.
+        root_rise_speed: body units per second upwards; rising faster sets the
+            root far bit (a walk's bob stays below it, a jump does not).
         root_fast_speed: body units per second horizontally; root far bit
             threshold (between a brisk walk and a run: 2.2 leg lengths/s ≈ 2 m/s).
 
@@ -353,9 +365,7 @@ def _codes_kernel(
             hx, hy, hz = vx - vu * up[0], vy - vu * up[1], vz - vu * up[2]
             if vx * fx + vy * fy + vz * fz > thresholds[0]:
                 code += 8
-            if vu > thresholds[2]:
-                code += 2
-            if math.sqrt(hx * hx + hy * hy + hz * hz) > thresholds[3]:
+            if vu > thresholds[2] or math.sqrt(hx * hx + hy * hy + hz * hz) > thresholds[3]:
                 code += 1
         s = max(t - turn_window, 0)
         if s < t:
@@ -366,8 +376,11 @@ def _codes_kernel(
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             turn = math.atan2(cx * up[0] + cy * up[1] + cz * up[2], ax * bx + ay * by + az * bz)
-            if turn * fps / (t - s) > thresholds[1]:
+            rate = turn * fps / (t - s)
+            if rate > thresholds[1]:
                 code += 4
+            elif rate < -thresholds[1]:
+                code += 2
         row[0] = code
 
 

@@ -8,9 +8,9 @@ One file, written atomically (temp file + rename), read without pickle::
     elements_15   float64 (T_15, 5)
     offsets       int64   (16, n_clips + 1): clip c of joint j is elements_j[offsets[j, c]:offsets[j, c + 1]]
 
-Header: ``{"format": "mocaprec-library", "version": 1, "scheme": {...},
+Header: ``{"format": "mocaprec-library", "version": 2, "scheme": {...},
 "dtw": {...}, "model": {...} | null, "clips": [{"id", "source", "label",
-"frames", "fps", "start"}, ...]}``; ``model`` holds the learned per-joint thresholds
+"frames", "fps", "start", "rule"}, ...]}``; ``model`` holds the learned per-joint thresholds
 τ, the ID3 tree, the joint weights and the rejection distance.
 """
 
@@ -35,10 +35,12 @@ from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.keyspaces import keyspaces
+from engine.semantics import LOCOMOTION, clip_label
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 FORMAT = "mocaprec-library"
-VERSION = 1
+#: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule label
+VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,9 @@ class ClipInfo:
 
     A library of segments (``build_library(segment=...)``) holds windows of
     clips: ``start`` is the window's first frame in its source clip and the
-    id is ``<file stem>@<start seconds>``.
+    id is ``<file stem>@<start seconds>``. ``rule`` is what the semantic rules
+    (:func:`engine.semantics.clip_label`) call the clip or segment ("" in
+    libraries built before it was recorded).
     """
 
     id: str
@@ -56,6 +60,7 @@ class ClipInfo:
     frames: int
     fps: float
     start: int = 0
+    rule: str = ""
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,25 @@ class Library:
     @property
     def labels(self) -> list[str]:
         return [c.label for c in self.clips]
+
+    @property
+    def gaits(self) -> dict[str, str]:
+        """Library labels that are a gait of the semantic rules: ``{label: "walk" | "run"}``,
+        for each label whose clips the rules most often call that gait (clips the rules
+        call "unknown" not counted: a 2 s segment is often too short for them)."""
+        cached = self.cache.get("gaits")
+        if cached is None:
+            votes: dict[str, Counter] = {}
+            for c in self.clips:
+                if c.rule not in ("", "unknown"):
+                    votes.setdefault(c.label, Counter())[c.rule] += 1
+            cached = {}
+            for label, counts in votes.items():
+                (rule, k), *rest = counts.most_common(2)
+                if rule in LOCOMOTION and not (rest and rest[0][1] == k):
+                    cached[label] = rule
+            self.cache["gaits"] = cached
+        return cached
 
     def sequence(self, joint: int, clip: int) -> np.ndarray:
         """Element vectors ``(k, 5)`` of one clip and joint (unscaled)."""
@@ -221,8 +245,10 @@ def build_library(
             on_error(path, exc)
             continue
         n, fps = clip.motion.n_frames, clip.body.fps
+        min_frames = clip.keyspaces.min_frames
         if segment is None or n <= round(segment * fps):
-            infos.append(ClipInfo(clip_id(path), str(path), label, n, fps))
+            rule = clip_label(clip.codes, fps, min_frames)
+            infos.append(ClipInfo(clip_id(path), str(path), label, n, fps, 0, rule))
             seqs.append(clip_sequences(clip))
             continue
         w = round(segment * fps)
@@ -231,8 +257,11 @@ def build_library(
         if starts[-1] != n - w:
             starts.append(n - w)  # the clip's end is a window too
         for first in starts:
+            rule = clip_label(clip.codes[first : first + w], fps, min_frames)
             infos.append(
-                ClipInfo(f"{clip_id(path)}@{first / fps:.2f}", str(path), label, w, fps, first)
+                ClipInfo(
+                    f"{clip_id(path)}@{first / fps:.2f}", str(path), label, w, fps, first, rule
+                )
             )
             seqs.append(clip_sequences(clip, first, first + w))
     if not infos:
@@ -359,6 +388,11 @@ def load_library(path: str | Path) -> Library:
         raise LibraryError(
             f"{path}: library format version {version} is newer than this mocaprec reads ({VERSION}); "
             "upgrade mocaprec or rebuild the library"
+        )
+    if version < VERSION:
+        raise LibraryError(
+            f"{path}: library format version {version} was written by an older mocaprec, whose root "
+            f"codes differ (no right turns); rebuild it with `mocaprec library build` (version {VERSION})"
         )
     try:
         clips = tuple(ClipInfo(**c) for c in header["clips"])

@@ -10,6 +10,10 @@ Over the last ``window`` seconds, with runs shorter than ε (space noise) ignore
 * **cadence**: alternations per second of the feet (space speed of the front bit).
 * **walk**: steps, and the root moves forward (front bit) on most frames but
   is not fast (far bit) on most.
+* **walk-turn-left / walk-turn-right**: a walk while the root turns that way
+  (its left / high bit: turning faster than the scheme's ``root_turn_rate``)
+  on at least ``turning`` of the frames, more than the other way. A clip in
+  which the walker turned is a turning walk (:func:`clip_label`).
 * **run**: the root is fast (far bit: faster than the scheme's
   ``root_fast_speed``) on most frames while moving forward; or steps at a
   running cadence (slow runners: the Bandai elderly runs are no faster than
@@ -36,9 +40,12 @@ import numpy as np
 from engine._numba import kernel
 from engine.skeleton import MODEL_INDEX
 
-LOCOMOTION = ("walk", "run")
+LOCOMOTION = ("walk", "walk-turn-left", "walk-turn-right", "run")
+TURNS = ("walk-turn-left", "walk-turn-right")
 LABELS = (
     "walk",
+    "walk-turn-left",
+    "walk-turn-right",
     "run",
     "idle",
     "raise-left-hand",
@@ -60,6 +67,11 @@ class RuleSettings:
         fast: fraction of frames with the root's far bit for "running".
         run_cadence: front-bit alternations per second and foot that make
             steps a run whatever the speed.
+        turning: fraction of frames with the root turning one way that makes a
+            walk a turning walk (over whole clips, straight Bandai walks turn
+            left on 8 % of frames, walk-turn-left clips on 46 %).
+        turn_share: fraction of a walking clip's frames with the root turning
+            one way that make the clip a turning walk (:func:`clip_label`).
         still: at most this fraction of frames moving, for idle.
         raised_seconds: a hand high at least this long is raised.
         dwell: seconds a new label must hold before an online label changes.
@@ -74,6 +86,8 @@ class RuleSettings:
     moving: float = 0.6
     fast: float = 0.5
     run_cadence: float = 2.2
+    turning: float = 0.4
+    turn_share: float = 0.25
     still: float = 0.2
     raised_seconds: float = 0.5
     dwell: float = 0.5
@@ -83,7 +97,7 @@ class RuleSettings:
         for name in ("window", "raised_seconds", "rate"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
-        for name in ("min_anti_phase", "moving", "fast", "still"):
+        for name in ("min_anti_phase", "moving", "fast", "turning", "turn_share", "still"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be a fraction in [0, 1], got {getattr(self, name)}")
         if self.dwell < 0 or self.min_alternations < 0:
@@ -125,8 +139,8 @@ def window_measures(codes: np.ndarray, min_frames: int) -> tuple:
     """What the rules read of a window of codes ``(n, 16)`` (the plain numpy form).
 
     ``(alternations left, right, anti-phase, forward, fast, longest high run
-    of the left hand, of the right hand)``: counts and longest runs in frames,
-    the rest fractions of frames. :func:`_ring_measures` is the same in one
+    of the left hand, of the right hand, turning left, turning right)``:
+    counts and longest runs in frames, the rest fractions of frames. :func:`_ring_measures` is the same in one
     compiled pass over the online labeler's ring buffer.
     """
     lf = _clean(_bit(codes, "l_foot", 3), min_frames)
@@ -141,6 +155,8 @@ def window_measures(codes: np.ndarray, min_frames: int) -> tuple:
         float(np.mean(_bit(codes, "root", 0))),
         _longest(lh),
         _longest(rh),
+        float(np.mean(_bit(codes, "root", 2))),
+        float(np.mean(_bit(codes, "root", 1))),
     )
 
 
@@ -196,9 +212,13 @@ def _ring_measures(ring, start, n, min_frames, cols, scratch):  # pragma: no cov
     size = ring.shape[0]
     forward = 0
     fast = 0
+    left = 0
+    right = 0
     for i in range(n):
         c = ring[(start + i) % size, cols[4]]
         forward += (c >> 3) & 1
+        left += (c >> 2) & 1
+        right += (c >> 1) & 1
         fast += c & 1
     best_l = 0
     best_r = 0
@@ -209,12 +229,12 @@ def _ring_measures(ring, start, n, min_frames, cols, scratch):  # pragma: no cov
         run_r = run_r + 1 if rh[i] else 0
         best_l = max(best_l, run_l)
         best_r = max(best_r, run_r)
-    return alt_l, alt_r, anti / n, forward / n, fast / n, best_l, best_r
+    return alt_l, alt_r, anti / n, forward / n, fast / n, best_l, best_r, left / n, right / n
 
 
 def decide(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[str, float, dict]:
     """The rule label and confidence from :func:`window_measures` of ``n`` frames."""
-    alt_l, alt_r, anti, forward, fast, high_l, high_r = measures
+    alt_l, alt_r, anti, forward, fast, high_l, high_r, left, right = measures
     seconds = n / fps
     out = {
         "alternations": [int(alt_l), int(alt_r)],
@@ -222,6 +242,7 @@ def decide(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[st
         "cadence": (alt_l + alt_r) / 2 / seconds,
         "forward": float(forward),
         "fast": float(fast),
+        "turning": [float(left), float(right)],
     }
     steps = min(alt_l, alt_r) >= rules.min_alternations and anti >= rules.min_anti_phase
     if fast >= rules.fast and (steps or forward >= rules.moving):
@@ -229,7 +250,10 @@ def decide(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[st
     if steps and forward >= rules.moving and out["cadence"] >= rules.run_cadence:
         return "run", float(min(1.0, (anti + forward) / 2)), out
     if steps and forward >= rules.moving:
-        return "walk", float(min(1.0, (anti + forward) / 2 + 0.25)), out
+        confidence = float(min(1.0, (anti + forward) / 2 + 0.25))
+        if max(left, right) >= rules.turning and left != right:
+            return ("walk-turn-left" if left > right else "walk-turn-right"), confidence, out
+        return "walk", confidence, out
     raised = [
         side
         for side, longest in (("left", high_l), ("right", high_r))
@@ -331,6 +355,10 @@ def clip_label(
     Activities (walk, run, raise-…) win over idle: a clip of a raised hand
     is mostly standing still around the raise. An activity counts when it
     held for ``dwell`` or was still the label when the clip ended (short clips).
+    A walk with a turn in it is a turning walk: when walking (straight or
+    turning) held longest, the clip is a turning walk if the root turned one
+    way on ``turn_share`` of its frames (and more than the other way), else a
+    walk. The online labels turn only while the turn is under way.
     """
     rules = rules or RuleSettings()
     timeline = label_timeline(codes, fps, min_frames, rules)
@@ -347,5 +375,12 @@ def clip_label(
         if k not in ("idle", "unknown") and (v >= rules.dwell - 1e-9 or k == final)
     }
     if active:
+        walking = sum(v for k, v in held.items() if k == "walk" or k in TURNS)
+        if walking >= max(active.values()) and ("walk" in active or set(TURNS) & set(active)):
+            left = float(np.mean(_bit(codes, "root", 2)))
+            right = float(np.mean(_bit(codes, "root", 1)))
+            if max(left, right) >= rules.turn_share and left != right:
+                return TURNS[0] if left > right else TURNS[1]
+            return "walk"
         return max(active, key=active.get)
     return "idle" if "idle" in held else "unknown"

@@ -111,10 +111,8 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
             v = [x / (dt * scale) for x in sub(root, pos[s][0])]
             if dot(v, fwd) > scheme.root_forward_speed:
                 code += 8
-            if dot(v, up) > scheme.root_rise_speed:
-                code += 2
             h = horizontal(v, up)
-            if math.sqrt(dot(h, h)) > scheme.root_fast_speed:
+            if dot(v, up) > scheme.root_rise_speed or math.sqrt(dot(h, h)) > scheme.root_fast_speed:
                 code += 1
         s = max(0, t - wt)
         if s < t:
@@ -122,6 +120,8 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
             turn = math.atan2(dot(cross(a, b), up), dot(a, b))
             if turn * fps / (t - s) > scheme.root_turn_rate:
                 code += 4
+            elif turn * fps / (t - s) < -scheme.root_turn_rate:
+                code += 2
         out[t, 0] = code
     return out
 

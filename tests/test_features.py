@@ -97,7 +97,19 @@ def test_root_turning_left_and_running():
     swap = mirrored.copy()
     for a, b in (("l_hip", "r_hip"), ("l_shoulder", "r_shoulder")):
         swap[:, [I[a], I[b]]] = mirrored[:, [I[b], I[a]]]
-    assert all(code_bits(int(c))["left"] == 0 for c in space_codes(swap, body)[40:, 0])
+    right = [code_bits(int(c)) for c in space_codes(swap, body)[40:, 0]]
+    assert all(b["left"] == 0 and b["high"] == 1 and b["far"] == 1 for b in right)
+    straight = [code_bits(int(c)) for c in space_codes(standing(n), body)[40:, 0]]
+    assert all(b["left"] == 0 and b["high"] == 0 for b in straight)
+
+
+def test_root_rising_counts_as_fast():
+    body = BodyParams(UP_Y, 1.0, 30.0)
+    pos = standing(30)
+    pos[15:] += np.array([0, 1.0, 0]) * (np.arange(15)[:, None, None] / 30)  # up at 1 unit/s
+    bits = [code_bits(int(c)) for c in space_codes(pos, body)[:, 0]]
+    assert all(b["far"] == 0 for b in bits[:15]) and all(b["far"] == 1 for b in bits[22:])
+    assert all(b["front"] == 0 and b["left"] == 0 and b["high"] == 0 for b in bits)
 
 
 def test_scheme_is_validated_and_round_trips():

@@ -140,6 +140,10 @@ def test_bad_library_files_say_which(small_library, tmp_path):
     rewrite_header(path, newer, lambda h: h.update(version=VERSION + 1))
     with pytest.raises(LibraryError, match=f"version {VERSION + 1} is newer"):
         load_library(newer)
+    older = tmp_path / "older.lib"
+    rewrite_header(path, older, lambda h: h.update(version=1))
+    with pytest.raises(LibraryError, match=r"version 1 was written by an older mocaprec.*rebuild"):
+        load_library(older)
     other = tmp_path / "other.lib"
     rewrite_header(path, other, lambda h: h.update(format="something-else"))
     with pytest.raises(LibraryError, match="not a mocaprec library"):

@@ -21,7 +21,8 @@ def label_of(path):
 
 @pytest.mark.parametrize(
     ("content", "want"),
-    [("walk", "walk"), ("run", "run"), ("raise-up-left-hand", "raise-left-hand"),
+    [("walk", "walk"), ("run", "run"), ("walk-turn-left", "walk-turn-left"),
+     ("walk-turn-right", "walk-turn-right"), ("raise-up-left-hand", "raise-left-hand"),
      ("raise-up-right-hand", "raise-right-hand"), ("wave-both-hands", "raise-both-hands")],
 )  # fmt: skip
 def test_rules_label_real_clips(content, want, data_dir):
