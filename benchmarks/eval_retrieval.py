@@ -15,7 +15,10 @@ clips of the other, in both directions.
   would pick instead: kNN-DTW with dtaidistance on root-relative joint
   positions in the body frame (leg lengths), on a subset of the queries (it
   is slow); the cascade on the same subset beside it. Also the semantic
-  rules' precision and recall for walk and run.
+  rules' precision and recall for walk and run. Every mode is given the
+  query's rule label (a gait the rules see overrules a kNN label of the other
+  gait, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
+  cascade's label without it.
 * Table 2 analogue: query time for N = 200 and N = 800 library clips and query
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
   side by side in one run, with DTW cells, and the agreement of the modes.
@@ -123,7 +126,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     )
     lib = train(lib, TrainSettings(uniform_mix=args.uniform_mix))
     queries = stratified(rows_of(query_group), args.queries, rng)
-    truth, predicted = [], {m: [] for m in MODES}
+    truth, predicted, knn_only = [], {m: [] for m in MODES}, []
     rules_truth, rules_pred = [], []
     agree_clip = agree_label = exact_same = 0
     seconds = {m: [] for m in MODES}
@@ -132,23 +135,27 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         clip = load_clip(DATA / r["path"], lib.scheme)
         clips_cache[r["path"]] = clip
         seqs = clip_sequences(clip)
-        results = {m: query(lib, seqs, top=args.top, mode=m) for m in MODES}
+        rule = clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        results = {m: query(lib, seqs, top=args.top, mode=m, rule=rule) for m in MODES}
         truth.append(r["content"])
         for m in MODES:
             predicted[m].append(results[m].label)
             seconds[m].append(results[m].stats["seconds"])
+        knn_only.append(results["cascade"].stats["knn_label"])
         a, c = results["all"], results["cascade"]
         agree_clip += bool(c.matches) and c.matches[0].clip == a.matches[0].clip
         agree_label += bool(c.matches) and c.matches[0].label == a.matches[0].label
         exact_same += [x.clip for x in results["exact"].matches] == [x.clip for x in a.matches]
         rules_truth.append(r["content"])
-        rules_pred.append(clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames))
+        rules_pred.append(rule)
     n = len(queries)
     out = {
         "library": {"group": train_group, "styles": GROUPS[train_group], "clips": len(lib)},
         "queries": {"group": query_group, "styles": GROUPS[query_group], "clips": n},
         "tree_order": depth_order(lib.model.tree),
+        "library_gaits": lib.gaits,
         "table3": {m: precision_recall(truth, predicted[m]) for m in MODES},
+        "cascade_knn_only": precision_recall(truth, knn_only),
         "median_ms": {m: 1000 * float(np.median(seconds[m])) for m in MODES},
         "cascade_top1_clip_agreement": agree_clip / n,
         "cascade_top1_label_agreement": agree_label / n,
@@ -161,7 +168,14 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     }
     # walk-turn-left/right are walks too: report the rules' walk both ways
     lenient_truth = ["walk" if t.startswith("walk") else t for t in rules_truth]
-    out["rules_walk_including_turns"] = precision_recall(lenient_truth, rules_pred).get("walk")
+    lenient_pred = ["walk" if p.startswith("walk") else p for p in rules_pred]
+    out["rules_walk_including_turns"] = precision_recall(lenient_truth, lenient_pred).get("walk")
+    out["queries_each"] = [
+        {"path": r["path"], "truth": t, "cascade": c, "knn_only": k, "rule": u}
+        for r, t, c, k, u in zip(
+            queries, truth, predicted["cascade"], knn_only, rules_pred, strict=True
+        )
+    ]
     # the baseline on a subset, with the cascade on the same subset beside it
     base_rows = stratified(queries, args.baseline_queries, rng)
     lib_series = [body_frame_positions(load_clip(DATA / r["path"])) for r in train_rows]
@@ -170,7 +184,8 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     for r in progress(base_rows, label="dtaidistance"):
         clip = clips_cache[r["path"]]
         label, sec = baseline_query(lib_series, labels, body_frame_positions(clip), args.top)
-        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade")
+        rule = clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
         b_truth.append(r["content"])
         b_pred.append(label)
         b_sec.append(sec)
@@ -265,6 +280,9 @@ def print_report(report: dict) -> None:
             print(f"{c:<22}" + "".join(
                 f"{d['table3'][m][c]['precision']:>10.2f}{d['table3'][m][c]['recall']:>10.2f}" for m in MODES))  # fmt: skip
         print(f"{'accuracy':<22}" + "".join(f"{d['table3'][m]['_accuracy']:>20.3f}" for m in MODES))
+        k = d["cascade_knn_only"]
+        print(f"cascade without the rules' gait: accuracy {k['_accuracy']:.3f}, "
+              + ", ".join(f"{c} P {k[c]['precision']:.2f} R {k[c]['recall']:.2f}" for c in ("walk", "run")))  # fmt: skip
         print(f"median ms per query: {d['median_ms']}")
         print(f"cascade top-1 label agreement with all {d['cascade_top1_label_agreement']:.3f} "
               f"(clip {d['cascade_top1_clip_agreement']:.3f}); exact = all top-K {d['exact_equals_all_topk']:.3f}")  # fmt: skip
@@ -276,7 +294,7 @@ def print_report(report: dict) -> None:
             print(f"  {c:<5} dtaidistance P {b['dtaidistance'][c]['precision']:.2f} R {b['dtaidistance'][c]['recall']:.2f}"
                   f"  cascade P {b['cascade_same_queries'][c]['precision']:.2f} R {b['cascade_same_queries'][c]['recall']:.2f}")  # fmt: skip
         r = d["rules"]
-        print(f"semantic rules: walk P {r['walk']['precision']:.2f} R {r['walk']['recall']:.2f}, "
+        print(f"semantic rules (walk: straight walks only): walk P {r['walk']['precision']:.2f} R {r['walk']['recall']:.2f}, "
               f"run P {r['run']['precision']:.2f} R {r['run']['recall']:.2f}; walk incl. turns "
               f"P {d['rules_walk_including_turns']['precision']:.2f} R {d['rules_walk_including_turns']['recall']:.2f}")  # fmt: skip
     print("\n== targets")

@@ -15,6 +15,17 @@ without a model). Three ways to find the nearest:
 
 The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
 the nearest distance is beyond the library's learned rejection distance.
+
+Given the query's semantic rule label (``rule``), a gait the rules see
+(walk, walk-turn-left, walk-turn-right, run) overrules a kNN label of another
+gait, or "unknown": the label becomes the best-voted label of the rules' gait
+among the matches, else the library's only label of that gait. Which labels
+are which gait the library learned from its own clips
+(:attr:`engine.library.Library.gaits`). The rules measure speed, cadence and
+turning the same way for every performer, where the nearest clips of
+another performer may be walks of a brisk walker or a turn the other way
+(README's results: walk and run precision and recall across the two
+capture sessions of the Bandai clips, with and without the rules).
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ import numpy as np
 from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, flat_query, tree_arrays
 from engine.dtw import N_FEATURES, dtw_batch, element_codes, lower_bounds
 from engine.library import Library
+from engine.semantics import LOCOMOTION
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all")
@@ -115,6 +127,27 @@ def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
     return label, float(score / sum(votes.values()))
 
 
+def with_rule(
+    library: Library, matches: list[Match], label: str, confidence: float, rule: str | None
+) -> tuple[str, float]:
+    """The kNN label overruled by the rules' gait where they disagree (module docstring);
+    the confidence is then the new label's share of the matches' votes (0 if none)."""
+    gaits = library.gaits
+    if rule not in LOCOMOTION or (label != UNKNOWN and gaits.get(label, rule) == rule):
+        return label, confidence
+    allowed = {lab for lab, gait in gaits.items() if gait == rule}
+    votes: Counter = Counter()
+    for m in matches:
+        votes[m.label] += 1.0 / (m.distance + 1e-3)
+    mine = [(v, lab) for lab, v in votes.items() if lab in allowed]
+    if mine:
+        v, new = max(mine)
+        return new, float(v / sum(votes.values()))
+    if len(allowed) == 1:
+        return next(iter(allowed)), 0.0
+    return label, confidence
+
+
 def query(
     library: Library,
     sequences: list[np.ndarray],
@@ -122,8 +155,12 @@ def query(
     top: int = 5,
     mode: str = "cascade",
     fused: bool = True,
+    rule: str | None = None,
 ) -> QueryResult:
     """The ``top`` nearest clips to a query given as 16 element sequences (unscaled).
+
+    ``rule``: the query's semantic rule label (:func:`engine.semantics.clip_label`
+    of its codes); a gait there overrules a kNN label of the other gait.
 
     ``fused`` runs the cascade and the exact mode as one kernel call per query
     (:mod:`engine.cascade`); ``fused=False`` runs them node by node / joint by
@@ -170,6 +207,10 @@ def query(
     ]
     reject = library.model.reject if library.model else None
     label, confidence = knn_label(matches, reject)
+    if rule is not None:
+        stats["knn_label"] = label
+        stats["rule"] = rule
+        label, confidence = with_rule(library, matches, label, confidence, rule)
     stats.update(
         {
             "dtw_cells": dist.cells,

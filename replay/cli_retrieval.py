@@ -5,6 +5,8 @@ JSON (stable; keys may be added, never renamed or removed):
 ``query --json``, one object per line per query file::
 
     {"query": path, "label": str, "confidence": float, "mode": str,
+     "knn_label": str (the nearest clips' vote), "rule": str (the semantic rules'
+     label of the same frames; a gait there overrules knn_label to give label),
      "window": [start s, end s] | null,
      "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
@@ -180,11 +182,14 @@ def query_document(
         raise ValueError(
             f"{file}: --start {start} s is past the end of the clip ({clip.motion.duration:.2f} s)"
         )
-    result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode)
+    rule = clip_label(clip.codes[first:last], fps, clip.keyspaces.min_frames)
+    result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule)
     return {
         "query": str(file),
         "label": result.label,
         "confidence": result.confidence,
+        "knn_label": result.stats["knn_label"],
+        "rule": rule,
         "mode": mode,
         "window": None
         if start is None and end is None
@@ -210,6 +215,8 @@ def format_query(doc: dict) -> str:
         f"{s['candidates']} candidates, {s['joint_distances']} joint distances, "
         f"{s['dtw_cells']:,} DTW cells, {1000 * s['seconds']:.1f} ms"
     ]
+    if doc["label"] != doc["knn_label"]:
+        lines.append(f"  the rules see {doc['rule']}: nearest clips said {doc['knn_label']}")
     if "skipped_at_level" in s:
         lines.append(f"  skipped at tree level: {s['skipped_at_level']}, admitted {s['admitted']}")
     for rank, m in enumerate(doc["matches"]):

@@ -45,7 +45,9 @@ def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_
         assert len(d["matches"]) == 3 and {"clip", "label", "distance"} <= set(d["matches"][0])
         assert [m["distance"] for m in d["matches"]] == sorted(m["distance"] for m in d["matches"])
         assert {"candidates", "dtw_cells", "seconds"} <= set(d["stats"])
+        assert d["knn_label"] == d["stats"]["knn_label"] and d["rule"] == d["stats"]["rule"]
     assert lines[0]["label"] == "run" and lines[1]["label"] == "walk"
+    assert [d["rule"] for d in lines] == ["run", "walk"]  # what the rules see in the two clips
 
     code, out, _ = run(
         capsys, "query", lib, "sample:walk", "--mode", "exact", "--start", "1", "--end", "3"

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from engine import load_clip
 from engine.library import clip_sequences
-from engine.retrieval import UNKNOWN, knn_label, query
+from engine.retrieval import UNKNOWN, Match, knn_label, query, with_rule
+from engine.semantics import clip_label
 
 from conftest import DATA, manifest
 
@@ -120,3 +123,59 @@ def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
             assert fused.stats["kernel_calls"] < slow.stats["kernel_calls"] or mode == "exact"
         c = query(lib, seqs, top=5, mode="cascade")
         assert c.stats["admitted"] + sum(c.stats["skipped_at_level"].values()) == len(lib)
+
+
+def test_the_library_learns_which_labels_are_gaits_from_its_own_clips(small_library):
+    _, lib = small_library
+    rules = {}
+    for c in lib.clips:
+        rules.setdefault(c.label, []).append(c.rule)
+    # every clip was labelled by the rules at build time
+    assert all(c.rule for c in lib.clips)
+    assert lib.gaits.get("walk") == "walk" and lib.gaits.get("run") == "run"
+    assert not any(label.startswith(("wave", "raise")) for label in lib.gaits)
+    # a library written before the rule labels were recorded has no gaits: nothing overrules
+    old = replace(lib, clips=tuple(replace(c, rule="") for c in lib.clips), cache={})
+    assert old.gaits == {}
+
+
+def test_a_gait_the_rules_see_overrules_a_knn_label_of_the_other_gait(small_library):
+    _, lib = small_library
+    ids = {c.label: k for k, c in enumerate(lib.clips)}
+
+    def match(label, distance):
+        k = ids[label]
+        return Match(k, lib.clips[k].id, label, distance, {})
+
+    walks = [match("walk", 0.1), match("walk", 0.2), match("run", 0.4)]
+    # the rules say run: the best-voted run among the matches wins, with its vote share
+    label, confidence = with_rule(lib, walks, "walk", 0.9, "run")
+    assert label == "run" and 0 < confidence < 0.5
+    # no run among the matches: the library's only run label
+    assert with_rule(lib, walks[:2], "walk", 0.9, "run") == ("run", 0.0)
+    # agreement, no gait from the rules, or a label that is no gait: unchanged
+    assert with_rule(lib, walks, "walk", 0.9, "walk") == ("walk", 0.9)
+    assert with_rule(lib, walks, "walk", 0.9, "idle") == ("walk", 0.9)
+    assert with_rule(lib, walks, "walk", 0.9, None) == ("walk", 0.9)
+    waves = [match("wave-both-hands", 0.1)]
+    assert with_rule(lib, waves, "wave-both-hands", 0.8, "run") == ("wave-both-hands", 0.8)
+    # nothing near enough (rejected), but the rules see a run the library has a label for
+    assert with_rule(lib, waves, UNKNOWN, 0.0, "run") == ("run", 0.0)
+    assert with_rule(lib, waves, UNKNOWN, 0.0, "idle") == (UNKNOWN, 0.0)
+    # a turn the rules see overrules a straight walk and the other turn
+    turning = [match("walk", 0.1), match("walk-turn-left", 0.3)]
+    assert with_rule(lib, turning, "walk", 0.9, "walk-turn-left")[0] == "walk-turn-left"
+
+
+def test_query_with_the_rule_label_reports_both_labels(small_library, data_dir):
+    _, lib = small_library
+    r = next(r for r in held_apart() if r["content"] == "run")
+    clip = load_clip(DATA / r["path"], lib.scheme)
+    rule = clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+    plain = query(lib, clip_sequences(clip), top=5)
+    ruled = query(lib, clip_sequences(clip), top=5, rule=rule)
+    assert [m.clip for m in ruled.matches] == [m.clip for m in plain.matches]
+    assert ruled.stats["knn_label"] == plain.label and ruled.stats["rule"] == rule
+    expected, _ = with_rule(lib, plain.matches, plain.label, plain.confidence, rule)
+    assert ruled.label == expected
+    assert "knn_label" not in plain.stats
