@@ -22,6 +22,9 @@ clips of the other, in both directions.
 * Table 2 analogue: query time for N = 200 and N = 800 library clips and query
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
   side by side in one run, with DTW cells, and the agreement of the modes.
+  Also the cells of the clips that are *similar* at the tree's first node
+  (within its τ): every exact cascade computes those, so all's cells over
+  them bound what the cascade can save, whatever its lower bounds.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from engine import load_clip  # noqa: E402
+from engine.dtw import dtw_batch  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import Match, knn_label, query  # noqa: E402
@@ -205,6 +209,18 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     return out
 
 
+def first_node_cells(lib, seqs, joint: int) -> int:
+    """DTW cells of the clips that are similar at the tree's first node: any exact cascade
+    computes at least these (a bound, however good, cannot skip a pair within τ)."""
+    scale = lib.dtw.scale()
+    q = np.asarray(seqs[joint]) * scale
+    every = np.arange(len(lib))
+    d, _ = dtw_batch(q, lib.scaled(joint), lib.offsets[joint], every, lib.dtw)
+    similar = every[d <= lib.model.taus[joint]]
+    _, cells = dtw_batch(q, lib.scaled(joint), lib.offsets[joint], similar, lib.dtw)
+    return cells
+
+
 def timing_table(args, rng) -> dict:
     """Table 2: N = 200 and 800 library clips, query windows of 40/90/150/240 frames."""
     train_rows = rows_of("A")
@@ -221,10 +237,14 @@ def timing_table(args, rng) -> dict:
     for n in (200, 800):
         pick = np.sort(rng.choice(len(full), size=n, replace=False))
         lib = train(full.subset(pick), TrainSettings(uniform_mix=args.uniform_mix))
+        first = MODEL_INDEX[lib.model.tree["joint"]] if "joint" in lib.model.tree else None
         for length in (40, 90, 150, 240):
             per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
+            must = []
             for clip in query_clips:
                 seqs = clip_sequences(clip, 0, length)
+                if first is not None:
+                    must.append(first_node_cells(lib, seqs, first))
                 for m in MODES:
                     query(lib, seqs, top=args.top, mode=m)  # warm
                     best = min((query(lib, seqs, top=args.top, mode=m) for _ in range(args.repeats)),
@@ -235,6 +255,11 @@ def timing_table(args, rng) -> dict:
             row = {m: {k: float(np.median(v)) for k, v in per_mode[m].items()} for m in MODES}
             row["all_over_cascade"] = row["all"]["ms"] / row["cascade"]["ms"]
             row["all_over_exact"] = row["all"]["ms"] / row["exact"]["ms"]
+            if must:
+                row["first_node_similar_cells"] = float(np.median(must))
+                row["all_over_cascade_cells_bound"] = row["all"]["cells"] / max(
+                    1.0, float(np.median(must))
+                )
             table[f"N={n} A({length})"] = row
     return table
 
@@ -304,7 +329,9 @@ def print_report(report: dict) -> None:
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
-              + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x")  # fmt: skip
+              + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x"
+              + (f"  (cells: all / first-node similar {row['all_over_cascade_cells_bound']:.1f}x)"
+                 if "all_over_cascade_cells_bound" in row else ""))  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

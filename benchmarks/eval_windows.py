@@ -8,8 +8,9 @@ The service queries the last 2 s of a stream; this measures what library
 serves that best. Library: every third dataset-2 clip of session A (active,
 elderly, exhausted); queries: 2 s windows, one every second, of 60 clips of
 session B (masculine, normal), with the window cut as the service cuts it
-(``clip_sequences`` of the frames). kNN label of the top 3, accuracy over the
-10 contents, for a library of whole clips and one of 2 s segments (every
+(``clip_sequences`` of the frames). Label of the top 3 with the window's rule
+label, as the service queries (and the nearest clips' vote alone), accuracy
+over the 10 contents, for a library of whole clips and one of 2 s segments (every
 second), each with the learned weights alone (``uniform_mix=0``) and with half
 the weight spread evenly (``uniform_mix=0.5``, the default of ``--segment``);
 and the same for the 60 clips the shipped demo library is built from
@@ -35,15 +36,18 @@ from eval_retrieval import DATA, rows_of  # noqa: E402
 from engine.clip import load_clip  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.retrieval import query  # noqa: E402
+from engine.semantics import clip_label  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
 
 
 def windows(clip, seconds: float = 2.0):
+    """Each window's 16 sequences and its rule label, as the service's window query makes them."""
     fps = clip.body.fps
     w = round(seconds * fps)
     n = clip.motion.n_frames
     for start in range(0, max(1, n - w + 1), round(fps)):
-        yield clip_sequences(clip, start, start + w)
+        rule = clip_label(clip.codes[start : start + w], fps, clip.keyspaces.min_frames)
+        yield clip_sequences(clip, start, start + w), rule
 
 
 def main() -> None:
@@ -73,11 +77,13 @@ def main() -> None:
         base = build_library(chosen, segment=segment, segment_hop=1.0 if segment else None)
         for uniform in (0.0, 0.5):
             lib = train(base, TrainSettings(pairs=2000, uniform_mix=uniform))
-            ok = n = 0
+            ok = ok_vote = n = 0
             started = time.perf_counter()
             for clip, label in queries:
-                for seqs in windows(clip):
-                    ok += query(lib, seqs, top=3, mode="cascade").label == label
+                for seqs, rule in windows(clip):
+                    result = query(lib, seqs, top=3, mode="cascade", rule=rule)
+                    ok += result.label == label
+                    ok_vote += result.stats["knn_label"] == label
                     n += 1
             row = {
                 "library": name,
@@ -85,12 +91,14 @@ def main() -> None:
                 "uniform_mix": uniform,
                 "windows": n,
                 "accuracy": round(ok / n, 3),
+                "accuracy_vote_only": round(ok_vote / n, 3),
                 "ms_per_query": round((time.perf_counter() - started) / n * 1e3, 2),
             }
             rows.append(row)
             print(
                 f"{row['library']:<26} {row['entries']:>5} entries  uniform_mix {uniform:.1f}  "
-                f"{n} windows  accuracy {row['accuracy']:.3f}  {row['ms_per_query']} ms/query",
+                f"{n} windows  accuracy {row['accuracy']:.3f} (vote only {row['accuracy_vote_only']:.3f})  "
+                f"{row['ms_per_query']} ms/query",
                 flush=True,
             )
     doc = {

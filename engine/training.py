@@ -44,10 +44,11 @@ class TrainSettings:
             joints, after ``weight_mix``. Gains favour the feet so strongly
             that hands get little weight (``mocaprec library info`` shows
             them). For 2-second windows against a library of segments, a 0.5
-            share lifted kNN accuracy across sessions from 0.63 to 0.64 (a
-            third of session A) and from 0.49 to 0.60 (the demo library's 60
-            clips), by ``benchmarks/eval_windows.py``; ``library build
-            --segment`` uses 0.5.
+            share lifted the nearest clips' vote across sessions from 0.62 to
+            0.64 (a third of session A) and from 0.50 to 0.60 (the demo
+            library's 60 clips), and the label with the rules' gait from 0.74
+            to 0.76 and from 0.62 to 0.74, by ``benchmarks/eval_windows.py``;
+            ``library build --segment`` uses 0.5.
         seed: random seed of the pair sampling.
     """
 
