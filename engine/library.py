@@ -38,6 +38,9 @@ from engine.keyspaces import keyspaces
 from engine.semantics import LOCOMOTION, clip_label
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
+#: cache entries derived from the model rather than the clips
+MODEL_CACHE = ("tree",)
+
 FORMAT = "mocaprec-library"
 #: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule label
 VERSION = 2
@@ -160,7 +163,10 @@ class Library:
         )
 
     def with_model(self, model: TreeModel | None) -> Library:
-        return replace(self, model=model, cache=self.cache)
+        """The same clips with another model; derived arrays of the clips are shared, those
+        of the model (the cascade's tree arrays) are not."""
+        shared = {k: v for k, v in self.cache.items() if k not in MODEL_CACHE}
+        return replace(self, model=model, cache=shared)
 
     def header(self) -> dict:
         return {

@@ -11,6 +11,7 @@ from engine import load_clip
 from engine.library import clip_sequences
 from engine.retrieval import UNKNOWN, Match, knn_label, query, with_rule
 from engine.semantics import clip_label
+from engine.training import TrainSettings, train
 
 from conftest import DATA, manifest
 
@@ -179,3 +180,20 @@ def test_query_with_the_rule_label_reports_both_labels(small_library, data_dir):
     expected, _ = with_rule(lib, plain.matches, plain.label, plain.confidence, rule)
     assert ruled.label == expected
     assert "knn_label" not in plain.stats
+
+
+def test_two_models_of_one_library_do_not_share_the_cascade_tree(small_library, data_dir):
+    """A model trained from a library that already ran cascades gets its own tree arrays."""
+    _, lib = small_library
+    r = held_apart()[0]
+    seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme))
+    query(lib, seqs, mode="cascade")  # fills the first model's cached tree arrays
+    other = train(lib, TrainSettings(pairs=600, max_depth=1, same_recall=0.5))
+    assert other.model.tree != lib.model.tree
+    fresh = other.subset(range(len(other))).with_model(other.model)  # nothing cached
+    got, want = query(other, seqs, mode="cascade"), query(fresh, seqs, mode="cascade")
+    assert [m.clip for m in got.matches] == [m.clip for m in want.matches]
+    assert got.stats["skipped_at_level"] == want.stats["skipped_at_level"]
+    assert (
+        query(lib, seqs, mode="cascade").stats["skipped_at_level"] != want.stats["skipped_at_level"]
+    )
