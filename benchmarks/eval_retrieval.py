@@ -49,7 +49,7 @@ from engine.dtw import dtw_batch  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import Match, knn_label, query  # noqa: E402
-from engine.semantics import clip_label  # noqa: E402
+from engine.semantics import clip_label, query_rule  # noqa: E402
 from engine.skeleton import MODEL_INDEX  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
 from engine.tree import depth_order  # noqa: E402
@@ -139,7 +139,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         clip = load_clip(DATA / r["path"], lib.scheme)
         clips_cache[r["path"]] = clip
         seqs = clip_sequences(clip)
-        rule = clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
         results = {m: query(lib, seqs, top=args.top, mode=m, rule=rule) for m in MODES}
         truth.append(r["content"])
         for m in MODES:
@@ -151,7 +151,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         agree_label += bool(c.matches) and c.matches[0].label == a.matches[0].label
         exact_same += [x.clip for x in results["exact"].matches] == [x.clip for x in a.matches]
         rules_truth.append(r["content"])
-        rules_pred.append(rule)
+        rules_pred.append(clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames))
     n = len(queries)
     out = {
         "library": {"group": train_group, "styles": GROUPS[train_group], "clips": len(lib)},
@@ -188,7 +188,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     for r in progress(base_rows, label="dtaidistance"):
         clip = clips_cache[r["path"]]
         label, sec = baseline_query(lib_series, labels, body_frame_positions(clip), args.top)
-        rule = clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
         res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
         b_truth.append(r["content"])
         b_pred.append(label)

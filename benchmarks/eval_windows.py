@@ -36,7 +36,7 @@ from eval_retrieval import DATA, rows_of  # noqa: E402
 from engine.clip import load_clip  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.retrieval import query  # noqa: E402
-from engine.semantics import clip_label  # noqa: E402
+from engine.semantics import query_rule  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
 
 
@@ -46,7 +46,7 @@ def windows(clip, seconds: float = 2.0):
     w = round(seconds * fps)
     n = clip.motion.n_frames
     for start in range(0, max(1, n - w + 1), round(fps)):
-        rule = clip_label(clip.codes[start : start + w], fps, clip.keyspaces.min_frames)
+        rule = query_rule(clip.codes[start : start + w], fps, clip.keyspaces.min_frames)
         yield clip_sequences(clip, start, start + w), rule
 
 

@@ -35,7 +35,7 @@ from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.keyspaces import keyspaces
-from engine.semantics import LOCOMOTION, clip_label
+from engine.semantics import LOCOMOTION, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 #: cache entries derived from the model rather than the clips
@@ -53,8 +53,8 @@ class ClipInfo:
     A library of segments (``build_library(segment=...)``) holds windows of
     clips: ``start`` is the window's first frame in its source clip and the
     id is ``<file stem>@<start seconds>``. ``rule`` is what the semantic rules
-    (:func:`engine.semantics.clip_label`) call the clip or segment ("" in
-    libraries built before it was recorded).
+    call the clip or segment, as a query of the same frames gets it
+    (:func:`engine.semantics.query_rule`; "" in libraries built before).
     """
 
     id: str
@@ -253,7 +253,7 @@ def build_library(
         n, fps = clip.motion.n_frames, clip.body.fps
         min_frames = clip.keyspaces.min_frames
         if segment is None or n <= round(segment * fps):
-            rule = clip_label(clip.codes, fps, min_frames)
+            rule = query_rule(clip.codes, fps, min_frames)
             infos.append(ClipInfo(clip_id(path), str(path), label, n, fps, 0, rule))
             seqs.append(clip_sequences(clip))
             continue
@@ -263,7 +263,7 @@ def build_library(
         if starts[-1] != n - w:
             starts.append(n - w)  # the clip's end is a window too
         for first in starts:
-            rule = clip_label(clip.codes[first : first + w], fps, min_frames)
+            rule = query_rule(clip.codes[first : first + w], fps, min_frames)
             infos.append(
                 ClipInfo(
                     f"{clip_id(path)}@{first / fps:.2f}", str(path), label, w, fps, first, rule

@@ -159,7 +159,7 @@ def query(
 ) -> QueryResult:
     """The ``top`` nearest clips to a query given as 16 element sequences (unscaled).
 
-    ``rule``: the query's semantic rule label (:func:`engine.semantics.clip_label`
+    ``rule``: the query's semantic rule label (:func:`engine.semantics.query_rule`
     of its codes); a gait there overrules a kNN label of the other gait.
 
     ``fused`` runs the cascade and the exact mode as one kernel call per query

@@ -384,3 +384,25 @@ def clip_label(
             return "walk"
         return max(active, key=active.get)
     return "idle" if "idle" in held else "unknown"
+
+
+def query_rule(
+    codes: np.ndarray, fps: float, min_frames: int, rules: RuleSettings | None = None
+) -> str:
+    """The rule label of a query's frames ``(n, 16)``, as retrieval takes it.
+
+    Up to the rules' ``window`` of frames (a live window query) the rules are
+    evaluated once over all of them, as the labeler sees its last window
+    (one compiled pass, a few microseconds); a longer stretch is labelled by
+    :func:`clip_label`.
+    """
+    rules = rules or RuleSettings()
+    n = len(codes)
+    if n == 0:
+        return "unknown"
+    if n > round(rules.window * fps):
+        return clip_label(codes, fps, min_frames, rules)
+    codes = np.ascontiguousarray(codes, dtype=np.uint8)
+    scratch = np.zeros((4, n), dtype=np.uint8)
+    measures = _ring_measures(codes, 0, n, int(min_frames), _COLUMNS, scratch)
+    return decide(measures, n, fps, rules)[0]

@@ -44,7 +44,7 @@ from engine.library import (
 from engine.progress import progress
 from engine.retrieval import MODES, query
 from engine.samples import resolve
-from engine.semantics import RuleSettings, clip_label, label_timeline
+from engine.semantics import RuleSettings, clip_label, label_timeline, query_rule
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train
 from engine.tree import depth_order, format_tree, tree_size
@@ -182,7 +182,7 @@ def query_document(
         raise ValueError(
             f"{file}: --start {start} s is past the end of the clip ({clip.motion.duration:.2f} s)"
         )
-    rule = clip_label(clip.codes[first:last], fps, clip.keyspaces.min_frames)
+    rule = query_rule(clip.codes[first:last], fps, clip.keyspaces.min_frames)
     result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule)
     return {
         "query": str(file),

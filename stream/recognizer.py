@@ -38,7 +38,7 @@ from engine.features import PartitionScheme
 from engine.kinematics import forward_kinematics, layout_of
 from engine.library import Library
 from engine.retrieval import query
-from engine.semantics import RuleSettings, clip_label
+from engine.semantics import RuleSettings, query_rule
 from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
 from stream.session import LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, validated
@@ -157,7 +157,7 @@ def _worker_query(wq: WindowQuery) -> dict:
 
 def window_document(library: Library, settings: SessionSettings, wq: WindowQuery) -> dict:
     """Query the library with a window; the match document published for it."""
-    rule = clip_label(wq.codes, wq.fps, wq.min_frames)
+    rule = query_rule(wq.codes, wq.fps, wq.min_frames)
     result = query(library, wq.sequences(), top=settings.top, mode=settings.mode, rule=rule)
     return {
         "t": wq.t,

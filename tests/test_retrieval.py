@@ -10,7 +10,7 @@ import pytest
 from engine import load_clip
 from engine.library import clip_sequences
 from engine.retrieval import UNKNOWN, Match, knn_label, query, with_rule
-from engine.semantics import clip_label
+from engine.semantics import query_rule
 from engine.training import TrainSettings, train
 
 from conftest import DATA, manifest
@@ -172,7 +172,7 @@ def test_query_with_the_rule_label_reports_both_labels(small_library, data_dir):
     _, lib = small_library
     r = next(r for r in held_apart() if r["content"] == "run")
     clip = load_clip(DATA / r["path"], lib.scheme)
-    rule = clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+    rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
     plain = query(lib, clip_sequences(clip), top=5)
     ruled = query(lib, clip_sequences(clip), top=5, rule=rule)
     assert [m.clip for m in ruled.matches] == [m.clip for m in plain.matches]

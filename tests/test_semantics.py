@@ -9,7 +9,14 @@ import pytest
 
 from engine import load_clip
 from engine.samples import sample_path
-from engine.semantics import RuleSettings, SemanticLabeler, clip_label, evaluate, label_timeline
+from engine.semantics import (
+    RuleSettings,
+    SemanticLabeler,
+    clip_label,
+    evaluate,
+    label_timeline,
+    query_rule,
+)
 
 from conftest import DATA, manifest
 
@@ -96,3 +103,21 @@ def test_compiled_ring_measures_equal_the_numpy_measures():
                 got = _ring_measures(ring, start, n, min_frames, _COLUMNS, scratch)
                 want = window_measures(codes, min_frames)
                 assert np.allclose(got, want), (n, start, min_frames)
+
+
+def test_query_rule_is_one_window_or_the_clip_label(data_dir):
+    """A window up to the rules' 2 s gets the compiled one-pass evaluation, which equals the
+    plain numpy one; a longer stretch gets the clip label."""
+    rules = RuleSettings()
+    checked = 0
+    for content in ("walk", "run", "walk-turn-right", "raise-up-left-hand"):
+        r = next(r for r in manifest() if r["dataset"] == "dataset-2" and r["content"] == content)
+        c = load_clip(DATA / r["path"])
+        fps, k = c.body.fps, c.keyspaces.min_frames
+        for start in range(0, len(c.codes) - 60, 15):
+            window = c.codes[start : start + 60]
+            assert query_rule(window, fps, k) == evaluate(window, fps, k, rules)[0]
+            checked += 1
+        assert query_rule(c.codes, fps, k) == clip_label(c.codes, fps, k)
+    assert checked >= 16
+    assert query_rule(np.zeros((0, 16), np.uint8), 30.0, 3) == "unknown"
