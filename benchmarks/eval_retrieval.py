@@ -3,6 +3,7 @@
 Run from the project root::
 
     python benchmarks/eval_retrieval.py      # prints the tables, writes benchmarks/results/eval_retrieval.json
+                                             # and draws precision/recall to eval_retrieval.png
 
 Split (never the same clip, never the same capture session): the Hips OFFSET of
 the dataset-2 clips falls into two groups of styles, {active, elderly,
@@ -354,6 +355,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "eval_retrieval.json"
     )
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "eval_retrieval.png",
+        help="precision and recall per content, drawn (needs matplotlib)",
+    )
     args = parser.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -371,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
     print(f"\nwritten to {args.out}")
+    from replay.plots import plot_precision_recall
+
+    print(f"drawn to {plot_precision_recall(report, args.plot)}")
     return 0
 
 

@@ -130,3 +130,41 @@ def plot_learning_curve(rows: list[dict], out: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_precision_recall(report: dict, out: str | Path) -> Path:
+    """Per content precision and recall of each direction of ``benchmarks/eval_retrieval.py``:
+    the cascade's label, its nearest clips' vote alone, and ``all``'s label."""
+    plt = _pyplot()
+    keys = [k for k in ("A->B", "B->A") if k in report]
+    fig, axes = plt.subplots(
+        2, len(keys), figsize=(6.5 * len(keys), 7), layout="constrained", squeeze=False
+    )
+    series = (
+        ("cascade", lambda d: d["table3"]["cascade"]),
+        ("cascade, vote alone", lambda d: d["cascade_knn_only"]),
+        ("all", lambda d: d["table3"]["all"]),
+    )
+    for col, key in enumerate(keys):
+        d = report[key]
+        contents = [c for c in d["table3"]["cascade"] if not c.startswith("_")]
+        for row, what in enumerate(("precision", "recall")):
+            ax = axes[row][col]
+            width = 0.8 / len(series)
+            for k, (name, table) in enumerate(series):
+                values = [table(d).get(c, {}).get(what, 0.0) for c in contents]
+                ax.bar(
+                    [i + (k - 1) * width for i in range(len(contents))], values, width, label=name
+                )
+            ax.axhline(0.95, color="k", lw=0.8, ls="--")
+            ax.set_ylim(0, 1.05)
+            ax.set_xticks(range(len(contents)), contents, rotation=40, ha="right", fontsize=8)
+            ax.set_ylabel(what)
+            lib, qs = d["library"], d["queries"]
+            ax.set_title(f"library {lib['group']} ({lib['clips']} clips) → queries {qs['group']}")
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside upper center", ncols=len(series), fontsize=9)
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,20 @@
+"""The evaluation's precision/recall picture, drawn from the committed results."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from replay.plots import plot_precision_recall
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "eval_retrieval.json"
+
+
+def test_precision_recall_plot_of_the_committed_evaluation(tmp_path):
+    report = json.loads(RESULTS.read_text())
+    png = plot_precision_recall(report, tmp_path / "pr.png")
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 30_000
+    # one direction alone is drawn too (a run of the evaluation that stopped early)
+    one = plot_precision_recall({"A->B": report["A->B"]}, tmp_path / "one.png")
+    assert 10_000 < one.stat().st_size < len(data)
