@@ -17,8 +17,8 @@ clips of the other, in both directions.
   positions in the body frame (leg lengths), on a subset of the queries (it
   is slow); the cascade on the same subset beside it. Also the semantic
   rules' precision and recall for walk and run. Every mode is given the
-  query's rule label (a gait the rules see overrules a kNN label of the other
-  gait, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
+  query's rule label (an activity the rules see overrules a kNN label of another
+  activity, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
   cascade's label without it.
 * Table 2 analogue: query time for N = 200 and N = 800 library clips and query
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
@@ -158,7 +158,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         "library": {"group": train_group, "styles": GROUPS[train_group], "clips": len(lib)},
         "queries": {"group": query_group, "styles": GROUPS[query_group], "clips": n},
         "tree_order": depth_order(lib.model.tree),
-        "library_gaits": lib.gaits,
+        "library_rule_labels": lib.rule_labels,
         "table3": {m: precision_recall(truth, predicted[m]) for m in MODES},
         "cascade_knn_only": precision_recall(truth, knn_only),
         "median_ms": {m: 1000 * float(np.median(seconds[m])) for m in MODES},
@@ -307,7 +307,7 @@ def print_report(report: dict) -> None:
                 f"{d['table3'][m][c]['precision']:>10.2f}{d['table3'][m][c]['recall']:>10.2f}" for m in MODES))  # fmt: skip
         print(f"{'accuracy':<22}" + "".join(f"{d['table3'][m]['_accuracy']:>20.3f}" for m in MODES))
         k = d["cascade_knn_only"]
-        print(f"cascade without the rules' gait: accuracy {k['_accuracy']:.3f}, "
+        print(f"cascade without the rules: accuracy {k['_accuracy']:.3f}, "
               + ", ".join(f"{c} P {k[c]['precision']:.2f} R {k[c]['recall']:.2f}" for c in ("walk", "run")))  # fmt: skip
         print(f"median ms per query: {d['median_ms']}")
         print(f"cascade top-1 label agreement with all {d['cascade_top1_label_agreement']:.3f} "

@@ -35,7 +35,7 @@ from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.keyspaces import keyspaces
-from engine.semantics import LOCOMOTION, query_rule
+from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 #: cache entries derived from the model rather than the clips
@@ -120,11 +120,11 @@ class Library:
         return [c.label for c in self.clips]
 
     @property
-    def gaits(self) -> dict[str, str]:
-        """Library labels that are a gait of the semantic rules: ``{label: "walk" | "run"}``,
-        for each label whose clips the rules most often call that gait (clips the rules
-        call "unknown" not counted: a 2 s segment is often too short for them)."""
-        cached = self.cache.get("gaits")
+    def rule_labels(self) -> dict[str, str]:
+        """``{library label: rule activity}`` for each label whose clips the semantic rules
+        most often call one activity (walk, a turning walk, run, a raised hand; clips the
+        rules call "unknown" not counted: a short segment is often too short for them)."""
+        cached = self.cache.get("rule_labels")
         if cached is None:
             votes: dict[str, Counter] = {}
             for c in self.clips:
@@ -133,9 +133,9 @@ class Library:
             cached = {}
             for label, counts in votes.items():
                 (rule, k), *rest = counts.most_common(2)
-                if rule in LOCOMOTION and not (rest and rest[0][1] == k):
+                if rule in ACTIVITIES and not (rest and rest[0][1] == k):
                     cached[label] = rule
-            self.cache["gaits"] = cached
+            self.cache["rule_labels"] = cached
         return cached
 
     def sequence(self, joint: int, clip: int) -> np.ndarray:

@@ -16,16 +16,18 @@ without a model). Three ways to find the nearest:
 The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
 the nearest distance is beyond the library's learned rejection distance.
 
-Given the query's semantic rule label (``rule``), a gait the rules see
-(walk, walk-turn-left, walk-turn-right, run) overrules a kNN label of another
-gait, or "unknown": the label becomes the best-voted label of the rules' gait
-among the matches, else the library's only label of that gait. Which labels
-are which gait the library learned from its own clips
-(:attr:`engine.library.Library.gaits`). The rules measure speed, cadence and
-turning the same way for every performer, where the nearest clips of
-another performer may be walks of a brisk walker or a turn the other way
-(README's results: walk and run precision and recall across the two
-capture sessions of the Bandai clips, with and without the rules).
+Given the query's semantic rule label (``rule``), an activity the rules see
+(walk, walk-turn-left/right, run, a raised left, right or both hands)
+overrules a kNN label of another activity, or "unknown": the label becomes
+the best-voted label of that activity among the matches, else the library's
+only label of it (else the vote stands). Which labels are which activity the
+library learned from what the rules call its own clips
+(:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
+is a raised left hand to the rules. The rules measure speed, cadence, turns
+and which hands are up the same way for every performer, where the nearest
+clips of another performer may be walks of a brisk walker, a turn the other
+way or one hand where there were two (README's results: with and without the
+rules, across the two capture sessions of the Bandai clips).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import numpy as np
 from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, flat_query, tree_arrays
 from engine.dtw import N_FEATURES, dtw_batch, element_codes, lower_bounds
 from engine.library import Library
-from engine.semantics import LOCOMOTION
+from engine.semantics import ACTIVITIES
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all")
@@ -130,12 +132,12 @@ def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
 def with_rule(
     library: Library, matches: list[Match], label: str, confidence: float, rule: str | None
 ) -> tuple[str, float]:
-    """The kNN label overruled by the rules' gait where they disagree (module docstring);
-    the confidence is then the new label's share of the matches' votes (0 if none)."""
-    gaits = library.gaits
-    if rule not in LOCOMOTION or (label != UNKNOWN and gaits.get(label, rule) == rule):
+    """The kNN label overruled by the activity the rules see where they disagree (module
+    docstring); the confidence is then the new label's share of the matches' votes (0 if none)."""
+    kinds = library.rule_labels
+    if rule not in ACTIVITIES or (label != UNKNOWN and kinds.get(label, rule) == rule):
         return label, confidence
-    allowed = {lab for lab, gait in gaits.items() if gait == rule}
+    allowed = {lab for lab, kind in kinds.items() if kind == rule}
     votes: Counter = Counter()
     for m in matches:
         votes[m.label] += 1.0 / (m.distance + 1e-3)
@@ -160,7 +162,7 @@ def query(
     """The ``top`` nearest clips to a query given as 16 element sequences (unscaled).
 
     ``rule``: the query's semantic rule label (:func:`engine.semantics.query_rule`
-    of its codes); a gait there overrules a kNN label of the other gait.
+    of its codes); an activity there overrules a kNN label of another activity.
 
     ``fused`` runs the cascade and the exact mode as one kernel call per query
     (:mod:`engine.cascade`); ``fused=False`` runs them node by node / joint by

@@ -42,6 +42,9 @@ from engine.skeleton import MODEL_INDEX
 
 LOCOMOTION = ("walk", "walk-turn-left", "walk-turn-right", "run")
 TURNS = ("walk-turn-left", "walk-turn-right")
+RAISES = ("raise-left-hand", "raise-right-hand", "raise-both-hands")
+#: rule labels that name an activity (not idle, not unknown): these overrule retrieval
+ACTIVITIES = LOCOMOTION + RAISES
 LABELS = (
     "walk",
     "walk-turn-left",

@@ -46,8 +46,8 @@ class TrainSettings:
             them). For 2-second windows against a library of segments, a 0.5
             share lifted the nearest clips' vote across sessions from 0.62 to
             0.64 (a third of session A) and from 0.50 to 0.60 (the demo
-            library's 60 clips), and the label with the rules' gait from 0.72
-            to 0.75 and from 0.60 to 0.71, by ``benchmarks/eval_windows.py``;
+            library's 60 clips), and the label with the rules from 0.74
+            to 0.75 and from 0.61 to 0.72, by ``benchmarks/eval_windows.py``;
             ``library build --segment`` uses 0.5.
         seed: random seed of the pair sampling.
     """

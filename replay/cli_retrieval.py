@@ -6,7 +6,7 @@ JSON (stable; keys may be added, never renamed or removed):
 
     {"query": path, "label": str, "confidence": float, "mode": str,
      "knn_label": str (the nearest clips' vote), "rule": str (the semantic rules'
-     label of the same frames; a gait there overrules knn_label to give label),
+     label of the same frames; an activity there overrules knn_label to give label),
      "window": [start s, end s] | null,
      "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",

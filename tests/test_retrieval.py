@@ -126,21 +126,21 @@ def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
         assert c.stats["admitted"] + sum(c.stats["skipped_at_level"].values()) == len(lib)
 
 
-def test_the_library_learns_which_labels_are_gaits_from_its_own_clips(small_library):
+def test_the_library_learns_which_labels_are_which_activity_from_its_own_clips(small_library):
     _, lib = small_library
-    rules = {}
-    for c in lib.clips:
-        rules.setdefault(c.label, []).append(c.rule)
     # every clip was labelled by the rules at build time
     assert all(c.rule for c in lib.clips)
-    assert lib.gaits.get("walk") == "walk" and lib.gaits.get("run") == "run"
-    assert not any(label.startswith(("wave", "raise")) for label in lib.gaits)
-    # a library written before the rule labels were recorded has no gaits: nothing overrules
+    kinds = lib.rule_labels
+    assert kinds["walk"] == "walk" and kinds["run"] == "run"
+    assert kinds["walk-turn-left"] == "walk-turn-left"
+    assert kinds["raise-up-left-hand"] == "raise-left-hand"
+    assert kinds["wave-both-hands"] == "raise-both-hands"  # a wave is a raised hand to the rules
+    # a library written before the rule labels were recorded knows none: nothing overrules
     old = replace(lib, clips=tuple(replace(c, rule="") for c in lib.clips), cache={})
-    assert old.gaits == {}
+    assert old.rule_labels == {}
 
 
-def test_a_gait_the_rules_see_overrules_a_knn_label_of_the_other_gait(small_library):
+def test_an_activity_the_rules_see_overrules_a_knn_label_of_another(small_library):
     _, lib = small_library
     ids = {c.label: k for k, c in enumerate(lib.clips)}
 
@@ -154,16 +154,23 @@ def test_a_gait_the_rules_see_overrules_a_knn_label_of_the_other_gait(small_libr
     assert label == "run" and 0 < confidence < 0.5
     # no run among the matches: the library's only run label
     assert with_rule(lib, walks[:2], "walk", 0.9, "run") == ("run", 0.0)
-    # agreement, no gait from the rules, or a label that is no gait: unchanged
+    # agreement, or nothing the rules call an activity: unchanged
     assert with_rule(lib, walks, "walk", 0.9, "walk") == ("walk", 0.9)
     assert with_rule(lib, walks, "walk", 0.9, "idle") == ("walk", 0.9)
     assert with_rule(lib, walks, "walk", 0.9, None) == ("walk", 0.9)
-    waves = [match("wave-both-hands", 0.1)]
-    assert with_rule(lib, waves, "wave-both-hands", 0.8, "run") == ("wave-both-hands", 0.8)
+    waves = [match("wave-both-hands", 0.1), match("raise-up-left-hand", 0.3)]
+    assert with_rule(lib, waves, "wave-both-hands", 0.8, "raise-both-hands") == (
+        "wave-both-hands",
+        0.8,
+    )
+    # one hand up to the rules: the matches' label of a raised left hand
+    assert with_rule(lib, waves, "wave-both-hands", 0.8, "raise-left-hand")[0] == (
+        "raise-up-left-hand"
+    )
     # nothing near enough (rejected), but the rules see a run the library has a label for
     assert with_rule(lib, waves, UNKNOWN, 0.0, "run") == ("run", 0.0)
     assert with_rule(lib, waves, UNKNOWN, 0.0, "idle") == (UNKNOWN, 0.0)
-    # a turn the rules see overrules a straight walk and the other turn
+    # a turn the rules see overrules a straight walk
     turning = [match("walk", 0.1), match("walk-turn-left", 0.3)]
     assert with_rule(lib, turning, "walk", 0.9, "walk-turn-left")[0] == "walk-turn-left"
 
