@@ -143,8 +143,9 @@ def window_measures(codes: np.ndarray, min_frames: int) -> tuple:
 
     ``(alternations left, right, anti-phase, forward, fast, longest high run
     of the left hand, of the right hand, turning left, turning right)``:
-    counts and longest runs in frames, the rest fractions of frames. :func:`_ring_measures` is the same in one
-    compiled pass over the online labeler's ring buffer.
+    counts and longest runs in frames, the rest fractions of frames.
+    :func:`_ring_measures` is the same in one compiled pass over the online
+    labeler's ring buffer.
     """
     lf = _clean(_bit(codes, "l_foot", 3), min_frames)
     rf = _clean(_bit(codes, "r_foot", 3), min_frames)

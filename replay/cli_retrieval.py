@@ -18,7 +18,8 @@ JSON (stable; keys may be added, never renamed or removed):
 
 ``library info --json``::
 
-    {"file", "clips", "labels": {label: count}, "elements": {joint: count}, "bytes",
+    {"file", "clips", "labels": {label: count}, "rule_labels": {label: rule activity},
+     "elements": {joint: count}, "bytes",
      "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null}
 """
 
@@ -107,6 +108,7 @@ def info_document(path: str) -> dict:
         "file": str(path),
         "clips": len(lib),
         "labels": dict(sorted(Counter(lib.labels).items())),
+        "rule_labels": dict(sorted(lib.rule_labels.items())),
         "elements": {j: int(lib.offsets[k, -1]) for k, j in enumerate(MODEL_JOINTS)},
         "bytes": resolve(path, "library").stat().st_size,
         "scheme": lib.scheme.to_dict(),
@@ -118,7 +120,8 @@ def info_document(path: str) -> dict:
 def format_info(doc: dict) -> str:
     lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
     for label, n in doc["labels"].items():
-        lines.append(f"  {label:<24} {n:>5}")
+        rule = doc["rule_labels"].get(label)
+        lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))
     m = doc["model"]
     if m is None:
         lines.append("no tree learned (the cascade needs one; build with at least two labels)")

@@ -30,6 +30,7 @@ def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_
     code, out, _ = run(capsys, "library", "info", lib, "--json")
     doc = json.loads(out)
     assert doc["clips"] == 40 and doc["labels"]["walk"] == 8
+    assert doc["rule_labels"]["walk"] == "walk" and doc["rule_labels"]["run"] == "run"
     assert doc["model"]["depth"] <= 3 and doc["model"]["order"][0] == doc["model"]["tree"]["joint"]
     assert set(doc["model"]["taus"]) == set(doc["elements"])
     png = tmp_path / "tree.png"
