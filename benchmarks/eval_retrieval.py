@@ -16,7 +16,9 @@ clips of the other, in both directions.
   would pick instead: kNN-DTW with dtaidistance on root-relative joint
   positions in the body frame (leg lengths), on a subset of the queries (it
   is slow); the cascade on the same subset beside it. Also the semantic
-  rules' precision and recall for walk and run. Every mode is given the
+  rules' precision and recall for walk and run. Also other performers: the
+  dataset-1 walks, runs and dashes (13 other styles) against a library of
+  every second dataset-2 clip. Every mode is given the
   query's rule label (an activity the rules see overrules a kNN label of another
   activity, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
   cascade's label without it.
@@ -265,6 +267,37 @@ def timing_table(args, rng) -> dict:
     return table
 
 
+#: dataset-1 contents that are a dataset-2 content under another name
+OTHER_PERFORMERS = {"walk": "walk", "run": "run", "dash": "run"}
+
+
+def other_performers(args) -> dict:
+    """Dataset-1 (other performers, 13 other styles) walks, runs and dashes against a library
+    of every second dataset-2 clip: the label, and the nearest clips' vote alone."""
+    with open(DATA / "manifest.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    lib_rows = [r for r in rows if r["dataset"] == "dataset-2"][::2]
+    lib = build_library(
+        [(DATA / r["path"], r["content"]) for r in lib_rows],
+        wrap=lambda xs: progress(xs, label="library dataset-2"),
+    )
+    lib = train(lib, TrainSettings(uniform_mix=args.uniform_mix))
+    queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
+    out: dict = {"library_clips": len(lib), "contents": {}}
+    for r in progress(queries, label="dataset-1"):
+        clip = load_clip(DATA / r["path"], lib.scheme)
+        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
+        want = OTHER_PERFORMERS[r["content"]]
+        row = out["contents"].setdefault(
+            r["content"], {"as": want, "queries": 0, "label": 0, "vote": 0}
+        )
+        row["queries"] += 1
+        row["label"] += res.label == want
+        row["vote"] += res.stats["knn_label"] == want
+    return out
+
+
 def targets(report: dict) -> list[dict]:
     """The issue's targets, what was reached, and by how much a missed one was missed."""
     out = []
@@ -327,6 +360,13 @@ def print_report(report: dict) -> None:
     for t in report["targets"]:
         mark = "met " if t["met"] else f"MISSED by {t['short_by']}"
         print(f"  {mark:<18} {t['target']}: {t['reached']} (goal {t['goal']})")
+    o = report["other_performers"]
+    print(
+        f"\n== other performers: dataset-1 clips against {o['library_clips']} dataset-2 clips (cascade)"
+    )
+    for content, row in o["contents"].items():
+        print(f"  {content:<6} as {row['as']:<5} {row['queries']:>3} clips: label right {row['label']:>3}, "
+              f"the vote alone {row['vote']:>3}")  # fmt: skip
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
@@ -372,6 +412,7 @@ def main(argv: list[str] | None = None) -> int:
         "A->B": direction("A", "B", args, rng),
         "B->A": direction("B", "A", args, rng),
         "table2": timing_table(args, rng),
+        "other_performers": other_performers(args),
     }
     report["targets"] = targets(report)
     print_report(report)
