@@ -118,15 +118,21 @@ def ranked(d: np.ndarray, w: np.ndarray, cap: float) -> np.ndarray:
     return (np.minimum(d[:, used], cap) * w[used]).sum(axis=1)
 
 
+def votes(matches: list[Match]) -> Counter:
+    """Each label's distance-weighted vote among the matches."""
+    out: Counter = Counter()
+    for m in matches:
+        out[m.label] += 1.0 / (m.distance + 1e-3)
+    return out
+
+
 def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
     """Distance-weighted vote of the matches; 'unknown' beyond the rejection distance."""
     if not matches or (reject is not None and matches[0].distance > reject):
         return UNKNOWN, 0.0
-    votes: Counter = Counter()
-    for m in matches:
-        votes[m.label] += 1.0 / (m.distance + 1e-3)
-    label, score = votes.most_common(1)[0]
-    return label, float(score / sum(votes.values()))
+    tally = votes(matches)
+    label, score = tally.most_common(1)[0]
+    return label, float(score / sum(tally.values()))
 
 
 def with_rule(
@@ -138,13 +144,11 @@ def with_rule(
     if rule not in ACTIVITIES or (label != UNKNOWN and kinds.get(label, rule) == rule):
         return label, confidence
     allowed = {lab for lab, kind in kinds.items() if kind == rule}
-    votes: Counter = Counter()
-    for m in matches:
-        votes[m.label] += 1.0 / (m.distance + 1e-3)
-    mine = [(v, lab) for lab, v in votes.items() if lab in allowed]
+    tally = votes(matches)
+    mine = [(v, lab) for lab, v in tally.items() if lab in allowed]
     if mine:
         v, new = max(mine)
-        return new, float(v / sum(votes.values()))
+        return new, float(v / sum(tally.values()))
     if len(allowed) == 1:
         return next(iter(allowed)), 0.0
     return label, confidence
