@@ -37,9 +37,10 @@ change over the last ``root_turn_window`` seconds, about one stride, so that
 the swing of the pelvis with every step cancels (the shoulders are no help:
 they twist when one arm is raised). DESIGN.md has high = rising and only left
 turns: then a right turn reads as a straight walk, and walk-turn-right clips
-were retrieved as walks; rising moved into far, which it marked almost only
-where far was set already (runs: rising on 24 % of frames, fast on 87 %;
-every other Bandai content rising on at most 3 %).
+were retrieved as walks; rising moved into far, which was set already where
+rising mostly was (``benchmarks/root_bits.py``: runs rising on 24 % of frames,
+fast on 87 %; dashes 20 % and 99 %; every other Bandai content rising on at
+most 3 %, but for one dance clip, 10 %).
 
 space code = 8·front + 4·left + 2·high + far.
 
