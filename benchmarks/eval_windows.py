@@ -20,8 +20,6 @@ and the same for the 60 clips the shipped demo library is built from
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import random
 import sys
 import time
@@ -31,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _results import write_results  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
@@ -101,13 +100,12 @@ def main() -> None:
                 f"{row['ms_per_query']} ms/query",
                 flush=True,
             )
-    doc = {
-        "rows": rows,
-        "command": "python benchmarks/eval_windows.py " + " ".join(sys.argv[1:]),
-        "machine": {"python": platform.python_version(), "platform": platform.platform()},
-    }
-    Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"written to {args.out}")
+    write_results(
+        args.out,
+        {
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

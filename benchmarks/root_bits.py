@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
-import platform
 import sys
 from pathlib import Path
 
@@ -28,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
@@ -86,13 +85,12 @@ def main() -> None:
     print(f"{'content':<22} {'clips':>5} " + " ".join(f"{n:>7}" for n in names))
     for content, t in table.items():
         print(f"{content:<22} {t['clips']:>5} " + " ".join(f"{t[n]:>7.3f}" for n in names))
-    doc = {
-        "contents": table,
-        "command": "python benchmarks/root_bits.py " + " ".join(sys.argv[1:]),
-        "machine": {"python": platform.python_version(), "platform": platform.platform()},
-    }
-    Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"written to {args.out}")
+    write_results(
+        args.out,
+        {
+            "contents": table,
+        },
+    )
 
 
 if __name__ == "__main__":

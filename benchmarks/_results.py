@@ -1,0 +1,21 @@
+"""Writing a benchmark's JSON: its figures, the command that made them, and the machine."""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from pathlib import Path
+
+
+def write_results(out: str | Path, figures: dict) -> Path:
+    """``figures`` plus ``command`` and ``machine`` as JSON at ``out``; prints where."""
+    doc = {
+        **figures,
+        "command": f"python benchmarks/{Path(sys.argv[0]).name} " + " ".join(sys.argv[1:]),
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+    }
+    out = Path(out)
+    out.write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"written to {out}")
+    return out
