@@ -156,7 +156,11 @@ def _worker_query(wq: WindowQuery) -> dict:
 
 
 def window_document(library: Library, settings: SessionSettings, wq: WindowQuery) -> dict:
-    """Query the library with a window; the match document published for it."""
+    """Query the library with a window; the match document published for it.
+
+    The window's rule label uses the default rules, whatever rules the live labels
+    use: the library's clip rule labels were made with them, so the two compare.
+    """
     rule = query_rule(wq.codes, wq.fps, wq.min_frames)
     result = query(library, wq.sequences(), top=settings.top, mode=settings.mode, rule=rule)
     return {
