@@ -21,7 +21,9 @@ clips of the other, in both directions.
   every second dataset-2 clip. Every mode is given the
   query's rule label (an activity the rules see overrules a kNN label of another
   activity, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
-  cascade's label without it.
+  cascade's label without it, ``cascade_rules_within_top_k`` the label when
+  the rules may only choose among the top K (no second search over the
+  clips of their activity).
 * Table 2 analogue: query time for N = 200 and N = 800 library clips and query
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
   side by side in one run, with DTW cells, and the agreement of the modes.
@@ -51,7 +53,7 @@ from engine import load_clip  # noqa: E402
 from engine.dtw import dtw_batch  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
-from engine.retrieval import Match, knn_label, query  # noqa: E402
+from engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
 from engine.semantics import clip_label, query_rule  # noqa: E402
 from engine.skeleton import MODEL_INDEX  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
@@ -133,7 +135,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     )
     lib = train(lib, TrainSettings(uniform_mix=args.uniform_mix))
     queries = stratified(rows_of(query_group), args.queries, rng)
-    truth, predicted, knn_only = [], {m: [] for m in MODES}, []
+    truth, predicted, knn_only, top_k_only = [], {m: [] for m in MODES}, [], []
     rules_truth, rules_pred = [], []
     agree_clip = agree_label = exact_same = 0
     seconds = {m: [] for m in MODES}
@@ -148,7 +150,10 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         for m in MODES:
             predicted[m].append(results[m].label)
             seconds[m].append(results[m].stats["seconds"])
-        knn_only.append(results["cascade"].stats["knn_label"])
+        c = results["cascade"]
+        knn_only.append(c.stats["knn_label"])
+        # the rules choosing among the top K only, without the second search
+        top_k_only.append(with_rule(lib, c.matches, c.stats["knn_label"], 0.0, rule)[0])
         a, c = results["all"], results["cascade"]
         agree_clip += bool(c.matches) and c.matches[0].clip == a.matches[0].clip
         agree_label += bool(c.matches) and c.matches[0].label == a.matches[0].label
@@ -163,6 +168,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         "library_rule_labels": lib.rule_labels,
         "table3": {m: precision_recall(truth, predicted[m]) for m in MODES},
         "cascade_knn_only": precision_recall(truth, knn_only),
+        "cascade_rules_within_top_k": precision_recall(truth, top_k_only),
         "median_ms": {m: 1000 * float(np.median(seconds[m])) for m in MODES},
         "cascade_top1_clip_agreement": agree_clip / n,
         "cascade_top1_label_agreement": agree_label / n,
@@ -342,6 +348,8 @@ def print_report(report: dict) -> None:
         k = d["cascade_knn_only"]
         print(f"cascade without the rules: accuracy {k['_accuracy']:.3f}, "
               + ", ".join(f"{c} P {k[c]['precision']:.2f} R {k[c]['recall']:.2f}" for c in ("walk", "run")))  # fmt: skip
+        k = d["cascade_rules_within_top_k"]
+        print(f"cascade, the rules choosing within the top K only: accuracy {k['_accuracy']:.3f}")
         print(f"median ms per query: {d['median_ms']}")
         print(f"cascade top-1 label agreement with all {d['cascade_top1_label_agreement']:.3f} "
               f"(clip {d['cascade_top1_clip_agreement']:.3f}); exact = all top-K {d['exact_equals_all_topk']:.3f}")  # fmt: skip

@@ -19,8 +19,10 @@ the nearest distance is beyond the library's learned rejection distance.
 Given the query's semantic rule label (``rule``), an activity the rules see
 (walk, walk-turn-left/right, run, a raised left, right or both hands)
 overrules a kNN label of another activity, or "unknown": the label becomes
-the best-voted label of that activity among the matches, else the library's
-only label of it (else the vote stands). Which labels are which activity the
+the best-voted label of that activity among the matches, else among the
+nearest clips of that activity (a second, exact search over only the
+library's clips of those labels — the cascade's tree would skip them again;
+they are in ``stats["rule_matches"]``, the matches stay the nearest of all). Which labels are which activity the
 library learned from what the rules call its own clips
 (:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
 is a raised left hand to the rules. The rules measure speed, cadence, turns
@@ -34,7 +36,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -135,15 +137,23 @@ def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
     return label, float(score / sum(tally.values()))
 
 
+def overruling(library: Library, label: str, rule: str | None) -> set[str]:
+    """The library labels of the activity the rules see, where it overrules ``label`` (the
+    kNN label is another activity or "unknown"); else an empty set."""
+    kinds = library.rule_labels
+    if rule not in ACTIVITIES or (label != UNKNOWN and kinds.get(label, rule) == rule):
+        return set()
+    return {lab for lab, kind in kinds.items() if kind == rule}
+
+
 def with_rule(
     library: Library, matches: list[Match], label: str, confidence: float, rule: str | None
 ) -> tuple[str, float]:
     """The kNN label overruled by the activity the rules see where they disagree (module
     docstring); the confidence is then the new label's share of the matches' votes (0 if none)."""
-    kinds = library.rule_labels
-    if rule not in ACTIVITIES or (label != UNKNOWN and kinds.get(label, rule) == rule):
+    allowed = overruling(library, label, rule)
+    if not allowed:
         return label, confidence
-    allowed = {lab for lab, kind in kinds.items() if kind == rule}
     tally = votes(matches)
     mine = [(v, lab) for lab, v in tally.items() if lab in allowed]
     if mine:
@@ -152,6 +162,16 @@ def with_rule(
     if len(allowed) == 1:
         return next(iter(allowed)), 0.0
     return label, confidence
+
+
+def _rule_subset(library: Library, allowed: set[str]) -> tuple[Library, np.ndarray]:
+    """The library's clips of the labels ``allowed``, with its model, and their indices (cached)."""
+    subsets = library.cache.setdefault("rule_subsets", {})
+    key = frozenset(allowed)
+    if key not in subsets:
+        idx = np.array([k for k, c in enumerate(library.clips) if c.label in allowed], np.int64)
+        subsets[key] = (library.subset(idx).with_model(library.model), idx)
+    return subsets[key]
 
 
 def query(
@@ -213,13 +233,30 @@ def query(
     ]
     reject = library.model.reject if library.model else None
     label, confidence = knn_label(matches, reject)
+    cells = dist.cells
     if rule is not None:
         stats["knn_label"] = label
         stats["rule"] = rule
-        label, confidence = with_rule(library, matches, label, confidence, rule)
+        allowed = overruling(library, label, rule)
+        if allowed and not any(m.label in allowed for m in matches):
+            # none of the nearest clips is of the activity the rules see: the nearest of those
+            sub, idx = _rule_subset(library, allowed)
+            # exact, not the cascade: its tree skipped them once already
+            inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact")
+            cells += inner.stats["dtw_cells"]
+            ruled = [replace(m, clip=int(idx[m.clip])) for m in inner.matches]
+            stats["rule_matches"] = [
+                {"clip": m.id, "label": m.label, "distance": m.distance} for m in ruled
+            ]
+            # its confidence: its vote's share of both searches' votes, low where the
+            # nearest clips of all are much nearer than those of the rules' activity
+            matches_and_ruled = matches + ruled
+        else:
+            matches_and_ruled = matches
+        label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
     stats.update(
         {
-            "dtw_cells": dist.cells,
+            "dtw_cells": cells,
             "joint_distances": int(np.count_nonzero(~np.isnan(dist.d))),
             "kernel_calls": dist.calls,
             "seconds": time.perf_counter() - started,

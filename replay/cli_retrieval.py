@@ -10,7 +10,9 @@ JSON (stable; keys may be added, never renamed or removed):
      "window": [start s, end s] | null,
      "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
-               "admitted" / "skipped_at_level" (cascade), "pruned_by_lower_bound" (exact/cascade)}}
+               "admitted" / "skipped_at_level" (cascade), "pruned_by_lower_bound" (exact/cascade),
+               "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
+               activity, when none of the matches is one and the rules overrule)}}
 
 ``label --json``::
 
@@ -220,6 +222,9 @@ def format_query(doc: dict) -> str:
     ]
     if doc["label"] != doc["knn_label"]:
         lines.append(f"  the rules see {doc['rule']}: nearest clips said {doc['knn_label']}")
+    if "rule_matches" in s:
+        near = ", ".join(f"{m['clip']} {m['distance']:.4f}" for m in s["rule_matches"][:3])
+        lines.append(f"  nearest clips of {doc['rule']}: {near}")
     if "skipped_at_level" in s:
         lines.append(f"  skipped at tree level: {s['skipped_at_level']}, admitted {s['admitted']}")
     for rank, m in enumerate(doc["matches"]):

@@ -126,3 +126,19 @@ def test_retrieval_errors_are_one_line(capsys, args, words):
     assert (
         code == 1 and err.startswith("mocaprec: error: ") and words in err and err.count("\n") == 1
     )
+
+
+def test_the_text_output_names_the_nearest_clips_of_the_rules_activity():
+    from replay.cli_retrieval import format_query
+
+    doc = {
+        "query": "q.bvh", "label": "raise-up-left-hand", "confidence": 0.1, "knn_label": "run",
+        "rule": "raise-left-hand", "mode": "cascade",
+        "matches": [{"clip": "a_run", "label": "run", "distance": 0.2}],
+        "stats": {"candidates": 9, "joint_distances": 30, "dtw_cells": 1200, "seconds": 0.001,
+                  "rule_matches": [{"clip": "b_raise", "label": "raise-up-left-hand", "distance": 1.5}]},
+    }  # fmt: skip
+    out = format_query(doc)
+    assert "the rules see raise-left-hand: nearest clips said run" in out
+    assert "nearest clips of raise-left-hand: b_raise 1.5000" in out
+    assert "0. a_run" in out

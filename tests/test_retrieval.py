@@ -189,6 +189,40 @@ def test_query_with_the_rule_label_reports_both_labels(small_library, data_dir):
     assert "knn_label" not in plain.stats
 
 
+def test_the_rules_search_the_clips_of_their_activity_when_no_match_is_one(small_library, data_dir):
+    """A run queried as if the rules saw a raised left hand: none of the nearest clips is
+    one, so the nearest clips of that activity decide, found exactly among only them."""
+    _, lib = small_library
+    r = next(r for r in held_apart() if r["content"] == "run")
+    seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme))
+    allowed = {lab for lab, kind in lib.rule_labels.items() if kind == "raise-left-hand"}
+    mine = [k for k, c in enumerate(lib.clips) if c.label in allowed]
+    for mode in ("cascade", "exact", "all"):
+        plain = query(lib, seqs, top=3, mode=mode)
+        assert not any(m.label in allowed for m in plain.matches)
+        ruled = query(lib, seqs, top=3, mode=mode, rule="raise-left-hand")
+        assert [m.clip for m in ruled.matches] == [m.clip for m in plain.matches]
+        near = ruled.stats["rule_matches"]
+        assert near and all(m["label"] in allowed for m in near)
+        ref = query(lib.subset(mine).with_model(lib.model), seqs, top=3, mode="all")
+        assert [m["clip"] for m in near] == [m.id for m in ref.matches]
+        both = votes_of(near + [{"label": m.label, "distance": m.distance} for m in plain.matches])
+        best = max((v, lab) for lab, v in both.items() if lab in allowed)
+        assert ruled.label == best[1]
+        assert ruled.confidence == pytest.approx(best[0] / sum(both.values()))
+        assert ruled.confidence < 0.5  # the runs were much nearer
+        assert ruled.stats["dtw_cells"] > plain.stats["dtw_cells"]
+    # where a match is of the rules' activity, no second search
+    assert "rule_matches" not in query(lib, seqs, top=3, rule="run").stats
+
+
+def votes_of(matches: list[dict]) -> dict:
+    out: dict = {}
+    for m in matches:
+        out[m["label"]] = out.get(m["label"], 0.0) + 1.0 / (m["distance"] + 1e-3)
+    return out
+
+
 def test_two_models_of_one_library_do_not_share_the_cascade_tree(small_library, data_dir):
     """A model trained from a library that already ran cascades gets its own tree arrays."""
     _, lib = small_library
