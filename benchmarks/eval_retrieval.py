@@ -28,8 +28,9 @@ clips of the other, in both directions.
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
   side by side in one run, with DTW cells, and the agreement of the modes.
   Also the cells of the clips that are *similar* at the tree's first node
-  (within its τ): every exact cascade computes those, so all's cells over
-  them bound what the cascade can save, whatever its lower bounds.
+  (within its τ): a cascade that decides each node test it reaches computes
+  those, so all's cells over them bound what it can save, whatever its lower
+  bounds.
 """
 
 from __future__ import annotations
@@ -219,8 +220,9 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
 
 
 def first_node_cells(lib, seqs, joint: int) -> int:
-    """DTW cells of the clips that are similar at the tree's first node: any exact cascade
-    computes at least these (a bound, however good, cannot skip a pair within τ)."""
+    """DTW cells of the clips that are similar at the tree's first node: a cascade deciding
+    its node tests computes at least these (a bound, however good, cannot skip a pair
+    within τ)."""
     scale = lib.dtw.scale()
     q = np.asarray(seqs[joint]) * scale
     every = np.arange(len(lib))
