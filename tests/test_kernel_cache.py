@@ -1,0 +1,57 @@
+"""Compiled kernels are cached per version of all kernel sources, not per file."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import engine
+import engine.cascade
+import engine.dtw
+import engine.features
+import engine.kinematics
+import engine.online
+import engine.semantics
+from engine import _numba
+
+ENGINE = Path(engine.__file__).parent
+
+
+def dispatchers():
+    for module in (engine.cascade, engine.dtw, engine.features, engine.kinematics, engine.online,
+                   engine.semantics):  # fmt: skip
+        for name, obj in vars(module).items():
+            if hasattr(obj, "py_func") and getattr(obj, "__module__", "") == module.__name__:
+                yield f"{module.__name__}.{name}", obj
+
+
+def test_every_kernel_is_cached_under_the_digest_of_all_kernel_sources():
+    found = list(dispatchers())
+    assert len(found) > 10
+    assert _numba.CACHE_DIR.endswith(f"numba-{_numba.sources_digest()}")
+    for name, d in found:
+        assert str(d._cache.cache_path).startswith(_numba.CACHE_DIR), name
+
+
+def test_a_change_to_any_kernel_module_changes_the_digest(tmp_path):
+    """online.py's push kernel has features.py's code kernel compiled into it: editing
+    features.py alone must not leave it cached."""
+    for p in ENGINE.glob("*.py"):
+        shutil.copy(p, tmp_path / p.name)
+    before = _numba.sources_digest(tmp_path)
+    assert before == _numba.sources_digest(ENGINE)
+    features = tmp_path / "features.py"
+    features.write_text(features.read_text() + "\n# changed\n")
+    after = _numba.sources_digest(tmp_path)
+    assert after != before
+    # a module without kernels does not count
+    (tmp_path / "features.py").write_text((ENGINE / "features.py").read_text())
+    retrieval = tmp_path / "retrieval.py"
+    retrieval.write_text(retrieval.read_text() + "\n# changed\n")
+    assert _numba.sources_digest(tmp_path) == before
+
+
+def test_a_user_numba_cache_dir_is_respected(tmp_path, monkeypatch):
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    path = Path(_numba._cache_dir())
+    assert path.parent == tmp_path / "mocaprec" and path.name.startswith("numba-")
