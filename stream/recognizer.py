@@ -148,7 +148,10 @@ def _worker_init(library: Library, settings: SessionSettings) -> None:
 def _worker_warm() -> None:
     lib, s = _WORKER["library"], _WORKER["settings"]
     if len(lib):
-        query(lib, [lib.sequence(j, 0) for j in range(N_MODEL)], top=s.top, mode=s.mode)
+        seqs = [lib.sequence(j, 0) for j in range(N_MODEL)]
+        query(lib, seqs, top=s.top, mode=s.mode)
+        if s.mode == "cascade":  # the rules' second search is exact (engine.retrieval)
+            query(lib, seqs, top=s.top, mode="exact")
 
 
 def _worker_query(wq: WindowQuery) -> dict:
