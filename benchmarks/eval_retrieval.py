@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import platform
@@ -128,13 +129,19 @@ def baseline_query(lib_series: list[np.ndarray], labels: list[str], series: np.n
     return label, seconds
 
 
+def train_settings(args) -> TrainSettings:
+    """The libraries' training settings: the defaults, but for what the command line sets."""
+    extra = {} if args.same_recall is None else {"same_recall": args.same_recall}
+    return TrainSettings(uniform_mix=args.uniform_mix, **extra)
+
+
 def direction(train_group: str, query_group: str, args, rng) -> dict:
     train_rows = rows_of(train_group)
     lib = build_library(
         [(DATA / r["path"], r["content"]) for r in train_rows],
         wrap=lambda xs: progress(xs, label=f"library {train_group}"),
     )
-    lib = train(lib, TrainSettings(uniform_mix=args.uniform_mix))
+    lib = train(lib, train_settings(args))
     queries = stratified(rows_of(query_group), args.queries, rng)
     truth, predicted, knn_only, top_k_only = [], {m: [] for m in MODES}, [], []
     rules_truth, rules_pred = [], []
@@ -247,7 +254,7 @@ def timing_table(args, rng) -> dict:
     full = build_library([(DATA / r["path"], r["content"]) for r in train_rows])
     for n in (200, 800):
         pick = np.sort(rng.choice(len(full), size=n, replace=False))
-        lib = train(full.subset(pick), TrainSettings(uniform_mix=args.uniform_mix))
+        lib = train(full.subset(pick), train_settings(args))
         first = MODEL_INDEX[lib.model.tree["joint"]] if "joint" in lib.model.tree else None
         for length in (40, 90, 150, 240):
             per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
@@ -267,6 +274,7 @@ def timing_table(args, rng) -> dict:
             row["all_over_cascade"] = row["all"]["ms"] / row["cascade"]["ms"]
             row["all_over_exact"] = row["all"]["ms"] / row["exact"]["ms"]
             if must:
+                row["first_node_joint"] = lib.model.tree["joint"]
                 row["first_node_similar_cells"] = float(np.median(must))
                 row["all_over_cascade_cells_bound"] = row["all"]["cells"] / max(
                     1.0, float(np.median(must))
@@ -289,7 +297,7 @@ def other_performers(args) -> dict:
         [(DATA / r["path"], r["content"]) for r in lib_rows],
         wrap=lambda xs: progress(xs, label="library dataset-2"),
     )
-    lib = train(lib, TrainSettings(uniform_mix=args.uniform_mix))
+    lib = train(lib, train_settings(args))
     queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
     out: dict = {"library_clips": len(lib), "contents": {}}
     for r in progress(queries, label="dataset-1"):
@@ -403,6 +411,12 @@ def main(argv: list[str] | None = None) -> int:
         "--uniform-mix", type=float, default=0.0, help="TrainSettings.uniform_mix of the libraries"
     )
     parser.add_argument(
+        "--same-recall",
+        type=float,
+        default=None,
+        help=f"TrainSettings.same_recall of the libraries (default {TrainSettings.same_recall})",
+    )
+    parser.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "eval_retrieval.json"
     )
     parser.add_argument(
@@ -419,6 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": platform.platform(),
         "python": platform.python_version(),
         "command": "python benchmarks/eval_retrieval.py " + " ".join(argv or sys.argv[1:]),
+        "train_settings": dataclasses.asdict(train_settings(args)),
         "A->B": direction("A", "B", args, rng),
         "B->A": direction("B", "A", args, rng),
         "table2": timing_table(args, rng),

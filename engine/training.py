@@ -32,8 +32,10 @@ class TrainSettings:
             criterion for a split); a fraction makes τ_j the distance within
             which that share of same-label pairs fall, so that "different"
             rarely skips a clip of the query's label (what a cascade needs).
-            0.8 gave the best cascade labels and agreement with ``all`` across
-            the two capture sessions of the Bandai clips.
+            0.95 (one same-label pair in twenty beyond τ_j at each node) keeps
+            the cascade's nearest clip that of ``all`` across the two capture
+            sessions of the Bandai clips, where 0.8 skipped it for 4 % of the
+            queries one way (``benchmarks/eval_retrieval.py --same-recall``).
         weight_mix: share of the ranking weights that comes from each joint's
             own information gain over the training pairs; the rest comes from the
             gains of the tree's splits (DESIGN). A tree learned on one capture
@@ -44,10 +46,10 @@ class TrainSettings:
             joints, after ``weight_mix``. Gains favour the feet so strongly
             that hands get little weight (``mocaprec library info`` shows
             them). For 2-second windows against a library of segments, a 0.5
-            share lifted the nearest clips' vote across sessions from 0.62 to
-            0.64 (a third of session A) and from 0.50 to 0.60 (the demo
-            library's 60 clips), and the label with the rules from 0.74
-            to 0.75 and from 0.61 to 0.72, by ``benchmarks/eval_windows.py``;
+            share lifted the nearest clips' vote across sessions from 0.57 to
+            0.64 (a third of session A) and from 0.49 to 0.66 (the demo
+            library's 60 clips), and the label with the rules from 0.75
+            to 0.76 and from 0.66 to 0.75, by ``benchmarks/eval_windows.py``;
             ``library build --segment`` uses 0.5.
         seed: random seed of the pair sampling.
     """
@@ -56,7 +58,7 @@ class TrainSettings:
     same_fraction: float = 0.5
     max_depth: int | None = 3
     reject_quantile: float = 0.95
-    same_recall: float | None = 0.8
+    same_recall: float | None = 0.95
     weight_mix: float = 0.3
     uniform_mix: float = 0.0
     seed: int = 0

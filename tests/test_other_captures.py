@@ -80,4 +80,6 @@ def test_other_capture_is_read_mapped_and_recognised(
     res = query(lib, clip_sequences(clip), top=5, mode="cascade")
     assert res.label == content
     again = query(lib, clip_sequences(original), top=5, mode="cascade")
-    assert [m.label for m in res.matches][:3] == [m.label for m in again.matches][:3]
+    # the same nearest clip, and nearly the same five (near-ties may swap places)
+    assert res.matches[0].clip == again.matches[0].clip
+    assert len({m.clip for m in res.matches} & {m.clip for m in again.matches}) >= 4
