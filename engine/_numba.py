@@ -51,15 +51,22 @@ def _writable(path: Path) -> bool:
     return True
 
 
+def _user_cache() -> Path | None:
+    try:
+        return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mocaprec"
+    except RuntimeError:  # no home directory to be found
+        return None
+
+
 def _cache_dir() -> str:
     """``<base>/numba-<digest>``: in the package's ``__pycache__`` (old digests there are
     removed), or under ``$NUMBA_CACHE_DIR/mocaprec`` when that is set, or in the user's
     cache folder when the package is read-only; "" leaves it to numba."""
     name = f"numba-{sources_digest()}"
     user = os.environ.get("NUMBA_CACHE_DIR")
-    home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    bases = [Path(user) / "mocaprec"] if user else [_HERE / "__pycache__", home / "mocaprec"]
-    for base in bases:
+    for base in [Path(user) / "mocaprec"] if user else [_HERE / "__pycache__", _user_cache()]:
+        if base is None:
+            continue
         if _writable(base / name):
             if base == _HERE / "__pycache__":  # one version of the sources lives here
                 for old in base.glob("numba-*"):
