@@ -22,8 +22,9 @@ overrules a kNN label of another activity, or "unknown": the label becomes
 the best-voted label of that activity among the matches, else among the
 nearest clips of that activity (a second, exact search over only the
 library's clips of those labels — the cascade's tree would skip them again;
-they are in ``stats["rule_matches"]``, the matches stay the nearest of all). Which labels are which activity the
-library learned from what the rules call its own clips
+they are in ``stats["rule_matches"]``, the matches stay the nearest of
+all). Which labels are which activity the library learned from what the
+rules call its own clips
 (:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
 is a raised left hand to the rules. The rules measure speed, cadence, turns
 and which hands are up the same way for every performer, where the nearest
