@@ -355,7 +355,8 @@ def label_timeline(
 def clip_label(
     codes: np.ndarray, fps: float, min_frames: int, rules: RuleSettings | None = None
 ) -> str:
-    """One label for a whole clip: the activity held longest, else idle/unknown.
+    """One label for a whole clip: the activity held longest, else idle or unknown,
+    whichever held longer.
 
     Activities (walk, run, raise-…) win over idle: a clip of a raised hand
     is mostly standing still around the raise. An activity counts when it
@@ -388,7 +389,9 @@ def clip_label(
                 return TURNS[0] if left > right else TURNS[1]
             return "walk"
         return max(active, key=active.get)
-    return "idle" if "idle" in held else "unknown"
+    # standing still most of the clip, or doing what the rules have no label for
+    # (dataset-1's walking backwards: steps, the root never moving forward)
+    return "idle" if held.get("idle", 0.0) >= held.get("unknown", 0.0) else "unknown"
 
 
 def query_rule(

@@ -56,6 +56,23 @@ def test_standing_still_is_idle():
     assert evaluate(codes, 30.0, 3, RuleSettings())[0] == "idle"
 
 
+def test_walking_backwards_is_not_idle(data_dir):
+    """Steps while the root never moves forward: the rules have no label, and a clip that
+    is mostly that is unknown, not idle for the moments the walker stands at its ends."""
+    rows = [r for r in manifest() if r["dataset"] == "dataset-1" and r["content"] == "walk-back"]
+    c = load_clip(DATA / rows[0]["path"])
+    fps, m = c.body.fps, c.keyspaces.min_frames
+    label, _, measures = evaluate(
+        c.codes[len(c.codes) // 2 :][: int(2 * fps)], fps, m, RuleSettings()
+    )
+    assert label == "unknown" and min(measures["alternations"]) >= 2 and measures["forward"] == 0
+    assert [label_of(DATA / r["path"]) for r in rows[:4]] == ["unknown"] * 4
+    # a clip that mostly stands is idle still
+    codes = np.zeros((300, 16), dtype=np.uint8)
+    codes[:, 12] = 4
+    assert clip_label(codes, 30.0, 3) == "idle"
+
+
 def test_hysteresis_holds_a_label_for_the_dwell():
     labeler = SemanticLabeler(30.0, 3, RuleSettings(window=1.0, dwell=0.5))
     still = np.zeros(16, dtype=np.uint8)
