@@ -296,9 +296,8 @@ class SemanticLabeler:
         self.fps = float(fps)
         self.min_frames = int(min_frames)
         self.size = max(1, round(self.rules.window * fps))
-        self._buf = np.zeros((self.size, 16), dtype=np.uint8)
         #: the codes of the last ``size`` frames, a ring (row ``n % size`` is frame n)
-        self.ring = self._buf
+        self.ring = np.zeros((self.size, 16), dtype=np.uint8)
         self._scratch = np.zeros((4, self.size), dtype=np.uint8)
         self.n_frames = 0
         self.label = "unknown"
@@ -314,7 +313,7 @@ class SemanticLabeler:
 
     def push(self, codes: np.ndarray) -> tuple[str, float] | None:
         """Add one frame's codes; return ``(label, confidence)`` when the label changes."""
-        self._buf[self.n_frames % self.size] = codes
+        self.ring[self.n_frames % self.size] = codes
         return self.push_written()
 
     def push_written(self) -> tuple[str, float] | None:
@@ -325,7 +324,7 @@ class SemanticLabeler:
             return None
         n = min(self.n_frames, self.size)
         start = 0 if self.n_frames < self.size else self.n_frames % self.size
-        measures = _ring_measures(self._buf, start, n, self.min_frames, _COLUMNS, self._scratch)
+        measures = _ring_measures(self.ring, start, n, self.min_frames, _COLUMNS, self._scratch)
         label, confidence, _ = decide(measures, n, self.fps, self.rules)
         if label != self._candidate:
             self._candidate, self._since = label, t
