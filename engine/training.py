@@ -72,6 +72,8 @@ class TrainSettings:
             raise ValueError(f"weight_mix must be in [0, 1], got {self.weight_mix}")
         if not 0 <= self.uniform_mix <= 1:
             raise ValueError(f"uniform_mix must be in [0, 1], got {self.uniform_mix}")
+        if self.same_recall is not None and not 0 < self.same_recall <= 1:
+            raise ValueError(f"same_recall must be in (0, 1] or None, got {self.same_recall}")
         if not 0 < self.reject_quantile <= 1:
             raise ValueError(f"reject_quantile must be in (0, 1], got {self.reject_quantile}")
 

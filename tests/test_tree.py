@@ -145,3 +145,5 @@ def test_uniform_mix_spreads_part_of_the_weight_evenly(small_library):
     np.testing.assert_allclose(mixed, 0.5 * plain + 0.5 / 16)
     with pytest.raises(ValueError, match="uniform_mix"):
         TrainSettings(uniform_mix=1.5)
+    with pytest.raises(ValueError, match="same_recall"):
+        TrainSettings(same_recall=1.5)
