@@ -426,6 +426,10 @@ def main(argv: list[str] | None = None) -> int:
         help="precision and recall per content, drawn (needs matplotlib)",
     )
     args = parser.parse_args(argv)
+    try:
+        train_settings(args)
+    except ValueError as exc:
+        parser.error(str(exc))
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     rng = np.random.default_rng(args.seed)
