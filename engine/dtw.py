@@ -20,8 +20,9 @@ about twice as long as the other (after its start ``b``) therefore cannot
 reach its ``e`` and the distance is ∞: very unequal keyspace counts mean
 "dissimilar", by construction.
 
-The kernels keep two rolling rows, stop a pair as soon as a whole row exceeds
-its bound (early abandoning: later cells only add), and take all candidates
+The kernels keep two rolling rows, compute only the cells of a row that lie on
+some path from ``(0, b)`` to ``(N−1, e)``, stop a pair as soon as a whole row
+exceeds its bound (early abandoning: later cells only add), and take all candidates
 of one query in one call over a flat array plus offsets, since the sequences
 are short and per-call overhead would dominate.
 """
@@ -135,33 +136,42 @@ def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
         return (v / norm if v <= limit else inf), cells + 1
     if end < start or end > start + 2 * (n - 1):
         return inf, cells
-    for j in range(m):
-        prev[j] = inf
+    # Only cells on a path from (0, b) to (N-1, e) matter: j never decreases and grows by
+    # at most 2 a row, so row i spans max(b, e - 2(N-1-i)) .. min(e, b + 2i). Cells just
+    # outside the span are ∞ for the next row's reads; the rows swap instead of copying.
     prev[start] = _dist(a, 0, b, start)
+    _fence(prev, start, start, m)
     for i in range(1, n):
-        lo = start
-        hi = min(m - 1, start + 2 * i)
+        lo = max(start, end - 2 * (n - 1 - i))
+        hi = min(end, start + 2 * i)
         best = inf
-        for j in range(m):
-            cur[j] = inf
         for j in range(lo, hi + 1):
             p = prev[j]
             if j >= 1 and prev[j - 1] < p:
                 p = prev[j - 1]
             if j >= 2 and prev[j - 2] < p:
                 p = prev[j - 2]
+            v = inf
             if p < inf:
                 v = p + _dist(a, i, b, j)
-                cur[j] = v
                 if v < best:
                     best = v
+            cur[j] = v
+        _fence(cur, lo, hi, m)
         cells += hi - lo + 1
         if best > limit:
             return inf, cells
-        for j in range(m):
-            prev[j] = cur[j]
+        prev, cur = cur, prev
     v = prev[end]
     return (v / norm if v <= limit else inf), cells
+
+
+@kernel
+def _fence(row, lo, hi, m):  # pragma: no cover
+    """∞ in the two cells either side of ``row[lo..hi]`` (what the next row may read)."""
+    for j in (lo - 2, lo - 1, hi + 1, hi + 2):
+        if 0 <= j < m:
+            row[j] = np.inf
 
 
 @kernel

@@ -76,8 +76,10 @@ def test_equals_reference_on_random_sequences(normalise):
     rng = np.random.default_rng(11)
     s = DtwSettings(threshold=1.5, normalise=normalise)
     finite = 0
-    for _ in range(400):
-        a, b = random_seq(rng, rng.integers(1, 9)), random_seq(rng, rng.integers(1, 9))
+    for k in range(400):
+        # short pairs, then long and unequal ones, whose b and e narrow the band the most
+        top = 9 if k < 200 else 25
+        a, b = random_seq(rng, rng.integers(1, top)), random_seq(rng, rng.integers(1, top))
         ref = naive.dtw(a.tolist(), b.tolist(), weights(s), s.threshold, normalise)
         got = dtw_distance(a, b, s)
         if math.isinf(ref):
