@@ -6,7 +6,9 @@ cost more than the DTW cells. Here every clip walks the tree inside one
 kernel, the similar/different test of a node abandons its DTW at τ_j (only
 "≤ τ_j or not" matters there), and admitted clips are ranked against the
 running k-th best with abandoning, exactly as :func:`engine.retrieval.ranked`
-ranks them (the same capped, weighted sum in joint order).
+ranks them (the same capped, weighted sum in joint order). The exact mode
+passes each clip's per-joint lower bounds too: a joint's DTW then abandons
+once it cannot fit under the k-th best beside the other joints' bounds.
 """
 
 from __future__ import annotations
@@ -55,21 +57,25 @@ def _rows(qoff, loff):  # pragma: no cover
 
 @kernel
 def _rank_clip(
-    c, qflat, qoff, lflat, loff, d, order, weights, cap, threshold, normalise, kth, prev, cur
+    c, qflat, qoff, lflat, loff, d, lb, order, weights, cap, threshold, normalise, kth, prev, cur
 ):  # pragma: no cover
-    """The ranked distance of clip c, or ∞ once it cannot beat ``kth``. Fills ``d[c]``; returns
-    (total, cells, joint distances computed)."""
+    """The ranked distance of clip c, or ∞ once it cannot beat ``kth``. ``lb[j]`` bounds the
+    joints not yet known from below (0 where nothing better is known). Fills ``d[c]``;
+    returns (total, cells, joint distances computed)."""
     slack = 1e-9
     cells = 0
     computed = 0
-    partial = 0.0
+    partial = 0.0  # the known joints' share of the total plus the others' lower bounds
     for j in order:  # weighted joints, heaviest first
-        if not np.isnan(d[c, j]):
+        if np.isnan(d[c, j]):
+            partial += weights[j] * min(lb[j], cap)
+        else:
             partial += weights[j] * min(d[c, j], cap)
     for j in order:
         if not np.isnan(d[c, j]):
             continue
-        room = (kth + slack - partial) / weights[j]
+        own = weights[j] * min(lb[j], cap)
+        room = (kth + slack - (partial - own)) / weights[j]
         if room < 0.0:
             return np.inf, cells, computed
         bound = np.inf if room >= cap else room
@@ -81,7 +87,7 @@ def _rank_clip(
         if v == np.inf and bound < np.inf:
             return np.inf, cells, computed  # past its bound: cannot enter the top-K
         d[c, j] = v
-        partial += weights[j] * min(v, cap)
+        partial += weights[j] * min(v, cap) - own
         if partial > kth + slack:
             return np.inf, cells, computed
     total = 0.0
@@ -149,6 +155,7 @@ def _cascade_kernel(
         n_admitted += 1
     # rank the most promising first, so that the k-th best tightens early and the
     # rest abandon after a joint or two; ties in clip order, as `all` breaks them
+    nolb = np.zeros(d.shape[1])
     count = 0
     for k in np.argsort(known[:n_admitted], kind="mergesort"):
         c = admitted[k]
@@ -162,6 +169,7 @@ def _cascade_kernel(
             lflat,
             loff,
             d,
+            nolb,
             order,
             weights,
             cap,
@@ -189,6 +197,7 @@ def _exact_kernel(
     loff,
     weights,
     order,
+    lb,
     lb_total,
     by_bound,
     cap,
@@ -217,6 +226,7 @@ def _exact_kernel(
             lflat,
             loff,
             d,
+            lb[c],
             order,
             weights,
             cap,

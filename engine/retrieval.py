@@ -305,8 +305,9 @@ def _exact_fused(
     codes, masks = _code_index(library)
     every = np.arange(n)
     lb_total = np.zeros(n)
+    lbs = np.zeros((n, N_MODEL))
     for j in order:
-        lb = lower_bounds(
+        lb = lbs[:, j] = lower_bounds(
             dist.query[j],
             library.scaled(j),
             codes[j],
@@ -320,7 +321,7 @@ def _exact_fused(
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     counters = np.zeros(3, dtype=np.int64)
     count = _exact_kernel(
-        qflat, qoff, lflat, loff, w, order, lb_total, by_bound, float(cap), float(library.dtw.threshold),
+        qflat, qoff, lflat, loff, w, order, lbs, lb_total, by_bound, float(cap), float(library.dtw.threshold),
         bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, counters,
     )  # fmt: skip
     dist.cells += int(counters[0])
