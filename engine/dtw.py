@@ -103,11 +103,13 @@ def element_features(absorbed: np.ndarray, fps: float) -> np.ndarray:
 
 @kernel
 def _dist(a, i, b, j):  # pragma: no cover
-    s = 0.0
-    for k in range(a.shape[1]):
-        x = a[i, k] - b[j, k]
-        s += x * x
-    return math.sqrt(s)
+    # written out for the N_FEATURES = 5 columns: a loop over a.shape[1] does not unroll
+    x0 = a[i, 0] - b[j, 0]
+    x1 = a[i, 1] - b[j, 1]
+    x2 = a[i, 2] - b[j, 2]
+    x3 = a[i, 3] - b[j, 3]
+    x4 = a[i, 4] - b[j, 4]
+    return math.sqrt(x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + x4 * x4)
 
 
 @kernel
