@@ -114,7 +114,8 @@ def _dist(a, i, b, j):  # pragma: no cover
 
 @kernel
 def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
-    """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells)."""
+    """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
+    the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
     n = a.shape[0]
     m = b.shape[0]
     inf = np.inf
