@@ -304,10 +304,9 @@ def _exact_fused(
     qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
     codes, masks = _code_index(library)
     every = np.arange(n)
-    lb_total = np.zeros(n)
-    lbs = np.zeros((n, N_MODEL))
+    lbs = np.zeros((n, N_MODEL))  # per joint; 0 for the unweighted joints
     for j in order:
-        lb = lbs[:, j] = lower_bounds(
+        lbs[:, j] = lower_bounds(
             dist.query[j],
             library.scaled(j),
             codes[j],
@@ -316,7 +315,7 @@ def _exact_fused(
             every,
             library.dtw,
         )
-        lb_total += w[j] * np.minimum(lb, cap)
+    lb_total = (np.minimum(lbs, cap) * w).sum(axis=1)  # the kernel keeps 1e-9 slack for order
     by_bound = np.lexsort((every, lb_total)).astype(np.int64)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     counters = np.zeros(3, dtype=np.int64)
