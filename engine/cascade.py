@@ -153,6 +153,7 @@ def _cascade_kernel(
         admitted[n_admitted] = c
         known[n_admitted] = part
         n_admitted += 1
+    stats[3] = cells  # the node tests'; the rest is the ranking's
     # rank the most promising first, so that the k-th best tightens early and the
     # rest abandon after a joint or two; ties in clip order, as `all` breaks them
     nolb = np.zeros(d.shape[1])

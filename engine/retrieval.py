@@ -284,7 +284,7 @@ def _cascade_fused(
     qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     skipped = np.zeros(int(depth.max()) + 1, dtype=np.int64)
-    counters = np.zeros(3, dtype=np.int64)
+    counters = np.zeros(4, dtype=np.int64)
     count = _cascade_kernel(
         qflat, qoff, lflat, loff, np.asarray(model.taus), w, order, joint, leaf, sim, diff, depth, float(cap),
         float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, skipped,
@@ -293,6 +293,7 @@ def _cascade_fused(
     dist.cells += int(counters[0])
     dist.calls += 1
     stats["admitted"] = int(counters[2])
+    stats["walk_cells"] = int(counters[3])
     stats["skipped_at_level"] = {str(k): int(v) for k, v in enumerate(skipped) if v}
     return [(int(best_c[i]), float(best_d[i])) for i in range(count)]
 
@@ -354,6 +355,7 @@ def _cascade(
         frontier.append((node["branches"]["different"], clips[~similar], depth + 1))
     chosen = np.sort(np.concatenate(admitted)) if admitted else np.zeros(0, dtype=np.int64)
     stats["admitted"] = int(chosen.size)
+    stats["walk_cells"] = dist.cells
     stats["skipped_at_level"] = {str(k): v for k, v in sorted(skipped.items())}
     if chosen.size == 0:
         return []

@@ -10,7 +10,8 @@ JSON (stable; keys may be added, never renamed or removed):
      "window": [start s, end s] | null,
      "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
-               "admitted" / "skipped_at_level" (cascade), "pruned_by_lower_bound" (exact/cascade),
+               "admitted" / "skipped_at_level" / "walk_cells" (cascade; walk_cells: the
+               dtw_cells of its tree's node tests), "pruned_by_lower_bound" (exact),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule)}}
 

@@ -124,6 +124,11 @@ def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
             assert fused.stats["kernel_calls"] < slow.stats["kernel_calls"] or mode == "exact"
         c = query(lib, seqs, top=5, mode="cascade")
         assert c.stats["admitted"] + sum(c.stats["skipped_at_level"].values()) == len(lib)
+        # the node tests' cells: the kernel's abandon at τ, the Python ones do not; the
+        # ranking of admitted clips computes the joints the walk left unknown
+        slow = query(lib, seqs, top=5, mode="cascade", fused=False)
+        assert 0 < c.stats["walk_cells"] <= slow.stats["walk_cells"] < slow.stats["dtw_cells"]
+        assert c.stats["admitted"] == 0 or c.stats["walk_cells"] < c.stats["dtw_cells"]
 
 
 def test_the_library_learns_which_labels_are_which_activity_from_its_own_clips(small_library):
