@@ -30,7 +30,8 @@ clips of the other, in both directions.
   Also the cells of the clips that are *similar* at the tree's first node
   (within its τ): a cascade that decides each node test it reaches computes
   those, so all's cells over them bound what it can save, whatever its lower
-  bounds.
+  bounds; and where the cascade's cells go: its node tests (those of the
+  first node apart) and the rest, the ranking of the clips it admits.
 """
 
 from __future__ import annotations
@@ -226,17 +227,19 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     return out
 
 
-def first_node_cells(lib, seqs, joint: int) -> int:
-    """DTW cells of the clips that are similar at the tree's first node: a cascade deciding
-    its node tests computes at least these (a bound, however good, cannot skip a pair
-    within τ)."""
+def first_node_cells(lib, seqs, joint: int) -> tuple[int, int]:
+    """DTW cells at the tree's first node: of the clips similar there (a cascade deciding
+    its node tests computes at least these: a bound, however good, cannot skip a pair
+    within τ), and of the test of every clip abandoned at τ (what the cascade spends there)."""
     scale = lib.dtw.scale()
     q = np.asarray(seqs[joint]) * scale
     every = np.arange(len(lib))
-    d, _ = dtw_batch(q, lib.scaled(joint), lib.offsets[joint], every, lib.dtw)
-    similar = every[d <= lib.model.taus[joint]]
-    _, cells = dtw_batch(q, lib.scaled(joint), lib.offsets[joint], similar, lib.dtw)
-    return cells
+    tau = lib.model.taus[joint]
+    d, tested = dtw_batch(
+        q, lib.scaled(joint), lib.offsets[joint], every, lib.dtw, np.full(len(lib), tau)
+    )
+    _, similar = dtw_batch(q, lib.scaled(joint), lib.offsets[joint], every[d <= tau], lib.dtw)
+    return similar, tested
 
 
 def timing_table(args, rng) -> dict:
@@ -258,11 +261,14 @@ def timing_table(args, rng) -> dict:
         first = MODEL_INDEX[lib.model.tree["joint"]] if "joint" in lib.model.tree else None
         for length in (40, 90, 150, 240):
             per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
-            must = []
+            per_mode["cascade"]["walk_cells"] = []
+            must, tested = [], []
             for clip in query_clips:
                 seqs = clip_sequences(clip, 0, length)
                 if first is not None:
-                    must.append(first_node_cells(lib, seqs, first))
+                    similar, spent = first_node_cells(lib, seqs, first)
+                    must.append(similar)
+                    tested.append(spent)
                 for m in MODES:
                     query(lib, seqs, top=args.top, mode=m)  # warm
                     best = min((query(lib, seqs, top=args.top, mode=m) for _ in range(args.repeats)),
@@ -270,12 +276,15 @@ def timing_table(args, rng) -> dict:
                     per_mode[m]["ms"].append(1000 * best.stats["seconds"])
                     per_mode[m]["cells"].append(best.stats["dtw_cells"])
                     per_mode[m]["joint_distances"].append(best.stats["joint_distances"])
+                    if m == "cascade":
+                        per_mode[m]["walk_cells"].append(best.stats["walk_cells"])
             row = {m: {k: float(np.median(v)) for k, v in per_mode[m].items()} for m in MODES}
             row["all_over_cascade"] = row["all"]["ms"] / row["cascade"]["ms"]
             row["all_over_exact"] = row["all"]["ms"] / row["exact"]["ms"]
             if must:
                 row["first_node_joint"] = lib.model.tree["joint"]
                 row["first_node_similar_cells"] = float(np.median(must))
+                row["first_node_test_cells"] = float(np.median(tested))
                 row["all_over_cascade_cells_bound"] = row["all"]["cells"] / max(
                     1.0, float(np.median(must))
                 )
@@ -390,7 +399,10 @@ def print_report(report: dict) -> None:
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
               + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x"
               + (f"  (cells: all / first-node similar {row['all_over_cascade_cells_bound']:.1f}x)"
-                 if "all_over_cascade_cells_bound" in row else ""))  # fmt: skip
+                 if "all_over_cascade_cells_bound" in row else "")
+              + f"  cascade cells: node tests {row['cascade']['walk_cells'] / max(row['cascade']['cells'], 1):.0%}"
+              + (f" (first node {row['first_node_test_cells'] / max(row['cascade']['cells'], 1):.0%})"
+                 if "first_node_test_cells" in row else ""))  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
