@@ -208,7 +208,8 @@ def decode_costs(n: int = 20000) -> dict:
 
 
 async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
-    """Our per-frame work with no sockets and no other process: frames fed straight in."""
+    """Our per-frame work with no sockets and no other process: frames fed straight in,
+    a frame of every performer per processing call, or (as datagrams arrive live) one."""
     from engine.bvh import load_bvh
     from engine.samples import sample_path
     from replay.player import ReplaySettings, prepare
@@ -217,9 +218,10 @@ async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
 
     walk = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=120)).frames
     out = {}
-    for name, lib in (
-        ("rules only", None),
-        ("with the demo library", load_library(demo_library_path())),
+    for name, lib, each in (
+        ("rules only", None, False),
+        ("with the demo library", load_library(demo_library_path()), False),
+        ("rules only, one frame per call", None, True),
     ):
         async with Recognizer(lib) as rec:
             for i in range(frames):
@@ -227,6 +229,8 @@ async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
                     w0 = rec.work_seconds
                 for k in range(performers):
                     rec.feed(Frame(f"p{k}", i / 120, i, walk[i % len(walk)]))
+                    if each:
+                        rec._process_all()
                 rec._process_all()
             out[name] = round((rec.work_seconds - w0) / ((frames - 20) * performers) * 1e6, 2)
     return out
