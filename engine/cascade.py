@@ -3,12 +3,26 @@
 The Python versions in :mod:`engine.retrieval` call a kernel per tree node or
 per joint and block of clips; with ~1,000 short sequences per joint the calls
 cost more than the DTW cells. Here every clip walks the tree inside one
-kernel, the similar/different test of a node abandons its DTW at τ_j (only
-"≤ τ_j or not" matters there), and admitted clips are ranked against the
-running k-th best with abandoning, exactly as :func:`engine.retrieval.ranked`
-ranks them (the same capped, weighted sum in joint order). The exact mode
-passes each clip's per-joint lower bounds too: a joint's DTW then abandons
-once it cannot fit under the k-th best beside the other joints' bounds.
+kernel and admitted clips are ranked against the running k-th best with
+abandoning, exactly as :func:`engine.retrieval.ranked` ranks them (the same
+capped, weighted sum in joint order).
+
+A node test only asks "D_j ≤ τ_j?", and it takes the same branch as the
+Python cascade's full DTW, decided as cheaply as it can be
+(:func:`engine.dtw._within`): a missing or unreachable boundary makes D_j
+exactly ∞; the cost of the straight warping paths bounds D_j from above and
+says "similar" in O(N + M) when it is within τ_j; only otherwise does a DTW
+run, abandoned at τ_j. The larger the learned τ_j (about the boundary
+threshold in the evaluation's libraries of 200 and 800 clips, smaller in
+small ones), the more tests the bound decides
+(``stats["node_tests_by_bound"]``). The joint distances the walk leaves
+unknown the ranking computes, for the clips that can still enter the top K,
+in order of their upper bounds; until K clips are ranked the K-th smallest
+upper bound caps the K-th best.
+
+The exact mode passes each clip's per-joint lower bounds too: a joint's DTW
+then abandons once it cannot fit under the k-th best beside the other
+joints' bounds.
 """
 
 from __future__ import annotations
@@ -16,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine._numba import kernel
-from engine.dtw import N_FEATURES, _symmetric
+from engine.dtw import N_FEATURES, _symmetric, _upper, _within
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 
@@ -106,6 +120,7 @@ def _cascade_kernel(
     taus,
     weights,
     order,
+    n_bounded,
     node_joint,
     node_leaf,
     node_sim,
@@ -127,40 +142,72 @@ def _cascade_kernel(
     computed = 0
     admitted = np.empty(n_clips, dtype=np.int64)
     known = np.empty(n_clips)
+    uppers = np.empty(n_clips)
+    estimate = np.empty(d.shape[1])
     n_admitted = 0
+    tests = 0
+    by_bound = 0
     for c in range(n_clips):
         node = 0
+        estimate[:] = np.nan
         while node_leaf[node] < 0:
             j = node_joint[node]
             v = d[c, j]
             if np.isnan(v):
                 a = qflat[qoff[j] : qoff[j + 1]]
                 b = lflat[loff[j, c] : loff[j, c + 1]]
-                v, n = _symmetric(a, b, threshold, normalise, taus[j], prev, cur)
+                similar, v, estimate[j], n, bounded = _within(
+                    a, b, threshold, normalise, taus[j], prev, cur
+                )
                 cells += n
-                computed += 1
-                if v <= taus[j]:
-                    d[c, j] = v  # exact; a value past τ_j was abandoned and stays unknown
-            node = node_sim[node] if v <= taus[j] else node_diff[node]
+                tests += 1
+                by_bound += bounded
+                if not np.isnan(v):
+                    d[c, j] = v  # exact; NaN where a bound decided or the DTW was abandoned
+            else:
+                similar = v <= taus[j]
+            node = node_sim[node] if similar else node_diff[node]
         if node_leaf[node] == 0:
             skipped[node_depth[node]] += 1
             continue
-        # what the walk already knows of the ranked distance: a lower bound
-        part = 0.0
-        for j in order:
-            if not np.isnan(d[c, j]):
-                part += weights[j] * min(d[c, j], cap)
+        # the ranked distance bounded: from below by the joints known, from above by
+        # the straight paths of the others (exact where a boundary makes a joint ∞)
+        low = 0.0
+        high = 0.0
+        for r in range(order.shape[0]):
+            j = order[r]
+            v = d[c, j]
+            if np.isnan(v) and np.isnan(estimate[j]) and r < n_bounded:
+                a = qflat[qoff[j] : qoff[j + 1]]
+                b = lflat[loff[j, c] : loff[j, c + 1]]
+                estimate[j], exact, n = _upper(a, b, threshold, normalise)
+                cells += n
+                if exact:
+                    v = d[c, j] = estimate[j]
+            if not np.isnan(v):
+                low += weights[j] * min(v, cap)
+                high += weights[j] * min(v, cap)
+            elif np.isnan(estimate[j]):
+                high += weights[j] * cap  # a light joint: capped, not worth a bound
+            else:
+                high += weights[j] * min(estimate[j], cap)
         admitted[n_admitted] = c
-        known[n_admitted] = part
+        known[n_admitted] = low
+        uppers[n_admitted] = high
         n_admitted += 1
-    stats[3] = cells  # the node tests'; the rest is the ranking's
+    stats[3] = cells  # the node tests' and the bounds'; the rest is the ranking's
+    stats[4] = tests
+    stats[5] = by_bound
     # rank the most promising first, so that the k-th best tightens early and the
-    # rest abandon after a joint or two; ties in clip order, as `all` breaks them
+    # rest abandon after a joint or two; ties in clip order, as `all` breaks them.
+    # Before K clips are ranked, the K-th smallest upper bound caps the K-th best.
+    by_upper = np.argsort(uppers[:n_admitted], kind="mergesort")
+    ceiling = uppers[by_upper[top - 1]] if n_admitted >= top else np.inf
     nolb = np.zeros(d.shape[1])
     count = 0
-    for k in np.argsort(known[:n_admitted], kind="mergesort"):
+    for k in by_upper:
         c = admitted[k]
-        kth = best_d[top - 1] if count == top else np.inf
+        kth = best_d[top - 1] if count == top else ceiling
         if known[k] > kth + 1e-9:
             continue
         total, n, m = _rank_clip(

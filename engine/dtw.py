@@ -191,6 +191,81 @@ def _symmetric(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cove
 
 
 @kernel
+def _ends(a, b, threshold):  # pragma: no cover
+    """(b, e) of DA(A→B), or (-1, -1) when there is no b or no e or e is out of reach.
+
+    :func:`_da` repeats this search inline on purpose: a call to this helper there, in
+    the hot path of every DTW, measured slower.
+    """
+    n, m = a.shape[0], b.shape[0]
+    start = -1
+    for j in range(m):
+        if _dist(a, 0, b, j) <= threshold:
+            start = j
+            break
+    if start < 0:
+        return -1, -1
+    if n == 1:
+        return start, start
+    for j in range(m - 1, -1, -1):
+        if _dist(a, n - 1, b, j) <= threshold:
+            if j < start or j > start + 2 * (n - 1):
+                return -1, -1
+            return start, j
+    return -1, -1
+
+
+@kernel
+def _path_da(a, b, start, end, normalise):  # pragma: no cover
+    """DA along the straight path from (0, b) to (N−1, e): an upper bound of DA(A→B).
+    Row i takes column b + round(i·(e − b)/(N − 1)); the slope is at most 2, so every step
+    is one of the recursion's."""
+    n = a.shape[0]
+    if n == 1:
+        return _dist(a, 0, b, start)  # exactly DA: a one-element sequence matches at b
+    total = 0.0
+    span = end - start
+    for i in range(n):
+        total += _dist(a, i, b, start + (2 * i * span + n - 1) // (2 * (n - 1)))
+    return total / n if normalise else total
+
+
+@kernel
+def _upper(a, b, threshold, normalise):  # pragma: no cover
+    """An upper bound of D(A, B) in O(N + M), and whether it is D itself: exactly ∞ when a
+    b or an e is missing or out of reach, else the cost of the straight paths. Returns
+    (bound, exact, cells), the cells counting the boundary scans' worst case."""
+    n, m = a.shape[0], b.shape[0]
+    if n == 0 or m == 0:
+        return (0.0 if n == m else np.inf), True, 0
+    s1, e1 = _ends(a, b, threshold)
+    if s1 < 0:
+        return np.inf, True, 2 * m
+    s2, e2 = _ends(b, a, threshold)
+    if s2 < 0:
+        return np.inf, True, 2 * (m + n)
+    upper = 0.5 * (_path_da(a, b, s1, e1, normalise) + _path_da(b, a, s2, e2, normalise))
+    return upper, False, 3 * (m + n)
+
+
+@kernel
+def _within(a, b, threshold, normalise, tau, prev, cur):  # pragma: no cover
+    """Whether D(A, B) ≤ tau, from :func:`_upper` where it decides, else from the DTW
+    abandoned at tau. Returns (similar, D or NaN when only bounded, an estimate of D,
+    cells, whether the bound decided without a DTW)."""
+    upper, exact, cells = _upper(a, b, threshold, normalise)
+    if exact:
+        return upper <= tau, upper, upper, cells, True
+    if upper <= tau:
+        return True, np.nan, upper, cells, True
+    v, k = _symmetric(a, b, threshold, normalise, tau, prev, cur)
+    cells += k
+    if v <= tau:
+        return True, v, v, cells, False
+    return False, np.nan, upper, cells, False  # abandoned past tau: D > tau, not known
+
+
+@kernel
 def _batch(query, lib, offsets, candidates, bounds, threshold, normalise, out):  # pragma: no cover
     """D(query, clip c) for each candidate c into ``out``; returns the cells computed."""
     longest = query.shape[0]
@@ -292,27 +367,8 @@ def element_codes(elements: np.ndarray) -> np.ndarray:
 
 @kernel
 def _reachable(a, b, threshold):  # pragma: no cover
-    """Whether DA(A→B) is finite without a bound: b and e exist and e can be reached.
-
-    The b/e search repeats the one at the top of :func:`_da` on purpose: sharing it as a
-    helper returning a tuple cost 15 % of every DTW call (measured).
-    """
-    na, nb = a.shape[0], b.shape[0]
-    start = -1
-    for j in range(nb):
-        if _dist(a, 0, b, j) <= threshold:
-            start = j
-            break
-    if start < 0:
-        return False
-    if na == 1:
-        return True
-    end = -1
-    for j in range(nb - 1, -1, -1):
-        if _dist(a, na - 1, b, j) <= threshold:
-            end = j
-            break
-    return end >= start and end <= start + 2 * (na - 1)
+    """Whether DA(A→B) is finite without a bound: b and e exist and e can be reached."""
+    return _ends(a, b, threshold)[0] >= 0
 
 
 @kernel

@@ -266,6 +266,13 @@ def query(
     return QueryResult(matches, label, confidence, stats)
 
 
+#: the heaviest joints holding this share of the ranking weight get an upper bound
+#: per admitted clip before the cascade ranks them (the rest count at the cap): the
+#: light joints' bounds cost more than they tighten (0.5 to 0.99 timed alike, every
+#: joint slower on short windows)
+BOUNDED_SHARE = 0.8
+
+
 def _fused_inputs(library: Library, dist: _Distances, w: np.ndarray):
     qflat, qoff = flat_query(dist.query)
     lflat, loff = flat_library(library)
@@ -284,9 +291,11 @@ def _cascade_fused(
     qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     skipped = np.zeros(int(depth.max()) + 1, dtype=np.int64)
-    counters = np.zeros(4, dtype=np.int64)
+    counters = np.zeros(6, dtype=np.int64)
+    share = np.cumsum(w[order]) / max(w.sum(), 1e-300)
+    n_bounded = int(np.searchsorted(share, BOUNDED_SHARE)) + 1
     count = _cascade_kernel(
-        qflat, qoff, lflat, loff, np.asarray(model.taus), w, order, joint, leaf, sim, diff, depth, float(cap),
+        qflat, qoff, lflat, loff, np.asarray(model.taus), w, order, n_bounded, joint, leaf, sim, diff, depth, float(cap),
         float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, skipped,
         counters,
     )  # fmt: skip
@@ -294,6 +303,8 @@ def _cascade_fused(
     dist.calls += 1
     stats["admitted"] = int(counters[2])
     stats["walk_cells"] = int(counters[3])
+    stats["node_tests"] = int(counters[4])
+    stats["node_tests_by_bound"] = int(counters[5])
     stats["skipped_at_level"] = {str(k): int(v) for k, v in enumerate(skipped) if v}
     return [(int(best_c[i]), float(best_d[i])) for i in range(count)]
 
@@ -338,6 +349,7 @@ def _cascade(
     skipped: dict[int, int] = {}
     admitted: list[np.ndarray] = []
     frontier = [(model.tree, np.arange(len(library)), 0)]
+    tests = 0  # every one by its DTW
     while frontier:
         node, clips, depth = frontier.pop()
         if clips.size == 0:
@@ -349,6 +361,7 @@ def _cascade(
                 skipped[depth] = skipped.get(depth, 0) + int(clips.size)
             continue
         j = MODEL_JOINTS.index(node["joint"])
+        tests += int(clips.size)
         d = dist.compute(j, clips)
         similar = d <= taus[j]
         frontier.append((node["branches"]["similar"], clips[similar], depth + 1))
@@ -356,6 +369,7 @@ def _cascade(
     chosen = np.sort(np.concatenate(admitted)) if admitted else np.zeros(0, dtype=np.int64)
     stats["admitted"] = int(chosen.size)
     stats["walk_cells"] = dist.cells
+    stats["node_tests"], stats["node_tests_by_bound"] = tests, 0
     stats["skipped_at_level"] = {str(k): v for k, v in sorted(skipped.items())}
     if chosen.size == 0:
         return []

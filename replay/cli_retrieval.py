@@ -10,8 +10,10 @@ JSON (stable; keys may be added, never renamed or removed):
      "window": [start s, end s] | null,
      "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
-               "admitted" / "skipped_at_level" / "walk_cells" (cascade; walk_cells: the
-               dtw_cells of its tree's node tests), "pruned_by_lower_bound" (exact),
+               "admitted" / "skipped_at_level" / "walk_cells" / "node_tests" /
+               "node_tests_by_bound" (cascade; walk_cells: the dtw_cells of its tree's
+               node tests and of the upper bounds of the clips it admits; by_bound: the
+               tests decided without a DTW), "pruned_by_lower_bound" (exact),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule)}}
 

@@ -6,8 +6,10 @@ with the kernels it checks.
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -169,18 +171,24 @@ def bvhio_positions(plain: Path) -> tuple[np.ndarray, list[str]]:
     return out, [j.Name for j, _, _ in layout]
 
 
-def dtw_da(a, b, w, threshold, normalise):
-    """DA(A→B) of the paper by a full matrix, no shortcuts."""
-    n, m = len(a), len(b)
+def _distance_and_ends(a, b, w, threshold):
+    """d(i, j) of the paper and DA's (b, e): the first j within threshold of A's first
+    element and the last within it of A's last; (None, None) where either is missing."""
 
     def d(i, j):
         return math.sqrt(sum(wk * (x - y) ** 2 for wk, x, y in zip(w, a[i], b[j], strict=True)))
 
-    starts = [j for j in range(m) if d(0, j) <= threshold]
-    ends = [j for j in range(m) if d(n - 1, j) <= threshold]
-    if not starts or not ends:
+    starts = [j for j in range(len(b)) if d(0, j) <= threshold]
+    ends = [j for j in range(len(b)) if d(len(a) - 1, j) <= threshold]
+    return d, (starts[0], ends[-1]) if starts and ends else (None, None)
+
+
+def dtw_da(a, b, w, threshold, normalise):
+    """DA(A→B) of the paper by a full matrix, no shortcuts."""
+    n, m = len(a), len(b)
+    d, (b0, e) = _distance_and_ends(a, b, w, threshold)
+    if b0 is None:
         return math.inf
-    b0, e = starts[0], ends[-1]
     big = [[math.inf] * m for _ in range(n)]
     big[0][b0] = d(0, b0)
     for i in range(1, n):
@@ -189,6 +197,24 @@ def dtw_da(a, b, w, threshold, normalise):
             if prev < math.inf:
                 big[i][j] = d(i, j) + prev
     value = big[0][b0] if n == 1 else big[n - 1][e]
+    return value / n if normalise else value
+
+
+def straight_path_da(a, b, w, threshold, normalise):
+    """DA(A→B) along the path from (0, b) to (N−1, e) nearest the straight line (rounded
+    half up, in exact fractions); ∞ where DA is; asserts every step is one of DA's."""
+    n = len(a)
+    d, (b0, e) = _distance_and_ends(a, b, w, threshold)
+    if b0 is None:
+        return math.inf
+    if n == 1:
+        return d(0, b0) / (n if normalise else 1)
+    if not b0 <= e <= b0 + 2 * (n - 1):
+        return math.inf
+    cols = [b0 + math.floor(Fraction(i * (e - b0), n - 1) + Fraction(1, 2)) for i in range(n)]
+    assert cols[0] == b0 and cols[-1] == e
+    assert all(0 <= y - x <= 2 for x, y in itertools.pairwise(cols))
+    value = sum(d(i, j) for i, j in enumerate(cols))
     return value / n if normalise else value
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from engine import load_clip
-from engine.dtw import DtwSettings, dtw_batch, dtw_distance, element_features
+from engine.dtw import DtwSettings, _upper, _within, dtw_batch, dtw_distance, element_features
 
 import naive
 from conftest import DATA
@@ -88,6 +88,44 @@ def test_equals_reference_on_random_sequences(normalise):
             finite += 1
             assert got == pytest.approx(ref, rel=1e-12, abs=1e-12)
     assert finite > 100
+
+
+@pytest.mark.parametrize("normalise", [True, False])
+def test_the_node_test_bound_and_verdict_equal_the_reference(normalise):
+    """:func:`_upper` is the straight paths' cost (≥ D; exactly ∞ where D is) and
+    :func:`_within` says D ≤ τ exactly when the reference does, with D where it gives one."""
+    rng = np.random.default_rng(23)
+    s = DtwSettings(threshold=1.5, normalise=normalise)
+    n = 40
+    prev, cur = np.empty(n), np.empty(n)
+    by_bound = by_dtw = 0
+    for k in range(300):
+        top = 9 if k < 150 else 25
+        a, b = random_seq(rng, rng.integers(1, top)), random_seq(rng, rng.integers(1, top))
+        w = weights(s)
+        ref = naive.dtw(a.tolist(), b.tolist(), w, s.threshold, normalise)
+        path = 0.5 * (
+            naive.straight_path_da(a.tolist(), b.tolist(), w, s.threshold, normalise)
+            + naive.straight_path_da(b.tolist(), a.tolist(), w, s.threshold, normalise)
+        )
+        sa, sb = a * s.scale(), b * s.scale()
+        upper, exact, _ = _upper(sa, sb, s.threshold, normalise)
+        assert exact == math.isinf(ref)
+        if exact:
+            assert math.isinf(upper)
+            continue
+        assert upper == pytest.approx(path, rel=1e-12) and upper >= ref - 1e-12
+        for tau in (0.5 * ref, ref, 0.5 * (ref + upper), upper, 2.0 * upper + 0.1):
+            similar, value, estimate, _, bounded = _within(sa, sb, s.threshold, normalise,
+                                                          tau, prev, cur)  # fmt: skip
+            assert similar == (ref <= tau + 1e-12 * max(1.0, ref)) or math.isclose(ref, tau)
+            if math.isnan(value):
+                assert bounded == similar and (not similar or estimate <= tau)
+            else:
+                assert value == pytest.approx(ref, rel=1e-12) and not bounded
+            by_bound += bounded
+            by_dtw += not bounded
+    assert by_bound > 100 and by_dtw > 100
 
 
 def test_equals_reference_on_real_clips(data_dir):

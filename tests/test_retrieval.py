@@ -123,12 +123,36 @@ def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
             )
             assert fused.stats["kernel_calls"] < slow.stats["kernel_calls"] or mode == "exact"
         c = query(lib, seqs, top=5, mode="cascade")
-        assert c.stats["admitted"] + sum(c.stats["skipped_at_level"].values()) == len(lib)
-        # the node tests' cells: the kernel's abandon at τ, the Python ones do not; the
-        # ranking of admitted clips computes the joints the walk left unknown
-        slow = query(lib, seqs, top=5, mode="cascade", fused=False)
-        assert 0 < c.stats["walk_cells"] <= slow.stats["walk_cells"] < slow.stats["dtw_cells"]
-        assert c.stats["admitted"] == 0 or c.stats["walk_cells"] < c.stats["dtw_cells"]
+        s = c.stats
+        assert s["admitted"] + sum(s["skipped_at_level"].values()) == len(lib)
+        # every clip is tested at the root, some tests are decided without a DTW; the
+        # ranking computes what the walk left unknown
+        assert len(lib) <= s["node_tests"] < 16 * len(lib)
+        assert 0 < s["node_tests_by_bound"] <= s["node_tests"]
+        assert s["walk_cells"] > 0 and (s["admitted"] == 0 or s["walk_cells"] < s["dtw_cells"])
+
+
+@pytest.mark.parametrize("scale", [0.6, 0.9])
+def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, data_dir, scale):
+    """Small τ: the straight-path bound rarely decides, the kernel's DTW abandoned at τ
+    does; the branches taken, so the matches, stay those of the Python cascade."""
+    _, lib = small_library
+    tight = lib.with_model(replace(lib.model, taus=tuple(scale * t for t in lib.model.taus)))
+    admitted = 0
+    for r in held_apart(8):
+        seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme), 0, 90)
+        fused = query(tight, seqs, top=5, mode="cascade")
+        slow = query(tight, seqs, top=5, mode="cascade", fused=False)
+        assert fused.stats["skipped_at_level"] == slow.stats["skipped_at_level"]
+        assert fused.stats["node_tests"] == slow.stats["node_tests"]
+        assert fused.stats["admitted"] == slow.stats["admitted"]
+        assert [m.clip for m in fused.matches] == [m.clip for m in slow.matches]
+        np.testing.assert_allclose(
+            [m.distance for m in fused.matches], [m.distance for m in slow.matches]
+        )
+        assert fused.stats["node_tests_by_bound"] < fused.stats["node_tests"]
+        admitted += fused.stats["admitted"]
+    assert 0 < admitted < 8 * len(lib)  # both branches taken
 
 
 def test_the_library_learns_which_labels_are_which_activity_from_its_own_clips(small_library):
