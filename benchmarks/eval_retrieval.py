@@ -27,11 +27,10 @@ clips of the other, in both directions.
 * Table 2 analogue: query time for N = 200 and N = 800 library clips and query
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
   side by side in one run, with DTW cells, and the agreement of the modes.
-  Also the cells of the clips that are *similar* at the tree's first node
-  (within its τ): a cascade that decides each node test it reaches computes
-  those, so all's cells over them bound what it can save, whatever its lower
-  bounds; and where the cascade's cells go: its node tests (those of the
-  first node apart) and the rest, the ranking of the clips it admits.
+  Also where the cascade's time goes: the walk of the tree alone (the same
+  tree with every leaf "different", so that nothing is ranked) against the
+  whole query, how many node tests the walk made and how many of them a
+  bound decided without a DTW, and how many clips it admitted to the ranking.
 """
 
 from __future__ import annotations
@@ -53,7 +52,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from engine import load_clip  # noqa: E402
-from engine.dtw import dtw_batch  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
@@ -227,19 +225,16 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
     return out
 
 
-def first_node_cells(lib, seqs, joint: int) -> tuple[int, int]:
-    """DTW cells at the tree's first node: of the clips similar there (a cascade deciding
-    its node tests computes at least these: a bound, however good, cannot skip a pair
-    within τ), and of the test of every clip abandoned at τ (what the cascade spends there)."""
-    scale = lib.dtw.scale()
-    q = np.asarray(seqs[joint]) * scale
-    every = np.arange(len(lib))
-    tau = lib.model.taus[joint]
-    d, tested = dtw_batch(
-        q, lib.scaled(joint), lib.offsets[joint], every, lib.dtw, np.full(len(lib), tau)
-    )
-    _, similar = dtw_batch(q, lib.scaled(joint), lib.offsets[joint], every[d <= tau], lib.dtw)
-    return similar, tested
+def walk_only(lib):
+    """The library with every leaf of its tree made "different": its cascade walks the tree
+    as the real one does and ranks nothing, so its time is the walk's share."""
+
+    def relabel(node: dict) -> dict:
+        if "leaf" in node:
+            return {**node, "leaf": "different"}
+        return {**node, "branches": {k: relabel(v) for k, v in node["branches"].items()}}
+
+    return lib.with_model(dataclasses.replace(lib.model, tree=relabel(lib.model.tree)))
 
 
 def timing_table(args, rng) -> dict:
@@ -258,17 +253,13 @@ def timing_table(args, rng) -> dict:
     for n in (200, 800):
         pick = np.sort(rng.choice(len(full), size=n, replace=False))
         lib = train(full.subset(pick), train_settings(args))
-        first = MODEL_INDEX[lib.model.tree["joint"]] if "joint" in lib.model.tree else None
+        walker = walk_only(lib)
         for length in (40, 90, 150, 240):
             per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
-            per_mode["cascade"]["walk_cells"] = []
-            must, tested = [], []
+            extra = ("walk_cells", "node_tests", "node_tests_by_bound", "admitted", "walk_ms")
+            per_mode["cascade"].update({k: [] for k in extra})
             for clip in query_clips:
                 seqs = clip_sequences(clip, 0, length)
-                if first is not None:
-                    similar, spent = first_node_cells(lib, seqs, first)
-                    must.append(similar)
-                    tested.append(spent)
                 for m in MODES:
                     query(lib, seqs, top=args.top, mode=m)  # warm
                     best = min((query(lib, seqs, top=args.top, mode=m) for _ in range(args.repeats)),
@@ -277,17 +268,17 @@ def timing_table(args, rng) -> dict:
                     per_mode[m]["cells"].append(best.stats["dtw_cells"])
                     per_mode[m]["joint_distances"].append(best.stats["joint_distances"])
                     if m == "cascade":
-                        per_mode[m]["walk_cells"].append(best.stats["walk_cells"])
+                        for k in extra[:-1]:
+                            per_mode[m][k].append(best.stats[k])
+                walk = min(query(walker, seqs, top=args.top, mode="cascade").stats["seconds"]
+                           for _ in range(args.repeats + 1))  # fmt: skip
+                per_mode["cascade"]["walk_ms"].append(1000 * walk)
             row = {m: {k: float(np.median(v)) for k, v in per_mode[m].items()} for m in MODES}
             row["all_over_cascade"] = row["all"]["ms"] / row["cascade"]["ms"]
             row["all_over_exact"] = row["all"]["ms"] / row["exact"]["ms"]
-            if must:
-                row["first_node_joint"] = lib.model.tree["joint"]
-                row["first_node_similar_cells"] = float(np.median(must))
-                row["first_node_test_cells"] = float(np.median(tested))
-                row["all_over_cascade_cells_bound"] = row["all"]["cells"] / max(
-                    1.0, float(np.median(must))
-                )
+            c = row["cascade"]
+            row["cascade_walk_share"] = c["walk_ms"] / c["ms"]
+            row["node_tests_by_bound_share"] = c["node_tests_by_bound"] / max(c["node_tests"], 1)
             table[f"N={n} A({length})"] = row
     return table
 
@@ -398,11 +389,9 @@ def print_report(report: dict) -> None:
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
               + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x"
-              + (f"  (cells: all / first-node similar {row['all_over_cascade_cells_bound']:.1f}x)"
-                 if "all_over_cascade_cells_bound" in row else "")
-              + f"  cascade cells: node tests {row['cascade']['walk_cells'] / max(row['cascade']['cells'], 1):.0%}"
-              + (f" (first node {row['first_node_test_cells'] / max(row['cascade']['cells'], 1):.0%})"
-                 if "first_node_test_cells" in row else ""))  # fmt: skip
+              + f"  cascade: walk {row['cascade']['walk_ms']:.2f} ms ({row['cascade_walk_share']:.0%}), "
+              f"node tests {row['cascade']['node_tests']:.0f} ({row['node_tests_by_bound_share']:.0%} by "
+              f"bound), admitted {row['cascade']['admitted']:.0f}")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
