@@ -35,6 +35,7 @@ rules, across the two capture sessions of the Bandai clips).
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
@@ -218,19 +219,16 @@ def query(
         picked = (_cascade_fused if fused else _cascade)(library, dist, w, cap, top, stats)
     else:
         picked = (_exact_fused if fused else _exact)(library, dist, w, cap, top, stats)
+    rows = dist.d[[c for c, _ in picked]].tolist()  # Python floats: numpy scalars cost here
     matches = [
         Match(
             c,
             library.clips[c].id,
             library.clips[c].label,
             d,
-            {
-                MODEL_JOINTS[j]: float(dist.d[c, j])
-                for j in range(N_MODEL)
-                if not np.isnan(dist.d[c, j])
-            },
+            {MODEL_JOINTS[j]: v for j, v in enumerate(row) if not math.isnan(v)},
         )
-        for c, d in picked
+        for (c, d), row in zip(picked, rows, strict=True)
     ]
     reject = library.model.reject if library.model else None
     label, confidence = knn_label(matches, reject)
