@@ -79,10 +79,12 @@ class _Distances:
     def __init__(self, library: Library, sequences: list[np.ndarray]) -> None:
         self.lib = library
         scale = library.dtw.scale()
-        self.query = [
-            np.ascontiguousarray(np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) * scale)
-            for s in sequences
-        ]
+        raw = [np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in sequences]
+        every = np.concatenate(raw)  # the exact mode's lower bounds read codes from the bits
+        bits = every[:, :4]
+        if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
+            raise ValueError("query elements: bits must be 0 or 1 and durations finite")
+        self.query = [np.ascontiguousarray(s * scale) for s in raw]
         self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0
         self.calls = 0
@@ -185,7 +187,8 @@ def query(
     fused: bool = True,
     rule: str | None = None,
 ) -> QueryResult:
-    """The ``top`` nearest clips to a query given as 16 element sequences (unscaled).
+    """The ``top`` nearest clips to a query given as 16 element sequences (unscaled:
+    bits 0 or 1 and log seconds, as :func:`engine.dtw.element_features` makes them).
 
     ``rule``: the query's semantic rule label (:func:`engine.semantics.query_rule`
     of its codes); an activity there overrules a kNN label of another activity.

@@ -102,6 +102,10 @@ def test_bad_queries(small_library):
     _, lib = small_library
     with pytest.raises(ValueError, match="mode"):
         query(lib, [np.zeros((1, 5))] * 16, mode="fast")
+    with pytest.raises(ValueError, match="bits must be 0 or 1"):
+        query(lib, [np.array([[0.5, 0, 0, 0, 0.1]])] * 16)
+    with pytest.raises(ValueError, match="durations finite"):
+        query(lib, [np.array([[0, 0, 0, 0, np.nan]])] * 16)
     with pytest.raises(ValueError, match="16 element sequences"):
         query(lib, [np.zeros((1, 5))] * 3)
     with pytest.raises(ValueError, match="learned tree"):
