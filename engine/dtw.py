@@ -113,32 +113,42 @@ def _dist(a, i, b, j):  # pragma: no cover
 
 
 @kernel
-def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
-    """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
-    the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
-    n = a.shape[0]
-    m = b.shape[0]
-    inf = np.inf
+def _ends(a, b, threshold):  # pragma: no cover
+    """(b, e) of DA(A→B), or (-1, -1) when there is no b or no e or e is out of reach."""
+    n, m = a.shape[0], b.shape[0]
     start = -1
     for j in range(m):
         if _dist(a, 0, b, j) <= threshold:
             start = j
             break
     if start < 0:
-        return inf, m
-    end = -1
+        return -1, -1
+    if n == 1:
+        return start, start
     for j in range(m - 1, -1, -1):
         if _dist(a, n - 1, b, j) <= threshold:
-            end = j
-            break
+            if j < start or j > start + 2 * (n - 1):
+                return -1, -1
+            return start, j
+    return -1, -1
+
+
+@kernel
+def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
+    """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
+    the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
+    n = a.shape[0]
+    m = b.shape[0]
+    inf = np.inf
+    start, end = _ends(a, b, threshold)
     cells = 2 * m
+    if start < 0:
+        return inf, cells
     norm = float(n) if normalise else 1.0
     limit = bound * norm
     if n == 1:
         v = _dist(a, 0, b, start)
         return (v / norm if v <= limit else inf), cells + 1
-    if end < start or end > start + 2 * (n - 1):
-        return inf, cells
     # Only cells on a path from (0, b) to (N-1, e) matter: j never decreases and grows by
     # at most 2 a row, so row i spans max(b, e - 2(N-1-i)) .. min(e, b + 2i). Cells just
     # outside the span are ∞ for the next row's reads; the rows swap instead of copying.
@@ -188,31 +198,6 @@ def _symmetric(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cove
     if d2 == np.inf:
         return np.inf, c1 + c2
     return 0.5 * (d1 + d2), c1 + c2
-
-
-@kernel
-def _ends(a, b, threshold):  # pragma: no cover
-    """(b, e) of DA(A→B), or (-1, -1) when there is no b or no e or e is out of reach.
-
-    :func:`_da` repeats this search inline on purpose: a call to this helper there, in
-    the hot path of every DTW, measured slower.
-    """
-    n, m = a.shape[0], b.shape[0]
-    start = -1
-    for j in range(m):
-        if _dist(a, 0, b, j) <= threshold:
-            start = j
-            break
-    if start < 0:
-        return -1, -1
-    if n == 1:
-        return start, start
-    for j in range(m - 1, -1, -1):
-        if _dist(a, n - 1, b, j) <= threshold:
-            if j < start or j > start + 2 * (n - 1):
-                return -1, -1
-            return start, j
-    return -1, -1
 
 
 @kernel
