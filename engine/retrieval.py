@@ -73,6 +73,17 @@ class QueryResult:
     stats: dict = field(default_factory=dict)
 
 
+def _bad_element(raw: list[np.ndarray]) -> None:
+    """Raise for the first element whose bits are not 0 or 1 or whose duration is not finite."""
+    for j, s in enumerate(raw):
+        for k, e in enumerate(s):
+            if not (np.isin(e[:4], (0.0, 1.0)).all() and np.isfinite(e[4])):
+                raise ValueError(
+                    f"query joint {MODEL_JOINTS[j]}, element {k}: bits must be 0 or 1 and "
+                    f"the duration finite, got {e.tolist()}"
+                )
+
+
 class _Distances:
     """Per-joint distances of the query to the library's clips, computed on demand."""
 
@@ -83,7 +94,7 @@ class _Distances:
         every = np.concatenate(raw)  # the exact mode's lower bounds read codes from the bits
         bits = every[:, :4]
         if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
-            raise ValueError("query elements: bits must be 0 or 1 and durations finite")
+            _bad_element(raw)
         self.query = [np.ascontiguousarray(s * scale) for s in raw]
         self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0

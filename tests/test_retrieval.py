@@ -102,10 +102,11 @@ def test_bad_queries(small_library):
     _, lib = small_library
     with pytest.raises(ValueError, match="mode"):
         query(lib, [np.zeros((1, 5))] * 16, mode="fast")
-    with pytest.raises(ValueError, match="bits must be 0 or 1"):
+    with pytest.raises(ValueError, match="joint root, element 0: bits must be 0 or 1"):
         query(lib, [np.array([[0.5, 0, 0, 0, 0.1]])] * 16)
-    with pytest.raises(ValueError, match="durations finite"):
-        query(lib, [np.array([[0, 0, 0, 0, np.nan]])] * 16)
+    bad = [np.zeros((2, 5))] * 3 + [np.array([[0, 0, 0, 0, 0.1], [0, 0, 0, 0, np.nan]])]
+    with pytest.raises(ValueError, match=r"element 1: .* the duration finite"):
+        query(lib, bad + [np.zeros((2, 5))] * 12)
     with pytest.raises(ValueError, match="16 element sequences"):
         query(lib, [np.zeros((1, 5))] * 3)
     with pytest.raises(ValueError, match="learned tree"):
