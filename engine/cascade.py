@@ -9,8 +9,8 @@ capped, weighted sum in joint order).
 
 A node test only asks "D_j ≤ τ_j?", and it takes the same branch as the
 Python cascade's full DTW, decided as cheaply as it can be
-(:func:`engine.dtw._within`): a missing or unreachable boundary makes D_j
-exactly ∞; the cost of the straight warping paths bounds D_j from above and
+(:func:`engine.dtw._upper`, then a DTW if need be): a missing or unreachable
+boundary makes D_j exactly ∞; the cost of the straight warping paths bounds D_j from above and
 says "similar" in O(N + M) when it is within τ_j; only otherwise does a DTW
 run, abandoned at τ_j. The larger the learned τ_j (about the boundary
 threshold in the evaluation's libraries of 200 and 800 clips, smaller in
@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine._numba import kernel
-from engine.dtw import N_FEATURES, _symmetric, _upper, _within
+from engine.dtw import N_FEATURES, _symmetric, _upper
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 
@@ -93,9 +93,10 @@ def _rank_clip(
         if room < 0.0:
             return np.inf, cells, computed
         bound = np.inf if room >= cap else room
-        a = qflat[qoff[j] : qoff[j + 1]]
-        b = lflat[loff[j, c] : loff[j, c + 1]]
-        v, n = _symmetric(a, b, threshold, normalise, bound, prev, cur)
+        v, n = _symmetric(
+            qflat, qoff[j], qoff[j + 1] - qoff[j], lflat, loff[j, c], loff[j, c + 1] - loff[j, c],
+            threshold, normalise, bound, prev, cur,
+        )  # fmt: skip
         cells += n
         computed += 1
         if v == np.inf and bound < np.inf:
@@ -154,16 +155,29 @@ def _cascade_kernel(
             j = node_joint[node]
             v = d[c, j]
             if np.isnan(v):
-                a = qflat[qoff[j] : qoff[j + 1]]
-                b = lflat[loff[j, c] : loff[j, c + 1]]
-                similar, v, estimate[j], n, bounded = _within(
-                    a, b, threshold, normalise, taus[j], prev, cur
-                )
-                cells += n
+                a0, n = qoff[j], qoff[j + 1] - qoff[j]
+                b0, m = loff[j, c], loff[j, c + 1] - loff[j, c]
+                # D_j ≤ τ_j? ∞ exactly, or within τ_j by the straight paths: no DTW; else
+                # the DTW abandoned at τ_j (∞ past it: D_j > τ_j, its value not known)
+                upper, exact, k = _upper(qflat, a0, n, lflat, b0, m, threshold, normalise)
+                cells += k
                 tests += 1
-                by_bound += bounded
-                if not np.isnan(v):
-                    d[c, j] = v  # exact; NaN where a bound decided or the DTW was abandoned
+                estimate[j] = upper
+                if exact:
+                    d[c, j] = upper
+                    similar = upper <= taus[j]
+                    by_bound += 1
+                elif upper <= taus[j]:
+                    similar = True
+                    by_bound += 1
+                else:
+                    v, k = _symmetric(
+                        qflat, a0, n, lflat, b0, m, threshold, normalise, taus[j], prev, cur
+                    )
+                    cells += k
+                    similar = v <= taus[j]
+                    if similar:
+                        d[c, j] = estimate[j] = v
             else:
                 similar = v <= taus[j]
             node = node_sim[node] if similar else node_diff[node]
@@ -178,9 +192,10 @@ def _cascade_kernel(
             j = order[r]
             v = d[c, j]
             if np.isnan(v) and np.isnan(estimate[j]) and r < n_bounded:
-                a = qflat[qoff[j] : qoff[j + 1]]
-                b = lflat[loff[j, c] : loff[j, c + 1]]
-                estimate[j], exact, n = _upper(a, b, threshold, normalise)
+                estimate[j], exact, n = _upper(
+                    qflat, qoff[j], qoff[j + 1] - qoff[j], lflat, loff[j, c],
+                    loff[j, c + 1] - loff[j, c], threshold, normalise,
+                )  # fmt: skip
                 cells += n
                 if exact:
                     v = d[c, j] = estimate[j]
@@ -325,9 +340,3 @@ def flat_library(library) -> tuple[np.ndarray, np.ndarray]:
         offsets = np.ascontiguousarray(library.offsets + starts[:-1, None])
         cached = library.cache["flat"] = (flat, offsets)
     return cached
-
-
-def flat_query(query: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    offsets = np.concatenate([[0], np.cumsum([len(q) for q in query])]).astype(np.int64)
-    flat = np.ascontiguousarray(np.concatenate(query)) if offsets[-1] else np.zeros((0, N_FEATURES))
-    return flat, offsets

@@ -112,13 +112,18 @@ def _dist(a, i, b, j):  # pragma: no cover
     return math.sqrt(x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + x4 * x4)
 
 
+# A sequence is a run of rows of a 2-D array: (array, first row, length). The kernels take
+# the flat arrays of a query and a library with offsets rather than slices of them:
+# a slice is a new array object per pair, and its reference counting cost a quarter
+# of a node test on short windows.
+
+
 @kernel
-def _ends(a, b, threshold):  # pragma: no cover
+def _ends(a, a0, n, b, b0, m, threshold):  # pragma: no cover
     """(b, e) of DA(A→B), or (-1, -1) when there is no b or no e or e is out of reach."""
-    n, m = a.shape[0], b.shape[0]
     start = -1
     for j in range(m):
-        if _dist(a, 0, b, j) <= threshold:
+        if _dist(a, a0, b, b0 + j) <= threshold:
             start = j
             break
     if start < 0:
@@ -126,7 +131,7 @@ def _ends(a, b, threshold):  # pragma: no cover
     if n == 1:
         return start, start
     for j in range(m - 1, -1, -1):
-        if _dist(a, n - 1, b, j) <= threshold:
+        if _dist(a, a0 + n - 1, b, b0 + j) <= threshold:
             if j < start or j > start + 2 * (n - 1):
                 return -1, -1
             return start, j
@@ -134,25 +139,23 @@ def _ends(a, b, threshold):  # pragma: no cover
 
 
 @kernel
-def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
+def _da(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: no cover
     """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
     the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
-    n = a.shape[0]
-    m = b.shape[0]
     inf = np.inf
-    start, end = _ends(a, b, threshold)
+    start, end = _ends(a, a0, n, b, b0, m, threshold)
     cells = 2 * m
     if start < 0:
         return inf, cells
     norm = float(n) if normalise else 1.0
     limit = bound * norm
     if n == 1:
-        v = _dist(a, 0, b, start)
+        v = _dist(a, a0, b, b0 + start)
         return (v / norm if v <= limit else inf), cells + 1
     # Only cells on a path from (0, b) to (N-1, e) matter: j never decreases and grows by
     # at most 2 a row, so row i spans max(b, e - 2(N-1-i)) .. min(e, b + 2i). Cells just
     # outside the span are ∞ for the next row's reads; the rows swap instead of copying.
-    prev[start] = _dist(a, 0, b, start)
+    prev[start] = _dist(a, a0, b, b0 + start)
     _fence(prev, start, start, m)
     for i in range(1, n):
         lo = max(start, end - 2 * (n - 1 - i))
@@ -166,7 +169,7 @@ def _da(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
                 p = prev[j - 2]
             v = inf
             if p < inf:
-                v = p + _dist(a, i, b, j)
+                v = p + _dist(a, a0 + i, b, b0 + j)
                 if v < best:
                     best = v
             cur[j] = v
@@ -188,72 +191,57 @@ def _fence(row, lo, hi, m):  # pragma: no cover
 
 
 @kernel
-def _symmetric(a, b, threshold, normalise, bound, prev, cur):  # pragma: no cover
-    if a.shape[0] == 0 or b.shape[0] == 0:
-        return (0.0 if a.shape[0] == b.shape[0] else np.inf), 0
-    d1, c1 = _da(a, b, threshold, normalise, 2.0 * bound, prev, cur)
+def _symmetric(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: no cover
+    """D(A, B), ∞ past ``bound``; returns (value, cells)."""
+    if n == 0 or m == 0:
+        return (0.0 if n == m else np.inf), 0
+    d1, c1 = _da(a, a0, n, b, b0, m, threshold, normalise, 2.0 * bound, prev, cur)
     if d1 == np.inf:
         return np.inf, c1
-    d2, c2 = _da(b, a, threshold, normalise, 2.0 * bound - d1, prev, cur)
+    d2, c2 = _da(b, b0, m, a, a0, n, threshold, normalise, 2.0 * bound - d1, prev, cur)
     if d2 == np.inf:
         return np.inf, c1 + c2
     return 0.5 * (d1 + d2), c1 + c2
 
 
 @kernel
-def _path_da(a, b, start, end, normalise):  # pragma: no cover
+def _path_da(a, a0, n, b, b0, start, end, normalise):  # pragma: no cover
     """DA along the straight path from (0, b) to (N−1, e): an upper bound of DA(A→B).
     Row i takes column b + round(i·(e − b)/(N − 1)); the slope is at most 2, so every step
     is one of the recursion's."""
-    n = a.shape[0]
     if n == 1:
-        return _dist(a, 0, b, start)  # exactly DA: a one-element sequence matches at b
+        return _dist(a, a0, b, b0 + start)  # exactly DA: a one-element sequence matches at b
     total = 0.0
     span = end - start
     for i in range(n):
-        total += _dist(a, i, b, start + (2 * i * span + n - 1) // (2 * (n - 1)))
+        total += _dist(a, a0 + i, b, b0 + start + (2 * i * span + n - 1) // (2 * (n - 1)))
     return total / n if normalise else total
 
 
 @kernel
-def _upper(a, b, threshold, normalise):  # pragma: no cover
+def _upper(a, a0, n, b, b0, m, threshold, normalise):  # pragma: no cover
     """An upper bound of D(A, B) in O(N + M), and whether it is D itself: exactly ∞ when a
     b or an e is missing or out of reach, else the cost of the straight paths. Returns
     (bound, exact, cells), the cells counting the boundary scans' worst case."""
-    n, m = a.shape[0], b.shape[0]
     if n == 0 or m == 0:
         return (0.0 if n == m else np.inf), True, 0
-    s1, e1 = _ends(a, b, threshold)
+    s1, e1 = _ends(a, a0, n, b, b0, m, threshold)
     if s1 < 0:
         return np.inf, True, 2 * m
-    s2, e2 = _ends(b, a, threshold)
+    s2, e2 = _ends(b, b0, m, a, a0, n, threshold)
     if s2 < 0:
         return np.inf, True, 2 * (m + n)
-    upper = 0.5 * (_path_da(a, b, s1, e1, normalise) + _path_da(b, a, s2, e2, normalise))
+    upper = 0.5 * (
+        _path_da(a, a0, n, b, b0, s1, e1, normalise) + _path_da(b, b0, m, a, a0, s2, e2, normalise)
+    )
     return upper, False, 3 * (m + n)
-
-
-@kernel
-def _within(a, b, threshold, normalise, tau, prev, cur):  # pragma: no cover
-    """Whether D(A, B) ≤ tau, from :func:`_upper` where it decides, else from the DTW
-    abandoned at tau. Returns (similar, D or NaN when only bounded, an estimate of D,
-    cells, whether the bound decided without a DTW)."""
-    upper, exact, cells = _upper(a, b, threshold, normalise)
-    if exact:
-        return upper <= tau, upper, upper, cells, True
-    if upper <= tau:
-        return True, np.nan, upper, cells, True
-    v, k = _symmetric(a, b, threshold, normalise, tau, prev, cur)
-    cells += k
-    if v <= tau:
-        return True, v, v, cells, False
-    return False, np.nan, upper, cells, False  # abandoned past tau: D > tau, not known
 
 
 @kernel
 def _batch(query, lib, offsets, candidates, bounds, threshold, normalise, out):  # pragma: no cover
     """D(query, clip c) for each candidate c into ``out``; returns the cells computed."""
-    longest = query.shape[0]
+    n = query.shape[0]
+    longest = n
     for c in candidates:
         length = offsets[c + 1] - offsets[c]
         if length > longest:
@@ -263,10 +251,12 @@ def _batch(query, lib, offsets, candidates, bounds, threshold, normalise, out): 
     cells = 0
     for k in range(candidates.shape[0]):
         c = candidates[k]
-        seq = lib[offsets[c] : offsets[c + 1]]
-        d, n = _symmetric(query, seq, threshold, normalise, bounds[k], prev, cur)
+        d, used = _symmetric(
+            query, 0, n, lib, offsets[c], offsets[c + 1] - offsets[c], threshold, normalise,
+            bounds[k], prev, cur,
+        )  # fmt: skip
         out[k] = d
-        cells += n
+        cells += used
     return cells
 
 
@@ -285,10 +275,12 @@ def dtw_distance(
     scale = s.scale()
     a = _prepare(a, "a") * scale
     b = _prepare(b, "b") * scale
-    n = max(a.shape[0], b.shape[0]) + 1
+    n, m = a.shape[0], b.shape[0]
+    rows = max(n, m) + 1
     d, _ = _symmetric(
-        a, b, float(s.threshold), bool(s.normalise), float(bound), np.empty(n), np.empty(n)
-    )
+        a, 0, n, b, 0, m, float(s.threshold), bool(s.normalise), float(bound),
+        np.empty(rows), np.empty(rows),
+    )  # fmt: skip
     return float(d)
 
 
@@ -351,30 +343,24 @@ def element_codes(elements: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def _reachable(a, b, threshold):  # pragma: no cover
-    """Whether DA(A→B) is finite without a bound: b and e exist and e can be reached."""
-    return _ends(a, b, threshold)[0] >= 0
-
-
-@kernel
 def _pair_lower_bound(
-    a, acodes, amask, b, bcodes, bmask, threshold, normalise, bit_w, table
+    a, acodes, amask, b, bcodes, b0, m, bmask, threshold, normalise, bit_w, table
 ):  # pragma: no cover
-    """A lower bound of D(A, B): exactly ∞ where a boundary has no match or cannot be reached,
-    else from code sets: each element costs at least sqrt(w · bits it differs in from the
-    nearest code present on the other side). O(N + M)."""
+    """A lower bound of D(A, B), B the ``m`` rows from ``b0`` of ``b`` and ``bcodes``:
+    exactly ∞ where a boundary has no match or cannot be reached, else from code sets:
+    each element costs at least sqrt(w · bits it differs in from the nearest code present
+    on the other side). O(N + M)."""
     n = a.shape[0]
-    m = b.shape[0]
     if n == 0 or m == 0:
         return 0.0 if n == m else np.inf
-    if not (_reachable(a, b, threshold) and _reachable(b, a, threshold)):
+    if _ends(a, 0, n, b, b0, m, threshold)[0] < 0 or _ends(b, b0, m, a, 0, n, threshold)[0] < 0:
         return np.inf
     s1 = 0.0
     for i in range(n):
         s1 += math.sqrt(bit_w * table[acodes[i], bmask])
     s2 = 0.0
     for i in range(m):
-        s2 += math.sqrt(bit_w * table[bcodes[i], amask])
+        s2 += math.sqrt(bit_w * table[bcodes[b0 + i], amask])
     if normalise:
         s1 /= n
         s2 /= m
@@ -391,19 +377,10 @@ def _lower_bounds(
         qmask |= 1 << qcodes[i]
     for k in range(candidates.shape[0]):
         c = candidates[k]
-        lo, hi = offsets[c], offsets[c + 1]
         out[k] = _pair_lower_bound(
-            query,
-            qcodes,
-            qmask,
-            lib[lo:hi],
-            codes[lo:hi],
-            masks[c],
-            threshold,
-            normalise,
-            bit_w,
-            table,
-        )
+            query, qcodes, qmask, lib, codes, offsets[c], offsets[c + 1] - offsets[c], masks[c],
+            threshold, normalise, bit_w, table,
+        )  # fmt: skip
 
 
 def lower_bounds(

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, flat_query, tree_arrays
+from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, tree_arrays
 from engine.dtw import N_FEATURES, dtw_batch, element_codes, lower_bounds
 from engine.library import Library
 from engine.semantics import ACTIVITIES
@@ -95,7 +95,11 @@ class _Distances:
         bits = every[:, :4]
         if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
             _bad_element(raw)
-        self.query = [np.ascontiguousarray(s * scale) for s in raw]
+        # one scaled array for the kernels that take the query whole, views of it per joint
+        self.offsets = np.concatenate([[0], np.cumsum([len(s) for s in raw])]).astype(np.int64)
+        self.flat = np.ascontiguousarray(every * scale)
+        o = self.offsets.tolist()
+        self.query = [self.flat[o[j] : o[j + 1]] for j in range(len(raw))]
         self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0
         self.calls = 0
@@ -286,10 +290,9 @@ BOUNDED_SHARE = 0.8
 
 
 def _fused_inputs(library: Library, dist: _Distances, w: np.ndarray):
-    qflat, qoff = flat_query(dist.query)
     lflat, loff = flat_library(library)
     order = np.array([j for j in np.argsort(-w, kind="stable") if w[j] > 0], dtype=np.int64)
-    return qflat, qoff, lflat, loff, order
+    return dist.flat, dist.offsets, lflat, loff, order
 
 
 def _cascade_fused(

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from engine import load_clip
-from engine.dtw import DtwSettings, _upper, _within, dtw_batch, dtw_distance, element_features
+from engine.dtw import (
+    DtwSettings,
+    _upper,
+    dtw_batch,
+    dtw_distance,
+    element_codes,
+    element_features,
+    lower_bounds,
+)
 
 import naive
 from conftest import DATA
@@ -91,14 +99,12 @@ def test_equals_reference_on_random_sequences(normalise):
 
 
 @pytest.mark.parametrize("normalise", [True, False])
-def test_the_node_test_bound_and_verdict_equal_the_reference(normalise):
-    """:func:`_upper` is the straight paths' cost (≥ D; exactly ∞ where D is) and
-    :func:`_within` says D ≤ τ exactly when the reference does, with D where it gives one."""
+def test_the_straight_path_bound_equals_the_reference(normalise):
+    """:func:`_upper` is the straight paths' cost, ≥ D, and exactly ∞ where D is; it reads
+    its sequences at their offsets in larger arrays, as the cascade passes them."""
     rng = np.random.default_rng(23)
     s = DtwSettings(threshold=1.5, normalise=normalise)
-    n = 40
-    prev, cur = np.empty(n), np.empty(n)
-    by_bound = by_dtw = 0
+    tight = 0
     for k in range(300):
         top = 9 if k < 150 else 25
         a, b = random_seq(rng, rng.integers(1, top)), random_seq(rng, rng.integers(1, top))
@@ -108,24 +114,17 @@ def test_the_node_test_bound_and_verdict_equal_the_reference(normalise):
             naive.straight_path_da(a.tolist(), b.tolist(), w, s.threshold, normalise)
             + naive.straight_path_da(b.tolist(), a.tolist(), w, s.threshold, normalise)
         )
-        sa, sb = a * s.scale(), b * s.scale()
-        upper, exact, _ = _upper(sa, sb, s.threshold, normalise)
+        pad = random_seq(rng, 3) * s.scale()
+        flat_a = np.concatenate([pad, a * s.scale(), pad])
+        flat_b = np.concatenate([pad[:1], b * s.scale()])
+        upper, exact, _ = _upper(flat_a, 3, len(a), flat_b, 1, len(b), s.threshold, normalise)
         assert exact == math.isinf(ref)
         if exact:
             assert math.isinf(upper)
             continue
         assert upper == pytest.approx(path, rel=1e-12) and upper >= ref - 1e-12
-        for tau in (0.5 * ref, ref, 0.5 * (ref + upper), upper, 2.0 * upper + 0.1):
-            similar, value, estimate, _, bounded = _within(sa, sb, s.threshold, normalise,
-                                                          tau, prev, cur)  # fmt: skip
-            assert similar == (ref <= tau + 1e-12 * max(1.0, ref)) or math.isclose(ref, tau)
-            if math.isnan(value):
-                assert bounded == similar and (not similar or estimate <= tau)
-            else:
-                assert value == pytest.approx(ref, rel=1e-12) and not bounded
-            by_bound += bounded
-            by_dtw += not bounded
-    assert by_bound > 100 and by_dtw > 100
+        tight += upper <= ref * (1 + 1e-12)
+    assert 0 < tight < 300  # the bound is D itself on some pairs, not on all
 
 
 def test_equals_reference_on_real_clips(data_dir):
@@ -169,3 +168,26 @@ def test_batch_equals_single_and_abandons_against_bounds():
         dtw_batch(query, lib, offsets, np.array([60]), s)
     with pytest.raises(ValueError, match=r"\(k, 5\)"):
         dtw_distance(np.zeros((3, 4)), query, s)
+
+
+@pytest.mark.parametrize("normalise", [True, False])
+def test_the_exact_modes_lower_bound_is_below_d_and_infinite_where_d_is(normalise):
+    """:func:`lower_bounds` over a packed library (flat rows + offsets, as the exact mode
+    passes them): never above D, exactly ∞ where D is, and above 0 on some pairs."""
+    rng = np.random.default_rng(5)
+    s = DtwSettings(threshold=1.5, normalise=normalise)
+    seqs = [random_seq(rng, rng.integers(1, 12)) for _ in range(120)]
+    offsets = np.concatenate([[0], np.cumsum([len(q) for q in seqs])])
+    flat = np.concatenate(seqs)
+    codes = element_codes(flat)
+    masks = np.array([np.bitwise_or.reduce(1 << element_codes(q)) for q in seqs])
+    every = np.arange(len(seqs))
+    positive = 0
+    for query in seqs[:20]:
+        d, _ = dtw_batch(query * s.scale(), flat * s.scale(), offsets, every, s)
+        lb = lower_bounds(query * s.scale(), flat * s.scale(), codes, offsets, masks, every, s)
+        assert np.array_equal(np.isinf(lb), np.isinf(d))
+        finite = np.isfinite(d)
+        assert (lb[finite] <= d[finite] + 1e-12).all()
+        positive += int((lb[finite] > 0).sum())
+    assert positive > 0
