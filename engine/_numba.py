@@ -81,11 +81,21 @@ def _cache_dir() -> str:
 CACHE_DIR = _cache_dir()
 
 
-def kernel(func):
-    """Compile ``func`` with the project's numba options, cached under :data:`CACHE_DIR`."""
+def kernel(func=None, *, inline: bool = False):
+    """Compile ``func`` with the project's numba options, cached under :data:`CACHE_DIR`.
+
+    ``@kernel(inline=True)`` marks a per-pair helper that other kernels call in their hot
+    loops: numba inlines its body into them. A called kernel that takes arrays pays for
+    their reference counts on every call, which on the short DTW pairs of a query was a
+    third of their cost (800 pairs of a 40-frame window: about 140 µs with the DP row
+    loop called, 100 µs inlined). Only that loop is: inlining every helper tripled the
+    cascade's first compile for nothing more.
+    """
+    if func is None:
+        return lambda f: kernel(f, inline=inline)
     saved = config.CACHE_DIR
     config.CACHE_DIR = CACHE_DIR  # read when the dispatcher's cache is made, just below
     try:
-        return njit(**NJIT_OPTIONS)(func)
+        return njit(**NJIT_OPTIONS, inline="always" if inline else "never")(func)
     finally:
         config.CACHE_DIR = saved

@@ -138,7 +138,7 @@ def _ends(a, a0, n, b, b0, m, threshold):  # pragma: no cover
     return -1, -1
 
 
-@kernel
+@kernel(inline=True)
 def _da(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: no cover
     """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
     the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
@@ -323,17 +323,22 @@ def dtw_batch(
 
 
 @functools.cache
-def min_hamming_table() -> np.ndarray:
-    """MINHAM[c, m]: fewest differing bits between code c and any code in the 16-bit set m."""
-    pop = np.array([bin(x).count("1") for x in range(16)], dtype=np.uint8)
-    table = np.full((16, 1 << 16), 4, dtype=np.uint8)
+def hamming_rings() -> np.ndarray:
+    """RINGS[c, k]: the 16-bit set of the codes that differ from code c in exactly k bits."""
+    rings = np.zeros((16, 5), dtype=np.int64)
     for c in range(16):
-        dist = pop[np.arange(16) ^ c]
-        for other in range(16):
-            has = (np.arange(1 << 16) >> other) & 1
-            table[c] = np.where(has.astype(bool), np.minimum(table[c], dist[other]), table[c])
-    table[:, 0] = 4
-    return table
+        for x in range(16):
+            rings[c, bin(c ^ x).count("1")] |= 1 << x
+    return rings
+
+
+@kernel
+def _nearest_bits(code, mask, rings):  # pragma: no cover
+    """Fewest bits in which ``code`` differs from a code of the set ``mask`` (4 if empty)."""
+    k = 0
+    while k < 4 and (mask & rings[code, k]) == 0:
+        k += 1
+    return k
 
 
 def element_codes(elements: np.ndarray) -> np.ndarray:
@@ -343,44 +348,53 @@ def element_codes(elements: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def _pair_lower_bound(
-    a, acodes, amask, b, bcodes, b0, m, bmask, threshold, normalise, bit_w, table
-):  # pragma: no cover
-    """A lower bound of D(A, B), B the ``m`` rows from ``b0`` of ``b`` and ``bcodes``:
-    exactly ∞ where a boundary has no match or cannot be reached, else from code sets:
-    each element costs at least sqrt(w · bits it differs in from the nearest code present
-    on the other side). O(N + M)."""
-    n = a.shape[0]
-    if n == 0 or m == 0:
-        return 0.0 if n == m else np.inf
-    if _ends(a, 0, n, b, b0, m, threshold)[0] < 0 or _ends(b, b0, m, a, 0, n, threshold)[0] < 0:
-        return np.inf
-    s1 = 0.0
-    for i in range(n):
-        s1 += math.sqrt(bit_w * table[acodes[i], bmask])
-    s2 = 0.0
-    for i in range(m):
-        s2 += math.sqrt(bit_w * table[bcodes[b0 + i], amask])
-    if normalise:
-        s1 /= n
-        s2 /= m
-    return 0.5 * (s1 + s2)
+def _query_codes(codes, rings, roots, count, cost):  # pragma: no cover
+    """Of the query's codes: how many of each code (``count``), and what an element of each
+    code costs at least against them (``cost[c]`` = sqrt(w · fewest bits in which c
+    differs from a query code))."""
+    mask = 0
+    count[:] = 0
+    for i in range(codes.shape[0]):
+        mask |= 1 << codes[i]
+        count[codes[i]] += 1
+    for c in range(16):
+        cost[c] = roots[_nearest_bits(c, mask, rings)]
 
 
 @kernel
 def _lower_bounds(
-    query, qcodes, lib, codes, offsets, masks, candidates, threshold, normalise, bit_w, table, out
-):  # pragma: no cover
-    """:func:`_pair_lower_bound` of the query and each candidate."""
-    qmask = 0
-    for i in range(query.shape[0]):
-        qmask |= 1 << qcodes[i]
+    query, a0, n, qcodes, lib, codes, offsets, masks, candidates, threshold, normalise, roots,
+    rings, out,
+):  # pragma: no cover  # fmt: skip
+    """A lower bound of D(query, c) for each candidate c (the query the ``n`` rows of
+    ``query`` and ``qcodes`` from ``a0``): exactly ∞ where a boundary has no
+    match or cannot be reached, else from code sets: each element costs at least
+    sqrt(w · bits it differs in from the nearest code present on the other side).
+    O(M + 16) per clip, no square roots (``roots[k]`` = sqrt(w · k)). Written out in the
+    loop: as a called kernel the bound cost three times as much."""
+    count = np.zeros(16, dtype=np.int64)
+    cost = np.empty(16)
+    _query_codes(qcodes[a0 : a0 + n], rings, roots, count, cost)
     for k in range(candidates.shape[0]):
         c = candidates[k]
-        out[k] = _pair_lower_bound(
-            query, qcodes, qmask, lib, codes, offsets[c], offsets[c + 1] - offsets[c], masks[c],
-            threshold, normalise, bit_w, table,
-        )  # fmt: skip
+        b0, m = offsets[c], offsets[c + 1] - offsets[c]
+        if n == 0 or m == 0:
+            out[k] = 0.0 if n == m else np.inf
+            continue
+        if (
+            _ends(query, a0, n, lib, b0, m, threshold)[0] < 0
+            or _ends(lib, b0, m, query, a0, n, threshold)[0] < 0
+        ):
+            out[k] = np.inf
+            continue
+        s1 = 0.0
+        for code in range(16):
+            if count[code]:
+                s1 += count[code] * roots[_nearest_bits(code, masks[c], rings)]
+        s2 = 0.0
+        for i in range(b0, b0 + m):
+            s2 += cost[codes[i]]
+        out[k] = 0.5 * (s1 / n + s2 / m) if normalise else 0.5 * (s1 + s2)
 
 
 def lower_bounds(
@@ -398,6 +412,8 @@ def lower_bounds(
     out = np.empty(len(candidates))
     _lower_bounds(
         query,
+        0,
+        len(query),
         qcodes,
         _prepare(lib, "lib"),
         np.ascontiguousarray(lib_codes, dtype=np.int64),
@@ -406,8 +422,45 @@ def lower_bounds(
         np.ascontiguousarray(candidates, dtype=np.int64),
         float(settings.threshold),
         bool(settings.normalise),
-        float(settings.bit_weight),
-        min_hamming_table(),
+        np.sqrt(settings.bit_weight * np.arange(5.0)),
+        hamming_rings(),
         out,
     )
+    return out
+
+
+@kernel
+def _joint_lower_bounds(
+    qflat, qoff, qcodes, lflat, loff, lcodes, masks, joints, threshold, normalise, roots, rings, out
+):  # pragma: no cover
+    """:func:`_lower_bounds` of every clip for each of ``joints`` into ``out[:, j]``, over the
+    flat arrays of the query and the library with their ``(16 [, n] + 1)`` offsets."""
+    every = np.arange(out.shape[0])
+    for j in joints:
+        _lower_bounds(
+            qflat, qoff[j], qoff[j + 1] - qoff[j], qcodes, lflat, lcodes, loff[j], masks[j],
+            every, threshold, normalise, roots, rings, out[:, j],
+        )  # fmt: skip
+
+
+def joint_lower_bounds(
+    qflat: np.ndarray,
+    qoff: np.ndarray,
+    qcodes: np.ndarray,
+    lflat: np.ndarray,
+    loff: np.ndarray,
+    lcodes: np.ndarray,
+    masks: np.ndarray,
+    joints: np.ndarray,
+    settings: DtwSettings,
+) -> np.ndarray:
+    """Lower bounds ``(n clips, 16)`` of each of ``joints`` (0 elsewhere), in one call: the
+    query and the library as flat scaled rows with their codes and offsets, ``masks`` the
+    ``(16, n)`` code sets of the library's sequences."""
+    out = np.zeros((loff.shape[1] - 1, loff.shape[0]))
+    _joint_lower_bounds(
+        qflat, qoff, qcodes, lflat, loff, lcodes, masks, joints, float(settings.threshold),
+        bool(settings.normalise), np.sqrt(settings.bit_weight * np.arange(5.0)), hamming_rings(),
+        out,
+    )  # fmt: skip
     return out

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, tree_arrays
-from engine.dtw import N_FEATURES, dtw_batch, element_codes, lower_bounds
+from engine.dtw import N_FEATURES, dtw_batch, element_codes, joint_lower_bounds, lower_bounds
 from engine.library import Library
 from engine.semantics import ACTIVITIES
 from engine.skeleton import MODEL_JOINTS, N_MODEL
@@ -96,6 +96,7 @@ class _Distances:
         if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
             _bad_element(raw)
         # one scaled array for the kernels that take the query whole, views of it per joint
+        self.codes = element_codes(every) if len(every) else np.zeros(0, np.int64)
         self.offsets = np.concatenate([[0], np.cumsum([len(s) for s in raw])]).astype(np.int64)
         self.flat = np.ascontiguousarray(every * scale)
         o = self.offsets.tolist()
@@ -329,19 +330,11 @@ def _exact_fused(
 ) -> list:
     n = len(library)
     qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
-    codes, masks = _code_index(library)
+    lcodes, masks = _flat_codes(library)
     every = np.arange(n)
-    lbs = np.zeros((n, N_MODEL))  # per joint; 0 for the unweighted joints
-    for j in order:
-        lbs[:, j] = lower_bounds(
-            dist.query[j],
-            library.scaled(j),
-            codes[j],
-            library.offsets[j],
-            masks[j],
-            every,
-            library.dtw,
-        )
+    lbs = joint_lower_bounds(
+        qflat, qoff, dist.codes, lflat, loff, lcodes, masks, order, library.dtw
+    )
     lb_total = (np.minimum(lbs, cap) * w).sum(axis=1)  # the kernel keeps 1e-9 slack for order
     by_bound = np.lexsort((every, lb_total)).astype(np.int64)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
@@ -488,4 +481,16 @@ def _code_index(library: Library) -> tuple[list[np.ndarray], list[np.ndarray]]:
                 m[k] = np.bitwise_or.reduce(bits[o[k] : o[k + 1]]) if o[k + 1] > o[k] else 0
             masks.append(m)
         cached = library.cache["codes"] = (codes, masks)
+    return cached
+
+
+def _flat_codes(library: Library) -> tuple[np.ndarray, np.ndarray]:
+    """The codes of :func:`engine.cascade.flat_library`'s rows, and the ``(16, n)`` code sets."""
+    cached = library.cache.get("flat_codes")
+    if cached is None:
+        codes, masks = _code_index(library)
+        cached = library.cache["flat_codes"] = (
+            np.concatenate(codes).astype(np.int64),
+            np.ascontiguousarray(np.stack(masks)),
+        )
     return cached

@@ -10,11 +10,13 @@ import pytest
 from engine import load_clip
 from engine.dtw import (
     DtwSettings,
+    _nearest_bits,
     _upper,
     dtw_batch,
     dtw_distance,
     element_codes,
     element_features,
+    hamming_rings,
     lower_bounds,
 )
 
@@ -191,3 +193,13 @@ def test_the_exact_modes_lower_bound_is_below_d_and_infinite_where_d_is(normalis
         assert (lb[finite] <= d[finite] + 1e-12).all()
         positive += int((lb[finite] > 0).sum())
     assert positive > 0
+
+
+def test_the_fewest_differing_bits_to_a_code_set():
+    rng = np.random.default_rng(2)
+    rings = hamming_rings()
+    for mask in [0, 1, 1 << 15, 0xFFFF, *rng.integers(1, 1 << 16, 300).tolist()]:
+        present = [x for x in range(16) if mask >> x & 1]
+        for code in range(16):
+            want = min((bin(code ^ x).count("1") for x in present), default=4)
+            assert _nearest_bits(code, mask, rings) == want
