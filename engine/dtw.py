@@ -161,17 +161,26 @@ def _da(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: 
         lo = max(start, end - 2 * (n - 1 - i))
         hi = min(end, start + 2 * i)
         best = inf
+        # row i's features in locals: the stores into `cur` could alias `a`, so the
+        # compiler would load them again for every cell; ∞ + d stays ∞ without a branch
+        r = a0 + i
+        y0, y1, y2, y3, y4 = a[r, 0], a[r, 1], a[r, 2], a[r, 3], a[r, 4]
         for j in range(lo, hi + 1):
             p = prev[j]
-            if j >= 1 and prev[j - 1] < p:
-                p = prev[j - 1]
-            if j >= 2 and prev[j - 2] < p:
-                p = prev[j - 2]
+            if j >= 1:
+                p = min(p, prev[j - 1])
+            if j >= 2:
+                p = min(p, prev[j - 2])
             v = inf
             if p < inf:
-                v = p + _dist(a, a0 + i, b, b0 + j)
-                if v < best:
-                    best = v
+                k = b0 + j
+                x0 = y0 - b[k, 0]
+                x1 = y1 - b[k, 1]
+                x2 = y2 - b[k, 2]
+                x3 = y3 - b[k, 3]
+                x4 = y4 - b[k, 4]
+                v = p + math.sqrt(x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + x4 * x4)
+                best = min(best, v)
             cur[j] = v
         _fence(cur, lo, hi, m)
         cells += hi - lo + 1
