@@ -262,8 +262,14 @@ def timing_table(args, rng) -> dict:
                 seqs = clip_sequences(clip, 0, length)
                 for m in MODES:
                     query(lib, seqs, top=args.top, mode=m)  # warm
-                    best = min((query(lib, seqs, top=args.top, mode=m) for _ in range(args.repeats)),
-                               key=lambda r: r.stats["seconds"])  # fmt: skip
+                # the modes in turn within each repeat, so that a slower spell of this
+                # shared machine slows them alike; the best of the repeats kept
+                runs = {m: [] for m in MODES}
+                for _ in range(args.repeats):
+                    for m in MODES:
+                        runs[m].append(query(lib, seqs, top=args.top, mode=m))
+                for m in MODES:
+                    best = min(runs[m], key=lambda r: r.stats["seconds"])
                     per_mode[m]["ms"].append(1000 * best.stats["seconds"])
                     per_mode[m]["cells"].append(best.stats["dtw_cells"])
                     per_mode[m]["joint_distances"].append(best.stats["joint_distances"])
@@ -405,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--timing-queries", type=int, default=8, help="clips cut into the Table 2 windows"
     )
-    parser.add_argument("--repeats", type=int, default=3, help="timings per query (best kept)")
+    parser.add_argument("--repeats", type=int, default=5, help="timings per query (best kept)")
     parser.add_argument("--top", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
