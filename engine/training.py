@@ -140,11 +140,10 @@ def fit(
     if settings.same_recall is not None and same.any():
         capped = np.where(np.isfinite(distances[same]), distances[same], np.inf)
         taus = np.quantile(capped, settings.same_recall, axis=0, method="higher")
-        taus = np.where(
-            np.isfinite(taus),
-            taus,
-            np.nanmax(np.where(np.isfinite(distances), distances, np.nan), axis=0),
-        )
+        # where no same-label pair is finite: the joint's largest finite D, and 0 at a joint
+        # no pair matched at (nothing is similar there, as learn_thresholds has it)
+        largest = np.where(np.isfinite(distances), distances, -np.inf).max(axis=0)
+        taus = np.where(np.isfinite(taus), taus, np.where(np.isfinite(largest), largest, 0.0))
     attributes = (distances > taus).astype(np.int8)  # 0 = similar, 1 = different
     grown = id3(attributes, same, list(range(N_MODEL)), settings.max_depth)
     weights = joint_weights(grown)  # every split's gain counts, deciding or not

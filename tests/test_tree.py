@@ -147,3 +147,24 @@ def test_uniform_mix_spreads_part_of_the_weight_evenly(small_library):
         TrainSettings(uniform_mix=1.5)
     with pytest.raises(ValueError, match="same_recall"):
         TrainSettings(same_recall=1.5)
+
+
+def test_a_joint_no_pair_matched_at_gets_a_finite_tau(small_library):
+    """A joint whose D is ∞ for every training pair (too few or too unlike clips): τ 0, so
+    that training and queries both call it different; no NaN, no warning."""
+    import warnings
+
+    from engine.training import TrainSettings, fit
+
+    _, lib = small_library
+    rng = np.random.default_rng(4)
+    same = rng.random(400) < 0.4
+    d = np.where(same[:, None], rng.uniform(0, 0.5, (400, 16)), rng.uniform(0.6, 2.0, (400, 16)))
+    d[:, 3] = np.inf  # never matched
+    d[same, 5] = np.inf  # matched, but never for a same-label pair
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = fit(d, same, lib, TrainSettings())
+    taus = np.array(model.taus)
+    assert np.isfinite(taus).all()
+    assert taus[3] == 0.0 and taus[5] == d[:, 5][np.isfinite(d[:, 5])].max()
