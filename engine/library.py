@@ -23,6 +23,7 @@ import os
 import re
 import tempfile
 import zipfile
+import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -352,7 +353,10 @@ def save_library(library: Library, path: str | Path) -> Path:
     for j, e in enumerate(library.elements):
         arrays[f"elements_{j:02d}"] = e
     folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise LibraryError(f"{path}: cannot write the library: {exc.strerror or exc}") from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, **arrays)
@@ -378,9 +382,19 @@ def load_library(path: str | Path) -> Library:
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        what = "truncated" if raw[:2] == b"PK" else "corrupt (not a mocaprec library)"
-        raise LibraryError(f"{path}: the library file is {what}: {exc}") from exc
+    except (
+        zipfile.BadZipFile,
+        zlib.error,
+        EOFError,
+        OSError,
+        ValueError,
+        NotImplementedError,
+    ) as exc:
+        if raw[:2] != b"PK":  # numpy's own message would talk of pickles
+            raise LibraryError(
+                f"{path}: not a mocaprec library (a library is an .npz archive, this file is not)"
+            ) from exc
+        raise LibraryError(f"{path}: the library file is truncated or corrupt: {exc}") from exc
     if "header" not in arrays:
         raise LibraryError(f"{path}: corrupt library: no header")
     try:

@@ -75,6 +75,9 @@ def _labelled(args: argparse.Namespace) -> list[tuple[Path, str]]:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
+    folder = Path(args.output).parent
+    if not folder.is_dir():  # before the clips are read, not after
+        raise LibraryError(f"{args.output}: cannot write the library: no folder {folder}")
     items = _labelled(args)
     skipped: list[str] = []
     lib = build_library(

@@ -117,8 +117,9 @@ def test_label_command(capsys):
     [
         (["query", "/no/lib.npz", "sample:walk"], "cannot read the library"),
         (["library", "build", "/no/folder", "-o", "x.npz"], "no such file or folder"),
-        (["library", "info", "README.md"], "corrupt"),
-        (["query", "README.md", "sample:walk"], "corrupt"),
+        (["library", "info", "README.md"], "not a mocaprec library"),
+        (["query", "README.md", "sample:walk"], "not a mocaprec library"),
+        (["library", "build", "sample:walk", "-o", "/no/folder/x.npz"], "no folder /no/folder"),
     ],
 )
 def test_retrieval_errors_are_one_line(capsys, args, words):

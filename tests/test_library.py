@@ -128,8 +128,9 @@ def test_bad_library_files_say_which(small_library, tmp_path):
     raw = path.read_bytes()
     cases = {
         "truncated": (raw[: len(raw) // 2], "truncated"),
-        "corrupt": (b"not a library at all" * 10, "corrupt"),
-        "empty": (b"", "corrupt"),
+        "corrupt": (b"not a library at all" * 10, r"not a mocaprec library \(a library is an"),
+        "empty": (b"", "not a mocaprec library"),
+        "damaged": (raw[:200] + bytes(200) + raw[400:], "truncated or corrupt"),
     }
     for name, (data, words) in cases.items():
         p = tmp_path / f"{name}.lib"
@@ -154,6 +155,33 @@ def test_bad_library_files_say_which(small_library, tmp_path):
         load_library(shrunk)
     with pytest.raises(LibraryError, match="cannot read"):
         load_library(tmp_path / "missing.lib")
+    # damage anywhere: a LibraryError, never another error; or, where the bytes hit were
+    # not checked ones (a timestamp of the archive), the same library (the data has CRCs)
+    rng = np.random.default_rng(8)
+    original = load_library(path)
+    refused = 0
+    for k in range(60):
+        data = bytearray(raw)
+        at = int(rng.integers(len(raw)))
+        if k % 3 == 0:
+            data[at : at + 8] = rng.integers(0, 256, 8, dtype=np.uint8).tobytes()
+        elif k % 3 == 1:
+            del data[at : at + int(rng.integers(1, 64))]
+        else:
+            data = data[:at]
+        p = tmp_path / "damaged.lib"
+        p.write_bytes(bytes(data))
+        try:
+            lib = load_library(p)
+        except LibraryError:
+            refused += 1
+            continue
+        assert lib.header() == original.header()
+        for a, b in zip(lib.elements, original.elements, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert refused >= 50
+    with pytest.raises(LibraryError, match=r"no-folder/x\.lib: cannot write the library"):
+        save_library(load_library(path), tmp_path / "no-folder" / "x.lib")
 
 
 def test_a_library_of_segments_holds_windows_of_each_clip(data_dir, tmp_path):
