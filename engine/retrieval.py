@@ -220,7 +220,10 @@ def query(
     if top < 1:
         raise ValueError(f"top must be >= 1, got {top}")
     if mode == "cascade" and library.model is None:
-        raise ValueError("the cascade needs a library with a learned tree (build it with training)")
+        raise ValueError(
+            "the cascade needs a library with a learned tree, and this one has none (one label, "
+            "or built without training): use mode exact or all, or rebuild it with two labels"
+        )
     started = time.perf_counter()
     dist = _Distances(library, sequences)
     w = weights_of(library)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -181,12 +182,19 @@ def _cmd_curve(args: argparse.Namespace) -> int:
 def query_document(
     lib, file: str, top: int, mode: str, start: float | None, end: float | None
 ) -> dict:
+    for name, value in (("--start", start), ("--end", end)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{file}: {name} must be a time >= 0 s, got {value}")
+    if start is not None and end is not None and end <= start:
+        raise ValueError(f"{file}: --end must come after --start")
     clip = load_clip(resolve(file), lib.scheme)
     fps = clip.body.fps
-    first = 0 if start is None else max(0, round(start * fps))
+    first = 0 if start is None else round(start * fps)
     last = None if end is None else round(end * fps)
     if last is not None and last <= first:
-        raise ValueError(f"{file}: --end must come after --start")
+        raise ValueError(
+            f"{file}: the window {start or 0:g}-{end:g} s holds no frame at {fps:g} fps"
+        )
     if clip.motion.n_frames == 0:
         raise ValueError(f"{file}: the clip has no frames to query with")
     if first >= clip.motion.n_frames:

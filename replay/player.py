@@ -85,6 +85,10 @@ class ReplaySettings:
             raise ValueError(f"fps must be > 0, got {self.fps}")
         if self.form not in ("positions", "channels"):
             raise ValueError(f"form must be positions or channels, got {self.form!r}")
+        for name in ("start", "end"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"--{name} must be a time >= 0 s, got {value}")
         if self.start is not None and self.end is not None and self.end <= self.start:
             raise ValueError("--end must come after --start")
 

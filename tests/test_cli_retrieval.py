@@ -54,6 +54,15 @@ def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_
         capsys, "query", lib, "sample:walk", "--mode", "exact", "--start", "1", "--end", "3"
     )
     assert code == 0 and "exact" in out and "walk" in out
+    for window, words in (
+        (("--start", "-1"), "--start must be a time >= 0 s, got -1.0"),
+        (("--end", "nan"), "--end must be a time >= 0 s"),
+        (("--start", "3", "--end", "2"), "--end must come after --start"),
+        (("--start", "1", "--end", "1.01"), "the window 1-1.01 s holds no frame at 30 fps"),
+        (("--start", "99"), "past the end of the clip"),
+    ):
+        code, _, err = run(capsys, "query", lib, "sample:walk", *window)
+        assert code == 1 and words in err and err.count("\n") == 1, err
 
     curve_png = tmp_path / "curve.png"
     code, out, _ = run(

@@ -170,6 +170,13 @@ def test_units_and_up_axis():
     motion = load_bvh(sample_path("walk"))
     clip = prepare(motion, ReplaySettings(start=1.0, end=2.0, fps=60))
     assert len(clip.frames) == 59 and clip.fps == 60  # resampled between frames 30 and 59
+    for bad, words in (
+        ({"start": -1.0}, "--start must be a time >= 0 s"),
+        ({"end": float("inf")}, "--end must be a time >= 0 s"),
+        ({"start": 2.0, "end": 1.0}, "--end must come after --start"),
+    ):
+        with pytest.raises(ValueError, match=words):
+            ReplaySettings(**bad)
 
 
 def test_replay_cli_reports_bad_files_and_plays_the_rest(tmp_path, capsys):
