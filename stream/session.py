@@ -107,8 +107,9 @@ class SessionSettings:
             raise ValueError(f"fps must be > 0 frames per second, got {self.fps}")
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.top < 1 or self.queue < 1 or self.probe_frames < 2:
-            raise ValueError("top and queue must be >= 1 and probe_frames >= 2")
+        for name, least in (("top", 1), ("queue", 1), ("probe_frames", 2)):
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
         axis_vector(self.up)
 
 

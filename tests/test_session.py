@@ -97,6 +97,10 @@ def test_a_gap_resets_the_features_and_the_window():
 def test_settings_are_checked():
     with pytest.raises(ValueError, match="window"):
         SessionSettings(window=0)
+    with pytest.raises(ValueError, match="top must be >= 1, got 0"):
+        SessionSettings(top=0)
+    with pytest.raises(ValueError, match="probe_frames must be >= 2, got 1"):
+        SessionSettings(probe_frames=1)
     with pytest.raises(ValueError, match="mode"):
         SessionSettings(mode="fast")
     with pytest.raises(ValueError, match="axis"):
