@@ -141,6 +141,52 @@ def _push_kernel(ring, t, h, frame, window, turn_window, up, scale, fps, high_re
         out2[row2, j] = out[row, j]
 
 
+@kernel
+def _keyspace_step(codes, t, min_frames, state, out):  # pragma: no cover
+    """Frame ``t``'s codes into the per-joint ``state`` (rows: run code, run start, run length,
+    keyspace code or -1, keyspace start); the joints whose new keyspace frame ``t``
+    confirmed go into ``out`` rows ``(joint, code, start)``. Returns how many."""
+    k = 0
+    for j in range(codes.shape[0]):
+        c = codes[j]
+        if state[j, 2] > 0 and state[j, 0] == c:
+            state[j, 2] += 1
+        else:
+            state[j, 0] = c
+            state[j, 1] = t
+            state[j, 2] = 1
+        if state[j, 2] == min_frames and state[j, 3] != c:  # same code again: it resumes
+            state[j, 4] = state[j, 1] if state[j, 3] >= 0 else 0  # the first starts at 0
+            state[j, 3] = c
+            out[k, 0] = j
+            out[k, 1] = c
+            out[k, 2] = state[j, 4]
+            k += 1
+    return k
+
+
+class KeyspaceChanges:
+    """The ``keyspace`` events of :class:`RunTracker` (a joint's new keyspace, once it has
+    lasted ε) in one compiled call per frame and constant memory: the live session's form,
+    a fraction of a microsecond a frame where the tracker takes about ten."""
+
+    def __init__(self, min_frames: int, n_joints: int = N_MODEL) -> None:
+        if min_frames < 1:
+            raise ValueError(f"min_frames must be >= 1, got {min_frames}")
+        self.min_frames = int(min_frames)
+        self.n_frames = 0
+        self._state = np.zeros((n_joints, 5), dtype=np.int64)
+        self._state[:, 3] = -1
+        self._out = np.zeros((n_joints, 3), dtype=np.int64)
+
+    def push(self, codes: np.ndarray) -> np.ndarray:
+        """The next frame's codes (one per joint); rows ``(joint, code, start frame)`` of the
+        keyspaces it confirmed (a view, valid until the next push)."""
+        k = _keyspace_step(codes, self.n_frames, self.min_frames, self._state, self._out)
+        self.n_frames += 1
+        return self._out[:k]
+
+
 class OnlineCodes:
     """Frame-by-frame space codes of one performer (what :class:`OnlineKeyspaces` builds on).
 

@@ -5,6 +5,7 @@
     {"performer": str, "kind": "label", "label": str, "confidence": float, "t": float | null}
     {"performer": str, "kind": "match", "knn": {...}, "matches": [{"clip", "label", "distance"}], ...}
     {"performer": str, "kind": "state", "state": "active" | "lost"}
+    {"performer": str, "kind": "keyspace", "joint": str, "code": int, "t": float, "frame": int}
 
 (over OSC, ``match`` gathers the knn, match and stats messages of one query;
 ``t`` of a label is known over MQTT only).
@@ -29,7 +30,7 @@ from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
 from stream.recognizer import LabelEvent, MatchEvent
 from stream.service import Service, ServiceSettings
-from stream.session import MODES, SessionSettings, metres_per_unit
+from stream.session import MODES, KeyspaceChange, SessionSettings, metres_per_unit
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
@@ -44,11 +45,23 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
         up=args.up,
         timeout=args.timeout,
         queue=args.queue,
+        keyspaces=args.keyspaces,
     )
+
+
+def _keyspace_line(performer: str, joint: str, code: int, t: float | None) -> str:
+    bits = "".join(name if code >> shift & 1 else "-" for name, shift in _BITS)
+    at = f"{t:8.2f} s" if t is not None else " " * 10
+    return f"{at}  {performer:<12} space  {joint:<10} {code:>2} {bits}"
+
+
+_BITS = (("F", 3), ("L", 2), ("H", 1), ("R", 0))  # front, left, high, far
 
 
 def format_event(event) -> str:
     """One line of ``serve``'s live output."""
+    if isinstance(event, KeyspaceChange):
+        return _keyspace_line(event.performer, event.joint, event.code, event.start)
     if isinstance(event, LabelEvent):
         return f"{event.t:8.2f} s  {event.performer:<12} label  {event.label:<18} {event.confidence:.2f}"
     if isinstance(event, MatchEvent):
@@ -177,6 +190,10 @@ def event_document(event) -> dict:
         }
     if isinstance(event, MatchEvent):
         return {"performer": event.performer, "kind": "match", **event.doc}
+    if isinstance(event, KeyspaceChange):
+        e = event
+        return {"performer": e.performer, "kind": "keyspace", "joint": e.joint, "code": e.code,
+                "t": e.start, "frame": e.frame}  # fmt: skip
     return {"performer": event.performer, "kind": "state", "state": event.state}
 
 
@@ -200,6 +217,13 @@ def osc_documents(data: bytes) -> list[dict]:
             )
         elif kind == "state":
             docs.append({"performer": performer, "kind": "state", "state": args[0]})
+        elif kind == "keyspace":
+            if len(args) != 4:
+                raise wire.WireError("arguments", f"{performer}/keyspace: {len(args)} arguments")
+            keys = ("joint", "code", "t", "frame")
+            docs.append(
+                {"performer": performer, "kind": "keyspace", **dict(zip(keys, args, strict=True))}
+            )
         elif kind == "knn":
             match = {
                 "performer": performer,
@@ -219,6 +243,8 @@ def osc_documents(data: bytes) -> list[dict]:
 
 
 def format_document(doc: dict) -> str:
+    if doc["kind"] == "keyspace":
+        return _keyspace_line(doc["performer"], doc["joint"], doc["code"], doc.get("t"))
     if doc["kind"] == "label":
         t = f"{doc['t']:8.2f} s" if doc.get("t") is not None else " " * 10
         return f"{t}  {doc['performer']:<12} label  {doc['label']:<18} {doc['confidence']:.2f}"
@@ -284,7 +310,7 @@ async def _listen(args: argparse.Namespace) -> int:
         try:
             async with client(address) as c:
                 who = args.performer or "+"
-                for kind in ("label", "match", "state"):
+                for kind in ("label", "match", "state", "keyspace"):
                     await c.subscribe(f"{args.prefix}/{who}/{kind}", qos=1)
                 print(
                     f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {args.mqtt}",
@@ -403,6 +429,11 @@ def add_commands(sub) -> None:
         const=5.0,
         metavar="S",
         help="print statistics every S seconds (5)",
+    )
+    p.add_argument(
+        "--keyspaces",
+        action="store_true",
+        help="also publish each joint's keyspace changes (many messages)",
     )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--json", action="store_true", help="print events as JSON lines")

@@ -31,6 +31,7 @@ import aiomqtt
 from engine.errors import TransportError
 from stream import wire
 from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from stream.session import KeyspaceChange
 
 log = logging.getLogger("mocaprec.mqtt")
 
@@ -110,6 +111,10 @@ class MqttLink:
             self._put(f"{p}/{event.performer}/match", json.dumps(event.doc).encode(), 0, False)
         elif isinstance(event, StateEvent):
             self._put(f"{p}/{event.performer}/state", event.state.encode(), 1, True)
+        elif isinstance(event, KeyspaceChange):
+            e = event
+            payload = wire.json_keyspace(e.joint, e.code, e.start, e.frame)
+            self._put(f"{p}/{e.performer}/keyspace", payload, 0, False)
 
     # -- the connection -------------------------------------------------------------------
 

@@ -16,6 +16,7 @@ import time
 from engine.errors import TransportError
 from stream import wire
 from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from stream.session import KeyspaceChange
 from stream.vmc import VmcAssembler
 
 RCVBUF = 4 << 20  # bytes: room for a burst while the loop is busy with other work
@@ -176,3 +177,6 @@ class OscOutput:
             self.send(wire.osc_bundle(wire.osc_match_messages(event.performer, event.doc)))
         elif isinstance(event, StateEvent):
             self.send(wire.osc_state(event.performer, event.state))
+        elif isinstance(event, KeyspaceChange):
+            e = event
+            self.send(wire.osc_keyspace(e.performer, e.joint, e.code, e.start, e.frame))

@@ -4,7 +4,7 @@
 
     async with Recognizer(library, SessionSettings()) as rec:
         rec.feed(Frame("alice", t, index, joints))   # from any transport, never blocks
-        async for event in rec.events():              # LabelEvent, MatchEvent, StateEvent
+        async for event in rec.events():  # LabelEvent, MatchEvent, StateEvent, KeyspaceChange
             ...
 
 Frames go into one bounded queue per performer; when it is full the oldest
@@ -40,7 +40,7 @@ from engine.library import Library
 from engine.retrieval import query
 from engine.semantics import RuleSettings, query_rule
 from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
-from stream.session import LabelChange, Session, SessionSettings, WindowQuery
+from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, validated
 
 log = logging.getLogger("mocaprec.recognizer")
@@ -429,6 +429,8 @@ class Recognizer:
                 self._emit(LabelEvent(p, out.t, out.label, out.confidence, out.repeat, arrived))
             elif isinstance(out, WindowQuery) and self.library is not None:
                 self._submit(out, arrived)
+            elif isinstance(out, KeyspaceChange):
+                self._emit(out)
 
     def _submit(self, wq: WindowQuery, arrived: float) -> None:
         st = self.stats[wq.performer]

@@ -17,7 +17,10 @@ by frame and reused by any transport. Per frame, in capture time:
 4. every ``hop`` seconds, once ``window`` seconds of frames are there, the
    codes of the last ``window`` seconds become a :class:`WindowQuery`, the
    same sequences :func:`engine.library.clip_sequences` cuts offline from a
-   clip (``mocaprec query --start --end``).
+   clip (``mocaprec query --start --end``);
+5. with ``keyspaces`` on, each joint's new keyspace, once it has lasted ε, is
+   a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
+   by one: the first starts at the session's first frame).
 """
 
 from __future__ import annotations
@@ -32,14 +35,15 @@ import numpy as np
 from engine.dtw import element_features
 from engine.features import BodyParams, PartitionScheme
 from engine.keyspaces import keyspaces
-from engine.online import OnlineCodes
+from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.semantics import RuleSettings, SemanticLabeler
-from engine.skeleton import N_MODEL, axis_vector, leg_length_from_positions
+from engine.skeleton import MODEL_JOINTS, N_MODEL, axis_vector, leg_length_from_positions
 
 __all__ = [
     "MODES",
     "UNITS",
+    "KeyspaceChange",
     "LabelChange",
     "Session",
     "SessionSettings",
@@ -83,6 +87,9 @@ class SessionSettings:
         up: the up axis of incoming positions (wire format: ``+y``).
         label_repeat: seconds of capture time between repeats of an unchanged label.
         probe_frames: frames that measure the rate and the leg length.
+        keyspaces: report each joint's keyspace changes (:class:`KeyspaceChange`);
+            off by default: 16 joints change a few times a second each, which
+            is many more messages than labels.
     """
 
     window: float = 2.0
@@ -97,6 +104,7 @@ class SessionSettings:
     up: str = "+y"
     label_repeat: float = 1.0
     probe_frames: int = 8
+    keyspaces: bool = False
 
     def __post_init__(self) -> None:
         for name in ("window", "hop", "gap", "timeout", "units", "label_repeat"):
@@ -141,6 +149,20 @@ class WindowQuery:
         """The window's 16 element sequences (as :func:`engine.library.clip_sequences` cuts them)."""
         ks = keyspaces(self.codes, self.fps, self.min_frames, final=True)
         return [element_features(ks[j].absorbed, self.fps) for j in range(N_MODEL)]
+
+
+@dataclass(frozen=True)
+class KeyspaceChange:
+    """A joint entered a new keyspace: its space ``code`` (front 8, left 4, high 2, far 1)
+    since capture time ``start``, the sender's frame ``frame``; ``t`` is the capture time of
+    the frame that confirmed it (ε later: a shorter run is space noise, no change)."""
+
+    performer: str
+    t: float
+    joint: str
+    code: int
+    start: float
+    frame: int
 
 
 @dataclass(frozen=True)
@@ -263,6 +285,7 @@ class Session:
         self._n = 0
         self._next_query = -math.inf
         self._label_sent = -math.inf
+        self._changes = KeyspaceChanges(self.min_frames) if self.settings.keyspaces else None
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
         k = self._n % self.window_frames
@@ -272,6 +295,8 @@ class Session:
         self._times[k] = t
         self._index[k] = index
         self._n += 1
+        if self._changes is not None:
+            self._keyspace_changes(t, index, k, out)
         change = labeler.push_written()
         if change is not None:
             self.label, self.confidence = change
@@ -289,6 +314,20 @@ class Session:
                 self._next_query = t
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
+
+    def _keyspace_changes(self, t: float, index: int, k: int, out: list) -> None:
+        if self._n == 1:
+            self._first = (t, index)  # where the first keyspace starts, whenever it is confirmed
+        w = self.window_frames
+        for j, code, start in self._changes.push(self._codes[k]).tolist():
+            back = self._n - 1 - start  # frames before this one
+            if start == 0:
+                at, frame = self._first
+            elif back < w:  # still in the window's rings
+                at, frame = float(self._times[start % w]), int(self._index[start % w])
+            else:  # a window shorter than ε
+                at, frame = t - back / self.body.fps, index - back
+            out.append(KeyspaceChange(self.performer, t, MODEL_JOINTS[j], code, at, frame))
 
     def _window_query(self) -> WindowQuery:
         w = self.window_frames

@@ -30,11 +30,14 @@ Out:
   (rank from 0, clip id, distance, clip label),
   ``/recog/v1/<performer>/stats ,iiiiff`` (candidates, joint distances, DTW
   cells, window frames, query seconds, window end t),
-  ``/recog/v1/<performer>/state ,s`` (``active`` or ``lost``).
+  ``/recog/v1/<performer>/state ,s`` (``active`` or ``lost``), and when the
+  service reports them ``/recog/v1/<performer>/keyspace ,sidi`` (joint, space
+  code 0..15, capture time and frame index where the keyspace starts).
 * MQTT ``recog/v1/<performer>/label`` JSON ``{"label", "confidence", "t"}``
   (QoS 1, retained), ``recog/v1/<performer>/match`` JSON ``{"t", "window",
   "knn", "matches", "stats"}``, ``recog/v1/<performer>/state`` (retained) and
-  ``recog/v1/$state`` ``online``/``offline`` (retained, the last will).
+  ``recog/v1/$state`` ``online``/``offline`` (retained, the last will);
+  ``recog/v1/<performer>/keyspace`` JSON ``{"joint", "code", "t", "frame"}``.
 """
 
 from __future__ import annotations
@@ -478,6 +481,10 @@ def osc_state(performer: str, state: str) -> bytes:
     return osc_message(f"{OUT_PREFIX}{performer}/state", "s", state)
 
 
+def osc_keyspace(performer: str, joint: str, code: int, start: float, frame: int) -> bytes:
+    return osc_message(f"{OUT_PREFIX}{performer}/keyspace", "sidi", joint, code, start, frame)
+
+
 def osc_match_messages(performer: str, doc: dict) -> list[bytes]:
     """The knn, match (one per clip) and stats messages of one window query document."""
     p = f"{OUT_PREFIX}{performer}"
@@ -511,6 +518,10 @@ def decode_output(data: bytes) -> list[tuple[str, str, list]]:
         performer, _, kind = address[len(OUT_PREFIX) :].rpartition("/")
         out.append((performer, kind, args))
     return out
+
+
+def json_keyspace(joint: str, code: int, start: float, frame: int) -> bytes:
+    return json.dumps({"joint": joint, "code": int(code), "t": start, "frame": int(frame)}).encode()
 
 
 def json_label(label: str, confidence: float, t: float) -> bytes:

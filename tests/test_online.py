@@ -180,3 +180,24 @@ def test_the_live_one_call_push_writes_the_same_codes_to_both_rings(data_dir):
         np.testing.assert_array_equal(a[t % 7], want)
         np.testing.assert_array_equal(b[t % 5], want)
     np.testing.assert_array_equal(want, clip.codes[-1])
+
+
+@pytest.mark.parametrize("path", CLIPS)
+def test_the_compiled_keyspace_changes_are_the_trackers_keyspace_events(path, data_dir):
+    """:class:`KeyspaceChanges` against :class:`RunTracker`, the plain-Python reference, frame by
+    frame; and over a whole clip the changes are the batch absorbed keyspaces."""
+    from engine.online import KeyspaceChanges, RunTracker
+
+    clip = load_clip(DATA / path)
+    m = clip.scheme.noise_frames(clip.body.fps)
+    tracker, changes = RunTracker(m, clip.body.fps), KeyspaceChanges(m)
+    seen = []
+    for t, codes in enumerate(clip.codes):
+        want = [(MODEL_JOINTS.index(e.joint), e.code, e.start)
+                for e in tracker.advance(codes) if e.kind == "keyspace"]  # fmt: skip
+        got = [tuple(row) for row in changes.push(codes).tolist()]
+        assert got == want, f"frame {t}"
+        seen += got
+    batch = keyspaces(clip.codes, clip.body.fps, m, final=False)
+    absorbed = sorted((j, int(c), int(s)) for j in range(16) for c, s, _ in batch[j].absorbed)
+    assert sorted(seen) == absorbed and len(seen) > 16

@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 from engine.clip import load_clip
+from engine.keyspaces import keyspaces
 from engine.library import load_library
 from engine.samples import sample_path
+from engine.skeleton import MODEL_JOINTS
 from replay.cli import main
 from replay.demo import demo_library_path
 from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
@@ -396,3 +398,46 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
     assert snap["performers"]["api"]["frames"] == len(frames)
     labels = [e.label for e in [e async for e in events] if isinstance(e, LabelEvent)]
     assert labels[-1] == "run"
+
+
+async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
+    """With keyspaces on, each joint's keyspaces of the replayed clip arrive over both
+    transports, and they are the offline keyspaces; listen's OSC reader reads them."""
+    from replay.cli_stream import format_document, osc_documents
+
+    got: list = []
+    ready = asyncio.Event()
+    collector = asyncio.create_task(mqtt_collect(mqtt_broker, ["recog/v1/ks/keyspace"], got, ready))
+    await asyncio.wait_for(ready.wait(), TIMEOUT)
+    transport, box, port = await inbox()
+    settings = ServiceSettings(
+        osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), mqtt=mqtt_broker.url
+    )
+    clip = load_clip(sample_path("walk"))
+    m = clip.scheme.noise_frames(clip.body.fps)
+    offline = keyspaces(clip.codes, clip.body.fps, m, final=False)
+    want = sorted(
+        (MODEL_JOINTS[j], int(c), int(s)) for j in range(16) for c, s, _ in offline[j].absorbed
+    )
+    async with Service(demo_lib, settings, SessionSettings(keyspaces=True)) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        # paced: a burst of 260 datagrams at once can overflow a UDP receive buffer
+        await replay(tracks({"ks": "walk"}, ReplaySettings(speed=4)), sink, show_progress=False)
+        await sink.close()
+        await box.wait_for(lambda: len(box.of("ks", "keyspace")) >= len(want))
+        for _ in range(100):
+            if len(got) >= len(want):
+                break
+            await asyncio.sleep(0.05)
+    collector.cancel()
+    transport.close()
+    osc = box.of("ks", "keyspace")
+    assert sorted((j, c, f) for j, c, _, f in osc) == want
+    assert all(t == pytest.approx(f / clip.body.fps) for _, _, t, f in osc)
+    docs = [json.loads(p) for _, p, _ in got]
+    assert sorted((d["joint"], d["code"], d["frame"]) for d in docs) == want
+    doc = osc_documents(wire.osc_keyspace("ks", "l_foot", 9, 1.5, 45))[0]
+    assert doc == {"performer": "ks", "kind": "keyspace", "joint": "l_foot", "code": 9,
+                   "t": 1.5, "frame": 45}  # fmt: skip
+    assert format_document(doc).split()[-4:] == ["space", "l_foot", "9", "F--R"]

@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 from engine.clip import load_clip
+from engine.keyspaces import keyspaces
 from engine.library import clip_sequences
 from engine.samples import sample_path
 from engine.semantics import label_timeline
-from stream.session import LabelChange, Session, SessionSettings, WindowQuery
+from engine.skeleton import MODEL_JOINTS
+from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 
 from conftest import DATA
 
@@ -119,3 +121,20 @@ def test_a_frame_lost_among_the_first_two_is_corrected_by_the_probe():
     for i in range(60):
         ok.push(i / 30, i, frames[i])
     assert ok.counts["resets"] == 0 and ok.body.fps == pytest.approx(30.0)
+
+
+@pytest.mark.parametrize(("name", "window"), [("walk", 2.0), ("wave-both-hands", 0.05)])
+def test_keyspace_changes_are_the_offline_keyspaces_one_by_one(name, window):
+    """With the window's rings (2 s) or past them (a window shorter than ε): the same starts."""
+    clip = load_clip(sample_path(name))
+    out = play(Session(name, SessionSettings(keyspaces=True, window=window)), clip, first=100)
+    fps = clip.body.fps
+    changes = [o for o in out if isinstance(o, KeyspaceChange)]
+    m = clip.scheme.noise_frames(fps)
+    offline = keyspaces(clip.codes, fps, m, final=False)
+    want = sorted((j, int(c), 100 + int(s)) for j in range(16) for c, s, _ in offline[j].absorbed)
+    assert sorted((MODEL_JOINTS.index(c.joint), c.code, c.frame) for c in changes) == want
+    for c in changes:
+        assert c.start == pytest.approx(c.frame / fps)
+        assert c.t >= c.start + (m - 1) / fps - 1e-9  # confirmed once it lasted ε
+    assert not any(isinstance(o, KeyspaceChange) for o in play(Session("quiet"), clip))

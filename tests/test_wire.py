@@ -197,6 +197,11 @@ def test_output_messages_read_by_python_osc():
     label = OscMessage(wire.osc_label("eve", "run", 0.5))
     assert label.address == "/recog/v1/eve/label" and label.params == ["run", 0.5]
     assert wire.decode_output(wire.osc_state("eve", "lost")) == [("eve", "state", ["lost"])]
+    space = OscMessage(wire.osc_keyspace("eve", "l_foot", 9, 12.25, 367))  # python-osc reads it
+    assert space.address == "/recog/v1/eve/keyspace" and space.params == ["l_foot", 9, 12.25, 367]
+    assert json.loads(wire.json_keyspace("l_foot", 9, 12.25, 367)) == {
+        "joint": "l_foot", "code": 9, "t": 12.25, "frame": 367,
+    }  # fmt: skip
 
 
 # --- VMC --------------------------------------------------------------------------------
