@@ -26,12 +26,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from engine import OnlineKeyspaces, keyspaces, load_bvh, load_clip, space_codes  # noqa: E402
 from engine import bvh as bvh_module  # noqa: E402
+from engine.online import KeyspaceChanges, RunTracker  # noqa: E402
 from engine.progress import progress  # noqa: E402
 
 from naive import bvhio_positions  # noqa: E402  (the tests' reference reader)
@@ -131,6 +134,33 @@ def main(argv: list[str] | None = None) -> int:
         "online_frames": online_frames,
         "online_us_per_frame": 1e6 * t_online / online_frames,
     }
+    # the service's keyspace changes (serve --keyspaces): the compiled step against the
+    # plain-Python run bookkeeping it replaces, on the same codes
+    rows = [
+        (np.ascontiguousarray(c.codes), c.scheme.noise_frames(c.body.fps), c.body.fps)
+        for c in feats[:40]
+    ]  # C-ordered rows, as the session's ring holds them
+    KeyspaceChanges(rows[0][1]).push(rows[0][0][0])  # compiled before the clock starts
+    start = time.perf_counter()
+    for codes, m, fps in rows:
+        tracker = RunTracker(m, fps)
+        for row in codes:
+            tracker.advance(row)
+            tracker.forget()
+    t_tracker = time.perf_counter() - start
+    start = time.perf_counter()
+    for codes, m, _ in rows:
+        changes = KeyspaceChanges(m)
+        for row in codes:
+            changes.push(row)
+    t_compiled = time.perf_counter() - start
+    n_rows = sum(len(codes) for codes, _, _ in rows)
+    results["keyspace_changes"] = {
+        "frames": n_rows,
+        "tracker_us_per_frame": 1e6 * t_tracker / n_rows,
+        "compiled_us_per_frame": 1e6 * t_compiled / n_rows,
+        "ratio": t_tracker / t_compiled,
+    }
 
     print()
     print(
@@ -158,6 +188,11 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"codes + keyspaces from positions: batch {f['batch_frames_per_s']:,.0f} frames/s "
         f"({f['clips']} clips), online {f['online_us_per_frame']:.1f} µs per pushed frame"
+    )
+    k = results["keyspace_changes"]
+    print(
+        f"keyspace changes per frame: compiled {k['compiled_us_per_frame']:.2f} µs, "
+        f"Python run tracker {k['tracker_us_per_frame']:.2f} µs ({k['ratio']:.1f}x)"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")

@@ -168,7 +168,7 @@ def _keyspace_step(codes, t, min_frames, state, out):  # pragma: no cover
 class KeyspaceChanges:
     """The ``keyspace`` events of :class:`RunTracker` (a joint's new keyspace, once it has
     lasted ε) in one compiled call per frame and constant memory: the live session's form,
-    a fraction of a microsecond a frame where the tracker takes about ten."""
+    0.6 µs a frame where the tracker takes 5.4 (``benchmarks/bench_load.py``)."""
 
     def __init__(self, min_frames: int, n_joints: int = N_MODEL) -> None:
         if min_frames < 1:
