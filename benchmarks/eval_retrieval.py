@@ -432,6 +432,12 @@ def main(argv: list[str] | None = None) -> int:
         default=ROOT / "benchmarks" / "results" / "eval_retrieval.png",
         help="precision and recall per content, drawn (needs matplotlib)",
     )
+    parser.add_argument(
+        "--time-plot",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "eval_retrieval_time.png",
+        help="Table 2 (query time per mode and window length), drawn",
+    )
     args = parser.parse_args(argv)
     try:
         train_settings(args)
@@ -455,9 +461,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
     print(f"\nwritten to {args.out}")
-    from replay.plots import plot_precision_recall
+    from replay.plots import plot_precision_recall, plot_query_times
 
     print(f"drawn to {plot_precision_recall(report, args.plot)}")
+    print(f"drawn to {plot_query_times(report, args.time_plot)}")
     return 0
 
 

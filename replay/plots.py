@@ -168,3 +168,41 @@ def plot_precision_recall(report: dict, out: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_query_times(report: dict, out: str | Path) -> Path:
+    """Table 2 of ``benchmarks/eval_retrieval.py`` drawn: median ms per query against the
+    query window's length, per library size, for ``all``, ``exact``, the cascade and the
+    cascade's walk of the tree alone, with all / cascade written at each cascade point."""
+    plt = _pyplot()
+    rows = report["table2"]
+    sizes = sorted({int(k.split()[0].split("=")[1]) for k in rows})
+    fig, axes = plt.subplots(
+        1, len(sizes), figsize=(5.5 * len(sizes), 4.2), layout="constrained", squeeze=False
+    )
+    for ax, n in zip(axes[0], sizes, strict=True):
+        keys = sorted((k for k in rows if k.startswith(f"N={n} ")),
+                      key=lambda k: int(k.split("(")[1].rstrip(")")))  # fmt: skip
+        frames = [int(k.split("(")[1].rstrip(")")) for k in keys]
+        for mode, style in (("all", "s-"), ("exact", "^-"), ("cascade", "o-")):
+            ax.plot(frames, [rows[k][mode]["ms"] for k in keys], style, label=mode)
+        ax.plot(frames, [rows[k]["cascade"]["walk_ms"] for k in keys], "o--", color="0.5",
+                label="cascade, walk of the tree alone")  # fmt: skip
+        for f, k in zip(frames, keys, strict=True):
+            ax.annotate(f"{rows[k]['all_over_cascade']:.1f}x", (f, rows[k]["cascade"]["ms"]),
+                        textcoords="offset points", xytext=(0, -14), ha="center", fontsize=8)  # fmt: skip
+        ax.set_yscale("log")
+        plain = plt.FuncFormatter(lambda v, _: f"{v:g}")
+        ax.yaxis.set_major_formatter(plain)
+        ax.yaxis.set_minor_formatter(plain)
+        ax.tick_params(axis="y", which="minor", labelsize=7)
+        ax.set_xticks(frames)
+        ax.set_xlabel("query window, frames (30 fps)")
+        ax.set_ylabel("median ms per query")
+        ax.set_title(f"library of N = {n} clips (under the cascade: all / cascade)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

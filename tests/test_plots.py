@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from replay.plots import plot_precision_recall
+from replay.plots import plot_precision_recall, plot_query_times
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "eval_retrieval.json"
 
@@ -18,3 +18,9 @@ def test_precision_recall_plot_of_the_committed_evaluation(tmp_path):
     # one direction alone is drawn too (a run of the evaluation that stopped early)
     one = plot_precision_recall({"A->B": report["A->B"]}, tmp_path / "one.png")
     assert 10_000 < one.stat().st_size < len(data)
+
+
+def test_query_time_plot_of_the_committed_evaluation(tmp_path):
+    png = plot_query_times(json.loads(RESULTS.read_text()), tmp_path / "t2.png")
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
