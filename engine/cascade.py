@@ -10,9 +10,9 @@ capped, weighted sum in joint order).
 A node test only asks "D_j ≤ τ_j?", and it takes the same branch as the
 Python cascade's full DTW, decided as cheaply as it can be
 (:func:`engine.dtw._upper`, then a DTW if need be): a missing or unreachable
-boundary makes D_j exactly ∞; the cost of the straight warping paths bounds D_j from above and
-says "similar" in O(N + M) when it is within τ_j; only otherwise does a DTW
-run, abandoned at τ_j. The larger the learned τ_j (about the boundary
+boundary makes D_j exactly ∞; the cost of the straight warping paths bounds
+D_j from above and says "similar" in O(N + M) when it is within τ_j; only
+otherwise does a DTW run, abandoned at τ_j. The larger the learned τ_j (about the boundary
 threshold in the evaluation's libraries of 200 and 800 clips, smaller in
 small ones), the more tests the bound decides
 (``stats["node_tests_by_bound"]``). The joint distances the walk leaves
@@ -158,7 +158,8 @@ def _cascade_kernel(
                 a0, n = qoff[j], qoff[j + 1] - qoff[j]
                 b0, m = loff[j, c], loff[j, c + 1] - loff[j, c]
                 # D_j ≤ τ_j? ∞ exactly, or within τ_j by the straight paths: no DTW; else
-                # the DTW abandoned at τ_j (∞ past it: D_j > τ_j, its value not known)
+                # the DTW abandoned at τ_j (∞ past it: D_j > τ_j, its value not known).
+                # Written out here: a helper taking the rows too cost a third of the walk.
                 upper, exact, k = _upper(qflat, a0, n, lflat, b0, m, threshold, normalise)
                 cells += k
                 tests += 1

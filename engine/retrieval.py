@@ -95,8 +95,8 @@ class _Distances:
         bits = every[:, :4]
         if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
             _bad_element(raw)
-        # one scaled array for the kernels that take the query whole, views of it per joint
         self.codes = element_codes(every) if len(every) else np.zeros(0, np.int64)
+        # one scaled array for the kernels that take the query whole, views of it per joint
         self.offsets = np.concatenate([[0], np.cumsum([len(s) for s in raw])]).astype(np.int64)
         self.flat = np.ascontiguousarray(every * scale)
         o = self.offsets.tolist()
