@@ -441,3 +441,9 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     assert doc == {"performer": "ks", "kind": "keyspace", "joint": "l_foot", "code": 9,
                    "t": 1.5, "frame": 45}  # fmt: skip
     assert format_document(doc).split()[-4:] == ["space", "l_foot", "9", "F--R"]
+    from replay.cli_stream import event_document, format_event
+    from stream.session import KeyspaceChange
+
+    change = KeyspaceChange("ks", 1.6, "l_foot", 9, 1.5, 45)
+    assert event_document(change) == doc  # serve --json prints what listen --json prints
+    assert format_event(change) == format_document(doc)
