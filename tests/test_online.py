@@ -189,15 +189,15 @@ def test_the_compiled_keyspace_changes_are_the_trackers_keyspace_events(path, da
     from engine.online import KeyspaceChanges, RunTracker
 
     clip = load_clip(DATA / path)
-    m = clip.scheme.noise_frames(clip.body.fps)
-    tracker, changes = RunTracker(m, clip.body.fps), KeyspaceChanges(m)
-    seen = []
-    for t, codes in enumerate(clip.codes):
-        want = [(MODEL_JOINTS.index(e.joint), e.code, e.start)
-                for e in tracker.advance(codes) if e.kind == "keyspace"]  # fmt: skip
-        got = [tuple(row) for row in changes.push(codes).tolist()]
-        assert got == want, f"frame {t}"
-        seen += got
-    batch = keyspaces(clip.codes, clip.body.fps, m, final=False)
-    absorbed = sorted((j, int(c), int(s)) for j in range(16) for c, s, _ in batch[j].absorbed)
-    assert sorted(seen) == absorbed and len(seen) > 16
+    for m in (clip.scheme.noise_frames(clip.body.fps), 12, 1):  # 12: ε at 120 fps
+        tracker, changes = RunTracker(m, clip.body.fps), KeyspaceChanges(m)
+        seen = []
+        for t, codes in enumerate(clip.codes):
+            want = [(MODEL_JOINTS.index(e.joint), e.code, e.start)
+                    for e in tracker.advance(codes) if e.kind == "keyspace"]  # fmt: skip
+            got = [tuple(row) for row in changes.push(codes).tolist()]
+            assert got == want, f"frame {t}, ε {m} frames"
+            seen += got
+        batch = keyspaces(clip.codes, clip.body.fps, m, final=False)
+        absorbed = sorted((j, int(c), int(s)) for j in range(16) for c, s, _ in batch[j].absorbed)
+        assert sorted(seen) == absorbed and len(seen) >= (16 if m == 3 else 1)
