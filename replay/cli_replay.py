@@ -14,6 +14,7 @@ from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
 from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from stream import wire
 from stream.osc import parse_address
 from stream.session import metres_per_unit
 
@@ -56,7 +57,13 @@ async def _replay(args: argparse.Namespace) -> int:
                 name = f"{name}-{names[name]}"
             tracks.append(Track(name, [clip], settings))
     if args.mqtt:
-        sink = MqttSink(args.mqtt, _report, binary=args.payload == "binary", retries=args.retries)
+        sink = MqttSink(
+            args.mqtt,
+            _report,
+            binary=args.payload == "binary",
+            retries=args.retries,
+            prefix=args.prefix,
+        )
         where = args.mqtt
     else:
         host, port = parse_address(args.osc, 9000)
@@ -123,6 +130,9 @@ def add_commands(sub) -> None:
         "--payload", choices=("json", "binary"), default="json", help="MQTT frame payload"
     )
     p.add_argument("--retries", type=int, default=5, help="MQTT connection attempts")
+    p.add_argument(
+        "--prefix", default=wire.MQTT_IN, help=f"MQTT topic prefix of frames ({wire.MQTT_IN})"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_replay)
 

@@ -111,6 +111,8 @@ async def _serve(args: argparse.Namespace) -> int:
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
         osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
         mqtt=args.mqtt,
+        mqtt_in=args.mqtt_in,
+        mqtt_out=args.mqtt_out,
         vmc_performer=args.vmc_performer,
     )
     if args.mqtt:
@@ -396,6 +398,18 @@ def add_commands(sub) -> None:
         help="OSC events out ('none': off)",
     )
     p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
+    p.add_argument(
+        "--mqtt-in",
+        default=wire.MQTT_IN,
+        metavar="PREFIX",
+        help=f"topic prefix of frames ({wire.MQTT_IN}/<performer>/frame)",
+    )
+    p.add_argument(
+        "--mqtt-out",
+        default=wire.MQTT_OUT,
+        metavar="PREFIX",
+        help=f"topic prefix of events ({wire.MQTT_OUT}/<performer>/label ...)",
+    )
     p.add_argument(
         "--window", type=float, default=2.0, metavar="S", help="seconds per nearest-clip query"
     )

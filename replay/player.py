@@ -289,11 +289,18 @@ class MqttSink:
     """Publishes frames at QoS 0 (JSON or the binary payload); the hierarchy retained at QoS 1."""
 
     def __init__(
-        self, url: str, report: Callable[[str], None], *, binary: bool = False, retries: int = 5
+        self,
+        url: str,
+        report: Callable[[str], None],
+        *,
+        binary: bool = False,
+        retries: int = 5,
+        prefix: str = wire.MQTT_IN,
     ) -> None:
         from stream.mqtt import BrokerAddress
 
         self.address = BrokerAddress.parse(url)
+        self.prefix = wire.check_prefix(prefix)
         self.url = url
         self.report = report
         self.binary = binary
@@ -331,7 +338,7 @@ class MqttSink:
 
     async def hierarchy(self, performer: str, text: str) -> None:
         await self._client.publish(
-            wire.mqtt_topic("hierarchy", performer), text.encode(), qos=1, retain=True
+            wire.mqtt_topic("hierarchy", performer, self.prefix), text.encode(), qos=1, retain=True
         )
 
     async def frame(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
@@ -340,7 +347,7 @@ class MqttSink:
             if self.binary
             else wire.encode_json_frame(t, index, joints)
         )
-        await self._client.publish(wire.mqtt_topic("frame", performer), payload, qos=0)
+        await self._client.publish(wire.mqtt_topic("frame", performer, self.prefix), payload, qos=0)
         self.sent += 1
 
     async def channels(self, performer: str, t: float, index: int, values: np.ndarray) -> None:
@@ -349,7 +356,9 @@ class MqttSink:
             if self.binary
             else wire.encode_json_channels(t, index, values)
         )
-        await self._client.publish(wire.mqtt_topic("channels", performer), payload, qos=0)
+        await self._client.publish(
+            wire.mqtt_topic("channels", performer, self.prefix), payload, qos=0
+        )
         self.sent += 1
 
     async def close(self) -> None:

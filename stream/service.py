@@ -49,6 +49,12 @@ class ServiceSettings:
     def __post_init__(self) -> None:
         if self.mqtt is not None:
             BrokerAddress.parse(self.mqtt)
+        wire.check_prefix(self.mqtt_in)
+        wire.check_prefix(self.mqtt_out)
+        if self.mqtt_in == self.mqtt_out:
+            raise ValueError(
+                f"frames and events need different topic prefixes, got {self.mqtt_in!r}"
+            )
         wire.check_performer(self.vmc_performer)
 
 

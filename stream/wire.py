@@ -392,6 +392,20 @@ def decode_osc_message(data: bytes):
 # --- MQTT payloads ---------------------------------------------------------------------------
 
 
+TOPIC_PREFIX = re.compile(r"[^/+#\s]+(/[^/+#\s]+)*")
+
+
+def check_prefix(prefix: str) -> str:
+    """An MQTT topic prefix: levels without wildcards or spaces, no leading or trailing ``/``
+    (several recognizer workers can each own one, e.g. ``site-a/mocap/v1``)."""
+    if not TOPIC_PREFIX.fullmatch(prefix):
+        raise ValueError(
+            f"an MQTT topic prefix is levels like mocap/v1 (no leading or trailing /, "
+            f"no + or #, no spaces), got {prefix!r}"
+        )
+    return prefix
+
+
 def mqtt_topic(kind: str, performer: str, prefix: str = MQTT_IN) -> str:
     return f"{prefix}/{performer}/{kind}"
 

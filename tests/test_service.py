@@ -447,3 +447,37 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     change = KeyspaceChange("ks", 1.6, "l_foot", 9, 1.5, 45)
     assert event_document(change) == doc  # serve --json prints what listen --json prints
     assert format_event(change) == format_document(doc)
+
+
+async def test_two_services_on_one_broker_own_their_topic_prefixes(mqtt_broker):
+    """DESIGN's scale-out: workers own a partition of performers by topic prefix. Frames
+    published under one prefix reach only the service of that prefix, whose events go out
+    under its own."""
+    got: list = []
+    ready = asyncio.Event()
+    collector = asyncio.create_task(mqtt_collect(mqtt_broker, ["#"], got, ready))
+    await asyncio.wait_for(ready.wait(), TIMEOUT)
+    site = ServiceSettings(osc_in=None, osc_out=None, mqtt=mqtt_broker.url,
+                           mqtt_in="site-a/mocap/v1", mqtt_out="site-a/recog/v1")  # fmt: skip
+    plain = ServiceSettings(osc_in=None, osc_out=None, mqtt=mqtt_broker.url)
+    async with Service(None, site) as a, Service(None, plain) as b:
+        await asyncio.wait_for(a.mqtt.connected.wait(), TIMEOUT)
+        await asyncio.wait_for(b.mqtt.connected.wait(), TIMEOUT)
+        sink = await MqttSink(mqtt_broker.url, pytest.fail, prefix="site-a/mocap/v1").open()
+        await replay(tracks({"ann": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
+        await sink.close()
+        for _ in range(100):
+            if a.snapshot()["performers"].get("ann", {}).get("frames") == 273:
+                break
+            await asyncio.sleep(0.05)
+        seen_a, seen_b = a.snapshot()["performers"], b.snapshot()["performers"]
+    await asyncio.sleep(0.2)
+    collector.cancel()
+    assert seen_a["ann"]["frames"] == 273 and "ann" not in seen_b
+    topics = {t for t, _, _ in got}
+    assert "site-a/recog/v1/ann/label" in topics and "site-a/mocap/v1/ann/frame" in topics
+    assert not any(t.startswith("recog/v1/ann") for t in topics)
+    with pytest.raises(ValueError, match="topic prefix"):
+        ServiceSettings(mqtt_in="/mocap/v1")
+    with pytest.raises(ValueError, match="different topic prefixes"):
+        ServiceSettings(mqtt_in="x", mqtt_out="x")

@@ -270,3 +270,12 @@ def test_vmc_bones_become_model_frames(walk):
         assert frame.performer == "vtuber" and frame.t == pytest.approx(t / 30)
         np.testing.assert_allclose(frame.joints, joints, atol=2e-6)  # float32 on the wire
     assert asm.frame(now=100.0) is None  # nothing new
+
+
+def test_mqtt_topic_prefixes():
+    for good in ("mocap/v1", "site-a/mocap/v1", "x"):
+        assert wire.check_prefix(good) == good
+    for bad in ("", "/mocap/v1", "mocap/v1/", "a//b", "a/+/b", "a/#", "my prefix"):
+        with pytest.raises(ValueError, match="topic prefix"):
+            wire.check_prefix(bad)
+    assert wire.mqtt_topic("frame", "ann", "site-a/mocap/v1") == "site-a/mocap/v1/ann/frame"
