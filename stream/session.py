@@ -286,6 +286,7 @@ class Session:
         self._next_query = -math.inf
         self._label_sent = -math.inf
         self._changes = KeyspaceChanges(self.min_frames) if self.settings.keyspaces else None
+        self._first = (0.0, 0)  # capture time and index of the first frame, set on it
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
         k = self._n % self.window_frames
@@ -317,7 +318,7 @@ class Session:
 
     def _keyspace_changes(self, t: float, index: int, k: int, out: list) -> None:
         if self._n == 1:
-            self._first = (t, index)  # where the first keyspace starts, whenever it is confirmed
+            self._first = (t, index)  # where the first keyspace starts, whenever confirmed
         w = self.window_frames
         for j, code, start in self._changes.push(self._codes[k]).tolist():
             back = self._n - 1 - start  # frames before this one
