@@ -208,6 +208,7 @@ class Session:
         self._gap = self.settings.gap
         self._repeat = self.settings.label_repeat - 1e-9
         self._probe: list[tuple[float, int, np.ndarray]] | None = []
+        self._probe_changes: set = set()  # keyspace changes sent before the probe confirmed
         self._online: OnlineCodes | None = None
 
     # -- per frame ------------------------------------------------------------------------
@@ -252,8 +253,14 @@ class Session:
                 self.counts["resets"] += 1
                 self.body = body
                 self._start()
+                replayed: list = []
                 for pt, pi, pj in probe:
-                    self._frame(pt, pi, pj, out)
+                    self._frame(pt, pi, pj, replayed)
+                sent = self._probe_changes  # not twice what the first start found already
+                for o in replayed:
+                    if not (isinstance(o, KeyspaceChange) and (o.joint, o.code, o.frame) in sent):
+                        out.append(o)
+            self._probe_changes = set()
         return out
 
     @staticmethod
@@ -329,6 +336,8 @@ class Session:
             else:  # a window shorter than ε
                 at, frame = t - back / self.body.fps, index - back
             out.append(KeyspaceChange(self.performer, t, MODEL_JOINTS[j], code, at, frame))
+            if self._probe is not None:
+                self._probe_changes.add((MODEL_JOINTS[j], code, frame))
 
     def _window_query(self) -> WindowQuery:
         w = self.window_frames

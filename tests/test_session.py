@@ -117,6 +117,12 @@ def test_a_frame_lost_among_the_first_two_is_corrected_by_the_probe():
         s.push(i / 30, i, frames[i])
     assert s.body.fps == pytest.approx(30.0)
     assert s.counts["resets"] == 1
+    # the frames replayed at the right rate do not report the same keyspaces twice
+    ks = Session("w", SessionSettings(keyspaces=True))
+    out = [o for i in [0, *range(2, 60)] for o in ks.push(i / 30, i, frames[i])]
+    changes = [(c.joint, c.code, c.frame) for c in out if isinstance(c, KeyspaceChange)]
+    assert ks.counts["resets"] == 1 and len(changes) == len(set(changes))
+    assert {c[0] for c in changes if c[2] == 0} == set(MODEL_JOINTS)  # each joint's first, once
     ok = Session("w")
     for i in range(60):
         ok.push(i / 30, i, frames[i])
