@@ -81,15 +81,20 @@ def random_seq(rng, n):
     return elements([(int(c), int(rng.integers(2, 40))) for c in codes])
 
 
+def random_pairs(rng, count):
+    """``count`` pairs: short ones, then (the second half) long and unequal ones, whose b and
+    e narrow the band the most."""
+    for k in range(count):
+        top = 9 if k < count // 2 else 25
+        yield random_seq(rng, rng.integers(1, top)), random_seq(rng, rng.integers(1, top))
+
+
 @pytest.mark.parametrize("normalise", [True, False])
 def test_equals_reference_on_random_sequences(normalise):
     rng = np.random.default_rng(11)
     s = DtwSettings(threshold=1.5, normalise=normalise)
     finite = 0
-    for k in range(400):
-        # short pairs, then long and unequal ones, whose b and e narrow the band the most
-        top = 9 if k < 200 else 25
-        a, b = random_seq(rng, rng.integers(1, top)), random_seq(rng, rng.integers(1, top))
+    for a, b in random_pairs(rng, 400):
         ref = naive.dtw(a.tolist(), b.tolist(), weights(s), s.threshold, normalise)
         got = dtw_distance(a, b, s)
         if math.isinf(ref):
@@ -107,9 +112,7 @@ def test_the_straight_path_bound_equals_the_reference(normalise):
     rng = np.random.default_rng(23)
     s = DtwSettings(threshold=1.5, normalise=normalise)
     tight = 0
-    for k in range(300):
-        top = 9 if k < 150 else 25
-        a, b = random_seq(rng, rng.integers(1, top)), random_seq(rng, rng.integers(1, top))
+    for a, b in random_pairs(rng, 300):
         w = weights(s)
         ref = naive.dtw(a.tolist(), b.tolist(), w, s.threshold, normalise)
         path = 0.5 * (
