@@ -331,6 +331,11 @@ def dtw_batch(
     return out, int(cells)
 
 
+def bit_roots(settings: DtwSettings) -> np.ndarray:
+    """sqrt(w · k) for k = 0..4 differing bits: what the code-set bounds add per element."""
+    return np.sqrt(settings.bit_weight * np.arange(5.0))
+
+
 @functools.cache
 def hamming_rings() -> np.ndarray:
     """RINGS[c, k]: the 16-bit set of the codes that differ from code c in exactly k bits."""
@@ -431,7 +436,7 @@ def lower_bounds(
         np.ascontiguousarray(candidates, dtype=np.int64),
         float(settings.threshold),
         bool(settings.normalise),
-        np.sqrt(settings.bit_weight * np.arange(5.0)),
+        bit_roots(settings),
         hamming_rings(),
         out,
     )
@@ -469,7 +474,7 @@ def joint_lower_bounds(
     out = np.zeros((loff.shape[1] - 1, loff.shape[0]))
     _joint_lower_bounds(
         qflat, qoff, qcodes, lflat, loff, lcodes, masks, joints, float(settings.threshold),
-        bool(settings.normalise), np.sqrt(settings.bit_weight * np.arange(5.0)), hamming_rings(),
+        bool(settings.normalise), bit_roots(settings), hamming_rings(),
         out,
     )  # fmt: skip
     return out
