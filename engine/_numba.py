@@ -86,10 +86,9 @@ def kernel(func=None, *, inline: bool = False):
 
     ``@kernel(inline=True)`` marks a per-pair helper that other kernels call in their hot
     loops: numba inlines its body into them. A called kernel that takes arrays pays for
-    their reference counts on every call, which on the short DTW pairs of a query was a
-    third of their cost (800 pairs of a 40-frame window: about 140 µs with the DP row
-    loop called, 100 µs inlined). Only that loop is: inlining every helper tripled the
-    cascade's first compile for nothing more.
+    their reference counts on every call, a large share of a short DTW pair's cost.
+    Only the DP row loop is inlined: inlining every helper made the cascade's first
+    compile several times longer for no further gain.
     """
     if func is None:
         return lambda f: kernel(f, inline=inline)

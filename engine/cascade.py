@@ -12,9 +12,9 @@ Python cascade's full DTW, decided as cheaply as it can be
 (:func:`engine.dtw._upper`, then a DTW if need be): a missing or unreachable
 boundary makes D_j exactly ∞; the cost of the straight warping paths bounds
 D_j from above and says "similar" in O(N + M) when it is within τ_j; only
-otherwise does a DTW run, abandoned at τ_j. The larger the learned τ_j (about the boundary
-threshold in the evaluation's libraries of 200 and 800 clips, smaller in
-small ones), the more tests the bound decides
+otherwise does a DTW run, abandoned at τ_j. The larger the learned τ_j
+(about the boundary threshold in the evaluation's libraries of 200 and 800
+clips, smaller in small ones), the more tests the bound decides
 (``stats["node_tests_by_bound"]``). The joint distances the walk leaves
 unknown the ranking computes, for the clips that can still enter the top K,
 in order of their upper bounds; until K clips are ranked the K-th smallest
@@ -159,7 +159,7 @@ def _cascade_kernel(
                 b0, m = loff[j, c], loff[j, c + 1] - loff[j, c]
                 # D_j ≤ τ_j? ∞ exactly, or within τ_j by the straight paths: no DTW; else
                 # the DTW abandoned at τ_j (∞ past it: D_j > τ_j, its value not known).
-                # Written out here: a helper taking the rows too cost a third of the walk.
+                # Written out here: a helper taking the rows as well was slower (their refcounts).
                 upper, exact, k = _upper(qflat, a0, n, lflat, b0, m, threshold, normalise)
                 cells += k
                 tests += 1

@@ -114,8 +114,8 @@ def _dist(a, i, b, j):  # pragma: no cover
 
 # A sequence is a run of rows of a 2-D array: (array, first row, length). The kernels take
 # the flat arrays of a query and a library with offsets rather than slices of them:
-# a slice is a new array object per pair, and its reference counting cost a quarter
-# of a node test on short windows.
+# a slice is a new array object per pair, whose reference counting is a real share of a
+# node test on short windows.
 
 
 @kernel
@@ -385,7 +385,7 @@ def _lower_bounds(
     match or cannot be reached, else from code sets: each element costs at least
     sqrt(w · bits it differs in from the nearest code present on the other side).
     O(M + 16) per clip, no square roots (``roots[k]`` = sqrt(w · k)). Written out in the
-    loop: as a called kernel the bound cost three times as much."""
+    loop: a called kernel taking these arrays cost more than the bound itself."""
     count = np.zeros(16, dtype=np.int64)
     cost = np.empty(16)
     _query_codes(qcodes[a0 : a0 + n], rings, roots, count, cost)

@@ -155,7 +155,9 @@ def _keyspace_step(codes, t, min_frames, state, out):  # pragma: no cover
             state[j, 0] = c
             state[j, 1] = t
             state[j, 2] = 1
-        if state[j, 2] == min_frames and state[j, 3] != c:  # same code again: it resumes
+        # a run that lasts ε is a keyspace, unless it has the code of the keyspace before
+        # it: then the noise in between is absorbed and that keyspace resumes (no change)
+        if state[j, 2] == min_frames and state[j, 3] != c:
             state[j, 4] = state[j, 1] if state[j, 3] >= 0 else 0  # the first starts at 0
             state[j, 3] = c
             out[k, 0] = j
