@@ -49,13 +49,13 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
     )
 
 
+_BITS = (("F", 3), ("L", 2), ("H", 1), ("R", 0))  # front, left, high, far
+
+
 def _keyspace_line(performer: str, joint: str, code: int, t: float | None) -> str:
     bits = "".join(name if code >> shift & 1 else "-" for name, shift in _BITS)
     at = f"{t:8.2f} s" if t is not None else " " * 10
     return f"{at}  {performer:<12} space  {joint:<10} {code:>2} {bits}"
-
-
-_BITS = (("F", 3), ("L", 2), ("H", 1), ("R", 0))  # front, left, high, far
 
 
 def format_event(event) -> str:
@@ -220,8 +220,12 @@ def osc_documents(data: bytes) -> list[dict]:
         elif kind == "state":
             docs.append({"performer": performer, "kind": "state", "state": args[0]})
         elif kind == "keyspace":
-            if len(args) != 4:
-                raise wire.WireError("arguments", f"{performer}/keyspace: {len(args)} arguments")
+            types = [type(a) for a in args]
+            if types != [str, int, float, int]:  # ,sidi
+                names = ", ".join(t.__name__ for t in types)
+                raise wire.WireError(
+                    "arguments", f"{performer}/keyspace: expected ,sidi, got {names}"
+                )
             keys = ("joint", "code", "t", "frame")
             docs.append(
                 {"performer": performer, "kind": "keyspace", **dict(zip(keys, args, strict=True))}

@@ -441,6 +441,9 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     assert doc == {"performer": "ks", "kind": "keyspace", "joint": "l_foot", "code": 9,
                    "t": 1.5, "frame": 45}  # fmt: skip
     assert format_document(doc).split()[-4:] == ["space", "l_foot", "9", "F--R"]
+    bad = wire.osc_message("/recog/v1/ks/keyspace", "sfdi", "l_foot", 9.0, 1.5, 45)
+    with pytest.raises(wire.WireError, match="expected ,sidi, got str, float, float, int"):
+        osc_documents(bad)  # listen says so in one line and reads on
     from replay.cli_stream import event_document, format_event
     from stream.session import KeyspaceChange
 
