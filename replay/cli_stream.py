@@ -25,6 +25,7 @@ import aiomqtt
 
 from engine.library import load_library
 from engine.samples import resolve
+from replay.cli import code_letters
 from stream import wire
 from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
@@ -49,13 +50,9 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
     )
 
 
-_BITS = (("F", 3), ("L", 2), ("H", 1), ("R", 0))  # front, left, high, far
-
-
 def _keyspace_line(performer: str, joint: str, code: int, t: float | None) -> str:
-    bits = "".join(name if code >> shift & 1 else "-" for name, shift in _BITS)
     at = f"{t:8.2f} s" if t is not None else " " * 10
-    return f"{at}  {performer:<12} space  {joint:<10} {code:>2} {bits}"
+    return f"{at}  {performer:<12} space  {joint:<10} {code:>2} {code_letters(code)}"
 
 
 def format_event(event) -> str:

@@ -440,7 +440,7 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     doc = osc_documents(wire.osc_keyspace("ks", "l_foot", 9, 1.5, 45))[0]
     assert doc == {"performer": "ks", "kind": "keyspace", "joint": "l_foot", "code": 9,
                    "t": 1.5, "frame": 45}  # fmt: skip
-    assert format_document(doc).split()[-4:] == ["space", "l_foot", "9", "F--R"]
+    assert format_document(doc).split()[-4:] == ["space", "l_foot", "9", "F..X"]
     bad = wire.osc_message("/recog/v1/ks/keyspace", "sfdi", "l_foot", 9.0, 1.5, 45)
     with pytest.raises(wire.WireError, match="expected ,sidi, got str, float, float, int"):
         osc_documents(bad)  # listen says so in one line and reads on
