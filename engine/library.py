@@ -40,7 +40,7 @@ from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 #: cache entries derived from the model rather than the clips
-MODEL_CACHE = ("tree", "rule_subsets")
+MODEL_CACHE = ("plan", "rule_subsets")
 
 FORMAT = "mocaprec-library"
 #: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule label

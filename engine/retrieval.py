@@ -39,6 +39,7 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -89,21 +90,32 @@ class _Distances:
 
     def __init__(self, library: Library, sequences: list[np.ndarray]) -> None:
         self.lib = library
-        scale = library.dtw.scale()
         raw = [np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in sequences]
-        every = np.concatenate(raw)  # the exact mode's lower bounds read codes from the bits
+        every = np.concatenate(raw)
         bits = every[:, :4]
         if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
             _bad_element(raw)
-        self.codes = element_codes(every) if len(every) else np.zeros(0, np.int64)
-        # one scaled array for the kernels that take the query whole, views of it per joint
-        self.offsets = np.concatenate([[0], np.cumsum([len(s) for s in raw])]).astype(np.int64)
-        self.flat = np.ascontiguousarray(every * scale)
-        o = self.offsets.tolist()
-        self.query = [self.flat[o[j] : o[j + 1]] for j in range(len(raw))]
+        self.every = every
+        # one scaled array for the kernels that take the query whole
+        self.offsets = np.zeros(len(raw) + 1, dtype=np.int64)
+        np.cumsum([len(s) for s in raw], out=self.offsets[1:])
+        self.flat = np.ascontiguousarray(every * library.dtw.scale())
         self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0
         self.calls = 0
+
+    # Made when first asked for: the fused cascade, the live service's mode, needs neither,
+    # and on short windows a query's Python is a fair share of its time.
+    @cached_property
+    def codes(self) -> np.ndarray:
+        """The query elements' codes, for the exact mode's lower bounds."""
+        return element_codes(self.every) if len(self.every) else np.zeros(0, np.int64)
+
+    @cached_property
+    def query(self) -> list[np.ndarray]:
+        """Per joint, a view of the scaled query."""
+        o = self.offsets.tolist()
+        return [self.flat[o[j] : o[j + 1]] for j in range(len(o) - 1)]
 
     def compute(
         self, joint: int, clips: np.ndarray, bounds: np.ndarray | None = None
@@ -293,46 +305,67 @@ def query(
 BOUNDED_SHARE = 0.8
 
 
-def _fused_inputs(library: Library, dist: _Distances, w: np.ndarray):
-    lflat, loff = flat_library(library)
-    order = np.array([j for j in np.argsort(-w, kind="stable") if w[j] > 0], dtype=np.int64)
-    return dist.flat, dist.offsets, lflat, loff, order
+@dataclass(frozen=True)
+class _Plan:
+    """What the fused kernels take of a library besides its clips, made once per library
+    and model (:func:`_plan`): on short windows a query's Python is a fair share of it."""
+
+    order: np.ndarray  #: the weighted joints, heaviest first
+    n_bounded: int  #: how many of them get an upper bound before the cascade ranks
+    tree: tuple | None  #: :func:`engine.cascade.tree_arrays`, None without a model
+    taus: np.ndarray | None  #: τ_j per joint, None without a model
+    depth: int  #: the tree's deepest level (0 without a model)
+
+
+def _plan(library: Library, w: np.ndarray) -> _Plan:
+    plan = library.cache.get("plan")
+    if plan is None:
+        order = np.array([j for j in np.argsort(-w, kind="stable") if w[j] > 0], dtype=np.int64)
+        share = np.cumsum(w[order]) / max(w.sum(), 1e-300)
+        model = library.model
+        tree = tree_arrays(model.tree) if model else None
+        plan = library.cache["plan"] = _Plan(
+            order=order,
+            n_bounded=int(np.searchsorted(share, BOUNDED_SHARE)) + 1,
+            tree=tree,
+            taus=np.asarray(model.taus, dtype=np.float64) if model else None,
+            depth=int(tree[4].max()) if tree else 0,
+        )
+    return plan
 
 
 def _cascade_fused(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list:
-    model = library.model
-    arrays = library.cache.get("tree")
-    if arrays is None:
-        arrays = library.cache["tree"] = tree_arrays(model.tree)
-    joint, leaf, sim, diff, depth = arrays
-    qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
+    plan = _plan(library, w)
+    joint, leaf, sim, diff, depth = plan.tree
+    lflat, loff = flat_library(library)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
-    skipped = np.zeros(int(depth.max()) + 1, dtype=np.int64)
+    skipped = np.zeros(plan.depth + 1, dtype=np.int64)
     counters = np.zeros(6, dtype=np.int64)
-    share = np.cumsum(w[order]) / max(w.sum(), 1e-300)
-    n_bounded = int(np.searchsorted(share, BOUNDED_SHARE)) + 1
     count = _cascade_kernel(
-        qflat, qoff, lflat, loff, np.asarray(model.taus), w, order, n_bounded, joint, leaf, sim, diff, depth, float(cap),
-        float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, skipped,
-        counters,
+        dist.flat, dist.offsets, lflat, loff, plan.taus, w, plan.order, plan.n_bounded, joint, leaf, sim, diff, depth,
+        float(cap), float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c,
+        skipped, counters,
     )  # fmt: skip
-    dist.cells += int(counters[0])
+    c = counters.tolist()
+    dist.cells += c[0]
     dist.calls += 1
-    stats["admitted"] = int(counters[2])
-    stats["walk_cells"] = int(counters[3])
-    stats["node_tests"] = int(counters[4])
-    stats["node_tests_by_bound"] = int(counters[5])
-    stats["skipped_at_level"] = {str(k): int(v) for k, v in enumerate(skipped) if v}
-    return [(int(best_c[i]), float(best_d[i])) for i in range(count)]
+    stats["admitted"] = c[2]
+    stats["walk_cells"] = c[3]
+    stats["node_tests"] = c[4]
+    stats["node_tests_by_bound"] = c[5]
+    stats["skipped_at_level"] = {str(k): v for k, v in enumerate(skipped.tolist()) if v}
+    return list(zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True))
 
 
 def _exact_fused(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list:
     n = len(library)
-    qflat, qoff, lflat, loff, order = _fused_inputs(library, dist, w)
+    order = _plan(library, w).order
+    qflat, qoff = dist.flat, dist.offsets
+    lflat, loff = flat_library(library)
     lcodes, masks = _flat_codes(library)
     every = np.arange(n)
     lbs = joint_lower_bounds(
@@ -349,7 +382,7 @@ def _exact_fused(
     dist.cells += int(counters[0])
     dist.calls += 1 + len(order)
     stats["pruned_by_lower_bound"] = n - int(counters[2])
-    return [(int(best_c[i]), float(best_d[i])) for i in range(count)]
+    return list(zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True))
 
 
 def _cascade(
