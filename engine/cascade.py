@@ -9,16 +9,20 @@ capped, weighted sum in joint order).
 
 A node test only asks "D_j ≤ τ_j?", and it takes the same branch as the
 Python cascade's full DTW, decided as cheaply as it can be
-(:func:`engine.dtw._upper`, then a DTW if need be): a missing or unreachable
+(:func:`engine.dtw._bounds`, then a DTW if need be): a missing or unreachable
 boundary makes D_j exactly ∞; the cost of the straight warping paths bounds
-D_j from above and says "similar" in O(N + M) when it is within τ_j; only
-otherwise does a DTW run, abandoned at τ_j. The larger the learned τ_j
-(about the boundary threshold in the evaluation's libraries of 200 and 800
-clips, smaller in small ones), the more tests the bound decides
-(``stats["node_tests_by_bound"]``). The joint distances the walk leaves
-unknown the ranking computes, for the clips that can still enter the top K,
-in order of their upper bounds; until K clips are ranked the K-th smallest
-upper bound caps the K-th best.
+D_j from above and says "similar" in O(N + M) when it is within τ_j (the cost
+of the boundary cells bounds it from below and says "different" past τ_j,
+rarely: τ_j is large); only otherwise does a DTW run, abandoned at τ_j. The
+larger the learned τ_j (about the boundary threshold in the evaluation's
+libraries of 200 and 800 clips, smaller in small ones), the more tests the
+bounds decide (``stats["node_tests_by_bound"]``). The joint distances the
+walk leaves unknown the ranking computes, for the clips that can still enter
+the top K, in order of their upper bounds; until K clips are ranked the K-th
+smallest upper bound caps the K-th best. What the walk learned from below
+(the boundary cells' cost, or τ_j where a DTW was abandoned) lets the ranking
+pass over a clip, or abandon a joint's DTW, sooner: a third fewer ranking
+DTWs on 40-frame windows.
 
 The exact mode passes each clip's per-joint lower bounds too: a joint's DTW
 then abandons once it cannot fit under the k-th best beside the other
@@ -30,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine._numba import kernel
-from engine.dtw import N_FEATURES, _symmetric, _upper
+from engine.dtw import N_FEATURES, _bounds, _symmetric
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 
@@ -145,31 +149,35 @@ def _cascade_kernel(
     known = np.empty(n_clips)
     uppers = np.empty(n_clips)
     estimate = np.empty(d.shape[1])
+    floor = np.empty(d.shape[1])
+    floors = np.zeros((n_clips, d.shape[1]))  # per admitted clip, lower bounds of its joints
     n_admitted = 0
     tests = 0
     by_bound = 0
     for c in range(n_clips):
         node = 0
         estimate[:] = np.nan
+        floor[:] = 0.0
         while node_leaf[node] < 0:
             j = node_joint[node]
             v = d[c, j]
             if np.isnan(v):
                 a0, n = qoff[j], qoff[j + 1] - qoff[j]
                 b0, m = loff[j, c], loff[j, c + 1] - loff[j, c]
-                # D_j ≤ τ_j? ∞ exactly, or within τ_j by the straight paths: no DTW; else
-                # the DTW abandoned at τ_j (∞ past it: D_j > τ_j, its value not known).
+                # D_j ≤ τ_j? ∞ exactly, or decided by the bounds: no DTW; else the DTW
+                # abandoned at τ_j (∞ past it: D_j > τ_j, its value not known).
                 # Written out here: a helper taking the rows as well was slower (their refcounts).
-                upper, exact, k = _upper(qflat, a0, n, lflat, b0, m, threshold, normalise)
+                upper, lower, exact, k = _bounds(qflat, a0, n, lflat, b0, m, threshold, normalise)
                 cells += k
                 tests += 1
                 estimate[j] = upper
+                floor[j] = lower
                 if exact:
                     d[c, j] = upper
                     similar = upper <= taus[j]
                     by_bound += 1
-                elif upper <= taus[j]:
-                    similar = True
+                elif upper <= taus[j] or lower > taus[j]:
+                    similar = upper <= taus[j]
                     by_bound += 1
                 else:
                     v, k = _symmetric(
@@ -179,6 +187,8 @@ def _cascade_kernel(
                     similar = v <= taus[j]
                     if similar:
                         d[c, j] = estimate[j] = v
+                    else:
+                        floor[j] = taus[j]  # abandoned: D_j > τ_j ≥ the boundary cells' cost
             else:
                 similar = v <= taus[j]
             node = node_sim[node] if similar else node_diff[node]
@@ -193,7 +203,7 @@ def _cascade_kernel(
             j = order[r]
             v = d[c, j]
             if np.isnan(v) and np.isnan(estimate[j]) and r < n_bounded:
-                estimate[j], exact, n = _upper(
+                estimate[j], floor[j], exact, n = _bounds(
                     qflat, qoff[j], qoff[j + 1] - qoff[j], lflat, loff[j, c],
                     loff[j, c + 1] - loff[j, c], threshold, normalise,
                 )  # fmt: skip
@@ -203,10 +213,11 @@ def _cascade_kernel(
             if not np.isnan(v):
                 low += weights[j] * min(v, cap)
                 high += weights[j] * min(v, cap)
-            elif np.isnan(estimate[j]):
-                high += weights[j] * cap  # a light joint: capped, not worth a bound
             else:
-                high += weights[j] * min(estimate[j], cap)
+                # a light joint without bounds counts at the cap above and 0 below
+                high += weights[j] * (cap if np.isnan(estimate[j]) else min(estimate[j], cap))
+                low += weights[j] * min(floor[j], cap)
+                floors[n_admitted, j] = floor[j]
         admitted[n_admitted] = c
         known[n_admitted] = low
         uppers[n_admitted] = high
@@ -219,7 +230,6 @@ def _cascade_kernel(
     # Before K clips are ranked, the K-th smallest upper bound caps the K-th best.
     by_upper = np.argsort(uppers[:n_admitted], kind="mergesort")
     ceiling = uppers[by_upper[top - 1]] if n_admitted >= top else np.inf
-    nolb = np.zeros(d.shape[1])
     count = 0
     for k in by_upper:
         c = admitted[k]
@@ -233,7 +243,7 @@ def _cascade_kernel(
             lflat,
             loff,
             d,
-            nolb,
+            floors[k],
             order,
             weights,
             cap,

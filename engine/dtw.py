@@ -228,22 +228,37 @@ def _path_da(a, a0, n, b, b0, start, end, normalise):  # pragma: no cover
 
 
 @kernel
-def _upper(a, a0, n, b, b0, m, threshold, normalise):  # pragma: no cover
-    """An upper bound of D(A, B) in O(N + M), and whether it is D itself: exactly ∞ when a
-    b or an e is missing or out of reach, else the cost of the straight paths. Returns
-    (bound, exact, cells), the cells counting the boundary scans' worst case."""
+def _ends_da(a, a0, n, b, b0, start, end, normalise):  # pragma: no cover
+    """The cost of DA's first and last cells, (0, b) and (N−1, e): every path has them (a
+    path takes one cell a row), so this bounds DA(A→B) from below; it is DA when N ≤ 2."""
+    v = _dist(a, a0, b, b0 + start)
+    if n > 1:
+        v += _dist(a, a0 + n - 1, b, b0 + end)
+    return v / n if normalise else v
+
+
+@kernel
+def _bounds(a, a0, n, b, b0, m, threshold, normalise):  # pragma: no cover
+    """Bounds of D(A, B) in O(N + M), and whether they are D itself: exactly ∞ when a
+    b or an e is missing or out of reach, else from above the cost of the straight paths
+    and from below that of the boundary cells. Returns (upper, lower, exact, cells), the
+    cells counting the boundary scans' worst case."""
     if n == 0 or m == 0:
-        return (0.0 if n == m else np.inf), True, 0
+        v = 0.0 if n == m else np.inf
+        return v, v, True, 0
     s1, e1 = _ends(a, a0, n, b, b0, m, threshold)
     if s1 < 0:
-        return np.inf, True, 2 * m
+        return np.inf, np.inf, True, 2 * m
     s2, e2 = _ends(b, b0, m, a, a0, n, threshold)
     if s2 < 0:
-        return np.inf, True, 2 * (m + n)
+        return np.inf, np.inf, True, 2 * (m + n)
     upper = 0.5 * (
         _path_da(a, a0, n, b, b0, s1, e1, normalise) + _path_da(b, b0, m, a, a0, s2, e2, normalise)
     )
-    return upper, False, 3 * (m + n)
+    lower = 0.5 * (
+        _ends_da(a, a0, n, b, b0, s1, e1, normalise) + _ends_da(b, b0, m, a, a0, s2, e2, normalise)
+    )
+    return upper, lower, False, 3 * (m + n)
 
 
 @kernel

@@ -218,6 +218,16 @@ def straight_path_da(a, b, w, threshold, normalise):
     return value / n if normalise else value
 
 
+def ends_da(a, b, w, threshold, normalise):
+    """The cost of DA(A→B)'s boundary cells (0, b) and (N−1, e) alone; ∞ where DA is."""
+    n = len(a)
+    d, (b0, e) = _distance_and_ends(a, b, w, threshold)
+    if b0 is None or (n > 1 and not b0 <= e <= b0 + 2 * (n - 1)):
+        return math.inf
+    value = d(0, b0) + (d(n - 1, e) if n > 1 else 0.0)
+    return value / n if normalise else value
+
+
 def dtw(a, b, w, threshold, normalise=True):
     """D = ½ (DA(A→B) + DA(B→A)); empty against empty is 0, against anything else ∞."""
     if len(a) == 0 or len(b) == 0:

@@ -10,8 +10,8 @@ import pytest
 from engine import load_clip
 from engine.dtw import (
     DtwSettings,
+    _bounds,
     _nearest_bits,
-    _upper,
     dtw_batch,
     dtw_distance,
     element_codes,
@@ -106,12 +106,13 @@ def test_equals_reference_on_random_sequences(normalise):
 
 
 @pytest.mark.parametrize("normalise", [True, False])
-def test_the_straight_path_bound_equals_the_reference(normalise):
-    """:func:`_upper` is the straight paths' cost, ≥ D, and exactly ∞ where D is; it reads
-    its sequences at their offsets in larger arrays, as the cascade passes them."""
+def test_the_bounds_equal_the_reference(normalise):
+    """:func:`_bounds`: the straight paths' cost ≥ D ≥ the boundary cells' cost, and both
+    exactly ∞ where D is; it reads its sequences at their offsets in larger arrays, as the
+    cascade passes them."""
     rng = np.random.default_rng(23)
     s = DtwSettings(threshold=1.5, normalise=normalise)
-    tight = 0
+    tight = tight_below = 0
     for a, b in random_pairs(rng, 300):
         w = weights(s)
         ref = naive.dtw(a.tolist(), b.tolist(), w, s.threshold, normalise)
@@ -119,17 +120,26 @@ def test_the_straight_path_bound_equals_the_reference(normalise):
             naive.straight_path_da(a.tolist(), b.tolist(), w, s.threshold, normalise)
             + naive.straight_path_da(b.tolist(), a.tolist(), w, s.threshold, normalise)
         )
+        ends = 0.5 * (
+            naive.ends_da(a.tolist(), b.tolist(), w, s.threshold, normalise)
+            + naive.ends_da(b.tolist(), a.tolist(), w, s.threshold, normalise)
+        )
         pad = random_seq(rng, 3) * s.scale()
         flat_a = np.concatenate([pad, a * s.scale(), pad])
         flat_b = np.concatenate([pad[:1], b * s.scale()])
-        upper, exact, _ = _upper(flat_a, 3, len(a), flat_b, 1, len(b), s.threshold, normalise)
+        upper, lower, exact, _ = _bounds(
+            flat_a, 3, len(a), flat_b, 1, len(b), s.threshold, normalise
+        )
         assert exact == math.isinf(ref)
         if exact:
-            assert math.isinf(upper)
+            assert math.isinf(upper) and math.isinf(lower)
             continue
         assert upper == pytest.approx(path, rel=1e-12) and upper >= ref - 1e-12
+        assert lower == pytest.approx(ends, rel=1e-12) and lower <= ref + 1e-12
         tight += upper <= ref * (1 + 1e-12)
-    assert 0 < tight < 300  # the bound is D itself on some pairs, not on all
+        tight_below += lower >= ref * (1 - 1e-12)
+    # each bound is D itself on some pairs (sequences of one or two elements), not on all
+    assert 0 < tight < 300 and 0 < tight_below < 300
 
 
 def test_equals_reference_on_real_clips(data_dir):

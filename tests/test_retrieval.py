@@ -139,11 +139,12 @@ def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
 
 @pytest.mark.parametrize("scale", [0.6, 0.9])
 def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, data_dir, scale):
-    """Small τ: the straight-path bound rarely decides, the kernel's DTW abandoned at τ
-    does; the branches taken, so the matches, stay those of the Python cascade."""
+    """Small τ: the straight-path bound decides fewer tests, the boundary cells' bound
+    (D_j > τ_j) some, the kernel's DTW abandoned at τ the rest; the branches taken, so
+    the matches, stay those of the Python cascade."""
     _, lib = small_library
     tight = lib.with_model(replace(lib.model, taus=tuple(scale * t for t in lib.model.taus)))
-    admitted = 0
+    admitted = tests = by_bound = 0
     for r in held_apart(8):
         seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme), 0, 90)
         fused = query(tight, seqs, top=5, mode="cascade")
@@ -155,8 +156,10 @@ def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, dat
         np.testing.assert_allclose(
             [m.distance for m in fused.matches], [m.distance for m in slow.matches]
         )
-        assert fused.stats["node_tests_by_bound"] < fused.stats["node_tests"]
+        tests += fused.stats["node_tests"]
+        by_bound += fused.stats["node_tests_by_bound"]
         admitted += fused.stats["admitted"]
+    assert 0 < by_bound < tests  # the bounds and the DTW both decided tests
     assert 0 < admitted < 8 * len(lib)  # both branches taken
 
 
