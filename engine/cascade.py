@@ -21,8 +21,7 @@ walk leaves unknown the ranking computes, for the clips that can still enter
 the top K, in order of their upper bounds; until K clips are ranked the K-th
 smallest upper bound caps the K-th best. What the walk learned from below
 (the boundary cells' cost, or τ_j where a DTW was abandoned) lets the ranking
-pass over a clip, or abandon a joint's DTW, sooner: a third fewer ranking
-DTWs on 40-frame windows.
+pass over a clip, or abandon a joint's DTW, sooner.
 
 The exact mode passes each clip's per-joint lower bounds too: a joint's DTW
 then abandons once it cannot fit under the k-th best beside the other
