@@ -13,7 +13,7 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
-from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from replay.player import FORMS, MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
 from stream import wire
 from stream.osc import parse_address
 from stream.session import metres_per_unit
@@ -30,6 +30,12 @@ def _report(line: str) -> None:
 
 
 async def _replay(args: argparse.Namespace) -> int:
+    if args.mqtt and args.form == "joints":
+        _report(
+            "mocaprec: error: --form joints is the OSC per-joint form; "
+            "over MQTT send positions or channels"
+        )
+        return 2
     units = metres_per_unit(args.units) if args.units else None
     settings = ReplaySettings(
         speed=args.speed,
@@ -118,7 +124,13 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
     p.add_argument("--fps", type=float, metavar="N", help="resample to N frames per second")
-    p.add_argument("--form", choices=("positions", "channels"), default="positions")
+    p.add_argument(
+        "--form",
+        choices=FORMS,
+        default="positions",
+        help="a frame as one message of its 16 joints, a message per joint (OSC only), "
+        "or a BVH channel row",
+    )
     p.add_argument("--start", type=float, metavar="S", help="play each file from S seconds")
     p.add_argument("--end", type=float, metavar="S", help="play each file up to S seconds")
     p.add_argument(

@@ -55,6 +55,10 @@ def rotation_to_y_up(up: np.ndarray) -> np.ndarray:
     return np.eye(3) + kx + kx @ kx  # Rodrigues at 90 degrees
 
 
+#: what a frame is sent as (:class:`ReplaySettings`)
+FORMS = ("positions", "joints", "channels")
+
+
 @dataclass(frozen=True)
 class ReplaySettings:
     """How files are played.
@@ -63,7 +67,9 @@ class ReplaySettings:
         speed: playback rate (1 = real time); 0 sends without pacing.
         loop: start the playlist again at its end (times keep increasing).
         fps: resample to this frame rate (frames per second); None keeps the file's.
-        form: ``positions`` (16 model joints) or ``channels`` (BVH rows, hierarchy first).
+        form: ``positions`` (16 model joints a message), ``joints`` (the same positions,
+            a message per joint: the wire's per-joint form, OSC only) or ``channels``
+            (BVH rows, hierarchy first).
         start, end: seconds of each file to play (None: from the start / to the end).
         units: metres per file unit; None guesses from the leg length.
         stitch: move each later clip of a playlist to where the previous one ended.
@@ -83,8 +89,8 @@ class ReplaySettings:
             raise ValueError(f"speed must be >= 0, got {self.speed}")
         if self.fps is not None and not self.fps > 0:
             raise ValueError(f"fps must be > 0, got {self.fps}")
-        if self.form not in ("positions", "channels"):
-            raise ValueError(f"form must be positions or channels, got {self.form!r}")
+        if self.form not in FORMS:
+            raise ValueError(f"form must be one of {', '.join(FORMS)}, got {self.form!r}")
         for name in ("start", "end"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value >= 0):
@@ -133,7 +139,7 @@ def prepare(motion: Motion, settings: ReplaySettings) -> Clip:
         raise ValueError(f"{motion.source}: nothing to play between --start and --end")
     feats = clip_features(motion)
     target = settings.fps or fps
-    if settings.form == "positions":
+    if settings.form != "channels":  # model positions
         h = motion.hierarchy
         leg = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), feats.smap)
         units = settings.units or guess_units(leg)
@@ -221,7 +227,7 @@ class Track:
                 return
 
     def _shifted(self, clip: Clip, row: np.ndarray, shift: np.ndarray) -> np.ndarray:
-        if self.settings.form == "positions":
+        if self.settings.form != "channels":
             return row + shift
         row = row.copy()
         if clip.root_channels is not None:
@@ -229,7 +235,7 @@ class Track:
         return row
 
     def _root(self, clip: Clip, row: np.ndarray) -> np.ndarray:
-        if self.settings.form == "positions":
+        if self.settings.form != "channels":
             return np.asarray(row[0], dtype=np.float64)
         if clip.root_channels is None:
             return np.zeros(3)
@@ -278,6 +284,10 @@ class OscSink:
 
     async def channels(self, performer: str, t: float, index: int, values: np.ndarray) -> None:
         self._transport.sendto(wire.encode_channels(performer, t, index, values))
+        self.sent += 1
+
+    async def joints(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
+        self._transport.sendto(wire.encode_joints(performer, t, index, joints))
         self.sent += 1
 
     async def close(self) -> None:
@@ -411,6 +421,8 @@ async def play(
             await asyncio.sleep(0)
         if channels:
             await sink.channels(track.performer, t, index, row)
+        elif s.form == "joints":
+            await sink.joints(track.performer, t, index, row)
         else:
             await sink.frame(track.performer, t, index, row)
         progress.frames += 1

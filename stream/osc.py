@@ -1,4 +1,4 @@
-"""OSC over UDP: frames in (wire v1 and VMC), recognizer events out.
+"""OSC over UDP: frames in (wire v1, its per-joint form, and VMC), recognizer events out.
 
 Datagrams are decoded in ``datagram_received`` (the fixed-layout frame message
 by one ``struct`` unpack) and handed to the recognizer, which only queues
@@ -15,6 +15,7 @@ import time
 
 from engine.errors import TransportError
 from stream import wire
+from stream.joint_frames import JointFrames
 from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
 from stream.session import KeyspaceChange
 from stream.vmc import VmcAssembler
@@ -54,6 +55,7 @@ class OscInput:
         self.sock = sock
         self.datagrams = 0
         self.vmc = VmcAssembler(vmc_performer)
+        self.joints = JointFrames()
         self._loop = asyncio.get_running_loop()
         sock.setblocking(False)
         self._loop.add_reader(sock.fileno(), self._readable)
@@ -104,7 +106,16 @@ class OscInput:
             except wire.WireError as exc:
                 self.rec.bad_packet(exc.reason, f"from {addr[0]}:{addr[1]}: {exc}")
                 continue
-            if isinstance(packet, wire.VmcBone | wire.VmcTime):
+            if isinstance(packet, wire.JointPosition):
+                frame, dropped = self.joints.add(packet)
+                for d in dropped:
+                    self.rec.bad_packet(
+                        "incomplete",
+                        f"{d.performer}: frame {d.index} given up without {', '.join(d.missing)}",
+                    )
+                if frame is not None:
+                    self.rec.feed(frame)
+            elif isinstance(packet, wire.VmcBone | wire.VmcTime):
                 self.vmc.add(packet)
                 vmc = True
             elif packet is not None:

@@ -11,6 +11,11 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
   time (s, float64), frame index (int32), then x, y, z of the 16 model joints
   in :data:`engine.skeleton.MODEL_JOINTS` order, metres, Y up. Bundles (also
   nested) of such messages are read element by element.
+* OSC ``/mocap/v1/<performer>/joint/<joint> ,difff``: the per-joint form, for
+  senders that send a message per joint: capture time, frame index, x, y, z of
+  one model joint (its :data:`engine.skeleton.MODEL_JOINTS` name). A frame is
+  whole once all 16 joints of one frame index have come, in any order, in one
+  bundle or in several datagrams (:class:`stream.joint_frames.JointFrames`).
 * OSC ``/mocap/v1/<performer>/hierarchy ,s`` (BVH HIERARCHY text) and
   ``/mocap/v1/<performer>/channels ,di`` + n ``f`` (one BVH MOTION row).
 * OSC VMC ``/VMC/Ext/Bone/Pos ,sfffffff`` (bone, local position, local
@@ -51,7 +56,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from engine.errors import TransportError
-from engine.skeleton import N_MODEL
+from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 VERSION = 1
 N_FLOATS = 3 * N_MODEL
@@ -107,6 +112,18 @@ class Channels:
     index: int
     values: np.ndarray
     checked: bool = field(default=False, repr=False)
+
+
+@dataclass(frozen=True)
+class JointPosition:
+    """One model joint of one frame (the per-joint form): ``joint`` indexes
+    :data:`engine.skeleton.MODEL_JOINTS`; ``position`` x, y, z in metres, Y up."""
+
+    performer: str
+    t: float
+    index: int
+    joint: int
+    position: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -321,6 +338,37 @@ def encode_channels(performer: str, t: float, index: int, values: np.ndarray) ->
     )
 
 
+def encode_joint(performer: str, joint: str, t: float, index: int, xyz) -> bytes:
+    """OSC ``/mocap/v1/<performer>/joint/<joint> ,difff``."""
+    x, y, z = (float(v) for v in xyz)
+    return osc_message(
+        f"{IN_PREFIX}{performer}/joint/{joint}", "difff", float(t), int(index), x, y, z
+    )
+
+
+def encode_joints(performer: str, t: float, index: int, joints: np.ndarray) -> bytes:
+    """A frame in the per-joint form: one bundle of 16 ``/joint/<joint>`` messages."""
+    rows = np.asarray(joints, dtype=np.float64).reshape(N_MODEL, 3)
+    return osc_bundle(
+        [encode_joint(performer, j, t, index, rows[k]) for k, j in enumerate(MODEL_JOINTS)]
+    )
+
+
+def _joint_position(address: str, tags: str, args: list) -> JointPosition:
+    performer, _, joint = address[len(IN_PREFIX) :].partition("/joint/")
+    performer = check_performer(performer)
+    if joint not in MODEL_INDEX:
+        raise WireError(
+            "joint", f"{address}: unknown joint {joint!r} (one of {', '.join(MODEL_JOINTS)})"
+        )
+    if tags != "difff":
+        raise WireError("arguments", f"{address}: expected type tags ,difff, got ,{tags}")
+    t, index, *xyz = args
+    if not math.isfinite(t) or not all(math.isfinite(v) for v in xyz):
+        raise WireError("nan", f"{address}: a NaN or infinite value")
+    return JointPosition(performer, t, index, MODEL_INDEX[joint], tuple(xyz))
+
+
 def _performer_kind(address: str) -> tuple[str, str]:
     rest = address[len(IN_PREFIX) :]
     performer, _, kind = rest.rpartition("/")
@@ -328,8 +376,9 @@ def _performer_kind(address: str) -> tuple[str, str]:
 
 
 def decode_osc_message(data: bytes):
-    """One OSC message → a :class:`Frame`, :class:`Channels`, :class:`Hierarchy`,
-    :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is wrong."""
+    """One OSC message → a :class:`Frame`, :class:`JointPosition`, :class:`Channels`,
+    :class:`Hierarchy`, :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is
+    wrong."""
     # Fast path: the fixed-layout frame message is 0.5 µs with one unpack.
     if data.startswith(b"/mocap/v1/"):
         end = data.find(b"\0", 10)
@@ -350,6 +399,8 @@ def decode_osc_message(data: bytes):
                     return Frame(performer, vals[0], vals[1], joints, True)
     address, tags, args = parse_message(data)
     if address.startswith(IN_PREFIX):
+        if "/joint/" in address:
+            return _joint_position(address, tags, args)
         performer, kind = _performer_kind(address)
         if kind == "frame":
             if tags != "di" + "f" * N_FLOATS:
@@ -371,7 +422,9 @@ def decode_osc_message(data: bytes):
             if tags != "s":
                 raise WireError("arguments", f"{address}: expected type tags ,s")
             return Hierarchy(performer, args[0])
-        raise WireError("address", f"{address}: unknown message (frame, channels or hierarchy)")
+        raise WireError(
+            "address", f"{address}: unknown message (frame, joint/<joint>, channels or hierarchy)"
+        )
     if address in (VMC_BONE, VMC_ROOT):
         if len(tags) < 8 or tags[0] != "s" or set(tags[1:8]) != {"f"}:
             raise WireError("arguments", f"{address}: expected type tags ,sfffffff")

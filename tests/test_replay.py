@@ -83,6 +83,17 @@ async def test_positions_arrive_bit_exact_after_encoding():
     np.testing.assert_array_equal(np.stack([f.joints for f in got]), sent)
 
 
+async def test_the_per_joint_form_sends_the_same_positions_a_message_per_joint():
+    clip = load_clip(sample_path("run"))
+    proto, _ = await capture(["run"], ReplaySettings(speed=0, form="joints"), "perjoint")
+    got = frames_of(proto, wire.JointPosition)
+    n = clip.motion.n_frames
+    assert len(got) == 16 * n
+    assert [(p.index, p.joint) for p in got] == [(i, k) for i in range(n) for k in range(16)]
+    sent = (clip.model_positions * 0.01).astype(np.float32).reshape(-1, 3)
+    np.testing.assert_array_equal(np.array([p.position for p in got]), sent)
+
+
 async def test_channels_announce_the_hierarchy_first_and_send_the_file_rows():
     motion = load_bvh(sample_path("run"))
     proto, _ = await capture(["run"], ReplaySettings(speed=0, form="channels"), "rows")

@@ -182,6 +182,42 @@ async def test_channels_form_over_osc_and_mqtt(mqtt_broker, demo_lib):
     assert snap["malformed"] == {}
 
 
+async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_lib):
+    """One performer in the per-joint form, one in the frame form, same clip: the same
+    labels; a frame with a joint lost on the way is given up, counted, and the rest go on."""
+    transport, box, port = await inbox()
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    clip = load_clip(sample_path("walk"))
+    async with Service(demo_lib, settings) as svc:
+        osc = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        await asyncio.gather(
+            replay(tracks({"per-joint": "walk"}, ReplaySettings(speed=0, form="joints")), osc,
+                   show_progress=False),
+            replay(tracks({"whole": "walk"}, ReplaySettings(speed=0)), osc, show_progress=False),
+        )  # fmt: skip
+        # then a frame without its left foot, and a later whole one
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        n = clip.motion.n_frames
+        joints = clip.model_positions[-1] * 0.01
+        messages, _ = wire.split_packet(wire.encode_joints("per-joint", n / 30, n, joints))
+        tx.sendto(wire.osc_bundle(messages[:12] + messages[13:]), ("127.0.0.1", svc.osc_port))
+        tx.sendto(
+            wire.encode_joints("per-joint", (n + 1) / 30, n + 1, joints),
+            ("127.0.0.1", svc.osc_port),
+        )
+        tx.close()
+        await osc.close()
+        for who in ("per-joint", "whole"):
+            await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
+        await asyncio.sleep(0.2)
+        snap = svc.snapshot()
+    transport.close()
+    assert rule_labels(box, "per-joint") == rule_labels(box, "whole")
+    assert snap["performers"]["per-joint"]["frames"] == n + 1
+    assert snap["performers"]["whole"]["frames"] == n
+    assert snap["malformed"] == {"incomplete": 1}
+
+
 async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
     transport, box, port = await inbox()
     clip = load_clip(sample_path("run-2"))

@@ -14,6 +14,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from engine.clip import load_clip
 from engine.samples import sample_path
+from engine.skeleton import MODEL_JOINTS
 from stream import wire
 from stream.vmc import PARENTS, VmcAssembler, multiply, rotate
 
@@ -108,12 +109,36 @@ def test_bundles_nested_and_truncated(walk):
         (wire.osc_message("/VMC/Ext/Bone/Pos", "sff", "Hips", 0.0, 0.0), "arguments"),
         (wire.encode_frame("al", 0.0, 1, np.zeros(48))[:-9], "truncated"),
         (b"/mocap/v1/al/frame\0\0", "type_tags"),
+        (wire.osc_message("/mocap/v1/al/joint/l_toe", "difff", 0.0, 1, 0, 0, 0), "joint"),
+        (wire.osc_message("/mocap/v1/al/joint/l_foot", "dfff", 0.0, 0, 0, 0), "arguments"),
+        (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", 0.0, 1, 0, math.nan, 0), "nan"),
+        (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", math.inf, 1, 0, 0, 0), "nan"),
+        (wire.osc_message("/mocap/v1/a/b/joint/root", "difff", 0.0, 1, 0, 0, 0), "performer"),
     ],
 )
 def test_bad_messages_name_their_reason(data, reason):
     with pytest.raises(wire.WireError) as err:
         wire.decode_osc_message(data)
     assert err.value.reason == reason
+
+
+def test_the_per_joint_form_is_what_python_osc_writes(walk):
+    """A frame as 16 ``/joint/<joint>`` messages in one bundle: each is python-osc's
+    message byte for byte, and the joints come back in model order, float32 on the wire."""
+    joints = joints_of(walk, 12)
+    data = wire.encode_joints("carol", 0.4, 12, joints)
+    messages, errors = wire.split_packet(data)
+    assert errors == [] and len(messages) == 16
+    for k, (m, name) in enumerate(zip(messages, MODEL_JOINTS, strict=True)):
+        b = OscMessageBuilder(f"/mocap/v1/carol/joint/{name}")
+        b.add_arg(0.4, "d")
+        b.add_arg(12, "i")
+        for x in joints[k]:
+            b.add_arg(float(x), "f")
+        assert m == b.build().dgram
+        p = wire.decode_osc_message(m)
+        assert (p.performer, p.t, p.index, p.joint) == ("carol", 0.4, 12, k)
+        np.testing.assert_array_equal(p.position, joints[k].astype(np.float32))
 
 
 def test_channels_and_hierarchy_messages(walk):
