@@ -120,22 +120,26 @@ def _dist(a, i, b, j):  # pragma: no cover
 
 @kernel
 def _ends(a, a0, n, b, b0, m, threshold):  # pragma: no cover
-    """(b, e) of DA(A→B), or (-1, -1) when there is no b or no e or e is out of reach."""
+    """(b, e, d(a_0, b_b), d(a_N−1, b_e)) of DA(A→B), or b = e = -1 when there is no b or
+    no e or e is out of reach (the distances returned spare the callers computing them again)."""
     start = -1
+    first = 0.0
     for j in range(m):
-        if _dist(a, a0, b, b0 + j) <= threshold:
+        first = _dist(a, a0, b, b0 + j)
+        if first <= threshold:
             start = j
             break
     if start < 0:
-        return -1, -1
+        return -1, -1, 0.0, 0.0
     if n == 1:
-        return start, start
+        return start, start, first, first
     for j in range(m - 1, -1, -1):
-        if _dist(a, a0 + n - 1, b, b0 + j) <= threshold:
+        last = _dist(a, a0 + n - 1, b, b0 + j)
+        if last <= threshold:
             if j < start or j > start + 2 * (n - 1):
-                return -1, -1
-            return start, j
-    return -1, -1
+                return -1, -1, 0.0, 0.0
+            return start, j, first, last
+    return -1, -1, 0.0, 0.0
 
 
 @kernel(inline=True)
@@ -143,19 +147,18 @@ def _da(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: 
     """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
     the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
     inf = np.inf
-    start, end = _ends(a, a0, n, b, b0, m, threshold)
+    start, end, first, _ = _ends(a, a0, n, b, b0, m, threshold)
     cells = 2 * m
     if start < 0:
         return inf, cells
     norm = float(n) if normalise else 1.0
     limit = bound * norm
     if n == 1:
-        v = _dist(a, a0, b, b0 + start)
-        return (v / norm if v <= limit else inf), cells + 1
+        return (first / norm if first <= limit else inf), cells + 1
     # Only cells on a path from (0, b) to (N-1, e) matter: j never decreases and grows by
     # at most 2 a row, so row i spans max(b, e - 2(N-1-i)) .. min(e, b + 2i). Cells just
     # outside the span are ∞ for the next row's reads; the rows swap instead of copying.
-    prev[start] = _dist(a, a0, b, b0 + start)
+    prev[start] = first
     _fence(prev, start, start, m)
     for i in range(1, n):
         lo = max(start, end - 2 * (n - 1 - i))
@@ -214,26 +217,25 @@ def _symmetric(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # p
 
 
 @kernel
-def _path_da(a, a0, n, b, b0, start, end, normalise):  # pragma: no cover
+def _path_da(a, a0, n, b, b0, start, end, first, last, normalise):  # pragma: no cover
     """DA along the straight path from (0, b) to (N−1, e): an upper bound of DA(A→B).
     Row i takes column b + round(i·(e − b)/(N − 1)); the slope is at most 2, so every step
-    is one of the recursion's."""
+    is one of the recursion's. ``first`` and ``last`` are the end cells' costs (:func:`_ends`)."""
     if n == 1:
-        return _dist(a, a0, b, b0 + start)  # exactly DA: a one-element sequence matches at b
-    total = 0.0
+        return first  # exactly DA: a one-element sequence matches at b
+    total = first
     span = end - start
-    for i in range(n):
+    for i in range(1, n - 1):
         total += _dist(a, a0 + i, b, b0 + start + (2 * i * span + n - 1) // (2 * (n - 1)))
+    total += last
     return total / n if normalise else total
 
 
 @kernel
-def _ends_da(a, a0, n, b, b0, start, end, normalise):  # pragma: no cover
+def _ends_da(n, first, last, normalise):  # pragma: no cover
     """The cost of DA's first and last cells, (0, b) and (N−1, e): every path has them (a
     path takes one cell a row), so this bounds DA(A→B) from below; it is DA when N ≤ 2."""
-    v = _dist(a, a0, b, b0 + start)
-    if n > 1:
-        v += _dist(a, a0 + n - 1, b, b0 + end)
+    v = first + last if n > 1 else first
     return v / n if normalise else v
 
 
@@ -246,18 +248,17 @@ def _bounds(a, a0, n, b, b0, m, threshold, normalise):  # pragma: no cover
     if n == 0 or m == 0:
         v = 0.0 if n == m else np.inf
         return v, v, True, 0
-    s1, e1 = _ends(a, a0, n, b, b0, m, threshold)
+    s1, e1, f1, l1 = _ends(a, a0, n, b, b0, m, threshold)
     if s1 < 0:
         return np.inf, np.inf, True, 2 * m
-    s2, e2 = _ends(b, b0, m, a, a0, n, threshold)
+    s2, e2, f2, l2 = _ends(b, b0, m, a, a0, n, threshold)
     if s2 < 0:
         return np.inf, np.inf, True, 2 * (m + n)
     upper = 0.5 * (
-        _path_da(a, a0, n, b, b0, s1, e1, normalise) + _path_da(b, b0, m, a, a0, s2, e2, normalise)
+        _path_da(a, a0, n, b, b0, s1, e1, f1, l1, normalise)
+        + _path_da(b, b0, m, a, a0, s2, e2, f2, l2, normalise)
     )
-    lower = 0.5 * (
-        _ends_da(a, a0, n, b, b0, s1, e1, normalise) + _ends_da(b, b0, m, a, a0, s2, e2, normalise)
-    )
+    lower = 0.5 * (_ends_da(n, f1, l1, normalise) + _ends_da(m, f2, l2, normalise))
     return upper, lower, False, 3 * (m + n)
 
 
