@@ -119,13 +119,16 @@ def _dist(a, i, b, j):  # pragma: no cover
 
 
 @kernel
-def _ends(a, a0, n, b, b0, m, threshold):  # pragma: no cover
+def _ends(a, a0, n, b, b0, m, threshold, corner0, corner1):  # pragma: no cover
     """(b, e, d(a_0, b_b), d(a_N−1, b_e)) of DA(A→B), or b = e = -1 when there is no b or
-    no e or e is out of reach (the distances returned spare the callers computing them again)."""
+    no e or e is out of reach (the distances returned spare the callers computing them again).
+    ``corner0`` = d(a_0, b_0) and ``corner1`` = d(a_N−1, b_M−1), the scans' first distances:
+    the same for DA(B→A), so :func:`_bounds` computes them once for both directions."""
     start = -1
-    first = 0.0
+    first = corner0
     for j in range(m):
-        first = _dist(a, a0, b, b0 + j)
+        if j > 0:
+            first = _dist(a, a0, b, b0 + j)
         if first <= threshold:
             start = j
             break
@@ -133,8 +136,10 @@ def _ends(a, a0, n, b, b0, m, threshold):  # pragma: no cover
         return -1, -1, 0.0, 0.0
     if n == 1:
         return start, start, first, first
+    last = corner1
     for j in range(m - 1, -1, -1):
-        last = _dist(a, a0 + n - 1, b, b0 + j)
+        if j < m - 1:
+            last = _dist(a, a0 + n - 1, b, b0 + j)
         if last <= threshold:
             if j < start or j > start + 2 * (n - 1):
                 return -1, -1, 0.0, 0.0
@@ -142,12 +147,21 @@ def _ends(a, a0, n, b, b0, m, threshold):  # pragma: no cover
     return -1, -1, 0.0, 0.0
 
 
+@kernel
+def _corners(a, a0, n, b, b0, m):  # pragma: no cover
+    """d(a_0, b_0) and d(a_N−1, b_M−1), the boundary scans' first distances."""
+    return _dist(a, a0, b, b0), _dist(a, a0 + n - 1, b, b0 + m - 1)
+
+
 @kernel(inline=True)
-def _da(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: no cover
+def _da(
+    a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur, corner0, corner1
+):  # pragma: no cover
     """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
-    the recursion's cells plus 2·len(B) for the boundary scans (their worst case)."""
+    the recursion's cells plus 2·len(B) for the boundary scans (their worst case).
+    ``corner0``, ``corner1``: :func:`_corners` of A and B, the same for both directions."""
     inf = np.inf
-    start, end, first, _ = _ends(a, a0, n, b, b0, m, threshold)
+    start, end, first, _ = _ends(a, a0, n, b, b0, m, threshold, corner0, corner1)
     cells = 2 * m
     if start < 0:
         return inf, cells
@@ -207,10 +221,13 @@ def _symmetric(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # p
     """D(A, B), ∞ past ``bound``; returns (value, cells)."""
     if n == 0 or m == 0:
         return (0.0 if n == m else np.inf), 0
-    d1, c1 = _da(a, a0, n, b, b0, m, threshold, normalise, 2.0 * bound, prev, cur)
+    corner0, corner1 = _corners(a, a0, n, b, b0, m)  # d is symmetric: for both directions
+    d1, c1 = _da(a, a0, n, b, b0, m, threshold, normalise, 2.0 * bound, prev, cur, corner0, corner1)
     if d1 == np.inf:
         return np.inf, c1
-    d2, c2 = _da(b, b0, m, a, a0, n, threshold, normalise, 2.0 * bound - d1, prev, cur)
+    d2, c2 = _da(
+        b, b0, m, a, a0, n, threshold, normalise, 2.0 * bound - d1, prev, cur, corner0, corner1
+    )
     if d2 == np.inf:
         return np.inf, c1 + c2
     return 0.5 * (d1 + d2), c1 + c2
@@ -248,10 +265,11 @@ def _bounds(a, a0, n, b, b0, m, threshold, normalise):  # pragma: no cover
     if n == 0 or m == 0:
         v = 0.0 if n == m else np.inf
         return v, v, True, 0
-    s1, e1, f1, l1 = _ends(a, a0, n, b, b0, m, threshold)
+    corner0, corner1 = _corners(a, a0, n, b, b0, m)  # d is symmetric: both scans start here
+    s1, e1, f1, l1 = _ends(a, a0, n, b, b0, m, threshold, corner0, corner1)
     if s1 < 0:
         return np.inf, np.inf, True, 2 * m
-    s2, e2, f2, l2 = _ends(b, b0, m, a, a0, n, threshold)
+    s2, e2, f2, l2 = _ends(b, b0, m, a, a0, n, threshold, corner0, corner1)
     if s2 < 0:
         return np.inf, np.inf, True, 2 * (m + n)
     upper = 0.5 * (
@@ -411,9 +429,10 @@ def _lower_bounds(
         if n == 0 or m == 0:
             out[k] = 0.0 if n == m else np.inf
             continue
+        corner0, corner1 = _corners(query, a0, n, lib, b0, m)
         if (
-            _ends(query, a0, n, lib, b0, m, threshold)[0] < 0
-            or _ends(lib, b0, m, query, a0, n, threshold)[0] < 0
+            _ends(query, a0, n, lib, b0, m, threshold, corner0, corner1)[0] < 0
+            or _ends(lib, b0, m, query, a0, n, threshold, corner0, corner1)[0] < 0
         ):
             out[k] = np.inf
             continue
