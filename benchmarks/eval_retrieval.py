@@ -30,7 +30,9 @@ clips of the other, in both directions.
   Also where the cascade's time goes: the walk of the tree alone (the same
   tree with every leaf "different", so that nothing is ranked) against the
   whole query, how many node tests the walk made and how many of them a
-  bound decided without a DTW, and how many clips it admitted to the ranking.
+  bound decided without a DTW, how many clips it admitted to the ranking, how
+  many of those it ranked (the rest passed over by their lower bounds) and the
+  joint DTWs the ranking ran.
 """
 
 from __future__ import annotations
@@ -256,7 +258,8 @@ def timing_table(args, rng) -> dict:
         walker = walk_only(lib)
         for length in (40, 90, 150, 240):
             per_mode = {m: {"ms": [], "cells": [], "joint_distances": []} for m in MODES}
-            extra = ("walk_cells", "node_tests", "node_tests_by_bound", "admitted", "walk_ms")
+            extra = ("walk_cells", "node_tests", "node_tests_by_bound", "admitted", "ranked",
+                     "ranking_dtws", "walk_ms")  # fmt: skip
             per_mode["cascade"].update({k: [] for k in extra})
             for clip in query_clips:
                 seqs = clip_sequences(clip, 0, length)
@@ -397,7 +400,8 @@ def print_report(report: dict) -> None:
               + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x"
               + f"  cascade: walk {row['cascade']['walk_ms']:.2f} ms ({row['cascade_walk_share']:.0%}), "
               f"node tests {row['cascade']['node_tests']:.0f} ({row['node_tests_by_bound_share']:.0%} by "
-              f"bound), admitted {row['cascade']['admitted']:.0f}")  # fmt: skip
+              f"bound), admitted {row['cascade']['admitted']:.0f}, ranked {row['cascade']['ranked']:.0f} "
+              f"({row['cascade']['ranking_dtws']:.0f} DTWs)")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

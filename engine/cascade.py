@@ -230,11 +230,13 @@ def _cascade_kernel(
     by_upper = np.argsort(uppers[:n_admitted], kind="mergesort")
     ceiling = uppers[by_upper[top - 1]] if n_admitted >= top else np.inf
     count = 0
+    ranked = 0
     for k in by_upper:
         c = admitted[k]
         kth = best_d[top - 1] if count == top else ceiling
         if known[k] > kth + 1e-9:
             continue
+        ranked += 1
         total, n, m = _rank_clip(
             c,
             qflat,
@@ -259,6 +261,7 @@ def _cascade_kernel(
     stats[0] = cells
     stats[1] = computed
     stats[2] = n_admitted
+    stats[6] = ranked
     return count
 
 

@@ -342,7 +342,7 @@ def _cascade_fused(
     lflat, loff = flat_library(library)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     skipped = np.zeros(plan.depth + 1, dtype=np.int64)
-    counters = np.zeros(6, dtype=np.int64)
+    counters = np.zeros(7, dtype=np.int64)
     count = _cascade_kernel(
         dist.flat, dist.offsets, lflat, loff, plan.taus, w, plan.order, plan.n_bounded, joint, leaf, sim, diff, depth,
         float(cap), float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c,
@@ -355,6 +355,8 @@ def _cascade_fused(
     stats["walk_cells"] = c[3]
     stats["node_tests"] = c[4]
     stats["node_tests_by_bound"] = c[5]
+    stats["ranked"] = c[6]  # admitted clips not passed over by their lower bound
+    stats["ranking_dtws"] = c[1]  # joint DTWs the ranking ran (abandoned ones too)
     stats["skipped_at_level"] = {str(k): v for k, v in enumerate(skipped.tolist()) if v}
     return list(zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True))
 
@@ -382,6 +384,7 @@ def _exact_fused(
     dist.cells += int(counters[0])
     dist.calls += 1 + len(order)
     stats["pruned_by_lower_bound"] = n - int(counters[2])
+    stats["ranking_dtws"] = int(counters[1])
     return list(zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True))
 
 

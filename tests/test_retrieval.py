@@ -144,7 +144,7 @@ def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, dat
     the matches, stay those of the Python cascade."""
     _, lib = small_library
     tight = lib.with_model(replace(lib.model, taus=tuple(scale * t for t in lib.model.taus)))
-    admitted = tests = by_bound = 0
+    admitted = tests = by_bound = ranked = dtws = 0
     for r in held_apart(8):
         seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme), 0, 90)
         fused = query(tight, seqs, top=5, mode="cascade")
@@ -159,7 +159,11 @@ def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, dat
         tests += fused.stats["node_tests"]
         by_bound += fused.stats["node_tests_by_bound"]
         admitted += fused.stats["admitted"]
+        assert fused.stats["ranked"] <= fused.stats["admitted"]
+        ranked += fused.stats["ranked"]
+        dtws += fused.stats["ranking_dtws"]
     assert 0 < by_bound < tests  # the bounds and the DTW both decided tests
+    assert ranked > 0 and dtws > 0  # the ranking ran DTWs for the joints the walk left
     assert 0 < admitted < 8 * len(lib)  # both branches taken
 
 
