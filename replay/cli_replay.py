@@ -73,7 +73,7 @@ async def _replay(args: argparse.Namespace) -> int:
         where = args.mqtt
     else:
         host, port = parse_address(args.osc, 9000)
-        sink = OscSink(host, port, _report)
+        sink = OscSink(host, port, _report, prefix=args.prefix)
         where = f"{host}:{port}"
     try:
         await sink.open()
@@ -143,7 +143,9 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--retries", type=int, default=5, help="MQTT connection attempts")
     p.add_argument(
-        "--prefix", default=wire.MQTT_IN, help=f"MQTT topic prefix of frames ({wire.MQTT_IN})"
+        "--prefix",
+        default=wire.MQTT_IN,
+        help=f"prefix of frames: MQTT topics {wire.MQTT_IN}/..., OSC addresses /{wire.MQTT_IN}/...",
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_replay)

@@ -110,6 +110,8 @@ async def _serve(args: argparse.Namespace) -> int:
         mqtt=args.mqtt,
         mqtt_in=args.mqtt_in,
         mqtt_out=args.mqtt_out,
+        osc_in_prefix=args.osc_in_prefix,
+        osc_out_prefix=args.osc_out_prefix,
         vmc_performer=args.vmc_performer,
     )
     if args.mqtt:
@@ -199,11 +201,11 @@ def event_document(event) -> dict:
 # --- listen ----------------------------------------------------------------------------------
 
 
-def osc_documents(data: bytes) -> list[dict]:
+def osc_documents(data: bytes, prefix: str = wire.MQTT_OUT) -> list[dict]:
     """Documents of the recognizer messages in one datagram (a query's bundle is one ``match``)."""
     docs: list[dict] = []
     match: dict | None = None
-    for performer, kind, args in wire.decode_output(data):
+    for performer, kind, args in wire.decode_output(data, prefix):
         if kind == "label":
             docs.append(
                 {
@@ -284,7 +286,7 @@ class _OscListener(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         try:
-            docs = osc_documents(data)
+            docs = osc_documents(data, self.printer.args.prefix)
         except wire.WireError as exc:
             self.bad += 1
             print(
@@ -297,6 +299,7 @@ class _OscListener(asyncio.DatagramProtocol):
 
 
 async def _listen(args: argparse.Namespace) -> int:
+    wire.check_prefix(args.prefix)
     printer = _Printer(args)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -399,18 +402,13 @@ def add_commands(sub) -> None:
         help="OSC events out ('none': off)",
     )
     p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
-    p.add_argument(
-        "--mqtt-in",
-        default=wire.MQTT_IN,
-        metavar="PREFIX",
-        help=f"topic prefix of frames ({wire.MQTT_IN}/<performer>/frame)",
-    )
-    p.add_argument(
-        "--mqtt-out",
-        default=wire.MQTT_OUT,
-        metavar="PREFIX",
-        help=f"topic prefix of events ({wire.MQTT_OUT}/<performer>/label ...)",
-    )
+    for flag, default, what in (
+        ("--mqtt-in", wire.MQTT_IN, f"topic prefix of frames ({wire.MQTT_IN}/<performer>/frame)"),
+        ("--mqtt-out", wire.MQTT_OUT, f"topic prefix of events ({wire.MQTT_OUT}/<performer>/label ...)"),
+        ("--osc-in-prefix", wire.MQTT_IN, f"OSC address prefix of frames (/{wire.MQTT_IN}/<performer>/frame)"),
+        ("--osc-out-prefix", wire.MQTT_OUT, f"OSC address prefix of events (/{wire.MQTT_OUT}/...)"),
+    ):  # fmt: skip
+        p.add_argument(flag, default=default, metavar="PREFIX", help=what)
     p.add_argument(
         "--window", type=float, default=2.0, metavar="S", help="seconds per nearest-clip query"
     )
@@ -464,7 +462,11 @@ def add_commands(sub) -> None:
         "--osc", default="127.0.0.1:9001", metavar="HOST:PORT", help="receive OSC events here"
     )
     g.add_argument("--mqtt", metavar="URL", help="subscribe at this MQTT broker instead")
-    p.add_argument("--prefix", default=wire.MQTT_OUT, help="MQTT topic prefix of events")
+    p.add_argument(
+        "--prefix",
+        default=wire.MQTT_OUT,
+        help=f"prefix of events: MQTT topics {wire.MQTT_OUT}/..., OSC addresses /{wire.MQTT_OUT}/...",
+    )
     p.add_argument("--performer", metavar="NAME", help="only this performer")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--count", type=int, metavar="N", help="stop after N events")

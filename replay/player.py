@@ -245,9 +245,12 @@ class Track:
 class OscSink:
     """Sends frames over UDP; reports once when nobody listens (and keeps sending)."""
 
-    def __init__(self, host: str, port: int, report: Callable[[str], None]) -> None:
+    def __init__(
+        self, host: str, port: int, report: Callable[[str], None], prefix: str = wire.MQTT_IN
+    ) -> None:
         self.address = (host, port)
         self.report = report
+        self.prefix = wire.check_prefix(prefix)
         self.sent = 0
         self.refused = 0
         self._transport = None
@@ -276,18 +279,18 @@ class OscSink:
         return self
 
     async def hierarchy(self, performer: str, text: str) -> None:
-        self._transport.sendto(wire.encode_hierarchy(performer, text))
+        self._transport.sendto(wire.encode_hierarchy(performer, text, self.prefix))
 
     async def frame(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
-        self._transport.sendto(wire.encode_frame(performer, t, index, joints))
+        self._transport.sendto(wire.encode_frame(performer, t, index, joints, self.prefix))
         self.sent += 1
 
     async def channels(self, performer: str, t: float, index: int, values: np.ndarray) -> None:
-        self._transport.sendto(wire.encode_channels(performer, t, index, values))
+        self._transport.sendto(wire.encode_channels(performer, t, index, values, self.prefix))
         self.sent += 1
 
     async def joints(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
-        self._transport.sendto(wire.encode_joints(performer, t, index, joints))
+        self._transport.sendto(wire.encode_joints(performer, t, index, joints, self.prefix))
         self.sent += 1
 
     async def close(self) -> None:

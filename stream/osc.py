@@ -50,8 +50,15 @@ class OscInput:
     ``kernel_drops`` reads what the kernel still dropped (Linux).
     """
 
-    def __init__(self, rec: Recognizer, sock: socket.socket, vmc_performer: str = "vmc") -> None:
+    def __init__(
+        self,
+        rec: Recognizer,
+        sock: socket.socket,
+        vmc_performer: str = "vmc",
+        prefix: str = wire.MQTT_IN,
+    ) -> None:
         self.rec = rec
+        self.prefix = wire.check_prefix(prefix)
         self.sock = sock
         self.datagrams = 0
         self.vmc = VmcAssembler(vmc_performer)
@@ -102,7 +109,7 @@ class OscInput:
         vmc = False
         for m in messages:
             try:
-                packet = wire.decode_osc_message(m)
+                packet = wire.decode_osc_message(m, self.prefix)
             except wire.WireError as exc:
                 self.rec.bad_packet(exc.reason, f"from {addr[0]}:{addr[1]}: {exc}")
                 continue
@@ -151,10 +158,11 @@ class _Sender(asyncio.DatagramProtocol):
 
 
 class OscOutput:
-    """Sends recognizer events to one UDP address (``/recog/v1/...``)."""
+    """Sends recognizer events to one UDP address (``/recog/v1/...``, or ``/<prefix>/...``)."""
 
-    def __init__(self, host: str, port: int) -> None:
+    def __init__(self, host: str, port: int, prefix: str = wire.MQTT_OUT) -> None:
         self.address = (host, port)
+        self.prefix = wire.check_prefix(prefix)
         self.sent = 0
         self._transport: asyncio.DatagramTransport | None = None
         self._protocol: _Sender | None = None
@@ -183,11 +191,15 @@ class OscOutput:
     def publish(self, event) -> None:
         """Encode and send one event."""
         if isinstance(event, LabelEvent):
-            self.send(wire.osc_label(event.performer, event.label, event.confidence))
+            self.send(wire.osc_label(event.performer, event.label, event.confidence, self.prefix))
         elif isinstance(event, MatchEvent):
-            self.send(wire.osc_bundle(wire.osc_match_messages(event.performer, event.doc)))
+            self.send(
+                wire.osc_bundle(wire.osc_match_messages(event.performer, event.doc, self.prefix))
+            )
         elif isinstance(event, StateEvent):
-            self.send(wire.osc_state(event.performer, event.state))
+            self.send(wire.osc_state(event.performer, event.state, self.prefix))
         elif isinstance(event, KeyspaceChange):
             e = event
-            self.send(wire.osc_keyspace(e.performer, e.joint, e.code, e.start, e.frame))
+            self.send(
+                wire.osc_keyspace(e.performer, e.joint, e.code, e.start, e.frame, self.prefix)
+            )

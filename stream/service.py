@@ -36,6 +36,8 @@ class ServiceSettings:
         mqtt: broker URL (``mqtt://host:port``); None: no MQTT.
         mqtt_in: topic prefix of frames (``mocap/v1``).
         mqtt_out: topic prefix of events (``recog/v1``).
+        osc_in_prefix: OSC address prefix of frames (``mocap/v1``: ``/mocap/v1/<performer>/frame``).
+        osc_out_prefix: OSC address prefix of events (``recog/v1``).
         vmc_performer: performer name given to VMC frames.
     """
 
@@ -44,6 +46,8 @@ class ServiceSettings:
     mqtt: str | None = None
     mqtt_in: str = wire.MQTT_IN
     mqtt_out: str = wire.MQTT_OUT
+    osc_in_prefix: str = wire.MQTT_IN
+    osc_out_prefix: str = wire.MQTT_OUT
     vmc_performer: str = "vmc"
 
     def __post_init__(self) -> None:
@@ -51,6 +55,8 @@ class ServiceSettings:
             BrokerAddress.parse(self.mqtt)
         wire.check_prefix(self.mqtt_in)
         wire.check_prefix(self.mqtt_out)
+        wire.check_prefix(self.osc_in_prefix)
+        wire.check_prefix(self.osc_out_prefix)
         if self.mqtt_in == self.mqtt_out:
             raise ValueError(
                 f"frames and events need different topic prefixes, got {self.mqtt_in!r}"
@@ -84,14 +90,16 @@ class Service:
         try:
             events = rec.events()
             if s.osc_out is not None:
-                self.osc_out = await OscOutput(*s.osc_out).open()
+                self.osc_out = await OscOutput(*s.osc_out, prefix=s.osc_out_prefix).open()
             if s.mqtt is not None:
                 self.mqtt = MqttLink(
                     rec, BrokerAddress.parse(s.mqtt), in_prefix=s.mqtt_in, out_prefix=s.mqtt_out
                 )
                 self._tasks.append(asyncio.create_task(self.mqtt.run(), name="mocaprec-mqtt"))
             if s.osc_in is not None:
-                self._input = await open_input(rec, *s.osc_in, vmc_performer=s.vmc_performer)
+                self._input = await open_input(
+                    rec, *s.osc_in, vmc_performer=s.vmc_performer, prefix=s.osc_in_prefix
+                )
                 self.osc_port = self._input.port
             self._tasks.append(asyncio.create_task(self._publish(events), name="mocaprec-out"))
         except BaseException:

@@ -5,6 +5,10 @@ transports, the listener and the replayer all call these functions, so a
 sender and the receiver cannot disagree. The README's "Wire format" section
 documents the same layout for independent clients.
 
+The addresses and topics below have the default prefixes ``mocap/v1`` (in) and
+``recog/v1`` (out); every encoder and decoder takes another (:func:`check_prefix`),
+the OSC address of a prefix being ``/<prefix>/`` (:func:`osc_head`).
+
 In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
 
 * OSC ``/mocap/v1/<performer>/frame`` type tags ``,di`` + 48 ``f``: capture
@@ -47,6 +51,7 @@ Out:
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -62,8 +67,8 @@ VERSION = 1
 N_FLOATS = 3 * N_MODEL
 PERFORMER = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 
-IN_PREFIX = "/mocap/v1/"
-OUT_PREFIX = "/recog/v1/"
+#: the default prefixes of frames in and events out: MQTT topics ``mocap/v1/<performer>/frame``,
+#: OSC addresses ``/mocap/v1/<performer>/frame`` (:func:`osc_head`); both configurable
 MQTT_IN = "mocap/v1"
 MQTT_OUT = "recog/v1"
 VMC_BONE = "/VMC/Ext/Bone/Pos"
@@ -310,52 +315,72 @@ def validated(packet: Frame | Channels) -> Frame | Channels:
     return replace(packet, t=t, values=values, checked=True)
 
 
-def encode_frame(performer: str, t: float, index: int, joints: np.ndarray) -> bytes:
+def osc_head(prefix: str) -> str:
+    """The OSC address start of a prefix: ``mocap/v1`` → ``/mocap/v1/`` (the OSC addresses
+    take the same prefixes as the MQTT topics, :func:`check_prefix`)."""
+    return f"/{prefix}/"
+
+
+@functools.cache
+def _heads(prefix: str) -> tuple[str, bytes]:
+    head = osc_head(prefix)
+    return head, head.encode()
+
+
+def encode_frame(
+    performer: str, t: float, index: int, joints: np.ndarray, prefix: str = MQTT_IN
+) -> bytes:
     """OSC ``/mocap/v1/<performer>/frame ,di`` + 48 f."""
     flat = np.asarray(joints, dtype=np.float64).reshape(-1)
     if flat.size != N_FLOATS:
         raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
     return (
-        _osc_string(f"{IN_PREFIX}{performer}/frame")
+        _osc_string(f"/{prefix}/{performer}/frame")
         + _FRAME_TAGS
         + _FRAME_ARGS.pack(float(t), int(index), *flat.tolist())
     )
 
 
-def encode_hierarchy(performer: str, text: str) -> bytes:
+def encode_hierarchy(performer: str, text: str, prefix: str = MQTT_IN) -> bytes:
     """OSC ``/mocap/v1/<performer>/hierarchy ,s``."""
-    return osc_message(f"{IN_PREFIX}{performer}/hierarchy", "s", text)
+    return osc_message(f"/{prefix}/{performer}/hierarchy", "s", text)
 
 
-def encode_channels(performer: str, t: float, index: int, values: np.ndarray) -> bytes:
+def encode_channels(
+    performer: str, t: float, index: int, values: np.ndarray, prefix: str = MQTT_IN
+) -> bytes:
     """OSC ``/mocap/v1/<performer>/channels ,di`` + n f."""
     vals = np.asarray(values, dtype=np.float64).reshape(-1)
     n = vals.size
     return (
-        _osc_string(f"{IN_PREFIX}{performer}/channels")
+        _osc_string(f"/{prefix}/{performer}/channels")
         + _osc_string(",di" + "f" * n)
         + struct.pack(f">di{n}f", float(t), int(index), *vals.tolist())
     )
 
 
-def encode_joint(performer: str, joint: str, t: float, index: int, xyz) -> bytes:
+def encode_joint(
+    performer: str, joint: str, t: float, index: int, xyz, prefix: str = MQTT_IN
+) -> bytes:
     """OSC ``/mocap/v1/<performer>/joint/<joint> ,difff``."""
     x, y, z = (float(v) for v in xyz)
     return osc_message(
-        f"{IN_PREFIX}{performer}/joint/{joint}", "difff", float(t), int(index), x, y, z
+        f"/{prefix}/{performer}/joint/{joint}", "difff", float(t), int(index), x, y, z
     )
 
 
-def encode_joints(performer: str, t: float, index: int, joints: np.ndarray) -> bytes:
+def encode_joints(
+    performer: str, t: float, index: int, joints: np.ndarray, prefix: str = MQTT_IN
+) -> bytes:
     """A frame in the per-joint form: one bundle of 16 ``/joint/<joint>`` messages."""
     rows = np.asarray(joints, dtype=np.float64).reshape(N_MODEL, 3)
     return osc_bundle(
-        [encode_joint(performer, j, t, index, rows[k]) for k, j in enumerate(MODEL_JOINTS)]
+        [encode_joint(performer, j, t, index, rows[k], prefix) for k, j in enumerate(MODEL_JOINTS)]
     )
 
 
-def _joint_position(address: str, tags: str, args: list) -> JointPosition:
-    performer, _, joint = address[len(IN_PREFIX) :].partition("/joint/")
+def _joint_position(address: str, head: str, tags: str, args: list) -> JointPosition:
+    performer, _, joint = address[len(head) :].partition("/joint/")
     performer = check_performer(performer)
     if joint not in MODEL_INDEX:
         raise WireError(
@@ -369,19 +394,20 @@ def _joint_position(address: str, tags: str, args: list) -> JointPosition:
     return JointPosition(performer, t, index, MODEL_INDEX[joint], tuple(xyz))
 
 
-def _performer_kind(address: str) -> tuple[str, str]:
-    rest = address[len(IN_PREFIX) :]
+def _performer_kind(address: str, head: str) -> tuple[str, str]:
+    rest = address[len(head) :]
     performer, _, kind = rest.rpartition("/")
     return check_performer(performer), kind
 
 
-def decode_osc_message(data: bytes):
+def decode_osc_message(data: bytes, prefix: str = MQTT_IN):
     """One OSC message → a :class:`Frame`, :class:`JointPosition`, :class:`Channels`,
     :class:`Hierarchy`, :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is
-    wrong."""
+    wrong. ``prefix``: the addresses' prefix, ``/<prefix>/<performer>/frame``."""
+    head, raw = _heads(prefix)
     # Fast path: the fixed-layout frame message is 0.5 µs with one unpack.
-    if data.startswith(b"/mocap/v1/"):
-        end = data.find(b"\0", 10)
+    if data.startswith(raw):
+        end = data.find(b"\0", len(raw))
         if end > 0:
             pos = end + 1 + (-(end + 1) % 4)
             if (
@@ -390,7 +416,7 @@ def decode_osc_message(data: bytes):
             ):
                 address = data[:end].decode("utf-8", errors="replace")
                 if address.endswith("/frame"):
-                    performer = check_performer(address[len(IN_PREFIX) : -len("/frame")])
+                    performer = check_performer(address[len(head) : -len("/frame")])
                     vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
                     # a NaN or ±inf anywhere makes the sum non-finite (float32s cannot overflow it)
                     if not math.isfinite(sum(vals)):
@@ -398,10 +424,10 @@ def decode_osc_message(data: bytes):
                     joints = np.array(vals[2:], dtype=np.float64).reshape(N_MODEL, 3)
                     return Frame(performer, vals[0], vals[1], joints, True)
     address, tags, args = parse_message(data)
-    if address.startswith(IN_PREFIX):
+    if address.startswith(head):
         if "/joint/" in address:
-            return _joint_position(address, tags, args)
-        performer, kind = _performer_kind(address)
+            return _joint_position(address, head, tags, args)
+        performer, kind = _performer_kind(address, head)
         if kind == "frame":
             if tags != "di" + "f" * N_FLOATS:
                 raise WireError(
@@ -449,11 +475,12 @@ TOPIC_PREFIX = re.compile(r"[^/+#\s]+(/[^/+#\s]+)*")
 
 
 def check_prefix(prefix: str) -> str:
-    """An MQTT topic prefix: levels without wildcards or spaces, no leading or trailing ``/``
-    (several recognizer workers can each own one, e.g. ``site-a/mocap/v1``)."""
+    """A prefix of MQTT topics and OSC addresses: levels without wildcards or spaces, no
+    leading or trailing ``/`` (several recognizer workers can each own one, e.g.
+    ``site-a/mocap/v1``; over OSC it is ``/site-a/mocap/v1/<performer>/frame``)."""
     if not TOPIC_PREFIX.fullmatch(prefix):
         raise ValueError(
-            f"an MQTT topic prefix is levels like mocap/v1 (no leading or trailing /, "
+            f"a topic or address prefix is levels like mocap/v1 (no leading or trailing /, "
             f"no + or #, no spaces), got {prefix!r}"
         )
     return prefix
@@ -540,21 +567,23 @@ def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
 # --- out -------------------------------------------------------------------------------------
 
 
-def osc_label(performer: str, label: str, confidence: float) -> bytes:
-    return osc_message(f"{OUT_PREFIX}{performer}/label", "sf", label, confidence)
+def osc_label(performer: str, label: str, confidence: float, prefix: str = MQTT_OUT) -> bytes:
+    return osc_message(f"/{prefix}/{performer}/label", "sf", label, confidence)
 
 
-def osc_state(performer: str, state: str) -> bytes:
-    return osc_message(f"{OUT_PREFIX}{performer}/state", "s", state)
+def osc_state(performer: str, state: str, prefix: str = MQTT_OUT) -> bytes:
+    return osc_message(f"/{prefix}/{performer}/state", "s", state)
 
 
-def osc_keyspace(performer: str, joint: str, code: int, start: float, frame: int) -> bytes:
-    return osc_message(f"{OUT_PREFIX}{performer}/keyspace", "sidi", joint, code, start, frame)
+def osc_keyspace(
+    performer: str, joint: str, code: int, start: float, frame: int, prefix: str = MQTT_OUT
+) -> bytes:
+    return osc_message(f"/{prefix}/{performer}/keyspace", "sidi", joint, code, start, frame)
 
 
-def osc_match_messages(performer: str, doc: dict) -> list[bytes]:
+def osc_match_messages(performer: str, doc: dict, prefix: str = MQTT_OUT) -> list[bytes]:
     """The knn, match (one per clip) and stats messages of one window query document."""
-    p = f"{OUT_PREFIX}{performer}"
+    p = f"/{prefix}/{performer}"
     out = [osc_message(f"{p}/knn", "sf", doc["knn"]["label"], doc["knn"]["confidence"])]
     for rank, m in enumerate(doc["matches"]):
         out.append(osc_message(f"{p}/match", "isfs", rank, m["clip"], m["distance"], m["label"]))
@@ -574,15 +603,16 @@ def osc_match_messages(performer: str, doc: dict) -> list[bytes]:
     return out
 
 
-def decode_output(data: bytes) -> list[tuple[str, str, list]]:
+def decode_output(data: bytes, prefix: str = MQTT_OUT) -> list[tuple[str, str, list]]:
     """The ``(performer, kind, args)`` of the recognizer messages in a datagram (for listeners)."""
     messages, _ = split_packet(data)
+    head = osc_head(prefix)
     out = []
     for m in messages:
         address, _, args = parse_message(m)
-        if not address.startswith(OUT_PREFIX):
-            raise WireError("address", f"{address}: not a /recog/v1 address")
-        performer, _, kind = address[len(OUT_PREFIX) :].rpartition("/")
+        if not address.startswith(head):
+            raise WireError("address", f"{address}: not a {head.rstrip('/')} address")
+        performer, _, kind = address[len(head) :].rpartition("/")
         out.append((performer, kind, args))
     return out
 

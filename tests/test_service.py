@@ -38,12 +38,13 @@ def demo_lib():
 class Inbox(asyncio.DatagramProtocol):
     """A bare UDP receiver of the service's OSC output."""
 
-    def __init__(self) -> None:
+    def __init__(self, prefix: str = wire.MQTT_OUT) -> None:
+        self.prefix = prefix
         self.items: list[tuple[str, str, list]] = []
         self.changed = asyncio.Event()
 
     def datagram_received(self, data, addr) -> None:
-        self.items.extend(wire.decode_output(data))
+        self.items.extend(wire.decode_output(data, self.prefix))
         self.changed.set()
 
     def of(self, performer: str, kind: str) -> list[list]:
@@ -58,9 +59,11 @@ class Inbox(asyncio.DatagramProtocol):
         await asyncio.wait_for(loop(), timeout)
 
 
-async def inbox() -> tuple[asyncio.DatagramTransport, Inbox, int]:
+async def inbox(prefix: str = wire.MQTT_OUT) -> tuple[asyncio.DatagramTransport, Inbox, int]:
     loop = asyncio.get_running_loop()
-    transport, box = await loop.create_datagram_endpoint(Inbox, local_addr=("127.0.0.1", 0))
+    transport, box = await loop.create_datagram_endpoint(
+        lambda: Inbox(prefix), local_addr=("127.0.0.1", 0)
+    )
     return transport, box, transport.get_extra_info("sockname")[1]
 
 
@@ -216,6 +219,35 @@ async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_
     assert snap["performers"]["per-joint"]["frames"] == n + 1
     assert snap["performers"]["whole"]["frames"] == n
     assert snap["malformed"] == {"incomplete": 1}
+
+
+async def test_osc_addresses_take_the_configured_prefixes(demo_lib):
+    """Frames under the service's OSC prefix are recognized, events go out under its own;
+    a frame under the default prefix is then not ours: counted, as any unknown address."""
+    transport, box, port = await inbox("studio-a/recog")
+    settings = ServiceSettings(
+        osc_in=("127.0.0.1", 0),
+        osc_out=("127.0.0.1", port),
+        osc_in_prefix="studio-a/mocap",
+        osc_out_prefix="studio-a/recog",
+    )
+    async with Service(demo_lib, settings) as svc:
+        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail, prefix="studio-a/mocap").open()
+        await replay(tracks({"walker": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
+        await sink.close()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(
+            wire.encode_frame("walker", 99.0, 9999, np.zeros((16, 3))), ("127.0.0.1", svc.osc_port)
+        )
+        tx.close()
+        await box.wait_for(lambda: rule_labels(box, "walker")[-1:] == ["walk"])
+        await asyncio.sleep(0.2)
+        snap = svc.snapshot()
+    transport.close()
+    assert snap["performers"]["walker"]["frames"] == load_clip(sample_path("walk")).motion.n_frames
+    assert snap["malformed"] == {"address": 1}
+    with pytest.raises(ValueError, match="prefix"):
+        ServiceSettings(osc_out_prefix="/recog/v1/")
 
 
 async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
@@ -516,7 +548,7 @@ async def test_two_services_on_one_broker_own_their_topic_prefixes(mqtt_broker):
     topics = {t for t, _, _ in got}
     assert "site-a/recog/v1/ann/label" in topics and "site-a/mocap/v1/ann/frame" in topics
     assert not any(t.startswith("recog/v1/ann") for t in topics)
-    with pytest.raises(ValueError, match="topic prefix"):
+    with pytest.raises(ValueError, match="topic or address prefix"):
         ServiceSettings(mqtt_in="/mocap/v1")
     with pytest.raises(ValueError, match="different topic prefixes"):
         ServiceSettings(mqtt_in="x", mqtt_out="x")

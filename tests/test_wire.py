@@ -141,6 +141,33 @@ def test_the_per_joint_form_is_what_python_osc_writes(walk):
         np.testing.assert_array_equal(p.position, joints[k].astype(np.float32))
 
 
+def test_osc_addresses_under_another_prefix(walk):
+    joints = joints_of(walk, 7)
+    data = wire.encode_frame("dan", 0.2, 7, joints, prefix="site-a/mocap/v1")
+    assert OscMessage(data).address == "/site-a/mocap/v1/dan/frame"
+    frame = wire.decode_osc_message(data, "site-a/mocap/v1")  # the fast path
+    assert (frame.performer, frame.index) == ("dan", 7)
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_osc_message(data)  # not under the default prefix
+    assert err.value.reason == "address"
+    for m in wire.split_packet(wire.encode_joints("dan", 0.2, 7, joints, "site-a/mocap/v1"))[0]:
+        assert wire.decode_osc_message(m, "site-a/mocap/v1").performer == "dan"
+    hier = wire.encode_hierarchy("dan", "HIERARCHY", "site-a/mocap/v1")
+    assert wire.decode_osc_message(hier, "site-a/mocap/v1").text == "HIERARCHY"
+    out = wire.osc_bundle(
+        [
+            wire.osc_label("dan", "walk", 0.9, "site-a/recog"),
+            wire.osc_state("dan", "lost", "site-a/recog"),
+        ]
+    )
+    assert [(p, k) for p, k, _ in wire.decode_output(out, "site-a/recog")] == [
+        ("dan", "label"),
+        ("dan", "state"),
+    ]
+    with pytest.raises(wire.WireError, match="/recog/v1"):
+        wire.decode_output(out)
+
+
 def test_channels_and_hierarchy_messages(walk):
     text = walk.motion.hierarchy.text
     h = wire.decode_osc_message(wire.encode_hierarchy("carol", text))
@@ -301,6 +328,6 @@ def test_mqtt_topic_prefixes():
     for good in ("mocap/v1", "site-a/mocap/v1", "x"):
         assert wire.check_prefix(good) == good
     for bad in ("", "/mocap/v1", "mocap/v1/", "a//b", "a/+/b", "a/#", "my prefix"):
-        with pytest.raises(ValueError, match="topic prefix"):
+        with pytest.raises(ValueError, match="topic or address prefix"):
             wire.check_prefix(bad)
     assert wire.mqtt_topic("frame", "ann", "site-a/mocap/v1") == "site-a/mocap/v1/ann/frame"
