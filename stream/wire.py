@@ -327,6 +327,9 @@ def _heads(prefix: str) -> tuple[str, bytes]:
     return head, head.encode()
 
 
+_DEFAULT_IN = _heads(MQTT_IN)  # the common case, without the cache's call
+
+
 def encode_frame(
     performer: str, t: float, index: int, joints: np.ndarray, prefix: str = MQTT_IN
 ) -> bytes:
@@ -404,7 +407,7 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN):
     """One OSC message → a :class:`Frame`, :class:`JointPosition`, :class:`Channels`,
     :class:`Hierarchy`, :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is
     wrong. ``prefix``: the addresses' prefix, ``/<prefix>/<performer>/frame``."""
-    head, raw = _heads(prefix)
+    head, raw = _DEFAULT_IN if prefix == MQTT_IN else _heads(prefix)
     # Fast path: the fixed-layout frame message is 0.5 µs with one unpack.
     if data.startswith(raw):
         end = data.find(b"\0", len(raw))
