@@ -154,21 +154,16 @@ def _corners(a, a0, n, b, b0, m):  # pragma: no cover
 
 
 @kernel(inline=True)
-def _da(
-    a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur, corner0, corner1
-):  # pragma: no cover
-    """DA(A→B), normalised by len(A) if asked; ∞ past ``bound``. Returns (value, cells):
-    the recursion's cells plus 2·len(B) for the boundary scans (their worst case).
-    ``corner0``, ``corner1``: :func:`_corners` of A and B, the same for both directions."""
+def _da(a, a0, n, b, b0, m, normalise, bound, prev, cur, start, end, first):  # pragma: no cover
+    """DA(A→B) from its boundary (b, e) = (``start``, ``end``) and the cost ``first`` of
+    cell (0, b) (:func:`_ends`), normalised by len(A) if asked; ∞ past ``bound``. Returns
+    (value, cells of the recursion)."""
     inf = np.inf
-    start, end, first, _ = _ends(a, a0, n, b, b0, m, threshold, corner0, corner1)
-    cells = 2 * m
-    if start < 0:
-        return inf, cells
+    cells = 0
     norm = float(n) if normalise else 1.0
     limit = bound * norm
     if n == 1:
-        return (first / norm if first <= limit else inf), cells + 1
+        return (first / norm if first <= limit else inf), 1
     # Only cells on a path from (0, b) to (N-1, e) matter: j never decreases and grows by
     # at most 2 a row, so row i spans max(b, e - 2(N-1-i)) .. min(e, b + 2i). Cells just
     # outside the span are ∞ for the next row's reads; the rows swap instead of copying.
@@ -218,19 +213,28 @@ def _fence(row, lo, hi, m):  # pragma: no cover
 
 @kernel
 def _symmetric(a, a0, n, b, b0, m, threshold, normalise, bound, prev, cur):  # pragma: no cover
-    """D(A, B), ∞ past ``bound``; returns (value, cells)."""
+    """D(A, B), ∞ past ``bound``; returns (value, cells), the cells counting 2·(N + M)
+    for the boundary scans (their worst case)."""
     if n == 0 or m == 0:
         return (0.0 if n == m else np.inf), 0
     corner0, corner1 = _corners(a, a0, n, b, b0, m)  # d is symmetric: for both directions
-    d1, c1 = _da(a, a0, n, b, b0, m, threshold, normalise, 2.0 * bound, prev, cur, corner0, corner1)
+    s1, e1, f1, _ = _ends(a, a0, n, b, b0, m, threshold, corner0, corner1)
+    if s1 < 0:
+        return np.inf, 2 * m
+    s2, e2, f2, l2 = _ends(b, b0, m, a, a0, n, threshold, corner0, corner1)
+    if s2 < 0:
+        return np.inf, 2 * (m + n)
+    # D ≤ bound needs DA(A→B) ≤ 2·bound − DA(B→A), and DA(B→A) is at least the cost of
+    # its boundary cells: the first direction abandons against what that leaves
+    room = 2.0 * bound - _ends_da(m, f2, l2, normalise)
+    d1, c1 = _da(a, a0, n, b, b0, m, normalise, room, prev, cur, s1, e1, f1)
+    cells = 2 * (m + n) + c1
     if d1 == np.inf:
-        return np.inf, c1
-    d2, c2 = _da(
-        b, b0, m, a, a0, n, threshold, normalise, 2.0 * bound - d1, prev, cur, corner0, corner1
-    )
+        return np.inf, cells
+    d2, c2 = _da(b, b0, m, a, a0, n, normalise, 2.0 * bound - d1, prev, cur, s2, e2, f2)
     if d2 == np.inf:
-        return np.inf, c1 + c2
-    return 0.5 * (d1 + d2), c1 + c2
+        return np.inf, cells + c2
+    return 0.5 * (d1 + d2), cells + c2
 
 
 @kernel
