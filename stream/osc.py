@@ -113,7 +113,9 @@ class OscInput:
             except wire.WireError as exc:
                 self.rec.bad_packet(exc.reason, f"from {addr[0]}:{addr[1]}: {exc}")
                 continue
-            if isinstance(packet, wire.JointPosition):
+            if type(packet) is wire.Frame:  # the common case first
+                self.rec.feed(packet)
+            elif isinstance(packet, wire.JointPosition):
                 frame, dropped = self.joints.add(packet)
                 for d in dropped:
                     self.rec.bad_packet(
