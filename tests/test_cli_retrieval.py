@@ -152,3 +152,15 @@ def test_the_text_output_names_the_nearest_clips_of_the_rules_activity():
     assert "the rules see raise-left-hand: nearest clips said run" in out
     assert "nearest clips of raise-left-hand: b_raise 1.5000" in out
     assert "0. a_run" in out
+
+
+def test_the_text_output_says_what_the_cascade_skipped_admitted_and_ranked():
+    from replay.cli_retrieval import format_query
+
+    stats = {"candidates": 9, "joint_distances": 30, "dtw_cells": 1200, "seconds": 0.001,
+             "skipped_at_level": {"2": 5}, "admitted": 4, "ranked": 3, "ranking_dtws": 7}  # fmt: skip
+    doc = {"query": "q.bvh", "label": "run", "confidence": 0.9, "knn_label": "run", "rule": "run",
+           "mode": "cascade", "matches": [], "stats": stats}  # fmt: skip
+    assert "skipped at tree level: {'2': 5}, admitted 4, ranked 3 (7 DTWs)" in format_query(doc)
+    del stats["ranked"]  # the Python reference cascade does not count them
+    assert "admitted 4\n" in format_query(doc) + "\n"
