@@ -149,7 +149,9 @@ def _cascade_kernel(
     uppers = np.empty(n_clips)
     estimate = np.empty(d.shape[1])
     floor = np.empty(d.shape[1])
-    floors = np.zeros((n_clips, d.shape[1]))  # per admitted clip, lower bounds of its joints
+    # per admitted clip, lower bounds of its unknown weighted joints: the only entries the
+    # ranking reads, each written at admission (empty, not zeros: no 16·N fill per query)
+    floors = np.empty((n_clips, d.shape[1]))
     n_admitted = 0
     tests = 0
     by_bound = 0
