@@ -317,9 +317,10 @@ class _Plan:
     depth: int  #: the tree's deepest level (0 without a model)
 
 
-def _plan(library: Library, w: np.ndarray) -> _Plan:
+def _plan(library: Library) -> _Plan:
     plan = library.cache.get("plan")
     if plan is None:
+        w = weights_of(library)  # the model's, as the query's: the plan cannot disagree
         order = np.array([j for j in np.argsort(-w, kind="stable") if w[j] > 0], dtype=np.int64)
         share = np.cumsum(w[order]) / max(w.sum(), 1e-300)
         model = library.model
@@ -337,7 +338,7 @@ def _plan(library: Library, w: np.ndarray) -> _Plan:
 def _cascade_fused(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list:
-    plan = _plan(library, w)
+    plan = _plan(library)
     joint, leaf, sim, diff, depth = plan.tree
     lflat, loff = flat_library(library)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
@@ -365,7 +366,7 @@ def _exact_fused(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list:
     n = len(library)
-    order = _plan(library, w).order
+    order = _plan(library).order
     qflat, qoff = dist.flat, dist.offsets
     lflat, loff = flat_library(library)
     lcodes, masks = _flat_codes(library)
