@@ -338,7 +338,7 @@ def encode_frame(
     if flat.size != N_FLOATS:
         raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
     return (
-        _osc_string(f"/{prefix}/{performer}/frame")
+        _osc_string(f"{osc_head(prefix)}{performer}/frame")
         + _FRAME_TAGS
         + _FRAME_ARGS.pack(float(t), int(index), *flat.tolist())
     )
@@ -346,7 +346,7 @@ def encode_frame(
 
 def encode_hierarchy(performer: str, text: str, prefix: str = MQTT_IN) -> bytes:
     """OSC ``/mocap/v1/<performer>/hierarchy ,s``."""
-    return osc_message(f"/{prefix}/{performer}/hierarchy", "s", text)
+    return osc_message(f"{osc_head(prefix)}{performer}/hierarchy", "s", text)
 
 
 def encode_channels(
@@ -356,7 +356,7 @@ def encode_channels(
     vals = np.asarray(values, dtype=np.float64).reshape(-1)
     n = vals.size
     return (
-        _osc_string(f"/{prefix}/{performer}/channels")
+        _osc_string(f"{osc_head(prefix)}{performer}/channels")
         + _osc_string(",di" + "f" * n)
         + struct.pack(f">di{n}f", float(t), int(index), *vals.tolist())
     )
@@ -368,7 +368,7 @@ def encode_joint(
     """OSC ``/mocap/v1/<performer>/joint/<joint> ,difff``."""
     x, y, z = (float(v) for v in xyz)
     return osc_message(
-        f"/{prefix}/{performer}/joint/{joint}", "difff", float(t), int(index), x, y, z
+        f"{osc_head(prefix)}{performer}/joint/{joint}", "difff", float(t), int(index), x, y, z
     )
 
 
@@ -571,22 +571,22 @@ def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
 
 
 def osc_label(performer: str, label: str, confidence: float, prefix: str = MQTT_OUT) -> bytes:
-    return osc_message(f"/{prefix}/{performer}/label", "sf", label, confidence)
+    return osc_message(f"{osc_head(prefix)}{performer}/label", "sf", label, confidence)
 
 
 def osc_state(performer: str, state: str, prefix: str = MQTT_OUT) -> bytes:
-    return osc_message(f"/{prefix}/{performer}/state", "s", state)
+    return osc_message(f"{osc_head(prefix)}{performer}/state", "s", state)
 
 
 def osc_keyspace(
     performer: str, joint: str, code: int, start: float, frame: int, prefix: str = MQTT_OUT
 ) -> bytes:
-    return osc_message(f"/{prefix}/{performer}/keyspace", "sidi", joint, code, start, frame)
+    return osc_message(f"{osc_head(prefix)}{performer}/keyspace", "sidi", joint, code, start, frame)
 
 
 def osc_match_messages(performer: str, doc: dict, prefix: str = MQTT_OUT) -> list[bytes]:
     """The knn, match (one per clip) and stats messages of one window query document."""
-    p = f"/{prefix}/{performer}"
+    p = f"{osc_head(prefix)}{performer}"
     out = [osc_message(f"{p}/knn", "sf", doc["knn"]["label"], doc["knn"]["confidence"])]
     for rank, m in enumerate(doc["matches"]):
         out.append(osc_message(f"{p}/match", "isfs", rank, m["clip"], m["distance"], m["label"]))
