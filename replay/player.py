@@ -399,6 +399,11 @@ async def play(
     """Send the track's frames through ``sink`` on schedule; return what was sent."""
     progress = progress or Progress()
     s = track.settings
+    if s.form == "joints" and not hasattr(sink, "joints"):
+        raise ValueError(
+            f"{track.performer}: form joints is the OSC per-joint form; "
+            f"{type(sink).__name__} sends positions or channels"
+        )
     channels = s.form == "channels"
     period = 1.0 / (track.fps * s.speed) if s.speed > 0 else 0.0
     start = time.monotonic()

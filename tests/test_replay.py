@@ -22,6 +22,7 @@ from replay.player import (
     Track,
     guess_units,
     load_clips,
+    play,
     prepare,
     replay,
     rotation_to_y_up,
@@ -92,6 +93,14 @@ async def test_the_per_joint_form_sends_the_same_positions_a_message_per_joint()
     assert [(p.index, p.joint) for p in got] == [(i, k) for i in range(n) for k in range(16)]
     sent = (clip.model_positions * 0.01).astype(np.float32).reshape(-1, 3)
     np.testing.assert_array_equal(np.array([p.position for p in got]), sent)
+
+
+async def test_the_per_joint_form_needs_a_sink_that_sends_it():
+    settings = ReplaySettings(speed=0, form="joints")
+    track = Track("p", load_clips([sample_path("run")], settings, pytest.fail), settings)
+    sink = MqttSink("mqtt://127.0.0.1:1", pytest.fail)  # never opened: nothing is sent
+    with pytest.raises(ValueError, match="per-joint form; MqttSink sends positions or channels"):
+        await play(track, sink)
 
 
 async def test_channels_announce_the_hierarchy_first_and_send_the_file_rows():
