@@ -468,7 +468,7 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN):
         return VmcTime(float(args[0]))
     if address.startswith("/VMC/"):
         return None  # other VMC messages (blend shapes, devices) carry nothing we use
-    raise WireError("address", f"{address}: not a wire v1 address")
+    raise WireError("address", f"{address}: not a wire v1 address (ours are under {head})")
 
 
 # --- MQTT payloads ---------------------------------------------------------------------------
