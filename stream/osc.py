@@ -103,13 +103,16 @@ class OscInput:
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.datagrams += 1
-        messages, errors = wire.split_packet(data)
+        messages, errors = wire.split_timed(data)
         for reason in errors:
             self.rec.bad_packet(reason, f"datagram from {addr[0]}:{addr[1]}: truncated bundle")
         vmc = False
-        for m in messages:
+        arrived = time.time()  # the capture time of a frame without one, nor a bundle time tag
+        for m, timetag in messages:
             try:
-                packet = wire.decode_osc_message(m, self.prefix)
+                packet = wire.decode_osc_message(
+                    m, self.prefix, arrived if timetag is None else timetag
+                )
             except wire.WireError as exc:
                 self.rec.bad_packet(exc.reason, f"from {addr[0]}:{addr[1]}: {exc}")
                 continue

@@ -14,9 +14,14 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
 * OSC ``/mocap/v1/<performer>/frame`` type tags ``,di`` + 48 ``f``: capture
   time (s, float64), frame index (int32), then x, y, z of the 16 model joints
   in :data:`engine.skeleton.MODEL_JOINTS` order, metres, Y up. Bundles (also
-  nested) of such messages are read element by element.
-* OSC ``/mocap/v1/<performer>/joint/<joint> ,difff``: the per-joint form, for
-  senders that send a message per joint: capture time, frame index, x, y, z of
+  nested) of such messages are read element by element. DESIGN's form is read
+  too: ``,i`` + 48 numbers (no time) in a bundle whose time tag is the capture
+  time (:func:`split_timed`; the service takes a frame's arrival time where the
+  tag says "immediately" or there is no bundle). In every form the numbers may
+  be ``f`` or ``d`` and the index ``i`` or ``h``.
+* OSC ``/mocap/v1/<performer>/joint/<joint> ,difff`` (or ``,ifff``, timed as
+  above): the per-joint form, for senders that send a message per joint:
+  capture time, frame index, x, y, z of
   one model joint (its :data:`engine.skeleton.MODEL_JOINTS` name). A frame is
   whole once all 16 joints of one frame index have come, in any order, in one
   bundle or in several datagrams (:class:`stream.joint_frames.JointFrames`).
@@ -37,7 +42,7 @@ Out:
 * OSC ``/recog/v1/<performer>/label ,sf`` (rule label, confidence 0..1),
   ``/recog/v1/<performer>/knn ,sf``, ``/recog/v1/<performer>/match ,isfs``
   (rank from 0, clip id, distance, clip label),
-  ``/recog/v1/<performer>/stats ,iiiiff`` (candidates, joint distances, DTW
+  ``/recog/v1/<performer>/stats ,iiiifd`` (candidates, joint distances, DTW
   cells, window frames, query seconds, window end t),
   ``/recog/v1/<performer>/state ,s`` (``active`` or ``lost``), and when the
   service reports them ``/recog/v1/<performer>/keyspace ,sidi`` (joint, space
@@ -241,15 +246,34 @@ def parse_message(data: bytes) -> tuple[str, str, list]:
     return address, tags, args
 
 
-def split_packet(data: bytes) -> tuple[list[bytes], list[str]]:
-    """The messages of a datagram (itself, or a bundle's elements, nested) and errors of truncation."""
+#: seconds from the NTP epoch (1900), which OSC time tags count from, to the Unix epoch
+NTP_UNIX = 2208988800
+_IMMEDIATE = 1
+
+
+def timetag_seconds(tag: int) -> float | None:
+    """An OSC time tag (64-bit NTP fixed point) as Unix seconds; None for "immediately" (and 0)."""
+    if tag <= _IMMEDIATE:
+        return None
+    return float((tag >> 32) - NTP_UNIX) + (tag & 0xFFFFFFFF) / 2.0**32
+
+
+def split_timed(
+    data: bytes, timetag: float | None = None
+) -> tuple[list[tuple[bytes, float | None]], list[str]]:
+    """The messages of a datagram, each with the time tag of the innermost bundle holding it
+    that has one (Unix seconds, :func:`timetag_seconds`; None if none has), and errors of
+    truncation."""
     if not data.startswith(_BUNDLE):
-        return [data], []
-    messages: list[bytes] = []
-    errors: list[str] = []
-    pos = 16
+        return [(data, timetag)], []
     if len(data) < 16:
         return [], ["truncated"]
+    own = timetag_seconds(struct.unpack_from(">Q", data, 8)[0])
+    if own is not None:
+        timetag = own
+    messages: list[tuple[bytes, float | None]] = []
+    errors: list[str] = []
+    pos = 16
     while pos < len(data):
         if pos + 4 > len(data):
             errors.append("truncated")
@@ -259,11 +283,17 @@ def split_packet(data: bytes) -> tuple[list[bytes], list[str]]:
         if n <= 0 or pos + n > len(data):
             errors.append("truncated")
             break
-        inner, err = split_packet(data[pos : pos + n])
+        inner, err = split_timed(data[pos : pos + n], timetag)
         messages.extend(inner)
         errors.extend(err)
         pos += n
     return messages, errors
+
+
+def split_packet(data: bytes) -> tuple[list[bytes], list[str]]:
+    """The messages of a datagram (itself, or a bundle's elements, nested) and errors of truncation."""
+    messages, errors = split_timed(data)
+    return [m for m, _ in messages], errors
 
 
 # --- frames in -------------------------------------------------------------------------------
@@ -382,16 +412,39 @@ def encode_joints(
     )
 
 
-def _joint_position(address: str, head: str, tags: str, args: list) -> JointPosition:
+def _timed(address: str, tags: str, args: list, timetag: float | None, form: str):
+    """``(t, index, numbers)`` of a message ``,di`` + numbers (ours: the capture time first), or
+    ``,i`` + numbers (the capture time in the bundle's time tag, ``timetag``); numbers may be
+    ``f`` or ``d``, the index ``i`` or ``h``."""
+    if tags[:1] in ("i", "h"):
+        if timetag is None:
+            raise WireError(
+                "timetag",
+                f"{address}: no capture time: send it as the first argument ({form}) or "
+                "in the time tag of the bundle holding the message",
+            )
+        t, index, numbers, rest = timetag, args[0], args[1:], tags[1:]
+    elif tags[:1] in ("d", "f") and tags[1:2] in ("i", "h"):
+        t, index, numbers, rest = args[0], args[1], args[2:], tags[2:]
+    else:
+        raise WireError("arguments", f"{address}: expected type tags {form}, got ,{tags[:12]}")
+    if rest.strip("fd"):
+        raise WireError("arguments", f"{address}: expected type tags {form}, got ,{tags[:12]}")
+    return t, index, numbers
+
+
+def _joint_position(
+    address: str, head: str, tags: str, args: list, timetag: float | None
+) -> JointPosition:
     performer, _, joint = address[len(head) :].partition("/joint/")
     performer = check_performer(performer)
     if joint not in MODEL_INDEX:
         raise WireError(
             "joint", f"{address}: unknown joint {joint!r} (one of {', '.join(MODEL_JOINTS)})"
         )
-    if tags != "difff":
+    t, index, xyz = _timed(address, tags, args, timetag, ",difff")
+    if len(xyz) != 3:
         raise WireError("arguments", f"{address}: expected type tags ,difff, got ,{tags}")
-    t, index, *xyz = args
     if not math.isfinite(t) or not all(math.isfinite(v) for v in xyz):
         raise WireError("nan", f"{address}: a NaN or infinite value")
     return JointPosition(performer, t, index, MODEL_INDEX[joint], tuple(xyz))
@@ -403,10 +456,12 @@ def _performer_kind(address: str, head: str) -> tuple[str, str]:
     return check_performer(performer), kind
 
 
-def decode_osc_message(data: bytes, prefix: str = MQTT_IN):
+def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None = None):
     """One OSC message → a :class:`Frame`, :class:`JointPosition`, :class:`Channels`,
     :class:`Hierarchy`, :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is
-    wrong. ``prefix``: the addresses' prefix, ``/<prefix>/<performer>/frame``."""
+    wrong. ``prefix``: the addresses' prefix, ``/<prefix>/<performer>/frame``. ``timetag``
+    (Unix seconds): the capture time of a frame, joint or channel row that does not carry
+    one (``,i`` + numbers: the time tag of its bundle, as DESIGN puts it)."""
     head, raw = _DEFAULT_IN if prefix == MQTT_IN else _heads(prefix)
     # Fast path: the fixed-layout frame message is 0.5 µs with one unpack.
     if data.startswith(raw):
@@ -429,24 +484,27 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN):
     address, tags, args = parse_message(data)
     if address.startswith(head):
         if "/joint/" in address:
-            return _joint_position(address, head, tags, args)
+            return _joint_position(address, head, tags, args, timetag)
         performer, kind = _performer_kind(address, head)
         if kind == "frame":
-            if tags != "di" + "f" * N_FLOATS:
+            form = f",di + {N_FLOATS} f"
+            t, index, numbers = _timed(address, tags, args, timetag, form)
+            if len(numbers) != N_FLOATS:
                 raise WireError(
                     "arguments",
-                    f"{address}: expected type tags ,di + {N_FLOATS} f, got ,{tags[:12]}… "
+                    f"{address}: expected type tags {form}, got ,{tags[:12]}… "
                     f"({len(tags)} arguments)",
                 )
-            joints = np.array(args[2:], dtype=np.float64).reshape(N_MODEL, 3)
-            _check_frame(performer, args[0], joints)
-            return Frame(performer, args[0], args[1], joints, True)
+            joints = np.array(numbers, dtype=np.float64).reshape(N_MODEL, 3)
+            _check_frame(performer, t, joints)
+            return Frame(performer, t, index, joints, True)
         if kind == "channels":
-            if len(tags) < 3 or tags[:2] != "di" or set(tags[2:]) != {"f"}:
+            t, index, numbers = _timed(address, tags, args, timetag, ",di + floats")
+            if not numbers:
                 raise WireError("arguments", f"{address}: expected type tags ,di + floats")
-            values = np.array(args[2:], dtype=np.float64)
-            _check_frame(performer, args[0], values)
-            return Channels(performer, args[0], args[1], values, True)
+            values = np.array(numbers, dtype=np.float64)
+            _check_frame(performer, t, values)
+            return Channels(performer, t, index, values, True)
         if kind == "hierarchy":
             if tags != "s":
                 raise WireError("arguments", f"{address}: expected type tags ,s")
@@ -594,7 +652,7 @@ def osc_match_messages(performer: str, doc: dict, prefix: str = MQTT_OUT) -> lis
     out.append(
         osc_message(
             f"{p}/stats",
-            "iiiiff",
+            "iiiifd",
             s.get("candidates", 0),
             s.get("joint_distances", 0),
             s.get("dtw_cells", 0),

@@ -10,10 +10,14 @@ import asyncio
 import json
 import socket
 import threading
+import time
 
 import aiomqtt
 import numpy as np
 import pytest
+from pythonosc import osc_bundle_builder
+from pythonosc.osc_message_builder import OscMessageBuilder
+from pythonosc.udp_client import SimpleUDPClient
 
 from engine.clip import load_clip
 from engine.keyspaces import keyspaces
@@ -219,6 +223,52 @@ async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_
     assert snap["performers"]["per-joint"]["frames"] == n + 1
     assert snap["performers"]["whole"]["frames"] == n
     assert snap["malformed"] == {"incomplete": 1}
+
+
+async def test_a_python_osc_sender_of_design_bundles_is_recognized(demo_lib):
+    """A sender written from DESIGN alone, with python-osc: one bundle per frame, its time
+    tag the capture time (Unix seconds), the message the frame index and 48 floats. Its
+    labels are those of the same clip in our form; a frame in an "immediately" bundle is
+    taken at its arrival time."""
+    transport, box, port = await inbox()
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    clip = load_clip(sample_path("walk"))
+    start = 1_797_000_000.0
+    async with Service(demo_lib, settings) as svc:
+        client = SimpleUDPClient("127.0.0.1", svc.osc_port)  # non-blocking: loopback takes it
+        for i, joints in enumerate(clip.model_positions * 0.01):
+            b = osc_bundle_builder.OscBundleBuilder(start + i / clip.motion.fps)
+            m = OscMessageBuilder("/mocap/v1/design/frame")
+            m.add_arg(i, "i")
+            for x in joints.reshape(-1):
+                m.add_arg(float(x), "f")
+            b.add_content(m.build())
+            client.send(b.build())
+        b = osc_bundle_builder.OscBundleBuilder(osc_bundle_builder.IMMEDIATELY)
+        m = OscMessageBuilder("/mocap/v1/arrival/frame")
+        m.add_arg(0, "i")
+        for x in clip.model_positions[0].reshape(-1) * 0.01:
+            m.add_arg(float(x), "f")
+        b.add_content(m.build())
+        client.send(b.build())
+        client.close()
+        osc = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        await replay(tracks({"ours": "walk"}, ReplaySettings(speed=0)), osc, show_progress=False)
+        await osc.close()
+        for who in ("design", "ours"):
+            await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
+        await asyncio.sleep(0.2)
+        snap = svc.snapshot()
+        arrival = svc.recognizer.sessions["arrival"]._last_t
+    transport.close()
+    assert rule_labels(box, "design") == rule_labels(box, "ours")
+    assert snap["performers"]["design"]["frames"] == clip.motion.n_frames
+    # a window's end goes out as the capture time it was (float64: Unix seconds survive)
+    ends = [a[5] for a in box.of("design", "stats")]
+    times = start + np.arange(clip.motion.n_frames) / clip.motion.fps
+    assert ends and all(np.abs(times - end).min() < 1e-6 for end in ends)
+    assert abs(arrival - time.time()) < TIMEOUT
+    assert snap["malformed"] == {}
 
 
 async def test_osc_addresses_take_the_configured_prefixes(demo_lib):

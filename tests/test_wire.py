@@ -79,12 +79,92 @@ def test_bundles_nested_and_truncated(walk):
     assert wire.split_packet(b"#bundle\0" + b"\0" * 4) == ([], ["truncated"])
 
 
+def design_frame(performer: str, index: int, joints: np.ndarray, kind: str = "f") -> bytes:
+    """DESIGN's frame message, built by python-osc: the index and 48 numbers, no time."""
+    b = OscMessageBuilder(f"/mocap/v1/{performer}/frame")
+    b.add_arg(index, "i")
+    for x in joints.reshape(-1):
+        b.add_arg(float(x), kind)
+    return b.build().dgram
+
+
+def timed_bundle(unix_seconds, *contents) -> bytes:
+    b = osc_bundle_builder.OscBundleBuilder(unix_seconds)
+    for c in contents:
+        b.add_content(OscBundle(c) if c.startswith(b"#bundle") else OscMessage(c))
+    return b.build().dgram
+
+
+def test_a_frame_timed_by_its_bundle_as_design_puts_it(walk):
+    """DESIGN's form: one bundle per frame, its time tag the capture time, the message the
+    frame index and 48 floats. python-osc writes the time tag from Unix seconds; we read it
+    back to within a microsecond, and the frame is the one our own form carries."""
+    joints = joints_of(walk, 21)
+    t = 1_797_000_000.25
+    messages, errors = wire.split_timed(timed_bundle(t, design_frame("erin", 21, joints)))
+    assert errors == [] and len(messages) == 1
+    data, timetag = messages[0]
+    assert abs(timetag - t) < 1e-6
+    frame = wire.decode_osc_message(data, timetag=timetag)
+    ours = wire.decode_osc_message(wire.encode_frame("erin", timetag, 21, joints))
+    assert (frame.performer, frame.t, frame.index) == ("erin", timetag, 21)
+    np.testing.assert_array_equal(frame.joints, ours.joints)
+    # 48 doubles and a 64-bit index are read too; the capture time as an argument wins
+    doubles = wire.decode_osc_message(design_frame("erin", 21, joints, "d"), timetag=5.0)
+    np.testing.assert_array_equal(doubles.joints, joints)
+    assert doubles.t == 5.0
+    b = OscMessageBuilder("/mocap/v1/erin/frame")
+    b.add_arg(0.5, "d")
+    b.add_arg(2**40, "h")
+    for x in joints.reshape(-1):
+        b.add_arg(float(x), "d")
+    frame = wire.decode_osc_message(b.build().dgram, timetag=5.0)
+    assert (frame.t, frame.index) == (0.5, 2**40)
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_osc_message(data)  # nothing says when it was captured
+    assert err.value.reason == "timetag" and "time tag" in str(err.value)
+
+
+def test_the_innermost_time_tag_times_a_message(walk):
+    frames = [design_frame("fay", i, joints_of(walk, i)) for i in range(3)]
+    inner_timed = timed_bundle(100.5, frames[0])
+    inner_now = timed_bundle(osc_bundle_builder.IMMEDIATELY, frames[1])
+    data = timed_bundle(200.25, inner_timed, inner_now, frames[2])
+    messages, errors = wire.split_timed(data)
+    assert errors == []
+    assert [round(t, 6) for _, t in messages] == [100.5, 200.25, 200.25]
+    assert [wire.decode_osc_message(m, timetag=t).index for m, t in messages] == [0, 1, 2]
+    assert wire.split_timed(wire.osc_bundle(frames))[0] == [(f, None) for f in frames]
+    assert wire.timetag_seconds(1) is None and wire.timetag_seconds(0) is None
+    assert wire.timetag_seconds((wire.NTP_UNIX + 3) << 32 | 1 << 31) == 3.5
+
+
+def test_per_joint_and_channel_rows_may_be_timed_by_their_bundle(walk):
+    joints = joints_of(walk, 4)
+    b = OscMessageBuilder("/mocap/v1/gus/joint/l_hand")
+    b.add_arg(4, "i")
+    for x in joints[6]:
+        b.add_arg(float(x), "f")
+    p = wire.decode_osc_message(b.build().dgram, timetag=12.5)
+    assert (p.t, p.index, p.joint) == (12.5, 4, 6)
+    np.testing.assert_array_equal(p.position, joints[6].astype(np.float32))
+    row = wire.osc_message("/mocap/v1/gus/channels", "i" + "f" * 6, 4, *range(6))
+    c = wire.decode_osc_message(row, timetag=12.5)
+    assert (c.t, c.index, c.values.tolist()) == (12.5, 4, [0, 1, 2, 3, 4, 5])
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_osc_message(row)
+    assert err.value.reason == "timetag"
+
+
 @pytest.mark.parametrize(
     ("data", "reason"),
     [
         (b"garbage", "address"),
         (wire.osc_message("/other/thing", "i", 1), "address"),
         (wire.osc_message("/mocap/v1/al/frame", "di", 0.0, 1), "arguments"),
+        (wire.osc_message("/mocap/v1/al/frame", "i" + "f" * 47, 1, *([0.0] * 47)), "timetag"),
+        (wire.osc_message("/mocap/v1/al/frame", "di" + "s" * 48, 0.0, 1, *"a" * 48), "arguments"),
+        (wire.osc_message("/mocap/v1/al/channels", "di", 0.0, 1), "arguments"),
         (wire.osc_message("/mocap/v1/al/frame", "d" + "f" * 49, *([0.0] * 50)), "arguments"),
         (
             wire.osc_message("/mocap/v1/al/frame", "di" + "f" * 47, 0.0, 1, *([0.0] * 47)),
