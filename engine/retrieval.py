@@ -469,7 +469,7 @@ def _top_k(
     order = clips[np.lexsort((clips, lb_total[clips]))]
     best: list[tuple[float, int]] = []  # (total, clip), sorted
     slack = 1e-9  # keep exact ties: the totals are summed in another order than the bounds
-    entered = abandoned = 0
+    entered = abandoned = dtws = 0
     chunk = 32
     for start in range(0, n, chunk):
         kth = best[-1][0] if len(best) >= top else np.inf
@@ -488,6 +488,7 @@ def _top_k(
                 break
             room = (kth + slack - (partial - w[j] * lb[block, j])) / w[j]
             bounds = np.where(room >= cap, np.inf, room)
+            dtws += int(np.isnan(dist.d[block, j]).sum())
             d = dist.compute(j, block, bounds)
             d = np.where(np.isnan(d), np.inf, d)
             partial = partial - w[j] * lb[block, j] + w[j] * np.minimum(d, cap)
@@ -499,6 +500,8 @@ def _top_k(
             del best[top:]
     stats["pruned_by_lower_bound"] = n - entered
     stats["abandoned"] = int(abandoned)
+    stats["ranked"] = entered  # not passed over by their lower bounds
+    stats["ranking_dtws"] = dtws  # joint DTWs run here (abandoned ones too)
     return [(c, t) for t, c in best]
 
 

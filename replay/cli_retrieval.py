@@ -240,9 +240,9 @@ def format_query(doc: dict) -> str:
         near = ", ".join(f"{m['clip']} {m['distance']:.4f}" for m in s["rule_matches"][:3])
         lines.append(f"  nearest clips of {doc['rule']}: {near}")
     if "skipped_at_level" in s:
-        ranked = f", ranked {s['ranked']} ({s['ranking_dtws']} DTWs)" if "ranked" in s else ""
         lines.append(
-            f"  skipped at tree level: {s['skipped_at_level']}, admitted {s['admitted']}{ranked}"
+            f"  skipped at tree level: {s['skipped_at_level']}, admitted {s['admitted']}, "
+            f"ranked {s['ranked']} ({s['ranking_dtws']} DTWs)"
         )
     for rank, m in enumerate(doc["matches"]):
         lines.append(f"  {rank}. {m['clip']:<44} {m['label']:<22} {m['distance']:.4f}")

@@ -162,5 +162,3 @@ def test_the_text_output_says_what_the_cascade_skipped_admitted_and_ranked():
     doc = {"query": "q.bvh", "label": "run", "confidence": 0.9, "knn_label": "run", "rule": "run",
            "mode": "cascade", "matches": [], "stats": stats}  # fmt: skip
     assert "skipped at tree level: {'2': 5}, admitted 4, ranked 3 (7 DTWs)" in format_query(doc)
-    del stats["ranked"]  # the Python reference cascade does not count them
-    assert "admitted 4\n" in format_query(doc) + "\n"

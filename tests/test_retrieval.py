@@ -160,6 +160,9 @@ def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, dat
         by_bound += fused.stats["node_tests_by_bound"]
         admitted += fused.stats["admitted"]
         assert fused.stats["ranked"] <= fused.stats["admitted"]
+        # the reference ranks in the order of other lower bounds: its own counts, same bounds
+        assert slow.stats["ranked"] <= slow.stats["admitted"]
+        assert slow.stats["ranked"] <= slow.stats["ranking_dtws"] <= 16 * slow.stats["ranked"]
         ranked += fused.stats["ranked"]
         dtws += fused.stats["ranking_dtws"]
     assert 0 < by_bound < tests  # the bounds and the DTW both decided tests
