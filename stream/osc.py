@@ -123,7 +123,8 @@ class OscInput:
                 for d in dropped:
                     self.rec.bad_packet(
                         "incomplete",
-                        f"{d.performer}: frame {d.index} given up without {', '.join(d.missing)}",
+                        f"{d.performer}: frame {d.index} given up without {', '.join(d.missing)}"
+                        f" (seen on a datagram from {addr[0]}:{addr[1]})",
                     )
                 if frame is not None:
                     self.rec.feed(frame)

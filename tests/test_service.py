@@ -189,7 +189,7 @@ async def test_channels_form_over_osc_and_mqtt(mqtt_broker, demo_lib):
     assert snap["malformed"] == {}
 
 
-async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_lib):
+async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_lib, caplog):
     """One performer in the per-joint form, one in the frame form, same clip: the same
     labels; a frame with a joint lost on the way is given up, counted, and the rest go on."""
     transport, box, port = await inbox()
@@ -223,6 +223,9 @@ async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_
     assert snap["performers"]["per-joint"]["frames"] == n + 1
     assert snap["performers"]["whole"]["frames"] == n
     assert snap["malformed"] == {"incomplete": 1}
+    logged = [r.getMessage() for r in caplog.records if "given up" in r.getMessage()]
+    assert len(logged) == 1 and f"frame {n} given up without l_foot" in logged[0]
+    assert "from 127.0.0.1:" in logged[0]
 
 
 async def test_a_python_osc_sender_of_design_bundles_is_recognized(demo_lib):
