@@ -9,8 +9,9 @@ Model joints, in the order used everywhere (arrays, JSON, the wire)::
 "shoulder" is the shoulder *joint* (the top of the upper arm), not the
 clavicle; "hip" is the top of the thigh; "spine" is the chest, where neck and
 arms branch off. Source joints are found by name (case-insensitive, for the
-Bandai, Mixamo, CMU, Rokoko, VMC/Unity and 3ds Max Biped conventions: ``Hand_L``,
-``LeftHand``, ``mixamorig:LeftHand``, ``lhand``, ``l_wrist``, ``Bip01 L Hand`` …)
+Bandai, Mixamo, CMU, Rokoko, VMC/Unity, 3ds Max Biped, Xsens, SMPL, Kinect and
+DAZ Genesis conventions: ``Hand_L``, ``LeftHand``, ``mixamorig:LeftHand``,
+``lhand``, ``L_Wrist``, ``Bip01 L Hand``, ``WRIST_LEFT``, ``lShldrBend`` …)
 and by structure where names leave a choice (spine = the joint where neck and
 both arms meet), or given explicitly by a JSON mapping file
 ``{"root": "Hips", "spine": "Chest", ...}``.
@@ -54,20 +55,26 @@ N_MODEL = len(MODEL_JOINTS)
 # Base names per sided model part, best first. "shoulder" comes last for the
 # shoulder joint: in Bandai, Mixamo, Rokoko and Unity skeletons it names the
 # clavicle, and is the shoulder joint only where nothing better exists.
+# "wrist" and "ankle" come first: where a skeleton has both (SMPL, Kinect, CMU
+# ASF), "hand" and "foot" name the palm or the toes beyond them; DAZ Genesis
+# splits a limb joint into bend and twist joints, the bend being the joint.
 _SIDED_BASES: dict[str, tuple[str, ...]] = {
-    "shoulder": ("upperarm", "uparm", "arm", "humerus", "shoulder"),
-    "elbow": ("lowerarm", "forearm", "loarm", "radius", "elbow"),
-    "hand": ("hand", "wrist"),
-    "hip": ("upperleg", "upleg", "thigh", "femur", "hip"),
+    "shoulder": ("upperarm", "uparm", "arm", "humerus", "shldrbend", "shldr", "shoulder"),
+    "elbow": ("lowerarm", "forearm", "forearmbend", "loarm", "radius", "elbow"),
+    "hand": ("wrist", "hand"),
+    "hip": ("upperleg", "upleg", "thigh", "thighbend", "femur", "hip"),
     "knee": ("lowerleg", "leg", "shin", "calf", "tibia", "loleg", "knee"),
-    "foot": ("foot", "ankle"),
+    "foot": ("ankle", "foot"),
 }
 _CENTRE_BASES: dict[str, tuple[str, ...]] = {
-    "root": ("hips", "pelvis", "hip", "root"),
-    "neck": ("neck", "lowerneck", "neck1", "upperneck"),
+    "root": ("hips", "pelvis", "hip", "root", "spinebase"),
+    "neck": ("neck", "lowerneck", "necklower", "neck1", "upperneck"),
     "head": ("head",),
 }
-_SPINE_BASES = ("chest", "upperchest", "spine3", "spine2", "thorax", "upperback", "spine1", "spine")
+_SPINE_BASES = (
+    "chest", "upperchest", "chestupper", "spinechest", "spineshoulder", "spine3", "spine2",
+    "thorax", "upperback", "spine1", "spine",
+)  # fmt: skip
 _PREFIXES = ("mixamorig", "bip01", "bip001", "character1", "character", "armature")
 
 

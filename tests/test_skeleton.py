@@ -80,6 +80,50 @@ CMU_ASF = (
     + limbs("l", ["{s}clavicle", "{s}humerus", "{s}radius", "{s}wrist", "{s}hand", "{s}fingers"], "thorax")
     + limbs("r", ["{s}clavicle", "{s}humerus", "{s}radius", "{s}wrist", "{s}hand", "{s}fingers"], "thorax")
 )  # fmt: skip
+XSENS = (  # MVN
+    [("Pelvis", None), ("L5", "Pelvis"), ("L3", "L5"), ("T12", "L3"), ("T8", "T12"), ("Neck", "T8"), ("Head", "Neck")]
+    + limbs("Right", ["{s}Shoulder", "{s}UpperArm", "{s}ForeArm", "{s}Hand"], "T8")
+    + limbs("Left", ["{s}Shoulder", "{s}UpperArm", "{s}ForeArm", "{s}Hand"], "T8")
+    + limbs("Right", ["{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toe"], "Pelvis")
+    + limbs("Left", ["{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toe"], "Pelvis")
+)  # fmt: skip
+SMPL = (  # AMASS and SMPL exports: L_Foot is the toes, L_Hand the palm
+    [("Pelvis", None), ("Spine1", "Pelvis"), ("Spine2", "Spine1"), ("Spine3", "Spine2"), ("Neck", "Spine3"),
+     ("Head", "Neck")]
+    + limbs("L", ["{s}_Hip", "{s}_Knee", "{s}_Ankle", "{s}_Foot"], "Pelvis")
+    + limbs("R", ["{s}_Hip", "{s}_Knee", "{s}_Ankle", "{s}_Foot"], "Pelvis")
+    + limbs("L", ["{s}_Collar", "{s}_Shoulder", "{s}_Elbow", "{s}_Wrist", "{s}_Hand"], "Spine3")
+    + limbs("R", ["{s}_Collar", "{s}_Shoulder", "{s}_Elbow", "{s}_Wrist", "{s}_Hand"], "Spine3")
+)  # fmt: skip
+KINECT_V2 = (
+    [("SpineBase", None), ("SpineMid", "SpineBase"), ("SpineShoulder", "SpineMid"), ("Neck", "SpineShoulder"),
+     ("Head", "Neck")]
+    + limbs("Left", ["Shoulder{s}", "Elbow{s}", "Wrist{s}", "Hand{s}", "HandTip{s}"], "SpineShoulder")
+    + limbs("Right", ["Shoulder{s}", "Elbow{s}", "Wrist{s}", "Hand{s}", "HandTip{s}"], "SpineShoulder")
+    + limbs("Left", ["Hip{s}", "Knee{s}", "Ankle{s}", "Foot{s}"], "SpineBase")
+    + limbs("Right", ["Hip{s}", "Knee{s}", "Ankle{s}", "Foot{s}"], "SpineBase")
+)  # fmt: skip
+AZURE_KINECT = (
+    [("PELVIS", None), ("SPINE_NAVAL", "PELVIS"), ("SPINE_CHEST", "SPINE_NAVAL"), ("NECK", "SPINE_CHEST"),
+     ("HEAD", "NECK"), ("NOSE", "HEAD"), ("EYE_LEFT", "HEAD"), ("EYE_RIGHT", "HEAD")]
+    + limbs("LEFT", ["CLAVICLE_{s}", "SHOULDER_{s}", "ELBOW_{s}", "WRIST_{s}", "HAND_{s}", "HANDTIP_{s}"],
+            "SPINE_CHEST")
+    + limbs("RIGHT", ["CLAVICLE_{s}", "SHOULDER_{s}", "ELBOW_{s}", "WRIST_{s}", "HAND_{s}", "HANDTIP_{s}"],
+            "SPINE_CHEST")
+    + limbs("LEFT", ["HIP_{s}", "KNEE_{s}", "ANKLE_{s}", "FOOT_{s}"], "PELVIS")
+    + limbs("RIGHT", ["HIP_{s}", "KNEE_{s}", "ANKLE_{s}", "FOOT_{s}"], "PELVIS")
+)  # fmt: skip
+DAZ = (  # Genesis: bend and twist joints per limb segment
+    [("hip", None), ("pelvis", "hip"), ("abdomenLower", "hip"), ("abdomenUpper", "abdomenLower"),
+     ("chestLower", "abdomenUpper"), ("chestUpper", "chestLower"), ("neckLower", "chestUpper"),
+     ("neckUpper", "neckLower"), ("head", "neckUpper")]
+    + limbs("l", ["{s}ThighBend", "{s}ThighTwist", "{s}Shin", "{s}Foot", "{s}Toe"], "pelvis")
+    + limbs("r", ["{s}ThighBend", "{s}ThighTwist", "{s}Shin", "{s}Foot", "{s}Toe"], "pelvis")
+    + limbs("l", ["{s}Collar", "{s}ShldrBend", "{s}ShldrTwist", "{s}ForearmBend", "{s}ForearmTwist", "{s}Hand"],
+            "chestUpper")
+    + limbs("r", ["{s}Collar", "{s}ShldrBend", "{s}ShldrTwist", "{s}ForearmBend", "{s}ForearmTwist", "{s}Hand"],
+            "chestUpper")
+)  # fmt: skip
 ROKOKO = (
     [("Hips", None), ("Spine1", "Hips"), ("Spine2", "Spine1"), ("Spine3", "Spine2"), ("Spine4", "Spine3"),
      ("Neck", "Spine4"), ("Head", "Neck")]
@@ -133,8 +177,18 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
                           "{s}UpLeg", "{s}Leg", "{s}Foot")),
         (CMU, expected("", "Hips", "Spine1", "Neck", "Head", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}UpLeg",
                        "{s}Leg", "{s}Foot")),
-        (CMU_ASF, expected("", "root", "thorax", "lowerneck", "head", "{s}humerus", "{s}radius", "{s}hand",
+        (CMU_ASF, expected("", "root", "thorax", "lowerneck", "head", "{s}humerus", "{s}radius", "{s}wrist",
                            "{s}femur", "{s}tibia", "{s}foot", "l", "r")),
+        (XSENS, expected("", "Pelvis", "T8", "Neck", "Head", "{s}UpperArm", "{s}ForeArm", "{s}Hand",
+                         "{s}UpperLeg", "{s}LowerLeg", "{s}Foot")),
+        (SMPL, expected("", "Pelvis", "Spine3", "Neck", "Head", "{s}_Shoulder", "{s}_Elbow", "{s}_Wrist",
+                        "{s}_Hip", "{s}_Knee", "{s}_Ankle", "L", "R")),
+        (KINECT_V2, expected("", "SpineBase", "SpineShoulder", "Neck", "Head", "Shoulder{s}", "Elbow{s}",
+                             "Wrist{s}", "Hip{s}", "Knee{s}", "Ankle{s}")),
+        (AZURE_KINECT, expected("", "PELVIS", "SPINE_CHEST", "NECK", "HEAD", "SHOULDER_{s}", "ELBOW_{s}",
+                                "WRIST_{s}", "HIP_{s}", "KNEE_{s}", "ANKLE_{s}", "LEFT", "RIGHT")),
+        (DAZ, expected("", "pelvis", "chestUpper", "neckLower", "head", "{s}ShldrBend", "{s}ForearmBend", "{s}Hand",
+                       "{s}ThighBend", "{s}Shin", "{s}Foot", "l", "r")),
         (ROKOKO, expected("", "Hips", "Spine4", "Neck", "Head", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}Thigh",
                           "{s}Shin", "{s}Foot")),
         (VMC, expected("", "Hips", "UpperChest", "Neck", "Head", "{s}UpperArm", "{s}LowerArm", "{s}Hand",
@@ -142,7 +196,8 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
         (BIPED, expected("Bip01 ", "Pelvis", "Spine1", "Neck", "Head", "{s} UpperArm", "{s} Forearm", "{s} Hand",
                          "{s} Thigh", "{s} Calf", "{s} Foot", "L", "R")),
     ],
-    ids=["mixamo", "cmu-bvh", "cmu-asf", "rokoko", "vmc", "biped"],
+    ids=["mixamo", "cmu-bvh", "cmu-asf", "xsens", "smpl", "kinect-v2", "azure-kinect", "daz", "rokoko",
+         "vmc", "biped"],
 )  # fmt: skip
 def test_common_skeleton_conventions(spec, want):
     names, parents = tree(spec)
