@@ -169,8 +169,12 @@ def window_measures(codes: np.ndarray, min_frames: int) -> tuple:
 def _clean_ring(ring, start, n, col, shift, min_frames, out):  # pragma: no cover
     """Bit ``shift`` of column ``col`` over ``n`` rows of a ring from ``start``, cleaned like _clean."""
     size = ring.shape[0]
-    for i in range(n):
-        out[i] = (ring[(start + i) % size, col] >> shift) & 1
+    r = start % size
+    for i in range(n):  # an index that wraps, not a modulo per row (a division each)
+        out[i] = (ring[r, col] >> shift) & 1
+        r += 1
+        if r == size:
+            r = 0
     first = -1
     i = 0
     while i < n:
@@ -219,8 +223,13 @@ def _ring_measures(ring, start, n, min_frames, cols, scratch):  # pragma: no cov
     fast = 0
     left = 0
     right = 0
-    for i in range(n):
-        c = ring[(start + i) % size, cols[4]]
+    r = start % size
+    root = cols[4]
+    for _ in range(n):
+        c = ring[r, root]
+        r += 1
+        if r == size:
+            r = 0
         forward += (c >> 3) & 1
         left += (c >> 2) & 1
         right += (c >> 1) & 1
@@ -237,40 +246,51 @@ def _ring_measures(ring, start, n, min_frames, cols, scratch):  # pragma: no cov
     return alt_l, alt_r, anti / n, forward / n, fast / n, best_l, best_r, left / n, right / n
 
 
-def decide(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[str, float, dict]:
-    """The rule label and confidence from :func:`window_measures` of ``n`` frames."""
+def rule_label(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[str, float]:
+    """The rule label and confidence from :func:`window_measures` of ``n`` frames (the
+    labeler's form: no measures dict, which cost as much as the decision)."""
     alt_l, alt_r, anti, forward, fast, high_l, high_r, left, right = measures
-    seconds = n / fps
+    steps = min(alt_l, alt_r) >= rules.min_alternations and anti >= rules.min_anti_phase
+    if fast >= rules.fast and (steps or forward >= rules.moving):
+        return "run", float(min(1.0, (forward + fast) / 2))
+    if steps and forward >= rules.moving:
+        if (alt_l + alt_r) / 2 / (n / fps) >= rules.run_cadence:
+            return "run", float(min(1.0, (anti + forward) / 2))
+        confidence = float(min(1.0, (anti + forward) / 2 + 0.25))
+        if max(left, right) >= rules.turning and left != right:
+            return ("walk-turn-left" if left > right else "walk-turn-right"), confidence
+        return "walk", confidence
+    frames = rules.raised_seconds * fps
+    raised_l, raised_r = high_l >= frames, high_r >= frames
+    if (raised_l or raised_r) and not steps:
+        side = (
+            "both-hands" if raised_l and raised_r else ("left-hand" if raised_l else "right-hand")
+        )
+        return f"raise-{side}", 0.8
+    if not steps and forward <= rules.still and fast <= rules.still:
+        return "idle", float(1.0 - max(forward, fast))
+    return "unknown", 0.0
+
+
+def decide(measures: tuple, n: int, fps: float, rules: RuleSettings) -> tuple[str, float, dict]:
+    """:func:`rule_label`, and the measures it read (``raised`` once no gait was seen)."""
+    label, confidence = rule_label(measures, n, fps, rules)
+    alt_l, alt_r, anti, forward, fast, high_l, high_r, left, right = measures
     out = {
         "alternations": [int(alt_l), int(alt_r)],
         "anti_phase": float(anti),
-        "cadence": (alt_l + alt_r) / 2 / seconds,
+        "cadence": (alt_l + alt_r) / 2 / (n / fps),
         "forward": float(forward),
         "fast": float(fast),
         "turning": [float(left), float(right)],
     }
-    steps = min(alt_l, alt_r) >= rules.min_alternations and anti >= rules.min_anti_phase
-    if fast >= rules.fast and (steps or forward >= rules.moving):
-        return "run", float(min(1.0, (forward + fast) / 2)), out
-    if steps and forward >= rules.moving and out["cadence"] >= rules.run_cadence:
-        return "run", float(min(1.0, (anti + forward) / 2)), out
-    if steps and forward >= rules.moving:
-        confidence = float(min(1.0, (anti + forward) / 2 + 0.25))
-        if max(left, right) >= rules.turning and left != right:
-            return ("walk-turn-left" if left > right else "walk-turn-right"), confidence, out
-        return "walk", confidence, out
-    raised = [
-        side
-        for side, longest in (("left", high_l), ("right", high_r))
-        if longest >= rules.raised_seconds * fps
-    ]
-    out["raised"] = raised
-    if raised and not steps:
-        label = "raise-both-hands" if len(raised) == 2 else f"raise-{raised[0]}-hand"
-        return label, 0.8, out
-    if not steps and forward <= rules.still and fast <= rules.still:
-        return "idle", float(1.0 - max(forward, fast)), out
-    return "unknown", 0.0, out
+    if label not in LOCOMOTION:
+        out["raised"] = [
+            side
+            for side, longest in (("left", high_l), ("right", high_r))
+            if longest >= rules.raised_seconds * fps
+        ]
+    return label, confidence, out
 
 
 def evaluate(
@@ -325,7 +345,7 @@ class SemanticLabeler:
         n = min(self.n_frames, self.size)
         start = 0 if self.n_frames < self.size else self.n_frames % self.size
         measures = _ring_measures(self.ring, start, n, self.min_frames, _COLUMNS, self._scratch)
-        label, confidence, _ = decide(measures, n, self.fps, self.rules)
+        label, confidence = rule_label(measures, n, self.fps, self.rules)
         if label != self._candidate:
             self._candidate, self._since = label, t
         held = (t - self._since + 1) / self.fps
@@ -412,4 +432,4 @@ def query_rule(
     codes = np.ascontiguousarray(codes, dtype=np.uint8)
     scratch = np.zeros((4, n), dtype=np.uint8)
     measures = _ring_measures(codes, 0, n, int(min_frames), _COLUMNS, scratch)
-    return decide(measures, n, fps, rules)[0]
+    return rule_label(measures, n, fps, rules)[0]
