@@ -21,7 +21,9 @@ performers each sending a real walk at 120 fps from a separate process
   sender: their CPU seconds per frame is the cost of the transport alone.
 
 The ratio ``work / bare`` is what mocaprec's per-frame work costs relative to
-receiving the frame at all.
+receiving the frame at all. Each row runs ``--trials`` times (3), ours and the
+bare receiver in turn; the row shown is the trial of the median ratio, and the
+JSON lists every trial's ratio.
 """
 
 from __future__ import annotations
@@ -241,11 +243,17 @@ async def main_async(args) -> dict:
     with Mosquitto() as broker:
         for transport in args.transports.split(","):
             for n in [int(x) for x in args.performers.split(",")]:
-                ours = await run_mocaprec(transport, n, args.fps, args.seconds, broker)
-                bare = await run_bare(transport, n, args.fps, args.seconds, broker)
-                ratio = round(ours["work_us_per_frame"] / bare["cpu_us_per_frame"], 3)
+                # the two take turns, `trials` times: this host's speed wanders by a third
+                # within minutes, and one pair of runs can land on either side of a goal
+                trials = []
+                for _ in range(args.trials):
+                    ours = await run_mocaprec(transport, n, args.fps, args.seconds, broker)
+                    bare = await run_bare(transport, n, args.fps, args.seconds, broker)
+                    ratio = round(ours["work_us_per_frame"] / bare["cpu_us_per_frame"], 3)
+                    trials.append((ratio, ours, bare))
+                ratio, ours, bare = sorted(trials, key=lambda x: x[0])[len(trials) // 2]
                 row = {"transport": transport, "performers": n, "fps": args.fps, "mocaprec": ours, "bare": bare,
-                       "work_over_bare": ratio}  # fmt: skip
+                       "work_over_bare": ratio, "work_over_bare_trials": [t[0] for t in trials]}  # fmt: skip
                 rows.append(row)
                 print(format_row(row), flush=True)
     decode = decode_costs()
@@ -260,7 +268,7 @@ async def main_async(args) -> dict:
 
 HEADER = (
     "transport performers  offered/s  processed/s  dropped  label p50/p99 ms (steady p99)  "
-    "match p50/p99 ms  work us/frame  bare us/frame  work/bare"
+    "match p50/p99 ms  work us/frame  bare us/frame  work/bare (median of the trials)"
 )
 
 
@@ -273,6 +281,7 @@ def format_row(r: dict) -> str:
         f"{m['label_ms']['p50']:>6}/{m['label_ms']['p99']:<7} ({m['label_ms_steady']['p99']:>6})     "
         f"{m['match_ms']['p50']:>6}/{m['match_ms']['p99']:<8}  "
         f"{m['work_us_per_frame']:>13} {b['cpu_us_per_frame']:>14} {r['work_over_bare']:>10}"
+        f"  (trials {', '.join(f'{x:.3f}' for x in r['work_over_bare_trials'])})"
     )
 
 
@@ -282,6 +291,12 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=120.0)
     ap.add_argument("--performers", default="1,8,32")
     ap.add_argument("--transports", default="osc,mqtt")
+    ap.add_argument(
+        "--trials",
+        type=int,
+        default=3,
+        help="runs of each row, ours and bare in turn (median kept)",
+    )
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_stream.json"))
     args = ap.parse_args()
     print(HEADER)
@@ -324,7 +339,9 @@ def targets(rows: list[dict]) -> list[dict]:
             {
                 "target": f"{r['transport']}: per-frame work under 25% of the bare transport's",
                 "met": r["work_over_bare"] < 0.25,
-                "value": f"{r['work_over_bare']:.0%}",
+                "value": f"{r['work_over_bare']:.0%} (median of {len(r['work_over_bare_trials'])} trials: "
+                + ", ".join(f"{x:.0%}" for x in r["work_over_bare_trials"])
+                + ")",
             }
         )
     return out
