@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine._numba import kernel
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
 
@@ -113,3 +114,42 @@ def keyspaces(codes: np.ndarray, fps: float, min_frames: int, *, final: bool = T
         raise ValueError(f"codes must have shape (n_frames, 16), got {codes.shape}")
     joints = tuple(joint_keyspaces(codes[:, j], min_frames, final=final) for j in range(N_MODEL))
     return Keyspaces(joints, int(codes.shape[0]), float(fps), int(min_frames))
+
+
+@kernel
+def _absorbed_kernel(codes, min_frames, out, offsets):  # pragma: no cover
+    """:func:`absorb` of every joint's runs, in one pass per joint: rows into ``out``."""
+    n = codes.shape[0]
+    k = 0
+    for j in range(codes.shape[1]):
+        offsets[j] = k
+        first = k
+        i = 0
+        while i < n:
+            c = codes[i, j]
+            e = i + 1
+            while e < n and codes[e, j] == c:
+                e += 1
+            if e - i >= min_frames and (k == first or out[k - 1, 0] != c):
+                if k > first:
+                    out[k - 1, 2] = i - out[k - 1, 1]
+                out[k, 0] = c
+                out[k, 1] = 0 if k == first else i  # noise before the first kept run is its
+                k += 1
+            i = e
+        if k > first:
+            out[k - 1, 2] = n - out[k - 1, 1]
+    offsets[codes.shape[1]] = k
+
+
+def absorbed_packed(codes: np.ndarray, min_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """The absorbed keyspaces of all 16 joints of codes ``(n_frames, 16)``, as
+    :meth:`Keyspaces.packed` gives them, in one compiled call (the live window queries'
+    form: the per-joint numpy of :func:`keyspaces` was half of a query's time)."""
+    codes = np.ascontiguousarray(codes)
+    if codes.ndim != 2 or codes.shape[1] != N_MODEL:
+        raise ValueError(f"codes must have shape (n_frames, 16), got {codes.shape}")
+    out = np.empty((codes.shape[0] * N_MODEL, 3), dtype=np.int64)
+    offsets = np.empty(N_MODEL + 1, dtype=np.int64)
+    _absorbed_kernel(codes, int(min_frames), out, offsets)
+    return out[: offsets[-1]], offsets

@@ -35,7 +35,7 @@ from engine.clip import ClipFeatures, load_clip
 from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
-from engine.keyspaces import keyspaces
+from engine.keyspaces import absorbed_packed
 from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
@@ -183,12 +183,18 @@ class Library:
 # --- from clips to elements ----------------------------------------------------------------
 
 
+def element_sequences(codes: np.ndarray, fps: float, min_frames: int) -> list[np.ndarray]:
+    """The 16 element sequences (absorbed keyspaces as DTW elements) of codes ``(n, 16)``."""
+    absorbed, offsets = absorbed_packed(codes, min_frames)
+    elements = element_features(absorbed, fps)
+    o = offsets.tolist()
+    return [elements[o[j] : o[j + 1]] for j in range(N_MODEL)]
+
+
 def clip_sequences(clip: ClipFeatures, start: int = 0, end: int | None = None) -> list[np.ndarray]:
     """The 16 element sequences of frames ``start..end`` of a clip (codes use the frames before)."""
-    codes = clip.codes[start:end]
     fps = clip.body.fps
-    ks = keyspaces(codes, fps, clip.scheme.noise_frames(fps), final=True)
-    return [element_features(ks[j].absorbed, fps) for j in range(N_MODEL)]
+    return element_sequences(clip.codes[start:end], fps, clip.scheme.noise_frames(fps))
 
 
 def pack(sequences: Sequence[Sequence[np.ndarray]]) -> tuple[tuple[np.ndarray, ...], np.ndarray]:

@@ -32,9 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.dtw import element_features
 from engine.features import BodyParams, PartitionScheme
-from engine.keyspaces import keyspaces
+from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.semantics import RuleSettings, SemanticLabeler
@@ -147,8 +146,7 @@ class WindowQuery:
 
     def sequences(self) -> list[np.ndarray]:
         """The window's 16 element sequences (as :func:`engine.library.clip_sequences` cuts them)."""
-        ks = keyspaces(self.codes, self.fps, self.min_frames, final=True)
-        return [element_features(ks[j].absorbed, self.fps) for j in range(N_MODEL)]
+        return element_sequences(self.codes, self.fps, self.min_frames)
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.keyspaces import absorb, joint_keyspaces, keyspaces, noise, runs
+from engine.keyspaces import absorb, absorbed_packed, joint_keyspaces, keyspaces, noise, runs
 from engine.online import RunTracker
 from engine.skeleton import MODEL_JOINTS
 
@@ -55,6 +55,32 @@ def test_equals_plain_python(seq, m):
     raw = naive.runs(seq)
     expect = [r for r in raw[:-1] if r[2] < m] + ([raw[-1]] if raw and raw[-1][2] < m else [])
     assert noise(runs(codes), m, final=True).tolist() == expect
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.lists(st.integers(0, 3), min_size=16, max_size=16), min_size=0, max_size=80),
+    st.integers(1, 6),
+)
+def test_the_compiled_absorption_of_all_joints_equals_plain_python(frames, m):
+    """Few codes per joint, so that runs meet with equal codes and merge."""
+    codes = np.array(frames, dtype=np.uint8).reshape(-1, 16)
+    flat, offsets = absorbed_packed(codes, m)
+    for j in range(16):
+        expect = naive.absorbed(codes[:, j].tolist(), m)
+        assert flat[offsets[j] : offsets[j + 1]].tolist() == expect
+    assert offsets[0] == 0 and offsets[-1] == len(flat)
+
+
+def test_the_compiled_absorption_of_a_real_clip_is_the_library_packing():
+    from engine.clip import load_clip
+    from engine.samples import sample_path
+
+    clip = load_clip(sample_path("walk"))
+    m = clip.keyspaces.min_frames
+    flat, offsets = absorbed_packed(clip.codes, m)
+    ref_flat, ref_offsets = keyspaces(clip.codes, clip.body.fps, m).packed()
+    assert flat.tolist() == ref_flat.tolist() and offsets.tolist() == ref_offsets.tolist()
 
 
 @settings(max_examples=150, deadline=None)
