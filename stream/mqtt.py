@@ -183,6 +183,9 @@ class MqttLink:
             except wire.WireError as exc:
                 self.rec.bad_packet(exc.reason, f"mqtt {message.topic}: {exc}")
                 continue
+            except Exception as exc:  # a decoder bug: one packet lost, counted; not a reconnect
+                self.rec.bad_packet("internal", f"mqtt {message.topic}: {exc!r}")
+                continue
             self.rec.feed(packet)
 
     async def _write(self, c: aiomqtt.Client) -> None:

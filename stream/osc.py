@@ -116,6 +116,9 @@ class OscInput:
             except wire.WireError as exc:
                 self.rec.bad_packet(exc.reason, f"from {addr[0]}:{addr[1]}: {exc}")
                 continue
+            except Exception as exc:  # a decoder bug: this message lost, counted, the rest read
+                self.rec.bad_packet("internal", f"from {addr[0]}:{addr[1]}: {exc!r}")
+                continue
             if type(packet) is wire.Frame:  # the common case first
                 self.rec.feed(packet)
             elif isinstance(packet, wire.JointPosition):

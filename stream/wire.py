@@ -235,6 +235,8 @@ def parse_message(data: bytes) -> tuple[str, str, list]:
             if pos + 4 > len(data):
                 raise WireError("truncated", f"{address}: message ends before its arguments")
             (n,) = struct.unpack_from(">i", data, pos)
+            if n < 0 or pos + 4 + n > len(data):
+                raise WireError("truncated", f"{address}: a blob of {n} bytes does not fit")
             args.append(bytes(data[pos + 4 : pos + 4 + n]))
             pos += 4 + n + (-n % 4)
         elif tag in "TF":
@@ -581,7 +583,8 @@ def _decode_binary(performer: str, payload: bytes, want: int):
         raise WireError("payload", f"{performer}: binary payload of kind {kind}, expected {want}")
     if len(payload) != _BIN_HEAD.size + 4 * count:
         raise WireError("truncated", f"{performer}: binary payload length does not match its count")
-    values = np.frombuffer(payload, dtype="<f4", offset=_BIN_HEAD.size).astype(np.float64)
+    with np.errstate(invalid="ignore"):  # a signalling NaN warns when widened; it is a NaN below
+        values = np.frombuffer(payload, dtype="<f4", offset=_BIN_HEAD.size).astype(np.float64)
     _check_frame(performer, t, values)
     return t, index, values
 
@@ -591,8 +594,10 @@ def _decode_json(performer: str, payload: bytes, key: str):
         doc = json.loads(payload)
         t = float(doc["t"])
         index = int(doc["frame"])
+        if index != doc["frame"]:
+            raise ValueError(f"frame must be a whole number, got {doc['frame']!r}")
         values = np.asarray(doc[key], dtype=np.float64)
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, OverflowError) as exc:
         raise WireError(
             "payload", f"{performer}: JSON payload needs t, frame, {key}: {exc}"
         ) from None

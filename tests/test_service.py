@@ -342,6 +342,36 @@ async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
     assert p["out_of_order"] + p["duplicate"] == sum(1 for i in range(n) if i % 10 == 6)
 
 
+async def test_a_decoder_bug_costs_one_message_not_its_bundle(demo_lib, monkeypatch):
+    """Whatever a decoder raises besides WireError loses that message alone: counted as
+    internal, the other messages of its bundle and the later datagrams still read."""
+    real = wire.decode_osc_message
+
+    def buggy(data, *args, **kwargs):
+        if b"/buggy/" in data:
+            raise IndexError("a bug")
+        return real(data, *args, **kwargs)
+
+    monkeypatch.setattr(wire, "decode_osc_message", buggy)
+    async with Service(demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None)) as svc:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        joints = load_clip(sample_path("walk")).model_positions[:3] * 0.01
+        for i, f in enumerate(joints):
+            bundle = [
+                wire.encode_frame("buggy", i / 30, i, f),
+                wire.encode_frame("fine", i / 30, i, f),
+            ]
+            tx.sendto(wire.osc_bundle(bundle), ("127.0.0.1", svc.osc_port))
+        tx.close()
+        for _ in range(200):
+            snap = svc.snapshot()
+            if snap["performers"].get("fine", {}).get("frames") == 3:
+                break
+            await asyncio.sleep(0.01)
+    assert snap["performers"]["fine"]["frames"] == 3 and "buggy" not in snap["performers"]
+    assert snap["malformed"] == {"internal": 3}
+
+
 async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(demo_lib):
     transport, box, port = await inbox()
     clip = load_clip(sample_path("walk"))

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import random
+import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pythonosc import osc_bundle_builder
 from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_message import OscMessage
@@ -194,6 +199,9 @@ def test_per_joint_and_channel_rows_may_be_timed_by_their_bundle(walk):
         (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", 0.0, 1, 0, math.nan, 0), "nan"),
         (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", math.inf, 1, 0, 0, 0), "nan"),
         (wire.osc_message("/mocap/v1/a/b/joint/root", "difff", 0.0, 1, 0, 0, 0), "performer"),
+        # a blob whose length is negative or runs past the message
+        (b"/mocap/v1/al/frame\0\0,b\0\0" + struct.pack(">i", -9) + b"\0" * 8, "truncated"),
+        (b"/mocap/v1/al/frame\0\0,b\0\0" + struct.pack(">i", 99) + b"\0" * 8, "truncated"),
     ],
 )
 def test_bad_messages_name_their_reason(data, reason):
@@ -301,6 +309,14 @@ def test_mqtt_payloads_json_exact_and_binary_float32(walk):
             "payload",
         ),
         ("mocap/v1/dan/frame", b"XXXX" + wire.encode_binary(0, 1, np.zeros(48))[4:], "payload"),
+        ("mocap/v1/dan/frame", b'{"t": 0, "frame": 1e999, "joints": []}', "payload"),
+        ("mocap/v1/dan/frame", b'{"t": 0, "frame": 2.5, "joints": []}', "payload"),
+        # a signalling NaN (float32 0x7fa00000) widens with a warning; it is one bad frame
+        (
+            "mocap/v1/dan/frame",
+            wire.encode_binary(0, 1, np.zeros(48))[:-4] + b"\x00\x00\xa0\x7f",
+            "nan",
+        ),
     ],
 )
 def test_bad_mqtt_payloads_name_their_reason(topic, payload, reason):
@@ -411,3 +427,46 @@ def test_mqtt_topic_prefixes():
         with pytest.raises(ValueError, match="topic or address prefix"):
             wire.check_prefix(bad)
     assert wire.mqtt_topic("frame", "ann", "site-a/mocap/v1") == "site-a/mocap/v1/ann/frame"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_mangled_datagrams_and_payloads_raise_only_wire_errors(seed):
+    """Valid messages with bytes flipped, cut or inserted: whatever comes out, a bad packet
+    is a WireError (counted by reason), never another exception that would lose the rest
+    of its datagram."""
+    rng = random.Random(seed)
+    joints = np.random.default_rng(seed).normal(size=(16, 3))
+    osc = [
+        wire.encode_frame("al", 1.0, 3, joints),
+        wire.encode_joints("al", 1.0, 3, joints),
+        wire.encode_channels("al", 1.0, 3, np.arange(12.0)),
+        wire.osc_bundle([wire.encode_frame("al", 1.0, 3, joints)], (wire.NTP_UNIX + 5) << 32),
+        wire.osc_message("/VMC/Ext/Bone/Pos", "sfffffff", "Hips", 0, 0, 0, 0, 0, 0, 1),
+        b"/mocap/v1/al/frame\0\0,b\0\0" + struct.pack(">i", 4) + b"blob",
+    ]
+    mqtt = [wire.encode_binary(1.0, 3, joints.reshape(-1)), wire.encode_json_frame(1.0, 3, joints)]
+
+    def mangle(data: bytes) -> bytes:
+        d = bytearray(data)
+        for _ in range(rng.randint(1, 3)):
+            i = rng.randrange(len(d) + 1)
+            op = rng.randrange(3)
+            if op == 0 and i < len(d):
+                d[i] = rng.randrange(256)
+            elif op == 1:
+                del d[i:]
+            else:
+                d[i:i] = rng.choice(
+                    [b",", b"\0", b"b", b"#bundle\0", b"\xff\xff\xff\xf0", b"1e999"]
+                )
+        return bytes(d)
+
+    messages, _ = wire.split_timed(mangle(rng.choice(osc)))
+    for m, t in messages:
+        with contextlib.suppress(wire.WireError):
+            wire.decode_osc_message(m, timetag=t)
+    with contextlib.suppress(wire.WireError):
+        wire.decode_mqtt("mocap/v1/al/frame", mangle(rng.choice(mqtt)))
+    with contextlib.suppress(wire.WireError):
+        wire.decode_output(mangle(wire.osc_label("al", "walk", 0.5)))
