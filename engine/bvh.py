@@ -413,8 +413,33 @@ def parse_bvh(data: bytes | str, source: str = "<bvh>") -> Motion:
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise BvhError(source, nxt, f"expected a frame time > 0 seconds, found {value!r}")
     channels = _parse_rows(lines, nxt, n_frames, hierarchy.n_channels, source)
-    positions = forward_kinematics(hierarchy, channels)
+    with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+        positions = forward_kinematics(hierarchy, channels)
+        bad = ~(np.abs(positions) <= LARGEST).all(axis=(1, 2))  # NaN is bad too
+    if bad.any():
+        frame = int(np.argmax(bad))
+        raise BvhError(
+            source,
+            _row_line(lines, nxt, frame),
+            f"frame {frame}: joint positions beyond ±{LARGEST:g} file units "
+            "(an OFFSET or a position channel out of range)",
+        )
     return Motion(source, hierarchy, channels, frame_time, positions)
+
+
+#: the largest joint coordinate a clip may have, in file units (a kilometre in microns)
+LARGEST = 1e9
+
+
+def _row_line(lines: list[bytes], first: int, frame: int) -> int:
+    """The 1-based line of motion row ``frame`` (blank lines are not rows)."""
+    seen = 0
+    for index in range(first, len(lines)):
+        if lines[index].strip():
+            if seen == frame:
+                return index + 1
+            seen += 1
+    return len(lines)  # pragma: no cover  (the rows were read from these lines)
 
 
 def _parse_rows(

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine.bvh import parse_hierarchy
+from engine.bvh import LARGEST, parse_hierarchy
 from engine.errors import MocapError
 from engine.features import PartitionScheme
 from engine.kinematics import forward_kinematics, layout_of
@@ -122,8 +122,11 @@ class _Channels:
             raise ValueError(
                 f"a channel row of this hierarchy has {self.layout.n_channels} values, got {values.size}"
             )
-        pos = forward_kinematics(self.hierarchy, values.reshape(1, -1), layout=self.layout)
-        model = pos[:, self.indices]
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+            pos = forward_kinematics(self.hierarchy, values.reshape(1, -1), layout=self.layout)
+            model = pos[:, self.indices]
+            if not (np.abs(model) <= LARGEST).all():
+                raise ValueError(f"these channel values put a joint beyond ±{LARGEST:g}")
         if self.up is None:
             self.up = detect_up_axis(model)
         return model[0]

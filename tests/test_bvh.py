@@ -201,6 +201,20 @@ def broken_cases() -> dict[str, tuple[str, int | None, str]]:
     count = list(lines)
     count[i] = count[i].replace("CHANNELS 6", "CHANNELS 5", 1)
     cases["channel count mismatch"] = ("\n".join(count), i + 1, "expected 5 channel names")
+    # finite numbers whose positions overflow: named at the first frame they put out of range
+    huge = [
+        "HIERARCHY", "ROOT Hips", "{", "OFFSET 0 0 0", "CHANNELS 3 Xposition Yposition Zposition",
+        "JOINT Leg", "{", "OFFSET 0 -1e300 0", "CHANNELS 3 Zrotation Xrotation Yrotation",
+        "End Site", "{", "OFFSET 0 -1 0", "}", "}", "}", "MOTION", "Frames: 1",
+        "Frame Time: 0.0333333", "0 0 0 0 0 0",
+    ]  # fmt: skip
+    cases["huge OFFSET"] = ("\n".join(huge), len(huge), "frame 0: joint positions beyond")
+    far = list(lines)
+    far.insert(first_row + 3, "")  # a blank line is not a row
+    vals = far[first_row + 4].split()
+    vals[0] = "1e12"  # the root's x position
+    far[first_row + 4] = " ".join(vals)
+    cases["position out of range"] = ("\n".join(far), first_row + 5, "frame 3: joint positions")
     return cases
 
 

@@ -526,6 +526,28 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
     assert knn.count("walk") / len(knn) >= 0.7, knn
 
 
+async def test_channel_rows_that_put_a_joint_out_of_range_are_counted():
+    """Finite channel values can still put a joint a light year away: that row is bad
+    ("arguments"), the performer's other rows go on."""
+    from stream.recognizer import Recognizer
+
+    clip = load_clip(sample_path("walk"))
+    rows = clip.motion.channels[:40]
+    async with Recognizer(None) as rec:
+        rec.feed(wire.Hierarchy("ch", clip.motion.hierarchy.text))
+        for i, row in enumerate(rows):
+            rec.feed(wire.Channels("ch", i / 30, i, row))
+            if i == 20:
+                far = row.copy()
+                far[0] = 1e300  # the root's x position
+                rec.feed(wire.Channels("ch", i / 30 + 0.01, i, far))
+            await asyncio.sleep(0)
+        await asyncio.sleep(0.1)
+        snap = rec.snapshot()
+    assert snap["malformed"] == {"arguments": 1}
+    assert snap["performers"]["ch"]["frames"] == len(rows)
+
+
 async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_on():
     from stream.recognizer import LabelEvent, Recognizer
 
