@@ -65,12 +65,19 @@ class DtwSettings:
     cap: float = 3.0
 
     def __post_init__(self) -> None:
+        for name in ("bit_weight", "duration_weight", "threshold", "cap"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            object.__setattr__(self, name, float(value))  # an int from JSON, the kernels' float
         if not (math.isfinite(self.cap) and self.cap > 0):
             raise ValueError(f"cap must be a finite distance > 0, got {self.cap}")
         for name in ("bit_weight", "duration_weight", "threshold"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+        if not isinstance(self.normalise, bool):
+            raise ValueError(f"normalise must be true or false, got {self.normalise!r}")
 
     def scale(self) -> np.ndarray:
         """sqrt(w) per element feature: distances are Euclidean on scaled features."""

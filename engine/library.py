@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import re
 import tempfile
@@ -38,6 +39,7 @@ from engine.features import PartitionScheme
 from engine.keyspaces import absorbed_packed
 from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
+from engine.tree import check_tree
 
 #: cache entries derived from the model rather than the clips
 MODEL_CACHE = ("plan", "rule_subsets")
@@ -92,13 +94,21 @@ class TreeModel:
 
     @classmethod
     def from_dict(cls, data: dict) -> TreeModel:
-        return cls(
+        """The stored model; ``ValueError`` (or KeyError, TypeError) says what is wrong."""
+        check_tree(data["tree"])
+        model = cls(
             taus=tuple(float(data["taus"][j]) for j in MODEL_JOINTS),
             tree=data["tree"],
             weights=tuple(float(data["weights"][j]) for j in MODEL_JOINTS),
             reject=float(data["reject"]),
             pairs=int(data["pairs"]),
         )
+        for name in ("taus", "weights"):
+            if not all(math.isfinite(v) and v >= 0 for v in getattr(model, name)):
+                raise ValueError(f"model {name} must be finite numbers >= 0")
+        if math.isnan(model.reject):
+            raise ValueError("model reject is not a number")
+        return model
 
 
 @dataclass(frozen=True, eq=False)
@@ -407,6 +417,10 @@ def load_library(path: str | Path) -> Library:
         header = json.loads(arrays["header"].tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LibraryError(f"{path}: corrupt library header: {exc}") from exc
+    if not isinstance(header, dict):
+        raise LibraryError(
+            f"{path}: corrupt library header: a JSON {type(header).__name__}, not an object"
+        )
     if header.get("format") != FORMAT:
         raise LibraryError(f"{path}: not a mocaprec library (format {header.get('format')!r})")
     version = header.get("version")
@@ -425,15 +439,28 @@ def load_library(path: str | Path) -> Library:
         offsets = arrays["offsets"]
         elements = tuple(arrays[f"elements_{j:02d}"] for j in range(N_MODEL))
         n = len(clips)
-        if offsets.shape != (N_MODEL, n + 1):
-            raise ValueError(f"offsets have shape {offsets.shape}, expected ({N_MODEL}, {n + 1})")
+        if offsets.shape != (N_MODEL, n + 1) or offsets.dtype.kind not in "iu":
+            raise ValueError(
+                f"offsets are {offsets.dtype} of shape {offsets.shape}, expected integers of "
+                f"shape ({N_MODEL}, {n + 1})"
+            )
+        # the compiled kernels index with these without bounds checks: a bad entry would
+        # read past an array, so every one is checked here
         for j, e in enumerate(elements):
             if e.ndim != 2 or e.shape[1] != N_FEATURES or offsets[j, -1] != e.shape[0]:
                 raise ValueError(
                     f"elements_{j:02d} has shape {e.shape}, offsets say {offsets[j, -1]} rows"
                 )
-            if np.any(np.diff(offsets[j]) < 0):
-                raise ValueError(f"offsets of joint {j} decrease")
+            if offsets[j, 0] != 0 or np.any(np.diff(offsets[j]) < 0):
+                raise ValueError(f"offsets of joint {j} do not rise from 0")
+            bits = e[:, :4]
+            if e.dtype != np.float64 or not (
+                ((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(e[:, 4]).all()
+            ):
+                raise ValueError(
+                    f"elements_{j:02d} holds values that are not keyspace elements "
+                    "(float64: four bits of 0 or 1, a finite log duration)"
+                )
         scheme = PartitionScheme.from_dict(header["scheme"])
         dtw = DtwSettings.from_dict(header["dtw"])
         model = TreeModel.from_dict(header["model"]) if header.get("model") else None

@@ -110,6 +110,25 @@ def id3(
     }
 
 
+def check_tree(node, where: str = "tree") -> None:
+    """``ValueError`` naming the first node that is neither a leaf ("same" or "different")
+    nor a test of a model joint with a similar and a different branch (a library's stored
+    tree is read back with it)."""
+    if not isinstance(node, dict):
+        raise ValueError(f"{where} is a {type(node).__name__}, not a node")
+    if "leaf" in node:
+        if node["leaf"] not in ("same", "different"):
+            raise ValueError(f"{where}: leaf {node['leaf']!r} is neither 'same' nor 'different'")
+        return
+    if node.get("joint") not in MODEL_JOINTS:
+        raise ValueError(f"{where}: {node.get('joint')!r} is not a model joint")
+    branches = node.get("branches")
+    if not isinstance(branches, dict) or set(branches) != set(VALUES):
+        raise ValueError(f"{where}: a test needs the branches {' and '.join(VALUES)}")
+    for value in VALUES:
+        check_tree(branches[value], f"{where} → {node['joint']} {value}")
+
+
 def leaf_values(tree: dict) -> set[str]:
     if "leaf" in tree:
         return {tree["leaf"]}

@@ -123,6 +123,72 @@ def rewrite_header(src, dst, change):
             zout.writestr(item, data)
 
 
+def rewrite_arrays(src, dst, change):
+    with np.load(src, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(arrays["header"].tobytes())
+    header = change(header, arrays) or header
+    arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    with open(dst, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, tmp_path):
+    """Content the compiled kernels would index with unchecked (a code beyond 0..15 read
+    past a table and crashed the process) and a tree the cascade could not walk are
+    refused at load, saying where."""
+    path, _ = small_library
+
+    def bit(h, a):
+        a["elements_12"] = a["elements_12"].copy()
+        a["elements_12"][3, 1] = 7.0
+
+    def offsets(h, a):
+        a["offsets"] = a["offsets"].copy()
+        a["offsets"][0, 0] = -1  # a negative start, the rest as it was
+
+    def float_offsets(h, a):
+        a["offsets"] = a["offsets"].astype(np.float64)
+
+    def joint(h, a):
+        h["model"]["tree"]["joint"] = "l_toe"
+
+    def branch(h, a):
+        h["model"]["tree"]["branches"].pop("different")
+
+    def leaf(h, a):
+        node = h["model"]["tree"]
+        while "leaf" not in node:
+            node = node["branches"]["similar"]
+        node["leaf"] = "maybe"
+
+    def tau(h, a):
+        h["model"]["taus"]["l_foot"] = -1.0
+
+    def dtw(h, a):
+        h["dtw"]["threshold"] = "2"
+
+    cases = {
+        "header": (lambda h, a: [h], "a JSON list, not an object"),
+        "bit": (bit, "elements_12 holds values that are not keyspace elements"),
+        "offsets": (offsets, "offsets of joint 0 do not rise from 0"),
+        "float offsets": (float_offsets, "offsets are float64"),
+        "joint": (joint, "tree: 'l_toe' is not a model joint"),
+        "branch": (branch, "tree: a test needs the branches similar and different"),
+        "leaf": (leaf, "leaf 'maybe' is neither"),
+        "tau": (tau, "model taus must be finite numbers >= 0"),
+        "dtw": (dtw, "threshold must be a number"),
+    }
+    for name, (change, words) in cases.items():
+        p = tmp_path / f"{name}.lib"
+        rewrite_arrays(path, p, change)
+        with pytest.raises(LibraryError, match=words):
+            load_library(p)
+    same = tmp_path / "same.lib"
+    rewrite_arrays(path, same, lambda h, a: None)
+    assert load_library(same).header() == load_library(path).header()
+
+
 def test_bad_library_files_say_which(small_library, tmp_path):
     path, _ = small_library
     raw = path.read_bytes()
@@ -151,7 +217,7 @@ def test_bad_library_files_say_which(small_library, tmp_path):
         load_library(other)
     shrunk = tmp_path / "shrunk.lib"
     rewrite_header(path, shrunk, lambda h: h["clips"].pop())
-    with pytest.raises(LibraryError, match="offsets have shape"):
+    with pytest.raises(LibraryError, match="offsets are int64 of shape"):
         load_library(shrunk)
     with pytest.raises(LibraryError, match="cannot read"):
         load_library(tmp_path / "missing.lib")
