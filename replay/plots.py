@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from engine.clip import ClipFeatures
+from engine.errors import MocapError
 from engine.skeleton import MODEL_JOINTS
 
 
@@ -17,6 +18,17 @@ def _pyplot():
     except ImportError as exc:
         raise ImportError("plots need matplotlib: pip install 'mocaprec[plot]'") from exc
     return plt
+
+
+def _save(plt, fig, out: str | Path, dpi: int) -> Path:
+    """Write the figure; an unwritable place is one clear error, the figure closed either way."""
+    try:
+        fig.savefig(out, dpi=dpi)
+    except OSError as exc:
+        raise MocapError(f"{out}: cannot write the picture: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)
+    return out
 
 
 def plot_keyspaces(clip: ClipFeatures, out: str | Path) -> Path:
@@ -64,9 +76,7 @@ def plot_keyspaces(clip: ClipFeatures, out: str | Path) -> Path:
         title="code",
     )
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out, 110)
 
 
 def plot_tree(tree: dict, out: str | Path) -> Path:
@@ -108,9 +118,7 @@ def plot_tree(tree: dict, out: str | Path) -> Path:
     ax.set_axis_off()
     ax.set_title("learned decision tree (paper §4): joints tested in order, green = similar")
     out = Path(out)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out, 100)
 
 
 def plot_learning_curve(rows: list[dict], out: str | Path) -> Path:
@@ -127,9 +135,7 @@ def plot_learning_curve(rows: list[dict], out: str | Path) -> Path:
     ax.set_title("decision tree learning curve (paper fig. 4)")
     ax.grid(alpha=0.3)
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out, 110)
 
 
 def plot_precision_recall(report: dict, out: str | Path) -> Path:
@@ -165,9 +171,7 @@ def plot_precision_recall(report: dict, out: str | Path) -> Path:
     handles, names = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, names, loc="outside upper center", ncols=len(series), fontsize=9)
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out, 110)
 
 
 def plot_query_times(report: dict, out: str | Path) -> Path:
@@ -203,6 +207,4 @@ def plot_query_times(report: dict, out: str | Path) -> Path:
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=8)
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out, 110)

@@ -24,3 +24,15 @@ def test_query_time_plot_of_the_committed_evaluation(tmp_path):
     png = plot_query_times(json.loads(RESULTS.read_text()), tmp_path / "t2.png")
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_a_picture_that_cannot_be_written_is_one_clear_error(tmp_path):
+    import matplotlib.pyplot as plt
+    import pytest
+
+    from engine.errors import MocapError
+
+    before = len(plt.get_fignums())
+    with pytest.raises(MocapError, match=r"no-folder/t2\.png: cannot write the picture"):
+        plot_query_times(json.loads(RESULTS.read_text()), tmp_path / "no-folder" / "t2.png")
+    assert len(plt.get_fignums()) == before  # the figure was closed all the same
