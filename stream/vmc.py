@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from engine.bvh import LARGEST
 from engine.skeleton import MODEL_JOINTS
 from stream.wire import Frame, VmcBone, VmcTime
 
@@ -138,11 +139,14 @@ class VmcAssembler:
             if len(self.bones) < len(PARENTS) // 2:
                 return None  # a sender that spreads a frame over datagrams: wait for the rest
             raise ValueError(f"VMC bones missing for model joints {', '.join(missing)}")
-        world = world_positions(self.bones, self.root)
-        joints = np.empty((len(MODEL_JOINTS), 3))
-        for k, m in enumerate(MODEL_JOINTS):
-            name = next(n for n in MODEL_BONES[m] if n in world)
-            joints[k] = world[name]
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+            world = world_positions(self.bones, self.root)
+            joints = np.empty((len(MODEL_JOINTS), 3))
+            for k, m in enumerate(MODEL_JOINTS):
+                name = next(n for n in MODEL_BONES[m] if n in world)
+                joints[k] = world[name]
+            if not (np.abs(joints) <= LARGEST).all():
+                raise ValueError(f"these VMC bones put a joint beyond ±{LARGEST:g} m")
         joints[:, 2] *= -1.0  # left-handed Unity → right-handed, y up
         t = self._t if self._t is not None else now  # once a sender gives times, only its times
         frame = Frame(self.performer, t, self._index, joints, True)  # from checked bones

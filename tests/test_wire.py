@@ -418,6 +418,10 @@ def test_vmc_bones_become_model_frames(walk):
         assert frame.performer == "vtuber" and frame.t == pytest.approx(t / 30)
         np.testing.assert_allclose(frame.joints, joints, atol=2e-6)  # float32 on the wire
     assert asm.frame(now=100.0) is None  # nothing new
+    # finite values far out of range: one bad frame (counted as vmc), no overflow warnings
+    asm.add(wire.VmcBone("Hips", (1e300, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+    with pytest.raises(ValueError, match="beyond"):
+        asm.frame(now=101.0)
 
 
 def test_mqtt_topic_prefixes():
