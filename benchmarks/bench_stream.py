@@ -211,7 +211,9 @@ def decode_costs(n: int = 20000) -> dict:
 
 async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
     """Our per-frame work with no sockets and no other process: frames fed straight in,
-    a frame of every performer per processing call, or (as datagrams arrive live) one."""
+    a frame of every performer per processing call, or (as datagrams arrive live) one;
+    and the first again at the stream's pace, a tick of frames every 1/120 s with the
+    process idle in between, as it is live."""
     from engine.bvh import load_bvh
     from engine.samples import sample_path
     from replay.player import ReplaySettings, prepare
@@ -220,10 +222,11 @@ async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
 
     walk = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=120)).frames
     out = {}
-    for name, lib, each in (
-        ("rules only", None, False),
-        ("with the demo library", load_library(demo_library_path()), False),
-        ("rules only, one frame per call", None, True),
+    for name, lib, each, paced in (
+        ("rules only", None, False, False),
+        ("with the demo library", load_library(demo_library_path()), False, False),
+        ("rules only, one frame per call", None, True, False),
+        ("rules only, paced at 120 ticks a second", None, False, True),
     ):
         async with Recognizer(lib) as rec:
             for i in range(frames):
@@ -234,6 +237,8 @@ async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
                     if each:
                         rec._process_all()
                 rec._process_all()
+                if paced:
+                    time.sleep(1 / 120)  # the loop idles between ticks, as live
             out[name] = round((rec.work_seconds - w0) / ((frames - 20) * performers) * 1e6, 2)
     return out
 
