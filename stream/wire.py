@@ -18,7 +18,8 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
   too: ``,i`` + 48 numbers (no time) in a bundle whose time tag is the capture
   time (:func:`split_timed`; the service takes a frame's arrival time where the
   tag says "immediately" or there is no bundle). In every form the numbers may
-  be ``f`` or ``d`` and the index ``i`` or ``h``.
+  be ``f`` or ``d`` and the index ``i`` or ``h`` (within int32, as the outputs
+  carry it).
 * OSC ``/mocap/v1/<performer>/joint/<joint> ,difff`` (or ``,ifff``, timed as
   above): the per-joint form, for senders that send a message per joint:
   capture time, frame index, x, y, z of
@@ -313,6 +314,19 @@ def check_performer(name: str) -> str:
     return name
 
 
+def _check_index(performer: str, index) -> int:
+    """A frame index as the outputs carry it (int32: the keyspace messages' ``i``)."""
+    if isinstance(index, bool) or not isinstance(index, int | np.integer):
+        raise WireError(
+            "arguments", f"{performer}: the frame index {index!r} is not a whole number"
+        )
+    if not -(2**31) <= index < 2**31:
+        raise WireError(
+            "arguments", f"{performer}: the frame index {index} does not fit in 32 bits"
+        )
+    return int(index)
+
+
 def _check_frame(performer: str, t: float, joints: np.ndarray) -> None:
     if not math.isfinite(t):
         raise WireError("nan", f"{performer}: capture time is {t}")
@@ -342,9 +356,10 @@ def validated(packet: Frame | Channels) -> Frame | Channels:
         except (TypeError, ValueError):
             raise WireError("arguments", f"{packet.performer}: channels are not numbers") from None
     _check_frame(packet.performer, t, values)
+    index = _check_index(packet.performer, packet.index)
     if isinstance(packet, Frame):
-        return replace(packet, t=t, joints=values, checked=True)
-    return replace(packet, t=t, values=values, checked=True)
+        return replace(packet, t=t, index=index, joints=values, checked=True)
+    return replace(packet, t=t, index=index, values=values, checked=True)
 
 
 def osc_head(prefix: str) -> str:
@@ -432,7 +447,7 @@ def _timed(address: str, tags: str, args: list, timetag: float | None, form: str
         raise WireError("arguments", f"{address}: expected type tags {form}, got ,{tags[:12]}")
     if rest.strip("fd"):
         raise WireError("arguments", f"{address}: expected type tags {form}, got ,{tags[:12]}")
-    return t, index, numbers
+    return t, _check_index(address, index), numbers
 
 
 def _joint_position(
@@ -596,6 +611,7 @@ def _decode_json(performer: str, payload: bytes, key: str):
         index = int(doc["frame"])
         if index != doc["frame"]:
             raise ValueError(f"frame must be a whole number, got {doc['frame']!r}")
+        index = _check_index(performer, index)
         values = np.asarray(doc[key], dtype=np.float64)
     except (ValueError, KeyError, TypeError, OverflowError) as exc:
         raise WireError(

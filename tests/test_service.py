@@ -564,10 +564,12 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
                 rec.feed(wire.Frame("api", i / 30 + 0.02, i, bad))
                 rec.feed(wire.Frame("a/b", i / 30, i, f))  # not a wire name
                 rec.feed(wire.Channels("api", i / 30, i, np.zeros(4)))  # no hierarchy
+                rec.feed(wire.Frame("api", i / 30 + 0.03, 2**40, f))  # an index past int32
+                rec.feed(wire.Frame("api", i / 30 + 0.04, 1.5, f))  # not a whole number
             await asyncio.sleep(0)
         await asyncio.sleep(0.1)
         snap = rec.snapshot()
-    assert snap["malformed"] == {"arguments": 1, "nan": 1, "performer": 1, "no_hierarchy": 1}
+    assert snap["malformed"] == {"arguments": 3, "nan": 1, "performer": 1, "no_hierarchy": 1}
     assert snap["performers"]["api"]["frames"] == len(frames)
     labels = [e.label for e in [e async for e in events] if isinstance(e, LabelEvent)]
     assert labels[-1] == "run"

@@ -118,13 +118,18 @@ def test_a_frame_timed_by_its_bundle_as_design_puts_it(walk):
     doubles = wire.decode_osc_message(design_frame("erin", 21, joints, "d"), timetag=5.0)
     np.testing.assert_array_equal(doubles.joints, joints)
     assert doubles.t == 5.0
-    b = OscMessageBuilder("/mocap/v1/erin/frame")
-    b.add_arg(0.5, "d")
-    b.add_arg(2**40, "h")
-    for x in joints.reshape(-1):
-        b.add_arg(float(x), "d")
-    frame = wire.decode_osc_message(b.build().dgram, timetag=5.0)
-    assert (frame.t, frame.index) == (0.5, 2**40)
+    for index in (7, 2**40):
+        b = OscMessageBuilder("/mocap/v1/erin/frame")
+        b.add_arg(0.5, "d")
+        b.add_arg(index, "h")
+        for x in joints.reshape(-1):
+            b.add_arg(float(x), "d")
+        if index < 2**31:
+            frame = wire.decode_osc_message(b.build().dgram, timetag=5.0)
+            assert (frame.t, frame.index) == (0.5, 7)
+        else:  # the outputs carry frame indices as int32
+            with pytest.raises(wire.WireError, match="does not fit in 32 bits"):
+                wire.decode_osc_message(b.build().dgram, timetag=5.0)
     with pytest.raises(wire.WireError) as err:
         wire.decode_osc_message(data)  # nothing says when it was captured
     assert err.value.reason == "timetag" and "time tag" in str(err.value)
@@ -311,6 +316,7 @@ def test_mqtt_payloads_json_exact_and_binary_float32(walk):
         ("mocap/v1/dan/frame", b"XXXX" + wire.encode_binary(0, 1, np.zeros(48))[4:], "payload"),
         ("mocap/v1/dan/frame", b'{"t": 0, "frame": 1e999, "joints": []}', "payload"),
         ("mocap/v1/dan/frame", b'{"t": 0, "frame": 2.5, "joints": []}', "payload"),
+        ("mocap/v1/dan/frame", b'{"t": 0, "frame": 4294967296, "joints": []}', "arguments"),
         # a signalling NaN (float32 0x7fa00000) widens with a warning; it is one bad frame
         (
             "mocap/v1/dan/frame",
