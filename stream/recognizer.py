@@ -41,7 +41,7 @@ from engine.retrieval import query
 from engine.semantics import RuleSettings, query_rule
 from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
-from stream.wire import Channels, Frame, Hierarchy, WireError, validated
+from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
 log = logging.getLogger("mocaprec.recognizer")
 
@@ -302,6 +302,16 @@ class Recognizer:
         """Take one decoded packet (:class:`Frame`, :class:`Channels`, :class:`Hierarchy`)."""
         now = time.perf_counter()
         if isinstance(packet, Hierarchy):
+            if not (isinstance(packet.performer, str) and isinstance(packet.text, str)):
+                self.bad_packet(
+                    "hierarchy", f"{packet.performer!r}: a hierarchy needs a name and a text"
+                )
+                return
+            try:
+                check_performer(packet.performer)
+            except WireError as exc:
+                self.bad_packet(exc.reason, str(exc))
+                return
             known = self._channels.get(packet.performer)
             if known is not None and known.text == packet.text:
                 return  # announced again (senders repeat it over UDP)

@@ -339,8 +339,15 @@ def validated(packet: Frame | Channels) -> Frame | Channels:
 
     ``WireError`` names the performer and what is wrong (name, shape, NaN).
     """
-    check_performer(str(packet.performer))
-    t = float(packet.t)
+    if not isinstance(packet.performer, str):
+        raise WireError("performer", f"performer {packet.performer!r} is not a name (a str)")
+    check_performer(packet.performer)
+    try:
+        t = float(packet.t)
+    except (TypeError, ValueError):
+        raise WireError(
+            "arguments", f"{packet.performer}: the capture time {packet.t!r} is not a number"
+        ) from None
     if isinstance(packet, Frame):
         try:
             values = np.ascontiguousarray(packet.joints, dtype=np.float64)

@@ -566,10 +566,16 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
                 rec.feed(wire.Channels("api", i / 30, i, np.zeros(4)))  # no hierarchy
                 rec.feed(wire.Frame("api", i / 30 + 0.03, 2**40, f))  # an index past int32
                 rec.feed(wire.Frame("api", i / 30 + 0.04, 1.5, f))  # not a whole number
+                rec.feed(wire.Frame("api", "soon", i, f))  # a time that is not a number
+                rec.feed(wire.Frame(7, i / 30, i, f))  # a name that is not a str
+                rec.feed(wire.Hierarchy("api", None))  # no text
+                rec.feed(wire.Hierarchy("a/b", "HIERARCHY"))  # not a wire name
             await asyncio.sleep(0)
         await asyncio.sleep(0.1)
         snap = rec.snapshot()
-    assert snap["malformed"] == {"arguments": 3, "nan": 1, "performer": 1, "no_hierarchy": 1}
+    assert snap["malformed"] == {
+        "arguments": 4, "nan": 1, "performer": 3, "no_hierarchy": 1, "hierarchy": 1
+    }  # fmt: skip
     assert snap["performers"]["api"]["frames"] == len(frames)
     labels = [e.label for e in [e async for e in events] if isinstance(e, LabelEvent)]
     assert labels[-1] == "run"
