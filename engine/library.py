@@ -68,6 +68,20 @@ class ClipInfo:
     start: int = 0
     rule: str = ""
 
+    def __post_init__(self) -> None:
+        # read back from a file's header too: a damaged one says which clip and field
+        for name in ("id", "source", "label", "rule"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"clip {self.id!r}: {name} must be a str")
+        for name in ("frames", "start"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"clip {self.id!r}: {name} must be a whole number >= 0")
+        if isinstance(self.fps, bool) or not isinstance(self.fps, int | float):
+            raise ValueError(f"clip {self.id!r}: fps must be a number")
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"clip {self.id!r}: fps must be > 0, got {self.fps}")
+
 
 @dataclass(frozen=True)
 class TreeModel:

@@ -178,6 +178,8 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
         "leaf": (leaf, "leaf 'maybe' is neither"),
         "tau": (tau, "model taus must be finite numbers >= 0"),
         "dtw": (dtw, "threshold must be a number"),
+        "clip fps": (lambda h, a: h["clips"][1].update(fps="30"), "fps must be a number"),
+        "clip label": (lambda h, a: h["clips"][0].update(label=None), "label must be a str"),
     }
     for name, (change, words) in cases.items():
         p = tmp_path / f"{name}.lib"
