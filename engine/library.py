@@ -356,6 +356,8 @@ def label_from_json(path: Path) -> str:
     try:
         index = int(json.loads(sidecar.read_text())["content"])
         labels = [ln.strip() for ln in names.read_text().splitlines() if ln.strip()]
+        if not 0 <= index < len(labels):  # a negative index would name another content
+            raise IndexError(f"content {index} is not one of the {len(labels)} in {names.name}")
         return re.sub(r"^dataset-\d+_", "", labels[index])
     except (OSError, ValueError, KeyError, IndexError, TypeError) as exc:
         raise LibraryError(f"{sidecar}: no content label ({exc})") from exc

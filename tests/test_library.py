@@ -67,6 +67,16 @@ def test_labels_from_csv_json_and_names(data_dir):
         labels_from_csv(DATA / "manifest.csv", "mood")
 
 
+def test_a_sidecar_naming_no_content_is_an_error_naming_it(tmp_path):
+    (tmp_path / "content_label.txt").write_text("dataset-9_walk\ndataset-9_run\n")
+    for content, words in ((-1, "content -1 is not one of the 2"), ("x", "invalid literal")):
+        (tmp_path / "clip_001.json").write_text(json.dumps({"content": content}))
+        with pytest.raises(LibraryError, match=f"clip_001.json: no content label.*{words}"):
+            label_from_json(tmp_path / "clip_001.bvh")
+    (tmp_path / "clip_001.json").write_text(json.dumps({"content": 1}))
+    assert label_from_json(tmp_path / "clip_001.bvh") == "run"
+
+
 def test_find_clips_searches_folders(tmp_path, data_dir):
     (tmp_path / "a" / "b").mkdir(parents=True)
     for name in ("x.bvh", "a/y.bvh.gz", "a/b/z.BVH", "a/notes.txt"):
