@@ -206,6 +206,12 @@ def _rule_subset(library: Library, allowed: set[str]) -> tuple[Library, np.ndarr
     return subsets[key]
 
 
+def default_mode(library: Library) -> str:
+    """The mode a query takes when none is asked for: the cascade where the library has a
+    learned tree, else exact (a library of one label, or of unlabelled clips, has none)."""
+    return "cascade" if library.model is not None else "exact"
+
+
 def query(
     library: Library,
     sequences: list[np.ndarray],

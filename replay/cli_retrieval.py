@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -49,7 +50,7 @@ from engine.library import (
     save_library,
 )
 from engine.progress import progress
-from engine.retrieval import MODES, query
+from engine.retrieval import MODES, default_mode, query
 from engine.samples import resolve
 from engine.semantics import RuleSettings, clip_label, label_timeline, query_rule
 from engine.skeleton import MODEL_JOINTS
@@ -251,8 +252,11 @@ def format_query(doc: dict) -> str:
 
 def _cmd_query(args: argparse.Namespace) -> int:
     lib = load_library(resolve(args.library, "library"))
+    mode = args.mode or default_mode(lib)
+    if mode != (args.mode or "cascade"):
+        print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
     for f in args.files:
-        doc = query_document(lib, f, args.top, args.mode, args.start, args.end)
+        doc = query_document(lib, f, args.top, mode, args.start, args.end)
         print(json.dumps(doc) if args.json else format_query(doc))
     return 0
 
@@ -328,7 +332,9 @@ def add_commands(sub) -> None:
     p.add_argument("library", metavar="LIB")
     p.add_argument("files", nargs="+", metavar="FILES", help="BVH files or sample:NAME")
     p.add_argument("--top", type=int, default=5)
-    p.add_argument("--mode", choices=MODES, default="cascade")
+    p.add_argument(
+        "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
+    )
     p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
     p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
     p.add_argument("--json", action="store_true", help="one JSON object per line per query file")

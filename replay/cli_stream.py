@@ -23,7 +23,8 @@ import sys
 
 import aiomqtt
 
-from engine.library import load_library
+from engine.library import Library, load_library
+from engine.retrieval import default_mode
 from engine.samples import resolve
 from replay.cli import code_letters
 from stream import wire
@@ -34,13 +35,14 @@ from stream.service import Service, ServiceSettings
 from stream.session import MODES, KeyspaceChange, SessionSettings, metres_per_unit
 
 
-def session_settings(args: argparse.Namespace) -> SessionSettings:
+def session_settings(args: argparse.Namespace, library: Library | None = None) -> SessionSettings:
     units = metres_per_unit(args.units)
+    mode = args.mode or (default_mode(library) if library is not None else "cascade")
     return SessionSettings(
         window=args.window,
         hop=args.hop,
         top=args.top,
-        mode=args.mode,
+        mode=mode,
         fps=args.fps,
         units=units,
         up=args.up,
@@ -116,7 +118,10 @@ async def _serve(args: argparse.Namespace) -> int:
     )
     if args.mqtt:
         await check_broker(BrokerAddress.parse(args.mqtt))
-    async with Service(library, settings, session_settings(args), workers=args.workers) as svc:
+    if library is not None and args.mode is None and library.model is None:
+        print(f"mocaprec: {args.library} has no learned tree: exact search", file=sys.stderr)
+    session = session_settings(args, library)
+    async with Service(library, settings, session, workers=args.workers) as svc:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -414,7 +419,9 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--hop", type=float, default=0.5, metavar="S", help="seconds between queries")
     p.add_argument("--top", type=int, default=5, metavar="K", help="nearest clips per query")
-    p.add_argument("--mode", choices=MODES, default="cascade")
+    p.add_argument(
+        "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
+    )
     p.add_argument("--fps", type=float, metavar="N", help="senders' frame rate (default: measured)")
     p.add_argument(
         "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"

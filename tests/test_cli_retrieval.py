@@ -162,3 +162,36 @@ def test_the_text_output_says_what_the_cascade_skipped_admitted_and_ranked():
     doc = {"query": "q.bvh", "label": "run", "confidence": 0.9, "knn_label": "run", "rule": "run",
            "mode": "cascade", "matches": [], "stats": stats}  # fmt: skip
     assert "skipped at tree level: {'2': 5}, admitted 4, ranked 3 (7 DTWs)" in format_query(doc)
+
+
+def test_a_library_without_a_tree_is_queried_exactly_unless_the_cascade_is_asked_for(
+    capsys, tmp_path, data_dir
+):
+    """One label (a user's own clips, unlabelled): no tree to learn. Queries default to
+    exact search, saying so; asking for the cascade is one clear error."""
+    walks = [DATA / r["path"] for r in small_rows(per=2) if r["content"] == "walk"]
+    lib = tmp_path / "walks.lib"
+    code, out, err = run(capsys, "library", "build", *walks, "-o", lib, "--label-from", "name")
+    assert code == 0 and "1 labels" in out and "tree learned" not in out, err
+    code, out, err = run(capsys, "query", lib, "sample:walk", "--json")
+    doc = json.loads(out)
+    assert code == 0 and doc["mode"] == "exact" and doc["label"] == "walk"
+    assert "no learned tree: exact search" in err
+    code, out, err = run(capsys, "query", lib, "sample:walk", "--mode", "cascade")
+    assert code == 1 and "needs a library with a learned tree" in err
+
+
+def test_serve_takes_the_same_default_mode(tmp_path, small_library):
+    from engine.library import build_library
+    from engine.samples import sample_path
+    from replay.cli import build_parser
+    from replay.cli_stream import session_settings
+
+    _, tree_lib = small_library
+    no_tree = build_library([(sample_path("walk"), "walk"), (sample_path("run"), "walk")])
+    args = build_parser().parse_args(["serve"])
+    assert session_settings(args, tree_lib).mode == "cascade"
+    assert session_settings(args, no_tree).mode == "exact"
+    assert session_settings(args).mode == "cascade"  # rules only: no query is made
+    args = build_parser().parse_args(["serve", "--mode", "all"])
+    assert session_settings(args, no_tree).mode == "all"
