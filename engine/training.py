@@ -168,12 +168,27 @@ def fit(
     )
 
 
+def untrainable(library: Library) -> str | None:
+    """Why no tree can be learned from the library, or None: it needs two labels, and a
+    label with two clips (of two source files, for segments) to show what "same" is: a
+    tree learned from different-label pairs alone says "different" to every clip."""
+    by_label: dict[str, set[str]] = {}
+    for c in library.clips:
+        by_label.setdefault(c.label, set()).add(c.source)
+    if len(by_label) < 2:
+        return "all clips have one label"
+    if max(len(s) for s in by_label.values()) < 2:
+        return "no label has clips of two files"
+    return None
+
+
 def train(library: Library, settings: TrainSettings | None = None) -> Library:
-    """The library with a learned model (needs at least two labels)."""
+    """The library with a learned model (needs :func:`untrainable` to find nothing amiss)."""
     settings = settings or TrainSettings()
     labels = library.labels
-    if len(set(labels)) < 2:
-        raise ValueError("training needs clips of at least two labels")
+    reason = untrainable(library)
+    if reason is not None:
+        raise ValueError(f"no tree can be learned: {reason}")
     rng = np.random.default_rng(settings.seed)
     sources = [c.source for c in library.clips]
     pairs = sample_pairs(labels, settings.pairs, settings.same_fraction, rng, sources)

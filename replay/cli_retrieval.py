@@ -54,7 +54,7 @@ from engine.retrieval import MODES, default_mode, query
 from engine.samples import resolve
 from engine.semantics import RuleSettings, clip_label, label_timeline, query_rule
 from engine.skeleton import MODEL_JOINTS
-from engine.training import TrainSettings, learning_curve, train
+from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
 
 
@@ -89,7 +89,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
         segment=args.segment,
         segment_hop=args.segment_hop,
     )
-    if not args.no_train and len(set(lib.labels)) >= 2:
+    reason = "--no-train" if args.no_train else untrainable(lib)
+    if reason is None:
         uniform = (
             args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
         )
@@ -102,7 +103,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     counts = Counter(lib.labels)
     print(
         f"{args.output}: {len(lib)} clips, {len(counts)} labels"
-        + (", tree learned" if lib.model else "")
+        + (", tree learned" if lib.model else f", no tree ({reason}): queries search exactly")
     )
     return 0
 

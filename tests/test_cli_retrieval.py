@@ -172,7 +172,7 @@ def test_a_library_without_a_tree_is_queried_exactly_unless_the_cascade_is_asked
     walks = [DATA / r["path"] for r in small_rows(per=2) if r["content"] == "walk"]
     lib = tmp_path / "walks.lib"
     code, out, err = run(capsys, "library", "build", *walks, "-o", lib, "--label-from", "name")
-    assert code == 0 and "1 labels" in out and "tree learned" not in out, err
+    assert code == 0 and "1 labels, no tree (all clips have one label)" in out, err
     code, out, err = run(capsys, "query", lib, "sample:walk", "--json")
     doc = json.loads(out)
     assert code == 0 and doc["mode"] == "exact" and doc["label"] == "walk"
@@ -195,3 +195,28 @@ def test_serve_takes_the_same_default_mode(tmp_path, small_library):
     assert session_settings(args).mode == "cascade"  # rules only: no query is made
     args = build_parser().parse_args(["serve", "--mode", "all"])
     assert session_settings(args, no_tree).mode == "all"
+
+
+def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_dir):
+    """Takes named take01, take02, …: a label each, so no pair shows what "same" is. A tree
+    from different-label pairs alone would skip every clip; none is learned, and queries
+    find the nearest takes by exact search."""
+    import shutil
+
+    from engine.library import build_library
+    from engine.training import train, untrainable
+
+    rows = [r for r in small_rows(per=2) if r["content"] in ("walk", "run")]
+    for k, r in enumerate(rows):
+        shutil.copy(DATA / r["path"], tmp_path / f"take{k:02d}.bvh.gz")
+    lib = tmp_path / "takes.lib"
+    code, out, err = run(capsys, "library", "build", tmp_path, "-o", lib)
+    assert code == 0 and "no tree (no label has clips of two files)" in out, err
+    code, out, err = run(capsys, "query", lib, tmp_path / "take00.bvh.gz", "--json")
+    doc = json.loads(out)
+    assert doc["mode"] == "exact" and doc["matches"][0]["clip"] == "take00"
+    assert doc["matches"][0]["distance"] == 0.0
+    two = build_library([(tmp_path / "take00.bvh.gz", "a"), (tmp_path / "take01.bvh.gz", "b")])
+    assert untrainable(two) == "no label has clips of two files"
+    with pytest.raises(ValueError, match="no tree can be learned"):
+        train(two)
