@@ -119,6 +119,8 @@ def sample_pairs(
 def pair_distances(library: Library, pairs: np.ndarray) -> np.ndarray:
     """Per-joint D ``(n_pairs, 16)`` of clip pairs; one kernel call per first clip and joint."""
     out = np.empty((len(pairs), N_MODEL))
+    if len(pairs) == 0:
+        return out
     order = np.argsort(pairs[:, 0], kind="stable")
     firsts, starts = np.unique(pairs[order, 0], return_index=True)
     ends = np.append(starts[1:], len(order))
@@ -211,6 +213,14 @@ def learning_curve(
     Each size is trained ``repeats`` times on random subsets of the pool.
     """
     settings = settings or TrainSettings()
+    if not sizes or min(sizes) < 2 or repeats < 1 or test_pairs < 1:
+        raise ValueError(
+            f"a learning curve needs sizes of at least 2 pairs and repeats >= 1, got sizes "
+            f"{list(sizes)} and repeats {repeats}"
+        )
+    reason = untrainable(library)
+    if reason is not None:
+        raise ValueError(f"no tree can be learned: {reason}")
     rng = np.random.default_rng(settings.seed)
     labels = library.labels
     n = len(labels)
@@ -222,6 +232,11 @@ def learning_curve(
     is_test = np.array([a in held and b in held for a, b in pairs])
     is_train = np.array([a not in held and b not in held for a, b in pairs])
     test, train_pool = pairs[is_test][:test_pairs], pairs[is_train]
+    if len(test) == 0 or len(train_pool) < 2:
+        raise ValueError(
+            f"too few clips for a learning curve: {len(test)} held-apart pairs and "
+            f"{len(train_pool)} training pairs among {n} clips (a third of the clips is held apart)"
+        )
     d_test, d_pool = pair_distances(library, test), pair_distances(library, train_pool)
     y_test = np.array([labels[a] == labels[b] for a, b in test])
     y_pool = np.array([labels[a] == labels[b] for a, b in train_pool])

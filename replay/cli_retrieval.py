@@ -135,7 +135,10 @@ def format_info(doc: dict) -> str:
         lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))
     m = doc["model"]
     if m is None:
-        lines.append("no tree learned (the cascade needs one; build with at least two labels)")
+        lines.append(
+            "no tree learned (the cascade needs one: two labels, one of them with clips of "
+            "two files); queries search exactly"
+        )
         return "\n".join(lines)
     lines.append(
         f"tree: {m['nodes']} nodes, {m['depth']} levels, from {m['pairs']} pairs; "
@@ -162,7 +165,12 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _cmd_curve(args: argparse.Namespace) -> int:
     lib = load_library(resolve(args.library, "library"))
-    sizes = [int(s) for s in args.sizes.split(",")]
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--sizes: expected whole numbers separated by commas, got {args.sizes!r}"
+        ) from None
     rows = learning_curve(
         lib, sizes, repeats=args.repeats, settings=TrainSettings(max_depth=args.max_depth)
     )

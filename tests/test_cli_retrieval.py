@@ -129,6 +129,9 @@ def test_label_command(capsys):
         (["library", "info", "README.md"], "not a mocaprec library"),
         (["query", "README.md", "sample:walk"], "not a mocaprec library"),
         (["library", "build", "sample:walk", "-o", "/no/folder/x.npz"], "no folder /no/folder"),
+        (["library", "curve", "sample:demo", "--sizes", "ten"], "--sizes: expected whole numbers"),
+        (["library", "curve", "sample:demo", "--sizes", "0,10"], "sizes of at least 2 pairs"),
+        (["library", "curve", "sample:demo", "--repeats", "0"], "repeats >= 1"),
     ],
 )
 def test_retrieval_errors_are_one_line(capsys, args, words):
@@ -220,3 +223,15 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
     assert untrainable(two) == "no label has clips of two files"
     with pytest.raises(ValueError, match="no tree can be learned"):
         train(two)
+    code, out, err = run(capsys, "library", "curve", lib)
+    assert code == 1 and "no tree can be learned: no label has clips of two files" in err
+    code, out, err = run(capsys, "library", "info", lib)
+    assert "no tree learned" in out and "queries search exactly" in out
+    from engine.training import learning_curve
+
+    four = build_library(
+        [(tmp_path / f"take{k:02d}.bvh.gz", rows[k]["content"]) for k in (0, 1, 4, 5)]
+    )  # two walks, two runs: a held-apart third of one clip has no pair
+    assert untrainable(four) is None
+    with pytest.raises(ValueError, match="too few clips for a learning curve"):
+        learning_curve(four, [10])
