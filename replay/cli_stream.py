@@ -23,8 +23,7 @@ import sys
 
 import aiomqtt
 
-from engine.library import Library, load_library
-from engine.retrieval import default_mode
+from engine.library import load_library
 from engine.samples import resolve
 from replay.cli import code_letters
 from stream import wire
@@ -35,14 +34,13 @@ from stream.service import Service, ServiceSettings
 from stream.session import MODES, KeyspaceChange, SessionSettings, metres_per_unit
 
 
-def session_settings(args: argparse.Namespace, library: Library | None = None) -> SessionSettings:
+def session_settings(args: argparse.Namespace) -> SessionSettings:
     units = metres_per_unit(args.units)
-    mode = args.mode or (default_mode(library) if library is not None else "cascade")
     return SessionSettings(
         window=args.window,
         hop=args.hop,
         top=args.top,
-        mode=mode,
+        mode=args.mode,
         fps=args.fps,
         units=units,
         up=args.up,
@@ -120,8 +118,7 @@ async def _serve(args: argparse.Namespace) -> int:
         await check_broker(BrokerAddress.parse(args.mqtt))
     if library is not None and args.mode is None and library.model is None:
         print(f"mocaprec: {args.library} has no learned tree: exact search", file=sys.stderr)
-    session = session_settings(args, library)
-    async with Service(library, settings, session, workers=args.workers) as svc:
+    async with Service(library, settings, session_settings(args), workers=args.workers) as svc:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):

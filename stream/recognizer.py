@@ -28,7 +28,7 @@ import time
 from collections import Counter, deque
 from collections.abc import AsyncIterator
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from engine.errors import MocapError
 from engine.features import PartitionScheme
 from engine.kinematics import forward_kinematics, layout_of
 from engine.library import Library
-from engine.retrieval import query
+from engine.retrieval import default_mode, query
 from engine.semantics import RuleSettings, query_rule
 from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
@@ -217,6 +217,9 @@ class Recognizer:
         self.workers = workers
         self.library = library
         self.settings = settings or SessionSettings()
+        if self.settings.mode is None:  # what the library can do: the cascade needs a tree
+            mode = default_mode(library) if library is not None else "cascade"
+            self.settings = replace(self.settings, mode=mode)
         self._units = self.settings.units
         if library is not None:
             scheme = scheme or library.scheme

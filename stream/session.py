@@ -74,7 +74,9 @@ class SessionSettings:
         window: seconds of frames in a nearest-clip query.
         hop: seconds of capture time between two queries.
         top: nearest clips reported per query.
-        mode: ``cascade`` (the paper's), ``exact`` or ``all`` (engine.retrieval).
+        mode: ``cascade`` (the paper's), ``exact`` or ``all`` (engine.retrieval);
+            None: the cascade, or exact for a library with no learned tree
+            (:func:`engine.retrieval.default_mode`, resolved by the recognizer).
         gap: a jump of more than this many seconds in capture time resets the
             session's features and window (a dropped frame or two does not).
         timeout: seconds without any frame (wall clock) after which a
@@ -94,7 +96,7 @@ class SessionSettings:
     window: float = 2.0
     hop: float = 0.5
     top: int = 5
-    mode: str = "cascade"
+    mode: str | None = None
     gap: float = 0.5
     timeout: float = 3.0
     queue: int = 1024
@@ -112,7 +114,7 @@ class SessionSettings:
                 raise ValueError(f"{name} must be > 0, got {v}")
         if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"fps must be > 0 frames per second, got {self.fps}")
-        if self.mode not in MODES:
+        if self.mode is not None and self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         for name, least in (("top", 1), ("queue", 1), ("probe_frames", 2)):
             if getattr(self, name) < least:

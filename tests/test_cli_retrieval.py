@@ -184,20 +184,25 @@ def test_a_library_without_a_tree_is_queried_exactly_unless_the_cascade_is_asked
     assert code == 1 and "needs a library with a learned tree" in err
 
 
-def test_serve_takes_the_same_default_mode(tmp_path, small_library):
+async def test_the_recognizer_takes_the_same_default_mode(small_library):
+    """serve, and the Python API, without a mode: the cascade where the library has a tree,
+    else exact; a mode asked for is kept (and the cascade without a tree refused)."""
     from engine.library import build_library
     from engine.samples import sample_path
     from replay.cli import build_parser
     from replay.cli_stream import session_settings
+    from stream.recognizer import Recognizer
+    from stream.session import SessionSettings
 
     _, tree_lib = small_library
     no_tree = build_library([(sample_path("walk"), "walk"), (sample_path("run"), "walk")])
-    args = build_parser().parse_args(["serve"])
-    assert session_settings(args, tree_lib).mode == "cascade"
-    assert session_settings(args, no_tree).mode == "exact"
-    assert session_settings(args).mode == "cascade"  # rules only: no query is made
-    args = build_parser().parse_args(["serve", "--mode", "all"])
-    assert session_settings(args, no_tree).mode == "all"
+    assert session_settings(build_parser().parse_args(["serve"])).mode is None
+    assert Recognizer(tree_lib).settings.mode == "cascade"
+    assert Recognizer(no_tree).settings.mode == "exact"
+    assert Recognizer(None).settings.mode == "cascade"  # rules only: no query is made
+    assert Recognizer(no_tree, SessionSettings(mode="all")).settings.mode == "all"
+    with pytest.raises(ValueError, match="learned tree"):
+        Recognizer(no_tree, SessionSettings(mode="cascade"))
 
 
 def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_dir):
