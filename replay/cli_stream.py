@@ -102,6 +102,21 @@ def format_stats(snapshot: dict) -> str:
     return "\n".join(lines)
 
 
+def window_hint(library, window: float) -> str | None:
+    """A note when the library's clips are too long for the live windows to match: the
+    DTW's steps let a sequence span at most about twice its own length of the other."""
+    seconds = sorted(c.frames / c.fps for c in library.clips)
+    median = seconds[len(seconds) // 2]
+    if median <= 2 * window:
+        return None
+    return (
+        f"its clips last {median:.1f} s (median), more than twice the {window:g} s windows, "
+        f"which seldom match them (a sequence spans at most about twice its own length of "
+        f"the other); for live queries build it of windows: "
+        f"mocaprec library build ... --segment {window:g}"
+    )
+
+
 async def _serve(args: argparse.Namespace) -> int:
     library = load_library(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
@@ -118,6 +133,8 @@ async def _serve(args: argparse.Namespace) -> int:
         await check_broker(BrokerAddress.parse(args.mqtt))
     if library is not None and args.mode is None and library.model is None:
         print(f"mocaprec: {args.library} has no learned tree: exact search", file=sys.stderr)
+    if library is not None and (hint := window_hint(library, args.window)):
+        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     async with Service(library, settings, session_settings(args), workers=args.workers) as svc:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):

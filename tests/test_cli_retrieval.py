@@ -240,3 +240,15 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
     assert untrainable(four) is None
     with pytest.raises(ValueError, match="too few clips for a learning curve"):
         learning_curve(four, [10])
+
+
+def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(small_library):
+    from engine.library import load_library
+    from replay.cli_stream import window_hint
+    from replay.demo import demo_library_path
+
+    _, whole = small_library  # whole Bandai clips, several seconds each
+    hint = window_hint(whole, 2.0)
+    assert hint is not None and "--segment 2" in hint
+    assert window_hint(whole, 30.0) is None
+    assert window_hint(load_library(demo_library_path()), 2.0) is None  # 2 s segments
