@@ -13,7 +13,16 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
-from replay.player import FORMS, MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from replay.player import (
+    FORMS,
+    OSC_ONLY,
+    MqttSink,
+    OscSink,
+    ReplaySettings,
+    Track,
+    load_clips,
+    replay,
+)
 from stream import wire
 from stream.osc import parse_address
 from stream.session import metres_per_unit
@@ -30,9 +39,9 @@ def _report(line: str) -> None:
 
 
 async def _replay(args: argparse.Namespace) -> int:
-    if args.mqtt and args.form == "joints":
+    if args.mqtt and args.form in OSC_ONLY:
         _report(
-            "mocaprec: error: --form joints is the OSC per-joint form; "
+            f"mocaprec: error: --form {args.form} is an OSC form; "
             "over MQTT send positions or channels"
         )
         return 2
@@ -129,6 +138,7 @@ def add_commands(sub) -> None:
         choices=FORMS,
         default="positions",
         help="a frame as one message of its 16 joints, a message per joint (OSC only), "
+        "one message in a bundle whose time tag is the capture time (OSC only), "
         "or a BVH channel row",
     )
     p.add_argument("--start", type=float, metavar="S", help="play each file from S seconds")

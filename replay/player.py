@@ -56,7 +56,9 @@ def rotation_to_y_up(up: np.ndarray) -> np.ndarray:
 
 
 #: what a frame is sent as (:class:`ReplaySettings`)
-FORMS = ("positions", "joints", "channels")
+FORMS = ("positions", "joints", "timed", "channels")
+#: the forms only OSC carries, and the sink method that sends each
+OSC_ONLY = {"joints": "joints", "timed": "timed"}
 
 
 @dataclass(frozen=True)
@@ -68,8 +70,9 @@ class ReplaySettings:
         loop: start the playlist again at its end (times keep increasing).
         fps: resample to this frame rate (frames per second); None keeps the file's.
         form: ``positions`` (16 model joints a message), ``joints`` (the same positions,
-            a message per joint: the wire's per-joint form, OSC only) or ``channels``
-            (BVH rows, hierarchy first).
+            a message per joint: the wire's per-joint form, OSC only), ``timed`` (the
+            positions in a bundle whose time tag is the capture time, Unix seconds from
+            the start of play; OSC only) or ``channels`` (BVH rows, hierarchy first).
         start, end: seconds of each file to play (None: from the start / to the end).
         units: metres per file unit; None guesses from the leg length.
         stitch: move each later clip of a playlist to where the previous one ended.
@@ -293,6 +296,11 @@ class OscSink:
         self._transport.sendto(wire.encode_joints(performer, t, index, joints, self.prefix))
         self.sent += 1
 
+    async def timed(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
+        """``t``: Unix seconds, for the bundle's time tag."""
+        self._transport.sendto(wire.encode_timed_frame(performer, t, index, joints, self.prefix))
+        self.sent += 1
+
     async def close(self) -> None:
         if self._transport is not None:
             self._transport.close()
@@ -399,13 +407,14 @@ async def play(
     """Send the track's frames through ``sink`` on schedule; return what was sent."""
     progress = progress or Progress()
     s = track.settings
-    if s.form == "joints" and not hasattr(sink, "joints"):
+    if s.form in OSC_ONLY and not hasattr(sink, OSC_ONLY[s.form]):
         raise ValueError(
-            f"{track.performer}: form joints is the OSC per-joint form; "
+            f"{track.performer}: form {s.form} is an OSC form; "
             f"{type(sink).__name__} sends positions or channels"
         )
     channels = s.form == "channels"
     period = 1.0 / (track.fps * s.speed) if s.speed > 0 else 0.0
+    epoch = time.time()  # the timed form's capture times: Unix seconds from now on
     start = time.monotonic()
     progress.started = start
     next_announce = start
@@ -431,6 +440,8 @@ async def play(
             await sink.channels(track.performer, t, index, row)
         elif s.form == "joints":
             await sink.joints(track.performer, t, index, row)
+        elif s.form == "timed":
+            await sink.timed(track.performer, epoch + t, index, row)
         else:
             await sink.frame(track.performer, t, index, row)
         progress.frames += 1

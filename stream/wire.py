@@ -398,6 +398,33 @@ def encode_frame(
     )
 
 
+def timetag_of(unix_seconds: float) -> int:
+    """Unix seconds as an OSC time tag (64-bit NTP fixed point; :func:`timetag_seconds` back)."""
+    whole = math.floor(unix_seconds)
+    fraction = min(int((unix_seconds - whole) * 2**32), 2**32 - 1)
+    return (int(whole) + NTP_UNIX) << 32 | fraction
+
+
+_TIMED_TAGS = _osc_string(",i" + "f" * N_FLOATS)
+_TIMED_ARGS = struct.Struct(f">i{N_FLOATS}f")
+
+
+def encode_timed_frame(
+    performer: str, unix_seconds: float, index: int, joints: np.ndarray, prefix: str = MQTT_IN
+) -> bytes:
+    """The bundle-timed frame: a bundle whose time tag is the capture time (Unix seconds)
+    holding ``/mocap/v1/<performer>/frame ,i`` + 48 f (no time argument)."""
+    flat = np.asarray(joints, dtype=np.float64).reshape(-1)
+    if flat.size != N_FLOATS:
+        raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
+    message = (
+        _osc_string(f"{osc_head(prefix)}{performer}/frame")
+        + _TIMED_TAGS
+        + _TIMED_ARGS.pack(int(index), *flat.tolist())
+    )
+    return osc_bundle([message], timetag_of(unix_seconds))
+
+
 def encode_hierarchy(performer: str, text: str, prefix: str = MQTT_IN) -> bytes:
     """OSC ``/mocap/v1/<performer>/hierarchy ,s``."""
     return osc_message(f"{osc_head(prefix)}{performer}/hierarchy", "s", text)

@@ -10,6 +10,7 @@ import time
 import aiomqtt
 import numpy as np
 import pytest
+from pythonosc.osc_bundle import OscBundle
 
 from engine.bvh import load_bvh
 from engine.clip import load_clip
@@ -38,9 +39,9 @@ class Catch(asyncio.DatagramProtocol):
 
     def datagram_received(self, data, addr) -> None:
         now = time.monotonic()
-        messages, _ = wire.split_packet(data)
-        for m in messages:
-            self.packets.append((now, wire.decode_osc_message(m)))
+        messages, _ = wire.split_timed(data)
+        for m, timetag in messages:
+            self.packets.append((now, wire.decode_osc_message(m, timetag=timetag)))
 
 
 async def catcher():
@@ -95,11 +96,29 @@ async def test_the_per_joint_form_sends_the_same_positions_a_message_per_joint()
     np.testing.assert_array_equal(np.array([p.position for p in got]), sent)
 
 
-async def test_the_per_joint_form_needs_a_sink_that_sends_it():
-    settings = ReplaySettings(speed=0, form="joints")
+async def test_the_timed_form_carries_capture_times_in_bundle_time_tags():
+    """One message a frame without a time, in a bundle whose time tag is the capture time:
+    Unix seconds from the start of play, a frame period apart."""
+    clip = load_clip(sample_path("run"))
+    before = time.time()
+    proto, _ = await capture(["run"], ReplaySettings(speed=0, form="timed"), "timed")
+    got = frames_of(proto)
+    n = clip.motion.n_frames
+    assert [f.index for f in got] == list(range(n))
+    assert before <= got[0].t <= time.time()
+    np.testing.assert_allclose([f.t - got[0].t for f in got], np.arange(n) / 30, atol=1e-6)
+    sent = (clip.model_positions * 0.01).astype(np.float32)
+    np.testing.assert_array_equal(np.stack([f.joints for f in got]), sent)
+    data = wire.encode_timed_frame("timed", 1_797_000_000.5, 3, clip.model_positions[0])
+    assert OscBundle(data).timestamp == pytest.approx(1_797_000_000.5, abs=1e-6)  # python-osc
+
+
+@pytest.mark.parametrize("form", ["joints", "timed"])
+async def test_the_osc_forms_need_a_sink_that_sends_them(form):
+    settings = ReplaySettings(speed=0, form=form)
     track = Track("p", load_clips([sample_path("run")], settings, pytest.fail), settings)
     sink = MqttSink("mqtt://127.0.0.1:1", pytest.fail)  # never opened: nothing is sent
-    with pytest.raises(ValueError, match="per-joint form; MqttSink sends positions or channels"):
+    with pytest.raises(ValueError, match=f"form {form} is an OSC form; MqttSink sends positions"):
         await play(track, sink)
 
 
