@@ -407,6 +407,8 @@ def timetag_of(unix_seconds: float) -> int:
 
 _TIMED_TAGS = _osc_string(",i" + "f" * N_FLOATS)
 _TIMED_ARGS = struct.Struct(f">i{N_FLOATS}f")
+_FRAME_SIZE = len(_FRAME_TAGS) + _FRAME_ARGS.size  # a frame message after its address
+_TIMED_SIZE = len(_TIMED_TAGS) + _TIMED_ARGS.size
 
 
 def encode_timed_frame(
@@ -514,24 +516,31 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
     (Unix seconds): the capture time of a frame, joint or channel row that does not carry
     one (``,i`` + numbers: the time tag of its bundle, as DESIGN puts it)."""
     head, raw = _DEFAULT_IN if prefix == MQTT_IN else _heads(prefix)
-    # Fast path: the fixed-layout frame message is 0.5 µs with one unpack.
+    # Fast path: a fixed-layout frame message, ours or the bundle-timed one, with one unpack.
     if data.startswith(raw):
         end = data.find(b"\0", len(raw))
         if end > 0:
             pos = end + 1 + (-(end + 1) % 4)
-            if (
-                data.startswith(_FRAME_TAGS, pos)
-                and len(data) == pos + len(_FRAME_TAGS) + _FRAME_ARGS.size
+            vals = None
+            if data.startswith(_FRAME_TAGS, pos) and len(data) == pos + _FRAME_SIZE:
+                vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
+                t, index, first = vals[0], vals[1], 2
+            elif (
+                timetag is not None
+                and data.startswith(_TIMED_TAGS, pos)
+                and len(data) == pos + _TIMED_SIZE
             ):
+                vals = _TIMED_ARGS.unpack_from(data, pos + len(_TIMED_TAGS))
+                t, index, first = timetag, vals[0], 1
+            if vals is not None:
                 address = data[:end].decode("utf-8", errors="replace")
                 if address.endswith("/frame"):
                     performer = check_performer(address[len(head) : -len("/frame")])
-                    vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
                     # a NaN or ±inf anywhere makes the sum non-finite (float32s cannot overflow it)
                     if not math.isfinite(sum(vals)):
-                        _check_frame(performer, vals[0], np.array(vals[2:], dtype=np.float64))
-                    joints = np.array(vals[2:], dtype=np.float64).reshape(N_MODEL, 3)
-                    return Frame(performer, vals[0], vals[1], joints, True)
+                        _check_frame(performer, t, np.array(vals[first:], dtype=np.float64))
+                    joints = np.array(vals[first:], dtype=np.float64).reshape(N_MODEL, 3)
+                    return Frame(performer, t, index, joints, True)
     address, tags, args = parse_message(data)
     if address.startswith(head):
         if "/joint/" in address:

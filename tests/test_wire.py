@@ -133,6 +133,15 @@ def test_a_frame_timed_by_its_bundle_as_design_puts_it(walk):
     with pytest.raises(wire.WireError) as err:
         wire.decode_osc_message(data)  # nothing says when it was captured
     assert err.value.reason == "timetag" and "time tag" in str(err.value)
+    # the fixed layout is read by one unpack, as ours is: the same checks on that path
+    bad = joints.copy()
+    bad[4, 1] = math.nan
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_osc_message(design_frame("erin", 21, bad), timetag=t)
+    assert err.value.reason == "nan"
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_osc_message(design_frame("a b", 21, joints), timetag=t)
+    assert err.value.reason == "performer"
 
 
 def test_the_innermost_time_tag_times_a_message(walk):
