@@ -262,7 +262,7 @@ def format_query(doc: dict) -> str:
 def _cmd_query(args: argparse.Namespace) -> int:
     lib = load_library(resolve(args.library, "library"))
     mode = args.mode or default_mode(lib)
-    if mode != (args.mode or "cascade"):
+    if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
     for f in args.files:
         doc = query_document(lib, f, args.top, mode, args.start, args.end)

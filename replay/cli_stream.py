@@ -24,6 +24,7 @@ import sys
 import aiomqtt
 
 from engine.library import load_library
+from engine.retrieval import default_mode
 from engine.samples import resolve
 from replay.cli import code_letters
 from stream import wire
@@ -131,8 +132,11 @@ async def _serve(args: argparse.Namespace) -> int:
     )
     if args.mqtt:
         await check_broker(BrokerAddress.parse(args.mqtt))
-    if library is not None and args.mode is None and library.model is None:
-        print(f"mocaprec: {args.library} has no learned tree: exact search", file=sys.stderr)
+    if library is not None and args.mode is None and default_mode(library) != "cascade":
+        print(
+            f"mocaprec: {args.library} has no learned tree: {default_mode(library)} search",
+            file=sys.stderr,
+        )
     if library is not None and (hint := window_hint(library, args.window)):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     async with Service(library, settings, session_settings(args), workers=args.workers) as svc:

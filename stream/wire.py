@@ -388,14 +388,18 @@ def encode_frame(
     performer: str, t: float, index: int, joints: np.ndarray, prefix: str = MQTT_IN
 ) -> bytes:
     """OSC ``/mocap/v1/<performer>/frame ,di`` + 48 f."""
-    flat = np.asarray(joints, dtype=np.float64).reshape(-1)
-    if flat.size != N_FLOATS:
-        raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
     return (
         _osc_string(f"{osc_head(prefix)}{performer}/frame")
         + _FRAME_TAGS
-        + _FRAME_ARGS.pack(float(t), int(index), *flat.tolist())
+        + _FRAME_ARGS.pack(float(t), int(index), *_frame_values(joints))
     )
+
+
+def _frame_values(joints: np.ndarray) -> list[float]:
+    flat = np.asarray(joints, dtype=np.float64).reshape(-1)
+    if flat.size != N_FLOATS:
+        raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
+    return flat.tolist()
 
 
 def timetag_of(unix_seconds: float) -> int:
@@ -416,13 +420,10 @@ def encode_timed_frame(
 ) -> bytes:
     """The bundle-timed frame: a bundle whose time tag is the capture time (Unix seconds)
     holding ``/mocap/v1/<performer>/frame ,i`` + 48 f (no time argument)."""
-    flat = np.asarray(joints, dtype=np.float64).reshape(-1)
-    if flat.size != N_FLOATS:
-        raise ValueError(f"a frame has {N_MODEL} joints × 3, got {flat.size} values")
     message = (
         _osc_string(f"{osc_head(prefix)}{performer}/frame")
         + _TIMED_TAGS
-        + _TIMED_ARGS.pack(int(index), *flat.tolist())
+        + _TIMED_ARGS.pack(int(index), *_frame_values(joints))
     )
     return osc_bundle([message], timetag_of(unix_seconds))
 
