@@ -57,8 +57,8 @@ def rotation_to_y_up(up: np.ndarray) -> np.ndarray:
 
 #: what a frame is sent as (:class:`ReplaySettings`)
 FORMS = ("positions", "joints", "timed", "channels")
-#: the forms only OSC carries, and the sink method that sends each
-OSC_ONLY = {"joints": "joints", "timed": "timed"}
+#: the forms only OSC carries (an OSC sink sends each by the method of its name)
+OSC_ONLY = ("joints", "timed")
 
 
 @dataclass(frozen=True)
@@ -407,7 +407,7 @@ async def play(
     """Send the track's frames through ``sink`` on schedule; return what was sent."""
     progress = progress or Progress()
     s = track.settings
-    if s.form in OSC_ONLY and not hasattr(sink, OSC_ONLY[s.form]):
+    if s.form in OSC_ONLY and not hasattr(sink, s.form):
         raise ValueError(
             f"{track.performer}: form {s.form} is an OSC form; "
             f"{type(sink).__name__} sends positions or channels"
