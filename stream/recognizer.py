@@ -430,7 +430,7 @@ class Recognizer:
             try:
                 joints = ch.positions(packet.values)
             except ValueError as exc:
-                self.bad_packet("arguments", f"{p}: {exc}")
+                self.bad_packet("arguments", f"{p}: frame {packet.index}: {exc}")
                 return
         else:
             joints = (

@@ -526,7 +526,7 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
     assert knn.count("walk") / len(knn) >= 0.7, knn
 
 
-async def test_channel_rows_that_put_a_joint_out_of_range_are_counted():
+async def test_channel_rows_that_put_a_joint_out_of_range_are_counted(caplog):
     """Finite channel values can still put a joint a light year away: that row is bad
     ("arguments"), the performer's other rows go on."""
     from stream.recognizer import Recognizer
@@ -546,6 +546,8 @@ async def test_channel_rows_that_put_a_joint_out_of_range_are_counted():
         snap = rec.snapshot()
     assert snap["malformed"] == {"arguments": 1}
     assert snap["performers"]["ch"]["frames"] == len(rows)
+    logged = [r.getMessage() for r in caplog.records if "beyond" in r.getMessage()]
+    assert len(logged) == 1 and "ch: frame 20: these channel values" in logged[0]
 
 
 async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_on():
