@@ -183,7 +183,8 @@ async def run_bare(transport: str, performers: int, fps: float, seconds: float, 
 
 
 def decode_costs(n: int = 20000) -> dict:
-    """µs to decode one frame message: our fast path vs python-osc's parser, same datagram."""
+    """µs to decode one frame message: our fast path vs python-osc's parser, same datagram;
+    and our bundle-timed frame (split from its bundle, then decoded)."""
     from pythonosc.osc_message import OscMessage
 
     from engine.bvh import load_bvh
@@ -193,10 +194,17 @@ def decode_costs(n: int = 20000) -> dict:
 
     frame = prepare(load_bvh(sample_path("walk")), ReplaySettings()).frames[10]
     data = wire.encode_frame("p00", 1.0, 10, frame)
+    timed = wire.encode_timed_frame("p00", 1.797e9, 10, frame)
+
+    def decode_timed():
+        (message, timetag), *_ = wire.split_timed(timed)[0]
+        return wire.decode_osc_message(message, timetag=timetag)
+
     out = {}
     for name, fn in (
         ("mocaprec", lambda: wire.decode_osc_message(data)),
         ("python-osc", lambda: OscMessage(data).params),
+        ("mocaprec, bundle-timed", decode_timed),
     ):
         best = 1e9
         for _ in range(3):
@@ -264,7 +272,8 @@ async def main_async(args) -> dict:
     decode = decode_costs()
     print(
         f"decode one frame message: mocaprec {decode['mocaprec']} us, "
-        f"python-osc {decode['python-osc']} us ({decode['ratio']}x)"
+        f"python-osc {decode['python-osc']} us ({decode['ratio']}x); "
+        f"mocaprec's bundle-timed frame, bundle and message, {decode['mocaprec, bundle-timed']} us"
     )
     alone = await in_process_work()
     print(f"per-frame work without sockets (32 performers, us): {alone}")
