@@ -9,9 +9,11 @@ Model joints, in the order used everywhere (arrays, JSON, the wire)::
 "shoulder" is the shoulder *joint* (the top of the upper arm), not the
 clavicle; "hip" is the top of the thigh; "spine" is the chest, where neck and
 arms branch off. Source joints are found by name (case-insensitive, for the
-Bandai, Mixamo, CMU, Rokoko, VMC/Unity, 3ds Max Biped, Xsens, SMPL, Kinect and
-DAZ Genesis conventions: ``Hand_L``, ``LeftHand``, ``mixamorig:LeftHand``,
-``lhand``, ``L_Wrist``, ``Bip01 L Hand``, ``WRIST_LEFT``, ``lShldrBend`` …)
+Bandai, Mixamo, CMU, Rokoko, VMC/Unity, VRoid, Unreal, OptiTrack Motive, 3ds Max
+Biped, Xsens, SMPL, Kinect and DAZ Genesis conventions: ``Hand_L``, ``LeftHand``,
+``mixamorig:LeftHand``, ``lhand``, ``L_Wrist``, ``Bip01 L Hand``, ``WRIST_LEFT``,
+``lShldrBend``, ``J_Bip_L_Hand``, ``hand_l``, ``LFArm`` …; a prefix shared by every
+joint, such as Motive's asset name ``Skeleton1_``, is read past)
 and by structure where names leave a choice (spine = the joint where neck and
 both arms meet), or given explicitly by a JSON mapping file
 ``{"root": "Hips", "spine": "Chest", ...}``.
@@ -59,8 +61,8 @@ N_MODEL = len(MODEL_JOINTS)
 # ASF), "hand" and "foot" name the palm or the toes beyond them; DAZ Genesis
 # splits a limb joint into bend and twist joints, the bend being the joint.
 _SIDED_BASES: dict[str, tuple[str, ...]] = {
-    "shoulder": ("upperarm", "uparm", "arm", "humerus", "shldrbend", "shldr", "shoulder"),
-    "elbow": ("lowerarm", "forearm", "forearmbend", "loarm", "radius", "elbow"),
+    "shoulder": ("upperarm", "uparm", "uarm", "arm", "humerus", "shldrbend", "shldr", "shoulder"),
+    "elbow": ("lowerarm", "forearm", "forearmbend", "loarm", "farm", "radius", "elbow"),
     "hand": ("wrist", "hand"),
     "hip": ("upperleg", "upleg", "thigh", "thighbend", "femur", "hip"),
     "knee": ("lowerleg", "leg", "shin", "calf", "tibia", "loleg", "knee"),
@@ -75,7 +77,8 @@ _SPINE_BASES = (
     "chest", "upperchest", "chestupper", "spinechest", "spineshoulder", "spine3", "spine2",
     "thorax", "upperback", "spine1", "spine",
 )  # fmt: skip
-_PREFIXES = ("mixamorig", "bip01", "bip001", "character1", "character", "armature")
+_PREFIXES = ("mixamorig", "bip01", "bip001", "character1", "character", "armature", "jbip")
+_SEPARATORS = "_:| .-"
 
 
 def _normalise(name: str) -> str:
@@ -87,6 +90,20 @@ def _normalise(name: str) -> str:
     return key
 
 
+def _shared_prefix(names: Sequence[str]) -> str:
+    """What every name starts with up to a separator, as an asset name (``Skeleton1_Hip``,
+    ``Char01 LeftArm``): read without it. Empty when a name would be nothing but it."""
+    if len(names) < 2:
+        return ""
+    first, last = min(names), max(names)
+    k = 0
+    while k < min(len(first), len(last)) and first[k] == last[k]:
+        k += 1
+    cut = max((i for i in range(k) if first[i] in _SEPARATORS), default=-1) + 1
+    prefix = first[:cut]
+    return prefix if all(len(n) > cut for n in names) else ""
+
+
 def _splits(name: str) -> list[tuple[str | None, str]]:
     """Possible (side, base) readings of a joint name; side is 'l', 'r' or None."""
     key = _normalise(name)
@@ -95,6 +112,9 @@ def _splits(name: str) -> list[tuple[str | None, str]]:
         if word in key:
             out.append((side, key.replace(word, "", 1)))
     raw = name.rsplit(":", 1)[-1].lower()
+    # VRoid's centre marker: J_Bip_C_Hips
+    if re.search(r"(^|[^a-z])c([^a-z]|$)", raw):
+        out.append((None, _normalise(re.sub(r"(^|[^a-z])c([^a-z]|$)", r"\1\2", raw, count=1))))
     # separated one-letter sides: Hand_L, l_wrist, Bip01 L Thigh, hand.l
     for side in ("l", "r"):
         if re.search(rf"(^|[^a-z]){side}([^a-z]|$)", raw):
@@ -190,7 +210,8 @@ def map_skeleton(
                 )
             found[model] = names.index(source)
 
-    readings = [_splits(n) for n in names]
+    prefix = _shared_prefix(names)
+    readings = [_splits(n[len(prefix) :]) for n in names]
 
     def candidates(side: str | None, bases: tuple[str, ...]) -> list[int]:
         """Joints whose name reads as one of ``bases`` (best first, then nearest the root)."""

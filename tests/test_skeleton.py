@@ -148,6 +148,31 @@ BIPED = (
     + limbs("L", ["Bip01 {s} Thigh", "Bip01 {s} Calf", "Bip01 {s} Foot"], "Bip01 Pelvis")
     + limbs("R", ["Bip01 {s} Thigh", "Bip01 {s} Calf", "Bip01 {s} Foot"], "Bip01 Pelvis")
 )  # fmt: skip
+UNREAL = (  # the UE4 mannequin
+    [("root", None), ("pelvis", "root"), ("spine_01", "pelvis"), ("spine_02", "spine_01"), ("spine_03", "spine_02"),
+     ("neck_01", "spine_03"), ("head", "neck_01")]
+    + limbs("l", ["clavicle_{s}", "upperarm_{s}", "lowerarm_{s}", "hand_{s}"], "spine_03")
+    + limbs("r", ["clavicle_{s}", "upperarm_{s}", "lowerarm_{s}", "hand_{s}"], "spine_03")
+    + limbs("l", ["thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}"], "pelvis")
+    + limbs("r", ["thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}"], "pelvis")
+)  # fmt: skip
+MOTIVE = (  # OptiTrack Motive, its asset name before every joint: LShoulder is the clavicle
+    [("Skeleton1_Hip", None), ("Skeleton1_Ab", "Skeleton1_Hip"), ("Skeleton1_Chest", "Skeleton1_Ab"),
+     ("Skeleton1_Neck", "Skeleton1_Chest"), ("Skeleton1_Head", "Skeleton1_Neck")]
+    + limbs("L", ["Skeleton1_{s}Shoulder", "Skeleton1_{s}UArm", "Skeleton1_{s}FArm", "Skeleton1_{s}Hand"], "Skeleton1_Chest")
+    + limbs("R", ["Skeleton1_{s}Shoulder", "Skeleton1_{s}UArm", "Skeleton1_{s}FArm", "Skeleton1_{s}Hand"], "Skeleton1_Chest")
+    + limbs("L", ["Skeleton1_{s}Thigh", "Skeleton1_{s}Shin", "Skeleton1_{s}Foot", "Skeleton1_{s}Toe"], "Skeleton1_Hip")
+    + limbs("R", ["Skeleton1_{s}Thigh", "Skeleton1_{s}Shin", "Skeleton1_{s}Foot", "Skeleton1_{s}Toe"], "Skeleton1_Hip")
+)  # fmt: skip
+VROID = (  # VRoid / VRM models over VMC: J_Bip_ and a side or centre letter
+    [("Root", None), ("J_Bip_C_Hips", "Root"), ("J_Bip_C_Spine", "J_Bip_C_Hips"), ("J_Bip_C_Chest", "J_Bip_C_Spine"),
+     ("J_Bip_C_UpperChest", "J_Bip_C_Chest"), ("J_Bip_C_Neck", "J_Bip_C_UpperChest"), ("J_Bip_C_Head", "J_Bip_C_Neck"),
+     ("J_Adj_L_FaceEye", "J_Bip_C_Head"), ("J_Adj_R_FaceEye", "J_Bip_C_Head")]
+    + limbs("L", ["J_Bip_{s}_Shoulder", "J_Bip_{s}_UpperArm", "J_Bip_{s}_LowerArm", "J_Bip_{s}_Hand"], "J_Bip_C_UpperChest")
+    + limbs("R", ["J_Bip_{s}_Shoulder", "J_Bip_{s}_UpperArm", "J_Bip_{s}_LowerArm", "J_Bip_{s}_Hand"], "J_Bip_C_UpperChest")
+    + limbs("L", ["J_Bip_{s}_UpperLeg", "J_Bip_{s}_LowerLeg", "J_Bip_{s}_Foot", "J_Bip_{s}_ToeBase"], "J_Bip_C_Hips")
+    + limbs("R", ["J_Bip_{s}_UpperLeg", "J_Bip_{s}_LowerLeg", "J_Bip_{s}_Foot", "J_Bip_{s}_ToeBase"], "J_Bip_C_Hips")
+)  # fmt: skip
 
 
 def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Left", right="Right"):
@@ -195,9 +220,15 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
                        "{s}UpperLeg", "{s}LowerLeg", "{s}Foot")),
         (BIPED, expected("Bip01 ", "Pelvis", "Spine1", "Neck", "Head", "{s} UpperArm", "{s} Forearm", "{s} Hand",
                          "{s} Thigh", "{s} Calf", "{s} Foot", "L", "R")),
+        (UNREAL, expected("", "pelvis", "spine_03", "neck_01", "head", "upperarm_{s}", "lowerarm_{s}", "hand_{s}",
+                          "thigh_{s}", "calf_{s}", "foot_{s}", "l", "r")),
+        (MOTIVE, expected("Skeleton1_", "Hip", "Chest", "Neck", "Head", "{s}UArm", "{s}FArm", "{s}Hand", "{s}Thigh",
+                          "{s}Shin", "{s}Foot", "L", "R")),
+        (VROID, expected("J_Bip_", "C_Hips", "C_UpperChest", "C_Neck", "C_Head", "{s}_UpperArm", "{s}_LowerArm",
+                         "{s}_Hand", "{s}_UpperLeg", "{s}_LowerLeg", "{s}_Foot", "L", "R")),
     ],
     ids=["mixamo", "cmu-bvh", "cmu-asf", "xsens", "smpl", "kinect-v2", "azure-kinect", "daz", "rokoko",
-         "vmc", "biped"],
+         "vmc", "biped", "unreal", "motive", "vroid"],
 )  # fmt: skip
 def test_common_skeleton_conventions(spec, want):
     names, parents = tree(spec)
