@@ -126,6 +126,12 @@ class PartitionScheme:
             (a finite difference, which also smooths the capture noise).
         root_turn_window: seconds over which the heading change is measured;
             about one stride, so that the swing of the hips cancels.
+        root_turn_smooth: seconds of frames up to each end of that window
+            whose hip directions are averaged into the heading there: camera-based
+            capture jitters, and 2 cm of jitter in the hips alone (each
+            coordinate) made most straight walks of other performers turning
+            ones with single frames; 0 takes single frames (libraries written
+            before this setting existed were built so).
         root_forward_speed: body units per second; root front bit threshold.
         root_turn_rate: radians per second of heading change; root left bit
             (turning left) and high bit (turning right) threshold.
@@ -146,6 +152,7 @@ class PartitionScheme:
     noise_seconds: float = 0.1
     root_window: float = 0.2
     root_turn_window: float = 1.0
+    root_turn_smooth: float = 0.2
     root_forward_speed: float = 0.25
     root_turn_rate: float = 0.25
     root_rise_speed: float = 0.5
@@ -178,6 +185,7 @@ class PartitionScheme:
             "noise_seconds",
             "root_window",
             "root_turn_window",
+            "root_turn_smooth",
             "root_forward_speed",
             "root_turn_rate",
             "root_rise_speed",
@@ -220,6 +228,10 @@ class PartitionScheme:
             max(1, round(self.root_turn_window * fps)),
         )
 
+    def root_turn_span(self, fps: float) -> int:
+        """Frames averaged at each end of the heading window at ``fps`` (at least one)."""
+        return max(1, round(self.root_turn_smooth * fps))
+
     def noise_frames(self, fps: float) -> int:
         """Runs shorter than this many frames are space noise at ``fps`` (at least 1)."""
         return max(1, math.ceil(self.noise_seconds * fps - 1e-9))
@@ -235,6 +247,7 @@ class PartitionScheme:
             "noise_seconds": self.noise_seconds,
             "root_window": self.root_window,
             "root_turn_window": self.root_turn_window,
+            "root_turn_smooth": self.root_turn_smooth,
             "root_forward_speed": self.root_forward_speed,
             "root_turn_rate": self.root_turn_rate,
             "root_rise_speed": self.root_rise_speed,
@@ -244,6 +257,7 @@ class PartitionScheme:
     @classmethod
     def from_dict(cls, data: dict) -> PartitionScheme:
         kwargs = dict(data)
+        kwargs.setdefault("root_turn_smooth", 0.0)  # written before it existed: single frames
         kwargs["high_ref"] = tuple((j, r) for j, r in data["high_ref"].items())
         kwargs["far_ref"] = tuple((j, r, float(lam)) for j, (r, lam) in data["far_ref"].items())
         if "lean_joints" in data:
@@ -307,6 +321,7 @@ def _codes_kernel(
     first,
     window,
     turn_window,
+    turn_span,
     up,
     scale,
     fps,
@@ -321,7 +336,8 @@ def _codes_kernel(
 
     ``thresholds`` = (forward speed, turn rate, rise speed, fast speed).
     The root's speed at frame t is measured against frame max(0, t - window),
-    its heading against frame max(0, t - turn_window).
+    its heading against frame max(0, t - turn_window), each heading the mean over
+    the ``turn_span`` frames up to it (none before frame 0).
     """
     n = pos.shape[0]
     for t in range(first, n):
@@ -370,14 +386,34 @@ def _codes_kernel(
                 code += 1
         s = max(t - turn_window, 0)
         if s < t:
-            # heading change about up, from the past heading to the current one
-            ax, ay, az = _body_left(pos, s, up)
-            bx, by, bz = _body_left(pos, t, up)
+            # heading change about up, from the past heading to the current one, each the
+            # mean of the hips' direction over the `turn_span` frames up to its end of the
+            # window (capture jitter in the hip line would otherwise read as turning): both
+            # means one window apart, in the same phase of the stride; at most about six
+            # frames a mean are read, whatever the rate
+            step = max(1, turn_span // 6)
+            ax = ay = az = bx = by = bz = 0.0
+            centre_a = centre_b = 0
+            samples = 0
+            for i in range(0, turn_span, step):
+                u = max(s - i, 0)
+                v = max(t - i, 0)
+                px, py, pz = _body_left(pos, u, up)
+                qx, qy, qz = _body_left(pos, v, up)
+                ax += px
+                ay += py
+                az += pz
+                bx += qx
+                by += qy
+                bz += qz
+                centre_a += u
+                centre_b += v
+                samples += 1
             cx = ay * bz - az * by
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             turn = math.atan2(cx * up[0] + cy * up[1] + cz * up[2], ax * bx + ay * by + az * bz)
-            rate = turn * fps / (t - s)
+            rate = turn * fps * samples / (centre_b - centre_a)
             if rate > thresholds[1]:
                 code += 4
             elif rate < -thresholds[1]:
@@ -398,8 +434,9 @@ class CodeComputer:
         self.high_ref, self.far_ref, self.far_lam, self.margin = scheme.arrays()
         self.up = np.asarray(body.up, dtype=np.float64)
         self.window, self.turn_window = scheme.root_window_frames(body.fps)
+        self.turn_span = scheme.root_turn_span(body.fps)
         #: frames of history a frame's codes depend on
-        self.history = max(self.window, self.turn_window)
+        self.history = max(self.window, self.turn_window + self.turn_span - 1)
         self.thresholds = np.array(
             [
                 scheme.root_forward_speed,
@@ -412,6 +449,7 @@ class CodeComputer:
         self._args = (
             self.window,
             self.turn_window,
+            self.turn_span,
             self.up,
             float(body.scale),
             float(body.fps),
@@ -443,6 +481,7 @@ class CodeComputer:
                 first,
                 self.window,
                 self.turn_window,
+                self.turn_span,
                 self.up,
                 float(self.body.scale),
                 float(self.body.fps),

@@ -124,7 +124,7 @@ class RunTracker:
 
 
 @kernel
-def _push_kernel(ring, t, h, frame, window, turn_window, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
+def _push_kernel(ring, t, h, frame, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
     """One frame into the ring (twice once it wraps), its codes into ``out[row]`` and ``out2[row2]``.
 
     The arguments from ``window`` to ``thresholds`` are those of :func:`_codes_kernel`.
@@ -136,7 +136,7 @@ def _push_kernel(ring, t, h, frame, window, turn_window, up, scale, fps, high_re
             if t >= h:
                 ring[k + h, j, a] = frame[j, a]
     pos = ring[k + 1 : k + h + 1] if t >= h else ring[: t + 1]
-    _codes_kernel(pos, pos.shape[0] - 1, window, turn_window, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out[row : row + 1])  # fmt: skip
+    _codes_kernel(pos, pos.shape[0] - 1, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out[row : row + 1])  # fmt: skip
     for j in range(out.shape[1]):
         out2[row2, j] = out[row, j]
 

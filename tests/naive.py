@@ -85,6 +85,7 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
     far = {j: (r, lam) for j, r, lam in scheme.far_ref}
     w = max(1, round(scheme.root_window * fps))
     wt = max(1, round(scheme.root_turn_window * fps))
+    span = max(1, round(scheme.root_turn_smooth * fps))
 
     def left_of(t):
         return unit(horizontal(sub(pos[t][I["l_hip"]], pos[t][I["r_hip"]]), up))
@@ -118,11 +119,18 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
                 code += 1
         s = max(0, t - wt)
         if s < t:
-            a, b = left_of(s), left_of(t)
+            # each heading the mean of the hips' directions over the span up to it,
+            # every `step`-th frame, none before frame 0
+            lags = range(0, span, max(1, span // 6))
+            us = [max(s - i, 0) for i in lags]
+            vs = [max(t - i, 0) for i in lags]
+            a = [sum(left_of(u)[k] for u in us) for k in range(3)]
+            b = [sum(left_of(v)[k] for v in vs) for k in range(3)]
             turn = math.atan2(dot(cross(a, b), up), dot(a, b))
-            if turn * fps / (t - s) > scheme.root_turn_rate:
+            rate = turn * fps / ((sum(vs) - sum(us)) / len(us))
+            if rate > scheme.root_turn_rate:
                 code += 4
-            elif turn * fps / (t - s) < -scheme.root_turn_rate:
+            elif rate < -scheme.root_turn_rate:
                 code += 2
         out[t, 0] = code
     return out

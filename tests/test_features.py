@@ -29,13 +29,18 @@ def test_kernel_equals_plain_rules_on_real_clips(data_dir):
         np.testing.assert_array_equal(clip.codes[:120], ref)
 
 
-def test_kernel_equals_plain_rules_on_random_poses():
+@pytest.mark.parametrize(
+    ("fps", "smooth"), [(50.0, 0.2), (120.0, 0.2), (120.0, 0.0), (30.0, 0.5)]
+)  # heading means of 10 frames, of 24 read every 4th, single frames, longer than the window
+def test_kernel_equals_plain_rules_on_random_poses(fps, smooth):
     rng = np.random.default_rng(3)
-    scheme = PartitionScheme(lean_margin=0.1, root_window=0.1, root_turn_window=0.3)
+    scheme = PartitionScheme(
+        lean_margin=0.1, root_window=0.1, root_turn_window=0.3, root_turn_smooth=smooth
+    )
     for up in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (-1.0, 0.0, 0.0)):
-        pos = rng.normal(size=(60, 16, 3)).cumsum(axis=0) * 0.1
-        body = BodyParams(up, 0.8, 50.0)
-        ref = naive.space_codes(pos, up, 0.8, 50.0, scheme)
+        pos = rng.normal(size=(80, 16, 3)).cumsum(axis=0) * 0.1
+        body = BodyParams(up, 0.8, fps)
+        ref = naive.space_codes(pos, up, 0.8, fps, scheme)
         np.testing.assert_array_equal(space_codes(pos, body, scheme), ref)
 
 
@@ -127,6 +132,10 @@ def test_scheme_is_validated_and_round_trips():
         PartitionScheme(high_ref=(("spine", "spine"), *s.high_ref[1:]))
     assert s.noise_frames(30) == 3 and s.noise_frames(120) == 12
     assert s.root_window_frames(30) == (6, 30) and s.root_window_frames(120) == (24, 120)
+    assert s.root_turn_span(30) == 6 and s.root_turn_span(120) == 24
+    # a scheme written before the heading was averaged (a library file) reads single frames
+    old = {k: v for k, v in s.to_dict().items() if k != "root_turn_smooth"}
+    assert PartitionScheme.from_dict(old).root_turn_smooth == 0.0
 
 
 def test_bad_positions_are_named():

@@ -8,6 +8,7 @@ import pytest
 from test_kinematics import rewrite
 
 from engine import load_bvh, load_clip
+from engine.features import PartitionScheme, space_codes
 from engine.library import clip_sequences
 from engine.retrieval import query
 from engine.semantics import clip_label
@@ -83,3 +84,24 @@ def test_other_capture_is_read_mapped_and_recognised(
     # the same nearest clip, and nearly the same five (near-ties may swap places)
     assert res.matches[0].clip == again.matches[0].clip
     assert len({m.clip for m in res.matches} & {m.clip for m in again.matches}) >= 4
+
+
+JITTER = 0.025  # leg lengths: 2 cm on the Bandai clips
+
+
+@pytest.mark.parametrize("name", ["walk_chimpira_001", "walk_masculinity_002"])
+def test_capture_jitter_does_not_turn_a_straight_walk(name, data_dir):
+    """Camera-based capture jitters: 2 cm (each coordinate, every joint, every frame; 0.025
+    of the Bandai clips' 80-cm legs) on another performer's straight walk. Single-frame headings read it as a turning walk;
+    the averaged headings (``root_turn_smooth``) keep it a walk."""
+    src = DATA / "dataset-1" / f"dataset-1_{name}.bvh.gz"
+    labels = {}
+    for smooth in (0.0, PartitionScheme().root_turn_smooth):
+        scheme = PartitionScheme(root_turn_smooth=smooth)
+        clip = load_clip(src, scheme)
+        assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == "walk"
+        sigma = JITTER * clip.body.scale
+        jitter = np.random.default_rng(0).normal(0, sigma, clip.model_positions.shape)
+        codes = space_codes(clip.model_positions + jitter, clip.body, scheme)
+        labels[smooth] = clip_label(codes, clip.body.fps, clip.keyspaces.min_frames)
+    assert labels == {0.0: "walk-turn-right", PartitionScheme().root_turn_smooth: "walk"}
