@@ -18,7 +18,8 @@ clips of the other, in both directions.
   is slow); the cascade on the same subset beside it. Also the semantic
   rules' precision and recall for walk and run. Also other performers: the
   dataset-1 walks, runs and dashes (13 other styles) against a library of
-  every second dataset-2 clip. Every mode is given the
+  every second dataset-2 clip, as captured and with camera-like jitter
+  (``JITTER`` leg lengths of Gaussian noise on every coordinate). Every mode is given the
   query's rule label (an activity the rules see overrules a kNN label of another
   activity, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
   cascade's label without it, ``cascade_rules_within_top_k`` the label when
@@ -54,7 +55,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from engine import load_clip  # noqa: E402
-from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.features import space_codes  # noqa: E402
+from engine.library import build_library, clip_sequences, element_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
 from engine.semantics import clip_label, query_rule  # noqa: E402
@@ -294,6 +296,9 @@ def timing_table(args, rng) -> dict:
 
 #: dataset-1 contents that are a dataset-2 content under another name
 OTHER_PERFORMERS = {"walk": "walk", "run": "run", "dash": "run"}
+#: the capture jitter put on the other performers' clips, leg lengths (each coordinate of
+#: every joint in every frame, Gaussian): 2 cm on the Bandai clips' 80-cm legs
+JITTER = 0.025
 
 
 def other_performers(args) -> dict:
@@ -308,18 +313,28 @@ def other_performers(args) -> dict:
     )
     lib = train(lib, train_settings(args))
     queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
-    out: dict = {"library_clips": len(lib), "contents": {}}
+    out: dict = {"library_clips": len(lib), "jitter_leg_lengths": JITTER, "contents": {}}
+    rng = np.random.default_rng(args.seed)
     for r in progress(queries, label="dataset-1"):
         clip = load_clip(DATA / r["path"], lib.scheme)
-        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
-        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
         want = OTHER_PERFORMERS[r["content"]]
         row = out["contents"].setdefault(
-            r["content"], {"as": want, "queries": 0, "label": 0, "vote": 0}
-        )
+            r["content"],
+            {"as": want, "queries": 0, "label": 0, "vote": 0, "label_jittered": 0, "wrong_jittered": {}},
+        )  # fmt: skip
         row["queries"] += 1
-        row["label"] += res.label == want
-        row["vote"] += res.stats["knn_label"] == want
+        noise = rng.normal(0.0, JITTER * clip.body.scale, clip.model_positions.shape)
+        jittered = space_codes(clip.model_positions + noise, clip.body, lib.scheme)
+        for codes, key in ((clip.codes, "label"), (jittered, "label_jittered")):
+            fps, eps = clip.body.fps, clip.keyspaces.min_frames
+            rule = query_rule(codes, fps, eps)
+            seqs = element_sequences(codes, fps, eps)
+            res = query(lib, seqs, top=args.top, mode="cascade", rule=rule)
+            row[key] += res.label == want
+            if key == "label":
+                row["vote"] += res.stats["knn_label"] == want
+            elif res.label != want:
+                row["wrong_jittered"][res.label] = row["wrong_jittered"].get(res.label, 0) + 1
     return out
 
 
@@ -393,7 +408,8 @@ def print_report(report: dict) -> None:
     )
     for content, row in o["contents"].items():
         print(f"  {content:<6} as {row['as']:<5} {row['queries']:>3} clips: label right {row['label']:>3}, "
-              f"the vote alone {row['vote']:>3}")  # fmt: skip
+              f"the vote alone {row['vote']:>3}; with {o['jitter_leg_lengths']} leg lengths of jitter "
+              f"{row['label_jittered']:>3} (wrong: {row['wrong_jittered']})")  # fmt: skip
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
