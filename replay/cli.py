@@ -4,7 +4,9 @@ Thin by design: ``main(argv)`` parses, calls library functions and prints;
 ``format_*`` functions build the text and the ``--json`` documents, so tests
 call ``main([...])`` and read its JSON.
 
-JSON schemas (stable; keys may be added, never renamed or removed):
+JSON schemas (stable; keys may be added, never renamed or removed). Every ``--json``
+line is standard JSON (:func:`json_line`): a number that is ∞ or NaN, such as the D of a
+joint with no alignment within the boundary threshold, is ``null``.
 
 ``inspect --json``::
 
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 
@@ -41,6 +44,22 @@ from engine.samples import resolve, sample_names, sample_path
 from engine.skeleton import MODEL_JOINTS
 
 FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
+
+
+def json_line(doc) -> str:
+    """``doc`` as one line of standard JSON, ∞ and NaN as null: Python's ``Infinity``
+    is not JSON, and JavaScript's, Go's and Rust's readers refuse it."""
+    return json.dumps(_finite(doc), allow_nan=False)
+
+
+def _finite(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def _features_of(args: argparse.Namespace) -> ClipFeatures:
@@ -145,7 +164,7 @@ def format_features(doc: dict, width: int = 100) -> str:
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
     doc = inspect_document(_features_of(args))
-    print(json.dumps(doc) if args.json else format_inspect(doc))
+    print(json_line(doc) if args.json else format_inspect(doc))
     return 0
 
 
@@ -157,7 +176,7 @@ def _cmd_features(args: argparse.Namespace) -> int:
 
         plot_keyspaces(clip, args.plot)
     if args.json:
-        print(json.dumps(doc))
+        print(json_line(doc))
     else:
         print(format_features(doc))
         if args.plot:

@@ -8,7 +8,8 @@ JSON (stable; keys may be added, never renamed or removed):
      "knn_label": str (the nearest clips' vote), "rule": str (the semantic rules'
      label of the same frames; an activity there overrules knn_label to give label),
      "window": [start s, end s] | null,
-     "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}],
+     "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}]
+     (D null where it is ∞: no alignment within the boundary threshold),
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
                "admitted" / "skipped_at_level" / "walk_cells" / "node_tests" /
                "node_tests_by_bound" (cascade; walk_cells: the dtw_cells of its tree's
@@ -31,7 +32,6 @@ JSON (stable; keys may be added, never renamed or removed):
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections import Counter
@@ -56,6 +56,7 @@ from engine.semantics import RuleSettings, clip_label, label_timeline, query_rul
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
+from replay.cli import json_line
 
 
 def _labelled(args: argparse.Namespace) -> list[tuple[Path, str]]:
@@ -159,7 +160,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         from replay.plots import plot_tree
 
         plot_tree(doc["model"]["tree"], args.plot)
-    print(json.dumps(doc) if args.json else format_info(doc))
+    print(json_line(doc) if args.json else format_info(doc))
     return 0
 
 
@@ -179,7 +180,7 @@ def _cmd_curve(args: argparse.Namespace) -> int:
 
         plot_learning_curve(rows, args.plot)
     if args.json:
-        print(json.dumps({"library": args.library, "curve": rows}))
+        print(json_line({"library": args.library, "curve": rows}))
     else:
         print(
             f"{'training pairs':>15} {'accuracy':>9} {'± std':>7}   (held-apart pairs: {rows[0]['test_pairs']})"
@@ -266,7 +267,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
     for f in args.files:
         doc = query_document(lib, f, args.top, mode, args.start, args.end)
-        print(json.dumps(doc) if args.json else format_query(doc))
+        print(json_line(doc) if args.json else format_query(doc))
     return 0
 
 
@@ -281,7 +282,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
         "timeline": [{"t": t, "label": lab, "confidence": c} for t, lab, c in timeline],
     }
     if args.json:
-        print(json.dumps(doc))
+        print(json_line(doc))
     else:
         print(f"{doc['file']}: {doc['label']}")
         for row in doc["timeline"]:

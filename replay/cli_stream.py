@@ -26,7 +26,7 @@ import aiomqtt
 from engine.library import load_library
 from engine.retrieval import default_mode
 from engine.samples import resolve
-from replay.cli import code_letters
+from replay.cli import code_letters, json_line
 from stream import wire
 from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
@@ -168,7 +168,7 @@ async def _serve(args: argparse.Namespace) -> int:
                     if isinstance(e, LabelEvent) and e.repeat:
                         continue
                     print(
-                        json.dumps(event_document(e)) if args.json else format_event(e), flush=True
+                        json_line(event_document(e)) if args.json else format_event(e), flush=True
                     )
 
             printer = asyncio.create_task(show())
@@ -296,7 +296,7 @@ class _Printer:
             return
         if self.args.performer and doc["performer"] != self.args.performer:
             return
-        print(json.dumps(doc) if self.args.json else format_document(doc), flush=True)
+        print(json_line(doc) if self.args.json else format_document(doc), flush=True)
         self.count += 1
         if self.args.count and self.count >= self.args.count:
             self.done.set()

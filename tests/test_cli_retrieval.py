@@ -252,3 +252,24 @@ def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(sma
     assert hint is not None and "--segment 2" in hint
     assert window_hint(whole, 30.0) is None
     assert window_hint(load_library(demo_library_path()), 2.0) is None  # 2 s segments
+
+
+def strict(line: str):
+    """Parse as JSON readers other than Python's do: no Infinity or NaN."""
+
+    def refuse(constant):
+        raise ValueError(f"{constant} is not JSON")
+
+    return json.loads(line, parse_constant=refuse)
+
+
+def test_json_output_is_standard_json_with_null_for_infinite_distances(capsys):
+    # the run against the demo library: a nearest clip with a joint that has no alignment
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:run", "--json")
+    assert code == 0
+    doc = strict(out)
+    joints = [d for m in doc["matches"] for d in m["joints"].values()]
+    assert None in joints and all(d is None or d >= 0 for d in joints)
+    for argv in (("label", "sample:run", "--json"), ("library", "info", "sample:demo", "--json")):
+        code, out, _ = run(capsys, *argv)
+        assert code == 0 and strict(out)
