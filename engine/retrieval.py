@@ -14,7 +14,9 @@ without a model). Three ways to find the nearest:
   top-K as ``all`` (ties broken by clip order in both).
 
 The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
-the nearest distance is beyond the library's learned rejection distance.
+the nearest distance is beyond the library's learned rejection distance. A
+query with no keyspace in any joint (shorter than the noise threshold ε) has
+no nearest clips: no matches, "unknown", ``stats["no_keyspaces"]``.
 
 Given the query's semantic rule label (``rule``), an activity the rules see
 (walk, walk-turn-left/right, run, a raised left, right or both hands)
@@ -243,6 +245,15 @@ def query(
             "or built without training): use mode exact or all, or rebuild it with two labels"
         )
     started = time.perf_counter()
+    if not any(len(seq) for seq in sequences):
+        # shorter than ε: no keyspace, nothing to compare (D is ∞ against any clip that
+        # has one); a top-K would be clips in file order at the cap, not nearest clips
+        stats = {"mode": mode, "candidates": len(library), "no_keyspaces": True, "dtw_cells": 0,
+                 "joint_distances": 0, "kernel_calls": 0}  # fmt: skip
+        if rule is not None:
+            stats.update({"knn_label": UNKNOWN, "rule": rule})
+        stats["seconds"] = time.perf_counter() - started
+        return QueryResult([], UNKNOWN, 0.0, stats)
     dist = _Distances(library, sequences)
     w = weights_of(library)
     cap = library.dtw.cap

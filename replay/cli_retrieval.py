@@ -16,7 +16,8 @@ JSON (stable; keys may be added, never renamed or removed):
                node tests and of the upper bounds of the clips it admits; by_bound: the
                tests decided without a DTW), "pruned_by_lower_bound" (exact),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
-               activity, when none of the matches is one and the rules overrule)}}
+               activity, when none of the matches is one and the rules overrule),
+               "no_keyspaces": true (a window shorter than ε: no matches)}}
 
 ``label --json``::
 
@@ -245,6 +246,8 @@ def format_query(doc: dict) -> str:
         f"{s['candidates']} candidates, {s['joint_distances']} joint distances, "
         f"{s['dtw_cells']:,} DTW cells, {1000 * s['seconds']:.1f} ms"
     ]
+    if s.get("no_keyspaces"):
+        lines.append("  no keyspaces: the window is shorter than the noise threshold ε")
     if doc["label"] != doc["knn_label"]:
         lines.append(f"  the rules see {doc['rule']}: nearest clips said {doc['knn_label']}")
     if "rule_matches" in s:

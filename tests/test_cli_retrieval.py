@@ -111,6 +111,8 @@ def test_query_window_outside_the_clip(capsys, small_library):
     assert code == 1 and "past the end of the clip (2.27 s)" in err
     code, _out, err = run(capsys, "query", path, "sample:run", "--start", "2", "--end", "1")
     assert code == 1 and "--end must come after --start" in err
+    code, out, _ = run(capsys, "query", path, "sample:run", "--start", "1", "--end", "1.05")
+    assert code == 0 and "unknown" in out and "no keyspaces: the window is shorter" in out
 
 
 def test_label_command(capsys):

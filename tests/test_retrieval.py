@@ -98,6 +98,19 @@ def test_an_unlike_query_is_unknown(small_library):
     assert res.label == UNKNOWN
 
 
+def test_a_query_without_keyspaces_has_no_nearest_clips(small_library, data_dir):
+    """Frames fewer than ε give no keyspace at all: nothing to compare, so no matches (not
+    the first clips of the library at the cap)."""
+    _, lib = small_library
+    clip = load_clip(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz", lib.scheme)
+    empty = clip_sequences(clip, 30, 32)
+    assert not any(len(s) for s in empty)
+    for mode in ("cascade", "exact", "all"):
+        res = query(lib, empty, top=5, mode=mode, rule="unknown")
+        assert res.matches == [] and res.label == UNKNOWN and res.stats["no_keyspaces"]
+        assert res.stats["dtw_cells"] == 0 and res.stats["knn_label"] == UNKNOWN
+
+
 def test_bad_queries(small_library):
     _, lib = small_library
     with pytest.raises(ValueError, match="mode"):
