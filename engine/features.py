@@ -316,8 +316,23 @@ def _body_left(pos, t, up):  # pragma: no cover
 
 
 @kernel
+def _left_sums(pos, up, out):  # pragma: no cover
+    """``out[i]`` = the sum of the body's left over frames 0..i (the headings' means)."""
+    sx = sy = sz = 0.0
+    for t in range(pos.shape[0]):
+        lx, ly, lz = _body_left(pos, t, up)
+        sx += lx
+        sy += ly
+        sz += lz
+        out[t, 0] = sx
+        out[t, 1] = sy
+        out[t, 2] = sz
+
+
+@kernel
 def _codes_kernel(
     pos,
+    lefts,
     first,
     window,
     turn_window,
@@ -337,7 +352,9 @@ def _codes_kernel(
     ``thresholds`` = (forward speed, turn rate, rise speed, fast speed).
     The root's speed at frame t is measured against frame max(0, t - window),
     its heading against frame max(0, t - turn_window), each heading the mean over
-    the ``turn_span`` frames up to it (none before frame 0).
+    the ``turn_span`` frames up to it (fewer near frame 0, as many at both ends).
+    ``lefts[i]`` is the running sum of the body's left (:func:`_body_left`) over
+    frames 0..i (:func:`_left_sums`; the live ring keeps the session's own).
     """
     n = pos.shape[0]
     for t in range(first, n):
@@ -387,33 +404,25 @@ def _codes_kernel(
         s = max(t - turn_window, 0)
         if s < t:
             # heading change about up, from the past heading to the current one, each the
-            # mean of the hips' direction over the `turn_span` frames up to its end of the
-            # window (capture jitter in the hip line would otherwise read as turning): both
-            # means one window apart, in the same phase of the stride; at most about six
-            # frames a mean are read, whatever the rate
-            step = max(1, turn_span // 6)
-            ax = ay = az = bx = by = bz = 0.0
-            centre_a = centre_b = 0
-            samples = 0
-            for i in range(0, turn_span, step):
-                u = max(s - i, 0)
-                v = max(t - i, 0)
-                px, py, pz = _body_left(pos, u, up)
-                qx, qy, qz = _body_left(pos, v, up)
-                ax += px
-                ay += py
-                az += pz
-                bx += qx
-                by += qy
-                bz += qz
-                centre_a += u
-                centre_b += v
-                samples += 1
+            # mean hip direction over the `turn_span` frames up to its end of the window
+            # (capture jitter in the hip line would otherwise read as turning), both means
+            # over as many frames, one window apart, in the same phase of the stride. The
+            # running sums of the directions give each mean in two reads, at any rate.
+            count = min(turn_span, s + 1)
+            ax, ay, az = lefts[s, 0], lefts[s, 1], lefts[s, 2]
+            bx, by, bz = lefts[t, 0], lefts[t, 1], lefts[t, 2]
+            if s >= count:  # else the sums start at the first frame
+                ax -= lefts[s - count, 0]
+                ay -= lefts[s - count, 1]
+                az -= lefts[s - count, 2]
+            bx -= lefts[t - count, 0]
+            by -= lefts[t - count, 1]
+            bz -= lefts[t - count, 2]
             cx = ay * bz - az * by
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             turn = math.atan2(cx * up[0] + cy * up[1] + cz * up[2], ax * bx + ay * by + az * bz)
-            rate = turn * fps * samples / (centre_b - centre_a)
+            rate = turn * fps / (t - s)
             if rate > thresholds[1]:
                 code += 4
             elif rate < -thresholds[1]:
@@ -435,8 +444,9 @@ class CodeComputer:
         self.up = np.asarray(body.up, dtype=np.float64)
         self.window, self.turn_window = scheme.root_window_frames(body.fps)
         self.turn_span = scheme.root_turn_span(body.fps)
-        #: frames of history a frame's codes depend on
-        self.history = max(self.window, self.turn_window + self.turn_span - 1)
+        #: frames of history a frame's codes depend on (the heading's running sums reach
+        #: one frame before the window's first mean)
+        self.history = max(self.window, self.turn_window + self.turn_span)
         self.thresholds = np.array(
             [
                 scheme.root_forward_speed,
@@ -461,14 +471,6 @@ class CodeComputer:
         )
         self._one = np.zeros((1, N_MODEL), dtype=np.uint8)
 
-    def last_codes(self, positions: np.ndarray) -> np.ndarray:
-        """Codes ``(16,)`` of the last frame of ``positions`` (float64, C-contiguous).
-
-        The live path: no allocation, the result is valid until the next call.
-        """
-        _codes_kernel(positions, positions.shape[0] - 1, *self._args, self._one)
-        return self._one[0]
-
     def codes(self, positions: np.ndarray, first: int = 0) -> np.ndarray:
         """Codes ``(n - first, 16)`` uint8 of frames ``first..n-1`` of ``positions`` (n, 16, 3).
 
@@ -476,22 +478,9 @@ class CodeComputer:
         """
         out = np.zeros((positions.shape[0] - first, N_MODEL), dtype=np.uint8)
         if out.shape[0] > 0:
-            _codes_kernel(
-                positions,
-                first,
-                self.window,
-                self.turn_window,
-                self.turn_span,
-                self.up,
-                float(self.body.scale),
-                float(self.body.fps),
-                self.high_ref,
-                self.far_ref,
-                self.far_lam,
-                self.margin,
-                self.thresholds,
-                out,
-            )
+            lefts = np.empty((positions.shape[0], 3))
+            _left_sums(positions, self.up, lefts)
+            _codes_kernel(positions, lefts, first, *self._args, out)
         return out
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from engine._numba import kernel
 from engine.bvh import Hierarchy
-from engine.features import BodyParams, CodeComputer, PartitionScheme, _codes_kernel
+from engine.features import BodyParams, CodeComputer, PartitionScheme, _body_left, _codes_kernel
 from engine.keyspaces import JointKeyspaces, Keyspaces
 from engine.kinematics import forward_kinematics, layout_of
 from engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
@@ -124,19 +124,31 @@ class RunTracker:
 
 
 @kernel
-def _push_kernel(ring, t, h, frame, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
-    """One frame into the ring (twice once it wraps), its codes into ``out[row]`` and ``out2[row2]``.
+def _push_kernel(ring, lefts, t, h, frame, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
+    """One frame into the ring and its running sum of the body's left into ``lefts``
+    (each twice once they wrap), its codes into ``out[row]`` and ``out2[row2]``.
 
     The arguments from ``window`` to ``thresholds`` are those of :func:`_codes_kernel`.
     """
     k = t % h
+    at = k if t >= h else t
     for j in range(frame.shape[0]):
         for a in range(3):
-            ring[k if t >= h else t, j, a] = frame[j, a]
+            ring[at, j, a] = frame[j, a]
             if t >= h:
                 ring[k + h, j, a] = frame[j, a]
+    lx, ly, lz = _body_left(ring, at, up)
+    if t > 0:  # the previous frame's sum: the slot before, in the copy that is contiguous
+        p = (k - 1 + h) if t >= h else t - 1
+        lx += lefts[p, 0]
+        ly += lefts[p, 1]
+        lz += lefts[p, 2]
+    lefts[at, 0], lefts[at, 1], lefts[at, 2] = lx, ly, lz
+    if t >= h:
+        lefts[k + h, 0], lefts[k + h, 1], lefts[k + h, 2] = lx, ly, lz
     pos = ring[k + 1 : k + h + 1] if t >= h else ring[: t + 1]
-    _codes_kernel(pos, pos.shape[0] - 1, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out[row : row + 1])  # fmt: skip
+    sums = lefts[k + 1 : k + h + 1] if t >= h else lefts[: t + 1]
+    _codes_kernel(pos, sums, pos.shape[0] - 1, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out[row : row + 1])  # fmt: skip
     for j in range(out.shape[1]):
         out2[row2, j] = out[row, j]
 
@@ -195,12 +207,16 @@ class OnlineCodes:
     The root's rules look back over a few frames of history; that history is
     a ring written twice (at ``k`` and ``k + h``), so the last ``h`` frames are
     always one contiguous slice and a push copies one frame, not the window.
+    Beside it, a ring of the running sums of the body's left since the first
+    frame, as the batch path sums them over a clip.
     """
 
     def __init__(self, scheme: PartitionScheme, body: BodyParams) -> None:
         self._computer = CodeComputer(scheme, body)
         self.history = self._computer.history + 1  # frames a code depends on, itself included
         self._ring = np.zeros((2 * self.history, N_MODEL, 3), dtype=np.float64)
+        self._lefts = np.zeros((2 * self.history, 3), dtype=np.float64)
+        self._one = np.zeros((1, N_MODEL), dtype=np.uint8)
         self.n_frames = 0
 
     def push(self, frame: np.ndarray, *, check: bool = True) -> np.ndarray:
@@ -210,24 +226,14 @@ class OnlineCodes:
         shape and finiteness checks, for callers that made them already (the
         wire decoder does).
         """
+        frame = np.ascontiguousarray(frame, dtype=np.float64)
         if check:
-            frame = np.asarray(frame, dtype=np.float64)
             if frame.shape != (N_MODEL, 3):
                 raise ValueError(f"a frame must have shape (16, 3), got {frame.shape}")
             if not np.isfinite(frame).all():
                 raise ValueError(f"frame {self.n_frames} has a NaN or infinite coordinate")
-        t = self.n_frames
-        h = self.history
-        if t < h:
-            self._ring[t] = frame
-            codes = self._computer.last_codes(self._ring[: t + 1])
-        else:
-            k = t % h
-            self._ring[k] = frame
-            self._ring[k + h] = frame
-            codes = self._computer.last_codes(self._ring[k + 1 : k + h + 1])
-        self.n_frames = t + 1
-        return codes
+        self.push_into(frame, self._one, 0, self._one, 0)
+        return self._one[0]
 
     def push_into(
         self, frame: np.ndarray, out: np.ndarray, row: int, out2: np.ndarray, row2: int
@@ -239,6 +245,7 @@ class OnlineCodes:
         """
         _push_kernel(
             self._ring,
+            self._lefts,
             self.n_frames,
             self.history,
             frame,

@@ -119,15 +119,12 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
                 code += 1
         s = max(0, t - wt)
         if s < t:
-            # each heading the mean of the hips' directions over the span up to it,
-            # every `step`-th frame, none before frame 0
-            lags = range(0, span, max(1, span // 6))
-            us = [max(s - i, 0) for i in lags]
-            vs = [max(t - i, 0) for i in lags]
-            a = [sum(left_of(u)[k] for u in us) for k in range(3)]
-            b = [sum(left_of(v)[k] for v in vs) for k in range(3)]
+            # each heading the mean of the hips' directions over the `count` frames up to it
+            count = min(span, s + 1)
+            a = [sum(left_of(u)[k] for u in range(s - count + 1, s + 1)) for k in range(3)]
+            b = [sum(left_of(v)[k] for v in range(t - count + 1, t + 1)) for k in range(3)]
             turn = math.atan2(dot(cross(a, b), up), dot(a, b))
-            rate = turn * fps / ((sum(vs) - sum(us)) / len(us))
+            rate = turn * fps / (t - s)
             if rate > scheme.root_turn_rate:
                 code += 4
             elif rate < -scheme.root_turn_rate:

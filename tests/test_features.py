@@ -31,7 +31,7 @@ def test_kernel_equals_plain_rules_on_real_clips(data_dir):
 
 @pytest.mark.parametrize(
     ("fps", "smooth"), [(50.0, 0.2), (120.0, 0.2), (120.0, 0.0), (30.0, 0.5)]
-)  # heading means of 10 frames, of 24 read every 4th, single frames, longer than the window
+)  # heading means of 10 frames, of 24, single frames, longer than the window
 def test_kernel_equals_plain_rules_on_random_poses(fps, smooth):
     rng = np.random.default_rng(3)
     scheme = PartitionScheme(
