@@ -48,7 +48,8 @@ All rules look only at the current frame and at most ``root_window`` seconds
 back, so the online form gives exactly the batch codes.
 Measured on the Bandai dataset-2 walks (31 clips, 5th–95th percentile):
 speed 0.84–2.1 leg lengths/s, vertical speed ±0.39, hips' heading rate over 1 s
-±0.18 rad/s; runs: speed median 2.8; walk-turn-left heading rate median 0.31.
+±0.18 rad/s; runs: speed median 2.8; walk-turn-left heading rate median 0.31
+(headings of single frames, before they were averaged).
 """
 
 from __future__ import annotations

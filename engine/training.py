@@ -48,7 +48,7 @@ class TrainSettings:
             them). For 2-second windows against a library of segments, a 0.5
             share lifted the nearest clips' vote across sessions from 0.57 to
             0.64 (a third of session A) and from 0.49 to 0.66 (the demo
-            library's 60 clips), and the label with the rules from 0.74
+            library's 60 clips), and the label with the rules from 0.75
             to 0.76 and from 0.66 to 0.75, by ``benchmarks/eval_windows.py``;
             ``library build --segment`` uses 0.5.
         seed: random seed of the pair sampling.
