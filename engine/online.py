@@ -226,14 +226,16 @@ class OnlineCodes:
         shape and finiteness checks, for callers that made them already (the
         wire decoder does).
         """
-        frame = np.ascontiguousarray(frame, dtype=np.float64)
         if check:
+            frame = np.asarray(frame, dtype=np.float64)
             if frame.shape != (N_MODEL, 3):
                 raise ValueError(f"a frame must have shape (16, 3), got {frame.shape}")
             if not np.isfinite(frame).all():
                 raise ValueError(f"frame {self.n_frames} has a NaN or infinite coordinate")
-        self.push_into(frame, self._one, 0, self._one, 0)
-        return self._one[0]
+        one = self._one
+        _push_kernel(self._ring, self._lefts, self.n_frames, self.history, frame, *self._computer._args, one, 0, one, 0)  # fmt: skip
+        self.n_frames += 1
+        return one[0]
 
     def push_into(
         self, frame: np.ndarray, out: np.ndarray, row: int, out2: np.ndarray, row2: int
