@@ -114,6 +114,10 @@ def main(argv: list[str] | None = None) -> int:
         for p in all_clips[:: max(1, len(all_clips) // args.feature_clips)][: args.feature_clips]
     ]
     total = sum(c.motion.n_frames for c in feats)
+    # the kernels loaded from numba's cache (or compiled) before the clocks start
+    warm = feats[0]
+    keyspaces(space_codes(warm.model_positions, warm.body, warm.scheme), warm.body.fps, 3)
+    OnlineKeyspaces(warm.scheme, warm.body, keep_codes=False).push(warm.model_positions[0])
     start = time.perf_counter()
     for c in feats:
         codes = space_codes(c.model_positions, c.body, c.scheme)
