@@ -237,6 +237,11 @@ class OnlineCodes:
         self.n_frames += 1
         return one[0]
 
+    def last_frame(self) -> np.ndarray:
+        """The positions ``(16, 3)`` of the last frame pushed (a view; needs one)."""
+        t = self.n_frames - 1
+        return self._ring[t % self.history if t >= self.history else t]
+
     def push_into(
         self, frame: np.ndarray, out: np.ndarray, row: int, out2: np.ndarray, row2: int
     ) -> None:

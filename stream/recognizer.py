@@ -418,7 +418,7 @@ class Recognizer:
         p = packet.performer
         if type(packet) is Frame and self._units == 1.0:  # the common case first
             session = self.sessions.get(p) or self._session(p, packet)
-            outs = session.push(packet.t, packet.index, packet.joints)
+            outs = session.push(packet.t, packet.index, packet.joints, packet.lost)
             if outs:
                 self._deliver(p, outs, arrived)
             return
@@ -437,7 +437,8 @@ class Recognizer:
                 packet.joints * self.settings.units if self.settings.units != 1.0 else packet.joints
             )
         session = self._session(p, packet)
-        self._deliver(p, session.push(packet.t, packet.index, joints), arrived)
+        lost = type(packet) is Frame and packet.lost
+        self._deliver(p, session.push(packet.t, packet.index, joints, lost), arrived)
 
     def _deliver(self, p: str, outs: list, arrived: float) -> None:
         for out in outs:

@@ -5,7 +5,8 @@ by frame and reused by any transport. Per frame, in capture time:
 
 1. ordering: a frame whose capture time is not after the previous one is a
    duplicate (same time) or out of order, dropped and counted; a gap longer
-   than ``gap`` seconds starts the features afresh (a *reset*);
+   than ``gap`` seconds starts the features afresh (a *reset*); a joint the
+   sender lost (NaN) keeps its last position for up to ``hold`` seconds;
 2. the first two frames give the frame rate and the leg length and the
    features start; after ``probe_frames`` frames the median interval and
    leg length confirm them (or, after a frame lost among the first two,
@@ -88,6 +89,10 @@ class SessionSettings:
         up: the up axis of incoming positions (wire format: ``+y``).
         label_repeat: seconds of capture time between repeats of an unchanged label.
         probe_frames: frames that measure the rate and the leg length.
+        hold: seconds of capture time a joint the sender lost (NaN: occluded,
+            out of a camera's view) keeps its last position; a frame with a
+            joint lost longer, or before any frame gave it, is dropped
+            (``counts["lost_joint"]``; held frames are ``counts["held"]``).
         keyspaces: report each joint's keyspace changes (:class:`KeyspaceChange`);
             off by default: 16 joints change a few times a second each, which
             is many more messages than labels.
@@ -106,9 +111,10 @@ class SessionSettings:
     label_repeat: float = 1.0
     probe_frames: int = 8
     keyspaces: bool = False
+    hold: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("window", "hop", "gap", "timeout", "units", "label_repeat"):
+        for name in ("window", "hop", "gap", "timeout", "units", "label_repeat", "hold"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v}")
@@ -201,7 +207,8 @@ class Session:
         self._scale = scale
         self._up = up or self.settings.up
         self.body: BodyParams | None = None
-        self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "resets": 0, "labels": 0}
+        self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "resets": 0, "labels": 0,
+                       "held": 0, "lost_joint": 0}  # fmt: skip
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
@@ -210,11 +217,21 @@ class Session:
         self._probe: list[tuple[float, int, np.ndarray]] | None = []
         self._probe_changes: set = set()  # keyspace changes sent before the probe confirmed
         self._online: OnlineCodes | None = None
+        self._holding = False  # some joint is held (lost by the sender)
+        self._lost_since = np.full(N_MODEL, math.nan)  # capture time each held joint was lost
 
     # -- per frame ------------------------------------------------------------------------
 
-    def push(self, t: float, index: int, joints: np.ndarray) -> list:
-        """Take one frame ``(16, 3)`` at capture time ``t`` (s); return its outputs."""
+    def push(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
+        """Take one frame ``(16, 3)`` at capture time ``t`` (s); return its outputs.
+
+        ``lost``: some joint is NaN (the sender lost it): it takes its last position,
+        for up to ``settings.hold`` seconds.
+        """
+        if lost or self._holding:
+            joints = self._hold(t, joints, lost)
+            if joints is None:
+                return []
         last = self._last_t
         if self._probe is None and last < t <= last + self._gap:  # the steady state, first
             self._last_t = t
@@ -262,6 +279,38 @@ class Session:
                         out.append(o)
             self._probe_changes = set()
         return out
+
+    def _hold(self, t: float, joints: np.ndarray, lost: bool) -> np.ndarray | None:
+        """The frame with each lost joint at its last position, or None to drop it."""
+        since = self._lost_since
+        if not lost:  # every joint is back
+            since[:] = math.nan
+            self._holding = False
+            return joints
+        if t <= self._last_t:
+            return joints  # a duplicate or out of order: push drops and counts it
+        gone = np.isnan(joints).any(axis=1)
+        since[~gone] = math.nan
+        since[gone & np.isnan(since)] = t
+        self._holding = True
+        last = self._last_frame()
+        # nothing to hold from: no frame yet, or the last before a gap that restarts the features
+        stale = last is None or t - self._last_t > self.settings.gap
+        if stale or t - np.nanmin(since) > self.settings.hold:
+            self.counts["lost_joint"] += 1
+            return None
+        self.counts["held"] += 1
+        held = np.array(joints, dtype=np.float64)
+        held[gone] = last[gone]
+        return held
+
+    def _last_frame(self) -> np.ndarray | None:
+        """The positions of the last frame taken since the features started, or None."""
+        if self._probe:
+            return self._probe[-1][2]
+        if self._online is not None and self._online.n_frames:
+            return self._online.last_frame()
+        return None
 
     @staticmethod
     def _same_body(a: BodyParams, b: BodyParams) -> bool:

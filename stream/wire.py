@@ -103,8 +103,11 @@ class WireError(TransportError):
 class Frame:
     """Positions of the 16 model joints ``(16, 3)`` float64 at capture time ``t`` (s).
 
-    ``checked`` says the decoder validated it (name, finite values, shape);
-    the recognizer validates any other frame (the Python API's) itself.
+    ``checked`` says the decoder validated it (name, values, shape); the
+    recognizer validates any other frame (the Python API's) itself. ``lost``:
+    some joint has a NaN coordinate, a joint the sender lost (occluded, out of
+    view); the session holds that joint's last position for a while
+    (:attr:`stream.session.SessionSettings.hold`).
     """
 
     performer: str
@@ -112,6 +115,7 @@ class Frame:
     index: int
     joints: np.ndarray
     checked: bool = field(default=False, repr=False)
+    lost: bool = field(default=False, repr=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -327,11 +331,18 @@ def _check_index(performer: str, index) -> int:
     return int(index)
 
 
-def _check_frame(performer: str, t: float, joints: np.ndarray) -> None:
+def _check_frame(performer: str, t: float, values: np.ndarray, lost_ok: bool = False) -> bool:
+    """Whether some value is NaN, a joint the sender lost (allowed in positions, ``lost_ok``);
+    ``WireError`` for a capture time that is not finite, an infinite value, or any NaN
+    where it is not allowed (channel values)."""
     if not math.isfinite(t):
         raise WireError("nan", f"{performer}: capture time is {t}")
-    if not np.isfinite(joints).all():
-        raise WireError("nan", f"{performer}: a joint coordinate is NaN or infinite")
+    if np.isfinite(values).all():
+        return False
+    if lost_ok and not np.isinf(values).any():
+        return True
+    what = "infinite" if lost_ok else "NaN or infinite"
+    raise WireError("nan", f"{performer}: a {'joint coordinate' if lost_ok else 'value'} is {what}")
 
 
 def validated(packet: Frame | Channels) -> Frame | Channels:
@@ -362,10 +373,10 @@ def validated(packet: Frame | Channels) -> Frame | Channels:
             values = np.ascontiguousarray(packet.values, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
             raise WireError("arguments", f"{packet.performer}: channels are not numbers") from None
-    _check_frame(packet.performer, t, values)
+    lost = _check_frame(packet.performer, t, values, isinstance(packet, Frame))
     index = _check_index(packet.performer, packet.index)
     if isinstance(packet, Frame):
-        return replace(packet, t=t, index=index, joints=values, checked=True)
+        return replace(packet, t=t, index=index, joints=values, checked=True, lost=lost)
     return replace(packet, t=t, index=index, values=values, checked=True)
 
 
@@ -538,10 +549,11 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
                 if address.endswith("/frame"):
                     performer = check_performer(address[len(head) : -len("/frame")])
                     # a NaN or ±inf anywhere makes the sum non-finite (float32s cannot overflow it)
+                    lost = False
                     if not math.isfinite(sum(vals)):
-                        _check_frame(performer, t, np.array(vals[first:], dtype=np.float64))
+                        lost = _check_frame(performer, t, np.array(vals[first:]), True)
                     joints = np.array(vals[first:], dtype=np.float64).reshape(N_MODEL, 3)
-                    return Frame(performer, t, index, joints, True)
+                    return Frame(performer, t, index, joints, True, lost)
     address, tags, args = parse_message(data)
     if address.startswith(head):
         if "/joint/" in address:
@@ -557,8 +569,8 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
                     f"({len(tags)} arguments)",
                 )
             joints = np.array(numbers, dtype=np.float64).reshape(N_MODEL, 3)
-            _check_frame(performer, t, joints)
-            return Frame(performer, t, index, joints, True)
+            lost = _check_frame(performer, t, joints, True)
+            return Frame(performer, t, index, joints, True, lost)
         if kind == "channels":
             t, index, numbers = _timed(address, tags, args, timetag, ",di + floats")
             if not numbers:
@@ -644,7 +656,6 @@ def _decode_binary(performer: str, payload: bytes, want: int):
         raise WireError("truncated", f"{performer}: binary payload length does not match its count")
     with np.errstate(invalid="ignore"):  # a signalling NaN warns when widened; it is a NaN below
         values = np.frombuffer(payload, dtype="<f4", offset=_BIN_HEAD.size).astype(np.float64)
-    _check_frame(performer, t, values)
     return t, index, values
 
 
@@ -661,7 +672,6 @@ def _decode_json(performer: str, payload: bytes, key: str):
         raise WireError(
             "payload", f"{performer}: JSON payload needs t, frame, {key}: {exc}"
         ) from None
-    _check_frame(performer, t, values)
     return t, index, values
 
 
@@ -683,11 +693,14 @@ def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
         )
     else:
         t, index, values = _decode_binary(performer, payload, want)
+    # a lost joint is NaN in either payload (null in JSON); channel values are all there
+    lost = _check_frame(performer, t, values, kind == "frame")
     if kind == "channels":
         return Channels(performer, t, index, values.reshape(-1), True)
     if values.size != N_FLOATS:
         raise WireError("arguments", f"{topic}: a frame has {N_FLOATS} values, got {values.size}")
-    return Frame(performer, t, index, np.ascontiguousarray(values.reshape(N_MODEL, 3)), True)
+    joints = np.ascontiguousarray(values.reshape(N_MODEL, 3))
+    return Frame(performer, t, index, joints, True, lost)
 
 
 # --- out -------------------------------------------------------------------------------------

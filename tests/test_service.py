@@ -562,7 +562,7 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
             if i == 10:
                 rec.feed(wire.Frame("api", i / 30 + 0.01, i, f[:15]))  # a joint short
                 bad = f.copy()
-                bad[3, 1] = np.nan
+                bad[3, 1] = np.inf  # (a NaN is a joint lost, held: not malformed)
                 rec.feed(wire.Frame("api", i / 30 + 0.02, i, bad))
                 rec.feed(wire.Frame("a/b", i / 30, i, f))  # not a wire name
                 rec.feed(wire.Channels("api", i / 30, i, np.zeros(4)))  # no hierarchy
@@ -667,3 +667,35 @@ async def test_two_services_on_one_broker_own_their_topic_prefixes(mqtt_broker):
         ServiceSettings(mqtt_in="/mocap/v1")
     with pytest.raises(ValueError, match="different topic prefixes"):
         ServiceSettings(mqtt_in="x", mqtt_out="x")
+
+
+async def test_a_camera_that_loses_a_hand_is_still_recognized(demo_lib):
+    """Over OSC, one performer's right hand is NaN (lost by the camera) on a third of a
+    second of every two: its frames are held, not malformed, and its labels are those of
+    the same walk sent whole."""
+    transport, box, port = await inbox()
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    clip = load_clip(sample_path("walk"))
+    fps = clip.motion.fps
+    hand = MODEL_JOINTS.index("r_hand")
+    lost = [i for i in range(clip.motion.n_frames) if i % 60 >= 50]
+    async with Service(demo_lib, settings) as svc:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i, joints in enumerate(clip.model_positions * 0.01):
+            sock.sendto(wire.encode_frame("whole", i / fps, i, joints), ("127.0.0.1", svc.osc_port))
+            if i in lost:
+                joints = joints.copy()
+                joints[hand] = np.nan
+            sock.sendto(
+                wire.encode_frame("camera", i / fps, i, joints), ("127.0.0.1", svc.osc_port)
+            )
+        sock.close()
+        for who in ("whole", "camera"):
+            await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
+        await asyncio.sleep(0.2)
+        snap = svc.snapshot()
+    transport.close()
+    camera = snap["performers"]["camera"]
+    assert camera["frames"] == clip.motion.n_frames and camera["held"] == len(lost)
+    assert camera["lost_joint"] == 0 and snap["malformed"] == {}
+    assert rule_labels(box, "camera") == rule_labels(box, "whole")

@@ -144,3 +144,45 @@ def test_keyspace_changes_are_the_offline_keyspaces_one_by_one(name, window):
         assert c.start == pytest.approx(c.frame / fps)
         assert c.t >= c.start + (m - 1) / fps - 1e-9  # confirmed once it lasted ε
     assert not any(isinstance(o, KeyspaceChange) for o in play(Session("quiet"), clip))
+
+
+def test_a_joint_the_sender_lost_is_held_for_a_while():
+    """A camera loses a hand behind the body for 0.3 s: the hand keeps its last position and
+    the labels are those of the whole walk. Lost for 2 s: held for ``hold`` (1 s), then its
+    frames are dropped and the features start afresh when it is back."""
+    clip = load_clip(sample_path("walk"))
+    fps = clip.body.fps
+    frames = clip.model_positions * 0.01
+    hand = MODEL_JOINTS.index("l_hand")
+
+    def run(lost_frames: range) -> tuple[Session, list]:
+        session, out = Session("p"), []
+        for i, f in enumerate(frames):
+            lost = i in lost_frames
+            if lost:
+                f = f.copy()
+                f[hand] = np.nan
+            out.extend(session.push(i / fps, i, f, lost))
+        return session, [
+            (round(o.t * fps), o.label) for o in out if isinstance(o, LabelChange) and not o.repeat
+        ]
+
+    clean, clean_labels = run(range(0))
+    short, short_labels = run(range(60, 69))
+    assert (
+        short.counts["held"] == 9
+        and short.counts["lost_joint"] == 0
+        and short.counts["resets"] == 0
+    )
+    assert short_labels == clean_labels and short.counts["frames"] == clean.counts["frames"]
+    long, _ = run(range(60, 120))
+    assert long.counts["held"] == 31  # 1 s: frames 60..90
+    assert long.counts["lost_joint"] == 29 and long.counts["resets"] == 1
+    # a lost joint with no frame before it to hold from: the frame is dropped
+    first = Session("q")
+    gone = frames[0].copy()
+    gone[hand] = np.nan
+    assert first.push(0.0, 0, gone, True) == [] and first.counts["lost_joint"] == 1
+    assert first.counts["frames"] == 0
+    with pytest.raises(ValueError, match="hold"):
+        SessionSettings(hold=0)

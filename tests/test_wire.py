@@ -135,7 +135,10 @@ def test_a_frame_timed_by_its_bundle_as_design_puts_it(walk):
     assert err.value.reason == "timetag" and "time tag" in str(err.value)
     # the fixed layout is read by one unpack, as ours is: the same checks on that path
     bad = joints.copy()
-    bad[4, 1] = math.nan
+    bad[4, 1] = math.nan  # a joint the sender lost: the frame comes, marked
+    lost = wire.decode_osc_message(design_frame("erin", 21, bad), timetag=t)
+    assert lost.lost and np.isnan(lost.joints[4, 1]) and not frame.lost
+    bad[4, 1] = math.inf
     with pytest.raises(wire.WireError) as err:
         wire.decode_osc_message(design_frame("erin", 21, bad), timetag=t)
     assert err.value.reason == "nan"
@@ -326,12 +329,14 @@ def test_mqtt_payloads_json_exact_and_binary_float32(walk):
         ("mocap/v1/dan/frame", b'{"t": 0, "frame": 1e999, "joints": []}', "payload"),
         ("mocap/v1/dan/frame", b'{"t": 0, "frame": 2.5, "joints": []}', "payload"),
         ("mocap/v1/dan/frame", b'{"t": 0, "frame": 4294967296, "joints": []}', "arguments"),
-        # a signalling NaN (float32 0x7fa00000) widens with a warning; it is one bad frame
+        # a signalling NaN (float32 0x7fa00000) widens with a warning; in channel values
+        # (all of them are there, or the row is bad) it is one bad row
         (
-            "mocap/v1/dan/frame",
-            wire.encode_binary(0, 1, np.zeros(48))[:-4] + b"\x00\x00\xa0\x7f",
+            "mocap/v1/dan/channels",
+            wire.encode_binary(0, 1, np.zeros(48), wire.KIND_CHANNELS)[:-4] + b"\x00\x00\xa0\x7f",
             "nan",
         ),
+        ("mocap/v1/dan/frame", wire.encode_binary(0, 1, np.full(48, np.inf)), "nan"),
     ],
 )
 def test_bad_mqtt_payloads_name_their_reason(topic, payload, reason):
@@ -489,3 +494,32 @@ def test_mangled_datagrams_and_payloads_raise_only_wire_errors(seed):
         wire.decode_mqtt("mocap/v1/al/frame", mangle(rng.choice(mqtt)))
     with contextlib.suppress(wire.WireError):
         wire.decode_output(mangle(wire.osc_label("al", "walk", 0.5)))
+
+
+def test_a_lost_joint_is_nan_in_every_frame_form_and_the_frame_comes_marked():
+    """Camera-based capture loses joints (occlusion, out of view): a sender writes NaN
+    (null in JSON). The frame is not malformed; ``lost`` marks it for the session."""
+    joints = np.arange(48, dtype=np.float64).reshape(16, 3)
+    gone = joints.copy()
+    gone[9] = math.nan  # the right hand
+    rows = gone.tolist()
+    rows[9] = [None, None, None]
+    forms = [
+        wire.decode_osc_message(wire.encode_frame("al", 1.0, 7, gone)),
+        wire.decode_osc_message(wire.osc_message("/mocap/v1/al/frame", "di" + "d" * 48, 1.0, 7, *gone.ravel())),
+        wire.decode_mqtt("mocap/v1/al/frame", wire.encode_binary(1.0, 7, gone)),
+        wire.decode_mqtt("mocap/v1/al/frame", json.dumps({"t": 1.0, "frame": 7, "joints": rows}).encode()),
+        wire.validated(wire.Frame("al", 1.0, 7, gone)),
+    ]  # fmt: skip
+    for f in forms:
+        assert f.lost and np.isnan(f.joints[9]).all() and (f.joints[:9] == joints[:9]).all()
+    assert not wire.decode_osc_message(wire.encode_frame("al", 1.0, 7, joints)).lost
+    # channel values and a capture time have no "lost": NaN there is a bad packet
+    for bad in (
+        lambda: wire.decode_mqtt("mocap/v1/al/channels", wire.encode_json_channels(1.0, 7, [0.0, math.nan])),
+        lambda: wire.validated(wire.Channels("al", 1.0, 7, np.array([0.0, math.nan]))),
+        lambda: wire.decode_osc_message(wire.encode_frame("al", math.nan, 7, joints)),
+    ):  # fmt: skip
+        with pytest.raises(wire.WireError) as err:
+            bad()
+        assert err.value.reason == "nan"
