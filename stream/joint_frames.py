@@ -11,6 +11,7 @@ performer and :data:`PERFORMERS` performers (the one waiting longest gives way).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,7 @@ class _Partial:
     t: float
     joints: np.ndarray = field(default_factory=lambda: np.zeros((N_MODEL, 3)))
     have: int = 0  # bit k: joint k has come
+    lost: bool = False  # some joint came as NaN (the sender lost it)
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,7 @@ class JointFrames:
             part = frames[packet.index] = _Partial(packet.t)
         part.joints[packet.joint] = packet.position
         part.have |= 1 << packet.joint
+        part.lost |= any(math.isnan(v) for v in packet.position)
         if part.have != _ALL:
             return None, dropped
         del frames[packet.index]
@@ -76,7 +79,7 @@ class JointFrames:
             dropped.append(self._given_up(p, k, frames.pop(k)))
         if not frames:
             del self._waiting[p]
-        return Frame(p, part.t, packet.index, part.joints, True), dropped
+        return Frame(p, part.t, packet.index, part.joints, True, part.lost), dropped
 
     @staticmethod
     def _given_up(performer: str, index: int, part: _Partial) -> Incomplete:

@@ -510,8 +510,9 @@ def _joint_position(
     t, index, xyz = _timed(address, tags, args, timetag, ",difff")
     if len(xyz) != 3:
         raise WireError("arguments", f"{address}: expected type tags ,difff, got ,{tags}")
-    if not math.isfinite(t) or not all(math.isfinite(v) for v in xyz):
-        raise WireError("nan", f"{address}: a NaN or infinite value")
+    # NaN: the sender lost the joint (held by the session, as in the frame forms)
+    if not math.isfinite(t) or any(math.isinf(v) for v in xyz):
+        raise WireError("nan", f"{address}: a NaN capture time or an infinite value")
     return JointPosition(performer, t, index, MODEL_INDEX[joint], tuple(xyz))
 
 

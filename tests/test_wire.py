@@ -21,6 +21,7 @@ from engine.clip import load_clip
 from engine.samples import sample_path
 from engine.skeleton import MODEL_JOINTS
 from stream import wire
+from stream.joint_frames import JointFrames
 from stream.vmc import PARENTS, VmcAssembler, multiply, rotate
 
 
@@ -213,7 +214,8 @@ def test_per_joint_and_channel_rows_may_be_timed_by_their_bundle(walk):
         (b"/mocap/v1/al/frame\0\0", "type_tags"),
         (wire.osc_message("/mocap/v1/al/joint/l_toe", "difff", 0.0, 1, 0, 0, 0), "joint"),
         (wire.osc_message("/mocap/v1/al/joint/l_foot", "dfff", 0.0, 0, 0, 0), "arguments"),
-        (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", 0.0, 1, 0, math.nan, 0), "nan"),
+        (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", 0.0, 1, 0, math.inf, 0), "nan"),
+        (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", math.nan, 1, 0, 0, 0), "nan"),
         (wire.osc_message("/mocap/v1/al/joint/l_foot", "difff", math.inf, 1, 0, 0, 0), "nan"),
         (wire.osc_message("/mocap/v1/a/b/joint/root", "difff", 0.0, 1, 0, 0, 0), "performer"),
         # a blob whose length is negative or runs past the message
@@ -514,6 +516,12 @@ def test_a_lost_joint_is_nan_in_every_frame_form_and_the_frame_comes_marked():
     for f in forms:
         assert f.lost and np.isnan(f.joints[9]).all() and (f.joints[:9] == joints[:9]).all()
     assert not wire.decode_osc_message(wire.encode_frame("al", 1.0, 7, joints)).lost
+    # the per-joint form: the lost joint's message with NaN, and the frame is whole, marked
+    frames = JointFrames()
+    for j in range(16):
+        part = wire.osc_message(f"/mocap/v1/al/joint/{MODEL_JOINTS[j]}", "difff", 1.0, 7, *gone[j])
+        whole, _ = frames.add(wire.decode_osc_message(part))
+    assert whole.lost and np.isnan(whole.joints[9]).all() and (whole.joints[:9] == joints[:9]).all()
     # channel values and a capture time have no "lost": NaN there is a bad packet
     for bad in (
         lambda: wire.decode_mqtt("mocap/v1/al/channels", wire.encode_json_channels(1.0, 7, [0.0, math.nan])),
