@@ -74,13 +74,15 @@ def format_event(event) -> str:
 
 def format_stats(snapshot: dict) -> str:
     lines = [
-        "performer     frames  dropped  order  resets  labels  queries  skipped  query ms p50/p99"
+        "performer     frames  dropped  order   held  resets  labels  queries  skipped  "
+        "query ms p50/p99"
     ]
     for p, s in snapshot["performers"].items():
         q = s.get("query_ms") or {}
         lines.append(
-            f"{p:<12} {s['frames_in']:>7} {s['dropped_queue']:>8} "
-            f"{s.get('duplicate', 0) + s.get('out_of_order', 0):>6} {s.get('resets', 0):>7} "
+            f"{p:<12} {s['frames_in']:>7} {s['dropped_queue'] + s.get('lost_joint', 0):>8} "
+            f"{s.get('duplicate', 0) + s.get('out_of_order', 0):>6} {s.get('held', 0):>6} "
+            f"{s.get('resets', 0):>7} "
             f"{s.get('labels', 0):>7} {s['queries']:>8} {s['queries_skipped']:>8}  "
             f"{q.get('p50', float('nan')):.2f}/{q.get('p99', float('nan')):.2f}"
         )

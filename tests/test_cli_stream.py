@@ -12,6 +12,7 @@ import time
 import pytest
 
 from replay.cli import main
+from replay.cli_stream import format_stats
 from replay.demo import run_demo
 
 from conftest import free_port
@@ -138,3 +139,17 @@ def test_bad_options_are_one_line_errors(bad, capsys):
     assert main(bad) == 1
     err = capsys.readouterr().err
     assert err.startswith("mocaprec: error:") and len(err.strip().splitlines()) == 1
+
+
+def test_the_stats_table_shows_held_and_dropped_frames():
+    snap = {
+        "performers": {
+            "cam": {"frames_in": 900, "dropped_queue": 2, "lost_joint": 5, "held": 40,
+                    "duplicate": 1, "out_of_order": 0, "resets": 1, "labels": 3, "queries": 7,
+                    "queries_skipped": 0, "query_ms": {}},
+        },
+        "malformed": {},
+    }  # fmt: skip
+    header, row = format_stats(snap).splitlines()[:2]
+    assert header.split()[:6] == ["performer", "frames", "dropped", "order", "held", "resets"]
+    assert row.split()[:6] == ["cam", "900", "7", "1", "40", "1"]
