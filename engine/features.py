@@ -129,10 +129,12 @@ class PartitionScheme:
             about one stride, so that the swing of the hips cancels.
         root_turn_smooth: seconds of frames up to each end of that window
             whose hip directions are averaged into the heading there: camera-based
-            capture jitters, and 2 cm of jitter in the hips alone (each
-            coordinate) made most straight walks of other performers turning
-            ones with single frames; 0 takes single frames (libraries written
-            before this setting existed were built so).
+            capture jitters, and with single frames 2 cm of jitter on every joint
+            made most straight walks of other performers turning ones. Half a
+            stride (0.5 s): 0.2 s held up to 2 cm, spans from 0.4 to 0.7 s held
+            up to 4 cm alike, clean clips labelled the same at all of them (a
+            scratch check); a longer span notices a turn later. 0 takes single
+            frames (libraries written before this setting existed were built so).
         root_forward_speed: body units per second; root front bit threshold.
         root_turn_rate: radians per second of heading change; root left bit
             (turning left) and high bit (turning right) threshold.
@@ -153,7 +155,7 @@ class PartitionScheme:
     noise_seconds: float = 0.1
     root_window: float = 0.2
     root_turn_window: float = 1.0
-    root_turn_smooth: float = 0.2
+    root_turn_smooth: float = 0.5
     root_forward_speed: float = 0.25
     root_turn_rate: float = 0.25
     root_rise_speed: float = 0.5

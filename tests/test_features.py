@@ -132,7 +132,7 @@ def test_scheme_is_validated_and_round_trips():
         PartitionScheme(high_ref=(("spine", "spine"), *s.high_ref[1:]))
     assert s.noise_frames(30) == 3 and s.noise_frames(120) == 12
     assert s.root_window_frames(30) == (6, 30) and s.root_window_frames(120) == (24, 120)
-    assert s.root_turn_span(30) == 6 and s.root_turn_span(120) == 24
+    assert s.root_turn_span(30) == 15 and s.root_turn_span(120) == 60
     # a scheme written before the heading was averaged (a library file) reads single frames
     old = {k: v for k, v in s.to_dict().items() if k != "root_turn_smooth"}
     assert PartitionScheme.from_dict(old).root_turn_smooth == 0.0

@@ -204,13 +204,13 @@ def test_the_compiled_keyspace_changes_are_the_trackers_keyspace_events(path, da
 
 
 def test_online_equals_batch_at_120_fps_past_the_ring(data_dir):
-    """At 120 fps the ring holds the turn window and the heading span (145 frames): 600 frames
-    wrap it four times, and the online codes stay the batch codes."""
+    """At 120 fps the ring holds the turn window and the heading span (181 frames): 600 frames
+    wrap it three times, and the online codes stay the batch codes."""
     clip = load_clip(DATA / CLIPS[0])
     fast = upsample(clip.model_positions, 4)[:600]
     body = BodyParams(clip.body.up, clip.body.scale, 120.0)
     online = OnlineKeyspaces(clip.scheme, body)
     for frame in fast:
         online.push(frame)
-    assert online._online_codes.history == 145 < len(fast) // 4
+    assert online._online_codes.history == 181 < len(fast) // 3
     np.testing.assert_array_equal(online.codes, space_codes(fast, body, clip.scheme))
