@@ -72,7 +72,7 @@ class RuleSettings:
             steps a run whatever the speed.
         turning: fraction of frames with the root turning one way that makes a
             walk a turning walk (over whole clips, straight Bandai walks turn
-            left on 8 % of frames, walk-turn-left clips on 46 %:
+            left on 7 % of frames, walk-turn-left clips on 47 %:
             ``benchmarks/root_bits.py``).
         turn_share: fraction of a walking clip's frames with the root turning
             one way that make the clip a turning walk (:func:`clip_label`).

@@ -47,9 +47,11 @@ class TrainSettings:
             that hands get little weight (``mocaprec library info`` shows
             them). For 2-second windows against a library of segments, a 0.5
             share lifted the nearest clips' vote across sessions from 0.57 to
-            0.64 (a third of session A) and from 0.49 to 0.66 (the demo
-            library's 60 clips), and the label with the rules from 0.75
-            to 0.76 and from 0.66 to 0.75, by ``benchmarks/eval_windows.py``;
+            0.63 and the label with the rules from 0.74 to 0.75 (a third of
+            session A, by ``benchmarks/eval_windows.py``); for the demo
+            library's 60 clips it is about even now (vote 0.64 and 0.63, label
+            0.75 and 0.74), where before the root's heading was averaged it
+            lifted them from 0.49 to 0.66 and from 0.66 to 0.75.
             ``library build --segment`` uses 0.5.
         seed: random seed of the pair sampling.
     """
