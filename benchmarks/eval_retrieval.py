@@ -19,7 +19,7 @@ clips of the other, in both directions.
   rules' precision and recall for walk and run. Also other performers: the
   dataset-1 walks, runs and dashes (13 other styles) against a library of
   every second dataset-2 clip, as captured and with camera-like jitter
-  (``JITTER`` leg lengths of Gaussian noise on every coordinate). Every mode is given the
+  (``JITTERS`` leg lengths of Gaussian noise on every coordinate). Every mode is given the
   query's rule label (an activity the rules see overrules a kNN label of another
   activity, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
   cascade's label without it, ``cascade_rules_within_top_k`` the label when
@@ -296,9 +296,9 @@ def timing_table(args, rng) -> dict:
 
 #: dataset-1 contents that are a dataset-2 content under another name
 OTHER_PERFORMERS = {"walk": "walk", "run": "run", "dash": "run"}
-#: the capture jitter put on the other performers' clips, leg lengths (each coordinate of
-#: every joint in every frame, Gaussian): 2 cm on the Bandai clips' 80-cm legs
-JITTER = 0.025
+#: the capture jitters put on the other performers' clips, leg lengths (each coordinate of
+#: every joint in every frame, Gaussian): 2 and 4 cm on the Bandai clips' 80-cm legs
+JITTERS = (0.025, 0.05)
 
 
 def other_performers(args) -> dict:
@@ -313,28 +313,34 @@ def other_performers(args) -> dict:
     )
     lib = train(lib, train_settings(args))
     queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
-    out: dict = {"library_clips": len(lib), "jitter_leg_lengths": JITTER, "contents": {}}
+    out: dict = {"library_clips": len(lib), "jitter_leg_lengths": list(JITTERS), "contents": {}}
     rng = np.random.default_rng(args.seed)
     for r in progress(queries, label="dataset-1"):
         clip = load_clip(DATA / r["path"], lib.scheme)
         want = OTHER_PERFORMERS[r["content"]]
         row = out["contents"].setdefault(
             r["content"],
-            {"as": want, "queries": 0, "label": 0, "vote": 0, "label_jittered": 0, "wrong_jittered": {}},
+            {"as": want, "queries": 0, "label": 0, "vote": 0,
+             "jittered": {str(j): {"label": 0, "wrong": {}} for j in JITTERS}},
         )  # fmt: skip
         row["queries"] += 1
-        noise = rng.normal(0.0, JITTER * clip.body.scale, clip.model_positions.shape)
-        jittered = space_codes(clip.model_positions + noise, clip.body, lib.scheme)
-        for codes, key in ((clip.codes, "label"), (jittered, "label_jittered")):
+        versions = [(clip.codes, None)]
+        for j in JITTERS:
+            noise = rng.normal(0.0, j * clip.body.scale, clip.model_positions.shape)
+            versions.append((space_codes(clip.model_positions + noise, clip.body, lib.scheme), j))
+        for codes, j in versions:
             fps, eps = clip.body.fps, clip.keyspaces.min_frames
             rule = query_rule(codes, fps, eps)
             seqs = element_sequences(codes, fps, eps)
             res = query(lib, seqs, top=args.top, mode="cascade", rule=rule)
-            row[key] += res.label == want
-            if key == "label":
+            if j is None:
+                row["label"] += res.label == want
                 row["vote"] += res.stats["knn_label"] == want
-            elif res.label != want:
-                row["wrong_jittered"][res.label] = row["wrong_jittered"].get(res.label, 0) + 1
+                continue
+            cell = row["jittered"][str(j)]
+            cell["label"] += res.label == want
+            if res.label != want:
+                cell["wrong"][res.label] = cell["wrong"].get(res.label, 0) + 1
     return out
 
 
@@ -407,9 +413,10 @@ def print_report(report: dict) -> None:
         f"\n== other performers: dataset-1 clips against {o['library_clips']} dataset-2 clips (cascade)"
     )
     for content, row in o["contents"].items():
+        jit = "; ".join(f"with {j} leg lengths of jitter {c['label']} (wrong: {c['wrong']})"
+                        for j, c in row["jittered"].items())  # fmt: skip
         print(f"  {content:<6} as {row['as']:<5} {row['queries']:>3} clips: label right {row['label']:>3}, "
-              f"the vote alone {row['vote']:>3}; with {o['jitter_leg_lengths']} leg lengths of jitter "
-              f"{row['label_jittered']:>3} (wrong: {row['wrong_jittered']})")  # fmt: skip
+              f"the vote alone {row['vote']:>3}; {jit}")  # fmt: skip
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
