@@ -132,6 +132,11 @@ def info_document(path: str) -> dict:
 
 def format_info(doc: dict) -> str:
     lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
+    if not doc["scheme"].get("root_turn_smooth"):
+        lines.append(
+            "  built with single-frame headings (before root_turn_smooth, or with it 0): a "
+            "jittery capture reads as turning; rebuild it to average them"
+        )
     for label, n in doc["labels"].items():
         rule = doc["rule_labels"].get(label)
         lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))

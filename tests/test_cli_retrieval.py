@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
-from engine.library import load_library
+from engine.features import PartitionScheme
+from engine.library import load_library, save_library
 from replay.cli import main
+from replay.demo import demo_library_path
 
 from conftest import DATA, small_rows
 
@@ -275,3 +278,13 @@ def test_json_output_is_standard_json_with_null_for_infinite_distances(capsys):
     for argv in (("label", "sample:run", "--json"), ("library", "info", "sample:demo", "--json")):
         code, out, _ = run(capsys, *argv)
         assert code == 0 and strict(out)
+
+
+def test_info_says_when_a_library_was_built_with_single_frame_headings(capsys, tmp_path):
+    code, out, _ = run(capsys, "library", "info", "sample:demo")
+    assert code == 0 and "single-frame headings" not in out
+    lib = load_library(demo_library_path())
+    old = tmp_path / "old.lib"
+    save_library(replace(lib, scheme=PartitionScheme(root_turn_smooth=0.0)), old)
+    code, out, _ = run(capsys, "library", "info", old)
+    assert code == 0 and "built with single-frame headings" in out
