@@ -48,6 +48,7 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
         timeout=args.timeout,
         queue=args.queue,
         keyspaces=args.keyspaces,
+        hold=args.hold,
     )
 
 
@@ -462,6 +463,13 @@ def add_commands(sub) -> None:
     p.add_argument("--up", default="+y", metavar="AXIS", help="up axis of incoming positions")
     p.add_argument(
         "--timeout", type=float, default=3.0, metavar="S", help="silence before a performer is lost"
+    )
+    p.add_argument(
+        "--hold",
+        type=float,
+        default=SessionSettings.hold,
+        metavar="S",
+        help="seconds a joint the sender lost (NaN) keeps its last position",
     )
     p.add_argument(
         "--queue", type=int, default=1024, metavar="N", help="frames queued per performer"

@@ -153,3 +153,11 @@ def test_the_stats_table_shows_held_and_dropped_frames():
     header, row = format_stats(snap).splitlines()[:2]
     assert header.split()[:6] == ["performer", "frames", "dropped", "order", "held", "resets"]
     assert row.split()[:6] == ["cam", "900", "7", "1", "40", "1"]
+
+
+def test_serve_takes_how_long_a_lost_joint_is_held():
+    from replay.cli import build_parser
+    from replay.cli_stream import session_settings
+
+    assert session_settings(build_parser().parse_args(["serve"])).hold == 1.0
+    assert session_settings(build_parser().parse_args(["serve", "--hold", "0.25"])).hold == 0.25
