@@ -232,10 +232,8 @@ class OnlineCodes:
                 raise ValueError(f"a frame must have shape (16, 3), got {frame.shape}")
             if not np.isfinite(frame).all():
                 raise ValueError(f"frame {self.n_frames} has a NaN or infinite coordinate")
-        one = self._one
-        _push_kernel(self._ring, self._lefts, self.n_frames, self.history, frame, *self._computer._args, one, 0, one, 0)  # fmt: skip
-        self.n_frames += 1
-        return one[0]
+        self.push_into(frame, self._one, 0, self._one, 0)
+        return self._one[0]
 
     def last_frame(self) -> np.ndarray:
         """The positions ``(16, 3)`` of the last frame pushed (a view; needs one)."""
