@@ -40,6 +40,7 @@ from pathlib import Path
 
 from engine.clip import load_clip
 from engine.errors import LibraryError
+from engine.features import PartitionScheme
 from engine.library import (
     build_library,
     clip_sequences,
@@ -130,13 +131,22 @@ def info_document(path: str) -> dict:
     }
 
 
+def heading_hint(scheme: PartitionScheme | dict) -> str | None:
+    """A note when a library's scheme takes single-frame headings (built before
+    ``root_turn_smooth``, or with it 0): its codes, and so the live codes, are so."""
+    smooth = scheme.get("root_turn_smooth") if isinstance(scheme, dict) else scheme.root_turn_smooth
+    if smooth:
+        return None
+    return (
+        "built with single-frame headings, so its codes and a query's are too (a jittery "
+        "capture reads as turning); rebuild it to average them"
+    )
+
+
 def format_info(doc: dict) -> str:
     lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
-    if not doc["scheme"].get("root_turn_smooth"):
-        lines.append(
-            "  built with single-frame headings (before root_turn_smooth, or with it 0): a "
-            "jittery capture reads as turning; rebuild it to average them"
-        )
+    if hint := heading_hint(doc["scheme"]):
+        lines.append(f"  {hint}")
     for label, n in doc["labels"].items():
         rule = doc["rule_labels"].get(label)
         lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))

@@ -27,6 +27,7 @@ from engine.library import load_library
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from replay.cli import code_letters, json_line
+from replay.cli_retrieval import heading_hint
 from stream import wire
 from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
@@ -121,17 +122,6 @@ def window_hint(library, window: float) -> str | None:
     )
 
 
-def heading_hint(library) -> str | None:
-    """A note when the library was built with single-frame headings (before
-    ``root_turn_smooth``): the live codes follow its scheme, so they are too."""
-    if library.scheme.root_turn_smooth:
-        return None
-    return (
-        "built with single-frame headings, so the live codes are too (a jittery capture "
-        "reads as turning); rebuild it to average them"
-    )
-
-
 async def _serve(args: argparse.Namespace) -> int:
     library = load_library(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
@@ -153,7 +143,7 @@ async def _serve(args: argparse.Namespace) -> int:
         )
     if library is not None and (hint := window_hint(library, args.window)):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-    if library is not None and (hint := heading_hint(library)):
+    if library is not None and (hint := heading_hint(library.scheme)):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     async with Service(library, settings, session_settings(args), workers=args.workers) as svc:
         loop = asyncio.get_running_loop()

@@ -288,7 +288,7 @@ def test_info_says_when_a_library_was_built_with_single_frame_headings(capsys, t
     save_library(replace(lib, scheme=PartitionScheme(root_turn_smooth=0.0)), old)
     code, out, _ = run(capsys, "library", "info", old)
     assert code == 0 and "built with single-frame headings" in out
-    from replay.cli_stream import heading_hint  # what serve says of it
+    from replay.cli_retrieval import heading_hint  # what serve says of it too
 
-    assert "rebuild it" in heading_hint(load_library(old))
-    assert heading_hint(lib) is None
+    assert "rebuild it" in heading_hint(load_library(old).scheme)
+    assert heading_hint(lib.scheme) is None
