@@ -55,7 +55,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from engine import load_clip  # noqa: E402
-from engine.features import space_codes  # noqa: E402
+from engine.features import PartitionScheme, space_codes  # noqa: E402
 from engine.library import build_library, clip_sequences, element_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
@@ -303,44 +303,56 @@ JITTERS = (0.025, 0.05)
 
 def other_performers(args) -> dict:
     """Dataset-1 (other performers, 13 other styles) walks, runs and dashes against a library
-    of every second dataset-2 clip: the label, and the nearest clips' vote alone."""
+    of every second dataset-2 clip: the label, and the nearest clips' vote alone; also with
+    ``JITTERS``, and (``single_frame_headings``) the same with a library and codes whose
+    root heading comes from single frames (``root_turn_smooth=0``), on the same noise."""
     with open(DATA / "manifest.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    lib_rows = [r for r in rows if r["dataset"] == "dataset-2"][::2]
-    lib = build_library(
-        [(DATA / r["path"], r["content"]) for r in lib_rows],
-        wrap=lambda xs: progress(xs, label="library dataset-2"),
-    )
-    lib = train(lib, train_settings(args))
+    lib_items = [(DATA / r["path"], r["content"]) for r in rows if r["dataset"] == "dataset-2"][::2]
+    libs = {}
+    for name, scheme in (
+        ("averaged", None),
+        ("single_frame_headings", PartitionScheme(root_turn_smooth=0.0)),
+    ):
+        lib = build_library(
+            lib_items, scheme, wrap=lambda xs, n=name: progress(xs, label=f"library {n}")
+        )
+        libs[name] = train(lib, train_settings(args))
     queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
-    out: dict = {"library_clips": len(lib), "jitter_leg_lengths": list(JITTERS), "contents": {}}
+    out: dict = {"library_clips": len(libs["averaged"]), "jitter_leg_lengths": list(JITTERS),
+                 "contents": {}, "single_frame_headings": {}}  # fmt: skip
     rng = np.random.default_rng(args.seed)
     for r in progress(queries, label="dataset-1"):
-        clip = load_clip(DATA / r["path"], lib.scheme)
+        clip = load_clip(DATA / r["path"], libs["averaged"].scheme)
         want = OTHER_PERFORMERS[r["content"]]
-        row = out["contents"].setdefault(
-            r["content"],
-            {"as": want, "queries": 0, "label": 0, "vote": 0,
-             "jittered": {str(j): {"label": 0, "wrong": {}} for j in JITTERS}},
-        )  # fmt: skip
-        row["queries"] += 1
-        versions = [(clip.codes, None)]
-        for j in JITTERS:
-            noise = rng.normal(0.0, j * clip.body.scale, clip.model_positions.shape)
-            versions.append((space_codes(clip.model_positions + noise, clip.body, lib.scheme), j))
-        for codes, j in versions:
-            fps, eps = clip.body.fps, clip.keyspaces.min_frames
-            rule = query_rule(codes, fps, eps)
-            seqs = element_sequences(codes, fps, eps)
-            res = query(lib, seqs, top=args.top, mode="cascade", rule=rule)
-            if j is None:
-                row["label"] += res.label == want
-                row["vote"] += res.stats["knn_label"] == want
-                continue
-            cell = row["jittered"][str(j)]
-            cell["label"] += res.label == want
-            if res.label != want:
-                cell["wrong"][res.label] = cell["wrong"].get(res.label, 0) + 1
+        noises = [rng.normal(0.0, j * clip.body.scale, clip.model_positions.shape) for j in JITTERS]
+        fps, eps = clip.body.fps, clip.keyspaces.min_frames
+        for name, lib in libs.items():
+            table = out["contents"] if name == "averaged" else out["single_frame_headings"]
+            row = table.setdefault(
+                r["content"],
+                {"as": want, "queries": 0, "label": 0, "vote": 0,
+                 "jittered": {str(j): {"label": 0, "wrong": {}} for j in JITTERS}},
+            )  # fmt: skip
+            row["queries"] += 1
+            versions = [(space_codes(clip.model_positions, clip.body, lib.scheme), None)]
+            for j, noise in zip(JITTERS, noises, strict=True):
+                versions.append(
+                    (space_codes(clip.model_positions + noise, clip.body, lib.scheme), j)
+                )
+            for codes, j in versions:
+                rule = query_rule(codes, fps, eps)
+                res = query(
+                    lib, element_sequences(codes, fps, eps), top=args.top, mode="cascade", rule=rule
+                )
+                if j is None:
+                    row["label"] += res.label == want
+                    row["vote"] += res.stats["knn_label"] == want
+                    continue
+                cell = row["jittered"][str(j)]
+                cell["label"] += res.label == want
+                if res.label != want:
+                    cell["wrong"][res.label] = cell["wrong"].get(res.label, 0) + 1
     return out
 
 
@@ -417,6 +429,9 @@ def print_report(report: dict) -> None:
                         for j, c in row["jittered"].items())  # fmt: skip
         print(f"  {content:<6} as {row['as']:<5} {row['queries']:>3} clips: label right {row['label']:>3}, "
               f"the vote alone {row['vote']:>3}; {jit}")  # fmt: skip
+        old = o["single_frame_headings"][content]
+        jit = "; ".join(f"{j}: {c['label']}" for j, c in old["jittered"].items())
+        print(f"{'':>10} single-frame headings: label right {old['label']:>3}; with jitter {jit}")
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)

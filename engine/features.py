@@ -129,12 +129,12 @@ class PartitionScheme:
             about one stride, so that the swing of the hips cancels.
         root_turn_smooth: seconds of frames up to each end of that window
             whose hip directions are averaged into the heading there: camera-based
-            capture jitters, and with single frames 2 cm of jitter on every joint
-            made most straight walks of other performers turning ones. Half a
-            stride (0.5 s): 0.2 s held up to 2 cm, spans from 0.4 to 0.7 s held
-            up to 4 cm alike, clean clips labelled the same at all of them (a
-            scratch check); a longer span notices a turn later. 0 takes single
-            frames (libraries written before this setting existed were built so).
+            capture jitters, and with single frames 2 or 4 cm of jitter on every
+            joint made most straight walks of other performers turning ones
+            (``benchmarks/eval_retrieval.py``, other performers; README). Half a
+            stride: shorter spans held less jitter, longer ones notice a turn
+            later. 0 takes single frames (libraries written before this setting
+            existed were built so).
         root_forward_speed: body units per second; root front bit threshold.
         root_turn_rate: radians per second of heading change; root left bit
             (turning left) and high bit (turning right) threshold.
