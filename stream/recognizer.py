@@ -418,7 +418,10 @@ class Recognizer:
         p = packet.performer
         if type(packet) is Frame and self._units == 1.0:  # the common case first
             session = self.sessions.get(p) or self._session(p, packet)
-            outs = session.push(packet.t, packet.index, packet.joints, packet.lost)
+            if packet.lost:
+                self._push_lost(session, packet, packet.joints, arrived)
+                return
+            outs = session.push(packet.t, packet.index, packet.joints)
             if outs:
                 self._deliver(p, outs, arrived)
             return
@@ -437,8 +440,28 @@ class Recognizer:
                 packet.joints * self.settings.units if self.settings.units != 1.0 else packet.joints
             )
         session = self._session(p, packet)
-        lost = type(packet) is Frame and packet.lost
-        self._deliver(p, session.push(packet.t, packet.index, joints, lost), arrived)
+        if type(packet) is Frame and packet.lost:
+            self._push_lost(session, packet, joints, arrived)
+            return
+        self._deliver(p, session.push(packet.t, packet.index, joints), arrived)
+
+    def _push_lost(
+        self, session: Session, packet: Frame, joints: np.ndarray, arrived: float
+    ) -> None:
+        """A frame with a joint the sender lost: held by the session, or dropped (logged at
+        most once a second per performer, counted in its ``lost_joint``)."""
+        before = session.counts["lost_joint"]
+        self._deliver(packet.performer, session.push(packet.t, packet.index, joints, True), arrived)
+        if session.counts["lost_joint"] > before:
+            now = time.monotonic()
+            key = f"lost_joint {packet.performer}"
+            if now - self._log_times.get(key, -1e9) >= 1.0:
+                self._log_times[key] = now
+                log.warning(
+                    "%s: frame %d dropped: a joint lost (NaN) for more than %g s, or before any "
+                    "frame gave it (%d so far)", packet.performer, packet.index,
+                    session.settings.hold, session.counts["lost_joint"],
+                )  # fmt: skip
 
     def _deliver(self, p: str, outs: list, arrived: float) -> None:
         for out in outs:

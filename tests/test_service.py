@@ -699,3 +699,29 @@ async def test_a_camera_that_loses_a_hand_is_still_recognized(demo_lib):
     assert camera["frames"] == clip.motion.n_frames and camera["held"] == len(lost)
     assert camera["lost_joint"] == 0 and snap["malformed"] == {}
     assert rule_labels(box, "camera") == rule_labels(box, "whole")
+
+
+async def test_a_joint_lost_too_long_drops_frames_with_one_log_line_and_the_session_goes_on(caplog):
+    from stream.recognizer import LabelEvent, Recognizer
+
+    clip = load_clip(sample_path("walk"))
+    fps = clip.motion.fps
+    hand = MODEL_JOINTS.index("l_hand")
+    with caplog.at_level("WARNING", logger="mocaprec.recognizer"):
+        async with Recognizer(None) as rec:
+            events = rec.events()
+            for i, joints in enumerate(clip.model_positions * 0.01):
+                lost = 60 <= i < 150  # 3 s without the hand: held 1 s, then dropped
+                if lost:
+                    joints = joints.copy()
+                    joints[hand] = np.nan
+                rec.feed(wire.Frame("cam", i / fps, i, joints))  # validated() sees the NaN
+                await asyncio.sleep(0)
+            await asyncio.sleep(0.1)
+            snap = rec.snapshot()
+    counts = snap["performers"]["cam"]
+    assert counts["held"] == 31 and counts["lost_joint"] == 59 and snap["malformed"] == {}
+    lines = [r.getMessage() for r in caplog.records if "dropped: a joint lost" in r.getMessage()]
+    assert lines and lines[0].startswith("cam: frame 91 dropped") and len(lines) <= 4
+    labels = [e for e in [e async for e in events] if isinstance(e, LabelEvent) and e.t > 150 / fps]
+    assert labels and labels[-1].label == "walk"  # after the hand is back
