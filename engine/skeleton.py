@@ -10,12 +10,13 @@ Model joints, in the order used everywhere (arrays, JSON, the wire)::
 clavicle; "hip" is the top of the thigh; "spine" is the chest, where neck and
 arms branch off. Source joints are found by name (case-insensitive, for the
 Bandai, Mixamo, CMU, Rokoko, VMC/Unity, VRoid, Unreal, OptiTrack Motive, 3ds Max
-Biped, Xsens, SMPL, Kinect and DAZ Genesis conventions: ``Hand_L``, ``LeftHand``,
+Biped, Xsens, SMPL, Kinect, DAZ Genesis and Blender Rigify conventions: ``Hand_L``, ``LeftHand``,
 ``mixamorig:LeftHand``, ``lhand``, ``L_Wrist``, ``Bip01 L Hand``, ``WRIST_LEFT``,
 ``lShldrBend``, ``J_Bip_L_Hand``, ``hand_l``, ``LFArm`` …; a prefix shared by every
 joint, such as Motive's asset name ``Skeleton1_``, is read past)
 and by structure where names leave a choice (spine = the joint where neck and
-both arms meet), or given explicitly by a JSON mapping file
+both arms meet) or say nothing (neck and head: the chain leaving the arms'
+meeting point towards neither arm), or given explicitly by a JSON mapping file
 ``{"root": "Hips", "spine": "Chest", ...}``.
 """
 
@@ -180,6 +181,45 @@ def _common_ancestor(indices: Sequence[int], parents: np.ndarray) -> int | None:
     return None
 
 
+def _neck_and_head_by_structure(found: dict[str, int], parents: np.ndarray) -> None:
+    """Neck and head where their names say nothing (Blender Rigify's ``DEF-spine.004`` …
+    ``.006``): the chain leaving the joint where the arms meet that leads to neither arm
+    nor leg, its first joint the neck and the end of its unbranched run the head (where a
+    face rig branches off). Of several such chains (breast bones) the longest. Sets only
+    what is missing, and nothing when there is no chain of two joints."""
+    limbs = [found.get(k) for k in ("l_shoulder", "r_shoulder")]
+    if None in limbs:
+        return
+    chest = _common_ancestor(limbs, parents)
+    if chest is None:
+        return
+    children: dict[int, list[int]] = {}
+    for j, p in enumerate(parents.tolist()):
+        children.setdefault(p, []).append(j)
+    taken = [found[k] for k in ("l_shoulder", "r_shoulder", "l_hip", "r_hip") if k in found]
+
+    def run(j: int) -> list[int]:
+        chain = [j]
+        while len(children.get(chain[-1], [])) == 1:
+            chain.append(children[chain[-1]][0])
+        return chain
+
+    if "neck" in found:  # named, and the head not: the end of the neck's run
+        chain = run(found["neck"])
+        if len(chain) >= 2:
+            found["head"] = chain[-1]
+        return
+    chains = [
+        run(c)
+        for c in children.get(chest, [])
+        if not any(t == c or _is_descendant(t, c, parents) for t in taken)
+    ]
+    chains = [c for c in chains if len(c) >= 2]
+    if chains:
+        chain = max(chains, key=len)  # the first of the longest, in file order
+        found["neck"], found["head"] = chain[0], chain[-1]
+
+
 def map_skeleton(
     names: Sequence[str],
     parents: Sequence[int] | np.ndarray,
@@ -253,6 +293,8 @@ def map_skeleton(
                 found[model] = options[0]
     if "neck" not in found and "head" in found and parents[found["head"]] >= 0:
         found["neck"] = int(parents[found["head"]])
+    if not ("neck" in found and "head" in found):
+        _neck_and_head_by_structure(found, parents)
 
     if "root" not in found:
         options = [j for j in candidates(None, _CENTRE_BASES["root"])]

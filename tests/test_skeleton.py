@@ -174,6 +174,24 @@ VROID = (  # VRoid / VRM models over VMC: J_Bip_ and a side or centre letter
     + limbs("R", ["J_Bip_{s}_UpperLeg", "J_Bip_{s}_LowerLeg", "J_Bip_{s}_Foot", "J_Bip_{s}_ToeBase"], "J_Bip_C_Hips")
 )  # fmt: skip
 
+RIGIFY = (  # Blender Rigify's deform bones: spine.004 is the neck, .006 the head (its face rig below)
+    [("DEF-spine", None), ("DEF-spine.001", "DEF-spine"), ("DEF-spine.002", "DEF-spine.001"),
+     ("DEF-spine.003", "DEF-spine.002"), ("DEF-spine.004", "DEF-spine.003"), ("DEF-spine.005", "DEF-spine.004"),
+     ("DEF-spine.006", "DEF-spine.005"), ("DEF-jaw", "DEF-spine.006"), ("DEF-ear.L", "DEF-spine.006"),
+     ("DEF-ear.R", "DEF-spine.006"), ("DEF-breast.L", "DEF-spine.003"), ("DEF-breast.R", "DEF-spine.003"),
+     ("DEF-pelvis.L", "DEF-spine"), ("DEF-pelvis.R", "DEF-spine")]
+    + limbs("L", ["DEF-thigh.{s}", "DEF-thigh.{s}.001", "DEF-shin.{s}", "DEF-shin.{s}.001", "DEF-foot.{s}",
+                  "DEF-toe.{s}"], "DEF-spine")
+    + limbs("R", ["DEF-thigh.{s}", "DEF-thigh.{s}.001", "DEF-shin.{s}", "DEF-shin.{s}.001", "DEF-foot.{s}",
+                  "DEF-toe.{s}"], "DEF-spine")
+    + limbs("L", ["DEF-shoulder.{s}", "DEF-upper_arm.{s}", "DEF-upper_arm.{s}.001", "DEF-forearm.{s}",
+                  "DEF-forearm.{s}.001", "DEF-hand.{s}", "DEF-f_index.01.{s}"], "DEF-spine.003")
+    + [("DEF-thumb.01.L", "DEF-hand.L")]
+    + limbs("R", ["DEF-shoulder.{s}", "DEF-upper_arm.{s}", "DEF-upper_arm.{s}.001", "DEF-forearm.{s}",
+                  "DEF-forearm.{s}.001", "DEF-hand.{s}", "DEF-f_index.01.{s}"], "DEF-spine.003")
+    + [("DEF-thumb.01.R", "DEF-hand.R")]
+)  # fmt: skip
+
 
 def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Left", right="Right"):
     out = {
@@ -226,9 +244,11 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
                           "{s}Shin", "{s}Foot", "L", "R")),
         (VROID, expected("J_Bip_", "C_Hips", "C_UpperChest", "C_Neck", "C_Head", "{s}_UpperArm", "{s}_LowerArm",
                          "{s}_Hand", "{s}_UpperLeg", "{s}_LowerLeg", "{s}_Foot", "L", "R")),
+        (RIGIFY, expected("DEF-", "spine", "spine.003", "spine.004", "spine.006", "upper_arm.{s}", "forearm.{s}",
+                          "hand.{s}", "thigh.{s}", "shin.{s}", "foot.{s}", "L", "R")),
     ],
     ids=["mixamo", "cmu-bvh", "cmu-asf", "xsens", "smpl", "kinect-v2", "azure-kinect", "daz", "rokoko",
-         "vmc", "biped", "unreal", "motive", "vroid"],
+         "vmc", "biped", "unreal", "motive", "vroid", "rigify"],
 )  # fmt: skip
 def test_common_skeleton_conventions(spec, want):
     names, parents = tree(spec)
@@ -248,6 +268,20 @@ def test_shoulder_named_joint_is_the_joint_when_there_is_no_upper_arm():
     assert got["r_hand"] == "r_wrist"
     assert got["l_foot"] == "l_ankle"
     assert got["spine"] == "chest"
+
+
+def test_head_by_structure_at_the_end_of_the_neck():
+    # a neck by name, a head by no known name: the end of the neck's unbranched run
+    names, parents = tree(
+        [("pelvis", None), ("chest", "pelvis"), ("neck", "chest"), ("neck2", "neck"), ("cranium", "neck2"),
+         ("jaw", "cranium"), ("brow", "cranium")]
+        + limbs("l", ["{s}_upperarm", "{s}_forearm", "{s}_hand"], "chest")
+        + limbs("r", ["{s}_upperarm", "{s}_forearm", "{s}_hand"], "chest")
+        + limbs("l", ["{s}_thigh", "{s}_shin", "{s}_foot"], "pelvis")
+        + limbs("r", ["{s}_thigh", "{s}_shin", "{s}_foot"], "pelvis")
+    )  # fmt: skip
+    got = map_skeleton(names, parents).mapping
+    assert (got["neck"], got["head"], got["spine"]) == ("neck", "cranium", "chest")
 
 
 def test_unmappable_skeleton_lists_missing_and_seen():
