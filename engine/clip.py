@@ -6,6 +6,7 @@ whole clip, so that the CLI, the library and the tests all see the same result.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,10 +19,13 @@ from engine.skeleton import (
     SkeletonMap,
     axis_vector,
     detect_up_axis,
+    knees_bend_backwards,
     leg_length_from_offsets,
     load_mapping,
     map_skeleton,
 )
+
+log = logging.getLogger("mocaprec.clip")
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,7 +34,9 @@ class ClipFeatures:
 
     ``model_positions`` ``(n_frames, 16, 3)`` in file units; ``up_axis`` like
     ``+y``; ``body`` the up vector, leg length (file units) and fps; ``codes``
-    ``(n_frames, 16)`` uint8; ``keyspaces`` per model joint.
+    ``(n_frames, 16)`` uint8; ``keyspaces`` per model joint; ``sides_swapped``
+    whether the named sides were exchanged because the knees bent backwards
+    (:func:`engine.skeleton.knees_bend_backwards`).
     """
 
     motion: Motion
@@ -41,6 +47,7 @@ class ClipFeatures:
     model_positions: np.ndarray
     codes: np.ndarray
     keyspaces: Keyspaces
+    sides_swapped: bool = False
 
 
 def clip_features(
@@ -50,7 +57,10 @@ def clip_features(
     mapping: dict[str, str] | str | Path | None = None,
     up: str | None = None,
 ) -> ClipFeatures:
-    """Features of a loaded clip. ``mapping`` is a dict or a JSON mapping file; ``up`` overrides detection."""
+    """Features of a loaded clip. ``mapping`` is a dict or a JSON mapping file; ``up`` overrides
+    detection. Without a mapping, a clip whose knees bend backwards is read with its sides
+    exchanged (a mirrored capture, or sides named from the viewer's side), with a warning;
+    a mapping is taken as given."""
     scheme = scheme or PartitionScheme()
     if mapping is not None and not isinstance(mapping, dict):
         mapping = load_mapping(mapping)
@@ -61,11 +71,21 @@ def clip_features(
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
     scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
+    swapped = not mapping and knees_bend_backwards(model, up_vec, scale)
+    if swapped:
+        log.warning(
+            "%s: the knees bend backwards with the sides as named (a mirrored capture, or left "
+            "and right named from the viewer's side): reading left as right and right as left; "
+            "give a mapping file to read the names as they are",
+            motion.source,
+        )
+        smap = smap.with_sides_swapped()
+        model = smap.model_positions(motion.positions)
     body = BodyParams(tuple(float(x) for x in up_vec), scale, motion.fps)
     codes = space_codes(model, body, scheme)
     ks = keyspaces(codes, motion.fps, scheme.noise_frames(motion.fps), final=True)
     return ClipFeatures(
-        motion, smap, up if len(up) == 2 else "+" + up, body, scheme, model, codes, ks
+        motion, smap, up if len(up) == 2 else "+" + up, body, scheme, model, codes, ks, swapped
     )
 
 

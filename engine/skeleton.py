@@ -54,6 +54,11 @@ MODEL_JOINTS: tuple[str, ...] = (
 )
 MODEL_INDEX: dict[str, int] = {name: i for i, name in enumerate(MODEL_JOINTS)}
 N_MODEL = len(MODEL_JOINTS)
+#: model joint k's other side (itself for root, spine, neck and head)
+_MIRROR: tuple[int, ...] = tuple(
+    MODEL_INDEX[{"l": "r", "r": "l"}[m[0]] + m[1:]] if m[:2] in ("l_", "r_") else k
+    for k, m in enumerate(MODEL_JOINTS)
+)
 
 # Base names per sided model part, best first. "shoulder" comes last for the
 # shoulder joint: in Bandai, Mixamo, Rokoko and Unity skeletons it names the
@@ -154,6 +159,10 @@ class SkeletonMap:
     def model_positions(self, positions: np.ndarray) -> np.ndarray:
         """``(n_frames, 16, 3)`` model joint positions from ``(n_frames, n_source, 3)``."""
         return np.ascontiguousarray(positions[:, list(self.indices)])
+
+    def with_sides_swapped(self) -> SkeletonMap:
+        """The same joints with left and right exchanged (``l_hand`` takes ``r_hand``'s joint)."""
+        return SkeletonMap(tuple(self.indices[k] for k in _MIRROR), self.source_names)
 
 
 def _ancestors(index: int, parents: np.ndarray) -> list[int]:
@@ -388,6 +397,44 @@ def detect_up_axis(model_positions: np.ndarray) -> str:
     mean = (trunk / np.where(norms > 0, norms, 1.0)).mean(axis=0)
     i = int(np.argmax(np.abs(mean)))
     return ("+" if mean[i] >= 0 else "-") + "xyz"[i]
+
+
+#: a knee this far off its hip–ankle line (leg lengths) is bent, not jitter
+KNEE_BENT = 0.03
+#: the share of bent-knee frames that must bend backwards before the sides are swapped
+KNEE_BACKWARDS = 0.9
+
+
+def knees_bend_backwards(model_positions: np.ndarray, up: np.ndarray, scale: float) -> bool:
+    """Whether the knees bend backwards in the body frame, i.e. left and right are exchanged.
+
+    Forward is left × up with left from the hips, so a mirrored (left-handed)
+    capture, or a skeleton whose sides are named from the viewer's side, reads
+    forward as backward: walks would be backward walks. Knees only bend forward;
+    in every Bandai clip (1 of 3 measured) each frame with a knee over
+    ``KNEE_BENT`` off its hip–ankle line had it in front. True when at least
+    ``KNEE_BACKWARDS`` of such frames have it behind, and there are at least 10
+    of them (a standing clip, or one of jitter only, decides nothing).
+    """
+    pos = np.asarray(model_positions, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64)
+    left = pos[:, MODEL_INDEX["l_hip"]] - pos[:, MODEL_INDEX["r_hip"]]
+    left = left - (left @ up)[:, None] * up
+    norm = np.linalg.norm(left, axis=1)
+    ok = norm > 1e-9 * scale
+    forward = np.cross(left[ok] / norm[ok, None], up)
+    offsets = []
+    for side in ("l", "r"):
+        hip, knee, ankle = (pos[ok, MODEL_INDEX[f"{side}_{j}"]] for j in ("hip", "knee", "foot"))
+        axis = ankle - hip
+        length = np.linalg.norm(axis, axis=1, keepdims=True)
+        axis = axis / np.where(length > 0, length, 1.0)
+        thigh = knee - hip
+        off = thigh - (thigh * axis).sum(axis=1, keepdims=True) * axis  # off the hip–ankle line
+        offsets.append((off * forward).sum(axis=1) / scale)
+    ahead = np.concatenate(offsets) if offsets else np.zeros(0)
+    bent = np.abs(ahead) > KNEE_BENT
+    return bool(bent.sum() >= 10 and (ahead[bent] < 0).mean() >= KNEE_BACKWARDS)
 
 
 def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: SkeletonMap) -> float:

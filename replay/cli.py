@@ -94,6 +94,7 @@ def inspect_document(clip: ClipFeatures) -> dict:
         "joints": m.names,
         "hierarchy": nodes,
         "mapping": clip.smap.mapping,
+        "sides_swapped": clip.sides_swapped,
         "up_axis": clip.up_axis,
         "leg_length": clip.body.scale,
     }
@@ -106,7 +107,12 @@ def format_inspect(doc: dict) -> str:
         f"  {doc['frames']} frames at {doc['fps']:g} fps ({doc['duration']:.2f} s), "
         f"{len(doc['joints'])} joints, up axis {doc['up_axis']}, "
         f"leg length {doc['leg_length']:.4g} file units",
-        "  16-joint model:",
+        "  16-joint model"
+        + (
+            " (sides read exchanged: the knees bent backwards as named):"
+            if doc["sides_swapped"]
+            else ":"
+        ),
     ]
     for model, source in doc["mapping"].items():
         lines.append(f"    {model:<11} = {source}")

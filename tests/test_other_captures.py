@@ -3,15 +3,22 @@ three rotation channels in another order. Everything downstream must not notice.
 
 from __future__ import annotations
 
+import dataclasses
+import gzip
+import logging
+import re
+
 import numpy as np
 import pytest
 from test_kinematics import rewrite
 
 from engine import load_bvh, load_clip
+from engine.clip import clip_features
 from engine.features import PartitionScheme, space_codes
 from engine.library import clip_sequences
 from engine.retrieval import query
 from engine.semantics import clip_label
+from engine.skeleton import knees_bend_backwards
 
 from conftest import DATA
 
@@ -105,3 +112,76 @@ def test_capture_jitter_does_not_turn_a_straight_walk(name, data_dir):
         codes = space_codes(clip.model_positions + jitter, clip.body, scheme)
         labels[smooth] = clip_label(codes, clip.body.fps, clip.keyspaces.min_frames)
     assert labels == {0.0: "walk-turn-right", PartitionScheme().root_turn_smooth: "walk"}
+
+
+def _sides_renamed(src, tmp_path):
+    """The clip with each joint's side named from the viewer's side (``Hand_L`` ↔ ``Hand_R``)."""
+    text = gzip.decompress(src.read_bytes()).decode()
+    text = re.sub(r"^(\s*(?:JOINT|ROOT) \S+_)([LR])$", lambda m: m[1] + "RL"[m[2] == "R"], text,
+                  flags=re.M)  # fmt: skip
+    out = tmp_path / src.name.replace(".bvh.gz", "_viewer_sides.bvh")
+    out.write_text(text)
+    return out
+
+
+def test_sides_named_from_the_viewer_are_read_exchanged(tmp_path, data_dir, caplog):
+    """Forward is left × up: with the sides exchanged a walk reads as a backward walk. The
+    knees bend backwards then, which no knee does: the sides are read exchanged, with a warning."""
+    src = DATA / "dataset-2" / "dataset-2_walk_masculine_001.bvh.gz"
+    other = _sides_renamed(src, tmp_path)
+    original = load_clip(src)
+    with caplog.at_level(logging.WARNING, logger="mocaprec.clip"):
+        clip = load_clip(other)
+    assert clip.sides_swapped and not original.sides_swapped
+    assert clip.smap.mapping["l_hand"] == "Hand_R" and clip.smap.mapping["r_foot"] == "Foot_L"
+    assert np.array_equal(clip.codes, original.codes)
+    assert any(other.name in r.getMessage() and "knees" in r.getMessage() for r in caplog.records)
+    # a mapping file is the user's word: the names as they are, and the walk reads backwards
+    as_named = load_clip(other, mapping=original.smap.mapping)
+    assert not as_named.sides_swapped
+    assert clip_label(as_named.codes, as_named.body.fps, as_named.keyspaces.min_frames) != "walk"
+
+
+@pytest.mark.parametrize(
+    ("name", "content"), [("walk_normal_001", "walk"), ("run_normal_001", "run")]
+)
+def test_a_mirrored_capture_reads_as_itself_mirrored(name, content, data_dir):
+    """A left-handed capture (one horizontal axis the other way) is the mirror image of the
+    motion: read with the sides exchanged it is a right-handed one, and a walk is a walk."""
+    m = load_bvh(DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz")
+    mirrored = dataclasses.replace(m, positions=m.positions * np.array([1.0, 1.0, -1.0]))
+    clip = clip_features(mirrored)
+    assert clip.sides_swapped
+    assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
+    if content == "walk":  # read as named, it walks backwards: no walk (a run is fast either way)
+        as_named = clip_features(mirrored, mapping=clip_features(m).smap.mapping)
+        assert (
+            clip_label(as_named.codes, as_named.body.fps, as_named.keyspaces.min_frames) != "walk"
+        )
+
+
+@pytest.mark.parametrize("name", ["dataset-1_bow_normal_001", "dataset-1_call_normal_001"])
+def test_standing_with_jitter_decides_nothing(name, data_dir):
+    """Knees that hardly bend, under 4 cm of jitter: bent either way at random, not swapped."""
+    clip = load_clip(DATA / "dataset-1" / f"{name}.bvh.gz")
+    noise = np.random.default_rng(0).normal(0, 0.05 * clip.body.scale, clip.model_positions.shape)
+    up = np.asarray(clip.body.up)
+    assert not knees_bend_backwards(clip.model_positions + noise, up, clip.body.scale)
+
+
+def test_no_bandai_clip_reads_with_its_sides_exchanged(data_dir):
+    """Every clip of the dataset, as shipped and under 4 cm of jitter: no knee test may come
+    out backwards (a false one would read every walk of the clip as a backward walk)."""
+    rng = np.random.default_rng(0)
+    paths = sorted(DATA.glob("dataset-*/*.bvh.gz"))
+    assert len(paths) == 2247
+    swapped = []
+    for path in paths:
+        clip = load_clip(path)
+        noise = rng.normal(0, 0.05 * clip.body.scale, clip.model_positions.shape)
+        up = np.asarray(clip.body.up)
+        if clip.sides_swapped or knees_bend_backwards(
+            clip.model_positions + noise, up, clip.body.scale
+        ):
+            swapped.append(path.name)
+    assert swapped == []
