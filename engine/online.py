@@ -240,6 +240,14 @@ class OnlineCodes:
         t = self.n_frames - 1
         return self._ring[t % self.history if t >= self.history else t]
 
+    def recent(self) -> np.ndarray:
+        """The last ``min(n_frames, history)`` frames pushed ``(k, 16, 3)``, oldest first (a view)."""
+        t, h = self.n_frames - 1, self.history
+        if t >= h:
+            k = t % h
+            return self._ring[k + 1 : k + 1 + h]
+        return self._ring[: t + 1]
+
     def push_into(
         self, frame: np.ndarray, out: np.ndarray, row: int, out2: np.ndarray, row2: int
     ) -> None:

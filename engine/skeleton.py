@@ -55,7 +55,7 @@ MODEL_JOINTS: tuple[str, ...] = (
 MODEL_INDEX: dict[str, int] = {name: i for i, name in enumerate(MODEL_JOINTS)}
 N_MODEL = len(MODEL_JOINTS)
 #: model joint k's other side (itself for root, spine, neck and head)
-_MIRROR: tuple[int, ...] = tuple(
+MIRROR: tuple[int, ...] = tuple(
     MODEL_INDEX[{"l": "r", "r": "l"}[m[0]] + m[1:]] if m[:2] in ("l_", "r_") else k
     for k, m in enumerate(MODEL_JOINTS)
 )
@@ -162,7 +162,7 @@ class SkeletonMap:
 
     def with_sides_swapped(self) -> SkeletonMap:
         """The same joints with left and right exchanged (``l_hand`` takes ``r_hand``'s joint)."""
-        return SkeletonMap(tuple(self.indices[k] for k in _MIRROR), self.source_names)
+        return SkeletonMap(tuple(self.indices[k] for k in MIRROR), self.source_names)
 
 
 def _ancestors(index: int, parents: np.ndarray) -> list[int]:
@@ -405,17 +405,9 @@ KNEE_BENT = 0.03
 KNEE_BACKWARDS = 0.9
 
 
-def knees_bend_backwards(model_positions: np.ndarray, up: np.ndarray, scale: float) -> bool:
-    """Whether the knees bend backwards in the body frame, i.e. left and right are exchanged.
-
-    Forward is left × up with left from the hips, so a mirrored (left-handed)
-    capture, or a skeleton whose sides are named from the viewer's side, reads
-    forward as backward: walks would be backward walks. Knees only bend forward;
-    in every Bandai clip (1 of 3 measured) each frame with a knee over
-    ``KNEE_BENT`` off its hip–ankle line had it in front. True when at least
-    ``KNEE_BACKWARDS`` of such frames have it behind, and there are at least 10
-    of them (a standing clip, or one of jitter only, decides nothing).
-    """
+def knee_bends(model_positions: np.ndarray, up: np.ndarray, scale: float) -> tuple[int, int]:
+    """How many (knee, frame)s are bent forward and how many backward in the body frame:
+    the knee over ``KNEE_BENT`` leg lengths off its hip–ankle line, in front of it or behind."""
     pos = np.asarray(model_positions, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64)
     left = pos[:, MODEL_INDEX["l_hip"]] - pos[:, MODEL_INDEX["r_hip"]]
@@ -423,7 +415,7 @@ def knees_bend_backwards(model_positions: np.ndarray, up: np.ndarray, scale: flo
     norm = np.linalg.norm(left, axis=1)
     ok = norm > 1e-9 * scale
     forward = np.cross(left[ok] / norm[ok, None], up)
-    offsets = []
+    ahead = []
     for side in ("l", "r"):
         hip, knee, ankle = (pos[ok, MODEL_INDEX[f"{side}_{j}"]] for j in ("hip", "knee", "foot"))
         axis = ankle - hip
@@ -431,10 +423,34 @@ def knees_bend_backwards(model_positions: np.ndarray, up: np.ndarray, scale: flo
         axis = axis / np.where(length > 0, length, 1.0)
         thigh = knee - hip
         off = thigh - (thigh * axis).sum(axis=1, keepdims=True) * axis  # off the hip–ankle line
-        offsets.append((off * forward).sum(axis=1) / scale)
-    ahead = np.concatenate(offsets) if offsets else np.zeros(0)
-    bent = np.abs(ahead) > KNEE_BENT
-    return bool(bent.sum() >= 10 and (ahead[bent] < 0).mean() >= KNEE_BACKWARDS)
+        ahead.append((off * forward).sum(axis=1) / scale)
+    a = np.concatenate(ahead)
+    return int((a > KNEE_BENT).sum()), int((a < -KNEE_BENT).sum())
+
+
+def sides_exchanged(forward: int, backward: int) -> bool | None:
+    """From :func:`knee_bends` counts: True (sides exchanged), False (as named), or None while
+    fewer than 10 knees were bent or neither way holds ``KNEE_BACKWARDS`` of them."""
+    bent = forward + backward
+    if bent < 10:
+        return None
+    if backward >= KNEE_BACKWARDS * bent:
+        return True
+    return False if forward >= KNEE_BACKWARDS * bent else None
+
+
+def knees_bend_backwards(model_positions: np.ndarray, up: np.ndarray, scale: float) -> bool:
+    """Whether the knees bend backwards in the body frame, i.e. left and right are exchanged.
+
+    Forward is left × up with left from the hips, so a mirrored (left-handed)
+    capture, or a skeleton whose sides are named from the viewer's side, reads
+    forward as backward: walks would be backward walks. Knees only bend forward:
+    no Bandai clip, as shipped or under 4 cm of jitter, has its knees over
+    ``KNEE_BENT`` off the hip–ankle line behind it in ``KNEE_BACKWARDS`` of such
+    frames (a test reads them all). A standing clip, or one of jitter only,
+    decides nothing (:func:`sides_exchanged`) and is read as named.
+    """
+    return sides_exchanged(*knee_bends(model_positions, up, scale)) is True
 
 
 def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: SkeletonMap) -> float:

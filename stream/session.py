@@ -21,12 +21,19 @@ by frame and reused by any transport. Per frame, in capture time:
    clip (``mocaprec query --start --end``);
 5. with ``keyspaces`` on, each joint's new keyspace, once it has lasted ε, is
    a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
-   by one: the first starts at the session's first frame).
+   by one: the first starts at the session's first frame);
+6. until the knees have said which way they bend (a few strides), the frames
+   of each history ring are looked at once: knees bending backwards mean left
+   and right are exchanged (a left-handed sender, say Unity's coordinates, or
+   sides named from the viewer's side), and the session then takes every frame
+   with its sides exchanged, its features started afresh, as files are read
+   (:func:`engine.skeleton.knees_bend_backwards`); counted in ``sides_swapped``.
 """
 
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import statistics
 from dataclasses import dataclass
@@ -38,7 +45,15 @@ from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.semantics import RuleSettings, SemanticLabeler
-from engine.skeleton import MODEL_JOINTS, N_MODEL, axis_vector, leg_length_from_positions
+from engine.skeleton import (
+    MIRROR,
+    MODEL_JOINTS,
+    N_MODEL,
+    axis_vector,
+    knee_bends,
+    leg_length_from_positions,
+    sides_exchanged,
+)
 
 __all__ = [
     "MODES",
@@ -52,6 +67,8 @@ __all__ = [
 ]
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
+
+log = logging.getLogger("mocaprec.session")
 
 
 def metres_per_unit(text: str) -> float:
@@ -208,7 +225,7 @@ class Session:
         self._up = up or self.settings.up
         self.body: BodyParams | None = None
         self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "resets": 0, "labels": 0,
-                       "held": 0, "lost_joint": 0}  # fmt: skip
+                       "held": 0, "lost_joint": 0, "sides_swapped": 0}  # fmt: skip
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
@@ -219,6 +236,9 @@ class Session:
         self._online: OnlineCodes | None = None
         self._holding = False  # some joint is held (lost by the sender)
         self._lost_since = np.full(N_MODEL, math.nan)  # capture time each held joint was lost
+        self._mirror: np.ndarray | None = None  # MIRROR once the sides are found exchanged
+        self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
+        self._sides_decided = False
 
     # -- per frame ------------------------------------------------------------------------
 
@@ -228,6 +248,8 @@ class Session:
         ``lost``: some joint is NaN (the sender lost it): it takes its last position,
         for up to ``settings.hold`` seconds.
         """
+        if self._mirror is not None:
+            joints = joints[self._mirror]
         if lost or self._holding:
             joints = self._hold(t, joints, lost)
             if joints is None:
@@ -343,6 +365,8 @@ class Session:
         self._label_sent = -math.inf
         self._changes = KeyspaceChanges(self.min_frames) if self.settings.keyspaces else None
         self._first = (0.0, 0)  # capture time and index of the first frame, set on it
+        # the knees are looked at once a history ring (each frame once), until decided
+        self._sides_at = -1 if self._sides_decided else self._online.history
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
         k = self._n % self.window_frames
@@ -371,6 +395,35 @@ class Session:
                 self._next_query = t
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
+        if self._n == self._sides_at:
+            self._check_sides(t, index)
+
+    def _check_sides(self, t: float, index: int) -> None:
+        """Tally the knees of the history ring's frames; once they bend backwards, take the
+        frames with their sides exchanged from now on, the features started afresh."""
+        if self._probe is not None:  # not while the probe's frames are replayed: next frame
+            self._sides_at += 1
+            return
+        forward, backward = knee_bends(self._online.recent(), self.body.up, self.body.scale)
+        self._knees[0] += forward
+        self._knees[1] += backward
+        exchanged = sides_exchanged(*self._knees)
+        if exchanged is None:
+            self._sides_at += self._online.history
+            return
+        self._sides_decided = True
+        self._sides_at = -1
+        if exchanged:
+            log.warning(
+                "%s: the knees bend backwards with the sides as sent (left-handed coordinates, "
+                "or left and right named from the viewer's side): exchanging left and right "
+                "after frame %d",
+                self.performer,
+                index,
+            )
+            self._mirror = np.asarray(MIRROR, dtype=np.int64)
+            self.counts["sides_swapped"] = 1
+            self._start()
 
     def _keyspace_changes(self, t: float, index: int, k: int, out: list) -> None:
         if self._n == 1:

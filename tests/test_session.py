@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 
 from engine.clip import load_clip
+from engine.features import BodyParams, space_codes
 from engine.keyspaces import keyspaces
 from engine.library import clip_sequences
 from engine.samples import sample_path
 from engine.semantics import label_timeline
-from engine.skeleton import MODEL_JOINTS
+from engine.skeleton import MIRROR, MODEL_JOINTS
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 
 from conftest import DATA
@@ -186,3 +189,41 @@ def test_a_joint_the_sender_lost_is_held_for_a_while():
     assert first.counts["frames"] == 0
     with pytest.raises(ValueError, match="hold"):
         SessionSettings(hold=0)
+
+
+def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
+    """A sender in left-handed coordinates (Unity's, say) sends the mirror image: knees bend
+    backwards and a walk reads as no walk. Once the knees have said so, the session takes the
+    frames with left and right exchanged, its features started afresh, and labels the rest of
+    the walk as the same frames read so offline."""
+    clip = load_clip(sample_path("walk"))
+    fps = clip.body.fps
+    mirrored = clip.model_positions * np.array([1.0, 1.0, -1.0]) * 0.01
+    session, out = Session("unity"), []
+    with caplog.at_level(logging.WARNING, logger="mocaprec.session"):
+        for i, frame in enumerate(mirrored):
+            out.extend(session.push(i / fps, i, frame))
+    assert session.counts["sides_swapped"] == 1
+    assert any("unity" in r.getMessage() and "knees" in r.getMessage() for r in caplog.records)
+    first = len(mirrored) - session._n  # where the features started afresh
+    assert 0 < first < 4 * fps  # within a few strides
+    labels = [
+        (round(o.t * fps), o.label)
+        for o in out
+        if isinstance(o, LabelChange) and not o.repeat and round(o.t * fps) >= first
+    ]
+    exchanged = mirrored[first:, list(MIRROR)]
+    codes = space_codes(exchanged, BodyParams(clip.body.up, session.body.scale, fps))
+    offline = label_timeline(codes, fps, clip.scheme.noise_frames(fps))
+    assert labels == [(first + round(t * fps), lab) for t, lab, _ in offline]
+    assert labels[-1][1] == "walk"
+    # as sent, the same frames are not a walk
+    as_sent = space_codes(mirrored, BodyParams(clip.body.up, session.body.scale, fps))
+    assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
+
+
+def test_a_right_handed_sender_keeps_its_sides():
+    for name in ("walk", "run", "raise-left-hand"):
+        session = Session(name)
+        play(session, load_clip(sample_path(name)))
+        assert session.counts["sides_swapped"] == 0 and session._sides_decided
