@@ -23,7 +23,7 @@ by frame and reused by any transport. Per frame, in capture time:
    a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
    by one: the first starts at the session's first frame);
 6. until the knees have said which way they bend (a few strides), the frames
-   of each history ring are looked at once: knees bending backwards mean left
+   since the last window query are looked at with each: knees bending backwards mean left
    and right are exchanged (a left-handed sender, say Unity's coordinates, or
    sides named from the viewer's side), and the session then takes every frame
    with its sides exchanged, its features started afresh, as files are read
@@ -69,6 +69,7 @@ __all__ = [
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
 
 log = logging.getLogger("mocaprec.session")
+_MIRROR = np.asarray(MIRROR, dtype=np.int64)
 
 
 def metres_per_unit(text: str) -> float:
@@ -236,7 +237,6 @@ class Session:
         self._online: OnlineCodes | None = None
         self._holding = False  # some joint is held (lost by the sender)
         self._lost_since = np.full(N_MODEL, math.nan)  # capture time each held joint was lost
-        self._mirror: np.ndarray | None = None  # MIRROR once the sides are found exchanged
         self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
         self._sides_decided = False
 
@@ -248,8 +248,6 @@ class Session:
         ``lost``: some joint is NaN (the sender lost it): it takes its last position,
         for up to ``settings.hold`` seconds.
         """
-        if self._mirror is not None:
-            joints = joints[self._mirror]
         if lost or self._holding:
             joints = self._hold(t, joints, lost)
             if joints is None:
@@ -365,8 +363,7 @@ class Session:
         self._label_sent = -math.inf
         self._changes = KeyspaceChanges(self.min_frames) if self.settings.keyspaces else None
         self._first = (0.0, 0)  # capture time and index of the first frame, set on it
-        # the knees are looked at once a history ring (each frame once), until decided
-        self._sides_at = -1 if self._sides_decided else self._online.history
+        self._sides_seen = 0  # frames whose knees were tallied, since the start
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
         k = self._n % self.window_frames
@@ -395,24 +392,23 @@ class Session:
                 self._next_query = t
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
-        if self._n == self._sides_at:
-            self._check_sides(t, index)
+            if not self._sides_decided:  # with the window queries: off the per-frame path
+                self._check_sides(index)
 
-    def _check_sides(self, t: float, index: int) -> None:
-        """Tally the knees of the history ring's frames; once they bend backwards, take the
-        frames with their sides exchanged from now on, the features started afresh."""
-        if self._probe is not None:  # not while the probe's frames are replayed: next frame
-            self._sides_at += 1
-            return
-        forward, backward = knee_bends(self._online.recent(), self.body.up, self.body.scale)
+    def _check_sides(self, index: int) -> None:
+        """Tally the knees of the frames since the last look (as many as the history ring
+        holds); once they bend backwards, take the frames with their sides exchanged from now
+        on, the features started afresh."""
+        recent = self._online.recent()
+        new = min(self._n - self._sides_seen, len(recent))
+        self._sides_seen = self._n
+        forward, backward = knee_bends(recent[len(recent) - new :], self.body.up, self.body.scale)
         self._knees[0] += forward
         self._knees[1] += backward
         exchanged = sides_exchanged(*self._knees)
         if exchanged is None:
-            self._sides_at += self._online.history
             return
         self._sides_decided = True
-        self._sides_at = -1
         if exchanged:
             log.warning(
                 "%s: the knees bend backwards with the sides as sent (left-handed coordinates, "
@@ -421,9 +417,15 @@ class Session:
                 self.performer,
                 index,
             )
-            self._mirror = np.asarray(MIRROR, dtype=np.int64)
             self.counts["sides_swapped"] = 1
+            # an instance attribute before the class's method: the sessions whose sides are
+            # as sent pay nothing per frame for this
+            self.push = self._push_exchanged
             self._start()
+
+    def _push_exchanged(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
+        """:meth:`push` with left and right exchanged, once the knees said they are."""
+        return Session.push(self, t, index, joints[_MIRROR], lost)
 
     def _keyspace_changes(self, t: float, index: int, k: int, out: list) -> None:
         if self._n == 1:

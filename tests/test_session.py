@@ -223,7 +223,7 @@ def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
 
 
 def test_a_right_handed_sender_keeps_its_sides():
-    for name in ("walk", "run", "raise-left-hand"):
+    for name in ("walk", "run-2", "wave-both-hands"):
         session = Session(name)
         play(session, load_clip(sample_path(name)))
         assert session.counts["sides_swapped"] == 0 and session._sides_decided
