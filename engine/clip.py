@@ -15,6 +15,7 @@ import numpy as np
 from engine.bvh import Motion, load_bvh
 from engine.features import BodyParams, PartitionScheme, space_codes
 from engine.keyspaces import Keyspaces, keyspaces
+from engine.root_motion import captured_in_place, with_root_motion
 from engine.skeleton import (
     SkeletonMap,
     axis_vector,
@@ -36,7 +37,9 @@ class ClipFeatures:
     ``+y``; ``body`` the up vector, leg length (file units) and fps; ``codes``
     ``(n_frames, 16)`` uint8; ``keyspaces`` per model joint; ``sides_swapped``
     whether the named sides were exchanged because the knees bent backwards
-    (:func:`engine.skeleton.knees_bend_backwards`).
+    (:func:`engine.skeleton.knees_bend_backwards`); ``in_place`` whether the clip
+    was captured in place and ``model_positions`` travel as its feet step
+    (:mod:`engine.root_motion`).
     """
 
     motion: Motion
@@ -48,6 +51,7 @@ class ClipFeatures:
     codes: np.ndarray
     keyspaces: Keyspaces
     sides_swapped: bool = False
+    in_place: bool = False
 
 
 def clip_features(
@@ -60,7 +64,8 @@ def clip_features(
     """Features of a loaded clip. ``mapping`` is a dict or a JSON mapping file; ``up`` overrides
     detection. Without a mapping, a clip whose knees bend backwards is read with its sides
     exchanged (a mirrored capture, or sides named from the viewer's side), with a warning;
-    a mapping is taken as given."""
+    a mapping is taken as given. A clip captured in place (treadmill, "in place" game
+    animation) is given the root motion its feet make, with a warning."""
     scheme = scheme or PartitionScheme()
     if mapping is not None and not isinstance(mapping, dict):
         mapping = load_mapping(mapping)
@@ -81,12 +86,21 @@ def clip_features(
         )
         smap = smap.with_sides_swapped()
         model = smap.model_positions(motion.positions)
+    in_place = captured_in_place(model, up_vec, scale, motion.fps)
+    if in_place:
+        log.warning(
+            "%s: captured in place (the feet slide under a still root): the body is moved "
+            "as the supporting foot steps, so that walks travel",
+            motion.source,
+        )
+        model = with_root_motion(model, up_vec, scale)
     body = BodyParams(tuple(float(x) for x in up_vec), scale, motion.fps)
     codes = space_codes(model, body, scheme)
     ks = keyspaces(codes, motion.fps, scheme.noise_frames(motion.fps), final=True)
     return ClipFeatures(
-        motion, smap, up if len(up) == 2 else "+" + up, body, scheme, model, codes, ks, swapped
-    )
+        motion, smap, up if len(up) == 2 else "+" + up, body, scheme, model, codes, ks, swapped,
+        in_place,
+    )  # fmt: skip
 
 
 def load_clip(path: str | Path, scheme: PartitionScheme | None = None, **kwargs) -> ClipFeatures:

@@ -95,6 +95,7 @@ def inspect_document(clip: ClipFeatures) -> dict:
         "hierarchy": nodes,
         "mapping": clip.smap.mapping,
         "sides_swapped": clip.sides_swapped,
+        "in_place": clip.in_place,
         "up_axis": clip.up_axis,
         "leg_length": clip.body.scale,
     }
@@ -114,6 +115,8 @@ def format_inspect(doc: dict) -> str:
             else ":"
         ),
     ]
+    if doc["in_place"]:
+        lines.insert(2, "  captured in place: the body travels as the supporting foot steps")
     for model, source in doc["mapping"].items():
         lines.append(f"    {model:<11} = {source}")
     return "\n".join(lines)

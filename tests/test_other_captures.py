@@ -3,6 +3,7 @@ three rotation channels in another order. Everything downstream must not notice.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import gzip
 import logging
@@ -17,6 +18,7 @@ from engine.clip import clip_features
 from engine.features import PartitionScheme, space_codes
 from engine.library import clip_sequences
 from engine.retrieval import query
+from engine.root_motion import captured_in_place, with_root_motion
 from engine.semantics import clip_label
 from engine.skeleton import knees_bend_backwards
 
@@ -169,19 +171,70 @@ def test_standing_with_jitter_decides_nothing(name, data_dir):
     assert not knees_bend_backwards(clip.model_positions + noise, up, clip.body.scale)
 
 
-def test_no_bandai_clip_reads_with_its_sides_exchanged(data_dir):
+LOCOMOTION = {"walk", "walk-turn-left", "walk-turn-right", "run", "dash", "walk-back", "walk-left",
+              "walk-right"}  # fmt: skip
+
+
+def test_every_bandai_clip_reads_as_captured_and_in_place_as_itself(data_dir):
     """Every clip of the dataset, as shipped and under 4 cm of jitter: no knee test may come
-    out backwards (a false one would read every walk of the clip as a backward walk)."""
+    out backwards (a false one would read every walk of the clip as a backward walk), and
+    none may read as captured in place. Every walk, run and dash with its root's horizontal motion taken out
+    is in place, and, given the root motion of its feet, all but a few keep their label."""
     rng = np.random.default_rng(0)
     paths = sorted(DATA.glob("dataset-*/*.bvh.gz"))
     assert len(paths) == 2247
-    swapped = []
+    with open(DATA / "manifest.csv", newline="") as fh:
+        contents = {r["path"].split("/")[-1]: r["content"] for r in csv.DictReader(fh)}
+    swapped, in_place, missed, labels = [], [], [], []
     for path in paths:
         clip = load_clip(path)
-        noise = rng.normal(0, 0.05 * clip.body.scale, clip.model_positions.shape)
-        up = np.asarray(clip.body.up)
-        if clip.sides_swapped or knees_bend_backwards(
-            clip.model_positions + noise, up, clip.body.scale
-        ):
+        pos, up, scale, fps = (
+            clip.model_positions,
+            np.asarray(clip.body.up),
+            clip.body.scale,
+            clip.body.fps,
+        )
+        noise = rng.normal(0, 0.05 * scale, pos.shape)
+        if clip.sides_swapped or knees_bend_backwards(pos + noise, up, scale):
             swapped.append(path.name)
-    assert swapped == []
+        if clip.in_place or captured_in_place(pos + noise, up, scale, fps):
+            in_place.append(path.name)
+        if contents[path.name] not in LOCOMOTION:
+            continue
+        flat = pos[:, :1] - (pos[:, :1] @ up)[..., None] * up
+        still = pos - flat  # the root's horizontal motion taken out
+        if not captured_in_place(still, up, scale, fps):
+            missed.append(path.name)
+        codes = space_codes(with_root_motion(still, up, scale), clip.body, clip.scheme)
+        mf = clip.keyspaces.min_frames
+        labels.append(clip_label(codes, fps, mf) == clip_label(clip.codes, fps, mf))
+    assert swapped == [] and in_place == [] and missed == []
+    assert len(labels) == 787 and np.mean(labels) >= 0.97
+
+
+@pytest.mark.parametrize(
+    ("name", "content"), [("walk_normal_001", "walk"), ("run_normal_001", "run")]
+)
+def test_a_clip_captured_in_place_travels_as_its_feet_step(name, content, caplog, small_library):
+    """A treadmill capture, or a game animation exported "in place": steps under a root that
+    never moves. Read as it is, a walk is no walk; given the root motion of its feet, it is."""
+    m = load_bvh(DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz")
+    original = clip_features(m)
+    up = np.asarray(original.body.up)
+    root = m.positions[:, original.smap.indices[0]][:, None, :]
+    still = dataclasses.replace(m, positions=m.positions - (root - (root @ up)[..., None] * up))
+    with caplog.at_level(logging.WARNING, logger="mocaprec.clip"):
+        clip = clip_features(still)
+    assert clip.in_place and not original.in_place
+    assert any("in place" in r.getMessage() for r in caplog.records)
+    fps, mf = clip.body.fps, clip.keyspaces.min_frames
+    assert clip_label(clip.codes, fps, mf) == content
+    # the body moves as a whole: every joint but the root keeps its codes
+    np.testing.assert_array_equal(clip.codes[:, 1:], original.codes[:, 1:])
+    _, lib = small_library
+    assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content
+    raw = space_codes(
+        m.positions[:, list(clip.smap.indices)] - (root - (root @ up)[..., None] * up), clip.body
+    )
+    if content == "walk":  # as it is: steps, but the root never moves forward
+        assert clip_label(raw, fps, mf) != "walk"
