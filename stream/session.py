@@ -22,12 +22,15 @@ by frame and reused by any transport. Per frame, in capture time:
 5. with ``keyspaces`` on, each joint's new keyspace, once it has lasted ε, is
    a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
    by one: the first starts at the session's first frame);
-6. until the knees have said which way they bend (a few strides), the frames
-   since the last window query are looked at with each: knees bending backwards mean left
-   and right are exchanged (a left-handed sender, say Unity's coordinates, or
-   sides named from the viewer's side), and the session then takes every frame
-   with its sides exchanged, its features started afresh, as files are read
-   (:func:`engine.skeleton.knees_bend_backwards`); counted in ``sides_swapped``.
+6. until the frames have said how they were captured, those since the last
+   look are looked at with a window query, a history ring apart: knees bending
+   backwards mean left and right are exchanged (a left-handed sender, say
+   Unity's coordinates, or sides named from the viewer's side;
+   :func:`engine.skeleton.knees_bend_backwards`), feet sliding under a still
+   root a capture in place (a treadmill, an animation without root motion;
+   :mod:`engine.root_motion`). The session then takes every frame so adjusted,
+   its features started afresh, as files are read; counted in
+   ``sides_swapped`` and ``in_place``.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from engine.features import BodyParams, PartitionScheme
 from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
+from engine.root_motion import RootTravel, ground_speeds, in_place
 from engine.semantics import RuleSettings, SemanticLabeler
 from engine.skeleton import (
     MIRROR,
@@ -226,7 +230,7 @@ class Session:
         self._up = up or self.settings.up
         self.body: BodyParams | None = None
         self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "resets": 0, "labels": 0,
-                       "held": 0, "lost_joint": 0, "sides_swapped": 0}  # fmt: skip
+                       "held": 0, "lost_joint": 0, "sides_swapped": 0, "in_place": 0}  # fmt: skip
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
@@ -237,8 +241,12 @@ class Session:
         self._online: OnlineCodes | None = None
         self._holding = False  # some joint is held (lost by the sender)
         self._lost_since = np.full(N_MODEL, math.nan)  # capture time each held joint was lost
+        # how the frames were captured, None until the looks decide (:meth:`_look`)
+        self._exchanged: bool | None = None  # sides exchanged
+        self._in_place: bool | None = None  # feet sliding under a still root
+        self._looking = True
         self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
-        self._sides_decided = False
+        self._travel: RootTravel | None = None
 
     # -- per frame ------------------------------------------------------------------------
 
@@ -363,7 +371,7 @@ class Session:
         self._label_sent = -math.inf
         self._changes = KeyspaceChanges(self.min_frames) if self.settings.keyspaces else None
         self._first = (0.0, 0)  # capture time and index of the first frame, set on it
-        self._sides_seen = 0  # frames whose knees were tallied, since the start
+        self._seen = 0  # frames looked at (:meth:`_look`), since the start
 
     def _frame(self, t: float, index: int, joints: np.ndarray, out: list) -> None:
         k = self._n % self.window_frames
@@ -392,40 +400,55 @@ class Session:
                 self._next_query = t
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
-            if not self._sides_decided:  # with the window queries: off the per-frame path
-                self._check_sides(index)
+            if self._looking and self._n - self._seen >= self._online.history:
+                self._look(index)  # with the window queries, a ring apart: off the frame path
 
-    def _check_sides(self, index: int) -> None:
-        """Tally the knees of the frames since the last look (as many as the history ring
-        holds); once they bend backwards, take the frames with their sides exchanged from now
-        on, the features started afresh."""
+    def _look(self, index: int) -> None:
+        """Look at the frames since the last look (as many as the history ring holds), until
+        they have said how they were captured: knees bending backwards (sides exchanged),
+        and feet sliding under a still root (in place). Once either is found, take the frames
+        so adjusted from now on, the features started afresh."""
         recent = self._online.recent()
-        new = min(self._n - self._sides_seen, len(recent))
-        self._sides_seen = self._n
-        forward, backward = knee_bends(recent[len(recent) - new :], self.body.up, self.body.scale)
-        self._knees[0] += forward
-        self._knees[1] += backward
-        exchanged = sides_exchanged(*self._knees)
-        if exchanged is None:
-            return
-        self._sides_decided = True
-        if exchanged:
-            log.warning(
-                "%s: the knees bend backwards with the sides as sent (left-handed coordinates, "
-                "or left and right named from the viewer's side): exchanging left and right "
-                "after frame %d",
-                self.performer,
-                index,
-            )
-            self.counts["sides_swapped"] = 1
-            # an instance attribute before the class's method: the sessions whose sides are
-            # as sent pay nothing per frame for this
-            self.push = self._push_exchanged
+        frames = recent[len(recent) - min(self._n - self._seen, len(recent)) :]
+        self._seen = self._n
+        body = self.body
+        adjust = []
+        if self._exchanged is None:
+            forward, backward = knee_bends(frames, body.up, body.scale)
+            self._knees[0] += forward
+            self._knees[1] += backward
+            self._exchanged = sides_exchanged(*self._knees)
+            if self._exchanged:
+                adjust.append(
+                    "the knees bend backwards with the sides as sent (left-handed coordinates, "
+                    "or left and right named from the viewer's side): left and right exchanged"
+                )
+                self.counts["sides_swapped"] = 1
+        if self._in_place is None:
+            self._in_place = in_place(*ground_speeds(frames, body.up, body.scale, body.fps))
+            if self._in_place:
+                adjust.append(
+                    "captured in place (the feet slide under a still root): the body moved "
+                    "as the supporting foot steps"
+                )
+                self.counts["in_place"] = 1
+                self._travel = RootTravel(body.up, body.scale)
+        self._looking = self._exchanged is None or self._in_place is None
+        if adjust:
+            log.warning("%s: %s, after frame %d", self.performer, "; ".join(adjust), index)
+            # an instance attribute before the class's method: the sessions captured as
+            # they are sent pay nothing per frame for this
+            self.push = self._push_adjusted
             self._start()
 
-    def _push_exchanged(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
-        """:meth:`push` with left and right exchanged, once the knees said they are."""
-        return Session.push(self, t, index, joints[_MIRROR], lost)
+    def _push_adjusted(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
+        """:meth:`push` of the frame with its sides exchanged and moved by the root travel, as
+        the looks found."""
+        if self._exchanged:
+            joints = joints[_MIRROR]
+        if self._travel is not None:
+            joints = self._travel.add(joints)
+        return Session.push(self, t, index, joints, lost)
 
     def _keyspace_changes(self, t: float, index: int, k: int, out: list) -> None:
         if self._n == 1:

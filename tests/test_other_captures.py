@@ -18,7 +18,7 @@ from engine.clip import clip_features
 from engine.features import PartitionScheme, space_codes
 from engine.library import clip_sequences
 from engine.retrieval import query
-from engine.root_motion import captured_in_place, with_root_motion
+from engine.root_motion import RootTravel, captured_in_place, with_root_motion
 from engine.semantics import clip_label
 from engine.skeleton import knees_bend_backwards
 
@@ -238,3 +238,17 @@ def test_a_clip_captured_in_place_travels_as_its_feet_step(name, content, caplog
     )
     if content == "walk":  # as it is: steps, but the root never moves forward
         assert clip_label(raw, fps, mf) != "walk"
+
+
+def test_root_travel_frame_by_frame_is_the_clips(data_dir):
+    """The live form of the root motion from the feet gives the clip's, frame by frame."""
+    clip = load_clip(DATA / "dataset-2" / "dataset-2_run_normal_001.bvh.gz")
+    up = np.asarray(clip.body.up)
+    root = clip.model_positions[:, :1]
+    still = clip.model_positions - (root - (root @ up)[..., None] * up)
+    travel = RootTravel(up, clip.body.scale)
+    live = np.stack([travel.add(f) for f in still])
+    np.testing.assert_allclose(
+        live, with_root_motion(still, up, clip.body.scale), rtol=0, atol=1e-9
+    )
+    assert np.ptp(live[:, 0] @ np.cross(up, [1.0, 0.0, 0.0])) > clip.body.scale  # it travels

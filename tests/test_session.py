@@ -222,8 +222,36 @@ def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
     assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
 
 
-def test_a_right_handed_sender_keeps_its_sides():
+def test_a_sender_captured_as_sent_keeps_its_frames():
     for name in ("walk", "run-2", "wave-both-hands"):
         session = Session(name)
         play(session, load_clip(sample_path(name)))
-        assert session.counts["sides_swapped"] == 0 and session._sides_decided
+        assert session.counts["sides_swapped"] == 0 and session._exchanged is False
+        # not in place (a walk over the ground says so; a run's flight, or a wave standing
+        # about, says nothing either way, and the looks go on)
+        assert session.counts["in_place"] == 0 and session._in_place is not True
+        assert session._in_place is False or name != "walk"
+
+
+def test_a_stream_captured_in_place_travels_as_its_feet_step(caplog):
+    """A treadmill, or a game engine streaming an animation without root motion: steps under
+    a root that never moves, no walk as sent. Once the looks find the feet sliding, the body
+    is moved as the supporting foot steps, and the rest of the walk labels as a walk."""
+    clip = load_clip(sample_path("walk"))
+    fps, up = clip.body.fps, np.asarray(clip.body.up)
+    root = clip.model_positions[:, :1]
+    still = (clip.model_positions - (root - (root @ up)[..., None] * up)) * 0.01
+    session, out = Session("treadmill"), []
+    with caplog.at_level(logging.WARNING, logger="mocaprec.session"):
+        for i, frame in enumerate(still):
+            out.extend(session.push(i / fps, i, frame))
+    assert session.counts["in_place"] == 1 and session.counts["sides_swapped"] == 0
+    assert any(
+        "treadmill" in r.getMessage() and "in place" in r.getMessage() for r in caplog.records
+    )
+    first = len(still) - session._n
+    assert 0 < first < 4 * fps
+    labels = [o.label for o in out if isinstance(o, LabelChange) and round(o.t * fps) >= first]
+    assert labels[-1] == "walk"
+    as_sent = space_codes(still, BodyParams(clip.body.up, session.body.scale, fps))
+    assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
