@@ -13,7 +13,9 @@ joint with no alignment within the boundary threshold, is ``null``.
     {"file": str, "frames": int, "fps": float, "duration": float (s),
      "joints": [source joint names, file order, end sites excluded],
      "hierarchy": [{"name", "parent" (name or null), "offset": [x, y, z], "channels": [...]}],
-     "mapping": {model joint: source joint}, "up_axis": "+y", "leg_length": float (file units)}
+     "mapping": {model joint: source joint}, "up_axis": "+y", "leg_length": float (file units),
+     "sides_swapped": bool (knees bent backwards as named: sides read exchanged),
+     "in_place": bool (captured in place: given the root motion of its feet)}
 
 ``features --json``::
 

@@ -17,7 +17,9 @@ JSON (stable; keys may be added, never renamed or removed):
                tests decided without a DTW), "pruned_by_lower_bound" (exact),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule),
-               "no_keyspaces": true (a window shorter than ε: no matches)}}
+               "no_keyspaces": true (a window shorter than ε: no matches)},
+     "note": str (only for a query more than twice as long as the library's longest
+     clip: why its nearest clips say little, and what to do)}
 
 ``label --json``::
 
@@ -230,7 +232,7 @@ def query_document(
         )
     rule = query_rule(clip.codes[first:last], fps, clip.keyspaces.min_frames)
     result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule)
-    return {
+    doc = {
         "query": str(file),
         "label": result.label,
         "confidence": result.confidence,
@@ -252,6 +254,21 @@ def query_document(
         ],
         "stats": result.stats,
     }
+    seconds = ((last or clip.motion.n_frames) - first) / fps
+    longest = max((c.frames / c.fps for c in lib.clips), default=0.0)
+    if longest and seconds > LONGER * longest:
+        # a sequence spans at most 2n − 1 elements of the other (engine.dtw): no clip is near
+        doc["note"] = (
+            f"the query is {seconds:.1f} s, the library's clips at most {longest:.1f} s: the DTW "
+            f"does not match sequences much longer than each other, so the nearest clips say "
+            f"little; query a window of about their length (--start/--end), or replay the "
+            f"file into `mocaprec serve`, which queries the last seconds as they come"
+        )
+    return doc
+
+
+#: a query this many times longer than the library's longest clip gets a note
+LONGER = 2.0
 
 
 def format_query(doc: dict) -> str:
@@ -263,6 +280,8 @@ def format_query(doc: dict) -> str:
     ]
     if s.get("no_keyspaces"):
         lines.append("  no keyspaces: the window is shorter than the noise threshold ε")
+    if "note" in doc:
+        lines.append(f"  note: {doc['note']}")
     if doc["label"] != doc["knn_label"]:
         lines.append(f"  the rules see {doc['rule']}: nearest clips said {doc['knn_label']}")
     if "rule_matches" in s:

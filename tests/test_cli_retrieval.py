@@ -118,6 +118,18 @@ def test_query_window_outside_the_clip(capsys, small_library):
     assert code == 0 and "unknown" in out and "no keyspaces: the window is shorter" in out
 
 
+def test_a_query_much_longer_than_the_library_clips_says_so(capsys):
+    """The demo library holds 2-s segments; a whole 9-s walk cannot be near any of them (DTW
+    spans at most twice a sequence's length): the answer says so, a 2-s window's does not."""
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--json")
+    doc = json.loads(out)
+    assert code == 0 and "9.1 s" in doc["note"] and "--start/--end" in doc["note"]
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--start", "3", "--end", "5")
+    assert (
+        code == 0 and "note:" not in out and out.splitlines()[0].split(": ")[1].startswith("walk")
+    )
+
+
 def test_label_command(capsys):
     code, out, _ = run(capsys, "label", "sample:run", "--json")
     doc = json.loads(out)
