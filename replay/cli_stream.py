@@ -450,7 +450,8 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"
     )
-    p.add_argument("--up", default="+y", metavar="AXIS", help="up axis of incoming positions")
+    p.add_argument("--up", default=None, metavar="AXIS",
+                   help="up axis of incoming positions (default: found from the first frames; the wire format's is +y)")  # fmt: skip
     p.add_argument(
         "--timeout", type=float, default=3.0, metavar="S", help="silence before a performer is lost"
     )

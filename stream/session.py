@@ -54,6 +54,7 @@ from engine.skeleton import (
     MODEL_JOINTS,
     N_MODEL,
     axis_vector,
+    detect_up_axis,
     knee_bends,
     leg_length_from_positions,
     sides_exchanged,
@@ -108,7 +109,9 @@ class SessionSettings:
         fps: the senders' frame rate in frames per second; None measures it
             from the first frames' capture times.
         units: metres per unit of incoming positions (0.01 for centimetres).
-        up: the up axis of incoming positions (wire format: ``+y``).
+        up: the up axis of incoming positions (wire format: ``+y``); None finds it
+            from the first frames (the mean root→head direction, as files), so a
+            sender of a Z-up capture's coordinates is read upright too.
         label_repeat: seconds of capture time between repeats of an unchanged label.
         probe_frames: frames that measure the rate and the leg length.
         hold: seconds of capture time a joint the sender lost (NaN: occluded,
@@ -129,7 +132,7 @@ class SessionSettings:
     queue: int = 1024
     fps: float | None = None
     units: float = 1.0
-    up: str = "+y"
+    up: str | None = None
     label_repeat: float = 1.0
     probe_frames: int = 8
     keyspaces: bool = False
@@ -147,7 +150,8 @@ class SessionSettings:
         for name, least in (("top", 1), ("queue", 1), ("probe_frames", 2)):
             if getattr(self, name) < least:
                 raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
-        axis_vector(self.up)
+        if self.up is not None:
+            axis_vector(self.up)
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,8 +346,10 @@ class Session:
 
     @staticmethod
     def _same_body(a: BodyParams, b: BodyParams) -> bool:
-        return math.isclose(a.fps, b.fps, rel_tol=0.01) and math.isclose(
-            a.scale, b.scale, rel_tol=0.01
+        return (
+            math.isclose(a.fps, b.fps, rel_tol=0.01)
+            and math.isclose(a.scale, b.scale, rel_tol=0.01)
+            and a.up == b.up
         )
 
     def _measure(self, probe: list) -> BodyParams:
@@ -352,8 +358,17 @@ class Session:
         fps = self.settings.fps or 1.0 / statistics.median(
             b - a for a, b in itertools.pairwise(times)
         )
-        scale = self._scale or leg_length_from_positions(np.stack([p[2] for p in probe]))
-        return BodyParams(tuple(float(x) for x in axis_vector(self._up)), scale, fps)
+        frames = np.stack([p[2] for p in probe])
+        scale = self._scale or leg_length_from_positions(frames)
+        up = self._up or detect_up_axis(frames)
+        if self._up is None and up != "+y" and len(probe) >= self.settings.probe_frames:
+            log.warning(
+                "%s: the frames stand along %s (root to head), not the wire format's +y: read "
+                "so (--up sets the axis)",
+                self.performer,
+                up,
+            )
+        return BodyParams(tuple(float(x) for x in axis_vector(up)), scale, fps)
 
     def _start(self) -> None:
         body = self.body

@@ -19,10 +19,17 @@ from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings
 from conftest import DATA
 
 
-def play(session: Session, clip, scale: float = 0.01, fps: float | None = None, first: int = 0):
+def play(
+    session: Session,
+    clip,
+    scale: float = 0.01,
+    fps: float | None = None,
+    first: int = 0,
+    positions: np.ndarray | None = None,
+):
     fps = fps or clip.body.fps
     out = []
-    for i, frame in enumerate(clip.model_positions):
+    for i, frame in enumerate(clip.model_positions if positions is None else positions):
         out.extend(session.push((first + i) / fps, first + i, frame * scale))
     return out
 
@@ -255,3 +262,22 @@ def test_a_stream_captured_in_place_travels_as_its_feet_step(caplog):
     assert labels[-1] == "walk"
     as_sent = space_codes(still, BodyParams(clip.body.up, session.body.scale, fps))
     assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
+
+
+def test_a_z_up_sender_is_read_upright(caplog):
+    """A sender of a Z-up capture's coordinates (Blender, Vicon, Unreal): the first frames
+    stand along +z, so the session reads them so, and labels them as the same walk sent Y-up.
+    With the wire format's +y imposed the same frames are no walk."""
+    clip = load_clip(sample_path("walk"))
+    frames = clip.model_positions * 0.01
+    z_up = frames[..., [0, 2, 1]] * np.array([1.0, -1.0, 1.0])  # (x, y, z) -> (x, -z, y)
+
+    def labels(settings: SessionSettings, positions: np.ndarray) -> list:
+        return [o.label for o in play(Session("p", settings), clip, 1.0, positions=positions)
+                if isinstance(o, LabelChange) and not o.repeat]  # fmt: skip
+
+    with caplog.at_level(logging.WARNING, logger="mocaprec.session"):
+        upright = labels(SessionSettings(), z_up)
+    assert upright == labels(SessionSettings(), frames) and upright[-1] == "walk"
+    assert any("+z" in r.getMessage() for r in caplog.records)
+    assert labels(SessionSettings(up="+y"), z_up)[-1] != "walk"
