@@ -11,8 +11,11 @@ supporting foot's step gives the motion over the ground back.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from engine._numba import kernel
 from engine.skeleton import MODEL_INDEX
 
 #: the supporting foot's median speed over the ground above which the feet slide (leg
@@ -26,42 +29,69 @@ STILL_SHARE = 0.3
 MARGIN = 0.05
 
 _FEET = (MODEL_INDEX["l_foot"], MODEL_INDEX["r_foot"])
+_LF, _RF = _FEET
 
 
-def _support(pos: np.ndarray, up: np.ndarray, margin: float) -> np.ndarray:
-    """Per frame, 0 or 1: which foot supports the body, the lower one, kept until the other
-    is lower by ``margin`` (capture units)."""
-    height = pos[:, _FEET] @ up
-    out = np.zeros(len(pos), dtype=np.int64)
-    k = 0 if len(pos) == 0 or height[0, 0] <= height[0, 1] else 1
-    for t in range(len(pos)):
-        if height[t, 1 - k] < height[t, k] - margin:
-            k = 1 - k
-        out[t] = k
-    return out
+@kernel
+def _steps(pos, up, margin, out):  # pragma: no cover
+    """``out[t − 1]`` = the horizontal step from frame t − 1 to t of frame t's supporting
+    foot: the lower one, kept until the other is lower by ``margin`` (capture units)."""
+    k = -1
+    for t in range(pos.shape[0]):
+        ha = pos[t, _LF, 0] * up[0] + pos[t, _LF, 1] * up[1] + pos[t, _LF, 2] * up[2]
+        hb = pos[t, _RF, 0] * up[0] + pos[t, _RF, 1] * up[1] + pos[t, _RF, 2] * up[2]
+        if k < 0:
+            k = _LF if ha <= hb else _RF
+        elif k == _LF and hb < ha - margin:
+            k = _RF
+        elif k == _RF and ha < hb - margin:
+            k = _LF
+        if t == 0:
+            continue
+        dx = pos[t, k, 0] - pos[t - 1, k, 0]
+        dy = pos[t, k, 1] - pos[t - 1, k, 1]
+        dz = pos[t, k, 2] - pos[t - 1, k, 2]
+        d = dx * up[0] + dy * up[1] + dz * up[2]
+        out[t - 1, 0] = dx - d * up[0]
+        out[t - 1, 1] = dy - d * up[1]
+        out[t - 1, 2] = dz - d * up[2]
 
 
-def _steps(pos: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:
-    """``(n - 1, 3)``: the horizontal step from frame t − 1 to t of frame t's supporting foot."""
-    flat = pos[:, _FEET] - (pos[:, _FEET] @ up)[..., None] * up
-    k = _support(pos, up, MARGIN * scale)[1:]
-    t = np.arange(1, len(pos))
-    return flat[t, k] - flat[t - 1, k]
+@kernel
+def _median_speeds(pos, up, steps):  # pragma: no cover
+    """Median step lengths (capture units a frame) of the supporting foot (``steps``, from
+    :func:`_steps`) and of the root, both horizontal."""
+    n = steps.shape[0]
+    foot = np.empty(n)
+    root = np.empty(n)
+    for i in range(n):
+        foot[i] = math.sqrt(steps[i, 0] ** 2 + steps[i, 1] ** 2 + steps[i, 2] ** 2)
+        dx = pos[i + 1, 0, 0] - pos[i, 0, 0]
+        dy = pos[i + 1, 0, 1] - pos[i, 0, 1]
+        dz = pos[i + 1, 0, 2] - pos[i, 0, 2]
+        d = dx * up[0] + dy * up[1] + dz * up[2]
+        dx, dy, dz = dx - d * up[0], dy - d * up[1], dz - d * up[2]
+        root[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
+    return np.median(foot), np.median(root)
+
+
+def _support_steps(pos: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:
+    steps = np.zeros((max(len(pos) - 1, 0), 3))
+    _steps(pos, up, MARGIN * scale, steps)
+    return steps
 
 
 def ground_speeds(
     model_positions: np.ndarray, up: np.ndarray, scale: float, fps: float
 ) -> tuple[float, float]:
     """Median speeds over the ground (leg lengths/s, frame to frame) of the supporting foot
-    and of the root."""
-    pos = np.asarray(model_positions, dtype=np.float64)
+    and of the root (two compiled passes: a live session looks every second and a half)."""
+    pos = np.ascontiguousarray(model_positions, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64)
     if len(pos) < 2:
         return 0.0, 0.0
-    foot = np.median(np.linalg.norm(_steps(pos, up, scale), axis=1)) * fps / scale
-    flat = pos[:, 0] - (pos[:, 0] @ up)[:, None] * up
-    root = np.median(np.linalg.norm(np.diff(flat, axis=0), axis=1)) * fps / scale
-    return float(foot), float(root)
+    foot, root = _median_speeds(pos, up, _support_steps(pos, up, scale))
+    return float(foot * fps / scale), float(root * fps / scale)
 
 
 def in_place(foot: float, root: float) -> bool | None:
@@ -90,11 +120,11 @@ def captured_in_place(
 def with_root_motion(model_positions: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:
     """The positions with the whole body moved, frame by frame, by the opposite of the
     supporting foot's horizontal step: that foot stands still and the body travels."""
-    pos = np.asarray(model_positions, dtype=np.float64)
+    pos = np.ascontiguousarray(model_positions, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64)
     travel = np.zeros((len(pos), 3))
     if len(pos) > 1:
-        travel[1:] = -np.cumsum(_steps(pos, up, scale), axis=0)
+        travel[1:] = -np.cumsum(_support_steps(pos, up, scale), axis=0)
     return np.ascontiguousarray(pos + travel[:, None, :])
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine._numba import kernel
 from engine.errors import SkeletonError
 
 MODEL_JOINTS: tuple[str, ...] = (
@@ -408,24 +409,55 @@ KNEE_BACKWARDS = 0.9
 def knee_bends(model_positions: np.ndarray, up: np.ndarray, scale: float) -> tuple[int, int]:
     """How many (knee, frame)s are bent forward and how many backward in the body frame:
     the knee over ``KNEE_BENT`` leg lengths off its hip–ankle line, in front of it or behind."""
-    pos = np.asarray(model_positions, dtype=np.float64)
-    up = np.asarray(up, dtype=np.float64)
-    left = pos[:, MODEL_INDEX["l_hip"]] - pos[:, MODEL_INDEX["r_hip"]]
-    left = left - (left @ up)[:, None] * up
-    norm = np.linalg.norm(left, axis=1)
-    ok = norm > 1e-9 * scale
-    forward = np.cross(left[ok] / norm[ok, None], up)
-    ahead = []
-    for side in ("l", "r"):
-        hip, knee, ankle = (pos[ok, MODEL_INDEX[f"{side}_{j}"]] for j in ("hip", "knee", "foot"))
-        axis = ankle - hip
-        length = np.linalg.norm(axis, axis=1, keepdims=True)
-        axis = axis / np.where(length > 0, length, 1.0)
-        thigh = knee - hip
-        off = thigh - (thigh * axis).sum(axis=1, keepdims=True) * axis  # off the hip–ankle line
-        ahead.append((off * forward).sum(axis=1) / scale)
-    a = np.concatenate(ahead)
-    return int((a > KNEE_BENT).sum()), int((a < -KNEE_BENT).sum())
+    pos = np.ascontiguousarray(model_positions, dtype=np.float64)
+    forward, backward = _knee_bends(pos, np.asarray(up, dtype=np.float64), KNEE_BENT * scale)
+    return int(forward), int(backward)
+
+
+@kernel
+def _knee_bends(pos, up, limit):  # pragma: no cover
+    """:func:`knee_bends` in one pass (a live session looks every second and a half, and
+    32 of them at once must not hold up a tick); ``limit`` in capture units."""
+    forward = 0
+    backward = 0
+    li, ri = _L_HIP, _R_HIP
+    for t in range(pos.shape[0]):
+        lx = pos[t, li, 0] - pos[t, ri, 0]
+        ly = pos[t, li, 1] - pos[t, ri, 1]
+        lz = pos[t, li, 2] - pos[t, ri, 2]
+        d = lx * up[0] + ly * up[1] + lz * up[2]
+        lx, ly, lz = lx - d * up[0], ly - d * up[1], lz - d * up[2]
+        n = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if not n > 0.0:
+            continue
+        # forward = left × up
+        fx = (ly * up[2] - lz * up[1]) / n
+        fy = (lz * up[0] - lx * up[2]) / n
+        fz = (lx * up[1] - ly * up[0]) / n
+        for hip, knee, ankle in _LEGS:
+            ax = pos[t, ankle, 0] - pos[t, hip, 0]
+            ay = pos[t, ankle, 1] - pos[t, hip, 1]
+            az = pos[t, ankle, 2] - pos[t, hip, 2]
+            length = math.sqrt(ax * ax + ay * ay + az * az)
+            if length > 0.0:
+                ax, ay, az = ax / length, ay / length, az / length
+            kx = pos[t, knee, 0] - pos[t, hip, 0]
+            ky = pos[t, knee, 1] - pos[t, hip, 1]
+            kz = pos[t, knee, 2] - pos[t, hip, 2]
+            along = kx * ax + ky * ay + kz * az
+            # the knee off the hip–ankle line, along forward
+            ahead = (kx - along * ax) * fx + (ky - along * ay) * fy + (kz - along * az) * fz
+            if ahead > limit:
+                forward += 1
+            elif ahead < -limit:
+                backward += 1
+    return forward, backward
+
+
+_L_HIP, _R_HIP = MODEL_INDEX["l_hip"], MODEL_INDEX["r_hip"]
+_LEGS = tuple(
+    (MODEL_INDEX[f"{s}_hip"], MODEL_INDEX[f"{s}_knee"], MODEL_INDEX[f"{s}_foot"]) for s in "lr"
+)
 
 
 def sides_exchanged(forward: int, backward: int) -> bool | None:

@@ -133,6 +133,50 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
     return out
 
 
+def knee_bends(pos, up, limit) -> tuple[int, int]:
+    """Knees (per frame and leg) more than ``limit`` in front of / behind the hip–ankle line,
+    forward being (l_hip − r_hip, horizontal) × up."""
+    from engine.skeleton import MODEL_INDEX as I
+
+    forward = backward = 0
+    up = list(up)
+    for frame in np.asarray(pos).tolist():
+        left = horizontal(sub(frame[I["l_hip"]], frame[I["r_hip"]]), up)
+        if math.sqrt(dot(left, left)) == 0:
+            continue
+        ahead_dir = cross(unit(left), up)
+        for side in "lr":
+            hip, knee, ankle = (frame[I[f"{side}_{j}"]] for j in ("hip", "knee", "foot"))
+            axis = unit(sub(ankle, hip))
+            thigh = sub(knee, hip)
+            along = dot(thigh, axis)
+            off = [t - along * a for t, a in zip(thigh, axis, strict=True)]
+            ahead = dot(off, ahead_dir)
+            forward += ahead > limit
+            backward += ahead < -limit
+    return forward, backward
+
+
+def support_steps(pos, up, margin) -> np.ndarray:
+    """Per frame t ≥ 1, the horizontal step from t − 1 to t of the supporting foot: the lower
+    foot, the support changing only when the other is lower by more than ``margin``."""
+    from engine.skeleton import MODEL_INDEX as I
+
+    feet = (I["l_foot"], I["r_foot"])
+    up = list(up)
+    frames = np.asarray(pos).tolist()
+    steps, k = [], None
+    for t, frame in enumerate(frames):
+        h = [dot(frame[f], up) for f in feet]
+        if k is None:
+            k = 0 if h[0] <= h[1] else 1
+        elif h[1 - k] < h[k] - margin:
+            k = 1 - k
+        if t > 0:
+            steps.append(horizontal(sub(frame[feet[k]], frames[t - 1][feet[k]]), up))
+    return np.array(steps).reshape(-1, 3)
+
+
 def runs(seq):
     """Runs of equal values as [code, start, length] lists."""
     out = []

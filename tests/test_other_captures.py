@@ -18,10 +18,17 @@ from engine.clip import clip_features
 from engine.features import PartitionScheme, space_codes
 from engine.library import clip_sequences
 from engine.retrieval import query
-from engine.root_motion import RootTravel, captured_in_place, with_root_motion
+from engine.root_motion import (
+    MARGIN,
+    RootTravel,
+    captured_in_place,
+    ground_speeds,
+    with_root_motion,
+)
 from engine.semantics import clip_label
-from engine.skeleton import knees_bend_backwards
+from engine.skeleton import KNEE_BENT, knee_bends, knees_bend_backwards
 
+import naive
 from conftest import DATA
 
 CMU_NAMES = {
@@ -252,3 +259,25 @@ def test_root_travel_frame_by_frame_is_the_clips(data_dir):
         live, with_root_motion(still, up, clip.body.scale), rtol=0, atol=1e-9
     )
     assert np.ptp(live[:, 0] @ np.cross(up, [1.0, 0.0, 0.0])) > clip.body.scale  # it travels
+
+
+@pytest.mark.parametrize("name", ["walk_normal_001", "run_normal_001", "bow_normal_001"])
+def test_the_capture_kernels_are_their_plain_references(name, data_dir):
+    """The compiled knee and supporting-foot passes against plain Python, on a clip, its
+    mirror image and the clip in place."""
+    clip = load_clip(next(DATA.glob(f"dataset-*/dataset-*_{name}.bvh.gz")))
+    up, scale = np.asarray(clip.body.up), clip.body.scale
+    pos = clip.model_positions
+    root = pos[:, :1]
+    for p in (pos, pos * [1.0, 1.0, -1.0], pos - (root - (root @ up)[..., None] * up)):
+        assert knee_bends(p, up, scale) == naive.knee_bends(p, up, KNEE_BENT * scale)
+        steps = naive.support_steps(p, up, MARGIN * scale)
+        travel = np.concatenate([np.zeros((1, 3)), -np.cumsum(steps, axis=0)])
+        np.testing.assert_allclose(
+            with_root_motion(p, up, scale), p + travel[:, None], rtol=0, atol=1e-9
+        )
+        feet = np.linalg.norm(steps, axis=1)
+        flat = p[:, 0] - (p[:, 0] @ up)[:, None] * up
+        roots = np.linalg.norm(np.diff(flat, axis=0), axis=1)
+        want = (np.median(feet) * clip.body.fps / scale, np.median(roots) * clip.body.fps / scale)
+        np.testing.assert_allclose(ground_speeds(p, up, scale, clip.body.fps), want, rtol=1e-9)
