@@ -394,10 +394,11 @@ def detect_up_axis(model_positions: np.ndarray) -> str:
     if pos.ndim != 3 or pos.shape[1:] != (N_MODEL, 3) or pos.shape[0] == 0:
         raise ValueError(f"expected model positions of shape (n_frames>0, 16, 3), got {pos.shape}")
     trunk = pos[:, MODEL_INDEX["head"]] - pos[:, MODEL_INDEX["root"]]
-    norms = np.linalg.norm(trunk, axis=1, keepdims=True)
-    mean = (trunk / np.where(norms > 0, norms, 1.0)).mean(axis=0)
-    i = int(np.argmax(np.abs(mean)))
-    return ("+" if mean[i] >= 0 else "-") + "xyz"[i]
+    norms = np.sqrt(np.einsum("ij,ij->i", trunk, trunk))
+    # the sum of the unit directions (a live session's probe: few numpy calls)
+    total = np.einsum("ij,i->j", trunk, 1.0 / np.maximum(norms, 1e-300))
+    i = int(np.argmax(np.abs(total)))
+    return ("+" if total[i] >= 0 else "-") + "xyz"[i]
 
 
 #: a knee this far off its hip–ankle line (leg lengths) is bent, not jitter

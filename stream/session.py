@@ -110,8 +110,9 @@ class SessionSettings:
             from the first frames' capture times.
         units: metres per unit of incoming positions (0.01 for centimetres).
         up: the up axis of incoming positions (wire format: ``+y``); None finds it
-            from the first frames (the mean root→head direction, as files), so a
-            sender of a Z-up capture's coordinates is read upright too.
+            from the ``probe_frames`` (the mean root→head direction, as files), so a
+            sender of a Z-up capture's coordinates is read upright too (the features
+            start on +y and start afresh if the probe finds another axis).
         label_repeat: seconds of capture time between repeats of an unchanged label.
         probe_frames: frames that measure the rate and the leg length.
         hold: seconds of capture time a joint the sender lost (NaN: occluded,
@@ -360,8 +361,11 @@ class Session:
         )
         frames = np.stack([p[2] for p in probe])
         scale = self._scale or leg_length_from_positions(frames)
-        up = self._up or detect_up_axis(frames)
-        if self._up is None and up != "+y" and len(probe) >= self.settings.probe_frames:
+        confirming = len(probe) >= self.settings.probe_frames
+        # the features start on the wire format's +y; the probe's frames confirm the axis (a
+        # start of 32 performers in one tick is no place for a detection each)
+        up = self._up or (detect_up_axis(frames) if confirming else "+y")
+        if self._up is None and up != "+y":
             log.warning(
                 "%s: the frames stand along %s (root to head), not the wire format's +y: read "
                 "so (--up sets the axis)",

@@ -272,12 +272,16 @@ def test_a_z_up_sender_is_read_upright(caplog):
     frames = clip.model_positions * 0.01
     z_up = frames[..., [0, 2, 1]] * np.array([1.0, -1.0, 1.0])  # (x, y, z) -> (x, -z, y)
 
-    def labels(settings: SessionSettings, positions: np.ndarray) -> list:
-        return [o.label for o in play(Session("p", settings), clip, 1.0, positions=positions)
+    def labels(session: Session, positions: np.ndarray) -> list:
+        return [o.label for o in play(session, clip, 1.0, positions=positions)
                 if isinstance(o, LabelChange) and not o.repeat]  # fmt: skip
 
+    y_up = labels(Session("y"), frames)
+    z = Session("z")
     with caplog.at_level(logging.WARNING, logger="mocaprec.session"):
-        upright = labels(SessionSettings(), z_up)
-    assert upright == labels(SessionSettings(), frames) and upright[-1] == "walk"
+        upright = labels(z, z_up)
+    # the features start on +y; the probe's frames find +z and start them afresh
+    assert z.counts["resets"] == 1 and z.body.up == (0.0, 0.0, 1.0)
+    assert upright[-len(y_up) :] == y_up and y_up[-1] == "walk"
     assert any("+z" in r.getMessage() for r in caplog.records)
-    assert labels(SessionSettings(up="+y"), z_up)[-1] != "walk"
+    assert labels(Session("p", SessionSettings(up="+y")), z_up)[-1] != "walk"
