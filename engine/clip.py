@@ -60,12 +60,14 @@ def clip_features(
     *,
     mapping: dict[str, str] | str | Path | None = None,
     up: str | None = None,
+    as_captured: bool = False,
 ) -> ClipFeatures:
     """Features of a loaded clip. ``mapping`` is a dict or a JSON mapping file; ``up`` overrides
     detection. Without a mapping, a clip whose knees bend backwards is read with its sides
     exchanged (a mirrored capture, or sides named from the viewer's side), with a warning;
     a mapping is taken as given. A clip captured in place (treadmill, "in place" game
-    animation) is given the root motion its feet make, with a warning."""
+    animation) is given the root motion its feet make, with a warning. ``as_captured``
+    reads the frames as they are (neither), as before either existed."""
     scheme = scheme or PartitionScheme()
     if mapping is not None and not isinstance(mapping, dict):
         mapping = load_mapping(mapping)
@@ -76,7 +78,7 @@ def clip_features(
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
     scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
-    swapped = not mapping and knees_bend_backwards(model, up_vec, scale)
+    swapped = not (mapping or as_captured) and knees_bend_backwards(model, up_vec, scale)
     if swapped:
         log.warning(
             "%s: the knees bend backwards with the sides as named (a mirrored capture, or left "
@@ -86,7 +88,7 @@ def clip_features(
         )
         smap = smap.with_sides_swapped()
         model = smap.model_positions(motion.positions)
-    in_place = captured_in_place(model, up_vec, scale, motion.fps)
+    in_place = not as_captured and captured_in_place(model, up_vec, scale, motion.fps)
     if in_place:
         log.warning(
             "%s: captured in place (the feet slide under a still root): the body is moved "

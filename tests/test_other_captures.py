@@ -163,10 +163,13 @@ def test_a_mirrored_capture_reads_as_itself_mirrored(name, content, data_dir):
     assert clip.sides_swapped
     assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
     if content == "walk":  # read as named, it walks backwards: no walk (a run is fast either way)
-        as_named = clip_features(mirrored, mapping=clip_features(m).smap.mapping)
-        assert (
-            clip_label(as_named.codes, as_named.body.fps, as_named.keyspaces.min_frames) != "walk"
-        )
+        for as_named in (
+            clip_features(mirrored, mapping=clip_features(m).smap.mapping),
+            clip_features(mirrored, as_captured=True),
+        ):
+            assert not as_named.sides_swapped
+            fps, mf = as_named.body.fps, as_named.keyspaces.min_frames
+            assert clip_label(as_named.codes, fps, mf) != "walk"
 
 
 @pytest.mark.parametrize("name", ["dataset-1_bow_normal_001", "dataset-1_call_normal_001"])
@@ -233,6 +236,7 @@ def test_a_clip_captured_in_place_travels_as_its_feet_step(name, content, caplog
     with caplog.at_level(logging.WARNING, logger="mocaprec.clip"):
         clip = clip_features(still)
     assert clip.in_place and not original.in_place
+    assert not clip_features(still, as_captured=True).in_place
     assert any("in place" in r.getMessage() for r in caplog.records)
     fps, mf = clip.body.fps, clip.keyspaces.min_frames
     assert clip_label(clip.codes, fps, mf) == content

@@ -1,0 +1,142 @@
+"""Other performers as other capture systems would send them: mirrored, in place, Z up.
+
+Run from the project root::
+
+    python benchmarks/eval_captures.py       # table, and benchmarks/results/eval_captures.json
+
+The dataset-1 walks, runs and dashes (other performers, 13 other styles; a dash
+counts as a run) against a library of every second dataset-2 clip, as
+``eval_retrieval.py``'s other performers, each query also:
+
+* mirrored: one horizontal axis the other way (a left-handed capture; the same
+  as sides named from the viewer's side);
+* in place: the root's horizontal motion taken out (a treadmill, an animation
+  exported "in place");
+* mirrored and in place;
+* Z up: the whole clip turned so that Z is up (Blender, Vicon, Unreal).
+
+Each is labelled by ``engine.clip.clip_features`` as it reads files (mirrored
+captures read with their sides exchanged, captures in place given the root
+motion of their feet) and with ``as_captured=True`` (the frames as they are),
+side by side in one run: the label (the library's cascade, the rules
+overruling as in ``mocaprec query``) and the rule label alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import write_results  # noqa: E402
+from eval_retrieval import DATA, OTHER_PERFORMERS, train_settings  # noqa: E402
+
+from engine.bvh import load_bvh  # noqa: E402
+from engine.clip import clip_features  # noqa: E402
+from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.progress import progress  # noqa: E402
+from engine.retrieval import query  # noqa: E402
+from engine.semantics import clip_label, query_rule  # noqa: E402
+from engine.training import train  # noqa: E402
+
+
+def mirrored(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The mirror image across a vertical plane: the horizontal axis after ``up``'s, negated."""
+    axis = (int(np.argmax(np.abs(up))) + 1) % 3
+    flip = np.ones(3)
+    flip[axis] = -1.0
+    return positions * flip
+
+
+def in_place(positions: np.ndarray, root: int, up: np.ndarray) -> np.ndarray:
+    """The positions with the root's horizontal motion taken out."""
+    r = positions[:, root : root + 1]
+    return positions - (r - (r @ up)[..., None] * up)
+
+
+def z_up(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Turned so that ``up`` becomes +z (a rotation: right-handed stays right-handed)."""
+    u = up / np.linalg.norm(up)
+    a = np.cross(u, [0.0, 0.0, 1.0])
+    s, c = np.linalg.norm(a), float(u @ [0.0, 0.0, 1.0])
+    if s < 1e-12:
+        return positions if c > 0 else positions * [1.0, -1.0, -1.0]
+    k = a / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    rot = np.eye(3) + s * kx + (1 - c) * kx @ kx
+    return positions @ rot.T
+
+
+VARIANTS = ("as shipped", "mirrored", "in place", "mirrored, in place", "Z up")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--top", type=int, default=5)
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "eval_captures.json"
+    )
+    args = parser.parse_args(argv)
+    logging.getLogger("mocaprec.clip").setLevel(logging.ERROR)  # a warning per changed query
+    with open(DATA / "manifest.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    items = [(DATA / r["path"], r["content"]) for r in rows if r["dataset"] == "dataset-2"][::2]
+    settings = train_settings(argparse.Namespace(uniform_mix=0.0, same_recall=None))
+    lib = train(build_library(items, wrap=lambda xs: progress(xs, label="library")), settings)
+    queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
+    table: dict = {
+        v: {
+            read: {"label": 0, "rules": 0, "changed": 0, "wrong": {}}
+            for read in ("mocaprec", "as captured")
+        }
+        for v in VARIANTS
+    }
+    for r in progress(queries, label="dataset-1"):
+        motion = load_bvh(DATA / r["path"])
+        want = OTHER_PERFORMERS[r["content"]]
+        base = clip_features(motion, lib.scheme)
+        up, root = np.asarray(base.body.up), base.smap.indices[0]
+        pos = motion.positions
+        versions = {
+            "as shipped": pos,
+            "mirrored": mirrored(pos, up),
+            "in place": in_place(pos, root, up),
+            "mirrored, in place": mirrored(in_place(pos, root, up), up),
+            "Z up": z_up(pos, up),
+        }
+        for name, p in versions.items():
+            m = dataclasses.replace(motion, positions=np.ascontiguousarray(p))
+            for read, as_captured in (("mocaprec", False), ("as captured", True)):
+                clip = clip_features(m, lib.scheme, as_captured=as_captured)
+                fps, eps = clip.body.fps, clip.keyspaces.min_frames
+                rule = query_rule(clip.codes, fps, eps)
+                res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
+                cell = table[name][read]
+                cell["label"] += res.label == want
+                cell["rules"] += clip_label(clip.codes, fps, eps) == want
+                cell["changed"] += clip.sides_swapped or clip.in_place
+                if res.label != want:
+                    cell["wrong"][res.label] = cell["wrong"].get(res.label, 0) + 1
+    n = len(queries)
+    print(f"\n{n} other-performer walks, runs and dashes; library of {len(lib)} dataset-2 clips")
+    print(f"{'variant':<20} {'read':<12} {'label right':>12} {'rules right':>12} {'adjusted':>9}")
+    for v in VARIANTS:
+        for read, c in table[v].items():
+            print(
+                f"{v:<20} {read:<12} {c['label']:>8} / {n} {c['rules']:>8} / {n} {c['changed']:>9}"
+            )
+    write_results(args.out, {"queries": n, "library_clips": len(lib), "variants": table})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
