@@ -192,6 +192,31 @@ RIGIFY = (  # Blender Rigify's deform bones: spine.004 is the neck, .006 the hea
     + [("DEF-thumb.01.R", "DEF-hand.R")]
 )  # fmt: skip
 
+MVN_BVH = (  # Xsens MVN's own BVH export: Right/LeftShoulder is the shoulder joint, Collar the clavicle
+    [("Hips", None), ("Chest", "Hips"), ("Chest2", "Chest"), ("Chest3", "Chest2"), ("Chest4", "Chest3"),
+     ("Neck", "Chest4"), ("Head", "Neck")]
+    + limbs("Right", ["{s}Collar", "{s}Shoulder", "{s}Elbow", "{s}Wrist"], "Chest4")
+    + limbs("Left", ["{s}Collar", "{s}Shoulder", "{s}Elbow", "{s}Wrist"], "Chest4")
+    + limbs("Right", ["{s}Hip", "{s}Knee", "{s}Ankle", "{s}Toe"], "Hips")
+    + limbs("Left", ["{s}Hip", "{s}Knee", "{s}Ankle", "{s}Toe"], "Hips")
+)  # fmt: skip
+IPI = (  # iPi Soft: LShoulder is the shoulder joint below LClavicle
+    [("Hip", None), ("LowerSpine", "Hip"), ("MiddleSpine", "LowerSpine"), ("Chest", "MiddleSpine"),
+     ("Neck", "Chest"), ("Head", "Neck")]
+    + limbs("L", ["{s}Clavicle", "{s}Shoulder", "{s}Forearm", "{s}Hand"], "Chest")
+    + limbs("R", ["{s}Clavicle", "{s}Shoulder", "{s}Forearm", "{s}Hand"], "Chest")
+    + limbs("L", ["{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe"], "Hip")
+    + limbs("R", ["{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe"], "Hip")
+)  # fmt: skip
+CAT = (  # 3ds Max CAT rigs: the hand is the palm
+    [("Pelvis", None), ("Spine1", "Pelvis"), ("Spine2", "Spine1"), ("Ribcage", "Spine2"), ("Neck1", "Ribcage"),
+     ("Head", "Neck1")]
+    + limbs("L", ["{s}Collarbone", "{s}UpperArm", "{s}ForeArm", "{s}Palm", "{s}Digit11"], "Ribcage")
+    + limbs("R", ["{s}Collarbone", "{s}UpperArm", "{s}ForeArm", "{s}Palm", "{s}Digit11"], "Ribcage")
+    + limbs("L", ["{s}Thigh", "{s}Calf", "{s}Ankle", "{s}Digit11Foot"], "Pelvis")
+    + limbs("R", ["{s}Thigh", "{s}Calf", "{s}Ankle", "{s}Digit11Foot"], "Pelvis")
+)  # fmt: skip
+
 
 def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Left", right="Right"):
     out = {
@@ -244,11 +269,17 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
                           "{s}Shin", "{s}Foot", "L", "R")),
         (VROID, expected("J_Bip_", "C_Hips", "C_UpperChest", "C_Neck", "C_Head", "{s}_UpperArm", "{s}_LowerArm",
                          "{s}_Hand", "{s}_UpperLeg", "{s}_LowerLeg", "{s}_Foot", "L", "R")),
+        (MVN_BVH, expected("", "Hips", "Chest4", "Neck", "Head", "{s}Shoulder", "{s}Elbow", "{s}Wrist", "{s}Hip",
+                           "{s}Knee", "{s}Ankle")),
+        (IPI, expected("", "Hip", "Chest", "Neck", "Head", "{s}Shoulder", "{s}Forearm", "{s}Hand", "{s}Thigh",
+                       "{s}Shin", "{s}Foot", "L", "R")),
+        (CAT, expected("", "Pelvis", "Ribcage", "Neck1", "Head", "{s}UpperArm", "{s}ForeArm", "{s}Palm", "{s}Thigh",
+                       "{s}Calf", "{s}Ankle", "L", "R")),
         (RIGIFY, expected("DEF-", "spine", "spine.003", "spine.004", "spine.006", "upper_arm.{s}", "forearm.{s}",
                           "hand.{s}", "thigh.{s}", "shin.{s}", "foot.{s}", "L", "R")),
     ],
     ids=["mixamo", "cmu-bvh", "cmu-asf", "xsens", "smpl", "kinect-v2", "azure-kinect", "daz", "rokoko",
-         "vmc", "biped", "unreal", "motive", "vroid", "rigify"],
+         "vmc", "biped", "unreal", "motive", "vroid", "mvn-bvh", "ipi", "cat", "rigify"],
 )  # fmt: skip
 def test_common_skeleton_conventions(spec, want):
     names, parents = tree(spec)
