@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.bvh import Motion, load_bvh
+from engine.errors import SkeletonError
 from engine.features import BodyParams, PartitionScheme, space_codes
 from engine.keyspaces import Keyspaces, keyspaces
 from engine.root_motion import captured_in_place, with_root_motion
@@ -22,6 +23,7 @@ from engine.skeleton import (
     detect_up_axis,
     knees_bend_backwards,
     leg_length_from_offsets,
+    leg_length_from_positions,
     load_mapping,
     map_skeleton,
 )
@@ -77,7 +79,12 @@ def clip_features(
     if up is None:
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
-    scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
+    try:
+        scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
+    except SkeletonError:
+        # OFFSETs of zero, the bones in position channels (some exporters write every joint
+        # with six channels): the posed frames have the legs
+        scale = leg_length_from_positions(model)
     swapped = not (mapping or as_captured) and knees_bend_backwards(model, up_vec, scale)
     if swapped:
         log.warning(

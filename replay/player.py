@@ -29,7 +29,7 @@ import numpy as np
 from engine.bvh import Motion, load_bvh
 from engine.clip import clip_features
 from engine.errors import MocapError, TransportError
-from engine.skeleton import axis_vector, leg_length_from_offsets
+from engine.skeleton import axis_vector
 from stream import wire
 from stream.session import UNITS
 
@@ -143,9 +143,8 @@ def prepare(motion: Motion, settings: ReplaySettings) -> Clip:
     feats = clip_features(motion)
     target = settings.fps or fps
     if settings.form != "channels":  # model positions
-        h = motion.hierarchy
-        leg = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), feats.smap)
-        units = settings.units or guess_units(leg)
+        # the leg length in file units (from the offsets, else the posed frames)
+        units = settings.units or guess_units(feats.body.scale)
         rot = rotation_to_y_up(axis_vector(feats.up_axis))
         pos = feats.model_positions[first:last] * units
         if not np.array_equal(rot, np.eye(3)):

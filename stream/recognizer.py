@@ -33,7 +33,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from engine.bvh import LARGEST, parse_hierarchy
-from engine.errors import MocapError
+from engine.errors import MocapError, SkeletonError
 from engine.features import PartitionScheme
 from engine.kinematics import forward_kinematics, layout_of
 from engine.library import Library
@@ -114,7 +114,12 @@ class _Channels:
         self.smap = map_skeleton(h.joint_names, h.joint_parents())
         self.layout = layout_of(h)
         self.indices = list(self.smap.indices)
-        self.scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), self.smap)
+        try:
+            self.scale: float | None = leg_length_from_offsets(
+                h.joint_offsets(), h.joint_parents(), self.smap
+            )
+        except SkeletonError:
+            self.scale = None  # OFFSETs of zero (bones in position channels): from the frames
         self.up: str | None = None
 
     def positions(self, values: np.ndarray) -> np.ndarray:

@@ -285,3 +285,17 @@ def test_the_capture_kernels_are_their_plain_references(name, data_dir):
         roots = np.linalg.norm(np.diff(flat, axis=0), axis=1)
         want = (np.median(feet) * clip.body.fps / scale, np.median(roots) * clip.body.fps / scale)
         np.testing.assert_allclose(ground_speeds(p, up, scale, clip.body.fps), want, rtol=1e-9)
+
+
+def test_offsets_of_zero_take_the_legs_from_the_posed_frames(data_dir):
+    """Some exporters write every joint with six channels and OFFSETs of zero: the bones are
+    in the position channels, and the leg length comes from the posed frames instead."""
+    m = load_bvh(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz")
+    h = m.hierarchy
+    zero = dataclasses.replace(
+        m, hierarchy=dataclasses.replace(h, offsets=np.zeros_like(h.offsets))
+    )
+    original, clip = clip_features(m), clip_features(zero)
+    assert clip.body.scale == pytest.approx(original.body.scale, rel=0.02)
+    assert np.mean(clip.codes == original.codes) > 0.99
+    assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == "walk"
