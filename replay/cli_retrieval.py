@@ -18,12 +18,14 @@ JSON (stable; keys may be added, never renamed or removed):
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule),
                "no_keyspaces": true (a window shorter than ε: no matches)},
+     "sides_swapped": bool, "in_place": bool (how the file was read: see ``inspect``),
      "note": str (only for a query more than twice as long as the library's longest
      clip: why its nearest clips say little, and what to do)}
 
 ``label --json``::
 
-    {"file", "label" (whole clip), "timeline": [{"t": s, "label", "confidence"}]}
+    {"file", "label" (whole clip), "timeline": [{"t": s, "label", "confidence"}],
+     "sides_swapped": bool, "in_place": bool (how the file was read: see ``inspect``)}
 
 ``library info --json``::
 
@@ -253,6 +255,8 @@ def query_document(
             for m in result.matches
         ],
         "stats": result.stats,
+        "sides_swapped": clip.sides_swapped,
+        "in_place": clip.in_place,
     }
     seconds = ((last or clip.motion.n_frames) - first) / fps
     longest = max((c.frames / c.fps for c in lib.clips), default=0.0)
@@ -317,6 +321,8 @@ def _cmd_label(args: argparse.Namespace) -> int:
         "file": str(args.file),
         "label": clip_label(clip.codes, fps, m, rules),
         "timeline": [{"t": t, "label": lab, "confidence": c} for t, lab, c in timeline],
+        "sides_swapped": clip.sides_swapped,
+        "in_place": clip.in_place,
     }
     if args.json:
         print(json_line(doc))

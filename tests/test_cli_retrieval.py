@@ -134,6 +134,7 @@ def test_label_command(capsys):
     code, out, _ = run(capsys, "label", "sample:run", "--json")
     doc = json.loads(out)
     assert code == 0 and doc["label"] == "run" and doc["timeline"][-1]["label"] == "run"
+    assert doc["sides_swapped"] is False and doc["in_place"] is False
     code, out, _ = run(capsys, "label", "sample:raise-left-hand")
     assert out.splitlines()[0].endswith("raise-left-hand")
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import gzip
+import json
 import logging
 import re
 
@@ -27,6 +28,7 @@ from engine.root_motion import (
 )
 from engine.semantics import clip_label
 from engine.skeleton import KNEE_BENT, knee_bends, knees_bend_backwards
+from replay.cli import main
 
 import naive
 from conftest import DATA
@@ -133,7 +135,7 @@ def _sides_renamed(src, tmp_path):
     return out
 
 
-def test_sides_named_from_the_viewer_are_read_exchanged(tmp_path, data_dir, caplog):
+def test_sides_named_from_the_viewer_are_read_exchanged(tmp_path, data_dir, caplog, capsys):
     """Forward is left × up: with the sides exchanged a walk reads as a backward walk. The
     knees bend backwards then, which no knee does: the sides are read exchanged, with a warning."""
     src = DATA / "dataset-2" / "dataset-2_walk_masculine_001.bvh.gz"
@@ -145,6 +147,10 @@ def test_sides_named_from_the_viewer_are_read_exchanged(tmp_path, data_dir, capl
     assert clip.smap.mapping["l_hand"] == "Hand_R" and clip.smap.mapping["r_foot"] == "Foot_L"
     assert np.array_equal(clip.codes, original.codes)
     assert any(other.name in r.getMessage() and "knees" in r.getMessage() for r in caplog.records)
+    # and the command line says how it read the file
+    assert main(["label", str(other), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["sides_swapped"] is True and doc["label"] == "walk"
     # a mapping file is the user's word: the names as they are, and the walk reads backwards
     as_named = load_clip(other, mapping=original.smap.mapping)
     assert not as_named.sides_swapped
