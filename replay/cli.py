@@ -64,11 +64,23 @@ def _finite(value):
     return value
 
 
+def as_captured(p: argparse.ArgumentParser) -> None:
+    """The ``--as-captured`` option of the commands that read a file."""
+    p.add_argument(
+        "--as-captured",
+        action="store_true",
+        help="read the frames as they are: sides not exchanged for knees bending backwards, "
+        "no root motion for a capture in place",
+    )
+
+
 def _features_of(args: argparse.Namespace) -> ClipFeatures:
     path = resolve(args.file)
     motion = load_bvh(path)
     scheme = PartitionScheme() if args.noise is None else PartitionScheme(noise_seconds=args.noise)
-    return clip_features(motion, scheme, mapping=args.mapping, up=args.up)
+    return clip_features(
+        motion, scheme, mapping=args.mapping, up=args.up, as_captured=args.as_captured
+    )
 
 
 def inspect_document(clip: ClipFeatures) -> dict:
@@ -221,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--noise", type=float, metavar="SECONDS", help="space noise threshold ε in seconds"
         )
+        as_captured(p)
 
     p = sub.add_parser("inspect", help="skeleton, mapping onto the 16 joints, frames, fps, up axis")
     clip_options(p)

@@ -62,7 +62,7 @@ from engine.semantics import RuleSettings, clip_label, label_timeline, query_rul
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
-from replay.cli import json_line
+from replay.cli import as_captured, json_line
 
 
 def _labelled(args: argparse.Namespace) -> list[tuple[Path, str]]:
@@ -211,14 +211,20 @@ def _cmd_curve(args: argparse.Namespace) -> int:
 
 
 def query_document(
-    lib, file: str, top: int, mode: str, start: float | None, end: float | None
+    lib,
+    file: str,
+    top: int,
+    mode: str,
+    start: float | None,
+    end: float | None,
+    as_captured: bool = False,
 ) -> dict:
     for name, value in (("--start", start), ("--end", end)):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{file}: {name} must be a time >= 0 s, got {value}")
     if start is not None and end is not None and end <= start:
         raise ValueError(f"{file}: --end must come after --start")
-    clip = load_clip(resolve(file), lib.scheme)
+    clip = load_clip(resolve(file), lib.scheme, as_captured=as_captured)
     fps = clip.body.fps
     first = 0 if start is None else round(start * fps)
     last = None if end is None else round(end * fps)
@@ -307,13 +313,13 @@ def _cmd_query(args: argparse.Namespace) -> int:
     if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
     for f in args.files:
-        doc = query_document(lib, f, args.top, mode, args.start, args.end)
+        doc = query_document(lib, f, args.top, mode, args.start, args.end, args.as_captured)
         print(json_line(doc) if args.json else format_query(doc))
     return 0
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
-    clip = load_clip(resolve(args.file))
+    clip = load_clip(resolve(args.file), as_captured=args.as_captured)
     rules = RuleSettings(window=args.window)
     fps, m = clip.body.fps, clip.keyspaces.min_frames
     timeline = label_timeline(clip.codes, fps, m, rules)
@@ -390,6 +396,7 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
     p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
+    as_captured(p)
     p.add_argument("--json", action="store_true", help="one JSON object per line per query file")
     p.set_defaults(func=_cmd_query)
 
@@ -399,4 +406,5 @@ def add_commands(sub) -> None:
         "--window", type=float, default=2.0, metavar="S", help="seconds the rules look back"
     )
     p.add_argument("--json", action="store_true")
+    as_captured(p)
     p.set_defaults(func=_cmd_label)

@@ -50,6 +50,7 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
         queue=args.queue,
         keyspaces=args.keyspaces,
         hold=args.hold,
+        as_sent=args.as_sent,
     )
 
 
@@ -450,6 +451,8 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"
     )
+    p.add_argument("--as-sent", action="store_true",
+                   help="take frames as sent: no side exchange for knees bending backwards, no root motion for a capture in place")  # fmt: skip
     p.add_argument("--up", default=None, metavar="AXIS",
                    help="up axis of incoming positions (default: found from the first frames; the wire format's is +y)")  # fmt: skip
     p.add_argument(

@@ -119,6 +119,8 @@ class SessionSettings:
             out of a camera's view) keeps its last position; a frame with a
             joint lost longer, or before any frame gave it, is dropped
             (``counts["lost_joint"]``; held frames are ``counts["held"]``).
+        as_sent: take the frames as they are sent: no looks at how they were captured
+            (sides exchanged for knees bending backwards, root motion for a capture in place).
         keyspaces: report each joint's keyspace changes (:class:`KeyspaceChange`);
             off by default: 16 joints change a few times a second each, which
             is many more messages than labels.
@@ -138,6 +140,7 @@ class SessionSettings:
     probe_frames: int = 8
     keyspaces: bool = False
     hold: float = 1.0
+    as_sent: bool = False
 
     def __post_init__(self) -> None:
         for name in ("window", "hop", "gap", "timeout", "units", "label_repeat", "hold"):
@@ -249,7 +252,7 @@ class Session:
         # how the frames were captured, None until the looks decide (:meth:`_look`)
         self._exchanged: bool | None = None  # sides exchanged
         self._in_place: bool | None = None  # feet sliding under a still root
-        self._looking = True
+        self._looking = not self.settings.as_sent
         self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
         self._travel: RootTravel | None = None
 

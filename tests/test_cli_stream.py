@@ -161,3 +161,14 @@ def test_serve_takes_how_long_a_lost_joint_is_held():
 
     assert session_settings(build_parser().parse_args(["serve"])).hold == 1.0
     assert session_settings(build_parser().parse_args(["serve", "--hold", "0.25"])).hold == 0.25
+
+
+def test_serve_reads_frames_as_sent_only_when_told():
+    from replay.cli import build_parser
+    from replay.cli_stream import session_settings
+
+    def settings(*argv):
+        return session_settings(build_parser().parse_args(["serve", *argv]))
+
+    assert settings().as_sent is False and settings().up is None
+    assert settings("--as-sent").as_sent is True and settings("--up", "+z").up == "+z"

@@ -224,6 +224,11 @@ def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
     offline = label_timeline(codes, fps, clip.scheme.noise_frames(fps))
     assert labels == [(first + round(t * fps), lab) for t, lab, _ in offline]
     assert labels[-1][1] == "walk"
+    # told to take them as sent, the session looks at nothing
+    plain = Session("unity", SessionSettings(as_sent=True))
+    for i, frame in enumerate(mirrored):
+        plain.push(i / fps, i, frame)
+    assert plain.counts["sides_swapped"] == 0 and plain._exchanged is None
     # as sent, the same frames are not a walk
     as_sent = space_codes(mirrored, BodyParams(clip.body.up, session.body.scale, fps))
     assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
