@@ -19,7 +19,12 @@ Each is labelled by ``engine.clip.clip_features`` as it reads files (mirrored
 captures read with their sides exchanged, captures in place given the root
 motion of their feet) and with ``as_captured=True`` (the frames as they are),
 side by side in one run: the label (the library's cascade, the rules
-overruling as in ``mocaprec query``) and the rule label alone.
+overruling as in ``mocaprec query``) and the rule label alone. Also live: the
+model joints' positions, frame by frame at the clip's rate, into a
+``stream.session.Session`` (no sockets) as ``serve`` takes them and with
+``as_sent=True``: its rule label at the last frame (the looks decide after
+the first window, and the features then start afresh, so a short clip has
+little time left to say it).
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ from engine.progress import progress  # noqa: E402
 from engine.retrieval import query  # noqa: E402
 from engine.semantics import clip_label, query_rule  # noqa: E402
 from engine.training import train  # noqa: E402
+from stream.session import Session, SessionSettings  # noqa: E402
 
 
 def mirrored(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -95,8 +101,13 @@ def main(argv: list[str] | None = None) -> int:
     queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
     table: dict = {
         v: {
-            read: {"label": 0, "rules": 0, "changed": 0, "wrong": {}}
-            for read in ("mocaprec", "as captured")
+            read: {
+                "label": 0,
+                "changed": 0,
+                "wrong": {},
+                **({} if "live" in read else {"rules": 0}),
+            }
+            for read in ("mocaprec", "as captured", "live", "live as sent")
         }
         for v in VARIANTS
     }
@@ -117,6 +128,18 @@ def main(argv: list[str] | None = None) -> int:
             m = dataclasses.replace(motion, positions=np.ascontiguousarray(p))
             for read, as_captured in (("mocaprec", False), ("as captured", True)):
                 clip = clip_features(m, lib.scheme, as_captured=as_captured)
+                if as_captured:  # the frames as a sender would send them, into a live session
+                    for live, as_sent in (("live", False), ("live as sent", True)):
+                        session = Session("p", SessionSettings(as_sent=as_sent))
+                        for i, frame in enumerate(clip.model_positions):
+                            session.push(i / clip.body.fps, i, frame)
+                        cell = table[name][live]
+                        cell["label"] += session.label == want
+                        if session.label != want:
+                            cell["wrong"][session.label] = cell["wrong"].get(session.label, 0) + 1
+                        cell["changed"] += bool(
+                            session.counts["sides_swapped"] or session.counts["in_place"]
+                        )
                 fps, eps = clip.body.fps, clip.keyspaces.min_frames
                 rule = query_rule(clip.codes, fps, eps)
                 res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
@@ -131,9 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'variant':<20} {'read':<12} {'label right':>12} {'rules right':>12} {'adjusted':>9}")
     for v in VARIANTS:
         for read, c in table[v].items():
-            print(
-                f"{v:<20} {read:<12} {c['label']:>8} / {n} {c['rules']:>8} / {n} {c['changed']:>9}"
-            )
+            rules = f"{c['rules']:>8} / {n}" if not read.startswith("live") else f"{'':>13}"
+            print(f"{v:<20} {read:<12} {c['label']:>8} / {n} {rules} {c['changed']:>9}")
     write_results(args.out, {"queries": n, "library_clips": len(lib), "variants": table})
     return 0
 

@@ -261,7 +261,7 @@ class Recognizer:
             warm.push(i / 120, i, _STANDING + np.array([0.0, 0.0, 0.01 * i]))
         # the looks at how frames were captured first run with a window query, seconds in,
         # for every performer that started together: load their kernels here, not in that tick
-        warm._look(0)
+        warm._look(0, [])
         if self.library is not None:
             if self.workers == "process":
                 self._executor = ProcessPoolExecutor(

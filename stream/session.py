@@ -423,13 +423,14 @@ class Session:
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
             if self._looking and self._n - self._seen >= self._online.history:
-                self._look(index)  # with the window queries, a ring apart: off the frame path
+                self._look(index, out)  # with the window queries, a ring apart: off the frame path
 
-    def _look(self, index: int) -> None:
+    def _look(self, index: int, out: list) -> None:
         """Look at the frames since the last look (as many as the history ring holds), until
         they have said how they were captured: knees bending backwards (sides exchanged),
         and feet sliding under a still root (in place). Once either is found, take the frames
-        so adjusted from now on, the features started afresh."""
+        so adjusted from now on, the features started afresh on the history ring's frames
+        adjusted (their outputs into ``out``), so that the labels need not wait as long."""
         recent = self._online.recent()
         frames = recent[len(recent) - min(self._n - self._seen, len(recent)) :]
         self._seen = self._n
@@ -461,16 +462,26 @@ class Session:
             # an instance attribute before the class's method: the sessions captured as
             # they are sent pay nothing per frame for this
             self.push = self._push_adjusted
+            m = len(recent)
+            kept = [(k, (self._n - m + k) % self.window_frames) for k in range(m)]
+            replay = [
+                (float(self._times[r]), int(self._index[r]), recent[k].copy()) for k, r in kept
+            ]
             self._start()
+            for t, i, frame in replay:
+                self._frame(t, i, self._adjusted(frame), out)
 
     def _push_adjusted(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
         """:meth:`push` of the frame with its sides exchanged and moved by the root travel, as
         the looks found."""
+        return Session.push(self, t, index, self._adjusted(joints), lost)
+
+    def _adjusted(self, joints: np.ndarray) -> np.ndarray:
         if self._exchanged:
             joints = joints[_MIRROR]
         if self._travel is not None:
             joints = self._travel.add(joints)
-        return Session.push(self, t, index, joints, lost)
+        return joints
 
     def _keyspace_changes(self, t: float, index: int, k: int, out: list) -> None:
         if self._n == 1:

@@ -201,23 +201,25 @@ def test_a_joint_the_sender_lost_is_held_for_a_while():
 def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
     """A sender in left-handed coordinates (Unity's, say) sends the mirror image: knees bend
     backwards and a walk reads as no walk. Once the knees have said so, the session takes the
-    frames with left and right exchanged, its features started afresh, and labels the rest of
-    the walk as the same frames read so offline."""
+    frames with left and right exchanged, its features started afresh on the history ring's
+    frames exchanged, and labels the walk from there as the same frames read so offline."""
     clip = load_clip(sample_path("walk"))
     fps = clip.body.fps
     mirrored = clip.model_positions * np.array([1.0, 1.0, -1.0]) * 0.01
-    session, out = Session("unity"), []
+    session, out, found = Session("unity"), [], None
     with caplog.at_level(logging.WARNING, logger="mocaprec.session"):
         for i, frame in enumerate(mirrored):
-            out.extend(session.push(i / fps, i, frame))
+            outs = session.push(i / fps, i, frame)
+            if found is None and session.counts["sides_swapped"]:
+                found = i
+            out.extend(outs if found is not None else [])  # what came once they were found
     assert session.counts["sides_swapped"] == 1
     assert any("unity" in r.getMessage() and "knees" in r.getMessage() for r in caplog.records)
     first = len(mirrored) - session._n  # where the features started afresh
-    assert 0 < first < 4 * fps  # within a few strides
+    # within a few strides, and a history ring (1.5 s) before the frame that found it
+    assert 0 < first < found < 4 * fps and found - first + 1 == session._online.history
     labels = [
-        (round(o.t * fps), o.label)
-        for o in out
-        if isinstance(o, LabelChange) and not o.repeat and round(o.t * fps) >= first
+        (round(o.t * fps), o.label) for o in out if isinstance(o, LabelChange) and not o.repeat
     ]
     exchanged = mirrored[first:, list(MIRROR)]
     codes = space_codes(exchanged, BodyParams(clip.body.up, session.body.scale, fps))
