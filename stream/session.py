@@ -29,8 +29,8 @@ by frame and reused by any transport. Per frame, in capture time:
    :func:`engine.skeleton.knees_bend_backwards`), feet sliding under a still
    root a capture in place (a treadmill, an animation without root motion;
    :mod:`engine.root_motion`). The session then takes every frame so adjusted,
-   its features started afresh, as files are read; counted in
-   ``sides_swapped`` and ``in_place``.
+   as files are read, its features started afresh on the history ring's frames
+   adjusted; counted in ``sides_swapped`` and ``in_place``.
 """
 
 from __future__ import annotations
