@@ -90,7 +90,7 @@ def clip_features(
         log.warning(
             "%s: the knees bend backwards with the sides as named (a mirrored capture, or left "
             "and right named from the viewer's side): reading left as right and right as left; "
-            "give a mapping file to read the names as they are",
+            "a mapping file or --as-captured reads the names as they are",
             motion.source,
         )
         smap = smap.with_sides_swapped()
@@ -99,7 +99,7 @@ def clip_features(
     if in_place:
         log.warning(
             "%s: captured in place (the feet slide under a still root): the body is moved "
-            "as the supporting foot steps, so that walks travel",
+            "as the supporting foot steps, so that walks travel (--as-captured: not moved)",
             motion.source,
         )
         model = with_root_motion(model, up_vec, scale)
