@@ -252,6 +252,7 @@ def build_library(
     on_error: Callable[[Path, Exception], None] | None = None,
     segment: float | None = None,
     segment_hop: float | None = None,
+    as_captured: bool = False,
 ) -> Library:
     """A library (without a model) of ``(path, label)`` items. ``wrap`` may draw progress.
 
@@ -262,7 +263,8 @@ def build_library(
     every ``segment_hop`` seconds (default: half a segment), each an entry:
     live queries are windows of a stream, and a window is nearer to a window
     of the same motion than to a whole clip with its start and end. A clip
-    shorter than a segment stays whole.
+    shorter than a segment stays whole. ``as_captured`` reads the clips' frames as they
+    are (:func:`engine.clip.clip_features`).
     """
     scheme = scheme or PartitionScheme()
     dtw = dtw or DtwSettings()
@@ -275,7 +277,7 @@ def build_library(
     infos, seqs = [], []
     for path, label in wrap(items):
         try:
-            clip = load_clip(path, scheme)
+            clip = load_clip(path, scheme, as_captured=as_captured)
         except MocapError as exc:
             if on_error is None:
                 raise

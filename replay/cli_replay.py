@@ -13,6 +13,7 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
+from replay.cli import as_captured
 from replay.player import (
     FORMS,
     OSC_ONLY,
@@ -54,6 +55,7 @@ async def _replay(args: argparse.Namespace) -> int:
         start=args.start,
         end=args.end,
         units=units,
+        as_captured=args.as_captured,
     )
     paths = [str(resolve(p)) for p in args.files]
     clips = load_clips(paths, settings, _report)
@@ -132,6 +134,7 @@ def add_commands(sub) -> None:
         "--speed", type=float, default=1.0, help="1 = real time; 0 = as fast as possible"
     )
     p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
+    as_captured(p)
     p.add_argument("--fps", type=float, metavar="N", help="resample to N frames per second")
     p.add_argument(
         "--form",

@@ -95,6 +95,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
         on_error=lambda path, exc: skipped.append(str(exc)),
         segment=args.segment,
         segment_hop=args.segment_hop,
+        as_captured=args.as_captured,
     )
     reason = "--no-train" if args.no_train else untrainable(lib)
     if reason is None:
@@ -348,6 +349,7 @@ def add_commands(sub) -> None:
         "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
     )
     p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
+    as_captured(p)
     p.add_argument(
         "--labels", metavar="CSV", help="CSV with a 'path' column (relative to the CSV) and labels"
     )

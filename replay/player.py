@@ -76,6 +76,8 @@ class ReplaySettings:
         start, end: seconds of each file to play (None: from the start / to the end).
         units: metres per file unit; None guesses from the leg length.
         stitch: move each later clip of a playlist to where the previous one ended.
+        as_captured: send the files' frames as they are (positions forms): no side
+            exchange for knees bending backwards, no root motion for a capture in place.
     """
 
     speed: float = 1.0
@@ -86,6 +88,7 @@ class ReplaySettings:
     end: float | None = None
     units: float | None = None
     stitch: bool = True
+    as_captured: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed >= 0):
@@ -140,7 +143,7 @@ def prepare(motion: Motion, settings: ReplaySettings) -> Clip:
     )
     if first >= last:
         raise ValueError(f"{motion.source}: nothing to play between --start and --end")
-    feats = clip_features(motion)
+    feats = clip_features(motion, as_captured=settings.as_captured)
     target = settings.fps or fps
     if settings.form != "channels":  # model positions
         # the leg length in file units (from the offsets, else the posed frames)

@@ -298,3 +298,22 @@ def test_several_files_play_as_several_performers(capsys):
             pass
     assert seen == {"run", "run-2"}
     assert json.loads(json.dumps(sorted(seen)))  # names are plain wire-safe strings
+
+
+def test_a_clip_captured_in_place_is_replayed_travelling_unless_as_captured():
+    """The positions a replay sends are the file as mocaprec reads it: a walk captured in
+    place travels as its feet step; ``as_captured`` sends the frames as they are."""
+    import dataclasses
+
+    motion = load_bvh(sample_path("walk"))  # Y up
+    hips = load_clip(sample_path("walk")).smap.indices[0]
+    flat = motion.positions[:, hips : hips + 1] * np.array([1.0, 0.0, 1.0])
+    still = dataclasses.replace(motion, positions=motion.positions - flat)  # the root stays
+
+    def travel(settings: ReplaySettings) -> float:
+        frames = prepare(still, settings).frames
+        path = frames[:, 0] * np.array([1.0, 0.0, 1.0])
+        return float(np.linalg.norm(path[-1] - path[0]))
+
+    assert travel(ReplaySettings()) > 3.0  # metres: a walk of 9 s
+    assert travel(ReplaySettings(as_captured=True)) < 0.01
