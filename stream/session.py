@@ -462,8 +462,9 @@ class Session:
             # an instance attribute before the class's method: the sessions captured as
             # they are sent pay nothing per frame for this
             self.push = self._push_adjusted
-            m = len(recent)
-            kept = [(k, (self._n - m + k) % self.window_frames) for k in range(m)]
+            m = min(len(recent), self.window_frames)  # the times ring holds a window
+            first = len(recent) - m
+            kept = [(first + k, (self._n - m + k) % self.window_frames) for k in range(m)]
             replay = [
                 (float(self._times[r]), int(self._index[r]), recent[k].copy()) for k, r in kept
             ]

@@ -292,3 +292,23 @@ def test_a_z_up_sender_is_read_upright(caplog):
     assert upright[-len(y_up) :] == y_up and y_up[-1] == "walk"
     assert any("+z" in r.getMessage() for r in caplog.records)
     assert labels(Session("p", SessionSettings(up="+y")), z_up)[-1] != "walk"
+
+
+def test_a_short_window_replays_only_the_frames_it_has_times_for():
+    """With a window shorter than the history ring, the restart on the adjusted frames takes
+    only the frames whose capture times the window still holds: each at its own time."""
+    clip = load_clip(sample_path("walk"))
+    fps = clip.body.fps
+    mirrored = clip.model_positions * np.array([1.0, 1.0, -1.0]) * 0.01
+    session = Session("unity", SessionSettings(window=1.0, hop=0.5))
+    for i, frame in enumerate(mirrored):
+        session.push(i / fps, i, frame)
+        if session.counts["sides_swapped"]:
+            break
+    assert session._online.history > session.window_frames
+    w = session.window_frames
+    n = session._n  # the frames replayed, the window's worth
+    assert n == w
+    order = [(k % w) for k in range(n)]
+    times = session._times[order]
+    np.testing.assert_allclose(times, (i - n + 1 + np.arange(n)) / fps)
