@@ -37,6 +37,8 @@ JSON (stable; keys may be added, never renamed or removed):
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import math
 import sys
 from collections import Counter
@@ -83,20 +85,37 @@ def _labelled(args: argparse.Namespace) -> list[tuple[Path, str]]:
     return [(f, label_from_name(f, args.name_pattern)) for f in files]
 
 
+@contextlib.contextmanager
+def _gathered(logger: logging.Logger):
+    """The logger's records while the block runs, kept instead of printed (one line per
+    clip would break the progress bar; the build sums them up)."""
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger.addHandler(handler)
+    before, logger.propagate = logger.propagate, False
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = before
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
     folder = Path(args.output).parent
     if not folder.is_dir():  # before the clips are read, not after
         raise LibraryError(f"{args.output}: cannot write the library: no folder {folder}")
     items = _labelled(args)
     skipped: list[str] = []
-    lib = build_library(
-        items,
-        wrap=lambda xs: progress(xs, label="clips  "),
-        on_error=lambda path, exc: skipped.append(str(exc)),
-        segment=args.segment,
-        segment_hop=args.segment_hop,
-        as_captured=args.as_captured,
-    )
+    with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
+        lib = build_library(
+            items,
+            wrap=lambda xs: progress(xs, label="clips  "),
+            on_error=lambda path, exc: skipped.append(str(exc)),
+            segment=args.segment,
+            segment_hop=args.segment_hop,
+            as_captured=args.as_captured,
+        )
     reason = "--no-train" if args.no_train else untrainable(lib)
     if reason is None:
         uniform = (
@@ -108,6 +127,14 @@ def _cmd_build(args: argparse.Namespace) -> int:
     save_library(lib, args.output)
     for line in skipped:
         print(f"skipped: {line}")
+    for what, key in (("read with left and right exchanged (knees bent backwards)", "knees"),
+                      ("captured in place (given the root motion of their feet)", "in place")):  # fmt: skip
+        files = [Path(str(r.args[0])).name for r in adjusted if key in r.getMessage()]
+        if files:
+            more = f" and {len(files) - 3} more" if len(files) > 3 else ""
+            print(
+                f"{len(files)} clips {what}: {', '.join(files[:3])}{more} (--as-captured: as they are)"
+            )
     counts = Counter(lib.labels)
     print(
         f"{args.output}: {len(lib)} clips, {len(counts)} labels"

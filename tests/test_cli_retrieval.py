@@ -305,3 +305,25 @@ def test_info_says_when_a_library_was_built_with_single_frame_headings(capsys, t
 
     assert "rebuild it" in heading_hint(load_library(old).scheme)
     assert heading_hint(lib.scheme) is None
+
+
+def test_build_sums_up_the_clips_it_read_adjusted(capsys, tmp_path):
+    """A clip with its sides named from the viewer's side among the library's: one line for
+    them after the build (not a warning per clip through the progress bar)."""
+    import gzip
+    import re
+
+    from engine.samples import sample_path
+
+    text = gzip.decompress(sample_path("walk").read_bytes()).decode()
+    viewer = re.sub(r"^(\s*(?:JOINT|ROOT) \S+_)([LR])$", lambda m: m[1] + "RL"[m[2] == "R"], text,
+                    flags=re.M)  # fmt: skip
+    (tmp_path / "walk_viewer.bvh").write_text(viewer)
+    (tmp_path / "walk_plain.bvh").write_text(text)
+    lib = tmp_path / "lib.npz"
+    code, out, err = run(capsys, "library", "build", tmp_path, "-o", lib, "--label-from", "name")
+    assert code == 0 and "knees" not in err
+    assert "1 clips read with left and right exchanged" in out and "walk_viewer.bvh" in out
+    code, out, _ = run(capsys, "library", "build", tmp_path, "-o", lib, "--label-from", "name",
+                       "--as-captured")  # fmt: skip
+    assert code == 0 and "exchanged" not in out
