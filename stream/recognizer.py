@@ -39,7 +39,7 @@ from engine.kinematics import forward_kinematics, layout_of
 from engine.library import Library
 from engine.retrieval import default_mode, query
 from engine.semantics import RuleSettings, query_rule
-from engine.skeleton import N_MODEL, detect_up_axis, leg_length_from_offsets, map_skeleton
+from engine.skeleton import N_MODEL, leg_length_from_offsets, map_skeleton
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
@@ -120,7 +120,6 @@ class _Channels:
             )
         except SkeletonError:
             self.scale = None  # OFFSETs of zero (bones in position channels): from the frames
-        self.up: str | None = None
 
     def positions(self, values: np.ndarray) -> np.ndarray:
         if values.size != self.layout.n_channels:
@@ -132,8 +131,6 @@ class _Channels:
             model = pos[:, self.indices]
             if not (np.abs(model) <= LARGEST).all():
                 raise ValueError(f"these channel values put a joint beyond ±{LARGEST:g}")
-        if self.up is None:
-            self.up = detect_up_axis(model)
         return model[0]
 
 
@@ -417,7 +414,7 @@ class Recognizer:
         kwargs = {}
         if isinstance(packet, Channels):
             ch = self._channels[p]
-            kwargs = {"scale": ch.scale, "up": ch.up}
+            kwargs = {"scale": ch.scale}  # the up axis: the session's probe, as for positions
         s = self.sessions[p] = Session(p, self.settings, self.scheme, self.rules, **kwargs)
         self._emit(StateEvent(p, "active"))
         return s

@@ -252,7 +252,6 @@ class Session:
         # how the frames were captured, None until the looks decide (:meth:`_look`)
         self._exchanged: bool | None = None  # sides exchanged
         self._in_place: bool | None = None  # feet sliding under a still root
-        self._looking = not self.settings.as_sent
         self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
         self._travel: RootTravel | None = None
 
@@ -422,8 +421,12 @@ class Session:
                 self._next_query = t
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
-            if self._looking and self._n - self._seen >= self._online.history:
+            if self._looking() and self._n - self._seen >= self._online.history:
                 self._look(index, out)  # with the window queries, a ring apart: off the frame path
+
+    def _looking(self) -> bool:
+        """Whether the frames have yet to say how they were captured (and may be asked)."""
+        return not self.settings.as_sent and (self._exchanged is None or self._in_place is None)
 
     def _look(self, index: int, out: list) -> None:
         """Look at the frames since the last look (as many as the history ring holds), until
@@ -456,7 +459,6 @@ class Session:
                 )
                 self.counts["in_place"] = 1
                 self._travel = RootTravel(body.up, body.scale)
-        self._looking = self._exchanged is None or self._in_place is None
         if adjust:
             log.warning("%s: %s, after frame %d", self.performer, "; ".join(adjust), index)
             # an instance attribute before the class's method: the sessions captured as

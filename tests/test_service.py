@@ -725,3 +725,30 @@ async def test_a_joint_lost_too_long_drops_frames_with_one_log_line_and_the_sess
     assert lines and lines[0].startswith("cam: frame 91 dropped") and len(lines) <= 4
     labels = [e for e in [e async for e in events] if isinstance(e, LabelEvent) and e.t > 150 / fps]
     assert labels and labels[-1].label == "walk"  # after the hand is back
+
+
+async def test_a_z_up_hierarchy_over_the_channels_form_is_read_upright():
+    """The channels form's up axis comes from the session's probe as for positions: a
+    hierarchy turned Z up (a parent joint rotating the whole body +90° about X) is read +z."""
+    from stream.recognizer import Recognizer
+
+    clip = load_clip(sample_path("walk"))
+    text = (
+        clip.motion.hierarchy.text.replace(
+            "HIERARCHY\nROOT joint_Root\n{",
+            "HIERARCHY\nROOT ZUp\n{\n\tOFFSET 0 0 0\n\tCHANNELS 1 Xrotation\n\tJOINT joint_Root\n\t{",
+            1,
+        ).rstrip()
+        + "\n}\n"
+    )  # the hierarchy text ends with the old root's brace
+    rows = np.column_stack([np.full(60, 90.0), clip.motion.channels[:60]])
+    async with Recognizer(None) as rec:
+        rec.feed(wire.Hierarchy("z", text))
+        for i, row in enumerate(rows):
+            rec.feed(wire.Channels("z", i / 30, i, row))
+            await asyncio.sleep(0)
+        await asyncio.sleep(0.1)
+        session = rec.sessions["z"]
+        snap = rec.snapshot()
+    assert snap["malformed"] == {} and snap["performers"]["z"]["frames"] == len(rows)
+    assert session.body.up == (0.0, 0.0, 1.0)
