@@ -74,17 +74,25 @@ def clip_features(
     if mapping is not None and not isinstance(mapping, dict):
         mapping = load_mapping(mapping)
     h = motion.hierarchy
-    smap = map_skeleton(motion.names, h.joint_parents(), mapping)
+    try:
+        smap = map_skeleton(motion.names, h.joint_parents(), mapping)
+    except SkeletonError as exc:
+        raise SkeletonError(f"{motion.source}: {exc}") from None
     model = smap.model_positions(motion.positions)
     if up is None:
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
     try:
         scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
-    except SkeletonError:
+    except SkeletonError as exc:
         # OFFSETs of zero, the bones in position channels (some exporters write every joint
         # with six channels): the posed frames have the legs
-        scale = leg_length_from_positions(model)
+        try:
+            scale = leg_length_from_positions(model)
+        except SkeletonError:
+            raise SkeletonError(
+                f"{motion.source}: {exc}, and no frame has legs to measure either"
+            ) from None
     swapped = not (mapping or as_captured) and knees_bend_backwards(model, up_vec, scale)
     if swapped:
         log.warning(

@@ -504,10 +504,12 @@ def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: Skel
             j = int(parents[j])
         if j == hip:
             lengths.append(length)
-    if not lengths or min(lengths) <= 0:
+    if not lengths:
         raise SkeletonError(
             "cannot measure the leg length: feet are not below the hips in the hierarchy"
         )
+    if min(lengths) <= 0:
+        raise SkeletonError("cannot measure the leg length: the leg bones' OFFSETs are zero")
     return float(np.mean(lengths))
 
 

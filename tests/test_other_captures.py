@@ -16,6 +16,7 @@ from test_kinematics import rewrite
 
 from engine import load_bvh, load_clip
 from engine.clip import clip_features
+from engine.errors import SkeletonError
 from engine.features import PartitionScheme, space_codes
 from engine.library import clip_sequences
 from engine.retrieval import query
@@ -305,3 +306,16 @@ def test_offsets_of_zero_take_the_legs_from_the_posed_frames(data_dir):
     assert clip.body.scale == pytest.approx(original.body.scale, rel=0.02)
     assert np.mean(clip.codes == original.codes) > 0.99
     assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == "walk"
+
+
+def test_offsets_of_zero_and_no_frames_name_the_file(tmp_path, data_dir):
+    """With nothing to measure the legs by, the error is one line naming the file and why."""
+    text = gzip.decompress((DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz").read_bytes())
+    head, motion = re.sub(r"OFFSET [^\n]*", "OFFSET 0 0 0", text.decode()).split("MOTION")
+    frame_time = motion.strip().split("\n")[1]
+    path = tmp_path / "zero.bvh"
+    path.write_text(head + f"MOTION\nFrames: 0\n{frame_time}\n")
+    with pytest.raises(
+        SkeletonError, match=r"zero\.bvh: .*OFFSETs are zero, and no frame has legs"
+    ):
+        load_clip(path)
