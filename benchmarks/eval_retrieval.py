@@ -299,28 +299,31 @@ OTHER_PERFORMERS = {"walk": "walk", "run": "run", "dash": "run"}
 #: the capture jitters put on the other performers' clips, leg lengths (each coordinate of
 #: every joint in every frame, Gaussian): 2 and 4 cm on the Bandai clips' 80-cm legs
 JITTERS = (0.025, 0.05)
+#: the root headings the default one (the hips' and shoulders' directions, each end of the
+#: window averaged over ``root_turn_smooth``) is set beside, each in a library of its own
+HEADINGS = {
+    "hips_headings": PartitionScheme(root_heading="hips"),
+    "single_frame_headings": PartitionScheme(root_turn_smooth=0.0),
+}
 
 
 def other_performers(args) -> dict:
     """Dataset-1 (other performers, 13 other styles) walks, runs and dashes against a library
     of every second dataset-2 clip: the label, and the nearest clips' vote alone; also with
-    ``JITTERS``, and (``single_frame_headings``) the same with a library and codes whose
-    root heading comes from single frames (``root_turn_smooth=0``), on the same noise."""
+    ``JITTERS``, and the same with a library and codes of each of ``HEADINGS`` (the root
+    heading from the hips alone, from single frames), on the same noise."""
     with open(DATA / "manifest.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     lib_items = [(DATA / r["path"], r["content"]) for r in rows if r["dataset"] == "dataset-2"][::2]
     libs = {}
-    for name, scheme in (
-        ("averaged", None),
-        ("single_frame_headings", PartitionScheme(root_turn_smooth=0.0)),
-    ):
+    for name, scheme in (("averaged", None), *HEADINGS.items()):
         lib = build_library(
             lib_items, scheme, wrap=lambda xs, n=name: progress(xs, label=f"library {n}")
         )
         libs[name] = train(lib, train_settings(args))
     queries = [r for r in rows if r["dataset"] == "dataset-1" and r["content"] in OTHER_PERFORMERS]
     out: dict = {"library_clips": len(libs["averaged"]), "jitter_leg_lengths": list(JITTERS),
-                 "contents": {}, "single_frame_headings": {}}  # fmt: skip
+                 "contents": {}, **{name: {} for name in HEADINGS}}  # fmt: skip
     rng = np.random.default_rng(args.seed)
     for r in progress(queries, label="dataset-1"):
         clip = load_clip(DATA / r["path"], libs["averaged"].scheme)
@@ -328,7 +331,7 @@ def other_performers(args) -> dict:
         noises = [rng.normal(0.0, j * clip.body.scale, clip.model_positions.shape) for j in JITTERS]
         fps, eps = clip.body.fps, clip.keyspaces.min_frames
         for name, lib in libs.items():
-            table = out["contents"] if name == "averaged" else out["single_frame_headings"]
+            table = out["contents"] if name == "averaged" else out[name]
             row = table.setdefault(
                 r["content"],
                 {"as": want, "queries": 0, "label": 0, "vote": 0,
@@ -429,9 +432,10 @@ def print_report(report: dict) -> None:
                         for j, c in row["jittered"].items())  # fmt: skip
         print(f"  {content:<6} as {row['as']:<5} {row['queries']:>3} clips: label right {row['label']:>3}, "
               f"the vote alone {row['vote']:>3}; {jit}")  # fmt: skip
-        old = o["single_frame_headings"][content]
-        jit = "; ".join(f"{j}: {c['label']}" for j, c in old["jittered"].items())
-        print(f"{'':>10} single-frame headings: label right {old['label']:>3}; with jitter {jit}")
+        for name in HEADINGS:
+            old = o[name][content]
+            jit = "; ".join(f"{j}: {c['label']}" for j, c in old["jittered"].items())
+            print(f"{'':>10} {name.replace('_', ' ')}: label right {old['label']:>3}; with jitter {jit}")  # fmt: skip
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)

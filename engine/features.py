@@ -34,8 +34,10 @@ far (1)    moving fast: horizontally faster than ``root_fast_speed``
 
 Speeds are measured over the last ``root_window`` seconds, the heading
 change over the last ``root_turn_window`` seconds, about one stride, so that
-the swing of the pelvis with every step cancels (the shoulders are no help:
-they twist when one arm is raised). DESIGN.md has high = rising and only left
+the swing of the pelvis with every step cancels. The heading is the hips' and
+the shoulders' horizontal directions together (``root_heading``): their
+jitter is independent, so camera jitter turns it less, and one raised arm,
+which twists the shoulders alone, turns it by half as much. DESIGN.md has high = rising and only left
 turns: then a right turn reads as a straight walk, and walk-turn-right clips
 were retrieved as walks; rising moved into far, which was set already where
 rising mostly was (``benchmarks/root_bits.py``: runs rising on 24 % of frames,
@@ -64,6 +66,8 @@ from engine._numba import kernel
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 FRONT, LEFT, HIGH, FAR = 8, 4, 2, 1
+#: what ``PartitionScheme.root_heading`` may name (index = the kernels' ``shoulders`` flag)
+HEADINGS = ("hips", "hips+shoulders")
 
 _DEFAULT_HIGH_REF: tuple[tuple[str, str], ...] = (
     ("spine", "root"),
@@ -135,6 +139,13 @@ class PartitionScheme:
             stride: shorter spans held less jitter, longer ones notice a turn
             later. 0 takes single frames (libraries written before this setting
             existed were built so).
+        root_heading: the body lines whose horizontal directions make the
+            heading: ``"hips+shoulders"`` (the sum of both unit directions;
+            default) or ``"hips"`` alone (libraries written before this
+            setting existed were built so). With 4 cm of jitter on every joint
+            the hips alone read straight walks of other performers as turning
+            ones (``benchmarks/eval_retrieval.py``, other performers; README).
+            The front and left bits of the other joints keep the hips' frame.
         root_forward_speed: body units per second; root front bit threshold.
         root_turn_rate: radians per second of heading change; root left bit
             (turning left) and high bit (turning right) threshold.
@@ -156,6 +167,7 @@ class PartitionScheme:
     root_window: float = 0.2
     root_turn_window: float = 1.0
     root_turn_smooth: float = 0.5
+    root_heading: str = "hips+shoulders"
     root_forward_speed: float = 0.25
     root_turn_rate: float = 0.25
     root_rise_speed: float = 0.5
@@ -180,6 +192,8 @@ class PartitionScheme:
         for joint, _, lam in self.far_ref:
             if not (math.isfinite(lam) and lam > 0):
                 raise ValueError(f"far_ref: λ of {joint} must be > 0 body units, got {lam}")
+        if self.root_heading not in HEADINGS:
+            raise ValueError(f"root_heading must be one of {HEADINGS}, got {self.root_heading!r}")
         bad = [j for j in self.lean_joints if j not in MODEL_INDEX or j == "root"]
         if bad:
             raise ValueError(f"lean_joints must be model joints other than the root, got {bad}")
@@ -251,6 +265,7 @@ class PartitionScheme:
             "root_window": self.root_window,
             "root_turn_window": self.root_turn_window,
             "root_turn_smooth": self.root_turn_smooth,
+            "root_heading": self.root_heading,
             "root_forward_speed": self.root_forward_speed,
             "root_turn_rate": self.root_turn_rate,
             "root_rise_speed": self.root_rise_speed,
@@ -261,6 +276,7 @@ class PartitionScheme:
     def from_dict(cls, data: dict) -> PartitionScheme:
         kwargs = dict(data)
         kwargs.setdefault("root_turn_smooth", 0.0)  # written before it existed: single frames
+        kwargs.setdefault("root_heading", "hips")  # likewise: the hips alone
         kwargs["high_ref"] = tuple((j, r) for j, r in data["high_ref"].items())
         kwargs["far_ref"] = tuple((j, r, float(lam)) for j, (r, lam) in data["far_ref"].items())
         if "lean_joints" in data:
@@ -297,17 +313,23 @@ def _scheme_arrays(
 
 
 @kernel
+def _line(pos, t, a, b, up):  # pragma: no cover
+    """The horizontal part of joint a − joint b at frame t, and its length."""
+    dx = pos[t, a, 0] - pos[t, b, 0]
+    dy = pos[t, a, 1] - pos[t, b, 1]
+    dz = pos[t, a, 2] - pos[t, b, 2]
+    d = dx * up[0] + dy * up[1] + dz * up[2]
+    hx = dx - d * up[0]
+    hy = dy - d * up[1]
+    hz = dz - d * up[2]
+    return hx, hy, hz, math.sqrt(hx * hx + hy * hy + hz * hz)
+
+
+@kernel
 def _body_left(pos, t, up):  # pragma: no cover
     """Unit 'left' of the body at frame t: horizontal (l_hip − r_hip), else shoulders."""
     for a, b in ((10, 13), (4, 7)):
-        dx = pos[t, a, 0] - pos[t, b, 0]
-        dy = pos[t, a, 1] - pos[t, b, 1]
-        dz = pos[t, a, 2] - pos[t, b, 2]
-        d = dx * up[0] + dy * up[1] + dz * up[2]
-        hx = dx - d * up[0]
-        hy = dy - d * up[1]
-        hz = dz - d * up[2]
-        n = math.sqrt(hx * hx + hy * hy + hz * hz)
+        hx, hy, hz, n = _line(pos, t, a, b, up)
         if n > 1e-12:
             return hx / n, hy / n, hz / n
     # degenerate (hips and shoulders vertical): any horizontal direction
@@ -319,11 +341,27 @@ def _body_left(pos, t, up):  # pragma: no cover
 
 
 @kernel
-def _left_sums(pos, up, out):  # pragma: no cover
-    """``out[i]`` = the sum of the body's left over frames 0..i (the headings' means)."""
+def _heading_left(pos, t, up, shoulders):  # pragma: no cover
+    """The left that the heading follows at frame t: the body's left (:func:`_body_left`), plus
+    the shoulders' unit horizontal direction if ``shoulders`` (not normalised: only the
+    direction of its window means counts)."""
+    lx, ly, lz = _body_left(pos, t, up)
+    if shoulders:
+        hx, hy, hz, n = _line(pos, t, 4, 7, up)
+        if n > 1e-12:
+            lx += hx / n
+            ly += hy / n
+            lz += hz / n
+    return lx, ly, lz
+
+
+@kernel
+def _left_sums(pos, up, shoulders, out):  # pragma: no cover
+    """``out[i]`` = the sum of the heading's left (:func:`_heading_left`) over frames 0..i
+    (the headings' means)."""
     sx = sy = sz = 0.0
     for t in range(pos.shape[0]):
-        lx, ly, lz = _body_left(pos, t, up)
+        lx, ly, lz = _heading_left(pos, t, up, shoulders)
         sx += lx
         sy += ly
         sz += lz
@@ -356,7 +394,7 @@ def _codes_kernel(
     The root's speed at frame t is measured against frame max(0, t - window),
     its heading against frame max(0, t - turn_window), each heading the mean over
     the ``turn_span`` frames up to it (fewer near frame 0, as many at both ends).
-    ``lefts[i]`` is the running sum of the body's left (:func:`_body_left`) over
+    ``lefts[i]`` is the running sum of the heading's left (:func:`_heading_left`) over
     frames 0..i (:func:`_left_sums`; the live ring keeps the session's own).
     """
     n = pos.shape[0]
@@ -407,8 +445,8 @@ def _codes_kernel(
         s = max(t - turn_window, 0)
         if s < t:
             # heading change about up, from the past heading to the current one, each the
-            # mean hip direction over the `turn_span` frames up to its end of the window
-            # (capture jitter in the hip line would otherwise read as turning), both means
+            # mean direction over the `turn_span` frames up to its end of the window
+            # (capture jitter in the body lines would otherwise read as turning), both means
             # over as many frames, one window apart, in the same phase of the stride. The
             # running sums of the directions give each mean in two reads, at any rate.
             count = min(turn_span, s + 1)
@@ -447,6 +485,7 @@ class CodeComputer:
         self.up = np.asarray(body.up, dtype=np.float64)
         self.window, self.turn_window = scheme.root_window_frames(body.fps)
         self.turn_span = scheme.root_turn_span(body.fps)
+        self.shoulders = HEADINGS.index(scheme.root_heading)
         #: frames of history a frame's codes depend on (the heading's running sums reach
         #: one frame before the window's first mean)
         self.history = max(self.window, self.turn_window + self.turn_span)
@@ -482,7 +521,7 @@ class CodeComputer:
         out = np.zeros((positions.shape[0] - first, N_MODEL), dtype=np.uint8)
         if out.shape[0] > 0:
             lefts = np.empty((positions.shape[0], 3))
-            _left_sums(positions, self.up, lefts)
+            _left_sums(positions, self.up, self.shoulders, lefts)
             _codes_kernel(positions, lefts, first, *self._args, out)
         return out
 

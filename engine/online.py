@@ -28,7 +28,7 @@ import numpy as np
 
 from engine._numba import kernel
 from engine.bvh import Hierarchy
-from engine.features import BodyParams, CodeComputer, PartitionScheme, _body_left, _codes_kernel
+from engine.features import BodyParams, CodeComputer, PartitionScheme, _codes_kernel, _heading_left
 from engine.keyspaces import JointKeyspaces, Keyspaces
 from engine.kinematics import forward_kinematics, layout_of
 from engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
@@ -124,8 +124,8 @@ class RunTracker:
 
 
 @kernel
-def _push_kernel(ring, lefts, t, h, frame, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
-    """One frame into the ring and its running sum of the body's left into ``lefts``
+def _push_kernel(ring, lefts, t, h, frame, shoulders, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
+    """One frame into the ring and its running sum of the heading's left into ``lefts``
     (each twice once they wrap), its codes into ``out[row]`` and ``out2[row2]``.
 
     The arguments from ``window`` to ``thresholds`` are those of :func:`_codes_kernel`.
@@ -137,7 +137,7 @@ def _push_kernel(ring, lefts, t, h, frame, window, turn_window, turn_span, up, s
             ring[at, j, a] = frame[j, a]
             if t >= h:
                 ring[k + h, j, a] = frame[j, a]
-    lx, ly, lz = _body_left(ring, at, up)
+    lx, ly, lz = _heading_left(ring, at, up, shoulders)
     if t > 0:  # the previous frame's sum: the slot before, in the copy that is contiguous
         p = (k - 1 + h) if t >= h else t - 1
         lx += lefts[p, 0]
@@ -262,6 +262,7 @@ class OnlineCodes:
             self.n_frames,
             self.history,
             frame,
+            self._computer.shoulders,
             *self._computer._args,
             out,
             row,

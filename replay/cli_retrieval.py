@@ -164,15 +164,22 @@ def info_document(path: str) -> dict:
 
 
 def heading_hint(scheme: PartitionScheme | dict) -> str | None:
-    """A note when a library's scheme takes single-frame headings (built before
-    ``root_turn_smooth``, or with it 0): its codes, and so the live codes, are so."""
-    smooth = scheme.get("root_turn_smooth") if isinstance(scheme, dict) else scheme.root_turn_smooth
-    if smooth:
-        return None
-    return (
-        "built with single-frame headings, so its codes and a query's are too (a jittery "
-        "capture reads as turning); rebuild it to average them"
-    )
+    """A note when a library's scheme takes an older heading: single frames (built before
+    ``root_turn_smooth``, or with it 0) or the hips alone (built before ``root_heading``):
+    its codes, and so the live codes, are so."""
+    if isinstance(scheme, PartitionScheme):
+        scheme = scheme.to_dict()
+    if not scheme.get("root_turn_smooth"):
+        return (
+            "built with single-frame headings, so its codes and a query's are too (a jittery "
+            "capture reads as turning); rebuild it to average them"
+        )
+    if scheme.get("root_heading", "hips") == "hips":
+        return (
+            "built with headings from the hips alone, so its codes and a query's are too (a "
+            "jittery capture turns more); rebuild it to take the shoulders too"
+        )
+    return None
 
 
 def format_info(doc: dict) -> str:

@@ -90,6 +90,13 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
     def left_of(t):
         return unit(horizontal(sub(pos[t][I["l_hip"]], pos[t][I["r_hip"]]), up))
 
+    def heading_of(t):
+        left = left_of(t)
+        if scheme.root_heading == "hips":
+            return left
+        shoulders = horizontal(sub(pos[t][I["l_shoulder"]], pos[t][I["r_shoulder"]]), up)
+        return [a + b for a, b in zip(left, unit(shoulders), strict=True)]
+
     out = np.zeros((len(pos), 16), dtype=np.uint8)
     for t in range(len(pos)):
         left = left_of(t)
@@ -119,10 +126,10 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
                 code += 1
         s = max(0, t - wt)
         if s < t:
-            # each heading the mean of the hips' directions over the `count` frames up to it
+            # each heading the mean of the heading's directions over the `count` frames up to it
             count = min(span, s + 1)
-            a = [sum(left_of(u)[k] for u in range(s - count + 1, s + 1)) for k in range(3)]
-            b = [sum(left_of(v)[k] for v in range(t - count + 1, t + 1)) for k in range(3)]
+            a = [sum(heading_of(u)[k] for u in range(s - count + 1, s + 1)) for k in range(3)]
+            b = [sum(heading_of(v)[k] for v in range(t - count + 1, t + 1)) for k in range(3)]
             turn = math.atan2(dot(cross(a, b), up), dot(a, b))
             rate = turn * fps / (t - s)
             if rate > scheme.root_turn_rate:

@@ -305,6 +305,9 @@ def test_info_says_when_a_library_was_built_with_single_frame_headings(capsys, t
 
     assert "rebuild it" in heading_hint(load_library(old).scheme)
     assert heading_hint(lib.scheme) is None
+    save_library(replace(lib, scheme=PartitionScheme(root_heading="hips")), old)
+    code, out, _ = run(capsys, "library", "info", old)
+    assert code == 0 and "headings from the hips alone" in out
 
 
 def test_build_sums_up_the_clips_it_read_adjusted(capsys, tmp_path):

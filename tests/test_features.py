@@ -32,10 +32,15 @@ def test_kernel_equals_plain_rules_on_real_clips(data_dir):
 @pytest.mark.parametrize(
     ("fps", "smooth"), [(50.0, 0.2), (120.0, 0.2), (120.0, 0.0), (30.0, 0.5)]
 )  # heading means of 10 frames, of 24, single frames, longer than the window
-def test_kernel_equals_plain_rules_on_random_poses(fps, smooth):
+@pytest.mark.parametrize("heading", ["hips", "hips+shoulders"])
+def test_kernel_equals_plain_rules_on_random_poses(fps, smooth, heading):
     rng = np.random.default_rng(3)
     scheme = PartitionScheme(
-        lean_margin=0.1, root_window=0.1, root_turn_window=0.3, root_turn_smooth=smooth
+        lean_margin=0.1,
+        root_window=0.1,
+        root_turn_window=0.3,
+        root_turn_smooth=smooth,
+        root_heading=heading,
     )
     for up in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (-1.0, 0.0, 0.0)):
         pos = rng.normal(size=(80, 16, 3)).cumsum(axis=0) * 0.1
@@ -136,6 +141,12 @@ def test_scheme_is_validated_and_round_trips():
     # a scheme written before the heading was averaged (a library file) reads single frames
     old = {k: v for k, v in s.to_dict().items() if k != "root_turn_smooth"}
     assert PartitionScheme.from_dict(old).root_turn_smooth == 0.0
+    # and one written before the shoulders joined the heading, the hips alone
+    old = {k: v for k, v in s.to_dict().items() if k != "root_heading"}
+    assert PartitionScheme.from_dict(old).root_heading == "hips"
+    assert PartitionScheme.from_dict(s.to_dict()) == s
+    with pytest.raises(ValueError, match="root_heading"):
+        PartitionScheme(root_heading="shoulders")
 
 
 def test_bad_positions_are_named():

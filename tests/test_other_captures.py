@@ -105,25 +105,42 @@ def test_other_capture_is_read_mapped_and_recognised(
     assert len({m.clip for m in res.matches} & {m.clip for m in again.matches}) >= 4
 
 
-JITTER = 0.025  # leg lengths: 2 cm on the Bandai clips
+#: older root headings, each with a jitter (leg lengths: 0.025 is 2 cm on the Bandai clips)
+#: under which it read another performer's straight walk as a turning one
+OLD_HEADINGS = {
+    "single frames of the hips": (
+        PartitionScheme(root_turn_smooth=0.0, root_heading="hips"),
+        0.025,
+    ),
+    "the hips alone": (PartitionScheme(root_heading="hips"), 0.05),
+}
 
 
-@pytest.mark.parametrize("name", ["walk_chimpira_001", "walk_masculinity_002"])
-def test_capture_jitter_does_not_turn_a_straight_walk(name, data_dir):
-    """Camera-based capture jitters: 2 cm (each coordinate, every joint, every frame; 0.025
-    of the Bandai clips' 80-cm legs) on another performer's straight walk. Single-frame headings read it as a turning walk;
-    the averaged headings (``root_turn_smooth``) keep it a walk."""
+@pytest.mark.parametrize(
+    ("name", "old"),
+    [
+        ("walk_chimpira_001", "single frames of the hips"),
+        ("walk_masculinity_002", "single frames of the hips"),
+        ("walk_feminine_002", "the hips alone"),
+        ("walk_giant_001", "the hips alone"),
+    ],
+)
+def test_capture_jitter_does_not_turn_a_straight_walk(name, old, data_dir):
+    """Camera-based capture jitters: Gaussian noise on each coordinate of every joint in every
+    frame of another performer's straight walk. The older headings read it as a turning walk;
+    the default (the hips' and shoulders' directions, averaged over ``root_turn_smooth``
+    at each end of the window) keeps it a walk."""
     src = DATA / "dataset-1" / f"dataset-1_{name}.bvh.gz"
+    old_scheme, jitter = OLD_HEADINGS[old]
     labels = {}
-    for smooth in (0.0, PartitionScheme().root_turn_smooth):
-        scheme = PartitionScheme(root_turn_smooth=smooth)
+    for key, scheme in (("old", old_scheme), ("default", PartitionScheme())):
         clip = load_clip(src, scheme)
         assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == "walk"
-        sigma = JITTER * clip.body.scale
-        jitter = np.random.default_rng(0).normal(0, sigma, clip.model_positions.shape)
-        codes = space_codes(clip.model_positions + jitter, clip.body, scheme)
-        labels[smooth] = clip_label(codes, clip.body.fps, clip.keyspaces.min_frames)
-    assert labels == {0.0: "walk-turn-right", PartitionScheme().root_turn_smooth: "walk"}
+        sigma = jitter * clip.body.scale
+        noise = np.random.default_rng(0).normal(0, sigma, clip.model_positions.shape)
+        codes = space_codes(clip.model_positions + noise, clip.body, scheme)
+        labels[key] = clip_label(codes, clip.body.fps, clip.keyspaces.min_frames)
+    assert labels == {"old": "walk-turn-right", "default": "walk"}
 
 
 def _sides_renamed(src, tmp_path):
