@@ -13,7 +13,11 @@ counts as a run) against a library of every second dataset-2 clip, as
 * in place: the root's horizontal motion taken out (a treadmill, an animation
   exported "in place");
 * mirrored and in place;
-* Z up: the whole clip turned so that Z is up (Blender, Vicon, Unreal).
+* Z up: the whole clip turned so that Z is up (Blender, Vicon, Unreal);
+* 120 fps: resampled from its 30 fps, linearly (optical systems and suits
+  stream at 60 to 240 fps; every threshold is in seconds and body units);
+* jittered: ``JITTER`` leg lengths of Gaussian noise on every coordinate of
+  every joint in every frame (camera-based capture), as captured and in place.
 
 Each is labelled by ``engine.clip.clip_features`` as it reads files (mirrored
 captures read with their sides exchanged, captures in place given the root
@@ -82,7 +86,41 @@ def z_up(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
     return positions @ rot.T
 
 
-VARIANTS = ("as shipped", "mirrored", "in place", "mirrored, in place", "Z up")
+def resampled(motion, fps: float):
+    """The motion at ``fps``: channels and positions interpolated linearly in time over the
+    same span (the last frame's time kept as the last sample's bound)."""
+    n = motion.n_frames
+    t_old = np.arange(n) * motion.frame_time
+    t_new = np.arange(0.0, t_old[-1] + 1e-9, 1.0 / fps)
+
+    def interp(a: np.ndarray) -> np.ndarray:
+        flat = a.reshape(n, -1)
+        out = np.empty((t_new.size, flat.shape[1]))
+        for k in range(flat.shape[1]):
+            out[:, k] = np.interp(t_new, t_old, flat[:, k])
+        return out.reshape(t_new.size, *a.shape[1:])
+
+    return dataclasses.replace(
+        motion,
+        channels=interp(motion.channels),
+        positions=np.ascontiguousarray(interp(motion.positions)),
+        frame_time=1.0 / fps,
+    )
+
+
+#: leg lengths of jitter (4 cm on the Bandai clips' 80-cm legs), as eval_retrieval's largest
+JITTER = 0.05
+
+VARIANTS = (
+    "as shipped",
+    "mirrored",
+    "in place",
+    "mirrored, in place",
+    "Z up",
+    "120 fps",
+    "jittered",
+    "in place, jittered",
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,21 +149,29 @@ def main(argv: list[str] | None = None) -> int:
         }
         for v in VARIANTS
     }
+    rng = np.random.default_rng(0)
     for r in progress(queries, label="dataset-1"):
         motion = load_bvh(DATA / r["path"])
         want = OTHER_PERFORMERS[r["content"]]
         base = clip_features(motion, lib.scheme)
         up, root = np.asarray(base.body.up), base.smap.indices[0]
         pos = motion.positions
+        noise = rng.normal(0.0, JITTER * base.body.scale, pos.shape)
         versions = {
             "as shipped": pos,
             "mirrored": mirrored(pos, up),
             "in place": in_place(pos, root, up),
             "mirrored, in place": mirrored(in_place(pos, root, up), up),
             "Z up": z_up(pos, up),
+            "jittered": pos + noise,
+            "in place, jittered": in_place(pos, root, up) + noise,
         }
-        for name, p in versions.items():
-            m = dataclasses.replace(motion, positions=np.ascontiguousarray(p))
+        motions = {
+            name: dataclasses.replace(motion, positions=np.ascontiguousarray(p))
+            for name, p in versions.items()
+        }
+        motions["120 fps"] = resampled(motion, 120.0)
+        for name, m in motions.items():
             for read, as_captured in (("mocaprec", False), ("as captured", True)):
                 clip = clip_features(m, lib.scheme, as_captured=as_captured)
                 if as_captured:  # the frames as a sender would send them, into a live session
