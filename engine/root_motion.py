@@ -7,6 +7,13 @@ still root; over the ground the supporting foot stands still and the root
 moves. The speed of the supporting foot against that of the root tells the
 two apart, and moving the whole body each frame by the opposite of the
 supporting foot's step gives the motion over the ground back.
+
+Frame to frame, camera jitter moves a standing foot as much as a sliding one,
+so under jitter those speeds say nothing. Over a whole support phase the
+jitter does not add up (the foot's displacement is its end minus its start):
+the displacements summed over the phases, each held against what the jitter
+alone would displace a point by (estimated from the root's second
+differences), tell the two apart where the frame speeds cannot.
 """
 
 from __future__ import annotations
@@ -28,33 +35,60 @@ STILL_SHARE = 0.3
 #: the Bandai "exhausted" walks and runs lost their labels in place)
 MARGIN = 0.05
 
+#: seconds a support phase must last to count (shorter ones are jitter passing the support
+#: between feet at about the same height, as a standing performer's are)
+PHASE_SECONDS = 0.2
+#: phases, and seconds of them, before the phases decide anything
+PHASES = 2
+PHASE_TOTAL = 0.8
+#: the moving point (the supporting foot in place, the root over the ground) must have moved,
+#: summed over the phases, by this many times what the jitter alone moves a point by: with
+#: 2 phases of a standing performer under jitter, chance alone made either seem to move
+SIGNIFICANCE = 3.0
+#: E|n(t1) − n(t0)| over the two horizontal coordinates, for white jitter of σ = 1 on each
+#: coordinate: the difference is normal with σ √2 per coordinate, its length Rayleigh
+_JITTER_DISPLACEMENT = math.sqrt(2.0) * math.sqrt(math.pi / 2.0)
+
 _FEET = (MODEL_INDEX["l_foot"], MODEL_INDEX["r_foot"])
 _LF, _RF = _FEET
 
 
 @kernel
+def _support(pos, t, k, up, margin):  # pragma: no cover
+    """Frame t's supporting foot after ``k`` (-1 before the first frame): the lower one,
+    kept until the other is lower by ``margin`` (capture units)."""
+    ha = pos[t, _LF, 0] * up[0] + pos[t, _LF, 1] * up[1] + pos[t, _LF, 2] * up[2]
+    hb = pos[t, _RF, 0] * up[0] + pos[t, _RF, 1] * up[1] + pos[t, _RF, 2] * up[2]
+    if k < 0:
+        return _LF if ha <= hb else _RF
+    if k == _LF and hb < ha - margin:
+        return _RF
+    if k == _RF and ha < hb - margin:
+        return _LF
+    return k
+
+
+@kernel
+def _flat(dx, dy, dz, up):  # pragma: no cover
+    """The horizontal part of (dx, dy, dz)."""
+    d = dx * up[0] + dy * up[1] + dz * up[2]
+    return dx - d * up[0], dy - d * up[1], dz - d * up[2]
+
+
+@kernel
 def _steps(pos, up, margin, out):  # pragma: no cover
     """``out[t − 1]`` = the horizontal step from frame t − 1 to t of frame t's supporting
-    foot: the lower one, kept until the other is lower by ``margin`` (capture units)."""
+    foot (:func:`_support`)."""
     k = -1
     for t in range(pos.shape[0]):
-        ha = pos[t, _LF, 0] * up[0] + pos[t, _LF, 1] * up[1] + pos[t, _LF, 2] * up[2]
-        hb = pos[t, _RF, 0] * up[0] + pos[t, _RF, 1] * up[1] + pos[t, _RF, 2] * up[2]
-        if k < 0:
-            k = _LF if ha <= hb else _RF
-        elif k == _LF and hb < ha - margin:
-            k = _RF
-        elif k == _RF and ha < hb - margin:
-            k = _LF
-        if t == 0:
-            continue
-        dx = pos[t, k, 0] - pos[t - 1, k, 0]
-        dy = pos[t, k, 1] - pos[t - 1, k, 1]
-        dz = pos[t, k, 2] - pos[t - 1, k, 2]
-        d = dx * up[0] + dy * up[1] + dz * up[2]
-        out[t - 1, 0] = dx - d * up[0]
-        out[t - 1, 1] = dy - d * up[1]
-        out[t - 1, 2] = dz - d * up[2]
+        k = _support(pos, t, k, up, margin)
+        if t > 0:
+            out[t - 1, 0], out[t - 1, 1], out[t - 1, 2] = _flat(
+                pos[t, k, 0] - pos[t - 1, k, 0],
+                pos[t, k, 1] - pos[t - 1, k, 1],
+                pos[t, k, 2] - pos[t - 1, k, 2],
+                up,
+            )
 
 
 @kernel
@@ -66,11 +100,12 @@ def _median_speeds(pos, up, steps):  # pragma: no cover
     root = np.empty(n)
     for i in range(n):
         foot[i] = math.sqrt(steps[i, 0] ** 2 + steps[i, 1] ** 2 + steps[i, 2] ** 2)
-        dx = pos[i + 1, 0, 0] - pos[i, 0, 0]
-        dy = pos[i + 1, 0, 1] - pos[i, 0, 1]
-        dz = pos[i + 1, 0, 2] - pos[i, 0, 2]
-        d = dx * up[0] + dy * up[1] + dz * up[2]
-        dx, dy, dz = dx - d * up[0], dy - d * up[1], dz - d * up[2]
+        dx, dy, dz = _flat(
+            pos[i + 1, 0, 0] - pos[i, 0, 0],
+            pos[i + 1, 0, 1] - pos[i, 0, 1],
+            pos[i + 1, 0, 2] - pos[i, 0, 2],
+            up,
+        )
         root[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
     return np.median(foot), np.median(root)
 
@@ -94,6 +129,79 @@ def ground_speeds(
     return float(foot * fps / scale), float(root * fps / scale)
 
 
+@kernel
+def _phase_sums(pos, up, margin, min_frames, out):  # pragma: no cover
+    """Over the support phases (frames with the same supporting foot, as :func:`_steps` picks
+    it) of at least ``min_frames`` steps: ``out`` += (the supporting foot's horizontal
+    displacement, the root's, steps, phases) summed, distances in capture units; also
+    ``out[4]`` += the sum of squared horizontal second differences of the root and ``out[5]``
+    += their count (the jitter's estimate, :func:`in_place_by_phases`)."""
+    n = pos.shape[0]
+    k = -1
+    start = 0
+    for t in range(n + 1):
+        was = k
+        if t < n:
+            k = _support(pos, t, k, up, margin)
+            if t == 0 or k == was:
+                continue
+        # the phase of foot `was` ran over frames start .. t − 1
+        if t - 1 - start >= min_frames:
+            for joint, slot in ((was, 0), (0, 1)):
+                dx, dy, dz = _flat(
+                    pos[t - 1, joint, 0] - pos[start, joint, 0],
+                    pos[t - 1, joint, 1] - pos[start, joint, 1],
+                    pos[t - 1, joint, 2] - pos[start, joint, 2],
+                    up,
+                )
+                out[slot] += math.sqrt(dx * dx + dy * dy + dz * dz)
+            out[2] += t - 1 - start
+            out[3] += 1
+        start = t
+    for t in range(1, n - 1):
+        dx, dy, dz = _flat(
+            pos[t + 1, 0, 0] - 2.0 * pos[t, 0, 0] + pos[t - 1, 0, 0],
+            pos[t + 1, 0, 1] - 2.0 * pos[t, 0, 1] + pos[t - 1, 0, 1],
+            pos[t + 1, 0, 2] - 2.0 * pos[t, 0, 2] + pos[t - 1, 0, 2],
+            up,
+        )
+        out[4] += dx * dx + dy * dy + dz * dz
+        out[5] += 1
+
+
+def phase_sums(model_positions: np.ndarray, up: np.ndarray, scale: float, fps: float) -> np.ndarray:
+    """``(foot, root, seconds, phases, squared second differences, their count)`` summed over
+    the support phases of at least ``PHASE_SECONDS``, in leg lengths and seconds: the sums of
+    successive stretches of frames add up (a live session's looks keep a running total)."""
+    pos = np.ascontiguousarray(model_positions, dtype=np.float64)
+    out = np.zeros(6)
+    if len(pos) > 1:
+        _phase_sums(pos, np.asarray(up, dtype=np.float64), MARGIN * scale,
+                    max(1, round(PHASE_SECONDS * fps)), out)  # fmt: skip
+    out[0:2] /= scale
+    out[2] /= fps
+    out[4] /= scale * scale
+    return out
+
+
+def in_place_by_phases(sums: np.ndarray) -> bool | None:
+    """:func:`in_place` of the phases' mean speeds (:func:`phase_sums`), once there are
+    ``PHASES`` phases over ``PHASE_TOTAL`` s, and only where the point that moves (the foot
+    in place, the root over the ground) moved ``SIGNIFICANCE`` times farther than the jitter
+    explains: σ per coordinate from the root's horizontal second differences (white jitter
+    gives them 6σ² per coordinate; a body's own accelerations add little at capture rates),
+    each phase's share E|Δn| = 1.77σ."""
+    foot, root, seconds, phases, squares, count = (float(x) for x in sums)
+    if phases < PHASES or seconds < PHASE_TOTAL:
+        return None
+    found = in_place(foot / seconds, root / seconds)
+    if found is None:
+        return None
+    sigma = math.sqrt(squares / (12.0 * count)) if count else 0.0
+    moved = foot if found else root
+    return found if moved > SIGNIFICANCE * phases * _JITTER_DISPLACEMENT * sigma else None
+
+
 def in_place(foot: float, root: float) -> bool | None:
     """From :func:`ground_speeds`: True when the feet slide under a still root (the foot over
     ``SLIDING``, the root under ``STILL_SHARE`` of it), False when the body travels over
@@ -108,13 +216,17 @@ def in_place(foot: float, root: float) -> bool | None:
 def captured_in_place(
     model_positions: np.ndarray, up: np.ndarray, scale: float, fps: float
 ) -> bool:
-    """Whether the feet slide under a still root (:func:`in_place`). No Bandai clip
-    (captured over the ground), as shipped or under 4 cm of jitter, reads so; with the
-    root's horizontal motion taken out every walk, run and dash does, and given the root
-    motion of its feet nearly every one keeps its rule label (a test reads them all).
-    Speeds are from frame to frame: under heavy jitter a clip in place is not found (and
-    is read as it is)."""
-    return in_place(*ground_speeds(model_positions, up, scale, fps)) is True
+    """Whether the feet slide under a still root: :func:`in_place` of the frame-to-frame
+    speeds, and where those say nothing (under jitter), of the support phases
+    (:func:`in_place_by_phases`). No Bandai clip (captured over the ground), as shipped or
+    under 2 or 4 cm of jitter, reads so; with the root's horizontal motion taken out every
+    walk, run and dash does, clean or under 2 cm of jitter, most under 4 cm, and given the
+    root motion of its feet nearly every clean one keeps its rule label (a test reads them
+    all)."""
+    found = in_place(*ground_speeds(model_positions, up, scale, fps))
+    if found is None:
+        found = in_place_by_phases(phase_sums(model_positions, up, scale, fps))
+    return found is True
 
 
 def with_root_motion(model_positions: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:

@@ -47,7 +47,7 @@ from engine.features import BodyParams, PartitionScheme
 from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
-from engine.root_motion import RootTravel, ground_speeds, in_place
+from engine.root_motion import RootTravel, ground_speeds, in_place, in_place_by_phases, phase_sums
 from engine.semantics import RuleSettings, SemanticLabeler
 from engine.skeleton import (
     MIRROR,
@@ -253,6 +253,7 @@ class Session:
         self._exchanged: bool | None = None  # sides exchanged
         self._in_place: bool | None = None  # feet sliding under a still root
         self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
+        self._phases = np.zeros(6)  # support phases seen, until in place is decided (phase_sums)
         self._travel: RootTravel | None = None
 
     # -- per frame ------------------------------------------------------------------------
@@ -451,7 +452,11 @@ class Session:
                 )
                 self.counts["sides_swapped"] = 1
         if self._in_place is None:
+            # frame to frame first; under jitter those say nothing, the phases seen so far may
             self._in_place = in_place(*ground_speeds(frames, body.up, body.scale, body.fps))
+            self._phases += phase_sums(frames, body.up, body.scale, body.fps)
+            if self._in_place is None:
+                self._in_place = in_place_by_phases(self._phases)
             if self._in_place:
                 adjust.append(
                     "captured in place (the feet slide under a still root): the body moved "

@@ -184,6 +184,45 @@ def support_steps(pos, up, margin) -> np.ndarray:
     return np.array(steps).reshape(-1, 3)
 
 
+def phase_sums(pos, up, margin, min_frames) -> list[float]:
+    """Over the support phases (runs of frames with the same supporting foot, as
+    :func:`support_steps` picks it) of at least ``min_frames`` steps, summed: the supporting
+    foot's and the root's horizontal displacement from the phase's first frame to its
+    last, the steps, the phases; then the root's squared horizontal second differences
+    and their count."""
+    from engine.skeleton import MODEL_INDEX as I
+
+    feet = (I["l_foot"], I["r_foot"])
+    up = list(up)
+    frames = np.asarray(pos).tolist()
+    support, k = [], None
+    for frame in frames:
+        h = [dot(frame[f], up) for f in feet]
+        if k is None:
+            k = 0 if h[0] <= h[1] else 1
+        elif h[1 - k] < h[k] - margin:
+            k = 1 - k
+        support.append(k)
+    out = [0.0] * 6
+    start = 0
+    for t in range(1, len(frames) + 1):
+        if t < len(frames) and support[t] == support[start]:
+            continue
+        if t - 1 - start >= min_frames:
+            for joint, slot in ((feet[support[start]], 0), (I["root"], 1)):
+                d = horizontal(sub(frames[t - 1][joint], frames[start][joint]), up)
+                out[slot] += math.sqrt(dot(d, d))
+            out[2] += t - 1 - start
+            out[3] += 1
+        start = t
+    for t in range(1, len(frames) - 1):
+        r = [frames[t + u][I["root"]] for u in (-1, 0, 1)]
+        d = horizontal([a - 2 * b + c for a, b, c in zip(*r, strict=True)], up)
+        out[4] += dot(d, d)
+        out[5] += 1
+    return out
+
+
 def runs(seq):
     """Runs of equal values as [code, start, length] lists."""
     out = []

@@ -22,9 +22,12 @@ from engine.library import clip_sequences
 from engine.retrieval import query
 from engine.root_motion import (
     MARGIN,
+    PHASE_SECONDS,
     RootTravel,
     captured_in_place,
     ground_speeds,
+    in_place_by_phases,
+    phase_sums,
     with_root_motion,
 )
 from engine.semantics import clip_label
@@ -205,6 +208,22 @@ def test_standing_with_jitter_decides_nothing(name, data_dir):
     assert not knees_bend_backwards(clip.model_positions + noise, up, clip.body.scale)
 
 
+def test_support_phases_decide_only_beyond_the_jitter():
+    """The phases' mean speeds say "in place" only where the foot moved well beyond what the
+    jitter (from the root's second differences) moves a point by, and only over enough of them."""
+    # 4 phases over 2 s: the foot moved 2 leg lengths, the root 0.2
+    sums = np.array([2.0, 0.2, 2.0, 4.0, 0.0, 100.0])
+    assert in_place_by_phases(sums) is True
+    # the same under jitter whose σ alone moves a point 0.18 leg lengths a phase: chance
+    sums[4] = 100 * 12 * (2.0 / (4 * 1.772 * 3.0)) ** 2 * 1.1
+    assert in_place_by_phases(sums) is None
+    # one phase decides nothing; nor do 0.5 s of phases
+    assert in_place_by_phases(np.array([1.0, 0.0, 1.0, 1.0, 0.0, 10.0])) is None
+    assert in_place_by_phases(np.array([1.0, 0.0, 0.5, 4.0, 0.0, 10.0])) is None
+    # over the ground the root is what must have moved
+    assert in_place_by_phases(np.array([0.1, 2.0, 2.0, 4.0, 0.0, 100.0])) is False
+
+
 LOCOMOTION = {"walk", "walk-turn-left", "walk-turn-right", "run", "dash", "walk-back", "walk-left",
               "walk-right"}  # fmt: skip
 
@@ -213,13 +232,17 @@ def test_every_bandai_clip_reads_as_captured_and_in_place_as_itself(data_dir):
     """Every clip of the dataset, as shipped and under 4 cm of jitter: no knee test may come
     out backwards (a false one would read every walk of the clip as a backward walk), and
     none may read as captured in place. Every walk, run and dash with its root's horizontal motion taken out
-    is in place, and, given the root motion of its feet, all but a few keep their label."""
+    is in place, and, given the root motion of its feet, all but a few keep their label.
+    So under jitter (the support phases decide where the frame speeds cannot): with 2 cm
+    nearly all are found and keep the label the jittered clip over the ground has, with
+    4 cm most."""
     rng = np.random.default_rng(0)
     paths = sorted(DATA.glob("dataset-*/*.bvh.gz"))
     assert len(paths) == 2247
     with open(DATA / "manifest.csv", newline="") as fh:
         contents = {r["path"].split("/")[-1]: r["content"] for r in csv.DictReader(fh)}
     swapped, in_place, missed, labels = [], [], [], []
+    jittered = {0.025: [0, []], 0.05: [0, []]}  # found in place, and kept labels
     for path in paths:
         clip = load_clip(path)
         pos, up, scale, fps = (
@@ -242,8 +265,17 @@ def test_every_bandai_clip_reads_as_captured_and_in_place_as_itself(data_dir):
         codes = space_codes(with_root_motion(still, up, scale), clip.body, clip.scheme)
         mf = clip.keyspaces.min_frames
         labels.append(clip_label(codes, fps, mf) == clip_label(clip.codes, fps, mf))
+        for sigma, (found, kept) in jittered.items():
+            shake = rng.normal(0, sigma * scale, pos.shape)
+            if captured_in_place(still + shake, up, scale, fps):
+                jittered[sigma][0] = found + 1
+                moved = with_root_motion(still + shake, up, scale)
+                want = clip_label(space_codes(pos + shake, clip.body, clip.scheme), fps, mf)
+                kept.append(clip_label(space_codes(moved, clip.body, clip.scheme), fps, mf) == want)
     assert swapped == [] and in_place == [] and missed == []
     assert len(labels) == 787 and np.mean(labels) >= 0.97
+    assert jittered[0.025][0] >= 0.99 * 787 and np.mean(jittered[0.025][1]) >= 0.95
+    assert jittered[0.05][0] >= 0.85 * 787 and np.mean(jittered[0.05][1]) >= 0.9
 
 
 @pytest.mark.parametrize(
@@ -309,6 +341,12 @@ def test_the_capture_kernels_are_their_plain_references(name, data_dir):
         roots = np.linalg.norm(np.diff(flat, axis=0), axis=1)
         want = (np.median(feet) * clip.body.fps / scale, np.median(roots) * clip.body.fps / scale)
         np.testing.assert_allclose(ground_speeds(p, up, scale, clip.body.fps), want, rtol=1e-9)
+        # the support phases, also under jitter (the support passes between feet more often)
+        for q in (p, p + np.random.default_rng(0).normal(0, 0.05 * scale, p.shape)):
+            fps = clip.body.fps
+            sums = naive.phase_sums(q, up, MARGIN * scale, round(PHASE_SECONDS * fps))
+            want = np.array(sums) / [scale, scale, fps, 1, scale * scale, 1]
+            np.testing.assert_allclose(phase_sums(q, up, scale, fps), want, rtol=1e-9)
 
 
 def test_offsets_of_zero_take_the_legs_from_the_posed_frames(data_dir):

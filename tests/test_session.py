@@ -271,6 +271,24 @@ def test_a_stream_captured_in_place_travels_as_its_feet_step(caplog):
     assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
 
 
+def test_a_jittery_stream_captured_in_place_is_found_by_its_support_phases():
+    """Camera-based capture on a treadmill: 2 cm of jitter makes frame-to-frame speeds of a
+    standing foot and a sliding one alike; the support phases seen over the looks still
+    find the feet sliding. The same jitter on a walk over the ground, or on a performer
+    standing about, finds nothing in place."""
+    rng = np.random.default_rng(0)
+    for name, travels in (("walk", True), ("walk", False), ("wave-both-hands", False)):
+        clip = load_clip(sample_path(name))
+        fps, up, pos = clip.body.fps, np.asarray(clip.body.up), clip.model_positions
+        if travels:
+            pos = pos - (pos[:, :1] - (pos[:, :1] @ up)[..., None] * up)
+        pos = pos + rng.normal(0, 0.025 * clip.body.scale, pos.shape)
+        session = Session(name)
+        for i, frame in enumerate(pos):
+            session.push(i / fps, i, frame)
+        assert session.counts["in_place"] == travels, name
+
+
 def test_a_z_up_sender_is_read_upright(caplog):
     """A sender of a Z-up capture's coordinates (Blender, Vicon, Unreal): the first frames
     stand along +z, so the session reads them so, and labels them as the same walk sent Y-up.
