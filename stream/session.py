@@ -28,7 +28,8 @@ by frame and reused by any transport. Per frame, in capture time:
    Unity's coordinates, or sides named from the viewer's side;
    :func:`engine.skeleton.knees_bend_backwards`), feet sliding under a still
    root a capture in place (a treadmill, an animation without root motion;
-   :mod:`engine.root_motion`). The session then takes every frame so adjusted,
+   :mod:`engine.root_motion`: frame to frame, or under jitter over the support
+   phases of every look so far, their sums kept). The session then takes every frame so adjusted,
    as files are read, its features started afresh on the history ring's frames
    adjusted; counted in ``sides_swapped`` and ``in_place``.
 """
