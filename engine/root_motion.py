@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from engine._numba import kernel
-from engine.skeleton import MODEL_INDEX
+from engine.skeleton import MODEL_INDEX, N_MODEL
 
 #: the supporting foot's median speed over the ground above which the feet slide (leg
 #: lengths/s; the root's forward-speed threshold: slower is standing about)
@@ -223,10 +223,18 @@ def captured_in_place(
     walk, run and dash does, clean or under 2 cm of jitter, most under 4 cm, and given the
     root motion of its feet nearly every clean one keeps its rule label (a test reads them
     all)."""
+    return looks_in_place(model_positions, up, scale, fps, np.zeros(6)) is True
+
+
+def looks_in_place(
+    model_positions: np.ndarray, up: np.ndarray, scale: float, fps: float, sums: np.ndarray
+) -> bool | None:
+    """:func:`in_place` of these frames' frame-to-frame speeds, else of the support phases
+    of ``sums`` (:func:`phase_sums`) with these frames' added in place: a file passes
+    zeros, a live session the running sums of its looks."""
+    sums += phase_sums(model_positions, up, scale, fps)
     found = in_place(*ground_speeds(model_positions, up, scale, fps))
-    if found is None:
-        found = in_place_by_phases(phase_sums(model_positions, up, scale, fps))
-    return found is True
+    return found if found is not None else in_place_by_phases(sums)
 
 
 def with_root_motion(model_positions: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:
@@ -240,29 +248,47 @@ def with_root_motion(model_positions: np.ndarray, up: np.ndarray, scale: float) 
     return np.ascontiguousarray(pos + travel[:, None, :])
 
 
+@kernel
+def _travel_step(frame, last, k, up, margin, travel):  # pragma: no cover
+    """One live frame ``(16, 3)`` into the travel: its supporting foot (:func:`_support`,
+    after ``k``; -1 before the first) and, past the first, the opposite of that foot's
+    horizontal step since ``last`` (the previous frame with both feet) added to ``travel``.
+    A frame with a lost foot (NaN) changes nothing. Returns the supporting foot."""
+    for f in _FEET:
+        for a in range(3):
+            if not math.isfinite(frame[f, a]):
+                return k
+    was = k
+    k = _support(frame.reshape((1, frame.shape[0], 3)), 0, k, up, margin)
+    if was >= 0:
+        dx, dy, dz = _flat(
+            frame[k, 0] - last[k, 0], frame[k, 1] - last[k, 1], frame[k, 2] - last[k, 2], up
+        )
+        travel[0] -= dx
+        travel[1] -= dy
+        travel[2] -= dz
+    for f in _FEET:
+        for a in range(3):
+            last[f, a] = frame[f, a]
+    return k
+
+
 class RootTravel:
-    """:func:`with_root_motion` frame by frame, for a live stream found captured in place."""
+    """:func:`with_root_motion` frame by frame, for a live stream found captured in place
+    (the same support choice and steps, :func:`_travel_step`)."""
 
     def __init__(self, up: np.ndarray, scale: float) -> None:
         self.up = np.asarray(up, dtype=np.float64)
         self.margin = MARGIN * scale
         self.travel = np.zeros(3)
-        self._support = -1  # which foot supports; -1 before the first frame
-        self._last: np.ndarray | None = None  # the feet's horizontal positions, last frame
+        self._support = -1  # which foot supports; -1 before the first frame with both feet
+        self._last = np.zeros((N_MODEL, 3))  # the feet of that frame (other rows unused)
 
     def add(self, frame: np.ndarray) -> np.ndarray:
         """The frame ``(16, 3)`` moved by the travel so far, its supporting foot's step taken
         in first (a frame with a lost foot, NaN, moves by the travel so far only)."""
-        feet = frame[list(_FEET)]
-        if np.isfinite(feet).all():
-            height = feet @ self.up
-            k = self._support
-            if k < 0:
-                k = 0 if height[0] <= height[1] else 1
-            elif height[1 - k] < height[k] - self.margin:
-                k = 1 - k
-            flat = feet - height[:, None] * self.up
-            if self._last is not None:
-                self.travel -= flat[k] - self._last[k]
-            self._support, self._last = k, flat
+        frame = np.ascontiguousarray(frame, dtype=np.float64)
+        self._support = _travel_step(
+            frame, self._last, self._support, self.up, self.margin, self.travel
+        )
         return frame + self.travel

@@ -48,7 +48,7 @@ from engine.features import BodyParams, PartitionScheme
 from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
-from engine.root_motion import RootTravel, ground_speeds, in_place, in_place_by_phases, phase_sums
+from engine.root_motion import RootTravel, looks_in_place
 from engine.semantics import RuleSettings, SemanticLabeler
 from engine.skeleton import (
     MIRROR,
@@ -454,10 +454,7 @@ class Session:
                 self.counts["sides_swapped"] = 1
         if self._in_place is None:
             # frame to frame first; under jitter those say nothing, the phases seen so far may
-            self._in_place = in_place(*ground_speeds(frames, body.up, body.scale, body.fps))
-            self._phases += phase_sums(frames, body.up, body.scale, body.fps)
-            if self._in_place is None:
-                self._in_place = in_place_by_phases(self._phases)
+            self._in_place = looks_in_place(frames, body.up, body.scale, body.fps, self._phases)
             if self._in_place:
                 adjust.append(
                     "captured in place (the feet slide under a still root): the body moved "

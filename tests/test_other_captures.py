@@ -31,7 +31,7 @@ from engine.root_motion import (
     with_root_motion,
 )
 from engine.semantics import clip_label
-from engine.skeleton import KNEE_BENT, knee_bends, knees_bend_backwards
+from engine.skeleton import KNEE_BENT, MODEL_INDEX, knee_bends, knees_bend_backwards
 from replay.cli import main
 
 import naive
@@ -319,6 +319,17 @@ def test_root_travel_frame_by_frame_is_the_clips(data_dir):
         live, with_root_motion(still, up, clip.body.scale), rtol=0, atol=1e-9
     )
     assert np.ptp(live[:, 0] @ np.cross(up, [1.0, 0.0, 0.0])) > clip.body.scale  # it travels
+    # a frame with a lost foot moves by the travel so far, and the step after it spans the gap
+    lost = still[10].copy()
+    lost[MODEL_INDEX["l_foot"]] = np.nan
+    again = RootTravel(up, clip.body.scale)
+    moved = [again.add(f) for f in still[:10]]
+    held = again.add(lost)
+    np.testing.assert_allclose(held[0], lost[0] + (moved[-1][0] - still[9][0]), atol=1e-12)
+    after = again.add(still[11])
+    steps = naive.support_steps(still[[9, 11]], up, MARGIN * clip.body.scale)
+    want = moved[-1][0] - still[9][0] - steps[0]
+    np.testing.assert_allclose(after[0], still[11][0] + want, atol=1e-9)
 
 
 @pytest.mark.parametrize("name", ["walk_normal_001", "run_normal_001", "bow_normal_001"])
