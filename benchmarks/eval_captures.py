@@ -87,8 +87,10 @@ def z_up(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 
 def resampled(motion, fps: float):
-    """The motion at ``fps``: channels and positions interpolated linearly in time over the
-    same span (the last frame's time kept as the last sample's bound)."""
+    """The motion at ``fps``: positions interpolated linearly in time over the same span (the
+    last frame's time kept as the last sample's bound). The channels are resampled alike
+    only so that the frame count agrees: Euler angles do not interpolate across their
+    wrap, and :func:`engine.clip.clip_features` reads the positions."""
     n = motion.n_frames
     t_old = np.arange(n) * motion.frame_time
     t_new = np.arange(0.0, t_old[-1] + 1e-9, 1.0 / fps)
