@@ -38,6 +38,7 @@ from engine.features import PartitionScheme
 from engine.kinematics import forward_kinematics, layout_of
 from engine.library import Library
 from engine.retrieval import default_mode, query
+from engine.root_motion import RootTravel
 from engine.semantics import RuleSettings, query_rule
 from engine.skeleton import N_MODEL, leg_length_from_offsets, map_skeleton
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
@@ -259,6 +260,7 @@ class Recognizer:
         # the looks at how frames were captured first run with a window query, seconds in,
         # for every performer that started together: load their kernels here, not in that tick
         warm._look(0, [])
+        RootTravel(np.array([0.0, 1.0, 0.0]), 1.0).add(_STANDING)  # a capture in place's steps
         if self.library is not None:
             if self.workers == "process":
                 self._executor = ProcessPoolExecutor(
