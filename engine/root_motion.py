@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from engine._numba import kernel
-from engine.skeleton import MODEL_INDEX, N_MODEL
+from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL
 
 #: the supporting foot's median speed over the ground above which the feet slide (leg
 #: lengths/s; the root's forward-speed threshold: slower is standing about)
@@ -283,6 +283,13 @@ class RootTravel:
         self.travel = np.zeros(3)
         self._support = -1  # which foot supports; -1 before the first frame with both feet
         self._last = np.zeros((N_MODEL, 3))  # the feet of that frame (other rows unused)
+
+    def exchange_sides(self) -> None:
+        """From now on the frames come with left and right exchanged: the supporting foot and
+        the last feet follow their new names (a step then compares a foot with itself)."""
+        if self._support >= 0:
+            self._support = MIRROR[self._support]
+        self._last = np.ascontiguousarray(self._last[list(MIRROR)])
 
     def add(self, frame: np.ndarray) -> np.ndarray:
         """The frame ``(16, 3)`` moved by the travel so far, its supporting foot's step taken

@@ -441,12 +441,14 @@ class Session:
         self._seen = self._n
         body = self.body
         adjust = []
+        news = []  # what this look found: the ring's frames already carry what earlier ones did
         if self._exchanged is None:
             forward, backward = knee_bends(frames, body.up, body.scale)
             self._knees[0] += forward
             self._knees[1] += backward
             self._exchanged = sides_exchanged(*self._knees)
             if self._exchanged:
+                news.append("sides")
                 adjust.append(
                     "the knees bend backwards with the sides as sent (left-handed coordinates, "
                     "or left and right named from the viewer's side): left and right exchanged"
@@ -461,7 +463,7 @@ class Session:
                     "as the supporting foot steps"
                 )
                 self.counts["in_place"] = 1
-                self._travel = RootTravel(body.up, body.scale)
+                news.append("travel")
         if adjust:
             log.warning("%s: %s, after frame %d", self.performer, "; ".join(adjust), index)
             # an instance attribute before the class's method: the sessions captured as
@@ -473,9 +475,17 @@ class Session:
             replay = [
                 (float(self._times[r]), int(self._index[r]), recent[k].copy()) for k, r in kept
             ]
+            if "sides" in news and self._travel is not None:
+                self._travel.exchange_sides()  # it travels already: its feet change names
+            if "travel" in news:
+                self._travel = RootTravel(body.up, body.scale)
             self._start()
             for t, i, frame in replay:
-                self._frame(t, i, self._adjusted(frame), out)
+                if "sides" in news:
+                    frame = frame[_MIRROR]
+                if "travel" in news:
+                    frame = self._travel.add(frame)
+                self._frame(t, i, frame, out)
 
     def _push_adjusted(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
         """:meth:`push` of the frame with its sides exchanged and moved by the root travel, as

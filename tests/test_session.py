@@ -289,6 +289,39 @@ def test_a_jittery_stream_captured_in_place_is_found_by_its_support_phases():
         assert session.counts["in_place"] == travels, name
 
 
+def test_sides_found_a_look_after_in_place_adjust_the_frames_once(monkeypatch):
+    """A mirrored treadmill capture whose sides are found a look later than its feet sliding
+    (under jitter the two need not decide together): the frames the features restart on
+    already carry the travel, so that restart must mirror them, not travel them again, and
+    the travel must follow the feet to their new names. The features end as those of a
+    session that found both at once."""
+    import stream.session as session_module
+
+    clip = load_clip(sample_path("walk"))
+    up = np.asarray(clip.body.up)
+    root = clip.model_positions[:, :1]
+    still = (clip.model_positions - (root - (root @ up)[..., None] * up)) * 0.01
+    mirrored = still * [-1.0, 1.0, 1.0]
+    at_once = Session("both")
+    for i, frame in enumerate(mirrored):
+        at_once.push(i / clip.body.fps, i, frame)
+    assert at_once.counts["sides_swapped"] == 1 and at_once.counts["in_place"] == 1
+    decide = session_module.sides_exchanged
+    calls = []
+
+    def later(*knees):  # undecided at the first look, as found at once from the second
+        calls.append(knees)
+        return None if len(calls) == 1 else decide(*knees)
+
+    monkeypatch.setattr(session_module, "sides_exchanged", later)
+    apart = Session("apart")
+    for i, frame in enumerate(mirrored):
+        apart.push(i / clip.body.fps, i, frame)
+    assert len(calls) == 2 and apart.counts["sides_swapped"] == 1 and apart._in_place
+    n = len(apart._online.recent())
+    np.testing.assert_allclose(apart._online.recent(), at_once._online.recent()[-n:], atol=1e-9)
+
+
 def test_a_z_up_sender_is_read_upright(caplog):
     """A sender of a Z-up capture's coordinates (Blender, Vicon, Unreal): the first frames
     stand along +z, so the session reads them so, and labels them as the same walk sent Y-up.
