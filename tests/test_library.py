@@ -227,6 +227,10 @@ def test_bad_library_files_say_which(small_library, tmp_path):
     rewrite_header(path, other, lambda h: h.update(format="something-else"))
     with pytest.raises(LibraryError, match="not a mocaprec library"):
         load_library(other)
+    heading = tmp_path / "heading.lib"  # a root heading this mocaprec does not know
+    rewrite_header(path, heading, lambda h: h["scheme"].update(root_heading="knees"))
+    with pytest.raises(LibraryError, match=r"heading\.lib: corrupt library: root_heading must"):
+        load_library(heading)
     shrunk = tmp_path / "shrunk.lib"
     rewrite_header(path, shrunk, lambda h: h["clips"].pop())
     with pytest.raises(LibraryError, match="offsets are int64 of shape"):
