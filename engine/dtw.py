@@ -109,6 +109,19 @@ def element_features(absorbed: np.ndarray, fps: float) -> np.ndarray:
 
 
 @kernel
+def elements_valid(every):  # pragma: no cover
+    """Whether every row of ``every`` (elements as :func:`element_features` makes them) has
+    bits of 0 or 1 and a finite duration."""
+    for k in range(every.shape[0]):
+        for f in range(4):
+            if every[k, f] != 0.0 and every[k, f] != 1.0:
+                return False
+        if not math.isfinite(every[k, 4]):
+            return False
+    return True
+
+
+@kernel
 def _dist(a, i, b, j):  # pragma: no cover
     # written out for the N_FEATURES = 5 columns: a loop over a.shape[1] does not unroll
     x0 = a[i, 0] - b[j, 0]

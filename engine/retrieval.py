@@ -37,6 +37,7 @@ rules, across the two capture sessions of the Bandai clips).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections import Counter
@@ -46,7 +47,14 @@ from functools import cached_property
 import numpy as np
 
 from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, tree_arrays
-from engine.dtw import N_FEATURES, dtw_batch, element_codes, joint_lower_bounds, lower_bounds
+from engine.dtw import (
+    N_FEATURES,
+    dtw_batch,
+    element_codes,
+    elements_valid,
+    joint_lower_bounds,
+    lower_bounds,
+)
 from engine.library import Library
 from engine.semantics import ACTIVITIES
 from engine.skeleton import MODEL_JOINTS, N_MODEL
@@ -87,21 +95,37 @@ def _bad_element(raw: list[np.ndarray]) -> None:
                 )
 
 
+def _scale(library: Library) -> np.ndarray:
+    """The library's DTW feature scale (cached: a query's Python counts on short windows)."""
+    scale = library.cache.get("scale")
+    if scale is None:
+        scale = library.cache["scale"] = library.dtw.scale()
+    return scale
+
+
 class _Distances:
     """Per-joint distances of the query to the library's clips, computed on demand."""
 
     def __init__(self, library: Library, sequences: list[np.ndarray]) -> None:
         self.lib = library
-        raw = [np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in sequences]
-        every = np.concatenate(raw)
-        bits = every[:, :4]
-        if not (((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(every[:, 4]).all()):
-            _bad_element(raw)
+        # sequences as element_features makes them, (k, 5) each, concatenate as they are;
+        # anything else is read as before (on short windows this Python is a fair share)
+        raw = sequences
+        try:
+            every = np.concatenate(sequences, dtype=np.float64)
+        except ValueError:
+            every = None
+        if every is None or every.ndim != 2 or every.shape[1] != N_FEATURES:
+            raw = [np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in sequences]
+            every = np.concatenate(raw)
+        if not elements_valid(every):
+            _bad_element([np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in raw])
         self.every = every
         # one scaled array for the kernels that take the query whole
-        self.offsets = np.zeros(len(raw) + 1, dtype=np.int64)
-        np.cumsum([len(s) for s in raw], out=self.offsets[1:])
-        self.flat = np.ascontiguousarray(every * library.dtw.scale())
+        self.offsets = np.fromiter(
+            itertools.accumulate(map(len, raw), initial=0), np.int64, len(raw) + 1
+        )
+        self.flat = every * _scale(library)
         self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0
         self.calls = 0

@@ -126,6 +126,29 @@ def test_bad_queries(small_library):
         query(lib.with_model(None), [np.zeros((1, 5))] * 16, mode="cascade")
 
 
+def test_a_query_in_other_shapes_is_the_same_query(small_library, data_dir):
+    """Sequences as nested lists (JSON), as flat rows of 5 numbers, or with an empty joint of
+    shape (0,) read as the (k, 5) arrays ``clip_sequences`` makes."""
+    _, lib = small_library
+    clip = load_clip(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz", lib.scheme)
+    seqs = clip_sequences(clip, 0, 90)
+    want = query(lib, seqs, top=3, mode="cascade")
+    shapes = {
+        "lists": [s.tolist() for s in seqs],
+        "flat": [s.ravel() for s in seqs],
+    }
+    for name, other in shapes.items():
+        got = query(lib, other, top=3, mode="cascade")
+        assert [(m.clip, m.distance) for m in got.matches] == [
+            (m.clip, m.distance) for m in want.matches
+        ], name
+    one_empty = [np.zeros(0)] + list(seqs[1:])
+    padded = [np.zeros((0, 5))] + list(seqs[1:])
+    assert [m.distance for m in query(lib, one_empty, mode="all").matches] == [
+        m.distance for m in query(lib, padded, mode="all").matches
+    ]
+
+
 def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
     """One kernel call per query gives what the node-by-node Python cascade and the
     joint-by-joint Python exact search give."""
