@@ -113,7 +113,7 @@ class _Distances:
         raw = sequences
         try:
             every = np.concatenate(sequences, dtype=np.float64)
-        except ValueError:
+        except (ValueError, TypeError):  # shapes that do not stack, or values cast unsafely
             every = None
         if every is None or every.ndim != 2 or every.shape[1] != N_FEATURES:
             raw = [np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in sequences]
