@@ -95,6 +95,17 @@ def _bad_element(raw: list[np.ndarray]) -> None:
                 )
 
 
+def _elements(joint: int, seq) -> np.ndarray:
+    """One joint's query sequence as rows of the element features, or a ValueError naming it."""
+    try:
+        return np.asarray(seq, dtype=np.float64).reshape(-1, N_FEATURES)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(
+            f"query joint {MODEL_JOINTS[joint]}: elements must be rows of {N_FEATURES} numbers "
+            f"(front, left, high, far bits and log seconds): {exc}"
+        ) from None
+
+
 def _scale(library: Library) -> np.ndarray:
     """The library's DTW feature scale (cached: a query's Python counts on short windows)."""
     scale = library.cache.get("scale")
@@ -116,10 +127,10 @@ class _Distances:
         except (ValueError, TypeError):  # shapes that do not stack, or values cast unsafely
             every = None
         if every is None or every.ndim != 2 or every.shape[1] != N_FEATURES:
-            raw = [np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in sequences]
+            raw = [_elements(j, s) for j, s in enumerate(sequences)]
             every = np.concatenate(raw)
         if not elements_valid(every):
-            _bad_element([np.asarray(s, dtype=np.float64).reshape(-1, N_FEATURES) for s in raw])
+            _bad_element([_elements(j, s) for j, s in enumerate(raw)])
         self.every = every
         # one scaled array for the kernels that take the query whole
         self.offsets = np.fromiter(

@@ -120,6 +120,10 @@ def test_bad_queries(small_library):
     bad = [np.zeros((2, 5))] * 3 + [np.array([[0, 0, 0, 0, 0.1], [0, 0, 0, 0, np.nan]])]
     with pytest.raises(ValueError, match=r"element 1: .* the duration finite"):
         query(lib, bad + [np.zeros((2, 5))] * 12)
+    with pytest.raises(ValueError, match="query joint root: elements must be rows of 5 numbers"):
+        query(lib, [np.zeros((2, 4))] * 16)
+    with pytest.raises(ValueError, match=r"query joint neck: .* could not convert string"):
+        query(lib, [np.zeros((1, 5))] * 2 + [[["a"] * 5]] + [np.zeros((1, 5))] * 13)
     with pytest.raises(ValueError, match="16 element sequences"):
         query(lib, [np.zeros((1, 5))] * 3)
     with pytest.raises(ValueError, match="learned tree"):
