@@ -63,7 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from engine._numba import kernel
-from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
+from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL, _flat
 
 FRONT, LEFT, HIGH, FAR = 8, 4, 2, 1
 #: what ``PartitionScheme.root_heading`` may name (index = the kernels' ``shoulders`` flag)
@@ -315,13 +315,9 @@ def _scheme_arrays(
 @kernel
 def _line(pos, t, a, b, up):  # pragma: no cover
     """The horizontal part of joint a − joint b at frame t, and its length."""
-    dx = pos[t, a, 0] - pos[t, b, 0]
-    dy = pos[t, a, 1] - pos[t, b, 1]
-    dz = pos[t, a, 2] - pos[t, b, 2]
-    d = dx * up[0] + dy * up[1] + dz * up[2]
-    hx = dx - d * up[0]
-    hy = dy - d * up[1]
-    hz = dz - d * up[2]
+    hx, hy, hz = _flat(
+        pos[t, a, 0] - pos[t, b, 0], pos[t, a, 1] - pos[t, b, 1], pos[t, a, 2] - pos[t, b, 2], up
+    )
     return hx, hy, hz, math.sqrt(hx * hx + hy * hy + hz * hz)
 
 
@@ -334,8 +330,7 @@ def _body_left(pos, t, up):  # pragma: no cover
             return hx / n, hy / n, hz / n
     # degenerate (hips and shoulders vertical): any horizontal direction
     ax, ay, az = (1.0, 0.0, 0.0) if abs(up[0]) < 0.9 else (0.0, 1.0, 0.0)
-    d = ax * up[0] + ay * up[1] + az * up[2]
-    hx, hy, hz = ax - d * up[0], ay - d * up[1], az - d * up[2]
+    hx, hy, hz = _flat(ax, ay, az, up)
     n = math.sqrt(hx * hx + hy * hy + hz * hz)
     return hx / n, hy / n, hz / n
 

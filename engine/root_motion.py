@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from engine._numba import kernel
-from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL
+from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL, _flat
 
 #: the supporting foot's median speed over the ground above which the feet slide (leg
 #: lengths/s; the root's forward-speed threshold: slower is standing about)
@@ -66,13 +66,6 @@ def _support(pos, t, k, up, margin):  # pragma: no cover
     if k == _RF and ha < hb - margin:
         return _LF
     return k
-
-
-@kernel
-def _flat(dx, dy, dz, up):  # pragma: no cover
-    """The horizontal part of (dx, dy, dz)."""
-    d = dx * up[0] + dy * up[1] + dz * up[2]
-    return dx - d * up[0], dy - d * up[1], dz - d * up[2]
 
 
 @kernel

@@ -417,6 +417,14 @@ def knee_bends(model_positions: np.ndarray, up: np.ndarray, scale: float) -> tup
 
 
 @kernel
+def _flat(dx, dy, dz, up):  # pragma: no cover
+    """The horizontal part of (dx, dy, dz), ``up`` a unit vector (every kernel that projects
+    onto the ground takes it from here)."""
+    d = dx * up[0] + dy * up[1] + dz * up[2]
+    return dx - d * up[0], dy - d * up[1], dz - d * up[2]
+
+
+@kernel
 def _knee_bends(pos, up, limit):  # pragma: no cover
     """:func:`knee_bends` in one pass (a live session looks every second and a half, and
     32 of them at once must not hold up a tick); ``limit`` in capture units."""
@@ -424,11 +432,10 @@ def _knee_bends(pos, up, limit):  # pragma: no cover
     backward = 0
     li, ri = _L_HIP, _R_HIP
     for t in range(pos.shape[0]):
-        lx = pos[t, li, 0] - pos[t, ri, 0]
-        ly = pos[t, li, 1] - pos[t, ri, 1]
-        lz = pos[t, li, 2] - pos[t, ri, 2]
-        d = lx * up[0] + ly * up[1] + lz * up[2]
-        lx, ly, lz = lx - d * up[0], ly - d * up[1], lz - d * up[2]
+        lx, ly, lz = _flat(
+            pos[t, li, 0] - pos[t, ri, 0], pos[t, li, 1] - pos[t, ri, 1],
+            pos[t, li, 2] - pos[t, ri, 2], up,
+        )  # fmt: skip
         n = math.sqrt(lx * lx + ly * ly + lz * lz)
         if not n > 0.0:
             continue
