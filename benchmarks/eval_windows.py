@@ -8,7 +8,7 @@ The service queries the last 2 s of a stream; this measures what library
 serves that best. Library: every third dataset-2 clip of session A (active,
 elderly, exhausted); queries: 2 s windows, one every second, of 60 clips of
 session B (masculine, normal), with the window cut as the service cuts it
-(``clip_sequences`` of the frames). Label of the top 3 with the window's rule
+(``window_ranges``, ``clip_sequences`` of the frames). Label of the top 3 with the window's rule
 label, as the service queries (and the nearest clips' vote alone), accuracy
 over the 10 contents, for a library of whole clips and one of 2 s segments (every
 second), each with the learned weights alone (``uniform_mix=0``) and with half
@@ -33,20 +33,19 @@ from _results import write_results  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
-from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.library import build_library, clip_sequences, window_ranges  # noqa: E402
 from engine.retrieval import query  # noqa: E402
 from engine.semantics import query_rule  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
 
 
 def windows(clip, seconds: float = 2.0):
-    """Each window's 16 sequences and its rule label, as the service's window query makes them."""
+    """Each window's 16 sequences and its rule label, as the service's window query makes them
+    (``window_ranges``, one a second)."""
     fps = clip.body.fps
-    w = round(seconds * fps)
-    n = clip.motion.n_frames
-    for start in range(0, max(1, n - w + 1), round(fps)):
-        rule = query_rule(clip.codes[start : start + w], fps, clip.keyspaces.min_frames)
-        yield clip_sequences(clip, start, start + w), rule
+    for start, end in window_ranges(clip.motion.n_frames, fps, seconds, 1.0):
+        rule = query_rule(clip.codes[start:end], fps, clip.keyspaces.min_frames)
+        yield clip_sequences(clip, start, end), rule
 
 
 def main() -> None:

@@ -2,7 +2,8 @@
 
 JSON (stable; keys may be added, never renamed or removed):
 
-``query --json``, one object per line per query file::
+``query --json``, one object per line per query file (with ``--windows``, one per window in
+time order, each the object ``--start``/``--end`` of that window gives)::
 
     {"query": path, "label": str, "confidence": float, "mode": str,
      "knn_label": str (the nearest clips' vote), "rule": str (the semantic rules'
@@ -56,6 +57,7 @@ from engine.library import (
     labels_from_csv,
     load_library,
     save_library,
+    window_ranges,
 )
 from engine.progress import progress
 from engine.retrieval import MODES, default_mode, query
@@ -182,6 +184,22 @@ def heading_hint(scheme: PartitionScheme | dict) -> str | None:
     return None
 
 
+def window_hint(library, window: float) -> str | None:
+    """A note when the library's clips are too long for the live windows to match: the
+    DTW's steps let a sequence span at most about twice its own length of the other."""
+    seconds = sorted(c.frames / c.fps for c in library.clips)
+    median = seconds[len(seconds) // 2]
+    if median <= 2 * window:
+        return None
+    return (
+        f"its clips last {median:.1f} s (median), more than twice the {window:g} s windows, "
+        f"which seldom match them (a sequence spans at most about twice its own length of "
+        f"the other); for queries of such windows (serve, query --windows) build it of "
+        f"windows: "
+        f"mocaprec library build ... --segment {window:g}"
+    )
+
+
 def format_info(doc: dict) -> str:
     lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
     if hint := heading_hint(doc["scheme"]):
@@ -245,15 +263,8 @@ def _cmd_curve(args: argparse.Namespace) -> int:
     return 0
 
 
-def query_document(
-    lib,
-    file: str,
-    top: int,
-    mode: str,
-    start: float | None,
-    end: float | None,
-    as_captured: bool = False,
-) -> dict:
+def _query_clip(lib, file: str, start: float | None, end: float | None, as_captured: bool):
+    """The clip of a query file and the frames ``first..last`` (None: to the end) to query."""
     for name, value in (("--start", start), ("--end", end)):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{file}: {name} must be a time >= 0 s, got {value}")
@@ -273,8 +284,17 @@ def query_document(
         raise ValueError(
             f"{file}: --start {start} s is past the end of the clip ({clip.motion.duration:.2f} s)"
         )
+    return clip, first, last
+
+
+def _frames_document(
+    lib, clip, file: str, first: int, last: int | None, top: int, mode: str, window: bool
+) -> dict:
+    """The query document of frames ``first..last`` of a clip (``window``: say which)."""
+    fps = clip.body.fps
     rule = query_rule(clip.codes[first:last], fps, clip.keyspaces.min_frames)
     result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule)
+    end = min(last or clip.motion.n_frames, clip.motion.n_frames)
     doc = {
         "query": str(file),
         "label": result.label,
@@ -282,9 +302,7 @@ def query_document(
         "knn_label": result.stats["knn_label"],
         "rule": rule,
         "mode": mode,
-        "window": None
-        if start is None and end is None
-        else [first / fps, (last or clip.motion.n_frames) / fps],
+        "window": [first / fps, end / fps] if window else None,
         "matches": [
             {
                 "clip": m.id,
@@ -299,17 +317,59 @@ def query_document(
         "sides_swapped": clip.sides_swapped,
         "in_place": clip.in_place,
     }
-    seconds = ((last or clip.motion.n_frames) - first) / fps
+    seconds = (end - first) / fps
     longest = max((c.frames / c.fps for c in lib.clips), default=0.0)
     if longest and seconds > LONGER * longest:
         # a sequence spans at most 2n − 1 elements of the other (engine.dtw): no clip is near
         doc["note"] = (
             f"the query is {seconds:.1f} s, the library's clips at most {longest:.1f} s: the DTW "
             f"does not match sequences much longer than each other, so the nearest clips say "
-            f"little; query a window of about their length (--start/--end), or replay the "
-            f"file into `mocaprec serve`, which queries the last seconds as they come"
+            f"little; query windows of about their length (--windows, or --start/--end), or "
+            f"replay the file into `mocaprec serve`, which queries the last seconds as they come"
         )
     return doc
+
+
+def query_document(
+    lib,
+    file: str,
+    top: int,
+    mode: str,
+    start: float | None,
+    end: float | None,
+    as_captured: bool = False,
+) -> dict:
+    clip, first, last = _query_clip(lib, file, start, end, as_captured)
+    window = start is not None or end is not None
+    return _frames_document(lib, clip, file, first, last, top, mode, window)
+
+
+def _seconds(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be > 0 seconds, got {value}")
+
+
+def window_documents(
+    lib,
+    file: str,
+    top: int,
+    mode: str,
+    start: float | None,
+    end: float | None,
+    as_captured: bool = False,
+    seconds: float = 2.0,
+    hop: float = 0.5,
+) -> list[dict]:
+    """One query document per window of ``seconds`` every ``hop`` seconds of the frames
+    ``start..end``, the windows the live service would query (:func:`window_ranges`)."""
+    _seconds("--windows", seconds)
+    _seconds("--hop", hop)
+    clip, first, last = _query_clip(lib, file, start, end, as_captured)
+    last = min(last or clip.motion.n_frames, clip.motion.n_frames)
+    ranges = window_ranges(last - first, clip.body.fps, seconds, hop)
+    return [
+        _frames_document(lib, clip, file, first + a, first + b, top, mode, True) for a, b in ranges
+    ]
 
 
 #: a query this many times longer than the library's longest clip gets a note
@@ -342,15 +402,66 @@ def format_query(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def format_windows(docs: list[dict], seconds: float, hop: float) -> str:
+    """A query file's windows (:func:`window_documents`), one line each."""
+    first = docs[0]
+    shares = Counter(d["label"] for d in docs).most_common()
+    ms = 1000 * sum(d["stats"]["seconds"] for d in docs)
+    span = first["window"][1] - first["window"][0]
+    what = (
+        f"{len(docs)} window{'s' if len(docs) > 1 else ''} of {seconds:g} s every {hop:g} s"
+        if len(docs) > 1 or span >= seconds - 1e-9
+        else f"shorter than a window of {seconds:g} s: one query of its {span:.2f} s"
+    )
+    lines = [
+        f"{first['query']}: {what} ({first['mode']}, {ms:.1f} ms): "
+        + ", ".join(f"{label} {n}" for label, n in shares)
+    ]
+    notes = {d["note"] for d in docs if "note" in d}
+    lines += [f"  note: {n}" for n in sorted(notes)]
+    lines.append(f"  {'from':>7} {'to':>7}  {'label':<22} {'conf':>5}  {'rules':<18} nearest clip")
+    for d in docs:
+        near = d["matches"][0] if d["matches"] else None
+        nearest = f"{near['clip']} {near['distance']:.4f}" if near else "-"
+        lines.append(
+            f"  {d['window'][0]:7.2f} {d['window'][1]:7.2f}  {d['label']:<22} "
+            f"{d['confidence']:5.2f}  {d['rule']:<18} {nearest}"
+        )
+    return "\n".join(lines)
+
+
 def _cmd_query(args: argparse.Namespace) -> int:
+    if args.hop is not None and args.windows is None:
+        raise ValueError("--hop goes with --windows (the seconds between two windows)")
+    hop = WINDOW_HOP if args.hop is None else args.hop
+    if args.windows is not None:
+        _seconds("--windows", args.windows)  # before the library is read or hinted at
+        _seconds("--hop", hop)
     lib = load_library(resolve(args.library, "library"))
     mode = args.mode or default_mode(lib)
     if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
     for f in args.files:
-        doc = query_document(lib, f, args.top, mode, args.start, args.end, args.as_captured)
-        print(json_line(doc) if args.json else format_query(doc))
+        if args.windows is None:
+            doc = query_document(lib, f, args.top, mode, args.start, args.end, args.as_captured)
+            print(json_line(doc) if args.json else format_query(doc))
+            continue
+        if f == args.files[0] and (hint := window_hint(lib, args.windows)):
+            print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
+        docs = window_documents(
+            lib, f, args.top, mode, args.start, args.end, args.as_captured, args.windows, hop
+        )
+        if args.json:
+            for doc in docs:
+                print(json_line(doc))
+        else:
+            print(format_windows(docs, args.windows, hop))
     return 0
+
+
+#: the windows of ``query --windows``: the live service's (``stream.session.SessionSettings``)
+WINDOW_SECONDS = 2.0
+WINDOW_HOP = 0.5
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
@@ -432,8 +543,14 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
     p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
+    p.add_argument("--windows", type=float, nargs="?", const=WINDOW_SECONDS, metavar="S",
+                   help=f"query windows of S seconds (default {WINDOW_SECONDS:g}) as `serve` does, "
+                   "a line each (within --start/--end)")  # fmt: skip
+    p.add_argument("--hop", type=float, metavar="S",
+                   help=f"with --windows: seconds between windows (default {WINDOW_HOP:g})")  # fmt: skip
     as_captured(p)
-    p.add_argument("--json", action="store_true", help="one JSON object per line per query file")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object per line per query file (per window with --windows)")  # fmt: skip
     p.set_defaults(func=_cmd_query)
 
     p = sub.add_parser("label", help="semantic rule labels (walk, run, idle, raise-…) over time")

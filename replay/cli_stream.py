@@ -27,7 +27,7 @@ from engine.library import load_library
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from replay.cli import code_letters, json_line
-from replay.cli_retrieval import heading_hint
+from replay.cli_retrieval import heading_hint, window_hint
 from stream import wire
 from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
@@ -106,21 +106,6 @@ def format_stats(snapshot: dict) -> str:
             "malformed: " + ", ".join(f"{k} {v}" for k, v in sorted(snapshot["malformed"].items()))
         )
     return "\n".join(lines)
-
-
-def window_hint(library, window: float) -> str | None:
-    """A note when the library's clips are too long for the live windows to match: the
-    DTW's steps let a sequence span at most about twice its own length of the other."""
-    seconds = sorted(c.frames / c.fps for c in library.clips)
-    median = seconds[len(seconds) // 2]
-    if median <= 2 * window:
-        return None
-    return (
-        f"its clips last {median:.1f} s (median), more than twice the {window:g} s windows, "
-        f"which seldom match them (a sequence spans at most about twice its own length of "
-        f"the other); for live queries build it of windows: "
-        f"mocaprec library build ... --segment {window:g}"
-    )
 
 
 async def _serve(args: argparse.Namespace) -> int:

@@ -7,8 +7,10 @@ from dataclasses import replace
 
 import pytest
 
+from engine.clip import load_clip
 from engine.features import PartitionScheme
-from engine.library import load_library, save_library
+from engine.library import load_library, save_library, window_ranges
+from engine.samples import sample_path
 from replay.cli import main
 from replay.demo import demo_library_path
 
@@ -128,6 +130,67 @@ def test_a_query_much_longer_than_the_library_clips_says_so(capsys):
     assert (
         code == 0 and "note:" not in out and out.splitlines()[0].split(": ")[1].startswith("walk")
     )
+
+
+def test_query_windows_are_the_live_windows_each_as_its_own_query(capsys):
+    """--windows cuts the windows the service queries (engine.library.window_ranges); each
+    line is what `query --start --end` says for that window."""
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "--json")
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert code == 0
+    clip = load_clip(sample_path("walk"))
+    fps = clip.body.fps
+    want = window_ranges(clip.motion.n_frames, fps, 2.0, 0.5)
+    assert [(round(d["window"][0] * fps), round(d["window"][1] * fps)) for d in docs] == want
+    assert all("note" not in d for d in docs)
+    assert [d["label"] for d in docs].count("walk") >= 0.9 * len(docs)
+    for d in docs[:: len(docs) // 3]:
+        code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--json",
+                           "--start", d["window"][0], "--end", d["window"][1])  # fmt: skip
+        alone = json.loads(out)
+        for doc in (alone, d):
+            doc["stats"].pop("seconds")
+        assert alone == d
+
+
+def test_query_windows_text_start_end_hop_and_short_clips(capsys):
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "2",
+                       "--hop", "2", "--start", "1", "--end", "7")  # fmt: skip
+    lines = out.splitlines()
+    assert code == 0 and lines[0].startswith("sample:walk: 3 windows of 2 s every 2 s (cascade, ")
+    assert [line.split()[:2] for line in lines[2:]] == [
+        ["1.00", "3.00"], ["3.00", "5.00"], ["5.00", "7.00"]
+    ]  # fmt: skip
+    assert lines[1].split()[:4] == ["from", "to", "label", "conf"]
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:run", "--windows", "3")
+    lines = out.splitlines()
+    assert code == 0 and "shorter than a window of 3 s: one query of its 2.27 s" in lines[0]
+    assert len(lines) == 3 and lines[2].split()[:3] == ["0.00", "2.27", "run"]
+    # windows longer than the library's clips say so once
+    code, out, err = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "6")
+    assert code == 0 and out.count("note: the query is 6.0 s") == 1 and err == ""
+
+
+def test_query_windows_hint_at_segments_against_whole_clips(capsys, small_library):
+    path, _ = small_library  # whole Bandai clips, several seconds each
+    code, out, err = run(capsys, "query", path, "sample:walk", "sample:run", "--windows")
+    assert code == 0 and err.count("--segment 2") == 1 and "query --windows" in err
+    assert out.count("windows of 2 s every 0.5 s") == 1 and "1 window of 2 s every" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--hop", "1"], "--hop goes with --windows"),
+        (["--windows", "0"], "--windows must be > 0 seconds, got 0.0"),
+        (["--windows", "2", "--hop", "-1"], "--hop must be > 0 seconds, got -1.0"),
+        (["--windows", "nan"], "--windows must be > 0 seconds, got nan"),
+        (["--windows", "--start", "30"], "past the end of the clip (2.27 s)"),
+    ],
+)
+def test_query_windows_errors_are_one_line(capsys, args, words):
+    code, out, err = run(capsys, "query", "sample:demo", "sample:run", *args)
+    assert code == 1 and out == "" and words in err and err.count("\n") == 1
 
 
 def test_label_command(capsys):
@@ -262,7 +325,7 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
 
 def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(small_library):
     from engine.library import load_library
-    from replay.cli_stream import window_hint
+    from replay.cli_retrieval import window_hint  # what serve says too
     from replay.demo import demo_library_path
 
     _, whole = small_library  # whole Bandai clips, several seconds each

@@ -10,7 +10,7 @@ import pytest
 from engine.clip import load_clip
 from engine.features import BodyParams, space_codes
 from engine.keyspaces import keyspaces
-from engine.library import clip_sequences
+from engine.library import clip_sequences, window_ranges
 from engine.samples import sample_path
 from engine.semantics import label_timeline
 from engine.skeleton import MIRROR, MODEL_JOINTS
@@ -50,10 +50,35 @@ def test_labels_and_windows_equal_the_offline_path(name):
     assert all(w.frames == 60 for w in windows)
     starts = [w.first_frame for w in windows]
     assert starts == list(range(0, 15 * len(starts), 15))  # every 0.5 s of capture time
+    # the windows `mocaprec query --windows` cuts offline
+    ranges = [(w.first_frame, w.last_frame + 1) for w in windows]
+    assert ranges == window_ranges(clip.motion.n_frames, fps, 2.0, 0.5)
     for w in windows:
         want = clip_sequences(clip, w.first_frame, w.last_frame + 1)
         for got, exp in zip(w.sequences(), want, strict=True):
             np.testing.assert_array_equal(got, exp)
+
+
+@pytest.mark.parametrize(
+    ("fps", "window", "hop"), [(25.0, 2.0, 0.5), (120.0, 1.5, 0.07), (30.0, 0.1, 1.0)]
+)
+def test_offline_window_ranges_are_the_live_windows(fps, window, hop):
+    # rates and hops where a hop is not a whole number of frames
+    clip = load_clip(sample_path("walk"))
+    session = Session("p", SessionSettings(window=window, hop=hop, fps=fps))
+    windows = [o for o in play(session, clip, fps=fps) if isinstance(o, WindowQuery)]
+    got = [(w.first_frame, w.last_frame + 1) for w in windows]
+    assert got == window_ranges(clip.motion.n_frames, fps, window, hop)
+    assert len(got) > 3
+
+
+def test_window_ranges_of_short_or_no_frames_and_bad_settings():
+    assert window_ranges(50, 30.0) == [(0, 50)]  # shorter than a window: all of it, once
+    assert window_ranges(0, 30.0) == []
+    assert window_ranges(60, 30.0) == [(0, 60)]
+    for seconds, hop in ((0.0, 0.5), (2.0, -1.0), (float("nan"), 0.5), (2.0, float("inf"))):
+        with pytest.raises(ValueError, match="window and hop must be > 0 seconds"):
+            window_ranges(100, 30.0, seconds, hop)
 
 
 def test_rate_and_body_are_measured_from_the_first_frames():
