@@ -362,14 +362,20 @@ def window_documents(
 ) -> list[dict]:
     """One query document per window of ``seconds`` every ``hop`` seconds of the frames
     ``start..end``, the windows the live service would query (:func:`window_ranges`)."""
+    return _windows(lib, file, top, mode, start, end, as_captured, seconds, hop)[1]
+
+
+def _windows(lib, file, top, mode, start, end, as_captured, seconds, hop):
+    """(the clip, :func:`window_documents`)."""
     _seconds("--windows", seconds)
     _seconds("--hop", hop)
     clip, first, last = _query_clip(lib, file, start, end, as_captured)
     last = min(last or clip.motion.n_frames, clip.motion.n_frames)
     ranges = window_ranges(last - first, clip.body.fps, seconds, hop)
-    return [
+    docs = [
         _frames_document(lib, clip, file, first + a, first + b, top, mode, True) for a, b in ranges
     ]
+    return clip, docs
 
 
 #: a query this many times longer than the library's longest clip gets a note
@@ -433,6 +439,8 @@ def format_windows(docs: list[dict], seconds: float, hop: float) -> str:
 def _cmd_query(args: argparse.Namespace) -> int:
     if args.hop is not None and args.windows is None:
         raise ValueError("--hop goes with --windows (the seconds between two windows)")
+    if args.plot and (args.windows is None or len(args.files) != 1):
+        raise ValueError("--plot draws the windows of one file: give --windows and one file")
     hop = WINDOW_HOP if args.hop is None else args.hop
     if args.windows is not None:
         _seconds("--windows", args.windows)  # before the library is read or hinted at
@@ -448,7 +456,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
             continue
         if f == args.files[0] and (hint := window_hint(lib, args.windows)):
             print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-        docs = window_documents(
+        clip, docs = _windows(
             lib, f, args.top, mode, args.start, args.end, args.as_captured, args.windows, hop
         )
         if args.json:
@@ -456,6 +464,14 @@ def _cmd_query(args: argparse.Namespace) -> int:
                 print(json_line(doc))
         else:
             print(format_windows(docs, args.windows, hop))
+        if args.plot:
+            from replay.plots import plot_windows
+
+            fps = clip.body.fps
+            rules = label_timeline(clip.codes, fps, clip.keyspaces.min_frames)
+            plot_windows(docs, rules, clip.motion.n_frames / fps, args.plot)
+            if not args.json:
+                print(f"labels over time drawn in {args.plot}")
     return 0
 
 
@@ -548,6 +564,8 @@ def add_commands(sub) -> None:
                    "a line each (within --start/--end)")  # fmt: skip
     p.add_argument("--hop", type=float, metavar="S",
                    help=f"with --windows: seconds between windows (default {WINDOW_HOP:g})")  # fmt: skip
+    p.add_argument("--plot", metavar="OUT.png",
+                   help="with --windows and one file: draw the windows' and the rules' labels over time")  # fmt: skip
     as_captured(p)
     p.add_argument("--json", action="store_true",
                    help="one JSON object per line per query file (per window with --windows)")  # fmt: skip

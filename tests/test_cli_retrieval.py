@@ -178,6 +178,21 @@ def test_query_windows_hint_at_segments_against_whole_clips(capsys, small_librar
     assert out.count("windows of 2 s every 0.5 s") == 1 and "1 window of 2 s every" in out
 
 
+def test_query_windows_plot_draws_the_windows_and_the_rules(capsys, tmp_path):
+    png = tmp_path / "walk.png"
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "--plot", png)
+    assert code == 0 and out.endswith(f"labels over time drawn in {png}\n")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "--json",
+                       "--plot", tmp_path / "j.png")  # fmt: skip
+    assert code == 0 and all(json.loads(line) for line in out.splitlines())
+    # a picture that cannot be written: the windows are printed first, then one error line
+    code, out, err = run(capsys, "query", "sample:demo", "sample:run", "--windows", "--plot",
+                         tmp_path / "no" / "x.png")  # fmt: skip
+    assert code == 1 and "1 window of 2 s" in out and "cannot write the picture" in err
+    assert err.count("\n") == 1
+
+
 @pytest.mark.parametrize(
     ("args", "words"),
     [
@@ -186,6 +201,8 @@ def test_query_windows_hint_at_segments_against_whole_clips(capsys, small_librar
         (["--windows", "2", "--hop", "-1"], "--hop must be > 0 seconds, got -1.0"),
         (["--windows", "nan"], "--windows must be > 0 seconds, got nan"),
         (["--windows", "--start", "30"], "past the end of the clip (2.27 s)"),
+        (["--plot", "x.png"], "--plot draws the windows of one file"),
+        (["sample:walk", "--windows", "--plot", "x.png"], "--plot draws the windows of one file"),
     ],
 )
 def test_query_windows_errors_are_one_line(capsys, args, words):
