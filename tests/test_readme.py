@@ -146,4 +146,6 @@ def test_readme_live_session_runs(workdir):
 def test_readme_python_runs(capsys):
     for code in blocks("python"):
         exec(compile(code, "README.md", "exec"), {})
-    assert "KeyspaceEvent" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "KeyspaceEvent" in out
+    assert " 2.00 s run (" in out and "nearest dataset-2_run_" in out  # the windows example
