@@ -45,7 +45,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from engine.clip import load_clip
+from engine.clip import ClipFeatures, load_clip
 from engine.errors import LibraryError
 from engine.features import PartitionScheme
 from engine.library import (
@@ -195,8 +195,7 @@ def window_hint(library, window: float) -> str | None:
         f"its clips last {median:.1f} s (median), more than twice the {window:g} s windows, "
         f"which seldom match them (a sequence spans at most about twice its own length of "
         f"the other); for queries of such windows (serve, query --windows) build it of "
-        f"windows: "
-        f"mocaprec library build ... --segment {window:g}"
+        f"windows: mocaprec library build ... --segment {window:g}"
     )
 
 
@@ -359,14 +358,9 @@ def window_documents(
     as_captured: bool = False,
     seconds: float = 2.0,
     hop: float = 0.5,
-) -> list[dict]:
-    """One query document per window of ``seconds`` every ``hop`` seconds of the frames
-    ``start..end``, the windows the live service would query (:func:`window_ranges`)."""
-    return _windows(lib, file, top, mode, start, end, as_captured, seconds, hop)[1]
-
-
-def _windows(lib, file, top, mode, start, end, as_captured, seconds, hop):
-    """(the clip, :func:`window_documents`)."""
+) -> tuple[ClipFeatures, list[dict]]:
+    """The clip, and a query document per window of ``seconds`` every ``hop`` seconds of its
+    frames ``start..end``: the windows the live service would query (:func:`window_ranges`)."""
     _seconds("--windows", seconds)
     _seconds("--hop", hop)
     clip, first, last = _query_clip(lib, file, start, end, as_captured)
@@ -456,7 +450,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
             continue
         if f == args.files[0] and (hint := window_hint(lib, args.windows)):
             print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-        clip, docs = _windows(
+        clip, docs = window_documents(
             lib, f, args.top, mode, args.start, args.end, args.as_captured, args.windows, hop
         )
         if args.json:
