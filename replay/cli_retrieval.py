@@ -343,6 +343,17 @@ def query_document(
     return _frames_document(lib, clip, file, first, last, top, mode, window)
 
 
+def _window_seconds(text: str) -> float:
+    """--windows's optional value; a file name there gets a hint (it takes the next word)."""
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected seconds, got {text!r}: put --windows after the files, or give its "
+            f"seconds (--windows {WINDOW_SECONDS:g})"
+        ) from None
+
+
 def _seconds(name: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be > 0 seconds, got {value}")
@@ -553,7 +564,7 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
     p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
-    p.add_argument("--windows", type=float, nargs="?", const=WINDOW_SECONDS, metavar="S",
+    p.add_argument("--windows", type=_window_seconds, nargs="?", const=WINDOW_SECONDS, metavar="S",
                    help=f"query windows of S seconds (default {WINDOW_SECONDS:g}) as `serve` does, "
                    "a line each (within --start/--end)")  # fmt: skip
     p.add_argument("--hop", type=float, metavar="S",

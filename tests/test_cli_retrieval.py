@@ -178,6 +178,13 @@ def test_query_windows_hint_at_segments_against_whole_clips(capsys, small_librar
     assert out.count("windows of 2 s every 0.5 s") == 1 and "1 window of 2 s every" in out
 
 
+def test_query_windows_before_a_file_name_says_where_it_goes(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["query", "sample:demo", "--windows", "sample:walk"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "put --windows after the files" in err and "'sample:walk'" in err
+
+
 def test_query_windows_plot_draws_the_windows_and_the_rules(capsys, tmp_path):
     png = tmp_path / "walk.png"
     code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "--plot", png)
