@@ -59,6 +59,7 @@ from engine.features import PartitionScheme, space_codes  # noqa: E402
 from engine.library import build_library, clip_sequences, element_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
+from engine.scores import precision_recall  # noqa: E402
 from engine.semantics import clip_label, query_rule  # noqa: E402
 from engine.skeleton import MODEL_INDEX  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
@@ -84,21 +85,6 @@ def stratified(rows: list[dict], per_content: int, rng: np.random.Generator) -> 
         group = by[content]
         pick = rng.choice(len(group), size=min(per_content, len(group)), replace=False)
         out.extend(group[i] for i in sorted(pick))
-    return out
-
-
-def precision_recall(truth: list[str], predicted: list[str]) -> dict:
-    out = {}
-    for c in sorted(set(truth)):
-        tp = sum(t == c and p == c for t, p in zip(truth, predicted, strict=True))
-        n_pred = sum(p == c for p in predicted)
-        n_true = sum(t == c for t in truth)
-        out[c] = {
-            "precision": tp / n_pred if n_pred else 0.0,
-            "recall": tp / n_true if n_true else 0.0,
-            "queries": n_true,
-        }
-    out["_accuracy"] = float(np.mean([t == p for t, p in zip(truth, predicted, strict=True)]))
     return out
 
 
