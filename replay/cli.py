@@ -4,7 +4,8 @@ Thin by design: ``main(argv)`` parses, calls library functions and prints;
 ``format_*`` functions build the text and the ``--json`` documents, so tests
 call ``main([...])`` and read its JSON.
 
-JSON schemas (stable; keys may be added, never renamed or removed). Every ``--json``
+JSON schemas (stable; keys may be added, never renamed or removed; those of the other
+commands at the top of ``cli_retrieval``, ``cli_eval`` and ``cli_stream``). Every ``--json``
 line is standard JSON (:func:`json_line`): a number that is ∞ or NaN, such as the D of a
 joint with no alignment within the boundary threshold, is ``null``.
 
@@ -247,9 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("samples", help="list the clips shipped with mocaprec")
     p.set_defaults(func=_cmd_samples)
 
-    from replay import cli_replay, cli_retrieval, cli_stream
+    from replay import cli_eval, cli_replay, cli_retrieval, cli_stream
 
     cli_retrieval.add_commands(sub)
+    cli_eval.add_commands(sub)
     cli_stream.add_commands(sub)
     cli_replay.add_commands(sub)
     return parser

@@ -69,7 +69,8 @@ from engine.tree import depth_order, format_tree, tree_size
 from replay.cli import as_captured, json_line
 
 
-def _labelled(args: argparse.Namespace) -> list[tuple[Path, str]]:
+def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
+    """The BVH files under ``args.paths`` with their labels, as :func:`label_options` asks."""
     files = find_clips(resolve(p) for p in args.paths)
     if not files:
         raise LibraryError(f"no .bvh or .bvh.gz files in {', '.join(args.paths)}")
@@ -107,7 +108,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     folder = Path(args.output).parent
     if not folder.is_dir():  # before the clips are read, not after
         raise LibraryError(f"{args.output}: cannot write the library: no folder {folder}")
-    items = _labelled(args)
+    items = labelled_files(args)
     skipped: list[str] = []
     with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
         lib = build_library(
@@ -343,7 +344,7 @@ def query_document(
     return _frames_document(lib, clip, file, first, last, top, mode, window)
 
 
-def _window_seconds(text: str) -> float:
+def window_seconds(text: str) -> float:
     """--windows's optional value; a file name there gets a hint (it takes the next word)."""
     try:
         return float(text)
@@ -354,7 +355,8 @@ def _window_seconds(text: str) -> float:
         ) from None
 
 
-def _seconds(name: str, value: float) -> None:
+def positive_seconds(name: str, value: float) -> None:
+    """Refuse a number of seconds that is not finite and > 0, naming the option."""
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be > 0 seconds, got {value}")
 
@@ -372,8 +374,8 @@ def window_documents(
 ) -> tuple[ClipFeatures, list[dict]]:
     """The clip, and a query document per window of ``seconds`` every ``hop`` seconds of its
     frames ``start..end``: the windows the live service would query (:func:`window_ranges`)."""
-    _seconds("--windows", seconds)
-    _seconds("--hop", hop)
+    positive_seconds("--windows", seconds)
+    positive_seconds("--hop", hop)
     clip, first, last = _query_clip(lib, file, start, end, as_captured)
     last = min(last or clip.motion.n_frames, clip.motion.n_frames)
     ranges = window_ranges(last - first, clip.body.fps, seconds, hop)
@@ -442,14 +444,9 @@ def format_windows(docs: list[dict], seconds: float, hop: float) -> str:
 
 
 def _cmd_query(args: argparse.Namespace) -> int:
-    if args.hop is not None and args.windows is None:
-        raise ValueError("--hop goes with --windows (the seconds between two windows)")
+    hop = window_hop(args)  # before the library is read or hinted at
     if args.plot and (args.windows is None or len(args.files) != 1):
         raise ValueError("--plot draws the windows of one file: give --windows and one file")
-    hop = WINDOW_HOP if args.hop is None else args.hop
-    if args.windows is not None:
-        _seconds("--windows", args.windows)  # before the library is read or hinted at
-        _seconds("--hop", hop)
     lib = load_library(resolve(args.library, "library"))
     mode = args.mode or default_mode(lib)
     if args.mode is None and mode != "cascade":
@@ -506,16 +503,27 @@ def _cmd_label(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_commands(sub) -> None:
-    lib = sub.add_parser("library", help="build, describe and evaluate clip libraries")
-    lsub = lib.add_subparsers(dest="library_command", required=True, metavar="SUBCOMMAND")
+def window_options(p: argparse.ArgumentParser, what: str) -> None:
+    """--windows [S] and --hop S (:func:`window_hop` reads them)."""
+    p.add_argument("--windows", type=window_seconds, nargs="?", const=WINDOW_SECONDS, metavar="S",
+                   help=f"query windows of S seconds (default {WINDOW_SECONDS:g}) as `serve` does, {what}")  # fmt: skip
+    p.add_argument("--hop", type=float, metavar="S",
+                   help=f"with --windows: seconds between windows (default {WINDOW_HOP:g})")  # fmt: skip
 
-    p = lsub.add_parser("build", help="build a library of labelled clips (and learn its tree)")
-    p.add_argument(
-        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
-    )
-    p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
-    as_captured(p)
+
+def window_hop(args: argparse.Namespace) -> float:
+    """The seconds between windows, --windows and --hop checked."""
+    if args.hop is not None and args.windows is None:
+        raise ValueError("--hop goes with --windows (the seconds between two windows)")
+    hop = WINDOW_HOP if args.hop is None else args.hop
+    if args.windows is not None:
+        positive_seconds("--windows", args.windows)
+        positive_seconds("--hop", hop)
+    return hop
+
+
+def label_options(p: argparse.ArgumentParser) -> None:
+    """Where the clips' labels come from (:func:`labelled_files`)."""
     p.add_argument(
         "--labels", metavar="CSV", help="CSV with a 'path' column (relative to the CSV) and labels"
     )
@@ -526,6 +534,19 @@ def add_commands(sub) -> None:
                    help="without --labels: from the file name (default) or the Bandai JSON sidecars")  # fmt: skip
     p.add_argument("--name-pattern", default=r"^(?:dataset-\d+_)?(?P<label>[^_]+)",
                    help="regex with a 'label' group, for --label-from name")  # fmt: skip
+
+
+def add_commands(sub) -> None:
+    lib = sub.add_parser("library", help="build, describe and evaluate clip libraries")
+    lsub = lib.add_subparsers(dest="library_command", required=True, metavar="SUBCOMMAND")
+
+    p = lsub.add_parser("build", help="build a library of labelled clips (and learn its tree)")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
+    as_captured(p)
+    label_options(p)
     p.add_argument("--pairs", type=int, default=4000, help="training pairs for the tree")
     p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3,
                    help="tree levels, or 'none' for the paper's full ID3")  # fmt: skip
@@ -564,11 +585,7 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
     p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
-    p.add_argument("--windows", type=_window_seconds, nargs="?", const=WINDOW_SECONDS, metavar="S",
-                   help=f"query windows of S seconds (default {WINDOW_SECONDS:g}) as `serve` does, "
-                   "a line each (within --start/--end)")  # fmt: skip
-    p.add_argument("--hop", type=float, metavar="S",
-                   help=f"with --windows: seconds between windows (default {WINDOW_HOP:g})")  # fmt: skip
+    window_options(p, "a line each (within --start/--end)")
     p.add_argument("--plot", metavar="OUT.png",
                    help="with --windows and one file: draw the windows' and the rules' labels over time")  # fmt: skip
     as_captured(p)

@@ -241,3 +241,43 @@ def plot_windows(docs: list[dict], rules: list[tuple[float, str, float]], second
     fig.legend(handles, names, loc="outside right", fontsize=7)
     out = Path(out)
     return _save(plt, fig, out, 110)
+
+
+def plot_eval(doc: dict, out: str | Path) -> Path:
+    """``mocaprec eval`` drawn: precision and recall per label (the label and the vote alone)
+    beside the confusions (true label down, what was said across; each row's share)."""
+    plt = _pyplot()
+    labels = list(doc["labels"])
+    said = sorted({p for row in doc["confusion"].values() for p in row} | set(labels))
+    fig, (left, right) = plt.subplots(
+        1, 2, figsize=(13, 0.35 * max(len(labels), 6) + 2.5), layout="constrained"
+    )
+    y = range(len(labels))
+    for k, (name, key, what) in enumerate((
+        ("precision", "labels", "precision"), ("recall", "labels", "recall"),
+        ("vote alone: precision", "vote", "precision"), ("vote alone: recall", "vote", "recall"),
+    )):  # fmt: skip
+        left.barh([i + (k - 1.5) * 0.2 for i in y], [doc[key][lab][what] for lab in labels], 0.2,
+                  label=name, alpha=1.0 if key == "labels" else 0.45)  # fmt: skip
+    left.set_yticks(list(y), labels)
+    left.invert_yaxis()
+    left.set_xlim(0, 1.05)
+    left.set_xlabel("share")
+    fig.legend(*left.get_legend_handles_labels(), loc="outside lower left", ncols=4, fontsize=8)
+    left.set_title(f"{doc['queries']} queries, accuracy {doc['accuracy']:.2f}")
+    grid = [[doc["confusion"].get(t, {}).get(p, 0) for p in said] for t in labels]
+    shares = [[n / max(sum(row), 1) for n in row] for row in grid]
+    right.imshow(shares or [[0.0]], cmap="Blues", vmin=0, vmax=1, aspect="auto")
+    for i, row in enumerate(grid):
+        for j, n in enumerate(row):
+            if n:
+                right.text(j, i, str(n), ha="center", va="center", fontsize=7,
+                           color="white" if shares[i][j] > 0.6 else "black")  # fmt: skip
+    right.set_xticks(range(len(said)), said, rotation=40, ha="right", fontsize=8)
+    right.set_yticks(list(y), labels, fontsize=8)
+    right.set_xlabel("said")
+    right.set_ylabel("true label")
+    right.set_title("confusions (counts; colour: share of the row)")
+    fig.suptitle(f"{Path(doc['library']).name}: {doc['mode']}, top {doc['top']}")
+    out = Path(out)
+    return _save(plt, fig, out, 110)

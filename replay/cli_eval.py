@@ -1,0 +1,236 @@
+"""``mocaprec eval``: how well a library labels takes it has not seen, whose labels you know.
+
+Each query file is queried whole (as ``mocaprec query``) or, with ``--windows``, window by
+window as ``serve`` would (each window counts as a query of the file's label). A file
+that is one of the library's clips (the same path, or the same file name) is left out:
+it would find itself. A query whose label the library does not have can only be right by
+``unknown``; those are counted apart from the scores.
+
+JSON (stable; keys may be added, never renamed or removed)::
+
+    {"library": path, "mode": str, "top": int, "windows": {"seconds", "hop"} | null,
+     "files": int (queried), "queries": int (files or windows of a label the library has),
+     "accuracy": float, "vote_accuracy": float (the nearest clips' vote alone),
+     "labels": {label: {"precision", "recall", "queries"}}, "vote": {the same, of the vote},
+     "confusion": {true label: {predicted label: count}},
+     "unknown_to_library": {"queries": int, "said_unknown": int, "confusion": {...}},
+     "skipped": [path] (clips of the library), "relabelled": {old: new},
+     "ms_per_query": {"median", "p90"}}
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from collections import Counter
+from pathlib import Path
+
+from engine.errors import LibraryError
+from engine.library import clip_id, load_library
+from engine.progress import progress
+from engine.retrieval import MODES, UNKNOWN, default_mode
+from engine.samples import resolve
+from engine.scores import confusion, precision_recall
+from replay.cli import as_captured, json_line
+from replay.cli_retrieval import (
+    WINDOW_HOP,
+    label_options,
+    labelled_files,
+    query_document,
+    window_documents,
+    window_hop,
+    window_options,
+)
+
+
+def relabelling(pairs: list[str] | None) -> dict[str, str]:
+    """``--relabel OLD=NEW`` options as a mapping (a query labelled OLD counts as NEW)."""
+    out = {}
+    for pair in pairs or []:
+        old, sep, new = pair.partition("=")
+        if not sep or not old.strip() or not new.strip():
+            raise ValueError(f"--relabel takes OLD=NEW (a label for another), got {pair!r}")
+        out[old.strip()] = new.strip()
+    return out
+
+
+def _in_library(lib) -> tuple[set[Path], set[str]]:
+    """The library clips' files: resolved paths, and names (a path written relative to
+    another folder does not resolve here; a name says the same take as well)."""
+    paths, names = set(), set()
+    for c in lib.clips:
+        paths.add(Path(c.source).resolve())
+        names.add(clip_id(c.source))
+    return paths, names
+
+
+def eval_document(
+    lib,
+    library: str,
+    items: list[tuple[Path, str]],
+    *,
+    top: int = 5,
+    mode: str | None = None,
+    windows: float | None = None,
+    hop: float = WINDOW_HOP,
+    as_captured: bool = False,
+    relabel: dict[str, str] | None = None,
+    wrap=iter,
+) -> dict:
+    """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module)."""
+    mode = mode or default_mode(lib)
+    relabel = relabel or {}
+    paths, names = _in_library(lib)
+    inside = [Path(p).resolve() in paths or clip_id(p) in names for p, _ in items]
+    skipped = [str(p) for (p, _), i in zip(items, inside, strict=True) if i]
+    todo = [(p, relabel.get(t, t)) for (p, t), i in zip(items, inside, strict=True) if not i]
+    if not todo:
+        raise LibraryError(
+            f"every one of the {len(items)} query files is a clip of {library}: "
+            "evaluate with takes the library was not built from"
+        )
+    known = set(lib.labels)
+    truth, said, vote, seconds = [], [], [], []
+    other_truth, other_said = [], []
+    for path, label in wrap(todo):
+        if windows is None:
+            docs = [query_document(lib, str(path), top, mode, None, None, as_captured)]
+        else:
+            _, docs = window_documents(
+                lib, str(path), top, mode, None, None, as_captured, windows, hop
+            )
+        for doc in docs:
+            seconds.append(doc["stats"]["seconds"])
+            if label in known:
+                truth.append(label)
+                said.append(doc["label"])
+                vote.append(doc["knn_label"])
+            else:
+                other_truth.append(label)
+                other_said.append(doc["label"])
+    labels = precision_recall(truth, said)
+    votes = precision_recall(truth, vote)
+    ms = sorted(1000 * s for s in seconds)
+    return {
+        "library": library,
+        "mode": mode,
+        "top": top,
+        "windows": None if windows is None else {"seconds": windows, "hop": hop},
+        "files": len(todo),
+        "queries": len(truth),
+        "accuracy": labels.pop("_accuracy"),
+        "vote_accuracy": votes.pop("_accuracy"),
+        "labels": labels,
+        "vote": votes,
+        "confusion": confusion(truth, said),
+        "unknown_to_library": {
+            "queries": len(other_truth),
+            "said_unknown": other_said.count(UNKNOWN),
+            "confusion": confusion(other_truth, other_said),
+        },
+        "skipped": skipped,
+        "relabelled": relabel,
+        "ms_per_query": {
+            "median": statistics.median(ms),
+            "p90": ms[min(len(ms) - 1, int(0.9 * len(ms)))],
+        },
+    }
+
+
+def _count(n: int, one: str, many: str | None = None) -> str:
+    return f"{n} {one if n == 1 else many or one + 's'}"
+
+
+def format_eval(doc: dict) -> str:
+    w = doc["windows"]
+    what = "files whole" if w is None else f"windows of {w['seconds']:g} s every {w['hop']:g} s"
+    lines = [
+        f"{doc['library']}: {doc['files']} files ({what}), {doc['mode']}, top {doc['top']}; "
+        f"{doc['queries']} queries of labels it has"
+    ]
+    if doc["skipped"]:
+        lines.append(
+            f"  left out {_count(len(doc['skipped']), 'file')} of the library's clips "
+            "(a clip finds itself)"
+        )
+    if doc["relabelled"]:
+        lines.append(
+            "  counted as: " + ", ".join(f"{a} as {b}" for a, b in doc["relabelled"].items())
+        )
+    if doc["queries"]:
+        lines.append(
+            f"  {'label':<24} {'queries':>7} {'precision':>9} {'recall':>6}   vote alone P / R"
+        )
+        for label, s in doc["labels"].items():
+            v = doc["vote"][label]
+            lines.append(
+                f"  {label:<24} {s['queries']:>7} {s['precision']:>9.2f} {s['recall']:>6.2f}"
+                f"   {v['precision']:.2f} / {v['recall']:.2f}"
+            )
+        lines.append(
+            f"  accuracy {doc['accuracy']:.3f} (the vote alone {doc['vote_accuracy']:.3f}); "
+            f"{doc['ms_per_query']['median']:.1f} ms a query (median), "
+            f"{doc['ms_per_query']['p90']:.1f} ms (p90)"
+        )
+        wrong = Counter(
+            {(t, p): n for t, row in doc["confusion"].items() for p, n in row.items() if t != p}
+        ).most_common(8)
+        if wrong:
+            lines.append("  taken for: " + ", ".join(f"{t} as {p} {n}" for (t, p), n in wrong))
+    other = doc["unknown_to_library"]
+    if other["queries"]:
+        labels = ", ".join(sorted(other["confusion"]))
+        lines.append(
+            f"  {_count(other['queries'], 'query', 'queries')} of labels the library has not ({labels}): "
+            f"{other['said_unknown']} said unknown"
+        )
+    return "\n".join(lines)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    hop = window_hop(args)  # before any file is read
+    relabel = relabelling(args.relabel)
+    lib = load_library(resolve(args.library, "library"))
+    items = labelled_files(args)
+    doc = eval_document(
+        lib,
+        args.library,
+        items,
+        top=args.top,
+        mode=args.mode,
+        windows=args.windows,
+        hop=hop,
+        as_captured=args.as_captured,
+        relabel=relabel,
+        wrap=lambda xs: progress(xs, label="queries"),
+    )
+    print(json_line(doc) if args.json else format_eval(doc))
+    if args.plot:
+        from replay.plots import plot_eval
+
+        plot_eval(doc, args.plot)
+        if not args.json:
+            print(f"scores drawn in {args.plot}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser(
+        "eval", help="precision and recall of a library's labels on labelled takes it has not seen"
+    )
+    p.add_argument("library", metavar="LIB")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
+    )
+    label_options(p)
+    p.add_argument("--relabel", action="append", metavar="OLD=NEW",
+                   help="count queries labelled OLD as NEW (e.g. dash=run); repeatable")  # fmt: skip
+    p.add_argument("--top", type=int, default=5)
+    p.add_argument(
+        "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
+    )
+    window_options(p, "each a query of its file's label")
+    as_captured(p)
+    p.add_argument("--json", action="store_true", help="one JSON document")
+    p.add_argument("--plot", metavar="OUT.png", help="draw precision, recall and the confusions")
+    p.set_defaults(func=_cmd_eval)

@@ -1,0 +1,140 @@
+"""mocaprec eval: held-apart labelled takes against a library, scored as queries score them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from engine.clip import load_clip
+from engine.library import clip_sequences, window_ranges
+from engine.retrieval import query
+from engine.scores import confusion, precision_recall
+from engine.semantics import query_rule
+from replay.cli import main
+
+from conftest import DATA, manifest, small_rows
+
+MANIFEST = DATA / "manifest.csv"
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def held_apart(contents=("walk", "run"), style="exhausted", per=2) -> list[dict]:
+    """dataset-2 clips of a style the small library was not built from."""
+    out = []
+    for content in contents:
+        rows = [r for r in manifest() if r["dataset"] == "dataset-2" and r["content"] == content
+                and r["style"] == style]  # fmt: skip
+        out.extend(rows[:per])
+    return out
+
+
+def label_of(lib, path, start=0, end=None):
+    clip = load_clip(path, lib.scheme)
+    fps, m = clip.body.fps, clip.keyspaces.min_frames
+    rule = query_rule(clip.codes[start:end], fps, m)
+    res = query(lib, clip_sequences(clip, start, end), top=5, mode="cascade", rule=rule)
+    return res.label, res.stats["knn_label"]
+
+
+def test_precision_recall_and_confusions_by_hand():
+    truth = ["walk", "walk", "walk", "run", "run"]
+    said = ["walk", "run", "unknown", "run", "run"]
+    s = precision_recall(truth, said)
+    assert s["walk"] == {"precision": 1.0, "recall": 1 / 3, "queries": 3}
+    assert s["run"] == {"precision": 2 / 3, "recall": 1.0, "queries": 2}
+    assert s["_accuracy"] == 3 / 5
+    assert confusion(truth, said) == {
+        "run": {"run": 2},
+        "walk": {"run": 1, "unknown": 1, "walk": 1},
+    }
+    assert precision_recall([], [])["_accuracy"] == 0.0
+    with pytest.raises(ValueError, match="3 true labels but 2 predicted"):
+        precision_recall(["a"] * 3, ["a"] * 2)
+
+
+def test_eval_scores_each_file_as_query_labels_it(capsys, small_library):
+    path, lib = small_library
+    rows = held_apart()
+    inside = small_rows()[0]  # a clip of the library: left out
+    bow = next(r for r in manifest() if r["content"] == "bow")  # a label the library has not
+    files = [DATA / r["path"] for r in [*rows, inside, bow]]
+    code, out, _ = run(capsys, "eval", path, *files, "--labels", MANIFEST, "--json")
+    doc = json.loads(out)
+    assert code == 0
+    truth = [r["content"] for r in rows]
+    said, vote = zip(*(label_of(lib, DATA / r["path"]) for r in rows), strict=True)
+    want = precision_recall(truth, list(said))
+    assert doc["accuracy"] == want.pop("_accuracy") and doc["labels"] == want
+    assert doc["vote_accuracy"] == precision_recall(truth, list(vote))["_accuracy"]
+    assert doc["confusion"] == confusion(truth, list(said))
+    assert doc["files"] == len(rows) + 1 and doc["queries"] == len(rows)
+    assert doc["skipped"] == [str(DATA / inside["path"])]
+    other = doc["unknown_to_library"]
+    assert other["queries"] == 1 and list(other["confusion"]) == ["bow"]
+    assert other["said_unknown"] == (label_of(lib, DATA / bow["path"])[0] == "unknown")
+    assert doc["ms_per_query"]["median"] > 0 and doc["windows"] is None
+    code, out, _ = run(capsys, "eval", path, *files, "--labels", MANIFEST)
+    lines = out.splitlines()
+    assert code == 0 and f"{len(rows) + 1} files (files whole), cascade, top 5" in lines[0]
+    assert "left out 1 file of the library's clips" in out
+    assert "1 query of labels the library has not (bow): " in out
+    assert any(line.split()[:2] == ["walk", "2"] for line in lines)
+
+
+def test_eval_windows_are_queries_of_their_files_label(capsys, small_library):
+    path, lib = small_library
+    row = held_apart(("walk",), per=1)[0]
+    code, out, _ = run(capsys, "eval", path, DATA / row["path"], "--labels", MANIFEST,
+                       "--windows", "--hop", "1", "--json")  # fmt: skip
+    doc = json.loads(out)
+    clip = load_clip(DATA / row["path"], lib.scheme)
+    ranges = window_ranges(clip.motion.n_frames, clip.body.fps, 2.0, 1.0)
+    said = [label_of(lib, DATA / row["path"], a, b)[0] for a, b in ranges]
+    assert code == 0 and doc["queries"] == len(ranges) > 3
+    assert doc["windows"] == {"seconds": 2.0, "hop": 1.0}
+    assert doc["labels"]["walk"]["recall"] == said.count("walk") / len(said)
+
+
+def test_eval_relabels_and_draws(capsys, small_library, tmp_path):
+    path, _ = small_library
+    dash = [r for r in manifest() if r["content"] == "dash"][:2]
+    png = tmp_path / "eval.png"
+    code, out, _ = run(capsys, "eval", path, *(DATA / r["path"] for r in dash), "--labels",
+                       MANIFEST, "--relabel", "dash=run", "--plot", png)  # fmt: skip
+    assert code == 0 and "counted as: dash as run" in out and f"scores drawn in {png}" in out
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 10_000
+    code, out, _ = run(capsys, "eval", path, *(DATA / r["path"] for r in dash), "--labels",
+                       MANIFEST, "--json")  # fmt: skip
+    doc = json.loads(out)
+    assert doc["queries"] == 0 and doc["unknown_to_library"]["queries"] == 2
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--relabel", "dash"], "--relabel takes OLD=NEW"),
+        (["--relabel", "=run"], "--relabel takes OLD=NEW"),
+        (["--hop", "1"], "--hop goes with --windows"),
+        (["--windows", "0"], "--windows must be > 0 seconds"),
+    ],
+)
+def test_eval_bad_options_are_one_line(capsys, small_library, extra, words):
+    path, _ = small_library
+    row = held_apart(("walk",), per=1)[0]
+    code, out, err = run(capsys, "eval", path, DATA / row["path"], "--labels", MANIFEST, *extra)
+    assert code == 1 and out == "" and words in err and err.count("\n") == 1
+
+
+def test_eval_of_the_library_itself_says_why_not(capsys, small_library):
+    path, _ = small_library
+    files = [DATA / r["path"] for r in small_rows()[:3]]
+    code, _, err = run(capsys, "eval", path, *files, "--labels", MANIFEST)
+    assert code == 1 and "every one of the 3 query files is a clip of" in err
+    code, _, err = run(capsys, "eval", path, "/no/such/folder", "--labels", MANIFEST)
+    assert code == 1 and "no such file or folder" in err
