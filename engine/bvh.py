@@ -296,6 +296,13 @@ def _parse_channels(words: list[str], tk: _Tokens, line: int, name: str) -> tupl
     return names
 
 
+def _as_bytes(data: bytes | str) -> bytes:
+    """The text as bytes, without the byte order mark some Windows tools write first."""
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    return data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+
+
 def parse_hierarchy(data: bytes | str, source: str = "<hierarchy>") -> tuple[Hierarchy, int | None]:
     """Parse the HIERARCHY part; return it and the index of the line after MOTION.
 
@@ -303,8 +310,7 @@ def parse_hierarchy(data: bytes | str, source: str = "<hierarchy>") -> tuple[Hie
 
     Accepts a hierarchy on its own (as announced on the wire) as well as a whole file.
     """
-    if isinstance(data, str):
-        data = data.encode("utf-8")
+    data = _as_bytes(data)
     lines = data.split(b"\n")
     if not data.strip():
         raise BvhError(source, 1, "expected 'HIERARCHY', found an empty file")
@@ -383,17 +389,17 @@ def _header_value(lines: list[bytes], index: int, source: str, label: str) -> tu
     if index >= len(lines):
         raise BvhError(source, index, f"expected '{label} <value>' after MOTION, found end of file")
     text = lines[index].decode("utf-8", errors="replace").strip()
-    if not text.lower().startswith(label.lower()):
+    words = " ".join(text.split())  # "Frame\tTime:" and "Frame  Time:" too
+    if not words.lower().startswith(label.lower()):
         raise BvhError(source, index + 1, f"expected '{label} <value>', found {text[:40]!r}")
-    return text[len(label) :].strip(), index + 1
+    return words[len(label) :].strip(), index + 1
 
 
 def parse_bvh(data: bytes | str, source: str = "<bvh>") -> Motion:
     """Parse a whole BVH text into a :class:`Motion` (world positions included)."""
     from engine.kinematics import forward_kinematics
 
-    if isinstance(data, str):
-        data = data.encode("utf-8")
+    data = _as_bytes(data)
     hierarchy, motion_line = _cached_hierarchy(data, source)
     lines = data.split(b"\n")
     if motion_line is None:

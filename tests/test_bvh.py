@@ -113,6 +113,23 @@ def test_zero_frames_and_windows_line_endings(tmp_path, data_dir):
     np.testing.assert_array_equal(load_bvh(crlf).positions, load_bvh(WALK).positions)
 
 
+def test_a_byte_order_mark_and_tabs_in_the_motion_header_are_read(tmp_path):
+    text = walk_text()
+    head, motion = text.split("MOTION\n")
+    tabbed = motion.replace("Frame Time:", "Frame\tTime:\t", 1).replace("Frames: ", "Frames:\t", 1)
+    for name, data in (
+        ("bom", b"\xef\xbb\xbf" + text.encode()),
+        ("bom-str", "\ufeff" + text),
+        ("tabs", head + "MOTION\n" + tabbed),
+    ):
+        path = tmp_path / f"{name}.bvh"
+        path.write_bytes(data if isinstance(data, bytes) else data.encode())
+        m = load_bvh(path)
+        assert m.fps == 30.0 and m.n_frames == load_bvh(WALK).n_frames, name
+        np.testing.assert_array_equal(m.positions, load_bvh(WALK).positions)
+    assert parse_hierarchy("\ufeff" + head)[0].names[0] == "joint_Root"
+
+
 def test_hierarchy_alone_parses():
     text = TINY.split("MOTION")[0]
     h, motion_line = parse_hierarchy(text)
