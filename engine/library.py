@@ -369,17 +369,34 @@ def find_clips(paths: Iterable[str | Path]) -> list[Path]:
 def labels_from_csv(csv_path: str | Path, column: str) -> dict[Path, str]:
     """``{resolved path: label}`` from a CSV with a ``path`` column (relative to the CSV's folder)."""
     csv_path = Path(csv_path)
+    out: dict[Path, str] = {}
     try:
-        with open(csv_path, newline="", encoding="utf-8") as fh:
+        # utf-8-sig: a spreadsheet's CSV often starts with a byte order mark
+        with open(csv_path, newline="", encoding="utf-8-sig") as fh:
             reader = csv.DictReader(fh)
             fields = reader.fieldnames or []
             if "path" not in fields or column not in fields:
                 raise LibraryError(
                     f"{csv_path}: expected columns 'path' and {column!r}, found {fields}"
                 )
-            return {(csv_path.parent / row["path"]).resolve(): row[column] for row in reader}
+            for row in reader:
+                where = f"{csv_path}:{reader.line_num}"
+                path, label = (row["path"] or "").strip(), (row[column] or "").strip()
+                if not path or not label:
+                    raise LibraryError(f"{where}: expected a path and a {column!r}, found {row}")
+                key = (csv_path.parent / path).resolve()
+                if out.get(key, label) != label:
+                    raise LibraryError(
+                        f"{where}: {path} listed again, as {label!r} after {out[key]!r}"
+                    )
+                out[key] = label
     except OSError as exc:
         raise LibraryError(f"{csv_path}: cannot read the labels: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise LibraryError(
+            f"{csv_path}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from exc
+    return out
 
 
 def label_from_json(path: Path) -> str:

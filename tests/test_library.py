@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import zipfile
 
 import numpy as np
@@ -65,6 +66,29 @@ def test_labels_from_csv_json_and_names(data_dir):
     assert labels_from_csv(DATA / "manifest.csv", "style")[path.resolve()] == "normal"
     with pytest.raises(LibraryError, match="expected columns"):
         labels_from_csv(DATA / "manifest.csv", "mood")
+
+
+def test_labels_from_a_spreadsheets_csv_and_bad_rows(tmp_path):
+    csv_path = tmp_path / "labels.csv"
+    # a byte order mark, as spreadsheets write it, and spaces around the fields
+    csv_path.write_bytes(b"\xef\xbb\xbfpath,content\r\na.bvh, walk \r\nsub/b.bvh,run\r\n")
+    assert labels_from_csv(csv_path, "content") == {
+        (tmp_path / "a.bvh").resolve(): "walk",
+        (tmp_path / "sub" / "b.bvh").resolve(): "run",
+    }
+    for body, words in (
+        ("path,content\na.bvh,walk\nb.bvh\n", "labels.csv:3: expected a path and a 'content'"),
+        ("path,content\na.bvh,walk\n,run\n", "labels.csv:3: expected a path and a 'content'"),
+        ("path,content\na.bvh,walk\n./a.bvh,run\n", "labels.csv:3: ./a.bvh listed again, as 'run' after 'walk'"),
+    ):  # fmt: skip
+        csv_path.write_text(body)
+        with pytest.raises(LibraryError, match=re.escape(words)):
+            labels_from_csv(csv_path, "content")
+    csv_path.write_text("path,content\na.bvh,walk\na.bvh,walk\n")  # the same twice: one
+    assert list(labels_from_csv(csv_path, "content").values()) == ["walk"]
+    csv_path.write_bytes("path,content\na.bvh,marché\n".encode("latin-1"))
+    with pytest.raises(LibraryError, match=r"labels.csv: not UTF-8 text \(invalid"):
+        labels_from_csv(csv_path, "content")
 
 
 def test_a_sidecar_naming_no_content_is_an_error_naming_it(tmp_path):
