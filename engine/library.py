@@ -419,10 +419,18 @@ NAME_PATTERN = r"^(?:dataset-\d+_)?(?P<label>[^_]+)"
 
 def label_from_name(path: Path, pattern: str = NAME_PATTERN) -> str:
     """Label from the file name: the ``label`` group of ``pattern`` (default: the part before '_')."""
-    m = re.search(pattern, clip_id(path))
+    try:
+        m = re.search(pattern, clip_id(path))
+    except re.error as exc:
+        raise ValueError(
+            f"the name pattern {pattern!r} is not a regular expression: {exc}"
+        ) from None
     if not m:
         raise LibraryError(f"{path}: the name does not match {pattern!r}")
-    return m.group("label") if "label" in m.groupdict() else m.group(0)
+    label = m.group("label") if "label" in m.groupdict() else m.group(0)
+    if not label:
+        raise LibraryError(f"{path}: {pattern!r} matches the name but gives an empty label")
+    return label
 
 
 # --- the file -------------------------------------------------------------------------------

@@ -64,6 +64,10 @@ def test_labels_from_csv_json_and_names(data_dir):
     assert label_from_name(DATA / "dataset-1" / "dataset-1_kick_normal_001.bvh.gz") == "kick"
     assert label_from_name(path, r"_(?P<label>[a-z]+)_\d+$") == "normal"
     assert labels_from_csv(DATA / "manifest.csv", "style")[path.resolve()] == "normal"
+    with pytest.raises(ValueError, match=r"the name pattern '\(' is not a regular expression"):
+        label_from_name(path, "(")
+    with pytest.raises(LibraryError, match="gives an empty label"):
+        label_from_name(path, r"^(?P<label>x)?")
     with pytest.raises(LibraryError, match="expected columns"):
         labels_from_csv(DATA / "manifest.csv", "mood")
 
