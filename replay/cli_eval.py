@@ -14,7 +14,9 @@ JSON (stable; keys may be added, never renamed or removed)::
      "labels": {label: {"precision", "recall", "queries"}}, "vote": {the same, of the vote},
      "confusion": {true label: {predicted label: count}},
      "unknown_to_library": {"queries": int, "said_unknown": int, "confusion": {...}},
-     "skipped": [path] (clips of the library), "relabelled": {old: new},
+     "skipped": [path] (clips of the library),
+     "unreadable": [{"file", "error"}] (files that could not be queried, left out),
+     "relabelled": {old: new},
      "ms_per_query": {"median", "p90"}}
 """
 
@@ -25,7 +27,7 @@ import statistics
 from collections import Counter
 from pathlib import Path
 
-from engine.errors import LibraryError
+from engine.errors import LibraryError, MocapError
 from engine.library import clip_id, load_library
 from engine.progress import progress
 from engine.retrieval import MODES, UNKNOWN, default_mode
@@ -92,13 +94,18 @@ def eval_document(
     known = set(lib.labels)
     truth, said, vote, seconds = [], [], [], []
     other_truth, other_said = [], []
+    unreadable = []
     for path, label in wrap(todo):
-        if windows is None:
-            docs = [query_document(lib, str(path), top, mode, None, None, as_captured)]
-        else:
-            _, docs = window_documents(
-                lib, str(path), top, mode, None, None, as_captured, windows, hop
-            )
+        try:
+            if windows is None:
+                docs = [query_document(lib, str(path), top, mode, None, None, as_captured)]
+            else:
+                _, docs = window_documents(
+                    lib, str(path), top, mode, None, None, as_captured, windows, hop
+                )
+        except (MocapError, ValueError) as exc:  # one broken take does not end the evaluation
+            unreadable.append({"file": str(path), "error": str(exc)})
+            continue
         for doc in docs:
             seconds.append(doc["stats"]["seconds"])
             if label in known:
@@ -108,6 +115,10 @@ def eval_document(
             else:
                 other_truth.append(label)
                 other_said.append(doc["label"])
+    if len(unreadable) == len(todo):
+        raise MocapError(
+            f"none of the {len(todo)} query files could be queried: {unreadable[0]['error']}"
+        )
     labels = precision_recall(truth, said)
     votes = precision_recall(truth, vote)
     ms = sorted(1000 * s for s in seconds)
@@ -116,7 +127,7 @@ def eval_document(
         "mode": mode,
         "top": top,
         "windows": None if windows is None else {"seconds": windows, "hop": hop},
-        "files": len(todo),
+        "files": len(todo) - len(unreadable),
         "queries": len(truth),
         "accuracy": labels.pop("_accuracy"),
         "vote_accuracy": votes.pop("_accuracy"),
@@ -129,6 +140,7 @@ def eval_document(
             "confusion": confusion(other_truth, other_said),
         },
         "skipped": skipped,
+        "unreadable": unreadable,
         "relabelled": relabel,
         "ms_per_query": {
             "median": statistics.median(ms),
@@ -153,6 +165,8 @@ def format_eval(doc: dict) -> str:
             f"  left out {_count(len(doc['skipped']), 'file')} of the library's clips "
             "(a clip finds itself)"
         )
+    for bad in doc["unreadable"]:
+        lines.append(f"  could not query: {bad['error']}")
     if doc["relabelled"]:
         lines.append(
             "  counted as: " + ", ".join(f"{a} as {b}" for a, b in doc["relabelled"].items())

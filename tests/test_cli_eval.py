@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 
 import pytest
@@ -129,6 +130,25 @@ def test_eval_bad_options_are_one_line(capsys, small_library, extra, words):
     row = held_apart(("walk",), per=1)[0]
     code, out, err = run(capsys, "eval", path, DATA / row["path"], "--labels", MANIFEST, *extra)
     assert code == 1 and out == "" and words in err and err.count("\n") == 1
+
+
+def test_eval_leaves_out_a_file_it_cannot_query_and_says_why(capsys, small_library, tmp_path):
+    path, _ = small_library
+    row = held_apart(("walk",), per=1)[0]
+    good = DATA / row["path"]
+    text = gzip.decompress(good.read_bytes()).decode()
+    broken = tmp_path / "dataset-2_walk_broken_001.bvh"
+    broken.write_text(text.split("MOTION")[0] + "MOTION\nFrames: 0\nFrame Time: 0.0333333\n")
+    code, out, _ = run(capsys, "eval", path, good, broken, "--label-from", "name", "--json")
+    doc = json.loads(out)
+    assert code == 0 and doc["files"] == 1 and doc["queries"] == 1
+    assert doc["unreadable"] == [
+        {"file": str(broken), "error": f"{broken}: the clip has no frames to query with"}
+    ]
+    code, out, _ = run(capsys, "eval", path, good, broken, "--label-from", "name")
+    assert f"could not query: {broken}: the clip has no frames" in out
+    code, _, err = run(capsys, "eval", path, broken, "--label-from", "name")
+    assert code == 1 and "none of the 1 query files could be queried" in err
 
 
 def test_eval_of_the_library_itself_says_why_not(capsys, small_library):
