@@ -46,7 +46,7 @@ from collections import Counter
 from pathlib import Path
 
 from engine.clip import ClipFeatures, load_clip
-from engine.errors import LibraryError
+from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.library import (
     build_library,
@@ -451,30 +451,46 @@ def _cmd_query(args: argparse.Namespace) -> int:
     mode = args.mode or default_mode(lib)
     if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
+    if args.windows is not None and (hint := window_hint(lib, args.windows)):
+        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
+    failed = 0
     for f in args.files:
-        if args.windows is None:
-            doc = query_document(lib, f, args.top, mode, args.start, args.end, args.as_captured)
-            print(json_line(doc) if args.json else format_query(doc))
-            continue
-        if f == args.files[0] and (hint := window_hint(lib, args.windows)):
-            print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-        clip, docs = window_documents(
-            lib, f, args.top, mode, args.start, args.end, args.as_captured, args.windows, hop
+        try:
+            _query_file(lib, f, mode, hop, args)
+        except (MocapError, ValueError) as exc:  # the other files are still queried
+            if len(args.files) == 1:
+                raise
+            print(f"mocaprec: error: {exc}", file=sys.stderr)
+            failed += 1
+    if failed:
+        print(
+            f"mocaprec: {failed} of {len(args.files)} files could not be queried", file=sys.stderr
         )
-        if args.json:
-            for doc in docs:
-                print(json_line(doc))
-        else:
-            print(format_windows(docs, args.windows, hop))
-        if args.plot:
-            from replay.plots import plot_windows
+    return 1 if failed else 0
 
-            fps = clip.body.fps
-            rules = label_timeline(clip.codes, fps, clip.keyspaces.min_frames)
-            plot_windows(docs, rules, clip.motion.n_frames / fps, args.plot)
-            if not args.json:
-                print(f"labels over time drawn in {args.plot}")
-    return 0
+
+def _query_file(lib, f: str, mode: str, hop: float, args: argparse.Namespace) -> None:
+    """Print one file's answer (or its windows' answers) as ``query`` asks."""
+    if args.windows is None:
+        doc = query_document(lib, f, args.top, mode, args.start, args.end, args.as_captured)
+        print(json_line(doc) if args.json else format_query(doc))
+        return
+    clip, docs = window_documents(
+        lib, f, args.top, mode, args.start, args.end, args.as_captured, args.windows, hop
+    )
+    if args.json:
+        for doc in docs:
+            print(json_line(doc))
+    else:
+        print(format_windows(docs, args.windows, hop))
+    if args.plot:
+        from replay.plots import plot_windows
+
+        fps = clip.body.fps
+        rules = label_timeline(clip.codes, fps, clip.keyspaces.min_frames)
+        plot_windows(docs, rules, clip.motion.n_frames / fps, args.plot)
+        if not args.json:
+            print(f"labels over time drawn in {args.plot}")
 
 
 #: the windows of ``query --windows``: the live service's (``stream.session.SessionSettings``)

@@ -120,6 +120,18 @@ def test_query_window_outside_the_clip(capsys, small_library):
     assert code == 0 and "unknown" in out and "no keyspaces: the window is shorter" in out
 
 
+def test_a_file_that_cannot_be_queried_does_not_stop_the_others(capsys, tmp_path):
+    empty = tmp_path / "empty.bvh"
+    empty.write_text("")
+    code, out, err = run(capsys, "query", "sample:demo", "sample:run", empty, "sample:walk",
+                         "--start", "1", "--end", "3", "--json")  # fmt: skip
+    assert code == 1 and [json.loads(line)["query"] for line in out.splitlines()] == [
+        "sample:run", "sample:walk"
+    ]  # fmt: skip
+    assert f"mocaprec: error: {empty}:1: expected 'HIERARCHY', found an empty file" in err
+    assert "1 of 3 files could not be queried" in err
+
+
 def test_a_query_much_longer_than_the_library_clips_says_so(capsys):
     """The demo library holds 2-s segments; a whole 9-s walk cannot be near any of them (DTW
     spans at most twice a sequence's length): the answer says so, a 2-s window's does not."""
