@@ -12,6 +12,8 @@ JSON (stable; keys may be added, never renamed or removed)::
      "files": int (queried), "queries": int (files or windows of a label the library has),
      "accuracy": float, "vote_accuracy": float (the nearest clips' vote alone),
      "labels": {label: {"precision", "recall", "queries"}}, "vote": {the same, of the vote},
+     "rules": {rule activity: {the same, of the semantic rules alone, over the queries of
+               the labels whose library clips the rules call that activity}},
      "confusion": {true label: {predicted label: count}},
      "unknown_to_library": {"queries": int, "said_unknown": int, "confusion": {...}},
      "skipped": [path] (clips of the library),
@@ -92,7 +94,7 @@ def eval_document(
             "evaluate with takes the library was not built from"
         )
     known = set(lib.labels)
-    truth, said, vote, seconds = [], [], [], []
+    truth, said, vote, rules, seconds = [], [], [], [], []
     other_truth, other_said = [], []
     unreadable = []
     for path, label in wrap(todo):
@@ -112,6 +114,7 @@ def eval_document(
                 truth.append(label)
                 said.append(doc["label"])
                 vote.append(doc["knn_label"])
+                rules.append(doc["rule"])
             else:
                 other_truth.append(label)
                 other_said.append(doc["label"])
@@ -119,6 +122,11 @@ def eval_document(
         raise MocapError(
             f"none of the {len(todo)} query files could be queried: {unreadable[0]['error']}"
         )
+    # the rules alone, on the queries of a label the rules have an activity for
+    activity = lib.rule_labels
+    ruled = [(activity[t], r) for t, r in zip(truth, rules, strict=True) if t in activity]
+    by_rules = precision_recall([t for t, _ in ruled], [r for _, r in ruled])
+    by_rules.pop("_accuracy")
     labels = precision_recall(truth, said)
     votes = precision_recall(truth, vote)
     ms = sorted(1000 * s for s in seconds)
@@ -133,6 +141,7 @@ def eval_document(
         "vote_accuracy": votes.pop("_accuracy"),
         "labels": labels,
         "vote": votes,
+        "rules": by_rules,
         "confusion": confusion(truth, said),
         "unknown_to_library": {
             "queries": len(other_truth),
@@ -186,6 +195,11 @@ def format_eval(doc: dict) -> str:
             f"{doc['ms_per_query']['median']:.1f} ms a query (median), "
             f"{doc['ms_per_query']['p90']:.1f} ms (p90)"
         )
+        if doc["rules"]:
+            lines.append("  the rules alone: " + ", ".join(
+                f"{a} P {s['precision']:.2f} R {s['recall']:.2f} ({s['queries']})"
+                for a, s in doc["rules"].items()
+            ))  # fmt: skip
         wrong = Counter(
             {(t, p): n for t, row in doc["confusion"].items() for p, n in row.items() if t != p}
         ).most_common(8)

@@ -43,6 +43,11 @@ def label_of(lib, path, start=0, end=None):
     return res.label, res.stats["knn_label"]
 
 
+def query_rule_of(lib, path):
+    clip = load_clip(path, lib.scheme)
+    return query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+
+
 def test_precision_recall_and_confusions_by_hand():
     truth = ["walk", "walk", "walk", "run", "run"]
     said = ["walk", "run", "unknown", "run", "run"]
@@ -74,6 +79,12 @@ def test_eval_scores_each_file_as_query_labels_it(capsys, small_library):
     assert doc["accuracy"] == want.pop("_accuracy") and doc["labels"] == want
     assert doc["vote_accuracy"] == precision_recall(truth, list(vote))["_accuracy"]
     assert doc["confusion"] == confusion(truth, list(said))
+    rules = [query_rule_of(lib, DATA / r["path"]) for r in rows]
+    activity = lib.rule_labels  # walk -> walk, run -> run in this library
+    assert activity["walk"] == "walk" and activity["run"] == "run"
+    want_rules = precision_recall([activity[t] for t in truth], rules)
+    want_rules.pop("_accuracy")
+    assert doc["rules"] == want_rules
     assert doc["files"] == len(rows) + 1 and doc["queries"] == len(rows)
     assert doc["skipped"] == [str(DATA / inside["path"])]
     other = doc["unknown_to_library"]
@@ -86,6 +97,7 @@ def test_eval_scores_each_file_as_query_labels_it(capsys, small_library):
     assert "left out 1 file of the library's clips" in out
     assert "1 query of labels the library has not (bow): " in out
     assert any(line.split()[:2] == ["walk", "2"] for line in lines)
+    assert "  the rules alone: run P " in out
 
 
 def test_eval_windows_are_queries_of_their_files_label(capsys, small_library):
