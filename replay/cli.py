@@ -75,6 +75,22 @@ def as_captured(p: argparse.ArgumentParser) -> None:
     )
 
 
+def top_option(p: argparse.ArgumentParser) -> None:
+    """``--top K``, the nearest clips per query: checked as it is read (a whole number >= 1)."""
+    p.add_argument("--top", type=_at_least_one, default=5, metavar="K",
+                   help="nearest clips per query (default 5)")  # fmt: skip
+
+
+def _at_least_one(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    return value
+
+
 def _features_of(args: argparse.Namespace) -> ClipFeatures:
     path = resolve(args.file)
     motion = load_bvh(path)

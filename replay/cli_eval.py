@@ -35,7 +35,7 @@ from engine.progress import progress
 from engine.retrieval import MODES, UNKNOWN, default_mode
 from engine.samples import resolve
 from engine.scores import confusion, precision_recall
-from replay.cli import as_captured, json_line
+from replay.cli import as_captured, json_line, top_option
 from replay.cli_retrieval import (
     WINDOW_HOP,
     label_options,
@@ -253,7 +253,7 @@ def add_commands(sub) -> None:
     label_options(p)
     p.add_argument("--relabel", action="append", metavar="OLD=NEW",
                    help="count queries labelled OLD as NEW (e.g. dash=run); repeatable")  # fmt: skip
-    p.add_argument("--top", type=int, default=5)
+    top_option(p)
     p.add_argument(
         "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
     )

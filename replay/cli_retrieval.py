@@ -66,7 +66,7 @@ from engine.semantics import RuleSettings, clip_label, label_timeline, query_rul
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
-from replay.cli import as_captured, json_line
+from replay.cli import as_captured, json_line, top_option
 
 
 def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
@@ -595,7 +595,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("query", help="nearest library clips of each query file")
     p.add_argument("library", metavar="LIB")
     p.add_argument("files", nargs="+", metavar="FILES", help="BVH files or sample:NAME")
-    p.add_argument("--top", type=int, default=5)
+    top_option(p)
     p.add_argument(
         "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
     )

@@ -26,7 +26,7 @@ import aiomqtt
 from engine.library import load_library
 from engine.retrieval import default_mode
 from engine.samples import resolve
-from replay.cli import code_letters, json_line
+from replay.cli import code_letters, json_line, top_option
 from replay.cli_retrieval import heading_hint, window_hint
 from stream import wire
 from stream.mqtt import BrokerAddress, check_broker, client
@@ -428,7 +428,7 @@ def add_commands(sub) -> None:
         "--window", type=float, default=2.0, metavar="S", help="seconds per nearest-clip query"
     )
     p.add_argument("--hop", type=float, default=0.5, metavar="S", help="seconds between queries")
-    p.add_argument("--top", type=int, default=5, metavar="K", help="nearest clips per query")
+    top_option(p)
     p.add_argument(
         "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
     )

@@ -170,3 +170,15 @@ def test_eval_of_the_library_itself_says_why_not(capsys, small_library):
     assert code == 1 and "every one of the 3 query files is a clip of" in err
     code, _, err = run(capsys, "eval", path, "/no/such/folder", "--labels", MANIFEST)
     assert code == 1 and "no such file or folder" in err
+
+
+@pytest.mark.parametrize("command", ["eval", "query", "serve"])
+def test_top_is_checked_as_it_is_read(capsys, command):
+    args = [command] + ([] if command == "serve" else ["sample:demo", "sample:walk"])
+    for bad, words in (
+        ("0", "expected at least 1, got 0"),
+        ("x", "expected a whole number, got 'x'"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main([*args, "--top", bad])
+        assert exc.value.code == 2 and f"argument --top: {words}" in capsys.readouterr().err
