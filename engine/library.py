@@ -9,9 +9,10 @@ One file, written atomically (temp file + rename), read without pickle::
     offsets       int64   (16, n_clips + 1): clip c of joint j is elements_j[offsets[j, c]:offsets[j, c + 1]]
 
 Header: ``{"format": "mocaprec-library", "version": 2, "scheme": {...},
-"dtw": {...}, "model": {...} | null, "clips": [{"id", "source", "label",
-"frames", "fps", "start", "rule"}, ...]}``; ``model`` holds the learned per-joint thresholds
-τ, the ID3 tree, the joint weights and the rejection distance.
+"dtw": {...}, "model": {...} | null, "build": {...} | null, "clips": [{"id", "source",
+"label", "frames", "fps", "start", "rule"}, ...]}``; ``model`` holds the learned per-joint
+thresholds τ, the ID3 tree, the joint weights and the rejection distance; ``build`` how the
+clips were cut and the tree trained (:attr:`Library.build`; absent before it was kept).
 """
 
 from __future__ import annotations
@@ -135,6 +136,10 @@ class Library:
     elements: tuple[np.ndarray, ...]
     offsets: np.ndarray
     model: TreeModel | None = None
+    #: how it was built, for ``library add`` to build more clips alike: {"segment",
+    #: "segment_hop" (s or null), "as_captured", "no_train", "train" (TrainSettings or null)};
+    #: None in libraries written before it was kept, and in subsets
+    build: dict | None = None
     cache: dict = field(default_factory=dict, repr=False, compare=False)  # derived arrays
 
     def __len__(self) -> int:
@@ -200,6 +205,7 @@ class Library:
             "scheme": self.scheme.to_dict(),
             "dtw": self.dtw.to_dict(),
             "model": self.model.to_dict() if self.model else None,
+            "build": self.build,
             "clips": [c.__dict__ for c in self.clips],
         }
 
@@ -345,7 +351,27 @@ def build_library(
             for c in infos
         ]
     elements, offsets = pack(seqs)
-    return Library(tuple(infos), scheme, dtw, elements, offsets)
+    build = {"segment": segment, "segment_hop": hop, "as_captured": as_captured,
+             "no_train": False, "train": None}  # fmt: skip
+    return Library(tuple(infos), scheme, dtw, elements, offsets, build=build)
+
+
+def merged(first: Library, more: Library) -> Library:
+    """The clips of ``first`` then those of ``more`` in one library (no model; ``first``'s
+    build). Both must share the scheme and DTW settings, and no clip id."""
+    if first.scheme != more.scheme or first.dtw != more.dtw:
+        raise ValueError("libraries of different schemes or DTW settings cannot be merged")
+    ids = {c.id for c in first.clips}
+    again = [c.id for c in more.clips if c.id in ids]
+    if again:
+        raise LibraryError(f"clips already in the library: {', '.join(again[:5])}")
+    elements = tuple(
+        np.concatenate([a, b]) for a, b in zip(first.elements, more.elements, strict=True)
+    )
+    offsets = np.concatenate([first.offsets, more.offsets[:, 1:] + first.offsets[:, -1:]], axis=1)
+    return Library(
+        first.clips + more.clips, first.scheme, first.dtw, elements, offsets, build=first.build
+    )
 
 
 # --- labels ---------------------------------------------------------------------------------
@@ -539,6 +565,9 @@ def load_library(path: str | Path) -> Library:
         scheme = PartitionScheme.from_dict(header["scheme"])
         dtw = DtwSettings.from_dict(header["dtw"])
         model = TreeModel.from_dict(header["model"]) if header.get("model") else None
+        build = header.get("build")
+        if build is not None and not isinstance(build, dict):
+            raise ValueError(f"build is a JSON {type(build).__name__}, not an object")
     except (KeyError, TypeError, ValueError) as exc:
         raise LibraryError(f"{path}: corrupt library: {exc}") from exc
-    return Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model)
+    return Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -198,7 +198,10 @@ def train(library: Library, settings: TrainSettings | None = None) -> Library:
     pairs = sample_pairs(labels, settings.pairs, settings.same_fraction, rng, sources)
     d = pair_distances(library, pairs)
     same = np.array([labels[a] == labels[b] for a, b in pairs])
-    return library.with_model(fit(d, same, library, settings))
+    out = library.with_model(fit(d, same, library, settings))
+    if library.build is None:
+        return out
+    return replace(out, build={**library.build, "train": asdict(settings)})  # for `library add`
 
 
 def learning_curve(

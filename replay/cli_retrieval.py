@@ -31,7 +31,8 @@ time order, each the object ``--start``/``--end`` of that window gives)::
 ``library info --json``::
 
     {"file", "clips", "labels": {label: count}, "rule_labels": {label: rule activity},
-     "elements": {joint: count}, "bytes",
+     "elements": {joint: count}, "bytes", "build": {"segment", "segment_hop", "as_captured",
+     "no_train", "train": {TrainSettings}} | null (how it was built: what ``library add`` repeats),
      "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null}
 """
 
@@ -43,6 +44,7 @@ import logging
 import math
 import sys
 from collections import Counter
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from engine.clip import ClipFeatures, load_clip
@@ -50,12 +52,14 @@ from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.library import (
     build_library,
+    clip_id,
     clip_sequences,
     find_clips,
     label_from_json,
     label_from_name,
     labels_from_csv,
     load_library,
+    merged,
     save_library,
     window_ranges,
 )
@@ -119,15 +123,23 @@ def _cmd_build(args: argparse.Namespace) -> int:
             segment_hop=args.segment_hop,
             as_captured=args.as_captured,
         )
-    reason = "--no-train" if args.no_train else untrainable(lib)
-    if reason is None:
-        uniform = (
-            args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
-        )
-        lib = train(
-            lib, TrainSettings(pairs=args.pairs, max_depth=args.max_depth, uniform_mix=uniform)
-        )
+    uniform = args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
+    settings = TrainSettings(pairs=args.pairs, max_depth=args.max_depth, uniform_mix=uniform)
+    # kept even when no tree can be learned yet: `library add` may make it learnable
+    lib = replace(lib, build={**lib.build, "no_train": args.no_train, "train": asdict(settings)})
+    lib, reason = _trained(lib, settings)
     save_library(lib, args.output)
+    _built_summary(args.output, lib, reason, skipped, adjusted)
+    return 0
+
+
+def _trained(lib, settings: TrainSettings):
+    """(the library with its tree, None), or (as it is, why no tree was learned)."""
+    reason = "--no-train" if lib.build and lib.build["no_train"] else untrainable(lib)
+    return (lib, reason) if reason else (train(lib, settings), None)
+
+
+def _built_summary(output: str, lib, reason: str | None, skipped: list, adjusted: list) -> None:
     for line in skipped:
         print(f"skipped: {line}")
     for what, key in (("read with left and right exchanged (knees bent backwards)", "knees"),
@@ -140,9 +152,54 @@ def _cmd_build(args: argparse.Namespace) -> int:
             )
     counts = Counter(lib.labels)
     print(
-        f"{args.output}: {len(lib)} clips, {len(counts)} labels"
+        f"{output}: {len(lib)} clips, {len(counts)} labels"
         + (", tree learned" if lib.model else f", no tree ({reason}): queries search exactly")
     )
+
+
+def _cmd_add(args: argparse.Namespace) -> int:
+    lib = load_library(resolve(args.library, "library"))
+    output = args.output or args.library
+    if lib.build is None:
+        raise LibraryError(
+            f"{args.library}: it does not say how it was built (written before libraries kept "
+            "that): build it again with `mocaprec library build`, which keeps it"
+        )
+    b = lib.build
+    try:
+        settings = (
+            TrainSettings(**b["train"])
+            if b.get("train")
+            else TrainSettings(uniform_mix=0.5 if b["segment"] else 0.0)
+        )
+        cut = {
+            "segment": b["segment"],
+            "segment_hop": b["segment_hop"],
+            "as_captured": b["as_captured"],
+        }
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LibraryError(f"{args.library}: corrupt build settings: {exc}") from exc
+    items = labelled_files(args)
+    known = {clip_id(c.source) for c in lib.clips}
+    fresh = [(p, label) for p, label in items if clip_id(p) not in known]
+    if not fresh:
+        raise LibraryError(f"every one of the {len(items)} files is in {args.library} already")
+    skipped: list[str] = []
+    with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
+        more = build_library(
+            fresh,
+            lib.scheme,
+            lib.dtw,
+            wrap=lambda xs: progress(xs, label="clips  "),
+            on_error=lambda path, exc: skipped.append(str(exc)),
+            **cut,
+        )
+    both, reason = _trained(merged(lib, more), settings)
+    save_library(both, output)
+    if len(fresh) < len(items):
+        n = len(items) - len(fresh)
+        print(f"already in the library, not added: {n} file{'s' if n != 1 else ''}")
+    _built_summary(output, both, reason, skipped, adjusted)
     return 0
 
 
@@ -163,7 +220,29 @@ def info_document(path: str) -> dict:
         "scheme": lib.scheme.to_dict(),
         "dtw": lib.dtw.to_dict(),
         "model": model,
+        "build": lib.build,
     }
+
+
+def build_line(build: dict | None) -> str:
+    """How a library was built, in words (what `library add` repeats)."""
+    if build is None:
+        return "built before libraries kept how (`library add` needs it: build it again)"
+    cut = (
+        f"{build['segment']:g}-s segments every {build['segment_hop']:g} s"
+        if build.get("segment")
+        else "whole clips"
+    )
+    t = build.get("train")
+    how = ""
+    if t:
+        levels = f"at most {t['max_depth']} levels" if t["max_depth"] else "no level limit"
+        how = f", tree from {t['pairs']} pairs, {levels}, uniform mix {t['uniform_mix']:g}"
+    return (
+        f"built of {cut}"
+        + (", as captured" if build.get("as_captured") else "")
+        + (", no tree (--no-train)" if build.get("no_train") else how)
+    )
 
 
 def heading_hint(scheme: PartitionScheme | dict) -> str | None:
@@ -204,6 +283,7 @@ def format_info(doc: dict) -> str:
     lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
     if hint := heading_hint(doc["scheme"]):
         lines.append(f"  {hint}")
+    lines.append(f"  {build_line(doc['build'])}")
     for label, n in doc["labels"].items():
         rule = doc["rule_labels"].get(label)
         lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))
@@ -574,6 +654,17 @@ def add_commands(sub) -> None:
     p.add_argument("--segment-hop", type=float, metavar="S",
                    help="seconds between segment starts (default: half a segment)")  # fmt: skip
     p.set_defaults(func=_cmd_build)
+
+    p = lsub.add_parser("add", help="add clips to a library, cut and trained as it was built")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
+    )
+    p.add_argument(
+        "-o", "--output", metavar="OUT", help="write here (default: over LIB, atomically)"
+    )
+    label_options(p)
+    p.set_defaults(func=_cmd_add)
 
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
     p.add_argument("library", metavar="LIB")

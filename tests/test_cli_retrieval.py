@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from engine.clip import load_clip
@@ -429,3 +430,73 @@ def test_build_sums_up_the_clips_it_read_adjusted(capsys, tmp_path):
     code, out, _ = run(capsys, "library", "build", tmp_path, "-o", lib, "--label-from", "name",
                        "--as-captured")  # fmt: skip
     assert code == 0 and "exchanged" not in out
+
+
+def manifest_path_of(content, style):
+    from conftest import manifest
+
+    return next(r["path"] for r in manifest() if r["content"] == content and r["style"] == style)
+
+
+def same_library(a, b):
+    assert a.clips == b.clips and a.model == b.model and a.build == b.build
+    np.testing.assert_array_equal(a.offsets, b.offsets)
+    for x, y in zip(a.elements, b.elements, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("cut", [[], ["--segment", "2", "--pairs", "500"]])
+def test_library_add_gives_the_library_built_of_all_the_clips(capsys, tmp_path, cut):
+    files = [DATA / r["path"] for r in small_rows(per=2)]
+    first, more = files[:12], files[12:]
+    labels = ["--labels", DATA / "manifest.csv"]
+    code, _, err = run(
+        capsys, "library", "build", *files, "-o", tmp_path / "all.lib", *labels, *cut
+    )
+    assert code == 0, err
+    code, _, err = run(
+        capsys, "library", "build", *first, "-o", tmp_path / "grown.lib", *labels, *cut
+    )
+    assert code == 0, err
+    code, out, err = run(capsys, "library", "add", tmp_path / "grown.lib", *more, first[0], *labels)
+    assert code == 0, err
+    assert "already in the library, not added: 1 file\n" in out
+    assert f"grown.lib: {len(load_library(tmp_path / 'all.lib'))} clips" in out
+    same_library(load_library(tmp_path / "grown.lib"), load_library(tmp_path / "all.lib"))
+    code, out, _ = run(capsys, "library", "info", tmp_path / "grown.lib")
+    cut_words = "2-s segments every 1 s" if cut else "whole clips"
+    assert (
+        f"  built of {cut_words}, tree from {500 if cut else 4000} pairs, at most 3 levels" in out
+    )
+
+
+def test_library_add_learns_the_tree_a_second_label_allows(capsys, tmp_path):
+    walks = [DATA / r["path"] for r in small_rows(per=2) if r["content"] == "walk"]
+    runs = [DATA / r["path"] for r in small_rows(per=2) if r["content"] == "run"]
+    lib, grown = tmp_path / "walks.lib", tmp_path / "grown.lib"
+    code, out, _ = run(capsys, "library", "build", *walks, "-o", lib, "--label-from", "name",
+                       "--pairs", "300")  # fmt: skip
+    assert code == 0 and "no tree" in out and load_library(lib).model is None
+    code, out, _ = run(capsys, "library", "add", lib, *runs, "-o", grown, "--label-from", "name")
+    assert code == 0 and "tree learned" in out
+    grown_lib = load_library(grown)  # trained with the settings the build was given
+    assert grown_lib.model and grown_lib.build["train"]["pairs"] == 300
+    assert load_library(lib).model is None
+
+
+def test_library_add_refuses_what_it_cannot_repeat(capsys, tmp_path, small_library):
+    path, lib = small_library
+    files = [DATA / r["path"] for r in small_rows()[:2]]
+    code, _, err = run(capsys, "library", "add", path, *files, "--labels", DATA / "manifest.csv")
+    assert code == 1 and "every one of the 2 files is in" in err
+    old = tmp_path / "old.lib"
+    save_library(replace(lib, build=None), old)
+    code, _, err = run(capsys, "library", "add", old, *files, "--labels", DATA / "manifest.csv")
+    assert code == 1 and "does not say how it was built" in err
+    code, out, _ = run(capsys, "library", "info", old)
+    assert "built before libraries kept how" in out
+    odd = tmp_path / "odd.lib"
+    save_library(replace(lib, build={"segment": None}), odd)
+    code, _, err = run(capsys, "library", "add", odd, DATA / manifest_path_of("walk", "elderly"),
+                       "--labels", DATA / "manifest.csv")  # fmt: skip
+    assert code == 1 and "corrupt build settings" in err

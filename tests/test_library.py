@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from engine import LibraryError, load_clip
+from engine.features import PartitionScheme
 from engine.library import (
     VERSION,
     build_library,
@@ -31,7 +32,8 @@ def test_round_trip_keeps_everything(small_library, tmp_path):
     again = load_library(path)
     assert again.clips == lib.clips
     assert again.scheme == lib.scheme and again.dtw == lib.dtw
-    assert again.model == lib.model
+    assert again.model == lib.model and again.build == lib.build
+    assert lib.build["train"]["pairs"] == 600 and lib.build["segment"] is None  # conftest's
     np.testing.assert_array_equal(again.offsets, lib.offsets)
     for a, b in zip(again.elements, lib.elements, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -218,6 +220,7 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
         "dtw": (dtw, "threshold must be a number"),
         "clip fps": (lambda h, a: h["clips"][1].update(fps="30"), "fps must be a number"),
         "clip label": (lambda h, a: h["clips"][0].update(label=None), "label must be a str"),
+        "build": (lambda h, a: h.update(build=[2.0]), "build is a JSON list, not an object"),
     }
     for name, (change, words) in cases.items():
         p = tmp_path / f"{name}.lib"
@@ -346,3 +349,21 @@ def test_the_shipped_demo_library_is_what_its_command_builds(
     np.testing.assert_array_equal(built.offsets, shipped.offsets)
     for a, b in zip(built.elements, shipped.elements, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_merged_is_the_library_built_of_both(data_dir):
+    from engine.library import merged
+
+    rows = small_rows(per=2)
+    items = [(DATA / r["path"], r["content"]) for r in rows]
+    whole = build_library(items)
+    both = merged(build_library(items[:7]), build_library(items[7:]))
+    assert both.clips == whole.clips and both.build == whole.build and both.model is None
+    np.testing.assert_array_equal(both.offsets, whole.offsets)
+    for a, b in zip(both.elements, whole.elements, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(LibraryError, match="clips already in the library: "):
+        merged(whole, build_library(items[:1]))
+    other = build_library(items[:1], PartitionScheme(noise_seconds=0.2))
+    with pytest.raises(ValueError, match="different schemes"):
+        merged(whole, other)
