@@ -18,6 +18,7 @@ JSON (stable; keys may be added, never renamed or removed)::
      "unknown_to_library": {"queries": int, "said_unknown": int, "confusion": {...}},
      "skipped": [path] (clips of the library),
      "unreadable": [{"file", "error"}] (files that could not be queried, left out),
+     "too_long": int (queries more than twice as long as the library's longest clip),
      "relabelled": {old: new},
      "ms_per_query": {"median", "p90"}}
 """
@@ -97,6 +98,7 @@ def eval_document(
     truth, said, vote, rules, seconds = [], [], [], [], []
     other_truth, other_said = [], []
     unreadable = []
+    too_long = 0  # queries far longer than the library's clips (their nearest clips say little)
     for path, label in wrap(todo):
         try:
             if windows is None:
@@ -110,6 +112,7 @@ def eval_document(
             continue
         for doc in docs:
             seconds.append(doc["stats"]["seconds"])
+            too_long += "note" in doc
             if label in known:
                 truth.append(label)
                 said.append(doc["label"])
@@ -150,6 +153,7 @@ def eval_document(
         },
         "skipped": skipped,
         "unreadable": unreadable,
+        "too_long": too_long,
         "relabelled": relabel,
         "ms_per_query": {
             "median": statistics.median(ms),
@@ -173,6 +177,11 @@ def format_eval(doc: dict) -> str:
         lines.append(
             f"  left out {_count(len(doc['skipped']), 'file')} of the library's clips "
             "(a clip finds itself)"
+        )
+    if doc["too_long"]:
+        lines.append(
+            f"  {_count(doc['too_long'], 'query', 'queries')} more than twice as long as the "
+            "library's clips, whose nearest clips say little: evaluate with --windows"
         )
     for bad in doc["unreadable"]:
         lines.append(f"  could not query: {bad['error']}")

@@ -114,6 +114,15 @@ def test_eval_windows_are_queries_of_their_files_label(capsys, small_library):
     assert doc["labels"]["walk"]["recall"] == said.count("walk") / len(said)
 
 
+def test_eval_of_whole_takes_against_segments_says_to_use_windows(capsys):
+    walk = DATA / "dataset-1" / "dataset-1_walk_normal_001.bvh.gz"  # 6.5 s, segments of 2 s
+    code, out, _ = run(capsys, "eval", "sample:demo", walk, "--labels", MANIFEST)
+    assert code == 0 and "1 query more than twice as long as the library's clips" in out
+    code, out, _ = run(capsys, "eval", "sample:demo", walk, "--labels", MANIFEST, "--windows",
+                       "--json")  # fmt: skip
+    assert code == 0 and json.loads(out)["too_long"] == 0
+
+
 def test_eval_relabels_and_draws(capsys, small_library, tmp_path):
     path, _ = small_library
     dash = [r for r in manifest() if r["content"] == "dash"][:2]
