@@ -157,12 +157,12 @@ def _built_summary(output: str, lib, reason: str | None, skipped: list, adjusted
     )
 
 
-def _cmd_add(args: argparse.Namespace) -> int:
-    lib = load_library(resolve(args.library, "library"))
-    output = args.output or args.library
+def _as_built(library: str):
+    """(the library, its TrainSettings, how its clips were cut) for add and remove."""
+    lib = load_library(resolve(library, "library"))
     if lib.build is None:
         raise LibraryError(
-            f"{args.library}: it does not say how it was built (written before libraries kept "
+            f"{library}: it does not say how it was built (written before libraries kept "
             "that): build it again with `mocaprec library build`, which keeps it"
         )
     b = lib.build
@@ -178,7 +178,13 @@ def _cmd_add(args: argparse.Namespace) -> int:
             "as_captured": b["as_captured"],
         }
     except (KeyError, TypeError, ValueError) as exc:
-        raise LibraryError(f"{args.library}: corrupt build settings: {exc}") from exc
+        raise LibraryError(f"{library}: corrupt build settings: {exc}") from exc
+    return lib, settings, cut
+
+
+def _cmd_add(args: argparse.Namespace) -> int:
+    lib, settings, cut = _as_built(args.library)
+    output = args.output or args.library
     items = labelled_files(args)
     known = {clip_id(c.source) for c in lib.clips}
     fresh = [(p, label) for p, label in items if clip_id(p) not in known]
@@ -200,6 +206,31 @@ def _cmd_add(args: argparse.Namespace) -> int:
         n = len(items) - len(fresh)
         print(f"already in the library, not added: {n} file{'s' if n != 1 else ''}")
     _built_summary(output, both, reason, skipped, adjusted)
+    return 0
+
+
+def _cmd_remove(args: argparse.Namespace) -> int:
+    lib, settings, _ = _as_built(args.library)
+    output = args.output or args.library
+    takes = {clip_id(t) for t in args.takes}
+    labels = set(args.label or [])
+    if not takes and not labels:
+        raise ValueError("name the takes to remove (file names, paths or clip ids) or --label")
+    found = {clip_id(c.source) for c in lib.clips} | {c.id for c in lib.clips}
+    missing = sorted(takes - found) + sorted(labels - set(lib.labels))
+    if missing:
+        raise LibraryError(f"{args.library}: no such take or label: {', '.join(missing[:5])}")
+    keep = [
+        k
+        for k, c in enumerate(lib.clips)
+        if clip_id(c.source) not in takes and c.id not in takes and c.label not in labels
+    ]
+    if not keep:
+        raise LibraryError(f"{args.library}: that would remove every clip")
+    rest, reason = _trained(replace(lib.subset(keep), build=lib.build), settings)
+    save_library(rest, output)
+    print(f"removed {len(lib) - len(keep)} of {len(lib)} clips")
+    _built_summary(output, rest, reason, [], [])
     return 0
 
 
@@ -665,6 +696,18 @@ def add_commands(sub) -> None:
     )
     label_options(p)
     p.set_defaults(func=_cmd_add)
+
+    p = lsub.add_parser("remove", help="remove takes or labels from a library, trained again alike")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument("takes", nargs="*", metavar="TAKES",
+                   help="file names, paths or clip ids (every segment of a take goes with it)")  # fmt: skip
+    p.add_argument(
+        "--label", action="append", metavar="L", help="remove every clip of L; repeatable"
+    )
+    p.add_argument(
+        "-o", "--output", metavar="OUT", help="write here (default: over LIB, atomically)"
+    )
+    p.set_defaults(func=_cmd_remove)
 
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
     p.add_argument("library", metavar="LIB")

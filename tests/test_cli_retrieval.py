@@ -438,6 +438,14 @@ def manifest_path_of(content, style):
     return next(r["path"] for r in manifest() if r["content"] == content and r["style"] == style)
 
 
+def built(capsys, files, out, extra):
+    """`library build` of ``files`` (labels from the manifest) into ``out``; the library."""
+    code, _, err = run(capsys, "library", "build", *files, "-o", out, "--labels",
+                       DATA / "manifest.csv", *extra)  # fmt: skip
+    assert code == 0, err
+    return load_library(out)
+
+
 def same_library(a, b):
     assert a.clips == b.clips and a.model == b.model and a.build == b.build
     np.testing.assert_array_equal(a.offsets, b.offsets)
@@ -450,14 +458,8 @@ def test_library_add_gives_the_library_built_of_all_the_clips(capsys, tmp_path, 
     files = [DATA / r["path"] for r in small_rows(per=2)]
     first, more = files[:12], files[12:]
     labels = ["--labels", DATA / "manifest.csv"]
-    code, _, err = run(
-        capsys, "library", "build", *files, "-o", tmp_path / "all.lib", *labels, *cut
-    )
-    assert code == 0, err
-    code, _, err = run(
-        capsys, "library", "build", *first, "-o", tmp_path / "grown.lib", *labels, *cut
-    )
-    assert code == 0, err
+    built(capsys, files, tmp_path / "all.lib", cut)
+    built(capsys, first, tmp_path / "grown.lib", cut)
     code, out, err = run(capsys, "library", "add", tmp_path / "grown.lib", *more, first[0], *labels)
     assert code == 0, err
     assert "already in the library, not added: 1 file\n" in out
@@ -500,3 +502,32 @@ def test_library_add_refuses_what_it_cannot_repeat(capsys, tmp_path, small_libra
     code, _, err = run(capsys, "library", "add", odd, DATA / manifest_path_of("walk", "elderly"),
                        "--labels", DATA / "manifest.csv")  # fmt: skip
     assert code == 1 and "corrupt build settings" in err
+
+
+@pytest.mark.parametrize("cut", [[], ["--segment", "2", "--pairs", "500"]])
+def test_library_remove_gives_the_library_built_without_those_takes(capsys, tmp_path, cut):
+    files = [DATA / r["path"] for r in small_rows(per=2)]
+    gone = files[3:5]
+    kept = built(capsys, [f for f in files if f not in gone], tmp_path / "kept.lib", cut)
+    before = len(built(capsys, files, tmp_path / "all.lib", cut))
+    # a file name and a path both name a take (all its segments)
+    code, out, err = run(capsys, "library", "remove", tmp_path / "all.lib", gone[0].name, gone[1])
+    assert code == 0, err
+    after = load_library(tmp_path / "all.lib")
+    assert f"removed {before - len(after)} of {before} clips" in out
+    same_library(after, kept)
+
+
+def test_library_remove_errors(capsys, tmp_path, small_library):
+    path, lib = small_library
+    for args, words in (
+        ([], "name the takes to remove"),
+        (["no_such_take"], "no such take or label: no_such_take"),
+        (["--label", "dance"], "no such take or label: dance"),
+        ([f"--label={x}" for x in sorted(set(lib.labels))], "that would remove every clip"),
+    ):
+        code, _, err = run(capsys, "library", "remove", path, *args, "-o", tmp_path / "x.lib")
+        assert code == 1 and words in err and not (tmp_path / "x.lib").exists()
+    code, _, _ = run(capsys, "library", "remove", path, "--label", "run", "-o", tmp_path / "x.lib")
+    assert code == 0 and "run" not in load_library(tmp_path / "x.lib").labels
+    assert len(load_library(path)) == len(lib)  # -o: the library itself is left as it was
