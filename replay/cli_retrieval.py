@@ -664,7 +664,9 @@ def label_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_commands(sub) -> None:
-    lib = sub.add_parser("library", help="build, describe and evaluate clip libraries")
+    lib = sub.add_parser(
+        "library", help="build, grow, trim and describe clip libraries; the tree's learning curve"
+    )
     lsub = lib.add_subparsers(dest="library_command", required=True, metavar="SUBCOMMAND")
 
     p = lsub.add_parser("build", help="build a library of labelled clips (and learn its tree)")
