@@ -627,6 +627,13 @@ def _cmd_label(args: argparse.Namespace) -> int:
         print(f"{doc['file']}: {doc['label']}")
         for row in doc["timeline"]:
             print(f"  {row['t']:7.2f} s  {row['label']:<18} {row['confidence']:.2f}")
+    if args.plot:
+        from replay.plots import plot_timeline
+
+        title = f"{args.file}: the rules' labels over time (whole clip: {doc['label']})"
+        plot_timeline([("rules", timeline)], clip.motion.n_frames / fps, title, args.plot)
+        if not args.json:
+            print(f"labels over time drawn in {args.plot}")
     return 0
 
 
@@ -751,5 +758,6 @@ def add_commands(sub) -> None:
         "--window", type=float, default=2.0, metavar="S", help="seconds the rules look back"
     )
     p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the labels over time")
     as_captured(p)
     p.set_defaults(func=_cmd_label)

@@ -210,37 +210,45 @@ def plot_query_times(report: dict, out: str | Path) -> Path:
     return _save(plt, fig, out, 110)
 
 
+def plot_timeline(
+    rows: list[tuple[str, list[tuple[float, str, float]]]], seconds: float, title: str,
+    out: str | Path,
+) -> Path:  # fmt: skip
+    """Labels over time, a row each (top first): ``(name, [(s, label, confidence), ...])``,
+    each label holding from its time to the next one's (``seconds``: where the last ends);
+    paler where less confident."""
+    plt = _pyplot()
+    names = sorted({lab for _, spans in rows for _, lab, _ in spans})
+    cmap = plt.get_cmap(
+        "tab10" if len(names) <= 10 else "tab20"
+    )  # tab20's pale halves read as unsure
+    color = {lab: cmap(k % cmap.N) for k, lab in enumerate(names)}
+    fig, ax = plt.subplots(figsize=(12, 1.2 + 0.7 * len(rows)), layout="constrained")
+    for row, (_, spans) in enumerate(rows):
+        y = len(rows) - 1 - row
+        for k, (t, lab, conf) in enumerate(spans):
+            until = spans[k + 1][0] if k + 1 < len(spans) else seconds
+            ax.broken_barh([(t, max(until - t, 1e-3))], (y - 0.4, 0.8), color=color[lab],
+                           alpha=0.35 + 0.65 * min(max(conf, 0.0), 1.0))  # fmt: skip
+    ax.set_yticks(range(len(rows)), [name for name, _ in reversed(rows)])
+    ax.set_xlim(0, max(seconds, 1e-3))
+    ax.set_xlabel("seconds")
+    ax.set_title(f"{title} (paler: less confident)")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=color[lab]) for lab in names]
+    fig.legend(handles, names, loc="outside right", fontsize=7)
+    out = Path(out)
+    return _save(plt, fig, out, 110)
+
+
 def plot_windows(docs: list[dict], rules: list[tuple[float, str, float]], seconds: float,
                  out: str | Path) -> Path:  # fmt: skip
     """What was said when over one file: the semantic rules' label changes (``rules``:
     ``(s, label, confidence)``, :func:`engine.semantics.label_timeline`) and each window's
     label (:func:`replay.cli_retrieval.window_documents`) from its end to the next window's,
-    as the live service publishes them; paler where less confident. ``seconds``: the file's length."""
-    plt = _pyplot()
-    names = sorted({d["label"] for d in docs} | {lab for _, lab, _ in rules})
-    cmap = plt.get_cmap(
-        "tab10" if len(names) <= 10 else "tab20"
-    )  # tab20's pale halves read as unsure
-    color = {lab: cmap(k % cmap.N) for k, lab in enumerate(names)}
-    fig, ax = plt.subplots(figsize=(12, 2.6), layout="constrained")
-    ends = [d["window"][1] for d in docs]
-    rows = (
-        ("library", [(e, d["label"], d["confidence"]) for e, d in zip(ends, docs, strict=True)], 0),
-        ("rules", rules, 1),
-    )
-    for _, spans, y in rows:
-        for k, (t, lab, conf) in enumerate(spans):
-            until = spans[k + 1][0] if k + 1 < len(spans) else seconds
-            ax.broken_barh([(t, max(until - t, 1e-3))], (y - 0.4, 0.8), color=color[lab],
-                           alpha=0.35 + 0.65 * min(max(conf, 0.0), 1.0))  # fmt: skip
-    ax.set_yticks([0, 1], ["library\n(windows)", "rules"])
-    ax.set_xlim(0, max(seconds, 1e-3))
-    ax.set_xlabel("seconds")
-    ax.set_title(f"{docs[0]['query']}: labels over time ({docs[0]['mode']}, paler: less confident)")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=color[lab]) for lab in names]
-    fig.legend(handles, names, loc="outside right", fontsize=7)
-    out = Path(out)
-    return _save(plt, fig, out, 110)
+    as the live service publishes them. ``seconds``: the file's length."""
+    windows = [(d["window"][1], d["label"], d["confidence"]) for d in docs]
+    title = f"{docs[0]['query']}: labels over time ({docs[0]['mode']})"
+    return plot_timeline([("rules", rules), ("library\n(windows)", windows)], seconds, title, out)
 
 
 def plot_eval(doc: dict, out: str | Path) -> Path:

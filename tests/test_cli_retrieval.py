@@ -230,6 +230,16 @@ def test_query_windows_errors_are_one_line(capsys, args, words):
     assert code == 1 and out == "" and words in err and err.count("\n") == 1
 
 
+def test_label_plot_draws_the_rules_labels(capsys, tmp_path):
+    png = tmp_path / "labels.png"
+    code, out, _ = run(capsys, "label", "sample:walk", "--plot", png)
+    assert code == 0 and out.splitlines()[0] == "sample:walk: walk"
+    assert out.endswith(f"labels over time drawn in {png}\n")
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 10_000
+    code, _, err = run(capsys, "label", "sample:walk", "--plot", tmp_path / "no" / "x.png")
+    assert code == 1 and "cannot write the picture" in err
+
+
 def test_label_command(capsys):
     code, out, _ = run(capsys, "label", "sample:run", "--json")
     doc = json.loads(out)
