@@ -14,6 +14,7 @@ JSON (stable; keys may be added, never renamed or removed)::
      "labels": {label: {"precision", "recall", "queries"}}, "vote": {the same, of the vote},
      "rules": {rule activity: {the same, of the semantic rules alone, over the queries of
                the labels whose library clips the rules call that activity}},
+     "groups": {value: {"queries", "accuracy", "vote_accuracy"}} | null (--group-column),
      "confusion": {true label: {predicted label: count}},
      "unknown_to_library": {"queries": int, "said_unknown": int, "confusion": {...}},
      "skipped": [path] (clips of the library),
@@ -31,7 +32,7 @@ from collections import Counter
 from pathlib import Path
 
 from engine.errors import LibraryError, MocapError
-from engine.library import clip_id, load_library
+from engine.library import clip_id, labels_from_csv, load_library
 from engine.progress import progress
 from engine.retrieval import MODES, UNKNOWN, default_mode
 from engine.samples import resolve
@@ -80,6 +81,7 @@ def eval_document(
     hop: float = WINDOW_HOP,
     as_captured: bool = False,
     relabel: dict[str, str] | None = None,
+    groups: dict[Path, str] | None = None,
     wrap=iter,
 ) -> dict:
     """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module)."""
@@ -96,6 +98,7 @@ def eval_document(
         )
     known = set(lib.labels)
     truth, said, vote, rules, seconds = [], [], [], [], []
+    grouped: dict[str, list[tuple[bool, bool]]] = {}  # group: (label right, vote right) a query
     other_truth, other_said = [], []
     unreadable = []
     too_long = 0  # queries far longer than the library's clips (their nearest clips say little)
@@ -118,6 +121,10 @@ def eval_document(
                 said.append(doc["label"])
                 vote.append(doc["knn_label"])
                 rules.append(doc["rule"])
+                if groups is not None:
+                    group = groups.get(Path(path).resolve(), "?")
+                    right = (doc["label"] == label, doc["knn_label"] == label)
+                    grouped.setdefault(group, []).append(right)
             else:
                 other_truth.append(label)
                 other_said.append(doc["label"])
@@ -145,6 +152,16 @@ def eval_document(
         "labels": labels,
         "vote": votes,
         "rules": by_rules,
+        "groups": {
+            g: {
+                "queries": len(rows),
+                "accuracy": sum(a for a, _ in rows) / len(rows),
+                "vote_accuracy": sum(v for _, v in rows) / len(rows),
+            }
+            for g, rows in sorted(grouped.items())
+        }
+        if groups is not None
+        else None,
         "confusion": confusion(truth, said),
         "unknown_to_library": {
             "queries": len(other_truth),
@@ -209,6 +226,12 @@ def format_eval(doc: dict) -> str:
                 f"{a} P {s['precision']:.2f} R {s['recall']:.2f} ({s['queries']})"
                 for a, s in doc["rules"].items()
             ))  # fmt: skip
+        if doc["groups"]:
+            lines.append(f"  {'group':<24} {'queries':>7} {'accuracy':>9}   vote alone")
+            for g, s in doc["groups"].items():
+                lines.append(
+                    f"  {g:<24} {s['queries']:>7} {s['accuracy']:>9.3f}   {s['vote_accuracy']:.3f}"
+                )
         wrong = Counter(
             {(t, p): n for t, row in doc["confusion"].items() for p, n in row.items() if t != p}
         ).most_common(8)
@@ -227,6 +250,9 @@ def format_eval(doc: dict) -> str:
 def _cmd_eval(args: argparse.Namespace) -> int:
     hop = window_hop(args)  # before any file is read
     relabel = relabelling(args.relabel)
+    if args.group_column and not args.labels:
+        raise ValueError("--group-column reads the --labels CSV: give one")
+    groups = labels_from_csv(args.labels, args.group_column) if args.group_column else None
     lib = load_library(resolve(args.library, "library"))
     items = labelled_files(args)
     doc = eval_document(
@@ -239,6 +265,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         hop=hop,
         as_captured=args.as_captured,
         relabel=relabel,
+        groups=groups,
         wrap=lambda xs: progress(xs, label="queries"),
     )
     print(json_line(doc) if args.json else format_eval(doc))
@@ -260,6 +287,8 @@ def add_commands(sub) -> None:
         "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
     )
     label_options(p)
+    p.add_argument("--group-column", metavar="COL",
+                   help="accuracy per value of this column of the --labels CSV too (a performer, a style)")  # fmt: skip
     p.add_argument("--relabel", action="append", metavar="OLD=NEW",
                    help="count queries labelled OLD as NEW (e.g. dash=run); repeatable")  # fmt: skip
     top_option(p)

@@ -70,11 +70,17 @@ def test_eval_scores_each_file_as_query_labels_it(capsys, small_library):
     inside = small_rows()[0]  # a clip of the library: left out
     bow = next(r for r in manifest() if r["content"] == "bow")  # a label the library has not
     files = [DATA / r["path"] for r in [*rows, inside, bow]]
-    code, out, _ = run(capsys, "eval", path, *files, "--labels", MANIFEST, "--json")
+    code, out, _ = run(capsys, "eval", path, *files, "--labels", MANIFEST, "--json",
+                       "--group-column", "style")  # fmt: skip
     doc = json.loads(out)
     assert code == 0
     truth = [r["content"] for r in rows]
     said, vote = zip(*(label_of(lib, DATA / r["path"]) for r in rows), strict=True)
+    right = [s == t for s, t in zip(said, truth, strict=True)]
+    assert doc["groups"] == {"exhausted": {
+        "queries": len(rows), "accuracy": sum(right) / len(rows),
+        "vote_accuracy": sum(v == t for v, t in zip(vote, truth, strict=True)) / len(rows),
+    }}  # fmt: skip
     want = precision_recall(truth, list(said))
     assert doc["accuracy"] == want.pop("_accuracy") and doc["labels"] == want
     assert doc["vote_accuracy"] == precision_recall(truth, list(vote))["_accuracy"]
@@ -144,6 +150,7 @@ def test_eval_relabels_and_draws(capsys, small_library, tmp_path):
         (["--relabel", "=run"], "--relabel takes OLD=NEW"),
         (["--hop", "1"], "--hop goes with --windows"),
         (["--windows", "0"], "--windows must be > 0 seconds"),
+        (["--group-column", "mood"], "expected columns 'path' and 'mood'"),
     ],
 )
 def test_eval_bad_options_are_one_line(capsys, small_library, extra, words):
@@ -170,6 +177,14 @@ def test_eval_leaves_out_a_file_it_cannot_query_and_says_why(capsys, small_libra
     assert f"could not query: {broken}: the clip has no frames" in out
     code, _, err = run(capsys, "eval", path, broken, "--label-from", "name")
     assert code == 1 and "none of the 1 query files could be queried" in err
+
+
+def test_eval_groups_need_the_labels_csv(capsys, small_library):
+    path, _ = small_library
+    row = held_apart(("walk",), per=1)[0]
+    code, _, err = run(capsys, "eval", path, DATA / row["path"], "--label-from", "name",
+                       "--group-column", "style")  # fmt: skip
+    assert code == 1 and "--group-column reads the --labels CSV" in err
 
 
 def test_eval_of_the_library_itself_says_why_not(capsys, small_library):
