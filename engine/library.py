@@ -168,6 +168,12 @@ class Library:
             self.cache["rule_labels"] = cached
         return cached
 
+    def where(self, clip: int) -> dict:
+        """Where clip ``clip`` comes from: its ``source`` file and the ``start`` (s) of its
+        first frame there (0 for a whole clip; a segment's offset), for a tool to open it."""
+        c = self.clips[clip]
+        return {"source": c.source, "start": c.start / c.fps}
+
     def sequence(self, joint: int, clip: int) -> np.ndarray:
         """Element vectors ``(k, 5)`` of one clip and joint (unscaled)."""
         o = self.offsets[joint]

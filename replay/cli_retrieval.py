@@ -9,7 +9,8 @@ time order, each the object ``--start``/``--end`` of that window gives)::
      "knn_label": str (the nearest clips' vote), "rule": str (the semantic rules'
      label of the same frames; an activity there overrules knn_label to give label),
      "window": [start s, end s] | null,
-     "matches": [{"clip", "label", "distance", "source", "joints": {joint: D}}]
+     "matches": [{"clip", "label", "distance", "source", "start" (s: where the clip or
+                  segment starts in its source), "joints": {joint: D}}]
      (D null where it is ∞: no alignment within the boundary threshold),
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
                "admitted" / "skipped_at_level" / "walk_cells" / "node_tests" /
@@ -415,13 +416,9 @@ def _frames_document(
         "mode": mode,
         "window": [first / fps, end / fps] if window else None,
         "matches": [
-            {
-                "clip": m.id,
-                "label": m.label,
-                "distance": m.distance,
-                "source": lib.clips[m.clip].source,
-                "joints": m.joints,
-            }
+            {"clip": m.id, "label": m.label, "distance": m.distance}
+            | lib.where(m.clip)
+            | {"joints": m.joints}
             for m in result.matches
         ],
         "stats": result.stats,

@@ -185,7 +185,8 @@ def window_document(library: Library, settings: SessionSettings, wq: WindowQuery
         },
         "knn": {"label": result.label, "confidence": round(result.confidence, 6)},
         "matches": [
-            {"clip": m.id, "label": m.label, "distance": m.distance} for m in result.matches
+            {"clip": m.id, "label": m.label, "distance": m.distance} | library.where(m.clip)
+            for m in result.matches
         ],
         "stats": {
             k: v

@@ -50,7 +50,7 @@ Out:
   code 0..15, capture time and frame index where the keyspace starts).
 * MQTT ``recog/v1/<performer>/label`` JSON ``{"label", "confidence", "t"}``
   (QoS 1, retained), ``recog/v1/<performer>/match`` JSON ``{"t", "window",
-  "knn", "matches", "stats"}``, ``recog/v1/<performer>/state`` (retained) and
+  "knn", "matches": [{"clip", "label", "distance", "source", "start"}], "stats"}``, ``recog/v1/<performer>/state`` (retained) and
   ``recog/v1/$state`` ``online``/``offline`` (retained, the last will);
   ``recog/v1/<performer>/keyspace`` JSON ``{"joint", "code", "t", "frame"}``.
 """

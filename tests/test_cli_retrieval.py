@@ -166,6 +166,21 @@ def test_query_windows_are_the_live_windows_each_as_its_own_query(capsys):
         assert alone == d
 
 
+def test_matches_say_where_the_clip_starts_in_its_source(capsys, small_library):
+    code, out, _ = run(capsys, "query", "sample:demo", "sample:run", "--json")
+    matches = json.loads(out)["matches"]
+    assert code == 0 and matches
+    for m in matches:  # segments: <file>@<start seconds>
+        name, start = m["clip"].split("@")
+        assert m["start"] == pytest.approx(float(start), abs=0.006)
+        assert m["source"].endswith(f"{name}.bvh.gz")
+    path, lib = small_library
+    code, out, _ = run(capsys, "query", path, "sample:run", "--json")
+    doc = json.loads(out)
+    assert code == 0 and all(m["start"] == 0.0 for m in doc["matches"])  # whole clips
+    assert {m["source"] for m in doc["matches"]} <= {c.source for c in lib.clips}
+
+
 def test_query_windows_text_start_end_hop_and_short_clips(capsys):
     code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "2",
                        "--hop", "2", "--start", "1", "--end", "7")  # fmt: skip

@@ -157,6 +157,11 @@ async def test_mqtt_in_labels_and_matches_out_equal_offline_queries(mqtt_broker,
                      "--end", str(end), "--top", "5", "--json"]) == 0  # fmt: skip
         offline = json.loads(capsys.readouterr().out)
         assert [m["clip"] for m in doc["matches"]] == [m["clip"] for m in offline["matches"]]
+        where = [(m["source"], m["start"]) for m in offline["matches"]]
+        assert [(m["source"], m["start"]) for m in doc["matches"]] == where
+        for m in doc["matches"]:  # the demo library's segments: <file>@<start seconds>
+            assert m["start"] == pytest.approx(float(m["clip"].split("@")[1]), abs=0.006)
+            assert m["source"].endswith(m["clip"].split("@")[0] + ".bvh.gz")
         np.testing.assert_allclose(
             [m["distance"] for m in doc["matches"]],
             [m["distance"] for m in offline["matches"]],
