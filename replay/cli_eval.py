@@ -42,8 +42,7 @@ from replay.cli_retrieval import (
     WINDOW_HOP,
     label_options,
     labelled_files,
-    query_document,
-    window_documents,
+    query_documents,
     window_hop,
     window_options,
 )
@@ -104,12 +103,9 @@ def eval_document(
     too_long = 0  # queries far longer than the library's clips (their nearest clips say little)
     for path, label in wrap(todo):
         try:
-            if windows is None:
-                docs = [query_document(lib, str(path), top, mode, None, None, as_captured)]
-            else:
-                _, docs = window_documents(
-                    lib, str(path), top, mode, None, None, as_captured, windows, hop
-                )
+            _, docs = query_documents(
+                lib, str(path), top, mode, None, None, as_captured, windows, hop
+            )
         except (MocapError, ValueError) as exc:  # one broken take does not end the evaluation
             unreadable.append({"file": str(path), "error": str(exc)})
             continue

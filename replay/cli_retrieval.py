@@ -438,20 +438,6 @@ def _frames_document(
     return doc
 
 
-def query_document(
-    lib,
-    file: str,
-    top: int,
-    mode: str,
-    start: float | None,
-    end: float | None,
-    as_captured: bool = False,
-) -> dict:
-    clip, first, last = _query_clip(lib, file, start, end, as_captured)
-    window = start is not None or end is not None
-    return _frames_document(lib, clip, file, first, last, top, mode, window)
-
-
 def window_seconds(text: str) -> float:
     """--windows's optional value; a file name there gets a hint (it takes the next word)."""
     try:
@@ -469,7 +455,7 @@ def positive_seconds(name: str, value: float) -> None:
         raise ValueError(f"{name} must be > 0 seconds, got {value}")
 
 
-def window_documents(
+def query_documents(
     lib,
     file: str,
     top: int,
@@ -477,16 +463,21 @@ def window_documents(
     start: float | None,
     end: float | None,
     as_captured: bool = False,
-    seconds: float = 2.0,
+    windows: float | None = None,
     hop: float = 0.5,
 ) -> tuple[ClipFeatures, list[dict]]:
-    """The clip, and a query document per window of ``seconds`` every ``hop`` seconds of its
-    frames ``start..end``: the windows the live service would query (:func:`window_ranges`)."""
-    positive_seconds("--windows", seconds)
-    positive_seconds("--hop", hop)
+    """The clip, and its query documents: one of frames ``start..end`` (the whole clip
+    without them), or with ``windows`` one per window of that many seconds every ``hop``
+    seconds of those frames, the windows the live service would query (:func:`window_ranges`)."""
+    if windows is not None:
+        positive_seconds("--windows", windows)
+        positive_seconds("--hop", hop)
     clip, first, last = _query_clip(lib, file, start, end, as_captured)
+    if windows is None:
+        window = start is not None or end is not None
+        return clip, [_frames_document(lib, clip, file, first, last, top, mode, window)]
     last = min(last or clip.motion.n_frames, clip.motion.n_frames)
-    ranges = window_ranges(last - first, clip.body.fps, seconds, hop)
+    ranges = window_ranges(last - first, clip.body.fps, windows, hop)
     docs = [
         _frames_document(lib, clip, file, first + a, first + b, top, mode, True) for a, b in ranges
     ]
@@ -524,7 +515,7 @@ def format_query(doc: dict) -> str:
 
 
 def format_windows(docs: list[dict], seconds: float, hop: float) -> str:
-    """A query file's windows (:func:`window_documents`), one line each."""
+    """A query file's windows (:func:`query_documents`), one line each."""
     first = docs[0]
     shares = Counter(d["label"] for d in docs).most_common()
     ms = 1000 * sum(d["stats"]["seconds"] for d in docs)
@@ -579,13 +570,12 @@ def _cmd_query(args: argparse.Namespace) -> int:
 
 def _query_file(lib, f: str, mode: str, hop: float, args: argparse.Namespace) -> None:
     """Print one file's answer (or its windows' answers) as ``query`` asks."""
-    if args.windows is None:
-        doc = query_document(lib, f, args.top, mode, args.start, args.end, args.as_captured)
-        print(json_line(doc) if args.json else format_query(doc))
-        return
-    clip, docs = window_documents(
+    clip, docs = query_documents(
         lib, f, args.top, mode, args.start, args.end, args.as_captured, args.windows, hop
     )
+    if args.windows is None:
+        print(json_line(docs[0]) if args.json else format_query(docs[0]))
+        return
     if args.json:
         for doc in docs:
             print(json_line(doc))
