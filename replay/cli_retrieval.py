@@ -72,6 +72,7 @@ from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
 from replay.cli import as_captured, json_line, top_option
+from stream.session import SessionSettings
 
 
 def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
@@ -591,9 +592,9 @@ def _query_file(lib, f: str, mode: str, hop: float, args: argparse.Namespace) ->
             print(f"labels over time drawn in {args.plot}")
 
 
-#: the windows of ``query --windows``: the live service's (``stream.session.SessionSettings``)
-WINDOW_SECONDS = 2.0
-WINDOW_HOP = 0.5
+#: the windows of ``query --windows``: the live service's, read from its settings' defaults
+WINDOW_SECONDS = SessionSettings.window
+WINDOW_HOP = SessionSettings.hop
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
