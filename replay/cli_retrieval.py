@@ -74,6 +74,10 @@ from engine.tree import depth_order, format_tree, tree_size
 from replay.cli import as_captured, json_line, top_option
 from stream.session import SessionSettings
 
+#: the windows of ``query --windows``: the live service's, read from its settings' defaults
+WINDOW_SECONDS = SessionSettings.window
+WINDOW_HOP = SessionSettings.hop
+
 
 def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
     """The BVH files under ``args.paths`` with their labels, as :func:`label_options` asks."""
@@ -465,7 +469,7 @@ def query_documents(
     end: float | None,
     as_captured: bool = False,
     windows: float | None = None,
-    hop: float = 0.5,
+    hop: float = WINDOW_HOP,
 ) -> tuple[ClipFeatures, list[dict]]:
     """The clip, and its query documents: one of frames ``start..end`` (the whole clip
     without them), or with ``windows`` one per window of that many seconds every ``hop``
@@ -590,11 +594,6 @@ def _query_file(lib, f: str, mode: str, hop: float, args: argparse.Namespace) ->
         plot_windows(docs, rules, clip.motion.n_frames / fps, args.plot)
         if not args.json:
             print(f"labels over time drawn in {args.plot}")
-
-
-#: the windows of ``query --windows``: the live service's, read from its settings' defaults
-WINDOW_SECONDS = SessionSettings.window
-WINDOW_HOP = SessionSettings.hop
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
