@@ -214,8 +214,10 @@ class OnlineCodes:
     def __init__(self, scheme: PartitionScheme, body: BodyParams) -> None:
         self._computer = CodeComputer(scheme, body)
         self.history = self._computer.history + 1  # frames a code depends on, itself included
-        self._ring = np.zeros((2 * self.history, N_MODEL, 3), dtype=np.float64)
-        self._lefts = np.zeros((2 * self.history, 3), dtype=np.float64)
+        # never read before written (a push reads only the frames pushed): not zeroed, as a
+        # session start in a tick of many is no place to clear 140 kB at 120 fps
+        self._ring = np.empty((2 * self.history, N_MODEL, 3), dtype=np.float64)
+        self._lefts = np.empty((2 * self.history, 3), dtype=np.float64)
         self._one = np.zeros((1, N_MODEL), dtype=np.uint8)
         self.n_frames = 0
 

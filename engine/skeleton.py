@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -391,15 +390,28 @@ def detect_up_axis(model_positions: np.ndarray) -> str:
     A BVH rest pose need not be upright (the Bandai one lies along X), so the
     posed positions, not the offsets, decide.
     """
-    pos = np.asarray(model_positions, dtype=np.float64)
+    pos = np.ascontiguousarray(model_positions, dtype=np.float64)
     if pos.ndim != 3 or pos.shape[1:] != (N_MODEL, 3) or pos.shape[0] == 0:
         raise ValueError(f"expected model positions of shape (n_frames>0, 16, 3), got {pos.shape}")
-    trunk = pos[:, MODEL_INDEX["head"]] - pos[:, MODEL_INDEX["root"]]
-    norms = np.sqrt(np.einsum("ij,ij->i", trunk, trunk))
-    # the sum of the unit directions (a live session's probe: few numpy calls)
-    total = np.einsum("ij,i->j", trunk, 1.0 / np.maximum(norms, 1e-300))
+    total = _trunk_directions(pos, MODEL_INDEX["root"], MODEL_INDEX["head"])
     i = int(np.argmax(np.abs(total)))
     return ("+" if total[i] >= 0 else "-") + "xyz"[i]
+
+
+@kernel
+def _trunk_directions(pos, root, head):  # pragma: no cover
+    """The sum over frames of the unit root→head directions (a live session's probe measures
+    it as it starts: one compiled call, not a dozen numpy ones)."""
+    total = np.zeros(3)
+    for t in range(pos.shape[0]):
+        x = pos[t, head, 0] - pos[t, root, 0]
+        y = pos[t, head, 1] - pos[t, root, 1]
+        z = pos[t, head, 2] - pos[t, root, 2]
+        inv = 1.0 / max(math.sqrt(x * x + y * y + z * z), 1e-300)
+        total[0] += x * inv
+        total[1] += y * inv
+        total[2] += z * inv
+    return total
 
 
 #: a knee this far off its hip–ankle line (leg lengths) is bent, not jitter
@@ -522,16 +534,40 @@ def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: Skel
 
 def leg_length_from_positions(model_positions: np.ndarray) -> float:
     """Body scale from positions alone (live input): median hip–knee plus knee–foot distance."""
-    pos = np.asarray(model_positions, dtype=np.float64)
-    i = MODEL_INDEX
-    upper = [i["l_hip"], i["l_knee"], i["r_hip"], i["r_knee"]]
-    lower = [i["l_knee"], i["l_foot"], i["r_knee"], i["r_foot"]]
-    d = pos[:, lower] - pos[:, upper]
-    bones = np.sqrt((d * d).sum(axis=2))  # (n, 4)
-    legs = np.concatenate([bones[:, 0] + bones[:, 1], bones[:, 2] + bones[:, 3]]).tolist()
-    value = (
-        statistics.median(legs) if legs else math.nan
-    )  # a live session's few frames: no numpy median
+    pos = np.ascontiguousarray(model_positions, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[1:] != (N_MODEL, 3):
+        raise ValueError(f"expected model positions of shape (n_frames, 16, 3), got {pos.shape}")
+    value = _leg_median(pos, _LEGS)
     if not math.isfinite(value) or value <= 0:
         raise SkeletonError("cannot measure the leg length from the positions")
     return float(value)
+
+
+#: hip, knee and foot of each leg (model indices)
+_LEGS = np.array(
+    [[MODEL_INDEX[f"{s}_{j}"] for j in ("hip", "knee", "foot")] for s in "lr"], dtype=np.int64
+)
+
+
+@kernel
+def _leg_median(pos, legs):  # pragma: no cover
+    """The median over frames and both legs of hip–knee plus knee–foot; NaN without frames or
+    with a coordinate that is not finite. One compiled call: a live session measures its
+    first two frames as it starts, where numpy's indexing cost ten times the arithmetic."""
+    n = pos.shape[0]
+    if n == 0:
+        return np.nan
+    lengths = np.empty(2 * n)
+    for t in range(n):
+        for s in range(2):
+            total = 0.0
+            for b in range(2):
+                a, c = legs[s, b], legs[s, b + 1]
+                x = pos[t, c, 0] - pos[t, a, 0]
+                y = pos[t, c, 1] - pos[t, a, 1]
+                z = pos[t, c, 2] - pos[t, a, 2]
+                total += math.sqrt(x * x + y * y + z * z)
+            if not math.isfinite(total):
+                return np.nan
+            lengths[2 * t + s] = total
+    return np.median(lengths)

@@ -246,6 +246,8 @@ class Session:
         self._gap = self.settings.gap
         self._repeat = self.settings.label_repeat - 1e-9
         self._probe: list[tuple[float, int, np.ndarray]] | None = []
+        # the probe's positions, a row a frame: measured where they lie, no copy and no stack
+        self._probe_pos = np.empty((self.settings.probe_frames, N_MODEL, 3))
         self._probe_changes: set = set()  # keyspace changes sent before the probe confirmed
         self._online: OnlineCodes | None = None
         self._holding = False  # some joint is held (lost by the sender)
@@ -287,7 +289,9 @@ class Session:
         self.counts["frames"] += 1
         probing = self._probe is not None
         if probing:
-            self._probe.append((t, index, np.array(joints, dtype=np.float64)))
+            row = self._probe_pos[len(self._probe)]
+            row[:] = joints
+            self._probe.append((t, index, row))
         if self.body is None:
             # Start on the second frame (one interval), so that many performers
             # starting together do not all start at once on their 8th frame;
@@ -363,7 +367,7 @@ class Session:
         fps = self.settings.fps or 1.0 / statistics.median(
             b - a for a, b in itertools.pairwise(times)
         )
-        frames = np.stack([p[2] for p in probe])
+        frames = self._probe_pos[: len(probe)]  # the probe's rows, in order
         scale = self._scale or leg_length_from_positions(frames)
         confirming = len(probe) >= self.settings.probe_frames
         # the features start on the wire format's +y; the probe's frames confirm the axis (a

@@ -140,6 +140,29 @@ def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
     return out
 
 
+def leg_length(pos) -> float:
+    """Median over frames and legs of hip-knee plus knee-foot (model joint order)."""
+    legs = []
+    for frame in pos:
+        for hip, knee, foot in ((10, 11, 12), (13, 14, 15)):
+            legs.append(math.dist(frame[hip], frame[knee]) + math.dist(frame[knee], frame[foot]))
+    legs.sort()
+    mid = len(legs) // 2
+    return legs[mid] if len(legs) % 2 else (legs[mid - 1] + legs[mid]) / 2
+
+
+def up_axis(pos) -> str:
+    """The axis of the summed unit root->head directions, with its sign."""
+    total = [0.0, 0.0, 0.0]
+    for frame in pos:
+        trunk = sub(frame[3], frame[0])
+        norm = math.sqrt(dot(trunk, trunk))
+        for k in range(3):
+            total[k] += trunk[k] / norm
+    i = max(range(3), key=lambda k: abs(total[k]))
+    return ("+" if total[i] >= 0 else "-") + "xyz"[i]
+
+
 def knee_bends(pos, up, limit) -> tuple[int, int]:
     """Knees (per frame and leg) more than ``limit`` in front of / behind the hip–ankle line,
     forward being (l_hip − r_hip, horizontal) × up."""

@@ -214,3 +214,26 @@ def test_online_equals_batch_at_120_fps_past_the_ring(data_dir):
         online.push(frame)
     assert online._online_codes.history == 181 < len(fast) // 3
     np.testing.assert_array_equal(online.codes, space_codes(fast, body, clip.scheme))
+
+
+@pytest.mark.parametrize("poison", [np.nan, 1e9])
+def test_the_ring_is_never_read_before_it_is_written(poison, data_dir):
+    """The ring and its running sums are not zeroed at the start (``np.empty``): filled with
+    garbage first, every frame's codes are still the batch codes, at 30 and at 120 fps, and
+    what :meth:`recent` hands the looks holds only frames pushed."""
+    from engine.online import OnlineCodes
+
+    clip = load_clip(DATA / CLIPS[0])
+    for positions, fps in ((clip.model_positions, clip.body.fps),
+                           (upsample(clip.model_positions, 4)[:400], 120.0)):  # fmt: skip
+        body = BodyParams(clip.body.up, clip.body.scale, fps)
+        online = OnlineCodes(clip.scheme, body)
+        online._ring[:] = poison
+        online._lefts[:] = poison
+        want = space_codes(positions, body, clip.scheme)
+        for t, frame in enumerate(positions):
+            np.testing.assert_array_equal(online.push(frame), want[t], err_msg=f"frame {t}")
+            recent = online.recent()
+            assert len(recent) == min(t + 1, online.history)
+            np.testing.assert_array_equal(recent[-1], frame)
+            assert np.isfinite(recent).all() and np.abs(recent).max() < 1e8

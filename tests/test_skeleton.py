@@ -17,6 +17,7 @@ from engine import (
 )
 from engine.skeleton import leg_length_from_positions
 
+import naive
 from conftest import DATA
 
 BANDAI = {
@@ -370,3 +371,31 @@ def test_body_scale_is_leg_length(data_dir):
     assert leg_length_from_positions(clip.model_positions) == pytest.approx(
         clip.body.scale, abs=0.1
     )
+
+
+def test_leg_length_and_up_axis_kernels_equal_plain_python(data_dir):
+    rng = np.random.default_rng(3)
+    clip = clip_features(load_bvh(DATA / "dataset-1" / "dataset-1_walk_normal_001.bvh.gz"))
+    cases = [clip.model_positions[:k] for k in (1, 2, 7, 8)] + [clip.model_positions]
+    cases += [rng.normal(size=(k, 16, 3)) * 50 for k in (1, 2, 5, 6)]
+    for pos in cases:
+        ref = naive.leg_length(pos.tolist())
+        assert leg_length_from_positions(pos) == pytest.approx(ref, rel=1e-12)
+        assert detect_up_axis(pos) == naive.up_axis(pos.tolist())
+    z_up = clip.model_positions[:8, :, [0, 2, 1]] * [1, -1, 1]
+    assert detect_up_axis(z_up) == naive.up_axis(z_up.tolist()) == "+z"
+
+
+@pytest.mark.parametrize("bad", ["nan", "empty", "collapsed"])
+def test_leg_length_refuses_what_it_cannot_measure(bad):
+    pos = np.random.default_rng(0).normal(size=(4, 16, 3))
+    if bad == "nan":
+        pos[2, 12, 1] = np.nan
+    elif bad == "empty":
+        pos = pos[:0]
+    else:
+        pos[:] = 1.0  # every joint at one point: legs of length 0
+    with pytest.raises(SkeletonError, match="cannot measure the leg length"):
+        leg_length_from_positions(pos)
+    with pytest.raises(ValueError, match="16, 3"):
+        leg_length_from_positions(pos[:, :15])
