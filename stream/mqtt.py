@@ -10,6 +10,13 @@ after an outage sees the present. Outgoing messages wait in a bounded queue:
 while the broker is away the oldest are dropped and counted
 (``publish_dropped``), never silently.
 
+Incoming messages are taken a socket read at a time: aiomqtt's message
+iterator starts a task per message and so hands the loop back after each,
+and the recognizer then woke for every frame; after each message from the
+iterator the reader takes what else that read queued (:class:`_Inbox`, the
+client's ``queue_type``) before it yields, so that 32 performers' frames
+of one tick reach the recognizer as one batch, as datagrams do over OSC.
+
 The socket gets TCP_NODELAY: QoS 1 round trips otherwise wait on Nagle's
 algorithm and publishing collapses about 15-fold. Publishes go out a few at a
 time (at most :data:`IN_FLIGHT` pending), below aiomqtt's warning threshold.
@@ -19,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import socket
@@ -63,6 +71,15 @@ def client(address: BrokerAddress, **kwargs) -> aiomqtt.Client:
     return aiomqtt.Client(address.host, address.port, socket_options=NODELAY, **kwargs)
 
 
+class _Inbox(asyncio.Queue):
+    """aiomqtt's queue of incoming messages (its ``queue_type``), made known to the link
+    whose reader takes what is queued without yielding."""
+
+    def __init__(self, link: MqttLink, maxsize: int = 0) -> None:
+        super().__init__(maxsize)
+        link._inbox = self
+
+
 class MqttLink:
     """The service's broker connection (see the module docstring). Run :meth:`run` as a task."""
 
@@ -91,6 +108,7 @@ class MqttLink:
         self._labels: dict[str, bytes] = {}
         self._stopping = False
         self._client: aiomqtt.Client | None = None
+        self._inbox: asyncio.Queue | None = None  # the client's, set as aiomqtt makes it
 
     # -- events → queue -------------------------------------------------------------------
 
@@ -123,7 +141,10 @@ class MqttLink:
         will = aiomqtt.Will(f"{self.out_prefix}/$state", b"offline", qos=1, retain=True)
         while not self._stopping:
             try:
-                async with client(self.address, will=will, identifier=self.identifier) as c:
+                inbox = functools.partial(_Inbox, self)  # aiomqtt makes it, with its maxsize
+                async with client(
+                    self.address, will=will, identifier=self.identifier, queue_type=inbox
+                ) as c:
                     self._client = c
                     self.connects += 1
                     log.info(
@@ -175,18 +196,23 @@ class MqttLink:
                 raise t.exception()  # MqttError into the reconnect loop
 
     async def _read(self, c: aiomqtt.Client) -> None:
-        prefix = self.in_prefix
-        async for message in c.messages:
-            self.received += 1
-            try:
-                packet = wire.decode_mqtt(str(message.topic), message.payload, prefix)
-            except wire.WireError as exc:
-                self.rec.bad_packet(exc.reason, f"mqtt {message.topic}: {exc}")
-                continue
-            except Exception as exc:  # a decoder bug: one packet lost, counted; not a reconnect
-                self.rec.bad_packet("internal", f"mqtt {message.topic}: {exc!r}")
-                continue
-            self.rec.feed(packet)
+        inbox = self._inbox
+        async for message in c.messages:  # waits for a message, or raises on a disconnect
+            self._take(message)
+            while not inbox.empty():  # the rest of that socket read, before yielding
+                self._take(inbox.get_nowait())
+
+    def _take(self, message: aiomqtt.Message) -> None:
+        self.received += 1
+        try:
+            packet = wire.decode_mqtt(str(message.topic), message.payload, self.in_prefix)
+        except wire.WireError as exc:
+            self.rec.bad_packet(exc.reason, f"mqtt {message.topic}: {exc}")
+            return
+        except Exception as exc:  # a decoder bug: one packet lost, counted; not a reconnect
+            self.rec.bad_packet("internal", f"mqtt {message.topic}: {exc!r}")
+            return
+        self.rec.feed(packet)
 
     async def _write(self, c: aiomqtt.Client) -> None:
         while True:

@@ -757,3 +757,45 @@ async def test_a_z_up_hierarchy_over_the_channels_form_is_read_upright():
         snap = rec.snapshot()
     assert snap["malformed"] == {} and snap["performers"]["z"]["frames"] == len(rows)
     assert session.body.up == (0.0, 0.0, 1.0)
+
+
+async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, monkeypatch):
+    """aiomqtt's iterator yields to the loop after every message; the link takes what else a
+    socket read queued before it yields, so a tick of many performers' frames is processed
+    together (before, one frame a wake-up), in order, none lost, a bad one counted."""
+    from stream.recognizer import Recognizer
+
+    batches: list[int] = []
+    original = Recognizer._process_some
+
+    def observed(self):
+        batches.append(sum(len(self._queues[p]) for p in self._ready))
+        return original(self)
+
+    monkeypatch.setattr(Recognizer, "_process_some", observed)
+    walk = load_clip(sample_path("walk")).model_positions
+    performers, ticks = 16, 30
+    prefix = "burst/mocap/v1"  # the broker is shared: other tests' retained messages stay out
+    settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=mqtt_broker.url,
+                               mqtt_in=prefix, mqtt_out="burst/recog/v1")  # fmt: skip
+    async with Service(None, settings) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as pub:
+            for i in range(ticks):
+                for k in range(performers):
+                    payload = wire.encode_binary(i / 30, i, walk[i])
+                    await pub.publish(wire.mqtt_topic("frame", f"b{k}", prefix), payload, qos=0)
+                if i == ticks // 2:
+                    await pub.publish(wire.mqtt_topic("frame", "b0", prefix), b"\x00garbage")
+                await asyncio.sleep(0)  # a tick's frames in one burst
+        for _ in range(200):
+            if svc.mqtt.received == performers * ticks + 1:
+                break
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.2)
+        snap = svc.snapshot()
+    frames = {p: s["frames"] for p, s in snap["performers"].items()}
+    assert frames == {f"b{k}": ticks for k in range(performers)}
+    assert sum(snap["malformed"].values()) == 1
+    assert sum(batches) == performers * ticks
+    assert max(batches) > 1 and len([b for b in batches if b]) < performers * ticks
