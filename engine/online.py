@@ -124,12 +124,18 @@ class RunTracker:
 
 
 @kernel
-def _push_kernel(ring, lefts, t, h, frame, shoulders, window, turn_window, turn_span, up, scale, fps, high_ref, far_ref, far_lam, margin, thresholds, out, row, out2, row2):  # fmt: skip  # pragma: no cover
+def _push_kernel(ring, lefts, t, frame, ints, reals, out, row, out2, row2):  # pragma: no cover
     """One frame into the ring and its running sum of the heading's left into ``lefts``
     (each twice once they wrap), its codes into ``out[row]`` and ``out2[row2]``.
 
-    The arguments from ``window`` to ``thresholds`` are those of :func:`_codes_kernel`.
+    ``ints`` and ``reals`` are the arguments of :func:`_codes_kernel` packed
+    (:meth:`OnlineCodes.__init__`): a live frame's call costs about 60 ns an argument
+    to dispatch, and these were 13 of them.
     """
+    window, turn_window, turn_span, shoulders, h = ints[0], ints[1], ints[2], ints[3], ints[4]
+    high_ref, far_ref = ints[5 : 5 + N_MODEL], ints[5 + N_MODEL : 5 + 2 * N_MODEL]
+    up, scale, fps, thresholds = reals[0:3], reals[3], reals[4], reals[5:9]
+    far_lam, margin = reals[9 : 9 + N_MODEL], reals[9 + N_MODEL : 9 + 2 * N_MODEL]
     k = t % h
     at = k if t >= h else t
     for j in range(frame.shape[0]):
@@ -219,6 +225,12 @@ class OnlineCodes:
         self._ring = np.empty((2 * self.history, N_MODEL, 3), dtype=np.float64)
         self._lefts = np.empty((2 * self.history, 3), dtype=np.float64)
         self._one = np.zeros((1, N_MODEL), dtype=np.uint8)
+        c = self._computer
+        window, turn_window, turn_span, up, scale, fps, high, far, lam, margin, thresholds = c._args
+        self._ints = np.concatenate(
+            [[window, turn_window, turn_span, c.shoulders, self.history], high, far]
+        ).astype(np.int64)
+        self._reals = np.concatenate([up, [scale, fps], thresholds, lam, margin])
         self.n_frames = 0
 
     def push(self, frame: np.ndarray, *, check: bool = True) -> np.ndarray:
@@ -259,18 +271,9 @@ class OnlineCodes:
         the codes and both places that keep them (its window and the rules').
         """
         _push_kernel(
-            self._ring,
-            self._lefts,
-            self.n_frames,
-            self.history,
-            frame,
-            self._computer.shoulders,
-            *self._computer._args,
-            out,
-            row,
-            out2,
-            row2,
-        )
+            self._ring, self._lefts, self.n_frames, frame, self._ints, self._reals,
+            out, row, out2, row2,
+        )  # fmt: skip
         self.n_frames += 1
 
 
