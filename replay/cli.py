@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 
@@ -278,9 +279,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        status = args.func(args)
+        sys.stdout.flush()  # a reader that went away shows here, not in the exit's flush
+        return status
     except (MocapError, FileNotFoundError, ValueError, ImportError) as exc:
         print(f"mocaprec: error: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:
+        # `mocaprec query ... --json | head -1`: the reader has what it wanted; stop quietly,
+        # with stdout on devnull so that Python's own flush at exit does not raise again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
 
 

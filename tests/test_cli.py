@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +14,8 @@ from engine import MODEL_JOINTS, load_clip
 from replay.cli import main
 
 from conftest import DATA
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -118,3 +123,17 @@ def test_unmappable_skeleton_error(capsys, tmp_path):
     )
     code, _, err = run(capsys, "features", str(bad))
     assert code == 1 and "no joint found for root" in err and "source joints: blob" in err
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    """``mocaprec query ... --json | head -1``: the pipe's reader closes before the output is
+    written; the command stops without a traceback."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "replay.cli", "query", "sample:demo", "sample:walk",
+         "--windows", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
+    )  # fmt: skip
+    proc.stdout.close()  # gone before the first line (the command takes a second to start)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
