@@ -20,6 +20,9 @@ JSON (stable; keys may be added, never renamed or removed)::
      "skipped": [path] (clips of the library),
      "unreadable": [{"file", "error"}] (files that could not be queried, left out),
      "too_long": int (queries more than twice as long as the library's longest clip),
+     "wrong": [{"file", "window": [start, end] s | null, "label" (true), "said", "vote",
+                "rule", "nearest": {"clip", "label", "distance"} | null}] (the queries of a
+              label the library has that were labelled otherwise, in file order),
      "relabelled": {old: new},
      "ms_per_query": {"median", "p90"}}
 """
@@ -99,6 +102,7 @@ def eval_document(
     truth, said, vote, rules, seconds = [], [], [], [], []
     grouped: dict[str, list[tuple[bool, bool]]] = {}  # group: (label right, vote right) a query
     other_truth, other_said = [], []
+    wrong = []  # the queries to look at: which take (and window) was taken for what
     unreadable = []
     too_long = 0  # queries far longer than the library's clips (their nearest clips say little)
     for path, label in wrap(todo):
@@ -117,6 +121,14 @@ def eval_document(
                 said.append(doc["label"])
                 vote.append(doc["knn_label"])
                 rules.append(doc["rule"])
+                if doc["label"] != label:
+                    near = doc["matches"][0] if doc["matches"] else None
+                    wrong.append({
+                        "file": str(path), "window": doc["window"], "label": label,
+                        "said": doc["label"], "vote": doc["knn_label"], "rule": doc["rule"],
+                        "nearest": None if near is None else
+                        {k: near[k] for k in ("clip", "label", "distance")},
+                    })  # fmt: skip
                 if groups is not None:
                     group = groups.get(Path(path).resolve(), "?")
                     right = (doc["label"] == label, doc["knn_label"] == label)
@@ -167,6 +179,7 @@ def eval_document(
         "skipped": skipped,
         "unreadable": unreadable,
         "too_long": too_long,
+        "wrong": wrong,
         "relabelled": relabel,
         "ms_per_query": {
             "median": statistics.median(ms),
@@ -233,6 +246,7 @@ def format_eval(doc: dict) -> str:
         ).most_common(8)
         if wrong:
             lines.append("  taken for: " + ", ".join(f"{t} as {p} {n}" for (t, p), n in wrong))
+        lines.extend(_wrong_lines(doc["wrong"]))
     other = doc["unknown_to_library"]
     if other["queries"]:
         labels = ", ".join(sorted(other["confusion"]))
@@ -241,6 +255,29 @@ def format_eval(doc: dict) -> str:
             f"{other['said_unknown']} said unknown"
         )
     return "\n".join(lines)
+
+
+#: the wrongly labelled queries the text output names (``--json`` lists every one)
+SHOWN_WRONG = 10
+
+
+def _wrong_lines(wrong: list[dict]) -> list[str]:
+    """A line per wrongly labelled query (the first :data:`SHOWN_WRONG`): the take, the
+    window, what it was taken for, by the vote and by the rules, and its nearest clip."""
+    lines = []
+    for w in wrong[:SHOWN_WRONG]:
+        at = "" if w["window"] is None else f" {w['window'][0]:.2f}-{w['window'][1]:.2f} s"
+        near = w["nearest"]
+        nearest = "no nearest clip" if near is None else (
+            f"nearest {near['clip']} ({near['label']}, {near['distance']:.2f})"
+        )  # fmt: skip
+        lines.append(
+            f"    {Path(w['file']).name}{at}: {w['label']} taken for {w['said']} "
+            f"(vote {w['vote']}, rules {w['rule']}; {nearest})"
+        )
+    if len(wrong) > SHOWN_WRONG:
+        lines.append(f"    and {len(wrong) - SHOWN_WRONG} more (--json lists them all)")
+    return lines
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:

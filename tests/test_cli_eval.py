@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import json
+from pathlib import Path
 
 import pytest
 
@@ -11,8 +12,9 @@ from engine.clip import load_clip
 from engine.library import clip_sequences, window_ranges
 from engine.retrieval import query
 from engine.scores import confusion, precision_recall
-from engine.semantics import query_rule
+from engine.semantics import LABELS, query_rule
 from replay.cli import main
+from replay.cli_eval import SHOWN_WRONG
 
 from conftest import DATA, manifest, small_rows
 
@@ -206,3 +208,41 @@ def test_top_is_checked_as_it_is_read(capsys, command):
         with pytest.raises(SystemExit) as exc:
             main([*args, "--top", bad])
         assert exc.value.code == 2 and f"argument --top: {words}" in capsys.readouterr().err
+
+
+def test_eval_names_each_query_it_got_wrong(capsys, small_library):
+    """Which take (and window) was taken for what, by the vote and by the rules, with its
+    nearest clip: walks counted as runs (``--relabel walk=run``) are all wrong unless the
+    library says run, and every one of them is listed, in file order, nothing else."""
+    path, lib = small_library
+    rows = held_apart(("walk", "run"), per=2)
+    files = [DATA / r["path"] for r in rows]
+    code, out, _ = run(capsys, "eval", path, *files, "--labels", MANIFEST, "--relabel",
+                       "walk=run", "--json")  # fmt: skip
+    doc = json.loads(out)
+    truth = ["run"] * len(rows)
+    said = [label_of(lib, f) for f in files]
+    want = [(str(f), label, vote) for f, (label, vote), t in zip(files, said, truth, strict=True)
+            if label != t]  # fmt: skip
+    assert code == 0 and len(want) >= 2  # the walks at least
+    assert [(w["file"], w["said"], w["vote"]) for w in doc["wrong"]] == want
+    for w in doc["wrong"]:
+        assert w["label"] == "run" and w["window"] is None and w["rule"] in LABELS
+        assert w["nearest"]["label"] in lib.labels and w["nearest"]["distance"] >= 0
+    code, out, _ = run(capsys, "eval", path, *files, "--labels", MANIFEST, "--relabel", "walk=run")
+    for (f, label, vote), w in zip(want, doc["wrong"], strict=True):
+        line = (
+            f"    {Path(f).name}: run taken for {label} (vote {vote}, rules {w['rule']}; nearest "
+        )
+        assert line in out
+    # windows: each wrong window named with its seconds, at most SHOWN_WRONG lines of them
+    code, out, _ = run(capsys, "eval", path, files[0], "--labels", MANIFEST, "--relabel",
+                       "walk=run", "--windows", "--hop", "0.5")  # fmt: skip
+    listed = [line for line in out.splitlines() if line.startswith(f"    {files[0].name} ")]
+    doc = json.loads(run(capsys, "eval", path, files[0], "--labels", MANIFEST, "--relabel",
+                         "walk=run", "--windows", "--hop", "0.5", "--json")[1])  # fmt: skip
+    assert len(listed) == min(len(doc["wrong"]), SHOWN_WRONG) and len(doc["wrong"]) > 0
+    a, b = doc["wrong"][0]["window"]
+    assert f" {a:.2f}-{b:.2f} s: run taken for " in listed[0]
+    if len(doc["wrong"]) > SHOWN_WRONG:
+        assert f"and {len(doc['wrong']) - SHOWN_WRONG} more (--json lists them all)" in out
