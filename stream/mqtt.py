@@ -141,6 +141,7 @@ class MqttLink:
         will = aiomqtt.Will(f"{self.out_prefix}/$state", b"offline", qos=1, retain=True)
         while not self._stopping:
             try:
+                self._inbox = None  # this connection's, once aiomqtt has made it
                 inbox = functools.partial(_Inbox, self)  # aiomqtt makes it, with its maxsize
                 async with client(
                     self.address, will=will, identifier=self.identifier, queue_type=inbox
@@ -196,10 +197,10 @@ class MqttLink:
                 raise t.exception()  # MqttError into the reconnect loop
 
     async def _read(self, c: aiomqtt.Client) -> None:
-        inbox = self._inbox
+        inbox = self._inbox  # None only if aiomqtt did not make it: a message a wake-up then
         async for message in c.messages:  # waits for a message, or raises on a disconnect
             self._take(message)
-            while not inbox.empty():  # the rest of that socket read, before yielding
+            while inbox is not None and not inbox.empty():  # the rest of that read, first
                 self._take(inbox.get_nowait())
 
     def _take(self, message: aiomqtt.Message) -> None:
