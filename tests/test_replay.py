@@ -67,10 +67,21 @@ async def capture(
     track = Track(performer, clips, settings)
     sink = await OscSink("127.0.0.1", port, pytest.fail).open()
     await replay([track], sink, show_progress=False)
-    await asyncio.sleep(0.2)
+    await settled(proto)
     await sink.close()
     transport.close()
     return proto, track
+
+
+async def settled(proto: Catch, quiet: float = 0.2, most: float = 10.0) -> None:
+    """Until nothing has arrived for ``quiet`` seconds (at most ``most``): an unpaced clip's
+    datagrams may still be in the socket when the sender is done, longer on a loaded host."""
+    deadline = time.monotonic() + most
+    while time.monotonic() < deadline:
+        seen = len(proto.packets)
+        await asyncio.sleep(quiet)
+        if len(proto.packets) == seen:
+            return
 
 
 async def test_positions_arrive_bit_exact_after_encoding():
