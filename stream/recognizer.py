@@ -13,7 +13,10 @@ performer at a time, yielding to the event loop in between so sockets keep
 being read. Window queries run in a worker thread (the numba kernels release
 the GIL), at most one per performer at a time: a query that comes due while
 the previous one still runs is skipped and counted, so a slow query never
-stalls frame intake. Every event stream (:meth:`events`) has its own bounded
+stalls frame intake. Sessions get their window queries' phases in turn (the
+golden ratio's steps over the hop: :data:`PHASE_STEP`), so that performers who
+start together, as the actors of one capture system do, do not all come due in
+one tick every hop, queued behind each other in the worker. Every event stream (:meth:`events`) has its own bounded
 queue; a consumer that falls behind loses its oldest events, counted.
 """
 
@@ -47,6 +50,9 @@ from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, 
 log = logging.getLogger("mocaprec.recognizer")
 
 BATCH = 16  # frames per performer per turn of the drain loop
+#: the share of the hop each new session's window phase moves on by (the golden ratio's
+#: fractional part: the first n phases split the hop into gaps of at most three sizes)
+PHASE_STEP = (5**0.5 - 1) / 2
 # The query thread holds the GIL between its kernels; with the default 5 ms
 # switch interval a frame could wait that long behind it (p99 frame-to-label
 # was 19 ms at 32 performers). 0.5 ms keeps intake responsive.
@@ -232,6 +238,7 @@ class Recognizer:
         self.scheme = scheme or PartitionScheme()
         self.rules = rules or RuleSettings()
         self.sessions: dict[str, Session] = {}
+        self._started = 0  # sessions made: the next one's window phase
         self.stats: dict[str, PerformerStats] = {}
         self.malformed: Counter = Counter()
         self._event_queue = event_queue
@@ -418,7 +425,12 @@ class Recognizer:
         if isinstance(packet, Channels):
             ch = self._channels[p]
             kwargs = {"scale": ch.scale}  # the up axis: the session's probe, as for positions
-        s = self.sessions[p] = Session(p, self.settings, self.scheme, self.rules, **kwargs)
+        # a phase over the hop a session: any number of them spread about evenly
+        phase = (self._started * PHASE_STEP) % 1.0 * self.settings.hop
+        self._started += 1
+        s = self.sessions[p] = Session(
+            p, self.settings, self.scheme, self.rules, phase=phase, **kwargs
+        )
         self._emit(StateEvent(p, "active"))
         return s
 

@@ -15,10 +15,13 @@ by frame and reused by any transport. Per frame, in capture time:
    rule labels with hysteresis
    (:class:`engine.semantics.SemanticLabeler`): a label is emitted on change
    and repeated every ``label_repeat`` seconds;
-4. every ``hop`` seconds, once ``window`` seconds of frames are there, the
-   codes of the last ``window`` seconds become a :class:`WindowQuery`, the
-   same sequences :func:`engine.library.clip_sequences` cuts offline from a
-   clip (``mocaprec query --start --end``);
+4. every ``hop`` seconds, once ``window`` seconds of frames are there (and
+   ``phase`` seconds more: the recognizer gives sessions that start together
+   different phases, so that their queries do not all fall due in one tick),
+   the codes of the last ``window`` seconds become a :class:`WindowQuery`,
+   the same sequences :func:`engine.library.clip_sequences` cuts offline from
+   a clip (``mocaprec query --start --end``; the windows are
+   :func:`engine.library.window_ranges` of the same phase);
 5. with ``keyspaces`` on, each joint's new keyspace, once it has lasted ε, is
    a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
    by one: the first starts at the session's first frame);
@@ -218,7 +221,8 @@ class Session:
 
     ``scale`` is the leg length in the units of the frames when known (the
     channels form knows it from the hierarchy's offsets, as offline); else
-    it is measured from the first frames.
+    it is measured from the first frames. ``phase`` (seconds, in ``[0, hop)``) delays the
+    first window query after the first full window; then one every ``hop``.
     """
 
     def __init__(
@@ -230,9 +234,15 @@ class Session:
         *,
         scale: float | None = None,
         up: str | None = None,
+        phase: float = 0.0,
     ) -> None:
         self.performer = performer
         self.settings = settings or SessionSettings()
+        if not (math.isfinite(phase) and 0.0 <= phase < self.settings.hop):
+            raise ValueError(
+                f"phase must be in [0, hop = {self.settings.hop}) seconds, got {phase}"
+            )
+        self._phase = float(phase)
         self.scheme = scheme or PartitionScheme()
         self.rules = rules or RuleSettings()
         self._scale = scale
@@ -420,11 +430,13 @@ class Session:
             self.confidence = self._labeler.confidence
             self._label_sent = t
             out.append(LabelChange(self.performer, t, self.label, self.confidence, True))
-        if self._n >= self.window_frames and t >= self._next_query - 1e-9:
+        if self._n < self.window_frames:
+            return
+        if self._next_query == -math.inf:  # the first full window: due now, or a phase on
+            self._next_query = t + self._phase
+        if t >= self._next_query - 1e-9:
             out.append(self._window_query())
             hop = self.settings.hop
-            if self._next_query == -math.inf:
-                self._next_query = t
             while self._next_query <= t + 1e-9:
                 self._next_query += hop
             if self._looking() and self._n - self._seen >= self._online.history:

@@ -21,7 +21,7 @@ from pythonosc.udp_client import SimpleUDPClient
 
 from engine.clip import load_clip
 from engine.keyspaces import keyspaces
-from engine.library import load_library
+from engine.library import load_library, window_ranges
 from engine.samples import sample_path
 from engine.skeleton import MODEL_JOINTS
 from replay.cli import main
@@ -799,3 +799,38 @@ async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, 
     assert sum(snap["malformed"].values()) == 1
     assert sum(batches) == performers * ticks
     assert max(batches) > 1 and len([b for b in batches if b]) < performers * ticks
+
+
+async def test_performers_that_start_together_query_in_turn(demo_lib):
+    """Eight performers whose frames come in the same ticks (one capture system's actors)
+    get window phases spread over the hop: their queries come due in different ticks, each
+    performer's still every hop, each window the one `window_ranges` cuts at its phase."""
+    from stream.recognizer import PHASE_STEP, MatchEvent, Recognizer
+
+    walk = load_clip(sample_path("walk"))
+    fps, n, hop = walk.body.fps, walk.motion.n_frames, 0.5
+    names = [f"actor{k}" for k in range(8)]
+    due: dict[str, list[tuple[int, int]]] = {p: [] for p in names}
+    async with Recognizer(demo_lib, SessionSettings(hop=hop)) as rec:
+        events = rec.events()
+        for i, frame in enumerate(walk.model_positions):
+            for p in names:
+                rec.feed(wire.Frame(p, i / fps, i, frame * 0.01))
+            await asyncio.sleep(0.5 / fps)  # twice real time: the query thread keeps up
+        await asyncio.sleep(0.1)
+        assert not any(s.queries_skipped for s in rec.stats.values())
+        expected = sum(len(window_ranges(n, fps, 2.0, hop, (k * PHASE_STEP) % 1.0 * hop))
+                       for k in range(len(names)))  # fmt: skip
+        got = 0
+        while got < expected:
+            e = await asyncio.wait_for(events.__anext__(), TIMEOUT)
+            if isinstance(e, MatchEvent):
+                w = e.doc["window"]
+                due[e.performer].append((w["first_frame"], w["last_frame"] + 1))
+                got += 1
+    for k, p in enumerate(names):
+        phase = (k * PHASE_STEP) % 1.0 * hop
+        assert due[p] == window_ranges(n, fps, 2.0, hop, phase), p
+    firsts = sorted(ranges[0][1] for ranges in due.values())
+    assert len(set(firsts)) == len(names)  # eight different ticks, not one
+    assert firsts[-1] - firsts[0] < hop * fps  # all within one hop of the first

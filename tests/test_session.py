@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 import pytest
@@ -60,16 +61,30 @@ def test_labels_and_windows_equal_the_offline_path(name):
 
 
 @pytest.mark.parametrize(
-    ("fps", "window", "hop"), [(25.0, 2.0, 0.5), (120.0, 1.5, 0.07), (30.0, 0.1, 1.0)]
-)
-def test_offline_window_ranges_are_the_live_windows(fps, window, hop):
-    # rates and hops where a hop is not a whole number of frames
+    ("fps", "window", "hop", "phase"),
+    [(25.0, 2.0, 0.5, 0.0), (120.0, 1.5, 0.07, 0.0), (30.0, 0.1, 1.0, 0.0),
+     (30.0, 2.0, 0.5, 0.309), (120.0, 1.5, 0.07, 0.05), (25.0, 2.0, 0.5, 0.49)],
+)  # fmt: skip
+def test_offline_window_ranges_are_the_live_windows(fps, window, hop, phase):
+    # rates and hops where a hop is not a whole number of frames; phases, as the recognizer
+    # gives sessions that start together
     clip = load_clip(sample_path("walk"))
-    session = Session("p", SessionSettings(window=window, hop=hop, fps=fps))
+    session = Session("p", SessionSettings(window=window, hop=hop, fps=fps), phase=phase)
     windows = [o for o in play(session, clip, fps=fps) if isinstance(o, WindowQuery)]
     got = [(w.first_frame, w.last_frame + 1) for w in windows]
-    assert got == window_ranges(clip.motion.n_frames, fps, window, hop)
+    assert got == window_ranges(clip.motion.n_frames, fps, window, hop, phase)
     assert len(got) > 3
+    w = max(2, round(window * fps))
+    first = w - 1 + math.ceil(phase * fps - 1e-9)  # the first frame phase s after a full window
+    assert got[0] == (first + 1 - w, first + 1)
+
+
+def test_a_phase_is_within_the_hop():
+    for phase in (-0.1, 0.5, 0.7, math.nan):
+        with pytest.raises(ValueError, match="phase must be in"):
+            Session("p", SessionSettings(hop=0.5), phase=phase)
+        with pytest.raises(ValueError, match="phase must be in"):
+            window_ranges(300, 30.0, 2.0, 0.5, phase)
 
 
 def test_window_ranges_of_short_or_no_frames_and_bad_settings():
