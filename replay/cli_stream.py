@@ -427,7 +427,9 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--window", type=float, default=2.0, metavar="S", help="seconds per nearest-clip query"
     )
-    p.add_argument("--hop", type=float, default=0.5, metavar="S", help="seconds between queries")
+    p.add_argument("--hop", type=float, default=0.5, metavar="S",
+                   help="seconds between a performer's queries (performers in turn: each its own "
+                   "phase within the hop)")  # fmt: skip
     top_option(p)
     p.add_argument(
         "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"

@@ -100,7 +100,8 @@ class SessionSettings:
 
     Attributes:
         window: seconds of frames in a nearest-clip query.
-        hop: seconds of capture time between two queries.
+        hop: seconds of capture time between two queries (a session's first comes its
+            ``phase`` after its first full window).
         top: nearest clips reported per query.
         mode: ``cascade`` (the paper's), ``exact`` or ``all`` (engine.retrieval);
             None: the cascade, or exact for a library with no learned tree
