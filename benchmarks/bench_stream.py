@@ -9,7 +9,8 @@ performers each sending a real walk at 120 fps from a separate process
 (paced, so the offered load is the same in every row):
 
 * mocaprec: ``Service`` with the shipped demo library (rule labels, and a
-  cascade query of the last 2 s every 0.5 s per performer): frames in,
+  cascade query of the last 2 s every 0.5 s per performer, each at its own
+  phase within the 0.5 s): frames in,
   dropped (our queues, the kernel's, or never delivered), p50/p99 latency from
   a frame's arrival to the label event it triggers (every label event,
   repeats included) and from a window's last frame to its match event, CPU
