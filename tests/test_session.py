@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from engine.clip import load_clip
 from engine.features import BodyParams, space_codes
@@ -77,6 +79,31 @@ def test_offline_window_ranges_are_the_live_windows(fps, window, hop, phase):
     w = max(2, round(window * fps))
     first = w - 1 + math.ceil(phase * fps - 1e-9)  # the first frame phase s after a full window
     assert got[0] == (first + 1 - w, first + 1)
+
+
+_WALK = load_clip(sample_path("walk"))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    fps=st.floats(20.0, 240.0),
+    window=st.floats(0.05, 2.5),
+    hop=st.floats(0.02, 1.0),
+    share=st.floats(0.0, 0.999),
+)
+def test_the_live_windows_are_window_ranges_at_any_rate_hop_and_phase(fps, window, hop, share):
+    """The same float steps live and offline: any rate, window, hop and phase give the same
+    frames (the walk's 273 frames played at ``fps``)."""
+    phase = share * hop
+    session = Session("p", SessionSettings(window=window, hop=hop, fps=fps), phase=phase)
+    windows = [o for o in play(session, _WALK, fps=fps) if isinstance(o, WindowQuery)]
+    got = [(w.first_frame, w.last_frame + 1) for w in windows]
+    n = _WALK.motion.n_frames
+    want = window_ranges(n, fps, window, hop, phase)
+    if n < max(2, round(window * fps)):
+        assert got == [] and want == [(0, n)]  # offline: one range, all of it; live: none
+    else:
+        assert got == want
 
 
 def test_a_phase_is_within_the_hop():
