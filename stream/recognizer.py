@@ -16,8 +16,9 @@ the previous one still runs is skipped and counted, so a slow query never
 stalls frame intake. Sessions get their window queries' phases in turn (the
 golden ratio's steps over the hop: :data:`PHASE_STEP`), so that performers who
 start together, as the actors of one capture system do, do not all come due in
-one tick every hop, queued behind each other in the worker. Every event stream (:meth:`events`) has its own bounded
-queue; a consumer that falls behind loses its oldest events, counted.
+one tick every hop, queued behind each other in the worker. Every event stream
+(:meth:`events`) has its own bounded queue; a consumer that falls behind loses
+its oldest events, counted.
 """
 
 from __future__ import annotations
@@ -427,6 +428,8 @@ class Recognizer:
             kwargs = {"scale": ch.scale}  # the up axis: the session's probe, as for positions
         # a phase over the hop a session: any number of them spread about evenly
         phase = (self._started * PHASE_STEP) % 1.0 * self.settings.hop
+        if phase >= self.settings.hop:  # a product that rounded up to the hop: the same slot
+            phase = 0.0
         self._started += 1
         s = self.sessions[p] = Session(
             p, self.settings, self.scheme, self.rules, phase=phase, **kwargs
