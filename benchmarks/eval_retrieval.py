@@ -28,6 +28,9 @@ clips of the other, in both directions.
 * Table 2 analogue: query time for N = 200 and N = 800 library clips and query
   windows of 40, 90, 150 and 240 frames, ``all`` vs ``cascade`` vs ``exact``
   side by side in one run, with DTW cells, and the agreement of the modes.
+  The windows are cut from the start of every session-B take of at least 240
+  frames (``--timing-queries`` draws fewer); each mode's median over them,
+  and the quartiles of the all / cascade ratio query by query.
   Also where the cascade's time goes: the walk of the tree alone (the same
   tree with every leaf "different", so that nothing is ranked) against the
   whole query, how many node tests the walk made and how many of them a
@@ -231,12 +234,13 @@ def timing_table(args, rng) -> dict:
     """Table 2: N = 200 and 800 library clips, query windows of 40/90/150/240 frames."""
     train_rows = rows_of("A")
     long_rows = [r for r in rows_of("B") if int(r["frames"]) >= 240]
-    query_rows = [
-        long_rows[i]
-        for i in rng.choice(
-            len(long_rows), size=min(args.timing_queries, len(long_rows)), replace=False
-        )
-    ]
+    if 0 < args.timing_queries < len(long_rows):
+        query_rows = [
+            long_rows[i]
+            for i in rng.choice(len(long_rows), size=args.timing_queries, replace=False)
+        ]
+    else:  # every one: a median over a few draws moved by more than a ratio's margin
+        query_rows = long_rows
     query_clips = [load_clip(DATA / r["path"]) for r in query_rows]
     table = {}
     full = build_library([(DATA / r["path"], r["content"]) for r in train_rows])
@@ -271,7 +275,11 @@ def timing_table(args, rng) -> dict:
                            for _ in range(args.repeats + 1))  # fmt: skip
                 per_mode["cascade"]["walk_ms"].append(1000 * walk)
             row = {m: {k: float(np.median(v)) for k, v in per_mode[m].items()} for m in MODES}
+            row["queries"] = len(query_clips)
             row["all_over_cascade"] = row["all"]["ms"] / row["cascade"]["ms"]
+            # the ratio query by query: how far one query's speed-up is from the medians'
+            each = np.divide(per_mode["all"]["ms"], per_mode["cascade"]["ms"])
+            row["all_over_cascade_quartiles"] = [float(q) for q in np.quantile(each, [0.25, 0.75])]
             row["all_over_exact"] = row["all"]["ms"] / row["exact"]["ms"]
             c = row["cascade"]
             row["cascade_walk_share"] = c["walk_ms"] / c["ms"]
@@ -425,7 +433,9 @@ def print_report(report: dict) -> None:
     print("\n== query time (Table 2 analogue), median ms, DTW cells")
     for key, row in report["table2"].items():
         print(f"{key:<14}" + "".join(f"{m} {row[m]['ms']:7.2f} ms {row[m]['cells']:>9,.0f} cells   " for m in MODES)
-              + f"all/cascade {row['all_over_cascade']:.1f}x  all/exact {row['all_over_exact']:.1f}x"
+              + f"all/cascade {row['all_over_cascade']:.1f}x (per query "
+              + "{:.1f}-{:.1f}x)  ".format(*row["all_over_cascade_quartiles"])
+              + f"all/exact {row['all_over_exact']:.1f}x"
               + f"  cascade: walk {row['cascade']['walk_ms']:.2f} ms ({row['cascade_walk_share']:.0%}), "
               f"node tests {row['cascade']['node_tests']:.0f} ({row['node_tests_by_bound_share']:.0%} by "
               f"bound), admitted {row['cascade']['admitted']:.0f}, ranked {row['cascade']['ranked']:.0f} "
@@ -441,7 +451,11 @@ def main(argv: list[str] | None = None) -> int:
         "--baseline-queries", type=int, default=4, help="of those, per content, for dtaidistance"
     )
     parser.add_argument(
-        "--timing-queries", type=int, default=8, help="clips cut into the Table 2 windows"
+        "--timing-queries",
+        type=int,
+        default=0,
+        help="clips cut into the Table 2 windows, drawn from session B's takes of at least "
+        "240 frames (default 0: every one of them)",
     )
     parser.add_argument("--repeats", type=int, default=5, help="timings per query (best kept)")
     parser.add_argument("--top", type=int, default=5)

@@ -202,7 +202,8 @@ def plot_query_times(report: dict, out: str | Path) -> Path:
         ax.tick_params(axis="y", which="minor", labelsize=7)
         ax.set_xticks(frames)
         ax.set_xlabel("query window, frames (30 fps)")
-        ax.set_ylabel("median ms per query")
+        count = rows[keys[0]].get("queries")  # older reports do not say
+        ax.set_ylabel("median ms per query" + (f", {count} queries" if count else ""))
         ax.set_title(f"library of N = {n} clips (under the cascade: all / cascade)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=8)

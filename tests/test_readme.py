@@ -149,3 +149,26 @@ def test_readme_python_runs(capsys):
     out = capsys.readouterr().out
     assert "KeyspaceEvent" in out
     assert " 2.00 s run (" in out and "nearest dataset-2_run_" in out  # the windows example
+
+
+def test_readme_query_times_are_those_of_the_committed_run():
+    """Table 2 and the missed targets in the README are eval_retrieval.json's, as rounded."""
+    import json
+
+    report = json.loads((ROOT / "benchmarks" / "results" / "eval_retrieval.json").read_text())
+    rows = re.findall(r"^\| A\((\d+)\) \| (\d+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+)x "
+                      r"\(([\d.]+)–([\d.]+)\) \|", README, flags=re.M)  # fmt: skip
+    assert len(rows) == len(report["table2"]) == 8
+    for length, n, ms_all, ms_cascade, ms_exact, ratio, low, high in rows:
+        row = report["table2"][f"N={n} A({length})"]
+        assert [ms_all, ms_cascade, ms_exact] == [
+            f"{row[m]['ms']:.2f}" for m in ("all", "cascade", "exact")
+        ]
+        assert ratio == f"{row['all_over_cascade']:.1f}"
+        assert [low, high] == [f"{q:.1f}" for q in row["all_over_cascade_quartiles"]]
+    missed = [t for t in report["targets"] if not t["met"]]
+    listed = re.findall(r"^- (.+): ([\d.]+) \(goal ([\d.]+), short by ([\d.]+)\)$", README, re.M)
+    assert listed == [
+        (t["target"], f"{t['reached']:.2f}", f"{t['goal']:g}", f"{t['short_by']:.2f}")
+        for t in missed
+    ]
