@@ -489,6 +489,8 @@ def main(argv: list[str] | None = None) -> int:
         train_settings(args)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.timing_queries < 0:
+        parser.error(f"--timing-queries must be >= 0 (0: every take), got {args.timing_queries}")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     rng = np.random.default_rng(args.seed)
