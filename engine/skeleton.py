@@ -15,7 +15,8 @@ Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis and Blend
 ``lShldrBend``, ``J_Bip_L_Hand``, ``hand_l``, ``LFArm`` …; a prefix shared by every
 joint, such as Motive's asset name ``Skeleton1_``, is read past)
 and by structure where names leave a choice (spine = the joint where neck and
-both arms meet) or say nothing (neck and head: the chain leaving the arms'
+both arms meet; where the head hangs straight from it, that joint is the neck and
+the spine is the one below it) or say nothing (neck and head: the chain leaving the arms'
 meeting point towards neither arm), or given explicitly by a JSON mapping file
 ``{"root": "Hips", "spine": "Chest", ...}``.
 """
@@ -326,7 +327,10 @@ def map_skeleton(
         if meet is not None and meet != found.get("root") and meet not in upper:
             found["spine"] = meet
         else:
-            options = candidates(None, _SPINE_BASES)
+            # not a joint another model joint holds: where no neck joint is, the neck is the
+            # head's parent (the chest), and the spine the joint named for it below that
+            held = set(found.values())
+            options = [j for j in candidates(None, _SPINE_BASES) if j not in held]
             if options:
                 found["spine"] = options[0]
 

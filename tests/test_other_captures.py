@@ -120,6 +120,29 @@ OLD_HEADINGS = {
 
 
 @pytest.mark.parametrize(
+    ("name", "content"), [("walk_masculine_001", "walk"), ("run_masculine_002", "run")]
+)
+def test_a_skeleton_with_no_neck_joint_is_read_and_recognised(
+    name, content, tmp_path, small_library, data_dir
+):
+    """The head hung straight from the chest, where the arms meet (the Bandai neck named
+    Head, its head HeadTop): the chest is the neck, and the spine the joint below it."""
+    src = DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz"
+    with gzip.open(src, "rt") as f:
+        text = f.read()
+    assert text.count("JOINT Head\n") == text.count("JOINT Neck\n") == 1
+    text = text.replace("JOINT Head\n", "JOINT HeadTop\n").replace("JOINT Neck\n", "JOINT Head\n")
+    other = tmp_path / f"{name}_no_neck.bvh"
+    other.write_text(text)
+    clip = load_clip(other)
+    got = clip.smap.mapping
+    assert (got["spine"], got["neck"], got["head"]) == ("Spine", "Chest", "Head")
+    assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
+    _, lib = small_library
+    assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content
+
+
+@pytest.mark.parametrize(
     ("name", "old"),
     [
         ("walk_chimpira_001", "single frames of the hips"),

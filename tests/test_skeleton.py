@@ -316,6 +316,26 @@ def test_head_by_structure_at_the_end_of_the_neck():
     assert (got["neck"], got["head"], got["spine"]) == ("neck", "cranium", "chest")
 
 
+def test_no_neck_joint_the_chest_is_the_neck_and_the_spine_below_it():
+    arms_and_legs = (
+        limbs("Left", ["{s}Arm", "{s}ForeArm", "{s}Hand"], "Chest")
+        + limbs("Right", ["{s}Arm", "{s}ForeArm", "{s}Hand"], "Chest")
+        + limbs("Left", ["{s}UpLeg", "{s}Leg", "{s}Foot"], "Hips")
+        + limbs("Right", ["{s}UpLeg", "{s}Leg", "{s}Foot"], "Hips")
+    )
+    trunk = [("Hips", None), ("Spine", "Hips"), ("Chest", "Spine"), ("Head", "Chest")]
+    got = map_skeleton(*tree(trunk + arms_and_legs)).mapping
+    assert (got["root"], got["spine"], got["neck"], got["head"]) == (
+        "Hips",
+        "Spine",
+        "Chest",
+        "Head",
+    )
+    # with no joint between the hips and the chest there is none for the spine: said so
+    with pytest.raises(SkeletonError, match="no joint found for spine"):
+        map_skeleton(*tree([("Hips", None), ("Chest", "Hips"), ("Head", "Chest")] + arms_and_legs))
+
+
 def test_unmappable_skeleton_lists_missing_and_seen():
     names, parents = tree([("body", None), ("arm_thing", "body"), ("Head", "body")])
     with pytest.raises(SkeletonError) as info:
