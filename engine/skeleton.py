@@ -16,7 +16,8 @@ Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis and Blend
 joint, such as Motive's asset name ``Skeleton1_``, is read past)
 and by structure where names leave a choice (spine = the joint where neck and
 both arms meet; where the head hangs straight from it, that joint is the neck and
-the spine is the one below it) or say nothing (neck and head: the chain leaving the arms'
+the spine is the one below it; where the neck ends the chain, its End Site the
+head, the head is read at the neck's joint and the neck below it) or say nothing (neck and head: the chain leaving the arms'
 meeting point towards neither arm), or given explicitly by a JSON mapping file
 ``{"root": "Hips", "spine": "Chest", ...}``.
 """
@@ -306,6 +307,12 @@ def map_skeleton(
         found["neck"] = int(parents[found["head"]])
     if not ("neck" in found and "head" in found):
         _neck_and_head_by_structure(found, parents)
+    neck = found.get("neck")
+    given = bool(mapping) and "neck" in mapping
+    if "head" not in found and neck is not None and parents[neck] >= 0 and not given:
+        # the neck ends its chain, the head only its End Site: the head read at the
+        # neck's joint, the neck at the joint below (and the spine below that)
+        found["head"], found["neck"] = neck, int(parents[neck])
 
     if "root" not in found:
         options = [j for j in candidates(None, _CENTRE_BASES["root"])]

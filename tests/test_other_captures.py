@@ -15,6 +15,7 @@ import pytest
 from test_kinematics import rewrite
 
 from engine import load_bvh, load_clip
+from engine.bvh import parse_hierarchy
 from engine.clip import clip_features
 from engine.errors import SkeletonError
 from engine.features import PartitionScheme, space_codes
@@ -137,6 +138,56 @@ def test_a_skeleton_with_no_neck_joint_is_read_and_recognised(
     clip = load_clip(other)
     got = clip.smap.mapping
     assert (got["spine"], got["neck"], got["head"]) == ("Spine", "Chest", "Head")
+    assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
+    _, lib = small_library
+    assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content
+
+
+def without_head_joint(text: str) -> str:
+    """The BVH text with its joint Head taken out: an End Site of the neck where it was,
+    and its channels dropped from every motion row."""
+    h, _ = parse_hierarchy(text)
+    k = list(h.names).index("Head")
+    first, count = int(h.channel_start[k]), len(h.channels[k])
+    lines = text.split("\n")
+    at = next(i for i, line in enumerate(lines) if line.strip() == "JOINT Head")
+    depth, end = 0, at + 1
+    for end in range(at + 1, len(lines)):  # the Head block's closing brace
+        depth += lines[end].count("{") - lines[end].count("}")
+        if depth == 0:
+            break
+    pad = lines[at][: len(lines[at]) - len(lines[at].lstrip())]
+    site = [
+        f"{pad}End Site",
+        f"{pad}{{",
+        f"{pad}\tOFFSET {' '.join(map(str, h.offsets[k]))}",
+        f"{pad}}}",
+    ]
+    lines[at : end + 1] = site
+    motion = next(i for i, line in enumerate(lines) if line.startswith("MOTION"))
+    for i in range(motion + 3, len(lines)):
+        values = lines[i].split()
+        if values:
+            lines[i] = " ".join(values[:first] + values[first + count :])
+    return "\n".join(lines)
+
+
+@pytest.mark.parametrize(
+    ("name", "content"), [("walk_masculine_001", "walk"), ("run_masculine_002", "run")]
+)
+def test_a_skeleton_whose_neck_ends_in_an_end_site_is_read_and_recognised(
+    name, content, tmp_path, small_library, data_dir
+):
+    """No head joint, the head only the neck's End Site: the head read at the neck's joint,
+    the neck at the chest and the spine below it."""
+    with gzip.open(DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz", "rt") as f:
+        text = without_head_joint(f.read())
+    other = tmp_path / f"{name}_no_head.bvh"
+    other.write_text(text)
+    clip = load_clip(other)
+    assert "Head" not in clip.motion.names
+    got = clip.smap.mapping
+    assert (got["spine"], got["neck"], got["head"]) == ("Spine", "Chest", "Neck")
     assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
     _, lib = small_library
     assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content

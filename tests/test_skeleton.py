@@ -316,7 +316,7 @@ def test_head_by_structure_at_the_end_of_the_neck():
     assert (got["neck"], got["head"], got["spine"]) == ("neck", "cranium", "chest")
 
 
-def test_no_neck_joint_the_chest_is_the_neck_and_the_spine_below_it():
+def test_no_neck_or_no_head_joint_the_trunk_read_one_joint_lower():
     arms_and_legs = (
         limbs("Left", ["{s}Arm", "{s}ForeArm", "{s}Hand"], "Chest")
         + limbs("Right", ["{s}Arm", "{s}ForeArm", "{s}Hand"], "Chest")
@@ -334,6 +334,13 @@ def test_no_neck_joint_the_chest_is_the_neck_and_the_spine_below_it():
     # with no joint between the hips and the chest there is none for the spine: said so
     with pytest.raises(SkeletonError, match="no joint found for spine"):
         map_skeleton(*tree([("Hips", None), ("Chest", "Hips"), ("Head", "Chest")] + arms_and_legs))
+    # the neck ends the chain (the head only its End Site): the head read at the neck
+    trunk = [("Hips", None), ("Spine", "Hips"), ("Chest", "Spine"), ("Neck", "Chest")]
+    got = map_skeleton(*tree(trunk + arms_and_legs)).mapping
+    assert (got["spine"], got["neck"], got["head"]) == ("Spine", "Chest", "Neck")
+    # unless a mapping file says which the neck is: then there is no head
+    with pytest.raises(SkeletonError, match="no joint found for head"):
+        map_skeleton(*tree(trunk + arms_and_legs), mapping={"neck": "Neck"})
 
 
 def test_unmappable_skeleton_lists_missing_and_seen():
