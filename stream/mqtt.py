@@ -104,6 +104,7 @@ class MqttLink:
         self.publish_dropped = 0
         self.received = 0
         self._out: deque = deque(maxlen=queue)
+        self._sending = 0  # messages taken from the queue whose publish has not returned
         self._wake = asyncio.Event()
         self._labels: dict[str, bytes] = {}
         self._stopping = False
@@ -223,18 +224,22 @@ class MqttLink:
             batch = []
             while self._out and len(batch) < IN_FLIGHT:
                 batch.append(self._out.popleft())
+            self._sending = len(batch)
             try:
                 await asyncio.gather(*(c.publish(t, p, qos=q, retain=r) for t, p, q, r in batch))
             except aiomqtt.MqttError:
                 self._out.extendleft(reversed(batch))  # resent after the reconnect
                 raise
+            finally:
+                self._sending = 0
             self.published += len(batch)
 
     async def flush(self, timeout: float = 2.0) -> None:
-        """Wait (bounded) until the queue is empty while connected."""
+        """Wait (bounded) until every queued message is published while connected: the
+        queue empty, and the batch taken from it sent (else ``offline`` could overtake it)."""
         loop = asyncio.get_running_loop()
         end = loop.time() + timeout
-        while self._out and self.connected.is_set() and loop.time() < end:
+        while (self._out or self._sending) and self.connected.is_set() and loop.time() < end:
             await asyncio.sleep(0.01)
 
     async def stop(self) -> None:

@@ -7,6 +7,7 @@ encoder); what comes out is read as an independent client would.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import threading
@@ -834,3 +835,40 @@ async def test_performers_that_start_together_query_in_turn(demo_lib):
     firsts = sorted(ranges[0][1] for ranges in due.values())
     assert len(set(firsts)) == len(names)  # eight different ticks, not one
     assert firsts[-1] - firsts[0] < hop * fps  # all within one hop of the first
+
+
+async def test_offline_is_published_after_every_event_in_flight(mqtt_broker):
+    """``stop`` waits for the batch the writer has taken from the queue, not only for the
+    queue: a batch in flight when the service stops used to arrive after its ``offline``."""
+    from stream.mqtt import IN_FLIGHT, BrokerAddress, MqttLink
+    from stream.recognizer import Recognizer, StateEvent
+
+    out = "flight/recog/v1"  # the broker is shared: other tests' retained messages stay out
+    got: list = []
+    ready = asyncio.Event()
+    collector = asyncio.create_task(mqtt_collect(mqtt_broker, [f"{out}/#"], got, ready))
+    await asyncio.wait_for(ready.wait(), TIMEOUT)
+    async with Recognizer(None) as rec:
+        link = MqttLink(
+            rec, BrokerAddress.parse(mqtt_broker.url), in_prefix="flight/mocap/v1", out_prefix=out
+        )
+        runner = asyncio.create_task(link.run())
+        await asyncio.wait_for(link.connected.wait(), TIMEOUT)
+        for k in range(IN_FLIGHT):  # one batch: the queue is empty once the writer takes it
+            link.publish(StateEvent(f"p{k}", "lost"))
+        await asyncio.sleep(0)  # the writer takes the batch; its publishes are under way
+        await link.stop()
+        runner.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await runner
+    for _ in range(100):
+        if any(t == f"{out}/$state" and p == b"offline" for t, p, _ in got):
+            break
+        await asyncio.sleep(0.05)
+    await asyncio.sleep(0.2)
+    collector.cancel()
+    # only ours (amqtt's wildcards also hand out other prefixes' retained state)
+    ours = [(t, p) for t, p, _ in got if t.startswith(f"{out}/")]
+    topics = [t for t, p in ours if t != f"{out}/$state" or p == b"offline"]
+    assert sorted(topics[:-1]) == sorted(f"{out}/p{k}/state" for k in range(IN_FLIGHT))
+    assert topics[-1] == f"{out}/$state"
