@@ -35,6 +35,17 @@ from stream.session import SessionSettings
 TIMEOUT = 30  # seconds any single test may wait on the network
 
 
+async def processed(svc) -> dict:
+    """The snapshot once the recognizer has taken every frame that arrived: it takes one a
+    loop turn after the datagram, and the test may look first (every run on Python 3.13)."""
+    for _ in range(int(TIMEOUT / 0.01)):
+        snap = svc.snapshot()
+        if not any(p["queued"] for p in snap["performers"].values()):
+            return snap
+        await asyncio.sleep(0.01)
+    pytest.fail(f"frames still queued after {TIMEOUT} s: {snap['performers']}")
+
+
 @pytest.fixture(scope="module")
 def demo_lib():
     return load_library(demo_library_path())
@@ -97,7 +108,7 @@ async def test_osc_in_labels_and_matches_out_over_osc(demo_lib):
         )
         await sink.close()
         await box.wait_for(lambda: box.of("walker", "knn") and box.of("runner", "knn"))
-        snap = svc.snapshot()
+        snap = await processed(svc)
     await box.wait_for(lambda: ["lost"] in box.of("walker", "state"))
     transport.close()
     assert rule_labels(box, "walker")[-1] == "walk"
@@ -188,7 +199,7 @@ async def test_channels_form_over_osc_and_mqtt(mqtt_broker, demo_lib):
         await osc.close()
         await mq.close()
         await box.wait_for(lambda: rule_labels(box, "ch-mqtt")[-1:] == ["walk"])
-        snap = svc.snapshot()
+        snap = await processed(svc)
     transport.close()
     assert rule_labels(box, "ch-osc")[-1] == "run"
     assert snap["performers"]["ch-osc"]["frames"] == load_clip(sample_path("run-2")).motion.n_frames
@@ -223,7 +234,7 @@ async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_
         for who in ("per-joint", "whole"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
         await asyncio.sleep(0.2)
-        snap = svc.snapshot()
+        snap = await processed(svc)
     transport.close()
     assert rule_labels(box, "per-joint") == rule_labels(box, "whole")
     assert snap["performers"]["per-joint"]["frames"] == n + 1
@@ -267,7 +278,7 @@ async def test_a_python_osc_sender_of_design_bundles_is_recognized(demo_lib):
         for who in ("design", "ours"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
         await asyncio.sleep(0.2)
-        snap = svc.snapshot()
+        snap = await processed(svc)
         arrival = svc.recognizer.sessions["arrival"]._last_t
     transport.close()
     assert rule_labels(box, "design") == rule_labels(box, "ours")
@@ -301,7 +312,7 @@ async def test_osc_addresses_take_the_configured_prefixes(demo_lib):
         tx.close()
         await box.wait_for(lambda: rule_labels(box, "walker")[-1:] == ["walk"])
         await asyncio.sleep(0.2)
-        snap = svc.snapshot()
+        snap = await processed(svc)
     transport.close()
     assert snap["performers"]["walker"]["frames"] == load_clip(sample_path("walk")).motion.n_frames
     assert snap["malformed"] == {"address": 1}
@@ -334,7 +345,7 @@ async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
         tx.close()
         await box.wait_for(lambda: rule_labels(box, "mixed")[-1:] == ["run"])
         for _ in range(100):
-            snap = svc.snapshot()
+            snap = await processed(svc)
             if snap["performers"]["mixed"]["frames"] == len(frames):
                 break
             await asyncio.sleep(0.02)
@@ -370,7 +381,7 @@ async def test_a_decoder_bug_costs_one_message_not_its_bundle(demo_lib, monkeypa
             tx.sendto(wire.osc_bundle(bundle), ("127.0.0.1", svc.osc_port))
         tx.close()
         for _ in range(200):
-            snap = svc.snapshot()
+            snap = await processed(svc)
             if snap["performers"].get("fine", {}).get("frames") == 3:
                 break
             await asyncio.sleep(0.01)
@@ -410,7 +421,7 @@ async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(dem
         await sink.close()
         await box.wait_for(lambda: rule_labels(box, "calm")[-1:] == ["walk"])
         await asyncio.sleep(0.2)
-        snap = svc.snapshot()
+        snap = await processed(svc)
     transport.close()
     f = snap["performers"]["flood"]
     assert peak <= 64  # memory bounded by the queue
@@ -454,7 +465,7 @@ async def test_broker_stopped_and_restarted_mid_stream(restartable_broker, demo_
                 break
             await asyncio.sleep(0.05)
         collector.cancel()
-        snap = svc.snapshot()
+        snap = await processed(svc)
     labels = [json.loads(p)["label"] for t, p, r in got if t == "recog/v1/outage/label" and r]
     assert labels[-1:] == ["walk"]  # republished, retained, after the outage
     assert ("recog/v1/$state", b"online", True) in got
@@ -524,7 +535,7 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
         await box.wait_for(
             lambda: box.of("cmu", "knn") and rule_labels(box, "cmu")[-1:] == ["walk"]
         )
-        snap = svc.snapshot()
+        snap = await processed(svc)
     transport.close()
     assert snap["malformed"] == {}
     assert snap["performers"]["cmu"]["frames"] == len(clips[0].frames)
@@ -699,7 +710,7 @@ async def test_a_camera_that_loses_a_hand_is_still_recognized(demo_lib):
         for who in ("whole", "camera"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
         await asyncio.sleep(0.2)
-        snap = svc.snapshot()
+        snap = await processed(svc)
     transport.close()
     camera = snap["performers"]["camera"]
     assert camera["frames"] == clip.motion.n_frames and camera["held"] == len(lost)
@@ -794,7 +805,7 @@ async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, 
                 break
             await asyncio.sleep(0.05)
         await asyncio.sleep(0.2)
-        snap = svc.snapshot()
+        snap = await processed(svc)
     frames = {p: s["frames"] for p, s in snap["performers"].items()}
     assert frames == {f"b{k}": ticks for k in range(performers)}
     assert sum(snap["malformed"].values()) == 1
