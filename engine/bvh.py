@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import logging
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import BvhError
+
+log = logging.getLogger("mocaprec.bvh")
 
 #: Channel names, lower-cased, mapped to (kind, axis): kind 0 = position, 1 = rotation.
 CHANNEL_KINDS = {
@@ -451,9 +454,11 @@ def _row_line(lines: list[bytes], first: int, frame: int) -> int:
 def _parse_rows(
     lines: list[bytes], first: int, n_frames: int, width: int, source: str
 ) -> np.ndarray:
-    """Read ``n_frames`` rows of ``width`` finite numbers starting at line index ``first``.
+    """Read the rows of ``width`` finite numbers starting at line index ``first``: the
+    ``n_frames`` that 'Frames:' says, or more where the file has more (all read, with a
+    warning: Rokoko's exports, among others, write one row more than they count).
 
-    numpy's C reader does the work; when it refuses, or the count is off, a slow
+    numpy's C reader does the work; when it refuses, or there are fewer rows, a slow
     scan finds the line to name in the error.
     """
     body = b"\n".join(lines[first:])
@@ -469,8 +474,18 @@ def _parse_rows(
         values = None
     if values is not None and values.size == 0:
         values = values.reshape(0, width)
-    if values is None or values.shape != (n_frames, width) or not np.isfinite(values).all():
+    if (
+        values is None
+        or values.shape[1:] != (width,)
+        or values.shape[0] < n_frames
+        or not np.isfinite(values).all()
+    ):
         _locate_bad_row(lines, first, n_frames, width, source)
+    if values.shape[0] > n_frames:
+        log.warning(
+            "%s: 'Frames:' says %d, the motion has %d rows: all %d read",
+            source, n_frames, values.shape[0], values.shape[0],
+        )  # fmt: skip
     return values
 
 
@@ -481,10 +496,6 @@ def _locate_bad_row(lines: list[bytes], first: int, n_frames: int, width: int, s
         row = lines[index].split()
         if not row:
             continue
-        if frame == n_frames:
-            raise BvhError(
-                source, index + 1, f"expected {n_frames} frames as 'Frames:' says, found more rows"
-            )
         if len(row) != width:
             raise BvhError(
                 source, index + 1, f"expected {width} values in frame {frame}, found {len(row)}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import logging
 
 import numpy as np
 import pytest
@@ -208,9 +209,10 @@ def broken_cases() -> dict[str, tuple[str, int | None, str]]:
     frames = list(lines)
     frames[motion + 1] = "Frames: many"
     cases["bad frame count"] = ("\n".join(frames), motion + 2, "whole number of frames")
-    more = list(lines)
+    more = list(lines)  # more rows than counted are read, so a bad one there is named too
     more[motion + 1] = "Frames: 200"
-    cases["more rows than Frames"] = ("\n".join(more), first_row + 201, "expected 200 frames")
+    more[first_row + 210] = more[first_row + 210].replace(" ", " x ", 1)
+    cases["a bad row past the counted ones"] = ("\n".join(more), first_row + 211, "in frame 210")
     offset = list(lines)
     j = next(k for k, ln in enumerate(offset) if "OFFSET" in ln)
     offset[j] = "\tOFFSET 0.0 0.0"
@@ -251,6 +253,29 @@ def test_broken_file_names_file_line_and_expectation(name, tmp_path, data_dir):
         assert str(err).startswith(f"{path}:{line}: ")
     else:
         assert str(err).startswith(f"{path}")
+
+
+def test_more_rows_than_frames_says_are_read_with_a_warning(tmp_path, data_dir, caplog):
+    """Rokoko's BVH exports (among others) count one row fewer than they write."""
+    src = DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz"
+    whole = load_bvh(src)
+    lines = gzip.decompress(src.read_bytes()).decode().split("\n")
+    at = next(k for k, ln in enumerate(lines) if ln.startswith("Frames:"))
+    lines[at] = f"Frames: {whole.n_frames - 1}"
+    path = tmp_path / "one-more.bvh"
+    path.write_text("\n".join(lines))
+    with caplog.at_level(logging.WARNING, logger="mocaprec.bvh"):
+        m = load_bvh(path)
+    assert m.n_frames == whole.n_frames
+    np.testing.assert_array_equal(m.channels, whole.channels)
+    assert f"{path}: 'Frames:' says {whole.n_frames - 1}, the motion has {whole.n_frames} rows" in (
+        caplog.text
+    )
+    # fewer rows than it says is a truncated file, as before
+    lines[at] = f"Frames: {whole.n_frames + 1}"
+    path.write_text("\n".join(lines))
+    with pytest.raises(BvhError, match="truncated motion"):
+        load_bvh(path)
 
 
 def test_broken_gzip_and_missing_file(tmp_path):
