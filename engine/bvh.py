@@ -300,10 +300,15 @@ def _parse_channels(words: list[str], tk: _Tokens, line: int, name: str) -> tupl
 
 
 def _as_bytes(data: bytes | str) -> bytes:
-    """The text as bytes, without the byte order mark some Windows tools write first."""
+    """The text as bytes, without the byte order mark some Windows tools write first, and
+    with newlines for the lone carriage returns of classic Mac OS line ends."""
     if isinstance(data, str):
         data = data.encode("utf-8")
-    return data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    if b"\n" not in data and b"\r" in data:  # a file with newlines: a scan to its first
+        data = data.replace(b"\r", b"\n")
+    return data
 
 
 def parse_hierarchy(data: bytes | str, source: str = "<hierarchy>") -> tuple[Hierarchy, int | None]:

@@ -104,7 +104,7 @@ def test_grammar_variations_and_hand_computed_positions():
     )
 
 
-def test_zero_frames_and_windows_line_endings(tmp_path, data_dir):
+def test_zero_frames_and_windows_and_mac_line_endings(tmp_path, data_dir):
     text = walk_text()
     empty = text.split("MOTION")[0] + "MOTION\nFrames: 0\nFrame Time: 0.0333333\n"
     m = parse_bvh(empty, "empty-motion")
@@ -112,6 +112,9 @@ def test_zero_frames_and_windows_line_endings(tmp_path, data_dir):
     crlf = tmp_path / "crlf.bvh"
     crlf.write_bytes(text.replace("\n", "\r\n").encode())
     np.testing.assert_array_equal(load_bvh(crlf).positions, load_bvh(WALK).positions)
+    cr = tmp_path / "cr.bvh"  # classic Mac OS line ends
+    cr.write_bytes(text.replace("\n", "\r").encode())
+    np.testing.assert_array_equal(load_bvh(cr).positions, load_bvh(WALK).positions)
 
 
 def test_a_byte_order_mark_and_tabs_in_the_motion_header_are_read(tmp_path):
