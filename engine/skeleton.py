@@ -17,9 +17,9 @@ joint, such as Motive's asset name ``Skeleton1_``, is read past)
 and by structure where names leave a choice (spine = the joint where neck and
 both arms meet; where the head hangs straight from it, that joint is the neck and
 the spine is the one below it; where the neck ends the chain, its End Site the
-head, the head is read at the neck's joint and the neck below it) or say nothing (neck and head: the chain leaving the arms'
-meeting point towards neither arm), or given explicitly by a JSON mapping file
-``{"root": "Hips", "spine": "Chest", ...}``.
+head, the head is read at the neck's joint and the neck below it) or say nothing
+(neck and head: the chain leaving the arms' meeting point towards neither arm),
+or given explicitly by a JSON mapping file ``{"root": "Hips", "spine": "Chest", ...}``.
 """
 
 from __future__ import annotations
