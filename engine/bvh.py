@@ -13,7 +13,9 @@ Bandai Namco, CMU's converters)::
 Any number of channels per joint (each of X/Y/Z position and X/Y/Z rotation at
 most once, in any order) and several ROOTs are accepted; names may contain
 spaces ("Bip01 L Thigh"). Every problem is a :class:`~engine.errors.BvhError`
-naming the file, the line and what was expected there.
+naming the file, the line and what was expected there. More rows than ``<n>``
+are all read, with a warning (Rokoko's exports write one more); CRLF and lone-CR
+line ends read as newlines.
 """
 
 from __future__ import annotations
