@@ -97,6 +97,26 @@ def test_readme_command_runs(command, workdir, data_dir):
         import json
 
         json.loads(done.stdout)
+    if args[0] == "eval":
+        assert_eval_figures(done.stdout)
+
+
+def assert_eval_figures(out: str) -> None:
+    """The README's figures of its `mocaprec eval` command are those the command prints."""
+    text = " ".join(README.split())
+    said = re.search(
+        r"walk precision ([\d.]+) and recall ([\d.]+), run \(dashes counted as runs\) ([\d.]+) "
+        r"and ([\d.]+), accuracy ([\d.]+) \(the vote alone ([\d.]+)\) over the (\d+) walks, "
+        r"runs and dashes\..*? Of its (\d+) clips of contents the library has not .*?, none said",
+        text,
+    )
+    assert said, "the README's eval figures moved: update this test"
+    walk_p, walk_r, run_p, run_r, accuracy, vote, queries, others = said.groups()
+    rows = {m[0]: m[1:] for m in re.findall(r"^  (\w+) +(\d+) +([\d.]+) +([\d.]+) ", out, re.M)}
+    assert rows["walk"][1:] == (walk_p, walk_r) and rows["run"][1:] == (run_p, run_r), out
+    assert int(rows["walk"][0]) + int(rows["run"][0]) == int(queries)
+    assert f"accuracy {accuracy} (the vote alone {vote})" in out
+    assert f"{others} queries of labels the library has not" in out and ": 0 said unknown" in out
 
 
 def test_readme_live_session_runs(workdir):
