@@ -4,8 +4,8 @@ Run from the project root::
 
     python benchmarks/eval_captures.py       # table, and benchmarks/results/eval_captures.json
 
-The dataset-1 walks, runs and dashes (other performers, 13 other styles; a dash
-counts as a run) against a library of every second dataset-2 clip, as
+The dataset-1 walks (walk-left and walk-right too), runs and dashes (other
+performers, 13 other styles; a dash counts as a run) against a library of every second dataset-2 clip, as
 ``eval_retrieval.py``'s other performers, each query also:
 
 * mirrored: one horizontal axis the other way (a left-handed capture; the same
@@ -38,6 +38,7 @@ import csv
 import dataclasses
 import logging
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -183,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
                             session.push(i / clip.body.fps, i, frame)
                         cell = table[name][live]
                         cell["label"] += session.label == want
+                        by = cell.setdefault("right_by_content", {})
+                        by[r["content"]] = by.get(r["content"], 0) + (session.label == want)
                         if session.label != want:
                             cell["wrong"][session.label] = cell["wrong"].get(session.label, 0) + 1
                         cell["changed"] += bool(
@@ -195,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
                 cell["label"] += res.label == want
                 cell["rules"] += clip_label(clip.codes, fps, eps) == want
                 cell["changed"] += clip.sides_swapped or clip.in_place
+                by = cell.setdefault("right_by_content", {})
+                by[r["content"]] = by.get(r["content"], 0) + (res.label == want)
                 if res.label != want:
                     cell["wrong"][res.label] = cell["wrong"].get(res.label, 0) + 1
     n = len(queries)
@@ -204,7 +209,19 @@ def main(argv: list[str] | None = None) -> int:
         for read, c in table[v].items():
             rules = f"{c['rules']:>8} / {n}" if not read.startswith("live") else f"{'':>13}"
             print(f"{v:<20} {read:<12} {c['label']:>8} / {n} {rules} {c['changed']:>9}")
-    write_results(args.out, {"queries": n, "library_clips": len(lib), "variants": table})
+    each = dict(sorted(Counter(r["content"] for r in queries).items()))
+    print(
+        "right by content, file by mocaprec (of "
+        + ", ".join(f"{k} {v}" for k, v in each.items())
+        + "):"
+    )
+    for v in VARIANTS:
+        by = table[v]["mocaprec"]["right_by_content"]
+        print(f"  {v:<20} " + ", ".join(f"{k} {by.get(k, 0)}" for k in each))
+    write_results(
+        args.out,
+        {"queries": n, "queries_by_content": each, "library_clips": len(lib), "variants": table},
+    )
     return 0
 
 

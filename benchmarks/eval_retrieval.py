@@ -17,7 +17,8 @@ clips of the other, in both directions.
   positions in the body frame (leg lengths), on a subset of the queries (it
   is slow); the cascade on the same subset beside it. Also the semantic
   rules' precision and recall for walk and run. Also other performers: the
-  dataset-1 walks, runs and dashes (13 other styles) against a library of
+  dataset-1 walks (walk-left and walk-right too), runs and dashes (13 other
+  styles) against a library of
   every second dataset-2 clip, as captured and with camera-like jitter
   (``JITTERS`` leg lengths of Gaussian noise on every coordinate). Every mode is given the
   query's rule label (an activity the rules see overrules a kNN label of another
@@ -288,8 +289,11 @@ def timing_table(args, rng) -> dict:
     return table
 
 
-#: dataset-1 contents that are a dataset-2 content under another name
-OTHER_PERFORMERS = {"walk": "walk", "run": "run", "dash": "run"}
+#: dataset-1 contents that are a dataset-2 content under another name: walk-left and
+#: walk-right are walks facing 45-81 degrees left or right of the same style's walk in the
+#: room, forward in the body frame (README, "Commands": `mocaprec eval`)
+OTHER_PERFORMERS = {"walk": "walk", "walk-left": "walk", "walk-right": "walk", "run": "run",
+                    "dash": "run"}  # fmt: skip
 #: the capture jitters put on the other performers' clips, leg lengths (each coordinate of
 #: every joint in every frame, Gaussian): 2 and 4 cm on the Bandai clips' 80-cm legs
 JITTERS = (0.025, 0.05)
@@ -302,8 +306,8 @@ HEADINGS = {
 
 
 def other_performers(args) -> dict:
-    """Dataset-1 (other performers, 13 other styles) walks, runs and dashes against a library
-    of every second dataset-2 clip: the label, and the nearest clips' vote alone; also with
+    """Dataset-1 (other performers, 13 other styles) walks, runs and dashes (``OTHER_PERFORMERS``)
+    against a library of every second dataset-2 clip: the label, and the vote alone; also with
     ``JITTERS``, and the same with a library and codes of each of ``HEADINGS`` (the root
     heading from the hips alone, from single frames), on the same noise."""
     with open(DATA / "manifest.csv", newline="") as fh:
