@@ -18,7 +18,8 @@ golden ratio's steps over the hop: :data:`PHASE_STEP`), so that performers who
 start together, as the actors of one capture system do, do not all come due in
 one tick every hop, queued behind each other in the worker. Every event stream
 (:meth:`events`) has its own bounded queue; a consumer that falls behind loses
-its oldest events, counted.
+its oldest events, counted. A performer silent past the timeout is lost; the
+snapshot keeps the counters of the last :data:`MAX_LOST` lost ones.
 """
 
 from __future__ import annotations
@@ -71,6 +72,10 @@ _STANDING = np.array(
     dtype=np.float64,
 )  # fmt: skip
 PERCENTILES = (50, 90, 99)
+#: lost performers whose counters the snapshot keeps (``label: "lost"``); past it the
+#: longest lost one's counters and empty queue go (up to 2,000 query times each, ~64 kB):
+#: a service that sees ever new performer names over its life stays bounded
+MAX_LOST = 1000
 
 
 @dataclass(frozen=True)
@@ -241,6 +246,7 @@ class Recognizer:
         self.sessions: dict[str, Session] = {}
         self._started = 0  # sessions made: the next one's window phase
         self.stats: dict[str, PerformerStats] = {}
+        self._lost: dict[str, None] = {}  # lost performers, longest lost first (MAX_LOST)
         self.malformed: Counter = Counter()
         self._event_queue = event_queue
         self._queues: dict[str, deque] = {}
@@ -431,6 +437,7 @@ class Recognizer:
         if phase >= self.settings.hop:  # a product that rounded up to the hop: the same slot
             phase = 0.0
         self._started += 1
+        self._lost.pop(p, None)
         s = self.sessions[p] = Session(
             p, self.settings, self.scheme, self.rules, phase=phase, **kwargs
         )
@@ -532,6 +539,21 @@ class Recognizer:
         self._last_seen.pop(p, None)
         if self.sessions.pop(p, None) is not None:
             self._emit(StateEvent(p, "lost"))
+            self._lost[p] = None
+            self._forget_lost()
+
+    def _forget_lost(self) -> None:
+        """Past :data:`MAX_LOST` lost performers, the longest lost ones' counters, queues and
+        log times go. Their announced hierarchies stay (a few kB each): a sender that comes
+        back may not announce it again (a retained MQTT message is delivered once)."""
+        while len(self._lost) > MAX_LOST:
+            p = next(iter(self._lost))
+            del self._lost[p]
+            if self._queues.get(p):  # frames came in since: about to be active again
+                continue
+            self._queues.pop(p, None)
+            self.stats.pop(p, None)
+            self._log_times.pop(f"lost_joint {p}", None)
 
     # -- reporting ------------------------------------------------------------------------
 

@@ -514,6 +514,51 @@ async def test_a_silent_performer_is_lost_and_comes_back_active():
     assert states == ["active", "lost", "active", "lost"]  # the last one at shutdown
 
 
+async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypatch):
+    """A service that sees ever new performer names keeps the counters of the last MAX_LOST
+    lost ones only; one forgotten that comes back starts afresh, one kept goes on counting."""
+    from stream import recognizer
+
+    monkeypatch.setattr(recognizer, "MAX_LOST", 3)
+    frames = load_clip(sample_path("run")).model_positions * 0.01
+    async with recognizer.Recognizer(None, SessionSettings(timeout=0.5)) as rec:
+        for k in range(6):  # lost in this order: p0 first
+            for i in range(5):
+                rec.feed(wire.Frame(f"p{k}", i / 30, i, frames[i]))
+            await asyncio.sleep(0.02)
+        for _ in range(200):
+            await asyncio.sleep(0.05)
+            if not rec.sessions:
+                break
+        snap = rec.snapshot()["performers"]
+        assert sorted(snap) == ["p3", "p4", "p5"]
+        assert {v["label"] for v in snap.values()} == {"lost"}
+        assert not {"p0", "p1", "p2"} & (set(rec._queues) | set(rec.stats))
+        for name in ("p0", "p5"):
+            for i in range(5, 10):
+                rec.feed(wire.Frame(name, i / 30 + 5.0, i, frames[i]))
+        await asyncio.sleep(0.1)
+        snap = rec.snapshot()["performers"]
+        assert snap["p0"]["frames_in"] == 5 and snap["p5"]["frames_in"] == 10
+        assert sorted(snap) == ["p0", "p3", "p4", "p5"]  # p0 active again, not lost
+        for k in (6, 7, 8):  # three more lost while p0 and p5 go on: the active are not forgotten
+            rec.feed(wire.Frame(f"p{k}", 0.0, 0, frames[0]))
+        for _ in range(100):
+            await asyncio.sleep(0.01)
+            if {"p6", "p7", "p8"} <= set(rec.sessions):
+                break
+        i = 10
+        while {"p6", "p7", "p8"} & set(rec.sessions) and i < 300:
+            for name in ("p0", "p5"):
+                rec.feed(wire.Frame(name, i / 30 + 5.0, i, frames[i % len(frames)]))
+            i += 1
+            await asyncio.sleep(0.05)  # far within the timeout: p0 and p5 stay active
+        snap = rec.snapshot()["performers"]
+        assert sorted(snap) == ["p0", "p5", "p6", "p7", "p8"]
+        assert snap["p0"]["frames_in"] == i - 5 and snap["p5"]["frames_in"] == i
+        assert snap["p0"]["label"] != "lost" and snap["p6"]["label"] == "lost"
+
+
 @pytest.mark.parametrize("form", ["positions", "channels"])
 async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, demo_lib):
     """CMU names, metres, ZYX rotations, 120 fps: the live path must not notice."""
