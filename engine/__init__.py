@@ -22,6 +22,7 @@ from engine.skeleton import (
     leg_length_from_offsets,
     leg_length_from_positions,
     load_mapping,
+    map_hierarchy,
     map_skeleton,
 )
 
@@ -53,6 +54,7 @@ __all__ = [
     "load_bvh",
     "load_clip",
     "load_mapping",
+    "map_hierarchy",
     "map_skeleton",
     "parse_bvh",
     "parse_hierarchy",

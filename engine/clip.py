@@ -25,7 +25,7 @@ from engine.skeleton import (
     leg_length_from_offsets,
     leg_length_from_positions,
     load_mapping,
-    map_skeleton,
+    map_hierarchy,
 )
 
 log = logging.getLogger("mocaprec.clip")
@@ -75,15 +75,20 @@ def clip_features(
         mapping = load_mapping(mapping)
     h = motion.hierarchy
     try:
-        smap = map_skeleton(motion.names, h.joint_parents(), mapping)
+        smap = map_hierarchy(h.names, h.parents, h.is_end_site, mapping)
     except SkeletonError as exc:
         raise SkeletonError(f"{motion.source}: {exc}") from None
-    model = smap.model_positions(motion.positions)
+    # the head read at an End Site: every node's position (the joints' alone otherwise)
+    positions = motion.end_site_positions() if smap.nodes else motion.positions
+    model = smap.model_positions(positions)
     if up is None:
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
     try:
-        scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
+        if smap.nodes:
+            scale = leg_length_from_offsets(h.offsets, h.parents, smap)
+        else:
+            scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
     except SkeletonError as exc:
         # OFFSETs of zero, the bones in position channels (some exporters write every joint
         # with six channels): the posed frames have the legs
@@ -102,7 +107,7 @@ def clip_features(
             motion.source,
         )
         smap = smap.with_sides_swapped()
-        model = smap.model_positions(motion.positions)
+        model = smap.model_positions(positions)
     in_place = not as_captured and captured_in_place(model, up_vec, scale, motion.fps)
     if in_place:
         log.warning(

@@ -344,7 +344,8 @@ class OnlineKeyspaces:
 class OnlineChannels:
     """Online features from BVH channel rows: forward kinematics per frame, then keyspaces.
 
-    ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model.
+    ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model
+    (:func:`engine.skeleton.map_hierarchy`).
     """
 
     def __init__(
@@ -368,5 +369,7 @@ class OnlineChannels:
             raise ValueError(
                 f"a channel row must have {self._layout.n_channels} values, got {row.shape[1]}"
             )
-        positions = forward_kinematics(self.hierarchy, row, layout=self._layout)
+        positions = forward_kinematics(
+            self.hierarchy, row, end_sites=self.smap.nodes, layout=self._layout
+        )
         return self.keyspaces.push(positions[0, self._model])

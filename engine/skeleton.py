@@ -16,7 +16,9 @@ Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis and Blend
 joint, such as Motive's asset name ``Skeleton1_``, is read past)
 and by structure where names leave a choice (spine = the joint where neck and
 both arms meet; where the head hangs straight from it, that joint is the neck and
-the spine is the one below it; where the neck ends the chain, its End Site the
+the spine is the one below it, or where there is none but the root, that joint is
+the spine, the head joint the neck and the head its End Site (:func:`map_hierarchy`);
+where the neck ends the chain, its End Site the
 head, the head is read at the neck's joint and the neck below it) or say nothing
 (neck and head: the chain leaving the arms' meeting point towards neither arm),
 or given explicitly by a JSON mapping file ``{"root": "Hips", "spine": "Chest", ...}``.
@@ -144,11 +146,15 @@ class SkeletonMap:
 
     ``indices[k]`` is the index, among the source joints (file order, end
     sites excluded), of model joint ``MODEL_JOINTS[k]``; ``source_names`` are
-    all source joint names.
+    all source joint names. With ``nodes`` (:func:`map_hierarchy`: the head read
+    at an End Site) both count every node of the hierarchy, End Sites included
+    (named ``<parent>_end``), and positions are those of every node
+    (``forward_kinematics(..., end_sites=True)``).
     """
 
     indices: tuple[int, ...]
     source_names: tuple[str, ...]
+    nodes: bool = False
 
     def __post_init__(self) -> None:
         if len(self.indices) != N_MODEL:
@@ -165,7 +171,7 @@ class SkeletonMap:
 
     def with_sides_swapped(self) -> SkeletonMap:
         """The same joints with left and right exchanged (``l_hand`` takes ``r_hand``'s joint)."""
-        return SkeletonMap(tuple(self.indices[k] for k in MIRROR), self.source_names)
+        return SkeletonMap(tuple(self.indices[k] for k in MIRROR), self.source_names, self.nodes)
 
 
 def _ancestors(index: int, parents: np.ndarray) -> list[int]:
@@ -360,6 +366,62 @@ def map_skeleton(
     return SkeletonMap(tuple(found[m] for m in MODEL_JOINTS), names)
 
 
+def map_hierarchy(
+    names: Sequence[str],
+    parents: Sequence[int] | np.ndarray,
+    is_end_site: Sequence[bool] | np.ndarray,
+    mapping: Mapping[str, str] | None = None,
+) -> SkeletonMap:
+    """:func:`map_skeleton` of a hierarchy's joints (``names``, ``parents`` and
+    ``is_end_site`` per node, End Sites included, as :class:`engine.bvh.Hierarchy` has them).
+
+    Where that finds no joint for the spine because the head and both arms hang from one
+    trunk joint with no joint below it but the root's (no chest or neck joint, as in
+    simplified and older mocap skeletons), and the head joint ends in an End Site: that
+    joint is the spine, the head joint the neck, and the head is read at its End Site;
+    the map then counts nodes (``SkeletonMap.nodes``). Not where a mapping names the
+    spine, neck or head.
+    """
+    names = tuple(names)
+    parents = np.asarray(parents, dtype=np.int64)
+    end = np.asarray(is_end_site, dtype=bool)
+    joints = np.flatnonzero(~end)
+    as_joint = np.full(len(names), -1, dtype=np.int64)
+    as_joint[joints] = np.arange(len(joints))
+    joint_parents = np.where(parents[joints] >= 0, as_joint[np.maximum(parents[joints], 0)], -1)
+    try:
+        return map_skeleton([names[j] for j in joints], joint_parents, mapping)
+    except SkeletonError as exc:
+        failed = exc
+    if mapping and {"spine", "neck", "head"} & set(mapping):
+        raise failed
+    prefix = _shared_prefix([names[j] for j in joints])
+    heads = sorted(
+        (_depth(int(j), parents), int(j))
+        for j in joints
+        if any(
+            s is None and b in _CENTRE_BASES["head"] for s, b in _splits(names[j][len(prefix) :])
+        )
+    )
+    if not heads:
+        raise failed
+    head = heads[0][1]
+    children = np.flatnonzero(parents == head)
+    trunk = int(parents[head])
+    if len(children) != 1 or not end[children[0]] or trunk < 0 or parents[trunk] < 0:
+        raise failed
+    given = {**(mapping or {}), "spine": names[trunk], "neck": names[head]}
+    given["head"] = names[int(children[0])]
+    try:
+        smap = map_skeleton(names, parents, given)
+    except SkeletonError:
+        raise failed from None
+    shoulders = [smap.indices[MODEL_INDEX[k]] for k in ("l_shoulder", "r_shoulder")]
+    if _common_ancestor(shoulders, parents) != trunk or any(end[i] for i in smap.indices[4:]):
+        raise failed  # the arms meet elsewhere, or a limb was read at an End Site
+    return SkeletonMap(smap.indices, smap.source_names, nodes=True)
+
+
 def load_mapping(path: str | Path) -> dict[str, str]:
     """Read a JSON mapping file ``{model joint: source joint name}``."""
     path = Path(path)
@@ -520,7 +582,8 @@ def knees_bend_backwards(model_positions: np.ndarray, up: np.ndarray, scale: flo
 def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: SkeletonMap) -> float:
     """Body scale: hip→knee→foot bone length along the source chain, mean of both legs (file units).
 
-    ``offsets`` and ``parents`` are per source joint (end sites excluded).
+    ``offsets`` and ``parents`` are per source joint (end sites excluded), or per node
+    where ``smap.nodes``.
     """
     lengths = []
     for side in ("l", "r"):

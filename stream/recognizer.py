@@ -45,7 +45,7 @@ from engine.library import Library
 from engine.retrieval import default_mode, query
 from engine.root_motion import RootTravel
 from engine.semantics import RuleSettings, query_rule
-from engine.skeleton import N_MODEL, leg_length_from_offsets, map_skeleton
+from engine.skeleton import N_MODEL, leg_length_from_offsets, map_hierarchy
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
@@ -124,13 +124,14 @@ class _Channels:
         self.text = text
         self.hierarchy, _ = parse_hierarchy(text, f"hierarchy of {performer}")
         h = self.hierarchy
-        self.smap = map_skeleton(h.joint_names, h.joint_parents())
+        self.smap = map_hierarchy(h.names, h.parents, h.is_end_site)
         self.layout = layout_of(h)
         self.indices = list(self.smap.indices)
+        offsets, parents = (
+            (h.offsets, h.parents) if self.smap.nodes else (h.joint_offsets(), h.joint_parents())
+        )
         try:
-            self.scale: float | None = leg_length_from_offsets(
-                h.joint_offsets(), h.joint_parents(), self.smap
-            )
+            self.scale: float | None = leg_length_from_offsets(offsets, parents, self.smap)
         except SkeletonError:
             self.scale = None  # OFFSETs of zero (bones in position channels): from the frames
 
@@ -140,7 +141,9 @@ class _Channels:
                 f"a channel row of this hierarchy has {self.layout.n_channels} values, got {values.size}"
             )
         with np.errstate(over="ignore", invalid="ignore"):  # checked just below
-            pos = forward_kinematics(self.hierarchy, values.reshape(1, -1), layout=self.layout)
+            pos = forward_kinematics(
+                self.hierarchy, values.reshape(1, -1), end_sites=self.smap.nodes, layout=self.layout
+            )
             model = pos[:, self.indices]
             if not (np.abs(model) <= LARGEST).all():
                 raise ValueError(f"these channel values put a joint beyond ±{LARGEST:g}")

@@ -193,6 +193,122 @@ def test_a_skeleton_whose_neck_ends_in_an_end_site_is_read_and_recognised(
     assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content
 
 
+#: (new joint, its parent, the Bandai joint it stands at): one trunk joint where the head
+#: and both arms hang (no chest or neck joint), as in simplified and older mocap skeletons
+ONE_TRUNK = (
+    ("Hips", None, "Hips"), ("Spine", "Hips", "Chest"), ("Head", "Spine", "Neck"),
+    ("LeftShoulder", "Spine", "Shoulder_L"), ("LeftArm", "LeftShoulder", "UpperArm_L"),
+    ("LeftForeArm", "LeftArm", "LowerArm_L"), ("LeftHand", "LeftForeArm", "Hand_L"),
+    ("RightShoulder", "Spine", "Shoulder_R"), ("RightArm", "RightShoulder", "UpperArm_R"),
+    ("RightForeArm", "RightArm", "LowerArm_R"), ("RightHand", "RightForeArm", "Hand_R"),
+    ("LeftUpLeg", "Hips", "UpperLeg_L"), ("LeftLeg", "LeftUpLeg", "LowerLeg_L"),
+    ("LeftFoot", "LeftLeg", "Foot_L"), ("RightUpLeg", "Hips", "UpperLeg_R"),
+    ("RightLeg", "RightUpLeg", "LowerLeg_R"), ("RightFoot", "RightLeg", "Foot_R"),
+)  # fmt: skip
+
+
+def one_trunk_joint(path) -> str:
+    """The clip's motion on a skeleton of one trunk joint (``ONE_TRUNK``): every joint with
+    position channels giving its world position from its parent's, rotations zero; the
+    head joint's End Site a fixed offset above it (the Bandai head's mean offset)."""
+    m = load_bvh(path)
+    pos = m.positions
+    at = {new: m.names.index(old) for new, _, old in ONE_TRUNK}
+    children: dict[str | None, list[str]] = {}
+    for new, parent, _ in ONE_TRUNK:
+        children.setdefault(parent, []).append(new)
+    cols, lines = [], []
+
+    def block(name: str, parent: str | None, depth: int) -> None:
+        pad = "\t" * depth
+        local = pos[:, at[name]] - (pos[:, at[parent]] if parent else 0.0)
+        cols.append(local)
+        lines.append(f"{pad}{'ROOT' if parent is None else 'JOINT'} {name}")
+        lines.append(f"{pad}{{")
+        lines.append(f"{pad}\tOFFSET {' '.join(f'{v:.6f}' for v in local[0])}")
+        lines.append(
+            f"{pad}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"
+        )
+        for child in children.get(name, []):
+            block(child, name, depth + 1)
+        if name not in children:
+            tip = pos[:, m.names.index("Head")] - pos[:, at[name]] if name == "Head" else local
+            lines.append(f"{pad}\tEnd Site")
+            lines.append(f"{pad}\t{{")
+            lines.append(f"{pad}\t\tOFFSET {' '.join(f'{v:.6f}' for v in tip.mean(axis=0))}")
+            lines.append(f"{pad}\t}}")
+        lines.append(f"{pad}}}")
+
+    block("Hips", None, 0)
+    rows = np.concatenate([np.concatenate([c, np.zeros_like(c)], axis=1) for c in cols], axis=1)
+    motion = "\n".join(" ".join(f"{v:.6f}" for v in r) for r in rows)
+    return (
+        "HIERARCHY\n" + "\n".join(lines) + "\nMOTION\n"
+        + f"Frames: {len(rows)}\nFrame Time: {m.frame_time:.7f}\n{motion}\n"
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("name", "content"), [("walk_masculine_001", "walk"), ("run_masculine_002", "run")]
+)
+def test_a_skeleton_of_one_trunk_joint_is_read_and_recognised(
+    name, content, tmp_path, small_library, data_dir
+):
+    """Head and arms hung from one trunk joint, the head joint ending in an End Site: that
+    joint is the spine, the head joint the neck, the head read at its End Site; in a file
+    and live, from the channel rows of the announced hierarchy."""
+    from stream.recognizer import _Channels
+
+    src = DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz"
+    text = one_trunk_joint(src)
+    other = tmp_path / f"{name}_one_trunk.bvh"
+    other.write_text(text)
+    clip = load_clip(other)
+    got = clip.smap.mapping
+    assert (got["root"], got["spine"], got["neck"], got["head"]) == (
+        "Hips",
+        "Spine",
+        "Head",
+        "Head_end",
+    )
+    assert clip.smap.nodes and clip.up_axis == "+y"
+    original = load_clip(src)
+    assert clip.body.scale == pytest.approx(original.body.scale, rel=1e-3)
+    head = MODEL_INDEX["head"]
+    others = [j for j in range(16) if j != head]
+    assert np.mean(clip.codes[:, others] == original.codes[:, others]) > 0.999
+    # the End Site above a head joint that does not nod: the head's codes nearly the same
+    assert np.mean(clip.codes[:, head] == original.codes[:, head]) > 0.95
+    assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
+    _, lib = small_library
+    assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content
+    live = _Channels(text, "p")
+    assert live.smap == clip.smap
+    for i in (0, len(clip.codes) // 2, len(clip.codes) - 1):
+        np.testing.assert_allclose(live.positions(clip.motion.channels[i]), clip.model_positions[i])
+
+
+def test_one_trunk_joint_needs_the_head_to_end_in_an_end_site():
+    """Without the head's End Site (a joint beyond it) or with a mapping that names the
+    spine, the one-trunk-joint reading does not apply, and the error is the joints' own."""
+    from engine.skeleton import map_hierarchy
+
+    h, _ = parse_hierarchy(one_trunk_joint(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz"))
+    smap = map_hierarchy(h.names, h.parents, h.is_end_site)
+    assert smap.nodes and smap.mapping["head"] == "Head_end"
+    joints = list(np.flatnonzero(~h.is_end_site))
+    names = [h.names[j] for j in joints]
+    with pytest.raises(SkeletonError, match="no joint found for spine"):
+        map_hierarchy(names, h.joint_parents(), [False] * len(names))  # no End Sites given
+    with pytest.raises(SkeletonError, match="stands for two model joints"):
+        map_hierarchy(h.names, h.parents, h.is_end_site, {"spine": "Spine"})
+    # a skeleton that maps by its joints keeps its joint indices
+    with gzip.open(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz", "rt") as f:
+        b, _ = parse_hierarchy(f.read())
+    plain = map_hierarchy(b.names, b.parents, b.is_end_site)
+    assert not plain.nodes and plain.source_names == tuple(b.joint_names)
+
+
 @pytest.mark.parametrize(
     ("name", "old"),
     [
