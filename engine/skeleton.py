@@ -10,7 +10,8 @@ Model joints, in the order used everywhere (arrays, JSON, the wire)::
 clavicle; "hip" is the top of the thigh; "spine" is the chest, where neck and
 arms branch off. Source joints are found by name (case-insensitive, for the
 Bandai, Mixamo, CMU, Rokoko, VMC/Unity, VRoid, Unreal, OptiTrack Motive, 3ds Max
-Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis and Blender Rigify conventions: ``Hand_L``, ``LeftHand``,
+Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis, Blender Rigify and the
+BVH format's Biovision sample conventions: ``Hand_L``, ``LeftHand``,
 ``mixamorig:LeftHand``, ``lhand``, ``L_Wrist``, ``Bip01 L Hand``, ``WRIST_LEFT``,
 ``lShldrBend``, ``J_Bip_L_Hand``, ``hand_l``, ``LFArm`` …; a prefix shared by every
 joint, such as Motive's asset name ``Skeleton1_``, is read past)
@@ -73,10 +74,10 @@ MIRROR: tuple[int, ...] = tuple(
 # splits a limb joint into bend and twist joints, the bend being the joint.
 _SIDED_BASES: dict[str, tuple[str, ...]] = {
     "shoulder": ("upperarm", "uparm", "uarm", "arm", "humerus", "shldrbend", "shldr", "shoulder"),
-    "elbow": ("lowerarm", "forearm", "forearmbend", "loarm", "farm", "radius", "elbow"),
+    "elbow": ("lowerarm", "forearm", "forearmbend", "loarm", "lowarm", "farm", "radius", "elbow"),
     "hand": ("wrist", "hand", "palm"),
     "hip": ("upperleg", "upleg", "thigh", "thighbend", "femur", "hip"),
-    "knee": ("lowerleg", "leg", "shin", "calf", "tibia", "loleg", "knee"),
+    "knee": ("lowerleg", "leg", "shin", "calf", "tibia", "loleg", "lowleg", "knee"),
     "foot": ("ankle", "foot"),
 }
 _CENTRE_BASES: dict[str, tuple[str, ...]] = {

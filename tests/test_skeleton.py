@@ -217,6 +217,13 @@ CAT = (  # 3ds Max CAT rigs: the hand is the palm
     + limbs("L", ["{s}Thigh", "{s}Calf", "{s}Ankle", "{s}Digit11Foot"], "Pelvis")
     + limbs("R", ["{s}Thigh", "{s}Calf", "{s}Ankle", "{s}Digit11Foot"], "Pelvis")
 )  # fmt: skip
+BIOVISION = (  # the BVH format description's sample skeleton, as older files name their joints
+    [("Hips", None), ("Chest", "Hips"), ("Neck", "Chest"), ("Head", "Neck")]
+    + limbs("Left", ["{s}Collar", "{s}UpArm", "{s}LowArm", "{s}Hand"], "Chest")
+    + limbs("Right", ["{s}Collar", "{s}UpArm", "{s}LowArm", "{s}Hand"], "Chest")
+    + limbs("Left", ["{s}UpLeg", "{s}LowLeg", "{s}Foot"], "Hips")
+    + limbs("Right", ["{s}UpLeg", "{s}LowLeg", "{s}Foot"], "Hips")
+)  # fmt: skip
 
 
 def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Left", right="Right"):
@@ -278,9 +285,11 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
                        "{s}Calf", "{s}Ankle", "L", "R")),
         (RIGIFY, expected("DEF-", "spine", "spine.003", "spine.004", "spine.006", "upper_arm.{s}", "forearm.{s}",
                           "hand.{s}", "thigh.{s}", "shin.{s}", "foot.{s}", "L", "R")),
+        (BIOVISION, expected("", "Hips", "Chest", "Neck", "Head", "{s}UpArm", "{s}LowArm", "{s}Hand", "{s}UpLeg",
+                             "{s}LowLeg", "{s}Foot")),
     ],
     ids=["mixamo", "cmu-bvh", "cmu-asf", "xsens", "smpl", "kinect-v2", "azure-kinect", "daz", "rokoko",
-         "vmc", "biped", "unreal", "motive", "vroid", "mvn-bvh", "ipi", "cat", "rigify"],
+         "vmc", "biped", "unreal", "motive", "vroid", "mvn-bvh", "ipi", "cat", "rigify", "biovision"],
 )  # fmt: skip
 def test_common_skeleton_conventions(spec, want):
     names, parents = tree(spec)
