@@ -28,7 +28,11 @@ they are in ``stats["rule_matches"]``, the matches stay the nearest of
 all). Which labels are which activity the library learned from what the
 rules call its own clips
 (:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
-is a raised left hand to the rules. The rules measure speed, cadence, turns
+is a raised left hand to the rules. A label of a raised hand needs one: where
+no hand is above its shoulder in any keyspace of the query (and the rules do
+not see a raise), such a label is "unknown" (``stats["no_raised_hand"]``): a
+bow or a guiding gesture, which a library of raised hands and waves has
+nothing for, is otherwise named as its nearest raise. The rules measure speed, cadence, turns
 and which hands are up the same way for every performer, where the nearest
 clips of another performer may be walks of a brisk walker, a turn the other
 way or one hand where there were two (README's results: with and without the
@@ -56,11 +60,12 @@ from engine.dtw import (
     lower_bounds,
 )
 from engine.library import Library
-from engine.semantics import ACTIVITIES
-from engine.skeleton import MODEL_JOINTS, N_MODEL
+from engine.semantics import ACTIVITIES, RAISES
+from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all")
 UNKNOWN = "unknown"
+_HANDS = (MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"])
 
 
 @dataclass(frozen=True)
@@ -140,6 +145,11 @@ class _Distances:
         self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0
         self.calls = 0
+
+    def hand_raised(self) -> bool:
+        """Whether a hand is above its shoulder (its high bit) in some keyspace of the query."""
+        o = self.offsets
+        return any((self.every[o[j] : o[j + 1], 2] == 1.0).any() for j in _HANDS)
 
     # Made when first asked for: the fused cascade, the live service's mode, needs neither,
     # and on short windows a query's Python is a fair share of its time.
@@ -339,6 +349,13 @@ def query(
         else:
             matches_and_ruled = matches
         label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
+        if (
+            library.rule_labels.get(label) in RAISES
+            and rule not in RAISES
+            and not dist.hand_raised()
+        ):
+            stats["no_raised_hand"] = True  # the nearest clips raise a hand; the query never did
+            label, confidence = UNKNOWN, 0.0
     stats.update(
         {
             "dtw_cells": cells,

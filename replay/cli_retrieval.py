@@ -19,6 +19,8 @@ time order, each the object ``--start``/``--end`` of that window gives)::
                tests decided without a DTW), "pruned_by_lower_bound" (exact),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule),
+               "no_raised_hand": true (a raised hand's label, no hand above its shoulder
+               in the query: label "unknown"),
                "no_keyspaces": true (a window shorter than ε: no matches)},
      "sides_swapped": bool, "in_place": bool (how the file was read: see ``inspect``),
      "note": str (only for a query more than twice as long as the library's longest
@@ -504,7 +506,9 @@ def format_query(doc: dict) -> str:
         lines.append("  no keyspaces: the window is shorter than the noise threshold ε")
     if "note" in doc:
         lines.append(f"  note: {doc['note']}")
-    if doc["label"] != doc["knn_label"]:
+    if s.get("no_raised_hand"):
+        lines.append(f"  no hand above its shoulder: nearest clips said {doc['knn_label']}")
+    elif doc["label"] != doc["knn_label"]:
         lines.append(f"  the rules see {doc['rule']}: nearest clips said {doc['knn_label']}")
     if "rule_matches" in s:
         near = ", ".join(f"{m['clip']} {m['distance']:.4f}" for m in s["rule_matches"][:3])

@@ -107,16 +107,17 @@ def assert_eval_figures(out: str) -> None:
     said = re.search(
         r"walk precision ([\d.]+) and recall ([\d.]+), run \(dashes counted as runs\) ([\d.]+) "
         r"and ([\d.]+), accuracy ([\d.]+) \(the vote alone ([\d.]+)\) over the (\d+) walks, "
-        r"runs and dashes\..*? Of its (\d+) clips of contents the library has not .*?, none said",
+        r"runs and dashes\..*? Of its (\d+) clips of contents the library has not .*?, (\d+) said",
         text,
     )
     assert said, "the README's eval figures moved: update this test"
-    walk_p, walk_r, run_p, run_r, accuracy, vote, queries, others = said.groups()
+    walk_p, walk_r, run_p, run_r, accuracy, vote, queries, others, unknown = said.groups()
     rows = {m[0]: m[1:] for m in re.findall(r"^  (\w+) +(\d+) +([\d.]+) +([\d.]+) ", out, re.M)}
     assert rows["walk"][1:] == (walk_p, walk_r) and rows["run"][1:] == (run_p, run_r), out
     assert int(rows["walk"][0]) + int(rows["run"][0]) == int(queries)
     assert f"accuracy {accuracy} (the vote alone {vote})" in out
-    assert f"{others} queries of labels the library has not" in out and ": 0 said unknown" in out
+    assert f"{others} queries of labels the library has not" in out
+    assert f": {unknown} said unknown" in out
 
 
 def test_readme_live_session_runs(workdir):
