@@ -11,6 +11,12 @@ two things far now joins: horizontally faster than the scheme's
 over ``root_window`` as the code kernel does). The figures behind the root's
 bits in ``engine/features.py`` and the turn thresholds of
 ``engine/semantics.py`` come from this table.
+
+Apart, dataset-1's walks by direction: for every walk-left, walk-right and
+walk-back take, the share of frames with the root moving forward (the body
+frame's front) and the turn of its heading (the hip line's mean horizontal
+direction) from the same style's first walk, in degrees, positive to the
+left: which way the walker faces in the room, not how it steps.
 """
 
 from __future__ import annotations
@@ -52,6 +58,43 @@ def speeds(clip) -> tuple[np.ndarray, np.ndarray]:
     return np.where(valid, horizontal, 0.0), np.where(valid, rise, 0.0)
 
 
+def heading(clip) -> np.ndarray:
+    """The clip's mean horizontal hip line (left hip minus right hip), a unit vector."""
+    from engine.skeleton import MODEL_INDEX
+
+    pos = clip.model_positions
+    left = (pos[:, MODEL_INDEX["l_hip"]] - pos[:, MODEL_INDEX["r_hip"]]).mean(axis=0)
+    up = np.asarray(clip.body.up)
+    left = left - (left @ up) * up
+    return left / np.linalg.norm(left)
+
+
+def walk_directions(rows: list[dict]) -> dict:
+    """Per dataset-1 walk-left / walk-right / walk-back take: the root's front share and the
+    heading's turn from its style's walk (degrees, positive to the left); and the walks'."""
+    one = [r for r in rows if r["dataset"] == "dataset-1"]
+    walks = {
+        r["style"]: r for r in one if r["content"] == "walk" and r["path"].endswith("_001.bvh.gz")
+    }
+    out: dict = {}
+    for content in ("walk", "walk-left", "walk-right", "walk-back"):
+        fronts, turns = [], []
+        for r in (r for r in one if r["content"] == content):
+            clip = load_clip(DATA / r["path"])
+            fronts.append(float(np.mean((clip.codes[:, 0] >> BITS["front"]) & 1)))
+            if content != "walk" and r["style"] in walks:
+                a, b = heading(load_clip(DATA / walks[r["style"]]["path"])), heading(clip)
+                up = np.asarray(clip.body.up)
+                turns.append(float(np.degrees(np.arctan2(np.cross(a, b) @ up, a @ b))))
+        out[content] = {
+            "takes": len(fronts),
+            "front": [round(min(fronts), 3), round(max(fronts), 3)],
+        }
+        if turns:
+            out[content]["turn_from_walk_deg"] = [round(min(turns), 1), round(max(turns), 1)]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--clips", type=int, default=400, help="random clips of the manifest")
@@ -85,12 +128,13 @@ def main() -> None:
     print(f"{'content':<22} {'clips':>5} " + " ".join(f"{n:>7}" for n in names))
     for content, t in table.items():
         print(f"{content:<22} {t['clips']:>5} " + " ".join(f"{t[n]:>7.3f}" for n in names))
-    write_results(
-        args.out,
-        {
-            "contents": table,
-        },
-    )
+    directions = walk_directions(rows)
+    print("\ndataset-1 walks by direction: root front share (min-max), heading turn from the walk")
+    for content, t in directions.items():
+        turn = t.get("turn_from_walk_deg")
+        print(f"  {content:<11} {t['takes']:>3} takes  front {t['front'][0]:.2f}-{t['front'][1]:.2f}"
+              + (f"  turned {turn[0]:+.0f} to {turn[1]:+.0f} degrees" if turn else ""))  # fmt: skip
+    write_results(args.out, {"contents": table, "dataset1_walk_directions": directions})
 
 
 if __name__ == "__main__":
