@@ -15,7 +15,7 @@ most once, in any order) and several ROOTs are accepted; names may contain
 spaces ("Bip01 L Thigh"). Every problem is a :class:`~engine.errors.BvhError`
 naming the file, the line and what was expected there. More rows than ``<n>``
 are all read, with a warning (Rokoko's exports write one more); CRLF and lone-CR
-line ends read as newlines.
+line ends read as newlines. Joint names are UTF-8, or else Shift-JIS (Japanese tools).
 """
 
 from __future__ import annotations
@@ -141,6 +141,19 @@ def fps_from_frame_time(frame_time: float) -> float:
     return fps
 
 
+def _decode(raw: bytes) -> str:
+    """A hierarchy line as text: UTF-8, else Shift-JIS (cp932: Japanese tools' joint names,
+    as MikuMikuDance's 左ひじ), else UTF-8 with replacement characters."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        pass
+    try:
+        return raw.decode("cp932")
+    except UnicodeDecodeError:
+        return raw.decode("utf-8", errors="replace")
+
+
 class _Tokens:
     """Whitespace-separated tokens of the hierarchy part, each with its 1-based line number.
 
@@ -154,12 +167,7 @@ class _Tokens:
         self.pos = 0
         self.motion_line: int | None = None  # index of the line after MOTION
         for number, raw in enumerate(lines, start=1):
-            words = (
-                raw.decode("utf-8", errors="replace")
-                .replace("{", " { ")
-                .replace("}", " } ")
-                .split()
-            )
+            words = _decode(raw).replace("{", " { ").replace("}", " } ").split()
             if words and words[0].upper() == "MOTION":
                 self.motion_line = number
                 break
@@ -363,7 +371,7 @@ def parse_hierarchy(data: bytes | str, source: str = "<hierarchy>") -> tuple[Hie
         channels=tuple(b.channels),
         channel_start=arrays[2],
         is_end_site=arrays[3],
-        text=b"\n".join(lines[:text_end]).decode("utf-8", errors="replace"),
+        text="\n".join(_decode(line) for line in lines[:text_end]),
     )
     return hierarchy, motion_line
 

@@ -10,8 +10,8 @@ Model joints, in the order used everywhere (arrays, JSON, the wire)::
 clavicle; "hip" is the top of the thigh; "spine" is the chest, where neck and
 arms branch off. Source joints are found by name (case-insensitive, for the
 Bandai, Mixamo, CMU, Rokoko, VMC/Unity, VRoid, Unreal, OptiTrack Motive, 3ds Max
-Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis, Blender Rigify and the
-BVH format's Biovision sample conventions: ``Hand_L``, ``LeftHand``,
+Biped and CAT, Xsens (MVN and its BVH), iPi, SMPL, Kinect, DAZ Genesis, Blender Rigify, the
+BVH format's Biovision sample and MikuMikuDance (``左ひじ``) conventions: ``Hand_L``, ``LeftHand``,
 ``mixamorig:LeftHand``, ``lhand``, ``L_Wrist``, ``Bip01 L Hand``, ``WRIST_LEFT``,
 ``lShldrBend``, ``J_Bip_L_Hand``, ``hand_l``, ``LFArm`` …; a prefix shared by every
 joint, such as Motive's asset name ``Skeleton1_``, is read past)
@@ -93,8 +93,27 @@ _PREFIXES = ("mixamorig", "bip01", "bip001", "character1", "character", "armatur
 _SEPARATORS = "_:| .-"
 
 
+# MikuMikuDance's standard bone names (PMX), whole names only, 左/右 the side: read as the
+# English names its community uses ("Leg" the thigh above "Knee"). IK targets (左足ＩＫ), twist
+# (左腕捩) and deform (左足D) bones are other names and read as nothing.
+_MMD_CENTRE = {"センター": "center", "下半身": "lowerbody", "上半身": "upperbody",
+               "上半身2": "upperbody2", "上半身3": "upperbody3", "首": "neck", "頭": "head"}  # fmt: skip
+_MMD_SIDED = {"肩": "shoulder", "腕": "arm", "ひじ": "elbow", "手首": "wrist", "足": "leg",
+              "ひざ": "knee", "足首": "ankle", "つま先": "toe"}  # fmt: skip
+
+
+def _mmd(name: str) -> str:
+    """An MMD standard bone name in English (``左ひじ`` → ``leftelbow``), else the name."""
+    if name in _MMD_CENTRE:
+        return _MMD_CENTRE[name]
+    side = {"左": "left", "右": "right"}.get(name[:1])
+    if side and name[1:] in _MMD_SIDED:
+        return side + _MMD_SIDED[name[1:]]
+    return name
+
+
 def _normalise(name: str) -> str:
-    name = name.rsplit(":", 1)[-1].rsplit("|", 1)[-1]
+    name = _mmd(name.rsplit(":", 1)[-1].rsplit("|", 1)[-1])
     key = re.sub(r"[^a-z0-9]", "", name.lower())
     for prefix in _PREFIXES:
         if key.startswith(prefix) and len(key) > len(prefix):
@@ -123,7 +142,7 @@ def _splits(name: str) -> list[tuple[str | None, str]]:
     for word, side in (("left", "l"), ("right", "r")):
         if word in key:
             out.append((side, key.replace(word, "", 1)))
-    raw = name.rsplit(":", 1)[-1].lower()
+    raw = _mmd(name.rsplit(":", 1)[-1]).lower()
     # VRoid's centre marker: J_Bip_C_Hips
     if re.search(r"(^|[^a-z])c([^a-z]|$)", raw):
         out.append((None, _normalise(re.sub(r"(^|[^a-z])c([^a-z]|$)", r"\1\2", raw, count=1))))
@@ -294,6 +313,19 @@ def map_skeleton(
                 options = [j for j in options if _is_descendant(j, above, parents)] or options
             if options:
                 found[model] = options[0]
+    # Where 'leg' had to stand for the knee (no thigh name) but a joint below it is named
+    # knee (MikuMikuDance: Leg, Knee, Ankle), the leg is the thigh: its top the hip.
+    for side in ("l", "r"):
+        k = found.get(f"{side}_knee")
+        if k is None or f"{side}_hip" in found or (side, "leg") not in readings[k]:
+            continue
+        if mapping and f"{side}_knee" in mapping:
+            continue
+        below = [j for j in candidates(side, ("knee",)) if _is_descendant(j, k, parents)]
+        foot = found.get(f"{side}_foot")
+        below = [j for j in below if foot is None or _is_descendant(foot, j, parents)]
+        if below:
+            found[f"{side}_hip"], found[f"{side}_knee"] = k, below[0]
     # Where 'shoulder' had to stand for the shoulder joint but a child of it
     # is the upper arm, the name meant the clavicle.
     for side in ("l", "r"):

@@ -309,6 +309,35 @@ def test_one_trunk_joint_needs_the_head_to_end_in_an_end_site():
     assert not plain.nodes and plain.source_names == tuple(b.joint_names)
 
 
+#: the Bandai joints under MikuMikuDance's standard bone names
+MMD_NAMES = {
+    "joint_Root": "センター", "Hips": "下半身", "Spine": "上半身", "Chest": "上半身2", "Neck": "首",
+    "Head": "頭", "Shoulder_L": "左肩", "UpperArm_L": "左腕", "LowerArm_L": "左ひじ", "Hand_L": "左手首",
+    "Shoulder_R": "右肩", "UpperArm_R": "右腕", "LowerArm_R": "右ひじ", "Hand_R": "右手首",
+    "UpperLeg_L": "左足", "LowerLeg_L": "左ひざ", "Foot_L": "左足首", "Toes_L": "左つま先",
+    "UpperLeg_R": "右足", "LowerLeg_R": "右ひざ", "Foot_R": "右足首", "Toes_R": "右つま先",
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("encoding", ["utf-8", "cp932"])
+def test_japanese_bone_names_in_utf8_or_shift_jis_are_read_and_mapped(encoding, tmp_path, data_dir):
+    """MikuMikuDance's bone names (左ひじ, 左足 the thigh above 左ひざ), written by Japanese
+    tools in UTF-8 or Shift-JIS: the same mapping and codes as the Bandai names."""
+    src = DATA / "dataset-2" / "dataset-2_walk_masculine_001.bvh.gz"
+    with gzip.open(src, "rt") as f:
+        text = f.read()
+    header, motion = text.split("MOTION\n", 1)
+    for old, new in MMD_NAMES.items():
+        assert header.count(f" {old}\n") == 1, old
+        header = header.replace(f" {old}\n", f" {new}\n")
+    other = tmp_path / f"mmd_{encoding}.bvh"
+    other.write_bytes((header + "MOTION\n" + motion).encode(encoding))
+    clip, original = load_clip(other), load_clip(src)
+    names = {v: k for k, v in MMD_NAMES.items()}
+    assert {m: names[s] for m, s in clip.smap.mapping.items()} == original.smap.mapping
+    np.testing.assert_array_equal(clip.codes, original.codes)
+
+
 @pytest.mark.parametrize(
     ("name", "old"),
     [

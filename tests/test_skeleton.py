@@ -225,6 +225,25 @@ BIOVISION = (  # the BVH format description's sample skeleton, as older files na
     + limbs("Right", ["{s}UpLeg", "{s}LowLeg", "{s}Foot"], "Hips")
 )  # fmt: skip
 
+MMD = (  # MikuMikuDance's standard bones, with its IK chains, twist bones and eyes
+    [("全ての親", None), ("センター", "全ての親"), ("グルーブ", "センター"), ("腰", "グルーブ"), ("下半身", "腰"),
+     ("上半身", "腰"), ("上半身2", "上半身"), ("首", "上半身2"), ("頭", "首"), ("両目", "頭")]
+    + limbs("左", ["{s}肩", "{s}腕", "{s}腕捩", "{s}ひじ", "{s}手捩", "{s}手首"], "上半身2")
+    + limbs("右", ["{s}肩", "{s}腕", "{s}腕捩", "{s}ひじ", "{s}手捩", "{s}手首"], "上半身2")
+    + limbs("左", ["{s}足", "{s}ひざ", "{s}足首", "{s}つま先"], "下半身")
+    + limbs("右", ["{s}足", "{s}ひざ", "{s}足首", "{s}つま先"], "下半身")
+    + limbs("左", ["{s}足ＩＫ親", "{s}足ＩＫ", "{s}つま先ＩＫ"], "全ての親")
+    + limbs("右", ["{s}足ＩＫ親", "{s}足ＩＫ", "{s}つま先ＩＫ"], "全ての親")
+)  # fmt: skip
+MMD_ENGLISH = (  # the same in the English names of its community: Leg is the thigh, above Knee
+    [("Center", None), ("LowerBody", "Center"), ("UpperBody", "Center"), ("UpperBody2", "UpperBody"),
+     ("Neck", "UpperBody2"), ("Head", "Neck"), ("LeftLegIK", "Center"), ("RightLegIK", "Center")]
+    + limbs("Left", ["{s}Shoulder", "{s}Arm", "{s}Elbow", "{s}Wrist"], "UpperBody2")
+    + limbs("Right", ["{s}Shoulder", "{s}Arm", "{s}Elbow", "{s}Wrist"], "UpperBody2")
+    + limbs("Left", ["{s}Leg", "{s}Knee", "{s}Ankle", "{s}Toe"], "LowerBody")
+    + limbs("Right", ["{s}Leg", "{s}Knee", "{s}Ankle", "{s}Toe"], "LowerBody")
+)  # fmt: skip
+
 
 def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Left", right="Right"):
     out = {
@@ -287,9 +306,14 @@ def expected(prefix, root, spine, neck, head, sh, el, ha, hip, kn, ft, left="Lef
                           "hand.{s}", "thigh.{s}", "shin.{s}", "foot.{s}", "L", "R")),
         (BIOVISION, expected("", "Hips", "Chest", "Neck", "Head", "{s}UpArm", "{s}LowArm", "{s}Hand", "{s}UpLeg",
                              "{s}LowLeg", "{s}Foot")),
+        (MMD, expected("", "下半身", "上半身2", "首", "頭", "{s}腕", "{s}ひじ", "{s}手首", "{s}足", "{s}ひざ", "{s}足首",
+                       "左", "右")),
+        (MMD_ENGLISH, expected("", "LowerBody", "UpperBody2", "Neck", "Head", "{s}Arm", "{s}Elbow", "{s}Wrist",
+                               "{s}Leg", "{s}Knee", "{s}Ankle")),
     ],
     ids=["mixamo", "cmu-bvh", "cmu-asf", "xsens", "smpl", "kinect-v2", "azure-kinect", "daz", "rokoko",
-         "vmc", "biped", "unreal", "motive", "vroid", "mvn-bvh", "ipi", "cat", "rigify", "biovision"],
+         "vmc", "biped", "unreal", "motive", "vroid", "mvn-bvh", "ipi", "cat", "rigify", "biovision", "mmd",
+         "mmd-english"],
 )  # fmt: skip
 def test_common_skeleton_conventions(spec, want):
     names, parents = tree(spec)
