@@ -28,11 +28,13 @@ they are in ``stats["rule_matches"]``, the matches stay the nearest of
 all). Which labels are which activity the library learned from what the
 rules call its own clips
 (:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
-is a raised left hand to the rules. A label of a raised hand needs one: where
-no hand is above its shoulder in any keyspace of the query (and the rules do
-not see a raise), such a label is "unknown" (``stats["no_raised_hand"]``): a
-bow or a guiding gesture, which a library of raised hands and waves has
-nothing for, is otherwise named as its nearest raise. The rules measure speed, cadence, turns
+is a raised left hand to the rules. A label of an activity needs what makes
+it one (:data:`NEEDS`): a raised hand a hand above its shoulder, a gait the root
+moving forward, in some keyspace of the query; without it (and where the rules
+do not see an activity of the kind themselves) the label is "unknown"
+(``stats["lacks"]``): a bow, a guiding gesture or a backward walk, which a
+library of raises, waves and forward gaits has nothing for, is otherwise
+named as its nearest raise or walk. The rules measure speed, cadence, turns
 and which hands are up the same way for every performer, where the nearest
 clips of another performer may be walks of a brisk walker, a turn the other
 way or one hand where there were two (README's results: with and without the
@@ -60,12 +62,21 @@ from engine.dtw import (
     lower_bounds,
 )
 from engine.library import Library
-from engine.semantics import ACTIVITIES, RAISES
+from engine.semantics import ACTIVITIES, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all")
 UNKNOWN = "unknown"
-_HANDS = (MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"])
+#: what a label of an activity the rules know needs in some keyspace of the query, else it
+#: is "unknown": (the activities of its kind, the joints one of which must show it, the
+#: element bit's column, what it is): a raise a hand above its shoulder (high), a gait the
+#: root moving forward (front)
+NEEDS = {
+    **dict.fromkeys(
+        RAISES, (RAISES, (MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"]), 2, "raised hand")
+    ),
+    **dict.fromkeys(LOCOMOTION, (LOCOMOTION, (MODEL_INDEX["root"],), 0, "forward motion")),
+}
 
 
 @dataclass(frozen=True)
@@ -146,10 +157,10 @@ class _Distances:
         self.cells = 0
         self.calls = 0
 
-    def hand_raised(self) -> bool:
-        """Whether a hand is above its shoulder (its high bit) in some keyspace of the query."""
+    def shows(self, joints: tuple[int, ...], column: int) -> bool:
+        """Whether one of ``joints`` has the element bit ``column`` in some keyspace."""
         o = self.offsets
-        return any((self.every[o[j] : o[j + 1], 2] == 1.0).any() for j in _HANDS)
+        return any((self.every[o[j] : o[j + 1], column] == 1.0).any() for j in joints)
 
     # Made when first asked for: the fused cascade, the live service's mode, needs neither,
     # and on short windows a query's Python is a fair share of its time.
@@ -349,12 +360,9 @@ def query(
         else:
             matches_and_ruled = matches
         label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
-        if (
-            library.rule_labels.get(label) in RAISES
-            and rule not in RAISES
-            and not dist.hand_raised()
-        ):
-            stats["no_raised_hand"] = True  # the nearest clips raise a hand; the query never did
+        need = NEEDS.get(library.rule_labels.get(label))
+        if need and rule not in need[0] and not dist.shows(need[1], need[2]):
+            stats["lacks"] = need[3]  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
     stats.update(
         {

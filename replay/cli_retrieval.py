@@ -19,8 +19,9 @@ time order, each the object ``--start``/``--end`` of that window gives)::
                tests decided without a DTW), "pruned_by_lower_bound" (exact),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule),
-               "no_raised_hand": true (a raised hand's label, no hand above its shoulder
-               in the query: label "unknown"),
+               "lacks": "raised hand" | "forward motion" (what the nearest clips' activity
+               needs and the query has not: no hand above its shoulder, the root never
+               moving forward; label "unknown"),
                "no_keyspaces": true (a window shorter than ε: no matches)},
      "sides_swapped": bool, "in_place": bool (how the file was read: see ``inspect``),
      "note": str (only for a query more than twice as long as the library's longest
@@ -506,8 +507,8 @@ def format_query(doc: dict) -> str:
         lines.append("  no keyspaces: the window is shorter than the noise threshold ε")
     if "note" in doc:
         lines.append(f"  note: {doc['note']}")
-    if s.get("no_raised_hand"):
-        lines.append(f"  no hand above its shoulder: nearest clips said {doc['knn_label']}")
+    if "lacks" in s:
+        lines.append(f"  no {s['lacks']} in it: nearest clips said {doc['knn_label']}")
     elif doc["label"] != doc["knn_label"]:
         lines.append(f"  the rules see {doc['rule']}: nearest clips said {doc['knn_label']}")
     if "rule_matches" in s:

@@ -300,17 +300,17 @@ def test_the_text_output_names_the_nearest_clips_of_the_rules_activity():
     assert "0. a_run" in out
 
 
-def test_the_text_output_says_when_a_raise_wanted_a_raised_hand():
+def test_the_text_output_says_what_the_query_lacked():
     from replay.cli_retrieval import format_query
 
     doc = {
         "query": "bow.bvh", "label": "unknown", "confidence": 0.0, "knn_label": "raise-up-both-hands",
         "rule": "idle", "mode": "cascade", "matches": [],
         "stats": {"candidates": 9, "joint_distances": 30, "dtw_cells": 1200, "seconds": 0.001,
-                  "no_raised_hand": True},
+                  "lacks": "raised hand"},
     }  # fmt: skip
     out = format_query(doc)
-    assert "no hand above its shoulder: nearest clips said raise-up-both-hands" in out
+    assert "no raised hand in it: nearest clips said raise-up-both-hands" in out
     assert "the rules see" not in out
 
 

@@ -273,28 +273,42 @@ def test_query_with_the_rule_label_reports_both_labels(small_library, data_dir):
     assert "knn_label" not in plain.stats
 
 
-def test_a_raised_hand_label_needs_a_raised_hand(small_library, data_dir):
-    """A raise (or a wave, a raise to the rules) is "unknown" where no hand is above its
-    shoulder in the query: the same raise with its hands' high bits cleared, whose nearest
-    clips are still raises, says unknown; as captured it says its label."""
+@pytest.mark.parametrize(
+    ("content", "joints", "column", "lacks"),
+    [
+        ("raise-up-left-hand", ("l_hand", "r_hand"), 2, "raised hand"),
+        ("wave-both-hands", ("l_hand", "r_hand"), 2, "raised hand"),
+        ("walk", ("root",), 0, "forward motion"),
+        ("run", ("root",), 0, "forward motion"),
+    ],
+)
+def test_a_label_needs_what_makes_its_activity(
+    small_library, data_dir, content, joints, column, lacks
+):
+    """A raise (a wave is one to the rules) needs a hand above its shoulder, a gait the root
+    moving forward: the same query with those bits cleared, whose nearest clips are still
+    of its activity, says unknown unless the rules see the activity; as captured, its label."""
+    from engine.retrieval import NEEDS
     from engine.skeleton import MODEL_INDEX
 
     _, lib = small_library
-    for content in ("raise-up-left-hand", "wave-both-hands"):
-        r = next(r for r in held_apart() if r["content"] == content)
-        clip = load_clip(DATA / r["path"], lib.scheme)
-        seqs = clip_sequences(clip)
-        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
-        raised = query(lib, seqs, top=5, rule=rule)
-        assert lib.rule_labels[raised.label].startswith("raise-")
-        assert "no_raised_hand" not in raised.stats
-        lowered = [s.copy() for s in seqs]
-        for j in (MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"]):
-            lowered[j][:, 2] = 0.0  # the high bit: the hand below its shoulder throughout
-        res = query(lib, lowered, top=5, rule="idle")
-        assert lib.rule_labels[res.stats["knn_label"]].startswith("raise-")  # nearest: raises
-        assert res.label == UNKNOWN and res.confidence == 0.0 and res.stats["no_raised_hand"]
-        assert query(lib, lowered, top=5).label == res.stats["knn_label"]  # the vote alone
+    r = next(r for r in held_apart() if r["content"] == content)
+    clip = load_clip(DATA / r["path"], lib.scheme)
+    seqs = clip_sequences(clip)
+    rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+    plain = query(lib, seqs, top=5, rule=rule)
+    kind = lib.rule_labels[plain.label]
+    assert NEEDS[kind][3] == lacks and "lacks" not in plain.stats
+    cleared = [s.copy() for s in seqs]
+    for j in joints:
+        cleared[MODEL_INDEX[j]][:, column] = 0.0  # never high (hands), never forward (root)
+    res = query(lib, cleared, top=5, rule="idle")
+    assert lib.rule_labels[res.stats["knn_label"]] in NEEDS[kind][0]  # nearest: still of it
+    assert res.label == UNKNOWN and res.confidence == 0.0 and res.stats["lacks"] == lacks
+    assert query(lib, cleared, top=5).label == res.stats["knn_label"]  # the vote alone
+    # the rules seeing the activity themselves (a run by its cadence, in place) stand
+    seen = query(lib, cleared, top=5, rule=kind)
+    assert seen.label != UNKNOWN and "lacks" not in seen.stats
 
 
 def test_the_rules_search_the_clips_of_their_activity_when_no_match_is_one(small_library, data_dir):
