@@ -22,8 +22,8 @@ from engine.skeleton import (
     axis_vector,
     detect_up_axis,
     knees_bend_backwards,
-    leg_length_from_offsets,
     leg_length_from_positions,
+    leg_length_of,
     load_mapping,
     map_hierarchy,
 )
@@ -85,10 +85,7 @@ def clip_features(
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
     try:
-        if smap.nodes:
-            scale = leg_length_from_offsets(h.offsets, h.parents, smap)
-        else:
-            scale = leg_length_from_offsets(h.joint_offsets(), h.joint_parents(), smap)
+        scale = leg_length_of(h, smap)
     except SkeletonError as exc:
         # OFFSETs of zero, the bones in position channels (some exporters write every joint
         # with six channels): the posed frames have the legs

@@ -639,6 +639,14 @@ def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: Skel
     return float(np.mean(lengths))
 
 
+def leg_length_of(hierarchy, smap: SkeletonMap) -> float:
+    """:func:`leg_length_from_offsets` of an :class:`engine.bvh.Hierarchy` mapped by ``smap``:
+    over its joints, or over every node where ``smap.nodes`` (the head at an End Site)."""
+    if smap.nodes:
+        return leg_length_from_offsets(hierarchy.offsets, hierarchy.parents, smap)
+    return leg_length_from_offsets(hierarchy.joint_offsets(), hierarchy.joint_parents(), smap)
+
+
 def leg_length_from_positions(model_positions: np.ndarray) -> float:
     """Body scale from positions alone (live input): median hip–knee plus knee–foot distance."""
     pos = np.ascontiguousarray(model_positions, dtype=np.float64)

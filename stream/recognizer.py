@@ -45,7 +45,7 @@ from engine.library import Library
 from engine.retrieval import default_mode, query
 from engine.root_motion import RootTravel
 from engine.semantics import RuleSettings, query_rule
-from engine.skeleton import N_MODEL, leg_length_from_offsets, map_hierarchy
+from engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
@@ -127,11 +127,8 @@ class _Channels:
         self.smap = map_hierarchy(h.names, h.parents, h.is_end_site)
         self.layout = layout_of(h)
         self.indices = list(self.smap.indices)
-        offsets, parents = (
-            (h.offsets, h.parents) if self.smap.nodes else (h.joint_offsets(), h.joint_parents())
-        )
         try:
-            self.scale: float | None = leg_length_from_offsets(offsets, parents, self.smap)
+            self.scale: float | None = leg_length_of(h, self.smap)
         except SkeletonError:
             self.scale = None  # OFFSETs of zero (bones in position channels): from the frames
 
