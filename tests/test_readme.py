@@ -193,3 +193,31 @@ def test_readme_query_times_are_those_of_the_committed_run():
         (t["target"], f"{t['reached']:.2f}", f"{t['goal']:g}", f"{t['short_by']:.2f}")
         for t in missed
     ]
+
+
+def test_readme_rule_label_figures_are_those_of_the_committed_run():
+    """The walk-or-run limit in "Known limits" quotes rule_labels.json, as rounded."""
+    import json
+
+    report = json.loads((ROOT / "benchmarks" / "results" / "rule_labels.json").read_text())
+    text = " ".join(README.split())
+    g = report["gaits"]
+    assert (
+        f"finds {g['right']} of the {g['clips']} walks, turning walks and runs labelled right "
+        f"and {g['unknown']} `unknown` from start to end, {g['unknown_walk_and_run_by_turns']} "
+        "of those with walk and run windows by turns"
+    ) in text
+    style = g["unknown_by_style"]
+    assert (
+        f'({style["dataset-2 walks active"]} of the {g["unknown"]} dataset-2\'s "active" walks, '
+        in text
+    )
+    assert f'{style["dataset-2 runs elderly"]} its "elderly" runs)' in text
+    rates = {k: v[1] for k, v in report["step_rates"]["by_group"].items()}
+    assert (
+        f"Those walks step at {rates['dataset-2 walks, unknown']:.2f} alternations a second and "
+        f"foot (median of their windows, timed from the changes), those runs at "
+        f"{rates['dataset-2 runs, unknown']:.2f}, the labelled dataset-2 walks at "
+        f"{rates['dataset-2 walks, labelled']:.2f} and runs at "
+        f"{rates['dataset-2 runs, labelled']:.2f}"
+    ) in text
