@@ -170,6 +170,7 @@ def test_readme_python_runs(capsys):
     out = capsys.readouterr().out
     assert "KeyspaceEvent" in out
     assert " 2.00 s run (" in out and "nearest dataset-2_run_" in out  # the windows example
+    assert "camera keypoints: walk" in out
 
 
 def test_readme_query_times_are_those_of_the_committed_run():

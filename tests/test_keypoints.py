@@ -1,0 +1,177 @@
+"""Camera keypoints (COCO, BODY_25, MediaPipe, Human3.6M) onto the 16 model joints.
+
+No pose estimator's output is at hand: the keypoints are made from real Bandai
+clips (each limb keypoint the clip's joint, the ears beside its head joint, the
+face in front of it), so these tests check the trunk the module rebuilds and the
+path into a live session, not an estimator's accuracy.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from engine import load_clip
+from engine.features import BodyParams, space_codes
+from engine.keypoints import LAYOUTS, NECK_SHARE, ROOT_SHARE, SPINE_SHARE, model_positions
+from engine.semantics import clip_label
+from engine.skeleton import (
+    MODEL_INDEX,
+    MODEL_JOINTS,
+    axis_vector,
+    detect_up_axis,
+    leg_length_from_positions,
+)
+from stream.session import Session, SessionSettings
+
+from conftest import DATA
+
+LIMBS = {"shoulder": "shoulder", "elbow": "elbow", "wrist": "hand", "hip": "hip",
+         "knee": "knee", "ankle": "foot"}  # fmt: skip
+CLIPS = {
+    "walk": "dataset-2/dataset-2_walk_normal_001.bvh.gz",
+    "run": "dataset-2/dataset-2_run_masculine_003.bvh.gz",
+    "raise-up-left-hand": "dataset-2/dataset-2_raise-up-left-hand_elderly_004.bvh.gz",
+    "wave-both-hands": "dataset-2/dataset-2_wave-both-hands_normal_002.bvh.gz",
+    "walk-turn-right": "dataset-2/dataset-2_walk-turn-right_exhausted_004.bvh.gz",
+}
+
+
+def keypoints_of(model: np.ndarray, up: np.ndarray, scale: float, layout: str) -> np.ndarray:
+    """``(n, K, 3)`` keypoints of a layout from model joints: limbs as they are, the ears
+    0.08 leg lengths either side of the head joint, eyes and nose in front of it."""
+    at = {name: model[:, MODEL_INDEX[name]] for name in MODEL_JOINTS}
+    left = at["l_hip"] - at["r_hip"]
+    left = left - (left @ up)[:, None] * up
+    left /= np.linalg.norm(left, axis=1, keepdims=True)
+    front = np.cross(left, up)
+    head, shoulders = at["head"], 0.5 * (at["l_shoulder"] + at["r_shoulder"])
+    points = {"nose": head + 0.12 * scale * front, "neck": shoulders, "thorax": shoulders,
+              "head": 2 * head - shoulders}  # fmt: skip
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        for point, joint in LIMBS.items():
+            points[f"{side}_{point}"] = at[f"{side[0]}_{joint}"]
+        points[f"{side}_ear"] = head + sign * 0.08 * scale * left
+        points[f"{side}_eye"] = head + scale * (sign * 0.04 * left + 0.1 * front + 0.03 * up)
+    points["hip"] = points["mid_hip"] = 0.5 * (points["left_hip"] + points["right_hip"])
+    points["spine"] = 0.5 * (points["hip"] + shoulders)
+    # the hands' and feet's extra points (fingers, heels, toes) and the mouth: not read
+    return np.stack([points.get(name, head) for name in LAYOUTS[layout]], axis=1)
+
+
+def codes_of(model: np.ndarray, fps: float, scheme) -> np.ndarray:
+    """Codes of model positions as a live session measures them: up axis and leg length
+    from the frames."""
+    body = BodyParams(
+        tuple(axis_vector(detect_up_axis(model))), leg_length_from_positions(model), fps
+    )
+    return space_codes(model, body, scheme)
+
+
+def test_layouts_name_their_points_once_and_in_their_sizes():
+    assert {k: len(v) for k, v in LAYOUTS.items()} == {
+        "coco17": 17, "body25": 25, "mediapipe33": 33, "h36m17": 17,
+    }  # fmt: skip
+    for names in LAYOUTS.values():
+        assert len(set(names)) == len(names)
+        for side in ("left", "right"):
+            assert all(f"{side}_{p}" in names for p in LIMBS)
+    # a few places the formats fix: OpenPose's neck and mid-hip, MediaPipe's hips
+    assert LAYOUTS["body25"].index("mid_hip") == 8 and LAYOUTS["body25"].index("neck") == 1
+    assert LAYOUTS["mediapipe33"][23:25] == ("left_hip", "right_hip")
+    assert LAYOUTS["coco17"][5:7] == ("left_shoulder", "right_shoulder")
+    assert LAYOUTS["h36m17"][:4] == ("hip", "right_hip", "right_knee", "right_ankle")
+
+
+def test_the_trunk_by_hand_on_one_frame():
+    names = LAYOUTS["coco17"]
+    p = np.zeros((17, 3))
+    put = {"left_hip": (1, 0, 0), "right_hip": (-1, 0, 0), "left_shoulder": (2, 10, 0),
+           "right_shoulder": (-2, 10, 0), "left_ear": (1, 14, 1), "right_ear": (-1, 14, 1),
+           "left_wrist": (5, 5, 5)}  # fmt: skip
+    for name, xyz in put.items():
+        p[names.index(name)] = xyz
+    m = model_positions(p, "coco17")
+    assert m.shape == (16, 3)
+    np.testing.assert_allclose(m[MODEL_INDEX["root"]], (0, 10 * ROOT_SHARE, 0))
+    np.testing.assert_allclose(m[MODEL_INDEX["spine"]], (0, 10 * SPINE_SHARE, 0))
+    np.testing.assert_allclose(m[MODEL_INDEX["head"]], (0, 14, 1))
+    np.testing.assert_allclose(m[MODEL_INDEX["neck"]], (0, 10 + 4 * NECK_SHARE, NECK_SHARE))
+    np.testing.assert_array_equal(m[MODEL_INDEX["l_hand"]], (5, 5, 5))
+    np.testing.assert_array_equal(m[MODEL_INDEX["r_shoulder"]], (-2, 10, 0))
+    assert (ROOT_SHARE, SPINE_SHARE, NECK_SHARE) == (0.05, 0.67, 0.35)
+
+
+@pytest.mark.parametrize("layout", list(LAYOUTS))
+@pytest.mark.parametrize("content", list(CLIPS))
+def test_keypoints_of_a_real_clip_keep_its_codes_and_rule_label(layout, content, data_dir):
+    clip = load_clip(DATA / CLIPS[content])
+    up, scale, fps = np.asarray(clip.body.up), clip.body.scale, clip.body.fps
+    m = model_positions(keypoints_of(clip.model_positions, up, scale, layout), layout)
+    for joint in ("l_hand", "r_elbow", "l_knee", "r_foot", "head"):  # as the clip has them
+        np.testing.assert_allclose(
+            m[:, MODEL_INDEX[joint]], clip.model_positions[:, MODEL_INDEX[joint]]
+        )
+    codes = codes_of(m, fps, clip.scheme)
+    same = codes == clip.codes
+    # the hips' front bit reads a fraction of a millimetre in the clips (the hip joints beside
+    # the pelvis joint): the rebuilt root flips it with the trunk's lean; every other code holds
+    hips = [MODEL_INDEX["l_hip"], MODEL_INDEX["r_hip"]]
+    others = np.delete(same, hips, axis=1)
+    assert others.mean() >= 0.95, others.mean(axis=0)
+    # the feet and hands, which the rules read, all but exactly
+    assert all(
+        same[:, MODEL_INDEX[j]].mean() >= 0.97 for j in ("l_foot", "r_foot", "l_hand", "r_hand")
+    )
+    assert ((codes[:, hips] ^ clip.codes[:, hips]) & 0b0111 == 0).all()  # left, high, far hold
+    want = clip_label(clip.codes, fps, clip.keyspaces.min_frames)
+    assert clip_label(codes, fps, clip.keyspaces.min_frames) == want
+
+
+def test_a_lost_keypoint_loses_the_joints_made_from_it():
+    names = LAYOUTS["mediapipe33"]
+    p = np.random.default_rng(0).normal(size=(3, 33, 3))
+    p[1, names.index("left_hip")] = np.nan
+    p[2, names.index("right_ear")] = np.nan
+    m = model_positions(p, "mediapipe33")
+    lost = np.isnan(m).any(axis=2)
+    assert not lost[0].any()
+    assert {MODEL_JOINTS[j] for j in np.flatnonzero(lost[1])} == {"root", "spine", "l_hip"}
+    assert {MODEL_JOINTS[j] for j in np.flatnonzero(lost[2])} == {"head", "neck"}
+
+
+@pytest.mark.parametrize(
+    ("layout", "shape"),
+    [("coco17", (17, 2)), ("coco17", (33, 3)), ("mediapipe33", (10, 17, 3)), ("body25", (25,)),
+     ("h36m17", (2, 3, 17, 3))],
+)  # fmt: skip
+def test_a_wrong_shape_names_the_layout_and_the_shape(layout, shape):
+    with pytest.raises(ValueError, match=rf"{layout} frames are .*got shape \({shape[0]}"):
+        model_positions(np.zeros(shape), layout)
+
+
+def test_an_unknown_layout_lists_the_layouts():
+    with pytest.raises(ValueError, match="unknown keypoint layout 'openpose'; layouts: coco17"):
+        model_positions(np.zeros((17, 3)), "openpose")
+
+
+def test_an_estimators_hip_centred_y_down_frames_are_recognised_live(caplog, data_dir):
+    """As MediaPipe's world landmarks come: metres about the hips' centre (the root never
+    moves), y down, a keypoint now and then lost. The session finds the up axis, reads the
+    frames as captured in place and holds the lost joints."""
+    clip = load_clip(DATA / CLIPS["walk"], as_captured=True)
+    up, scale = np.asarray(clip.body.up), clip.body.scale
+    points = keypoints_of(clip.model_positions, up, scale, "mediapipe33")
+    names = LAYOUTS["mediapipe33"]
+    centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
+    points = (points - centre[:, None]) * np.array([1.0, -1.0, 1.0]) / scale * 0.9
+    points[::25, names.index("left_wrist")] = np.nan  # the estimator lost the wrist
+    session = Session("cam", SessionSettings())
+    with caplog.at_level(logging.WARNING):
+        for i, frame in enumerate(model_positions(points, "mediapipe33")):
+            session.push(i / clip.body.fps, i, frame, lost=bool(np.isnan(frame).any()))
+    assert session.label == "walk"
+    assert session.counts["in_place"] == 1 and session.counts["held"] > 0
+    assert "-y" in caplog.text  # read along the axis the frames stand on
