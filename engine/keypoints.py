@@ -4,7 +4,9 @@ A pose estimator on video gives keypoints, not a skeleton: shoulders, elbows,
 wrists, hips, knees, ankles and a few points of the face, in a fixed order
 per layout, and no spine, neck or root joint. :func:`model_positions` turns
 such frames into the model joints, which a live session takes as they are
-(``stream.wire.Frame``, the wire's frame message). Layouts (``LAYOUTS``):
+(``stream.wire.Frame``, the wire's frame message); :func:`fill_lost` and
+:func:`model_bvh` make a recording of them a BVH file that every command
+reads (``mocaprec keypoints``). Layouts (``LAYOUTS``):
 
 * ``coco17``: COCO's 17 keypoints (OpenPose's COCO model, MMPose, YOLO pose
   models, MoveNet);
@@ -40,7 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.skeleton import MODEL_INDEX, N_MODEL
+from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 _COCO = (
     "nose", "left_eye", "right_eye", "left_ear", "right_ear",
@@ -129,3 +131,93 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
     out[:, MODEL_INDEX["head"]] = head
     out[:, MODEL_INDEX["neck"]] = shoulders + NECK_SHARE * (head - shoulders)
     return out[0] if one else out
+
+
+#: the model joints' parents in the BVH :func:`model_bvh` writes (-1: the root)
+MODEL_PARENTS: tuple[int, ...] = tuple(
+    -1 if parent is None else MODEL_INDEX[parent]
+    for parent in (
+        None, "root", "spine", "neck",
+        "spine", "l_shoulder", "l_elbow", "spine", "r_shoulder", "r_elbow",
+        "root", "l_hip", "l_knee", "root", "r_hip", "r_knee",
+    )
+)  # fmt: skip
+
+
+def fill_lost(model: np.ndarray, fps: float, hold: float = 1.0) -> tuple[np.ndarray, int]:
+    """Model frames ``(n, 16, 3)`` with each lost (NaN) joint at its last position, as a live
+    session holds it (at its first position before it was first seen), for up to ``hold``
+    seconds; returns them and how many joint positions were filled.
+
+    Raises ``ValueError`` naming the joint and the frames where it was lost for longer, or
+    in every frame."""
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a rate > 0, got {fps}")
+    if not (np.isfinite(hold) and hold >= 0):
+        raise ValueError(f"hold must be a time >= 0 s, got {hold}")
+    out = np.array(model, dtype=np.float64)
+    longest = max(0, int(np.floor(hold * fps + 1e-9)))
+    filled = 0
+    for j, name in enumerate(MODEL_JOINTS):
+        lost = np.isnan(out[:, j]).any(axis=1)
+        if not lost.any():
+            continue
+        seen = np.flatnonzero(~lost)
+        if not len(seen):
+            raise ValueError(f"{name} is lost in every frame: no keypoint to make it of")
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], lost.view(np.int8), [0]])))
+        for start, end in zip(edges[::2], edges[1::2], strict=True):  # runs of lost frames
+            if end - start > longest:
+                raise ValueError(
+                    f"{name} is lost in frames {start}-{end - 1} ({(end - start) / fps:.2f} s), "
+                    f"longer than the {hold:g} s a joint is held"
+                )
+            out[start:end, j] = out[start - 1, j] if start > 0 else out[end, j]
+            filled += end - start
+    return out, filled
+
+
+def model_bvh(model: np.ndarray, fps: float) -> str:
+    """A BVH text of model frames ``(n, 16, 3)`` (no NaN): the 16 model joints by their names
+    (:data:`MODEL_PARENTS`), every OFFSET zero and every joint's place in position channels
+    relative to its parent, rotations zero; mocaprec maps it onto the model as it is."""
+    model = np.asarray(model, dtype=np.float64)
+    if model.ndim != 3 or model.shape[1:] != (N_MODEL, 3):
+        raise ValueError(f"model frames are (n, {N_MODEL}, 3), got shape {model.shape}")
+    if not np.isfinite(model).all():
+        raise ValueError("model frames with a lost (NaN) or infinite joint: fill_lost first")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a rate > 0, got {fps}")
+    children: dict[int, list[int]] = {}
+    for j, parent in enumerate(MODEL_PARENTS):
+        children.setdefault(parent, []).append(j)
+    lines = ["HIERARCHY"]
+    order: list[int] = []
+
+    def node(j: int, depth: int) -> None:
+        pad = "\t" * depth
+        lines.append(f"{pad}{'ROOT' if depth == 0 else 'JOINT'} {MODEL_JOINTS[j]}")
+        lines.append(f"{pad}{{")
+        lines.append(f"{pad}\tOFFSET 0.0 0.0 0.0")
+        if depth == 0:
+            lines.append(
+                f"{pad}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"
+            )
+        else:
+            lines.append(f"{pad}\tCHANNELS 3 Xposition Yposition Zposition")
+        order.append(j)
+        for child in children.get(j, []):
+            node(child, depth + 1)
+        if j not in children:
+            end_site = ["End Site", "{", "\tOFFSET 0.0 0.0 0.0", "}"]
+            lines.extend(f"{pad}\t{line}" for line in end_site)
+        lines.append(f"{pad}}}")
+
+    node(MODEL_PARENTS.index(-1), 0)
+    parents = np.array(MODEL_PARENTS)
+    local = model - np.where(parents[None, :, None] >= 0, model[:, np.maximum(parents, 0)], 0.0)
+    rows = local[:, order].reshape(len(model), -1)
+    rows = np.insert(rows, [3, 3, 3], 0.0, axis=1)  # the root's rotations, after its position
+    lines += ["MOTION", f"Frames: {len(model)}", f"Frame Time: {1.0 / fps:.10f}"]
+    lines += [" ".join(f"{v:.6f}" for v in row) for row in rows]
+    return "\n".join(lines) + "\n"

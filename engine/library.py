@@ -21,9 +21,7 @@ import csv
 import io
 import json
 import math
-import os
 import re
-import tempfile
 import zipfile
 import zlib
 from collections import Counter
@@ -37,6 +35,7 @@ from engine.clip import ClipFeatures, load_clip
 from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
+from engine.files import write_atomically
 from engine.keyspaces import absorbed_packed
 from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
@@ -473,29 +472,13 @@ def label_from_name(path: Path, pattern: str = NAME_PATTERN) -> str:
 
 def save_library(library: Library, path: str | Path) -> Path:
     """Write atomically: a temp file in the same folder, flushed, then renamed over ``path``."""
-    path = Path(path)
     header = np.frombuffer(json.dumps(library.header()).encode("utf-8"), dtype=np.uint8)
     arrays = {"header": header, "offsets": library.offsets}
     for j, e in enumerate(library.elements):
         arrays[f"elements_{j:02d}"] = e
-    folder = path.parent if str(path.parent) else Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise LibraryError(f"{path}: cannot write the library: {exc.strerror or exc}") from exc
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; a library is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(
+        path, lambda fh: np.savez_compressed(fh, **arrays), "the library", LibraryError
+    )
 
 
 def load_library(path: str | Path) -> Library:

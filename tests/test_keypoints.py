@@ -14,8 +14,19 @@ import numpy as np
 import pytest
 
 from engine import load_clip
+from engine.bvh import parse_bvh
+from engine.clip import clip_features
 from engine.features import BodyParams, space_codes
-from engine.keypoints import LAYOUTS, NECK_SHARE, ROOT_SHARE, SPINE_SHARE, model_positions
+from engine.keypoints import (
+    LAYOUTS,
+    MODEL_PARENTS,
+    NECK_SHARE,
+    ROOT_SHARE,
+    SPINE_SHARE,
+    fill_lost,
+    model_bvh,
+    model_positions,
+)
 from engine.semantics import clip_label
 from engine.skeleton import (
     MODEL_INDEX,
@@ -23,7 +34,9 @@ from engine.skeleton import (
     axis_vector,
     detect_up_axis,
     leg_length_from_positions,
+    map_skeleton,
 )
+from replay.cli import main
 from stream.session import Session, SessionSettings
 
 from conftest import DATA
@@ -175,3 +188,76 @@ def test_an_estimators_hip_centred_y_down_frames_are_recognised_live(caplog, dat
     assert session.label == "walk"
     assert session.counts["in_place"] == 1 and session.counts["held"] > 0
     assert "-y" in caplog.text  # read along the axis the frames stand on
+
+
+def test_a_lost_joint_is_held_as_live_and_a_longer_loss_named():
+    m = np.arange(10 * 16 * 3, dtype=float).reshape(10, 16, 3)
+    m[0, 6] = np.nan  # before the hand was first seen: its first place
+    m[4:7, 12] = np.nan  # three frames lost: the last place before
+    filled, n = fill_lost(m, fps=3.0, hold=1.0)
+    assert n == 4 and not np.isnan(filled).any()
+    np.testing.assert_array_equal(filled[0, 6], m[1, 6])
+    np.testing.assert_array_equal(filled[4:7, 12], np.repeat(m[3:4, 12], 3, axis=0))
+    np.testing.assert_array_equal(np.delete(filled, [6, 12], axis=1), np.delete(m, [6, 12], axis=1))
+    m[4:8, 12] = np.nan  # four frames at 3 fps: longer than a second
+    with pytest.raises(ValueError, match=r"l_foot is lost in frames 4-7 \(1\.33 s\)"):
+        fill_lost(m, fps=3.0, hold=1.0)
+    m[:, 3] = np.nan
+    with pytest.raises(ValueError, match="head is lost in every frame"):
+        fill_lost(m, fps=30.0)
+    for fps, hold in ((0.0, 1.0), (np.nan, 1.0), (30.0, -1.0)):
+        with pytest.raises(ValueError, match="must be"):
+            fill_lost(np.zeros((2, 16, 3)), fps, hold)
+
+
+def test_the_model_bvh_reads_back_as_the_same_joints(data_dir):
+    clip = load_clip(DATA / CLIPS["run"])
+    m = model_positions(
+        keypoints_of(clip.model_positions, np.asarray(clip.body.up), clip.body.scale, "body25"),
+        "body25",
+    )
+    motion = parse_bvh(model_bvh(m, 120.0), "kp.bvh")
+    assert motion.fps == 120.0 and motion.n_frames == len(m)
+    assert map_skeleton(MODEL_JOINTS, MODEL_PARENTS).mapping == {j: j for j in MODEL_JOINTS}
+    back = clip_features(motion)
+    assert back.smap.mapping == {j: j for j in MODEL_JOINTS}
+    np.testing.assert_allclose(back.model_positions, m, atol=1e-5)  # six decimals in the file
+    with pytest.raises(ValueError, match="fill_lost first"):
+        model_bvh(np.full((2, 16, 3), np.nan), 30.0)
+    with pytest.raises(ValueError, match=r"\(n, 16, 3\)"):
+        model_bvh(np.zeros((2, 17, 3)), 30.0)
+
+
+def test_the_keypoints_command_makes_a_bvh_every_command_reads(tmp_path, capsys, data_dir):
+    clip = load_clip(DATA / CLIPS["walk"])
+    points = keypoints_of(clip.model_positions, np.asarray(clip.body.up), clip.body.scale, "coco17")
+    points[::40, LAYOUTS["coco17"].index("left_wrist")] = np.nan  # lost now and then
+    np.save(tmp_path / "take.npy", points.astype(np.float32))
+    assert main(["keypoints", str(tmp_path / "take.npy"), "--layout", "coco17", "--fps", "30"]) == 0
+    out = capsys.readouterr().out
+    held = len(range(0, len(points), 40))
+    assert f"take.bvh: {len(points)} frames at 30 fps" in out and f"({held} joint" in out
+    assert main(["label", str(tmp_path / "take.bvh"), "--json"]) == 0
+    assert '"label": "walk"' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("make", "says"),
+    [
+        (lambda p: p.write_text("x"), "not keypoint frames saved by numpy.save"),
+        (lambda p: np.save(p, np.zeros((5, 17, 2))), r"coco17 frames are \(17, 3\)"),
+        (lambda p: np.save(p, np.zeros((17, 3))), r"\(frames >= 1, K, 3\).*got shape \(17, 3\)"),
+        (lambda p: np.save(p, np.zeros((0, 17, 3))), "got shape \\(0, 17, 3\\)"),
+        (lambda p: np.save(p, np.array([["a"] * 3] * 17)), "not an array of numbers"),
+        (lambda p: np.save(p, np.full((40, 17, 3), np.nan)), "root is lost in every frame"),
+        (lambda p: np.save(p, np.where(np.arange(3)[None, None] == 0, np.inf, 0.0) * np.ones((3, 17, 3))),
+         "frame 0 has an infinite coordinate"),
+    ],
+)  # fmt: skip
+def test_bad_keypoint_files_name_the_file_and_what_was_expected(make, says, tmp_path, capsys):
+    path = tmp_path / "bad.npy"
+    make(path)
+    assert main(["keypoints", str(path), "--layout", "coco17", "--fps", "30"]) == 1
+    err = capsys.readouterr().err
+    assert "bad.npy" in err and __import__("re").search(says, err), err
+    assert not (tmp_path / "bad.bvh").exists()

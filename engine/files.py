@@ -1,0 +1,42 @@
+"""Writing a file so that a reader never sees half of it, and a failed write leaves the old one."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import BinaryIO
+
+from engine.errors import MocapError
+
+
+def write_atomically(
+    path: str | Path,
+    write: Callable[[BinaryIO], None],
+    what: str = "the file",
+    error: type[MocapError] = MocapError,
+) -> Path:
+    """Call ``write`` on a temp file in ``path``'s folder, flush it to disk, then rename it
+    over ``path``, with an ordinary file's mode (not mkstemp's 0600). A folder that takes
+    no file raises ``error`` ("cannot write ``what``"); an error while writing leaves
+    ``path`` as it was, removes the temp file and propagates."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise error(f"{path}: cannot write {what}: {exc.strerror or exc}") from exc
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
