@@ -17,7 +17,12 @@ performers, 13 other styles; a dash counts as a run) against a library of every 
 * 120 fps: resampled from its 30 fps, linearly (optical systems and suits
   stream at 60 to 240 fps; every threshold is in seconds and body units);
 * jittered: ``JITTER`` leg lengths of Gaussian noise on every coordinate of
-  every joint in every frame (camera-based capture), as captured and in place.
+  every joint in every frame (camera-based capture), as captured and in place;
+* keypoints: as a markerless pose estimator's world landmarks (MediaPipe's 33,
+  made of the clip's joints by ``engine.keypoints.keypoints_of``): about the
+  hips' centre (in place), turned so that y points down, read through
+  ``engine.keypoints`` and written as ``mocaprec keypoints`` writes a BVH file;
+  and with ``KEYPOINT_JITTER`` (more along the camera's axis, depth, than across).
 
 Each is labelled by ``engine.clip.clip_features`` as it reads files (mirrored
 captures read with their sides exchanged, captures in place given the root
@@ -50,8 +55,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results  # noqa: E402
 from eval_retrieval import DATA, OTHER_PERFORMERS, train_settings  # noqa: E402
 
-from engine.bvh import load_bvh  # noqa: E402
+from engine.bvh import load_bvh, parse_bvh  # noqa: E402
 from engine.clip import clip_features  # noqa: E402
+from engine.keypoints import LAYOUTS, keypoints_of, model_bvh, model_positions  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import query  # noqa: E402
@@ -74,17 +80,27 @@ def in_place(positions: np.ndarray, root: int, up: np.ndarray) -> np.ndarray:
     return positions - (r - (r @ up)[..., None] * up)
 
 
-def z_up(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """Turned so that ``up`` becomes +z (a rotation: right-handed stays right-handed)."""
+def turn(up: np.ndarray, to) -> np.ndarray:
+    """The rotation taking the unit vector ``up`` to ``to`` (right-handed stays right-handed)."""
     u = up / np.linalg.norm(up)
-    a = np.cross(u, [0.0, 0.0, 1.0])
-    s, c = np.linalg.norm(a), float(u @ [0.0, 0.0, 1.0])
+    to = np.asarray(to, dtype=np.float64)
+    a = np.cross(u, to)
+    s, c = np.linalg.norm(a), float(u @ to)
     if s < 1e-12:
-        return positions if c > 0 else positions * [1.0, -1.0, -1.0]
+        if c > 0:
+            return np.eye(3)
+        # half a turn about an axis across ``up`` (the first one not along it)
+        k = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+        k /= np.linalg.norm(k)
+        return 2.0 * np.outer(k, k) - np.eye(3)
     k = a / s
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    rot = np.eye(3) + s * kx + (1 - c) * kx @ kx
-    return positions @ rot.T
+    return np.eye(3) + s * kx + (1 - c) * kx @ kx
+
+
+def z_up(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Turned so that ``up`` becomes +z (a rotation: right-handed stays right-handed)."""
+    return positions @ turn(up, [0.0, 0.0, 1.0]).T
 
 
 def resampled(motion, fps: float):
@@ -123,7 +139,30 @@ VARIANTS = (
     "120 fps",
     "jittered",
     "in place, jittered",
+    "keypoints",
+    "keypoints, jittered",
 )
+#: leg lengths of the keypoints' jitter: across the camera's view and along it (depth, which
+#: one camera measures worst): 2 and 6 cm on the Bandai clips' 80-cm legs
+KEYPOINT_JITTER = (0.025, 0.075)
+
+
+def as_keypoints(clip, rng: np.random.Generator | None):
+    """The clip as a pose estimator's world landmarks would give it, made a BVH file as
+    ``mocaprec keypoints`` makes one: MediaPipe's 33 points (:func:`engine.keypoints.keypoints_of`)
+    about the hips' centre, the camera's y down and z away from it (a rotation, not a mirror
+    image), with ``KEYPOINT_JITTER`` if ``rng`` is given."""
+    points = keypoints_of(
+        clip.model_positions, "mediapipe33", np.asarray(clip.body.up), clip.body.scale
+    )
+    names = LAYOUTS["mediapipe33"]
+    centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
+    points = (points - centre[:, None]) @ turn(np.asarray(clip.body.up), [0.0, -1.0, 0.0]).T
+    if rng is not None:
+        across, depth = (s * clip.body.scale for s in KEYPOINT_JITTER)
+        points = points + rng.normal(0.0, 1.0, points.shape) * np.array([across, across, depth])
+    model = model_positions(points, "mediapipe33")
+    return parse_bvh(model_bvh(model, clip.body.fps), f"{clip.motion.source} as keypoints")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         for v in VARIANTS
     }
     rng = np.random.default_rng(0)
+    keypoint_rng = np.random.default_rng(1)  # apart: the other variants' draws stay as they were
     for r in progress(queries, label="dataset-1"):
         motion = load_bvh(DATA / r["path"])
         want = OTHER_PERFORMERS[r["content"]]
@@ -174,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, p in versions.items()
         }
         motions["120 fps"] = resampled(motion, 120.0)
+        motions["keypoints"] = as_keypoints(base, None)
+        motions["keypoints, jittered"] = as_keypoints(base, keypoint_rng)
         for name, m in motions.items():
             for read, as_captured in (("mocaprec", False), ("as captured", True)):
                 clip = clip_features(m, lib.scheme, as_captured=as_captured)

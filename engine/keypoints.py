@@ -89,14 +89,14 @@ NECK_SHARE = 0.35
 _HEAD = {"coco17": ("left_ear", "right_ear"), "body25": ("left_ear", "right_ear"),
          "mediapipe33": ("left_ear", "right_ear"), "h36m17": ("thorax", "head")}  # fmt: skip
 
+#: each limb keypoint and the model joint it is (on either side)
+_LIMBS_OF = {"shoulder": "shoulder", "elbow": "elbow", "wrist": "hand", "hip": "hip",
+             "knee": "knee", "ankle": "foot"}  # fmt: skip
 _LIMBS = {
-    f"{side[0]}_{model}": f"{side}_{point}"
+    f"{side[0]}_{joint}": f"{side}_{point}"
     for side in ("left", "right")
-    for model, point in (
-        ("shoulder", "shoulder"), ("elbow", "elbow"), ("hand", "wrist"),
-        ("hip", "hip"), ("knee", "knee"), ("foot", "ankle"),
-    )
-}  # fmt: skip
+    for point, joint in _LIMBS_OF.items()
+}
 
 
 def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
@@ -221,3 +221,34 @@ def model_bvh(model: np.ndarray, fps: float) -> str:
     lines += ["MOTION", f"Frames: {len(model)}", f"Frame Time: {1.0 / fps:.10f}"]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def keypoints_of(model: np.ndarray, layout: str, up: np.ndarray, scale: float) -> np.ndarray:
+    """The keypoints ``(n, K, 3)`` of a layout that a skeleton's model joints ``(n, 16, 3)``
+    stand for (``up`` the capture's unit up vector, ``scale`` its leg length): each limb
+    keypoint its joint, the ears 0.08 leg lengths either side of the head joint, eyes and
+    nose in front of it, Human3.6M's thorax the shoulders' centre and its head top as far
+    above the head joint; points no model joint stands for (fingers, heels, toes, mouth)
+    at the head. :func:`model_positions` of them gives the joints back but for the
+    trunk it rebuilds: what a pose estimator would see of a capture, without its errors,
+    to try a keypoint pipeline on skeleton captures."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown keypoint layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
+    model = np.asarray(model, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64)
+    at = {name: model[:, MODEL_INDEX[name]] for name in MODEL_JOINTS}
+    left = at["l_hip"] - at["r_hip"]
+    left = left - (left @ up)[:, None] * up
+    left /= np.linalg.norm(left, axis=1, keepdims=True)
+    front = np.cross(left, up)
+    head, shoulders = at["head"], 0.5 * (at["l_shoulder"] + at["r_shoulder"])
+    points = {"nose": head + 0.12 * scale * front, "neck": shoulders, "thorax": shoulders,
+              "head": 2 * head - shoulders}  # fmt: skip
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        for point, joint in _LIMBS_OF.items():
+            points[f"{side}_{point}"] = at[f"{side[0]}_{joint}"]
+        points[f"{side}_ear"] = head + sign * 0.08 * scale * left
+        points[f"{side}_eye"] = head + scale * (sign * 0.04 * left + 0.1 * front + 0.03 * up)
+    points["hip"] = points["mid_hip"] = 0.5 * (points["left_hip"] + points["right_hip"])
+    points["spine"] = 0.5 * (points["hip"] + shoulders)
+    return np.stack([points.get(name, head) for name in LAYOUTS[layout]], axis=1)

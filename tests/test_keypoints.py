@@ -27,6 +27,7 @@ from engine.keypoints import (
     model_bvh,
     model_positions,
 )
+from engine.keypoints import keypoints_of as make_keypoints
 from engine.semantics import clip_label
 from engine.skeleton import (
     MODEL_INDEX,
@@ -41,8 +42,7 @@ from stream.session import Session, SessionSettings
 
 from conftest import DATA
 
-LIMBS = {"shoulder": "shoulder", "elbow": "elbow", "wrist": "hand", "hip": "hip",
-         "knee": "knee", "ankle": "foot"}  # fmt: skip
+LIMBS = ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")
 CLIPS = {
     "walk": "dataset-2/dataset-2_walk_normal_001.bvh.gz",
     "run": "dataset-2/dataset-2_run_masculine_003.bvh.gz",
@@ -53,25 +53,7 @@ CLIPS = {
 
 
 def keypoints_of(model: np.ndarray, up: np.ndarray, scale: float, layout: str) -> np.ndarray:
-    """``(n, K, 3)`` keypoints of a layout from model joints: limbs as they are, the ears
-    0.08 leg lengths either side of the head joint, eyes and nose in front of it."""
-    at = {name: model[:, MODEL_INDEX[name]] for name in MODEL_JOINTS}
-    left = at["l_hip"] - at["r_hip"]
-    left = left - (left @ up)[:, None] * up
-    left /= np.linalg.norm(left, axis=1, keepdims=True)
-    front = np.cross(left, up)
-    head, shoulders = at["head"], 0.5 * (at["l_shoulder"] + at["r_shoulder"])
-    points = {"nose": head + 0.12 * scale * front, "neck": shoulders, "thorax": shoulders,
-              "head": 2 * head - shoulders}  # fmt: skip
-    for side, sign in (("left", 1.0), ("right", -1.0)):
-        for point, joint in LIMBS.items():
-            points[f"{side}_{point}"] = at[f"{side[0]}_{joint}"]
-        points[f"{side}_ear"] = head + sign * 0.08 * scale * left
-        points[f"{side}_eye"] = head + scale * (sign * 0.04 * left + 0.1 * front + 0.03 * up)
-    points["hip"] = points["mid_hip"] = 0.5 * (points["left_hip"] + points["right_hip"])
-    points["spine"] = 0.5 * (points["hip"] + shoulders)
-    # the hands' and feet's extra points (fingers, heels, toes) and the mouth: not read
-    return np.stack([points.get(name, head) for name in LAYOUTS[layout]], axis=1)
+    return make_keypoints(model, layout, up, scale)
 
 
 def codes_of(model: np.ndarray, fps: float, scheme) -> np.ndarray:
@@ -168,6 +150,8 @@ def test_a_wrong_shape_names_the_layout_and_the_shape(layout, shape):
 def test_an_unknown_layout_lists_the_layouts():
     with pytest.raises(ValueError, match="unknown keypoint layout 'openpose'; layouts: coco17"):
         model_positions(np.zeros((17, 3)), "openpose")
+    with pytest.raises(ValueError, match="unknown keypoint layout 'coco'"):
+        make_keypoints(np.zeros((1, 16, 3)), "coco", np.array([0.0, 1.0, 0.0]), 1.0)
 
 
 def test_an_estimators_hip_centred_y_down_frames_are_recognised_live(caplog, data_dir):
