@@ -149,18 +149,19 @@ KEYPOINT_JITTER = (0.025, 0.075)
 
 def as_keypoints(clip, rng: np.random.Generator | None):
     """The clip as a pose estimator's world landmarks would give it, made a BVH file as
-    ``mocaprec keypoints`` makes one: MediaPipe's 33 points (:func:`engine.keypoints.keypoints_of`)
-    about the hips' centre, the camera's y down and z away from it (a rotation, not a mirror
-    image), with ``KEYPOINT_JITTER`` if ``rng`` is given."""
+    ``mocaprec keypoints`` makes one: MediaPipe's 33 points (:func:`engine.keypoints.keypoints_of`),
+    with ``KEYPOINT_JITTER`` if ``rng`` is given, about their hips' centre (an estimator
+    centres on the hips it finds), the camera's y down and z away from it (a turn, not a
+    mirror image)."""
     points = keypoints_of(
         clip.model_positions, "mediapipe33", np.asarray(clip.body.up), clip.body.scale
     )
-    names = LAYOUTS["mediapipe33"]
-    centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
-    points = (points - centre[:, None]) @ turn(np.asarray(clip.body.up), [0.0, -1.0, 0.0]).T
     if rng is not None:
         across, depth = (s * clip.body.scale for s in KEYPOINT_JITTER)
         points = points + rng.normal(0.0, 1.0, points.shape) * np.array([across, across, depth])
+    names = LAYOUTS["mediapipe33"]
+    centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
+    points = (points - centre[:, None]) @ turn(np.asarray(clip.body.up), [0.0, -1.0, 0.0]).T
     model = model_positions(points, "mediapipe33")
     return parse_bvh(model_bvh(model, clip.body.fps), f"{clip.motion.source} as keypoints")
 

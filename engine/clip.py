@@ -16,7 +16,7 @@ from engine.bvh import Motion, load_bvh
 from engine.errors import SkeletonError
 from engine.features import BodyParams, PartitionScheme, space_codes
 from engine.keyspaces import Keyspaces, keyspaces
-from engine.root_motion import captured_in_place, with_root_motion
+from engine.root_motion import captured_in_place, root_still, with_root_motion
 from engine.skeleton import (
     SkeletonMap,
     axis_vector,
@@ -107,12 +107,15 @@ def clip_features(
         model = smap.model_positions(positions)
     in_place = not as_captured and captured_in_place(model, up_vec, scale, motion.fps)
     if in_place:
+        # frames centred on the root (a pose estimator's) lost its height too: the feet give it
+        vertical = root_still(model, up_vec, scale)
         log.warning(
-            "%s: captured in place (the feet slide under a still root): the body is moved "
+            "%s: captured in place (the feet slide under a still root%s): the body is moved "
             "as the supporting foot steps, so that walks travel (--as-captured: not moved)",
             motion.source,
+            ", whose height never changes either: its height from the feet too" if vertical else "",
         )
-        model = with_root_motion(model, up_vec, scale)
+        model = with_root_motion(model, up_vec, scale, vertical)
     body = BodyParams(tuple(float(x) for x in up_vec), scale, motion.fps)
     codes = space_codes(model, body, scheme)
     ks = keyspaces(codes, motion.fps, scheme.noise_frames(motion.fps), final=True)

@@ -14,6 +14,12 @@ jitter does not add up (the foot's displacement is its end minus its start):
 the displacements summed over the phases, each held against what the jitter
 alone would displace a point by (estimated from the root's second
 differences), tell the two apart where the frame speeds cannot.
+
+Frames centred on the root (a pose estimator's world landmarks about the hips,
+a 3D lifter's root-relative poses) have lost its height as well: where the
+root's height stays within ``STILL_HEIGHT`` (:func:`root_still`), the body is
+moved by the supporting foot's whole step, so that the foot stands on the
+ground and the root rises and falls over it.
 """
 
 from __future__ import annotations
@@ -45,6 +51,14 @@ PHASE_TOTAL = 0.8
 #: summed over the phases, by this many times what the jitter alone moves a point by: with
 #: 2 phases of a standing performer under jitter, chance alone made either seem to move
 SIGNIFICANCE = 3.0
+#: leg lengths: a root whose height varies less than this (standard deviation) while the
+#: feet slide is one the frames are centred on (a pose estimator's world landmarks about the
+#: hips, a 3D lifter's root-relative poses): it has lost its rise and fall as well as its
+#: travel, and the supporting foot gives the body its height too. A capture's root rises
+#: and falls with every step: each of the 787 Bandai walks', runs' and dashes' varies by about
+#: 1.5 times this at the least; the same clips as keypoints centred on the hips
+#: (engine.keypoints), with jitter, by under half of it.
+STILL_HEIGHT = 0.004
 #: E|n(t1) − n(t0)| over the two horizontal coordinates, for white jitter of σ = 1 on each
 #: coordinate: the difference is normal with σ √2 per coordinate, its length Rayleigh
 _JITTER_DISPLACEMENT = math.sqrt(2.0) * math.sqrt(math.pi / 2.0)
@@ -69,18 +83,27 @@ def _support(pos, t, k, up, margin):  # pragma: no cover
 
 
 @kernel
-def _steps(pos, up, margin, out):  # pragma: no cover
-    """``out[t − 1]`` = the horizontal step from frame t − 1 to t of frame t's supporting
-    foot (:func:`_support`)."""
+def _step(dx, dy, dz, up, vertical):  # pragma: no cover
+    """A foot's step: its horizontal part, or all of it where ``vertical``."""
+    if vertical:
+        return dx, dy, dz
+    return _flat(dx, dy, dz, up)
+
+
+@kernel
+def _steps(pos, up, margin, vertical, out):  # pragma: no cover
+    """``out[t − 1]`` = the step from frame t − 1 to t of frame t's supporting foot
+    (:func:`_support`): horizontal, or whole where ``vertical``."""
     k = -1
     for t in range(pos.shape[0]):
         k = _support(pos, t, k, up, margin)
         if t > 0:
-            out[t - 1, 0], out[t - 1, 1], out[t - 1, 2] = _flat(
+            out[t - 1, 0], out[t - 1, 1], out[t - 1, 2] = _step(
                 pos[t, k, 0] - pos[t - 1, k, 0],
                 pos[t, k, 1] - pos[t - 1, k, 1],
                 pos[t, k, 2] - pos[t - 1, k, 2],
                 up,
+                vertical,
             )
 
 
@@ -103,10 +126,21 @@ def _median_speeds(pos, up, steps):  # pragma: no cover
     return np.median(foot), np.median(root)
 
 
-def _support_steps(pos: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:
+def _support_steps(
+    pos: np.ndarray, up: np.ndarray, scale: float, vertical: bool = False
+) -> np.ndarray:
     steps = np.zeros((max(len(pos) - 1, 0), 3))
-    _steps(pos, up, MARGIN * scale, steps)
+    _steps(pos, up, MARGIN * scale, vertical, steps)
     return steps
+
+
+def root_still(model_positions: np.ndarray, up: np.ndarray, scale: float) -> bool:
+    """Whether the root's height varies by less than ``STILL_HEIGHT`` (standard deviation, in
+    leg lengths) over the frames: frames centred on the root, which has lost its height."""
+    pos = np.asarray(model_positions, dtype=np.float64)
+    height = pos[:, 0] @ np.asarray(up, dtype=np.float64)
+    height = height[np.isfinite(height)]
+    return len(height) > 1 and float(np.std(height)) < STILL_HEIGHT * scale
 
 
 def ground_speeds(
@@ -230,23 +264,27 @@ def looks_in_place(
     return found if found is not None else in_place_by_phases(sums)
 
 
-def with_root_motion(model_positions: np.ndarray, up: np.ndarray, scale: float) -> np.ndarray:
+def with_root_motion(
+    model_positions: np.ndarray, up: np.ndarray, scale: float, vertical: bool = False
+) -> np.ndarray:
     """The positions with the whole body moved, frame by frame, by the opposite of the
-    supporting foot's horizontal step: that foot stands still and the body travels."""
+    supporting foot's horizontal step (its whole step where ``vertical``: frames centred on
+    the root, :func:`root_still`): that foot stands still and the body travels."""
     pos = np.ascontiguousarray(model_positions, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64)
     travel = np.zeros((len(pos), 3))
     if len(pos) > 1:
-        travel[1:] = -np.cumsum(_support_steps(pos, up, scale), axis=0)
+        travel[1:] = -np.cumsum(_support_steps(pos, up, scale, vertical), axis=0)
     return np.ascontiguousarray(pos + travel[:, None, :])
 
 
 @kernel
-def _travel_step(frame, last, k, up, margin, travel):  # pragma: no cover
+def _travel_step(frame, last, k, up, margin, vertical, travel):  # pragma: no cover
     """One live frame ``(16, 3)`` into the travel: its supporting foot (:func:`_support`,
     after ``k``; -1 before the first) and, past the first, the opposite of that foot's
-    horizontal step since ``last`` (the previous frame with both feet) added to ``travel``.
-    A frame with a lost foot (NaN) changes nothing. Returns the supporting foot."""
+    step since ``last`` (the previous frame with both feet; horizontal, or whole where
+    ``vertical``) added to ``travel``. A frame with a lost foot (NaN) changes nothing.
+    Returns the supporting foot."""
     for f in _FEET:
         for a in range(3):
             if not math.isfinite(frame[f, a]):
@@ -254,8 +292,12 @@ def _travel_step(frame, last, k, up, margin, travel):  # pragma: no cover
     was = k
     k = _support(frame.reshape((1, frame.shape[0], 3)), 0, k, up, margin)
     if was >= 0:
-        dx, dy, dz = _flat(
-            frame[k, 0] - last[k, 0], frame[k, 1] - last[k, 1], frame[k, 2] - last[k, 2], up
+        dx, dy, dz = _step(
+            frame[k, 0] - last[k, 0],
+            frame[k, 1] - last[k, 1],
+            frame[k, 2] - last[k, 2],
+            up,
+            vertical,
         )
         travel[0] -= dx
         travel[1] -= dy
@@ -270,9 +312,10 @@ class RootTravel:
     """:func:`with_root_motion` frame by frame, for a live stream found captured in place
     (the same support choice and steps, :func:`_travel_step`)."""
 
-    def __init__(self, up: np.ndarray, scale: float) -> None:
+    def __init__(self, up: np.ndarray, scale: float, vertical: bool = False) -> None:
         self.up = np.asarray(up, dtype=np.float64)
         self.margin = MARGIN * scale
+        self.vertical = bool(vertical)  # the whole step: frames centred on the root
         self.travel = np.zeros(3)
         self._support = -1  # which foot supports; -1 before the first frame with both feet
         self._last = np.zeros((N_MODEL, 3))  # the feet of that frame (other rows unused)
@@ -289,6 +332,6 @@ class RootTravel:
         in first (a frame with a lost foot, NaN, moves by the travel so far only)."""
         frame = np.ascontiguousarray(frame, dtype=np.float64)
         self._support = _travel_step(
-            frame, self._last, self._support, self.up, self.margin, self.travel
+            frame, self._last, self._support, self.up, self.margin, self.vertical, self.travel
         )
         return frame + self.travel

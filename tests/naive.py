@@ -187,9 +187,10 @@ def knee_bends(pos, up, limit) -> tuple[int, int]:
     return forward, backward
 
 
-def support_steps(pos, up, margin) -> np.ndarray:
-    """Per frame t ≥ 1, the horizontal step from t − 1 to t of the supporting foot: the lower
-    foot, the support changing only when the other is lower by more than ``margin``."""
+def support_steps(pos, up, margin, vertical=False) -> np.ndarray:
+    """Per frame t ≥ 1, the horizontal step (the whole step if ``vertical``) from t − 1 to t
+    of the supporting foot: the lower foot, the support changing only when the other is
+    lower by more than ``margin``."""
     from engine.skeleton import MODEL_INDEX as I
 
     feet = (I["l_foot"], I["r_foot"])
@@ -203,7 +204,8 @@ def support_steps(pos, up, margin) -> np.ndarray:
         elif h[1 - k] < h[k] - margin:
             k = 1 - k
         if t > 0:
-            steps.append(horizontal(sub(frame[feet[k]], frames[t - 1][feet[k]]), up))
+            step = sub(frame[feet[k]], frames[t - 1][feet[k]])
+            steps.append(step if vertical else horizontal(step, up))
     return np.array(steps).reshape(-1, 3)
 
 

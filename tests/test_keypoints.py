@@ -163,7 +163,8 @@ def test_an_estimators_hip_centred_y_down_frames_are_recognised_live(caplog, dat
     points = keypoints_of(clip.model_positions, up, scale, "mediapipe33")
     names = LAYOUTS["mediapipe33"]
     centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
-    points = (points - centre[:, None]) * np.array([1.0, -1.0, 1.0]) / scale * 0.9
+    # y down and z away from the camera (a turn, not a mirror image), metres
+    points = (points - centre[:, None]) * np.array([1.0, -1.0, -1.0]) / scale * 0.9
     points[::25, names.index("left_wrist")] = np.nan  # the estimator lost the wrist
     session = Session("cam", SessionSettings())
     with caplog.at_level(logging.WARNING):
@@ -171,7 +172,9 @@ def test_an_estimators_hip_centred_y_down_frames_are_recognised_live(caplog, dat
             session.push(i / clip.body.fps, i, frame, lost=bool(np.isnan(frame).any()))
     assert session.label == "walk"
     assert session.counts["in_place"] == 1 and session.counts["held"] > 0
+    assert session.counts["sides_swapped"] == 0
     assert "-y" in caplog.text  # read along the axis the frames stand on
+    assert "whose height never changes either" in caplog.text  # its height from the feet
 
 
 def test_a_lost_joint_is_held_as_live_and_a_longer_loss_named():

@@ -15,7 +15,7 @@ import pytest
 from test_kinematics import rewrite
 
 from engine import load_bvh, load_clip
-from engine.bvh import parse_hierarchy
+from engine.bvh import parse_bvh, parse_hierarchy
 from engine.clip import clip_features
 from engine.errors import SkeletonError
 from engine.features import PartitionScheme, space_codes
@@ -29,6 +29,7 @@ from engine.root_motion import (
     ground_speeds,
     in_place_by_phases,
     phase_sums,
+    root_still,
     with_root_motion,
 )
 from engine.semantics import clip_label
@@ -36,7 +37,7 @@ from engine.skeleton import KNEE_BENT, MODEL_INDEX, knee_bends, knees_bend_backw
 from replay.cli import main
 
 import naive
-from conftest import DATA
+from conftest import DATA, manifest
 
 CMU_NAMES = {
     "joint_Root": "Reference", "Hips": "Hips", "Spine": "LowerBack", "Chest": "Spine1", "Neck": "Neck",
@@ -527,16 +528,19 @@ def test_a_clip_captured_in_place_travels_as_its_feet_step(name, content, caplog
 
 
 def test_root_travel_frame_by_frame_is_the_clips(data_dir):
-    """The live form of the root motion from the feet gives the clip's, frame by frame."""
+    """The live form of the root motion from the feet gives the clip's, frame by frame
+    (with the feet's heights too, as for frames centred on the root)."""
     clip = load_clip(DATA / "dataset-2" / "dataset-2_run_normal_001.bvh.gz")
     up = np.asarray(clip.body.up)
     root = clip.model_positions[:, :1]
     still = clip.model_positions - (root - (root @ up)[..., None] * up)
-    travel = RootTravel(up, clip.body.scale)
-    live = np.stack([travel.add(f) for f in still])
-    np.testing.assert_allclose(
-        live, with_root_motion(still, up, clip.body.scale), rtol=0, atol=1e-9
-    )
+    for vertical in (True, False):
+        travel = RootTravel(up, clip.body.scale, vertical)
+        live = np.stack([travel.add(f) for f in still])
+        np.testing.assert_allclose(
+            live, with_root_motion(still, up, clip.body.scale, vertical), rtol=0, atol=1e-9
+        )
+    assert np.ptp(live[:, 0] @ up) == pytest.approx(np.ptp(still[:, 0] @ up))  # height kept
     assert np.ptp(live[:, 0] @ np.cross(up, [1.0, 0.0, 0.0])) > clip.body.scale  # it travels
     # a frame with a lost foot moves by the travel so far, and the step after it spans the gap
     lost = still[10].copy()
@@ -561,11 +565,13 @@ def test_the_capture_kernels_are_their_plain_references(name, data_dir):
     root = pos[:, :1]
     for p in (pos, pos * [1.0, 1.0, -1.0], pos - (root - (root @ up)[..., None] * up)):
         assert knee_bends(p, up, scale) == naive.knee_bends(p, up, KNEE_BENT * scale)
+        for vertical in (False, True):
+            whole = naive.support_steps(p, up, MARGIN * scale, vertical)
+            travel = np.concatenate([np.zeros((1, 3)), -np.cumsum(whole, axis=0)])
+            np.testing.assert_allclose(
+                with_root_motion(p, up, scale, vertical), p + travel[:, None], rtol=0, atol=1e-9
+            )
         steps = naive.support_steps(p, up, MARGIN * scale)
-        travel = np.concatenate([np.zeros((1, 3)), -np.cumsum(steps, axis=0)])
-        np.testing.assert_allclose(
-            with_root_motion(p, up, scale), p + travel[:, None], rtol=0, atol=1e-9
-        )
         feet = np.linalg.norm(steps, axis=1)
         flat = p[:, 0] - (p[:, 0] @ up)[:, None] * up
         roots = np.linalg.norm(np.diff(flat, axis=0), axis=1)
@@ -604,3 +610,48 @@ def test_offsets_of_zero_and_no_frames_name_the_file(tmp_path, data_dir):
         SkeletonError, match=r"zero\.bvh: .*OFFSETs are zero, and no frame has legs"
     ):
         load_clip(path)
+
+
+def test_frames_centred_on_the_root_get_its_height_from_the_feet(data_dir, caplog):
+    """A pose estimator's world landmarks, or a 3D lifter's poses, are about the hips: the
+    root has lost its rise and fall as well as its travel, and a run's rise is what the
+    rules see of it. Such frames (here the runs' own joints about their root) read as
+    captured in place and moved by the supporting foot's whole step: most runs say run
+    again, where with the travel over the ground alone about half did."""
+    from engine import keypoints, root_motion
+
+    rows = [r for r in manifest() if r["dataset"] == "dataset-2" and r["content"] == "run"][::6]
+    said = {}
+    for r in rows:
+        clip = load_clip(DATA / r["path"])
+        m = clip.model_positions
+        up, scale = np.asarray(clip.body.up), clip.body.scale
+        centred = m - m[:, :1]
+        assert root_still(centred, up, scale) and not root_still(m, up, scale)
+        text = keypoints.model_bvh(centred, clip.body.fps)
+        for still_height in (root_motion.STILL_HEIGHT, 0.0):  # 0: the height never from the feet
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(root_motion, "STILL_HEIGHT", still_height)
+                with caplog.at_level(logging.WARNING):
+                    c = clip_features(parse_bvh(text, r["path"]))
+            assert c.in_place
+            label = clip_label(c.codes, c.body.fps, c.keyspaces.min_frames)
+            said.setdefault(still_height, []).append(label == "run")
+    assert np.mean(said[root_motion.STILL_HEIGHT]) >= 0.75, said
+    assert np.mean(said[0.0]) <= 0.6, said
+    assert "whose height never changes either" in caplog.text
+
+
+def test_a_capture_in_place_keeps_its_own_rise_and_fall(data_dir):
+    """A treadmill's root moves up and down with every step: its frames are not centred on
+    it, and the feet give it travel only (every third Bandai walk, run and dash)."""
+    rows = [r for r in manifest() if r["content"] in ("walk", "run", "dash")][::3]
+    for r in rows:
+        clip = load_clip(DATA / r["path"])
+        m, up = clip.model_positions, np.asarray(clip.body.up)
+        root = m[:, :1]
+        assert not root_still(m - (root - (root @ up)[..., None] * up), up, clip.body.scale), r
+    assert not root_still(np.zeros((1, 16, 3)), up, 1.0)  # one frame says nothing
+    nan = np.zeros((5, 16, 3))
+    nan[2] = np.nan
+    assert root_still(nan, up, 1.0)  # lost frames are left out
