@@ -40,8 +40,11 @@ for jitter of a few centimetres on every joint (README, "Retrieval results").
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
+from engine.files import write_atomically
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 _COCO = (
@@ -252,3 +255,37 @@ def keypoints_of(model: np.ndarray, layout: str, up: np.ndarray, scale: float) -
     points["hip"] = points["mid_hip"] = 0.5 * (points["left_hip"] + points["right_hip"])
     points["spine"] = 0.5 * (points["hip"] + shoulders)
     return np.stack([points.get(name, head) for name in LAYOUTS[layout]], axis=1)
+
+
+def keypoints_file_to_bvh(
+    path: str | Path, layout: str, fps: float, out: str | Path | None = None, hold: float = 1.0
+) -> tuple[Path, int, int]:
+    """Read ``(frames, K, 3)`` keypoints saved by ``numpy.save``, write their model joints as
+    a BVH (:func:`engine.keypoints.model_bvh`) beside them or at ``out``; returns the BVH's
+    path, the frames and the joint positions of lost keypoints held. Errors name the file."""
+    try:
+        points = np.load(path, allow_pickle=False)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the file: {exc.strerror or exc}") from None
+    except (ValueError, EOFError):  # not .npy, truncated, or objects (pickles are not read)
+        raise ValueError(
+            f"{path}: not keypoint frames saved by numpy.save (an .npy array of numbers)"
+        ) from None
+    if not isinstance(points, np.ndarray) or not np.issubdtype(points.dtype, np.number):
+        raise ValueError(f"{path}: not an array of numbers (an .npz archive, or text?)")
+    try:
+        if points.ndim != 3 or len(points) == 0:
+            raise ValueError(
+                f"keypoint frames are (frames >= 1, K, 3) for K points of 3 coordinates; "
+                f"got shape {points.shape}"
+            )
+        if np.isinf(points).any():
+            frame = int(np.flatnonzero(np.isinf(points).any(axis=(1, 2)))[0])
+            raise ValueError(f"frame {frame} has an infinite coordinate")
+        model, held = fill_lost(model_positions(points, layout), fps, hold)
+        text = model_bvh(model, fps)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    target = Path(out) if out else Path(path).with_suffix(".bvh")
+    write_atomically(target, lambda fh: fh.write(text.encode("ascii")), "the BVH file")
+    return target, len(model), held

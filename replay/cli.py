@@ -39,15 +39,12 @@ import math
 import os
 import sys
 from collections.abc import Sequence
-from pathlib import Path
-
-import numpy as np
 
 from engine.bvh import load_bvh
 from engine.clip import ClipFeatures, clip_features
 from engine.errors import MocapError
 from engine.features import PartitionScheme
-from engine.keypoints import LAYOUTS
+from engine.keypoints import LAYOUTS, keypoints_file_to_bvh
 from engine.samples import resolve, sample_names, sample_path
 from engine.skeleton import MODEL_JOINTS
 
@@ -229,43 +226,10 @@ def _cmd_features(args: argparse.Namespace) -> int:
     return 0
 
 
-def keypoints_to_bvh(path: str, layout: str, fps: float, out: str | None, hold: float) -> tuple:
-    """Read ``(frames, K, 3)`` keypoints saved by ``numpy.save``, write their model joints as
-    a BVH (:func:`engine.keypoints.model_bvh`) beside them or at ``out``; returns the BVH's
-    path, the frames and the joint positions of lost keypoints held. Errors name the file."""
-    from engine.files import write_atomically
-    from engine.keypoints import fill_lost, model_bvh, model_positions
-
-    try:
-        points = np.load(path, allow_pickle=False)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the file: {exc.strerror or exc}") from None
-    except (ValueError, EOFError):  # not .npy, truncated, or objects (pickles are not read)
-        raise ValueError(
-            f"{path}: not keypoint frames saved by numpy.save (an .npy array of numbers)"
-        ) from None
-    if not isinstance(points, np.ndarray) or not np.issubdtype(points.dtype, np.number):
-        raise ValueError(f"{path}: not an array of numbers (an .npz archive, or text?)")
-    try:
-        if points.ndim != 3 or len(points) == 0:
-            raise ValueError(
-                f"keypoint frames are (frames >= 1, K, 3) for K points of 3 coordinates; "
-                f"got shape {points.shape}"
-            )
-        if np.isinf(points).any():
-            frame = int(np.flatnonzero(np.isinf(points).any(axis=(1, 2)))[0])
-            raise ValueError(f"frame {frame} has an infinite coordinate")
-        model, held = fill_lost(model_positions(points, layout), fps, hold)
-        text = model_bvh(model, fps)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
-    target = Path(out) if out else Path(path).with_suffix(".bvh")
-    write_atomically(target, lambda fh: fh.write(text.encode("ascii")), "the BVH file")
-    return target, len(model), held
-
-
 def _cmd_keypoints(args: argparse.Namespace) -> int:
-    target, frames, held = keypoints_to_bvh(args.file, args.layout, args.fps, args.out, args.hold)
+    target, frames, held = keypoints_file_to_bvh(
+        args.file, args.layout, args.fps, args.out, args.hold
+    )
     print(
         f"{target}: {frames} frames at {args.fps:g} fps, the 16 model joints of {args.layout} "
         f"keypoints ({held} joint positions of lost keypoints held)"
