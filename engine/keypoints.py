@@ -32,7 +32,8 @@ skeletons' pelvis, chest and neck joints, measured on their walks.
 
 Units and axes are the estimator's: every threshold is in leg lengths and
 the up axis is found from the frames. A keypoint the estimator lost is NaN
-(set NaN where its visibility or confidence is too low): every model joint
+(set NaN where its visibility or confidence is too low, and where it writes a
+missing point as zeros, as OpenPose does): every model joint
 made from it is NaN, which a live session holds for up to a second
 (``SessionSettings.hold``). Monocular depth jitters; the features are built
 for jitter of a few centimetres on every joint (README, "Retrieval results").
