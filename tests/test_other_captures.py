@@ -644,13 +644,39 @@ def test_frames_centred_on_the_root_get_its_height_from_the_feet(data_dir, caplo
 
 def test_a_capture_in_place_keeps_its_own_rise_and_fall(data_dir):
     """A treadmill's root moves up and down with every step: its frames are not centred on
-    it, and the feet give it travel only (every third Bandai walk, run and dash)."""
-    rows = [r for r in manifest() if r["content"] in ("walk", "run", "dash")][::3]
-    for r in rows:
+    it, and the feet give it travel only. Every Bandai walk, run and dash (787) in place varies
+    its root's height by more than 1.4 times ``STILL_HEIGHT``; the same clips as keypoints
+    about their hips' centre, with 2 cm across and 6 cm in depth of jitter, by under half."""
+    from engine.keypoints import LAYOUTS, keypoints_of, model_positions
+    from engine.root_motion import STILL_HEIGHT
+
+    rows = [r for r in manifest() if r["content"] in LOCOMOTION]
+    assert len(rows) == 787
+    rng = np.random.default_rng(0)
+    names = LAYOUTS["mediapipe33"]
+    lowest, highest = np.inf, 0.0
+    for k, r in enumerate(rows):
         clip = load_clip(DATA / r["path"])
-        m, up = clip.model_positions, np.asarray(clip.body.up)
+        m, up, scale = clip.model_positions, np.asarray(clip.body.up), clip.body.scale
         root = m[:, :1]
-        assert not root_still(m - (root - (root @ up)[..., None] * up), up, clip.body.scale), r
+        in_place = m - (root - (root @ up)[..., None] * up)
+        lowest = min(lowest, np.std(in_place[:, 0] @ up) / scale)
+        assert not root_still(in_place, up, scale), r
+        if k % 5 == 0:
+            points = keypoints_of(m, "mediapipe33", up, scale)
+            points = (
+                points + rng.normal(0, 1, points.shape) * np.array([0.025, 0.025, 0.075]) * scale
+            )
+            points -= (
+                0.5
+                * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])[
+                    :, None
+                ]
+            )
+            centred = model_positions(points, "mediapipe33")
+            highest = max(highest, np.std(centred[:, 0] @ up) / scale)
+            assert root_still(centred, up, scale), r
+    assert lowest > 1.4 * STILL_HEIGHT and highest < 0.5 * STILL_HEIGHT, (lowest, highest)
     assert not root_still(np.zeros((1, 16, 3)), up, 1.0)  # one frame says nothing
     nan = np.zeros((5, 16, 3))
     nan[2] = np.nan
