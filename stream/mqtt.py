@@ -1,7 +1,7 @@
 """MQTT: frames in, recognizer events out, through one broker connection that comes back.
 
 One aiomqtt client both subscribes (``mocap/v1/+/frame``, ``+/channels``,
-``+/hierarchy``) and publishes (``recog/v1/...``). The connection is held by
+``+/hierarchy``, ``+/keypoints/+``) and publishes (``recog/v1/...``). The connection is held by
 a loop that reconnects with exponential backoff (0.25 s doubling to 8 s) and
 logs each loss and recovery; on every (re)connect it publishes the retained
 ``recog/v1/$state`` ``online`` (the last will says ``offline``) and
@@ -161,7 +161,7 @@ class MqttLink:
                         await c.publish(
                             f"{self.out_prefix}/{performer}/label", payload, qos=1, retain=True
                         )
-                    for kind in ("frame", "channels", "hierarchy"):
+                    for kind in ("frame", "channels", "hierarchy", "keypoints/+"):
                         await c.subscribe(f"{self.in_prefix}/+/{kind}", qos=0)
                     self.connected.set()
                     await self._serve(c)

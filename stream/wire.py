@@ -26,6 +26,11 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
   one model joint (its :data:`engine.skeleton.MODEL_JOINTS` name). A frame is
   whole once all 16 joints of one frame index have come, in any order, in one
   bundle or in several datagrams (:class:`stream.joint_frames.JointFrames`).
+* OSC ``/mocap/v1/<performer>/keypoints/<layout> ,di`` + 3K ``f`` (or ``,i`` +
+  3K, timed as above): a camera pose estimator's K keypoints of one frame in a
+  layout of :data:`engine.keypoints.LAYOUTS` (``coco17``, ``body25``,
+  ``mediapipe33``, ``h36m17``), NaN where lost; read as the frame of model joints
+  :func:`engine.keypoints.model_positions` makes of them.
 * OSC ``/mocap/v1/<performer>/hierarchy ,s`` (BVH HIERARCHY text) and
   ``/mocap/v1/<performer>/channels ,di`` + n ``f`` (one BVH MOTION row).
 * OSC VMC ``/VMC/Ext/Bone/Pos ,sfffffff`` (bone, local position, local
@@ -33,9 +38,10 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
 * MQTT ``mocap/v1/<performer>/frame``: JSON ``{"t", "frame", "joints": [[x, y, z] × 16]}``
   or the binary payload below; ``mocap/v1/<performer>/hierarchy`` (text,
   retained); ``mocap/v1/<performer>/channels``: JSON ``{"t", "frame", "channels": [...]}``
-  or binary.
+  or binary; ``mocap/v1/<performer>/keypoints/<layout>``: JSON ``{"t", "frame",
+  "points": [[x, y, z] × K]}`` (``null`` where lost) or binary of kind 3.
 * Binary payload (little-endian): ``b"MOCP"``, uint8 version (1), uint8 kind
-  (1 positions, 2 channels), uint16 count of values, float64 t, int32 frame,
+  (1 positions, 2 channels, 3 keypoints), uint16 count of values, float64 t, int32 frame,
   then ``count`` float32 (48 for positions). 20 bytes of header.
 
 Out:
@@ -67,6 +73,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from engine.errors import TransportError
+from engine.keypoints import LAYOUTS, model_positions
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 VERSION = 1
@@ -84,6 +91,7 @@ VMC_TIME = "/VMC/Ext/T"
 BINARY_MAGIC = b"MOCP"
 KIND_POSITIONS = 1
 KIND_CHANNELS = 2
+KIND_KEYPOINTS = 3
 _BIN_HEAD = struct.Struct("<4sBBHdi")
 _BUNDLE = b"#bundle\0"
 
@@ -467,6 +475,21 @@ def encode_joint(
     )
 
 
+def encode_keypoints(
+    performer: str, t: float, index: int, points: np.ndarray, layout: str, prefix: str = MQTT_IN
+) -> bytes:
+    """OSC ``/mocap/v1/<performer>/keypoints/<layout> ,di`` + 3K ``f``: a pose estimator's K
+    keypoints of one frame (:data:`engine.keypoints.LAYOUTS` order), NaN where lost."""
+    vals = np.asarray(points, dtype=np.float64).reshape(-1).tolist()
+    return osc_message(
+        f"{osc_head(prefix)}{performer}/keypoints/{layout}",
+        "di" + "f" * len(vals),
+        float(t),
+        int(index),
+        *vals,
+    )
+
+
 def encode_joints(
     performer: str, t: float, index: int, joints: np.ndarray, prefix: str = MQTT_IN
 ) -> bytes:
@@ -516,6 +539,27 @@ def _joint_position(
     return JointPosition(performer, t, index, MODEL_INDEX[joint], tuple(xyz))
 
 
+def _keypoint_frame(where: str, performer: str, layout: str, t: float, index: int, values) -> Frame:
+    """The model-joint frame of one frame of keypoints (:func:`engine.keypoints.model_positions`);
+    ``WireError`` for an unknown layout, a wrong count, a capture time that is not finite or
+    an infinite value. A NaN keypoint is lost, and so are the model joints made from it."""
+    names = LAYOUTS.get(layout)
+    if names is None:
+        raise WireError(
+            "layout", f"{where}: unknown keypoint layout {layout!r} (one of {', '.join(LAYOUTS)})"
+        )
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    if values.size != 3 * len(names):
+        raise WireError(
+            "arguments",
+            f"{where}: {layout} has {len(names)} keypoints, {3 * len(names)} numbers; "
+            f"got {values.size}",
+        )
+    _check_frame(performer, t, values, True)
+    joints = model_positions(values.reshape(len(names), 3), layout)
+    return Frame(performer, t, index, joints, True, bool(np.isnan(joints).any()))
+
+
 def _performer_kind(address: str, head: str) -> tuple[str, str]:
     rest = address[len(head) :]
     performer, _, kind = rest.rpartition("/")
@@ -559,6 +603,11 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
     if address.startswith(head):
         if "/joint/" in address:
             return _joint_position(address, head, tags, args, timetag)
+        if "/keypoints/" in address:
+            performer, _, layout = address[len(head) :].partition("/keypoints/")
+            performer = check_performer(performer)
+            t, index, numbers = _timed(address, tags, args, timetag, ",di + 3K f")
+            return _keypoint_frame(address, performer, layout, float(t), index, numbers)
         performer, kind = _performer_kind(address, head)
         if kind == "frame":
             form = f",di + {N_FLOATS} f"
@@ -584,7 +633,9 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
                 raise WireError("arguments", f"{address}: expected type tags ,s")
             return Hierarchy(performer, args[0])
         raise WireError(
-            "address", f"{address}: unknown message (frame, joint/<joint>, channels or hierarchy)"
+            "address",
+            f"{address}: unknown message (frame, joint/<joint>, keypoints/<layout>, channels "
+            "or hierarchy)",
         )
     if address in (VMC_BONE, VMC_ROOT):
         if len(tags) < 8 or tags[0] != "s" or set(tags[1:8]) != {"f"}:
@@ -640,6 +691,15 @@ def encode_json_frame(t: float, index: int, joints: np.ndarray) -> bytes:
     return json.dumps({"t": float(t), "frame": int(index), "joints": rows}).encode()
 
 
+def encode_json_keypoints(t: float, index: int, points: np.ndarray) -> bytes:
+    """The JSON keypoints payload ``{"t", "frame", "points": [[x, y, z], ...]}`` (NaN as null)."""
+    rows = [
+        [None if math.isnan(v) else v for v in row]
+        for row in np.asarray(points, dtype=np.float64).reshape(-1, 3).tolist()
+    ]
+    return json.dumps({"t": float(t), "frame": int(index), "points": rows}).encode()
+
+
 def encode_json_channels(t: float, index: int, values: np.ndarray) -> bytes:
     vals = np.asarray(values, dtype=np.float64).reshape(-1).tolist()
     return json.dumps({"t": float(t), "frame": int(index), "channels": vals}).encode()
@@ -680,13 +740,25 @@ def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
     """One MQTT message on ``<prefix>/<performer>/<kind>`` → Frame, Channels or Hierarchy."""
     if not topic.startswith(prefix + "/"):
         raise WireError("address", f"{topic}: not under {prefix}/")
-    performer, _, kind = topic[len(prefix) + 1 :].rpartition("/")
-    check_performer(performer)
+    rest = topic[len(prefix) + 1 :]
     payload = bytes(payload)
+    if "/keypoints/" in rest:
+        performer, _, layout = rest.partition("/keypoints/")
+        check_performer(performer)
+        if payload.startswith(b"{"):
+            t, index, values = _decode_json(performer, payload, "points")
+        else:
+            t, index, values = _decode_binary(performer, payload, KIND_KEYPOINTS)
+        return _keypoint_frame(topic, performer, layout, t, index, values)
+    performer, _, kind = rest.rpartition("/")
+    check_performer(performer)
     if kind == "hierarchy":
         return Hierarchy(performer, payload.decode("utf-8", errors="replace"))
     if kind not in ("frame", "channels"):
-        raise WireError("address", f"{topic}: unknown kind {kind!r} (frame, channels or hierarchy)")
+        raise WireError(
+            "address",
+            f"{topic}: unknown kind {kind!r} (frame, keypoints/<layout>, channels or hierarchy)",
+        )
     want = KIND_POSITIONS if kind == "frame" else KIND_CHANNELS
     if payload.startswith(b"{"):
         t, index, values = _decode_json(

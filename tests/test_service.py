@@ -928,3 +928,51 @@ async def test_offline_is_published_after_every_event_in_flight(mqtt_broker):
     topics = [t for t, p in ours if t != f"{out}/$state" or p == b"offline"]
     assert sorted(topics[:-1]) == sorted(f"{out}/p{k}/state" for k in range(IN_FLIGHT))
     assert topics[-1] == f"{out}/$state"
+
+
+async def test_a_pose_estimators_keypoints_over_osc_and_mqtt_are_recognized(mqtt_broker, demo_lib):
+    """A camera app sending MediaPipe's 33 landmarks a frame, as it gets them: over OSC as
+    ``keypoints/mediapipe33`` messages, over MQTT as JSON; the sample walk as keypoints,
+    about the hips' centre (world landmarks), recognized as a walk either way."""
+    from engine.keypoints import LAYOUTS, keypoints_of
+
+    clip = load_clip(sample_path("walk"))
+    m = clip.model_positions * 0.01
+    points = keypoints_of(m, "mediapipe33", np.asarray(clip.body.up), clip.body.scale * 0.01)
+    names = LAYOUTS["mediapipe33"]
+    points -= (
+        0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])[:, None]
+    )
+    transport, box, port = await inbox()
+    settings = ServiceSettings(
+        osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), mqtt=mqtt_broker.url
+    )
+    async with Service(demo_lib, settings) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as client:
+            for i, frame in enumerate(points):
+                t = i / clip.body.fps
+                tx.sendto(wire.encode_keypoints("cam-osc", t, i, frame, "mediapipe33"),
+                          ("127.0.0.1", svc.osc_port))  # fmt: skip
+                await client.publish(
+                    wire.mqtt_topic("keypoints/mediapipe33", "cam-mqtt"),
+                    wire.encode_json_keypoints(t, i, frame),
+                )
+                if i % 30 == 0:
+                    await asyncio.sleep(0.01)  # let the service read the socket
+        tx.close()
+        for who in ("cam-osc", "cam-mqtt"):
+            await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
+        for _ in range(int(TIMEOUT / 0.01)):  # the last datagrams and publishes, all in
+            snap = await processed(svc)
+            if all(
+                snap["performers"][w]["frames_in"] == len(points) for w in ("cam-osc", "cam-mqtt")
+            ):
+                break
+            await asyncio.sleep(0.01)
+    transport.close()
+    for who in ("cam-osc", "cam-mqtt"):
+        p = snap["performers"][who]
+        assert p["frames"] == len(points) and p["in_place"] == 1, p
+    assert snap["malformed"] == {}

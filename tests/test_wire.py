@@ -531,3 +531,63 @@ def test_a_lost_joint_is_nan_in_every_frame_form_and_the_frame_comes_marked():
         with pytest.raises(wire.WireError) as err:
             bad()
         assert err.value.reason == "nan"
+
+
+@pytest.mark.parametrize("layout", ["coco17", "body25", "mediapipe33", "h36m17"])
+def test_keypoints_arrive_as_the_model_joints_they_make_in_every_form(layout, walk):
+    """A camera pose estimator's keypoints, sent as they come (OSC, timed by the message or
+    its bundle, MQTT JSON or binary): the frame of model joints engine.keypoints makes."""
+    from engine.keypoints import LAYOUTS, keypoints_of, model_positions
+
+    points = keypoints_of(walk.model_positions[40:41], layout, np.asarray(walk.body.up), 1.0)[0]
+    want = model_positions(points, layout)
+    timed = wire.osc_message(
+        f"/mocap/v1/cam/keypoints/{layout}", "i" + "f" * points.size, 7, *points.ravel()
+    )
+    forms = [
+        wire.decode_osc_message(wire.encode_keypoints("cam", 1.5, 7, points, layout)),
+        wire.decode_osc_message(timed, timetag=1.5),
+        wire.decode_mqtt(f"mocap/v1/cam/keypoints/{layout}", wire.encode_json_keypoints(1.5, 7, points)),
+        wire.decode_mqtt(f"mocap/v1/cam/keypoints/{layout}",
+                         wire.encode_binary(1.5, 7, points, wire.KIND_KEYPOINTS)),
+    ]  # fmt: skip
+    for f in forms:
+        assert isinstance(f, wire.Frame) and (f.performer, f.t, f.index) == ("cam", 1.5, 7)
+        assert f.checked and not f.lost
+        np.testing.assert_allclose(f.joints, want, rtol=1e-6, atol=1e-6)  # float32 on the wire
+    # a lost ear loses the head (and neck); a lost nose nothing the model has
+    names = LAYOUTS[layout]
+    ear = names.index("left_ear" if "left_ear" in names else "head")
+    gone = points.copy()
+    gone[ear] = np.nan
+    for payload in (wire.encode_json_keypoints(1.5, 7, gone), wire.encode_binary(1.5, 7, gone, 3)):
+        f = wire.decode_mqtt(f"mocap/v1/cam/keypoints/{layout}", payload)
+        assert f.lost and np.isnan(f.joints[3]).all() and np.isfinite(f.joints[4:]).all()
+    if "nose" in names:
+        gone = points.copy()
+        gone[names.index("nose")] = np.nan
+        assert not wire.decode_osc_message(wire.encode_keypoints("cam", 1.5, 7, gone, layout)).lost
+
+
+def test_bad_keypoint_messages_name_what_is_wrong():
+    points = np.zeros((17, 3))
+    cases = [
+        (lambda: wire.decode_osc_message(wire.encode_keypoints("cam", 1.0, 1, points, "coco")),
+         "layout", "unknown keypoint layout 'coco'"),
+        (lambda: wire.decode_osc_message(wire.encode_keypoints("cam", 1.0, 1, points[:16], "coco17")),
+         "arguments", "coco17 has 17 keypoints, 51 numbers; got 48"),
+        (lambda: wire.decode_osc_message(wire.encode_keypoints("cam", 1.0, 1, points + np.inf, "coco17")),
+         "nan", "infinite"),
+        (lambda: wire.decode_osc_message(wire.encode_keypoints("c/m", 1.0, 1, points, "coco17")),
+         "performer", "performer"),
+        (lambda: wire.decode_mqtt("mocap/v1/cam/keypoints/coco17", b'{"t": 1, "frame": 1}'),
+         "payload", "needs t, frame, points"),
+        (lambda: wire.decode_mqtt("mocap/v1/cam/keypoints/coco17", wire.encode_binary(1.0, 1, points)),
+         "payload", "of kind 1, expected 3"),
+        (lambda: wire.decode_osc_message(wire.osc_message("/mocap/v1/cam/keypoints/coco17", "i" + "f" * 51, 1, *points.ravel())),
+         "timetag", "no capture time"),
+    ]  # fmt: skip
+    for call, reason, says in cases:
+        with pytest.raises(wire.WireError) as err:
+            call()
+        assert err.value.reason == reason and says in str(err.value), str(err.value)
