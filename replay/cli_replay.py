@@ -142,7 +142,7 @@ def add_commands(sub) -> None:
         default="positions",
         help="a frame as one message of its 16 joints, a message per joint (OSC only), "
         "one message in a bundle whose time tag is the capture time (OSC only), "
-        "or a BVH channel row",
+        "a BVH channel row, or a camera app's MediaPipe landmarks about the hips (keypoints)",
     )
     p.add_argument("--start", type=float, metavar="S", help="play each file from S seconds")
     p.add_argument("--end", type=float, metavar="S", help="play each file up to S seconds")

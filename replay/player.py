@@ -29,6 +29,7 @@ import numpy as np
 from engine.bvh import Motion, load_bvh
 from engine.clip import clip_features
 from engine.errors import MocapError, TransportError
+from engine.keypoints import LAYOUTS, keypoints_of
 from engine.skeleton import axis_vector
 from stream import wire
 from stream.session import UNITS
@@ -56,7 +57,25 @@ def rotation_to_y_up(up: np.ndarray) -> np.ndarray:
 
 
 #: what a frame is sent as (:class:`ReplaySettings`)
-FORMS = ("positions", "joints", "timed", "channels")
+FORMS = ("positions", "joints", "timed", "channels", "keypoints")
+#: the layout and leg length (metres) of the keypoints form: what a camera app running
+#: MediaPipe would send (the ears, whose centre is the head, this apart by its share)
+KEYPOINT_LAYOUT = "mediapipe33"
+KEYPOINT_LEG = 0.8
+#: MediaPipe's world landmarks: y down and z away from the camera (a turn of Y up)
+_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+def landmarks(joints: np.ndarray) -> np.ndarray:
+    """A frame of model joints (metres, Y up) as a pose estimator's world landmarks would
+    give it: :data:`KEYPOINT_LAYOUT`'s points (:func:`engine.keypoints.keypoints_of`) about
+    the hips' centre, y down."""
+    points = keypoints_of(joints[None], KEYPOINT_LAYOUT, np.array([0.0, 1.0, 0.0]), KEYPOINT_LEG)[0]
+    names = LAYOUTS[KEYPOINT_LAYOUT]
+    points = points - 0.5 * (points[names.index("left_hip")] + points[names.index("right_hip")])
+    return points @ _CAMERA.T
+
+
 #: the forms only OSC carries (an OSC sink sends each by the method of its name)
 OSC_ONLY = ("joints", "timed")
 
@@ -72,7 +91,9 @@ class ReplaySettings:
         form: ``positions`` (16 model joints a message), ``joints`` (the same positions,
             a message per joint: the wire's per-joint form, OSC only), ``timed`` (the
             positions in a bundle whose time tag is the capture time, Unix seconds from
-            the start of play; OSC only) or ``channels`` (BVH rows, hierarchy first).
+            the start of play; OSC only), ``channels`` (BVH rows, hierarchy first) or
+            ``keypoints`` (the positions as a camera app's pose landmarks, :func:`landmarks`:
+            the wire's keypoints form).
         start, end: seconds of each file to play (None: from the start / to the end).
         units: metres per file unit; None guesses from the leg length.
         stitch: move each later clip of a playlist to where the previous one ended.
@@ -294,6 +315,12 @@ class OscSink:
         self._transport.sendto(wire.encode_channels(performer, t, index, values, self.prefix))
         self.sent += 1
 
+    async def keypoints(self, performer: str, t: float, index: int, points: np.ndarray) -> None:
+        self._transport.sendto(
+            wire.encode_keypoints(performer, t, index, points, KEYPOINT_LAYOUT, self.prefix)
+        )
+        self.sent += 1
+
     async def joints(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
         self._transport.sendto(wire.encode_joints(performer, t, index, joints, self.prefix))
         self.sent += 1
@@ -384,6 +411,16 @@ class MqttSink:
         )
         self.sent += 1
 
+    async def keypoints(self, performer: str, t: float, index: int, points: np.ndarray) -> None:
+        payload = (
+            wire.encode_binary(t, index, points, wire.KIND_KEYPOINTS)
+            if self.binary
+            else wire.encode_json_keypoints(t, index, points)
+        )
+        topic = wire.mqtt_topic(f"keypoints/{KEYPOINT_LAYOUT}", performer, self.prefix)
+        await self._client.publish(topic, payload, qos=0)
+        self.sent += 1
+
     async def close(self) -> None:
         if self._stack is not None:
             await self._stack.aclose()
@@ -444,6 +481,8 @@ async def play(
             await sink.joints(track.performer, t, index, row)
         elif s.form == "timed":
             await sink.timed(track.performer, epoch + t, index, row)
+        elif s.form == "keypoints":
+            await sink.keypoints(track.performer, t, index, landmarks(row))
         else:
             await sink.frame(track.performer, t, index, row)
         progress.frames += 1

@@ -559,9 +559,10 @@ async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypat
         assert snap["p0"]["label"] != "lost" and snap["p6"]["label"] == "lost"
 
 
-@pytest.mark.parametrize("form", ["positions", "channels"])
+@pytest.mark.parametrize("form", ["positions", "channels", "keypoints"])
 async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, demo_lib):
-    """CMU names, metres, ZYX rotations, 120 fps: the live path must not notice."""
+    """CMU names, metres, ZYX rotations, 120 fps: the live path must not notice; nor when
+    the replayer sends it as a camera app's MediaPipe landmarks about the hips."""
     from test_other_captures import as_other_capture
 
     from conftest import DATA
@@ -584,6 +585,7 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
     transport.close()
     assert snap["malformed"] == {}
     assert snap["performers"]["cmu"]["frames"] == len(clips[0].frames)
+    assert snap["performers"]["cmu"]["in_place"] == (form == "keypoints")
     knn = [a[0] for a in box.of("cmu", "knn")]
     assert knn.count("walk") / len(knn) >= 0.7, knn
 
