@@ -41,6 +41,7 @@ for jitter of a few centimetres on every joint (README, "Retrieval results").
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -103,12 +104,41 @@ _LIMBS = {
 }
 
 
+@functools.cache
+def weights(layout: str) -> np.ndarray:
+    """``(16, K)``: each model joint as a weighted sum of the layout's keypoints (the limbs
+    a keypoint each, the trunk and head as the module docstring places them)."""
+    names = LAYOUTS[layout]
+    w = np.zeros((N_MODEL, len(names)))
+
+    def add(joint: str, share: float, *points: str) -> None:
+        for point in points:
+            w[MODEL_INDEX[joint], names.index(point)] += share / len(points)
+
+    for joint, point in _LIMBS.items():
+        add(joint, 1.0, point)
+    hips, shoulders, head = (
+        ("left_hip", "right_hip"),
+        ("left_shoulder", "right_shoulder"),
+        _HEAD[layout],
+    )
+    for joint, share in (("root", ROOT_SHARE), ("spine", SPINE_SHARE)):
+        add(joint, 1.0 - share, *hips)  # hips + share · (shoulders − hips)
+        add(joint, share, *shoulders)
+    add("head", 1.0, *head)
+    add("neck", 1.0 - NECK_SHARE, *shoulders)  # shoulders + share · (head − shoulders)
+    add("neck", NECK_SHARE, *head)
+    w.setflags(write=False)
+    return w
+
+
 def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
     """The model joints ``(n, 16, 3)`` (or ``(16, 3)`` for one frame) of keypoint frames
-    ``(n, K, 3)`` (or ``(K, 3)``) in a layout of ``LAYOUTS``, in the keypoints' units.
+    ``(n, K, 3)`` (or ``(K, 3)``) in a layout of ``LAYOUTS``, in the keypoints' units:
+    :func:`weights` of the layout times the keypoints.
 
     Raises ``ValueError`` for an unknown layout or a shape that is not K points of 3
-    coordinates; a NaN keypoint makes the model joints built from it NaN."""
+    coordinates; a NaN keypoint makes the model joints built from it NaN, and only those."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown keypoint layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     names = LAYOUTS[layout]
@@ -118,23 +148,13 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
             f"{layout} frames are ({len(names)}, 3) keypoints, or (n, {len(names)}, 3) for n "
             f"frames; got shape {p.shape}"
         )
-    one = p.ndim == 2
-    if one:
-        p = p[None]
-    at = {name: p[:, k] for k, name in enumerate(names)}
-    out = np.empty((p.shape[0], N_MODEL, 3))
-    for model, point in _LIMBS.items():
-        out[:, MODEL_INDEX[model]] = at[point]
-    hips = 0.5 * (at["left_hip"] + at["right_hip"])
-    shoulders = 0.5 * (at["left_shoulder"] + at["right_shoulder"])
-    trunk = shoulders - hips
-    out[:, MODEL_INDEX["root"]] = hips + ROOT_SHARE * trunk
-    out[:, MODEL_INDEX["spine"]] = hips + SPINE_SHARE * trunk
-    a, b = _HEAD[layout]
-    head = 0.5 * (at[a] + at[b])
-    out[:, MODEL_INDEX["head"]] = head
-    out[:, MODEL_INDEX["neck"]] = shoulders + NECK_SHARE * (head - shoulders)
-    return out[0] if one else out
+    w = weights(layout)
+    lost = np.isnan(p).any(axis=-1)  # (…, K)
+    if not lost.any():
+        return w @ p  # (16, K) @ (…, K, 3)
+    out = w @ np.where(lost[..., None], 0.0, p)  # 0 · NaN is NaN: the lost points out first
+    out[(lost.astype(np.float64) @ (w != 0).T) > 0] = np.nan  # every joint made of one
+    return out
 
 
 #: the model joints' parents in the BVH :func:`model_bvh` writes (-1: the root)

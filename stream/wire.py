@@ -539,6 +539,19 @@ def _joint_position(
     return JointPosition(performer, t, index, MODEL_INDEX[joint], tuple(xyz))
 
 
+def _keypoint_form(names: tuple[str, ...]) -> tuple[bytes, struct.Struct, int]:
+    """Our keypoints message of a layout after its address: the type tags, the arguments'
+    struct, and the two's length."""
+    tags = _osc_string(",di" + "f" * (3 * len(names)))
+    args = struct.Struct(f">di{3 * len(names)}f")
+    return tags, args, len(tags) + args.size
+
+
+#: per layout, the fixed form of our keypoints message (made once: the layout names come
+#: off the network, and a cache of them would grow with every bad one)
+_KEYPOINT_FORMS = {layout: _keypoint_form(names) for layout, names in LAYOUTS.items()}
+
+
 def _keypoint_frame(where: str, performer: str, layout: str, t: float, index: int, values) -> Frame:
     """The model-joint frame of one frame of keypoints (:func:`engine.keypoints.model_positions`);
     ``WireError`` for an unknown layout, a wrong count, a capture time that is not finite or
@@ -573,7 +586,8 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
     (Unix seconds): the capture time of a frame, joint or channel row that does not carry
     one (``,i`` + numbers: the time tag of its bundle, as DESIGN puts it)."""
     head, raw = _DEFAULT_IN if prefix == MQTT_IN else _heads(prefix)
-    # Fast path: a fixed-layout frame message, ours or the bundle-timed one, with one unpack.
+    # Fast path: a fixed-layout frame message, ours or the bundle-timed one, or our keypoints
+    # message, with one unpack.
     if data.startswith(raw):
         end = data.find(b"\0", len(raw))
         if end > 0:
@@ -589,6 +603,14 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
             ):
                 vals = _TIMED_ARGS.unpack_from(data, pos + len(_TIMED_TAGS))
                 t, index, first = timetag, vals[0], 1
+            elif data.find(b"/keypoints/", len(raw), end) > 0:
+                address = data[:end].decode("utf-8", errors="replace")
+                performer, _, layout = address[len(head) :].partition("/keypoints/")
+                form = _KEYPOINT_FORMS.get(layout)
+                if form and data.startswith(form[0], pos) and len(data) == pos + form[2]:
+                    t, index, *numbers = form[1].unpack_from(data, pos + len(form[0]))
+                    return _keypoint_frame(address, check_performer(performer), layout, t,
+                                           index, numbers)  # fmt: skip
             if vals is not None:
                 address = data[:end].decode("utf-8", errors="replace")
                 if address.endswith("/frame"):

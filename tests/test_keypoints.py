@@ -26,6 +26,7 @@ from engine.keypoints import (
     fill_lost,
     model_bvh,
     model_positions,
+    weights,
 )
 from engine.keypoints import keypoints_of as make_keypoints
 from engine.semantics import clip_label
@@ -69,8 +70,10 @@ def test_layouts_name_their_points_once_and_in_their_sizes():
     assert {k: len(v) for k, v in LAYOUTS.items()} == {
         "coco17": 17, "body25": 25, "mediapipe33": 33, "h36m17": 17,
     }  # fmt: skip
-    for names in LAYOUTS.values():
+    for layout, names in LAYOUTS.items():
         assert len(set(names)) == len(names)
+        # each joint an average of points: moving every keypoint moves every joint alike
+        np.testing.assert_allclose(weights(layout).sum(axis=1), 1.0, rtol=1e-12)
         for side in ("left", "right"):
             assert all(f"{side}_{p}" in names for p in LIMBS)
     # a few places the formats fix: OpenPose's neck and mid-hip, MediaPipe's hips
@@ -90,10 +93,13 @@ def test_the_trunk_by_hand_on_one_frame():
         p[names.index(name)] = xyz
     m = model_positions(p, "coco17")
     assert m.shape == (16, 3)
-    np.testing.assert_allclose(m[MODEL_INDEX["root"]], (0, 10 * ROOT_SHARE, 0))
-    np.testing.assert_allclose(m[MODEL_INDEX["spine"]], (0, 10 * SPINE_SHARE, 0))
-    np.testing.assert_allclose(m[MODEL_INDEX["head"]], (0, 14, 1))
-    np.testing.assert_allclose(m[MODEL_INDEX["neck"]], (0, 10 + 4 * NECK_SHARE, NECK_SHARE))
+    close = {"rtol": 1e-12, "atol": 1e-12}
+    np.testing.assert_allclose(m[MODEL_INDEX["root"]], (0, 10 * ROOT_SHARE, 0), **close)
+    np.testing.assert_allclose(m[MODEL_INDEX["spine"]], (0, 10 * SPINE_SHARE, 0), **close)
+    np.testing.assert_allclose(m[MODEL_INDEX["head"]], (0, 14, 1), **close)
+    np.testing.assert_allclose(
+        m[MODEL_INDEX["neck"]], (0, 10 + 4 * NECK_SHARE, NECK_SHARE), **close
+    )
     np.testing.assert_array_equal(m[MODEL_INDEX["l_hand"]], (5, 5, 5))
     np.testing.assert_array_equal(m[MODEL_INDEX["r_shoulder"]], (-2, 10, 0))
     assert (ROOT_SHARE, SPINE_SHARE, NECK_SHARE) == (0.05, 0.67, 0.35)

@@ -544,8 +544,12 @@ def test_keypoints_arrive_as_the_model_joints_they_make_in_every_form(layout, wa
     timed = wire.osc_message(
         f"/mocap/v1/cam/keypoints/{layout}", "i" + "f" * points.size, 7, *points.ravel()
     )
+    doubles = wire.osc_message(  # not the one-unpack layout: read argument by argument
+        f"/mocap/v1/cam/keypoints/{layout}", "di" + "d" * points.size, 1.5, 7, *points.ravel()
+    )
     forms = [
         wire.decode_osc_message(wire.encode_keypoints("cam", 1.5, 7, points, layout)),
+        wire.decode_osc_message(doubles),
         wire.decode_osc_message(timed, timetag=1.5),
         wire.decode_mqtt(f"mocap/v1/cam/keypoints/{layout}", wire.encode_json_keypoints(1.5, 7, points)),
         wire.decode_mqtt(f"mocap/v1/cam/keypoints/{layout}",
