@@ -60,8 +60,11 @@ from engine.samples import sample_path
 from replay.player import ReplaySettings, prepare
 from stream import wire
 
-transport, target, performers, fps, seconds = {args!r}
+transport, target, performers, fps, seconds, form = {args!r}
 frames = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=fps)).frames
+if form == "keypoints":  # as a camera app sends MediaPipe's landmarks
+    from replay.player import KEYPOINT_LAYOUT, landmarks
+    frames = np.stack([landmarks(f) for f in frames])
 names = ["p%02d" % k for k in range(performers)]
 n = int(seconds * fps)
 sent = 0
@@ -71,7 +74,11 @@ if transport == "osc":
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
     def send(k, i):
-        tx.sendto(wire.encode_frame(names[k], i / fps, i, frames[i % len(frames)]), (host, port))
+        if form == "keypoints":
+            data = wire.encode_keypoints(names[k], i / fps, i, frames[i % len(frames)], KEYPOINT_LAYOUT)
+        else:
+            data = wire.encode_frame(names[k], i / fps, i, frames[i % len(frames)])
+        tx.sendto(data, (host, port))
 else:
     import paho.mqtt.client as mqtt
     host, port = target
@@ -80,9 +87,11 @@ else:
     c.connect(host, port)
     c.socket().setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     c.loop_start()
-    topics = ["mocap/v1/%s/frame" % p for p in names]
+    kind = "keypoints/" + KEYPOINT_LAYOUT if form == "keypoints" else "frame"
+    code = wire.KIND_KEYPOINTS if form == "keypoints" else wire.KIND_POSITIONS
+    topics = ["mocap/v1/%s/%s" % (p, kind) for p in names]
     def send(k, i):
-        c.publish(topics[k], wire.encode_binary(i / fps, i, frames[i % len(frames)]), qos=0)
+        c.publish(topics[k], wire.encode_binary(i / fps, i, frames[i % len(frames)], code), qos=0)
 start = time.monotonic() + 0.2
 for i in range(n):
     due = start + i / fps
@@ -103,8 +112,14 @@ print(json.dumps({{"sent": sent, "late_ticks": late, "seconds": time.monotonic()
 
 
 def start_sender(
-    transport: str, target: tuple[str, int], performers: int, fps: float, seconds: float
+    transport: str,
+    target: tuple[str, int],
+    performers: int,
+    fps: float,
+    seconds: float,
+    form: str = "frame",
 ):
-    """A separate process that sends ``performers`` walks at ``fps`` for ``seconds``; prints a JSON line."""
-    code = SENDER.format(root=str(ROOT), args=(transport, target, performers, fps, seconds))
+    """A separate process that sends ``performers`` walks at ``fps`` for ``seconds``, as frames
+    of the 16 joints or (``form="keypoints"``) as a camera app's landmarks; prints a JSON line."""
+    code = SENDER.format(root=str(ROOT), args=(transport, target, performers, fps, seconds, form))
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)

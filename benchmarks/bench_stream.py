@@ -25,6 +25,11 @@ The ratio ``work / bare`` is what mocaprec's per-frame work costs relative to
 receiving the frame at all. Each row runs ``--trials`` times (3), ours and the
 bare receiver in turn; the row shown is the trial of the median ratio, and the
 JSON lists every trial's ratio.
+
+``--form keypoints`` sends the walk as a camera app would send MediaPipe's 33
+world landmarks (the wire's keypoints form, ``replay.player.landmarks``),
+which the service decodes into the 16 joints (decode is in "whole", not in
+"work"); its JSON goes to ``results/bench_stream_keypoints.json``.
 """
 
 from __future__ import annotations
@@ -50,6 +55,9 @@ from engine.library import load_library  # noqa: E402
 from replay.demo import demo_library_path  # noqa: E402
 from stream.recognizer import LabelEvent, MatchEvent  # noqa: E402
 from stream.service import Service, ServiceSettings  # noqa: E402
+
+#: what the sender sends (``--form``): "frame" or "keypoints"
+FORM = "frame"
 
 
 def cpu() -> float:
@@ -97,7 +105,7 @@ async def run_mocaprec(
         collector = asyncio.create_task(collect())
         target = ("127.0.0.1", svc.osc_port) if transport == "osc" else ("127.0.0.1", broker.port)
         c0, w0 = cpu(), svc.recognizer.work_seconds
-        sender = start_sender(transport, target, performers, fps, seconds)
+        sender = start_sender(transport, target, performers, fps, seconds, FORM)
         sent = await wait_sender(sender)
         await asyncio.sleep(1.0)  # drain
         c1, w1 = cpu(), svc.recognizer.work_seconds
@@ -149,7 +157,7 @@ async def run_bare(transport: str, performers: int, fps: float, seconds: float, 
         transport_, _ = await server.create_serve_endpoint()
         target = transport_.get_extra_info("sockname")
         c0 = cpu()
-        sender = start_sender("osc", target, performers, fps, seconds)
+        sender = start_sender("osc", target, performers, fps, seconds, FORM)
         sent = await wait_sender(sender)
         await asyncio.sleep(1.0)
         c1 = cpu()
@@ -160,7 +168,8 @@ async def run_bare(transport: str, performers: int, fps: float, seconds: float, 
         from stream.mqtt import BrokerAddress, client
 
         async with client(BrokerAddress.parse(broker.url)) as c:
-            await c.subscribe("mocap/v1/+/frame", qos=0)
+            kind = "keypoints/+" if FORM == "keypoints" else "frame"
+            await c.subscribe(f"mocap/v1/+/{kind}", qos=0)
 
             async def read() -> None:
                 nonlocal count
@@ -169,7 +178,9 @@ async def run_bare(transport: str, performers: int, fps: float, seconds: float, 
 
             reader = asyncio.create_task(read())
             c0 = cpu()
-            sender = start_sender("mqtt", ("127.0.0.1", broker.port), performers, fps, seconds)
+            sender = start_sender(
+                "mqtt", ("127.0.0.1", broker.port), performers, fps, seconds, FORM
+            )
             sent = await wait_sender(sender)
             await asyncio.sleep(1.0)
             c1 = cpu()
@@ -312,8 +323,20 @@ def main() -> None:
         default=3,
         help="runs of each row, ours and bare in turn (median kept)",
     )
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_stream.json"))
+    ap.add_argument(
+        "--form",
+        choices=("frame", "keypoints"),
+        default="frame",
+        help="what the sender sends: frames of the 16 joints, or the walk as MediaPipe's 33 "
+        "landmarks a message (the keypoints form, decoded into joints by the service)",
+    )
+    ap.add_argument("--out", default=None, help="default: results/bench_stream[_keypoints].json")
     args = ap.parse_args()
+    global FORM
+    FORM = args.form
+    if args.out is None:
+        name = "bench_stream.json" if args.form == "frame" else "bench_stream_keypoints.json"
+        args.out = str(ROOT / "benchmarks" / "results" / name)
     print(HEADER)
     doc = asyncio.run(main_async(args))
     doc["machine"] = {
