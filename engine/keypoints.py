@@ -279,11 +279,18 @@ def keypoints_of(model: np.ndarray, layout: str, up: np.ndarray, scale: float) -
 
 
 def keypoints_file_to_bvh(
-    path: str | Path, layout: str, fps: float, out: str | Path | None = None, hold: float = 1.0
+    path: str | Path,
+    layout: str,
+    fps: float,
+    out: str | Path | None = None,
+    hold: float = 1.0,
+    min_confidence: float = 0.5,
 ) -> tuple[Path, int, int]:
-    """Read ``(frames, K, 3)`` keypoints saved by ``numpy.save``, write their model joints as
-    a BVH (:func:`engine.keypoints.model_bvh`) beside them or at ``out``; returns the BVH's
-    path, the frames and the joint positions of lost keypoints held. Errors name the file."""
+    """Read ``(frames, K, 3)`` keypoints saved by ``numpy.save``, or ``(frames, K, 4)`` with a
+    confidence (MediaPipe's visibility, a detector's score) in the fourth column, a point
+    below ``min_confidence`` taken as lost; write their model joints as a BVH
+    (:func:`engine.keypoints.model_bvh`) beside them or at ``out``; returns the BVH's path,
+    the frames and the joint positions of lost keypoints held. Errors name the file."""
     try:
         points = np.load(path, allow_pickle=False)
     except OSError as exc:
@@ -295,11 +302,16 @@ def keypoints_file_to_bvh(
     if not isinstance(points, np.ndarray) or not np.issubdtype(points.dtype, np.number):
         raise ValueError(f"{path}: not an array of numbers (an .npz archive, or text?)")
     try:
-        if points.ndim != 3 or len(points) == 0:
+        if points.ndim != 3 or len(points) == 0 or points.shape[2] not in (3, 4):
             raise ValueError(
-                f"keypoint frames are (frames >= 1, K, 3) for K points of 3 coordinates; "
-                f"got shape {points.shape}"
+                f"keypoint frames are (frames >= 1, K, 3) for K points of 3 coordinates, or "
+                f"(frames, K, 4) with a confidence; got shape {points.shape}"
             )
+        if points.shape[2] == 4:  # x, y, z, confidence: a point below the threshold is lost
+            if not (np.isfinite(min_confidence) and 0 <= min_confidence <= 1):
+                raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
+            sure = points[:, :, 3] >= min_confidence
+            points = np.where(sure[..., None], points[:, :, :3], np.nan)
         if np.isinf(points).any():
             frame = int(np.flatnonzero(np.isinf(points).any(axis=(1, 2)))[0])
             raise ValueError(f"frame {frame} has an infinite coordinate")

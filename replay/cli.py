@@ -228,7 +228,7 @@ def _cmd_features(args: argparse.Namespace) -> int:
 
 def _cmd_keypoints(args: argparse.Namespace) -> int:
     target, frames, held = keypoints_file_to_bvh(
-        args.file, args.layout, args.fps, args.out, args.hold
+        args.file, args.layout, args.fps, args.out, args.hold, args.min_confidence
     )
     print(
         f"{target}: {frames} frames at {args.fps:g} fps, the 16 model joints of {args.layout} "
@@ -278,7 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
         "keypoints",
         help="a camera pose estimator's keypoints (.npy) as a BVH file every command reads",
     )
-    p.add_argument("file", metavar="FILE.npy", help="(frames, K, 3) keypoints, by numpy.save")
+    p.add_argument(
+        "file",
+        metavar="FILE.npy",
+        help="(frames, K, 3) keypoints, or (frames, K, 4) with a confidence, by numpy.save",
+    )
     p.add_argument("--layout", required=True, choices=list(LAYOUTS), help="the keypoints' order")
     p.add_argument("--fps", type=float, required=True, help="frames per second")
     p.add_argument("-o", "--out", metavar="OUT.bvh", help="default: FILE with .bvh")
@@ -288,6 +292,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         metavar="SECONDS",
         help="a lost (NaN) keypoint keeps its last place this long, as live (default 1)",
+    )
+    p.add_argument(
+        "--min-confidence",
+        type=float,
+        default=0.5,
+        metavar="C",
+        help="with a fourth column, points below C are lost (default 0.5)",
     )
     p.set_defaults(func=_cmd_keypoints)
 

@@ -234,12 +234,38 @@ def test_the_keypoints_command_makes_a_bvh_every_command_reads(tmp_path, capsys,
     assert '"label": "walk"' in capsys.readouterr().out
 
 
+def test_a_confidence_column_loses_the_points_below_it(tmp_path, capsys, data_dir):
+    """MediaPipe's landmarks carry a visibility: (frames, K, 4). Points under the threshold
+    are lost, held up to a second like NaN; a hand hidden for longer is named."""
+    clip = load_clip(DATA / CLIPS["walk"])
+    points = keypoints_of(
+        clip.model_positions, np.asarray(clip.body.up), clip.body.scale, "mediapipe33"
+    )
+    seen = np.ones(points.shape[:2] + (1,))
+    wrist = LAYOUTS["mediapipe33"].index("left_wrist")
+    seen[::40, wrist] = 0.2  # unsure now and then
+    np.save(tmp_path / "vis.npy", np.concatenate([points, seen], axis=2))
+    args = ["keypoints", str(tmp_path / "vis.npy"), "--layout", "mediapipe33", "--fps", "30"]
+    assert main(args) == 0
+    assert f"({len(range(0, len(points), 40))} joint positions" in capsys.readouterr().out
+    assert main([*args, "--min-confidence", "0.1"]) == 0  # all sure enough: nothing held
+    assert "(0 joint positions" in capsys.readouterr().out
+    seen[:60, wrist] = 0.2  # two seconds unsure
+    np.save(tmp_path / "vis.npy", np.concatenate([points, seen], axis=2))
+    assert main(args) == 1
+    assert "l_hand is lost in frames 0-59" in capsys.readouterr().err
+    assert main([*args, "--min-confidence", "2"]) == 1
+    assert "min_confidence must be in [0, 1]" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("make", "says"),
     [
         (lambda p: p.write_text("x"), "not keypoint frames saved by numpy.save"),
-        (lambda p: np.save(p, np.zeros((5, 17, 2))), r"coco17 frames are \(17, 3\)"),
+        (lambda p: np.save(p, np.zeros((5, 17, 2))), r"or \(frames, K, 4\) with a confidence; got shape \(5, 17, 2\)"),
+        (lambda p: np.save(p, np.zeros((5, 16, 3))), r"coco17 frames are \(17, 3\)"),
         (lambda p: np.save(p, np.zeros((17, 3))), r"\(frames >= 1, K, 3\).*got shape \(17, 3\)"),
+        (lambda p: np.save(p, np.zeros((5, 17, 5))), r"with a confidence; got shape \(5, 17, 5\)"),
         (lambda p: np.save(p, np.zeros((0, 17, 3))), "got shape \\(0, 17, 3\\)"),
         (lambda p: np.save(p, np.array([["a"] * 3] * 17)), "not an array of numbers"),
         (lambda p: np.save(p, np.full((40, 17, 3), np.nan)), "root is lost in every frame"),
