@@ -57,7 +57,7 @@ from eval_retrieval import DATA, OTHER_PERFORMERS, train_settings  # noqa: E402
 
 from engine.bvh import load_bvh, parse_bvh  # noqa: E402
 from engine.clip import clip_features  # noqa: E402
-from engine.keypoints import LAYOUTS, keypoints_of, model_bvh, model_positions  # noqa: E402
+from engine.keypoints import about_hips, keypoints_of, model_bvh, model_positions  # noqa: E402
 from engine.library import build_library, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import query  # noqa: E402
@@ -159,9 +159,7 @@ def as_keypoints(clip, rng: np.random.Generator | None):
     if rng is not None:
         across, depth = (s * clip.body.scale for s in KEYPOINT_JITTER)
         points = points + rng.normal(0.0, 1.0, points.shape) * np.array([across, across, depth])
-    names = LAYOUTS["mediapipe33"]
-    centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
-    points = (points - centre[:, None]) @ turn(np.asarray(clip.body.up), [0.0, -1.0, 0.0]).T
+    points = about_hips(points, "mediapipe33") @ turn(np.asarray(clip.body.up), [0.0, -1.0, 0.0]).T
     model = model_positions(points, "mediapipe33")
     return parse_bvh(model_bvh(model, clip.body.fps), f"{clip.motion.source} as keypoints")
 

@@ -157,6 +157,15 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
     return out
 
 
+def about_hips(points: np.ndarray, layout: str) -> np.ndarray:
+    """Keypoint frames ``(…, K, 3)`` moved so that each frame's hips' centre is at the origin,
+    as a pose estimator's world landmarks (MediaPipe) and 3D lifters' poses come."""
+    names = LAYOUTS[layout]
+    p = np.asarray(points, dtype=np.float64)
+    centre = 0.5 * (p[..., names.index("left_hip"), :] + p[..., names.index("right_hip"), :])
+    return p - centre[..., None, :]
+
+
 #: the model joints' parents in the BVH :func:`model_bvh` writes (-1: the root)
 MODEL_PARENTS: tuple[int, ...] = tuple(
     -1 if parent is None else MODEL_INDEX[parent]

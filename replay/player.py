@@ -29,7 +29,7 @@ import numpy as np
 from engine.bvh import Motion, load_bvh
 from engine.clip import clip_features
 from engine.errors import MocapError, TransportError
-from engine.keypoints import LAYOUTS, keypoints_of
+from engine.keypoints import about_hips, keypoints_of
 from engine.skeleton import axis_vector
 from stream import wire
 from stream.session import UNITS
@@ -71,9 +71,7 @@ def landmarks(joints: np.ndarray) -> np.ndarray:
     give it: :data:`KEYPOINT_LAYOUT`'s points (:func:`engine.keypoints.keypoints_of`) about
     the hips' centre, y down."""
     points = keypoints_of(joints[None], KEYPOINT_LAYOUT, np.array([0.0, 1.0, 0.0]), KEYPOINT_LEG)[0]
-    names = LAYOUTS[KEYPOINT_LAYOUT]
-    points = points - 0.5 * (points[names.index("left_hip")] + points[names.index("right_hip")])
-    return points @ _CAMERA.T
+    return about_hips(points, KEYPOINT_LAYOUT) @ _CAMERA.T
 
 
 #: the forms only OSC carries (an OSC sink sends each by the method of its name)

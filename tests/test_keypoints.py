@@ -23,6 +23,7 @@ from engine.keypoints import (
     NECK_SHARE,
     ROOT_SHARE,
     SPINE_SHARE,
+    about_hips,
     fill_lost,
     model_bvh,
     model_positions,
@@ -168,9 +169,8 @@ def test_an_estimators_hip_centred_y_down_frames_are_recognised_live(caplog, dat
     up, scale = np.asarray(clip.body.up), clip.body.scale
     points = keypoints_of(clip.model_positions, up, scale, "mediapipe33")
     names = LAYOUTS["mediapipe33"]
-    centre = 0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])
     # y down and z away from the camera (a turn, not a mirror image), metres
-    points = (points - centre[:, None]) * np.array([1.0, -1.0, -1.0]) / scale * 0.9
+    points = about_hips(points, "mediapipe33") * np.array([1.0, -1.0, -1.0]) / scale * 0.9
     points[::25, names.index("left_wrist")] = np.nan  # the estimator lost the wrist
     session = Session("cam", SessionSettings())
     with caplog.at_level(logging.WARNING):

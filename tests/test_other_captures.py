@@ -647,13 +647,12 @@ def test_a_capture_in_place_keeps_its_own_rise_and_fall(data_dir):
     it, and the feet give it travel only. Every Bandai walk, run and dash (787) in place varies
     its root's height by more than 1.4 times ``STILL_HEIGHT``; the same clips as keypoints
     about their hips' centre, with 2 cm across and 6 cm in depth of jitter, by under half."""
-    from engine.keypoints import LAYOUTS, keypoints_of, model_positions
+    from engine.keypoints import about_hips, keypoints_of, model_positions
     from engine.root_motion import STILL_HEIGHT
 
     rows = [r for r in manifest() if r["content"] in LOCOMOTION]
     assert len(rows) == 787
     rng = np.random.default_rng(0)
-    names = LAYOUTS["mediapipe33"]
     lowest, highest = np.inf, 0.0
     for k, r in enumerate(rows):
         clip = load_clip(DATA / r["path"])
@@ -667,13 +666,7 @@ def test_a_capture_in_place_keeps_its_own_rise_and_fall(data_dir):
             points = (
                 points + rng.normal(0, 1, points.shape) * np.array([0.025, 0.025, 0.075]) * scale
             )
-            points -= (
-                0.5
-                * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])[
-                    :, None
-                ]
-            )
-            centred = model_positions(points, "mediapipe33")
+            centred = model_positions(about_hips(points, "mediapipe33"), "mediapipe33")
             highest = max(highest, np.std(centred[:, 0] @ up) / scale)
             assert root_still(centred, up, scale), r
     assert lowest > 1.4 * STILL_HEIGHT and highest < 0.5 * STILL_HEIGHT, (lowest, highest)

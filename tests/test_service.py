@@ -936,15 +936,12 @@ async def test_a_pose_estimators_keypoints_over_osc_and_mqtt_are_recognized(mqtt
     """A camera app sending MediaPipe's 33 landmarks a frame, as it gets them: over OSC as
     ``keypoints/mediapipe33`` messages, over MQTT as JSON; the sample walk as keypoints,
     about the hips' centre (world landmarks), recognized as a walk either way."""
-    from engine.keypoints import LAYOUTS, keypoints_of
+    from engine.keypoints import about_hips, keypoints_of
 
     clip = load_clip(sample_path("walk"))
     m = clip.model_positions * 0.01
     points = keypoints_of(m, "mediapipe33", np.asarray(clip.body.up), clip.body.scale * 0.01)
-    names = LAYOUTS["mediapipe33"]
-    points -= (
-        0.5 * (points[:, names.index("left_hip")] + points[:, names.index("right_hip")])[:, None]
-    )
+    points = about_hips(points, "mediapipe33")
     transport, box, port = await inbox()
     settings = ServiceSettings(
         osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), mqtt=mqtt_broker.url
