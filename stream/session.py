@@ -269,7 +269,6 @@ class Session:
         self._knees = [0, 0]  # knees seen bent forward and backward, until the sides are decided
         self._phases = np.zeros(6)  # support phases seen, until in place is decided (phase_sums)
         self._travel: RootTravel | None = None
-        self._still = False  # the root's height never changes (frames centred on it)
 
     # -- per frame ------------------------------------------------------------------------
 
@@ -472,14 +471,15 @@ class Session:
                     "or left and right named from the viewer's side): left and right exchanged"
                 )
                 self.counts["sides_swapped"] = 1
+        still = False  # the root's height never changes either (frames centred on it)
         if self._in_place is None:
             # frame to frame first; under jitter those say nothing, the phases seen so far may
             self._in_place = looks_in_place(frames, body.up, body.scale, body.fps, self._phases)
             if self._in_place:
-                self._still = root_still(frames, body.up, body.scale)
+                still = root_still(frames, body.up, body.scale)
                 adjust.append(
                     "captured in place (the feet slide under a still root"
-                    + (", whose height never changes either" if self._still else "")
+                    + (", whose height never changes either" if still else "")
                     + "): the body moved as the supporting foot steps"
                 )
                 self.counts["in_place"] = 1
@@ -498,7 +498,7 @@ class Session:
             if "sides" in news and self._travel is not None:
                 self._travel.exchange_sides()  # it travels already: its feet change names
             if "travel" in news:  # frames centred on the root: their height from the feet too
-                self._travel = RootTravel(body.up, body.scale, self._still)
+                self._travel = RootTravel(body.up, body.scale, still)
             self._start()
             for t, i, frame in replay:
                 if "sides" in news:
