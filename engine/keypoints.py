@@ -28,7 +28,7 @@ meet) ``SPINE_SHARE`` of it; the head at the ears' centre (Human3.6M, whose
 ears' height; its "neck" point, often at the nose, is not read) and the neck
 ``NECK_SHARE`` of the way from
 the shoulders' centre to the head. The shares are those of the Bandai Namco
-skeletons' pelvis, chest and neck joints, measured on their walks.
+skeletons' pelvis, chest and neck joints on their walks (``benchmarks/keypoint_trunk.py``).
 
 Units and axes are the estimator's: every threshold is in leg lengths and
 the up axis is found from the frames. A keypoint the estimator lost is NaN

@@ -55,9 +55,9 @@ SIGNIFICANCE = 3.0
 #: feet slide is one the frames are centred on (a pose estimator's world landmarks about the
 #: hips, a 3D lifter's root-relative poses): it has lost its rise and fall as well as its
 #: travel, and the supporting foot gives the body its height too. A capture's root rises
-#: and falls with every step: each of the 787 Bandai walks', runs' and dashes' varies by more
-#: than 1.4 times this; every fifth as keypoints centred on the hips (engine.keypoints),
-#: with jitter, by under half of it (a test reads them).
+#: and falls with every step: each Bandai walk's, run's and dash's in place varies by more,
+#: the same clips as keypoints centred on the hips (engine.keypoints), with jitter, by
+#: less (``benchmarks/keypoint_trunk.py`` measures both; a test holds every clip to its side).
 STILL_HEIGHT = 0.004
 #: E|n(t1) − n(t0)| over the two horizontal coordinates, for white jitter of σ = 1 on each
 #: coordinate: the difference is normal with σ √2 per coordinate, its length Rayleigh

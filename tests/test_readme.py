@@ -222,3 +222,24 @@ def test_readme_rule_label_figures_are_those_of_the_committed_run():
         f"{rates['dataset-2 walks, labelled']:.2f} and runs at "
         f"{rates['dataset-2 runs, labelled']:.2f}"
     ) in text
+
+
+def test_readme_keypoint_trunk_figures_are_those_of_the_committed_run():
+    """The still-height and trunk-share figures in "The 16-joint model" quote
+    keypoint_trunk.json, as rounded."""
+    import json
+
+    report = json.loads((ROOT / "benchmarks" / "results" / "keypoint_trunk.json").read_text())
+    text = " ".join(README.split())
+    s = report["still_height"]
+    assert (
+        f"of the {s['in_place_clips']} Bandai walks, runs and dashes in place the least varies "
+        f"by {s['in_place_lowest']:g} ({s['in_place_lowest_over_used']:g} times that)"
+    ) in text
+    assert (
+        f"the most by {s['centred_highest']:g} ({s['centred_highest_over_used']:g} times)" in text
+    )
+    sh = report["shares"]
+    used = ", ".join(f"{sh[k]['used']:g}" for k in ("root", "spine", "neck"))
+    medians = f"{sh['root']['median']:g}, {sh['spine']['median']:g} and {sh['neck']['median']:g}"
+    assert f"({used}: the Bandai walks' medians are {medians})" in text
