@@ -196,12 +196,17 @@ def test_readme_query_times_are_those_of_the_committed_run():
     ]
 
 
-def test_readme_rule_label_figures_are_those_of_the_committed_run():
-    """The walk-or-run limit in "Known limits" quotes rule_labels.json, as rounded."""
+def committed(name: str) -> tuple[dict, str]:
+    """A committed benchmark JSON, and the README's text with its line breaks as spaces."""
     import json
 
-    report = json.loads((ROOT / "benchmarks" / "results" / "rule_labels.json").read_text())
-    text = " ".join(README.split())
+    report = json.loads((ROOT / "benchmarks" / "results" / name).read_text())
+    return report, " ".join(README.split())
+
+
+def test_readme_rule_label_figures_are_those_of_the_committed_run():
+    """The walk-or-run limit in "Known limits" quotes rule_labels.json, as rounded."""
+    report, text = committed("rule_labels.json")
     g = report["gaits"]
     assert (
         f"finds {g['right']} of the {g['clips']} walks, turning walks and runs labelled right "
@@ -227,10 +232,7 @@ def test_readme_rule_label_figures_are_those_of_the_committed_run():
 def test_readme_keypoint_trunk_figures_are_those_of_the_committed_run():
     """The still-height and trunk-share figures in "The 16-joint model" quote
     keypoint_trunk.json, as rounded."""
-    import json
-
-    report = json.loads((ROOT / "benchmarks" / "results" / "keypoint_trunk.json").read_text())
-    text = " ".join(README.split())
+    report, text = committed("keypoint_trunk.json")
     s = report["still_height"]
     assert (
         f"of the {s['in_place_clips']} Bandai walks, runs and dashes in place the least varies "
