@@ -137,8 +137,9 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
     ``(n, K, 3)`` (or ``(K, 3)``) in a layout of ``LAYOUTS``, in the keypoints' units:
     :func:`weights` of the layout times the keypoints.
 
-    Raises ``ValueError`` for an unknown layout or a shape that is not K points of 3
-    coordinates; a NaN keypoint makes the model joints built from it NaN, and only those."""
+    Raises ``ValueError`` for an unknown layout, a shape that is not K points of 3
+    coordinates or an infinite coordinate; a NaN keypoint makes the model joints built
+    from it NaN, and only those."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown keypoint layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     names = LAYOUTS[layout]
@@ -148,6 +149,8 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
             f"{layout} frames are ({len(names)}, 3) keypoints, or (n, {len(names)}, 3) for n "
             f"frames; got shape {p.shape}"
         )
+    if np.isinf(p).any():  # 0 · ∞ is NaN: it would lose joints not made of that point
+        raise ValueError(f"{layout} keypoints with an infinite coordinate")
     w = weights(layout)
     lost = np.isnan(p).any(axis=-1)  # (…, K)
     if not lost.any():

@@ -47,6 +47,7 @@ from engine.features import PartitionScheme
 from engine.keypoints import LAYOUTS, keypoints_file_to_bvh
 from engine.samples import resolve, sample_names, sample_path
 from engine.skeleton import MODEL_JOINTS
+from stream.session import SessionSettings
 
 FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
 
@@ -289,9 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--hold",
         type=float,
-        default=1.0,
+        default=SessionSettings().hold,
         metavar="SECONDS",
-        help="a lost (NaN) keypoint keeps its last place this long, as live (default 1)",
+        help="a lost (NaN) keypoint keeps its last place this long, as a live session holds "
+        "it (default: SessionSettings.hold, 1)",
     )
     p.add_argument(
         "--min-confidence",

@@ -154,6 +154,13 @@ def test_a_wrong_shape_names_the_layout_and_the_shape(layout, shape):
         model_positions(np.zeros(shape), layout)
 
 
+def test_an_infinite_keypoint_is_a_value_error():
+    p = np.zeros((2, 17, 3))
+    p[1, 0, 2] = np.inf  # the nose: no joint is made of it, yet 0 · inf would spread
+    with pytest.raises(ValueError, match="coco17 keypoints with an infinite coordinate"):
+        model_positions(p, "coco17")
+
+
 def test_an_unknown_layout_lists_the_layouts():
     with pytest.raises(ValueError, match="unknown keypoint layout 'openpose'; layouts: coco17"):
         model_positions(np.zeros((17, 3)), "openpose")
