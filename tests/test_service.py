@@ -975,3 +975,38 @@ async def test_a_pose_estimators_keypoints_over_osc_and_mqtt_are_recognized(mqtt
         p = snap["performers"][who]
         assert p["frames"] == len(points) and p["in_place"] == 1, p
     assert snap["malformed"] == {}
+
+
+async def test_a_bad_keypoint_message_is_counted_and_the_camera_goes_on(demo_lib, caplog):
+    """An unknown layout and a short message are counted by reason, logged once, and the
+    good keypoint frames around them are taken."""
+    from engine.keypoints import keypoints_of
+
+    clip = load_clip(sample_path("walk"))
+    m = clip.model_positions[:40] * 0.01
+    points = keypoints_of(m, "coco17", np.asarray(clip.body.up), clip.body.scale * 0.01)
+    async with Service(demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None)) as svc:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i, frame in enumerate(points):
+            tx.sendto(
+                wire.encode_keypoints("cam", i / 30, i, frame, "coco17"),
+                ("127.0.0.1", svc.osc_port),
+            )
+            if i == 10:
+                tx.sendto(
+                    wire.encode_keypoints("cam", i / 30, 99, frame, "coco18"),
+                    ("127.0.0.1", svc.osc_port),
+                )
+                tx.sendto(
+                    wire.encode_keypoints("cam", i / 30, 98, frame[:16], "coco17"),
+                    ("127.0.0.1", svc.osc_port),
+                )
+        tx.close()
+        for _ in range(int(TIMEOUT / 0.01)):
+            snap = await processed(svc)
+            if snap["performers"].get("cam", {}).get("frames_in") == len(points):
+                break
+            await asyncio.sleep(0.01)
+    assert snap["performers"]["cam"]["frames"] == len(points)
+    assert snap["malformed"] == {"layout": 1, "arguments": 1}
+    assert "unknown keypoint layout 'coco18'" in caplog.text
