@@ -15,6 +15,11 @@ Run from the project root::
   same clips made MediaPipe keypoints about their hips' centre
   (``engine.keypoints.keypoints_of``, ``about_hips``) with 2 cm across and 6 cm in
   depth of jitter (every fifth clip), read back as model joints.
+* What that height is for: every dataset-2 run about its root (the root's
+  position taken out of every joint, as a 3D lifter's poses come), moved by the
+  supporting foot's steps with the height (``vertical``, what frames centred on
+  the root get) and without it (the travel over the ground alone), and the rule
+  label of each.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
+from engine.features import space_codes  # noqa: E402
 from engine.keypoints import (  # noqa: E402
     NECK_SHARE,
     ROOT_SHARE,
@@ -43,7 +49,8 @@ from engine.keypoints import (  # noqa: E402
     model_positions,
 )
 from engine.progress import progress  # noqa: E402
-from engine.root_motion import STILL_HEIGHT  # noqa: E402
+from engine.root_motion import STILL_HEIGHT, with_root_motion  # noqa: E402
+from engine.semantics import clip_label  # noqa: E402
 from engine.skeleton import MODEL_INDEX as I  # noqa: E402
 
 GAITS = ("walk", "walk-turn-left", "walk-turn-right", "run", "dash", "walk-back", "walk-left",
@@ -76,6 +83,8 @@ def main() -> None:
         rows = [r for r in csv.DictReader(fh) if r["content"] in GAITS]
     rng = np.random.default_rng(args.seed)
     measured, in_place, centred = [], [], []
+    runs = {True: 0, False: 0}
+    n_runs = 0
     for k, r in enumerate(progress(rows, label="clips")):
         clip = load_clip(DATA / r["path"])
         m, up, scale = clip.model_positions, np.asarray(clip.body.up), clip.body.scale
@@ -84,6 +93,14 @@ def main() -> None:
         root = m[:, :1]
         still = m - (root - (root @ up)[..., None] * up)
         in_place.append(float(np.std(still[:, 0] @ up) / scale))
+        if r["dataset"] == "dataset-2" and r["content"] == "run":
+            n_runs += 1
+            about_root = m - m[:, :1]
+            for vertical in (True, False):
+                moved = with_root_motion(about_root, up, scale, vertical)
+                codes = space_codes(moved, clip.body, clip.scheme)
+                label = clip_label(codes, clip.body.fps, clip.keyspaces.min_frames)
+                runs[vertical] += label == "run"
         if k % 5 == 0:
             points = keypoints_of(m, "mediapipe33", up, scale)
             points = (
@@ -116,6 +133,11 @@ def main() -> None:
             "centred_highest": round(max(centred), 4),
             "centred_highest_over_used": round(max(centred) / STILL_HEIGHT, 2),
         },
+        "runs_about_their_root": {
+            "clips": n_runs,
+            "run_with_height_from_feet": runs[True],
+            "run_with_travel_alone": runs[False],
+        },
     }
     print(f"trunk shares over {len(a)} Bandai walks (median, range; what engine.keypoints uses):")
     for name, v in report["shares"].items():
@@ -128,6 +150,12 @@ def main() -> None:
         f"in place, lowest {s['in_place_lowest']} ({s['in_place_lowest_over_used']}x); "
         f"{s['centred_keypoint_clips']} as jittered keypoints about the hips, highest "
         f"{s['centred_highest']} ({s['centred_highest_over_used']}x)"
+    )
+    r = report["runs_about_their_root"]
+    print(
+        f"dataset-2 runs about their root, rule label run: {r['run_with_height_from_feet']} of "
+        f"{r['clips']} with the height from the feet, {r['run_with_travel_alone']} with the "
+        "travel alone"
     )
     write_results(args.out, report)
 

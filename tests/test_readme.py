@@ -245,3 +245,8 @@ def test_readme_keypoint_trunk_figures_are_those_of_the_committed_run():
     used = ", ".join(f"{sh[k]['used']:g}" for k in ("root", "spine", "neck"))
     medians = f"{sh['root']['median']:g}, {sh['spine']['median']:g} and {sh['neck']['median']:g}"
     assert f"({used}: the Bandai walks' medians are {medians})" in text
+    r = report["runs_about_their_root"]
+    assert (
+        f"of dataset-2's {r['clips']} runs about their root, {r['run_with_height_from_feet']} say "
+        f"run with the height from the feet, {r['run_with_travel_alone']} with the travel alone"
+    ) in text
