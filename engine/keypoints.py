@@ -32,8 +32,10 @@ skeletons' pelvis, chest and neck joints on their walks (``benchmarks/keypoint_t
 
 Units and axes are the estimator's: every threshold is in leg lengths and
 the up axis is found from the frames. A keypoint the estimator lost is NaN
-(set NaN where its visibility or confidence is too low, and where it writes a
-missing point as zeros, as OpenPose does): every model joint
+(set NaN where its visibility or confidence is too low) or exactly (0, 0, 0),
+as OpenPose and YOLO pose write a point they did not find (no estimator's
+3D point lands there exactly; the hips' centre of world landmarks is
+between two points, not one): every model joint
 made from it is NaN, which a live session holds for up to a second
 (``SessionSettings.hold``). Monocular depth jitters; the features are built
 for jitter of a few centimetres on every joint (README, "Retrieval results").
@@ -138,8 +140,9 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
     :func:`weights` of the layout times the keypoints.
 
     Raises ``ValueError`` for an unknown layout, a shape that is not K points of 3
-    coordinates or an infinite coordinate; a NaN keypoint makes the model joints built
-    from it NaN, and only those."""
+    coordinates or an infinite coordinate; a lost keypoint (NaN, or exactly (0, 0, 0)
+    as OpenPose writes a point it did not find) makes the model joints built from it
+    NaN, and only those."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown keypoint layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     names = LAYOUTS[layout]
@@ -149,12 +152,15 @@ def model_positions(points: np.ndarray, layout: str) -> np.ndarray:
             f"{layout} frames are ({len(names)}, 3) keypoints, or (n, {len(names)}, 3) for n "
             f"frames; got shape {p.shape}"
         )
+    w = weights(layout)
+    if p.all() and np.isfinite(p).all():  # as nearly every frame comes: nothing lost
+        return w @ p  # (16, K) @ (…, K, 3)
     if np.isinf(p).any():  # 0 · ∞ is NaN: it would lose joints not made of that point
         raise ValueError(f"{layout} keypoints with an infinite coordinate")
-    w = weights(layout)
-    lost = np.isnan(p).any(axis=-1)  # (…, K)
+    # lost: NaN, or at exactly (0, 0, 0), where OpenPose and YOLO pose put a point not found
+    lost = np.isnan(p).any(axis=-1) | (p == 0.0).all(axis=-1)  # (…, K)
     if not lost.any():
-        return w @ p  # (16, K) @ (…, K, 3)
+        return w @ p
     out = w @ np.where(lost[..., None], 0.0, p)  # 0 · NaN is NaN: the lost points out first
     out[(lost.astype(np.float64) @ (w != 0).T) > 0] = np.nan  # every joint made of one
     return out

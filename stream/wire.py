@@ -29,7 +29,8 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
 * OSC ``/mocap/v1/<performer>/keypoints/<layout> ,di`` + 3K ``f`` (or ``,i`` +
   3K, timed as above): a camera pose estimator's K keypoints of one frame in a
   layout of :data:`engine.keypoints.LAYOUTS` (``coco17``, ``body25``,
-  ``mediapipe33``, ``h36m17``), NaN where lost; read as the frame of model joints
+  ``mediapipe33``, ``h36m17``), NaN (or exactly 0, 0, 0, as OpenPose writes it) where
+  lost; read as the frame of model joints
   :func:`engine.keypoints.model_positions` makes of them.
 * OSC ``/mocap/v1/<performer>/hierarchy ,s`` (BVH HIERARCHY text) and
   ``/mocap/v1/<performer>/channels ,di`` + n ``f`` (one BVH MOTION row).
@@ -555,7 +556,8 @@ _KEYPOINT_FORMS = {layout: _keypoint_form(names) for layout, names in LAYOUTS.it
 def _keypoint_frame(where: str, performer: str, layout: str, t: float, index: int, values) -> Frame:
     """The model-joint frame of one frame of keypoints (:func:`engine.keypoints.model_positions`);
     ``WireError`` for an unknown layout, a wrong count, a capture time that is not finite or
-    an infinite value. A NaN keypoint is lost, and so are the model joints made from it."""
+    an infinite value. A NaN keypoint, or one at exactly (0, 0, 0), is lost, and so are the
+    model joints made from it."""
     names = LAYOUTS.get(layout)
     if names is None:
         raise WireError(

@@ -144,6 +144,21 @@ def test_a_lost_keypoint_loses_the_joints_made_from_it():
     assert {MODEL_JOINTS[j] for j in np.flatnonzero(lost[2])} == {"head", "neck"}
 
 
+def test_a_point_at_exactly_the_origin_is_lost_as_openpose_writes_one():
+    """OpenPose and YOLO pose write a point they did not find as zeros; a point with one
+    coordinate or two at 0 is a point (on an axis of the estimator's frame)."""
+    names = LAYOUTS["body25"]
+    p = np.random.default_rng(1).normal(size=(4, 25, 3))
+    p[1, names.index("left_knee")] = 0.0
+    p[2, names.index("left_knee")] = (0.0, 0.4, 0.0)
+    p[2, names.index("right_ankle")] = (0.3, 0.0, 0.0)
+    p[3] = 0.0  # no one found in this frame
+    lost = np.isnan(model_positions(p, "body25")).any(axis=2)
+    assert not lost[0].any() and not lost[2].any()
+    assert {MODEL_JOINTS[j] for j in np.flatnonzero(lost[1])} == {"l_knee"}
+    assert lost[3].all()
+
+
 @pytest.mark.parametrize(
     ("layout", "shape"),
     [("coco17", (17, 2)), ("coco17", (33, 3)), ("mediapipe33", (10, 17, 3)), ("body25", (25,)),
@@ -239,6 +254,13 @@ def test_the_keypoints_command_makes_a_bvh_every_command_reads(tmp_path, capsys,
     assert f"take.bvh: {len(points)} frames at 30 fps" in out and f"({held} joint" in out
     assert main(["label", str(tmp_path / "take.bvh"), "--json"]) == 0
     assert '"label": "walk"' in capsys.readouterr().out
+    # as OpenPose writes what it did not find: zeros for a point, or for all in a frame
+    points[20::40, LAYOUTS["coco17"].index("left_wrist")] = 0.0
+    points[1::40] = 0.0
+    np.save(tmp_path / "take.npy", points.astype(np.float32))
+    assert main(["keypoints", str(tmp_path / "take.npy"), "--layout", "coco17", "--fps", "30"]) == 0
+    held += len(range(20, len(points), 40)) + 16 * len(range(1, len(points), 40))
+    assert f"({held} joint" in capsys.readouterr().out
 
 
 def test_a_confidence_column_loses_the_points_below_it(tmp_path, capsys, data_dir):

@@ -571,6 +571,11 @@ def test_keypoints_arrive_as_the_model_joints_they_make_in_every_form(layout, wa
         gone = points.copy()
         gone[names.index("nose")] = np.nan
         assert not wire.decode_osc_message(wire.encode_keypoints("cam", 1.5, 7, gone, layout)).lost
+    # a bridge passing an OpenPose or YOLO frame on as it comes: (0, 0, 0) is a point not found
+    gone = points.copy()
+    gone[ear] = 0.0
+    f = wire.decode_osc_message(wire.encode_keypoints("cam", 1.5, 7, gone, layout))
+    assert f.lost and np.isnan(f.joints[3]).all() and np.isfinite(f.joints[4:]).all()
 
 
 def test_bad_keypoint_messages_name_what_is_wrong():
