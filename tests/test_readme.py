@@ -250,3 +250,34 @@ def test_readme_keypoint_trunk_figures_are_those_of_the_committed_run():
         f"of dataset-2's {r['clips']} runs about their root, {r['run_with_height_from_feet']} say "
         f"run with the height from the feet, {r['run_with_travel_alone']} with the travel alone"
     ) in text
+
+
+def test_readme_keypoint_stream_figures_are_those_of_the_committed_run():
+    """The keypoints form's streaming paragraph quotes bench_stream_keypoints.json, as
+    rounded, beside the frame form's decode time it is compared with."""
+    report, text = committed("bench_stream_keypoints.json")
+    frame_form, _ = committed("bench_stream.json")
+    rows = {r["transport"]: r for r in report["rows"] if r["performers"] == 32}
+    osc, mqtt = rows["osc"], rows["mqtt"]
+    assert (
+        f"decoded a frame message in {report['decode_us']['mocaprec']:.1f} µs against the frame "
+        f"form's run's {frame_form['decode_us']['mocaprec']:.1f})"
+    ) in text
+    assert all(
+        r["mocaprec"]["dropped_queue"] + r["mocaprec"]["dropped_kernel"] == 0 for r in rows.values()
+    )
+    m_osc, m_mqtt = osc["mocaprec"], mqtt["mocaprec"]
+    assert (
+        f"p99 frame-to-label {m_osc['label_ms']['p99']:.2f} ms and {m_mqtt['label_ms']['p99']:.2f} ms, "
+        f"a window's match out {m_osc['match_ms']['p50']:.1f} and {m_mqtt['match_ms']['p50']:.1f} ms"
+    ) in text
+    assert (
+        f"the whole service {m_osc['cpu_us_per_frame']:.0f} µs a frame over OSC (the bare python-osc "
+        f"server that only counts: {osc['bare']['cpu_us_per_frame']:.0f}) and "
+        f"{m_mqtt['cpu_us_per_frame']:.0f} over MQTT (the bare subscriber: "
+        f"{mqtt['bare']['cpu_us_per_frame']:.0f})"
+    ) in text
+    assert (
+        f"the per-frame work {m_osc['work_us_per_frame']:.1f} and {m_mqtt['work_us_per_frame']:.1f} "
+        f"µs, {osc['work_over_bare']:.0%} and {mqtt['work_over_bare']:.0%} of the bare transports'"
+    ).replace("%", " %") in text
