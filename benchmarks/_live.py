@@ -64,7 +64,7 @@ transport, target, performers, fps, seconds, form = {args!r}
 frames = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=fps)).frames
 if form == "keypoints":  # as a camera app sends MediaPipe's landmarks
     from replay.player import KEYPOINT_LAYOUT, landmarks
-    frames = np.stack([landmarks(f) for f in frames])
+    frames = landmarks(frames)
 names = ["p%02d" % k for k in range(performers)]
 n = int(seconds * fps)
 sent = 0

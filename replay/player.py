@@ -67,11 +67,15 @@ _CAMERA = np.diag([1.0, -1.0, -1.0])
 
 
 def landmarks(joints: np.ndarray) -> np.ndarray:
-    """A frame of model joints (metres, Y up) as a pose estimator's world landmarks would
-    give it: :data:`KEYPOINT_LAYOUT`'s points (:func:`engine.keypoints.keypoints_of`) about
-    the hips' centre, y down."""
-    points = keypoints_of(joints[None], KEYPOINT_LAYOUT, np.array([0.0, 1.0, 0.0]), KEYPOINT_LEG)[0]
-    return about_hips(points, KEYPOINT_LAYOUT) @ _CAMERA.T
+    """Frames of model joints ``(n, 16, 3)`` (or one, ``(16, 3)``; metres, Y up) as a pose
+    estimator's world landmarks would give them: :data:`KEYPOINT_LAYOUT`'s points
+    (:func:`engine.keypoints.keypoints_of`) about the hips' centre, y down."""
+    joints = np.asarray(joints, dtype=np.float64)
+    many = joints.reshape((-1, *joints.shape[-2:]))
+    points = keypoints_of(many, KEYPOINT_LAYOUT, np.array([0.0, 1.0, 0.0]), KEYPOINT_LEG)
+    return (about_hips(points, KEYPOINT_LAYOUT) @ _CAMERA.T).reshape(
+        joints.shape[:-2] + points.shape[-2:]
+    )
 
 
 #: the forms only OSC carries (an OSC sink sends each by the method of its name)
@@ -126,7 +130,9 @@ class ReplaySettings:
 
 @dataclass(eq=False)
 class Clip:
-    """One file ready to send: ``frames`` are model positions (metres, Y up) or channel rows."""
+    """One file ready to send: ``frames`` are model positions (metres, Y up) or channel rows;
+    ``points`` the keypoints form's landmarks of those frames (made once a file: a frame at
+    a time in Python, they cost the replay of many performers more than the sending)."""
 
     path: str
     fps: float
@@ -134,6 +140,7 @@ class Clip:
     hierarchy: str = ""
     root_channels: tuple[int, int, int] | None = None  # Xposition, Yposition, Zposition columns
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    points: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -171,7 +178,9 @@ def prepare(motion: Motion, settings: ReplaySettings) -> Clip:
         pos = feats.model_positions[first:last] * units
         if not np.array_equal(rot, np.eye(3)):
             pos = pos @ rot.T
-        return Clip(str(motion.source), target, _resample(pos, fps, target, True))
+        pos = _resample(pos, fps, target, True)
+        points = landmarks(pos) if settings.form == "keypoints" else None
+        return Clip(str(motion.source), target, pos, points=points)
     rows = motion.channels[first:last]
     root = motion.hierarchy.channels[0]
     cols = None
@@ -241,8 +250,10 @@ class Track:
                 moved = bool(shift.any())
                 if len(self.segments) < len(self.clips):
                     self.segments.append((index, clip.path))
-                for row in frames:
-                    if moved:
+                # landmarks are about the hips: where a clip is moved to does not change them
+                sent = frames if clip.points is None else clip.points
+                for row in sent:
+                    if moved and clip.points is None:
                         row = self._shifted(clip, row, shift)
                     yield index, index / self.fps, row
                     index += 1
@@ -480,7 +491,7 @@ async def play(
         elif s.form == "timed":
             await sink.timed(track.performer, epoch + t, index, row)
         elif s.form == "keypoints":
-            await sink.keypoints(track.performer, t, index, landmarks(row))
+            await sink.keypoints(track.performer, t, index, row)  # the clip's landmarks
         else:
             await sink.frame(track.performer, t, index, row)
         progress.frames += 1

@@ -482,13 +482,12 @@ def encode_keypoints(
     """OSC ``/mocap/v1/<performer>/keypoints/<layout> ,di`` + 3K ``f``: a pose estimator's K
     keypoints of one frame (:data:`engine.keypoints.LAYOUTS` order), NaN where lost."""
     vals = np.asarray(points, dtype=np.float64).reshape(-1).tolist()
-    return osc_message(
-        f"{osc_head(prefix)}{performer}/keypoints/{layout}",
-        "di" + "f" * len(vals),
-        float(t),
-        int(index),
-        *vals,
-    )
+    address = f"{osc_head(prefix)}{performer}/keypoints/{layout}"
+    form = _KEYPOINT_FORMS.get(layout)
+    if form and len(vals) == 3 * len(LAYOUTS[layout]):  # one pack, as the frame message
+        return _osc_string(address) + form[0] + form[1].pack(float(t), int(index), *vals)
+    # another layout or count, as a test of the decoder sends: the message as asked
+    return osc_message(address, "di" + "f" * len(vals), float(t), int(index), *vals)
 
 
 def encode_joints(

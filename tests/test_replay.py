@@ -209,6 +209,26 @@ async def test_a_playlist_has_continuous_times_and_a_stitched_root():
     assert step < 0.01  # the run starts where the walk ended (on the ground)
 
 
+async def test_the_keypoints_form_sends_each_frames_landmarks_and_decodes_to_its_joints():
+    """A stitched playlist in the keypoints form: every frame arrives, each message the
+    landmarks of that frame's joints (made a file at a time, as a frame at a time would
+    make them; about the hips, so the stitch moves none), decoded by the wire into the
+    joints engine.keypoints makes of them."""
+    from engine.keypoints import model_positions
+    from replay.player import KEYPOINT_LAYOUT, landmarks
+
+    settings = ReplaySettings(speed=0, form="keypoints")
+    proto, track = await capture(["walk", "run"], settings, "cam")
+    got = frames_of(proto)
+    joints = np.concatenate([c.frames for c in track.clips])
+    assert [f.index for f in got] == list(range(len(joints)))
+    each = np.stack([landmarks(j) for j in joints])  # a frame at a time
+    np.testing.assert_allclose(np.concatenate([c.points for c in track.clips]), each, atol=1e-12)
+    want = model_positions(each.astype(np.float32), KEYPOINT_LAYOUT)  # float32 on the wire
+    np.testing.assert_allclose(np.stack([f.joints for f in got]), want, rtol=1e-6, atol=1e-6)
+    assert not any(f.lost for f in got)
+
+
 def test_units_and_up_axis():
     assert guess_units(85.0) == 0.01 and guess_units(0.9) == 1.0 and guess_units(870.0) == 0.001
     assert guess_units(34.0) == 0.0254
