@@ -10,8 +10,10 @@ a bound loopback socket nobody reads (the kernel drops what overflows, which
 costs the sender nothing), MQTT at QoS 0 to a local mosquitto with the JSON
 and the binary payloads. Beside it, in the same run, a bare python-osc
 ``SimpleUDPClient`` sending the same 48-float message: the ratio says what
-the replayer's pacing loop and encoder cost. The stream benchmark offers at
-most 32 × 120 = 3,840 frames/s; the replayer must be well above that.
+the replayer's pacing loop and encoder cost. Each sink also sends the
+keypoints form (``--form keypoints``: MediaPipe's 33 landmarks a message, made
+once a file). The stream benchmark offers at most 32 × 120 = 3,840 frames/s;
+the replayer must be well above that.
 """
 
 from __future__ import annotations
@@ -37,14 +39,14 @@ PERFORMERS = 8
 STREAM_MAX = 32 * 120
 
 
-def tracks() -> list[Track]:
-    settings = ReplaySettings(speed=0, fps=120)
+def tracks(form: str = "positions") -> list[Track]:
+    settings = ReplaySettings(speed=0, fps=120, form=form)
     clips = load_clips([sample_path("walk")], settings, print)
     return [Track(f"p{k}", clips, settings) for k in range(PERFORMERS)]
 
 
-async def rate(sink) -> dict:
-    ts = tracks()
+async def rate(sink, form: str = "positions") -> dict:
+    ts = tracks(form)
     t0 = time.perf_counter()
     progresses = await replay(ts, sink, show_progress=False)
     elapsed = time.perf_counter() - t0
@@ -76,13 +78,16 @@ async def main_async() -> dict:
     port = sink_socket.getsockname()[1]
     osc = await OscSink("127.0.0.1", port, print).open()
     rows["osc"] = await rate(osc)
+    rows["osc keypoints"] = await rate(osc, "keypoints")
     await osc.close()
     rows["python-osc SimpleUDPClient"] = bare_python_osc(rows["osc"]["frames"], port)
     sink_socket.close()
     with Mosquitto() as broker:
         for binary in (False, True):
             sink = await MqttSink(broker.url, print, binary=binary).open()
-            rows["mqtt binary" if binary else "mqtt json"] = await rate(sink)
+            name = "mqtt binary" if binary else "mqtt json"
+            rows[name] = await rate(sink)
+            rows[f"{name} keypoints"] = await rate(sink, "keypoints")
             await sink.close()
     return rows
 

@@ -281,3 +281,24 @@ def test_readme_keypoint_stream_figures_are_those_of_the_committed_run():
         f"the per-frame work {m_osc['work_us_per_frame']:.1f} and {m_mqtt['work_us_per_frame']:.1f} "
         f"µs, {osc['work_over_bare']:.0%} and {mqtt['work_over_bare']:.0%} of the bare transports'"
     ).replace("%", " %") in text
+
+
+def test_readme_replay_rates_are_those_of_the_committed_run():
+    """The replay table quotes bench_replay.json, as rounded."""
+    report, _ = committed("bench_replay.json")
+    names = {
+        "osc": "`replay` over OSC",
+        "osc keypoints": "`replay` over OSC, keypoints form",
+        "python-osc SimpleUDPClient": "bare python-osc `SimpleUDPClient.send_message`, same message",
+        "mqtt json": "`replay` over MQTT, JSON payload (QoS 0)",
+        "mqtt json keypoints": "`replay` over MQTT, JSON payload, keypoints form",
+        "mqtt binary": "`replay` over MQTT, binary payload (QoS 0)",
+        "mqtt binary keypoints": "`replay` over MQTT, binary payload, keypoints form",
+    }
+    assert set(report["rows"]) == set(names)
+    for key, row in report["rows"].items():
+        rate = row["frames_per_second"]
+        line = (
+            f"| {names[key]} | {rate:,.0f} | {rate / report['stream_benchmark_max_offered']:.1f} |"
+        )
+        assert line in README, line
