@@ -463,6 +463,7 @@ def test_mangled_datagrams_and_payloads_raise_only_wire_errors(seed):
     of its datagram."""
     rng = random.Random(seed)
     joints = np.random.default_rng(seed).normal(size=(16, 3))
+    points = np.random.default_rng(seed).normal(size=(17, 3))
     osc = [
         wire.encode_frame("al", 1.0, 3, joints),
         wire.encode_joints("al", 1.0, 3, joints),
@@ -470,8 +471,17 @@ def test_mangled_datagrams_and_payloads_raise_only_wire_errors(seed):
         wire.osc_bundle([wire.encode_frame("al", 1.0, 3, joints)], (wire.NTP_UNIX + 5) << 32),
         wire.osc_message("/VMC/Ext/Bone/Pos", "sfffffff", "Hips", 0, 0, 0, 0, 0, 0, 1),
         b"/mocap/v1/al/frame\0\0,b\0\0" + struct.pack(">i", 4) + b"blob",
+        wire.encode_keypoints("al", 1.0, 3, points, "coco17"),
+        wire.osc_bundle(
+            [wire.osc_message("/mocap/v1/al/keypoints/coco17", "i" + "f" * 51, 3, *points.ravel())],
+            (wire.NTP_UNIX + 5) << 32,
+        ),
     ]
     mqtt = [wire.encode_binary(1.0, 3, joints.reshape(-1)), wire.encode_json_frame(1.0, 3, joints)]
+    keypoints = [
+        wire.encode_json_keypoints(1.0, 3, points),
+        wire.encode_binary(1.0, 3, points.reshape(-1), wire.KIND_KEYPOINTS),
+    ]
 
     def mangle(data: bytes) -> bytes:
         d = bytearray(data)
@@ -494,6 +504,8 @@ def test_mangled_datagrams_and_payloads_raise_only_wire_errors(seed):
             wire.decode_osc_message(m, timetag=t)
     with contextlib.suppress(wire.WireError):
         wire.decode_mqtt("mocap/v1/al/frame", mangle(rng.choice(mqtt)))
+    with contextlib.suppress(wire.WireError):
+        wire.decode_mqtt("mocap/v1/al/keypoints/coco17", mangle(rng.choice(keypoints)))
     with contextlib.suppress(wire.WireError):
         wire.decode_output(mangle(wire.osc_label("al", "walk", 0.5)))
 
