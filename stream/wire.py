@@ -19,7 +19,8 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
   time (:func:`split_timed`; the service takes a frame's arrival time where the
   tag says "immediately" or there is no bundle). In every form the numbers may
   be ``f`` or ``d`` and the index ``i`` or ``h`` (within int32, as the outputs
-  carry it).
+  carry it); a capture time of :data:`FLOAT32_TIME` s or more as ``f`` (a Unix
+  time, as python-osc sends a Python float) is refused, reason ``time``.
 * OSC ``/mocap/v1/<performer>/joint/<joint> ,difff`` (or ``,ifff``, timed as
   above): the per-joint form, for senders that send a message per joint:
   capture time, frame index, x, y, z of
@@ -95,6 +96,12 @@ KIND_CHANNELS = 2
 KIND_KEYPOINTS = 3
 _BIN_HEAD = struct.Struct("<4sBBHdi")
 _BUNDLE = b"#bundle\0"
+
+
+#: seconds from which a capture time sent as a 32-bit float is refused: its steps are then 2 s
+#: and more (a Unix time's are 128 s), where a capture time counted from the start keeps
+#: steps of a millisecond or two for hours
+FLOAT32_TIME = 2.0**24
 
 
 class WireError(TransportError):
@@ -518,6 +525,14 @@ def _timed(address: str, tags: str, args: list, timetag: float | None, form: str
         raise WireError("arguments", f"{address}: expected type tags {form}, got ,{tags[:12]}")
     if rest.strip("fd"):
         raise WireError("arguments", f"{address}: expected type tags {form}, got ,{tags[:12]}")
+    if tags[:1] == "f" and abs(t) >= FLOAT32_TIME:
+        # python-osc sends a Python float as 'f': time.time() arrives in steps of 128 s
+        raise WireError(
+            "time",
+            f"{address}: capture time {t:.0f} s as a 32-bit float ('f'), which holds a Unix "
+            "time to a few minutes only: send it as a 64-bit float ('d'; python-osc: "
+            "OscMessageBuilder.add_arg(t, 'd')), or as seconds since the capture started",
+        )
     return t, _check_index(address, index), numbers
 
 

@@ -612,3 +612,32 @@ def test_bad_keypoint_messages_name_what_is_wrong():
         with pytest.raises(wire.WireError) as err:
             call()
         assert err.value.reason == reason and says in str(err.value), str(err.value)
+
+
+def test_a_unix_capture_time_as_a_32_bit_float_is_refused_and_says_how_to_send_it():
+    """python-osc sends a Python float as 'f': ``send_message(addr, [time.time(), i, ...])``
+    puts the capture time in steps of 128 s, every frame a duplicate of the one before. That
+    is a bad packet named for what to do; a time from the start of the capture as 'f', or a
+    Unix time as 'd', is read."""
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    def built(address: str, t: float, tag: str | None, n: int) -> bytes:
+        b = OscMessageBuilder(address)
+        b.add_arg(t, tag)
+        b.add_arg(7)
+        for v in np.linspace(0.1, 1.0, n):
+            b.add_arg(float(v))
+        return b.build().dgram
+
+    unix = 1_797_000_000.25
+    for address, n in (("/mocap/v1/al/frame", 48), ("/mocap/v1/al/joint/head", 3),
+                       ("/mocap/v1/al/keypoints/coco17", 51), ("/mocap/v1/al/channels", 12)):  # fmt: skip
+        with pytest.raises(wire.WireError, match=r"32-bit float \('f'\).*add_arg\(t, 'd'\)") as e:
+            wire.decode_osc_message(built(address, unix, None, n))
+        assert e.value.reason == "time"
+        assert wire.decode_osc_message(built(address, unix, "d", n)).t == unix
+        assert wire.decode_osc_message(built(address, 3600.125, None, n)).t == 3600.125
+    # a float32 just under 2^24 s is still a time; at it, refused
+    assert wire.decode_osc_message(built("/mocap/v1/al/frame", 2.0**24 - 1, "f", 48)).t == 2**24 - 1
+    with pytest.raises(wire.WireError):
+        wire.decode_osc_message(built("/mocap/v1/al/frame", 2.0**24, "f", 48))
