@@ -171,6 +171,7 @@ def test_readme_python_runs(capsys):
     assert "KeyspaceEvent" in out
     assert " 2.00 s run (" in out and "nearest dataset-2_run_" in out  # the windows example
     assert "camera keypoints: walk" in out
+    assert "serve reads cam frame 0: 16 joints" in out  # the python-osc sender
 
 
 def test_readme_query_times_are_those_of_the_committed_run():
