@@ -359,6 +359,46 @@ async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
     assert p["out_of_order"] + p["duplicate"] == sum(1 for i in range(n) if i % 10 == 6)
 
 
+async def test_python_osc_s_float_times_are_counted_and_the_performer_goes_on(demo_lib):
+    """python-osc's ``send_message`` with ``time.time()`` sends the capture time as a 32-bit
+    float: each such frame is a bad packet (``time``), logged, and the same performer's
+    frames with the time as a 64-bit float are then recognized."""
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    def built(t: float, tag: str | None, i: int, joints: np.ndarray) -> bytes:
+        """As python-osc builds a message; ``send_message`` passes no tag (a float is 'f')."""
+        message = OscMessageBuilder("/mocap/v1/cam/frame")
+        message.add_arg(t, tag)
+        message.add_arg(i)
+        for v in joints.ravel().tolist():
+            message.add_arg(v)
+        return message.build().dgram
+
+    transport, box, port = await inbox()
+    clip = load_clip(sample_path("run-2"))
+    start = time.time()
+    async with Service(
+        demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
+    ) as svc:
+        to = ("127.0.0.1", svc.osc_port)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for i, f in enumerate(clip.model_positions[:20]):
+                tx.sendto(built(start + i / 30, None, i, f * 0.01), to)
+                await asyncio.sleep(0.001)
+            for i, f in enumerate(clip.model_positions):
+                tx.sendto(built(start + i / 30, "d", i, f * 0.01), to)
+                await asyncio.sleep(0.001)
+        await box.wait_for(lambda: rule_labels(box, "cam")[-1:] == ["run"])
+        for _ in range(100):
+            snap = await processed(svc)
+            if snap["performers"]["cam"]["frames"] == len(clip.model_positions):
+                break
+            await asyncio.sleep(0.02)
+    transport.close()
+    assert snap["malformed"] == {"time": 20}
+    assert snap["performers"]["cam"]["frames"] == len(clip.model_positions)
+
+
 async def test_a_decoder_bug_costs_one_message_not_its_bundle(demo_lib, monkeypatch):
     """Whatever a decoder raises besides WireError loses that message alone: counted as
     internal, the other messages of its bundle and the later datagrams still read."""
