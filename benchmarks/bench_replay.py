@@ -10,7 +10,8 @@ a bound loopback socket nobody reads (the kernel drops what overflows, which
 costs the sender nothing), MQTT at QoS 0 to a local mosquitto with the JSON
 and the binary payloads. Beside it, in the same run, a bare python-osc
 ``SimpleUDPClient`` sending the same 48-float message: the ratio says what
-the replayer's pacing loop and encoder cost. Each sink also sends the
+the replayer's pacing loop and encoder cost; each row is the median of
+``TRIALS`` runs, all of them in the JSON. Each sink also sends the
 keypoints form (``--form keypoints``: MediaPipe's 33 landmarks a message, made
 once a file). The stream benchmark offers at most 32 × 120 = 3,840 frames/s;
 the replayer must be well above that.
@@ -45,17 +46,31 @@ def tracks(form: str = "positions") -> list[Track]:
     return [Track(f"p{k}", clips, settings) for k in range(PERFORMERS)]
 
 
-async def rate(sink, form: str = "positions") -> dict:
-    ts = tracks(form)
-    t0 = time.perf_counter()
-    progresses = await replay(ts, sink, show_progress=False)
-    elapsed = time.perf_counter() - t0
-    frames = sum(p.frames for p in progresses)
+#: runs of each row: the median is reported, all of them beside it (over MQTT the client
+#: and the broker share the two cores with the replayer, and one run says little)
+TRIALS = 3
+
+
+def _row(runs: list[tuple[int, float]]) -> dict:
+    """The median of ``(frames, seconds)`` runs by rate, with every run's rate."""
+    rates = [frames / seconds for frames, seconds in runs]
+    frames, seconds = runs[sorted(range(len(runs)), key=rates.__getitem__)[len(runs) // 2]]
     return {
         "frames": frames,
-        "seconds": round(elapsed, 3),
-        "frames_per_second": round(frames / elapsed, 1),
+        "seconds": round(seconds, 3),
+        "frames_per_second": round(frames / seconds, 1),
+        "trials_frames_per_second": [round(r, 1) for r in rates],
     }
+
+
+async def rate(sink, form: str = "positions") -> dict:
+    runs = []
+    for _ in range(TRIALS):
+        ts = tracks(form)
+        t0 = time.perf_counter()
+        progresses = await replay(ts, sink, show_progress=False)
+        runs.append((sum(p.frames for p in progresses), time.perf_counter() - t0))
+    return _row(runs)
 
 
 def bare_python_osc(n: int, port: int) -> dict:
@@ -63,12 +78,14 @@ def bare_python_osc(n: int, port: int) -> dict:
 
     frames = tracks()[0].clips[0].frames
     c = SimpleUDPClient("127.0.0.1", port)
-    t0 = time.perf_counter()
-    for i in range(n):
-        f = frames[i % len(frames)].reshape(-1)
-        c.send_message("/mocap/v1/p0/frame", [float(i / 120), i, *map(float, f)])
-    elapsed = time.perf_counter() - t0
-    return {"frames": n, "seconds": round(elapsed, 3), "frames_per_second": round(n / elapsed, 1)}
+    runs = []
+    for _ in range(TRIALS):
+        t0 = time.perf_counter()
+        for i in range(n):
+            f = frames[i % len(frames)].reshape(-1)
+            c.send_message("/mocap/v1/p0/frame", [float(i / 120), i, *map(float, f)])
+        runs.append((n, time.perf_counter() - t0))
+    return _row(runs)
 
 
 async def main_async() -> dict:
@@ -94,11 +111,12 @@ async def main_async() -> dict:
 
 def main() -> None:
     rows = asyncio.run(main_async())
-    print(f"{'sender':<28} {'frames':>8} {'seconds':>8} {'frames/s':>10}  x stream max")
+    print(f"{'sender':<28} {'frames':>8} {'seconds':>8} {'frames/s':>10}  x stream max  trials")
     for name, r in rows.items():
         print(
             f"{name:<28} {r['frames']:>8} {r['seconds']:>8} {r['frames_per_second']:>10.0f}  "
-            f"{r['frames_per_second'] / STREAM_MAX:8.1f}"
+            f"{r['frames_per_second'] / STREAM_MAX:8.1f}      "
+            + ", ".join(f"{x:.0f}" for x in r["trials_frames_per_second"])
         )
     ratio = (
         rows["osc"]["frames_per_second"] / rows["python-osc SimpleUDPClient"]["frames_per_second"]

@@ -299,7 +299,11 @@ def test_readme_replay_rates_are_those_of_the_committed_run():
     assert set(report["rows"]) == set(names)
     for key, row in report["rows"].items():
         rate = row["frames_per_second"]
+        runs = row["trials_frames_per_second"]
         line = (
-            f"| {names[key]} | {rate:,.0f} | {rate / report['stream_benchmark_max_offered']:.1f} |"
+            f"| {names[key]} | {rate:,.0f} | {rate / report['stream_benchmark_max_offered']:.1f} "
+            f"| {min(runs):,.0f}–{max(runs):,.0f} |"
         )
         assert line in README, line
+    assert "each row the median of 3 runs" in " ".join(README.split())
+    assert all(len(row["trials_frames_per_second"]) == 3 for row in report["rows"].values())
