@@ -686,3 +686,27 @@ def _leg_median(pos, legs):  # pragma: no cover
                 return np.nan
             lengths[2 * t + s] = total
     return np.median(lengths)
+
+
+def frame_leg_length(joints: np.ndarray) -> float:
+    """The longer leg's hip–knee plus knee–foot of one frame of model positions ``(16, 3)``
+    (NaN if a coordinate is not finite): 0 for a frame of joints all in one place, as an
+    uncalibrated suit sends. One compiled call, cheap enough for every live frame."""
+    return _longer_leg(joints, _LEGS)
+
+
+@kernel
+def _longer_leg(pos, legs):  # pragma: no cover
+    longest = 0.0
+    for s in range(2):
+        total = 0.0
+        for b in range(2):
+            a, c = legs[s, b], legs[s, b + 1]
+            x = pos[c, 0] - pos[a, 0]
+            y = pos[c, 1] - pos[a, 1]
+            z = pos[c, 2] - pos[a, 2]
+            total += math.sqrt(x * x + y * y + z * z)
+        if not math.isfinite(total):
+            return np.nan
+        longest = max(longest, total)
+    return longest

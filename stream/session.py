@@ -4,13 +4,21 @@ Pure and synchronous (no sockets, no asyncio), so that it can be tested frame
 by frame and reused by any transport. Per frame, in capture time:
 
 1. ordering: a frame whose capture time is not after the previous one is a
-   duplicate (same time) or out of order, dropped and counted; a gap longer
-   than ``gap`` seconds starts the features afresh (a *reset*); a joint the
-   sender lost (NaN) keeps its last position for up to ``hold`` seconds;
+   duplicate (same time) or out of order, dropped and counted; a frame more
+   than ``gap`` seconds away from the previous one, ahead or behind, is held
+   apart: if the next frame goes on from the previous one it was a glitch of
+   the sender's clock (dropped, counted in ``glitch`` ahead or ``out_of_order``
+   behind); once :data:`REANCHOR` such frames go on from each other, the
+   sender's clock has moved (a pause, a restarted sender) and the features start
+   afresh on them (a *reset*). A joint the sender lost (NaN) keeps its last
+   position for up to ``hold`` seconds. A frame whose joints are all in one
+   place (an uncalibrated suit's zeros) or whose legs are shorter than
+   :data:`SHORTEST_LEG` of the measured leg length is ``degenerate``, dropped;
 2. the first two frames give the frame rate and the leg length and the
    features start; after ``probe_frames`` frames the median interval and
    leg length confirm them (or, after a frame lost among the first two,
-   start the features afresh on the right rate);
+   start the features afresh on the right rate); frames faster than
+   :data:`MAX_FPS` are refused (``rate``), so that no sender's clock sizes a ring;
 3. codes (:class:`engine.online.OnlineCodes`, identical to the batch path),
    rule labels with hysteresis
    (:class:`engine.semantics.SemanticLabeler`): a label is emitted on change
@@ -18,7 +26,8 @@ by frame and reused by any transport. Per frame, in capture time:
 4. every ``hop`` seconds, once ``window`` seconds of frames are there (and
    ``phase`` seconds more: the recognizer gives sessions that start together
    different phases, so that their queries do not all fall due in one tick),
-   the codes of the last ``window`` seconds become a :class:`WindowQuery`,
+   the codes of the last ``window`` seconds become a :class:`WindowQuery`
+   (the next one due computed from the first, never stepped to in a loop),
    the same sequences :func:`engine.library.clip_sequences` cuts offline from
    a clip (``mocaprec query --start --end``; the windows are
    :func:`engine.library.window_ranges` of the same phase);
@@ -47,6 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine.errors import MocapError
 from engine.features import BodyParams, PartitionScheme
 from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
@@ -59,13 +69,17 @@ from engine.skeleton import (
     N_MODEL,
     axis_vector,
     detect_up_axis,
+    frame_leg_length,
     knee_bends,
     leg_length_from_positions,
     sides_exchanged,
 )
 
 __all__ = [
+    "MAX_FPS",
     "MODES",
+    "REANCHOR",
+    "SHORTEST_LEG",
     "UNITS",
     "KeyspaceChange",
     "LabelChange",
@@ -76,6 +90,14 @@ __all__ = [
 ]
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
+
+#: frames held apart by a jump of the sender's clock that, going on from each other, move the
+#: session to the new time (fewer are a glitch, dropped)
+REANCHOR = 3
+#: frames per second above which a sender's rate is refused: rings are sized by the rate
+MAX_FPS = 1000.0
+#: a frame whose longer leg is shorter than this share of the measured leg length is degenerate
+SHORTEST_LEG = 0.25
 
 log = logging.getLogger("mocaprec.session")
 _MIRROR = np.asarray(MIRROR, dtype=np.int64)
@@ -249,12 +271,16 @@ class Session:
         self._scale = scale
         self._up = up or self.settings.up
         self.body: BodyParams | None = None
-        self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "resets": 0, "labels": 0,
-                       "held": 0, "lost_joint": 0, "sides_swapped": 0, "in_place": 0}  # fmt: skip
+        self.counts = {"frames": 0, "duplicate": 0, "out_of_order": 0, "glitch": 0, "resets": 0,
+                       "labels": 0, "held": 0, "lost_joint": 0, "degenerate": 0, "rate": 0,
+                       "sides_swapped": 0, "in_place": 0}  # fmt: skip
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
         self._gap = self.settings.gap
+        self._apart: list[tuple[float, int, np.ndarray]] = []  # frames after a jump (REANCHOR)
+        # a frame's longer leg below this is degenerate: all joints in one place until measured
+        self._least_leg = 0.0
         self._repeat = self.settings.label_repeat - 1e-9
         self._probe: list[tuple[float, int, np.ndarray]] | None = []
         # the probe's positions, a row a frame: measured where they lie, no copy and no stack
@@ -283,19 +309,29 @@ class Session:
             if joints is None:
                 return []
         last = self._last_t
-        if self._probe is None and last < t <= last + self._gap:  # the steady state, first
+        if self._probe is None and last < t <= last + self._gap and not self._apart:
+            # the steady state, first
+            if not frame_leg_length(joints) >= self._least_leg:  # NaN too
+                self.counts["degenerate"] += 1
+                return []
             self._last_t = t
             self.counts["frames"] += 1
             out: list = []
             self._frame(t, index, joints, out)
             return out
-        if t <= self._last_t:
-            self.counts["duplicate" if t == self._last_t else "out_of_order"] += 1
+        if abs(t - last) > self._gap and last != -math.inf:
+            return self._jumped(t, index, joints)
+        if self._apart:  # the frames after a jump were a glitch: the clock goes on from before
+            for pt, _, _ in self._apart:
+                self.counts["glitch" if pt > last else "out_of_order"] += 1
+            self._apart = []
+        if t <= last:
+            self.counts["duplicate" if t == last else "out_of_order"] += 1
+            return []
+        if not frame_leg_length(joints) > self._least_leg:
+            self.counts["degenerate"] += 1
             return []
         out: list = []
-        if self.body is not None and t - self._last_t > self.settings.gap:
-            self.counts["resets"] += 1
-            self._start()
         self._last_t = t
         self.counts["frames"] += 1
         probing = self._probe is not None
@@ -309,7 +345,10 @@ class Session:
             # the first probe_frames confirm the rate and the leg length below.
             if len(self._probe) < 2:
                 return out
-            self.body = self._measure(self._probe)
+            body = self._measure_or_restart(self._probe)
+            if body is None:
+                return out
+            self.body = body
             self._start()
             for pt, pi, pj in self._probe:
                 self._frame(pt, pi, pj, out)
@@ -317,7 +356,9 @@ class Session:
         self._frame(t, index, joints, out)
         if probing and len(self._probe) >= self.settings.probe_frames:
             probe, self._probe = self._probe, None
-            body = self._measure(probe)
+            body = self._measure_or_restart(probe)
+            if body is None:
+                return out
             if not self._same_body(self.body, body):  # e.g. a frame lost between the first two
                 self.counts["resets"] += 1
                 self.body = body
@@ -331,6 +372,55 @@ class Session:
                         out.append(o)
             self._probe_changes = set()
         return out
+
+    def _jumped(self, t: float, index: int, joints: np.ndarray) -> list:
+        """A frame more than ``gap`` from the last one: held apart until :data:`REANCHOR` frames
+        going on from each other move the session to the new time (see the module docstring)."""
+        if np.isnan(joints).any() or not frame_leg_length(joints) > self._least_leg:
+            self.counts["lost_joint" if np.isnan(joints).any() else "degenerate"] += 1
+            return []  # nothing to hold a lost joint from on a new time
+        apart = self._apart
+        if apart and not (apart[-1][0] < t <= apart[-1][0] + self._gap):
+            for pt, _, _ in apart:  # those did not go on: a glitch each
+                self.counts["glitch" if pt > self._last_t else "out_of_order"] += 1
+            apart.clear()
+        apart.append((t, index, np.array(joints, dtype=np.float64)))
+        if len(apart) < REANCHOR:
+            return []
+        self._apart = []
+        self._restart()
+        out: list = []
+        for pt, pi, pj in apart:
+            out.extend(Session.push(self, pt, pi, pj))  # already adjusted as the looks found
+        return out
+
+    def _restart(self) -> None:
+        """Start afresh at the next frame: the features (a reset), or the probe before them."""
+        self._last_t = -math.inf
+        if self.body is not None:
+            self.counts["resets"] += 1
+            self._start()
+        else:
+            self._probe = []
+
+    def _measure_or_restart(self, probe: list) -> BodyParams | None:
+        """:meth:`_measure`, or None with the probe started afresh on frames it cannot measure
+        (counted ``rate`` or ``degenerate``), so that the next good frames calibrate."""
+        try:
+            body = self._measure(probe)
+        except (MocapError, ValueError):
+            body = None
+        if body is not None and body.fps <= MAX_FPS:
+            self._least_leg = SHORTEST_LEG * body.scale
+            return body
+        self.counts["degenerate" if body is None else "rate"] += len(probe)
+        self.counts["frames"] -= len(probe)
+        self.body = None
+        self._online = None
+        self._probe = []
+        self._least_leg = 0.0
+        self._last_t = -math.inf
+        return None
 
     def _hold(self, t: float, joints: np.ndarray, lost: bool) -> np.ndarray | None:
         """The frame with each lost joint at its last position, or None to drop it."""
@@ -405,7 +495,8 @@ class Session:
         self._times = np.zeros(w, dtype=np.float64)
         self._index = np.zeros(w, dtype=np.int64)
         self._n = 0
-        self._next_query = -math.inf
+        self._first_query = math.nan  # capture time the first window query is due at
+        self._queries = 0  # window queries due since it, that one included
         self._label_sent = -math.inf
         self._changes = KeyspaceChanges(self.min_frames) if self.settings.keyspaces else None
         self._first = (0.0, 0)  # capture time and index of the first frame, set on it
@@ -433,13 +524,14 @@ class Session:
             out.append(LabelChange(self.performer, t, self.label, self.confidence, True))
         if self._n < self.window_frames:
             return
-        if self._next_query == -math.inf:  # the first full window: due now, or a phase on
-            self._next_query = t + self._phase
-        if t >= self._next_query - 1e-9:
+        if self._queries == 0 and math.isnan(self._first_query):  # the first full window:
+            self._first_query = t + self._phase  # due now, or a phase on
+        # the queries are due every hop from the first: counted from it, not stepped to (no
+        # loop runs as many times as a sender's clock says, however it jumps)
+        since = t - self._first_query + 1e-9
+        if since >= self._queries * self.settings.hop:
             out.append(self._window_query())
-            hop = self.settings.hop
-            while self._next_query <= t + 1e-9:
-                self._next_query += hop
+            self._queries = math.floor(since / self.settings.hop) + 1
             if self._looking() and self._n - self._seen >= self._online.history:
                 self._look(index, out)  # with the window queries, a ring apart: off the frame path
 
