@@ -105,7 +105,12 @@ class OscInput:
         self.datagrams += 1
         messages, errors = wire.split_timed(data)
         for reason in errors:
-            self.rec.bad_packet(reason, f"datagram from {addr[0]}:{addr[1]}: truncated bundle")
+            what = (
+                "truncated bundle"
+                if reason == "truncated"
+                else f"bundles nested deeper than {wire.MAX_BUNDLE_DEPTH}"
+            )
+            self.rec.bad_packet(reason, f"datagram from {addr[0]}:{addr[1]}: {what}")
         vmc = False
         arrived = time.time()  # the capture time of a frame without one, nor a bundle time tag
         for m, timetag in messages:

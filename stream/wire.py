@@ -281,36 +281,62 @@ def timetag_seconds(tag: int) -> float | None:
     return float((tag >> 32) - NTP_UNIX) + (tag & 0xFFFFFFFF) / 2.0**32
 
 
+#: bytes of the largest MQTT payload read (a frame is under 4 kB, a 100-joint hierarchy's text
+#: about 10 kB): what an OSC datagram can hold, so that both transports take the same
+MAX_PAYLOAD = 65536
+#: bundles nested deeper than this are refused, reason ``depth`` (senders nest one or two)
+MAX_BUNDLE_DEPTH = 8
+
+
 def split_timed(
     data: bytes, timetag: float | None = None
 ) -> tuple[list[tuple[bytes, float | None]], list[str]]:
     """The messages of a datagram, each with the time tag of the innermost bundle holding it
-    that has one (Unix seconds, :func:`timetag_seconds`; None if none has), and errors of
-    truncation."""
+    that has one (Unix seconds, :func:`timetag_seconds`; None if none has), and errors:
+    ``truncated``, or ``depth`` for a bundle nested past :data:`MAX_BUNDLE_DEPTH` (skipped,
+    its siblings still read).
+
+    One pass with a stack of the open bundles, not recursion: a datagram of bundles nested
+    a thousand deep costs what its bytes do, and each message is copied once.
+    """
     if not data.startswith(_BUNDLE):
         return [(data, timetag)], []
-    if len(data) < 16:
-        return [], ["truncated"]
-    own = timetag_seconds(struct.unpack_from(">Q", data, 8)[0])
-    if own is not None:
-        timetag = own
     messages: list[tuple[bytes, float | None]] = []
     errors: list[str] = []
-    pos = 16
-    while pos < len(data):
-        if pos + 4 > len(data):
+    stack: list[tuple[int, float | None]] = []  # (end, time tag) of each open bundle
+    pos, end, tag = 0, len(data), timetag  # the bundle to open: data[pos:end]
+    opening = True
+    while True:
+        if opening:
+            opening = False
+            if end - pos < 16 or len(stack) >= MAX_BUNDLE_DEPTH:
+                errors.append("truncated" if end - pos < 16 else "depth")
+                pos = end  # skipped: its parent goes on after it
+            else:
+                own = timetag_seconds(struct.unpack_from(">Q", data, pos + 8)[0])
+                stack.append((end, tag if own is None else own))
+                pos += 16
+        if not stack:
+            return messages, errors
+        end, tag = stack[-1]
+        if pos >= end:
+            stack.pop()
+            continue
+        if pos + 4 > end:
             errors.append("truncated")
-            break
+            pos = end
+            continue
         (n,) = struct.unpack_from(">i", data, pos)
         pos += 4
-        if n <= 0 or pos + n > len(data):
+        if n <= 0 or pos + n > end:
             errors.append("truncated")
-            break
-        inner, err = split_timed(data[pos : pos + n], timetag)
-        messages.extend(inner)
-        errors.extend(err)
+            pos = end
+            continue
+        if data.startswith(_BUNDLE, pos):
+            end, opening = pos + n, True  # into the nested bundle, with this one's time tag
+            continue
+        messages.append((data[pos : pos + n], tag))
         pos += n
-    return messages, errors
 
 
 def split_packet(data: bytes) -> tuple[list[bytes], list[str]]:
@@ -776,6 +802,10 @@ def _decode_json(performer: str, payload: bytes, key: str):
 
 def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
     """One MQTT message on ``<prefix>/<performer>/<kind>`` → Frame, Channels or Hierarchy."""
+    if len(payload) > MAX_PAYLOAD:  # refused before anything reads it
+        raise WireError(
+            "size", f"{topic}: a payload of {len(payload)} bytes, the most is {MAX_PAYLOAD}"
+        )
     if not topic.startswith(prefix + "/"):
         raise WireError("address", f"{topic}: not under {prefix}/")
     rest = topic[len(prefix) + 1 :]
