@@ -78,6 +78,38 @@ def as_captured(p: argparse.ArgumentParser) -> None:
     )
 
 
+def mqtt_options(p: argparse.ArgumentParser) -> None:
+    """How to reach a broker that asks for TLS or a login (``--mqtt URL`` is the command's)."""
+    g = p.add_argument_group(
+        "MQTT login and TLS",
+        "mqtts://HOST[:8883] for TLS; a username and password from the URL "
+        "(mqtt://USER:PASSWORD@HOST), or from $MOCAPREC_MQTT_USERNAME and "
+        "$MOCAPREC_MQTT_PASSWORD, or --mqtt-password-file; never printed",
+    )
+    g.add_argument(
+        "--mqtt-ca", metavar="FILE", help="CA certificates to trust (default: the system's)"
+    )
+    g.add_argument("--mqtt-cert", metavar="FILE", help="client certificate (PEM)")
+    g.add_argument("--mqtt-key", metavar="FILE", help="client certificate's key (PEM)")
+    g.add_argument("--mqtt-password-file", metavar="FILE", help="the password, on the first line")
+    g.add_argument("--mqtt-version", type=int, choices=(4, 5), default=4,
+                   help="MQTT protocol: 4 (3.1.1, the default) or 5")  # fmt: skip
+
+
+def broker_address(args: argparse.Namespace):
+    """The :class:`stream.mqtt.BrokerAddress` of ``--mqtt`` and :func:`mqtt_options`."""
+    from stream.mqtt import BrokerAddress
+
+    return BrokerAddress.parse(
+        args.mqtt,
+        ca=args.mqtt_ca,
+        cert=args.mqtt_cert,
+        key=args.mqtt_key,
+        password_file=args.mqtt_password_file,
+        version=args.mqtt_version,
+    )
+
+
 def top_option(p: argparse.ArgumentParser) -> None:
     """``--top K``, the nearest clips per query: checked as it is read (a whole number >= 1)."""
     p.add_argument("--top", type=_at_least_one, default=5, metavar="K",
@@ -327,6 +359,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (MocapError, FileNotFoundError, ValueError, ImportError) as exc:
         print(f"mocaprec: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
+        print("mocaprec: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:
         # `mocaprec query ... --json | head -1`: the reader has what it wanted; stop quietly,
         # with stdout on devnull so that Python's own flush at exit does not raise again

@@ -13,7 +13,7 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
-from replay.cli import as_captured
+from replay.cli import as_captured, broker_address, mqtt_options
 from replay.player import (
     FORMS,
     OSC_ONLY,
@@ -74,14 +74,15 @@ async def _replay(args: argparse.Namespace) -> int:
                 name = f"{name}-{names[name]}"
             tracks.append(Track(name, [clip], settings))
     if args.mqtt:
+        address = broker_address(args)
         sink = MqttSink(
-            args.mqtt,
+            address,
             _report,
             binary=args.payload == "binary",
             retries=args.retries,
             prefix=args.prefix,
         )
-        where = args.mqtt
+        where = str(address)  # never the password
     else:
         host, port = parse_address(args.osc, 9000)
         sink = OscSink(host, port, _report, prefix=args.prefix)
@@ -128,6 +129,7 @@ def add_commands(sub) -> None:
         "--osc", default="127.0.0.1:9000", metavar="HOST:PORT", help="send OSC here (default)"
     )
     g.add_argument("--mqtt", metavar="URL", help="publish to this MQTT broker instead")
+    mqtt_options(p)
     p.add_argument("--performer", metavar="NAME",
                    help="one performer playing the files in sequence (default: one per file)")  # fmt: skip
     p.add_argument(

@@ -26,12 +26,12 @@ import aiomqtt
 from engine.library import load_library
 from engine.retrieval import default_mode
 from engine.samples import resolve
-from replay.cli import code_letters, json_line, top_option
+from replay.cli import broker_address, code_letters, json_line, mqtt_options, top_option
 from replay.cli_retrieval import heading_hint, window_hint
 from stream import wire
-from stream.mqtt import BrokerAddress, check_broker, client
+from stream.mqtt import check_broker, client
 from stream.osc import parse_address
-from stream.recognizer import LabelEvent, MatchEvent
+from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent
 from stream.service import Service, ServiceSettings
 from stream.session import MODES, KeyspaceChange, SessionSettings, metres_per_unit
 
@@ -75,20 +75,50 @@ def format_event(event) -> str:
     return f"{'':>10}  {event.performer:<12} {event.state}"
 
 
+#: lost performers shown a row each in ``--stats`` (the latest); older ones share one line
+LOST_ROWS = 10
+
+
 def format_stats(snapshot: dict) -> str:
+    """``serve --stats``: a row per live performer and per recently lost one (``lost``), the
+    older lost ones summed in one line, then the transports and what was refused."""
     lines = [
         "performer     frames  dropped  order   held  resets  labels  queries  skipped  "
-        "query ms p50/p99"
+        "query ms p50/p99  state"
     ]
-    for p, s in snapshot["performers"].items():
+    rows = snapshot["performers"]
+    lost = [p for p, s in rows.items() if s.get("state") == "lost"]
+    older = set(lost[:-LOST_ROWS]) if len(lost) > LOST_ROWS else set()
+    for p, s in rows.items():
+        if p in older:
+            continue
         q = s.get("query_ms") or {}
+        dropped = s["dropped_queue"] + s.get("lost_joint", 0) + s.get("degenerate", 0)
+        order = s.get("duplicate", 0) + s.get("out_of_order", 0) + s.get("glitch", 0)
         lines.append(
-            f"{p:<12} {s['frames_in']:>7} {s['dropped_queue'] + s.get('lost_joint', 0):>8} "
-            f"{s.get('duplicate', 0) + s.get('out_of_order', 0):>6} {s.get('held', 0):>6} "
+            f"{p:<12} {s['frames_in']:>7} {dropped:>8} {order:>6} {s.get('held', 0):>6} "
             f"{s.get('resets', 0):>7} "
             f"{s.get('labels', 0):>7} {s['queries']:>8} {s['queries_skipped']:>8}  "
             f"{q.get('p50', float('nan')):.2f}/{q.get('p99', float('nan')):.2f}"
+            f"{'':>8}{s.get('state', 'active')}"
         )
+    if older:
+        frames = sum(rows[p]["frames_in"] for p in older)
+        lines.append(f"... and {len(older)} performers lost earlier ({frames} frames)")
+    service = []
+    if snapshot.get("refused"):
+        service.append(
+            f"{snapshot['refused']} frames of new performers refused "
+            f"(--max-performers {snapshot['max_performers']})"
+        )
+    worker = snapshot.get("worker") or {}
+    if worker.get("kind"):
+        service.append(
+            f"query worker ({worker['kind']}) {'up' if worker['up'] else 'DOWN'}, "
+            f"{worker['restarts']} restarts"
+        )
+    if service:
+        lines.append("; ".join(service))
     transports = []
     if "osc" in snapshot:
         o = snapshot["osc"]
@@ -98,6 +128,7 @@ def format_stats(snapshot: dict) -> str:
         transports.append(
             f"MQTT {'connected' if m['connected'] else 'AWAY'} ({m['connects']} connects), "
             f"{m['received']} in, {m['published']} out, {m['publish_dropped']} dropped"
+            + (f", {m['inbox_dropped']} not read" if m.get("inbox_dropped") else "")
         )
     if transports:
         lines.append("; ".join(transports))
@@ -113,15 +144,15 @@ async def _serve(args: argparse.Namespace) -> int:
     settings = ServiceSettings(
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
         osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
-        mqtt=args.mqtt,
+        mqtt=broker_address(args) if args.mqtt else None,
         mqtt_in=args.mqtt_in,
         mqtt_out=args.mqtt_out,
         osc_in_prefix=args.osc_in_prefix,
         osc_out_prefix=args.osc_out_prefix,
         vmc_performer=args.vmc_performer,
     )
-    if args.mqtt:
-        await check_broker(BrokerAddress.parse(args.mqtt))
+    if settings.mqtt is not None:
+        await check_broker(settings.mqtt)
     if library is not None and args.mode is None and default_mode(library) != "cascade":
         print(
             f"mocaprec: {args.library} has no learned tree: {default_mode(library)} search",
@@ -131,7 +162,13 @@ async def _serve(args: argparse.Namespace) -> int:
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     if library is not None and (hint := heading_hint(library.scheme)):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-    async with Service(library, settings, session_settings(args), workers=args.workers) as svc:
+    async with Service(
+        library,
+        settings,
+        session_settings(args),
+        workers=args.workers,
+        max_performers=args.max_performers,
+    ) as svc:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -140,7 +177,7 @@ async def _serve(args: argparse.Namespace) -> int:
         if svc.osc_port is not None:
             where.append(f"OSC on {settings.osc_in[0]}:{svc.osc_port}")
         if settings.mqtt:
-            where.append(f"MQTT {settings.mqtt} ({settings.mqtt_in}/+/frame)")
+            where.append(f"MQTT {settings.mqtt} ({settings.mqtt_in}/+/frame)")  # no password
         out = f", events to {settings.osc_out[0]}:{settings.osc_out[1]}" if settings.osc_out else ""
         lib = (
             f"library {args.library} ({len(library)} clips)"
@@ -327,14 +364,14 @@ async def _listen(args: argparse.Namespace) -> int:
             await asyncio.wait_for(printer.done.wait(), deadline)
 
     if args.mqtt:
-        address = BrokerAddress.parse(args.mqtt)
+        address = broker_address(args)
         try:
             async with client(address) as c:
                 who = args.performer or "+"
                 for kind in ("label", "match", "state", "keyspace"):
                     await c.subscribe(f"{args.prefix}/{who}/{kind}", qos=1)
                 print(
-                    f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {args.mqtt}",
+                    f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {address}",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -362,7 +399,7 @@ async def _listen(args: argparse.Namespace) -> int:
                     await reader
         except (aiomqtt.MqttError, OSError) as exc:
             print(
-                f"mocaprec: error: cannot reach the MQTT broker at {args.mqtt}: {exc}",
+                f"mocaprec: error: cannot reach the MQTT broker at {address}: {exc}",
                 file=sys.stderr,
             )
             return 1
@@ -417,6 +454,7 @@ def add_commands(sub) -> None:
         help="OSC events out ('none': off)",
     )
     p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
+    mqtt_options(p)
     for flag, default, what in (
         ("--mqtt-in", wire.MQTT_IN, f"topic prefix of frames ({wire.MQTT_IN}/<performer>/frame)"),
         ("--mqtt-out", wire.MQTT_OUT, f"topic prefix of events ({wire.MQTT_OUT}/<performer>/label ...)"),
@@ -455,6 +493,8 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--queue", type=int, default=1024, metavar="N", help="frames queued per performer"
     )
+    p.add_argument("--max-performers", type=int, default=MAX_PERFORMERS, metavar="N",
+                   help=f"performers live at once; frames of more names are refused, counted (default {MAX_PERFORMERS})")  # fmt: skip
     p.add_argument(
         "--vmc-performer", default="vmc", metavar="NAME", help="performer name of VMC frames"
     )
@@ -491,6 +531,7 @@ def add_commands(sub) -> None:
         "--osc", default="127.0.0.1:9001", metavar="HOST:PORT", help="receive OSC events here"
     )
     g.add_argument("--mqtt", metavar="URL", help="subscribe at this MQTT broker instead")
+    mqtt_options(p)
     p.add_argument(
         "--prefix",
         default=wire.MQTT_OUT,

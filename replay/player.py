@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,6 +34,9 @@ from engine.keypoints import about_hips, keypoints_of
 from engine.skeleton import axis_vector
 from stream import wire
 from stream.session import UNITS
+
+if TYPE_CHECKING:
+    from stream.mqtt import BrokerAddress
 
 TYPICAL_LEG = 0.85  # metres, hip to ankle of an adult
 
@@ -349,18 +353,18 @@ class MqttSink:
 
     def __init__(
         self,
-        url: str,
+        url: str | BrokerAddress,
         report: Callable[[str], None],
         *,
         binary: bool = False,
         retries: int = 5,
         prefix: str = wire.MQTT_IN,
     ) -> None:
-        from stream.mqtt import BrokerAddress
+        from stream.mqtt import BrokerAddress  # aiomqtt only for the MQTT sink
 
-        self.address = BrokerAddress.parse(url)
+        self.address = url if isinstance(url, BrokerAddress) else BrokerAddress.parse(url)
         self.prefix = wire.check_prefix(prefix)
-        self.url = url
+        self.url = str(self.address)  # shown in errors: never the password
         self.report = report
         self.binary = binary
         self.retries = retries

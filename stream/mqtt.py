@@ -5,10 +5,27 @@ One aiomqtt client both subscribes (``mocap/v1/+/frame``, ``+/channels``,
 a loop that reconnects with exponential backoff (0.25 s doubling to 8 s) and
 logs each loss and recovery; on every (re)connect it publishes the retained
 ``recog/v1/$state`` ``online`` (the last will says ``offline``) and
-republishes the latest label of every performer, so a subscriber that joins
-after an outage sees the present. Outgoing messages wait in a bounded queue:
+republishes the state and latest label of every performer, so a subscriber that joins
+after an outage sees the present. A subscriber that sees ``$state`` ``offline`` must
+take every performer's state as stale: a service killed outright cannot say
+``lost`` for them; the next one to start on the same prefix does (it reads the
+retained states and marks those it does not serve ``lost``). A performer lost
+for :data:`FORGET_AFTER` seconds has its retained state and label cleared (an
+empty retained payload), so that ever new names leave nothing behind.
+Outgoing messages wait in a bounded queue:
 while the broker is away the oldest are dropped and counted
-(``publish_dropped``), never silently.
+(``publish_dropped``), never silently. Every :data:`STATS_PERIOD` seconds the
+retained ``recog/v1/$stats`` says how the service is doing (JSON: performers
+live and refused, malformed packets by reason, the query worker's restarts).
+
+Incoming payloads larger than :data:`stream.wire.MAX_PAYLOAD` are refused before
+they are read (``size``); at most :data:`INBOX` messages wait to be read, the
+oldest dropped past it (``inbox_dropped``).
+
+``mqtts://`` connects over TLS (the system's CAs, or ``ca``), with a client
+certificate if given; a username and password come from the URL, or from
+:data:`USERNAME_ENV` / :data:`PASSWORD_ENV`, or a file, and are never printed
+(:class:`BrokerAddress` shows itself without the password).
 
 Incoming messages are taken a socket read at a time: aiomqtt's message
 iterator starts a task per message and so hands the loop back after each,
@@ -29,10 +46,15 @@ import contextlib
 import functools
 import json
 import logging
+import os
 import socket
+import ssl
+import time
 from collections import deque
-from dataclasses import dataclass
-from urllib.parse import urlparse
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import unquote, urlparse
 
 import aiomqtt
 
@@ -45,39 +67,144 @@ log = logging.getLogger("mocaprec.mqtt")
 
 IN_FLIGHT = 8
 NODELAY = [(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
+#: incoming messages waiting to be read at most; past it the oldest are dropped, counted
+INBOX = 8192
+#: seconds a lost performer's retained state and label stay before they are cleared
+FORGET_AFTER = 60.0
+#: seconds between two retained ``$stats`` documents
+STATS_PERIOD = 5.0
+#: environment variables read for the broker's username and password when the URL has none
+USERNAME_ENV = "MOCAPREC_MQTT_USERNAME"
+PASSWORD_ENV = "MOCAPREC_MQTT_PASSWORD"
+SCHEMES = {"mqtt": False, "tcp": False, "mqtts": True, "ssl": True}  # scheme: TLS
 
 
 @dataclass(frozen=True)
 class BrokerAddress:
-    """Where the broker is: from ``mqtt://host[:port]`` (port 1883 by default)."""
+    """Where the broker is and how to log in: from ``mqtt://[user[:password]@]host[:port]``
+    (port 1883) or ``mqtts://`` (TLS, port 8883).
+
+    ``ca``: a CA file to trust instead of the system's; ``cert``/``key``: a client
+    certificate; ``version``: 4 (MQTT 3.1.1) or 5. ``str()`` of it never shows the password.
+    """
 
     host: str
     port: int
+    tls: bool = False
+    username: str | None = None
+    password: str | None = field(default=None, repr=False)
+    ca: str | None = None
+    cert: str | None = None
+    key: str | None = None
+    version: int = 4
 
     @classmethod
-    def parse(cls, url: str) -> BrokerAddress:
+    def parse(
+        cls,
+        url: str,
+        *,
+        ca: str | None = None,
+        cert: str | None = None,
+        key: str | None = None,
+        password_file: str | None = None,
+        version: int = 4,
+        environ: Mapping[str, str] | None = None,
+    ) -> BrokerAddress:
+        """The address of a URL; the login from it, else ``environ`` (the process's), else
+        ``password_file`` (its first line). ``ValueError`` says what is wrong, without the
+        password."""
+        shown = _without_password(url)
         parsed = urlparse(url if "://" in url else "mqtt://" + url)
-        if parsed.scheme not in ("mqtt", "tcp") or not parsed.hostname:
-            raise ValueError(f"expected an MQTT URL like mqtt://127.0.0.1:1883, got {url!r}")
+        if parsed.scheme not in SCHEMES or not parsed.hostname:
+            raise ValueError(
+                f"expected an MQTT URL like mqtt://127.0.0.1:1883 or mqtts://host:8883, got {shown!r}"
+            )
+        tls = SCHEMES[parsed.scheme]
         try:
-            port = parsed.port or 1883
+            port = parsed.port or (8883 if tls else 1883)
         except ValueError:
-            raise ValueError(f"bad port in MQTT URL {url!r}") from None
-        return cls(parsed.hostname, port)
+            raise ValueError(f"bad port in MQTT URL {shown!r}") from None
+        if version not in (4, 5):
+            raise ValueError(f"MQTT version must be 4 (3.1.1) or 5, got {version}")
+        if (cert is None) != (key is None) and cert is None:
+            raise ValueError("a client key needs its certificate (--mqtt-cert)")
+        if not tls and (ca or cert):
+            raise ValueError(f"a CA or client certificate needs mqtts://, got {shown!r}")
+        env = os.environ if environ is None else environ
+        username = unquote(parsed.username) if parsed.username else env.get(USERNAME_ENV)
+        password = unquote(parsed.password) if parsed.password is not None else None
+        if password is None:
+            password = env.get(PASSWORD_ENV)
+        if password is None and password_file is not None:
+            try:
+                lines = Path(password_file).read_text().splitlines()
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ValueError(f"cannot read the password file {password_file}: {exc}") from None
+            password = lines[0] if lines else ""
+        for what, path in (("CA", ca), ("certificate", cert), ("key", key)):
+            if path is not None and not Path(path).is_file():
+                raise ValueError(f"no {what} file {path}")
+        return cls(parsed.hostname, port, tls, username, password, ca, cert, key, version)
+
+    def __str__(self) -> str:
+        who = f"{self.username}@" if self.username else ""
+        return f"{'mqtts' if self.tls else 'mqtt'}://{who}{self.host}:{self.port}"
+
+    def tls_context(self) -> ssl.SSLContext | None:
+        """The TLS context of an ``mqtts://`` address (the CA's or the system's trust)."""
+        if not self.tls:
+            return None
+        context = ssl.create_default_context(cafile=self.ca)
+        if self.cert is not None:
+            context.load_cert_chain(self.cert, self.key)
+        return context
+
+
+def _without_password(url: str) -> str:
+    """The URL as it may be printed: ``user:***@`` for ``user:password@``."""
+    head, sep, rest = url.partition("://")
+    if not sep:
+        head, rest = "", url
+    login, at, where = rest.rpartition("@")
+    if not at or ":" not in login:
+        return url
+    return f"{head}{sep}{login.split(':', 1)[0]}:***@{where}"
 
 
 def client(address: BrokerAddress, **kwargs) -> aiomqtt.Client:
-    """An aiomqtt client with TCP_NODELAY on its socket."""
-    return aiomqtt.Client(address.host, address.port, socket_options=NODELAY, **kwargs)
+    """An aiomqtt client with TCP_NODELAY on its socket, logged in and over TLS as the
+    address says."""
+    try:
+        tls = address.tls_context()
+    except (OSError, ssl.SSLError) as exc:
+        raise TransportError(f"cannot use the TLS files for {address}: {exc}") from exc
+    return aiomqtt.Client(
+        address.host,
+        address.port,
+        username=address.username,
+        password=address.password,
+        tls_context=tls,
+        protocol=aiomqtt.ProtocolVersion.V5 if address.version == 5 else None,
+        socket_options=NODELAY,
+        **kwargs,
+    )
 
 
 class _Inbox(asyncio.Queue):
     """aiomqtt's queue of incoming messages (its ``queue_type``), made known to the link
-    whose reader takes what is queued without yielding."""
+    whose reader takes what is queued without yielding. Bounded (:data:`INBOX`): a flood
+    drops the oldest, counted, as every queue of the service does."""
 
     def __init__(self, link: MqttLink, maxsize: int = 0) -> None:
-        super().__init__(maxsize)
+        super().__init__()
+        self._link = link
         link._inbox = self
+
+    def put_nowait(self, item) -> None:
+        if self.qsize() >= INBOX:
+            self.get_nowait()
+            self._link.inbox_dropped += 1
+        super().put_nowait(item)
 
 
 class MqttLink:
@@ -103,10 +230,14 @@ class MqttLink:
         self.published = 0
         self.publish_dropped = 0
         self.received = 0
+        self.inbox_dropped = 0
         self._out: deque = deque(maxlen=queue)
         self._sending = 0  # messages taken from the queue whose publish has not returned
         self._wake = asyncio.Event()
         self._labels: dict[str, bytes] = {}
+        self._states: dict[str, str] = {}  # every performer's, until forgotten
+        self._forget: dict[str, float] = {}  # lost performers: when their retained topics go
+        self._stale: set[str] = set()  # retained states of a service before us, to say lost
         self._stopping = False
         self._client: aiomqtt.Client | None = None
         self._inbox: asyncio.Queue | None = None  # the client's, set as aiomqtt makes it
@@ -129,6 +260,11 @@ class MqttLink:
         elif isinstance(event, MatchEvent):
             self._put(f"{p}/{event.performer}/match", json.dumps(event.doc).encode(), 0, False)
         elif isinstance(event, StateEvent):
+            self._states[event.performer] = event.state
+            if event.state == "lost":
+                self._forget[event.performer] = time.monotonic() + FORGET_AFTER
+            else:
+                self._forget.pop(event.performer, None)
             self._put(f"{p}/{event.performer}/state", event.state.encode(), 1, True)
         elif isinstance(event, KeyspaceChange):
             e = event
@@ -136,6 +272,42 @@ class MqttLink:
             self._put(f"{p}/{e.performer}/keyspace", payload, 0, False)
 
     # -- the connection -------------------------------------------------------------------
+
+    def forget_gone(self, now: float | None = None) -> int:
+        """Clear the retained state and label of every performer lost for
+        :data:`FORGET_AFTER` s (an empty retained payload deletes a retained message)."""
+        now = time.monotonic() if now is None else now
+        gone = [p for p, when in self._forget.items() if when <= now]
+        for performer in gone:
+            del self._forget[performer]
+            self._states.pop(performer, None)
+            self._labels.pop(performer, None)
+            for kind in ("state", "label"):
+                self._put(f"{self.out_prefix}/{performer}/{kind}", b"", 1, True)
+        return len(gone)
+
+    def _stats_document(self) -> bytes:
+        snap = self.rec.snapshot()
+        live = sum(1 for v in snap["performers"].values() if v["state"] == "active")
+        return json.dumps(
+            {
+                "performers": live,
+                "max_performers": snap["max_performers"],
+                "refused": snap["refused"],
+                "malformed": snap["malformed"],
+                "worker": snap["worker"],
+                "inbox_dropped": self.inbox_dropped,
+                "publish_dropped": self.publish_dropped,
+            },
+            separators=(",", ":"),
+        ).encode()
+
+    async def _tick(self) -> None:
+        """Now and then: forget the long lost, say how the service is doing."""
+        while True:
+            await asyncio.sleep(min(STATS_PERIOD, FORGET_AFTER))
+            self.forget_gone()
+            self._put(f"{self.out_prefix}/$stats", self._stats_document(), 0, True)
 
     async def run(self) -> None:
         delay = 0.25
@@ -150,17 +322,25 @@ class MqttLink:
                     self._client = c
                     self.connects += 1
                     log.info(
-                        "connected to mqtt://%s:%d%s",
-                        self.address.host,
-                        self.address.port,
+                        "connected to %s%s",
+                        self.address,
                         " (reconnected)" if self.connects > 1 else "",
                     )
                     delay = 0.25
                     await c.publish(f"{self.out_prefix}/$state", b"online", qos=1, retain=True)
-                    for performer, payload in self._labels.items():
+                    for performer, state in list(self._states.items()):
+                        await c.publish(
+                            f"{self.out_prefix}/{performer}/state",
+                            state.encode(),
+                            qos=1,
+                            retain=True,
+                        )
+                    for performer, payload in list(self._labels.items()):
                         await c.publish(
                             f"{self.out_prefix}/{performer}/label", payload, qos=1, retain=True
                         )
+                    if self.connects == 1:  # what a service killed before us left retained
+                        await c.subscribe(f"{self.out_prefix}/+/state", qos=0)
                     for kind in ("frame", "channels", "hierarchy", "keypoints/+"):
                         await c.subscribe(f"{self.in_prefix}/+/{kind}", qos=0)
                     self.connected.set()
@@ -171,9 +351,8 @@ class MqttLink:
                 if self._stopping:
                     break
                 log.warning(
-                    "MQTT broker mqtt://%s:%d away (%s); retrying in %.2f s, %d messages waiting",
-                    self.address.host,
-                    self.address.port,
+                    "MQTT broker %s away (%s); retrying in %.2f s, %d messages waiting",
+                    self.address,
                     exc,
                     delay,
                     len(self._out),
@@ -185,12 +364,13 @@ class MqttLink:
     async def _serve(self, c: aiomqtt.Client) -> None:
         reader = asyncio.create_task(self._read(c))
         writer = asyncio.create_task(self._write(c))
+        ticker = asyncio.create_task(self._tick())
         try:
             done, _ = await asyncio.wait({reader, writer}, return_when=asyncio.FIRST_COMPLETED)
-        finally:  # also when we are cancelled (shutdown): never leave the two behind
-            for t in (reader, writer):
+        finally:  # also when we are cancelled (shutdown): never leave them behind
+            for t in (reader, writer, ticker):
                 t.cancel()
-            for t in (reader, writer):
+            for t in (reader, writer, ticker):
                 with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
                     await t
         for t in done:
@@ -206,6 +386,10 @@ class MqttLink:
 
     def _take(self, message: aiomqtt.Message) -> None:
         self.received += 1
+        if message.topic.matches(f"{self.out_prefix}/+/state"):
+            if message.retain:  # our own states come back too, not retained: nothing to do
+                self._stale_state(message)
+            return
         try:
             packet = wire.decode_mqtt(str(message.topic), message.payload, self.in_prefix)
         except wire.WireError as exc:
@@ -215,6 +399,19 @@ class MqttLink:
             self.rec.bad_packet("internal", f"mqtt {message.topic}: {exc!r}")
             return
         self.rec.feed(packet)
+
+    def _stale_state(self, message: aiomqtt.Message) -> None:
+        """A retained performer state found on connecting: one this service does not serve is
+        what a service before it left (killed, its last will covering only ``$state``), and
+        is said ``lost``, then forgotten in time like any lost performer."""
+        performer = str(message.topic).split("/")[-2]
+        if message.payload in (b"", b"lost") or performer in self._states:
+            return
+        if len(self._forget) >= INBOX:  # bounded, as everything a broker can send us
+            return
+        self._states[performer] = "lost"
+        self._forget[performer] = time.monotonic() + FORGET_AFTER
+        self._put(f"{self.out_prefix}/{performer}/state", b"lost", 1, True)
 
     async def _write(self, c: aiomqtt.Client) -> None:
         while True:
@@ -262,6 +459,4 @@ async def check_broker(address: BrokerAddress, timeout: float = 5.0) -> None:
         async with client(address, timeout=timeout):
             pass
     except aiomqtt.MqttError as exc:
-        raise TransportError(
-            f"cannot reach the MQTT broker at mqtt://{address.host}:{address.port}: {exc}"
-        ) from exc
+        raise TransportError(f"cannot reach the MQTT broker at {address}: {exc}") from exc

@@ -19,7 +19,12 @@ start together, as the actors of one capture system do, do not all come due in
 one tick every hop, queued behind each other in the worker. Every event stream
 (:meth:`events`) has its own bounded queue; a consumer that falls behind loses
 its oldest events, counted. A performer silent past the timeout is lost; the
-snapshot keeps the counters of the last :data:`MAX_LOST` lost ones.
+snapshot keeps the totals of the last :data:`MAX_LOST` lost ones. At most
+``max_performers`` (:data:`MAX_PERFORMERS`) are live at once: the frames of any
+other name are refused and counted (``refused``), so that a sender of ever new
+names cannot grow the service. A query worker process that dies (killed, out of
+memory) is started again after a backoff (:data:`RESTART_BACKOFF`), counted in
+the snapshot's ``worker``; the worker ends itself when this process dies.
 """
 
 from __future__ import annotations
@@ -28,11 +33,15 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+import multiprocessing.connection
+import os
 import sys
+import threading
 import time
 from collections import Counter, deque
 from collections.abc import AsyncIterator
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -76,6 +85,13 @@ PERCENTILES = (50, 90, 99)
 #: longest lost one's counters and empty queue go (up to 2,000 query times each, ~64 kB):
 #: a service that sees ever new performer names over its life stays bounded
 MAX_LOST = 1000
+#: performers live at once by default (``--max-performers``): past it new names are refused
+MAX_PERFORMERS = 256
+#: seconds before a dead query worker is started again, doubling to the second after each
+#: restart that did not answer a query (a worker that dies as it starts is not a busy loop)
+RESTART_BACKOFF = (0.5, 30.0)
+#: seconds between two log lines of refused performers (counted every time)
+REFUSED_LOG_PERIOD = 10.0
 
 
 @dataclass(frozen=True)
@@ -110,11 +126,16 @@ class StateEvent:
 
 @dataclass
 class PerformerStats:
+    """One performer's totals; ``counts`` and ``query_ms`` are kept from its session when it
+    is lost (why its frames were dropped is not lost with it), its query times then let go."""
+
     frames_in: int = 0
     dropped_queue: int = 0
     queries: int = 0
     queries_skipped: int = 0
     query_seconds: deque = field(default_factory=lambda: deque(maxlen=2000))
+    counts: dict = field(default_factory=dict)
+    query_ms: dict = field(default_factory=dict)
 
 
 class _Channels:
@@ -161,6 +182,18 @@ def _process_context():
 def _worker_init(library: Library, settings: SessionSettings) -> None:
     _WORKER["library"] = library
     _WORKER["settings"] = settings
+    parent = multiprocessing.parent_process()
+    if parent is not None:  # a worker process: it must not outlive the service (a SIGKILL)
+        threading.Thread(
+            target=_exit_with, args=(parent.sentinel,), name="mocaprec-parent", daemon=True
+        ).start()
+
+
+def _exit_with(sentinel: int) -> None:
+    """End this process once the parent's sentinel says it is gone (a pipe only it held
+    open); its executor's queues would keep the worker waiting for ever."""
+    multiprocessing.connection.wait([sentinel])
+    os._exit(0)
 
 
 def _worker_warm() -> None:
@@ -227,10 +260,19 @@ class Recognizer:
         rules: RuleSettings | None = None,
         event_queue: int = 4096,
         workers: str = "thread",
+        max_performers: int = MAX_PERFORMERS,
     ) -> None:
         if workers not in ("process", "thread"):
             raise ValueError(f"workers must be process or thread, got {workers!r}")
+        if max_performers < 1:
+            raise ValueError(f"max_performers must be >= 1, got {max_performers}")
         self.workers = workers
+        self.max_performers = max_performers
+        #: frames of performers refused past ``max_performers``
+        self.refused = 0
+        self.worker_restarts = 0
+        self._restarting = False
+        self._backoff = RESTART_BACKOFF[0]
         self.library = library
         self.settings = settings or SessionSettings()
         if self.settings.mode is None:  # what the library can do: the cascade needs a tree
@@ -277,21 +319,7 @@ class Recognizer:
         warm._look(0, [])
         RootTravel(np.array([0.0, 1.0, 0.0]), 1.0).add(_STANDING)  # a capture in place's steps
         if self.library is not None:
-            if self.workers == "process":
-                self._executor = ProcessPoolExecutor(
-                    max_workers=1,
-                    mp_context=_process_context(),
-                    initializer=_worker_init,
-                    initargs=(self.library, self.settings),
-                )
-            else:
-                self._executor = ThreadPoolExecutor(
-                    max_workers=1, thread_name_prefix="mocaprec-query"
-                )
-                _worker_init(self.library, self.settings)
-            # The first query loads (or compiles) the numba kernels: seconds, not
-            # milliseconds. Pay it here rather than on a performer's first window.
-            await self._loop.run_in_executor(self._executor, _worker_warm)
+            self._executor = await self._start_worker()
         self._tasks = [
             asyncio.create_task(self._drain(), name="mocaprec-drain"),
             asyncio.create_task(self._watch(), name="mocaprec-timeouts"),
@@ -300,6 +328,55 @@ class Recognizer:
 
     async def __aexit__(self, *exc) -> None:
         await self.close()
+
+    async def _start_worker(self) -> ThreadPoolExecutor | ProcessPoolExecutor:
+        if self.workers == "process":
+            executor: ThreadPoolExecutor | ProcessPoolExecutor = ProcessPoolExecutor(
+                max_workers=1,
+                mp_context=_process_context(),
+                initializer=_worker_init,
+                initargs=(self.library, self.settings),
+            )
+        else:
+            executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocaprec-query")
+            _worker_init(self.library, self.settings)
+        # The first query loads (or compiles) the numba kernels: seconds, not
+        # milliseconds. Pay it here rather than on a performer's first window.
+        await self._loop.run_in_executor(executor, _worker_warm)
+        return executor
+
+    def _worker_died(self) -> None:
+        """The worker process is gone: queries are skipped (counted) until a new one is up."""
+        if self._restarting or self._closed:
+            return
+        self._restarting = True
+        broken, self._executor = self._executor, None
+        if broken is not None:
+            broken.shutdown(wait=False, cancel_futures=True)
+        delay = self._backoff
+        self._backoff = min(delay * 2, RESTART_BACKOFF[1])
+        log.error("the query worker died: starting another in %.1f s", delay)
+        self._tasks.append(asyncio.create_task(self._restart(delay), name="mocaprec-restart"))
+
+    async def _restart(self, delay: float) -> None:
+        await asyncio.sleep(delay)
+        while not self._closed:
+            try:
+                executor = await self._start_worker()
+            except (BrokenProcessPool, OSError) as exc:
+                delay = self._backoff
+                self._backoff = min(delay * 2, RESTART_BACKOFF[1])
+                log.error("the query worker did not start (%s): again in %.1f s", exc, delay)
+                await asyncio.sleep(delay)
+                continue
+            if self._closed:
+                executor.shutdown(wait=False, cancel_futures=True)
+                return
+            self._executor = executor
+            self.worker_restarts += 1
+            self._restarting = False
+            log.warning("query worker started again (%d restarts)", self.worker_restarts)
+            return
 
     async def close(self) -> None:
         """Process what is queued, close every session (``lost``), stop the worker."""
@@ -340,9 +417,12 @@ class Recognizer:
             known = self._channels.get(packet.performer)
             if known is not None and known.text == packet.text:
                 return  # announced again (senders repeat it over UDP)
+            if known is None and not self._room_for_hierarchy():
+                self._refuse(packet.performer)
+                return
             try:
                 self._channels[packet.performer] = _Channels(packet.text, packet.performer)
-            except (MocapError, ValueError) as exc:
+            except (MocapError, ValueError, RecursionError) as exc:
                 self.bad_packet("hierarchy", str(exc))
             return
         if not isinstance(packet, Frame | Channels):
@@ -355,6 +435,9 @@ class Recognizer:
                 self.bad_packet(exc.reason, str(exc))
                 return
         p = packet.performer
+        if p not in self._last_seen and len(self._last_seen) >= self.max_performers:
+            self._refuse(p)
+            return
         q = self._queues.get(p)
         if q is None:
             q = self._queues[p] = deque(maxlen=self.settings.queue)
@@ -369,6 +452,16 @@ class Recognizer:
         self._last_seen[p] = now
         self._wake.set()
 
+    def _refuse(self, p: str) -> None:
+        self.refused += 1
+        now = time.monotonic()
+        if now - self._log_times.get("refused", -1e9) >= REFUSED_LOG_PERIOD:
+            self._log_times["refused"] = now
+            log.warning(
+                "%d performers live, the most taken (--max-performers): frames of %s and any "
+                "other new name refused (%d so far)", self.max_performers, p, self.refused,
+            )  # fmt: skip
+
     def bad_packet(self, reason: str, message: str) -> None:
         """Count a malformed packet by reason; log it at most once a second per reason."""
         self.malformed[reason] += 1
@@ -378,6 +471,17 @@ class Recognizer:
             log.warning(
                 "malformed packet (%s, %d so far): %s", reason, self.malformed[reason], message
             )
+
+    def _room_for_hierarchy(self) -> bool:
+        """Whether another performer's hierarchy may be kept: as many as there may be live and
+        lost performers; past that the oldest of a performer not live goes."""
+        if len(self._channels) < self.max_performers + MAX_LOST:
+            return True
+        old = next((p for p in self._channels if p not in self._last_seen), None)
+        if old is None:
+            return False
+        del self._channels[old]
+        return True
 
     # -- output ---------------------------------------------------------------------------
 
@@ -507,8 +611,13 @@ class Recognizer:
         if wq.performer in self._inflight or self._executor is None:
             st.queries_skipped += 1
             return
+        try:
+            fut = self._loop.run_in_executor(self._executor, _worker_query, wq)
+        except BrokenProcessPool:  # it died between two queries
+            st.queries_skipped += 1
+            self._worker_died()
+            return
         self._inflight.add(wq.performer)
-        fut = self._loop.run_in_executor(self._executor, _worker_query, wq)
         fut.add_done_callback(lambda f: self._query_done(wq, arrived, f))
 
     def _query_done(self, wq: WindowQuery, arrived: float, fut) -> None:
@@ -516,9 +625,15 @@ class Recognizer:
         if fut.cancelled():
             return
         exc = fut.exception()
+        if isinstance(exc, BrokenProcessPool):
+            if (st := self.stats.get(wq.performer)) is not None:
+                st.queries_skipped += 1
+            self._worker_died()
+            return
         if exc is not None:
             log.error("query of %s failed: %s", wq.performer, exc)
             return
+        self._backoff = RESTART_BACKOFF[0]  # a worker that answers: the next death waits least
         doc = fut.result()
         st = self.stats.get(wq.performer)
         if st is not None:
@@ -537,7 +652,13 @@ class Recognizer:
 
     def _close_session(self, p: str) -> None:
         self._last_seen.pop(p, None)
-        if self.sessions.pop(p, None) is not None:
+        session = self.sessions.pop(p, None)
+        if session is not None:
+            st = self.stats.get(p)
+            if st is not None:  # its totals stay; what sized them goes
+                st.counts = _added(st.counts, session.counts)
+                st.query_ms = _percentiles(st.query_seconds)
+                st.query_seconds = deque(maxlen=st.query_seconds.maxlen)
             self._emit(StateEvent(p, "lost"))
             self._lost[p] = None
             self._forget_lost()
@@ -561,10 +682,16 @@ class Recognizer:
         """Counters per performer and malformed packets by reason (the ``--stats`` document)."""
         out: dict = {"performers": {}, "malformed": dict(self.malformed)}
         out["events_dropped"] = sum(s.dropped for s in self._subscribers)
+        out["refused"] = self.refused
+        out["max_performers"] = self.max_performers
+        out["worker"] = {
+            "kind": self.workers if self.library is not None else None,
+            "up": self._executor is not None,
+            "restarts": self.worker_restarts,
+        }
         for p, st in self.stats.items():
             session = self.sessions.get(p)
-            counts = dict(session.counts) if session else {}
-            qs = np.array(st.query_seconds, dtype=np.float64)
+            counts = _added(st.counts, session.counts) if session else dict(st.counts)
             out["performers"][p] = {
                 "frames_in": st.frames_in,
                 "dropped_queue": st.dropped_queue,
@@ -572,14 +699,25 @@ class Recognizer:
                 **counts,
                 "queries": st.queries,
                 "queries_skipped": st.queries_skipped,
-                "query_ms": {
-                    f"p{q}": round(float(np.percentile(qs, q)) * 1e3, 3) for q in PERCENTILES
-                }
-                if qs.size
-                else {},
+                "query_ms": _percentiles(st.query_seconds) if session else st.query_ms,
                 "label": session.label if session else "lost",
+                "state": "active" if session else "lost",
             }
         return out
+
+
+def _added(a: dict, b: dict) -> dict:
+    """Counters summed key by key (a performer's totals over its sessions)."""
+    out = {k: a.get(k, 0) + v for k, v in b.items()}
+    out.update((k, v) for k, v in a.items() if k not in out)
+    return out
+
+
+def _percentiles(seconds: deque) -> dict:
+    qs = np.array(seconds, dtype=np.float64)
+    if not qs.size:
+        return {}
+    return {f"p{q}": round(float(np.percentile(qs, q)) * 1e3, 3) for q in PERCENTILES}
 
 
 class _EventStream:

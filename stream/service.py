@@ -33,7 +33,8 @@ class ServiceSettings:
     Attributes:
         osc_in: (host, port) for OSC frames; port 0 takes a free one; None: no OSC input.
         osc_out: (host, port) that receives OSC events; None: no OSC output.
-        mqtt: broker URL (``mqtt://host:port``); None: no MQTT.
+        mqtt: the broker: a :class:`stream.mqtt.BrokerAddress`, or a URL (``mqtt://host:port``,
+            ``mqtts://user@host``: :meth:`BrokerAddress.parse`); None: no MQTT.
         mqtt_in: topic prefix of frames (``mocap/v1``).
         mqtt_out: topic prefix of events (``recog/v1``).
         osc_in_prefix: OSC address prefix of frames (``mocap/v1``: ``/mocap/v1/<performer>/frame``).
@@ -43,7 +44,7 @@ class ServiceSettings:
 
     osc_in: tuple[str, int] | None = ("127.0.0.1", 9000)
     osc_out: tuple[str, int] | None = ("127.0.0.1", 9001)
-    mqtt: str | None = None
+    mqtt: BrokerAddress | str | None = None
     mqtt_in: str = wire.MQTT_IN
     mqtt_out: str = wire.MQTT_OUT
     osc_in_prefix: str = wire.MQTT_IN
@@ -51,8 +52,8 @@ class ServiceSettings:
     vmc_performer: str = "vmc"
 
     def __post_init__(self) -> None:
-        if self.mqtt is not None:
-            BrokerAddress.parse(self.mqtt)
+        if isinstance(self.mqtt, str):
+            object.__setattr__(self, "mqtt", BrokerAddress.parse(self.mqtt))
         wire.check_prefix(self.mqtt_in)
         wire.check_prefix(self.mqtt_out)
         wire.check_prefix(self.osc_in_prefix)
@@ -92,9 +93,8 @@ class Service:
             if s.osc_out is not None:
                 self.osc_out = await OscOutput(*s.osc_out, prefix=s.osc_out_prefix).open()
             if s.mqtt is not None:
-                self.mqtt = MqttLink(
-                    rec, BrokerAddress.parse(s.mqtt), in_prefix=s.mqtt_in, out_prefix=s.mqtt_out
-                )
+                assert isinstance(s.mqtt, BrokerAddress)
+                self.mqtt = MqttLink(rec, s.mqtt, in_prefix=s.mqtt_in, out_prefix=s.mqtt_out)
                 self._tasks.append(asyncio.create_task(self.mqtt.run(), name="mocaprec-mqtt"))
             if s.osc_in is not None:
                 self._input = await open_input(
@@ -129,6 +129,7 @@ class Service:
                 "received": m.received,
                 "published": m.published,
                 "publish_dropped": m.publish_dropped,
+                "inbox_dropped": m.inbox_dropped,
                 "waiting": len(m._out),
             }
         return snap

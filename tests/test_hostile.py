@@ -6,18 +6,34 @@ Each test was checked to fail (or hang, bounded by its timeout) without its fix.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import json
+import signal
+import socket
+import subprocess
 import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
 
+import aiomqtt
 import numpy as np
 import pytest
+from test_cli_stream import ready_line, start
+from test_service import TIMEOUT, Inbox, inbox, processed
 
 from engine.clip import load_clip
+from engine.library import load_library
 from engine.samples import sample_path
+from stream import wire
+from stream.service import Service, ServiceSettings
 from stream.session import (
     MAX_FPS,
     REANCHOR,
     LabelChange,
     Session,
+    SessionSettings,
     WindowQuery,
 )
 
@@ -169,3 +185,433 @@ def test_degenerate_frames_among_good_ones_are_counted(walk):
     assert s.counts["degenerate"] == 3
     assert s.counts["frames"] == len(walk) - 3
     assert kinds(out)[0][-1].label == "walk"
+
+
+# --- the service on real sockets, a good performer beside the attacker -----------------------
+
+GOOD = "good"
+GOOD_FRAMES = 300  # 10 s of capture at 30 fps
+SPEED = 4.0  # times real time: 2.5 s of wall clock
+
+
+def expected(frames: np.ndarray, **settings) -> tuple[int, int]:
+    """The labels and window queries a clean session makes of the good performer's frames."""
+    s = Session(GOOD, SessionSettings(**settings))
+    out = [o for i, f in enumerate(frames) for o in s.push(i / 30, i, f)]
+    labels, windows = kinds(out)
+    return len(labels), len(windows)
+
+
+async def send_good(port: int, frames: np.ndarray, glitch: int | None = None) -> None:
+    """The good performer over OSC, paced at SPEED times its 30 fps (frame ``glitch`` sent
+    with the time 1005 s, if given)."""
+    loop = asyncio.get_running_loop()
+    transport, _ = await loop.create_datagram_endpoint(
+        asyncio.DatagramProtocol, remote_addr=("127.0.0.1", port)
+    )
+    start = loop.time()
+    try:
+        for i, joints in enumerate(frames):
+            t = 1005.0 if i == glitch else i / 30
+            transport.sendto(wire.encode_frame(GOOD, t, i, joints))
+            await asyncio.sleep(max(0.0, start + (i + 1) / (30 * SPEED) - loop.time()))
+    finally:
+        transport.close()
+
+
+@dataclass
+class Run:
+    box: Inbox
+    snap: dict
+
+    def good(self, kind: str) -> list:
+        return self.box.of(GOOD, kind)
+
+
+async def beside(
+    attack: Callable[[Service], Awaitable[None]] | None,
+    frames: np.ndarray,
+    *,
+    library=None,
+    mqtt: str | None = None,
+    glitch: int | None = None,
+    session: SessionSettings | None = None,
+    **recognizer,
+) -> Run:
+    """The good performer streaming into a Service while ``attack(service)`` runs."""
+    transport, box, port = await inbox()
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), mqtt=mqtt)
+    try:
+        async with Service(library, settings, session, **recognizer) as svc:
+            if mqtt is not None:
+                await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+            good = asyncio.create_task(send_good(svc.osc_port, frames, glitch))
+            if attack is not None:
+                await attack(svc)
+            await good
+            snap = await processed(svc)
+            await asyncio.sleep(0.3)  # the last window's query
+            snap = await processed(svc)
+    finally:
+        transport.close()
+    return Run(box, snap)
+
+
+def assert_cadence(run: Run, frames: np.ndarray, *, matches: bool = False, **settings) -> None:
+    """The good performer's every frame taken, its labels (and matches) at their cadence: at
+    least 90 % of a clean session's."""
+    p = run.snap["performers"][GOOD]
+    labels, windows = expected(frames, **settings)
+    assert len(run.good("label")) >= 0.9 * labels, (len(run.good("label")), labels)
+    if matches:
+        assert len(run.good("knn")) >= 0.9 * windows, (len(run.good("knn")), windows, p)
+    assert run.good("label")[-1][0] == "walk"
+
+
+async def test_nested_bundles_are_counted_and_the_good_performer_goes_on(walk):
+    """Bundles nested 1,000 deep (20 kB datagrams): before, a RecursionError out of the
+    socket's callback each, nothing counted, the good performer starved."""
+    frames = looped(walk, GOOD_FRAMES)
+    deep = wire.encode_frame("deep", 0.0, 0, walk[0])
+    for _ in range(1000):
+        deep = wire.osc_bundle([deep])
+    assert len(deep) > 20_000
+    sent = 0
+
+    async def attack(svc: Service) -> None:
+        nonlocal sent
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for _ in range(400):  # 160 a second for the good performer's 2.5 s
+                tx.sendto(deep, ("127.0.0.1", svc.osc_port))
+                sent += 1
+                await asyncio.sleep(1 / 160)
+
+    run = await beside(attack, frames)
+    assert run.snap["malformed"] == {"depth": sent}
+    assert "deep" not in run.snap["performers"]
+    assert run.snap["performers"][GOOD]["frames"] == GOOD_FRAMES
+    assert_cadence(run, frames)
+
+
+async def test_a_good_performer_s_glitched_time_stamp_over_a_socket(walk):
+    frames = looped(walk, GOOD_FRAMES)
+    run = await beside(None, frames, glitch=150)
+    p = run.snap["performers"][GOOD]
+    assert p["glitch"] == 1 and p["frames"] == GOOD_FRAMES - 1 and p["resets"] == 0
+    assert_cadence(run, frames)
+    assert run.box.of(GOOD, "label")[-1][0] == "walk"
+
+
+async def test_an_uncalibrated_suit_beside_the_good_performer(walk):
+    """Ten all-zero frames first, then the suit's real frames: it calibrates from those."""
+    frames = looped(walk, GOOD_FRAMES)
+
+    async def attack(svc: Service) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for i in range(GOOD_FRAMES):
+                joints = np.zeros((16, 3)) if i < 10 else frames[i]
+                tx.sendto(wire.encode_frame("suit", i / 30, i, joints), ("127.0.0.1", svc.osc_port))
+                await asyncio.sleep(1 / (30 * SPEED))
+
+    run = await beside(attack, frames)
+    suit = run.snap["performers"]["suit"]
+    assert suit["degenerate"] == 10 and suit["frames"] == GOOD_FRAMES - 10
+    assert "internal" not in run.snap["malformed"]
+    assert run.box.of("suit", "label")[-1][0] == "walk"
+    assert_cadence(run, frames)
+
+
+async def test_a_flood_of_names_is_capped_and_freed(walk):
+    """10,000 names × 3 frames: before, each left a session (RSS 204 → 581 MB). Past
+    max_performers the frames of new names are refused and counted; a lost performer's
+    session goes."""
+    frames = looped(walk, GOOD_FRAMES)
+    names = 10_000
+
+    async def attack(svc: Service) -> None:
+        await asyncio.sleep(0.2)  # the good performer is live first
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for k in range(names):
+                for i in range(3):
+                    tx.sendto(
+                        wire.encode_frame(f"n{k}", i / 30, i, walk[i]), ("127.0.0.1", svc.osc_port)
+                    )
+                if k % 50 == 0:
+                    await asyncio.sleep(0.01)
+                    assert len(svc.recognizer.sessions) <= 64
+
+    run = await beside(attack, frames, session=SessionSettings(timeout=0.5), max_performers=64)
+    live = [p for p, v in run.snap["performers"].items() if v["state"] == "active"]
+    assert len(live) <= 64
+    assert run.snap["refused"] > 0
+    kept = run.snap["performers"]
+    assert len(kept) <= 64 + 1000  # the lost ones' totals: MAX_LOST at most
+    assert (
+        sum(v["frames_in"] for v in kept.values() if v is not kept[GOOD]) + run.snap["refused"]
+        <= 3 * names
+    )
+    assert_cadence(run, frames)
+
+
+# --- a real `mocaprec serve`: the clock in nanoseconds, SIGTERM, SIGKILL ------------------------
+
+
+def serve(*args: str) -> tuple[subprocess.Popen, int]:
+    """``mocaprec serve`` with the demo library on a free OSC port; (process, port)."""
+    from replay.demo import demo_library_path
+
+    proc = start("serve", "--library", str(demo_library_path()), "--osc-in", "127.0.0.1:0",
+                 "--quiet", *args)  # fmt: skip
+    line = ready_line(proc)
+    return proc, int(line.split("OSC on 127.0.0.1:")[1].split()[0].rstrip(",;"))
+
+
+def descendants(pid: int) -> set[int]:
+    """Every process under ``pid`` (Linux /proc)."""
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            with contextlib.suppress(OSError):
+                children = {int(c) for c in (task / "children").read_text().split()}
+                todo.extend(children - out)
+                out |= children
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.timeout(90)
+def test_serve_lives_through_a_clock_in_nanoseconds_and_answers_sigterm(walk):
+    """Two frames with the capture time float(time.time_ns()) hung `serve` at 100 % CPU, deaf
+    to SIGINT and SIGTERM; the good performer beside them must keep its labels."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(0.01)
+        proc, port = serve("--osc-out", f"127.0.0.1:{rx.getsockname()[1]}")
+        labels = []
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+                frames = looped(walk, GOOD_FRAMES)
+                for i, joints in enumerate(frames):
+                    tx.sendto(wire.encode_frame(GOOD, i / 30, i, joints), ("127.0.0.1", port))
+                    if i in (30, 31):
+                        t = float(time.time_ns())
+                        tx.sendto(wire.encode_frame("ns", t, i, joints), ("127.0.0.1", port))
+                    deadline = time.monotonic() + 1 / (30 * SPEED)
+                    while time.monotonic() < deadline:
+                        with contextlib.suppress(TimeoutError):
+                            for performer, kind, args in wire.decode_output(rx.recv(65536)):
+                                if performer == GOOD and kind == "label":
+                                    labels.append(args[0])
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=20)  # a hung service never answers
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert len(labels) >= 0.9 * expected(frames)[0] and labels[-1] == "walk"
+
+
+@pytest.mark.timeout(90)
+def test_a_killed_serve_leaves_no_worker_behind():
+    """SIGKILL of `serve` left its forkserver and query worker (about 200 MB each) running."""
+    proc, _ = serve("--osc-out", "none")
+    try:
+        children = descendants(proc.pid)
+        assert children  # the forkserver and the worker
+        proc.kill()
+        proc.communicate(timeout=10)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(alive(c) for c in children):
+            time.sleep(0.1)
+        assert not [c for c in children if alive(c)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+
+
+# --- 7. the query worker killed ---------------------------------------------------------------
+
+
+async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
+    """Before: one log line, every later query skipped for good."""
+    from replay.demo import demo_library_path
+    from stream import recognizer
+
+    monkeypatch.setattr(recognizer, "RESTART_BACKOFF", (0.2, 1.0))
+    frames = looped(walk, 2 * GOOD_FRAMES)
+    killed = []
+
+    async def attack(svc: Service) -> None:
+        await asyncio.sleep(1.0)  # a few matches first
+        pool = svc.recognizer._executor
+        (worker,) = pool._processes.values()  # the one worker process, as the test sees it
+        worker.kill()
+        killed.append(svc.recognizer.stats[GOOD].queries)
+
+    run = await beside(attack, frames, library=load_library(demo_library_path()), workers="process")
+    assert run.snap["worker"] == {"kind": "process", "up": True, "restarts": 1}
+    p = run.snap["performers"][GOOD]
+    windows = expected(frames)[1]
+    assert killed[0] >= 2  # it answered before
+    assert p["queries"] - killed[0] >= 0.5 * windows  # and answers again after the restart
+    assert p["queries_skipped"] >= 1  # while it was down: counted
+    assert_cadence(run, frames)
+
+
+# --- MQTT: oversized payloads, names gone, state after a kill or a broker restart --------------
+
+
+async def test_oversized_mqtt_payloads_are_refused_unread(walk, mqtt_broker):
+    """1 MB frames as fast as a client can publish them: before, each was parsed in full
+    (a 10 MB one blocked the loop for 735 ms) and the service fell 30 s behind."""
+    frames = looped(walk, GOOD_FRAMES)
+    big = b'{"t": 0.0, "frame": 0, "joints": [' + b"0.0, " * 200_000 + b"0.0]}"
+    assert len(big) > 1_000_000
+
+    async def attack(svc: Service) -> None:
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as c:
+            for _ in range(300):
+                await c.publish("mocap/v1/big/frame", big, qos=0)
+                await asyncio.sleep(0.005)
+
+    run = await beside(attack, frames, mqtt=mqtt_broker.url)
+    assert set(run.snap["malformed"]) == {"size"} and run.snap["malformed"]["size"] >= 1
+    assert run.snap["mqtt"]["connected"] and run.snap["mqtt"]["connects"] == 1
+    assert "big" not in run.snap["performers"]
+    assert_cadence(run, frames)
+
+
+async def retained(broker, topic: str = "recog/v1/#", seconds: float = 1.0) -> dict[str, bytes]:
+    """The retained messages a new subscriber is given."""
+    got: dict[str, bytes] = {}
+    async with aiomqtt.Client(broker.host, broker.port) as c:
+        await c.subscribe(topic, qos=1)
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(seconds):
+                async for m in c.messages:
+                    if m.retain:
+                        got[str(m.topic)] = bytes(m.payload)
+    return got
+
+
+async def test_the_retained_topics_of_performers_gone_are_cleared(walk, mqtt_broker, monkeypatch):
+    """Every name left a retained state for ever (1,824 after a soak), and a QoS-1 subscriber
+    to recog/v1/# then missed the real performer's retained label."""
+    from stream import mqtt
+
+    monkeypatch.setattr(mqtt, "FORGET_AFTER", 0.5)
+    monkeypatch.setattr(mqtt, "STATS_PERIOD", 0.2)
+    frames = looped(walk, GOOD_FRAMES)
+
+    async def attack(svc: Service) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for k in range(50):
+                for i in range(40):
+                    tx.sendto(
+                        wire.encode_frame(f"gone{k}", i / 30, i, walk[i]),
+                        ("127.0.0.1", svc.osc_port),
+                    )
+            await asyncio.sleep(2.0)  # lost after 0.5 s, forgotten 0.5 s later
+        left = await retained(mqtt_broker)
+        assert not [t for t in left if "/gone" in t], sorted(left)[:5]
+        assert left[f"recog/v1/{GOOD}/state"] == b"active"
+        assert json.loads(left[f"recog/v1/{GOOD}/label"])["label"] == "walk"
+        stats = json.loads(left["recog/v1/$stats"])
+        assert stats["performers"] == 1 and stats["worker"]["restarts"] == 0
+
+    run = await beside(attack, frames, mqtt=mqtt_broker.url, session=SessionSettings(timeout=0.5))
+    assert_cadence(run, frames)
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_serve_s_performers_are_said_lost_by_the_next(walk, mqtt_broker):
+    """After a SIGKILL of `serve`, recog/v1/<performer>/state stayed retained `active` (the
+    last will covers only $state); the next service on the prefix says them lost."""
+    proc, port = serve("--osc-out", "none", "--mqtt", mqtt_broker.url)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for i in range(20):
+                tx.sendto(wire.encode_frame("ghost", i / 30, i, walk[i]), ("127.0.0.1", port))
+        for _ in range(100):
+            if asyncio.run(retained(mqtt_broker, "recog/v1/ghost/state", 0.2)):
+                break
+        assert asyncio.run(retained(mqtt_broker, "recog/v1/ghost/state", 0.5)) == {
+            "recog/v1/ghost/state": b"active"
+        }
+        proc.kill()
+        proc.communicate(timeout=10)
+        left = asyncio.run(retained(mqtt_broker, "recog/v1/#", 2.0))  # the will: offline
+        assert left["recog/v1/$state"] == b"offline" and left["recog/v1/ghost/state"] == b"active"
+        proc, _ = serve("--osc-out", "none", "--mqtt", mqtt_broker.url)
+        for _ in range(50):
+            left = asyncio.run(retained(mqtt_broker, "recog/v1/ghost/state", 0.2))
+            if left.get("recog/v1/ghost/state") == b"lost":
+                break
+        assert left == {"recog/v1/ghost/state": b"lost"}
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.communicate(timeout=20)
+
+
+async def test_performer_states_are_published_again_after_a_broker_restart(
+    walk, restartable_broker
+):
+    """The broker forgot every retained message (no persistence): the live performer's state
+    and label are retained again once the service is back."""
+    broker = restartable_broker.broker
+    frames = looped(walk, GOOD_FRAMES)
+
+    async def attack(svc: Service) -> None:
+        await asyncio.sleep(1.0)
+        restartable_broker.stop()
+        restartable_broker.start()
+        for _ in range(200):
+            if svc.mqtt.connects == 2 and svc.mqtt.connected.is_set():
+                break
+            await asyncio.sleep(0.05)
+        left = await retained(broker)
+        assert left[f"recog/v1/{GOOD}/state"] == b"active"
+        assert left["recog/v1/$state"] == b"online"
+
+    run = await beside(attack, frames, mqtt=broker.url)
+    assert run.snap["mqtt"]["connects"] == 2
+
+
+# --- 9. --stats that tells the truth -----------------------------------------------------------
+
+
+async def test_a_lost_performer_keeps_its_totals_and_old_ones_share_a_line(walk):
+    from replay.cli_stream import LOST_ROWS, format_stats
+    from stream.recognizer import Recognizer
+
+    async with Recognizer(None, SessionSettings(timeout=0.3)) as rec:
+        for i in [*range(40), 39, 20, *range(40, 60)]:  # one duplicate, one out of order
+            rec.feed(wire.Frame("gone", i / 30, i, walk[i]))
+        for k in range(30):
+            rec.feed(wire.Frame(f"p{k}", 0.0, 0, walk[0]))
+        await asyncio.sleep(0.1)
+        for _ in range(100):
+            await asyncio.sleep(0.05)
+            if not rec.sessions:
+                break
+        snap = rec.snapshot()
+    gone = snap["performers"]["gone"]
+    assert gone["state"] == "lost" and gone["label"] == "lost"
+    assert gone["frames"] == 60 and gone["duplicate"] == 1 and gone["out_of_order"] == 1
+    assert gone["labels"] >= 1
+    table = format_stats(snap).splitlines()
+    assert len(table) <= 1 + LOST_ROWS + 2
+    assert table[1 + LOST_ROWS].startswith(f"... and {31 - LOST_ROWS} performers lost earlier")
+    assert all(line.split()[-1] == "lost" for line in table[1 : 1 + LOST_ROWS])
