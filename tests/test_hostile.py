@@ -8,10 +8,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import datetime
+import getpass
+import ipaddress
 import json
+import os
+import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
@@ -20,7 +26,7 @@ from pathlib import Path
 import aiomqtt
 import numpy as np
 import pytest
-from test_cli_stream import ready_line, start
+from test_cli_stream import MOCAPREC, ready_line, start
 from test_service import TIMEOUT, Inbox, inbox, processed
 
 from engine.clip import load_clip
@@ -36,6 +42,9 @@ from stream.session import (
     SessionSettings,
     WindowQuery,
 )
+
+from conftest import _wait_for_port as wait_for_port
+from conftest import find_mosquitto, free_port
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -615,3 +624,210 @@ async def test_a_lost_performer_keeps_its_totals_and_old_ones_share_a_line(walk)
     assert len(table) <= 1 + LOST_ROWS + 2
     assert table[1 + LOST_ROWS].startswith(f"... and {31 - LOST_ROWS} performers lost earlier")
     assert all(line.split()[-1] == "lost" for line in table[1 : 1 + LOST_ROWS])
+
+
+# --- 11. a broker with passwords and TLS ------------------------------------------------------
+
+USER, PASSWORD = "studio", "s3cret-Pa55"
+
+
+def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
+    """A throwaway CA and a server certificate for 127.0.0.1 signed by it: (ca, cert, key)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "mocaprec test CA")])
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "127.0.0.1")]))
+        .issuer_name(ca_name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(
+            x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+            critical=False,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
+    paths = folder / "ca.pem", folder / "server.pem", folder / "server.key"
+    paths[0].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    paths[1].write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    paths[2].write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    return paths
+
+
+@dataclass(frozen=True)
+class SecureBroker:
+    plain: int  # a listener asking for a password
+    tls: int  # TLS and a password
+    ca: Path
+
+
+@pytest.fixture(scope="module")
+def secure_broker(tmp_path_factory):
+    """mosquitto with a password file, on a plain and a TLS listener (skipped without it,
+    except under CI, which installs it)."""
+    exe, passwd = find_mosquitto(), shutil.which("mosquitto_passwd")
+    if exe is None or passwd is None:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("CI=true but mosquitto (and mosquitto_passwd) is not installed")
+        pytest.skip("needs mosquitto and mosquitto_passwd")
+    folder = tmp_path_factory.mktemp("secure-broker")
+    ca, cert, key = make_certificates(folder)
+    subprocess.run([passwd, "-b", "-c", str(folder / "passwords"), USER, PASSWORD], check=True)
+    (folder / "passwords").chmod(0o600)
+    plain, tls = free_port(), free_port()
+    conf = folder / "mosquitto.conf"
+    conf.write_text(
+        # as root, mosquitto would become the user mosquitto, who cannot read pytest's folders
+        f"user {getpass.getuser()}\n"
+        "per_listener_settings false\n"
+        "allow_anonymous false\n"
+        f"password_file {folder / 'passwords'}\n"
+        "persistence false\n"
+        f"listener {plain} 127.0.0.1\n"
+        f"listener {tls} 127.0.0.1\n"
+        f"cafile {ca}\ncertfile {cert}\nkeyfile {key}\n"
+        f"log_dest file {folder / 'mosquitto.log'}\n"
+    )
+    proc = subprocess.Popen([exe, "-c", str(conf)], stderr=subprocess.PIPE)
+    try:
+        wait_for_port(plain)
+        wait_for_port(tls)
+        yield SecureBroker(plain, tls, ca)
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+
+
+def run_cli(
+    *args: str, env: dict | None = None, timeout: float = 60
+) -> subprocess.CompletedProcess:
+    import os
+
+    return subprocess.run(
+        [sys.executable, "-m", "replay.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
+@pytest.mark.timeout(180)
+def test_logins_and_tls_against_a_real_broker(secure_broker, walk):
+    """Before: mqtts:// refused as not an MQTT URL, user:pass@ silently dropped (Not
+    authorized), and replay/listen printed the password in their error line."""
+    b = secure_broker
+    good_url = f"mqtt://{USER}:{PASSWORD}@127.0.0.1:{b.plain}"
+    wrong = f"mqtt://{USER}:not-the-{PASSWORD}@127.0.0.1:{b.plain}"
+    tls_url = f"mqtts://{USER}@127.0.0.1:{b.tls}"
+    env = {"MOCAPREC_MQTT_PASSWORD": PASSWORD}
+    outputs = []
+
+    # wrong credentials: one clear line each, never the password
+    for cmd in (
+        ["serve", "--mqtt", wrong, "--osc-in", "none", "--duration", "1"],
+        ["replay", "sample:walk", "--mqtt", wrong, "--speed", "0", "--retries", "1", "--quiet"],
+        ["listen", "--mqtt", wrong, "--seconds", "1"],
+    ):
+        r = run_cli(*cmd)
+        outputs.append(r.stdout + r.stderr)
+        assert r.returncode == 1, (cmd, r.stderr)
+        errors = [line for line in r.stderr.splitlines() if "error" in line]
+        assert len(errors) == 1 and "authoriz" in errors[0].lower(), r.stderr
+        assert "Traceback" not in r.stderr
+    # TLS without our CA: the system's CAs do not know it
+    r = run_cli("listen", "--mqtt", tls_url, "--seconds", "1", env=env)
+    outputs.append(r.stdout + r.stderr)
+    assert r.returncode == 1 and "certificate" in r.stderr.lower() and "Traceback" not in r.stderr
+
+    # the right ones: serve over TLS (password from the environment), replay with the password
+    # in the URL over the plain listener, listen over TLS with a password file
+    pw_file = b.ca.parent / "pw.txt"
+    pw_file.write_text(PASSWORD + "\n")
+    listen = subprocess.Popen(
+        [*MOCAPREC, "listen", "--mqtt", tls_url, "--mqtt-ca", str(b.ca),
+         "--mqtt-password-file", str(pw_file), "--json", "--count", "3", "--performer", "walk",
+         "--seconds", "60"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    serve_proc = subprocess.Popen(
+        [*MOCAPREC, "serve", "--mqtt", tls_url, "--mqtt-ca", str(b.ca), "--osc-in", "none",
+         "--osc-out", "none", "--quiet", "--stats", "0.5"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, **env},
+    )  # fmt: skip
+    try:
+        ready = ready_line(serve_proc)
+        assert "mocaprec serve: listening" in ready
+        assert "subscribed" in ready_line(listen, "stderr")
+        r = run_cli("replay", "sample:walk", "--mqtt", good_url, "--speed", "4", "--quiet")
+        outputs.append(r.stdout + r.stderr)
+        assert r.returncode == 0, r.stderr
+        out, err = listen.communicate(timeout=60)
+        outputs.append(out + err)
+        docs = [json.loads(line) for line in out.splitlines()]
+        assert len(docs) == 3 and {d["performer"] for d in docs} == {"walk"}
+    finally:
+        serve_proc.send_signal(signal.SIGTERM)
+        out, err = serve_proc.communicate(timeout=20)
+        outputs.append(out + err)
+        if listen.poll() is None:
+            listen.kill()
+            listen.communicate(timeout=10)
+    assert serve_proc.returncode == 0, err
+    assert f"mqtts://{USER}@127.0.0.1:{b.tls}" in ready  # said where, without the password
+    outputs.append(ready)
+    assert not [o for o in outputs if PASSWORD in o]
+
+
+def test_broker_addresses_read_logins_and_never_show_the_password(tmp_path):
+    from stream.mqtt import BrokerAddress
+
+    a = BrokerAddress.parse("mqtts://ann:p%40ss@broker.example:9999")
+    assert (a.host, a.port, a.tls, a.username, a.password) == (
+        "broker.example", 9999, True, "ann", "p@ss")  # fmt: skip
+    assert "p@ss" not in repr(a) and str(a) == "mqtts://ann@broker.example:9999"
+    assert BrokerAddress.parse("mqtts://h").port == 8883 and BrokerAddress.parse("h").port == 1883
+    env = {"MOCAPREC_MQTT_USERNAME": "bo", "MOCAPREC_MQTT_PASSWORD": "from-env"}
+    b = BrokerAddress.parse("mqtt://h", environ=env)
+    assert (b.username, b.password) == ("bo", "from-env")
+    (tmp_path / "pw").write_text("from-file\nignored\n")
+    c = BrokerAddress.parse("mqtt://cy@h", password_file=str(tmp_path / "pw"), environ={})
+    assert (c.username, c.password) == ("cy", "from-file")
+    for bad, match in (
+        ("http://ann:hunter2@h", "ann:\\*\\*\\*@h"),
+        ("mqtt://ann:hunter2@h:99999", "bad port"),
+    ):
+        with pytest.raises(ValueError, match=match) as exc:
+            BrokerAddress.parse(bad)
+        assert "hunter2" not in str(exc.value)
+    with pytest.raises(ValueError, match="needs mqtts"):
+        BrokerAddress.parse("mqtt://h", ca=str(tmp_path / "pw"))
+    with pytest.raises(ValueError, match="no CA file"):
+        BrokerAddress.parse("mqtts://h", ca=str(tmp_path / "nowhere.pem"))
