@@ -154,6 +154,17 @@ def _decode(raw: bytes) -> str:
         return raw.decode("utf-8", errors="replace")
 
 
+#: joints nested deeper than this are refused (skeletons nest 10 to 30, fingers included)
+MAX_DEPTH = 256
+#: bytes of the longest hierarchy line read (``End Site { OFFSET 0 0 0 }`` is 30)
+MAX_HIERARCHY_LINE = 65536
+#: bytes a motion row may take per value (17 digits, sign, exponent and spaces: about 25)
+MAX_VALUE_BYTES = 64
+#: the shortest Frame Time read, in seconds (1000 fps: what a live session takes,
+#: :data:`stream.session.MAX_FPS`), and the longest (a frame every 10 s)
+FRAME_TIMES = (1e-3, 10.0)
+
+
 class _Tokens:
     """Whitespace-separated tokens of the hierarchy part, each with its 1-based line number.
 
@@ -167,6 +178,11 @@ class _Tokens:
         self.pos = 0
         self.motion_line: int | None = None  # index of the line after MOTION
         for number, raw in enumerate(lines, start=1):
+            if len(raw) > MAX_HIERARCHY_LINE:
+                raise BvhError(
+                    source, number, f"a line of {len(raw)} bytes in the hierarchy, the most "
+                    f"read is {MAX_HIERARCHY_LINE}",
+                )  # fmt: skip
             words = _decode(raw).replace("{", " { ").replace("}", " } ").split()
             if words and words[0].upper() == "MOTION":
                 self.motion_line = number
@@ -227,9 +243,12 @@ class _Builder:
 
 
 def _parse_node(
-    tk: _Tokens, b: _Builder, name: str, parent: int, is_end: bool, opened_at: int
+    tk: _Tokens, b: _Builder, name: str, parent: int, is_end: bool, opened_at: int, depth: int = 1
 ) -> None:
-    """Parse ``{ ... }`` of one node whose keyword and name have been read."""
+    """Parse ``{ ... }`` of one node whose keyword and name have been read; ``depth`` is how
+    deep it is (the root 1), past :data:`MAX_DEPTH` an error rather than a RecursionError."""
+    if depth > MAX_DEPTH:
+        raise tk.error(f"joints nested more than {MAX_DEPTH} deep", opened_at)
     if tk.peek() != "{":
         found = tk.peek()
         raise tk.error(
@@ -269,12 +288,12 @@ def _parse_node(
             child = " ".join(tk.rest_of_line(line))
             if not child:
                 raise tk.error("expected a joint name after JOINT", line)
-            _parse_node(tk, b, child, index, False, line)
+            _parse_node(tk, b, child, index, False, line, depth + 1)
         elif upper == "END" and (tk.peek() or "").upper() == "SITE":
             tk.take()
             if is_end:
                 raise tk.error(f"expected OFFSET or '}}' in the End Site of {name!r}", line)
-            _parse_node(tk, b, f"{name}_end", index, True, line)
+            _parse_node(tk, b, f"{name}_end", index, True, line, depth + 1)
         else:
             raise tk.error(
                 f"expected OFFSET, CHANNELS, JOINT, End Site or '}}' in {name!r}, found {key!r}",
@@ -436,6 +455,14 @@ def parse_bvh(data: bytes | str, source: str = "<bvh>") -> Motion:
         raise BvhError(source, nxt, f"expected a frame time in seconds, found {value!r}") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise BvhError(source, nxt, f"expected a frame time > 0 seconds, found {value!r}")
+    shortest, longest = FRAME_TIMES
+    if not shortest * (1 - 1e-6) <= frame_time <= longest:  # a rounded 1/1000 is 1000 fps
+        raise BvhError(
+            source,
+            nxt,
+            f"expected a frame time from {shortest:g} s ({1 / shortest:g} fps) to {longest:g} s, "
+            f"found {value!r}",
+        )
     channels = _parse_rows(lines, nxt, n_frames, hierarchy.n_channels, source)
     with np.errstate(over="ignore", invalid="ignore"):  # checked just below
         positions = forward_kinematics(hierarchy, channels)
@@ -476,6 +503,13 @@ def _parse_rows(
     numpy's C reader does the work; when it refuses, or there are fewer rows, a slow
     scan finds the line to name in the error.
     """
+    longest = 256 + width * MAX_VALUE_BYTES  # what numpy may be given to read, per row
+    for index in range(first, len(lines)):
+        if len(lines[index]) > longest:
+            raise BvhError(
+                source, index + 1, f"a motion row of {len(lines[index])} bytes: {width} values "
+                f"take at most {longest}",
+            )  # fmt: skip
     body = b"\n".join(lines[first:])
     if not body.strip():
         if n_frames:

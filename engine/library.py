@@ -510,6 +510,8 @@ def load_library(path: str | Path) -> Library:
         header = json.loads(arrays["header"].tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LibraryError(f"{path}: corrupt library header: {exc}") from exc
+    except RecursionError:
+        raise LibraryError(f"{path}: corrupt library header: nested too deeply") from None
     if not isinstance(header, dict):
         raise LibraryError(
             f"{path}: corrupt library header: a JSON {type(header).__name__}, not an object"
@@ -562,4 +564,6 @@ def load_library(path: str | Path) -> Library:
             raise ValueError(f"build is a JSON {type(build).__name__}, not an object")
     except (KeyError, TypeError, ValueError) as exc:
         raise LibraryError(f"{path}: corrupt library: {exc}") from exc
+    except RecursionError:
+        raise LibraryError(f"{path}: corrupt library: its tree is nested too deeply") from None
     return Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build)

@@ -46,6 +46,7 @@ import argparse
 import contextlib
 import logging
 import math
+import os
 import sys
 from collections import Counter
 from dataclasses import asdict, replace
@@ -117,10 +118,20 @@ def _gathered(logger: logging.Logger):
         logger.propagate = before
 
 
+def _writable(output: str | Path) -> None:
+    """Refuse a library path that cannot be written, before the clips are read, not after."""
+    path = Path(output)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise LibraryError(f"{output}: cannot write the library: no folder {folder}")
+    if path.is_dir():
+        raise LibraryError(f"{output}: cannot write the library: a folder of that name is there")
+    if not os.access(folder, os.W_OK):
+        raise LibraryError(f"{output}: cannot write the library: the folder {folder} is read-only")
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
-    folder = Path(args.output).parent
-    if not folder.is_dir():  # before the clips are read, not after
-        raise LibraryError(f"{args.output}: cannot write the library: no folder {folder}")
+    _writable(args.output)
     items = labelled_files(args)
     skipped: list[str] = []
     with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
@@ -194,6 +205,7 @@ def _as_built(library: str):
 def _cmd_add(args: argparse.Namespace) -> int:
     lib, settings, cut = _as_built(args.library)
     output = args.output or args.library
+    _writable(output)
     items = labelled_files(args)
     known = {clip_id(c.source) for c in lib.clips}
     fresh = [(p, label) for p, label in items if clip_id(p) not in known]
@@ -221,6 +233,7 @@ def _cmd_add(args: argparse.Namespace) -> int:
 def _cmd_remove(args: argparse.Namespace) -> int:
     lib, settings, _ = _as_built(args.library)
     output = args.output or args.library
+    _writable(output)
     takes = {clip_id(t) for t in args.takes}
     labels = set(args.label or [])
     if not takes and not labels:

@@ -10,9 +10,11 @@ import asyncio
 import contextlib
 import datetime
 import getpass
+import gzip
 import ipaddress
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -831,3 +833,113 @@ def test_broker_addresses_read_logins_and_never_show_the_password(tmp_path):
         BrokerAddress.parse("mqtt://h", ca=str(tmp_path / "pw"))
     with pytest.raises(ValueError, match="no CA file"):
         BrokerAddress.parse("mqtts://h", ca=str(tmp_path / "nowhere.pem"))
+
+
+# --- 10. files: one clear line naming the file and line, never a traceback ----------------------
+
+
+def sample_text() -> str:
+    return gzip.decompress(sample_path("walk").read_bytes()).decode()
+
+
+def deep_bvh(levels: int) -> str:
+    """A hierarchy ``levels`` joints deep, each with one rotation channel."""
+    head = "HIERARCHY\nROOT r0\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+    body = "".join(f"JOINT j{i}\n{{\nOFFSET 0 1 0\nCHANNELS 1 Zrotation\n" for i in range(levels))
+    tail = "End Site\n{\nOFFSET 0 1 0\n}\n" + "}\n" * (levels + 1)
+    row = " ".join(["0"] * (6 + levels))
+    return head + body + tail + f"MOTION\nFrames: 2\nFrame Time: 0.0333333\n{row}\n{row}\n"
+
+
+def one_error_line(r: subprocess.CompletedProcess, *needles: str) -> str:
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
+    errors = [line for line in r.stderr.splitlines() if line.startswith("mocaprec: error:")]
+    assert len(errors) == 1, r.stderr[-2000:]
+    for needle in needles:
+        assert needle in errors[0], errors[0]
+    return errors[0]
+
+
+@pytest.mark.timeout(300)
+def test_bad_files_are_one_line_errors_and_the_others_go_on(tmp_path):
+    """Before: a 1,000-level hierarchy raised RecursionError in inspect and label and ended a
+    whole `library build DIR` and `replay deep.bvh ok.bvh`; Frame Time 1e-9 tried to allocate
+    29.8 GiB, 1e-20 gave a numba TypingError."""
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    deep = folder / "deep.bvh"
+    deep.write_text(deep_bvh(1000))
+    (folder / "walk-ok.bvh").write_text(sample_text())
+    for cmd in (["inspect", str(deep)], ["label", str(deep)]):
+        one_error_line(run_cli(*cmd), str(deep), "nested more than")
+    r = run_cli("library", "build", str(folder), "-o", str(tmp_path / "x.lib"), "--no-train")
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "deep.bvh" in r.stdout + r.stderr
+    assert load_library(tmp_path / "x.lib").clips[0].source.endswith("walk-ok.bvh")
+    r = run_cli("replay", str(deep), str(folder / "walk-ok.bvh"), "--osc", "127.0.0.1:9",
+                "--speed", "0", "--quiet")  # fmt: skip
+    assert r.returncode == 0 and "sent 273 frames" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    for frame_time in ("1e-9", "1e-20", "1e-300", "1e300"):
+        bad = tmp_path / f"ft{frame_time}.bvh"
+        bad.write_text(re.sub(r"Frame Time:.*", f"Frame Time: {frame_time}", sample_text()))
+        one_error_line(run_cli("label", str(bad)), f"{bad}:", "frame time")
+
+
+@pytest.mark.timeout(300)
+def test_a_huge_row_or_line_is_refused_without_reading_it_whole(tmp_path):
+    """A 50 MB motion row (or a one-line 50 MB file) peaked at 1-2.2 GB of memory."""
+    text = sample_text()
+    head, rows = text.split("Frame Time:")
+    first, rest = rows.split("\n", 1)
+    row = tmp_path / "row.bvh"
+    row.write_text(head + "Frame Time:" + first + "\n" + "0.5 " * 12_500_000 + "\n" + rest)
+    line = tmp_path / "line.bvh"
+    line.write_text("HIERARCHY ROOT " + "x " * 25_000_000)
+    for path, what in ((row, "a motion row of"), (line, "a line of")):
+        script = (
+            "import resource, sys; from replay.cli import main; code = main(['label', sys.argv[1]]);"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr);"
+            "sys.exit(code)"
+        )
+        r = subprocess.run([sys.executable, "-c", script, str(path)], capture_output=True,
+                           text=True, timeout=120)  # fmt: skip
+        peak_mb = int(r.stderr.strip().splitlines()[-1]) / 1024
+        one_error_line(r, f"{path}:", what)
+        assert peak_mb < 600, peak_mb  # the interpreter and numba take about 150
+
+
+def test_a_library_nested_too_deeply_is_one_line(tmp_path):
+    """A header of 100k nested `[`: RecursionError in library info, query and serve."""
+    lib = tmp_path / "deep.lib"
+    header = np.frombuffer(b"[" * 100_000 + b"]" * 100_000, dtype=np.uint8)
+    with open(lib, "wb") as fh:  # np.savez would add .npz to a name
+        np.savez(fh, header=header, offsets=np.zeros((16, 1), dtype=np.int64))
+    for cmd in (
+        ["library", "info", str(lib)],
+        ["query", str(lib), str(sample_path("walk"))],
+        ["serve", "--library", str(lib), "--osc-in", "none", "--duration", "1"],
+    ):
+        one_error_line(run_cli(*cmd), str(lib), "nested too deeply")
+
+
+def test_a_library_build_over_a_folder_is_refused_before_building(tmp_path):
+    (tmp_path / "out").mkdir()
+    r = run_cli("library", "build", str(sample_path("walk").parent), "-o", str(tmp_path / "out"))
+    one_error_line(r, "a folder of that name")
+    assert "clips" not in r.stderr  # no progress: refused before reading a clip
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir):
+    out = tmp_path / "big.lib"
+    proc = subprocess.Popen(
+        [*MOCAPREC, "library", "build", str(data_dir), "-o", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(5)  # into the 2,247 clips (about 15 s of them)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "mocaprec: interrupted"
+    assert list(tmp_path.iterdir()) == []
