@@ -125,16 +125,16 @@ def attack_nested(ctx, stop):
 
 def attack_garbage(ctx, stop):
     rng = np.random.default_rng(1)
-    head = wire.encode_frame("junk", 0.0, 0, ctx.frames[0])
+    head = np.frombuffer(wire.encode_frame("junk", 0.0, 0, ctx.frames[0]), dtype=np.uint8)
 
     def send(i):
         n = int(rng.integers(1, 1400))
         if i % 2:  # random bytes, and a real frame mangled
             data = rng.bytes(n)
         else:
-            data = bytearray(head)
-            data[rng.integers(0, len(data), 8)] = rng.integers(0, 256, 8, dtype=np.uint8)
-            data = bytes(data)
+            mangled = head.copy()
+            mangled[rng.integers(0, len(head), 8)] = rng.integers(0, 256, 8, dtype=np.uint8)
+            data = mangled.tobytes()
         ctx.tx.sendto(data, ctx.osc)
 
     return paced(ctx.seconds, 2000, send, stop)
@@ -160,7 +160,9 @@ def attack_frame_flood(ctx, stop):
 
 
 def attack_names(ctx, stop):
-    """10,000 names × 10 frames."""
+    """10,000 names × 10 frames, once the good performer is live (one who comes while every
+    slot is taken is refused until names time out: the cap's price)."""
+    time.sleep(0.5)
 
     def send(k):
         for i in range(10):
@@ -233,8 +235,11 @@ class Context:
 
 
 def good_row(stats: str) -> dict:
-    """The good performer's row of serve's last ``--stats`` table."""
+    """The good performer's row in the last ``--stats`` table that has it (at shutdown every
+    performer is lost, and the good one may be summed with the older lost ones)."""
     rows = [line.split() for line in stats.splitlines() if line.startswith(GOOD + " ")]
+    if not rows:  # refused
+        return {"frames_in": 0, "dropped": None, "order": None}
     cols = rows[-1]
     return {"frames_in": int(cols[1]), "dropped": int(cols[2]), "order": int(cols[3])}
 
@@ -244,10 +249,13 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
     listener.start()
     cmd = [sys.executable, "-m", "replay.cli", "serve", "--library", str(demo_library_path()),
            "--osc-in", "127.0.0.1:0", "--osc-out", f"127.0.0.1:{listener.port}",
-           "--mqtt", f"mqtt://127.0.0.1:{broker}", "--quiet", "--stats", "3600"]  # fmt: skip
+           "--mqtt", f"mqtt://127.0.0.1:{broker}", "--quiet", "--stats", "1"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     port = int(re.search(r"OSC on 127\.0\.0\.1:(\d+)", line).group(1))
+    printed: list[str] = []  # read as it comes: a full pipe would stall the service's prints
+    reader = threading.Thread(target=lambda: printed.extend(proc.stdout), daemon=True)
+    reader.start()
     time.sleep(0.5)
     before = rss_mb(proc.pid)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -276,12 +284,15 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     try:
-        out, _ = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
         answered = time.monotonic() - t0
     except subprocess.TimeoutExpired:
         proc.kill()
-        out, _ = proc.communicate()
+        proc.wait()
         answered = None
+    reader.join(10)
+    proc.stderr.close()
+    out = "".join(printed)
     listener.running = False
     listener.join()
     row = {

@@ -689,7 +689,12 @@ class Recognizer:
             "up": self._executor is not None,
             "restarts": self.worker_restarts,
         }
-        for p, st in self.stats.items():
+        # the live first, then the lost in the order they were lost (the latest last)
+        order = [p for p in self.stats if p in self.sessions]
+        order += [p for p in self._lost if p in self.stats]
+        order += [p for p in self.stats if p not in self.sessions and p not in self._lost]
+        for p in order:
+            st = self.stats[p]
             session = self.sessions.get(p)
             counts = _added(st.counts, session.counts) if session else dict(st.counts)
             out["performers"][p] = {
