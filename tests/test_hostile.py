@@ -943,3 +943,26 @@ def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "mocaprec: interrupted"
     assert list(tmp_path.iterdir()) == []
+
+
+async def test_mqtt_5_end_to_end(mqtt_broker, walk):
+    """The service, a sender and a subscriber all on MQTT 5 (mosquitto speaks it)."""
+    from replay.player import MqttSink, ReplaySettings, Track, load_clips, replay
+    from stream.mqtt import BrokerAddress
+
+    address = BrokerAddress.parse(mqtt_broker.url, version=5)
+    settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=address)
+    async with Service(None, settings) as svc:
+        await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+        sink = await MqttSink(address, pytest.fail).open()
+        clips = load_clips([sample_path("walk")], ReplaySettings(speed=0), pytest.fail)
+        await replay([Track("v5", clips, ReplaySettings(speed=0))], sink, show_progress=False)
+        await sink.close()
+        snap = await processed(svc)
+        for _ in range(100):
+            if (snap := await processed(svc))["performers"].get("v5", {}).get("frames") == 273:
+                break
+            await asyncio.sleep(0.05)
+        left = await retained(mqtt_broker, "recog/v1/v5/label")
+    assert snap["performers"]["v5"]["frames"] == 273
+    assert json.loads(left["recog/v1/v5/label"])["label"] == "walk"
