@@ -29,8 +29,13 @@ all). Which labels are which activity the library learned from what the
 rules call its own clips
 (:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
 is a raised left hand to the rules. A label of an activity needs what makes
-it one (:data:`NEEDS`): a raised hand a hand above its shoulder, a gait the root
-moving forward, in some keyspace of the query; without it (and where the rules
+it one (:data:`NEEDS`): a raised hand a hand above its shoulder in some keyspace of
+the query, or (where the query's positions are known: ``hand_rises``) a hand risen
+:data:`engine.semantics.HAND_RISE` leg lengths above its own lowest point, relative
+to its shoulder (a performer who raises a hand by 40 cm but stops below the shoulder;
+so too, rules that see one hand above its shoulder do not overrule nearest clips that
+raise both where both rose);
+a gait the root moving forward in some keyspace; without it (and where the rules
 do not see an activity of the kind themselves) the label is "unknown"
 (``stats["lacks"]``): a bow, a guiding gesture or a backward walk, which a
 library of raises, waves and forward gaits has nothing for, is otherwise
@@ -62,10 +67,12 @@ from engine.dtw import (
     lower_bounds,
 )
 from engine.library import Library
-from engine.semantics import ACTIVITIES, LOCOMOTION, RAISES
+from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all")
+ONE_HAND = ("raise-left-hand", "raise-right-hand")
+BOTH_HANDS = "raise-both-hands"
 UNKNOWN = "unknown"
 #: what a label of an activity the rules know needs in some keyspace of the query, else it
 #: is "unknown": (the activities of its kind, the joints one of which must show it, the
@@ -278,12 +285,15 @@ def query(
     mode: str = "cascade",
     fused: bool = True,
     rule: str | None = None,
+    hand_rises: tuple[float, float] | None = None,
 ) -> QueryResult:
     """The ``top`` nearest clips to a query given as 16 element sequences (unscaled:
     bits 0 or 1 and log seconds, as :func:`engine.dtw.element_features` makes them).
 
     ``rule``: the query's semantic rule label (:func:`engine.semantics.query_rule`
     of its codes); an activity there overrules a kNN label of another activity.
+    ``hand_rises``: :func:`engine.semantics.hand_rises` of the query's frames, where known:
+    a raise label then needs a hand above its shoulder or risen that far (module docstring).
 
     ``fused`` runs the cascade and the exact mode as one kernel call per query
     (:mod:`engine.cascade`); ``fused=False`` runs them node by node / joint by
@@ -343,6 +353,13 @@ def query(
     if rule is not None:
         stats["knn_label"] = label
         stats["rule"] = rule
+        rises = hand_rises or (0.0, 0.0)
+        if (
+            rule in ONE_HAND
+            and min(rises) >= HAND_RISE
+            and library.rule_labels.get(label) == BOTH_HANDS
+        ):
+            rule = BOTH_HANDS  # one hand above its shoulder, both risen: the clips' both hands
         allowed = overruling(library, label, rule)
         if allowed and not any(m.label in allowed for m in matches):
             # none of the nearest clips is of the activity the rules see: the nearest of those
@@ -361,7 +378,8 @@ def query(
             matches_and_ruled = matches
         label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
         need = NEEDS.get(library.rule_labels.get(label))
-        if need and rule not in need[0] and not dist.shows(need[1], need[2]):
+        risen = need is not None and need[0] is RAISES and max(rises) >= HAND_RISE
+        if need and rule not in need[0] and not risen and not dist.shows(need[1], need[2]):
             stats["lacks"] = need[3]  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
     stats.update(

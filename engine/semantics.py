@@ -433,3 +433,28 @@ def query_rule(
     scratch = np.zeros((4, n), dtype=np.uint8)
     measures = _ring_measures(codes, 0, n, int(min_frames), _COLUMNS, scratch)
     return rule_label(measures, n, fps, rules)[0]
+
+
+#: leg lengths a hand must rise above its own lowest point (both along up, relative to its
+#: shoulder) to count as raised where it never goes above the shoulder: the dataset-2 raises
+#: and waves made 0.6 as wide (``engine.shifts.smaller_gestures``) rise 0.31 or more, their
+#: walks at most 0.57 with a median of 0.2 and dataset-1's bows a median of 0.22
+#: (``benchmarks/eval_generalization.py`` measures what it does)
+HAND_RISE = 0.3
+
+
+def hand_rises(model: np.ndarray, up, scale: float) -> tuple[float, float]:
+    """How far the left and the right hand rise above their own lowest point, relative to
+    their shoulders along ``up``, in leg lengths: the 98th percentile of a hand's height over
+    its shoulder less the 2nd (a raise that stops below the shoulder rises all the same; a
+    bow lowers the shoulders with the hands). (0, 0) for fewer than two frames."""
+    model = np.asarray(model, dtype=np.float64)
+    if len(model) < 2:
+        return 0.0, 0.0
+    up = np.asarray(up, dtype=np.float64)
+    out = []
+    for side in "lr":
+        h = (model[:, MODEL_INDEX[f"{side}_hand"]] - model[:, MODEL_INDEX[f"{side}_shoulder"]]) @ up
+        low, high = np.percentile(h, [2, 98])
+        out.append(float(high - low) / scale)
+    return out[0], out[1]

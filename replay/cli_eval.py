@@ -9,6 +9,7 @@ it would find itself. A query whose label the library does not have can only be 
 JSON (stable; keys may be added, never renamed or removed)::
 
     {"library": path, "mode": str, "top": int, "windows": {"seconds", "hop"} | null,
+     "shift": str | null (--shift),
      "files": int (queried), "queries": int (files or windows of a label the library has),
      "accuracy": float, "vote_accuracy": float (the nearest clips' vote alone),
      "labels": {label: {"precision", "recall", "queries"}}, "vote": {the same, of the vote},
@@ -40,6 +41,7 @@ from engine.progress import progress
 from engine.retrieval import MODES, UNKNOWN, default_mode
 from engine.samples import resolve
 from engine.scores import confusion, precision_recall
+from engine.shifts import SHIFTS, shifted_label
 from replay.cli import as_captured, json_line, top_option
 from replay.cli_retrieval import (
     WINDOW_HOP,
@@ -84,15 +86,19 @@ def eval_document(
     as_captured: bool = False,
     relabel: dict[str, str] | None = None,
     groups: dict[Path, str] | None = None,
+    shift: str | None = None,
     wrap=iter,
 ) -> dict:
-    """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module)."""
+    """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module);
+    ``shift``: each query under that synthetic shift (:mod:`engine.shifts`), its label with it."""
     mode = mode or default_mode(lib)
     relabel = relabel or {}
     paths, names = _in_library(lib)
     inside = [Path(p).resolve() in paths or clip_id(p) in names for p, _ in items]
     skipped = [str(p) for (p, _), i in zip(items, inside, strict=True) if i]
     todo = [(p, relabel.get(t, t)) for (p, t), i in zip(items, inside, strict=True) if not i]
+    if shift is not None:
+        todo = [(p, shifted_label(t, shift)) for p, t in todo]
     if not todo:
         raise LibraryError(
             f"every one of the {len(items)} query files is a clip of {library}: "
@@ -108,7 +114,7 @@ def eval_document(
     for path, label in wrap(todo):
         try:
             _, docs = query_documents(
-                lib, str(path), top, mode, None, None, as_captured, windows, hop
+                lib, str(path), top, mode, None, None, as_captured, windows, hop, shift
             )
         except (MocapError, ValueError) as exc:  # one broken take does not end the evaluation
             unreadable.append({"file": str(path), "error": str(exc)})
@@ -153,6 +159,7 @@ def eval_document(
         "mode": mode,
         "top": top,
         "windows": None if windows is None else {"seconds": windows, "hop": hop},
+        "shift": shift,
         "files": len(todo) - len(unreadable),
         "queries": len(truth),
         "accuracy": labels.pop("_accuracy"),
@@ -299,6 +306,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         as_captured=args.as_captured,
         relabel=relabel,
         groups=groups,
+        shift=args.shift,
         wrap=lambda xs: progress(xs, label="queries"),
     )
     print(json_line(doc) if args.json else format_eval(doc))
@@ -330,6 +338,8 @@ def add_commands(sub) -> None:
     )
     window_options(p, "each a query of its file's label")
     as_captured(p)
+    p.add_argument("--shift", choices=SHIFTS,
+                   help="each query under this synthetic shift (a cell of benchmarks/eval_generalization.py); mirrored swaps left and right labels")  # fmt: skip
     p.add_argument("--json", action="store_true", help="one JSON document")
     p.add_argument("--plot", metavar="OUT.png", help="draw precision, recall and the confusions")
     p.set_defaults(func=_cmd_eval)

@@ -48,11 +48,12 @@ import logging
 import math
 import os
 import sys
+import zlib
 from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from engine.clip import ClipFeatures, load_clip
+from engine.clip import ClipFeatures, clip_features, load_clip
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.library import (
@@ -71,7 +72,8 @@ from engine.library import (
 from engine.progress import progress
 from engine.retrieval import MODES, default_mode, query
 from engine.samples import resolve
-from engine.semantics import RuleSettings, clip_label, label_timeline, query_rule
+from engine.semantics import RuleSettings, clip_label, hand_rises, label_timeline, query_rule
+from engine.shifts import shift_clip
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
@@ -396,14 +398,20 @@ def _cmd_curve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _query_clip(lib, file: str, start: float | None, end: float | None, as_captured: bool):
-    """The clip of a query file and the frames ``first..last`` (None: to the end) to query."""
+def _query_clip(
+    lib, file: str, start: float | None, end: float | None, as_captured: bool, shift=None
+):
+    """The clip of a query file (under ``shift``) and the frames ``first..last`` (None: to
+    the end) to query."""
     for name, value in (("--start", start), ("--end", end)):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{file}: {name} must be a time >= 0 s, got {value}")
     if start is not None and end is not None and end <= start:
         raise ValueError(f"{file}: --end must come after --start")
     clip = load_clip(resolve(file), lib.scheme, as_captured=as_captured)
+    if shift is not None:
+        motion = shift_clip(clip, shift, seed=zlib.crc32(str(file).encode()))
+        clip = clip_features(motion, lib.scheme, as_captured=as_captured)
     fps = clip.body.fps
     first = 0 if start is None else round(start * fps)
     last = None if end is None else round(end * fps)
@@ -426,7 +434,10 @@ def _frames_document(
     """The query document of frames ``first..last`` of a clip (``window``: say which)."""
     fps = clip.body.fps
     rule = query_rule(clip.codes[first:last], fps, clip.keyspaces.min_frames)
-    result = query(lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule)
+    rise = hand_rises(clip.model_positions[first:last], clip.body.up, clip.body.scale)
+    result = query(
+        lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule, hand_rises=rise
+    )
     end = min(last or clip.motion.n_frames, clip.motion.n_frames)
     doc = {
         "query": str(file),
@@ -486,14 +497,16 @@ def query_documents(
     as_captured: bool = False,
     windows: float | None = None,
     hop: float = WINDOW_HOP,
+    shift: str | None = None,
 ) -> tuple[ClipFeatures, list[dict]]:
     """The clip, and its query documents: one of frames ``start..end`` (the whole clip
     without them), or with ``windows`` one per window of that many seconds every ``hop``
-    seconds of those frames, the windows the live service would query (:func:`window_ranges`)."""
+    seconds of those frames, the windows the live service would query (:func:`window_ranges`).
+    ``shift``: the clip under a synthetic shift first (:func:`engine.shifts.shift_clip`)."""
     if windows is not None:
         positive_seconds("--windows", windows)
         positive_seconds("--hop", hop)
-    clip, first, last = _query_clip(lib, file, start, end, as_captured)
+    clip, first, last = _query_clip(lib, file, start, end, as_captured, shift)
     if windows is None:
         window = start is not None or end is not None
         return clip, [_frames_document(lib, clip, file, first, last, top, mode, window)]

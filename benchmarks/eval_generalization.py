@@ -1,0 +1,285 @@
+"""Leave one performer group out, and synthetic shifts of the group held apart, in one run.
+
+Run from the project root (``pip install -e '.[bench]'`` for the dtaidistance baseline)::
+
+    python benchmarks/eval_generalization.py   # table, results/eval_generalization.json and .png
+
+Groups of performers in ``../shared/``: dataset-2's {active, elderly, exhausted},
+dataset-2's {masculine, normal}, and dataset-1's performers for the contents
+they share with dataset-2 (walk, walk-left and walk-right as walk, run, dash as
+run). Each group is held apart: the library is every clip of the other
+dataset-2 group (for dataset-1: of both), and every ``--every``-th clip of
+the group held apart is a whole-clip query, as ``mocaprec query`` queries a
+file. Each query is also shifted (:mod:`engine.shifts`): arm gestures at 0.8
+and 0.6 of their amplitude (raises and waves only), tempo ×0.7 and ×1.4, body
+proportions ±15 % (arms one way, legs the other), mirrored (left and right
+labels swapped), jittered (``engine.shifts.JITTER`` leg lengths), and at 120 fps with
+CMU's joint names (``engine.shifts.SHIFTS``; ``mocaprec eval --shift NAME`` runs a cell). The real CMU takes (``../shared/data/cmu-sample``: walks on
+uneven terrain, queried as walks; playground motions, which the library has
+nothing for, where ``unknown`` is right) are a cell of their own against the
+whole dataset-2 library.
+
+Each cell reports, for the label ``mocaprec query`` gives (rules over vote),
+the nearest clips' vote alone and the semantic rules alone: accuracy over the
+contents, per-content precision and recall, and the unknown rate; beside them
+the accuracy of a plain kNN-DTW (dtaidistance, 1-NN, on body-frame joint
+positions at 10 fps) on the same queries where it runs (the unshifted cells).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import write_results  # noqa: E402
+
+from engine import shifts  # noqa: E402
+from engine.bvh import load_bvh  # noqa: E402
+from engine.clip import clip_features  # noqa: E402
+from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.progress import progress  # noqa: E402
+from engine.retrieval import UNKNOWN, query  # noqa: E402
+from engine.scores import precision_recall  # noqa: E402
+from engine.semantics import hand_rises, query_rule  # noqa: E402
+from engine.skeleton import MODEL_INDEX  # noqa: E402
+from engine.training import TrainSettings, train  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "bandai-namco"
+CMU = ROOT.parent / "shared" / "data" / "cmu-sample"
+GROUPS = {
+    "dataset-2 active, elderly, exhausted": ("dataset-2", {"active", "elderly", "exhausted"}),
+    "dataset-2 masculine, normal": ("dataset-2", {"masculine", "normal"}),
+    "dataset-1 performers": ("dataset-1", None),
+}
+#: dataset-1's contents that dataset-2 has, as dataset-2 names them
+SHARED = {"walk": "walk", "walk-left": "walk", "walk-right": "walk", "run": "run", "dash": "run"}
+ARMS = ("raise", "wave")  # contents whose gestures the gesture shifts make smaller
+SHIFTS = ("as captured", *shifts.SHIFTS)
+
+
+def rows_of() -> list[dict]:
+    with open(DATA / "manifest.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def in_group(row: dict, group: str) -> bool:
+    dataset, styles = GROUPS[group]
+    if row["dataset"] != dataset:
+        return False
+    return row["content"] in SHARED if styles is None else row["style"] in styles
+
+
+def body_frame(clip, fps: float = 10.0) -> np.ndarray:
+    """The baseline's features: joints about the root, turned to face +z (the hips' line
+    across), in leg lengths, at ``fps``: (frames, 48)."""
+    model = shifts.resampled(clip.model_positions, clip.body.fps, fps)
+    up = np.asarray(clip.body.up)
+    rel = model - model[:, MODEL_INDEX["root"] : MODEL_INDEX["root"] + 1]
+    across = model[:, MODEL_INDEX["l_hip"]] - model[:, MODEL_INDEX["r_hip"]]
+    across = across - (across @ up)[:, None] * up
+    across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-9)
+    forward = np.cross(across, up)
+    frame = np.stack([across, np.broadcast_to(up, across.shape), forward], axis=1)  # rows: axes
+    local = np.einsum("fjc,fac->fja", rel, frame) / clip.body.scale
+    return np.ascontiguousarray(local.reshape(len(local), -1), dtype=np.float64)
+
+
+def baseline(library_feats, library_labels, query_feats) -> list[str]:
+    """1-NN label by multivariate DTW (dtaidistance's C kernels, both cores)."""
+    from dtaidistance import dtw_ndim
+
+    series = list(library_feats) + list(query_feats)
+    n = len(library_feats)
+    # the block above the diagonal (library rows, query columns): dtaidistance fills that half
+    d = dtw_ndim.distance_matrix_fast(
+        series, block=((0, n), (n, len(series))), parallel=True, compact=False
+    )
+    d = np.asarray(d)[:n, n:]
+    return [library_labels[int(k)] for k in np.nanargmin(d, axis=0)]
+
+
+def scores(truth: list[str], said: list[str], known: set[str]) -> dict:
+    known_q = [(t, s) for t, s in zip(truth, said, strict=True) if t in known]
+    if not known_q:
+        return {"queries": 0}
+    t, s = zip(*known_q, strict=True)
+    pr = precision_recall(list(t), list(s))
+    return {
+        "queries": len(t),
+        "accuracy": round(sum(a == b for a, b in known_q) / len(t), 4),
+        "unknown": round(sum(b == UNKNOWN for b in s) / len(t), 4),
+        "labels": {
+            k: {m: round(v, 4) if isinstance(v, float) else v for m, v in x.items()}
+            for k, x in pr.items()
+            if not k.startswith("_")
+        },
+    }
+
+
+def run_cell(lib, queries, shift: str, top: int, use_rise: bool = True) -> list:
+    """Every query of a cell: (truth, label, vote, rules-as-library-label, query clip)."""
+    out = []
+    seed = 0  # each query's jitter its own draw, the same in every run
+    for path, label in queries:
+        clip = clip_features(load_bvh(path), lib.scheme)
+        if shift.startswith("gestures") and not label.startswith(ARMS):
+            continue
+        q = clip
+        if shift != "as captured":
+            q = clip_features(shifts.shift_clip(clip, shift, seed), lib.scheme)
+            seed += 1
+        truth = shifts.shifted_label(label, shift)
+        rule = query_rule(q.codes, q.body.fps, q.keyspaces.min_frames)
+        rise = hand_rises(q.model_positions, q.body.up, q.body.scale) if use_rise else None
+        res = query(lib, clip_sequences(q), top=top, rule=rule, hand_rises=rise)
+        activity = lib.rule_labels.get(truth)
+        rules = truth if rule == activity and activity is not None else rule
+        out.append((truth, res.label, res.stats.get("knn_label", res.label), rules, q))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--every", type=int, default=3, help="query every N-th clip of a group (3)")
+    ap.add_argument("--top", type=int, default=5)
+    ap.add_argument("--shifts", nargs="*", default=list(SHIFTS), choices=SHIFTS)
+    ap.add_argument("--no-baseline", action="store_true", help="skip the dtaidistance baseline")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/eval_generalization.json"))
+    args = ap.parse_args(argv)
+    logging.getLogger("mocaprec.clip").setLevel(logging.ERROR)
+    rows = rows_of()
+    started = time.perf_counter()
+    cells: dict = {}
+    libraries: dict = {}
+    for group in GROUPS:
+        dataset = GROUPS[group][0]
+        if dataset == "dataset-2":
+            train_rows = [r for r in rows if r["dataset"] == "dataset-2" and not in_group(r, group)]
+        else:
+            train_rows = [r for r in rows if r["dataset"] == "dataset-2"]
+        key = tuple(r["path"] for r in train_rows)
+        if key not in libraries:
+            items = [(DATA / r["path"], r["content"]) for r in train_rows]
+            lib = build_library(items, wrap=lambda xs: progress(xs, label="library"))
+            libraries[key] = (train(lib, TrainSettings()), items)
+        lib, items = libraries[key]
+        every = args.every if dataset == "dataset-2" else 1  # dataset-1 shares 78 clips
+        held = [r for r in rows if in_group(r, group)][::every]
+        queries = [(DATA / r["path"], SHARED.get(r["content"], r["content"])) for r in held]
+        known = set(lib.labels)
+        lib_feats = None
+        for shift in args.shifts:
+            got = run_cell(lib, progress(queries, label=f"{shift[:12]:<12}"), shift, args.top)
+            truth = [g[0] for g in got]
+            if not got:  # no query the shift applies to (gestures of dataset-1's gaits)
+                continue
+            cell = {
+                "group": group,
+                "shift": shift,
+                "library_clips": len(lib),
+                "combined": scores(truth, [g[1] for g in got], known),
+                "vote": scores(truth, [g[2] for g in got], known),
+                "rules": scores(truth, [g[3] for g in got], known),
+            }
+            if shift == "as captured" and not args.no_baseline:
+                if lib_feats is None:
+                    lib_clips = [clip_features(load_bvh(p), lib.scheme) for p, _ in items[::2]]
+                    lib_feats = [body_frame(c) for c in lib_clips]
+                    lib_labels = [label for _, label in items[::2]]
+                said = baseline(lib_feats, lib_labels, [body_frame(g[4]) for g in got])
+                cell["baseline"] = scores(truth, said, known)
+                cell["baseline"]["library_clips"] = len(lib_feats)
+            cells[f"{group} / {shift}"] = cell
+            c, v = cell["combined"], cell["vote"]
+            b = cell.get("baseline", {}).get("accuracy")
+            print(
+                f"{group[:30]:<30} {shift:<20} n {c['queries']:>4}  label {c['accuracy']:.3f} "
+                f"vote {v['accuracy']:.3f} rules {cell['rules']['accuracy']:.3f} "
+                f"unknown {c['unknown']:.3f}" + (f" baseline {b:.3f}" if b is not None else ""),
+                flush=True,
+            )
+    cells["CMU takes"] = cmu_cell(rows, libraries, args.top)
+    doc = {
+        "every": args.every,
+        "top": args.top,
+        "jitter_leg_lengths": shifts.JITTER,
+        "seconds": round(time.perf_counter() - started, 1),
+        "cells": cells,
+    }
+    out = write_results(args.out, doc)
+    heat_map(cells, out.with_suffix(".png"))
+    return 0
+
+
+def cmu_cell(rows, libraries, top: int) -> dict:
+    """The real CMU takes against the whole dataset-2 library: walks as walks; playground
+    motions, which it has nothing for, right only as ``unknown``."""
+    key = tuple(r["path"] for r in rows if r["dataset"] == "dataset-2")
+    lib, _ = libraries[key]
+    with open(CMU / "manifest.csv", newline="") as fh:
+        takes = list(csv.DictReader(fh))
+    said: Counter = Counter()
+    walks = []
+    for t in progress(takes, label="CMU takes"):
+        clip = clip_features(load_bvh(CMU / t["path"]), lib.scheme)
+        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        rise = hand_rises(clip.model_positions, clip.body.up, clip.body.scale)
+        res = query(lib, clip_sequences(clip), top=top, rule=rule, hand_rises=rise)
+        if t["content"] == "walk":
+            walks.append(res.label == "walk")
+        said[(t["content"], res.label)] += 1
+    play = sum(v for (c, _), v in said.items() if c == "playground")
+    play_unknown = said[("playground", UNKNOWN)]
+    cell = {
+        "walks": len(walks),
+        "walks_right": sum(walks),
+        "playground": play,
+        "playground_unknown": play_unknown,
+        "said": {f"{c} as {lab}": v for (c, lab), v in sorted(said.items())},
+    }
+    print(f"CMU takes: walks {sum(walks)}/{len(walks)}, playground unknown {play_unknown}/{play}")
+    return cell
+
+
+def heat_map(cells: dict, path: Path) -> None:
+    """Accuracy of the label, the vote, the rules and the baseline per cell, as a picture."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [k for k in cells if "combined" in cells[k]]
+    cols = ("combined", "vote", "rules", "baseline")
+    grid = np.full((len(names), len(cols)), np.nan)
+    for i, k in enumerate(names):
+        for j, c in enumerate(cols):
+            grid[i, j] = cells[k].get(c, {}).get("accuracy", np.nan)
+    fig, ax = plt.subplots(figsize=(7, 0.32 * len(names) + 1.5))
+    im = ax.imshow(grid, cmap="RdYlGn", vmin=0.5, vmax=1.0, aspect="auto")
+    ax.set_xticks(range(len(cols)), ["label", "vote", "rules", "kNN-DTW"])
+    ax.set_yticks(range(len(names)), names, fontsize=7)
+    for i in range(len(names)):
+        for j in range(len(cols)):
+            if np.isfinite(grid[i, j]):
+                ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, label="accuracy over the contents")
+    ax.set_title("Held-apart performer groups and shifts of them")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"written to {path}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
