@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import logging
 import sys
 import time
@@ -57,6 +58,8 @@ from engine.training import TrainSettings, train  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "bandai-namco"
 CMU = ROOT.parent / "shared" / "data" / "cmu-sample"
+#: the held-apart group whose library measures the open set (its queries are the known)
+OPEN_SET_GROUP = "dataset-2 masculine, normal"
 GROUPS = {
     "dataset-2 active, elderly, exhausted": ("dataset-2", {"active", "elderly", "exhausted"}),
     "dataset-2 masculine, normal": ("dataset-2", {"masculine", "normal"}),
@@ -145,8 +148,90 @@ def run_cell(lib, queries, shift: str, top: int, use_rise: bool = True) -> list:
         res = query(lib, clip_sequences(q), top=top, rule=rule, hand_rises=rise)
         activity = lib.rule_labels.get(truth)
         rules = truth if rule == activity and activity is not None else rule
-        out.append((truth, res.label, res.stats.get("knn_label", res.label), rules, q))
+        out.append(
+            (truth, res.label, res.stats.get("knn_label", res.label), rules, q, res.confidence)
+        )
     return out
+
+
+def calibration(right: list[bool], confidence: list[float], bins: int = 10) -> dict:
+    """Expected calibration error and the reliability diagram's bins (confidence in [0, 1])."""
+    conf = np.clip(np.asarray(confidence, dtype=np.float64), 0.0, 1.0)
+    hit = np.asarray(right, dtype=np.float64)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.minimum(np.digitize(conf, edges[1:-1]), bins - 1)
+    rows, ece = [], 0.0
+    for b in range(bins):
+        mask = which == b
+        if not mask.any():
+            continue
+        mean_c, acc = float(conf[mask].mean()), float(hit[mask].mean())
+        ece += mask.mean() * abs(mean_c - acc)
+        rows.append({"bin": [float(edges[b]), float(edges[b + 1])], "queries": int(mask.sum()),
+                     "confidence": round(mean_c, 4), "accuracy": round(acc, 4)})  # fmt: skip
+    return {"ece": round(float(ece), 4), "bins": rows}
+
+
+#: dataset-1 contents no dataset-2 library has: right only as ``unknown``
+DISTRACTORS = ("bow", "guide", "walk-back", "slash", "kick", "punch", "dance-short", "call",
+               "respond")  # fmt: skip
+#: dataset-1's goodbyes: a one-hand wave (either hand) and a both-hands one
+GOODBYES = {"bye": ("wave-left-hand", "wave-right-hand", "raise-up-left-hand", "raise-up-right-hand"),
+            "byebye": ("wave-both-hands", "raise-up-both-hands")}  # fmt: skip
+#: the rejection distances tried, as multiples of the one the library learned
+REJECT_FACTORS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5, None)
+
+
+def _prepared(clip, lib) -> tuple:
+    rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+    return (
+        clip_sequences(clip),
+        rule,
+        hand_rises(clip.model_positions, clip.body.up, clip.body.scale),
+    )
+
+
+def open_set(rows, lib, known_queries, top: int) -> dict:
+    """Known accuracy against the unknown rate on motions the library has nothing for, over
+    the rejection distance (``REJECT_FACTORS`` × the learned one; None: no rejection)."""
+    known = [(_prepared(clip_features(load_bvh(p), lib.scheme), lib), t) for p, t in known_queries]
+    others = [(DATA / r["path"], r["content"]) for r in rows
+              if r["dataset"] == "dataset-1" and r["content"] in (*DISTRACTORS, *GOODBYES)]  # fmt: skip
+    with open(CMU / "manifest.csv", newline="") as fh:
+        others += [(CMU / t["path"], "playground") for t in csv.DictReader(fh)
+                   if t["content"] == "playground"]  # fmt: skip
+    prepared = [(_prepared(clip_features(load_bvh(p), lib.scheme), lib), c) for p, c in
+                progress(others, label="open set")]  # fmt: skip
+    learned = lib.model.reject
+    curve = []
+    for factor in REJECT_FACTORS:
+        model = dataclasses.replace(lib.model, reject=None if factor is None else learned * factor)
+        test = lib.with_model(model)
+
+        def said(q, test=test):
+            (seqs, rule, rises) = q
+            return query(test, seqs, top=top, rule=rule, hand_rises=rises).label
+
+        right = [said(q) == t for q, t in known]
+        distractor = [said(q) for q, c in prepared if c not in GOODBYES]
+        bye = [said(q) in GOODBYES[c] for q, c in prepared if c in GOODBYES]
+        curve.append({
+            "reject_factor": factor,
+            "reject": None if factor is None else round(learned * factor, 4),
+            "known_accuracy": round(float(np.mean(right)), 4),
+            "distractors_unknown": round(float(np.mean([d == UNKNOWN for d in distractor])), 4),
+            "goodbyes_right": round(float(np.mean(bye)), 4),
+        })  # fmt: skip
+        c = curve[-1]
+        print(f"open set: reject x {factor}: known {c['known_accuracy']:.3f}, distractors unknown "
+              f"{c['distractors_unknown']:.3f}, goodbyes right {c['goodbyes_right']:.3f}")  # fmt: skip
+    return {
+        "known_queries": len(known),
+        "distractors": sum(1 for _, c in prepared if c not in GOODBYES),
+        "goodbyes": sum(1 for _, c in prepared if c in GOODBYES),
+        "learned_reject": learned,
+        "curve": curve,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -162,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     cells: dict = {}
     libraries: dict = {}
+    open_doc = None
     for group in GROUPS:
         dataset = GROUPS[group][0]
         if dataset == "dataset-2":
@@ -200,7 +286,10 @@ def main(argv: list[str] | None = None) -> int:
                 said = baseline(lib_feats, lib_labels, [body_frame(g[4]) for g in got])
                 cell["baseline"] = scores(truth, said, known)
                 cell["baseline"]["library_clips"] = len(lib_feats)
+            cell["calibration"] = calibration([g[0] == g[1] for g in got], [g[5] for g in got])
             cells[f"{group} / {shift}"] = cell
+            if shift == "as captured" and group == OPEN_SET_GROUP:
+                open_doc = open_set(rows, lib, queries, args.top)
             c, v = cell["combined"], cell["vote"]
             b = cell.get("baseline", {}).get("accuracy")
             print(
@@ -216,10 +305,49 @@ def main(argv: list[str] | None = None) -> int:
         "jitter_leg_lengths": shifts.JITTER,
         "seconds": round(time.perf_counter() - started, 1),
         "cells": cells,
+        "open_set": open_doc,
+        "ece_as_captured": {
+            k: c["calibration"]["ece"] for k, c in cells.items() if k.endswith("/ as captured")
+        },
     }
     out = write_results(args.out, doc)
     heat_map(cells, out.with_suffix(".png"))
+    pictures(doc, out.with_name(out.stem + "_calibration_open_set.png"))
     return 0
+
+
+def pictures(doc: dict, path: Path) -> None:
+    """The reliability diagram of the held-apart groups as captured, and the open-set curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2))
+    left.plot([0, 1], [0, 1], color="grey", lw=0.8, ls="--")
+    for name, cell in doc["cells"].items():
+        if not name.endswith("/ as captured"):
+            continue
+        bins = cell["calibration"]["bins"]
+        left.plot([b["confidence"] for b in bins], [b["accuracy"] for b in bins], marker="o",
+                  label=f"{cell['group']} (ECE {cell['calibration']['ece']:.3f})")  # fmt: skip
+    left.set(xlabel="confidence", ylabel="accuracy", title="Reliability of the label's confidence",
+             xlim=(0, 1), ylim=(0, 1.02))  # fmt: skip
+    left.legend(fontsize=7)
+    curve = (doc.get("open_set") or {}).get("curve", [])
+    if curve:
+        xs = [c["distractors_unknown"] for c in curve]
+        ys = [c["known_accuracy"] for c in curve]
+        right.plot(xs, ys, marker="o")
+        for c, x, y in zip(curve, xs, ys, strict=True):
+            tag = "none" if c["reject_factor"] is None else f"x{c['reject_factor']:g}"
+            right.annotate(tag, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        right.set(xlabel="distractors said unknown", ylabel="known accuracy",
+                  title="Open set over the rejection distance")  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"written to {path}")
 
 
 def cmu_cell(rows, libraries, top: int) -> dict:

@@ -436,11 +436,15 @@ def query_rule(
 
 
 #: leg lengths a hand must rise above its own lowest point (both along up, relative to its
-#: shoulder) to count as raised where it never goes above the shoulder: the dataset-2 raises
-#: and waves made 0.6 as wide (``engine.shifts.smaller_gestures``) rise 0.31 or more, their
-#: walks at most 0.57 with a median of 0.2 and dataset-1's bows a median of 0.22
-#: (``benchmarks/eval_generalization.py`` measures what it does)
-HAND_RISE = 0.3
+#: shoulder) to count as raised where it never goes above the shoulder. The dataset-2 raises
+#: and waves made 0.6 as wide (``engine.shifts.smaller_gestures``) rise 0.31 or more (tenth
+#: percentiles 0.36 to 0.44), their walks at most 0.57 (median 0.2), dataset-1's bows a median
+#: of 0.22 and its guiding gestures 0.5. Against a library of one dataset-2 group, the other's
+#: raises and waves made 0.6 as wide keep 0.974 of their labels from 0.3 to 0.4 (0.847 at 0.5,
+#: 0.553 without the rise), while dataset-1's motions the library has not, and the CMU
+#: playground takes, say unknown on 0.355 at 0.3, 0.419 at 0.4, 0.548 without
+#: (``benchmarks/eval_generalization.py`` scores it on every group)
+HAND_RISE = 0.4
 
 
 def hand_rises(model: np.ndarray, up, scale: float) -> tuple[float, float]:

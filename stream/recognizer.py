@@ -216,7 +216,14 @@ def window_document(library: Library, settings: SessionSettings, wq: WindowQuery
     use: the library's clip rule labels were made with them, so the two compare.
     """
     rule = query_rule(wq.codes, wq.fps, wq.min_frames)
-    result = query(library, wq.sequences(), top=settings.top, mode=settings.mode, rule=rule)
+    result = query(
+        library,
+        wq.sequences(),
+        top=settings.top,
+        mode=settings.mode,
+        rule=rule,
+        hand_rises=wq.hand_rises,
+    )
     return {
         "t": wq.t,
         "window": {

@@ -62,7 +62,7 @@ from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.root_motion import RootTravel, looks_in_place, root_still
-from engine.semantics import RuleSettings, SemanticLabeler
+from engine.semantics import RuleSettings, SemanticLabeler, hand_rises
 from engine.skeleton import (
     MIRROR,
     MODEL_JOINTS,
@@ -208,6 +208,8 @@ class WindowQuery:
     fps: float
     min_frames: int
     codes: np.ndarray
+    #: :func:`engine.semantics.hand_rises` of the window's frames (what a raise label needs)
+    hand_rises: tuple[float, float] | None = None
 
     def sequences(self) -> list[np.ndarray]:
         """The window's 16 element sequences (as :func:`engine.library.clip_sequences` cuts them)."""
@@ -492,6 +494,7 @@ class Session:
         self.window_frames = max(2, round(self.settings.window * body.fps))
         w = self.window_frames
         self._codes = np.zeros((w, N_MODEL), dtype=np.uint8)
+        self._positions = np.zeros((w, N_MODEL, 3), dtype=np.float64)  # for the hands' rise
         self._times = np.zeros(w, dtype=np.float64)
         self._index = np.zeros(w, dtype=np.int64)
         self._n = 0
@@ -509,6 +512,7 @@ class Session:
         self._online.push_into(joints, self._codes, k, labeler.ring, labeler.next_row)
         self._times[k] = t
         self._index[k] = index
+        self._positions[k] = joints
         self._n += 1
         if self._changes is not None:
             self._keyspace_changes(t, index, k, out)
@@ -642,4 +646,5 @@ class Session:
             self.body.fps,
             self.min_frames,
             self._codes[order],
+            hand_rises(self._positions[order], self.body.up, self.body.scale),
         )

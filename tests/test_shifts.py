@@ -128,7 +128,7 @@ def test_one_hand_above_its_shoulder_does_not_overrule_both_risen():
     seen = 0
     for path in clips("raise-up-both-hands", style="masculine", n=12):
         c = load_clip(path)
-        for amplitude in (0.6, 0.5, 0.4):
+        for amplitude in (0.7, 0.6, 0.55, 0.5):
             model = shifts.smaller_gestures(c.model_positions, amplitude)
             model[:, right_arm] = c.model_positions[:, right_arm]  # the right arm as it was
             q = clip_features(shifts.as_motion(model, c.body.fps, str(path)), lib.scheme)
@@ -137,7 +137,9 @@ def test_one_hand_above_its_shoulder_does_not_overrule_both_risen():
             res = query(lib, clip_sequences(q), mode="exact", rule=rule, hand_rises=rises)
             if rule != "raise-right-hand" or res.stats["knn_label"] != "raise-up-both-hands":
                 continue
-            assert min(rises) >= HAND_RISE
+            if min(rises) < HAND_RISE:  # the left hand barely rose: the rules' one hand
+                assert res.label == "raise-up-right-hand"
+                continue
             assert res.label == "raise-up-both-hands"
             alone = query(
                 lib, clip_sequences(q), mode="exact", rule=rule, hand_rises=(0.0, rises[1])
