@@ -313,6 +313,21 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
     return row
 
 
+def markdown_table(doc: dict) -> str:
+    """The README's table of a run (a README test renders it from the committed JSON)."""
+    lines = [
+        "| attack | labels (vs clean) | matches (vs clean) | good frames taken | RSS MB before → after | SIGTERM s |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in doc["rows"]:
+        lines.append(
+            f"| {r['attack']} | {r['labels']} ({r['label_ratio']:.2f}) | {r['matches']} "
+            f"({r['match_ratio']:.2f}) | {r['frames_in']} of {r['good_sent']} | "
+            f"{r['rss_mb_before']:.0f} → {r['rss_mb_after']:.0f} | {r['sigterm_s']} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="of streaming per attack (10)")

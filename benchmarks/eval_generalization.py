@@ -350,6 +350,26 @@ def pictures(doc: dict, path: Path) -> None:
     print(f"written to {path}")
 
 
+def markdown_table(doc: dict) -> str:
+    """The README's table of a run: accuracy of the label, the vote, the rules and the
+    baseline, and the label's unknown rate, a row per cell (the README test renders it too)."""
+    lines = [
+        "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for cell in doc["cells"].values():
+        if "combined" not in cell:
+            continue
+        c, v, r = cell["combined"], cell["vote"], cell["rules"]
+        b = cell.get("baseline", {}).get("accuracy")
+        lines.append(
+            f"| {cell['group']} | {cell['shift']} | {c['queries']} | {c['accuracy']:.3f} | "
+            f"{v['accuracy']:.3f} | {r['accuracy']:.3f} | {'' if b is None else f'{b:.3f}'} | "
+            f"{c['unknown']:.3f} |"
+        )
+    return "\n".join(lines)
+
+
 def cmu_cell(rows, libraries, top: int) -> dict:
     """The real CMU takes against the whole dataset-2 library: walks as walks; playground
     motions, which it has nothing for, right only as ``unknown``."""

@@ -9,7 +9,7 @@ serves that best. Library: every third dataset-2 clip of session A (active,
 elderly, exhausted); queries: 2 s windows, one every second, of 60 clips of
 session B (masculine, normal), with the window cut as the service cuts it
 (``window_ranges``, ``clip_sequences`` of the frames). Label of the top 3 with the window's rule
-label, as the service queries (and the nearest clips' vote alone), accuracy
+label and the hands' rise, as the service queries (and the nearest clips' vote alone), accuracy
 over the 10 contents, for a library of whole clips and one of 2 s segments (every
 second), each with the learned weights alone (``uniform_mix=0``) and with half
 the weight spread evenly (``uniform_mix=0.5``, the default of ``--segment``);
@@ -35,17 +35,18 @@ from eval_retrieval import DATA, rows_of  # noqa: E402
 from engine.clip import load_clip  # noqa: E402
 from engine.library import build_library, clip_sequences, window_ranges  # noqa: E402
 from engine.retrieval import query  # noqa: E402
-from engine.semantics import query_rule  # noqa: E402
+from engine.semantics import hand_rises, query_rule  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
 
 
 def windows(clip, seconds: float = 2.0):
-    """Each window's 16 sequences and its rule label, as the service's window query makes them
-    (``window_ranges``, one a second)."""
+    """Each window's 16 sequences, its rule label and its hands' rise, as the service's window
+    query makes them (``window_ranges``, one a second)."""
     fps = clip.body.fps
     for start, end in window_ranges(clip.motion.n_frames, fps, seconds, 1.0):
         rule = query_rule(clip.codes[start:end], fps, clip.keyspaces.min_frames)
-        yield clip_sequences(clip, start, end), rule
+        rises = hand_rises(clip.model_positions[start:end], clip.body.up, clip.body.scale)
+        yield clip_sequences(clip, start, end), rule, rises
 
 
 def main() -> None:
@@ -78,8 +79,8 @@ def main() -> None:
             ok = ok_vote = n = 0
             started = time.perf_counter()
             for clip, label in queries:
-                for seqs, rule in windows(clip):
-                    result = query(lib, seqs, top=3, mode="cascade", rule=rule)
+                for seqs, rule, rises in windows(clip):
+                    result = query(lib, seqs, top=3, mode="cascade", rule=rule, hand_rises=rises)
                     ok += result.label == label
                     ok_vote += result.stats["knn_label"] == label
                     n += 1

@@ -439,12 +439,14 @@ def query_rule(
 #: shoulder) to count as raised where it never goes above the shoulder. The dataset-2 raises
 #: and waves made 0.6 as wide (``engine.shifts.smaller_gestures``) rise 0.31 or more (tenth
 #: percentiles 0.36 to 0.44), their walks at most 0.57 (median 0.2), dataset-1's bows a median
-#: of 0.22 and its guiding gestures 0.5. Against a library of one dataset-2 group, the other's
-#: raises and waves made 0.6 as wide keep 0.974 of their labels from 0.3 to 0.4 (0.847 at 0.5,
-#: 0.553 without the rise), while dataset-1's motions the library has not, and the CMU
-#: playground takes, say unknown on 0.355 at 0.3, 0.419 at 0.4, 0.548 without
-#: (``benchmarks/eval_generalization.py`` scores it on every group)
-HAND_RISE = 0.4
+#: of 0.22 and its guiding gestures 0.5. Each dataset-2 group held apart from a library of the
+#: other, its raises and waves made 0.6 as wide keep their labels (active, elderly, exhausted:
+#: 0.698 up to 0.3, 0.691 at 0.35, 0.633 at 0.4, the vote alone 0.658, 0.453 without the rise;
+#: masculine, normal: 0.974 from 0.3 to 0.4, the vote 0.953, 0.553 without), while dataset-1's
+#: motions no library has and the CMU playground takes say unknown less often (0.468 and 0.355
+#: at 0.3, 0.5 and 0.387 at 0.35, 0.597 and 0.548 without): 0.35 is the most that keeps the
+#: label at the vote's on both (``benchmarks/eval_generalization.py`` scores it)
+HAND_RISE = 0.35
 
 
 def hand_rises(model: np.ndarray, up, scale: float) -> tuple[float, float]:

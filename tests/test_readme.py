@@ -307,3 +307,27 @@ def test_readme_replay_rates_are_those_of_the_committed_run():
         assert line in README, line
     assert "each row the median of 3 runs" in " ".join(README.split())
     assert all(len(row["trials_frames_per_second"]) == 3 for row in report["rows"].values())
+
+
+def test_readme_generalization_table_is_the_committed_run():
+    """The held-apart groups' table is what eval_generalization.py renders of its JSON."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from eval_generalization import markdown_table
+
+    report, _ = committed("eval_generalization.json")
+    block = README.split("<!-- generalization-table -->\n", 1)[1].split("\n\n", 1)[0]
+    assert block.strip() == markdown_table(report)
+
+
+def test_readme_hostile_table_is_the_committed_run():
+    """The attacks' table is what bench_hostile.py renders of its JSON."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_hostile import markdown_table
+
+    report, _ = committed("bench_hostile.json")
+    block = README.split("<!-- hostile-table -->\n", 1)[1].split("\n\n", 1)[0]
+    assert block.strip() == markdown_table(report)
