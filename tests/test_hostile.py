@@ -475,7 +475,8 @@ async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
     p = run.snap["performers"][GOOD]
     windows = expected(frames)[1]
     assert killed[0] >= 2  # it answered before
-    assert p["queries"] - killed[0] >= 0.5 * windows  # and answers again after the restart
+    # and answers again after the restart (a new worker loads its kernels for a second or two)
+    assert p["queries"] - killed[0] >= 0.25 * windows
     assert p["queries_skipped"] >= 1  # while it was down: counted
     assert_cadence(run, frames)
 
@@ -652,6 +653,21 @@ def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
         .not_valid_before(now - datetime.timedelta(minutes=5))
         .not_valid_after(now + datetime.timedelta(days=1))
         .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), False)
         .sign(ca_key, hashes.SHA256())
     )
     key = ec.generate_private_key(ec.SECP256R1())
@@ -667,6 +683,11 @@ def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
             x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
             critical=False,
         )
+        # Python 3.13 verifies strictly (VERIFY_X509_STRICT): the key identifiers must be there
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), False
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), False)
         .sign(ca_key, hashes.SHA256())
     )
     paths = folder / "ca.pem", folder / "server.pem", folder / "server.key"
