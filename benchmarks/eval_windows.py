@@ -15,6 +15,12 @@ second), each with the learned weights alone (``uniform_mix=0``) and with half
 the weight spread evenly (``uniform_mix=0.5``, the default of ``--segment``);
 and the same for the 60 clips the shipped demo library is built from
 (``engine/samples/demo-library.args``).
+
+Also each session held apart from the other, both ways, as ``serve`` meets a
+performer it has never seen (``held_apart`` in the JSON): a library of 2 s
+segments of every third clip of one session (``--segment 2``'s defaults), the
+windows of 60 clips of the other, the label the service publishes, the vote
+alone, and the share of windows said ``unknown``.
 """
 
 from __future__ import annotations
@@ -100,12 +106,38 @@ def main() -> None:
                 f"{row['ms_per_query']} ms/query",
                 flush=True,
             )
-    write_results(
-        args.out,
-        {
-            "rows": rows,
-        },
-    )
+    held = []
+    for lib_group, query_group in (("A", "B"), ("B", "A")):
+        chosen = [(DATA / r["path"], r["content"]) for r in rows_of(lib_group)[::3]]
+        base = build_library(chosen, segment=2.0, segment_hop=1.0)
+        lib = train(base, TrainSettings(pairs=2000, uniform_mix=0.5))
+        picked = random.Random(args.seed).sample(rows_of(query_group), args.queries)
+        ok = ok_vote = unknown = n = 0
+        for r in picked:
+            clip = load_clip(DATA / r["path"])
+            for seqs, rule, rises in windows(clip):
+                result = query(lib, seqs, top=3, mode="cascade", rule=rule, hand_rises=rises)
+                ok += result.label == r["content"]
+                ok_vote += result.stats["knn_label"] == r["content"]
+                unknown += result.label == "unknown"
+                n += 1
+        row = {
+            "library": f"session {lib_group}, 2 s segments",
+            "queries": f"session {query_group}",
+            "entries": len(lib),
+            "windows": n,
+            "accuracy": round(ok / n, 3),
+            "accuracy_vote_only": round(ok_vote / n, 3),
+            "unknown": round(unknown / n, 3),
+        }
+        held.append(row)
+        print(
+            f"held apart: {row['library']} <- windows of {row['queries']}: {n} windows, "
+            f"accuracy {row['accuracy']:.3f} (vote only {row['accuracy_vote_only']:.3f}), "
+            f"unknown {row['unknown']:.3f}",
+            flush=True,
+        )
+    write_results(args.out, {"rows": rows, "held_apart": held})
 
 
 if __name__ == "__main__":

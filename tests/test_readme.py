@@ -331,3 +331,14 @@ def test_readme_hostile_table_is_the_committed_run():
     report, _ = committed("bench_hostile.json")
     block = README.split("<!-- hostile-table -->\n", 1)[1].split("\n\n", 1)[0]
     assert block.strip() == markdown_table(report)
+
+
+def test_readme_held_apart_windows_are_the_committed_run():
+    report, text = committed("eval_windows.json")
+    a_lib, b_lib = report["held_apart"]
+    assert (
+        f"{a_lib['accuracy']:.3f} ({a_lib['accuracy_vote_only']:.3f}) of {a_lib['windows']} "
+        f"windows of session B, {b_lib['accuracy']:.3f} ({b_lib['accuracy_vote_only']:.3f}) of "
+        f"{b_lib['windows']} windows of session A"
+    ) in text
+    assert a_lib["unknown"] == b_lib["unknown"] == 0.0  # "none `unknown`"
