@@ -454,13 +454,24 @@ def hand_rises(model: np.ndarray, up, scale: float) -> tuple[float, float]:
     their shoulders along ``up``, in leg lengths: the 98th percentile of a hand's height over
     its shoulder less the 2nd (a raise that stops below the shoulder rises all the same; a
     bow lowers the shoulders with the hands). (0, 0) for fewer than two frames."""
+    return rises_of(arm_heights(model, up), scale)
+
+
+_HANDS = [MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"]]
+_SHOULDERS = [MODEL_INDEX["l_shoulder"], MODEL_INDEX["r_shoulder"]]
+
+
+def arm_heights(model: np.ndarray, up) -> np.ndarray:
+    """Each hand's height over its shoulder along ``up``, per frame: ``(n, 2)``, left first."""
     model = np.asarray(model, dtype=np.float64)
-    if len(model) < 2:
+    return (model[:, _HANDS] - model[:, _SHOULDERS]) @ np.asarray(up, dtype=np.float64)
+
+
+def rises_of(heights: np.ndarray, scale: float) -> tuple[float, float]:
+    """:func:`hand_rises` of :func:`arm_heights`: each column's 98th percentile less its 2nd,
+    in leg lengths; (0, 0) for fewer than two frames."""
+    if len(heights) < 2:
         return 0.0, 0.0
-    up = np.asarray(up, dtype=np.float64)
-    out = []
-    for side in "lr":
-        h = (model[:, MODEL_INDEX[f"{side}_hand"]] - model[:, MODEL_INDEX[f"{side}_shoulder"]]) @ up
-        low, high = np.percentile(h, [2, 98])
-        out.append(float(high - low) / scale)
-    return out[0], out[1]
+    low, high = np.percentile(heights, [2, 98], axis=0)
+    left, right = (high - low) / scale
+    return float(left), float(right)

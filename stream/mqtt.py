@@ -126,7 +126,7 @@ class BrokerAddress:
             raise ValueError(f"bad port in MQTT URL {shown!r}") from None
         if version not in (4, 5):
             raise ValueError(f"MQTT version must be 4 (3.1.1) or 5, got {version}")
-        if (cert is None) != (key is None) and cert is None:
+        if key is not None and cert is None:
             raise ValueError("a client key needs its certificate (--mqtt-cert)")
         if not tls and (ca or cert):
             raise ValueError(f"a CA or client certificate needs mqtts://, got {shown!r}")
@@ -237,7 +237,6 @@ class MqttLink:
         self._labels: dict[str, bytes] = {}
         self._states: dict[str, str] = {}  # every performer's, until forgotten
         self._forget: dict[str, float] = {}  # lost performers: when their retained topics go
-        self._stale: set[str] = set()  # retained states of a service before us, to say lost
         self._stopping = False
         self._client: aiomqtt.Client | None = None
         self._inbox: asyncio.Queue | None = None  # the client's, set as aiomqtt makes it
@@ -386,13 +385,14 @@ class MqttLink:
 
     def _take(self, message: aiomqtt.Message) -> None:
         self.received += 1
-        if message.topic.matches(f"{self.out_prefix}/+/state"):
-            if message.retain:  # our own states come back too, not retained: nothing to do
-                self._stale_state(message)
-            return
         try:
             packet = wire.decode_mqtt(str(message.topic), message.payload, self.in_prefix)
         except wire.WireError as exc:
+            # not a frame: one of our performers' states (looked at here, off the frames' path)
+            if message.topic.matches(f"{self.out_prefix}/+/state"):
+                if message.retain:  # our own states come back too, not retained: nothing to do
+                    self._stale_state(message)
+                return
             self.rec.bad_packet(exc.reason, f"mqtt {message.topic}: {exc}")
             return
         except Exception as exc:  # a decoder bug: one packet lost, counted; not a reconnect

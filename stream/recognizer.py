@@ -222,7 +222,7 @@ def window_document(library: Library, settings: SessionSettings, wq: WindowQuery
         top=settings.top,
         mode=settings.mode,
         rule=rule,
-        hand_rises=wq.hand_rises,
+        hand_rises=wq.hand_rises(),
     )
     return {
         "t": wq.t,
@@ -370,7 +370,7 @@ class Recognizer:
         while not self._closed:
             try:
                 executor = await self._start_worker()
-            except (BrokenProcessPool, OSError) as exc:
+            except Exception as exc:  # a supervisor: whatever stopped it, try again later
                 delay = self._backoff
                 self._backoff = min(delay * 2, RESTART_BACKOFF[1])
                 log.error("the query worker did not start (%s): again in %.1f s", exc, delay)

@@ -62,7 +62,7 @@ from engine.library import element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.root_motion import RootTravel, looks_in_place, root_still
-from engine.semantics import RuleSettings, SemanticLabeler, hand_rises
+from engine.semantics import RuleSettings, SemanticLabeler, arm_heights, rises_of
 from engine.skeleton import (
     MIRROR,
     MODEL_JOINTS,
@@ -208,8 +208,17 @@ class WindowQuery:
     fps: float
     min_frames: int
     codes: np.ndarray
-    #: :func:`engine.semantics.hand_rises` of the window's frames (what a raise label needs)
-    hand_rises: tuple[float, float] | None = None
+    #: each hand's height over its shoulder, a row a frame (:func:`engine.semantics.arm_heights`),
+    #: and the leg length: what :meth:`hand_rises` measures
+    arm_heights: np.ndarray | None = None
+    scale: float = 1.0
+
+    def hand_rises(self) -> tuple[float, float] | None:
+        """The window's :func:`engine.semantics.hand_rises` (what a raise label needs), made in
+        the query worker as the sequences are, not on the frame path."""
+        if self.arm_heights is None:
+            return None
+        return rises_of(self.arm_heights, self.scale)
 
     def sequences(self) -> list[np.ndarray]:
         """The window's 16 element sequences (as :func:`engine.library.clip_sequences` cuts them)."""
@@ -646,5 +655,6 @@ class Session:
             self.body.fps,
             self.min_frames,
             self._codes[order],
-            hand_rises(self._positions[order], self.body.up, self.body.scale),
+            arm_heights(self._positions, self.body.up)[order],
+            self.body.scale,
         )

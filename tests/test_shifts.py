@@ -17,7 +17,7 @@ from engine.semantics import HAND_RISE, clip_label, hand_rises, query_rule
 from engine.skeleton import MODEL_INDEX
 from engine.training import TrainSettings, train
 
-from conftest import clips
+from conftest import DATA, clips, manifest
 
 
 @pytest.fixture(scope="module")
@@ -147,3 +147,24 @@ def test_one_hand_above_its_shoulder_does_not_overrule_both_risen():
             assert alone.label == "raise-up-right-hand"  # the left hand's rise decides
             seen += 1
     assert seen >= 2
+
+
+def test_a_live_window_rises_as_its_frames_do_offline():
+    """The hands' rise a window query carries (made in the worker) is that of the same frames
+    read from the file."""
+    from stream.session import Session, WindowQuery
+
+    rows = [r for r in manifest() if r["content"].startswith("wave") and int(r["frames"]) > 150]
+    clip = load_clip(DATA / rows[0]["path"])
+    frames = clip.model_positions * 0.01  # metres, as the wire sends them
+    s = Session("p")
+    windows = [o for i, f in enumerate(frames) for o in s.push(i / 30, i, f)]
+    windows = [w for w in windows if isinstance(w, WindowQuery)]
+    assert windows
+    for w in windows:
+        offline = hand_rises(
+            clip.model_positions[w.first_frame : w.last_frame + 1],
+            clip.body.up,
+            clip.body.scale,
+        )
+        assert w.hand_rises() == pytest.approx(offline, rel=0.02)
