@@ -225,12 +225,31 @@ def open_set(rows, lib, known_queries, top: int) -> dict:
         c = curve[-1]
         print(f"open set: reject x {factor}: known {c['known_accuracy']:.3f}, distractors unknown "
               f"{c['distractors_unknown']:.3f}, goodbyes right {c['goodbyes_right']:.3f}")  # fmt: skip
+
+    # the same at the learned distance without the hands' rise (a raise needing a hand above
+    # its shoulder, as before HAND_RISE): the goodbyes are other performers' real waves that
+    # no threshold was chosen on
+    def plain(q):
+        (seqs, rule, _) = q
+        return query(lib, seqs, top=top, rule=rule).label
+
+    without = {
+        "known_accuracy": round(float(np.mean([plain(q) == t for q, t in known])), 4),
+        "distractors_unknown": round(
+            float(np.mean([plain(q) == UNKNOWN for q, c in prepared if c not in GOODBYES])), 4
+        ),
+        "goodbyes_right": round(
+            float(np.mean([plain(q) in GOODBYES[c] for q, c in prepared if c in GOODBYES])), 4
+        ),
+    }
+    print(f"open set without the hands' rise: {without}")
     return {
         "known_queries": len(known),
         "distractors": sum(1 for _, c in prepared if c not in GOODBYES),
         "goodbyes": sum(1 for _, c in prepared if c in GOODBYES),
         "learned_reject": learned,
         "curve": curve,
+        "without_hand_rise": without,
     }
 
 

@@ -342,3 +342,14 @@ def test_readme_held_apart_windows_are_the_committed_run():
         f"{b_lib['windows']} windows of session A"
     ) in text
     assert a_lib["unknown"] == b_lib["unknown"] == 0.0  # "none `unknown`"
+
+
+def test_readme_open_set_figures_are_the_committed_run():
+    report, text = committed("eval_generalization.json")
+    learned = next(c for c in report["open_set"]["curve"] if c["reject_factor"] == 1.0)
+    without = report["open_set"]["without_hand_rise"]
+    assert (
+        f"waving or raised: {learned['goodbyes_right']:.3f} ({without['goodbyes_right']:.3f} "
+        "without the hands' rise"
+    ) in text
+    assert f"the distractors said `unknown` {without['distractors_unknown']:.3f} without it" in text
