@@ -371,10 +371,10 @@ def pictures(doc: dict, path: Path) -> None:
 
 def markdown_table(doc: dict) -> str:
     """The README's table of a run: accuracy of the label, the vote, the rules and the
-    baseline, and the label's unknown rate, a row per cell (the README test renders it too)."""
+    baseline, the label's unknown rate and its confidence's expected calibration error, a row per cell (the README test renders it too)."""
     lines = [
-        "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown | ECE |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for cell in doc["cells"].values():
         if "combined" not in cell:
@@ -384,7 +384,7 @@ def markdown_table(doc: dict) -> str:
         lines.append(
             f"| {cell['group']} | {cell['shift']} | {c['queries']} | {c['accuracy']:.3f} | "
             f"{v['accuracy']:.3f} | {r['accuracy']:.3f} | {'' if b is None else f'{b:.3f}'} | "
-            f"{c['unknown']:.3f} |"
+            f"{c['unknown']:.3f} | {cell['calibration']['ece']:.3f} |"
         )
     return "\n".join(lines)
 

@@ -19,8 +19,9 @@ and the same for the 60 clips the shipped demo library is built from
 Also each session held apart from the other, both ways, as ``serve`` meets a
 performer it has never seen (``held_apart`` in the JSON): a library of 2 s
 segments of every third clip of one session (``--segment 2``'s defaults), the
-windows of 60 clips of the other, the label the service publishes, the vote
-alone, and the share of windows said ``unknown``.
+windows of 60 clips of the other, the top 5 as the service asks, the label it
+publishes, the vote alone, the share of windows said ``unknown``, and the
+expected calibration error of the label's confidence.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import write_results  # noqa: E402
+from eval_generalization import calibration  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
@@ -43,6 +45,9 @@ from engine.library import build_library, clip_sequences, window_ranges  # noqa:
 from engine.retrieval import query  # noqa: E402
 from engine.semantics import hand_rises, query_rule  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
+
+#: nearest clips per held-apart window query: the service's default (``SessionSettings.top``)
+TOP = 5
 
 
 def windows(clip, seconds: float = 2.0):
@@ -113,14 +118,17 @@ def main() -> None:
         lib = train(base, TrainSettings(pairs=2000, uniform_mix=0.5))
         picked = random.Random(args.seed).sample(rows_of(query_group), args.queries)
         ok = ok_vote = unknown = n = 0
+        right, confidence = [], []
         for r in picked:
             clip = load_clip(DATA / r["path"])
             for seqs, rule, rises in windows(clip):
-                result = query(lib, seqs, top=3, mode="cascade", rule=rule, hand_rises=rises)
+                result = query(lib, seqs, top=TOP, mode="cascade", rule=rule, hand_rises=rises)
                 ok += result.label == r["content"]
                 ok_vote += result.stats["knn_label"] == r["content"]
                 unknown += result.label == "unknown"
                 n += 1
+                right.append(result.label == r["content"])
+                confidence.append(result.confidence)
         row = {
             "library": f"session {lib_group}, 2 s segments",
             "queries": f"session {query_group}",
@@ -129,12 +137,13 @@ def main() -> None:
             "accuracy": round(ok / n, 3),
             "accuracy_vote_only": round(ok_vote / n, 3),
             "unknown": round(unknown / n, 3),
+            "calibration": calibration(right, confidence),
         }
         held.append(row)
         print(
             f"held apart: {row['library']} <- windows of {row['queries']}: {n} windows, "
             f"accuracy {row['accuracy']:.3f} (vote only {row['accuracy_vote_only']:.3f}), "
-            f"unknown {row['unknown']:.3f}",
+            f"unknown {row['unknown']:.3f}, ECE {row['calibration']['ece']:.3f}",
             flush=True,
         )
     write_results(args.out, {"rows": rows, "held_apart": held})

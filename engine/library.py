@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.calibration import Calibration
 from engine.clip import ClipFeatures, load_clip
 from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
@@ -88,7 +89,9 @@ class TreeModel:
     """What training learned: τ per joint (distance units), the ID3 tree, weights, rejection.
 
     ``weights`` rank admitted clips by Σ_j w_j · min(D_j, cap); ``reject`` is
-    the ranked distance beyond which a nearest clip says "unknown".
+    the ranked distance beyond which a nearest clip says "unknown"; ``calibration``
+    maps a label's vote share to a probability (:mod:`engine.calibration`; None in
+    libraries built before it, whose confidence is the vote share).
     """
 
     taus: tuple[float, ...]
@@ -96,15 +99,19 @@ class TreeModel:
     weights: tuple[float, ...]
     reject: float
     pairs: int
+    calibration: Calibration | None = None
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "taus": dict(zip(MODEL_JOINTS, self.taus, strict=True)),
             "tree": self.tree,
             "weights": dict(zip(MODEL_JOINTS, self.weights, strict=True)),
             "reject": self.reject,
             "pairs": self.pairs,
         }
+        if self.calibration is not None:
+            out["calibration"] = self.calibration.to_dict()
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> TreeModel:
@@ -116,6 +123,9 @@ class TreeModel:
             weights=tuple(float(data["weights"][j]) for j in MODEL_JOINTS),
             reject=float(data["reject"]),
             pairs=int(data["pairs"]),
+            calibration=(
+                Calibration.from_dict(data["calibration"]) if data.get("calibration") else None
+            ),
         )
         for name in ("taus", "weights"):
             if not all(math.isfinite(v) and v >= 0 for v in getattr(model, name)):

@@ -350,6 +350,7 @@ def query(
     reject = library.model.reject if library.model else None
     label, confidence = knn_label(matches, reject)
     cells = dist.cells
+    kind = "vote"
     if rule is not None:
         stats["knn_label"] = label
         stats["rule"] = rule
@@ -376,12 +377,18 @@ def query(
             matches_and_ruled = matches + ruled
         else:
             matches_and_ruled = matches
+        voted = label
         label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
+        kind = "vote" if rule not in ACTIVITIES else "agreed" if label == voted else "overruled"
         need = NEEDS.get(library.rule_labels.get(label))
         risen = need is not None and need[0] is RAISES and max(rises) >= HAND_RISE
         if need and rule not in need[0] and not risen and not dist.shows(need[1], need[2]):
             stats["lacks"] = need[3]  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
+    stats["confidence"] = {"kind": kind, "vote_share": confidence}
+    calibration = library.model.calibration if library.model else None
+    if calibration is not None and label != UNKNOWN:
+        confidence = calibration.probability(kind, confidence)
     stats.update(
         {
             "dtw_cells": cells,

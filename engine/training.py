@@ -7,8 +7,10 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from engine.calibration import Calibration
 from engine.dtw import dtw_batch
 from engine.library import Library, TreeModel
+from engine.retrieval import default_mode, query
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 from engine.tree import classify, gain, id3, joint_weights, learn_thresholds, simplify
 
@@ -53,7 +55,12 @@ class TrainSettings:
             0.75 and 0.74), where before the root's heading was averaged it
             lifted them from 0.49 to 0.66 and from 0.66 to 0.75.
             ``library build --segment`` uses 0.5.
-        seed: random seed of the pair sampling.
+        calibration_queries: library clips queried (against the library without their
+            source file's clips) to fit the map from vote share to probability
+            (:mod:`engine.calibration`); 0 keeps the vote share as the confidence.
+        calibration_folds: the library's source files are split into this many folds,
+            each queried against the others.
+        seed: random seed of the pair sampling and of the calibration's folds.
     """
 
     pairs: int = 4000
@@ -63,6 +70,8 @@ class TrainSettings:
     same_recall: float | None = 0.95
     weight_mix: float = 0.3
     uniform_mix: float = 0.0
+    calibration_queries: int = 600
+    calibration_folds: int = 5
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -78,6 +87,8 @@ class TrainSettings:
             raise ValueError(f"same_recall must be in (0, 1] or None, got {self.same_recall}")
         if not 0 < self.reject_quantile <= 1:
             raise ValueError(f"reject_quantile must be in (0, 1], got {self.reject_quantile}")
+        if self.calibration_queries < 0 or self.calibration_folds < 2:
+            raise ValueError("calibration_queries must be >= 0 and calibration_folds >= 2")
 
 
 def sample_pairs(
@@ -199,9 +210,42 @@ def train(library: Library, settings: TrainSettings | None = None) -> Library:
     d = pair_distances(library, pairs)
     same = np.array([labels[a] == labels[b] for a, b in pairs])
     out = library.with_model(fit(d, same, library, settings))
+    if settings.calibration_queries:
+        model = replace(out.model, calibration=calibrate(out, settings, rng))
+        out = out.with_model(model)
     if library.build is None:
         return out
     return replace(out, build={**library.build, "train": asdict(settings)})  # for `library add`
+
+
+def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generator) -> Calibration:
+    """The map from vote share to probability, fitted on library clips each queried as
+    a query is (cascade, top 5, the clip's rule label) against the library without the
+    clips of its source file's fold: right where the label is the clip's own."""
+    sources = sorted({c.source for c in library.clips})
+    fold_of = dict(
+        zip(sources, rng.permutation(len(sources)) % settings.calibration_folds, strict=True)
+    )
+    folds = np.array([fold_of[c.source] for c in library.clips])
+    picked = rng.permutation(len(library))[: settings.calibration_queries]
+    kinds, raw, right = [], [], []
+    for f in range(settings.calibration_folds):
+        asked = [int(k) for k in picked if folds[k] == f]
+        rest = np.flatnonzero(folds != f)
+        if not asked or len(rest) == 0:
+            continue
+        others = library.subset(rest).with_model(library.model)
+        mode = default_mode(others)
+        for k in asked:
+            seqs = [library.sequence(j, k) for j in range(N_MODEL)]
+            clip = library.clips[k]
+            got = query(others, seqs, mode=mode, rule=clip.rule or None)
+            if got.label == "unknown":
+                continue  # keeps confidence 0
+            kinds.append(got.stats.get("confidence", {}).get("kind", "vote"))
+            raw.append(got.confidence)
+            right.append(got.label == clip.label)
+    return Calibration.fit(kinds, raw, right)
 
 
 def learning_curve(

@@ -356,6 +356,13 @@ def format_info(doc: dict) -> str:
     lines.append("  τ and weight per joint: " + ", ".join(
         f"{j} {m['taus'][j]:.2f}/{m['weights'][j]:.2f}" for j in MODEL_JOINTS if m["weights"][j] > 0
     ))  # fmt: skip
+    cal = m.get("calibration")
+    lines.append(
+        f"  confidence: calibrated on {cal['queries']} of its clips queried without their "
+        f"source file's fold ({cal['accuracy']:.0%} right)"
+        if cal
+        else "  confidence: the vote share (built before calibration: rebuild it to calibrate)"
+    )
     lines.append(format_tree(m["tree"], "  "))
     return "\n".join(lines)
 

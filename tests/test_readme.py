@@ -341,7 +341,35 @@ def test_readme_held_apart_windows_are_the_committed_run():
         f"windows of session B, {b_lib['accuracy']:.3f} ({b_lib['accuracy_vote_only']:.3f}) of "
         f"{b_lib['windows']} windows of session A"
     ) in text
+    assert f"error {a_lib['calibration']['ece']:.3f} and {b_lib['calibration']['ece']:.3f}" in text
     assert a_lib["unknown"] == b_lib["unknown"] == 0.0  # "none `unknown`"
+
+
+def test_readme_flight_figures_are_the_committed_run():
+    report, text = committed("gait_flight.json")
+    rows = {r["clips"]: r for r in report["rows"]}
+    runs = [
+        rows[f"dataset-2 {s} run"]["flight"][1]
+        for s in ("active", "exhausted", "masculine", "normal")
+    ]
+    assert (
+        f"frames in flight {rows['dataset-2 elderly run']['flight'][2]:.3f} at the 90th percentile "
+        f"of their clips, the other dataset-2 groups' runs {min(runs):.3f}–{max(runs):.3f} at the "
+        f"median, walks {rows['dataset-2 normal walk']['flight'][1]:.3f}–"
+        f"{rows['dataset-2 active walk']['flight'][1]:.3f}"
+    ) in text
+    assert f"no ground, {rows['CMU walk']['flight'][1]:.3f})" in text
+
+
+def test_readme_calibration_figures_are_the_committed_run():
+    report, text = committed("eval_generalization.json")
+    ece = report["ece_as_captured"]
+    a, b, one = (ece[f"{g} / as captured"] for g in ("dataset-2 active, elderly, exhausted",
+                 "dataset-2 masculine, normal", "dataset-1 performers"))  # fmt: skip
+    assert f"as captured ({a:.3f} and {b:.3f}, the ECE column" in text
+    assert f"missed by dataset-1's performers ({one:.3f}:" in text
+    worst = max(c["calibration"]["ece"] for c in report["cells"].values() if "calibration" in c)
+    assert f"(up to {worst:.3f} at tempo ×1.4)" in text
 
 
 def test_readme_open_set_figures_are_the_committed_run():

@@ -331,8 +331,13 @@ def test_the_rules_search_the_clips_of_their_activity_when_no_match_is_one(small
         both = votes_of(near + [{"label": m.label, "distance": m.distance} for m in plain.matches])
         best = max((v, lab) for lab, v in both.items() if lab in allowed)
         assert ruled.label == best[1]
-        assert ruled.confidence == pytest.approx(best[0] / sum(both.values()))
-        assert ruled.confidence < 0.5  # the runs were much nearer
+        share = ruled.stats["confidence"]
+        assert share["kind"] == "overruled"
+        assert share["vote_share"] == pytest.approx(best[0] / sum(both.values()))
+        assert ruled.confidence == lib.model.calibration.probability(
+            "overruled", share["vote_share"]
+        )
+        assert share["vote_share"] < 0.5  # the runs were much nearer
         assert ruled.stats["dtw_cells"] > plain.stats["dtw_cells"]
     # where a match is of the rules' activity, no second search
     assert "rule_matches" not in query(lib, seqs, top=3, rule="run").stats
