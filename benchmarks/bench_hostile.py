@@ -247,7 +247,7 @@ def good_row(stats: str) -> dict:
 def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
     listener = Listener()
     listener.start()
-    cmd = [sys.executable, "-m", "replay.cli", "serve", "--library", str(demo_library_path()),
+    cmd = [sys.executable, "-m", "mocaprec", "serve", "--library", str(demo_library_path()),
            "--osc-in", "127.0.0.1:0", "--osc-out", f"127.0.0.1:{listener.port}",
            "--mqtt", f"mqtt://127.0.0.1:{broker}", "--quiet", "--stats", "1"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -314,7 +314,7 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
 
 
 def markdown_table(doc: dict) -> str:
-    """The README's table of a run (a README test renders it from the committed JSON)."""
+    """The docs' table of a run (the docs hook renders it from the committed JSON)."""
     lines = [
         "| attack | labels (vs clean) | matches (vs clean) | good frames taken | RSS MB before → after | SIGTERM s |",
         "| --- | --- | --- | --- | --- | --- |",

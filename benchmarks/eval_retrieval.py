@@ -291,7 +291,7 @@ def timing_table(args, rng) -> dict:
 
 #: dataset-1 contents that are a dataset-2 content under another name: walk-left and
 #: walk-right are walks facing 45-81 degrees left or right of the same style's walk in the
-#: room, forward in the body frame (README, "Commands": `mocaprec eval`)
+#: room, forward in the body frame (docs/commands.md: `mocaprec eval`)
 OTHER_PERFORMERS = {"walk": "walk", "walk-left": "walk", "walk-right": "walk", "run": "run",
                     "dash": "run"}  # fmt: skip
 #: the capture jitters put on the other performers' clips, leg lengths (each coordinate of

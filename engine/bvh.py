@@ -24,70 +24,16 @@ import gzip
 import io
 import logging
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from engine.errors import BvhError
+from engine.hierarchy import CHANNEL_KINDS, Hierarchy
+from engine.kinematics import forward_kinematics
 
 log = logging.getLogger("mocaprec.bvh")
-
-#: Channel names, lower-cased, mapped to (kind, axis): kind 0 = position, 1 = rotation.
-CHANNEL_KINDS = {
-    "xposition": (0, 0),
-    "yposition": (0, 1),
-    "zposition": (0, 2),
-    "xrotation": (1, 0),
-    "yrotation": (1, 1),
-    "zrotation": (1, 2),
-}
-
-
-@dataclass(frozen=True, eq=False)
-class Hierarchy:
-    """A parsed BVH skeleton, nodes in file order (end sites included).
-
-    ``names[i]`` is the node name (end sites are called ``<parent>_end``),
-    ``parents[i]`` the parent index (-1 for a root), ``offsets[i]`` the OFFSET
-    in the file's units, ``channels[i]`` the node's channel names as written,
-    ``channel_start[i]`` the index of its first channel in a motion row, and
-    ``is_end_site[i]`` marks End Site nodes.
-    """
-
-    names: tuple[str, ...]
-    parents: np.ndarray
-    offsets: np.ndarray
-    channels: tuple[tuple[str, ...], ...]
-    channel_start: np.ndarray
-    is_end_site: np.ndarray
-    text: str = field(repr=False, default="")
-
-    @property
-    def n_channels(self) -> int:
-        """Values in one motion row."""
-        return int(sum(len(c) for c in self.channels))
-
-    @property
-    def joint_indices(self) -> np.ndarray:
-        """Node indices of the joints (end sites excluded), in file order."""
-        return np.flatnonzero(~self.is_end_site)
-
-    @property
-    def joint_names(self) -> list[str]:
-        """Joint names in file order, end sites excluded."""
-        return [self.names[i] for i in self.joint_indices]
-
-    def joint_parents(self) -> np.ndarray:
-        """Parent of each joint as an index into :attr:`joint_names` (-1 for roots)."""
-        node_to_joint = np.full(len(self.names), -1, dtype=np.int64)
-        node_to_joint[self.joint_indices] = np.arange(len(self.joint_indices))
-        parents = self.parents[self.joint_indices]
-        return np.where(parents >= 0, node_to_joint[np.maximum(parents, 0)], -1)
-
-    def joint_offsets(self) -> np.ndarray:
-        """OFFSET of each joint (end sites excluded), ``(n_joints, 3)``."""
-        return self.offsets[self.joint_indices]
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,8 +73,6 @@ class Motion:
 
     def end_site_positions(self) -> np.ndarray:
         """World positions of every node, end sites included, ``(n_frames, n_nodes, 3)``."""
-        from engine.kinematics import forward_kinematics
-
         return forward_kinematics(self.hierarchy, self.channels, end_sites=True)
 
 
@@ -434,8 +378,6 @@ def _header_value(lines: list[bytes], index: int, source: str, label: str) -> tu
 
 def parse_bvh(data: bytes | str, source: str = "<bvh>") -> Motion:
     """Parse a whole BVH text into a :class:`Motion` (world positions included)."""
-    from engine.kinematics import forward_kinematics
-
     data = _as_bytes(data)
     hierarchy, motion_line = _cached_hierarchy(data, source)
     lines = data.split(b"\n")

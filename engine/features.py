@@ -135,7 +135,7 @@ class PartitionScheme:
             whose hip directions are averaged into the heading there: camera-based
             capture jitters, and with single frames 2 or 4 cm of jitter on every
             joint made most straight walks of other performers turning ones
-            (``benchmarks/eval_retrieval.py``, other performers; README). Half a
+            (``benchmarks/eval_retrieval.py``, other performers; docs/results.md). Half a
             stride: shorter spans held less jitter, longer ones notice a turn
             later. 0 takes single frames (libraries written before this setting
             existed were built so).
@@ -144,7 +144,7 @@ class PartitionScheme:
             default) or ``"hips"`` alone (libraries written before this
             setting existed were built so). With 4 cm of jitter on every joint
             the hips alone read straight walks of other performers as turning
-            ones (``benchmarks/eval_retrieval.py``, other performers; README).
+            ones (``benchmarks/eval_retrieval.py``, other performers; docs/results.md).
             The front and left bits of the other joints keep the hips' frame.
         root_forward_speed: body units per second; root front bit threshold.
         root_turn_rate: radians per second of heading change; root left bit
@@ -547,3 +547,8 @@ def code_bits(code: int) -> dict[str, int]:
         "high": (code >> 1) & 1,
         "far": code & 1,
     }
+
+
+def code_letters(code: int) -> str:
+    """A space code as four letters: F(ront) L(eft) H(igh) X (far), '.' where the bit is 0."""
+    return "".join(ch if code & bit else "." for ch, bit in zip("FLHX", (8, 4, 2, 1), strict=True))

@@ -38,7 +38,7 @@ as OpenPose and YOLO pose write a point they did not find (no estimator's
 between two points, not one): every model joint
 made from it is NaN, which a live session holds for up to a second
 (``SessionSettings.hold``). Monocular depth jitters; the features are built
-for jitter of a few centimetres on every joint (README, "Retrieval results").
+for jitter of a few centimetres on every joint (docs/results.md).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ import weakref
 import numpy as np
 
 from engine._numba import kernel
-from engine.bvh import CHANNEL_KINDS, Hierarchy
+from engine.hierarchy import CHANNEL_KINDS, Hierarchy
 
 
 @kernel

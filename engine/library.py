@@ -577,3 +577,40 @@ def load_library(path: str | Path) -> Library:
     except RecursionError:
         raise LibraryError(f"{path}: corrupt library: its tree is nested too deeply") from None
     return Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build)
+
+
+# --- diagnostics: what a library's user should know of it ---------------------------------
+
+
+def heading_hint(scheme: PartitionScheme | dict) -> str | None:
+    """A note when a library's scheme takes an older heading: single frames (built before
+    ``root_turn_smooth``, or with it 0) or the hips alone (built before ``root_heading``):
+    its codes, and so the live codes, are so."""
+    if isinstance(scheme, PartitionScheme):
+        scheme = scheme.to_dict()
+    if not scheme.get("root_turn_smooth"):
+        return (
+            "built with single-frame headings, so its codes and a query's are too (a jittery "
+            "capture reads as turning); rebuild it to average them"
+        )
+    if scheme.get("root_heading", "hips") == "hips":
+        return (
+            "built with headings from the hips alone, so its codes and a query's are too (a "
+            "jittery capture turns more); rebuild it to take the shoulders too"
+        )
+    return None
+
+
+def window_hint(library: Library, window: float) -> str | None:
+    """A note when the library's clips are too long for the live windows to match: the
+    DTW's steps let a sequence span at most about twice its own length of the other."""
+    seconds = sorted(c.frames / c.fps for c in library.clips)
+    median = seconds[len(seconds) // 2]
+    if median <= 2 * window:
+        return None
+    return (
+        f"its clips last {median:.1f} s (median), more than twice the {window:g} s windows, "
+        f"which seldom match them (a sequence spans at most about twice its own length of "
+        f"the other); for queries of such windows (serve, query --windows) build it of "
+        f"windows: mocaprec library build ... --segment {window:g}"
+    )

@@ -42,7 +42,7 @@ library of raises, waves and forward gaits has nothing for, is otherwise
 named as its nearest raise or walk. The rules measure speed, cadence, turns
 and which hands are up the same way for every performer, where the nearest
 clips of another performer may be walks of a brisk walker, a turn the other
-way or one hand where there were two (README's results: with and without the
+way or one hand where there were two (docs/results.md: with and without the
 rules, across the two capture sessions of the Bandai clips).
 """
 

@@ -43,7 +43,7 @@ class TrainSettings:
             gains of the tree's splits (DESIGN). A tree learned on one capture
             session tests few joints, and ranking by those alone matched runs to
             waves across sessions; a 0.3 share of every joint's own gain raised
-            cross-session accuracy (see the README's results).
+            cross-session accuracy (see the docs' results).
         uniform_mix: share of the ranking weights spread evenly over the 16
             joints, after ``weight_mix``. Gains favour the feet so strongly
             that hands get little weight (``mocaprec library info`` shows

@@ -1,5 +1,4 @@
-"""BVH files played as live streams over the wire, and the ``mocaprec`` command line.
+"""BVH files played as live streams over the wire (OSC, MQTT), and the demo.
 
-The top of the import graph (``replay -> stream -> engine``): the command
-line lives here because it drives all three layers.
+Imports ``stream`` and ``engine``; the command line above it is :mod:`mocaprec.cli`.
 """

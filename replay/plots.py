@@ -6,6 +6,7 @@ from pathlib import Path
 
 from engine.clip import ClipFeatures
 from engine.errors import MocapError
+from engine.features import code_letters
 from engine.skeleton import MODEL_JOINTS
 
 
@@ -37,7 +38,6 @@ def plot_keyspaces(clip: ClipFeatures, out: str | Path) -> Path:
     Thin black ticks above a row mark space noise (absorbed runs).
     """
     plt = _pyplot()
-    from replay.cli import code_letters
 
     fps = clip.body.fps
     cmap = plt.get_cmap("tab20")
@@ -245,7 +245,7 @@ def plot_windows(docs: list[dict], rules: list[tuple[float, str, float]], second
                  out: str | Path) -> Path:  # fmt: skip
     """What was said when over one file: the semantic rules' label changes (``rules``:
     ``(s, label, confidence)``, :func:`engine.semantics.label_timeline`) and each window's
-    label (:func:`replay.cli_retrieval.query_documents`) from its end to the next window's,
+    label (:func:`mocaprec.cli.query.query_documents`) from its end to the next window's,
     as the live service publishes them. ``seconds``: the file's length."""
     windows = [(d["window"][1], d["label"], d["confidence"]) for d in docs]
     title = f"{docs[0]['query']}: labels over time ({docs[0]['mode']})"

@@ -2,7 +2,7 @@
 
 Everything that goes over a socket is built and read here: the service's
 transports, the listener and the replayer all call these functions, so a
-sender and the receiver cannot disagree. The README's "Wire format" section
+sender and the receiver cannot disagree. The docs' wire format page (docs/wire-format.md)
 documents the same layout for independent clients.
 
 The addresses and topics below have the default prefixes ``mocap/v1`` (in) and

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from engine import MODEL_JOINTS, load_clip
-from replay.cli import main
+from mocaprec.cli import main
 
 from conftest import DATA
 
@@ -129,7 +129,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
     """``mocaprec query ... --json | head -1``: the pipe's reader closes before the output is
     written; the command stops without a traceback."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "replay.cli", "query", "sample:demo", "sample:walk",
+        [sys.executable, "-m", "mocaprec", "query", "sample:demo", "sample:walk",
          "--windows", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
     )  # fmt: skip
@@ -137,3 +137,26 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 1
     assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
+
+
+def test_version_is_the_package_s(capsys):
+    import mocaprec
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == f"mocaprec {mocaprec.__version__}"
+    out = subprocess.run([sys.executable, "-m", "mocaprec", "--version"], capture_output=True,
+                         text=True, check=True).stdout  # fmt: skip
+    assert out.strip() == f"mocaprec {mocaprec.__version__}"
+
+
+def test_the_facade_names_what_it_exports_and_its_example_runs():
+    import doctest
+
+    import mocaprec
+
+    missing = [name for name in mocaprec.__all__ if not hasattr(mocaprec, name)]
+    assert not missing
+    result = doctest.testmod(mocaprec)
+    assert result.attempted >= 4 and result.failed == 0

@@ -13,8 +13,8 @@ from engine.library import clip_sequences, window_ranges
 from engine.retrieval import query
 from engine.scores import confusion, precision_recall
 from engine.semantics import LABELS, query_rule
-from replay.cli import main
-from replay.cli_eval import SHOWN_WRONG
+from mocaprec.cli import main
+from mocaprec.cli.evaluate import SHOWN_WRONG
 
 from conftest import DATA, manifest, small_rows
 

@@ -12,7 +12,7 @@ from engine.clip import load_clip
 from engine.features import PartitionScheme
 from engine.library import load_library, save_library, window_ranges
 from engine.samples import sample_path
-from replay.cli import main
+from mocaprec.cli import main
 from replay.demo import demo_library_path
 
 from conftest import DATA, small_rows
@@ -285,7 +285,7 @@ def test_retrieval_errors_are_one_line(capsys, args, words):
 
 
 def test_the_text_output_names_the_nearest_clips_of_the_rules_activity():
-    from replay.cli_retrieval import format_query
+    from mocaprec.cli.query import format_query
 
     doc = {
         "query": "q.bvh", "label": "raise-up-left-hand", "confidence": 0.1, "knn_label": "run",
@@ -301,7 +301,7 @@ def test_the_text_output_names_the_nearest_clips_of_the_rules_activity():
 
 
 def test_the_text_output_says_what_the_query_lacked():
-    from replay.cli_retrieval import format_query
+    from mocaprec.cli.query import format_query
 
     doc = {
         "query": "bow.bvh", "label": "unknown", "confidence": 0.0, "knn_label": "raise-up-both-hands",
@@ -315,7 +315,7 @@ def test_the_text_output_says_what_the_query_lacked():
 
 
 def test_the_text_output_says_what_the_cascade_skipped_admitted_and_ranked():
-    from replay.cli_retrieval import format_query
+    from mocaprec.cli.query import format_query
 
     stats = {"candidates": 9, "joint_distances": 30, "dtw_cells": 1200, "seconds": 0.001,
              "skipped_at_level": {"2": 5}, "admitted": 4, "ranked": 3, "ranking_dtws": 7}  # fmt: skip
@@ -346,8 +346,8 @@ async def test_the_recognizer_takes_the_same_default_mode(small_library):
     else exact; a mode asked for is kept (and the cascade without a tree refused)."""
     from engine.library import build_library
     from engine.samples import sample_path
-    from replay.cli import build_parser
-    from replay.cli_stream import session_settings
+    from mocaprec.cli import build_parser
+    from mocaprec.cli.live import session_settings
     from stream.recognizer import Recognizer
     from stream.session import SessionSettings
 
@@ -400,8 +400,10 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
 
 
 def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(small_library):
-    from engine.library import load_library
-    from replay.cli_retrieval import window_hint  # what serve says too
+    from engine.library import (
+        load_library,
+        window_hint,  # what serve says too
+    )
     from replay.demo import demo_library_path
 
     _, whole = small_library  # whole Bandai clips, several seconds each
@@ -440,7 +442,7 @@ def test_info_says_when_a_library_was_built_with_single_frame_headings(capsys, t
     save_library(replace(lib, scheme=PartitionScheme(root_turn_smooth=0.0)), old)
     code, out, _ = run(capsys, "library", "info", old)
     assert code == 0 and "built with single-frame headings" in out
-    from replay.cli_retrieval import heading_hint  # what serve says of it too
+    from engine.library import heading_hint  # what serve says of it too
 
     assert "rebuild it" in heading_hint(load_library(old).scheme)
     assert heading_hint(lib.scheme) is None

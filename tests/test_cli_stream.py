@@ -11,13 +11,13 @@ import time
 
 import pytest
 
-from replay.cli import main
-from replay.cli_stream import format_stats
+from mocaprec.cli import main
+from mocaprec.cli.live import format_stats
 from replay.demo import run_demo
 
 from conftest import free_port
 
-MOCAPREC = [sys.executable, "-m", "replay.cli"]
+MOCAPREC = [sys.executable, "-m", "mocaprec"]
 
 
 def start(*args: str) -> subprocess.Popen:
@@ -156,16 +156,16 @@ def test_the_stats_table_shows_held_and_dropped_frames():
 
 
 def test_serve_takes_how_long_a_lost_joint_is_held():
-    from replay.cli import build_parser
-    from replay.cli_stream import session_settings
+    from mocaprec.cli import build_parser
+    from mocaprec.cli.live import session_settings
 
     assert session_settings(build_parser().parse_args(["serve"])).hold == 1.0
     assert session_settings(build_parser().parse_args(["serve", "--hold", "0.25"])).hold == 0.25
 
 
 def test_serve_reads_frames_as_sent_only_when_told():
-    from replay.cli import build_parser
-    from replay.cli_stream import session_settings
+    from mocaprec.cli import build_parser
+    from mocaprec.cli.live import session_settings
 
     def settings(*argv):
         return session_settings(build_parser().parse_args(["serve", *argv]))

@@ -605,7 +605,7 @@ async def test_performer_states_are_published_again_after_a_broker_restart(
 
 
 async def test_a_lost_performer_keeps_its_totals_and_old_ones_share_a_line(walk):
-    from replay.cli_stream import LOST_ROWS, format_stats
+    from mocaprec.cli.live import LOST_ROWS, format_stats
     from stream.recognizer import Recognizer
 
     async with Recognizer(None, SessionSettings(timeout=0.3)) as rec:
@@ -753,7 +753,7 @@ def run_cli(
     import os
 
     return subprocess.run(
-        [sys.executable, "-m", "replay.cli", *args],
+        [sys.executable, "-m", "mocaprec", *args],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -919,7 +919,7 @@ def test_a_huge_row_or_line_is_refused_without_reading_it_whole(tmp_path):
     line.write_text("HIERARCHY ROOT " + "x " * 25_000_000)
     for path, what in ((row, "a motion row of"), (line, "a line of")):
         script = (
-            "import resource, sys; from replay.cli import main; code = main(['label', sys.argv[1]]);"
+            "import resource, sys; from mocaprec.cli import main; code = main(['label', sys.argv[1]]);"
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr);"
             "sys.exit(code)"
         )

@@ -39,7 +39,7 @@ from engine.skeleton import (
     leg_length_from_positions,
     map_skeleton,
 )
-from replay.cli import main
+from mocaprec.cli import main
 from stream.session import Session, SessionSettings
 
 from conftest import DATA

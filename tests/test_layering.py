@@ -1,4 +1,4 @@
-"""Imports run one way: replay -> stream -> engine."""
+"""Imports run one way: mocaprec -> replay -> stream -> engine."""
 
 from __future__ import annotations
 
@@ -6,7 +6,12 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FORBIDDEN = {"engine": {"stream", "replay"}, "stream": {"replay"}, "replay": set()}
+FORBIDDEN = {
+    "engine": {"stream", "replay", "mocaprec"},
+    "stream": {"replay", "mocaprec"},
+    "replay": {"mocaprec"},
+    "mocaprec": set(),
+}
 
 
 def imported_packages(path: Path) -> set[str]:

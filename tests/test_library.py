@@ -335,7 +335,7 @@ def test_the_shipped_demo_library_is_what_its_command_builds(
     from pathlib import Path
 
     from engine.samples import library_path
-    from replay.cli import main
+    from mocaprec.cli import main
 
     root = Path(__file__).resolve().parents[1]
     if DATA.resolve() != (root.parent / "shared" / "data" / "bandai-namco").resolve():

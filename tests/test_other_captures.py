@@ -34,7 +34,7 @@ from engine.root_motion import (
 )
 from engine.semantics import clip_label
 from engine.skeleton import KNEE_BENT, MODEL_INDEX, knee_bends, knees_bend_backwards
-from replay.cli import main
+from mocaprec.cli import main
 
 import naive
 from conftest import DATA, manifest

@@ -15,7 +15,7 @@ from pythonosc.osc_bundle import OscBundle
 from engine.bvh import load_bvh
 from engine.clip import load_clip
 from engine.samples import sample_path
-from replay.cli import main
+from mocaprec.cli import main
 from replay.player import (
     MqttSink,
     OscSink,

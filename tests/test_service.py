@@ -25,7 +25,7 @@ from engine.keyspaces import keyspaces
 from engine.library import load_library, window_ranges
 from engine.samples import sample_path
 from engine.skeleton import MODEL_JOINTS
-from replay.cli import main
+from mocaprec.cli import main
 from replay.demo import demo_library_path
 from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
 from stream import wire
@@ -690,7 +690,7 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
 async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     """With keyspaces on, each joint's keyspaces of the replayed clip arrive over both
     transports, and they are the offline keyspaces; listen's OSC reader reads them."""
-    from replay.cli_stream import format_document, osc_documents
+    from mocaprec.cli.live import format_document, osc_documents
 
     got: list = []
     ready = asyncio.Event()
@@ -731,7 +731,7 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     bad = wire.osc_message("/recog/v1/ks/keyspace", "sfdi", "l_foot", 9.0, 1.5, 45)
     with pytest.raises(wire.WireError, match="expected ,sidi, got str, float, float, int"):
         osc_documents(bad)  # listen says so in one line and reads on
-    from replay.cli_stream import event_document, format_event
+    from mocaprec.cli.live import event_document, format_event
     from stream.session import KeyspaceChange
 
     change = KeyspaceChange("ks", 1.6, "l_foot", 9, 1.5, 45)

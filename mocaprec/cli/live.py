@@ -23,11 +23,11 @@ import sys
 
 import aiomqtt
 
-from engine.library import load_library
+from engine.features import code_letters
+from engine.library import heading_hint, load_library, window_hint
 from engine.retrieval import default_mode
 from engine.samples import resolve
-from replay.cli import broker_address, code_letters, json_line, mqtt_options, top_option
-from replay.cli_retrieval import heading_hint, window_hint
+from mocaprec.cli.options import broker_address, json_line, mqtt_options, top_option
 from stream import wire
 from stream.mqtt import check_broker, client
 from stream.osc import parse_address

@@ -42,15 +42,10 @@ from engine.retrieval import MODES, UNKNOWN, default_mode
 from engine.samples import resolve
 from engine.scores import confusion, precision_recall
 from engine.shifts import SHIFTS, shifted_label
-from replay.cli import as_captured, json_line, top_option
-from replay.cli_retrieval import (
-    WINDOW_HOP,
-    label_options,
-    labelled_files,
-    query_documents,
-    window_hop,
-    window_options,
-)
+from mocaprec.cli.library import label_options, labelled_files
+from mocaprec.cli.options import as_captured, json_line, top_option
+from mocaprec.cli.query import WINDOW_HOP, query_documents, window_hop, window_options
+from replay.plots import plot_eval
 
 
 def relabelling(pairs: list[str] | None) -> dict[str, str]:
@@ -311,8 +306,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     )
     print(json_line(doc) if args.json else format_eval(doc))
     if args.plot:
-        from replay.plots import plot_eval
-
         plot_eval(doc, args.plot)
         if not args.json:
             print(f"scores drawn in {args.plot}")

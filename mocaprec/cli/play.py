@@ -13,7 +13,8 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
-from replay.cli import as_captured, broker_address, mqtt_options
+from mocaprec.cli.options import as_captured, broker_address, mqtt_options
+from replay.demo import main_demo
 from replay.player import (
     FORMS,
     OSC_ONLY,
@@ -114,7 +115,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from replay.demo import main_demo
 
     return main_demo(args.speed)
 

@@ -1,11 +1,7 @@
-"""The ``mocaprec`` command line.
-
-Thin by design: ``main(argv)`` parses, calls library functions and prints;
-``format_*`` functions build the text and the ``--json`` documents, so tests
-call ``main([...])`` and read its JSON.
+"""``mocaprec inspect``, ``features``, ``keypoints`` and ``samples``: one clip, or the shipped ones.
 
 JSON schemas (stable; keys may be added, never renamed or removed; those of the other
-commands at the top of ``cli_retrieval``, ``cli_eval`` and ``cli_stream``). Every ``--json``
+commands at the top of their modules). Every ``--json``
 line is standard JSON (:func:`json_line`): a number that is ∞ or NaN, such as the D of a
 joint with no alignment within the boundary threshold, is ``null``.
 
@@ -34,96 +30,16 @@ joint with no alignment within the boundary threshold, is ``null``.
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import os
-import sys
-from collections.abc import Sequence
 
 from engine.bvh import load_bvh
 from engine.clip import ClipFeatures, clip_features
-from engine.errors import MocapError
-from engine.features import PartitionScheme
+from engine.features import PartitionScheme, code_letters
 from engine.keypoints import LAYOUTS, keypoints_file_to_bvh
 from engine.samples import resolve, sample_names, sample_path
 from engine.skeleton import MODEL_JOINTS
+from mocaprec.cli.options import FILE_HELP, as_captured, json_line
+from replay.plots import plot_keyspaces
 from stream.session import SessionSettings
-
-FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
-
-
-def json_line(doc) -> str:
-    """``doc`` as one line of standard JSON, ∞ and NaN as null: Python's ``Infinity``
-    is not JSON, and JavaScript's, Go's and Rust's readers refuse it."""
-    return json.dumps(_finite(doc), allow_nan=False)
-
-
-def _finite(value):
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
-def as_captured(p: argparse.ArgumentParser) -> None:
-    """The ``--as-captured`` option of the commands that read a file."""
-    p.add_argument(
-        "--as-captured",
-        action="store_true",
-        help="read the frames as they are: sides not exchanged for knees bending backwards, "
-        "no root motion for a capture in place",
-    )
-
-
-def mqtt_options(p: argparse.ArgumentParser) -> None:
-    """How to reach a broker that asks for TLS or a login (``--mqtt URL`` is the command's)."""
-    g = p.add_argument_group(
-        "MQTT login and TLS",
-        "mqtts://HOST[:8883] for TLS; a username and password from the URL "
-        "(mqtt://USER:PASSWORD@HOST), or from $MOCAPREC_MQTT_USERNAME and "
-        "$MOCAPREC_MQTT_PASSWORD, or --mqtt-password-file; never printed",
-    )
-    g.add_argument(
-        "--mqtt-ca", metavar="FILE", help="CA certificates to trust (default: the system's)"
-    )
-    g.add_argument("--mqtt-cert", metavar="FILE", help="client certificate (PEM)")
-    g.add_argument("--mqtt-key", metavar="FILE", help="client certificate's key (PEM)")
-    g.add_argument("--mqtt-password-file", metavar="FILE", help="the password, on the first line")
-    g.add_argument("--mqtt-version", type=int, choices=(4, 5), default=4,
-                   help="MQTT protocol: 4 (3.1.1, the default) or 5")  # fmt: skip
-
-
-def broker_address(args: argparse.Namespace):
-    """The :class:`stream.mqtt.BrokerAddress` of ``--mqtt`` and :func:`mqtt_options`."""
-    from stream.mqtt import BrokerAddress
-
-    return BrokerAddress.parse(
-        args.mqtt,
-        ca=args.mqtt_ca,
-        cert=args.mqtt_cert,
-        key=args.mqtt_key,
-        password_file=args.mqtt_password_file,
-        version=args.mqtt_version,
-    )
-
-
-def top_option(p: argparse.ArgumentParser) -> None:
-    """``--top K``, the nearest clips per query: checked as it is read (a whole number >= 1)."""
-    p.add_argument("--top", type=_at_least_one, default=5, metavar="K",
-                   help="nearest clips per query (default 5)")  # fmt: skip
-
-
-def _at_least_one(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
-    return value
 
 
 def _features_of(args: argparse.Namespace) -> ClipFeatures:
@@ -215,11 +131,6 @@ def features_document(clip: ClipFeatures) -> dict:
     }
 
 
-def code_letters(code: int) -> str:
-    """A space code as four letters: F(ront) L(eft) H(igh) X (far), '.' where the bit is 0."""
-    return "".join(ch if code & bit else "." for ch, bit in zip("FLHX", (8, 4, 2, 1), strict=True))
-
-
 def format_features(doc: dict, width: int = 100) -> str:
     """Text form of a features document: one line per joint with its absorbed keyspaces."""
     fps = doc["fps"]
@@ -247,8 +158,6 @@ def _cmd_features(args: argparse.Namespace) -> int:
     clip = _features_of(args)
     doc = features_document(clip)
     if args.plot:
-        from replay.plots import plot_keyspaces
-
         plot_keyspaces(clip, args.plot)
     if args.json:
         print(json_line(doc))
@@ -276,13 +185,8 @@ def _cmd_samples(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="mocaprec",
-        description="Streaming motion recognition with temporal-spatial keyspaces.",
-        fromfile_prefix_chars="@",  # mocaprec @ARGS reads arguments from a file, one per line
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def add_commands(sub) -> None:
+    """inspect, features, keypoints, samples: one clip, or the clips mocaprec ships."""
 
     def clip_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("file", metavar="FILE", help=FILE_HELP)
@@ -338,36 +242,3 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("samples", help="list the clips shipped with mocaprec")
     p.set_defaults(func=_cmd_samples)
-
-    from replay import cli_eval, cli_replay, cli_retrieval, cli_stream
-
-    cli_retrieval.add_commands(sub)
-    cli_eval.add_commands(sub)
-    cli_stream.add_commands(sub)
-    cli_replay.add_commands(sub)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; return the exit status (0 ok, 1 bad input, 2 bad usage)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        status = args.func(args)
-        sys.stdout.flush()  # a reader that went away shows here, not in the exit's flush
-        return status
-    except (MocapError, FileNotFoundError, ValueError, ImportError) as exc:
-        print(f"mocaprec: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
-        print("mocaprec: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        # `mocaprec query ... --json | head -1`: the reader has what it wanted; stop quietly,
-        # with stdout on devnull so that Python's own flush at exit does not raise again
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

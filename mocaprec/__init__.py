@@ -1,0 +1,76 @@
+"""mocaprec: streaming real-time motion recognition with temporal-spatial keyspaces.
+
+The public API in one place; it is built on three packages, imported one way
+(``mocaprec -> replay -> stream -> engine``): :mod:`engine` (pure computation on
+motion: BVH, the 16-joint model, space codes, keyspaces, DTW, the tree, the
+rules), :mod:`stream` (the wire format, OSC and MQTT, per-performer sessions,
+the :class:`Recognizer` and the service) and :mod:`replay` (BVH files played as
+live streams). The command line is :mod:`mocaprec.cli`.
+
+>>> import mocaprec
+>>> lib = mocaprec.load_library(mocaprec.library_path("demo"))
+>>> clip = mocaprec.load_clip(mocaprec.sample_path("run-2"), lib.scheme)
+>>> mocaprec.query(lib, mocaprec.clip_sequences(clip)).label
+'run'
+"""
+
+from engine.bvh import Motion, load_bvh
+from engine.clip import ClipFeatures, clip_features, load_clip
+from engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
+from engine.library import (
+    Library,
+    build_library,
+    clip_sequences,
+    load_library,
+    save_library,
+    window_ranges,
+)
+from engine.retrieval import Match, QueryResult, query
+from engine.samples import library_path, sample_path
+from engine.semantics import hand_rises, label_timeline, query_rule
+from engine.training import TrainSettings, train
+from replay.player import ReplaySettings, replay
+from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from stream.service import Service, ServiceSettings
+from stream.session import SessionSettings
+
+__version__ = "0.2.0"
+
+__all__ = [
+    "BvhError",
+    "ClipFeatures",
+    "LabelEvent",
+    "Library",
+    "LibraryError",
+    "Match",
+    "MatchEvent",
+    "MocapError",
+    "Motion",
+    "QueryResult",
+    "Recognizer",
+    "ReplaySettings",
+    "Service",
+    "ServiceSettings",
+    "SessionSettings",
+    "SkeletonError",
+    "StateEvent",
+    "TrainSettings",
+    "TransportError",
+    "__version__",
+    "build_library",
+    "clip_features",
+    "clip_sequences",
+    "hand_rises",
+    "label_timeline",
+    "library_path",
+    "load_bvh",
+    "load_clip",
+    "load_library",
+    "query",
+    "query_rule",
+    "replay",
+    "sample_path",
+    "save_library",
+    "train",
+    "window_ranges",
+]

@@ -1,0 +1,59 @@
+"""The ``mocaprec`` command line.
+
+Thin by design: ``main(argv)`` parses, calls library functions and prints; each
+command group is a module with its ``add_commands`` (:mod:`~mocaprec.cli.clips`,
+:mod:`~mocaprec.cli.library`, :mod:`~mocaprec.cli.query`,
+:mod:`~mocaprec.cli.evaluate`, :mod:`~mocaprec.cli.live`,
+:mod:`~mocaprec.cli.play`), whose ``format_*`` functions build the text and the
+``--json`` documents, so tests call ``main([...])`` and read its JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+from engine.errors import MocapError
+from mocaprec import __version__
+from mocaprec.cli import clips, evaluate, library, live, play, query
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line's parser (the docs' CLI reference is made from it)."""
+    parser = argparse.ArgumentParser(
+        prog="mocaprec",
+        description="Streaming motion recognition with temporal-spatial keyspaces.",
+        fromfile_prefix_chars="@",  # mocaprec @ARGS reads arguments from a file, one per line
+    )
+    parser.add_argument("--version", action="version", version=f"mocaprec {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for group in (clips, library, query, evaluate, live, play):
+        group.add_commands(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status (0 ok, 1 bad input, 2 bad usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status = args.func(args)
+        sys.stdout.flush()  # a reader that went away shows here, not in the exit's flush
+        return status
+    except (MocapError, FileNotFoundError, ValueError, ImportError) as exc:
+        print(f"mocaprec: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
+        print("mocaprec: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # `mocaprec query ... --json | head -1`: the reader has what it wanted; stop quietly,
+        # with stdout on devnull so that Python's own flush at exit does not raise again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

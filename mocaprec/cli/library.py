@@ -1,0 +1,405 @@
+"""``mocaprec library build|add|remove|info|curve``.
+
+JSON (stable; keys may be added, never renamed or removed):
+
+``library info --json``::
+
+    {"file", "clips", "labels": {label: count}, "rule_labels": {label: rule activity},
+     "elements": {joint: count}, "bytes", "build": {"segment", "segment_hop", "as_captured",
+     "no_train", "train": {TrainSettings}} | null (how it was built: what ``library add`` repeats),
+     "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null}
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+from collections import Counter
+from dataclasses import asdict, replace
+from pathlib import Path
+
+from engine.errors import LibraryError
+from engine.library import (
+    build_library,
+    clip_id,
+    find_clips,
+    heading_hint,
+    label_from_json,
+    label_from_name,
+    labels_from_csv,
+    load_library,
+    merged,
+    save_library,
+)
+from engine.progress import progress
+from engine.samples import resolve
+from engine.skeleton import MODEL_JOINTS
+from engine.training import TrainSettings, learning_curve, train, untrainable
+from engine.tree import depth_order, format_tree, tree_size
+from mocaprec.cli.options import as_captured, json_line
+from replay.plots import plot_learning_curve, plot_tree
+
+
+def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
+    """The BVH files under ``args.paths`` with their labels, as :func:`label_options` asks."""
+    files = find_clips(resolve(p) for p in args.paths)
+    if not files:
+        raise LibraryError(f"no .bvh or .bvh.gz files in {', '.join(args.paths)}")
+    if args.labels:
+        table = labels_from_csv(args.labels, args.label_column)
+        out = []
+        for f in files:
+            label = table.get(f.resolve())
+            if label is None:
+                raise LibraryError(f"{f}: not listed in {args.labels}")
+            out.append((f, label))
+        return out
+    if args.label_from == "json":
+        return [(f, label_from_json(f)) for f in files]
+    return [(f, label_from_name(f, args.name_pattern)) for f in files]
+
+
+@contextlib.contextmanager
+def _gathered(logger: logging.Logger):
+    """The logger's records while the block runs, kept instead of printed (one line per
+    clip would break the progress bar; the build sums them up)."""
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger.addHandler(handler)
+    before, logger.propagate = logger.propagate, False
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = before
+
+
+def _writable(output: str | Path) -> None:
+    """Refuse a library path that cannot be written, before the clips are read, not after."""
+    path = Path(output)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise LibraryError(f"{output}: cannot write the library: no folder {folder}")
+    if path.is_dir():
+        raise LibraryError(f"{output}: cannot write the library: a folder of that name is there")
+    if not os.access(folder, os.W_OK):
+        raise LibraryError(f"{output}: cannot write the library: the folder {folder} is read-only")
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    _writable(args.output)
+    items = labelled_files(args)
+    skipped: list[str] = []
+    with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
+        lib = build_library(
+            items,
+            wrap=lambda xs: progress(xs, label="clips  "),
+            on_error=lambda path, exc: skipped.append(str(exc)),
+            segment=args.segment,
+            segment_hop=args.segment_hop,
+            as_captured=args.as_captured,
+        )
+    uniform = args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
+    settings = TrainSettings(pairs=args.pairs, max_depth=args.max_depth, uniform_mix=uniform)
+    # kept even when no tree can be learned yet: `library add` may make it learnable
+    lib = replace(lib, build={**lib.build, "no_train": args.no_train, "train": asdict(settings)})
+    lib, reason = _trained(lib, settings)
+    save_library(lib, args.output)
+    _built_summary(args.output, lib, reason, skipped, adjusted)
+    return 0
+
+
+def _trained(lib, settings: TrainSettings):
+    """(the library with its tree, None), or (as it is, why no tree was learned)."""
+    reason = "--no-train" if lib.build and lib.build["no_train"] else untrainable(lib)
+    return (lib, reason) if reason else (train(lib, settings), None)
+
+
+def _built_summary(output: str, lib, reason: str | None, skipped: list, adjusted: list) -> None:
+    for line in skipped:
+        print(f"skipped: {line}")
+    for what, key in (("read with left and right exchanged (knees bent backwards)", "knees"),
+                      ("captured in place (given the root motion of their feet)", "in place")):  # fmt: skip
+        files = [Path(str(r.args[0])).name for r in adjusted if key in r.getMessage()]
+        if files:
+            more = f" and {len(files) - 3} more" if len(files) > 3 else ""
+            print(
+                f"{len(files)} clips {what}: {', '.join(files[:3])}{more} (--as-captured: as they are)"
+            )
+    counts = Counter(lib.labels)
+    print(
+        f"{output}: {len(lib)} clips, {len(counts)} labels"
+        + (", tree learned" if lib.model else f", no tree ({reason}): queries search exactly")
+    )
+
+
+def _as_built(library: str):
+    """(the library, its TrainSettings, how its clips were cut) for add and remove."""
+    lib = load_library(resolve(library, "library"))
+    if lib.build is None:
+        raise LibraryError(
+            f"{library}: it does not say how it was built (written before libraries kept "
+            "that): build it again with `mocaprec library build`, which keeps it"
+        )
+    b = lib.build
+    try:
+        settings = (
+            TrainSettings(**b["train"])
+            if b.get("train")
+            else TrainSettings(uniform_mix=0.5 if b["segment"] else 0.0)
+        )
+        cut = {
+            "segment": b["segment"],
+            "segment_hop": b["segment_hop"],
+            "as_captured": b["as_captured"],
+        }
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LibraryError(f"{library}: corrupt build settings: {exc}") from exc
+    return lib, settings, cut
+
+
+def _cmd_add(args: argparse.Namespace) -> int:
+    lib, settings, cut = _as_built(args.library)
+    output = args.output or args.library
+    _writable(output)
+    items = labelled_files(args)
+    known = {clip_id(c.source) for c in lib.clips}
+    fresh = [(p, label) for p, label in items if clip_id(p) not in known]
+    if not fresh:
+        raise LibraryError(f"every one of the {len(items)} files is in {args.library} already")
+    skipped: list[str] = []
+    with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
+        more = build_library(
+            fresh,
+            lib.scheme,
+            lib.dtw,
+            wrap=lambda xs: progress(xs, label="clips  "),
+            on_error=lambda path, exc: skipped.append(str(exc)),
+            **cut,
+        )
+    both, reason = _trained(merged(lib, more), settings)
+    save_library(both, output)
+    if len(fresh) < len(items):
+        n = len(items) - len(fresh)
+        print(f"already in the library, not added: {n} file{'s' if n != 1 else ''}")
+    _built_summary(output, both, reason, skipped, adjusted)
+    return 0
+
+
+def _cmd_remove(args: argparse.Namespace) -> int:
+    lib, settings, _ = _as_built(args.library)
+    output = args.output or args.library
+    _writable(output)
+    takes = {clip_id(t) for t in args.takes}
+    labels = set(args.label or [])
+    if not takes and not labels:
+        raise ValueError("name the takes to remove (file names, paths or clip ids) or --label")
+    found = {clip_id(c.source) for c in lib.clips} | {c.id for c in lib.clips}
+    missing = sorted(takes - found) + sorted(labels - set(lib.labels))
+    if missing:
+        raise LibraryError(f"{args.library}: no such take or label: {', '.join(missing[:5])}")
+    keep = [
+        k
+        for k, c in enumerate(lib.clips)
+        if clip_id(c.source) not in takes and c.id not in takes and c.label not in labels
+    ]
+    if not keep:
+        raise LibraryError(f"{args.library}: that would remove every clip")
+    rest, reason = _trained(replace(lib.subset(keep), build=lib.build), settings)
+    save_library(rest, output)
+    print(f"removed {len(lib) - len(keep)} of {len(lib)} clips")
+    _built_summary(output, rest, reason, [], [])
+    return 0
+
+
+def info_document(path: str) -> dict:
+    lib = load_library(resolve(path, "library"))
+    model = None
+    if lib.model:
+        m = lib.model
+        nodes, depth = tree_size(m.tree)
+        model = m.to_dict() | {"order": depth_order(m.tree), "nodes": nodes, "depth": depth}
+    return {
+        "file": str(path),
+        "clips": len(lib),
+        "labels": dict(sorted(Counter(lib.labels).items())),
+        "rule_labels": dict(sorted(lib.rule_labels.items())),
+        "elements": {j: int(lib.offsets[k, -1]) for k, j in enumerate(MODEL_JOINTS)},
+        "bytes": resolve(path, "library").stat().st_size,
+        "scheme": lib.scheme.to_dict(),
+        "dtw": lib.dtw.to_dict(),
+        "model": model,
+        "build": lib.build,
+    }
+
+
+def build_line(build: dict | None) -> str:
+    """How a library was built, in words (what `library add` repeats)."""
+    if build is None:
+        return "built before libraries kept how (`library add` needs it: build it again)"
+    cut = (
+        f"{build['segment']:g}-s segments every {build['segment_hop']:g} s"
+        if build.get("segment")
+        else "whole clips"
+    )
+    t = build.get("train")
+    how = ""
+    if t:
+        levels = f"at most {t['max_depth']} levels" if t["max_depth"] else "no level limit"
+        how = f", tree from {t['pairs']} pairs, {levels}, uniform mix {t['uniform_mix']:g}"
+    return (
+        f"built of {cut}"
+        + (", as captured" if build.get("as_captured") else "")
+        + (", no tree (--no-train)" if build.get("no_train") else how)
+    )
+
+
+def format_info(doc: dict) -> str:
+    lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
+    if hint := heading_hint(doc["scheme"]):
+        lines.append(f"  {hint}")
+    lines.append(f"  {build_line(doc['build'])}")
+    for label, n in doc["labels"].items():
+        rule = doc["rule_labels"].get(label)
+        lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))
+    m = doc["model"]
+    if m is None:
+        lines.append(
+            "no tree learned (the cascade needs one: two labels, one of them with clips of "
+            "two files); queries search exactly"
+        )
+        return "\n".join(lines)
+    lines.append(
+        f"tree: {m['nodes']} nodes, {m['depth']} levels, from {m['pairs']} pairs; "
+        f"query order {', '.join(m['order'])}; unknown beyond {m['reject']:.3f}"
+    )
+    lines.append("  τ and weight per joint: " + ", ".join(
+        f"{j} {m['taus'][j]:.2f}/{m['weights'][j]:.2f}" for j in MODEL_JOINTS if m["weights"][j] > 0
+    ))  # fmt: skip
+    cal = m.get("calibration")
+    lines.append(
+        f"  confidence: calibrated on {cal['queries']} of its clips queried without their "
+        f"source file's fold ({cal['accuracy']:.0%} right)"
+        if cal
+        else "  confidence: the vote share (built before calibration: rebuild it to calibrate)"
+    )
+    lines.append(format_tree(m["tree"], "  "))
+    return "\n".join(lines)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    doc = info_document(args.library)
+    if args.plot:
+        if doc["model"] is None:
+            raise LibraryError(f"{args.library}: no tree to draw")
+
+        plot_tree(doc["model"]["tree"], args.plot)
+    print(json_line(doc) if args.json else format_info(doc))
+    return 0
+
+
+def _cmd_curve(args: argparse.Namespace) -> int:
+    lib = load_library(resolve(args.library, "library"))
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--sizes: expected whole numbers separated by commas, got {args.sizes!r}"
+        ) from None
+    rows = learning_curve(
+        lib, sizes, repeats=args.repeats, settings=TrainSettings(max_depth=args.max_depth)
+    )
+    if args.plot:
+        plot_learning_curve(rows, args.plot)
+    if args.json:
+        print(json_line({"library": args.library, "curve": rows}))
+    else:
+        print(
+            f"{'training pairs':>15} {'accuracy':>9} {'± std':>7}   (held-apart pairs: {rows[0]['test_pairs']})"
+        )
+        for r in rows:
+            print(f"{r['train_pairs']:>15} {r['accuracy']:>9.3f} {r['std']:>7.3f}")
+    return 0
+
+
+def label_options(p: argparse.ArgumentParser) -> None:
+    """Where the clips' labels come from (:func:`labelled_files`)."""
+    p.add_argument(
+        "--labels", metavar="CSV", help="CSV with a 'path' column (relative to the CSV) and labels"
+    )
+    p.add_argument(
+        "--label-column", default="content", metavar="COL", help="label column of the CSV"
+    )
+    p.add_argument("--label-from", choices=("name", "json"), default="name",
+                   help="without --labels: from the file name (default) or the Bandai JSON sidecars")  # fmt: skip
+    p.add_argument("--name-pattern", default=r"^(?:dataset-\d+_)?(?P<label>[^_]+)",
+                   help="regex with a 'label' group, for --label-from name")  # fmt: skip
+
+
+def add_commands(sub) -> None:
+    lib = sub.add_parser(
+        "library", help="build, grow, trim and describe clip libraries; the tree's learning curve"
+    )
+    lsub = lib.add_subparsers(dest="library_command", required=True, metavar="SUBCOMMAND")
+
+    p = lsub.add_parser("build", help="build a library of labelled clips (and learn its tree)")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
+    as_captured(p)
+    label_options(p)
+    p.add_argument("--pairs", type=int, default=4000, help="training pairs for the tree")
+    p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3,
+                   help="tree levels, or 'none' for the paper's full ID3")  # fmt: skip
+    p.add_argument("--no-train", action="store_true", help="do not learn a tree")
+    p.add_argument("--segment", type=float, metavar="S",
+                   help="store windows of S seconds instead of whole clips (for live queries of that window)")  # fmt: skip
+    p.add_argument("--uniform-mix", type=float, metavar="F",
+                   help="share of ranking weight spread evenly over the joints (default 0; 0.5 with --segment)")  # fmt: skip
+    p.add_argument("--segment-hop", type=float, metavar="S",
+                   help="seconds between segment starts (default: half a segment)")  # fmt: skip
+    p.set_defaults(func=_cmd_build)
+
+    p = lsub.add_parser("add", help="add clips to a library, cut and trained as it was built")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
+    )
+    p.add_argument(
+        "-o", "--output", metavar="OUT", help="write here (default: over LIB, atomically)"
+    )
+    label_options(p)
+    p.set_defaults(func=_cmd_add)
+
+    p = lsub.add_parser("remove", help="remove takes or labels from a library, trained again alike")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument("takes", nargs="*", metavar="TAKES",
+                   help="file names, paths or clip ids (every segment of a take goes with it)")  # fmt: skip
+    p.add_argument(
+        "--label", action="append", metavar="L", help="remove every clip of L; repeatable"
+    )
+    p.add_argument(
+        "-o", "--output", metavar="OUT", help="write here (default: over LIB, atomically)"
+    )
+    p.set_defaults(func=_cmd_remove)
+
+    p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the tree")
+    p.set_defaults(func=_cmd_info)
+
+    p = lsub.add_parser("curve", help="the tree's learning curve (paper fig. 4)")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument(
+        "--sizes", default="10,20,40,70,100,200,400,1000", help="training-set sizes (pairs)"
+    )
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="OUT.png")
+    p.set_defaults(func=_cmd_curve)
