@@ -370,8 +370,8 @@ def pictures(doc: dict, path: Path) -> None:
 
 
 def markdown_table(doc: dict) -> str:
-    """The README's table of a run: accuracy of the label, the vote, the rules and the
-    baseline, the label's unknown rate and its confidence's expected calibration error, a row per cell (the README test renders it too)."""
+    """The docs' table of a run: accuracy of the label, the vote, the rules and the
+    baseline, the label's unknown rate and its confidence's expected calibration error, a row per cell (the docs hook renders it from the committed JSON)."""
     lines = [
         "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown | ECE |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",

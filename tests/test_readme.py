@@ -1,4 +1,5 @@
-"""Every command the README shows runs, and CI runs the README's test command."""
+"""Every command and example the README and the docs show runs, every figure they quote is
+its benchmark's JSON, and CI runs the README's test command."""
 
 from __future__ import annotations
 
@@ -14,10 +15,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+#: the docs pages in the site's order (mkdocs.yml's nav): examples run in this order after the
+#: README's, in one folder
+NAV = re.findall(r"^\s+(?:- [^:]+: )?([\w-]+\.md)$", (ROOT / "mkdocs.yml").read_text(), re.M)
+PAGES = {name: (ROOT / "docs" / name).read_text() for name in NAV}
+DOCS = "\n".join([README, *PAGES.values()])
 
 
 def blocks(lang: str) -> list[str]:
-    return re.findall(rf"```{lang}\n(.*?)```", README, flags=re.S)
+    return re.findall(rf"```{lang}\n(.*?)```", DOCS, flags=re.S)
 
 
 def shell_commands() -> list[str]:
@@ -32,7 +38,7 @@ def shell_commands() -> list[str]:
 
 def mocaprec_exe() -> list[str]:
     script = Path(sys.executable).parent / "mocaprec"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "replay.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "mocaprec"]
 
 
 def live_commands() -> list[str]:
@@ -63,6 +69,7 @@ def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "<!-- test-command -->" in ci and 'eval "$test_command"' in ci
     assert "ruff check" in ci and "ruff format --check" in ci and "mosquitto" in ci
+    assert "lint-imports" in ci and "mkdocs build --strict" in ci
 
 
 def test_pip_installs_name_real_extras():
@@ -102,8 +109,8 @@ def test_readme_command_runs(command, workdir, data_dir):
 
 
 def assert_eval_figures(out: str) -> None:
-    """The README's figures of its `mocaprec eval` command are those the command prints."""
-    text = " ".join(README.split())
+    """The docs' figures of their `mocaprec eval` command are those the command prints."""
+    text = " ".join(DOCS.split())
     said = re.search(
         r"walk precision ([\d.]+) and recall ([\d.]+), run \(dashes counted as runs\) ([\d.]+) "
         r"and ([\d.]+), accuracy ([\d.]+) \(the vote alone ([\d.]+)\) over the (\d+) walks, "
@@ -166,7 +173,7 @@ def test_readme_live_session_runs(workdir):
 
 def test_readme_python_runs(capsys):
     for code in blocks("python"):
-        exec(compile(code, "README.md", "exec"), {})
+        exec(compile(code, "README.md or docs/", "exec"), {})
     out = capsys.readouterr().out
     assert "KeyspaceEvent" in out
     assert " 2.00 s run (" in out and "nearest dataset-2_run_" in out  # the windows example
@@ -180,7 +187,7 @@ def test_readme_query_times_are_those_of_the_committed_run():
 
     report = json.loads((ROOT / "benchmarks" / "results" / "eval_retrieval.json").read_text())
     rows = re.findall(r"^\| A\((\d+)\) \| (\d+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+)x "
-                      r"\(([\d.]+)–([\d.]+)\) \|", README, flags=re.M)  # fmt: skip
+                      r"\(([\d.]+)–([\d.]+)\) \|", DOCS, flags=re.M)  # fmt: skip
     assert len(rows) == len(report["table2"]) == 8
     for length, n, ms_all, ms_cascade, ms_exact, ratio, low, high in rows:
         row = report["table2"][f"N={n} A({length})"]
@@ -190,7 +197,7 @@ def test_readme_query_times_are_those_of_the_committed_run():
         assert ratio == f"{row['all_over_cascade']:.1f}"
         assert [low, high] == [f"{q:.1f}" for q in row["all_over_cascade_quartiles"]]
     missed = [t for t in report["targets"] if not t["met"]]
-    listed = re.findall(r"^- (.+): ([\d.]+) \(goal ([\d.]+), short by ([\d.]+)\)$", README, re.M)
+    listed = re.findall(r"^- (.+): ([\d.]+) \(goal ([\d.]+), short by ([\d.]+)\)$", DOCS, re.M)
     assert listed == [
         (t["target"], f"{t['reached']:.2f}", f"{t['goal']:g}", f"{t['short_by']:.2f}")
         for t in missed
@@ -198,11 +205,11 @@ def test_readme_query_times_are_those_of_the_committed_run():
 
 
 def committed(name: str) -> tuple[dict, str]:
-    """A committed benchmark JSON, and the README's text with its line breaks as spaces."""
+    """A committed benchmark JSON, and the README's and docs' text with line breaks as spaces."""
     import json
 
     report = json.loads((ROOT / "benchmarks" / "results" / name).read_text())
-    return report, " ".join(README.split())
+    return report, " ".join(DOCS.split())
 
 
 def test_readme_rule_label_figures_are_those_of_the_committed_run():
@@ -304,33 +311,71 @@ def test_readme_replay_rates_are_those_of_the_committed_run():
             f"| {names[key]} | {rate:,.0f} | {rate / report['stream_benchmark_max_offered']:.1f} "
             f"| {min(runs):,.0f}–{max(runs):,.0f} |"
         )
-        assert line in README, line
-    assert "each row the median of 3 runs" in " ".join(README.split())
+        assert line in DOCS, line
+    assert "each row the median of 3 runs" in " ".join(DOCS.split())
     assert all(len(row["trials_frames_per_second"]) == 3 for row in report["rows"].values())
 
 
-def test_readme_generalization_table_is_the_committed_run():
-    """The held-apart groups' table is what eval_generalization.py renders of its JSON."""
-    import sys
+@pytest.mark.parametrize(
+    ("page", "benchmark"),
+    [("results.md", "eval_generalization"), ("limits.md", "bench_hostile")],
+)
+def test_result_tables_are_rendered_from_their_json(page, benchmark):
+    """A table marker in a page becomes its benchmark's ``markdown_table`` of the committed
+    JSON when the site is built (docs/hooks.py), with the command that made it."""
+    import json
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from eval_generalization import markdown_table
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        from hooks import render
 
-    report, _ = committed("eval_generalization.json")
-    block = README.split("<!-- generalization-table -->\n", 1)[1].split("\n\n", 1)[0]
-    assert block.strip() == markdown_table(report)
+        module = __import__(benchmark)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+        sys.path.remove(str(ROOT / "docs"))
+    marker = f"<!-- table: {benchmark} -->"
+    assert marker in PAGES[page]
+    report = json.loads((ROOT / "benchmarks" / "results" / f"{benchmark}.json").read_text())
+    rendered = render(PAGES[page])
+    assert marker not in rendered and module.markdown_table(report) in rendered
+    assert f"From `{report['command'].strip()}`" in rendered
+    # a figure changed in the JSON changes the page
+    if benchmark == "eval_generalization":
+        next(iter(report["cells"].values()))["combined"]["accuracy"] = 0.1234
+    else:
+        report["rows"][0]["labels"] = 123456
+    assert module.markdown_table(report) not in rendered
 
 
-def test_readme_hostile_table_is_the_committed_run():
-    """The attacks' table is what bench_hostile.py renders of its JSON."""
-    import sys
+def test_the_cli_reference_is_every_command_s_help():
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        from hooks import cli_reference
+    finally:
+        sys.path.remove(str(ROOT / "docs"))
+    text = cli_reference()
+    for command in (
+        "inspect",
+        "library build",
+        "query",
+        "eval",
+        "serve",
+        "listen",
+        "replay",
+        "demo",
+    ):
+        assert f"`mocaprec {command}`" in text, command
+    assert "--max-performers" in text and "--mqtt-password-file" in text
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_hostile import markdown_table
 
-    report, _ = committed("bench_hostile.json")
-    block = README.split("<!-- hostile-table -->\n", 1)[1].split("\n\n", 1)[0]
-    assert block.strip() == markdown_table(report)
+def test_the_readme_is_a_front_door_and_the_docs_are_all_in_the_site():
+    assert len(README.splitlines()) <= 250
+    pages = {p.name for p in (ROOT / "docs").glob("*.md")}
+    assert pages == set(NAV), "every docs page in mkdocs.yml's nav, and only those"
+    for link in re.findall(r"\]\((docs/[\w-]+\.md)\)", README):
+        assert (ROOT / link).exists(), link
+    assert "Bandai Namco Research Inc." in README  # the clips' attribution, where they ship
 
 
 def test_readme_held_apart_windows_are_the_committed_run():
