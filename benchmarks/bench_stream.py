@@ -53,7 +53,7 @@ from _live import Mosquitto, start_sender  # noqa: E402
 
 from engine.library import load_library  # noqa: E402
 from replay.demo import demo_library_path  # noqa: E402
-from stream.recognizer import LabelEvent, MatchEvent  # noqa: E402
+from stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches  # noqa: E402
 from stream.service import Service, ServiceSettings  # noqa: E402
 
 #: what the sender sends (``--form``): "frame" or "keypoints"
@@ -338,7 +338,8 @@ def main() -> None:
         name = "bench_stream.json" if args.form == "frame" else "bench_stream_keypoints.json"
         args.out = str(ROOT / "benchmarks" / "results" / name)
     print(HEADER)
-    doc = asyncio.run(main_async(args))
+    with quick_thread_switches():  # as `mocaprec serve` does
+        doc = asyncio.run(main_async(args))
     doc["machine"] = {
         "python": platform.python_version(),
         "platform": platform.platform(),

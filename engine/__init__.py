@@ -14,7 +14,7 @@ from engine.errors import BvhError, LibraryError, MocapError, SkeletonError, Tra
 from engine.features import BodyParams, PartitionScheme, code_bits, space_codes
 from engine.keyspaces import JointKeyspaces, Keyspaces, keyspaces
 from engine.kinematics import forward_kinematics
-from engine.online import KeyspaceEvent, OnlineChannels, OnlineKeyspaces
+from engine.online import ChannelPositions, KeyspaceEvent, OnlineChannels, OnlineKeyspaces
 from engine.skeleton import (
     MODEL_JOINTS,
     SkeletonMap,
@@ -30,6 +30,7 @@ __all__ = [
     "MODEL_JOINTS",
     "BodyParams",
     "BvhError",
+    "ChannelPositions",
     "ClipFeatures",
     "Hierarchy",
     "JointKeyspaces",

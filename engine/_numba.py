@@ -23,6 +23,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from numba import config, njit
 
@@ -92,9 +93,10 @@ def kernel(func=None, *, inline: bool = False):
     """
     if func is None:
         return lambda f: kernel(f, inline=inline)
-    saved = config.CACHE_DIR
-    config.CACHE_DIR = CACHE_DIR  # read when the dispatcher's cache is made, just below
+    saved = getattr(config, "CACHE_DIR")  # noqa: B009 (numba sets it at import; its stubs do not say)
+    setattr(config, "CACHE_DIR", CACHE_DIR)  # noqa: B010 (read when the dispatcher's cache is made)
     try:
-        return njit(**NJIT_OPTIONS, inline="always" if inline else "never")(func)
+        options: dict[str, Any] = {**NJIT_OPTIONS, "inline": "always" if inline else "never"}
+        return njit(**options)(func)
     finally:
-        config.CACHE_DIR = saved
+        setattr(config, "CACHE_DIR", saved)  # noqa: B010

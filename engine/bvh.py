@@ -471,7 +471,8 @@ def _parse_rows(
         or values.shape[0] < n_frames
         or not np.isfinite(values).all()
     ):
-        _locate_bad_row(lines, first, n_frames, width, source)
+        _locate_bad_row(lines, first, n_frames, width, source)  # raises
+    assert values is not None
     if values.shape[0] > n_frames:
         log.warning(
             "%s: 'Frames:' says %d, the motion has %d rows: all %d read",

@@ -94,7 +94,7 @@ class Calibration:
         return cls(steps, isotonic(x, y), len(y), accuracy)
 
     def to_dict(self) -> dict:
-        def step(s):
+        def step(s: tuple[tuple[float, ...], tuple[float, ...]]) -> dict:
             return {"ends": list(s[0]), "values": list(s[1])}
 
         return {

@@ -40,7 +40,11 @@ from engine.skeleton import MODEL_JOINTS, N_MODEL
 def tree_arrays(tree: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Nodes in preorder: joint index (-1 at leaves), leaf value (1 same, 0 different, -1 internal),
     child for similar, child for different, depth."""
-    joint, leaf, sim, diff, depth = [], [], [], [], []
+    joint: list[int] = []
+    leaf: list[int] = []
+    sim: list[int] = []
+    diff: list[int] = []
+    depth: list[int] = []
 
     def add(node: dict, d: int) -> int:
         k = len(joint)
@@ -58,7 +62,8 @@ def tree_arrays(tree: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
         return k
 
     add(tree, 0)
-    return tuple(np.asarray(a, dtype=np.int64) for a in (joint, leaf, sim, diff, depth))
+    j, le, s, d, de = (np.asarray(a, dtype=np.int64) for a in (joint, leaf, sim, diff, depth))
+    return j, le, s, d, de
 
 
 @kernel

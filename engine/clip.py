@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -116,7 +117,7 @@ def clip_features(
             ", whose height never changes either: its height from the feet too" if vertical else "",
         )
         model = with_root_motion(model, up_vec, scale, vertical)
-    body = BodyParams(tuple(float(x) for x in up_vec), scale, motion.fps)
+    body = BodyParams((float(up_vec[0]), float(up_vec[1]), float(up_vec[2])), scale, motion.fps)
     codes = space_codes(model, body, scheme)
     ks = keyspaces(codes, motion.fps, scheme.noise_frames(motion.fps), final=True)
     return ClipFeatures(
@@ -125,6 +126,8 @@ def clip_features(
     )  # fmt: skip
 
 
-def load_clip(path: str | Path, scheme: PartitionScheme | None = None, **kwargs) -> ClipFeatures:
+def load_clip(
+    path: str | Path, scheme: PartitionScheme | None = None, **kwargs: Any
+) -> ClipFeatures:
     """:func:`load_bvh` then :func:`clip_features`."""
     return clip_features(load_bvh(path), scheme, **kwargs)

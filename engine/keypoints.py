@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -338,5 +339,9 @@ def keypoints_file_to_bvh(
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
     target = Path(out) if out else Path(path).with_suffix(".bvh")
-    write_atomically(target, lambda fh: fh.write(text.encode("ascii")), "the BVH file")
+    write_atomically(target, lambda fh: _write(fh, text.encode("ascii")), "the BVH file")
     return target, len(model), held
+
+
+def _write(fh: BinaryIO, data: bytes) -> None:
+    fh.write(data)

@@ -346,6 +346,7 @@ def build_library(
             infos.append(ClipInfo(clip_id(path), str(path), label, n, fps, 0, rule))
             seqs.append(clip_sequences(clip))
             continue
+        assert segment is not None and hop is not None
         w = round(segment * fps)
         step = max(1, round(hop * fps))
         starts = list(range(0, n - w + 1, step))
@@ -487,7 +488,10 @@ def save_library(library: Library, path: str | Path) -> Path:
     for j, e in enumerate(library.elements):
         arrays[f"elements_{j:02d}"] = e
     return write_atomically(
-        path, lambda fh: np.savez_compressed(fh, **arrays), "the library", LibraryError
+        path,
+        lambda fh: np.savez_compressed(fh, **arrays),  # type: ignore[arg-type]  # numpy's stubs
+        "the library",
+        LibraryError,
     )
 
 

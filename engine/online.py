@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine._numba import kernel
-from engine.bvh import Hierarchy
+from engine.bvh import LARGEST, Hierarchy
 from engine.features import BodyParams, CodeComputer, PartitionScheme, _codes_kernel, _heading_left
 from engine.keyspaces import JointKeyspaces, Keyspaces
 from engine.kinematics import forward_kinematics, layout_of
@@ -341,8 +341,43 @@ class OnlineKeyspaces:
         return Keyspaces(joints, self.n_frames, float(self.body.fps), self.min_frames)
 
 
+class ChannelPositions:
+    """One row of BVH channel values (a MOTION line, or a live ``channels`` message) as the
+    16 model joints' positions: forward kinematics of only the nodes the model takes.
+
+    ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model
+    (:func:`engine.skeleton.map_hierarchy`). The live service runs this for every
+    channel frame; :class:`OnlineChannels` (whose online-equals-batch test covers it)
+    runs it too.
+    """
+
+    def __init__(self, hierarchy: Hierarchy, smap: SkeletonMap) -> None:
+        self.hierarchy = hierarchy
+        self.smap = smap
+        self.layout = layout_of(hierarchy)
+        self._model = np.asarray(smap.indices, dtype=np.int64)
+
+    def positions(self, row: np.ndarray) -> np.ndarray:
+        """The model joints ``(16, 3)`` of one row; ``ValueError`` for a row of another
+        length, or values that put a joint beyond ±:data:`engine.bvh.LARGEST`."""
+        row = np.asarray(row, dtype=np.float64).reshape(1, -1)
+        if row.shape[1] != self.layout.n_channels:
+            raise ValueError(
+                f"a channel row of this hierarchy has {self.layout.n_channels} values, "
+                f"got {row.shape[1]}"
+            )
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+            pos = forward_kinematics(
+                self.hierarchy, row, end_sites=self.smap.nodes, layout=self.layout
+            )
+            model = pos[0, self._model]
+            if not (np.abs(model) <= LARGEST).all():
+                raise ValueError(f"these channel values put a joint beyond ±{LARGEST:g}")
+        return model
+
+
 class OnlineChannels:
-    """Online features from BVH channel rows: forward kinematics per frame, then keyspaces.
+    """Online features from BVH channel rows: :class:`ChannelPositions`, then keyspaces.
 
     ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model
     (:func:`engine.skeleton.map_hierarchy`).
@@ -356,20 +391,9 @@ class OnlineChannels:
         body: BodyParams,
         **kwargs,
     ) -> None:
-        self.hierarchy = hierarchy
-        self.smap = smap
-        self._layout = layout_of(hierarchy)
-        self._model = np.asarray(smap.indices, dtype=np.int64)
+        self.channels = ChannelPositions(hierarchy, smap)
         self.keyspaces = OnlineKeyspaces(scheme, body, **kwargs)
 
     def push_channels(self, row: np.ndarray) -> list[KeyspaceEvent]:
         """Add one row of channel values (as in a BVH MOTION line); return its events."""
-        row = np.asarray(row, dtype=np.float64).reshape(1, -1)
-        if row.shape[1] != self._layout.n_channels:
-            raise ValueError(
-                f"a channel row must have {self._layout.n_channels} values, got {row.shape[1]}"
-            )
-        positions = forward_kinematics(
-            self.hierarchy, row, end_sites=self.smap.nodes, layout=self._layout
-        )
-        return self.keyspaces.push(positions[0, self._model])
+        return self.keyspaces.push(self.channels.positions(row))

@@ -54,6 +54,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -74,15 +75,24 @@ MODES = ("cascade", "exact", "all")
 ONE_HAND = ("raise-left-hand", "raise-right-hand")
 BOTH_HANDS = "raise-both-hands"
 UNKNOWN = "unknown"
-#: what a label of an activity the rules know needs in some keyspace of the query, else it
-#: is "unknown": (the activities of its kind, the joints one of which must show it, the
-#: element bit's column, what it is): a raise a hand above its shoulder (high), a gait the
-#: root moving forward (front)
+
+
+class Need(NamedTuple):
+    """What a label of an activity the rules know needs in some keyspace of the query."""
+
+    kinds: tuple[str, ...]  #: the activities of its kind
+    joints: tuple[int, ...]  #: the model joints one of which must show it
+    column: int  #: the element bit's column in the DTW elements
+    what: str  #: what it is, in ``stats["lacks"]``
+
+
+#: a raise needs a hand above its shoulder (high), a gait the root moving forward (front);
+#: else the label is "unknown"
 NEEDS = {
     **dict.fromkeys(
-        RAISES, (RAISES, (MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"]), 2, "raised hand")
+        RAISES, Need(RAISES, (MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"]), 2, "raised hand")
     ),
-    **dict.fromkeys(LOCOMOTION, (LOCOMOTION, (MODEL_INDEX["root"],), 0, "forward motion")),
+    **dict.fromkeys(LOCOMOTION, Need(LOCOMOTION, (MODEL_INDEX["root"],), 0, "forward motion")),
 }
 
 
@@ -118,7 +128,7 @@ def _bad_element(raw: list[np.ndarray]) -> None:
                 )
 
 
-def _elements(joint: int, seq) -> np.ndarray:
+def _elements(joint: int, seq: object) -> np.ndarray:
     """One joint's query sequence as rows of the element features, or a ValueError naming it."""
     try:
         return np.asarray(seq, dtype=np.float64).reshape(-1, N_FEATURES)
@@ -217,11 +227,12 @@ def ranked(d: np.ndarray, w: np.ndarray, cap: float) -> np.ndarray:
     return (np.minimum(d[:, used], cap) * w[used]).sum(axis=1)
 
 
-def votes(matches: list[Match]) -> Counter:
+def votes(matches: list[Match]) -> Counter[str]:
     """Each label's distance-weighted vote among the matches."""
-    out: Counter = Counter()
+    out: Counter[str] = Counter()
     for m in matches:
-        out[m.label] += 1.0 / (m.distance + 1e-3)
+        # float counts, as Counter allows (its stubs say int)
+        out[m.label] += 1.0 / (m.distance + 1e-3)  # type: ignore[assignment]
     return out
 
 
@@ -267,7 +278,7 @@ def _rule_subset(library: Library, allowed: set[str]) -> tuple[Library, np.ndarr
     key = frozenset(allowed)
     if key not in subsets:
         idx = np.array([k for k, c in enumerate(library.clips) if c.label in allowed], np.int64)
-        subsets[key] = (library.subset(idx).with_model(library.model), idx)
+        subsets[key] = (library.subset(idx.tolist()).with_model(library.model), idx)
     return subsets[key]
 
 
@@ -314,12 +325,12 @@ def query(
     if not any(len(seq) for seq in sequences):
         # shorter than ε: no keyspace, nothing to compare (D is ∞ against any clip that
         # has one); a top-K would be clips in file order at the cap, not nearest clips
-        stats = {"mode": mode, "candidates": len(library), "no_keyspaces": True, "dtw_cells": 0,
-                 "joint_distances": 0, "kernel_calls": 0}  # fmt: skip
+        empty: dict = {"mode": mode, "candidates": len(library), "no_keyspaces": True,
+                       "dtw_cells": 0, "joint_distances": 0, "kernel_calls": 0}  # fmt: skip
         if rule is not None:
-            stats.update({"knn_label": UNKNOWN, "rule": rule})
-        stats["seconds"] = time.perf_counter() - started
-        return QueryResult([], UNKNOWN, 0.0, stats)
+            empty.update({"knn_label": UNKNOWN, "rule": rule})
+        empty["seconds"] = time.perf_counter() - started
+        return QueryResult([], UNKNOWN, 0.0, empty)
     dist = _Distances(library, sequences)
     w = weights_of(library)
     cap = library.dtw.cap
@@ -380,10 +391,15 @@ def query(
         voted = label
         label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
         kind = "vote" if rule not in ACTIVITIES else "agreed" if label == voted else "overruled"
-        need = NEEDS.get(library.rule_labels.get(label))
-        risen = need is not None and need[0] is RAISES and max(rises) >= HAND_RISE
-        if need and rule not in need[0] and not risen and not dist.shows(need[1], need[2]):
-            stats["lacks"] = need[3]  # the nearest clips raise a hand (walk); the query never
+        need = NEEDS.get(library.rule_labels.get(label, ""))
+        risen = need is not None and need.kinds is RAISES and max(rises) >= HAND_RISE
+        if (
+            need
+            and rule not in need.kinds
+            and not risen
+            and not dist.shows(need.joints, need.column)
+        ):
+            stats["lacks"] = need.what  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
     stats["confidence"] = {"kind": kind, "vote_share": confidence}
     calibration = library.model.calibration if library.model else None
@@ -441,6 +457,7 @@ def _cascade_fused(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list:
     plan = _plan(library)
+    assert plan.tree is not None  # query() checked: the cascade needs a tree
     joint, leaf, sim, diff, depth = plan.tree
     lflat, loff = flat_library(library)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
@@ -495,6 +512,7 @@ def _cascade(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list:
     model = library.model
+    assert model is not None  # query() checked: the cascade needs a tree
     taus = np.asarray(model.taus)
     skipped: dict[int, int] = {}
     admitted: list[np.ndarray] = []
@@ -567,7 +585,7 @@ def _top_k(
             )
         lb[clips, j] = bound
     lb_total = np.zeros(len(library))
-    lb_total[clips] = (lb[np.ix_(clips, used)] * w[used]).sum(axis=1)
+    lb_total[clips] = (lb[np.ix_(clips, np.asarray(used))] * w[used]).sum(axis=1)
     order = clips[np.lexsort((clips, lb_total[clips]))]
     best: list[tuple[float, int]] = []  # (total, clip), sorted
     slack = 1e-9  # keep exact ties: the totals are summed in another order than the bounds

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine._numba import kernel
 from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL, _flat
@@ -134,7 +135,7 @@ def _support_steps(
     return steps
 
 
-def root_still(model_positions: np.ndarray, up: np.ndarray, scale: float) -> bool:
+def root_still(model_positions: np.ndarray, up: ArrayLike, scale: float) -> bool:
     """Whether the root's height varies by less than ``STILL_HEIGHT`` (standard deviation, in
     leg lengths) over the frames: frames centred on the root, which has lost its height."""
     pos = np.asarray(model_positions, dtype=np.float64)
@@ -254,13 +255,14 @@ def captured_in_place(
 
 
 def looks_in_place(
-    model_positions: np.ndarray, up: np.ndarray, scale: float, fps: float, sums: np.ndarray
+    model_positions: np.ndarray, up: ArrayLike, scale: float, fps: float, sums: np.ndarray
 ) -> bool | None:
     """:func:`in_place` of these frames' frame-to-frame speeds, else of the support phases
     of ``sums`` (:func:`phase_sums`) with these frames' added in place: a file passes
     zeros, a live session the running sums of its looks."""
-    sums += phase_sums(model_positions, up, scale, fps)
-    found = in_place(*ground_speeds(model_positions, up, scale, fps))
+    axis = np.asarray(up, dtype=np.float64)
+    sums += phase_sums(model_positions, axis, scale, fps)
+    found = in_place(*ground_speeds(model_positions, axis, scale, fps))
     return found if found is not None else in_place_by_phases(sums)
 
 
@@ -312,7 +314,7 @@ class RootTravel:
     """:func:`with_root_motion` frame by frame, for a live stream found captured in place
     (the same support choice and steps, :func:`_travel_step`)."""
 
-    def __init__(self, up: np.ndarray, scale: float, vertical: bool = False) -> None:
+    def __init__(self, up: ArrayLike, scale: float, vertical: bool = False) -> None:
         self.up = np.asarray(up, dtype=np.float64)
         self.margin = MARGIN * scale
         self.vertical = bool(vertical)  # the whole step: frames centred on the root

@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine._numba import kernel
 from engine.skeleton import MODEL_INDEX
@@ -407,7 +408,7 @@ def clip_label(
             if max(left, right) >= rules.turn_share and left != right:
                 return TURNS[0] if left > right else TURNS[1]
             return "walk"
-        return max(active, key=active.get)
+        return max(active, key=lambda label: active[label])
     # standing still most of the clip, or doing what the rules have no label for
     # (dataset-1's walking backwards: steps, the root never moving forward)
     return "idle" if held.get("idle", 0.0) >= held.get("unknown", 0.0) else "unknown"
@@ -461,7 +462,7 @@ _HANDS = [MODEL_INDEX["l_hand"], MODEL_INDEX["r_hand"]]
 _SHOULDERS = [MODEL_INDEX["l_shoulder"], MODEL_INDEX["r_shoulder"]]
 
 
-def arm_heights(model: np.ndarray, up) -> np.ndarray:
+def arm_heights(model: np.ndarray, up: ArrayLike) -> np.ndarray:
     """Each hand's height over its shoulder along ``up``, per frame: ``(n, 2)``, left first."""
     model = np.asarray(model, dtype=np.float64)
     return (model[:, _HANDS] - model[:, _SHOULDERS]) @ np.asarray(up, dtype=np.float64)

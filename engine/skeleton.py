@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine._numba import kernel
 from engine.errors import SkeletonError
@@ -225,10 +226,10 @@ def _neck_and_head_by_structure(found: dict[str, int], parents: np.ndarray) -> N
     nor leg, its first joint the neck and the end of its unbranched run the head (where a
     face rig branches off). Of several such chains (breast bones) the longest. Sets only
     what is missing, and nothing when there is no chain of two joints."""
-    limbs = [found.get(k) for k in ("l_shoulder", "r_shoulder")]
-    if None in limbs:
+    left, right = found.get("l_shoulder"), found.get("r_shoulder")
+    if left is None or right is None:
         return
-    chest = _common_ancestor(limbs, parents)
+    chest = _common_ancestor([left, right], parents)
     if chest is None:
         return
     children: dict[int, list[int]] = {}
@@ -347,7 +348,7 @@ def map_skeleton(
     if not ("neck" in found and "head" in found):
         _neck_and_head_by_structure(found, parents)
     neck = found.get("neck")
-    given = bool(mapping) and "neck" in mapping
+    given = mapping is not None and "neck" in mapping
     if "head" not in found and neck is not None and parents[neck] >= 0 and not given:
         # the neck ends its chain, the head only its End Site: the head read at the
         # neck's joint, the neck at the joint below (and the spine below that)
@@ -387,7 +388,7 @@ def map_skeleton(
             f"{', '.join(missing)}; source joints: {', '.join(names)} "
             f'(give a mapping file: {{"model joint": "source joint", ...}})'
         )
-    dupes = {}
+    dupes: dict[int, list[str]] = {}
     for m in MODEL_JOINTS:
         dupes.setdefault(found[m], []).append(m)
     clash = [v for v in dupes.values() if len(v) > 1]
@@ -526,7 +527,7 @@ KNEE_BENT = 0.03
 KNEE_BACKWARDS = 0.9
 
 
-def knee_bends(model_positions: np.ndarray, up: np.ndarray, scale: float) -> tuple[int, int]:
+def knee_bends(model_positions: np.ndarray, up: ArrayLike, scale: float) -> tuple[int, int]:
     """How many (knee, frame)s are bent forward and how many backward in the body frame:
     the knee over ``KNEE_BENT`` leg lengths off its hip–ankle line, in front of it or behind."""
     pos = np.ascontiguousarray(model_positions, dtype=np.float64)
@@ -652,14 +653,14 @@ def leg_length_from_positions(model_positions: np.ndarray) -> float:
     pos = np.ascontiguousarray(model_positions, dtype=np.float64)
     if pos.ndim != 3 or pos.shape[1:] != (N_MODEL, 3):
         raise ValueError(f"expected model positions of shape (n_frames, 16, 3), got {pos.shape}")
-    value = _leg_median(pos, _LEGS)
+    value = _leg_median(pos, _LEG_ROWS)
     if not math.isfinite(value) or value <= 0:
         raise SkeletonError("cannot measure the leg length from the positions")
     return float(value)
 
 
-#: hip, knee and foot of each leg (model indices)
-_LEGS = np.array(
+#: hip, knee and foot of each leg (model indices), as the kernels take them
+_LEG_ROWS = np.array(
     [[MODEL_INDEX[f"{s}_{j}"] for j in ("hip", "knee", "foot")] for s in "lr"], dtype=np.int64
 )
 
@@ -692,7 +693,7 @@ def frame_leg_length(joints: np.ndarray) -> float:
     """The longer leg's hip–knee plus knee–foot of one frame of model positions ``(16, 3)``
     (NaN if a coordinate is not finite): 0 for a frame of joints all in one place, as an
     uncalibrated suit sends. One compiled call, cheap enough for every live frame."""
-    return _longer_leg(joints, _LEGS)
+    return _longer_leg(joints, _LEG_ROWS)
 
 
 @kernel

@@ -109,7 +109,7 @@ def sample_pairs(
         lab: np.flatnonzero(labels_arr == lab) for lab in sorted(set(labels))
     }  # no hash order
     groups = [g for g in by_label.values() if g.size >= 2]
-    pairs = set()
+    pairs: set[tuple[int, int]] = set()
     n_same = round(n * same_fraction) if groups else 0
     tries = 0
     while len(pairs) < n_same and tries < 20 * n:
@@ -211,6 +211,7 @@ def train(library: Library, settings: TrainSettings | None = None) -> Library:
     same = np.array([labels[a] == labels[b] for a, b in pairs])
     out = library.with_model(fit(d, same, library, settings))
     if settings.calibration_queries:
+        assert out.model is not None
         model = replace(out.model, calibration=calibrate(out, settings, rng))
         out = out.with_model(model)
     if library.build is None:
@@ -234,7 +235,7 @@ def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generato
         rest = np.flatnonzero(folds != f)
         if not asked or len(rest) == 0:
             continue
-        others = library.subset(rest).with_model(library.model)
+        others = library.subset(rest.tolist()).with_model(library.model)
         mode = default_mode(others)
         for k in asked:
             seqs = [library.sequence(j, k) for j in range(N_MODEL)]

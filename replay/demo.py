@@ -21,7 +21,7 @@ from engine.bvh import load_bvh
 from engine.library import load_library
 from engine.samples import library_path, sample_path
 from replay.player import OscSink, ReplaySettings, Track, prepare, replay
-from stream.recognizer import LabelEvent, MatchEvent
+from stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
 from stream.session import SessionSettings
 
@@ -41,7 +41,7 @@ class Segment:
     name: str
     start: float
     end: float
-    labels: Counter = field(default_factory=Counter)  # rule label -> seconds
+    labels: Counter[str] = field(default_factory=Counter)  # rule label -> seconds (floats)
     knn: Counter = field(default_factory=Counter)  # kNN label -> windows
 
     @property
@@ -85,7 +85,7 @@ def _attribute(segments: list[Segment], timeline: list[tuple[float, str]], end: 
         for s in segments:
             overlap = min(t1, s.end) - max(t0, s.start)
             if overlap > 0:
-                s.labels[label] += overlap
+                s.labels[label] += overlap  # type: ignore[assignment]  # seconds
 
 
 def summary(segments: list[Segment]) -> list[str]:
@@ -164,6 +164,7 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
                         )
 
         printer = asyncio.create_task(show())
+        assert svc.osc_port is not None  # the demo opens an OSC input
         sink = await OscSink("127.0.0.1", svc.osc_port, lambda m: say(m)).open()
         try:
             await replay([track], sink, show_progress=False)
@@ -180,7 +181,8 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
 
 def main_demo(speed: float = 1.0) -> int:
     try:
-        asyncio.run(run_demo(speed))
+        with quick_thread_switches():  # as `mocaprec serve` does
+            asyncio.run(run_demo(speed))
     except KeyboardInterrupt:  # pragma: no cover
         print("", file=sys.stderr)
         return 130

@@ -17,13 +17,14 @@ without pacing, in order, yielding to the event loop every few frames.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -187,11 +188,12 @@ def prepare(motion: Motion, settings: ReplaySettings) -> Clip:
         return Clip(str(motion.source), target, pos, points=points)
     rows = motion.channels[first:last]
     root = motion.hierarchy.channels[0]
-    cols = None
+    cols: tuple[int, int, int] | None = None
     names = [c.lower() for c in root]
     if all(f"{a}position" in names for a in "xyz"):
         base = int(motion.hierarchy.channel_start[0])
-        cols = tuple(base + names.index(f"{a}position") for a in "xyz")
+        x, y, z = (base + names.index(f"{a}position") for a in "xyz")
+        cols = (x, y, z)
     return Clip(
         str(motion.source),
         target,
@@ -292,7 +294,7 @@ class OscSink:
         self.prefix = wire.check_prefix(prefix)
         self.sent = 0
         self.refused = 0
-        self._transport = None
+        self._transport: Any = None  # asyncio.DatagramTransport once open
 
     async def open(self) -> OscSink:
         loop = asyncio.get_running_loop()
@@ -369,12 +371,10 @@ class MqttSink:
         self.binary = binary
         self.retries = retries
         self.sent = 0
-        self._client = None
-        self._stack = None
+        self._client: Any = None  # aiomqtt.Client once open (aiomqtt only imported then)
+        self._stack: contextlib.AsyncExitStack | None = None
 
     async def open(self) -> MqttSink:
-        import contextlib
-
         import aiomqtt
 
         from stream.mqtt import client

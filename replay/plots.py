@@ -29,7 +29,7 @@ def _save(plt, fig, out: str | Path, dpi: int) -> Path:
         raise MocapError(f"{out}: cannot write the picture: {exc.strerror or exc}") from exc
     finally:
         plt.close(fig)
-    return out
+    return Path(out)
 
 
 def plot_keyspaces(clip: ClipFeatures, out: str | Path) -> Path:

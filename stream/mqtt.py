@@ -373,8 +373,8 @@ class MqttLink:
                 with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
                     await t
         for t in done:
-            if not t.cancelled() and t.exception() is not None:
-                raise t.exception()  # MqttError into the reconnect loop
+            if not t.cancelled() and (error := t.exception()) is not None:
+                raise error  # MqttError into the reconnect loop
 
     async def _read(self, c: aiomqtt.Client) -> None:
         inbox = self._inbox  # None only if aiomqtt did not make it: a message a wake-up then
@@ -418,7 +418,7 @@ class MqttLink:
             if not self._out:
                 self._wake.clear()
                 await self._wake.wait()
-            batch = []
+            batch: list = []
             while self._out and len(batch) < IN_FLIGHT:
                 batch.append(self._out.popleft())
             self._sending = len(batch)

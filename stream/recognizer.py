@@ -39,22 +39,24 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
-from engine.bvh import LARGEST, parse_hierarchy
+from engine.bvh import parse_hierarchy
 from engine.errors import MocapError, SkeletonError
 from engine.features import PartitionScheme
-from engine.kinematics import forward_kinematics, layout_of
 from engine.library import Library
+from engine.online import ChannelPositions
 from engine.retrieval import default_mode, query
 from engine.root_motion import RootTravel
 from engine.semantics import RuleSettings, query_rule
 from engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
+from stream import wire
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
@@ -68,6 +70,20 @@ PHASE_STEP = (5**0.5 - 1) / 2
 # switch interval a frame could wait that long behind it (p99 frame-to-label
 # was 19 ms at 32 performers). 0.5 ms keeps intake responsive.
 SWITCH_INTERVAL = 0.0005  # seconds
+
+
+@contextlib.contextmanager
+def quick_thread_switches(seconds: float = SWITCH_INTERVAL) -> Iterator[None]:
+    """The interpreter switching threads at least every ``seconds`` while the block runs,
+    then as before: a process-wide choice for a program that serves (``mocaprec serve``,
+    the demo), not one a library makes for its caller."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(min(before, seconds))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(before)
+
 
 # A standing body (metres, Y up) that walks forward: loads the per-frame kernels at start.
 _STANDING = np.array(
@@ -124,6 +140,10 @@ class StateEvent:
     state: str
 
 
+#: what :meth:`Recognizer.events` yields
+Event = LabelEvent | MatchEvent | StateEvent | KeyspaceChange
+
+
 @dataclass
 class PerformerStats:
     """One performer's totals; ``counts`` and ``query_ms`` are kept from its session when it
@@ -146,26 +166,12 @@ class _Channels:
         self.hierarchy, _ = parse_hierarchy(text, f"hierarchy of {performer}")
         h = self.hierarchy
         self.smap = map_hierarchy(h.names, h.parents, h.is_end_site)
-        self.layout = layout_of(h)
-        self.indices = list(self.smap.indices)
+        #: channel rows to model positions: the code the online-equals-batch tests cover
+        self.positions = ChannelPositions(h, self.smap).positions
         try:
             self.scale: float | None = leg_length_of(h, self.smap)
         except SkeletonError:
             self.scale = None  # OFFSETs of zero (bones in position channels): from the frames
-
-    def positions(self, values: np.ndarray) -> np.ndarray:
-        if values.size != self.layout.n_channels:
-            raise ValueError(
-                f"a channel row of this hierarchy has {self.layout.n_channels} values, got {values.size}"
-            )
-        with np.errstate(over="ignore", invalid="ignore"):  # checked just below
-            pos = forward_kinematics(
-                self.hierarchy, values.reshape(1, -1), end_sites=self.smap.nodes, layout=self.layout
-            )
-            model = pos[:, self.indices]
-            if not (np.abs(model) <= LARGEST).all():
-                raise ValueError(f"these channel values put a joint beyond ±{LARGEST:g}")
-        return model[0]
 
 
 # --- the query worker (a process by default; the same functions serve a thread) -----------
@@ -173,7 +179,7 @@ class _Channels:
 _WORKER: dict = {}
 
 
-def _process_context():
+def _process_context() -> multiprocessing.context.BaseContext:
     # forkserver: the worker does not inherit this process's threads and event loop
     methods = multiprocessing.get_all_start_methods()
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
@@ -220,7 +226,7 @@ def window_document(library: Library, settings: SessionSettings, wq: WindowQuery
         library,
         wq.sequences(),
         top=settings.top,
-        mode=settings.mode,
+        mode=settings.mode or default_mode(library),
         rule=rule,
         hand_rises=wq.hand_rises(),
     )
@@ -306,7 +312,7 @@ class Recognizer:
         self._subscribers: list[_EventStream] = []
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
-        self._executor: ThreadPoolExecutor | None = None
+        self._executor: ThreadPoolExecutor | ProcessPoolExecutor | None = None
         self._log_times: dict[str, float] = {}
         self._closed = False
         #: CPU seconds spent turning queued frames into labels and queries (benchmarks read it)
@@ -316,8 +322,6 @@ class Recognizer:
 
     async def __aenter__(self) -> Recognizer:
         self._loop = asyncio.get_running_loop()
-        self._switch = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL))
         warm = Session("warm-up", self.settings, self.scheme, self.rules)
         for i in range(warm.settings.probe_frames + 4):
             warm.push(i / 120, i, _STANDING + np.array([0.0, 0.0, 0.01 * i]))
@@ -333,10 +337,11 @@ class Recognizer:
         ]
         return self
 
-    async def __aexit__(self, *exc) -> None:
+    async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
     async def _start_worker(self) -> ThreadPoolExecutor | ProcessPoolExecutor:
+        assert self.library is not None  # a worker only for a library's queries
         if self.workers == "process":
             executor: ThreadPoolExecutor | ProcessPoolExecutor = ProcessPoolExecutor(
                 max_workers=1,
@@ -403,11 +408,10 @@ class Recognizer:
             self._close_session(performer)
         for s in self._subscribers:
             s.close()
-        sys.setswitchinterval(self._switch)
 
     # -- input ----------------------------------------------------------------------------
 
-    def feed(self, packet) -> None:
+    def feed(self, packet: wire.Packet) -> None:
         """Take one decoded packet (:class:`Frame`, :class:`Channels`, :class:`Hierarchy`)."""
         now = time.perf_counter()
         if isinstance(packet, Hierarchy):
@@ -492,13 +496,13 @@ class Recognizer:
 
     # -- output ---------------------------------------------------------------------------
 
-    def events(self, maxsize: int | None = None) -> AsyncIterator:
+    def events(self, maxsize: int | None = None) -> AsyncIterator[Event]:
         """A new stream of every event from now on (each stream has its own bounded queue)."""
         s = _EventStream(self, maxsize or self._event_queue)
         self._subscribers.append(s)
         return s
 
-    def _emit(self, event) -> None:
+    def _emit(self, event: Event) -> None:
         for s in self._subscribers:
             s.put(event)
 
@@ -535,11 +539,11 @@ class Recognizer:
         self.work_seconds += time.thread_time() - started
         return True
 
-    def _session(self, p: str, packet) -> Session | None:
+    def _session(self, p: str, packet: wire.Packet) -> Session:
         s = self.sessions.get(p)
         if s is not None:
             return s
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         if isinstance(packet, Channels):
             ch = self._channels[p]
             kwargs = {"scale": ch.scale}  # the up axis: the session's probe, as for positions
@@ -555,7 +559,7 @@ class Recognizer:
         self._emit(StateEvent(p, "active"))
         return s
 
-    def _process(self, packet, arrived: float) -> None:
+    def _process(self, packet: Frame | Channels, arrived: float) -> None:
         p = packet.performer
         if type(packet) is Frame and self._units == 1.0:  # the common case first
             session = self.sessions.get(p) or self._session(p, packet)
@@ -627,7 +631,7 @@ class Recognizer:
         self._inflight.add(wq.performer)
         fut.add_done_callback(lambda f: self._query_done(wq, arrived, f))
 
-    def _query_done(self, wq: WindowQuery, arrived: float, fut) -> None:
+    def _query_done(self, wq: WindowQuery, arrived: float, fut: asyncio.Future) -> None:
         self._inflight.discard(wq.performer)
         if fut.cancelled():
             return
@@ -742,7 +746,7 @@ class _EventStream:
         self._closed = False
         self.dropped = 0
 
-    def put(self, event) -> None:
+    def put(self, event: Event) -> None:
         if len(self._q) == self._q.maxlen:
             self.dropped += 1
         self._q.append(event)
@@ -755,7 +759,7 @@ class _EventStream:
     def __aiter__(self) -> _EventStream:
         return self
 
-    async def __anext__(self):
+    async def __anext__(self) -> Event:
         while not self._q:
             if self._closed:
                 raise StopAsyncIteration

@@ -14,13 +14,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
+from typing import Any
 
 from engine.library import Library
 from stream import wire
 from stream.mqtt import BrokerAddress, MqttLink
-from stream.osc import OscOutput, open_input
-from stream.recognizer import Recognizer
+from stream.osc import OscInput, OscOutput, open_input
+from stream.recognizer import Event, Recognizer
 from stream.session import SessionSettings
 
 log = logging.getLogger("mocaprec.service")
@@ -73,7 +75,7 @@ class Service:
         library: Library | None,
         settings: ServiceSettings | None = None,
         session: SessionSettings | None = None,
-        **recognizer_kwargs,
+        **recognizer_kwargs: Any,
     ) -> None:
         self.settings = settings or ServiceSettings()
         self.recognizer = Recognizer(library, session, **recognizer_kwargs)
@@ -81,7 +83,7 @@ class Service:
         self.osc_port: int | None = None
         self.osc_out: OscOutput | None = None
         self.mqtt: MqttLink | None = None
-        self._input = None
+        self._input: OscInput | None = None
         self._tasks: list[asyncio.Task] = []
 
     async def __aenter__(self) -> Service:
@@ -107,7 +109,7 @@ class Service:
             raise
         return self
 
-    async def __aexit__(self, *exc) -> None:
+    async def __aexit__(self, *exc: object) -> None:
         await self._shutdown()
 
     def stop(self) -> None:
@@ -134,7 +136,7 @@ class Service:
             }
         return snap
 
-    async def _publish(self, events) -> None:
+    async def _publish(self, events: AsyncIterator[Event]) -> None:
         async for event in events:
             if self.osc_out is not None:
                 self.osc_out.publish(event)

@@ -316,9 +316,10 @@ class Session:
         for up to ``settings.hold`` seconds.
         """
         if lost or self._holding:
-            joints = self._hold(t, joints, lost)
-            if joints is None:
+            held = self._hold(t, joints, lost)
+            if held is None:
                 return []
+            joints = held
         last = self._last_t
         if self._probe is None and last < t <= last + self._gap and not self._apart:
             # the steady state, first
@@ -342,31 +343,32 @@ class Session:
         if not frame_leg_length(joints) > self._least_leg:
             self.counts["degenerate"] += 1
             return []
-        out: list = []
+        out = []
         self._last_t = t
         self.counts["frames"] += 1
-        probing = self._probe is not None
-        if probing:
-            row = self._probe_pos[len(self._probe)]
+        probing = self._probe
+        if probing is not None:
+            row = self._probe_pos[len(probing)]
             row[:] = joints
-            self._probe.append((t, index, row))
+            probing.append((t, index, row))
         if self.body is None:
             # Start on the second frame (one interval), so that many performers
             # starting together do not all start at once on their 8th frame;
             # the first probe_frames confirm the rate and the leg length below.
-            if len(self._probe) < 2:
+            assert probing is not None  # no body yet: the frames are probed
+            if len(probing) < 2:
                 return out
-            body = self._measure_or_restart(self._probe)
+            body = self._measure_or_restart(probing)
             if body is None:
                 return out
             self.body = body
             self._start()
-            for pt, pi, pj in self._probe:
+            for pt, pi, pj in probing:
                 self._frame(pt, pi, pj, out)
             return out
         self._frame(t, index, joints, out)
-        if probing and len(self._probe) >= self.settings.probe_frames:
-            probe, self._probe = self._probe, None
+        if probing is not None and len(probing) >= self.settings.probe_frames:
+            probe, self._probe = probing, None
             body = self._measure_or_restart(probe)
             if body is None:
                 return out
@@ -448,8 +450,11 @@ class Session:
         self._holding = True
         last = self._last_frame()
         # nothing to hold from: no frame yet, or the last before a gap that restarts the features
-        stale = last is None or t - self._last_t > self.settings.gap
-        if stale or t - np.nanmin(since) > self.settings.hold:
+        if (
+            last is None
+            or t - self._last_t > self.settings.gap
+            or t - np.nanmin(since) > self.settings.hold
+        ):
             self.counts["lost_joint"] += 1
             return None
         self.counts["held"] += 1
@@ -492,7 +497,8 @@ class Session:
                 self.performer,
                 up,
             )
-        return BodyParams(tuple(float(x) for x in axis_vector(up)), scale, fps)
+        x, y, z = (float(v) for v in axis_vector(up))
+        return BodyParams((x, y, z), scale, fps)
 
     def _start(self) -> None:
         body = self.body
@@ -518,7 +524,7 @@ class Session:
         k = self._n % self.window_frames
         labeler = self._labeler
         # the wire decoder checked the frame; one compiled call writes the codes to both rings
-        self._online.push_into(joints, self._codes, k, labeler.ring, labeler.next_row)
+        self._online.push_into(joints, self._codes, k, labeler.ring, labeler.next_row)  # type: ignore[union-attr]  # started
         self._times[k] = t
         self._index[k] = index
         self._positions[k] = joints
@@ -545,7 +551,7 @@ class Session:
         if since >= self._queries * self.settings.hop:
             out.append(self._window_query())
             self._queries = math.floor(since / self.settings.hop) + 1
-            if self._looking() and self._n - self._seen >= self._online.history:
+            if self._looking() and self._n - self._seen >= self._online.history:  # type: ignore[union-attr]
                 self._look(index, out)  # with the window queries, a ring apart: off the frame path
 
     def _looking(self) -> bool:
@@ -558,10 +564,11 @@ class Session:
         and feet sliding under a still root (in place). Once either is found, take the frames
         so adjusted from now on, the features started afresh on the history ring's frames
         adjusted (their outputs into ``out``), so that the labels need not wait as long."""
-        recent = self._online.recent()
+        online, body = self._online, self.body
+        assert online is not None and body is not None  # a started session looks
+        recent = online.recent()
         frames = recent[len(recent) - min(self._n - self._seen, len(recent)) :]
         self._seen = self._n
-        body = self.body
         adjust = []
         news = []  # what this look found: the ring's frames already carry what earlier ones did
         if self._exchanged is None:
@@ -593,7 +600,7 @@ class Session:
             log.warning("%s: %s, after frame %d", self.performer, "; ".join(adjust), index)
             # an instance attribute before the class's method: the sessions captured as
             # they are sent pay nothing per frame for this
-            self.push = self._push_adjusted
+            self.push = self._push_adjusted  # type: ignore[method-assign]
             m = min(len(recent), self.window_frames)  # the times ring holds a window
             first = len(recent) - m
             kept = [(first + k, (self._n - m + k) % self.window_frames) for k in range(m)]
@@ -602,14 +609,15 @@ class Session:
             ]
             if "sides" in news and self._travel is not None:
                 self._travel.exchange_sides()  # it travels already: its feet change names
+            travel = self._travel
             if "travel" in news:  # frames centred on the root: their height from the feet too
-                self._travel = RootTravel(body.up, body.scale, still)
+                travel = self._travel = RootTravel(body.up, body.scale, still)
             self._start()
             for t, i, frame in replay:
                 if "sides" in news:
                     frame = frame[_MIRROR]
-                if "travel" in news:
-                    frame = self._travel.add(frame)
+                if travel is not None and "travel" in news:
+                    frame = travel.add(frame)
                 self._frame(t, i, frame, out)
 
     def _push_adjusted(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:
@@ -628,19 +636,21 @@ class Session:
         if self._n == 1:
             self._first = (t, index)  # where the first keyspace starts, whenever confirmed
         w = self.window_frames
-        for j, code, start in self._changes.push(self._codes[k]).tolist():
+        for j, code, start in self._changes.push(self._codes[k]).tolist():  # type: ignore[union-attr]
             back = self._n - 1 - start  # frames before this one
             if start == 0:
                 at, frame = self._first
             elif back < w:  # still in the window's rings
                 at, frame = float(self._times[start % w]), int(self._index[start % w])
             else:  # a window shorter than ε
-                at, frame = t - back / self.body.fps, index - back
+                at, frame = t - back / self.body.fps, index - back  # type: ignore[union-attr]
             out.append(KeyspaceChange(self.performer, t, MODEL_JOINTS[j], code, at, frame))
             if self._probe is not None:
                 self._probe_changes.add((MODEL_JOINTS[j], code, frame))
 
     def _window_query(self) -> WindowQuery:
+        body = self.body
+        assert body is not None  # a started session queries
         w = self.window_frames
         k = self._n % w
         order = np.concatenate([np.arange(k, w), np.arange(0, k)])
@@ -652,9 +662,9 @@ class Session:
             int(self._index[order[-1]]),
             self._n - w,
             w,
-            self.body.fps,
+            body.fps,
             self.min_frames,
             self._codes[order],
-            arm_heights(self._positions, self.body.up)[order],
-            self.body.scale,
+            arm_heights(self._positions, body.up)[order],
+            body.scale,
         )

@@ -181,6 +181,12 @@ class VmcTime:
     t: float
 
 
+#: what a recognizer is fed (:meth:`stream.recognizer.Recognizer.feed`)
+Packet = Frame | Channels | Hierarchy
+#: what :func:`decode_osc_message` gives
+OscPacket = Frame | JointPosition | Channels | Hierarchy | VmcBone | VmcTime
+
+
 # --- OSC primitives --------------------------------------------------------------------------
 
 
@@ -621,12 +627,15 @@ def _performer_kind(address: str, head: str) -> tuple[str, str]:
     return check_performer(performer), kind
 
 
-def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None = None):
+def decode_osc_message(
+    data: bytes, prefix: str = MQTT_IN, timetag: float | None = None
+) -> OscPacket | None:
     """One OSC message → a :class:`Frame`, :class:`JointPosition`, :class:`Channels`,
     :class:`Hierarchy`, :class:`VmcBone` or :class:`VmcTime`; ``WireError`` names what is
     wrong. ``prefix``: the addresses' prefix, ``/<prefix>/<performer>/frame``. ``timetag``
     (Unix seconds): the capture time of a frame, joint or channel row that does not carry
-    one (``,i`` + numbers: the time tag of its bundle, as DESIGN puts it)."""
+    one (``,i`` + numbers: the time tag of its bundle, as DESIGN puts it). None for a VMC
+    message that carries nothing the service uses."""
     head, raw = _DEFAULT_IN if prefix == MQTT_IN else _heads(prefix)
     # Fast path: a fixed-layout frame message, ours or the bundle-timed one, or our keypoints
     # message, with one unpack.
@@ -674,12 +683,12 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
             return _keypoint_frame(address, performer, layout, float(t), index, numbers)
         performer, kind = _performer_kind(address, head)
         if kind == "frame":
-            form = f",di + {N_FLOATS} f"
-            t, index, numbers = _timed(address, tags, args, timetag, form)
+            expected = f",di + {N_FLOATS} f"
+            t, index, numbers = _timed(address, tags, args, timetag, expected)
             if len(numbers) != N_FLOATS:
                 raise WireError(
                     "arguments",
-                    f"{address}: expected type tags {form}, got ,{tags[:12]}… "
+                    f"{address}: expected type tags {expected}, got ,{tags[:12]}… "
                     f"({len(tags)} arguments)",
                 )
             joints = np.array(numbers, dtype=np.float64).reshape(N_MODEL, 3)
@@ -704,11 +713,11 @@ def decode_osc_message(data: bytes, prefix: str = MQTT_IN, timetag: float | None
     if address in (VMC_BONE, VMC_ROOT):
         if len(tags) < 8 or tags[0] != "s" or set(tags[1:8]) != {"f"}:
             raise WireError("arguments", f"{address}: expected type tags ,sfffffff")
-        vals = np.array(args[1:8], dtype=np.float64)
-        if not np.isfinite(vals).all():
+        bone = np.array(args[1:8], dtype=np.float64)
+        if not np.isfinite(bone).all():
             raise WireError("nan", f"{address}: a NaN or infinite value")
         name = "" if address == VMC_ROOT else args[0]
-        return VmcBone(name, tuple(vals[:3].tolist()), tuple(vals[3:7].tolist()))
+        return VmcBone(name, tuple(bone[:3].tolist()), tuple(bone[3:7].tolist()))
     if address == VMC_TIME:
         if tags != "f" or not math.isfinite(args[0]):
             raise WireError("arguments", f"{address}: expected one finite float")

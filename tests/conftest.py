@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import csv
-import inspect
 import os
 import shutil
 import socket
@@ -45,22 +44,6 @@ def data_dir() -> Path:
     if not (DATA / "manifest.csv").is_file():
         pytest.fail(f"the Bandai Namco clips are expected at {DATA} (or set MOCAPREC_DATA)")
     return DATA
-
-
-# --- async tests without a plugin -------------------------------------------------------
-
-ASYNC_TEST_TIMEOUT = 120  # seconds: a hung socket test fails instead of hanging CI
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_pyfunc_call(pyfuncitem):
-    """Run ``async def`` tests in a fresh event loop, bounded in time."""
-    if not inspect.iscoroutinefunction(pyfuncitem.obj):
-        return None
-    names = pyfuncitem._fixtureinfo.argnames
-    kwargs = {name: pyfuncitem.funcargs[name] for name in names}
-    asyncio.run(asyncio.wait_for(pyfuncitem.obj(**kwargs), ASYNC_TEST_TIMEOUT))
-    return True
 
 
 # --- a real MQTT broker --------------------------------------------------------------

@@ -115,6 +115,7 @@ def test_serve_says_clearly_when_it_cannot_start(capsys, mqtt_broker):
     assert "nowhere.lib" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_demo_recognizes_what_it_played():
     result = asyncio.run(run_demo(speed=4, out=lambda line: None))
     seen = {s.name: s for s in result.segments}

@@ -237,3 +237,18 @@ def test_the_ring_is_never_read_before_it_is_written(poison, data_dir):
             assert len(recent) == min(t + 1, online.history)
             np.testing.assert_array_equal(recent[-1], frame)
             assert np.isfinite(recent).all() and np.abs(recent).max() < 1e8
+
+
+def test_channel_rows_become_the_model_positions_the_clip_has(data_dir):
+    """ChannelPositions, which the live service runs for every channel frame and
+    OnlineChannels runs above, gives each row's model joints as the batch reading does."""
+    from engine import ChannelPositions
+
+    clip = load_clip(DATA / CLIPS[1])
+    rows = ChannelPositions(clip.motion.hierarchy, clip.smap)
+    got = np.array([rows.positions(r) for r in clip.motion.channels])
+    np.testing.assert_allclose(got, clip.model_positions, atol=1e-9)
+    with pytest.raises(ValueError, match="beyond"):
+        rows.positions(np.full(clip.motion.channels.shape[1], 1e300))
+    with pytest.raises(ValueError, match="has 132 values, got 133"):
+        rows.positions(np.zeros(133))

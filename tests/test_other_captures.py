@@ -258,7 +258,8 @@ def test_a_skeleton_of_one_trunk_joint_is_read_and_recognised(
     """Head and arms hung from one trunk joint, the head joint ending in an End Site: that
     joint is the spine, the head joint the neck, the head read at its End Site; in a file
     and live, from the channel rows of the announced hierarchy."""
-    from stream.recognizer import _Channels
+    from engine.online import ChannelPositions
+    from engine.skeleton import map_hierarchy
 
     src = DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz"
     text = one_trunk_joint(src)
@@ -283,7 +284,8 @@ def test_a_skeleton_of_one_trunk_joint_is_read_and_recognised(
     assert clip_label(clip.codes, clip.body.fps, clip.keyspaces.min_frames) == content
     _, lib = small_library
     assert query(lib, clip_sequences(clip), top=5, mode="cascade").label == content
-    live = _Channels(text, "p")
+    h, _ = parse_hierarchy(text)
+    live = ChannelPositions(h, map_hierarchy(h.names, h.parents, h.is_end_site))  # as serve's
     assert live.smap == clip.smap
     for i in (0, len(clip.codes) // 2, len(clip.codes) - 1):
         np.testing.assert_allclose(live.positions(clip.motion.channels[i]), clip.model_positions[i])
@@ -448,6 +450,7 @@ LOCOMOTION = {"walk", "walk-turn-left", "walk-turn-right", "run", "dash", "walk-
               "walk-right"}  # fmt: skip
 
 
+@pytest.mark.slow
 def test_every_bandai_clip_reads_as_captured_and_in_place_as_itself(data_dir):
     """Every clip of the dataset, as shipped and under 4 cm of jitter: no knee test may come
     out backwards (a false one would read every walk of the clip as a backward walk), and

@@ -69,7 +69,7 @@ def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "<!-- test-command -->" in ci and 'eval "$test_command"' in ci
     assert "ruff check" in ci and "ruff format --check" in ci and "mosquitto" in ci
-    assert "lint-imports" in ci and "mkdocs build --strict" in ci
+    assert "lint-imports" in ci and "mkdocs build --strict" in ci and "\nmypy" in ci
 
 
 def test_pip_installs_name_real_extras():
@@ -89,6 +89,7 @@ def workdir(tmp_path_factory):
     return tmp_path_factory.mktemp("readme")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", MOCAPREC)
 def test_readme_command_runs(command, workdir, data_dir):
     # paths like ../shared/... are relative to the checkout, where a newcomer types them
@@ -127,6 +128,7 @@ def assert_eval_figures(out: str) -> None:
     assert f": {unknown} said unknown" in out
 
 
+@pytest.mark.slow
 def test_readme_live_session_runs(workdir):
     """The three terminals of the README at once (on free ports instead of 9000/9001)."""
     import signal

@@ -174,6 +174,7 @@ async def test_mqtt_frames_equal_the_file(mqtt_broker):
     )  # JSON: exact
 
 
+@pytest.mark.slow
 async def test_pacing_keeps_real_time_within_two_percent_over_ten_seconds():
     transport, proto, port = await catcher()
     settings = ReplaySettings(speed=1.0, loop=True)

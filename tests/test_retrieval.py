@@ -298,12 +298,12 @@ def test_a_label_needs_what_makes_its_activity(
     rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
     plain = query(lib, seqs, top=5, rule=rule)
     kind = lib.rule_labels[plain.label]
-    assert NEEDS[kind][3] == lacks and "lacks" not in plain.stats
+    assert NEEDS[kind].what == lacks and "lacks" not in plain.stats
     cleared = [s.copy() for s in seqs]
     for j in joints:
         cleared[MODEL_INDEX[j]][:, column] = 0.0  # never high (hands), never forward (root)
     res = query(lib, cleared, top=5, rule="idle")
-    assert lib.rule_labels[res.stats["knn_label"]] in NEEDS[kind][0]  # nearest: still of it
+    assert lib.rule_labels[res.stats["knn_label"]] in NEEDS[kind].kinds  # nearest: still of it
     assert res.label == UNKNOWN and res.confidence == 0.0 and res.stats["lacks"] == lacks
     assert query(lib, cleared, top=5).label == res.stats["knn_label"]  # the vote alone
     # the rules seeing the activity themselves (a run by its cadence, in place) stand

@@ -1050,3 +1050,25 @@ async def test_a_bad_keypoint_message_is_counted_and_the_camera_goes_on(demo_lib
     assert snap["performers"]["cam"]["frames"] == len(points)
     assert snap["malformed"] == {"layout": 1, "arguments": 1}
     assert "unknown keypoint layout 'coco18'" in caplog.text
+
+
+def test_a_recognizer_leaves_the_switch_interval_to_the_program():
+    """A library does not make process-wide choices: the thread switch interval is the
+    program's (serve and the demo take quick_thread_switches), and restored after it."""
+    import sys
+
+    from stream.recognizer import SWITCH_INTERVAL, Recognizer, quick_thread_switches
+
+    before = sys.getswitchinterval()
+
+    async def run() -> float:
+        async with Recognizer(None):
+            return sys.getswitchinterval()
+
+    assert asyncio.run(run()) == before
+    with quick_thread_switches():
+        assert sys.getswitchinterval() == min(before, SWITCH_INTERVAL)
+        with quick_thread_switches(1.0):  # nested: never slower than the outer choice
+            assert sys.getswitchinterval() == min(before, SWITCH_INTERVAL)
+        assert sys.getswitchinterval() == min(before, SWITCH_INTERVAL)
+    assert sys.getswitchinterval() == before

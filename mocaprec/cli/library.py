@@ -67,7 +67,7 @@ def _gathered(logger: logging.Logger):
     clip would break the progress bar; the build sums them up)."""
     records: list[logging.LogRecord] = []
     handler = logging.Handler()
-    handler.emit = records.append
+    handler.emit = records.append  # type: ignore[method-assign,assignment]  # keep, not print
     logger.addHandler(handler)
     before, logger.propagate = logger.propagate, False
     try:
@@ -105,7 +105,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
     uniform = args.uniform_mix if args.uniform_mix is not None else (0.5 if args.segment else 0.0)
     settings = TrainSettings(pairs=args.pairs, max_depth=args.max_depth, uniform_mix=uniform)
     # kept even when no tree can be learned yet: `library add` may make it learnable
-    lib = replace(lib, build={**lib.build, "no_train": args.no_train, "train": asdict(settings)})
+    lib = replace(
+        lib, build={**(lib.build or {}), "no_train": args.no_train, "train": asdict(settings)}
+    )
     lib, reason = _trained(lib, settings)
     save_library(lib, args.output)
     _built_summary(args.output, lib, reason, skipped, adjusted)

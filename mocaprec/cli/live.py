@@ -29,9 +29,9 @@ from engine.retrieval import default_mode
 from engine.samples import resolve
 from mocaprec.cli.options import broker_address, json_line, mqtt_options, top_option
 from stream import wire
-from stream.mqtt import check_broker, client
+from stream.mqtt import BrokerAddress, check_broker, client
 from stream.osc import parse_address
-from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent
+from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
 from stream.session import MODES, KeyspaceChange, SessionSettings, metres_per_unit
 
@@ -151,7 +151,7 @@ async def _serve(args: argparse.Namespace) -> int:
         osc_out_prefix=args.osc_out_prefix,
         vmc_performer=args.vmc_performer,
     )
-    if settings.mqtt is not None:
+    if isinstance(settings.mqtt, BrokerAddress):
         await check_broker(settings.mqtt)
     if library is not None and args.mode is None and default_mode(library) != "cascade":
         print(
@@ -174,7 +174,7 @@ async def _serve(args: argparse.Namespace) -> int:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, svc.stop)
         where = []
-        if svc.osc_port is not None:
+        if svc.osc_port is not None and settings.osc_in is not None:
             where.append(f"OSC on {settings.osc_in[0]}:{svc.osc_port}")
         if settings.mqtt:
             where.append(f"MQTT {settings.mqtt} ({settings.mqtt_in}/+/frame)")  # no password
@@ -292,8 +292,8 @@ def osc_documents(data: bytes, prefix: str = wire.MQTT_OUT) -> list[dict]:
         elif kind == "match" and match is not None:
             match["matches"].append({"clip": args[1], "label": args[3], "distance": args[2]})
         elif kind == "stats" and match is not None:
-            keys = ("candidates", "joint_distances", "dtw_cells", "frames", "seconds", "t")
-            stats = dict(zip(keys, args, strict=False))
+            fields = ("candidates", "joint_distances", "dtw_cells", "frames", "seconds", "t")
+            stats = dict(zip(fields, args, strict=False))
             match["t"] = stats.pop("t", None)
             match["stats"] = stats
     return docs
@@ -425,7 +425,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="mocaprec: %(message)s"
     )
-    return asyncio.run(_serve(args))
+    with quick_thread_switches():  # a frame waits less behind the query thread's kernels
+        return asyncio.run(_serve(args))
 
 
 def _cmd_listen(args: argparse.Namespace) -> int:

@@ -74,6 +74,7 @@ async def _replay(args: argparse.Namespace) -> int:
             if names[name] > 1:
                 name = f"{name}-{names[name]}"
             tracks.append(Track(name, [clip], settings))
+    sink: MqttSink | OscSink
     if args.mqtt:
         address = broker_address(args)
         sink = MqttSink(

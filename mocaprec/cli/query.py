@@ -289,7 +289,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
     rules = RuleSettings(window=args.window)
     fps, m = clip.body.fps, clip.keyspaces.min_frames
     timeline = label_timeline(clip.codes, fps, m, rules)
-    doc = {
+    doc: dict = {
         "file": str(args.file),
         "label": clip_label(clip.codes, fps, m, rules),
         "timeline": [{"t": t, "label": lab, "confidence": c} for t, lab, c in timeline],
