@@ -332,11 +332,30 @@ def query(
         empty["seconds"] = time.perf_counter() - started
         return QueryResult([], UNKNOWN, 0.0, empty)
     dist = _Distances(library, sequences)
+    stats: dict = {"mode": mode, "candidates": len(library)}
+    matches = nearest(library, dist, top, mode, fused, stats)
+    label, confidence, cells = decide(
+        library, matches, dist, sequences, top, mode, rule, hand_rises, stats
+    )
+    stats.update(
+        {
+            "dtw_cells": dist.cells + cells,
+            "joint_distances": int(np.count_nonzero(~np.isnan(dist.d))),
+            "kernel_calls": dist.calls,
+            "seconds": time.perf_counter() - started,
+        }
+    )
+    return QueryResult(matches, label, confidence, stats)
+
+
+def nearest(
+    library: Library, dist: _Distances, top: int, mode: str, fused: bool, stats: dict
+) -> list[Match]:
+    """The ``top`` nearest clips by the search ``mode`` (:data:`MODES`), the per-joint
+    distances it computed in ``dist``; what the search did goes into ``stats``."""
     w = weights_of(library)
     cap = library.dtw.cap
-    n = len(library)
-    every = np.arange(n)
-    stats: dict = {"mode": mode, "candidates": n}
+    every = np.arange(len(library))
     if mode == "all":
         for j in range(N_MODEL):
             dist.compute(j, every)
@@ -348,7 +367,7 @@ def query(
     else:
         picked = (_exact_fused if fused else _exact)(library, dist, w, cap, top, stats)
     rows = dist.d[[c for c, _ in picked]].tolist()  # Python floats: numpy scalars cost here
-    matches = [
+    return [
         Match(
             c,
             library.clips[c].id,
@@ -358,9 +377,25 @@ def query(
         )
         for (c, d), row in zip(picked, rows, strict=True)
     ]
+
+
+def decide(
+    library: Library,
+    matches: list[Match],
+    dist: _Distances,
+    sequences: list[np.ndarray],
+    top: int,
+    mode: str,
+    rule: str | None,
+    hand_rises: tuple[float, float] | None,
+    stats: dict,
+) -> tuple[str, float, int]:
+    """The label of a query's nearest clips (the vote, the rules over it, what a label of
+    an activity needs: module docstring), its confidence (calibrated where the library
+    is), and the DTW cells of the rules' own search, if it ran; its reasons in ``stats``."""
     reject = library.model.reject if library.model else None
     label, confidence = knn_label(matches, reject)
-    cells = dist.cells
+    cells = 0
     kind = "vote"
     if rule is not None:
         stats["knn_label"] = label
@@ -405,15 +440,7 @@ def query(
     calibration = library.model.calibration if library.model else None
     if calibration is not None and label != UNKNOWN:
         confidence = calibration.probability(kind, confidence)
-    stats.update(
-        {
-            "dtw_cells": cells,
-            "joint_distances": int(np.count_nonzero(~np.isnan(dist.d))),
-            "kernel_calls": dist.calls,
-            "seconds": time.perf_counter() - started,
-        }
-    )
-    return QueryResult(matches, label, confidence, stats)
+    return label, confidence, cells
 
 
 #: the heaviest joints holding this share of the ranking weight get an upper bound

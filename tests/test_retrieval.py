@@ -365,3 +365,22 @@ def test_two_models_of_one_library_do_not_share_the_cascade_tree(small_library, 
     assert (
         query(lib, seqs, mode="cascade").stats["skipped_at_level"] != want.stats["skipped_at_level"]
     )
+
+
+def test_a_query_is_its_nearest_clips_then_the_label_decided_over_them(small_library):
+    """query() in two named steps: the search (nearest) and the label (decide), each
+    callable alone with the same answer."""
+    from engine.retrieval import _Distances, decide, nearest
+
+    _, lib = small_library
+    for r in held_apart():
+        clip = load_clip(DATA / r["path"], lib.scheme)
+        seqs = clip_sequences(clip)
+        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        whole = query(lib, seqs, rule=rule)
+        dist, stats = _Distances(lib, seqs), {}
+        matches = nearest(lib, dist, 5, "cascade", True, stats)
+        label, confidence, _ = decide(lib, matches, dist, seqs, 5, "cascade", rule, None, stats)
+        assert matches == whole.matches
+        assert (label, confidence) == (whole.label, whole.confidence)
+        assert stats["knn_label"] == whole.stats["knn_label"]
