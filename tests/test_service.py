@@ -690,7 +690,8 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
 async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     """With keyspaces on, each joint's keyspaces of the replayed clip arrive over both
     transports, and they are the offline keyspaces; listen's OSC reader reads them."""
-    from mocaprec.cli.live import format_document, osc_documents
+    from mocaprec.cli.live import format_document
+    from stream.documents import osc_documents
 
     got: list = []
     ready = asyncio.Event()
@@ -731,7 +732,8 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     bad = wire.osc_message("/recog/v1/ks/keyspace", "sfdi", "l_foot", 9.0, 1.5, 45)
     with pytest.raises(wire.WireError, match="expected ,sidi, got str, float, float, int"):
         osc_documents(bad)  # listen says so in one line and reads on
-    from mocaprec.cli.live import event_document, format_event
+    from mocaprec.cli.live import format_event
+    from stream.documents import event_document
     from stream.session import KeyspaceChange
 
     change = KeyspaceChange("ks", 1.6, "l_foot", 9, 1.5, 45)
