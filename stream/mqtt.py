@@ -255,20 +255,22 @@ class MqttLink:
         if isinstance(event, LabelEvent):
             payload = wire.json_label(event.label, event.confidence, event.t)
             self._labels[event.performer] = payload
-            self._put(f"{p}/{event.performer}/label", payload, 1, True)
+            self._put(wire.mqtt_topic("label", event.performer, p), payload, 1, True)
         elif isinstance(event, MatchEvent):
-            self._put(f"{p}/{event.performer}/match", json.dumps(event.doc).encode(), 0, False)
+            self._put(
+                wire.mqtt_topic("match", event.performer, p), wire.json_match(event.doc), 0, False
+            )
         elif isinstance(event, StateEvent):
             self._states[event.performer] = event.state
             if event.state == "lost":
                 self._forget[event.performer] = time.monotonic() + FORGET_AFTER
             else:
                 self._forget.pop(event.performer, None)
-            self._put(f"{p}/{event.performer}/state", event.state.encode(), 1, True)
+            self._put(wire.mqtt_topic("state", event.performer, p), event.state.encode(), 1, True)
         elif isinstance(event, KeyspaceChange):
             e = event
             payload = wire.json_keyspace(e.joint, e.code, e.start, e.frame)
-            self._put(f"{p}/{e.performer}/keyspace", payload, 0, False)
+            self._put(wire.mqtt_topic("keyspace", e.performer, p), payload, 0, False)
 
     # -- the connection -------------------------------------------------------------------
 
@@ -282,7 +284,7 @@ class MqttLink:
             self._states.pop(performer, None)
             self._labels.pop(performer, None)
             for kind in ("state", "label"):
-                self._put(f"{self.out_prefix}/{performer}/{kind}", b"", 1, True)
+                self._put(wire.mqtt_topic(kind, performer, self.out_prefix), b"", 1, True)
         return len(gone)
 
     def _stats_document(self) -> bytes:
@@ -306,11 +308,13 @@ class MqttLink:
         while True:
             await asyncio.sleep(min(STATS_PERIOD, FORGET_AFTER))
             self.forget_gone()
-            self._put(f"{self.out_prefix}/$stats", self._stats_document(), 0, True)
+            self._put(wire.service_topic("stats", self.out_prefix), self._stats_document(), 0, True)
 
     async def run(self) -> None:
         delay = 0.25
-        will = aiomqtt.Will(f"{self.out_prefix}/$state", b"offline", qos=1, retain=True)
+        will = aiomqtt.Will(
+            wire.service_topic("state", self.out_prefix), b"offline", qos=1, retain=True
+        )
         while not self._stopping:
             try:
                 self._inbox = None  # this connection's, once aiomqtt has made it
@@ -326,22 +330,27 @@ class MqttLink:
                         " (reconnected)" if self.connects > 1 else "",
                     )
                     delay = 0.25
-                    await c.publish(f"{self.out_prefix}/$state", b"online", qos=1, retain=True)
+                    await c.publish(
+                        wire.service_topic("state", self.out_prefix), b"online", qos=1, retain=True
+                    )
                     for performer, state in list(self._states.items()):
                         await c.publish(
-                            f"{self.out_prefix}/{performer}/state",
+                            wire.mqtt_topic("state", performer, self.out_prefix),
                             state.encode(),
                             qos=1,
                             retain=True,
                         )
                     for performer, payload in list(self._labels.items()):
                         await c.publish(
-                            f"{self.out_prefix}/{performer}/label", payload, qos=1, retain=True
+                            wire.mqtt_topic("label", performer, self.out_prefix),
+                            payload,
+                            qos=1,
+                            retain=True,
                         )
                     if self.connects == 1:  # what a service killed before us left retained
-                        await c.subscribe(f"{self.out_prefix}/+/state", qos=0)
+                        await c.subscribe(wire.mqtt_topic("state", "+", self.out_prefix), qos=0)
                     for kind in ("frame", "channels", "hierarchy", "keypoints/+"):
-                        await c.subscribe(f"{self.in_prefix}/+/{kind}", qos=0)
+                        await c.subscribe(wire.mqtt_topic(kind, "+", self.in_prefix), qos=0)
                     self.connected.set()
                     await self._serve(c)
             except aiomqtt.MqttError as exc:
@@ -389,7 +398,7 @@ class MqttLink:
             packet = wire.decode_mqtt(str(message.topic), message.payload, self.in_prefix)
         except wire.WireError as exc:
             # not a frame: one of our performers' states (looked at here, off the frames' path)
-            if message.topic.matches(f"{self.out_prefix}/+/state"):
+            if message.topic.matches(wire.mqtt_topic("state", "+", self.out_prefix)):
                 if message.retain:  # our own states come back too, not retained: nothing to do
                     self._stale_state(message)
                 return
@@ -411,7 +420,7 @@ class MqttLink:
             return
         self._states[performer] = "lost"
         self._forget[performer] = time.monotonic() + FORGET_AFTER
-        self._put(f"{self.out_prefix}/{performer}/state", b"lost", 1, True)
+        self._put(wire.mqtt_topic("state", performer, self.out_prefix), b"lost", 1, True)
 
     async def _write(self, c: aiomqtt.Client) -> None:
         while True:
@@ -447,7 +456,11 @@ class MqttLink:
         if c is not None and self.connected.is_set():
             try:
                 await c.publish(
-                    f"{self.out_prefix}/$state", b"offline", qos=1, retain=True, timeout=2
+                    wire.service_topic("state", self.out_prefix),
+                    b"offline",
+                    qos=1,
+                    retain=True,
+                    timeout=2,
                 )
             except aiomqtt.MqttError as exc:
                 log.warning("could not publish offline state: %s", exc)

@@ -746,7 +746,15 @@ def check_prefix(prefix: str) -> str:
 
 
 def mqtt_topic(kind: str, performer: str, prefix: str = MQTT_IN) -> str:
+    """``<prefix>/<performer>/<kind>``: a performer's topic in (frame, hierarchy, channels,
+    keypoints) or out (label, match, state, keyspace); ``+`` as the performer subscribes to all."""
     return f"{prefix}/{performer}/{kind}"
+
+
+def service_topic(name: str, prefix: str = MQTT_OUT) -> str:
+    """The service's own retained topics: ``<prefix>/$state`` (online, offline) and
+    ``<prefix>/$stats`` (its counters)."""
+    return f"{prefix}/${name}"
 
 
 def encode_binary(t: float, index: int, values: np.ndarray, kind: int = KIND_POSITIONS) -> bytes:
@@ -908,6 +916,11 @@ def decode_output(data: bytes, prefix: str = MQTT_OUT) -> list[tuple[str, str, l
 
 def json_keyspace(joint: str, code: int, start: float, frame: int) -> bytes:
     return json.dumps({"joint": joint, "code": int(code), "t": start, "frame": int(frame)}).encode()
+
+
+def json_match(doc: dict) -> bytes:
+    """A window query's match document (:func:`stream.recognizer.window_document`) as sent."""
+    return json.dumps(doc).encode()
 
 
 def json_label(label: str, confidence: float, t: float) -> bytes:

@@ -305,7 +305,7 @@ async def _listen(args: argparse.Namespace) -> int:
             async with client(address) as c:
                 who = args.performer or "+"
                 for kind in ("label", "match", "state", "keyspace"):
-                    await c.subscribe(f"{args.prefix}/{who}/{kind}", qos=1)
+                    await c.subscribe(wire.mqtt_topic(kind, who, args.prefix), qos=1)
                 print(
                     f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {address}",
                     file=sys.stderr,
