@@ -34,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _live import Mosquitto  # noqa: E402
 
 from engine.samples import sample_path  # noqa: E402
-from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay  # noqa: E402
+from replay.player import ReplaySettings, Track, load_clips, replay  # noqa: E402
+from stream.client import MqttSender, OscSender  # noqa: E402
 
 PERFORMERS = 8
 STREAM_MAX = 32 * 120
@@ -93,7 +94,7 @@ async def main_async() -> dict:
     sink_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink_socket.bind(("127.0.0.1", 0))
     port = sink_socket.getsockname()[1]
-    osc = await OscSink("127.0.0.1", port, print).open()
+    osc = await OscSender("127.0.0.1", port, print).open()
     rows["osc"] = await rate(osc)
     rows["osc keypoints"] = await rate(osc, "keypoints")
     await osc.close()
@@ -101,7 +102,7 @@ async def main_async() -> dict:
     sink_socket.close()
     with Mosquitto() as broker:
         for binary in (False, True):
-            sink = await MqttSink(broker.url, print, binary=binary).open()
+            sink = await MqttSender(broker.url, print, binary=binary).open()
             name = "mqtt binary" if binary else "mqtt json"
             rows[name] = await rate(sink)
             rows[f"{name} keypoints"] = await rate(sink, "keypoints")

@@ -20,7 +20,8 @@ from pathlib import Path
 from engine.bvh import load_bvh
 from engine.library import load_library
 from engine.samples import library_path, sample_path
-from replay.player import OscSink, ReplaySettings, Track, prepare, replay
+from replay.player import ReplaySettings, Track, prepare, replay
+from stream.client import OscSender
 from stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
 from stream.session import SessionSettings
@@ -165,7 +166,7 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
 
         printer = asyncio.create_task(show())
         assert svc.osc_port is not None  # the demo opens an OSC input
-        sink = await OscSink("127.0.0.1", svc.osc_port, lambda m: say(m)).open()
+        sink = await OscSender("127.0.0.1", svc.osc_port, lambda m: say(m)).open()
         try:
             await replay([track], sink, show_progress=False)
             await asyncio.sleep(0.3)  # the last window's query

@@ -968,14 +968,15 @@ def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir
 
 async def test_mqtt_5_end_to_end(mqtt_broker, walk):
     """The service, a sender and a subscriber all on MQTT 5 (mosquitto speaks it)."""
-    from replay.player import MqttSink, ReplaySettings, Track, load_clips, replay
+    from replay.player import ReplaySettings, Track, load_clips, replay
+    from stream.client import MqttSender
     from stream.mqtt import BrokerAddress
 
     address = BrokerAddress.parse(mqtt_broker.url, version=5)
     settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=address)
     async with Service(None, settings) as svc:
         await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
-        sink = await MqttSink(address, pytest.fail).open()
+        sink = await MqttSender(address, pytest.fail).open()
         clips = load_clips([sample_path("walk")], ReplaySettings(speed=0), pytest.fail)
         await replay([Track("v5", clips, ReplaySettings(speed=0))], sink, show_progress=False)
         await sink.close()

@@ -17,8 +17,6 @@ from engine.clip import load_clip
 from engine.samples import sample_path
 from mocaprec.cli import main
 from replay.player import (
-    MqttSink,
-    OscSink,
     ReplaySettings,
     Track,
     guess_units,
@@ -29,6 +27,7 @@ from replay.player import (
     rotation_to_y_up,
 )
 from stream import wire
+from stream.client import MqttSender, OscSender
 
 from conftest import free_port
 
@@ -65,7 +64,7 @@ async def capture(
     transport, proto, port = await catcher()
     clips = load_clips([sample_path(s) for s in samples], settings, pytest.fail)
     track = Track(performer, clips, settings)
-    sink = await OscSink("127.0.0.1", port, pytest.fail).open()
+    sink = await OscSender("127.0.0.1", port, pytest.fail).open()
     await replay([track], sink, show_progress=False)
     await settled(proto)
     await sink.close()
@@ -128,8 +127,8 @@ async def test_the_timed_form_carries_capture_times_in_bundle_time_tags():
 async def test_the_osc_forms_need_a_sink_that_sends_them(form):
     settings = ReplaySettings(speed=0, form=form)
     track = Track("p", load_clips([sample_path("run")], settings, pytest.fail), settings)
-    sink = MqttSink("mqtt://127.0.0.1:1", pytest.fail)  # never opened: nothing is sent
-    with pytest.raises(ValueError, match=f"form {form} is an OSC form; MqttSink sends positions"):
+    sink = MqttSender("mqtt://127.0.0.1:1", pytest.fail)  # never opened: nothing is sent
+    with pytest.raises(ValueError, match=f"form {form} is an OSC form; MqttSender sends positions"):
         await play(track, sink)
 
 
@@ -160,7 +159,7 @@ async def test_mqtt_frames_equal_the_file(mqtt_broker):
     settings = ReplaySettings(speed=4)
     clip = load_clip(sample_path("run"))
     track = Track("mq", load_clips([sample_path("run")], settings, pytest.fail), settings)
-    sink = await MqttSink(mqtt_broker.url, pytest.fail).open()
+    sink = await MqttSender(mqtt_broker.url, pytest.fail).open()
     await replay([track], sink, show_progress=False)
     await sink.close()
     for _ in range(100):
@@ -179,7 +178,7 @@ async def test_pacing_keeps_real_time_within_two_percent_over_ten_seconds():
     transport, proto, port = await catcher()
     settings = ReplaySettings(speed=1.0, loop=True)
     track = Track("clock", load_clips([sample_path("run")], settings, pytest.fail), settings)
-    sink = await OscSink("127.0.0.1", port, pytest.fail).open()
+    sink = await OscSender("127.0.0.1", port, pytest.fail).open()
     stop = asyncio.Event()
     job = asyncio.create_task(replay([track], sink, show_progress=False, stop=stop))
     await asyncio.sleep(10.2)
@@ -349,3 +348,22 @@ def test_a_clip_captured_in_place_is_replayed_travelling_unless_as_captured():
 
     assert travel(ReplaySettings()) > 3.0  # metres: a walk of 9 s
     assert travel(ReplaySettings(as_captured=True)) < 0.01
+
+
+async def test_a_sender_is_an_async_context_manager_and_sends_the_wire_s_frames():
+    """``async with OscSender(...)``: opened on entry, closed on exit, each frame one
+    datagram the wire decodes back."""
+    import socket
+
+    from stream import wire
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5)
+        joints = np.arange(48, dtype=np.float64).reshape(16, 3) / 100
+        async with OscSender("127.0.0.1", rx.getsockname()[1], pytest.fail) as sender:
+            await sender.frame("alice", 1.5, 7, joints)
+            assert sender.sent == 1
+        frame = wire.decode_osc_message(rx.recv(65536))
+        assert frame.performer == "alice" and frame.index == 7 and frame.t == 1.5
+        np.testing.assert_allclose(frame.joints, joints, atol=1e-6)

@@ -27,8 +27,9 @@ from engine.samples import sample_path
 from engine.skeleton import MODEL_JOINTS
 from mocaprec.cli import main
 from replay.demo import demo_library_path
-from replay.player import MqttSink, OscSink, ReplaySettings, Track, load_clips, replay
+from replay.player import ReplaySettings, Track, load_clips, replay
 from stream import wire
+from stream.client import MqttSender, OscSender
 from stream.service import Service, ServiceSettings
 from stream.session import SessionSettings
 
@@ -100,7 +101,7 @@ async def test_osc_in_labels_and_matches_out_over_osc(demo_lib):
     transport, box, port = await inbox()
     settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
     async with Service(demo_lib, settings) as svc:
-        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await replay(
             tracks({"walker": "walk", "runner": "run-2"}, ReplaySettings(speed=4)),
             sink,
@@ -140,7 +141,7 @@ async def test_mqtt_in_labels_and_matches_out_equal_offline_queries(mqtt_broker,
     settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=mqtt_broker.url)
     async with Service(demo_lib, settings, SessionSettings(top=5)) as svc:
         await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
-        sink = await MqttSink(mqtt_broker.url, pytest.fail).open()
+        sink = await MqttSender(mqtt_broker.url, pytest.fail).open()
         await replay(
             tracks({"mq-walker": "walk"}, ReplaySettings(speed=4)), sink, show_progress=False
         )
@@ -190,8 +191,8 @@ async def test_channels_form_over_osc_and_mqtt(mqtt_broker, demo_lib):
     form = ReplaySettings(speed=0, form="channels")
     async with Service(demo_lib, settings) as svc:
         await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
-        osc = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
-        mq = await MqttSink(mqtt_broker.url, pytest.fail, binary=True).open()
+        osc = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
+        mq = await MqttSender(mqtt_broker.url, pytest.fail, binary=True).open()
         await asyncio.gather(
             replay(tracks({"ch-osc": "run-2"}, form), osc, show_progress=False),
             replay(tracks({"ch-mqtt": "walk"}, form), mq, show_progress=False),
@@ -213,7 +214,7 @@ async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_
     settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
     clip = load_clip(sample_path("walk"))
     async with Service(demo_lib, settings) as svc:
-        osc = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        osc = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await asyncio.gather(
             replay(tracks({"per-joint": "walk"}, ReplaySettings(speed=0, form="joints")), osc,
                    show_progress=False),
@@ -272,7 +273,7 @@ async def test_a_python_osc_sender_of_design_bundles_is_recognized(demo_lib):
         b.add_content(m.build())
         client.send(b.build())
         client.close()
-        osc = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        osc = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await replay(tracks({"ours": "walk"}, ReplaySettings(speed=0)), osc, show_progress=False)
         await osc.close()
         for who in ("design", "ours"):
@@ -302,7 +303,9 @@ async def test_osc_addresses_take_the_configured_prefixes(demo_lib):
         osc_out_prefix="studio-a/recog",
     )
     async with Service(demo_lib, settings) as svc:
-        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail, prefix="studio-a/mocap").open()
+        sink = await OscSender(
+            "127.0.0.1", svc.osc_port, pytest.fail, prefix="studio-a/mocap"
+        ).open()
         await replay(tracks({"walker": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
         await sink.close()
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -456,7 +459,7 @@ async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(dem
             await asyncio.sleep(0.001)
         thread.join()
         await asyncio.sleep(0.5)
-        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await replay(tracks({"calm": "walk"}, ReplaySettings(speed=8)), sink, show_progress=False)
         await sink.close()
         await box.wait_for(lambda: rule_labels(box, "calm")[-1:] == ["walk"])
@@ -486,7 +489,7 @@ async def test_broker_stopped_and_restarted_mid_stream(restartable_broker, demo_
                 break
             await asyncio.sleep(0.05)
         assert not svc.mqtt.connected.is_set()
-        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await replay(tracks({"outage": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
         await sink.close()
         await asyncio.sleep(0.3)
@@ -613,7 +616,7 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
     async with Service(
         demo_lib, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port))
     ) as svc:
-        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         clips = load_clips([path], settings, pytest.fail)
         assert clips[0].fps == pytest.approx(120.0)
         await replay([Track("cmu", clips, settings)], sink, show_progress=False)
@@ -709,7 +712,7 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     )
     async with Service(demo_lib, settings, SessionSettings(keyspaces=True)) as svc:
         await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
-        sink = await OscSink("127.0.0.1", svc.osc_port, pytest.fail).open()
+        sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         # paced: a burst of 260 datagrams at once can overflow a UDP receive buffer
         await replay(tracks({"ks": "walk"}, ReplaySettings(speed=4)), sink, show_progress=False)
         await sink.close()
@@ -755,7 +758,7 @@ async def test_two_services_on_one_broker_own_their_topic_prefixes(mqtt_broker):
     async with Service(None, site) as a, Service(None, plain) as b:
         await asyncio.wait_for(a.mqtt.connected.wait(), TIMEOUT)
         await asyncio.wait_for(b.mqtt.connected.wait(), TIMEOUT)
-        sink = await MqttSink(mqtt_broker.url, pytest.fail, prefix="site-a/mocap/v1").open()
+        sink = await MqttSender(mqtt_broker.url, pytest.fail, prefix="site-a/mocap/v1").open()
         await replay(tracks({"ann": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
         await sink.close()
         for _ in range(100):

@@ -18,14 +18,13 @@ from replay.demo import main_demo
 from replay.player import (
     FORMS,
     OSC_ONLY,
-    MqttSink,
-    OscSink,
     ReplaySettings,
     Track,
     load_clips,
     replay,
 )
 from stream import wire
+from stream.client import MqttSender, OscSender
 from stream.osc import parse_address
 from stream.session import metres_per_unit
 
@@ -74,10 +73,10 @@ async def _replay(args: argparse.Namespace) -> int:
             if names[name] > 1:
                 name = f"{name}-{names[name]}"
             tracks.append(Track(name, [clip], settings))
-    sink: MqttSink | OscSink
+    sink: MqttSender | OscSender
     if args.mqtt:
         address = broker_address(args)
-        sink = MqttSink(
+        sink = MqttSender(
             address,
             _report,
             binary=args.payload == "binary",
@@ -87,7 +86,7 @@ async def _replay(args: argparse.Namespace) -> int:
         where = str(address)  # never the password
     else:
         host, port = parse_address(args.osc, 9000)
-        sink = OscSink(host, port, _report, prefix=args.prefix)
+        sink = OscSender(host, port, _report, prefix=args.prefix)
         where = f"{host}:{port}"
     try:
         await sink.open()
