@@ -1,6 +1,7 @@
-"""Frame senders: what streams frames to ``mocaprec serve``, over OSC or MQTT, in every
-form of the wire (:mod:`stream.wire`). ``mocaprec replay`` and the demo send through
-them; so can a program of yours::
+"""Clients of a service: frame senders, which stream frames to ``mocaprec serve`` over OSC
+or MQTT in every form of the wire (:mod:`stream.wire`), and event listeners, which read
+what it publishes as documents (:class:`OscEvents`, :class:`MqttEvents`). ``mocaprec
+replay``, ``listen`` and the demo use them; so can a program of yours::
 
     async with OscSender("127.0.0.1", 9000, print) as sender:
         await sender.frame("alice", t, index, joints)   # (16, 3) metres, Y up
@@ -14,6 +15,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -21,6 +24,7 @@ import numpy as np
 
 from engine.errors import TransportError
 from stream import wire
+from stream.documents import osc_documents
 
 if TYPE_CHECKING:
     from stream.mqtt import BrokerAddress
@@ -195,3 +199,141 @@ class MqttSender:
     async def close(self) -> None:
         if self._stack is not None:
             await self._stack.aclose()
+
+
+# --- event listeners: what a service publishes, as documents --------------------------------
+
+#: documents an event listener holds for a reader that is behind (the oldest go first)
+LISTEN_QUEUE = 10_000
+
+
+class OscEvents:
+    """The events a service sends over OSC, as documents (:mod:`stream.documents`), in the
+    order they arrive::
+
+        async with OscEvents("127.0.0.1", 9001) as events:
+            async for doc in events:
+                print(doc["performer"], doc["kind"])
+
+    A datagram that is not the wire's is counted (``bad``), reported through ``report``
+    and skipped; at most :data:`LISTEN_QUEUE` documents wait (the oldest dropped, counted
+    in ``dropped``). ``address`` is where it listens once open (port 0 takes a free one).
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 9001,
+        prefix: str = wire.MQTT_OUT,
+        report: Callable[[str], None] | None = None,
+    ) -> None:
+        self.address = (host, port)
+        self.prefix = wire.check_prefix(prefix)
+        self.report = report
+        self.bad = 0
+        self.dropped = 0
+        self._docs: deque[dict] = deque()
+        self._ready = asyncio.Event()
+        self._transport: asyncio.DatagramTransport | None = None
+
+    async def __aenter__(self) -> OscEvents:
+        events = self
+
+        class Proto(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                events._received(data, addr)
+
+        loop = asyncio.get_running_loop()
+        host, port = self.address
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(Proto, local_addr=(host, port))
+        except OSError as exc:
+            raise TransportError(f"cannot listen for OSC on {host}:{port}: {exc}") from exc
+        self.address = self._transport.get_extra_info("sockname")[:2]
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    def _received(self, data: bytes, addr: Any) -> None:
+        try:
+            docs = osc_documents(data, self.prefix)
+        except wire.WireError as exc:
+            self.bad += 1
+            if self.report is not None:
+                self.report(f"ignored a datagram from {addr[0]}:{addr[1]}: {exc}")
+            return
+        for doc in docs:
+            if len(self._docs) >= LISTEN_QUEUE:
+                self._docs.popleft()
+                self.dropped += 1
+            self._docs.append(doc)
+        self._ready.set()
+
+    def __aiter__(self) -> OscEvents:
+        return self
+
+    async def __anext__(self) -> dict:
+        while not self._docs:
+            self._ready.clear()
+            await self._ready.wait()
+        return self._docs.popleft()
+
+
+class MqttEvents:
+    """The events a service publishes at an MQTT broker (``<prefix>/<performer>/label``,
+    ``match``, ``state``, ``keyspace``), as documents, for one performer or all (``+``)::
+
+        async with MqttEvents(BrokerAddress.parse("mqtt://127.0.0.1:1883")) as events:
+            async for doc in events:
+                ...
+
+    A payload that is not JSON is skipped; the broker's errors are aiomqtt's ``MqttError``.
+    """
+
+    def __init__(
+        self, address: BrokerAddress, prefix: str = wire.MQTT_OUT, performer: str = "+"
+    ) -> None:
+        self.address = address
+        self.prefix = wire.check_prefix(prefix)
+        self.performer = performer
+        self._stack: contextlib.AsyncExitStack | None = None
+        self._messages: Any = None
+
+    async def __aenter__(self) -> MqttEvents:
+        from stream.mqtt import client  # aiomqtt only for MQTT
+
+        stack = contextlib.AsyncExitStack()
+        try:
+            c = await stack.enter_async_context(client(self.address))
+            for kind in ("label", "match", "state", "keyspace"):
+                await c.subscribe(wire.mqtt_topic(kind, self.performer, self.prefix), qos=1)
+        except BaseException:
+            await stack.aclose()
+            raise
+        self._stack = stack
+        self._messages = c.messages.__aiter__()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._stack is not None:
+            await self._stack.aclose()
+
+    def __aiter__(self) -> MqttEvents:
+        return self
+
+    async def __anext__(self) -> dict:
+        while True:
+            m = await self._messages.__anext__()
+            parts = str(m.topic).split("/")
+            performer, kind = parts[-2], parts[-1]
+            payload = bytes(m.payload)
+            if kind == "state":
+                return {"performer": performer, "kind": "state", "state": payload.decode()}
+            try:
+                doc = json.loads(payload)
+            except ValueError:
+                continue
+            if isinstance(doc, dict):
+                return {"performer": performer, "kind": kind, **doc}

@@ -1077,3 +1077,24 @@ def test_a_recognizer_leaves_the_switch_interval_to_the_program():
             assert sys.getswitchinterval() == min(before, SWITCH_INTERVAL)
         assert sys.getswitchinterval() == min(before, SWITCH_INTERVAL)
     assert sys.getswitchinterval() == before
+
+
+async def test_osc_events_gives_a_service_s_messages_as_documents_and_counts_garbage():
+    """stream.client.OscEvents, what `listen` reads with: each message a document, a
+    datagram that is not the wire's counted and reported, the stream going on."""
+    import socket
+
+    from stream.client import OscEvents
+
+    reports: list[str] = []
+    async with OscEvents("127.0.0.1", 0, report=reports.append) as events:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            tx.sendto(b"not osc at all", events.address)
+            tx.sendto(wire.osc_label("alice", "walk", 0.75), events.address)
+            tx.sendto(wire.osc_state("alice", "lost"), events.address)
+        label = await asyncio.wait_for(anext(events), 5)
+        state = await asyncio.wait_for(anext(events), 5)
+    assert label["performer"] == "alice" and label["kind"] == "label"
+    assert label["label"] == "walk" and label["confidence"] == pytest.approx(0.75)
+    assert state == {"performer": "alice", "kind": "state", "state": "lost"}
+    assert events.bad == 1 and len(reports) == 1 and "ignored a datagram" in reports[0]

@@ -16,21 +16,22 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import logging
 import signal
 import sys
 
 import aiomqtt
 
+from engine.errors import TransportError
 from engine.features import code_letters
 from engine.library import heading_hint, load_library, window_hint
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from mocaprec.cli.options import broker_address, json_line, mqtt_options, top_option
 from stream import wire
-from stream.documents import event_document, osc_documents
-from stream.mqtt import BrokerAddress, check_broker, client
+from stream.client import MqttEvents, OscEvents
+from stream.documents import event_document
+from stream.mqtt import BrokerAddress, check_broker
 from stream.osc import parse_address
 from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
@@ -267,25 +268,6 @@ class _Printer:
             self.done.set()
 
 
-class _OscListener(asyncio.DatagramProtocol):
-    def __init__(self, printer: _Printer) -> None:
-        self.printer = printer
-        self.bad = 0
-
-    def datagram_received(self, data: bytes, addr) -> None:
-        try:
-            docs = osc_documents(data, self.printer.args.prefix)
-        except wire.WireError as exc:
-            self.bad += 1
-            print(
-                f"mocaprec listen: ignored a datagram from {addr[0]}:{addr[1]}: {exc}",
-                file=sys.stderr,
-            )
-            return
-        for doc in docs:
-            self.printer.show(doc)
-
-
 async def _listen(args: argparse.Namespace) -> int:
     wire.check_prefix(args.prefix)
     printer = _Printer(args)
@@ -293,46 +275,30 @@ async def _listen(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, printer.done.set)
-    deadline = args.seconds
 
-    async def until_done() -> None:
+    async def show_until_done(events: OscEvents | MqttEvents) -> None:
+        async def read() -> None:
+            async for doc in events:
+                printer.show(doc)
+
+        reader = asyncio.create_task(read())
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(printer.done.wait(), deadline)
+            await asyncio.wait_for(printer.done.wait(), args.seconds)
+        reader.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await reader
 
     if args.mqtt:
         address = broker_address(args)
+        who = args.performer or "+"
         try:
-            async with client(address) as c:
-                who = args.performer or "+"
-                for kind in ("label", "match", "state", "keyspace"):
-                    await c.subscribe(wire.mqtt_topic(kind, who, args.prefix), qos=1)
+            async with MqttEvents(address, args.prefix, who) as events:
                 print(
                     f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {address}",
                     file=sys.stderr,
                     flush=True,
                 )
-
-                async def read() -> None:
-                    async for m in c.messages:
-                        parts = str(m.topic).split("/")
-                        performer, kind = parts[-2], parts[-1]
-                        payload = bytes(m.payload)
-                        if kind == "state":
-                            printer.show(
-                                {"performer": performer, "kind": "state", "state": payload.decode()}
-                            )
-                            continue
-                        try:
-                            doc = json.loads(payload)
-                        except ValueError:
-                            continue
-                        printer.show({"performer": performer, "kind": kind, **doc})
-
-                reader = asyncio.create_task(read())
-                await until_done()
-                reader.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await reader
+                await show_until_done(events)
         except (aiomqtt.MqttError, OSError) as exc:
             print(
                 f"mocaprec: error: cannot reach the MQTT broker at {address}: {exc}",
@@ -341,19 +307,18 @@ async def _listen(args: argparse.Namespace) -> int:
             return 1
         return 0
     host, port = parse_address(args.osc, 9001)
+
+    def report(line: str) -> None:
+        print(f"mocaprec listen: {line}", file=sys.stderr)
+
     try:
-        transport, _proto = await loop.create_datagram_endpoint(
-            lambda: _OscListener(printer), local_addr=(host, port)
-        )
-    except OSError as exc:
-        print(f"mocaprec: error: cannot listen for OSC on {host}:{port}: {exc}", file=sys.stderr)
+        async with OscEvents(host, port, args.prefix, report) as osc:
+            bound = osc.address
+            print(f"mocaprec listen: OSC on {bound[0]}:{bound[1]}", file=sys.stderr, flush=True)
+            await show_until_done(osc)
+    except TransportError as exc:
+        print(f"mocaprec: error: {exc}", file=sys.stderr)
         return 1
-    bound = transport.get_extra_info("sockname")
-    print(f"mocaprec listen: OSC on {bound[0]}:{bound[1]}", file=sys.stderr, flush=True)
-    try:
-        await until_done()
-    finally:
-        transport.close()
     return 0
 
 
