@@ -1,6 +1,5 @@
 site_name: mocaprec
 site_description: Streaming real-time motion recognition with temporal-spatial keyspaces
-repo_url: https://github.com/mocaprec/mocaprec
 docs_dir: docs
 strict: true
 theme:
