@@ -245,7 +245,7 @@ def plot_windows(docs: list[dict], rules: list[tuple[float, str, float]], second
                  out: str | Path) -> Path:  # fmt: skip
     """What was said when over one file: the semantic rules' label changes (``rules``:
     ``(s, label, confidence)``, :func:`engine.semantics.label_timeline`) and each window's
-    label (:func:`mocaprec.cli.query.query_documents`) from its end to the next window's,
+    label (:func:`engine.evaluation.query_documents`) from its end to the next window's,
     as the live service publishes them. ``seconds``: the file's length."""
     windows = [(d["window"][1], d["label"], d["confidence"]) for d in docs]
     title = f"{docs[0]['query']}: labels over time ({docs[0]['mode']})"

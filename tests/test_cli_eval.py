@@ -246,3 +246,12 @@ def test_eval_names_each_query_it_got_wrong(capsys, small_library):
     assert f" {a:.2f}-{b:.2f} s: run taken for " in listed[0]
     if len(doc["wrong"]) > SHOWN_WRONG:
         assert f"and {len(doc['wrong']) - SHOWN_WRONG} more (--json lists them all)" in out
+
+
+def test_the_evaluation_s_windows_are_the_live_service_s():
+    """engine.evaluation cannot import the stream layer: its window defaults are checked to
+    be SessionSettings' here, so that `query --windows` and `eval --windows` cut as serve."""
+    from engine.evaluation import WINDOW_HOP, WINDOW_SECONDS
+    from stream.session import SessionSettings
+
+    assert (SessionSettings.window, SessionSettings.hop) == (WINDOW_SECONDS, WINDOW_HOP)

@@ -31,20 +31,18 @@ JSON (stable; keys may be added, never renamed or removed)::
 from __future__ import annotations
 
 import argparse
-import statistics
 from collections import Counter
 from pathlib import Path
 
-from engine.errors import LibraryError, MocapError
-from engine.library import clip_id, labels_from_csv, load_library
+from engine.evaluation import eval_document
+from engine.library import labels_from_csv, load_library
 from engine.progress import progress
-from engine.retrieval import MODES, UNKNOWN, default_mode
+from engine.retrieval import MODES
 from engine.samples import resolve
-from engine.scores import confusion, precision_recall
-from engine.shifts import SHIFTS, shifted_label
+from engine.shifts import SHIFTS
 from mocaprec.cli.library import label_options, labelled_files
 from mocaprec.cli.options import as_captured, json_line, top_option
-from mocaprec.cli.query import WINDOW_HOP, query_documents, window_hop, window_options
+from mocaprec.cli.query import window_hop, window_options
 from replay.plots import plot_eval
 
 
@@ -57,137 +55,6 @@ def relabelling(pairs: list[str] | None) -> dict[str, str]:
             raise ValueError(f"--relabel takes OLD=NEW (a label for another), got {pair!r}")
         out[old.strip()] = new.strip()
     return out
-
-
-def _in_library(lib) -> tuple[set[Path], set[str]]:
-    """The library clips' files: resolved paths, and names (a path written relative to
-    another folder does not resolve here; a name says the same take as well)."""
-    paths, names = set(), set()
-    for c in lib.clips:
-        paths.add(Path(c.source).resolve())
-        names.add(clip_id(c.source))
-    return paths, names
-
-
-def eval_document(
-    lib,
-    library: str,
-    items: list[tuple[Path, str]],
-    *,
-    top: int = 5,
-    mode: str | None = None,
-    windows: float | None = None,
-    hop: float = WINDOW_HOP,
-    as_captured: bool = False,
-    relabel: dict[str, str] | None = None,
-    groups: dict[Path, str] | None = None,
-    shift: str | None = None,
-    wrap=iter,
-) -> dict:
-    """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module);
-    ``shift``: each query under that synthetic shift (:mod:`engine.shifts`), its label with it."""
-    mode = mode or default_mode(lib)
-    relabel = relabel or {}
-    paths, names = _in_library(lib)
-    inside = [Path(p).resolve() in paths or clip_id(p) in names for p, _ in items]
-    skipped = [str(p) for (p, _), i in zip(items, inside, strict=True) if i]
-    todo = [(p, relabel.get(t, t)) for (p, t), i in zip(items, inside, strict=True) if not i]
-    if shift is not None:
-        todo = [(p, shifted_label(t, shift)) for p, t in todo]
-    if not todo:
-        raise LibraryError(
-            f"every one of the {len(items)} query files is a clip of {library}: "
-            "evaluate with takes the library was not built from"
-        )
-    known = set(lib.labels)
-    truth, said, vote, rules, seconds = [], [], [], [], []
-    grouped: dict[str, list[tuple[bool, bool]]] = {}  # group: (label right, vote right) a query
-    other_truth, other_said = [], []
-    wrong = []  # the queries to look at: which take (and window) was taken for what
-    unreadable = []
-    too_long = 0  # queries far longer than the library's clips (their nearest clips say little)
-    for path, label in wrap(todo):
-        try:
-            _, docs = query_documents(
-                lib, str(path), top, mode, None, None, as_captured, windows, hop, shift
-            )
-        except (MocapError, ValueError) as exc:  # one broken take does not end the evaluation
-            unreadable.append({"file": str(path), "error": str(exc)})
-            continue
-        for doc in docs:
-            seconds.append(doc["stats"]["seconds"])
-            too_long += "note" in doc
-            if label in known:
-                truth.append(label)
-                said.append(doc["label"])
-                vote.append(doc["knn_label"])
-                rules.append(doc["rule"])
-                if doc["label"] != label:
-                    near = doc["matches"][0] if doc["matches"] else None
-                    wrong.append({
-                        "file": str(path), "window": doc["window"], "label": label,
-                        "said": doc["label"], "vote": doc["knn_label"], "rule": doc["rule"],
-                        "nearest": None if near is None else
-                        {k: near[k] for k in ("clip", "label", "distance")},
-                    })  # fmt: skip
-                if groups is not None:
-                    group = groups.get(Path(path).resolve(), "?")
-                    right = (doc["label"] == label, doc["knn_label"] == label)
-                    grouped.setdefault(group, []).append(right)
-            else:
-                other_truth.append(label)
-                other_said.append(doc["label"])
-    if len(unreadable) == len(todo):
-        raise MocapError(
-            f"none of the {len(todo)} query files could be queried: {unreadable[0]['error']}"
-        )
-    # the rules alone, on the queries of a label the rules have an activity for
-    activity = lib.rule_labels
-    ruled = [(activity[t], r) for t, r in zip(truth, rules, strict=True) if t in activity]
-    by_rules = precision_recall([t for t, _ in ruled], [r for _, r in ruled])
-    by_rules.pop("_accuracy")
-    labels = precision_recall(truth, said)
-    votes = precision_recall(truth, vote)
-    ms = sorted(1000 * s for s in seconds)
-    return {
-        "library": library,
-        "mode": mode,
-        "top": top,
-        "windows": None if windows is None else {"seconds": windows, "hop": hop},
-        "shift": shift,
-        "files": len(todo) - len(unreadable),
-        "queries": len(truth),
-        "accuracy": labels.pop("_accuracy"),
-        "vote_accuracy": votes.pop("_accuracy"),
-        "labels": labels,
-        "vote": votes,
-        "rules": by_rules,
-        "groups": {
-            g: {
-                "queries": len(rows),
-                "accuracy": sum(a for a, _ in rows) / len(rows),
-                "vote_accuracy": sum(v for _, v in rows) / len(rows),
-            }
-            for g, rows in sorted(grouped.items())
-        }
-        if groups is not None
-        else None,
-        "confusion": confusion(truth, said),
-        "unknown_to_library": {
-            "queries": len(other_truth),
-            "said_unknown": other_said.count(UNKNOWN),
-            "confusion": confusion(other_truth, other_said),
-        },
-        "skipped": skipped,
-        "unreadable": unreadable,
-        "too_long": too_long,
-        "wrong": wrong,
-        "relabelled": relabel,
-        "ms_per_query": {
-            "median": statistics.median(ms),
-            "p90": ms[min(len(ms) - 1, int(0.9 * len(ms)))],
-        },
-    }
 
 
 def _count(n: int, one: str, many: str | None = None) -> str:

@@ -36,97 +36,18 @@ time order, each the object ``--start``/``--end`` of that window gives)::
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import zlib
 from collections import Counter
 
-from engine.clip import ClipFeatures, clip_features, load_clip
+from engine.clip import load_clip
 from engine.errors import MocapError
-from engine.library import clip_sequences, load_library, window_hint, window_ranges
-from engine.retrieval import MODES, default_mode, query
+from engine.evaluation import WINDOW_HOP, WINDOW_SECONDS, positive_seconds, query_documents
+from engine.library import load_library, window_hint
+from engine.retrieval import MODES, default_mode
 from engine.samples import resolve
-from engine.semantics import RuleSettings, clip_label, hand_rises, label_timeline, query_rule
-from engine.shifts import shift_clip
+from engine.semantics import RuleSettings, clip_label, label_timeline
 from mocaprec.cli.options import as_captured, json_line, top_option
 from replay.plots import plot_timeline, plot_windows
-from stream.session import SessionSettings
-
-#: the windows of ``query --windows``: the live service's, read from its settings' defaults
-WINDOW_SECONDS = SessionSettings.window
-WINDOW_HOP = SessionSettings.hop
-
-
-def _query_clip(
-    lib, file: str, start: float | None, end: float | None, as_captured: bool, shift=None
-):
-    """The clip of a query file (under ``shift``) and the frames ``first..last`` (None: to
-    the end) to query."""
-    for name, value in (("--start", start), ("--end", end)):
-        if value is not None and not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{file}: {name} must be a time >= 0 s, got {value}")
-    if start is not None and end is not None and end <= start:
-        raise ValueError(f"{file}: --end must come after --start")
-    clip = load_clip(resolve(file), lib.scheme, as_captured=as_captured)
-    if shift is not None:
-        motion = shift_clip(clip, shift, seed=zlib.crc32(str(file).encode()))
-        clip = clip_features(motion, lib.scheme, as_captured=as_captured)
-    fps = clip.body.fps
-    first = 0 if start is None else round(start * fps)
-    last = None if end is None else round(end * fps)
-    if last is not None and last <= first:
-        raise ValueError(
-            f"{file}: the window {start or 0:g}-{end:g} s holds no frame at {fps:g} fps"
-        )
-    if clip.motion.n_frames == 0:
-        raise ValueError(f"{file}: the clip has no frames to query with")
-    if first >= clip.motion.n_frames:
-        raise ValueError(
-            f"{file}: --start {start} s is past the end of the clip ({clip.motion.duration:.2f} s)"
-        )
-    return clip, first, last
-
-
-def _frames_document(
-    lib, clip, file: str, first: int, last: int | None, top: int, mode: str, window: bool
-) -> dict:
-    """The query document of frames ``first..last`` of a clip (``window``: say which)."""
-    fps = clip.body.fps
-    rule = query_rule(clip.codes[first:last], fps, clip.keyspaces.min_frames)
-    rise = hand_rises(clip.model_positions[first:last], clip.body.up, clip.body.scale)
-    result = query(
-        lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule, hand_rises=rise
-    )
-    end = min(last or clip.motion.n_frames, clip.motion.n_frames)
-    doc = {
-        "query": str(file),
-        "label": result.label,
-        "confidence": result.confidence,
-        "knn_label": result.stats["knn_label"],
-        "rule": rule,
-        "mode": mode,
-        "window": [first / fps, end / fps] if window else None,
-        "matches": [
-            {"clip": m.id, "label": m.label, "distance": m.distance}
-            | lib.where(m.clip)
-            | {"joints": m.joints}
-            for m in result.matches
-        ],
-        "stats": result.stats,
-        "sides_swapped": clip.sides_swapped,
-        "in_place": clip.in_place,
-    }
-    seconds = (end - first) / fps
-    longest = max((c.frames / c.fps for c in lib.clips), default=0.0)
-    if longest and seconds > LONGER * longest:
-        # a sequence spans at most 2n − 1 elements of the other (engine.dtw): no clip is near
-        doc["note"] = (
-            f"the query is {seconds:.1f} s, the library's clips at most {longest:.1f} s: the DTW "
-            f"does not match sequences much longer than each other, so the nearest clips say "
-            f"little; query windows of about their length (--windows, or --start/--end), or "
-            f"replay the file into `mocaprec serve`, which queries the last seconds as they come"
-        )
-    return doc
 
 
 def window_seconds(text: str) -> float:
@@ -138,47 +59,6 @@ def window_seconds(text: str) -> float:
             f"expected seconds, got {text!r}: put --windows after the files, or give its "
             f"seconds (--windows {WINDOW_SECONDS:g})"
         ) from None
-
-
-def positive_seconds(name: str, value: float) -> None:
-    """Refuse a number of seconds that is not finite and > 0, naming the option."""
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be > 0 seconds, got {value}")
-
-
-def query_documents(
-    lib,
-    file: str,
-    top: int,
-    mode: str,
-    start: float | None,
-    end: float | None,
-    as_captured: bool = False,
-    windows: float | None = None,
-    hop: float = WINDOW_HOP,
-    shift: str | None = None,
-) -> tuple[ClipFeatures, list[dict]]:
-    """The clip, and its query documents: one of frames ``start..end`` (the whole clip
-    without them), or with ``windows`` one per window of that many seconds every ``hop``
-    seconds of those frames, the windows the live service would query (:func:`window_ranges`).
-    ``shift``: the clip under a synthetic shift first (:func:`engine.shifts.shift_clip`)."""
-    if windows is not None:
-        positive_seconds("--windows", windows)
-        positive_seconds("--hop", hop)
-    clip, first, last = _query_clip(lib, file, start, end, as_captured, shift)
-    if windows is None:
-        window = start is not None or end is not None
-        return clip, [_frames_document(lib, clip, file, first, last, top, mode, window)]
-    last = min(last or clip.motion.n_frames, clip.motion.n_frames)
-    ranges = window_ranges(last - first, clip.body.fps, windows, hop)
-    docs = [
-        _frames_document(lib, clip, file, first + a, first + b, top, mode, True) for a, b in ranges
-    ]
-    return clip, docs
-
-
-#: a query this many times longer than the library's longest clip gets a note
-LONGER = 2.0
 
 
 def format_query(doc: dict) -> str:
