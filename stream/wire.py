@@ -637,79 +637,98 @@ def decode_osc_message(
     one (``,i`` + numbers: the time tag of its bundle, as DESIGN puts it). None for a VMC
     message that carries nothing the service uses."""
     head, raw = _DEFAULT_IN if prefix == MQTT_IN else _heads(prefix)
-    # Fast path: a fixed-layout frame message, ours or the bundle-timed one, or our keypoints
-    # message, with one unpack.
     if data.startswith(raw):
-        end = data.find(b"\0", len(raw))
-        if end > 0:
-            pos = end + 1 + (-(end + 1) % 4)
-            vals = None
-            if data.startswith(_FRAME_TAGS, pos) and len(data) == pos + _FRAME_SIZE:
-                vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
-                t, index, first = vals[0], vals[1], 2
-            elif (
-                timetag is not None
-                and data.startswith(_TIMED_TAGS, pos)
-                and len(data) == pos + _TIMED_SIZE
-            ):
-                vals = _TIMED_ARGS.unpack_from(data, pos + len(_TIMED_TAGS))
-                t, index, first = timetag, vals[0], 1
-            elif data.find(b"/keypoints/", len(raw), end) > 0:
-                address = data[:end].decode("utf-8", errors="replace")
-                performer, _, layout = address[len(head) :].partition("/keypoints/")
-                form = _KEYPOINT_FORMS.get(layout)
-                if form and data.startswith(form[0], pos) and len(data) == pos + form[2]:
-                    t, index, *numbers = form[1].unpack_from(data, pos + len(form[0]))
-                    return _keypoint_frame(address, check_performer(performer), layout, t,
-                                           index, numbers)  # fmt: skip
-            if vals is not None:
-                address = data[:end].decode("utf-8", errors="replace")
-                if address.endswith("/frame"):
-                    performer = check_performer(address[len(head) : -len("/frame")])
-                    # a NaN or ±inf anywhere makes the sum non-finite (float32s cannot overflow it)
-                    lost = False
-                    if not math.isfinite(sum(vals)):
-                        lost = _check_frame(performer, t, np.array(vals[first:]), True)
-                    joints = np.array(vals[first:], dtype=np.float64).reshape(N_MODEL, 3)
-                    return Frame(performer, t, index, joints, True, lost)
+        frame = _fast_frame(data, head, raw, timetag)
+        if frame is not None:
+            return frame
     address, tags, args = parse_message(data)
     if address.startswith(head):
-        if "/joint/" in address:
-            return _joint_position(address, head, tags, args, timetag)
-        if "/keypoints/" in address:
+        return _ours(address, head, tags, args, timetag)
+    return _vmc(address, head, tags, args)
+
+
+def _fast_frame(data: bytes, head: str, raw: bytes, timetag: float | None) -> Frame | None:
+    """A fixed-layout frame message, ours or the bundle-timed one, or our keypoints message,
+    decoded with one unpack (the frame path); None where the general path must decide."""
+    end = data.find(b"\0", len(raw))
+    if end > 0:
+        pos = end + 1 + (-(end + 1) % 4)
+        vals = None
+        if data.startswith(_FRAME_TAGS, pos) and len(data) == pos + _FRAME_SIZE:
+            vals = _FRAME_ARGS.unpack_from(data, pos + len(_FRAME_TAGS))
+            t, index, first = vals[0], vals[1], 2
+        elif (
+            timetag is not None
+            and data.startswith(_TIMED_TAGS, pos)
+            and len(data) == pos + _TIMED_SIZE
+        ):
+            vals = _TIMED_ARGS.unpack_from(data, pos + len(_TIMED_TAGS))
+            t, index, first = timetag, vals[0], 1
+        elif data.find(b"/keypoints/", len(raw), end) > 0:
+            address = data[:end].decode("utf-8", errors="replace")
             performer, _, layout = address[len(head) :].partition("/keypoints/")
-            performer = check_performer(performer)
-            t, index, numbers = _timed(address, tags, args, timetag, ",di + 3K f")
-            return _keypoint_frame(address, performer, layout, float(t), index, numbers)
-        performer, kind = _performer_kind(address, head)
-        if kind == "frame":
-            expected = f",di + {N_FLOATS} f"
-            t, index, numbers = _timed(address, tags, args, timetag, expected)
-            if len(numbers) != N_FLOATS:
-                raise WireError(
-                    "arguments",
-                    f"{address}: expected type tags {expected}, got ,{tags[:12]}… "
-                    f"({len(tags)} arguments)",
-                )
-            joints = np.array(numbers, dtype=np.float64).reshape(N_MODEL, 3)
-            lost = _check_frame(performer, t, joints, True)
-            return Frame(performer, t, index, joints, True, lost)
-        if kind == "channels":
-            t, index, numbers = _timed(address, tags, args, timetag, ",di + floats")
-            if not numbers:
-                raise WireError("arguments", f"{address}: expected type tags ,di + floats")
-            values = np.array(numbers, dtype=np.float64)
-            _check_frame(performer, t, values)
-            return Channels(performer, t, index, values, True)
-        if kind == "hierarchy":
-            if tags != "s":
-                raise WireError("arguments", f"{address}: expected type tags ,s")
-            return Hierarchy(performer, args[0])
-        raise WireError(
-            "address",
-            f"{address}: unknown message (frame, joint/<joint>, keypoints/<layout>, channels "
-            "or hierarchy)",
-        )
+            form = _KEYPOINT_FORMS.get(layout)
+            if form and data.startswith(form[0], pos) and len(data) == pos + form[2]:
+                t, index, *numbers = form[1].unpack_from(data, pos + len(form[0]))
+                return _keypoint_frame(address, check_performer(performer), layout, t,
+                                       index, numbers)  # fmt: skip
+        if vals is not None:
+            address = data[:end].decode("utf-8", errors="replace")
+            if address.endswith("/frame"):
+                performer = check_performer(address[len(head) : -len("/frame")])
+                # a NaN or ±inf anywhere makes the sum non-finite (float32s cannot overflow it)
+                lost = False
+                if not math.isfinite(sum(vals)):
+                    lost = _check_frame(performer, t, np.array(vals[first:]), True)
+                joints = np.array(vals[first:], dtype=np.float64).reshape(N_MODEL, 3)
+                return Frame(performer, t, index, joints, True, lost)
+    return None
+
+
+def _ours(address: str, head: str, tags: str, args: list, timetag: float | None) -> OscPacket:
+    """A message under our prefix, by its kind: a joint, keypoints, a frame, channels or a
+    hierarchy (the general path: any argument layout, each checked)."""
+    if "/joint/" in address:
+        return _joint_position(address, head, tags, args, timetag)
+    if "/keypoints/" in address:
+        performer, _, layout = address[len(head) :].partition("/keypoints/")
+        performer = check_performer(performer)
+        t, index, numbers = _timed(address, tags, args, timetag, ",di + 3K f")
+        return _keypoint_frame(address, performer, layout, float(t), index, numbers)
+    performer, kind = _performer_kind(address, head)
+    if kind == "frame":
+        expected = f",di + {N_FLOATS} f"
+        t, index, numbers = _timed(address, tags, args, timetag, expected)
+        if len(numbers) != N_FLOATS:
+            raise WireError(
+                "arguments",
+                f"{address}: expected type tags {expected}, got ,{tags[:12]}… "
+                f"({len(tags)} arguments)",
+            )
+        joints = np.array(numbers, dtype=np.float64).reshape(N_MODEL, 3)
+        lost = _check_frame(performer, t, joints, True)
+        return Frame(performer, t, index, joints, True, lost)
+    if kind == "channels":
+        t, index, numbers = _timed(address, tags, args, timetag, ",di + floats")
+        if not numbers:
+            raise WireError("arguments", f"{address}: expected type tags ,di + floats")
+        values = np.array(numbers, dtype=np.float64)
+        _check_frame(performer, t, values)
+        return Channels(performer, t, index, values, True)
+    if kind == "hierarchy":
+        if tags != "s":
+            raise WireError("arguments", f"{address}: expected type tags ,s")
+        return Hierarchy(performer, args[0])
+    raise WireError(
+        "address",
+        f"{address}: unknown message (frame, joint/<joint>, keypoints/<layout>, channels "
+        "or hierarchy)",
+    )
+
+
+def _vmc(address: str, head: str, tags: str, args: list) -> OscPacket | None:
+    """A VMC message (bones, root, time), None for one that carries nothing we use; any
+    other address is not the wire's."""
     if address in (VMC_BONE, VMC_ROOT):
         if len(tags) < 8 or tags[0] != "s" or set(tags[1:8]) != {"f"}:
             raise WireError("arguments", f"{address}: expected type tags ,sfffffff")
