@@ -30,7 +30,7 @@ from engine.samples import library_path, sample_path
 from engine.semantics import hand_rises, label_timeline, query_rule
 from engine.training import TrainSettings, train
 from replay.player import ReplaySettings, replay
-from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
 from stream.service import Service, ServiceSettings
 from stream.session import SessionSettings
 
@@ -45,6 +45,7 @@ __all__ = [
     "Match",
     "MatchEvent",
     "MocapError",
+    "NearClip",
     "Motion",
     "QueryResult",
     "Recognizer",

@@ -146,23 +146,17 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
                     timeline.append((e.t, e.label))
                     say(f"  {e.t:6.2f} s  rules   {e.label:<18} ({e.confidence:.2f})")
                 elif isinstance(e, MatchEvent):
-                    knn = e.doc["knn"]["label"]
+                    knn = e.label
                     mid = e.t - 1.0  # the window's middle
                     for s in segments:
                         if s.start <= mid < s.end:
                             s.knn[knn] += 1
-                    nearest = e.doc["matches"][0] if e.doc["matches"] else None
-                    key = (knn, nearest["clip"] if nearest else None)
+                    nearest = e.nearest[0] if e.nearest else None
+                    key = (knn, nearest.clip if nearest else None)
                     if key != last_knn:
                         last_knn = key
-                        near = (
-                            f"nearest {nearest['clip']} ({nearest['distance']:.2f})"
-                            if nearest
-                            else ""
-                        )
-                        say(
-                            f"  {e.t:6.2f} s  library {knn:<18} ({e.doc['knn']['confidence']:.2f})  {near}"
-                        )
+                        near = f"nearest {nearest.clip} ({nearest.distance:.2f})" if nearest else ""
+                        say(f"  {e.t:6.2f} s  library {knn:<18} ({e.confidence:.2f})  {near}")
 
         printer = asyncio.create_task(show())
         assert svc.osc_port is not None  # the demo opens an OSC input

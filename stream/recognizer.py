@@ -43,7 +43,7 @@ from collections.abc import AsyncIterator, Iterator
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -122,14 +122,45 @@ class LabelEvent:
     arrived: float
 
 
+class NearClip(NamedTuple):
+    """A library clip near a live window: its id, label, ranked distance, and where it is
+    (its ``source`` file and the ``start`` of its first frame there, s)."""
+
+    clip: str
+    label: str
+    distance: float
+    source: str
+    start: float
+
+
 @dataclass(frozen=True)
 class MatchEvent:
-    """The result of one window query: ``doc`` is the JSON document published over MQTT."""
+    """The result of one window query: ``doc`` is the JSON document published over MQTT
+    (:func:`window_document`); :attr:`label`, :attr:`confidence` and :attr:`nearest` read
+    it typed."""
 
     performer: str
     t: float
     doc: dict
     arrived: float
+
+    @property
+    def label(self) -> str:
+        """The label of the window's nearest clips with the rules (``unknown`` where none)."""
+        return str(self.doc["knn"]["label"])
+
+    @property
+    def confidence(self) -> float:
+        """The label's confidence, a probability where the library is calibrated."""
+        return float(self.doc["knn"]["confidence"])
+
+    @property
+    def nearest(self) -> list[NearClip]:
+        """The nearest library clips, nearest first."""
+        return [
+            NearClip(m["clip"], m["label"], m["distance"], m.get("source", ""), m.get("start", 0.0))
+            for m in self.doc["matches"]
+        ]
 
 
 @dataclass(frozen=True)

@@ -932,6 +932,15 @@ async def test_performers_that_start_together_query_in_turn(demo_lib):
                 w = e.doc["window"]
                 due[e.performer].append((w["first_frame"], w["last_frame"] + 1))
                 got += 1
+                # the typed reading of the published document
+                assert (e.label, e.confidence) == (
+                    e.doc["knn"]["label"],
+                    e.doc["knn"]["confidence"],
+                )
+                assert [(m.clip, m.label, m.distance, m.source) for m in e.nearest] == [
+                    (m["clip"], m["label"], m["distance"], m["source"]) for m in e.doc["matches"]
+                ]
+                assert 0 <= e.confidence <= 1 and len(e.nearest) == 5
     for k, p in enumerate(names):
         phase = (k * PHASE_STEP) % 1.0 * hop
         assert due[p] == window_ranges(n, fps, 2.0, hop, phase), p

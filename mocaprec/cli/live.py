@@ -68,11 +68,10 @@ def format_event(event) -> str:
     if isinstance(event, LabelEvent):
         return f"{event.t:8.2f} s  {event.performer:<12} label  {event.label:<18} {event.confidence:.2f}"
     if isinstance(event, MatchEvent):
-        d = event.doc
-        near = ", ".join(f"{m['clip']} ({m['distance']:.2f})" for m in d["matches"][:3])
+        near = ", ".join(f"{m.clip} ({m.distance:.2f})" for m in event.nearest[:3])
         return (
-            f"{event.t:8.2f} s  {event.performer:<12} knn    {d['knn']['label']:<18} "
-            f"{d['knn']['confidence']:.2f}  nearest: {near}"
+            f"{event.t:8.2f} s  {event.performer:<12} knn    {event.label:<18} "
+            f"{event.confidence:.2f}  nearest: {near}"
         )
     return f"{'':>10}  {event.performer:<12} {event.state}"
 
