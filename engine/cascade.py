@@ -36,6 +36,14 @@ from engine._numba import kernel
 from engine.dtw import N_FEATURES, _bounds, _symmetric
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 
+#: the slots of the ``stats`` counters the kernels fill (an int64 array the caller reads):
+#: DTW cells in all; joint DTWs the ranking ran (abandoned ones too); clips admitted to the
+#: ranking (the cascade) or entered in it (exact); the tree walk's cells, node tests, and
+#: tests decided by a bound; admitted clips ranked (not passed over by their lower bound)
+CELLS, COMPUTED, ADMITTED, WALK_CELLS, NODE_TESTS, BY_BOUND, RANKED = range(7)
+#: slots of :func:`_cascade_kernel`'s counters, and of :func:`_exact_kernel`'s (the first three)
+CASCADE_STATS, EXACT_STATS = 7, 3
+
 
 def tree_arrays(tree: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Nodes in preorder: joint index (-1 at leaves), leaf value (1 same, 0 different, -1 internal),
@@ -228,9 +236,9 @@ def _cascade_kernel(
         known[n_admitted] = low
         uppers[n_admitted] = high
         n_admitted += 1
-    stats[3] = cells  # the node tests' and the bounds'; the rest is the ranking's
-    stats[4] = tests
-    stats[5] = by_bound
+    stats[WALK_CELLS] = cells  # the node tests' and the bounds'; the rest is the ranking's
+    stats[NODE_TESTS] = tests
+    stats[BY_BOUND] = by_bound
     # rank the most promising first, so that the k-th best tightens early and the
     # rest abandon after a joint or two; ties in clip order, as `all` breaks them.
     # Before K clips are ranked, the K-th smallest upper bound caps the K-th best.
@@ -265,10 +273,10 @@ def _cascade_kernel(
         computed += m
         if total < np.inf:
             count = _insert(best_d, best_c, count, top, total, c)
-    stats[0] = cells
-    stats[1] = computed
-    stats[2] = n_admitted
-    stats[6] = ranked
+    stats[CELLS] = cells
+    stats[COMPUTED] = computed
+    stats[ADMITTED] = n_admitted
+    stats[RANKED] = ranked
     return count
 
 
@@ -323,9 +331,9 @@ def _exact_kernel(
         computed += k
         if total < np.inf:
             count = _insert(best_d, best_c, count, top, total, c)
-    stats[0] = cells
-    stats[1] = computed
-    stats[2] = entered
+    stats[CELLS] = cells
+    stats[COMPUTED] = computed
+    stats[ADMITTED] = entered
     return count
 
 

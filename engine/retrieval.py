@@ -58,7 +58,21 @@ from typing import NamedTuple
 
 import numpy as np
 
-from engine.cascade import _cascade_kernel, _exact_kernel, flat_library, tree_arrays
+from engine.cascade import (
+    ADMITTED,
+    BY_BOUND,
+    CASCADE_STATS,
+    CELLS,
+    COMPUTED,
+    EXACT_STATS,
+    NODE_TESTS,
+    RANKED,
+    WALK_CELLS,
+    _cascade_kernel,
+    _exact_kernel,
+    flat_library,
+    tree_arrays,
+)
 from engine.dtw import (
     N_FEATURES,
     dtw_batch,
@@ -489,21 +503,21 @@ def _cascade_fused(
     lflat, loff = flat_library(library)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     skipped = np.zeros(plan.depth + 1, dtype=np.int64)
-    counters = np.zeros(7, dtype=np.int64)
+    counters = np.zeros(CASCADE_STATS, dtype=np.int64)
     count = _cascade_kernel(
         dist.flat, dist.offsets, lflat, loff, plan.taus, w, plan.order, plan.n_bounded, joint, leaf, sim, diff, depth,
         float(cap), float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c,
         skipped, counters,
     )  # fmt: skip
     c = counters.tolist()
-    dist.cells += c[0]
+    dist.cells += c[CELLS]
     dist.calls += 1
-    stats["admitted"] = c[2]
-    stats["walk_cells"] = c[3]
-    stats["node_tests"] = c[4]
-    stats["node_tests_by_bound"] = c[5]
-    stats["ranked"] = c[6]  # admitted clips not passed over by their lower bound
-    stats["ranking_dtws"] = c[1]  # joint DTWs the ranking ran (abandoned ones too)
+    stats["admitted"] = c[ADMITTED]
+    stats["walk_cells"] = c[WALK_CELLS]
+    stats["node_tests"] = c[NODE_TESTS]
+    stats["node_tests_by_bound"] = c[BY_BOUND]
+    stats["ranked"] = c[RANKED]  # admitted clips not passed over by their lower bound
+    stats["ranking_dtws"] = c[COMPUTED]  # joint DTWs the ranking ran (abandoned ones too)
     stats["skipped_at_level"] = {str(k): v for k, v in enumerate(skipped.tolist()) if v}
     return list(zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True))
 
@@ -523,15 +537,15 @@ def _exact_fused(
     lb_total = (np.minimum(lbs, cap) * w).sum(axis=1)  # the kernel keeps 1e-9 slack for order
     by_bound = np.lexsort((every, lb_total)).astype(np.int64)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
-    counters = np.zeros(3, dtype=np.int64)
+    counters = np.zeros(EXACT_STATS, dtype=np.int64)
     count = _exact_kernel(
         qflat, qoff, lflat, loff, w, order, lbs, lb_total, by_bound, float(cap), float(library.dtw.threshold),
         bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, counters,
     )  # fmt: skip
-    dist.cells += int(counters[0])
+    dist.cells += int(counters[CELLS])
     dist.calls += 1 + len(order)
-    stats["pruned_by_lower_bound"] = n - int(counters[2])
-    stats["ranking_dtws"] = int(counters[1])
+    stats["pruned_by_lower_bound"] = n - int(counters[ADMITTED])
+    stats["ranking_dtws"] = int(counters[COMPUTED])
     return list(zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True))
 
 
