@@ -16,16 +16,12 @@ from pathlib import Path
 
 from engine.clip import ClipFeatures, clip_features, load_clip
 from engine.errors import LibraryError, MocapError
-from engine.library import clip_id, clip_sequences, window_ranges
+from engine.library import WINDOW_HOP, clip_id, clip_sequences, window_ranges
 from engine.retrieval import UNKNOWN, default_mode, query
 from engine.samples import resolve
 from engine.scores import confusion, precision_recall
 from engine.semantics import hand_rises, query_rule
 from engine.shifts import shift_clip, shifted_label
-
-#: the live service's windows: seconds each, seconds between them (SessionSettings')
-WINDOW_SECONDS = 2.0
-WINDOW_HOP = 0.5
 
 
 def _query_clip(

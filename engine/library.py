@@ -242,8 +242,18 @@ def clip_sequences(clip: ClipFeatures, start: int = 0, end: int | None = None) -
     return element_sequences(clip.codes[start:end], fps, clip.scheme.noise_frames(fps))
 
 
+#: the live service's windows: seconds each, and seconds between them (``SessionSettings``'
+#: defaults, ``query --windows`` and ``eval --windows`` cut by them too)
+WINDOW_SECONDS = 2.0
+WINDOW_HOP = 0.5
+
+
 def window_ranges(
-    n_frames: int, fps: float, seconds: float = 2.0, hop: float = 0.5, phase: float = 0.0
+    n_frames: int,
+    fps: float,
+    seconds: float = WINDOW_SECONDS,
+    hop: float = WINDOW_HOP,
+    phase: float = 0.0,
 ) -> list[tuple[int, int]]:
     """Frame ranges ``[start, end)`` of the windows the live service would query in a stream
     of these frames: ``seconds`` of frames (at least 2) once that many are there (and

@@ -58,7 +58,7 @@ import numpy as np
 
 from engine.errors import MocapError
 from engine.features import BodyParams, PartitionScheme
-from engine.library import element_sequences
+from engine.library import WINDOW_HOP, WINDOW_SECONDS, element_sequences
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.root_motion import RootTravel, looks_in_place, root_still
@@ -153,8 +153,8 @@ class SessionSettings:
             is many more messages than labels.
     """
 
-    window: float = 2.0
-    hop: float = 0.5
+    window: float = WINDOW_SECONDS
+    hop: float = WINDOW_HOP
     top: int = 5
     mode: str | None = None
     gap: float = 0.5

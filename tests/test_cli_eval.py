@@ -249,9 +249,9 @@ def test_eval_names_each_query_it_got_wrong(capsys, small_library):
 
 
 def test_the_evaluation_s_windows_are_the_live_service_s():
-    """engine.evaluation cannot import the stream layer: its window defaults are checked to
-    be SessionSettings' here, so that `query --windows` and `eval --windows` cut as serve."""
-    from engine.evaluation import WINDOW_HOP, WINDOW_SECONDS
+    """One definition of the windows (engine.library's), which SessionSettings and the
+    evaluation both take, so that `query --windows` and `eval --windows` cut as serve."""
+    from engine.library import WINDOW_HOP, WINDOW_SECONDS
     from stream.session import SessionSettings
 
     assert (SessionSettings.window, SessionSettings.hop) == (WINDOW_SECONDS, WINDOW_HOP)

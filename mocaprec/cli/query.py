@@ -41,8 +41,8 @@ from collections import Counter
 
 from engine.clip import load_clip
 from engine.errors import MocapError
-from engine.evaluation import WINDOW_HOP, WINDOW_SECONDS, positive_seconds, query_documents
-from engine.library import load_library, window_hint
+from engine.evaluation import positive_seconds, query_documents
+from engine.library import WINDOW_HOP, WINDOW_SECONDS, load_library, window_hint
 from engine.retrieval import MODES, default_mode
 from engine.samples import resolve
 from engine.semantics import RuleSettings, clip_label, label_timeline
