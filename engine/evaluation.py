@@ -3,8 +3,8 @@
 described at the top of :mod:`mocaprec.cli.query` and :mod:`mocaprec.cli.evaluate`).
 
 :func:`query_documents` queries a file whole, or window by window as the live service
-would (:func:`engine.library.window_ranges`); :func:`eval_document` scores the labels
-of many files against their true labels.
+would (:func:`engine.library.window_ranges`); :func:`evaluate` scores the labels
+of many files against their true labels (an :class:`Evaluation`).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import statistics
 import zlib
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from engine.clip import ClipFeatures, clip_features, load_clip
@@ -147,7 +148,125 @@ def _in_library(lib) -> tuple[set[Path], set[str]]:
     return paths, names
 
 
-def eval_document(
+@dataclass(frozen=True)
+class Evaluation:
+    """How a library labelled takes whose labels are known; :meth:`to_dict` is the JSON
+    of ``mocaprec eval --json`` (described at the top of :mod:`mocaprec.cli.evaluate`)."""
+
+    library: str
+    mode: str
+    top: int
+    windows: dict | None  #: ``{"seconds", "hop"}`` of window-by-window queries
+    shift: str | None
+    files: int
+    queries: int  #: of labels the library knows
+    accuracy: float
+    vote_accuracy: float  #: the nearest clips' vote alone, without the rules
+    labels: dict  #: per label: precision, recall, support
+    vote: dict
+    rules: dict  #: the rules alone, on the labels they have an activity for
+    groups: dict | None
+    confusion: dict
+    unknown_to_library: dict  #: queries of labels the library lacks, and how many said unknown
+    skipped: list[str]  #: query files that are clips of the library
+    unreadable: list[dict]
+    too_long: int  #: queries far longer than the library's clips
+    wrong: list[dict]  #: which take (and window) was taken for what
+    relabelled: dict[str, str]
+    ms_per_query: dict
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class _Tally:
+    """The documents' labels against the truth, gathered query by query."""
+
+    known: set[str]
+    groups: dict[Path, str] | None
+    truth: list[str] = field(default_factory=list)
+    said: list[str] = field(default_factory=list)
+    vote: list[str] = field(default_factory=list)
+    rules: list[str] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+    grouped: dict[str, list[tuple[bool, bool]]] = field(default_factory=dict)
+    other_truth: list[str] = field(default_factory=list)
+    other_said: list[str] = field(default_factory=list)
+    wrong: list[dict] = field(default_factory=list)
+    too_long: int = 0
+
+    def add(self, path: Path, label: str, doc: dict) -> None:
+        self.seconds.append(doc["stats"]["seconds"])
+        self.too_long += "note" in doc
+        if label not in self.known:
+            self.other_truth.append(label)
+            self.other_said.append(doc["label"])
+            return
+        self.truth.append(label)
+        self.said.append(doc["label"])
+        self.vote.append(doc["knn_label"])
+        self.rules.append(doc["rule"])
+        if doc["label"] != label:
+            near = doc["matches"][0] if doc["matches"] else None
+            self.wrong.append({
+                "file": str(path), "window": doc["window"], "label": label,
+                "said": doc["label"], "vote": doc["knn_label"], "rule": doc["rule"],
+                "nearest": None if near is None else
+                {k: near[k] for k in ("clip", "label", "distance")},
+            })  # fmt: skip
+        if self.groups is not None:
+            group = self.groups.get(Path(path).resolve(), "?")
+            self.grouped.setdefault(group, []).append(
+                (doc["label"] == label, doc["knn_label"] == label)
+            )
+
+    def by_group(self) -> dict | None:
+        if self.groups is None:
+            return None
+        return {
+            g: {
+                "queries": len(rows),
+                "accuracy": sum(a for a, _ in rows) / len(rows),
+                "vote_accuracy": sum(v for _, v in rows) / len(rows),
+            }
+            for g, rows in sorted(self.grouped.items())
+        }
+
+    def by_rules(self, activity: dict[str, str]) -> dict:
+        """The rules alone, on the queries of a label the rules have an activity for."""
+        ruled = [
+            (activity[t], r) for t, r in zip(self.truth, self.rules, strict=True) if t in activity
+        ]
+        scores = precision_recall([t for t, _ in ruled], [r for _, r in ruled])
+        scores.pop("_accuracy")
+        return scores
+
+    def ms_per_query(self) -> dict:
+        ms = sorted(1000 * s for s in self.seconds)
+        return {"median": statistics.median(ms), "p90": ms[min(len(ms) - 1, int(0.9 * len(ms)))]}
+
+
+def _to_query(
+    lib, library: str, items: list[tuple[Path, str]], relabel: dict[str, str], shift: str | None
+) -> tuple[list[tuple[Path, str]], list[str]]:
+    """The items to query with their (relabelled, shifted) labels, and the files skipped
+    because they are clips of the library."""
+    paths, names = _in_library(lib)
+    inside = [Path(p).resolve() in paths or clip_id(p) in names for p, _ in items]
+    skipped = [str(p) for (p, _), i in zip(items, inside, strict=True) if i]
+    todo = [(p, relabel.get(t, t)) for (p, t), i in zip(items, inside, strict=True) if not i]
+    if shift is not None:
+        todo = [(p, shifted_label(t, shift)) for p, t in todo]
+    if not todo:
+        raise LibraryError(
+            f"every one of the {len(items)} query files is a clip of {library}: "
+            "evaluate with takes the library was not built from"
+        )
+    return todo, skipped
+
+
+def evaluate(
     lib,
     library: str,
     items: list[tuple[Path, str]],
@@ -161,29 +280,15 @@ def eval_document(
     groups: dict[Path, str] | None = None,
     shift: str | None = None,
     wrap=iter,
-) -> dict:
+) -> Evaluation:
     """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module);
-    ``shift``: each query under that synthetic shift (:mod:`engine.shifts`), its label with it."""
+    ``shift``: each query under that synthetic shift (:mod:`engine.shifts`), its label with it.
+    A take that cannot be read is listed in ``unreadable`` and the rest go on."""
     mode = mode or default_mode(lib)
     relabel = relabel or {}
-    paths, names = _in_library(lib)
-    inside = [Path(p).resolve() in paths or clip_id(p) in names for p, _ in items]
-    skipped = [str(p) for (p, _), i in zip(items, inside, strict=True) if i]
-    todo = [(p, relabel.get(t, t)) for (p, t), i in zip(items, inside, strict=True) if not i]
-    if shift is not None:
-        todo = [(p, shifted_label(t, shift)) for p, t in todo]
-    if not todo:
-        raise LibraryError(
-            f"every one of the {len(items)} query files is a clip of {library}: "
-            "evaluate with takes the library was not built from"
-        )
-    known = set(lib.labels)
-    truth, said, vote, rules, seconds = [], [], [], [], []
-    grouped: dict[str, list[tuple[bool, bool]]] = {}  # group: (label right, vote right) a query
-    other_truth, other_said = [], []
-    wrong = []  # the queries to look at: which take (and window) was taken for what
+    todo, skipped = _to_query(lib, library, items, relabel, shift)
+    tally = _Tally(set(lib.labels), groups)
     unreadable = []
-    too_long = 0  # queries far longer than the library's clips (their nearest clips say little)
     for path, label in wrap(todo):
         try:
             _, docs = query_documents(
@@ -193,76 +298,38 @@ def eval_document(
             unreadable.append({"file": str(path), "error": str(exc)})
             continue
         for doc in docs:
-            seconds.append(doc["stats"]["seconds"])
-            too_long += "note" in doc
-            if label in known:
-                truth.append(label)
-                said.append(doc["label"])
-                vote.append(doc["knn_label"])
-                rules.append(doc["rule"])
-                if doc["label"] != label:
-                    near = doc["matches"][0] if doc["matches"] else None
-                    wrong.append({
-                        "file": str(path), "window": doc["window"], "label": label,
-                        "said": doc["label"], "vote": doc["knn_label"], "rule": doc["rule"],
-                        "nearest": None if near is None else
-                        {k: near[k] for k in ("clip", "label", "distance")},
-                    })  # fmt: skip
-                if groups is not None:
-                    group = groups.get(Path(path).resolve(), "?")
-                    right = (doc["label"] == label, doc["knn_label"] == label)
-                    grouped.setdefault(group, []).append(right)
-            else:
-                other_truth.append(label)
-                other_said.append(doc["label"])
+            tally.add(path, label, doc)
     if len(unreadable) == len(todo):
         raise MocapError(
             f"none of the {len(todo)} query files could be queried: {unreadable[0]['error']}"
         )
-    # the rules alone, on the queries of a label the rules have an activity for
-    activity = lib.rule_labels
-    ruled = [(activity[t], r) for t, r in zip(truth, rules, strict=True) if t in activity]
-    by_rules = precision_recall([t for t, _ in ruled], [r for _, r in ruled])
-    by_rules.pop("_accuracy")
-    labels = precision_recall(truth, said)
-    votes = precision_recall(truth, vote)
-    ms = sorted(1000 * s for s in seconds)
-    return {
-        "library": library,
-        "mode": mode,
-        "top": top,
-        "windows": None if windows is None else {"seconds": windows, "hop": hop},
-        "shift": shift,
-        "files": len(todo) - len(unreadable),
-        "queries": len(truth),
-        "accuracy": labels.pop("_accuracy"),
-        "vote_accuracy": votes.pop("_accuracy"),
-        "labels": labels,
-        "vote": votes,
-        "rules": by_rules,
-        "groups": {
-            g: {
-                "queries": len(rows),
-                "accuracy": sum(a for a, _ in rows) / len(rows),
-                "vote_accuracy": sum(v for _, v in rows) / len(rows),
-            }
-            for g, rows in sorted(grouped.items())
-        }
-        if groups is not None
-        else None,
-        "confusion": confusion(truth, said),
-        "unknown_to_library": {
-            "queries": len(other_truth),
-            "said_unknown": other_said.count(UNKNOWN),
-            "confusion": confusion(other_truth, other_said),
+    labels = precision_recall(tally.truth, tally.said)
+    votes = precision_recall(tally.truth, tally.vote)
+    return Evaluation(
+        library=library,
+        mode=mode,
+        top=top,
+        windows=None if windows is None else {"seconds": windows, "hop": hop},
+        shift=shift,
+        files=len(todo) - len(unreadable),
+        queries=len(tally.truth),
+        accuracy=labels.pop("_accuracy"),
+        vote_accuracy=votes.pop("_accuracy"),
+        labels=labels,
+        vote=votes,
+        rules=tally.by_rules(lib.rule_labels),
+        groups=tally.by_group(),
+        confusion=confusion(tally.truth, tally.said),
+        unknown_to_library={
+            "queries": len(tally.other_truth),
+            "said_unknown": tally.other_said.count(UNKNOWN),
+            "confusion": confusion(tally.other_truth, tally.other_said),
         },
-        "skipped": skipped,
-        "unreadable": unreadable,
-        "too_long": too_long,
-        "wrong": wrong,
-        "relabelled": relabel,
-        "ms_per_query": {
-            "median": statistics.median(ms),
-            "p90": ms[min(len(ms) - 1, int(0.9 * len(ms)))],
-        },
-    }
+        skipped=skipped,
+        unreadable=unreadable,
+        too_long=tally.too_long,
+        wrong=tally.wrong,
+        relabelled=relabel,
+        ms_per_query=tally.ms_per_query(),
+    )
+

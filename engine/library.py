@@ -505,16 +505,15 @@ def save_library(library: Library, path: str | Path) -> Path:
     )
 
 
-def load_library(path: str | Path) -> Library:
-    """Read a library; :class:`LibraryError` says whether it is missing, truncated, corrupt or newer."""
-    path = Path(path)
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """The library file's arrays, read without pickle."""
     try:
         raw = path.read_bytes()
     except OSError as exc:
         raise LibraryError(f"{path}: cannot read the library: {exc.strerror or exc}") from exc
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
+            return {k: npz[k] for k in npz.files}
     except (
         zipfile.BadZipFile,
         zlib.error,
@@ -528,6 +527,10 @@ def load_library(path: str | Path) -> Library:
                 f"{path}: not a mocaprec library (a library is an .npz archive, this file is not)"
             ) from exc
         raise LibraryError(f"{path}: the library file is truncated or corrupt: {exc}") from exc
+
+
+def _read_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
+    """The header, checked to be a library of the version this mocaprec reads."""
     if "header" not in arrays:
         raise LibraryError(f"{path}: corrupt library: no header")
     try:
@@ -553,33 +556,45 @@ def load_library(path: str | Path) -> Library:
             f"{path}: library format version {version} was written by an older mocaprec, whose root "
             f"codes differ (no right turns); rebuild it with `mocaprec library build` (version {VERSION})"
         )
+    return header
+
+
+def _check_elements(offsets: np.ndarray, elements: tuple[np.ndarray, ...], n: int) -> None:
+    """``ValueError`` unless every index list is keyspace elements its offsets cover exactly:
+    the compiled kernels index with these without bounds checks, so a bad entry would read
+    past an array."""
+    if offsets.shape != (N_MODEL, n + 1) or offsets.dtype.kind not in "iu":
+        raise ValueError(
+            f"offsets are {offsets.dtype} of shape {offsets.shape}, expected integers of "
+            f"shape ({N_MODEL}, {n + 1})"
+        )
+    for j, e in enumerate(elements):
+        if e.ndim != 2 or e.shape[1] != N_FEATURES or offsets[j, -1] != e.shape[0]:
+            raise ValueError(
+                f"elements_{j:02d} has shape {e.shape}, offsets say {offsets[j, -1]} rows"
+            )
+        if offsets[j, 0] != 0 or np.any(np.diff(offsets[j]) < 0):
+            raise ValueError(f"offsets of joint {j} do not rise from 0")
+        bits = e[:, :4]
+        if e.dtype != np.float64 or not (
+            ((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(e[:, 4]).all()
+        ):
+            raise ValueError(
+                f"elements_{j:02d} holds values that are not keyspace elements "
+                "(float64: four bits of 0 or 1, a finite log duration)"
+            )
+
+
+def load_library(path: str | Path) -> Library:
+    """Read a library; :class:`LibraryError` says whether it is missing, truncated, corrupt or newer."""
+    path = Path(path)
+    arrays = _read_arrays(path)
+    header = _read_header(path, arrays)
     try:
         clips = tuple(ClipInfo(**c) for c in header["clips"])
         offsets = arrays["offsets"]
         elements = tuple(arrays[f"elements_{j:02d}"] for j in range(N_MODEL))
-        n = len(clips)
-        if offsets.shape != (N_MODEL, n + 1) or offsets.dtype.kind not in "iu":
-            raise ValueError(
-                f"offsets are {offsets.dtype} of shape {offsets.shape}, expected integers of "
-                f"shape ({N_MODEL}, {n + 1})"
-            )
-        # the compiled kernels index with these without bounds checks: a bad entry would
-        # read past an array, so every one is checked here
-        for j, e in enumerate(elements):
-            if e.ndim != 2 or e.shape[1] != N_FEATURES or offsets[j, -1] != e.shape[0]:
-                raise ValueError(
-                    f"elements_{j:02d} has shape {e.shape}, offsets say {offsets[j, -1]} rows"
-                )
-            if offsets[j, 0] != 0 or np.any(np.diff(offsets[j]) < 0):
-                raise ValueError(f"offsets of joint {j} do not rise from 0")
-            bits = e[:, :4]
-            if e.dtype != np.float64 or not (
-                ((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(e[:, 4]).all()
-            ):
-                raise ValueError(
-                    f"elements_{j:02d} holds values that are not keyspace elements "
-                    "(float64: four bits of 0 or 1, a finite log duration)"
-                )
+        _check_elements(offsets, elements, len(clips))
         scheme = PartitionScheme.from_dict(header["scheme"])
         dtw = DtwSettings.from_dict(header["dtw"])
         model = TreeModel.from_dict(header["model"]) if header.get("model") else None

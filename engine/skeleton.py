@@ -259,88 +259,105 @@ def _neck_and_head_by_structure(found: dict[str, int], parents: np.ndarray) -> N
         found["neck"], found["head"] = chain[0], chain[-1]
 
 
-def map_skeleton(
-    names: Sequence[str],
-    parents: Sequence[int] | np.ndarray,
-    mapping: Mapping[str, str] | None = None,
-) -> SkeletonMap:
-    """Map source joints (names in file order, parent indices, -1 for roots) onto the model.
+class _Names:
+    """A source skeleton's joint names as read for the model: side and base per name."""
 
-    With ``mapping`` (``{model joint: source name}``) only the given names are
-    used for those joints; missing model joints are still found by name.
-    Raises :class:`SkeletonError` naming the model joints that could not be
-    found and the source joints seen.
-    """
-    names = tuple(names)
-    parents = np.asarray(parents, dtype=np.int64)
-    found: dict[str, int] = {}
-    if mapping:
-        unknown = [m for m in mapping if m not in MODEL_INDEX]
-        if unknown:
-            raise SkeletonError(
-                f"mapping names {unknown} which are not model joints; model joints are "
-                f"{', '.join(MODEL_JOINTS)}"
-            )
-        for model, source in mapping.items():
-            if source not in names:
-                raise SkeletonError(
-                    f"mapping says {model} = {source!r}, but the skeleton has no such joint; "
-                    f"source joints: {', '.join(names)}"
-                )
-            found[model] = names.index(source)
+    def __init__(self, names: tuple[str, ...], parents: np.ndarray) -> None:
+        self.names = names
+        self.parents = parents
+        prefix = _shared_prefix(names)
+        self.readings = [_splits(n[len(prefix) :]) for n in names]
 
-    prefix = _shared_prefix(names)
-    readings = [_splits(n[len(prefix) :]) for n in names]
-
-    def candidates(side: str | None, bases: tuple[str, ...]) -> list[int]:
+    def candidates(self, side: str | None, bases: tuple[str, ...]) -> list[int]:
         """Joints whose name reads as one of ``bases`` (best first, then nearest the root)."""
         ranked = []
-        for j, options in enumerate(readings):
+        for j, options in enumerate(self.readings):
             ranks = [bases.index(base) for s, base in options if s == side and base in bases]
             if ranks:
-                ranked.append((min(ranks), _depth(j, parents), j))
+                ranked.append((min(ranks), _depth(j, self.parents), j))
         return [j for _, _, j in sorted(ranked)]
 
+    def reads_as(self, joint: int, side: str, base: str) -> bool:
+        return (side, base) in self.readings[joint]
+
+
+def _given(names: tuple[str, ...], mapping: Mapping[str, str] | None) -> dict[str, int]:
+    """The joints a mapping file names, checked against the model and the skeleton."""
+    if not mapping:
+        return {}
+    unknown = [m for m in mapping if m not in MODEL_INDEX]
+    if unknown:
+        raise SkeletonError(
+            f"mapping names {unknown} which are not model joints; model joints are "
+            f"{', '.join(MODEL_JOINTS)}"
+        )
+    found = {}
+    for model, source in mapping.items():
+        if source not in names:
+            raise SkeletonError(
+                f"mapping says {model} = {source!r}, but the skeleton has no such joint; "
+                f"source joints: {', '.join(names)}"
+            )
+        found[model] = names.index(source)
+    return found
+
+
+#: a limb joint must sit below the joint before it in its chain
+_BEFORE = {"elbow": "shoulder", "hand": "elbow", "knee": "hip", "foot": "knee"}
+
+
+def _limbs_by_name(found: dict[str, int], read: _Names) -> None:
+    """Arms and legs by name, each joint below the one before it in its chain where it can."""
     for part, bases in _SIDED_BASES.items():
         for side in ("l", "r"):
             model = f"{side}_{part}"
             if model in found:
                 continue
-            options = candidates(side, bases)
-            # a limb joint must sit below the joint before it in its chain
-            before = {"elbow": "shoulder", "hand": "elbow", "knee": "hip", "foot": "knee"}.get(part)
+            options = read.candidates(side, bases)
+            before = _BEFORE.get(part)
             if before and f"{side}_{before}" in found:
                 above = found[f"{side}_{before}"]
-                options = [j for j in options if _is_descendant(j, above, parents)] or options
+                options = [j for j in options if _is_descendant(j, above, read.parents)] or options
             if options:
                 found[model] = options[0]
-    # Where 'leg' had to stand for the knee (no thigh name) but a joint below it is named
-    # knee (MikuMikuDance: Leg, Knee, Ankle), the leg is the thigh: its top the hip.
+
+
+def _leg_as_thigh(found: dict[str, int], read: _Names, given: Mapping[str, str]) -> None:
+    """Where 'leg' had to stand for the knee (no thigh name) but a joint below it is named
+    knee (MikuMikuDance: Leg, Knee, Ankle), the leg is the thigh: its top the hip."""
     for side in ("l", "r"):
         k = found.get(f"{side}_knee")
-        if k is None or f"{side}_hip" in found or (side, "leg") not in readings[k]:
+        if k is None or f"{side}_hip" in found or not read.reads_as(k, side, "leg"):
             continue
-        if mapping and f"{side}_knee" in mapping:
+        if f"{side}_knee" in given:
             continue
-        below = [j for j in candidates(side, ("knee",)) if _is_descendant(j, k, parents)]
+        below = [j for j in read.candidates(side, ("knee",)) if _is_descendant(j, k, read.parents)]
         foot = found.get(f"{side}_foot")
-        below = [j for j in below if foot is None or _is_descendant(foot, j, parents)]
+        below = [j for j in below if foot is None or _is_descendant(foot, j, read.parents)]
         if below:
             found[f"{side}_hip"], found[f"{side}_knee"] = k, below[0]
-    # Where 'shoulder' had to stand for the shoulder joint but a child of it
-    # is the upper arm, the name meant the clavicle.
+
+
+def _shoulder_as_clavicle(found: dict[str, int], read: _Names, given: Mapping[str, str]) -> None:
+    """Where 'shoulder' had to stand for the shoulder joint but a child of it is the upper
+    arm, the name meant the clavicle: the shoulder is the elbow's parent."""
+    parents = read.parents
     for side in ("l", "r"):
         s, e = found.get(f"{side}_shoulder"), found.get(f"{side}_elbow")
-        if mapping and f"{side}_shoulder" in mapping:
+        if f"{side}_shoulder" in given:
             continue
-        if s is None or e is None or (side, "shoulder") not in readings[s]:
+        if s is None or e is None or not read.reads_as(s, side, "shoulder"):
             continue
         if parents[e] >= 0 and parents[e] != s and _is_descendant(int(parents[e]), s, parents):
             found[f"{side}_shoulder"] = int(parents[e])
 
+
+def _neck_and_head(found: dict[str, int], read: _Names, given: Mapping[str, str]) -> None:
+    """Neck and head by name, else by the head's parent, else by the trunk's structure."""
+    parents = read.parents
     for model in ("head", "neck"):
         if model not in found:
-            options = candidates(None, _CENTRE_BASES[model])
+            options = read.candidates(None, _CENTRE_BASES[model])
             if options:
                 found[model] = options[0]
     if "neck" not in found and "head" in found and parents[found["head"]] >= 0:
@@ -348,39 +365,48 @@ def map_skeleton(
     if not ("neck" in found and "head" in found):
         _neck_and_head_by_structure(found, parents)
     neck = found.get("neck")
-    given = mapping is not None and "neck" in mapping
-    if "head" not in found and neck is not None and parents[neck] >= 0 and not given:
+    if "head" not in found and neck is not None and parents[neck] >= 0 and "neck" not in given:
         # the neck ends its chain, the head only its End Site: the head read at the
         # neck's joint, the neck at the joint below (and the spine below that)
         found["head"], found["neck"] = neck, int(parents[neck])
 
-    if "root" not in found:
-        options = [j for j in candidates(None, _CENTRE_BASES["root"])]
-        hips = [found[k] for k in ("l_hip", "r_hip") if k in found]
-        if len(hips) == 2:
-            meet = _common_ancestor(hips, parents)
-            # the hips' meeting point when no named root sits on their chains
-            named = [j for j in options if all(_is_descendant(h, j, parents) for h in hips)]
-            if named:
-                found["root"] = named[0]
-            elif meet is not None:
-                found["root"] = meet
-        elif options:
-            found["root"] = options[0]
 
-    if "spine" not in found:
-        upper = [found[k] for k in ("neck", "l_shoulder", "r_shoulder") if k in found]
-        meet = _common_ancestor(upper, parents) if len(upper) == 3 else None
-        if meet is not None and meet != found.get("root") and meet not in upper:
-            found["spine"] = meet
-        else:
-            # not a joint another model joint holds: where no neck joint is, the neck is the
-            # head's parent (the chest), and the spine the joint named for it below that
-            held = set(found.values())
-            options = [j for j in candidates(None, _SPINE_BASES) if j not in held]
-            if options:
-                found["spine"] = options[0]
+def _root(found: dict[str, int], read: _Names) -> None:
+    """The root: a joint named for it above both hips, else where the hips meet."""
+    if "root" in found:
+        return
+    options = read.candidates(None, _CENTRE_BASES["root"])
+    hips = [found[k] for k in ("l_hip", "r_hip") if k in found]
+    if len(hips) == 2:
+        meet = _common_ancestor(hips, read.parents)
+        named = [j for j in options if all(_is_descendant(h, j, read.parents) for h in hips)]
+        if named:
+            found["root"] = named[0]
+        elif meet is not None:
+            found["root"] = meet
+    elif options:
+        found["root"] = options[0]
 
+
+def _spine(found: dict[str, int], read: _Names) -> None:
+    """The spine: where neck and shoulders meet, else a free joint named for it."""
+    if "spine" in found:
+        return
+    upper = [found[k] for k in ("neck", "l_shoulder", "r_shoulder") if k in found]
+    meet = _common_ancestor(upper, read.parents) if len(upper) == 3 else None
+    if meet is not None and meet != found.get("root") and meet not in upper:
+        found["spine"] = meet
+        return
+    # not a joint another model joint holds: where no neck joint is, the neck is the
+    # head's parent (the chest), and the spine the joint named for it below that
+    held = set(found.values())
+    options = [j for j in read.candidates(None, _SPINE_BASES) if j not in held]
+    if options:
+        found["spine"] = options[0]
+
+
+def _checked(found: dict[str, int], names: tuple[str, ...]) -> SkeletonMap:
+    """Every model joint found, each at its own source joint; else what is wrong."""
     missing = [m for m in MODEL_JOINTS if m not in found]
     if missing:
         raise SkeletonError(
@@ -398,6 +424,33 @@ def map_skeleton(
             f"cannot map the skeleton: one source joint stands for two model joints ({pairs})"
         )
     return SkeletonMap(tuple(found[m] for m in MODEL_JOINTS), names)
+
+
+def map_skeleton(
+    names: Sequence[str],
+    parents: Sequence[int] | np.ndarray,
+    mapping: Mapping[str, str] | None = None,
+) -> SkeletonMap:
+    """Map source joints (names in file order, parent indices, -1 for roots) onto the model.
+
+    With ``mapping`` (``{model joint: source name}``) only the given names are
+    used for those joints; missing model joints are still found by name.
+    Raises :class:`SkeletonError` naming the model joints that could not be
+    found and the source joints seen. The passes, in order: limbs by name, a
+    'leg' that is the thigh, a 'shoulder' that is the clavicle, neck and head,
+    root, spine; each fills only what the ones before left.
+    """
+    names = tuple(names)
+    read = _Names(names, np.asarray(parents, dtype=np.int64))
+    given = mapping or {}
+    found = _given(names, mapping)
+    _limbs_by_name(found, read)
+    _leg_as_thigh(found, read, given)
+    _shoulder_as_clavicle(found, read, given)
+    _neck_and_head(found, read, given)
+    _root(found, read)
+    _spine(found, read)
+    return _checked(found, names)
 
 
 def map_hierarchy(

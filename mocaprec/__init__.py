@@ -17,6 +17,7 @@ live streams). The command line is :mod:`mocaprec.cli`.
 from engine.bvh import Motion, load_bvh
 from engine.clip import ClipFeatures, clip_features, load_clip
 from engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
+from engine.evaluation import Evaluation, evaluate
 from engine.library import (
     Library,
     build_library,
@@ -39,6 +40,7 @@ __version__ = "0.2.0"
 __all__ = [
     "BvhError",
     "ClipFeatures",
+    "Evaluation",
     "LabelEvent",
     "Library",
     "LibraryError",
@@ -61,6 +63,7 @@ __all__ = [
     "build_library",
     "clip_features",
     "clip_sequences",
+    "evaluate",
     "hand_rises",
     "label_timeline",
     "library_path",

@@ -459,3 +459,58 @@ def test_leg_length_refuses_what_it_cannot_measure(bad):
         leg_length_from_positions(pos)
     with pytest.raises(ValueError, match="16, 3"):
         leg_length_from_positions(pos[:, :15])
+
+
+def _passes_tree(legs, arms):
+    return tree(
+        [("pelvis", None), ("spine", "pelvis"), ("chest", "spine"), ("neck", "chest"), ("head", "neck")]
+        + limbs("l", arms, "chest") + limbs("r", arms, "chest")
+        + limbs("l", legs, "pelvis") + limbs("r", legs, "pelvis")
+    )  # fmt: skip
+
+
+def test_each_mapping_pass_fills_only_what_it_is_for():
+    from engine.skeleton import (
+        _leg_as_thigh,
+        _limbs_by_name,
+        _Names,
+        _root,
+        _shoulder_as_clavicle,
+        _spine,
+    )
+
+    # MikuMikuDance's Leg, Knee, Ankle: by name the leg is the knee; the thigh pass moves it up
+    names, parents = _passes_tree(
+        ["{s}_leg", "{s}_knee", "{s}_ankle"], ["{s}_upperarm", "{s}_forearm", "{s}_hand"]
+    )
+    read = _Names(tuple(names), np.asarray(parents))
+    found: dict[str, int] = {}
+    _limbs_by_name(found, read)
+    assert names[found["l_knee"]] == "l_leg" and "l_hip" not in found
+    _leg_as_thigh(found, read, {})
+    assert (names[found["l_hip"]], names[found["l_knee"]]) == ("l_leg", "l_knee")
+    held = dict(found)
+    _leg_as_thigh(found, read, {"l_knee": "l_leg"})  # nothing left for it to do
+    assert found == held
+    # a 'shoulder' above an unnamed upper arm is the clavicle: the shoulder is the elbow's parent
+    names, parents = _passes_tree(
+        ["{s}_thigh", "{s}_shin", "{s}_foot"],
+        ["{s}_shoulder", "{s}_bone", "{s}_elbow", "{s}_hand"],
+    )
+    read = _Names(tuple(names), np.asarray(parents))
+    found = {}
+    _limbs_by_name(found, read)
+    assert names[found["r_shoulder"]] == "r_shoulder"
+    kept = dict(found)
+    _shoulder_as_clavicle(kept, read, {"r_shoulder": "r_shoulder", "l_shoulder": "l_shoulder"})
+    assert names[kept["r_shoulder"]] == "r_shoulder"  # a mapping file's word stands
+    _shoulder_as_clavicle(found, read, {})
+    assert names[found["r_shoulder"]] == "r_bone"
+    # root where the hips meet, spine where neck and shoulders meet, each only when missing
+    found["neck"] = names.index("neck")
+    _root(found, read)
+    _spine(found, read)
+    assert (names[found["root"]], names[found["spine"]]) == ("pelvis", "chest")
+    found["spine"] = names.index("spine")
+    _spine(found, read)
+    assert names[found["spine"]] == "spine"

@@ -34,7 +34,7 @@ import argparse
 from collections import Counter
 from pathlib import Path
 
-from engine.evaluation import eval_document
+from engine.evaluation import evaluate
 from engine.library import labels_from_csv, load_library
 from engine.progress import progress
 from engine.retrieval import MODES
@@ -157,7 +157,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     groups = labels_from_csv(args.labels, args.group_column) if args.group_column else None
     lib = load_library(resolve(args.library, "library"))
     items = labelled_files(args)
-    doc = eval_document(
+    evaluation = evaluate(
         lib,
         args.library,
         items,
@@ -171,6 +171,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         shift=args.shift,
         wrap=lambda xs: progress(xs, label="queries"),
     )
+    doc = evaluation.to_dict()
     print(json_line(doc) if args.json else format_eval(doc))
     if args.plot:
         plot_eval(doc, args.plot)

@@ -24,7 +24,7 @@ import aiomqtt
 
 from engine.errors import TransportError
 from engine.features import code_letters
-from engine.library import heading_hint, load_library, window_hint
+from engine.library import Library, heading_hint, load_library, window_hint
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from mocaprec.cli.options import broker_address, json_line, mqtt_options, top_option
@@ -140,6 +140,58 @@ def format_stats(snapshot: dict) -> str:
     return "\n".join(lines)
 
 
+def _library_hints(library: Library, args: argparse.Namespace) -> None:
+    """Say on stderr what a user of this library should know before serving with it."""
+    if args.mode is None and default_mode(library) != "cascade":
+        print(
+            f"mocaprec: {args.library} has no learned tree: {default_mode(library)} search",
+            file=sys.stderr,
+        )
+    if hint := window_hint(library, args.window):
+        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
+    if hint := heading_hint(library.scheme):
+        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
+
+
+def _listening(
+    svc: Service, settings: ServiceSettings, args: argparse.Namespace, library: Library | None
+) -> str:
+    """The line ``serve`` prints once it listens: where, where events go, which library."""
+    where = []
+    if svc.osc_port is not None and settings.osc_in is not None:
+        where.append(f"OSC on {settings.osc_in[0]}:{svc.osc_port}")
+    if settings.mqtt:
+        where.append(f"MQTT {settings.mqtt} ({settings.mqtt_in}/+/frame)")  # no password
+    out = f", events to {settings.osc_out[0]}:{settings.osc_out[1]}" if settings.osc_out else ""
+    lib = f"library {args.library} ({len(library)} clips)" if library else "rules only (no library)"
+    return f"mocaprec serve: listening for {' and '.join(where) or 'nothing'}{out}; {lib}"
+
+
+def _printing(svc: Service, args: argparse.Namespace) -> tuple[asyncio.Task | None, ...]:
+    """The tasks printing events (None with ``--quiet``) and stats every ``--stats`` seconds
+    (None without)."""
+    printer = ticker = None
+    if not args.quiet:
+        events = svc.recognizer.events()
+
+        async def show() -> None:
+            async for e in events:
+                if isinstance(e, LabelEvent) and e.repeat:
+                    continue
+                print(json_line(event_document(e)) if args.json else format_event(e), flush=True)
+
+        printer = asyncio.create_task(show())
+    if args.stats:
+
+        async def tick() -> None:
+            while True:
+                await asyncio.sleep(args.stats)
+                print(format_stats(svc.snapshot()), flush=True)
+
+        ticker = asyncio.create_task(tick())
+    return printer, ticker
+
+
 async def _serve(args: argparse.Namespace) -> int:
     library = load_library(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
@@ -154,63 +206,22 @@ async def _serve(args: argparse.Namespace) -> int:
     )
     if isinstance(settings.mqtt, BrokerAddress):
         await check_broker(settings.mqtt)
-    if library is not None and args.mode is None and default_mode(library) != "cascade":
-        print(
-            f"mocaprec: {args.library} has no learned tree: {default_mode(library)} search",
-            file=sys.stderr,
-        )
-    if library is not None and (hint := window_hint(library, args.window)):
-        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-    if library is not None and (hint := heading_hint(library.scheme)):
-        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
-    async with Service(
+    if library is not None:
+        _library_hints(library, args)
+    service = Service(
         library,
         settings,
         session_settings(args),
         workers=args.workers,
         max_performers=args.max_performers,
-    ) as svc:
+    )
+    async with service as svc:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, svc.stop)
-        where = []
-        if svc.osc_port is not None and settings.osc_in is not None:
-            where.append(f"OSC on {settings.osc_in[0]}:{svc.osc_port}")
-        if settings.mqtt:
-            where.append(f"MQTT {settings.mqtt} ({settings.mqtt_in}/+/frame)")  # no password
-        out = f", events to {settings.osc_out[0]}:{settings.osc_out[1]}" if settings.osc_out else ""
-        lib = (
-            f"library {args.library} ({len(library)} clips)"
-            if library
-            else "rules only (no library)"
-        )
-        print(
-            f"mocaprec serve: listening for {' and '.join(where) or 'nothing'}{out}; {lib}",
-            flush=True,
-        )
-        printer = None
-        if not args.quiet:
-            events = svc.recognizer.events()
-
-            async def show() -> None:
-                async for e in events:
-                    if isinstance(e, LabelEvent) and e.repeat:
-                        continue
-                    print(
-                        json_line(event_document(e)) if args.json else format_event(e), flush=True
-                    )
-
-            printer = asyncio.create_task(show())
-        ticker = None
-        if args.stats:
-
-            async def tick() -> None:
-                while True:
-                    await asyncio.sleep(args.stats)
-                    print(format_stats(svc.snapshot()), flush=True)
-
-            ticker = asyncio.create_task(tick())
+        print(_listening(svc, settings, args, library), flush=True)
+        printer, ticker = _printing(svc, args)
         try:
             if args.duration:
                 with contextlib.suppress(TimeoutError):
