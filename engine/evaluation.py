@@ -332,4 +332,3 @@ def evaluate(
         relabelled=relabel,
         ms_per_query=tally.ms_per_query(),
     )
-

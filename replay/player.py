@@ -283,6 +283,20 @@ class Track:
         return np.asarray(row[list(clip.root_channels)], dtype=np.float64)
 
 
+class Clock:
+    """The time a replay keeps, in seconds: the machine's monotonic clock and asyncio's
+    sleep. A test or a simulation gives one of its own (:func:`play`'s ``clock``)."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(seconds)
+
+
+REAL_TIME = Clock()
+
+
 @dataclass
 class Progress:
     """What a play loop has done so far (read by the progress line)."""
@@ -298,9 +312,16 @@ ANNOUNCE_EVERY = 1.0  # seconds between hierarchy announcements over OSC (UDP ma
 
 
 async def play(
-    track: Track, sink, progress: Progress | None = None, stop: asyncio.Event | None = None
+    track: Track,
+    sink,
+    progress: Progress | None = None,
+    stop: asyncio.Event | None = None,
+    clock: Clock = REAL_TIME,
 ) -> Progress:
-    """Send the track's frames through ``sink`` on schedule; return what was sent."""
+    """Send the track's frames through ``sink`` on schedule (frame k due ``k / (fps ·
+    speed)`` seconds after the start on ``clock``; a frame sent more than :data:`LATE`
+    periods after its time is counted late, and the next ones keep their own times, so
+    lateness does not accumulate); return what was sent."""
     progress = progress or Progress()
     s = track.settings
     if s.form in OSC_ONLY and not hasattr(sink, s.form):
@@ -311,23 +332,23 @@ async def play(
     channels = s.form == "channels"
     period = 1.0 / (track.fps * s.speed) if s.speed > 0 else 0.0
     epoch = time.time()  # the timed form's capture times: Unix seconds from now on
-    start = time.monotonic()
+    start = clock.now()
     progress.started = start
     next_announce = start
     for index, t, row in track.frames():
         if stop is not None and stop.is_set():
             break
-        if channels and time.monotonic() >= next_announce:
+        if channels and clock.now() >= next_announce:
             await sink.hierarchy(track.performer, track.clips[0].hierarchy)
             # MQTT keeps it (retained); over UDP one announcement may be lost
             next_announce = (
-                time.monotonic() + ANNOUNCE_EVERY if isinstance(sink, OscSender) else math.inf
+                clock.now() + ANNOUNCE_EVERY if isinstance(sink, OscSender) else math.inf
             )
         if period:
             due = start + progress.frames * period
-            wait = due - time.monotonic()
+            wait = due - clock.now()
             if wait > 0:
-                await asyncio.sleep(wait)
+                await clock.sleep(wait)
             elif -wait > LATE * period:
                 progress.late += 1
         elif progress.frames % 64 == 63:
@@ -347,10 +368,10 @@ async def play(
     return progress
 
 
-def progress_line(tracks: list[Track], progresses: list[Progress]) -> str:
+def progress_line(tracks: list[Track], progresses: list[Progress], now: float) -> str:
     frames = sum(p.frames for p in progresses)
     late = sum(p.late for p in progresses)
-    elapsed = max(1e-9, time.monotonic() - min(p.started for p in progresses))
+    elapsed = max(1e-9, now - min(p.started for p in progresses))
     t = max(p.t for p in progresses)
     return f"\r  {t:7.2f} s  frame {frames:>7}  {frames / elapsed:8.1f} frames/s  late {late}"
 
@@ -362,11 +383,13 @@ async def replay(
     show_progress: bool = True,
     stop: asyncio.Event | None = None,
     out=sys.stderr,
+    clock: Clock = REAL_TIME,
 ) -> list[Progress]:
-    """Play every track at once through one sink; a progress line on ``out`` twice a second."""
-    progresses = [Progress() for _ in tracks]
+    """Play every track at once through one sink (on ``clock``, see :func:`play`); a
+    progress line on ``out`` twice a second."""
+    progresses = [Progress(started=clock.now()) for _ in tracks]
     jobs = [
-        asyncio.create_task(play(tr, sink, pr, stop))
+        asyncio.create_task(play(tr, sink, pr, stop, clock))
         for tr, pr in zip(tracks, progresses, strict=True)
     ]
     ticker = None
@@ -374,8 +397,8 @@ async def replay(
 
         async def tick() -> None:
             while True:
-                await asyncio.sleep(0.5)
-                out.write(progress_line(tracks, progresses))
+                await clock.sleep(0.5)
+                out.write(progress_line(tracks, progresses, clock.now()))
                 out.flush()
 
         ticker = asyncio.create_task(tick())
@@ -384,7 +407,7 @@ async def replay(
     finally:
         if ticker is not None:
             ticker.cancel()
-            out.write(progress_line(tracks, progresses) + "\n")
+            out.write(progress_line(tracks, progresses, clock.now()) + "\n")
             out.flush()
         for j in jobs:
             j.cancel()

@@ -39,7 +39,7 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
@@ -112,7 +112,7 @@ REFUSED_LOG_PERIOD = 10.0
 
 @dataclass(frozen=True)
 class LabelEvent:
-    """A rule label (on change, or repeated); ``arrived`` is the perf_counter time its frame came in."""
+    """A rule label (on change, or repeated); ``arrived`` is when its frame came in, on the recognizer's clock."""
 
     performer: str
     t: float
@@ -292,7 +292,8 @@ class Recognizer:
     window queries run in a ``thread`` (the default) or a separate
     ``process``: no GIL shared with frame intake, and a second core does the
     DTW (``mocaprec serve`` uses it; a script that asks for it needs the usual
-    ``if __name__ == "__main__":`` guard of multiprocessing).
+    ``if __name__ == "__main__":`` guard of multiprocessing). ``clock`` (seconds) times
+    arrivals (the events' ``arrived``), the performers' timeouts and the log rate limits.
     """
 
     def __init__(
@@ -305,6 +306,7 @@ class Recognizer:
         event_queue: int = 4096,
         workers: str = "thread",
         max_performers: int = MAX_PERFORMERS,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         if workers not in ("process", "thread"):
             raise ValueError(f"workers must be process or thread, got {workers!r}")
@@ -312,6 +314,7 @@ class Recognizer:
             raise ValueError(f"max_performers must be >= 1, got {max_performers}")
         self.workers = workers
         self.max_performers = max_performers
+        self._clock = clock
         #: frames of performers refused past ``max_performers``
         self.refused = 0
         self.worker_restarts = 0
@@ -444,7 +447,7 @@ class Recognizer:
 
     def feed(self, packet: wire.Packet) -> None:
         """Take one decoded packet (:class:`Frame`, :class:`Channels`, :class:`Hierarchy`)."""
-        now = time.perf_counter()
+        now = self._clock()
         if isinstance(packet, Hierarchy):
             if not (isinstance(packet.performer, str) and isinstance(packet.text, str)):
                 self.bad_packet(
@@ -496,7 +499,7 @@ class Recognizer:
 
     def _refuse(self, p: str) -> None:
         self.refused += 1
-        now = time.monotonic()
+        now = self._clock()
         if now - self._log_times.get("refused", -1e9) >= REFUSED_LOG_PERIOD:
             self._log_times["refused"] = now
             log.warning(
@@ -507,7 +510,7 @@ class Recognizer:
     def bad_packet(self, reason: str, message: str) -> None:
         """Count a malformed packet by reason; log it at most once a second per reason."""
         self.malformed[reason] += 1
-        now = time.monotonic()
+        now = self._clock()
         if now - self._log_times.get(reason, -1e9) >= 1.0:
             self._log_times[reason] = now
             log.warning(
@@ -629,7 +632,7 @@ class Recognizer:
         before = session.counts["lost_joint"]
         self._deliver(packet.performer, session.push(packet.t, packet.index, joints, True), arrived)
         if session.counts["lost_joint"] > before:
-            now = time.monotonic()
+            now = self._clock()
             key = f"lost_joint {packet.performer}"
             if now - self._log_times.get(key, -1e9) >= 1.0:
                 self._log_times[key] = now
@@ -687,7 +690,7 @@ class Recognizer:
         period = min(0.25, self.settings.timeout / 4)
         while True:
             await asyncio.sleep(period)
-            now = time.perf_counter()
+            now = self._clock()
             for p, seen in list(self._last_seen.items()):
                 if now - seen > self.settings.timeout and not self._queues[p]:
                     self._close_session(p)
@@ -719,6 +722,16 @@ class Recognizer:
             self._log_times.pop(f"lost_joint {p}", None)
 
     # -- reporting ------------------------------------------------------------------------
+
+    def queued(self, performer: str) -> int:
+        """Frames of ``performer`` received and not yet processed (at most ``settings.queue``)."""
+        q = self._queues.get(performer)
+        return len(q) if q else 0
+
+    @property
+    def performers(self) -> set[str]:
+        """The performers the recognizer holds anything for: a queue, counters or a session."""
+        return set(self._queues) | set(self.stats) | set(self.sessions)
 
     def snapshot(self) -> dict:
         """Counters per performer and malformed packets by reason (the ``--stats`` document)."""

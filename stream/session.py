@@ -307,6 +307,35 @@ class Session:
         self._phases = np.zeros(6)  # support phases seen, until in place is decided (phase_sums)
         self._travel: RootTravel | None = None
 
+    # -- what the session has found ------------------------------------------------------
+
+    @property
+    def sides_exchanged(self) -> bool | None:
+        """Whether the sender's left and right are exchanged (a mirrored capture); None
+        until the knees have said (and always with ``as_sent``)."""
+        return self._exchanged
+
+    @property
+    def in_place(self) -> bool | None:
+        """Whether the capture steps in place (feet sliding under a still root); None until
+        the support phases have said (and always with ``as_sent``)."""
+        return self._in_place
+
+    @property
+    def frames_since_start(self) -> int:
+        """Frames the features have taken since they last started (afresh after a reset, a
+        jump, or frames adjusted once the sides or the in-place capture are found)."""
+        return self._n if self._online is not None else 0
+
+    @property
+    def history_frames(self) -> int:
+        """Frames the online features keep to restart on (0 before they start)."""
+        return self._online.history if self._online is not None else 0
+
+    def recent_positions(self) -> np.ndarray:
+        """The model positions of the features' history ring, oldest first (as adjusted)."""
+        return self._online.recent() if self._online is not None else np.empty((0, N_MODEL, 3))
+
     # -- per frame ------------------------------------------------------------------------
 
     def push(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:

@@ -17,6 +17,7 @@ from engine.clip import load_clip
 from engine.samples import sample_path
 from mocaprec.cli import main
 from replay.player import (
+    Clock,
     ReplaySettings,
     Track,
     guess_units,
@@ -173,27 +174,61 @@ async def test_mqtt_frames_equal_the_file(mqtt_broker):
     )  # JSON: exact
 
 
-@pytest.mark.slow
-async def test_pacing_keeps_real_time_within_two_percent_over_ten_seconds():
-    transport, proto, port = await catcher()
+class SimulatedClock(Clock):
+    """Time that passes only when the replay sleeps (or a sink says it took some)."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def now(self) -> float:
+        return self.t
+
+    async def sleep(self, seconds: float) -> None:
+        self.t += seconds
+        await asyncio.sleep(0)
+
+
+class ClockedSink:
+    """A sink that notes when each frame was sent on the clock; frame ``slow`` takes ``cost``."""
+
+    def __init__(self, clock: SimulatedClock, stop: asyncio.Event, until: float, slow=-1, cost=0.0):
+        self.clock, self.stop, self.until = clock, stop, until
+        self.slow, self.cost = slow, cost
+        self.sent: list[tuple[float, float]] = []  # (clock time, capture time)
+
+    async def frame(self, performer, t, index, joints) -> None:
+        self.sent.append((self.clock.now(), t))
+        if len(self.sent) - 1 == self.slow:
+            self.clock.t += self.cost
+        if t >= self.until:
+            self.stop.set()
+
+
+async def test_pacing_sends_every_frame_at_its_time_and_lateness_does_not_accumulate():
+    """Ten looped seconds of a 30-fps clip on a simulated clock: frame k leaves k / 30 s after
+    the start, exactly, the capture times going on across the loops. One frame whose sending
+    takes four periods makes the next ones late (counted) until the schedule is caught up;
+    the frames after keep their own times (no accumulated lag)."""
     settings = ReplaySettings(speed=1.0, loop=True)
     track = Track("clock", load_clips([sample_path("run")], settings, pytest.fail), settings)
-    sink = await OscSender("127.0.0.1", port, pytest.fail).open()
-    stop = asyncio.Event()
-    job = asyncio.create_task(replay([track], sink, show_progress=False, stop=stop))
-    await asyncio.sleep(10.2)
-    stop.set()
-    await job
-    await sink.close()
-    transport.close()
-    arrivals = np.array([a for a, p in proto.packets if isinstance(p, wire.Frame)])
-    times = np.array([p.t for _, p in proto.packets if isinstance(p, wire.Frame)])
-    assert times[-1] >= 10.0
-    rate = (arrivals[-1] - arrivals[0]) / (times[-1] - times[0])
-    assert abs(rate - 1.0) < 0.02
-    lag = (arrivals - arrivals[0]) - (times - times[0])
-    assert abs(lag[-1]) < 0.05  # no accumulated lag at the end
-    assert np.all(np.diff(times) > 0)  # loops keep time going forward
+    period = 1 / track.fps
+    for slow, cost in ((-1, 0.0), (100, 4 * period)):
+        clock, stop = SimulatedClock(), asyncio.Event()
+        sink = ClockedSink(clock, stop, 10.0, slow, cost)
+        (done,) = await replay([track], sink, show_progress=False, stop=stop, clock=clock)
+        sent, times = np.array(sink.sent).T
+        assert times[-1] >= 10.0 and np.all(np.diff(times) > 0)  # loops keep time going
+        due = sent[0] + np.arange(len(sent)) * period
+        on_time = np.ones(len(sent), bool)
+        if slow >= 0:  # the four frames due while the slow one was sent go at once
+            on_time[slow + 1 : slow + 5] = False
+            np.testing.assert_allclose(sent[slow + 1 : slow + 5], sent[slow] + cost)
+        np.testing.assert_allclose(sent[on_time], due[on_time], atol=1e-9)
+        assert done.late == (3 if slow >= 0 else 0)  # more than half a period behind
+        # on time, a frame leaves as far after the first as its capture time says
+        np.testing.assert_allclose(
+            (times - times[0])[on_time], (sent - sent[0])[on_time], atol=1e-9
+        )
 
 
 async def test_a_playlist_has_continuous_times_and_a_stitched_root():

@@ -454,8 +454,7 @@ async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(dem
         thread.start()
         peak = 0
         while thread.is_alive():
-            q = svc.recognizer._queues.get("flood")
-            peak = max(peak, len(q) if q else 0)
+            peak = max(peak, svc.recognizer.queued("flood"))
             await asyncio.sleep(0.001)
         thread.join()
         await asyncio.sleep(0.5)
@@ -557,6 +556,29 @@ async def test_a_silent_performer_is_lost_and_comes_back_active():
     assert states == ["active", "lost", "active", "lost"]  # the last one at shutdown
 
 
+async def test_the_timeout_is_kept_on_the_recognizers_clock():
+    """With a clock of its own (a test's, a simulation's) a performer is lost when that
+    clock says it has been silent for the timeout (3 s here), however little real time
+    passed; and not before."""
+    from stream.recognizer import Recognizer
+
+    now = [100.0]
+    frames = load_clip(sample_path("run")).model_positions * 0.01
+    async with Recognizer(None, clock=lambda: now[0]) as rec:
+        for i in range(30):
+            rec.feed(wire.Frame("quiet", i / 30, i, frames[i]))
+        now[0] += rec.settings.timeout - 0.1
+        await asyncio.sleep(0.6)  # two of its watch's looks
+        assert "quiet" in rec.sessions
+        now[0] += 0.2
+        for _ in range(40):
+            await asyncio.sleep(0.05)
+            if "quiet" not in rec.sessions:
+                break
+        assert "quiet" not in rec.sessions
+        assert rec.snapshot()["performers"]["quiet"]["label"] == "lost"
+
+
 async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypatch):
     """A service that sees ever new performer names keeps the counters of the last MAX_LOST
     lost ones only; one forgotten that comes back starts afresh, one kept goes on counting."""
@@ -576,7 +598,7 @@ async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypat
         snap = rec.snapshot()["performers"]
         assert sorted(snap) == ["p3", "p4", "p5"]
         assert {v["label"] for v in snap.values()} == {"lost"}
-        assert not {"p0", "p1", "p2"} & (set(rec._queues) | set(rec.stats))
+        assert not {"p0", "p1", "p2"} & rec.performers
         for name in ("p0", "p5"):
             for i in range(5, 10):
                 rec.feed(wire.Frame(name, i / 30 + 5.0, i, frames[i]))

@@ -282,9 +282,9 @@ def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
             out.extend(outs if found is not None else [])  # what came once they were found
     assert session.counts["sides_swapped"] == 1
     assert any("unity" in r.getMessage() and "knees" in r.getMessage() for r in caplog.records)
-    first = len(mirrored) - session._n  # where the features started afresh
+    first = len(mirrored) - session.frames_since_start  # where the features started afresh
     # within a few strides, and a history ring (1.5 s) before the frame that found it
-    assert 0 < first < found < 4 * fps and found - first + 1 == session._online.history
+    assert 0 < first < found < 4 * fps and found - first + 1 == session.history_frames
     labels = [
         (round(o.t * fps), o.label) for o in out if isinstance(o, LabelChange) and not o.repeat
     ]
@@ -297,7 +297,7 @@ def test_a_left_handed_sender_is_read_with_its_sides_exchanged(caplog):
     plain = Session("unity", SessionSettings(as_sent=True))
     for i, frame in enumerate(mirrored):
         plain.push(i / fps, i, frame)
-    assert plain.counts["sides_swapped"] == 0 and plain._exchanged is None
+    assert plain.counts["sides_swapped"] == 0 and plain.sides_exchanged is None
     # as sent, the same frames are not a walk
     as_sent = space_codes(mirrored, BodyParams(clip.body.up, session.body.scale, fps))
     assert label_timeline(as_sent, fps, clip.scheme.noise_frames(fps))[-1][1] != "walk"
@@ -307,11 +307,11 @@ def test_a_sender_captured_as_sent_keeps_its_frames():
     for name in ("walk", "run-2", "wave-both-hands"):
         session = Session(name)
         play(session, load_clip(sample_path(name)))
-        assert session.counts["sides_swapped"] == 0 and session._exchanged is False
+        assert session.counts["sides_swapped"] == 0 and session.sides_exchanged is False
         # not in place (a walk over the ground says so; a run's flight, or a wave standing
         # about, says nothing either way, and the looks go on)
-        assert session.counts["in_place"] == 0 and session._in_place is not True
-        assert session._in_place is False or name != "walk"
+        assert session.counts["in_place"] == 0 and session.in_place is not True
+        assert session.in_place is False or name != "walk"
 
 
 def test_a_stream_captured_in_place_travels_as_its_feet_step(caplog):
@@ -330,7 +330,7 @@ def test_a_stream_captured_in_place_travels_as_its_feet_step(caplog):
     assert any(
         "treadmill" in r.getMessage() and "in place" in r.getMessage() for r in caplog.records
     )
-    first = len(still) - session._n
+    first = len(still) - session.frames_since_start
     assert 0 < first < 4 * fps
     labels = [o.label for o in out if isinstance(o, LabelChange) and round(o.t * fps) >= first]
     assert labels[-1] == "walk"
@@ -384,9 +384,9 @@ def test_sides_found_a_look_after_in_place_adjust_the_frames_once(monkeypatch):
     apart = Session("apart")
     for i, frame in enumerate(mirrored):
         apart.push(i / clip.body.fps, i, frame)
-    assert len(calls) == 2 and apart.counts["sides_swapped"] == 1 and apart._in_place
-    n = len(apart._online.recent())
-    np.testing.assert_allclose(apart._online.recent(), at_once._online.recent()[-n:], atol=1e-9)
+    assert len(calls) == 2 and apart.counts["sides_swapped"] == 1 and apart.in_place
+    n = len(apart.recent_positions())
+    np.testing.assert_allclose(apart.recent_positions(), at_once.recent_positions()[-n:], atol=1e-9)
 
 
 def test_a_z_up_sender_is_read_upright(caplog):
@@ -423,9 +423,9 @@ def test_a_short_window_replays_only_the_frames_it_has_times_for():
         session.push(i / fps, i, frame)
         if session.counts["sides_swapped"]:
             break
-    assert session._online.history > session.window_frames
+    assert session.history_frames > session.window_frames
     w = session.window_frames
-    n = session._n  # the frames replayed, the window's worth
+    n = session.frames_since_start  # the frames replayed, the window's worth
     assert n == w
     order = [(k % w) for k in range(n)]
     times = session._times[order]
