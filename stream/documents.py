@@ -9,7 +9,7 @@ Shapes (stable; keys may be added, never renamed or removed)::
     {"performer", "kind": "keyspace", "joint", "code", "t", "frame"}
 
 Over OSC a label carries no time (``"t": null``) and a match only what its bundle's
-messages carry (:func:`stream.wire.osc_match_messages`).
+messages carry (:func:`stream.wire.osc_match`).
 """
 
 from __future__ import annotations

@@ -207,9 +207,7 @@ class OscOutput:
         if isinstance(event, LabelEvent):
             self.send(wire.osc_label(event.performer, event.label, event.confidence, self.prefix))
         elif isinstance(event, MatchEvent):
-            self.send(
-                wire.osc_bundle(wire.osc_match_messages(event.performer, event.doc, self.prefix))
-            )
+            self.send(wire.osc_match(event.performer, event.doc, self.prefix))
         elif isinstance(event, StateEvent):
             self.send(wire.osc_state(event.performer, event.state, self.prefix))
         elif isinstance(event, KeyspaceChange):

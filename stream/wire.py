@@ -73,6 +73,9 @@ import struct
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
 
 from engine.errors import TransportError
 from engine.keypoints import LAYOUTS, model_positions
@@ -883,44 +886,63 @@ def decode_mqtt(topic: str, payload: bytes, prefix: str = MQTT_IN):
 # --- out -------------------------------------------------------------------------------------
 
 
+def _out_message(address: str, tags: str, *args) -> OscMessage:
+    # the recognizer's output is a few messages a second a performer: python-osc builds it
+    builder = OscMessageBuilder(address)
+    for tag, arg in zip(tags, args, strict=True):
+        builder.add_arg(arg, tag)
+    return builder.build()
+
+
 def osc_label(performer: str, label: str, confidence: float, prefix: str = MQTT_OUT) -> bytes:
-    return osc_message(f"{osc_head(prefix)}{performer}/label", "sf", label, confidence)
+    address = f"{osc_head(prefix)}{performer}/label"
+    return _out_message(address, "sf", label, float(confidence)).dgram
 
 
 def osc_state(performer: str, state: str, prefix: str = MQTT_OUT) -> bytes:
-    return osc_message(f"{osc_head(prefix)}{performer}/state", "s", state)
+    return _out_message(f"{osc_head(prefix)}{performer}/state", "s", state).dgram
 
 
 def osc_keyspace(
     performer: str, joint: str, code: int, start: float, frame: int, prefix: str = MQTT_OUT
 ) -> bytes:
-    return osc_message(f"{osc_head(prefix)}{performer}/keyspace", "sidi", joint, code, start, frame)
+    address = f"{osc_head(prefix)}{performer}/keyspace"
+    return _out_message(address, "sidi", joint, int(code), float(start), int(frame)).dgram
 
 
-def osc_match_messages(performer: str, doc: dict, prefix: str = MQTT_OUT) -> list[bytes]:
-    """The knn, match (one per clip) and stats messages of one window query document."""
+def osc_match(performer: str, doc: dict, prefix: str = MQTT_OUT) -> bytes:
+    """One window query document as a bundle (sent "immediately"): its knn message, a match
+    message per clip in rank order, and a stats message."""
     p = f"{osc_head(prefix)}{performer}"
-    out = [osc_message(f"{p}/knn", "sf", doc["knn"]["label"], doc["knn"]["confidence"])]
+    bundle = OscBundleBuilder(IMMEDIATELY)
+    knn = doc["knn"]
+    bundle.add_content(_out_message(f"{p}/knn", "sf", knn["label"], float(knn["confidence"])))
     for rank, m in enumerate(doc["matches"]):
-        out.append(osc_message(f"{p}/match", "isfs", rank, m["clip"], m["distance"], m["label"]))
-    s = doc["stats"]
-    out.append(
-        osc_message(
-            f"{p}/stats",
-            "iiiifd",
-            s.get("candidates", 0),
-            s.get("joint_distances", 0),
-            s.get("dtw_cells", 0),
-            doc["window"]["frames"],
-            s.get("seconds", 0.0),
-            doc["t"],
+        match = _out_message(
+            f"{p}/match", "isfs", rank, m["clip"], float(m["distance"]), m["label"]
         )
+        bundle.add_content(match)
+    s = doc["stats"]
+    stats = _out_message(
+        f"{p}/stats",
+        "iiiifd",
+        int(s.get("candidates", 0)),
+        int(s.get("joint_distances", 0)),
+        int(s.get("dtw_cells", 0)),
+        int(doc["window"]["frames"]),
+        float(s.get("seconds", 0.0)),
+        float(doc["t"]),
     )
-    return out
+    bundle.add_content(stats)
+    return bundle.build().dgram
 
 
 def decode_output(data: bytes, prefix: str = MQTT_OUT) -> list[tuple[str, str, list]]:
-    """The ``(performer, kind, args)`` of the recognizer messages in a datagram (for listeners)."""
+    """The ``(performer, kind, args)`` of the recognizer messages in a datagram (for listeners).
+
+    Read with the project's own parser, as input is: python-osc's logs every malformed
+    datagram on the root logger (a flood of them, a flood of lines) and skips type tags it
+    does not know, where a listener should count a bad datagram and say why once."""
     messages, _ = split_packet(data)
     head = osc_head(prefix)
     out = []

@@ -355,20 +355,33 @@ def test_output_messages_read_by_python_osc():
         "matches": [{"clip": "a@1.00", "label": "walk", "distance": 0.25}],
         "stats": {"candidates": 300, "joint_distances": 900, "dtw_cells": 4000, "seconds": 0.002},
     }
-    msgs = [OscMessage(m) for m in wire.osc_match_messages("eve", doc)]
-    assert [m.address for m in msgs] == [
-        "/recog/v1/eve/knn",
-        "/recog/v1/eve/match",
-        "/recog/v1/eve/stats",
+    # python-osc builds the output; the project's own parser (the input path's) reads it as
+    # the wire format says, byte for byte what the hand-written encoder sent before
+    bundle = wire.osc_match("eve", doc)
+    messages, errors = wire.split_packet(bundle)
+    msgs = [wire.parse_message(m) for m in messages]
+    assert errors == [] and [(a, t) for a, t, _ in msgs] == [
+        ("/recog/v1/eve/knn", "sf"),
+        ("/recog/v1/eve/match", "isfs"),
+        ("/recog/v1/eve/stats", "iiiifd"),
     ]
-    assert msgs[0].params == ["walk", 0.75]
-    assert msgs[1].params == [0, "a@1.00", 0.25, "walk"]
-    assert msgs[2].params[:4] == [300, 900, 4000, 60]
-    label = OscMessage(wire.osc_label("eve", "run", 0.5))
-    assert label.address == "/recog/v1/eve/label" and label.params == ["run", 0.5]
+    assert msgs[0][2] == ["walk", 0.75]
+    assert msgs[1][2] == [0, "a@1.00", 0.25, "walk"]
+    assert msgs[2][2] == [300, 900, 4000, 60, pytest.approx(0.002), 3.5]
+    assert bundle == wire.osc_bundle([
+        wire.osc_message("/recog/v1/eve/knn", "sf", "walk", 0.75),
+        wire.osc_message("/recog/v1/eve/match", "isfs", 0, "a@1.00", 0.25, "walk"),
+        wire.osc_message("/recog/v1/eve/stats", "iiiifd", 300, 900, 4000, 60, 0.002, 3.5),
+    ])  # fmt: skip
+    assert wire.parse_message(wire.osc_label("eve", "run", 0.5)) == (
+        "/recog/v1/eve/label",
+        "sf",
+        ["run", 0.5],
+    )
     assert wire.decode_output(wire.osc_state("eve", "lost")) == [("eve", "state", ["lost"])]
-    space = OscMessage(wire.osc_keyspace("eve", "l_foot", 9, 12.25, 367))  # python-osc reads it
-    assert space.address == "/recog/v1/eve/keyspace" and space.params == ["l_foot", 9, 12.25, 367]
+    space = wire.parse_message(wire.osc_keyspace("eve", "l_foot", 9, 12.25, 367))
+    assert space == ("/recog/v1/eve/keyspace", "sidi", ["l_foot", 9, 12.25, 367])
+    assert wire.decode_output(bundle)[1] == ("eve", "match", [0, "a@1.00", 0.25, "walk"])
     assert json.loads(wire.json_keyspace("l_foot", 9, 12.25, 367)) == {
         "joint": "l_foot", "code": 9, "t": 12.25, "frame": 367,
     }  # fmt: skip
