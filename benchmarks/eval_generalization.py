@@ -148,9 +148,7 @@ def run_cell(lib, queries, shift: str, top: int, use_rise: bool = True) -> list:
         res = query(lib, clip_sequences(q), top=top, rule=rule, hand_rises=rise)
         activity = lib.rule_labels.get(truth)
         rules = truth if rule == activity and activity is not None else rule
-        out.append(
-            (truth, res.label, res.stats.get("knn_label", res.label), rules, q, res.confidence)
-        )
+        out.append((truth, res.label, res.stats.knn_label or res.label, rules, q, res.confidence))
     return out
 
 

@@ -150,11 +150,11 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         truth.append(r["content"])
         for m in MODES:
             predicted[m].append(results[m].label)
-            seconds[m].append(results[m].stats["seconds"])
+            seconds[m].append(results[m].stats.seconds)
         c = results["cascade"]
-        knn_only.append(c.stats["knn_label"])
+        knn_only.append(c.stats.knn_label)
         # the rules choosing among the top K only, without the second search
-        top_k_only.append(with_rule(lib, c.matches, c.stats["knn_label"], 0.0, rule)[0])
+        top_k_only.append(with_rule(lib, c.matches, c.stats.knn_label, 0.0, rule)[0])
         a, c = results["all"], results["cascade"]
         agree_clip += bool(c.matches) and c.matches[0].clip == a.matches[0].clip
         agree_label += bool(c.matches) and c.matches[0].label == a.matches[0].label
@@ -204,7 +204,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
         b_pred.append(label)
         b_sec.append(sec)
         c_pred.append(res.label)
-        c_sec.append(res.stats["seconds"])
+        c_sec.append(res.stats.seconds)
     out["baseline"] = {
         "method": "dtaidistance dtw_ndim kNN (top 5, distance-weighted), root-relative body-frame positions",
         "queries": len(base_rows),
@@ -265,14 +265,14 @@ def timing_table(args, rng) -> dict:
                     for m in MODES:
                         runs[m].append(query(lib, seqs, top=args.top, mode=m))
                 for m in MODES:
-                    best = min(runs[m], key=lambda r: r.stats["seconds"])
-                    per_mode[m]["ms"].append(1000 * best.stats["seconds"])
-                    per_mode[m]["cells"].append(best.stats["dtw_cells"])
-                    per_mode[m]["joint_distances"].append(best.stats["joint_distances"])
+                    best = min(runs[m], key=lambda r: r.stats.seconds)
+                    per_mode[m]["ms"].append(1000 * best.stats.seconds)
+                    per_mode[m]["cells"].append(best.stats.dtw_cells)
+                    per_mode[m]["joint_distances"].append(best.stats.joint_distances)
                     if m == "cascade":
                         for k in extra[:-1]:
-                            per_mode[m][k].append(best.stats[k])
-                walk = min(query(walker, seqs, top=args.top, mode="cascade").stats["seconds"]
+                            per_mode[m][k].append(best.stats.search[k])
+                walk = min(query(walker, seqs, top=args.top, mode="cascade").stats.seconds
                            for _ in range(args.repeats + 1))  # fmt: skip
                 per_mode["cascade"]["walk_ms"].append(1000 * walk)
             row = {m: {k: float(np.median(v)) for k, v in per_mode[m].items()} for m in MODES}
@@ -348,7 +348,7 @@ def other_performers(args) -> dict:
                 )
                 if j is None:
                     row["label"] += res.label == want
-                    row["vote"] += res.stats["knn_label"] == want
+                    row["vote"] += res.stats.knn_label == want
                     continue
                 cell = row["jittered"][str(j)]
                 cell["label"] += res.label == want

@@ -93,7 +93,7 @@ def main() -> None:
                 for seqs, rule, rises in windows(clip):
                     result = query(lib, seqs, top=3, mode="cascade", rule=rule, hand_rises=rises)
                     ok += result.label == label
-                    ok_vote += result.stats["knn_label"] == label
+                    ok_vote += result.stats.knn_label == label
                     n += 1
             row = {
                 "library": name,
@@ -124,7 +124,7 @@ def main() -> None:
             for seqs, rule, rises in windows(clip):
                 result = query(lib, seqs, top=TOP, mode="cascade", rule=rule, hand_rises=rises)
                 ok += result.label == r["content"]
-                ok_vote += result.stats["knn_label"] == r["content"]
+                ok_vote += result.stats.knn_label == r["content"]
                 unknown += result.label == "unknown"
                 n += 1
                 right.append(result.label == r["content"])

@@ -70,7 +70,7 @@ def _frames_document(
         "query": str(file),
         "label": result.label,
         "confidence": result.confidence,
-        "knn_label": result.stats["knn_label"],
+        "knn_label": result.stats.knn_label,
         "rule": rule,
         "mode": mode,
         "window": [first / fps, end / fps] if window else None,
@@ -80,7 +80,7 @@ def _frames_document(
             | {"joints": m.joints}
             for m in result.matches
         ],
-        "stats": result.stats,
+        "stats": result.stats.to_dict(),
         "sides_swapped": clip.sides_swapped,
         "in_place": clip.in_place,
     }

@@ -16,7 +16,7 @@ without a model). Three ways to find the nearest:
 The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
 the nearest distance is beyond the library's learned rejection distance. A
 query with no keyspace in any joint (shorter than the noise threshold ε) has
-no nearest clips: no matches, "unknown", ``stats["no_keyspaces"]``.
+no nearest clips: no matches, "unknown", ``stats.no_keyspaces``.
 
 Given the query's semantic rule label (``rule``), an activity the rules see
 (walk, walk-turn-left/right, run, a raised left, right or both hands)
@@ -24,7 +24,7 @@ overrules a kNN label of another activity, or "unknown": the label becomes
 the best-voted label of that activity among the matches, else among the
 nearest clips of that activity (a second, exact search over only the
 library's clips of those labels — the cascade's tree would skip them again;
-they are in ``stats["rule_matches"]``, the matches stay the nearest of
+they are in ``stats.rule_matches``, the matches stay the nearest of
 all). Which labels are which activity the library learned from what the
 rules call its own clips
 (:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
@@ -37,7 +37,7 @@ so too, rules that see one hand above its shoulder do not overrule nearest clips
 raise both where both rose);
 a gait the root moving forward in some keyspace; without it (and where the rules
 do not see an activity of the kind themselves) the label is "unknown"
-(``stats["lacks"]``): a bow, a guiding gesture or a backward walk, which a
+(``stats.lacks``): a bow, a guiding gesture or a backward walk, which a
 library of raises, waves and forward gaits has nothing for, is otherwise
 named as its nearest raise or walk. The rules measure speed, cadence, turns
 and which hands are up the same way for every performer, where the nearest
@@ -97,7 +97,7 @@ class Need(NamedTuple):
     kinds: tuple[str, ...]  #: the activities of its kind
     joints: tuple[int, ...]  #: the model joints one of which must show it
     column: int  #: the element bit's column in the DTW elements
-    what: str  #: what it is, in ``stats["lacks"]``
+    what: str  #: what it is, in ``stats.lacks``
 
 
 #: a raise needs a hand above its shoulder (high), a gait the root moving forward (front);
@@ -122,13 +122,47 @@ class Match:
 
 
 @dataclass
+class QueryStats:
+    """What a query did and why it said what it said; :meth:`to_dict` is the ``stats``
+    of the query documents (``mocaprec query --json``, the live match events)."""
+
+    mode: str
+    candidates: int  #: clips in the library searched
+    dtw_cells: int = 0  #: DTW matrix cells computed, the rules' own search's too
+    joint_distances: int = 0  #: per-joint distances computed
+    kernel_calls: int = 0
+    seconds: float = 0.0
+    #: the search's own counters: the cascade's admitted, walk_cells, node_tests…, the
+    #: exact search's pruned_by_lower_bound, ranking_dtws… (engine.cascade)
+    search: dict = field(default_factory=dict)
+    no_keyspaces: bool = False  #: the query had no keyspace at all: nothing compared
+    knn_label: str | None = None  #: the vote's label, before the rules (given a rule)
+    rule: str | None = None  #: the rules' label of the query
+    lacks: str | None = None  #: what the query lacks for the label of its nearest clips
+    rule_matches: list[dict] | None = None  #: the nearest clips of the rules' activity
+    confidence: dict | None = None  #: ``{"kind", "vote_share"}`` before calibration
+
+    def to_dict(self) -> dict:
+        out: dict = {"mode": self.mode, "candidates": self.candidates}
+        if self.no_keyspaces:
+            out["no_keyspaces"] = True
+        out |= self.search
+        for name in ("knn_label", "rule", "rule_matches", "lacks", "confidence"):
+            if (value := getattr(self, name)) is not None:
+                out[name] = value
+        out |= {"dtw_cells": self.dtw_cells, "joint_distances": self.joint_distances,
+                "kernel_calls": self.kernel_calls, "seconds": self.seconds}  # fmt: skip
+        return out
+
+
+@dataclass
 class QueryResult:
     """Nearest clips (nearest first), the kNN label and confidence, and what it cost."""
 
     matches: list[Match]
     label: str
     confidence: float
-    stats: dict = field(default_factory=dict)
+    stats: QueryStats
 
 
 def _bad_element(raw: list[np.ndarray]) -> None:
@@ -339,26 +373,21 @@ def query(
     if not any(len(seq) for seq in sequences):
         # shorter than ε: no keyspace, nothing to compare (D is ∞ against any clip that
         # has one); a top-K would be clips in file order at the cap, not nearest clips
-        empty: dict = {"mode": mode, "candidates": len(library), "no_keyspaces": True,
-                       "dtw_cells": 0, "joint_distances": 0, "kernel_calls": 0}  # fmt: skip
+        empty = QueryStats(mode, len(library), no_keyspaces=True)
         if rule is not None:
-            empty.update({"knn_label": UNKNOWN, "rule": rule})
-        empty["seconds"] = time.perf_counter() - started
+            empty.knn_label, empty.rule = UNKNOWN, rule
+        empty.seconds = time.perf_counter() - started
         return QueryResult([], UNKNOWN, 0.0, empty)
     dist = _Distances(library, sequences)
-    stats: dict = {"mode": mode, "candidates": len(library)}
-    matches = nearest(library, dist, top, mode, fused, stats)
+    stats = QueryStats(mode, len(library))
+    matches = nearest(library, dist, top, mode, fused, stats.search)
     label, confidence, cells = decide(
         library, matches, dist, sequences, top, mode, rule, hand_rises, stats
     )
-    stats.update(
-        {
-            "dtw_cells": dist.cells + cells,
-            "joint_distances": int(np.count_nonzero(~np.isnan(dist.d))),
-            "kernel_calls": dist.calls,
-            "seconds": time.perf_counter() - started,
-        }
-    )
+    stats.dtw_cells = dist.cells + cells
+    stats.joint_distances = int(np.count_nonzero(~np.isnan(dist.d)))
+    stats.kernel_calls = dist.calls
+    stats.seconds = time.perf_counter() - started
     return QueryResult(matches, label, confidence, stats)
 
 
@@ -366,7 +395,7 @@ def nearest(
     library: Library, dist: _Distances, top: int, mode: str, fused: bool, stats: dict
 ) -> list[Match]:
     """The ``top`` nearest clips by the search ``mode`` (:data:`MODES`), the per-joint
-    distances it computed in ``dist``; what the search did goes into ``stats``."""
+    distances it computed in ``dist``; the search's own counters go into ``stats``."""
     w = weights_of(library)
     cap = library.dtw.cap
     every = np.arange(len(library))
@@ -402,7 +431,7 @@ def decide(
     mode: str,
     rule: str | None,
     hand_rises: tuple[float, float] | None,
-    stats: dict,
+    stats: QueryStats,
 ) -> tuple[str, float, int]:
     """The label of a query's nearest clips (the vote, the rules over it, what a label of
     an activity needs: module docstring), its confidence (calibrated where the library
@@ -412,8 +441,8 @@ def decide(
     cells = 0
     kind = "vote"
     if rule is not None:
-        stats["knn_label"] = label
-        stats["rule"] = rule
+        stats.knn_label = label
+        stats.rule = rule
         rises = hand_rises or (0.0, 0.0)
         if (
             rule in ONE_HAND
@@ -427,9 +456,9 @@ def decide(
             sub, idx = _rule_subset(library, allowed)
             # exact, not the cascade: its tree skipped them once already
             inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact")
-            cells += inner.stats["dtw_cells"]
+            cells += inner.stats.dtw_cells
             ruled = [replace(m, clip=int(idx[m.clip])) for m in inner.matches]
-            stats["rule_matches"] = [
+            stats.rule_matches = [
                 {"clip": m.id, "label": m.label, "distance": m.distance} for m in ruled
             ]
             # its confidence: its vote's share of both searches' votes, low where the
@@ -448,9 +477,9 @@ def decide(
             and not risen
             and not dist.shows(need.joints, need.column)
         ):
-            stats["lacks"] = need.what  # the nearest clips raise a hand (walk); the query never
+            stats.lacks = need.what  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
-    stats["confidence"] = {"kind": kind, "vote_share": confidence}
+    stats.confidence = {"kind": kind, "vote_share": confidence}
     calibration = library.model.calibration if library.model else None
     if calibration is not None and label != UNKNOWN:
         confidence = calibration.probability(kind, confidence)

@@ -243,7 +243,7 @@ def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generato
             got = query(others, seqs, mode=mode, rule=clip.rule or None)
             if got.label == "unknown":
                 continue  # keeps confidence 0
-            kinds.append(got.stats.get("confidence", {}).get("kind", "vote"))
+            kinds.append((got.stats.confidence or {}).get("kind", "vote"))
             raw.append(got.confidence)
             right.append(got.label == clip.label)
     return Calibration.fit(kinds, raw, right)

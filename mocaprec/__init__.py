@@ -26,7 +26,7 @@ from engine.library import (
     save_library,
     window_ranges,
 )
-from engine.retrieval import Match, QueryResult, query
+from engine.retrieval import Match, QueryResult, QueryStats, query
 from engine.samples import library_path, sample_path
 from engine.semantics import hand_rises, label_timeline, query_rule
 from engine.training import TrainSettings, train
@@ -50,6 +50,7 @@ __all__ = [
     "Motion",
     "NearClip",
     "QueryResult",
+    "QueryStats",
     "Recognizer",
     "ReplaySettings",
     "Service",

@@ -279,7 +279,7 @@ def window_document(library: Library, settings: SessionSettings, wq: WindowQuery
         ],
         "stats": {
             k: v
-            for k, v in result.stats.items()
+            for k, v in result.stats.to_dict().items()
             if isinstance(v, int | float | str | list) and k != "mode"
         },
     }

@@ -113,7 +113,7 @@ def test_a_trained_library_s_confidence_is_its_calibrated_vote_share(small_libra
         clip = load_clip(DATA / r["path"], lib.scheme)
         rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
         res = query(lib, clip_sequences(clip), rule=rule)
-        share = res.stats["confidence"]
+        share = res.stats.confidence
         kinds.add(share["kind"])
         if res.label == "unknown":
             assert res.confidence == 0.0

@@ -42,7 +42,7 @@ def label_of(lib, path, start=0, end=None):
     fps, m = clip.body.fps, clip.keyspaces.min_frames
     rule = query_rule(clip.codes[start:end], fps, m)
     res = query(lib, clip_sequences(clip, start, end), top=5, mode="cascade", rule=rule)
-    return res.label, res.stats["knn_label"]
+    return res.label, res.stats.knn_label
 
 
 def query_rule_of(lib, path):

@@ -39,7 +39,7 @@ def test_exact_returns_the_top_k_of_all_every_time(small_library, data_dir):
                 np.testing.assert_allclose(
                     [m.distance for m in e.matches], [m.distance for m in a.matches]
                 )
-                assert e.stats["joint_distances"] <= a.stats["joint_distances"]
+                assert e.stats.joint_distances <= a.stats.joint_distances
                 checked += 1
     assert checked == 72
 
@@ -52,10 +52,10 @@ def test_cascade_follows_the_tree(small_library, data_dir):
         seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme))
         c = query(lib, seqs, top=5, mode="cascade")
         a = query(lib, seqs, top=5, mode="all")
-        s = c.stats
+        s = c.stats.to_dict()
         assert s["candidates"] == len(lib)
         assert s["admitted"] + sum(s["skipped_at_level"].values()) == len(lib)
-        assert s["joint_distances"] < a.stats["joint_distances"] == 16 * len(lib)
+        assert s["joint_distances"] < a.stats.joint_distances == 16 * len(lib)
         # the cascade ranks what it admits by the same distance as `all`, nearest first
         full = {m.clip: m.distance for m in query(lib, seqs, top=len(lib), mode="all").matches}
         assert [m.distance for m in c.matches] == sorted(m.distance for m in c.matches)
@@ -107,8 +107,8 @@ def test_a_query_without_keyspaces_has_no_nearest_clips(small_library, data_dir)
     assert not any(len(s) for s in empty)
     for mode in ("cascade", "exact", "all"):
         res = query(lib, empty, top=5, mode=mode, rule="unknown")
-        assert res.matches == [] and res.label == UNKNOWN and res.stats["no_keyspaces"]
-        assert res.stats["dtw_cells"] == 0 and res.stats["knn_label"] == UNKNOWN
+        assert res.matches == [] and res.label == UNKNOWN and res.stats.no_keyspaces
+        assert res.stats.dtw_cells == 0 and res.stats.knn_label == UNKNOWN
 
 
 def test_bad_queries(small_library):
@@ -166,9 +166,9 @@ def test_fused_kernels_equal_the_python_versions(small_library, data_dir):
             np.testing.assert_allclose(
                 [m.distance for m in fused.matches], [m.distance for m in slow.matches]
             )
-            assert fused.stats["kernel_calls"] < slow.stats["kernel_calls"] or mode == "exact"
+            assert fused.stats.kernel_calls < slow.stats.kernel_calls or mode == "exact"
         c = query(lib, seqs, top=5, mode="cascade")
-        s = c.stats
+        s = c.stats.to_dict()
         assert s["admitted"] + sum(s["skipped_at_level"].values()) == len(lib)
         # every clip is tested at the root, some tests are decided without a DTW; the
         # ranking computes what the walk left unknown
@@ -189,22 +189,26 @@ def test_the_fused_cascade_decides_node_tests_as_the_dtw_does(small_library, dat
         seqs = clip_sequences(load_clip(DATA / r["path"], lib.scheme), 0, 90)
         fused = query(tight, seqs, top=5, mode="cascade")
         slow = query(tight, seqs, top=5, mode="cascade", fused=False)
-        assert fused.stats["skipped_at_level"] == slow.stats["skipped_at_level"]
-        assert fused.stats["node_tests"] == slow.stats["node_tests"]
-        assert fused.stats["admitted"] == slow.stats["admitted"]
+        assert fused.stats.search["skipped_at_level"] == slow.stats.search["skipped_at_level"]
+        assert fused.stats.search["node_tests"] == slow.stats.search["node_tests"]
+        assert fused.stats.search["admitted"] == slow.stats.search["admitted"]
         assert [m.clip for m in fused.matches] == [m.clip for m in slow.matches]
         np.testing.assert_allclose(
             [m.distance for m in fused.matches], [m.distance for m in slow.matches]
         )
-        tests += fused.stats["node_tests"]
-        by_bound += fused.stats["node_tests_by_bound"]
-        admitted += fused.stats["admitted"]
-        assert fused.stats["ranked"] <= fused.stats["admitted"]
+        tests += fused.stats.search["node_tests"]
+        by_bound += fused.stats.search["node_tests_by_bound"]
+        admitted += fused.stats.search["admitted"]
+        assert fused.stats.search["ranked"] <= fused.stats.search["admitted"]
         # the reference ranks in the order of other lower bounds: its own counts, same bounds
-        assert slow.stats["ranked"] <= slow.stats["admitted"]
-        assert slow.stats["ranked"] <= slow.stats["ranking_dtws"] <= 16 * slow.stats["ranked"]
-        ranked += fused.stats["ranked"]
-        dtws += fused.stats["ranking_dtws"]
+        assert slow.stats.search["ranked"] <= slow.stats.search["admitted"]
+        assert (
+            slow.stats.search["ranked"]
+            <= slow.stats.search["ranking_dtws"]
+            <= 16 * slow.stats.search["ranked"]
+        )
+        ranked += fused.stats.search["ranked"]
+        dtws += fused.stats.search["ranking_dtws"]
     assert 0 < by_bound < tests  # the bounds and the DTW both decided tests
     assert ranked > 0 and dtws > 0  # the ranking ran DTWs for the joints the walk left
     assert 0 < admitted < 8 * len(lib)  # both branches taken
@@ -267,10 +271,10 @@ def test_query_with_the_rule_label_reports_both_labels(small_library, data_dir):
     plain = query(lib, clip_sequences(clip), top=5)
     ruled = query(lib, clip_sequences(clip), top=5, rule=rule)
     assert [m.clip for m in ruled.matches] == [m.clip for m in plain.matches]
-    assert ruled.stats["knn_label"] == plain.label and ruled.stats["rule"] == rule
+    assert ruled.stats.knn_label == plain.label and ruled.stats.rule == rule
     expected, _ = with_rule(lib, plain.matches, plain.label, plain.confidence, rule)
     assert ruled.label == expected
-    assert "knn_label" not in plain.stats
+    assert "knn_label" not in plain.stats.to_dict()
 
 
 @pytest.mark.parametrize(
@@ -298,17 +302,17 @@ def test_a_label_needs_what_makes_its_activity(
     rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
     plain = query(lib, seqs, top=5, rule=rule)
     kind = lib.rule_labels[plain.label]
-    assert NEEDS[kind].what == lacks and "lacks" not in plain.stats
+    assert NEEDS[kind].what == lacks and "lacks" not in plain.stats.to_dict()
     cleared = [s.copy() for s in seqs]
     for j in joints:
         cleared[MODEL_INDEX[j]][:, column] = 0.0  # never high (hands), never forward (root)
     res = query(lib, cleared, top=5, rule="idle")
-    assert lib.rule_labels[res.stats["knn_label"]] in NEEDS[kind].kinds  # nearest: still of it
-    assert res.label == UNKNOWN and res.confidence == 0.0 and res.stats["lacks"] == lacks
-    assert query(lib, cleared, top=5).label == res.stats["knn_label"]  # the vote alone
+    assert lib.rule_labels[res.stats.knn_label] in NEEDS[kind].kinds  # nearest: still of it
+    assert res.label == UNKNOWN and res.confidence == 0.0 and res.stats.lacks == lacks
+    assert query(lib, cleared, top=5).label == res.stats.knn_label  # the vote alone
     # the rules seeing the activity themselves (a run by its cadence, in place) stand
     seen = query(lib, cleared, top=5, rule=kind)
-    assert seen.label != UNKNOWN and "lacks" not in seen.stats
+    assert seen.label != UNKNOWN and "lacks" not in seen.stats.to_dict()
 
 
 def test_the_rules_search_the_clips_of_their_activity_when_no_match_is_one(small_library, data_dir):
@@ -324,23 +328,23 @@ def test_the_rules_search_the_clips_of_their_activity_when_no_match_is_one(small
         assert not any(m.label in allowed for m in plain.matches)
         ruled = query(lib, seqs, top=3, mode=mode, rule="raise-left-hand")
         assert [m.clip for m in ruled.matches] == [m.clip for m in plain.matches]
-        near = ruled.stats["rule_matches"]
+        near = ruled.stats.rule_matches
         assert near and all(m["label"] in allowed for m in near)
         ref = query(lib.subset(mine).with_model(lib.model), seqs, top=3, mode="all")
         assert [m["clip"] for m in near] == [m.id for m in ref.matches]
         both = votes_of(near + [{"label": m.label, "distance": m.distance} for m in plain.matches])
         best = max((v, lab) for lab, v in both.items() if lab in allowed)
         assert ruled.label == best[1]
-        share = ruled.stats["confidence"]
+        share = ruled.stats.confidence
         assert share["kind"] == "overruled"
         assert share["vote_share"] == pytest.approx(best[0] / sum(both.values()))
         assert ruled.confidence == lib.model.calibration.probability(
             "overruled", share["vote_share"]
         )
         assert share["vote_share"] < 0.5  # the runs were much nearer
-        assert ruled.stats["dtw_cells"] > plain.stats["dtw_cells"]
+        assert ruled.stats.dtw_cells > plain.stats.dtw_cells
     # where a match is of the rules' activity, no second search
-    assert "rule_matches" not in query(lib, seqs, top=3, rule="run").stats
+    assert "rule_matches" not in query(lib, seqs, top=3, rule="run").stats.to_dict()
 
 
 def votes_of(matches: list[dict]) -> dict:
@@ -361,16 +365,17 @@ def test_two_models_of_one_library_do_not_share_the_cascade_tree(small_library, 
     fresh = other.subset(range(len(other))).with_model(other.model)  # nothing cached
     got, want = query(other, seqs, mode="cascade"), query(fresh, seqs, mode="cascade")
     assert [m.clip for m in got.matches] == [m.clip for m in want.matches]
-    assert got.stats["skipped_at_level"] == want.stats["skipped_at_level"]
+    assert got.stats.search["skipped_at_level"] == want.stats.search["skipped_at_level"]
     assert (
-        query(lib, seqs, mode="cascade").stats["skipped_at_level"] != want.stats["skipped_at_level"]
+        query(lib, seqs, mode="cascade").stats.search["skipped_at_level"]
+        != want.stats.search["skipped_at_level"]
     )
 
 
 def test_a_query_is_its_nearest_clips_then_the_label_decided_over_them(small_library):
     """query() in two named steps: the search (nearest) and the label (decide), each
     callable alone with the same answer."""
-    from engine.retrieval import _Distances, decide, nearest
+    from engine.retrieval import QueryStats, _Distances, decide, nearest
 
     _, lib = small_library
     for r in held_apart():
@@ -378,9 +383,27 @@ def test_a_query_is_its_nearest_clips_then_the_label_decided_over_them(small_lib
         seqs = clip_sequences(clip)
         rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
         whole = query(lib, seqs, rule=rule)
-        dist, stats = _Distances(lib, seqs), {}
-        matches = nearest(lib, dist, 5, "cascade", True, stats)
+        dist, stats = _Distances(lib, seqs), QueryStats("cascade", len(lib))
+        matches = nearest(lib, dist, 5, "cascade", True, stats.search)
         label, confidence, _ = decide(lib, matches, dist, seqs, 5, "cascade", rule, None, stats)
         assert matches == whole.matches
         assert (label, confidence) == (whole.label, whole.confidence)
-        assert stats["knn_label"] == whole.stats["knn_label"]
+        assert stats.knn_label == whole.stats.knn_label
+
+
+def test_the_stats_document_keeps_its_keys(small_library):
+    """The typed stats give the query documents' ``stats`` as before: the common counts,
+    the search's own (flat beside them), the rules' reasons where they gave any."""
+    _, lib = small_library
+    clip = load_clip(DATA / held_apart(4)[0]["path"], lib.scheme)
+    rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+    doc = query(lib, clip_sequences(clip), rule=rule).stats.to_dict()
+    assert list(doc)[:2] == ["mode", "candidates"] and list(doc)[-4:] == [
+        "dtw_cells", "joint_distances", "kernel_calls", "seconds"
+    ]  # fmt: skip
+    assert {"admitted", "walk_cells", "node_tests", "ranked", "skipped_at_level"} <= set(doc)
+    assert doc["knn_label"] and doc["rule"] == rule and doc["confidence"]["kind"] in (
+        "vote", "agreed", "overruled"
+    )  # fmt: skip
+    plain = query(lib, clip_sequences(clip), mode="exact").stats.to_dict()
+    assert "knn_label" not in plain and "pruned_by_lower_bound" in plain

@@ -106,8 +106,8 @@ def test_the_rise_keeps_a_lower_raise_labelled(small_library):
         before = query(lib, seqs, rule=rule)
         rise = hand_rises(q.model_positions, q.body.up, q.body.scale)
         after = query(lib, seqs, rule=rule, hand_rises=rise)
-        if before.stats.get("lacks") == "raised hand":
-            assert after.label == before.stats["knn_label"] != "unknown"
+        if before.stats.lacks == "raised hand":
+            assert after.label == before.stats.knn_label != "unknown"
             rescued += 1
         else:
             assert after.label == before.label
@@ -135,7 +135,7 @@ def test_one_hand_above_its_shoulder_does_not_overrule_both_risen():
             rule = query_rule(q.codes, q.body.fps, q.keyspaces.min_frames)
             rises = hand_rises(q.model_positions, q.body.up, q.body.scale)
             res = query(lib, clip_sequences(q), mode="exact", rule=rule, hand_rises=rises)
-            if rule != "raise-right-hand" or res.stats["knn_label"] != "raise-up-both-hands":
+            if rule != "raise-right-hand" or res.stats.knn_label != "raise-up-both-hands":
                 continue
             if min(rises) < HAND_RISE:  # the left hand barely rose: the rules' one hand
                 assert res.label == "raise-up-right-hand"
