@@ -21,16 +21,32 @@ def write_atomically(
     over ``path``, with an ordinary file's mode (not mkstemp's 0600). A folder that takes
     no file raises ``error`` ("cannot write ``what``"); an error while writing leaves
     ``path`` as it was, removes the temp file and propagates."""
+
+    def into(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            write(fh)
+
+    return replace_atomically(path, into, what, error)
+
+
+def replace_atomically(
+    path: str | Path,
+    produce: Callable[[Path], None],
+    what: str = "the file",
+    error: type[MocapError] = MocapError,
+) -> Path:
+    """:func:`write_atomically` for a writer that takes a path (hnswlib's ``save_index``):
+    ``produce`` writes the temp file by its name."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     except OSError as exc:
         raise error(f"{path}: cannot write {what}: {exc.strerror or exc}") from exc
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
+        produce(Path(tmp))
+        with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         umask = os.umask(0)
         os.umask(umask)

@@ -42,8 +42,8 @@ from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 from engine.tree import check_tree
 
-#: cache entries derived from the model rather than the clips
-MODEL_CACHE = ("plan", "rule_subsets")
+#: cache entries derived from the model or the whole library, not shared with a subset
+MODEL_CACHE = ("plan", "rule_subsets", "index", "label_codes")
 
 FORMAT = "mocaprec-library"
 #: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule label
@@ -307,6 +307,13 @@ def clip_id(path: str | Path) -> str:
         if name.lower().endswith(suffix):
             name = name[: -len(suffix)]
     return name
+
+
+def ranking_weights(library: Library) -> np.ndarray:
+    """The 16 weights a query's joint distances are summed with: the model's, else uniform."""
+    if library.model is None:
+        return np.full(N_MODEL, 1.0 / N_MODEL)
+    return np.asarray(library.model.weights, dtype=np.float64)
 
 
 def build_library(

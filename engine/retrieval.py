@@ -81,11 +81,17 @@ from engine.dtw import (
     joint_lower_bounds,
     lower_bounds,
 )
-from engine.library import Library
+from engine.embedding import embed
+from engine.index import WEIGHTS as INDEX_WEIGHTS
+from engine.index import ClipIndex
+from engine.library import Library, ranking_weights
 from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
-MODES = ("cascade", "exact", "all")
+MODES = ("cascade", "exact", "all", "indexed")
+#: a library of this many clips or more, with its index, is searched ``indexed`` by default
+#: (below it the cascade is as fast: ``benchmarks/bench_scale.py``)
+INDEXED_FROM = 20000
 ONE_HAND = ("raise-left-hand", "raise-right-hand")
 BOTH_HANDS = "raise-both-hands"
 UNKNOWN = "unknown"
@@ -218,9 +224,20 @@ class _Distances:
             itertools.accumulate(map(len, raw), initial=0), np.int64, len(raw) + 1
         )
         self.flat = every * _scale(library)
-        self.d = np.full((len(library), N_MODEL), np.nan)
         self.cells = 0
         self.calls = 0
+        self.ranked_distances = 0  # per-joint distances of the indexed search, which has no d
+
+    @cached_property
+    def d(self) -> np.ndarray:
+        """Per clip and joint, D computed so far (NaN: not computed): one row a clip, made
+        when first asked for (the indexed search keeps its candidates' apart)."""
+        return np.full((len(self.lib), N_MODEL), np.nan)
+
+    def computed(self) -> int:
+        """Per-joint distances computed so far."""
+        made = "d" in self.__dict__
+        return self.ranked_distances + (int(np.count_nonzero(~np.isnan(self.d))) if made else 0)
 
     def shows(self, joints: tuple[int, ...], column: int) -> bool:
         """Whether one of ``joints`` has the element bit ``column`` in some keyspace."""
@@ -263,10 +280,7 @@ class _Distances:
         return self.d[clips, joint]
 
 
-def weights_of(library: Library) -> np.ndarray:
-    if library.model is None:
-        return np.full(N_MODEL, 1.0 / N_MODEL)
-    return np.asarray(library.model.weights, dtype=np.float64)
+weights_of = ranking_weights  # the name the benchmarks and tests know
 
 
 def ranked(d: np.ndarray, w: np.ndarray, cap: float) -> np.ndarray:
@@ -331,8 +345,12 @@ def _rule_subset(library: Library, allowed: set[str]) -> tuple[Library, np.ndarr
 
 
 def default_mode(library: Library) -> str:
-    """The mode a query takes when none is asked for: the cascade where the library has a
-    learned tree, else exact (a library of one label, or of unlabelled clips, has none)."""
+    """The mode a query takes when none is asked for: ``indexed`` for a library of
+    :data:`INDEXED_FROM` clips or more that has its index (:func:`engine.index.attach`), else the
+    cascade where the library has a learned tree, else exact (a library of one label, or
+    of unlabelled clips, has none)."""
+    if len(library) >= INDEXED_FROM and library.cache.get("index") is not None:
+        return "indexed"
     return "cascade" if library.model is not None else "exact"
 
 
@@ -364,6 +382,11 @@ def query(
         raise ValueError(f"a query needs {N_MODEL} element sequences, got {len(sequences)}")
     if top < 1:
         raise ValueError(f"top must be >= 1, got {top}")
+    if mode == "indexed" and library.cache.get("index") is None:
+        raise ValueError(
+            "the indexed search needs the library's index: make it with `mocaprec library "
+            "index LIB` (or engine.index.build_index) and load it with the library"
+        )
     if mode == "cascade" and library.model is None:
         raise ValueError(
             "the cascade needs a library with a learned tree, and this one has none (one label, "
@@ -385,7 +408,7 @@ def query(
         library, matches, dist, sequences, top, mode, rule, hand_rises, stats
     )
     stats.dtw_cells = dist.cells + cells
-    stats.joint_distances = int(np.count_nonzero(~np.isnan(dist.d)))
+    stats.joint_distances = dist.computed()
     stats.kernel_calls = dist.calls
     stats.seconds = time.perf_counter() - started
     return QueryResult(matches, label, confidence, stats)
@@ -398,6 +421,8 @@ def nearest(
     distances it computed in ``dist``; the search's own counters go into ``stats``."""
     w = weights_of(library)
     cap = library.dtw.cap
+    if mode == "indexed":
+        return _indexed(library, dist, w, cap, top, stats)
     every = np.arange(len(library))
     if mode == "all":
         for j in range(N_MODEL):
@@ -453,11 +478,14 @@ def decide(
         allowed = overruling(library, label, rule)
         if allowed and not any(m.label in allowed for m in matches):
             # none of the nearest clips is of the activity the rules see: the nearest of those
-            sub, idx = _rule_subset(library, allowed)
-            # exact, not the cascade: its tree skipped them once already
-            inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact")
-            cells += inner.stats.dtw_cells
-            ruled = [replace(m, clip=int(idx[m.clip])) for m in inner.matches]
+            if mode == "indexed":  # among more of the index's candidates: no linear search
+                ruled = _indexed_of(library, dist, top, allowed)
+            else:
+                sub, idx = _rule_subset(library, allowed)
+                # exact, not the cascade: its tree skipped them once already
+                inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact")
+                cells += inner.stats.dtw_cells
+                ruled = [replace(m, clip=int(idx[m.clip])) for m in inner.matches]
             stats.rule_matches = [
                 {"clip": m.id, "label": m.label, "distance": m.distance} for m in ruled
             ]
@@ -484,6 +512,105 @@ def decide(
     if calibration is not None and label != UNKNOWN:
         confidence = calibration.probability(kind, confidence)
     return label, confidence, cells
+
+
+#: candidates the rules' search takes from the index, times the search's own, to find the
+#: nearest clips of the activity the rules see when none of the nearest clips is of it
+RULE_CANDIDATES = 4
+
+
+def _gathered(library: Library, clips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The scaled elements of ``clips`` alone, one joint after another, and their
+    ``(16, k + 1)`` offsets: what the ranking kernel takes of a library, for k clips."""
+    scale = _scale(library)
+    parts, offsets = [], np.zeros((N_MODEL, len(clips) + 1), dtype=np.int64)
+    base = 0
+    for j in range(N_MODEL):
+        o = library.offsets[j]
+        starts, lengths = o[clips], o[clips + 1] - o[clips]
+        ends = np.cumsum(lengths)
+        rows = np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(
+            starts - ends + lengths, lengths
+        )
+        parts.append(library.elements[j][rows])
+        offsets[j, 1:] = base + ends
+        offsets[j, 0] = base
+        base += len(rows)
+    flat = np.concatenate(parts) * scale if base else np.zeros((0, N_FEATURES))
+    return np.ascontiguousarray(flat), offsets
+
+
+def _rank_candidates(
+    library: Library,
+    dist: _Distances,
+    clips: np.ndarray,
+    w: np.ndarray,
+    cap: float,
+    top: int,
+    stats: dict,
+) -> list[Match]:
+    """The ``top`` of ``clips`` by the ranked distance (as ``exact`` ranks, each clip's
+    joints abandoned once past the k-th best), taken in the order given (the index's)."""
+    lflat, loff = _gathered(library, clips)
+    k = len(clips)
+    d = np.full((k, N_MODEL), np.nan)
+    best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
+    counters = np.zeros(EXACT_STATS, dtype=np.int64)
+    zeros = np.zeros((k, N_MODEL))
+    count = _exact_kernel(
+        dist.flat, dist.offsets, lflat, loff, w, _plan(library).order, zeros, np.zeros(k),
+        np.arange(k, dtype=np.int64), float(cap), float(library.dtw.threshold),
+        bool(library.dtw.normalise), int(top), d, best_d, best_c, counters,
+    )  # fmt: skip
+    dist.cells += int(counters[CELLS])
+    dist.calls += 1
+    dist.ranked_distances += int(counters[COMPUTED])
+    stats["ranked"] = stats.get("ranked", 0) + k
+    stats["ranking_dtws"] = stats.get("ranking_dtws", 0) + int(counters[COMPUTED])
+    out = []
+    for local, total in zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True):
+        c = int(clips[local])
+        row = d[local].tolist()
+        joints = {MODEL_JOINTS[j]: v for j, v in enumerate(row) if not math.isnan(v)}
+        out.append(Match(c, library.clips[c].id, library.clips[c].label, total, joints))
+    return out
+
+
+def _query_vector(library: Library, dist: _Distances) -> np.ndarray:
+    o = dist.offsets
+    return embed(dist.every, o[:-1, None], o[1:, None], INDEX_WEIGHTS,
+                 library.dtw.duration_weight)[0]  # fmt: skip
+
+
+def _indexed(
+    library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
+) -> list[Match]:
+    """The index's candidates (:mod:`engine.index`), ranked by the DTW."""
+    index: ClipIndex = library.cache["index"]
+    clips = index.candidates(_query_vector(library, dist))
+    clips = clips[clips >= 0]
+    stats["index_candidates"] = len(clips)
+    return _rank_candidates(library, dist, clips, w, cap, top, stats)
+
+
+def _indexed_of(library: Library, dist: _Distances, top: int, allowed: set[str]) -> list[Match]:
+    """The nearest clips of the labels ``allowed`` among :data:`RULE_CANDIDATES` times the
+    index's candidates (none where none of those is of them)."""
+    index: ClipIndex = library.cache["index"]
+    k = RULE_CANDIDATES * index.settings.candidates
+    clips = index.candidates(_query_vector(library, dist), k)
+    labels = library.cache.get("label_codes")
+    if labels is None:
+        names = {lab: i for i, lab in enumerate(sorted(set(library.labels)))}
+        labels = library.cache["label_codes"] = (
+            np.array([names[c.label] for c in library.clips], dtype=np.int64),
+            names,
+        )
+    codes, names = labels
+    wanted = np.array([names[a] for a in allowed if a in names], dtype=np.int64)
+    clips = clips[(clips >= 0) & np.isin(codes[np.maximum(clips, 0)], wanted)]
+    stats: dict = {}
+    return _rank_candidates(library, dist, clips, weights_of(library), library.dtw.cap, top, stats)
 
 
 #: the heaviest joints holding this share of the ranking weight get an upper bound

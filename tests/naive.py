@@ -385,3 +385,30 @@ def id3(rows, classes, attributes):
             [r for r, _ in sub], [y for _, y in sub], [a for a in attributes if a != best]
         )
     return node
+
+
+def embedding(sequences, weights, duration_weight, bins=4, count_weight=0.5) -> np.ndarray:
+    """engine.embedding's vector, joint by joint: each bit's share of each of ``bins``
+    equal parts of the sequence's time, the log2 count, the mean log duration."""
+    out = []
+    for seq, w in zip(sequences, weights, strict=True):
+        scale = math.sqrt(w)
+        part = [0.0] * (4 * bins + 2)
+        if len(seq) == 0:
+            part[4 * bins] = -count_weight * scale
+            out += part
+            continue
+        durations = [math.exp(e[4]) for e in seq]
+        width = sum(durations) / bins
+        t = 0.0
+        for e, s in zip(seq, durations, strict=True):
+            for q in range(bins):
+                overlap = min(t + s, (q + 1) * width) - max(t, q * width)
+                if overlap > 0:
+                    for f in range(4):
+                        part[4 * q + f] += (overlap / width) * e[f] * scale
+            t += s
+        part[4 * bins] = count_weight * math.log2(len(seq)) * scale
+        part[4 * bins + 1] = duration_weight * sum(e[4] for e in seq) / len(seq) * scale
+        out += part
+    return np.array(out)

@@ -35,13 +35,13 @@ from collections import Counter
 from pathlib import Path
 
 from engine.evaluation import evaluate
-from engine.library import labels_from_csv, load_library
+from engine.index import open_library
+from engine.library import labels_from_csv
 from engine.progress import progress
-from engine.retrieval import MODES
 from engine.samples import resolve
 from engine.shifts import SHIFTS
 from mocaprec.cli.library import label_options, labelled_files
-from mocaprec.cli.options import as_captured, json_line, top_option
+from mocaprec.cli.options import as_captured, json_line, mode_option, top_option
 from mocaprec.cli.query import window_hop, window_options
 from replay.plots import plot_eval
 
@@ -155,7 +155,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.group_column and not args.labels:
         raise ValueError("--group-column reads the --labels CSV: give one")
     groups = labels_from_csv(args.labels, args.group_column) if args.group_column else None
-    lib = load_library(resolve(args.library, "library"))
+    lib = open_library(resolve(args.library, "library"))
     items = labelled_files(args)
     evaluation = evaluate(
         lib,
@@ -194,9 +194,7 @@ def add_commands(sub) -> None:
     p.add_argument("--relabel", action="append", metavar="OLD=NEW",
                    help="count queries labelled OLD as NEW (e.g. dash=run); repeatable")  # fmt: skip
     top_option(p)
-    p.add_argument(
-        "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
-    )
+    mode_option(p)
     window_options(p, "each a query of its file's label")
     as_captured(p)
     p.add_argument("--shift", choices=SHIFTS,

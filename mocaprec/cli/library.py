@@ -1,4 +1,4 @@
-"""``mocaprec library build|add|remove|info|curve``.
+"""``mocaprec library build|add|remove|index|info|curve``.
 
 JSON (stable; keys may be added, never renamed or removed):
 
@@ -16,12 +16,24 @@ import argparse
 import contextlib
 import logging
 import os
+import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import NamedTuple
 
 from engine.errors import LibraryError
+from engine.index import (
+    ClipIndex,
+    IndexSettings,
+    build_index,
+    index_files,
+    index_path,
+    load_index,
+)
 from engine.library import (
+    Library,
     build_library,
     clip_id,
     find_clips,
@@ -34,12 +46,20 @@ from engine.library import (
     save_library,
 )
 from engine.progress import progress
+from engine.retrieval import INDEXED_FROM
 from engine.samples import resolve
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
 from mocaprec.cli.options import as_captured, json_line
 from replay.plots import plot_learning_curve, plot_tree
+
+
+class _Change(NamedTuple):
+    """A library before a change, and what the change does to its index."""
+
+    before: Library
+    apply: Callable[[ClipIndex], ClipIndex]
 
 
 def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
@@ -163,6 +183,37 @@ def _as_built(library: str):
     return lib, settings, cut
 
 
+def _cmd_index(args: argparse.Namespace) -> int:
+    path = resolve(args.library, "library")
+    lib = load_library(path)
+    settings = IndexSettings(dim=args.dim, m=args.m, ef_construction=args.ef_construction,
+                             candidates=args.candidates)  # fmt: skip
+    started = time.perf_counter()
+    index = build_index(lib, settings, wrap=lambda xs: progress(xs, label="vectors"))
+    index.save(path)
+    seconds = time.perf_counter() - started
+    size = sum(f.stat().st_size for f in index_files(path))
+    print(f"indexed {len(index):,} clips of {args.library} in {seconds:.1f} s: "
+          f"{index_path(path)} (+ .hnsw), {size / 1e6:.1f} MB")  # fmt: skip
+    if len(lib) < INDEXED_FROM:
+        print(f"(queries take it with --mode indexed; by default from {INDEXED_FROM:,} clips)")
+    return 0
+
+
+def _index_kept(source: str | Path, output: str | Path, change: _Change) -> None:
+    """Keep the index beside ``source`` current through ``change`` of its library, written
+    beside ``output``; where there is none, nothing."""
+    if not index_path(source).exists():
+        return
+    try:
+        index = load_index(source, change.before)
+    except LibraryError as exc:
+        print(f"mocaprec: {exc}: not kept current (rebuild it with `mocaprec library index`)")
+        return
+    change.apply(index).save(output)
+    print(f"index kept current: {index_path(output)} ({len(index):,} clips)")
+
+
 def _cmd_add(args: argparse.Namespace) -> int:
     lib, settings, cut = _as_built(args.library)
     output = args.output or args.library
@@ -184,6 +235,7 @@ def _cmd_add(args: argparse.Namespace) -> int:
         )
     both, reason = _trained(merged(lib, more), settings)
     save_library(both, output)
+    _index_kept(args.library, output, _Change(lib, lambda ix: ix.added(both, len(lib))))
     if len(fresh) < len(items):
         n = len(items) - len(fresh)
         print(f"already in the library, not added: {n} file{'s' if n != 1 else ''}")
@@ -212,6 +264,7 @@ def _cmd_remove(args: argparse.Namespace) -> int:
         raise LibraryError(f"{args.library}: that would remove every clip")
     rest, reason = _trained(replace(lib.subset(keep), build=lib.build), settings)
     save_library(rest, output)
+    _index_kept(args.library, output, _Change(lib, lambda ix: ix.removed(rest, keep)))
     print(f"removed {len(lib) - len(keep)} of {len(lib)} clips")
     _built_summary(output, rest, reason, [], [])
     return 0
@@ -388,6 +441,17 @@ def add_commands(sub) -> None:
         "-o", "--output", metavar="OUT", help="write here (default: over LIB, atomically)"
     )
     p.set_defaults(func=_cmd_remove)
+
+    p = lsub.add_parser("index", help="index a library for the indexed search (large libraries)")
+    p.add_argument("library", metavar="LIB")
+    d = IndexSettings()
+    p.add_argument("--candidates", type=int, default=d.candidates, metavar="K",
+                   help=f"clips a query ranks by DTW (default {d.candidates})")  # fmt: skip
+    p.add_argument("--dim", type=int, default=d.dim, help=f"projected dimensions (default {d.dim})")
+    p.add_argument("--m", type=int, default=d.m, help=f"graph links per clip (default {d.m})")
+    p.add_argument("--ef-construction", type=int, default=d.ef_construction,
+                   help=f"candidates while linking (default {d.ef_construction})")  # fmt: skip
+    p.set_defaults(func=_cmd_index)
 
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
     p.add_argument("library", metavar="LIB")

@@ -24,10 +24,11 @@ import aiomqtt
 
 from engine.errors import TransportError
 from engine.features import code_letters
-from engine.library import Library, heading_hint, load_library, window_hint
+from engine.index import open_library
+from engine.library import Library, heading_hint, window_hint
 from engine.retrieval import default_mode
 from engine.samples import resolve
-from mocaprec.cli.options import broker_address, json_line, mqtt_options, top_option
+from mocaprec.cli.options import broker_address, json_line, mode_option, mqtt_options, top_option
 from stream import wire
 from stream.client import MqttEvents, OscEvents
 from stream.documents import event_document
@@ -35,7 +36,7 @@ from stream.mqtt import BrokerAddress, check_broker
 from stream.osc import parse_address
 from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
-from stream.session import MODES, KeyspaceChange, SessionSettings, metres_per_unit
+from stream.session import KeyspaceChange, SessionSettings, metres_per_unit
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
@@ -193,7 +194,7 @@ def _printing(svc: Service, args: argparse.Namespace) -> tuple[asyncio.Task | No
 
 
 async def _serve(args: argparse.Namespace) -> int:
-    library = load_library(resolve(args.library, "library")) if args.library else None
+    library = open_library(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
         osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
@@ -381,9 +382,7 @@ def add_commands(sub) -> None:
                    help="seconds between a performer's queries (performers in turn: each its own "
                    "phase within the hop)")  # fmt: skip
     top_option(p)
-    p.add_argument(
-        "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
-    )
+    mode_option(p)
     p.add_argument("--fps", type=float, metavar="N", help="senders' frame rate (default: measured)")
     p.add_argument(
         "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"

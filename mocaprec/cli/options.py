@@ -7,6 +7,7 @@ import argparse
 import json
 import math
 
+from engine.retrieval import INDEXED_FROM, MODES
 from stream.mqtt import BrokerAddress
 
 FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
@@ -66,6 +67,13 @@ def broker_address(args: argparse.Namespace) -> BrokerAddress:
         password_file=args.mqtt_password_file,
         version=args.mqtt_version,
     )
+
+
+def mode_option(p: argparse.ArgumentParser) -> None:
+    """``--mode``, the search: its default is the library's (:func:`engine.retrieval.default_mode`)."""
+    p.add_argument("--mode", choices=MODES,
+                   help=f"default: indexed for a library of {INDEXED_FROM:,} clips or more with its "
+                        "index (library index), else cascade, or exact for a library without a tree")  # fmt: skip
 
 
 def top_option(p: argparse.ArgumentParser) -> None:

@@ -42,11 +42,12 @@ from collections import Counter
 from engine.clip import load_clip
 from engine.errors import MocapError
 from engine.evaluation import positive_seconds, query_documents
-from engine.library import WINDOW_HOP, WINDOW_SECONDS, load_library, window_hint
-from engine.retrieval import MODES, default_mode
+from engine.index import open_library
+from engine.library import WINDOW_HOP, WINDOW_SECONDS, window_hint
+from engine.retrieval import default_mode
 from engine.samples import resolve
 from engine.semantics import RuleSettings, clip_label, label_timeline
-from mocaprec.cli.options import as_captured, json_line, top_option
+from mocaprec.cli.options import as_captured, json_line, mode_option, top_option
 from replay.plots import plot_timeline, plot_windows
 
 
@@ -121,7 +122,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
     hop = window_hop(args)  # before the library is read or hinted at
     if args.plot and (args.windows is None or len(args.files) != 1):
         raise ValueError("--plot draws the windows of one file: give --windows and one file")
-    lib = load_library(resolve(args.library, "library"))
+    lib = open_library(resolve(args.library, "library"))
     mode = args.mode or default_mode(lib)
     if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
@@ -215,9 +216,7 @@ def add_commands(sub) -> None:
     p.add_argument("library", metavar="LIB")
     p.add_argument("files", nargs="+", metavar="FILES", help="BVH files or sample:NAME")
     top_option(p)
-    p.add_argument(
-        "--mode", choices=MODES, help="default: cascade, or exact for a library without a tree"
-    )
+    mode_option(p)
     p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
     p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
     window_options(p, "a line each (within --start/--end)")

@@ -1,0 +1,167 @@
+"""The indexed search: clip vectors, the HNSW index beside the library, kept current."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+
+import numpy as np
+import pytest
+
+from engine.clip import load_clip
+from engine.embedding import DIM, embed, embed_sequences
+from engine.errors import LibraryError
+from engine.index import (
+    WEIGHTS,
+    IndexSettings,
+    attach,
+    build_index,
+    index_files,
+    library_vectors,
+    load_index,
+    open_library,
+)
+from engine.library import clip_sequences, load_library, window_ranges
+from engine.retrieval import default_mode, query
+from engine.samples import sample_path
+from mocaprec.cli import main
+
+import naive
+from conftest import DATA
+
+
+def test_vectors_equal_the_plain_python_reference(small_library):
+    _, lib = small_library
+    rng = np.random.default_rng(0)
+    for c in (0, 7, 31, len(lib) - 1):
+        seqs = [lib.sequence(j, c) for j in range(16)]
+        w = rng.uniform(0.0, 0.2, 16)
+        got = embed_sequences(seqs, w, lib.dtw.duration_weight)
+        want = naive.embedding(seqs, w, lib.dtw.duration_weight)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # a joint with no keyspace, and one of a single keyspace
+    seqs = [np.zeros((0, 5))] * 8 + [np.array([[1.0, 0, 1, 0, np.log(0.4)]])] * 8
+    np.testing.assert_allclose(
+        embed_sequences(seqs, WEIGHTS, 0.25), naive.embedding(seqs, WEIGHTS, 0.25), atol=1e-6
+    )
+    vectors = library_vectors(lib)
+    assert vectors.shape == (len(lib), DIM) and vectors.dtype == np.float32
+    some = np.array([3, 1, 4])
+    np.testing.assert_array_equal(library_vectors(lib, some), vectors[some])
+    with pytest.raises(ValueError, match="within the elements"):
+        embed(np.zeros((3, 5)), np.zeros((16, 1), int), np.full((16, 1), 4), WEIGHTS, 0.25)
+
+
+def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_library):
+    """The index only chooses which clips the DTW ranks: given them all, the indexed
+    search's nearest clips, label and per-joint distances are the exact search's."""
+    _, lib = small_library
+    lib = lib.with_model(lib.model)  # a copy of its own to attach the index to
+    attach(lib, build_index(lib, IndexSettings(candidates=len(lib))))
+    clip = load_clip(sample_path("walk"), lib.scheme)
+    for first, last in window_ranges(clip.motion.n_frames, clip.body.fps)[:6]:
+        seqs = clip_sequences(clip, first, last)
+        ex, ix = query(lib, seqs, mode="exact"), query(lib, seqs, mode="indexed")
+        assert [(m.clip, m.distance) for m in ix.matches] == [
+            (m.clip, pytest.approx(m.distance)) for m in ex.matches
+        ]
+        assert ix.label == ex.label
+        for a, b in zip(ix.matches, ex.matches, strict=True):
+            shared = a.joints.keys() & b.joints.keys()
+            assert shared and all(a.joints[j] == pytest.approx(b.joints[j]) for j in shared)
+        doc = ix.stats.to_dict()
+        assert doc["index_candidates"] == doc["ranked"] == len(lib)
+    # a clip's own sequences find it first, among few candidates
+    attach(lib, build_index(lib, IndexSettings(candidates=5)))
+    for c in (2, 20, 40):
+        seqs = [lib.sequence(j, c) for j in range(16)]
+        assert query(lib, seqs, mode="indexed").matches[0].clip == c
+
+
+def test_the_index_is_written_beside_the_library_and_checked_on_load(
+    small_library, tmp_path, caplog
+):
+    path, lib = small_library
+    mine = tmp_path / "lib.npz"
+    shutil.copy(path, mine)
+    index = build_index(lib)
+    index.save(mine)
+    main_file, graph = index_files(mine)
+    assert main_file.exists() and graph.exists()
+    loaded = load_index(mine, lib)
+    vector = library_vectors(lib, np.array([9]))[0]
+    np.testing.assert_array_equal(loaded.candidates(vector, 10), index.candidates(vector, 10))
+    assert json.loads(np.load(main_file)["header"].tobytes())["format"] == "mocaprec-index"
+    # a flipped byte in the graph: refused before hnswlib reads it
+    raw = bytearray(graph.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    graph.write_bytes(bytes(raw))
+    with pytest.raises(LibraryError, match="truncated or corrupt"):
+        load_index(mine, lib)
+    index.save(mine)
+    # another library's index (here: the library with one clip less)
+    with pytest.raises(LibraryError, match="another library"):
+        load_index(mine, lib.subset(range(len(lib) - 1)))
+    main_file.write_bytes(main_file.read_bytes()[:100])
+    with pytest.raises(LibraryError, match="corrupt index"):
+        load_index(mine, lib)
+    # opened with its library: a bad index is said in one line and left out
+    with caplog.at_level(logging.WARNING, logger="mocaprec.index"):
+        opened = open_library(mine)
+    assert "index" not in opened.cache and "searching without it" in caplog.text
+    with pytest.raises(ValueError, match="needs the library's index"):
+        query(opened, [lib.sequence(j, 0) for j in range(16)], mode="indexed")
+    index.save(mine)
+    assert open_library(mine).cache["index"].serves(lib)
+    with pytest.raises(LibraryError, match="no index beside"):
+        load_index(tmp_path / "other.npz", lib)
+
+
+def test_clips_added_and_removed_keep_the_index_current(small_library):
+    """Added clips are linked into the graph, removed ones never come back, and every
+    other clip keeps being found under its new number."""
+    _, lib = small_library
+    first = lib.subset(range(40))
+    index = build_index(first)
+    both = lib  # the first 40 clips, then the other 20
+    index.added(both, 40)
+    assert index.serves(both) and len(index) == len(lib)
+    for c in (5, 45, 59):
+        seqs = [both.sequence(j, c) for j in range(16)]
+        assert index.candidates(embed_sequences(seqs, WEIGHTS, lib.dtw.duration_weight), 1)[0] == c
+    keep = [k for k in range(len(lib)) if k % 3]
+    rest = lib.subset(keep)
+    index.removed(rest, keep)
+    assert index.serves(rest) and len(index) == len(keep)
+    for new, old in ((0, keep[0]), (17, keep[17]), (len(keep) - 1, keep[-1])):
+        seqs = [lib.sequence(j, old) for j in range(16)]
+        vector = embed_sequences(seqs, WEIGHTS, lib.dtw.duration_weight)
+        assert index.candidates(vector, 1)[0] == new
+        assert (index.candidates(vector, len(keep)) < len(keep)).all()
+
+
+def test_library_index_add_and_remove_from_the_command_line(small_library, tmp_path, capsys):
+    path, lib = small_library
+    mine = tmp_path / "lib.npz"
+    shutil.copy(path, mine)
+    assert main(["library", "index", str(mine), "--candidates", "50"]) == 0
+    assert "indexed 60 clips" in capsys.readouterr().out
+    walk = str(sample_path("walk"))
+    assert main(["query", str(mine), walk, "--mode", "indexed", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["mode"] == "indexed" and doc["stats"]["index_candidates"] == 50
+    assert doc["label"] == "walk"
+    ids = {c.id for c in lib.clips}
+    runs = sorted((DATA / "dataset-2").glob("dataset-2_run_*.bvh.gz"))
+    extra = [f for f in runs if f.name.removesuffix(".bvh.gz") not in ids][:2]
+    assert main(["library", "add", str(mine), *map(str, extra), "--label-from", "name"]) == 0
+    assert "index kept current" in capsys.readouterr().out
+    grown = load_library(mine)
+    assert load_index(mine, grown).serves(grown) and len(grown) == len(lib) + 2
+    assert main(["library", "remove", str(mine), "--label", "walk"]) == 0
+    out = capsys.readouterr().out
+    assert "index kept current" in out
+    trimmed = open_library(mine)
+    assert "index" in trimmed.cache and "walk" not in trimmed.labels
+    assert default_mode(trimmed) == "cascade"  # a small library: the cascade is as fast
