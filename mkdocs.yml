@@ -25,6 +25,7 @@ nav:
   - Measured:
       - Results: results.md
       - Speed: speed.md
+      - Large libraries: scale.md
       - Known limits and caps: limits.md
   - Project:
       - Layout: layout.md

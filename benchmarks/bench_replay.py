@@ -110,6 +110,34 @@ async def main_async() -> dict:
     return rows
 
 
+#: the docs' name of each row
+NAMES = {
+    "osc": "`replay` over OSC",
+    "osc keypoints": "`replay` over OSC, keypoints form",
+    "python-osc SimpleUDPClient": "bare python-osc `SimpleUDPClient.send_message`, same message",
+    "mqtt json": "`replay` over MQTT, JSON payload (QoS 0)",
+    "mqtt json keypoints": "`replay` over MQTT, JSON payload, keypoints form",
+    "mqtt binary": "`replay` over MQTT, binary payload (QoS 0)",
+    "mqtt binary keypoints": "`replay` over MQTT, binary payload, keypoints form",
+}
+
+
+def markdown_table(doc: dict) -> str:
+    """The docs' table of a run (the docs hook renders it from the committed JSON)."""
+    offered = doc["stream_benchmark_max_offered"]
+    lines = [
+        f"| sender | frames/s | × the stream benchmark's {offered:,.0f} | runs, low–high |",
+        "| --- | --- | --- | --- |",
+    ]
+    for key, row in doc["rows"].items():
+        rate, runs = row["frames_per_second"], row["trials_frames_per_second"]
+        lines.append(
+            f"| {NAMES[key]} | {rate:,.0f} | {rate / offered:.1f} | "
+            f"{min(runs):,.0f}–{max(runs):,.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     rows = asyncio.run(main_async())
     print(f"{'sender':<28} {'frames':>8} {'seconds':>8} {'frames/s':>10}  x stream max  trials")

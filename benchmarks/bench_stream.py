@@ -311,6 +311,32 @@ def format_row(r: dict) -> str:
     )
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of the keypoints form's run (``bench_stream_keypoints.json``)
+    beside the frame form's decode time (``bench_stream.json``): ``{{bench_stream:NAME}}``."""
+    report, frame_form = load("bench_stream_keypoints"), load("bench_stream")
+    rows = {r["transport"]: r for r in report["rows"] if r["performers"] == 32}
+    osc, mqtt = rows["osc"], rows["mqtt"]
+    m_osc, m_mqtt = osc["mocaprec"], mqtt["mocaprec"]
+    return {
+        "kp_decode_us": f"{report['decode_us']['mocaprec']:.1f}",
+        "frame_decode_us": f"{frame_form['decode_us']['mocaprec']:.1f}",
+        "kp_label_p99_osc": f"{m_osc['label_ms']['p99']:.2f}",
+        "kp_label_p99_mqtt": f"{m_mqtt['label_ms']['p99']:.2f}",
+        "kp_match_p50_osc": f"{m_osc['match_ms']['p50']:.1f}",
+        "kp_match_p50_mqtt": f"{m_mqtt['match_ms']['p50']:.1f}",
+        "kp_cpu_osc": f"{m_osc['cpu_us_per_frame']:.0f}",
+        "kp_cpu_bare_osc": f"{osc['bare']['cpu_us_per_frame']:.0f}",
+        "kp_cpu_mqtt": f"{m_mqtt['cpu_us_per_frame']:.0f}",
+        "kp_cpu_bare_mqtt": f"{mqtt['bare']['cpu_us_per_frame']:.0f}",
+        "kp_work_osc": f"{m_osc['work_us_per_frame']:.1f}",
+        "kp_work_mqtt": f"{m_mqtt['work_us_per_frame']:.1f}",
+        "kp_work_share_osc": f"{osc['work_over_bare']:.0%}".replace("%", " %"),
+        "kp_work_share_mqtt": f"{mqtt['work_over_bare']:.0%}".replace("%", " %"),
+        "kp_drops": f"{sum(r['mocaprec']['dropped_queue'] + r['mocaprec']['dropped_kernel'] for r in rows.values())}",
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0)

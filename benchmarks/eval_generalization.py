@@ -251,6 +251,25 @@ def open_set(rows, lib, known_queries, top: int) -> dict:
     }
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``eval_generalization.json``: calibration and the open
+    set (``{{eval_generalization:NAME}}``)."""
+    report = load("eval_generalization")
+    ece = report["ece_as_captured"]
+    worst = max(c["calibration"]["ece"] for c in report["cells"].values() if "calibration" in c)
+    learned = next(c for c in report["open_set"]["curve"] if c["reject_factor"] == 1.0)
+    without = report["open_set"]["without_hand_rise"]
+    return {
+        "ece_a": f"{ece['dataset-2 active, elderly, exhausted / as captured']:.3f}",
+        "ece_b": f"{ece['dataset-2 masculine, normal / as captured']:.3f}",
+        "ece_one": f"{ece['dataset-1 performers / as captured']:.3f}",
+        "ece_worst": f"{worst:.3f}",
+        "goodbyes_right": f"{learned['goodbyes_right']:.3f}",
+        "goodbyes_right_without_rise": f"{without['goodbyes_right']:.3f}",
+        "distractors_unknown_without_rise": f"{without['distractors_unknown']:.3f}",
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--every", type=int, default=3, help="query every N-th clip of a group (3)")

@@ -386,6 +386,39 @@ def targets(report: dict) -> list[dict]:
     return out
 
 
+def markdown_table(doc: dict) -> str:
+    """The docs' timing table (table 2) and the targets missed, rendered from the JSON by
+    the docs hook."""
+    lines = [
+        "| query | N | all | cascade | exact | all / cascade (per query) | all / exact | "
+        "DTW cells all / cascade / exact | cascade walk ms | node tests (by bound) | admitted | "
+        "ranked (their DTWs) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for key, row in doc["table2"].items():
+        n, length = key.split(" ")
+        c = row["cascade"]
+        low, high = row["all_over_cascade_quartiles"]
+        cells = " / ".join(f"{row[m]['cells']:,.0f}" for m in ("all", "cascade", "exact"))
+        lines.append(
+            f"| {length} | {n.removeprefix('N=')} | {row['all']['ms']:.2f} | {c['ms']:.2f} | "
+            f"{row['exact']['ms']:.2f} | {row['all_over_cascade']:.1f}x ({low:.1f}–{high:.1f}) | "
+            f"{row['all_over_exact']:.1f}x | {cells} | {c['walk_ms']:.2f} "
+            f"({row['cascade_walk_share']:.0%}) | {c['node_tests']:,.0f} "
+            f"({row['node_tests_by_bound_share']:.0%}) | {c['admitted']:,.0f} | "
+            f"{c['ranked']:,.0f} ({c['ranking_dtws']:,.0f}) |"
+        )
+    met = sum(t["met"] for t in doc["targets"])
+    missed = [t for t in doc["targets"] if not t["met"]]
+    lines += ["", f"Against the targets set for this work, {met} of {len(doc['targets'])} are met"
+              + ("; missed:" if missed else "."), ""]  # fmt: skip
+    lines += [
+        f"- {t['target']}: {t['reached']:.2f} (goal {t['goal']:g}, short by {t['short_by']:.2f})"
+        for t in missed
+    ]
+    return "\n".join(lines)
+
+
 def print_report(report: dict) -> None:
     for key in ("A->B", "B->A"):
         d = report[key]

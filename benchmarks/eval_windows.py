@@ -60,6 +60,23 @@ def windows(clip, seconds: float = 2.0):
         yield clip_sequences(clip, start, end), rule, rises
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``eval_windows.json``'s held-apart sessions
+    (``{{eval_windows:NAME}}``)."""
+    a_lib, b_lib = load("eval_windows")["held_apart"]
+    return {
+        "b_accuracy": f"{a_lib['accuracy']:.3f}",
+        "b_vote": f"{a_lib['accuracy_vote_only']:.3f}",
+        "b_windows": f"{a_lib['windows']}",
+        "a_accuracy": f"{b_lib['accuracy']:.3f}",
+        "a_vote": f"{b_lib['accuracy_vote_only']:.3f}",
+        "a_windows": f"{b_lib['windows']}",
+        "b_ece": f"{a_lib['calibration']['ece']:.3f}",
+        "a_ece": f"{b_lib['calibration']['ece']:.3f}",
+        "unknown": f"{max(a_lib['unknown'], b_lib['unknown']):g}",
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--queries", type=int, default=60, help="session B clips cut into windows")

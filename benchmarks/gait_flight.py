@@ -51,6 +51,21 @@ def flight_and_bob(clip) -> tuple[float, float]:
     return float(np.mean((lift > LIFT).all(axis=1))), float(np.ptp(np.percentile(root, [5, 95])))
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``gait_flight.json`` (``{{gait_flight:NAME}}``)."""
+    rows = {r["clips"]: r for r in load("gait_flight")["rows"]}
+    runs = [rows[f"dataset-2 {s} run"]["flight"][1]
+            for s in ("active", "exhausted", "masculine", "normal")]  # fmt: skip
+    return {
+        "elderly_p90": f"{rows['dataset-2 elderly run']['flight'][2]:.3f}",
+        "runs_low": f"{min(runs):.3f}",
+        "runs_high": f"{max(runs):.3f}",
+        "walks_low": f"{rows['dataset-2 normal walk']['flight'][1]:.3f}",
+        "walks_high": f"{rows['dataset-2 active walk']['flight'][1]:.3f}",
+        "cmu_walk": f"{rows['CMU walk']['flight'][1]:.3f}",
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/gait_flight.json"))

@@ -74,6 +74,26 @@ def shares(clip) -> tuple[float, float, float]:
     )
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``keypoint_trunk.json`` (``{{keypoint_trunk:NAME}}``)."""
+    report = load("keypoint_trunk")
+    s, sh, r = report["still_height"], report["shares"], report["runs_about_their_root"]
+    out = {
+        "in_place_clips": f"{s['in_place_clips']}",
+        "in_place_lowest": f"{s['in_place_lowest']:g}",
+        "in_place_lowest_over_used": f"{s['in_place_lowest_over_used']:g}",
+        "centred_highest": f"{s['centred_highest']:g}",
+        "centred_highest_over_used": f"{s['centred_highest_over_used']:g}",
+        "run_clips": f"{r['clips']}",
+        "run_with_height": f"{r['run_with_height_from_feet']}",
+        "run_with_travel": f"{r['run_with_travel_alone']}",
+    }
+    for k in ("root", "spine", "neck"):
+        out[f"{k}_used"] = f"{sh[k]['used']:g}"
+        out[f"{k}_median"] = f"{sh[k]['median']:g}"
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seed", type=int, default=0)

@@ -99,6 +99,27 @@ def quantiles(values: list[float]) -> list[float] | None:
     return np.round(np.quantile(v, [0.05, 0.5, 0.95]), 2).tolist() if len(v) else None
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``rule_labels.json`` (``load(name)`` gives a committed
+    run; the docs hook renders ``{{rule_labels:NAME}}`` with them)."""
+    report = load("rule_labels")
+    g = report["gaits"]
+    style = g["unknown_by_style"]
+    rates = {k: v[1] for k, v in report["step_rates"]["by_group"].items()}
+    return {
+        "right": f"{g['right']}",
+        "clips": f"{g['clips']}",
+        "unknown": f"{g['unknown']}",
+        "by_turns": f"{g['unknown_walk_and_run_by_turns']}",
+        "active_walks": f"{style['dataset-2 walks active']}",
+        "elderly_runs": f"{style['dataset-2 runs elderly']}",
+        "rate_walks_unknown": f"{rates['dataset-2 walks, unknown']:.2f}",
+        "rate_runs_unknown": f"{rates['dataset-2 runs, unknown']:.2f}",
+        "rate_walks_labelled": f"{rates['dataset-2 walks, labelled']:.2f}",
+        "rate_runs_labelled": f"{rates['dataset-2 runs, labelled']:.2f}",
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", choices=("dataset-1", "dataset-2"), help="one dataset only")

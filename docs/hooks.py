@@ -3,8 +3,10 @@
 command line's own parser, so that neither can drift from what it describes.
 
 ``<!-- table: NAME -->`` on a line of its own becomes ``markdown_table`` of
-``benchmarks/NAME.py`` applied to that JSON; ``<!-- cli-reference -->`` becomes every
-command's ``--help``.
+``benchmarks/NAME.py`` applied to that JSON; ``{{NAME:figure}}`` in a sentence becomes
+the figure of that name of ``figures(load)`` of ``benchmarks/NAME.py`` (``load(json name)``
+gives a committed JSON: a module's figures may quote another benchmark's run beside its
+own); ``<!-- cli-reference -->`` becomes every command's ``--help``.
 """
 
 from __future__ import annotations
@@ -19,19 +21,38 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = re.compile(r"^<!-- table: ([a-z_]+) -->$", re.M)
+FIGURE = re.compile(r"\{\{([a-z_]+):([a-z_0-9]+)\}\}")
 CLI = "<!-- cli-reference -->"
 #: the width of the CLI reference's help text (argparse reads it from $COLUMNS)
 HELP_COLUMNS = 100
 
 
-def table(name: str) -> str:
-    """The markdown table ``benchmarks/NAME.py`` renders of its committed JSON."""
+def benchmark(name: str):
+    """The module ``benchmarks/NAME.py``."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
-        module = importlib.import_module(name)
+        return importlib.import_module(name)
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
-    doc = json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
+
+
+def committed(name: str) -> dict:
+    """The committed ``benchmarks/results/NAME.json``."""
+    return json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
+
+
+def figure(name: str, key: str, load=committed) -> str:
+    """The figure ``key`` of ``benchmarks/NAME.py``'s ``figures``, as the docs quote it."""
+    figures = benchmark(name).figures(load)
+    if key not in figures:
+        raise KeyError(f"benchmarks/{name}.py has no figure {key!r}")
+    return figures[key]
+
+
+def table(name: str) -> str:
+    """The markdown table ``benchmarks/NAME.py`` renders of its committed JSON."""
+    module = benchmark(name)
+    doc = committed(name)
     command = doc.get("command", f"python benchmarks/{name}.py")
     return f"{module.markdown_table(doc)}\n\n<small>From `{command.strip()}`.</small>"
 
@@ -69,6 +90,7 @@ def cli_reference() -> str:
 def render(markdown: str) -> str:
     """A page's markdown with its markers replaced."""
     markdown = TABLE.sub(lambda m: table(m.group(1)), markdown)
+    markdown = FIGURE.sub(lambda m: figure(m.group(1), m.group(2)), markdown)
     if CLI in markdown:
         markdown = markdown.replace(CLI, cli_reference())
     return markdown

@@ -129,30 +129,18 @@ def _rank_clip(
 
 
 @kernel
-def _cascade_kernel(
-    qflat,
-    qoff,
-    lflat,
-    loff,
-    taus,
-    weights,
-    order,
-    n_bounded,
-    node_joint,
-    node_leaf,
-    node_sim,
-    node_diff,
-    node_depth,
-    cap,
-    threshold,
-    normalise,
-    top,
-    d,
-    best_d,
-    best_c,
-    skipped,
-    stats,
-):  # pragma: no cover
+def _cascade_kernel(query, library, plan, tree, settings, out):  # pragma: no cover
+    """The cascade of one query (see the module), its arguments in tuples (numba takes
+    tuples of arrays): ``query`` (qflat, qoff) and ``library`` (lflat, loff), the scaled
+    rows and offsets; ``plan`` (taus, weights, order, n_bounded); ``tree`` the arrays of
+    :func:`tree_arrays`; ``settings`` (cap, threshold, normalise, top); ``out`` (d,
+    best_d, best_c, skipped, stats), written in place. Returns the matches' count."""
+    qflat, qoff = query
+    lflat, loff = library
+    taus, weights, order, n_bounded = plan
+    node_joint, node_leaf, node_sim, node_diff, node_depth = tree
+    cap, threshold, normalise, top = settings
+    d, best_d, best_c, skipped, stats = out
     n_clips = loff.shape[1] - 1
     prev, cur = _rows(qoff, loff)
     cells = 0
@@ -281,25 +269,16 @@ def _cascade_kernel(
 
 
 @kernel
-def _exact_kernel(
-    qflat,
-    qoff,
-    lflat,
-    loff,
-    weights,
-    order,
-    lb,
-    lb_total,
-    by_bound,
-    cap,
-    threshold,
-    normalise,
-    top,
-    d,
-    best_d,
-    best_c,
-    stats,
-):  # pragma: no cover
+def _exact_kernel(query, library, plan, bounds, settings, out):  # pragma: no cover
+    """The exact top-K of one query, its arguments in tuples as :func:`_cascade_kernel`'s:
+    ``plan`` (weights, order), ``bounds`` (lb, lb_total, by_bound), ``out`` (d, best_d,
+    best_c, stats)."""
+    qflat, qoff = query
+    lflat, loff = library
+    weights, order = plan
+    lb, lb_total, by_bound = bounds
+    cap, threshold, normalise, top = settings
+    d, best_d, best_c, stats = out
     prev, cur = _rows(qoff, loff)
     count = 0
     cells = 0
@@ -354,6 +333,32 @@ def _insert(best_d, best_c, count, top, total, clip):  # pragma: no cover
     best_d[k] = total
     best_c[k] = clip
     return count + 1 if count < top else count
+
+
+@kernel
+def _gather_joint(  # the indexed search's candidates (engine.retrieval)
+    elements, offsets, clips, scale, flat, base, off_row, codes, masks_row
+):  # pragma: no cover
+    """One joint's rows of ``clips`` into ``flat`` from row ``base`` on, scaled, with their
+    codes, each clip's start in ``off_row`` and its set of codes in ``masks_row``; returns
+    the next free row."""
+    at = base
+    for k in range(clips.shape[0]):
+        c = clips[k]
+        off_row[k] = at
+        mask = 0
+        for r in range(offsets[c], offsets[c + 1]):
+            code = 0
+            for f in range(4):
+                flat[at, f] = elements[r, f] * scale[f]
+                code = 2 * code + int(elements[r, f] + 0.5)
+            flat[at, 4] = elements[r, 4] * scale[4]
+            codes[at] = code
+            mask |= 1 << code
+            at += 1
+        masks_row[k] = mask
+    off_row[clips.shape[0]] = at
+    return at
 
 
 def flat_library(library) -> tuple[np.ndarray, np.ndarray]:

@@ -70,7 +70,7 @@ class IndexSettings:
     dim: int = 64
     m: int = 16
     ef_construction: int = 200
-    candidates: int = 200
+    candidates: int = 800
     threads: int = 0
 
     def __post_init__(self) -> None:

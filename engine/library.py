@@ -25,7 +25,7 @@ import re
 import zipfile
 import zlib
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -316,6 +316,49 @@ def ranking_weights(library: Library) -> np.ndarray:
     return np.asarray(library.model.weights, dtype=np.float64)
 
 
+def clip_entries(
+    codes: np.ndarray,
+    fps: float,
+    ident: str,
+    source: str,
+    label: str,
+    segment: float | None = None,
+    hop: float | None = None,
+    scheme: PartitionScheme | None = None,
+) -> Iterator[tuple[ClipInfo, list[np.ndarray]]]:
+    """A clip's library entries, from its space codes ``(n, 16)``: itself whole, or with
+    ``segment`` (seconds) its windows of that length every ``hop`` seconds (the clip's end
+    a window too; a clip shorter than a segment stays whole), each with its rule label
+    and 16 element sequences, ids ``ident`` or ``ident@<start seconds>``."""
+    scheme = scheme or PartitionScheme()
+    n = len(codes)
+    min_frames = scheme.noise_frames(fps)
+    if segment is None or n <= round(segment * fps):
+        rule = query_rule(codes, fps, min_frames)
+        yield (
+            ClipInfo(ident, source, label, n, fps, 0, rule),
+            element_sequences(codes, fps, min_frames),
+        )
+        return
+    w = round(segment * fps)
+    step = max(1, round((hop or segment / 2) * fps))
+    starts = list(range(0, n - w + 1, step))
+    if starts[-1] != n - w:
+        starts.append(n - w)  # the clip's end is a window too
+    for first in starts:
+        part = codes[first : first + w]
+        info = ClipInfo(
+            f"{ident}@{first / fps:.2f}",
+            source,
+            label,
+            w,
+            fps,
+            first,
+            query_rule(part, fps, min_frames),
+        )
+        yield info, element_sequences(part, fps, min_frames)
+
+
 def build_library(
     items: Iterable[tuple[Path, str]],
     scheme: PartitionScheme | None = None,
@@ -356,27 +399,11 @@ def build_library(
                 raise
             on_error(path, exc)
             continue
-        n, fps = clip.motion.n_frames, clip.body.fps
-        min_frames = clip.keyspaces.min_frames
-        if segment is None or n <= round(segment * fps):
-            rule = query_rule(clip.codes, fps, min_frames)
-            infos.append(ClipInfo(clip_id(path), str(path), label, n, fps, 0, rule))
-            seqs.append(clip_sequences(clip))
-            continue
-        assert segment is not None and hop is not None
-        w = round(segment * fps)
-        step = max(1, round(hop * fps))
-        starts = list(range(0, n - w + 1, step))
-        if starts[-1] != n - w:
-            starts.append(n - w)  # the clip's end is a window too
-        for first in starts:
-            rule = query_rule(clip.codes[first : first + w], fps, min_frames)
-            infos.append(
-                ClipInfo(
-                    f"{clip_id(path)}@{first / fps:.2f}", str(path), label, w, fps, first, rule
-                )
-            )
-            seqs.append(clip_sequences(clip, first, first + w))
+        for info, sequences in clip_entries(
+            clip.codes, clip.body.fps, clip_id(path), str(path), label, segment, hop, clip.scheme
+        ):
+            infos.append(info)
+            seqs.append(sequences)
     if not infos:
         raise LibraryError("no clip could be loaded: the library would be empty")
     ids = Counter(c.id for c in infos)

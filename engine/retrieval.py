@@ -70,6 +70,7 @@ from engine.cascade import (
     WALK_CELLS,
     _cascade_kernel,
     _exact_kernel,
+    _gather_joint,
     flat_library,
     tree_arrays,
 )
@@ -519,25 +520,30 @@ def decide(
 RULE_CANDIDATES = 4
 
 
-def _gathered(library: Library, clips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The scaled elements of ``clips`` alone, one joint after another, and their
-    ``(16, k + 1)`` offsets: what the ranking kernel takes of a library, for k clips."""
+def _settings(library: Library, cap: float, top: int) -> tuple[float, float, bool, int]:
+    """The kernels' settings tuple: (cap, threshold, normalise, top), typed as they compile."""
+    return float(cap), float(library.dtw.threshold), bool(library.dtw.normalise), int(top)
+
+
+def _gathered(
+    library: Library, clips: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the exact search's kernels take of a library, for ``clips`` alone: their scaled
+    elements one joint after another, the ``(16, k + 1)`` offsets, the elements' codes and
+    each sequence's ``(16, k)`` code set."""
+    k = len(clips)
+    rows = sum(int((library.offsets[j][clips + 1] - library.offsets[j][clips]).sum())
+               for j in range(N_MODEL))  # fmt: skip
+    flat = np.empty((rows, N_FEATURES))
+    codes = np.empty(rows, dtype=np.int64)
+    offsets = np.empty((N_MODEL, k + 1), dtype=np.int64)
+    masks = np.empty((N_MODEL, k), dtype=np.int64)
     scale = _scale(library)
-    parts, offsets = [], np.zeros((N_MODEL, len(clips) + 1), dtype=np.int64)
     base = 0
     for j in range(N_MODEL):
-        o = library.offsets[j]
-        starts, lengths = o[clips], o[clips + 1] - o[clips]
-        ends = np.cumsum(lengths)
-        rows = np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(
-            starts - ends + lengths, lengths
-        )
-        parts.append(library.elements[j][rows])
-        offsets[j, 1:] = base + ends
-        offsets[j, 0] = base
-        base += len(rows)
-    flat = np.concatenate(parts) * scale if base else np.zeros((0, N_FEATURES))
-    return np.ascontiguousarray(flat), offsets
+        base = _gather_joint(library.elements[j], library.offsets[j], clips, scale, flat, base,
+                             offsets[j], codes, masks[j])  # fmt: skip
+    return flat, offsets, codes, masks
 
 
 def _rank_candidates(
@@ -549,23 +555,31 @@ def _rank_candidates(
     top: int,
     stats: dict,
 ) -> list[Match]:
-    """The ``top`` of ``clips`` by the ranked distance (as ``exact`` ranks, each clip's
-    joints abandoned once past the k-th best), taken in the order given (the index's)."""
-    lflat, loff = _gathered(library, clips)
+    """The ``top`` of ``clips`` by the ranked distance, as ``exact`` ranks a library: in
+    order of a lower bound, each clip's joints abandoned once past the k-th best."""
+    lflat, loff, lcodes, masks = _gathered(library, clips)
     k = len(clips)
+    order = _plan(library).order
+    lbs = joint_lower_bounds(
+        dist.flat, dist.offsets, dist.codes, lflat, loff, lcodes, masks, order, library.dtw
+    )
+    lb_total = (np.minimum(lbs, cap) * w).sum(axis=1)
+    by_bound = np.lexsort((np.arange(k), lb_total)).astype(np.int64)
     d = np.full((k, N_MODEL), np.nan)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     counters = np.zeros(EXACT_STATS, dtype=np.int64)
-    zeros = np.zeros((k, N_MODEL))
     count = _exact_kernel(
-        dist.flat, dist.offsets, lflat, loff, w, _plan(library).order, zeros, np.zeros(k),
-        np.arange(k, dtype=np.int64), float(cap), float(library.dtw.threshold),
-        bool(library.dtw.normalise), int(top), d, best_d, best_c, counters,
-    )  # fmt: skip
+        (dist.flat, dist.offsets),
+        (lflat, loff),
+        (w, order),
+        (lbs, lb_total, by_bound),
+        _settings(library, cap, top),
+        (d, best_d, best_c, counters),
+    )
     dist.cells += int(counters[CELLS])
-    dist.calls += 1
+    dist.calls += 1 + len(order)
     dist.ranked_distances += int(counters[COMPUTED])
-    stats["ranked"] = stats.get("ranked", 0) + k
+    stats["ranked"] = stats.get("ranked", 0) + int(counters[ADMITTED])
     stats["ranking_dtws"] = stats.get("ranking_dtws", 0) + int(counters[COMPUTED])
     out = []
     for local, total in zip(best_c[:count].tolist(), best_d[:count].tolist(), strict=True):
@@ -655,16 +669,18 @@ def _cascade_fused(
 ) -> list:
     plan = _plan(library)
     assert plan.tree is not None  # query() checked: the cascade needs a tree
-    joint, leaf, sim, diff, depth = plan.tree
     lflat, loff = flat_library(library)
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     skipped = np.zeros(plan.depth + 1, dtype=np.int64)
     counters = np.zeros(CASCADE_STATS, dtype=np.int64)
     count = _cascade_kernel(
-        dist.flat, dist.offsets, lflat, loff, plan.taus, w, plan.order, plan.n_bounded, joint, leaf, sim, diff, depth,
-        float(cap), float(library.dtw.threshold), bool(library.dtw.normalise), int(top), dist.d, best_d, best_c,
-        skipped, counters,
-    )  # fmt: skip
+        (dist.flat, dist.offsets),
+        (lflat, loff),
+        (plan.taus, w, plan.order, plan.n_bounded),
+        plan.tree,
+        _settings(library, cap, top),
+        (dist.d, best_d, best_c, skipped, counters),
+    )
     c = counters.tolist()
     dist.cells += c[CELLS]
     dist.calls += 1
@@ -695,9 +711,13 @@ def _exact_fused(
     best_d, best_c = np.full(top, np.inf), np.full(top, -1, dtype=np.int64)
     counters = np.zeros(EXACT_STATS, dtype=np.int64)
     count = _exact_kernel(
-        qflat, qoff, lflat, loff, w, order, lbs, lb_total, by_bound, float(cap), float(library.dtw.threshold),
-        bool(library.dtw.normalise), int(top), dist.d, best_d, best_c, counters,
-    )  # fmt: skip
+        (qflat, qoff),
+        (lflat, loff),
+        (w, order),
+        (lbs, lb_total, by_bound),
+        _settings(library, cap, top),
+        (dist.d, best_d, best_c, counters),
+    )
     dist.cells += int(counters[CELLS])
     dist.calls += 1 + len(order)
     stats["pruned_by_lower_bound"] = n - int(counters[ADMITTED])

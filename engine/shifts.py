@@ -18,6 +18,8 @@ by :func:`mirrored`, whose labels swap sides (:func:`mirrored_label`).
 * :func:`jittered`: Gaussian noise on every coordinate (camera-based capture);
 * :func:`resampled`: another frame rate, linearly.
 
+The scale benchmark's copies (:func:`augmented`) draw several of these at once.
+
 :func:`cmu_named` renames a model BVH's joints as CMU's ASF-converted files name them.
 """
 
@@ -31,9 +33,11 @@ from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL
 
 __all__ = [
     "ARM_BONES",
+    "AUGMENT",
     "JITTER",
     "SHIFTS",
     "as_motion",
+    "augmented",
     "body_proportions",
     "cmu_named",
     "jittered",
@@ -219,6 +223,35 @@ def shift_clip(clip, name: str, seed: int = 0) -> Motion:
     if name == "120fps-cmu":
         return as_motion(resampled(model, fps, 120.0), 120.0, source, cmu=True)
     raise ValueError(f"unknown shift {name!r}: one of {', '.join(SHIFTS)}")
+
+
+#: ranges each augmented copy draws from (:func:`augmented`): mild enough that the motion
+#: stays what its label says, as another take of another performer would vary
+AUGMENT = {
+    "tempo": (0.85, 1.18),  # times as fast
+    "arms": (0.92, 1.08),  # bone lengths, times
+    "legs": (0.92, 1.08),
+    "gestures": (0.8, 1.0),  # arm amplitude (smaller_gestures)
+    "jitter": (0.0, 0.01),  # leg lengths of noise
+}
+#: chance that a copy is the mirror image (its label's sides swapped)
+MIRROR_SHARE = 0.5
+
+
+def augmented(clip, rng: np.random.Generator) -> tuple[np.ndarray, float, float, bool]:
+    """A label-preserving copy of a clip's motion, for scale data: its model positions,
+    frame rate, leg length and whether it is the mirror image (then its label is
+    :func:`mirrored_label` of the clip's). Each of :data:`AUGMENT` drawn uniformly."""
+    draw = {k: float(rng.uniform(*v)) for k, v in AUGMENT.items()}
+    up = np.asarray(clip.body.up)
+    model = body_proportions(clip.model_positions, up, arms=draw["arms"], legs=draw["legs"])
+    model = smaller_gestures(model, draw["gestures"])
+    mirror = bool(rng.random() < MIRROR_SHARE)
+    if mirror:
+        model = mirrored(model, up)
+    scale = clip.body.scale * draw["legs"]
+    model = jittered(model, draw["jitter"] * scale, rng)
+    return model, tempo(clip.body.fps, draw["tempo"]), scale, mirror
 
 
 def shifted_label(label: str, name: str) -> str:

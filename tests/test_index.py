@@ -71,7 +71,8 @@ def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_l
             shared = a.joints.keys() & b.joints.keys()
             assert shared and all(a.joints[j] == pytest.approx(b.joints[j]) for j in shared)
         doc = ix.stats.to_dict()
-        assert doc["index_candidates"] == doc["ranked"] == len(lib)
+        # every clip a candidate; those the lower bounds did not pass over ranked
+        assert doc["index_candidates"] == len(lib) and 0 < doc["ranked"] <= len(lib)
     # a clip's own sequences find it first, among few candidates
     attach(lib, build_index(lib, IndexSettings(candidates=5)))
     for c in (2, 20, 40):
@@ -165,3 +166,36 @@ def test_library_index_add_and_remove_from_the_command_line(small_library, tmp_p
     trimmed = open_library(mine)
     assert "index" in trimmed.cache and "walk" not in trimmed.labels
     assert default_mode(trimmed) == "cascade"  # a small library: the cascade is as fast
+
+
+@pytest.mark.parametrize("workers", ["thread", "process"])
+async def test_a_live_session_queries_the_index(workers):
+    """``serve``'s recognizer with an indexed library: every window query is the indexed
+    search (in a worker process too, which gets the index with the library), and its
+    nearest clips are what the same window's offline indexed query finds."""
+    import asyncio
+
+    from engine.samples import library_path
+    from stream import wire
+    from stream.recognizer import MatchEvent, Recognizer
+    from stream.session import SessionSettings
+
+    lib = load_library(library_path("demo"))
+    attach(lib, build_index(lib, IndexSettings(candidates=20)))
+    walk = load_clip(sample_path("walk"), lib.scheme)
+    fps = walk.body.fps
+    settings = SessionSettings(mode="indexed", top=3)
+    async with Recognizer(lib, settings, workers=workers) as rec:
+        events = rec.events()
+        for i, frame in enumerate(walk.model_positions[: round(3 * fps)]):
+            rec.feed(wire.Frame("walker", i / fps, i, frame * 0.01))
+            await asyncio.sleep(0.5 / fps)
+        match = None
+        while match is None:
+            e = await asyncio.wait_for(events.__anext__(), 60)
+            match = e if isinstance(e, MatchEvent) else None
+    assert match.doc["stats"]["index_candidates"] == 20
+    w = match.doc["window"]
+    offline = query(lib, clip_sequences(walk, w["first_frame"], w["last_frame"] + 1),
+                    top=3, mode="indexed")  # fmt: skip
+    assert [m.clip for m in match.nearest] == [m.id for m in offline.matches]

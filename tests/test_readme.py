@@ -183,29 +183,6 @@ def test_readme_python_runs(capsys):
     assert "serve reads cam frame 0: 16 joints" in out  # the python-osc sender
 
 
-def test_readme_query_times_are_those_of_the_committed_run():
-    """Table 2 and the missed targets in the README are eval_retrieval.json's, as rounded."""
-    import json
-
-    report = json.loads((ROOT / "benchmarks" / "results" / "eval_retrieval.json").read_text())
-    rows = re.findall(r"^\| A\((\d+)\) \| (\d+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+)x "
-                      r"\(([\d.]+)–([\d.]+)\) \|", DOCS, flags=re.M)  # fmt: skip
-    assert len(rows) == len(report["table2"]) == 8
-    for length, n, ms_all, ms_cascade, ms_exact, ratio, low, high in rows:
-        row = report["table2"][f"N={n} A({length})"]
-        assert [ms_all, ms_cascade, ms_exact] == [
-            f"{row[m]['ms']:.2f}" for m in ("all", "cascade", "exact")
-        ]
-        assert ratio == f"{row['all_over_cascade']:.1f}"
-        assert [low, high] == [f"{q:.1f}" for q in row["all_over_cascade_quartiles"]]
-    missed = [t for t in report["targets"] if not t["met"]]
-    listed = re.findall(r"^- (.+): ([\d.]+) \(goal ([\d.]+), short by ([\d.]+)\)$", DOCS, re.M)
-    assert listed == [
-        (t["target"], f"{t['reached']:.2f}", f"{t['goal']:g}", f"{t['short_by']:.2f}")
-        for t in missed
-    ]
-
-
 def committed(name: str) -> tuple[dict, str]:
     """A committed benchmark JSON, and the README's and docs' text with line breaks as spaces."""
     import json
@@ -214,113 +191,15 @@ def committed(name: str) -> tuple[dict, str]:
     return report, " ".join(DOCS.split())
 
 
-def test_readme_rule_label_figures_are_those_of_the_committed_run():
-    """The walk-or-run limit in "Known limits" quotes rule_labels.json, as rounded."""
-    report, text = committed("rule_labels.json")
-    g = report["gaits"]
-    assert (
-        f"finds {g['right']} of the {g['clips']} walks, turning walks and runs labelled right "
-        f"and {g['unknown']} `unknown` from start to end, {g['unknown_walk_and_run_by_turns']} "
-        "of those with walk and run windows by turns"
-    ) in text
-    style = g["unknown_by_style"]
-    assert (
-        f'({style["dataset-2 walks active"]} of the {g["unknown"]} dataset-2\'s "active" walks, '
-        in text
-    )
-    assert f'{style["dataset-2 runs elderly"]} its "elderly" runs)' in text
-    rates = {k: v[1] for k, v in report["step_rates"]["by_group"].items()}
-    assert (
-        f"Those walks step at {rates['dataset-2 walks, unknown']:.2f} alternations a second and "
-        f"foot (median of their windows, timed from the changes), those runs at "
-        f"{rates['dataset-2 runs, unknown']:.2f}, the labelled dataset-2 walks at "
-        f"{rates['dataset-2 walks, labelled']:.2f} and runs at "
-        f"{rates['dataset-2 runs, labelled']:.2f}"
-    ) in text
-
-
-def test_readme_keypoint_trunk_figures_are_those_of_the_committed_run():
-    """The still-height and trunk-share figures in "The 16-joint model" quote
-    keypoint_trunk.json, as rounded."""
-    report, text = committed("keypoint_trunk.json")
-    s = report["still_height"]
-    assert (
-        f"of the {s['in_place_clips']} Bandai walks, runs and dashes in place the least varies "
-        f"by {s['in_place_lowest']:g} ({s['in_place_lowest_over_used']:g} times that)"
-    ) in text
-    assert (
-        f"the most by {s['centred_highest']:g} ({s['centred_highest_over_used']:g} times)" in text
-    )
-    sh = report["shares"]
-    used = ", ".join(f"{sh[k]['used']:g}" for k in ("root", "spine", "neck"))
-    medians = f"{sh['root']['median']:g}, {sh['spine']['median']:g} and {sh['neck']['median']:g}"
-    assert f"({used}: the Bandai walks' medians are {medians})" in text
-    r = report["runs_about_their_root"]
-    assert (
-        f"of dataset-2's {r['clips']} runs about their root, {r['run_with_height_from_feet']} say "
-        f"run with the height from the feet, {r['run_with_travel_alone']} with the travel alone"
-    ) in text
-
-
-def test_readme_keypoint_stream_figures_are_those_of_the_committed_run():
-    """The keypoints form's streaming paragraph quotes bench_stream_keypoints.json, as
-    rounded, beside the frame form's decode time it is compared with."""
-    report, text = committed("bench_stream_keypoints.json")
-    frame_form, _ = committed("bench_stream.json")
-    rows = {r["transport"]: r for r in report["rows"] if r["performers"] == 32}
-    osc, mqtt = rows["osc"], rows["mqtt"]
-    assert (
-        f"decoded a frame message in {report['decode_us']['mocaprec']:.1f} µs against the frame "
-        f"form's run's {frame_form['decode_us']['mocaprec']:.1f})"
-    ) in text
-    assert all(
-        r["mocaprec"]["dropped_queue"] + r["mocaprec"]["dropped_kernel"] == 0 for r in rows.values()
-    )
-    m_osc, m_mqtt = osc["mocaprec"], mqtt["mocaprec"]
-    assert (
-        f"p99 frame-to-label {m_osc['label_ms']['p99']:.2f} ms and {m_mqtt['label_ms']['p99']:.2f} ms, "
-        f"a window's match out {m_osc['match_ms']['p50']:.1f} and {m_mqtt['match_ms']['p50']:.1f} ms"
-    ) in text
-    assert (
-        f"the whole service {m_osc['cpu_us_per_frame']:.0f} µs a frame over OSC (the bare python-osc "
-        f"server that only counts: {osc['bare']['cpu_us_per_frame']:.0f}) and "
-        f"{m_mqtt['cpu_us_per_frame']:.0f} over MQTT (the bare subscriber: "
-        f"{mqtt['bare']['cpu_us_per_frame']:.0f})"
-    ) in text
-    assert (
-        f"the per-frame work {m_osc['work_us_per_frame']:.1f} and {m_mqtt['work_us_per_frame']:.1f} "
-        f"µs, {osc['work_over_bare']:.0%} and {mqtt['work_over_bare']:.0%} of the bare transports'"
-    ).replace("%", " %") in text
-
-
-def test_readme_replay_rates_are_those_of_the_committed_run():
-    """The replay table quotes bench_replay.json, as rounded."""
-    report, _ = committed("bench_replay.json")
-    names = {
-        "osc": "`replay` over OSC",
-        "osc keypoints": "`replay` over OSC, keypoints form",
-        "python-osc SimpleUDPClient": "bare python-osc `SimpleUDPClient.send_message`, same message",
-        "mqtt json": "`replay` over MQTT, JSON payload (QoS 0)",
-        "mqtt json keypoints": "`replay` over MQTT, JSON payload, keypoints form",
-        "mqtt binary": "`replay` over MQTT, binary payload (QoS 0)",
-        "mqtt binary keypoints": "`replay` over MQTT, binary payload, keypoints form",
-    }
-    assert set(report["rows"]) == set(names)
-    for key, row in report["rows"].items():
-        rate = row["frames_per_second"]
-        runs = row["trials_frames_per_second"]
-        line = (
-            f"| {names[key]} | {rate:,.0f} | {rate / report['stream_benchmark_max_offered']:.1f} "
-            f"| {min(runs):,.0f}–{max(runs):,.0f} |"
-        )
-        assert line in DOCS, line
-    assert "each row the median of 3 runs" in " ".join(DOCS.split())
-    assert all(len(row["trials_frames_per_second"]) == 3 for row in report["rows"].values())
-
-
 @pytest.mark.parametrize(
     ("page", "benchmark"),
-    [("results.md", "eval_generalization"), ("limits.md", "bench_hostile")],
+    [
+        ("results.md", "eval_generalization"),
+        ("limits.md", "bench_hostile"),
+        ("scale.md", "bench_scale"),
+        ("results.md", "eval_retrieval"),
+        ("speed.md", "bench_replay"),
+    ],
 )
 def test_result_tables_are_rendered_from_their_json(page, benchmark):
     """A table marker in a page becomes its benchmark's ``markdown_table`` of the committed
@@ -345,6 +224,12 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
     # a figure changed in the JSON changes the page
     if benchmark == "eval_generalization":
         next(iter(report["cells"].values()))["combined"]["accuracy"] = 0.1234
+    elif benchmark == "bench_scale":
+        report["rows"][0]["segments"] = 123456
+    elif benchmark == "eval_retrieval":
+        report["table2"]["N=200 A(40)"]["all"]["ms"] = 123.0
+    elif benchmark == "bench_replay":
+        report["rows"]["osc"]["frames_per_second"] = 1.0
     else:
         report["rows"][0]["labels"] = 123456
     assert module.markdown_table(report) not in rendered
@@ -380,51 +265,36 @@ def test_the_readme_is_a_front_door_and_the_docs_are_all_in_the_site():
     assert "Bandai Namco Research Inc." in README  # the clips' attribution, where they ship
 
 
-def test_readme_held_apart_windows_are_the_committed_run():
-    report, text = committed("eval_windows.json")
-    a_lib, b_lib = report["held_apart"]
-    assert (
-        f"{a_lib['accuracy']:.3f} ({a_lib['accuracy_vote_only']:.3f}) of {a_lib['windows']} "
-        f"windows of session B, {b_lib['accuracy']:.3f} ({b_lib['accuracy_vote_only']:.3f}) of "
-        f"{b_lib['windows']} windows of session A"
-    ) in text
-    assert f"error {a_lib['calibration']['ece']:.3f} and {b_lib['calibration']['ece']:.3f}" in text
-    assert a_lib["unknown"] == b_lib["unknown"] == 0.0  # "none `unknown`"
+#: figures that choose which row is quoted, not quoted themselves: kept as they are
+SELECTORS = {"reject_factor", "performers"}
 
 
-def test_readme_flight_figures_are_the_committed_run():
-    report, text = committed("gait_flight.json")
-    rows = {r["clips"]: r for r in report["rows"]}
-    runs = [
-        rows[f"dataset-2 {s} run"]["flight"][1]
-        for s in ("active", "exhausted", "masculine", "normal")
-    ]
-    assert (
-        f"frames in flight {rows['dataset-2 elderly run']['flight'][2]:.3f} at the 90th percentile "
-        f"of their clips, the other dataset-2 groups' runs {min(runs):.3f}–{max(runs):.3f} at the "
-        f"median, walks {rows['dataset-2 normal walk']['flight'][1]:.3f}–"
-        f"{rows['dataset-2 active walk']['flight'][1]:.3f}"
-    ) in text
-    assert f"no ground, {rows['CMU walk']['flight'][1]:.3f})" in text
+def _shifted(doc):
+    """Every figure of a JSON document moved (booleans and row selectors kept)."""
+    if isinstance(doc, dict):
+        return {k: v if k in SELECTORS else _shifted(v) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_shifted(v) for v in doc]
+    if isinstance(doc, bool) or not isinstance(doc, int | float):
+        return doc
+    return doc + 7 if isinstance(doc, int) else doc * 1.37 + 0.111
 
 
-def test_readme_calibration_figures_are_the_committed_run():
-    report, text = committed("eval_generalization.json")
-    ece = report["ece_as_captured"]
-    a, b, one = (ece[f"{g} / as captured"] for g in ("dataset-2 active, elderly, exhausted",
-                 "dataset-2 masculine, normal", "dataset-1 performers"))  # fmt: skip
-    assert f"as captured ({a:.3f} and {b:.3f}, the ECE column" in text
-    assert f"missed by dataset-1's performers ({one:.3f}:" in text
-    worst = max(c["calibration"]["ece"] for c in report["cells"].values() if "calibration" in c)
-    assert f"(up to {worst:.3f} at tempo ×1.4)" in text
-
-
-def test_readme_open_set_figures_are_the_committed_run():
-    report, text = committed("eval_generalization.json")
-    learned = next(c for c in report["open_set"]["curve"] if c["reject_factor"] == 1.0)
-    without = report["open_set"]["without_hand_rise"]
-    assert (
-        f"waving or raised: {learned['goodbyes_right']:.3f} ({without['goodbyes_right']:.3f} "
-        "without the hands' rise"
-    ) in text
-    assert f"the distractors said `unknown` {without['distractors_unknown']:.3f} without it" in text
+def test_figures_in_the_docs_are_rendered_from_their_json():
+    """``{{NAME:figure}}`` in a page is ``benchmarks/NAME.py``'s figure of the committed JSON
+    when the site is built: every one resolves, and each moves with its JSON."""
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        import hooks
+    finally:
+        sys.path.remove(str(ROOT / "docs"))
+    markers = sorted(set(hooks.FIGURE.findall("\n".join(PAGES.values()))))
+    assert len(markers) >= 50
+    for name, text in PAGES.items():
+        rendered = hooks.render(text)
+        assert "{{" not in rendered, name
+        assert rendered == hooks.render(text)  # a rebuild changes nothing
+    for name, key in markers:
+        quoted = hooks.figure(name, key)
+        moved = hooks.figure(name, key, load=lambda n: _shifted(hooks.committed(n)))
+        assert moved != quoted, (name, key)

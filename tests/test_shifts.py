@@ -168,3 +168,27 @@ def test_a_live_window_rises_as_its_frames_do_offline():
             clip.body.scale,
         )
         assert w.hand_rises() == pytest.approx(offline, rel=0.02)
+
+
+def test_augmented_copies_keep_the_motion_and_say_when_they_are_mirrored(raise_clip):
+    """The scale data's copies: each draws its own tempo, bone lengths, amplitude and jitter
+    within :data:`shifts.AUGMENT`, the same for the same seed; a mirrored copy raises the
+    other hand, and the rules read each copy's raise as the raise its label says."""
+    from engine.features import BodyParams, space_codes
+    from engine.shifts import AUGMENT, augmented, mirrored_label
+
+    fps, scale = raise_clip.body.fps, raise_clip.body.scale
+    seen = set()
+    for seed in range(12):
+        model, new_fps, leg, mirror = augmented(raise_clip, np.random.default_rng(seed))
+        again = augmented(raise_clip, np.random.default_rng(seed))
+        np.testing.assert_array_equal(model, again[0])
+        lo, hi = AUGMENT["tempo"]
+        assert lo * fps <= new_fps <= hi * fps and model.shape == raise_clip.model_positions.shape
+        assert AUGMENT["legs"][0] * scale <= leg <= AUGMENT["legs"][1] * scale
+        codes = space_codes(model, BodyParams(raise_clip.body.up, leg, new_fps))
+        label = mirrored_label("raise-left-hand") if mirror else "raise-left-hand"
+        rule = query_rule(codes, new_fps, raise_clip.scheme.noise_frames(new_fps))
+        assert rule == label, (seed, mirror)
+        seen.add(mirror)
+    assert seen == {True, False}

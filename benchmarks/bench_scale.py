@@ -1,0 +1,267 @@
+"""Nearest clips from large libraries: the indexed search against the cascade, exact and all.
+
+Run from the project root::
+
+    python benchmarks/bench_scale.py                              # 10k, 100k and 1M segments
+    python benchmarks/bench_scale.py --sizes 10000,100000         # quicker
+
+Library: 2-s segments every 0.5 s of every dataset-2 take of session A (active, elderly,
+exhausted): 7,914 real segments of 1,251 takes. Larger libraries add **augmented** copies
+of those takes (:func:`engine.shifts.augmented`: another tempo, arm and leg lengths, arm
+amplitude, jitter, half of them mirrored with their labels' sides swapped), cut alike,
+until the size is reached: the copies are label-preserving but not new performers, and
+the figures of quality are on real queries. The tree and weights are learned from the
+real segments alone and used by every size (the cascade needs them).
+
+Queries: the 2-s windows, one a second, of ``--queries`` takes of session B (masculine,
+normal): performers no library holds, each window with its rule label and hands' rise as
+the service queries it. Per size: ms per query of ``indexed`` (every query), ``exact``
+(every query), ``cascade`` and ``all`` (the first ``--slow-queries`` at 1M and above, the
+sizes' linear cost); the indexed search's top-5 recall against ``exact``'s top 5, its top
+clip's label against exact's, its published label against exact's; the cascade's
+agreement alike; the index's build time (2 threads), its files' size; and in a fresh
+process, the time to load the library and its index (``open_library``, what ``serve``
+does before it listens) and the resident memory after. Writes
+``benchmarks/results/bench_scale.json`` and ``bench_scale.png`` (ms per query against
+library size, log-log).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import write_results  # noqa: E402
+from eval_retrieval import DATA, rows_of  # noqa: E402
+from eval_windows import windows  # noqa: E402
+
+from engine.clip import load_clip  # noqa: E402
+from engine.dtw import DtwSettings  # noqa: E402
+from engine.features import BodyParams, PartitionScheme, space_codes  # noqa: E402
+from engine.index import IndexSettings, attach, build_index, index_files  # noqa: E402
+from engine.library import Library, clip_entries, pack, save_library  # noqa: E402
+from engine.progress import progress  # noqa: E402
+from engine.retrieval import query  # noqa: E402
+from engine.shifts import augmented, mirrored_label  # noqa: E402
+from engine.training import TrainSettings, train  # noqa: E402
+
+SEGMENT, HOP = 2.0, 0.5
+MODES = ("indexed", "cascade", "exact", "all")
+TOP = 5
+
+_TAKES: list = []  # the worker processes' takes (set by _init)
+
+
+def _init(rows: list[dict]) -> None:
+    _TAKES[:] = [(r, load_clip(DATA / r["path"])) for r in rows]
+
+
+def _copy(k: int) -> list:
+    """Library entries of copy ``k`` of every take (``k = 0``: the takes themselves)."""
+    out = []
+    rng = np.random.default_rng(k)
+    for r, clip in _TAKES:
+        label, ident, source = r["content"], Path(r["path"]).name.removesuffix(".bvh.gz"), r["path"]
+        if k == 0:
+            codes, fps = clip.codes, clip.body.fps
+        else:
+            model, fps, scale, mirror = augmented(clip, rng)
+            codes = space_codes(model, BodyParams(clip.body.up, scale, fps), clip.scheme)
+            label = mirrored_label(label) if mirror else label
+            ident, source = f"{ident}~{k}", f"{source} (augmented {k})"
+        out.extend(clip_entries(codes, fps, ident, source, label, SEGMENT, HOP, clip.scheme))
+    return out
+
+
+def entries(size: int, made: list, pool) -> list:
+    """The first ``size`` entries: the real ones (``made[0]``), then augmented copies,
+    made in ``pool`` as needed and kept in ``made`` for the next size."""
+    need = -(-size // len(made[0]))
+    todo = list(range(len(made), need))
+    for batch in progress(pool.imap(_copy, todo), total=len(todo), label="copies "):
+        made.append(batch)
+    return [e for batch in made for e in batch][:size]
+
+
+def library_of(entries_: list, trained: Library | None = None) -> Library:
+    """A library of ``entries_``, with the tree and weights of ``trained`` where given."""
+    infos = tuple(info for info, _ in entries_)
+    elements, offsets = pack([seqs for _, seqs in entries_])
+    lib = Library(infos, PartitionScheme(), DtwSettings(), elements, offsets)
+    return lib if trained is None else lib.with_model(trained.model)
+
+
+def ready(path: Path) -> dict:
+    """Load time and resident memory of ``open_library`` in a fresh process (this program
+    with ``--ready``), from the interpreter's start."""
+    started = time.perf_counter()
+    cmd = [sys.executable, __file__, "--ready", str(path)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    rss, indexed = out.stdout.split()
+    assert indexed == "True", out.stderr
+    return {"seconds": time.perf_counter() - started, "rss_bytes": int(rss)}
+
+
+def _ready(path: str) -> None:
+    from engine.index import open_library
+
+    lib = open_library(path)
+    status = Path("/proc/self/status").read_text().splitlines()
+    rss = next(line for line in status if line.startswith("VmRSS")).split()[1]
+    print(int(rss) * 1024, "index" in lib.cache)
+
+
+def measure(lib: Library, queries: list, slow: int) -> dict:
+    """Per mode: ms per query, and the indexed search's and cascade's agreement with exact."""
+    ms: dict[str, list[float]] = {m: [] for m in MODES}
+    recall, top1, labels = [], {"indexed": 0, "cascade": 0}, {"indexed": 0, "cascade": 0}
+    counted = {"indexed": 0, "cascade": 0}
+    ranked = []
+    for q, (seqs, rule, rises) in enumerate(progress(queries, label="queries")):
+        res = {}
+        for m in MODES:
+            if m in ("cascade", "all") and q >= slow:
+                continue
+            res[m] = query(lib, seqs, top=TOP, mode=m, rule=rule, hand_rises=rises)
+            ms[m].append(1000 * res[m].stats.seconds)
+        exact = res["exact"]
+        want = [x.clip for x in exact.matches]
+        got = [x.clip for x in res["indexed"].matches]
+        recall.append(len(set(want) & set(got)) / len(want) if want else 1.0)
+        ranked.append(res["indexed"].stats.search["ranked"])
+        for m in ("indexed", "cascade"):
+            if m in res:
+                counted[m] += 1
+                first = res[m].matches[0].label if res[m].matches else None
+                top1[m] += first == (exact.matches[0].label if exact.matches else None)
+                labels[m] += res[m].label == exact.label
+    return {
+        "queries": {m: len(v) for m, v in ms.items()},
+        "ms": {
+            m: {"p50": float(np.median(v)), "p99": float(np.percentile(v, 99))}
+            for m, v in ms.items()
+        },
+        "indexed_recall_top5": float(np.mean(recall)),
+        "top1_label_agreement": {m: top1[m] / counted[m] for m in top1},
+        "label_agreement": {m: labels[m] / counted[m] for m in labels},
+        "candidates_ranked": int(np.median(ranked)),
+    }
+
+
+def markdown_table(doc: dict) -> str:
+    """The docs' table of a run (the docs hook renders it from the committed JSON)."""
+    lines = [
+        "| segments (real) | indexed ms p50 / p99 | cascade | exact | all | top-5 recall | "
+        "top-1 label = exact's (indexed, cascade) | index build s | index MB | "
+        "ready s | RSS MB |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in doc["rows"]:
+        ms = r["ms"]
+        cells = [f"{r['segments']:,} ({r['real_segments']:,})"]
+        cells += [f"{ms[m]['p50']:.2f} / {ms[m]['p99']:.1f}" for m in MODES]
+        agree = r["top1_label_agreement"]
+        cells += [
+            f"{r['indexed_recall_top5']:.3f}",
+            f"{agree['indexed']:.3f}, {agree['cascade']:.3f}",
+            f"{r['index_build_seconds']:.1f}",
+            f"{r['index_bytes'] / 1e6:.0f}",
+            f"{r['ready']['seconds']:.1f}",
+            f"{r['ready']['rss_bytes'] / 1e6:.0f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for m in MODES:
+        sizes = [r["segments"] for r in rows]
+        ax.plot(sizes, [r["ms"][m]["p50"] for r in rows], marker="o", label=m)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("library segments (real, then augmented)")
+    ax.set_ylabel("ms per window query (median)")
+    ax.set_title("Nearest clips against library size")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(f"written to {out}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", default="10000,100000,1000000", help="library segments")
+    ap.add_argument("--queries", type=int, default=60, help="session B takes cut into windows")
+    ap.add_argument("--slow-queries", type=int, default=30,
+                    help="queries of cascade and all at 1M segments and above")  # fmt: skip
+    ap.add_argument("--candidates", type=int, default=IndexSettings().candidates,
+                    help="clips a query ranks from the index")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_scale.json"))
+    ap.add_argument("--ready", metavar="LIB", help=argparse.SUPPRESS)  # the fresh process's part
+    args = ap.parse_args()
+    if args.ready:
+        return _ready(args.ready)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows_a = rows_of("A")
+    rng = np.random.default_rng(args.seed)
+    picked = [rows_of("B")[i] for i in sorted(rng.choice(len(rows_of("B")), args.queries, False))]
+    queries = [w for r in picked for w in windows(load_clip(DATA / r["path"]))]
+    made: list = []
+    results = []
+    with multiprocessing.get_context("fork").Pool(2, _init, (rows_a,)) as pool:
+        made.append(pool.apply(_copy, (0,)))
+        real = made[0]
+        trained = train(library_of(real), TrainSettings(uniform_mix=0.5))
+        for size in sizes:
+            started = time.perf_counter()
+            lib = library_of(entries(size, made, pool), trained)
+            made_s = time.perf_counter() - started
+            print(f"{len(lib):,} segments ({len(real):,} real) in {made_s:.0f} s", flush=True)
+            started = time.perf_counter()
+            settings = IndexSettings(candidates=args.candidates)
+            index = build_index(lib, settings, wrap=lambda xs: progress(xs, label="index  "))
+            build_s = time.perf_counter() - started
+            attach(lib, index)
+            slow = args.slow_queries if size >= 1_000_000 else len(queries)
+            row = {"segments": len(lib), "real_segments": len(real), "make_seconds": made_s,
+                   "index_build_seconds": build_s} | measure(lib, queries, slow)  # fmt: skip
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "scale.lib"
+                started = time.perf_counter()
+                save_library(lib, path)
+                row["library_save_seconds"] = time.perf_counter() - started
+                index.save(path)
+                row["library_bytes"] = path.stat().st_size
+                row["index_bytes"] = sum(f.stat().st_size for f in index_files(path))
+                row["ready"] = ready(path)
+            results.append(row)
+            print(row, flush=True)
+            del lib, index
+    out = Path(args.out)
+    write_results(out, {"queries": len(queries), "query_takes": args.queries, "top": TOP,
+                        "candidates": args.candidates,
+                        "segment": SEGMENT, "hop": HOP, "rows": results})  # fmt: skip
+    plot(results, out.with_suffix(".png"))
+
+
+if __name__ == "__main__":
+    main()
