@@ -50,27 +50,8 @@ def timed(fn, items) -> tuple[float, int]:
     return time.perf_counter() - start, frames
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--clips", type=int, default=40, help="clips for the bvhio comparison")
-    parser.add_argument(
-        "--feature-clips", type=int, default=300, help="clips for the feature timings"
-    )
-    parser.add_argument("--no-full", action="store_true", help="skip the whole-folder parse")
-    parser.add_argument(
-        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_load.json"
-    )
-    args = parser.parse_args(argv)
-
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    folder = DATA / "dataset-2"
-    all_clips = sorted(folder.glob("*.bvh.gz"))
-    step = max(1, len(all_clips) // args.clips)
-    chosen = all_clips[::step][: args.clips]
-    load_bvh(chosen[0])  # compile the kernels outside the timings
-    results: dict = {"machine": platform.platform(), "python": platform.python_version()}
-
+def same_clips(chosen: list[Path]) -> dict:
+    """bvhio and mocaprec on the same clips: plain, gzipped, without the hierarchy cache."""
     with tempfile.TemporaryDirectory() as tmp:
         plain = []
         for p in chosen:
@@ -89,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         t_cold, _ = timed(cold, plain)
     t_gz, f_gz = timed(lambda p: load_bvh(p).n_frames, chosen)
     assert f_ref == f_ours == f_gz
-    part1 = {
+    return {
         "clips": len(chosen),
         "frames": f_ref,
         "bvhio_frames_per_s": f_ref / t_ref,
@@ -98,21 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         "mocaprec_no_hierarchy_cache_frames_per_s": f_ours / t_cold,
         "ratio": (f_ours / t_ours) / (f_ref / t_ref),
     }
-    results["same_clips"] = part1
 
-    if not args.no_full:
-        t_all, f_all = timed(lambda p: load_bvh(p).n_frames, progress(all_clips, label="dataset-2"))
-        results["dataset2_folder"] = {
-            "clips": len(all_clips),
-            "frames": f_all,
-            "seconds": t_all,
-            "frames_per_s": f_all / t_all,
-        }
 
-    feats = [
-        load_clip(p)
-        for p in all_clips[:: max(1, len(all_clips) // args.feature_clips)][: args.feature_clips]
-    ]
+def feature_rates(feats: list) -> dict:
+    """Codes and keyspaces from positions, batch and pushed a frame at a time."""
     total = sum(c.motion.n_frames for c in feats)
     # the kernels loaded from numba's cache (or compiled) before the clocks start
     warm = feats[0]
@@ -131,15 +101,18 @@ def main(argv: list[str] | None = None) -> int:
             online.push(frame)
         online_frames += c.motion.n_frames
     t_online = time.perf_counter() - start
-    results["features"] = {
+    return {
         "clips": len(feats),
         "frames": total,
         "batch_frames_per_s": total / t_batch,
         "online_frames": online_frames,
         "online_us_per_frame": 1e6 * t_online / online_frames,
     }
-    # the service's keyspace changes (serve --keyspaces): the compiled step against the
-    # plain-Python run bookkeeping it replaces, on the same codes
+
+
+def keyspace_change_rates(feats: list) -> dict:
+    """The service's keyspace changes (serve --keyspaces): the compiled step against the
+    plain-Python run bookkeeping it replaces, on the same codes."""
     rows = [
         (np.ascontiguousarray(c.codes), c.scheme.noise_frames(c.body.fps), c.body.fps)
         for c in feats[:40]
@@ -159,13 +132,16 @@ def main(argv: list[str] | None = None) -> int:
             changes.push(row)
     t_compiled = time.perf_counter() - start
     n_rows = sum(len(codes) for codes, _, _ in rows)
-    results["keyspace_changes"] = {
+    return {
         "frames": n_rows,
         "tracker_us_per_frame": 1e6 * t_tracker / n_rows,
         "compiled_us_per_frame": 1e6 * t_compiled / n_rows,
         "ratio": t_tracker / t_compiled,
     }
 
+
+def print_results(results: dict) -> None:
+    part1 = results["same_clips"]
     print()
     print(
         f"{'same ' + str(part1['clips']) + ' clips (' + str(part1['frames']) + ' frames)':<44} frames/s"
@@ -198,6 +174,42 @@ def main(argv: list[str] | None = None) -> int:
         f"keyspace changes per frame: compiled {k['compiled_us_per_frame']:.2f} µs, "
         f"Python run tracker {k['tracker_us_per_frame']:.2f} µs ({k['ratio']:.1f}x)"
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--clips", type=int, default=40, help="clips for the bvhio comparison")
+    parser.add_argument(
+        "--feature-clips", type=int, default=300, help="clips for the feature timings"
+    )
+    parser.add_argument("--no-full", action="store_true", help="skip the whole-folder parse")
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_load.json"
+    )
+    args = parser.parse_args(argv)
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    folder = DATA / "dataset-2"
+    all_clips = sorted(folder.glob("*.bvh.gz"))
+    step = max(1, len(all_clips) // args.clips)
+    chosen = all_clips[::step][: args.clips]
+    load_bvh(chosen[0])  # compile the kernels outside the timings
+    results: dict = {"machine": platform.platform(), "python": platform.python_version()}
+    results["same_clips"] = same_clips(chosen)
+    if not args.no_full:
+        t_all, f_all = timed(lambda p: load_bvh(p).n_frames, progress(all_clips, label="dataset-2"))
+        results["dataset2_folder"] = {
+            "clips": len(all_clips),
+            "frames": f_all,
+            "seconds": t_all,
+            "frames_per_s": f_all / t_all,
+        }
+    every = max(1, len(all_clips) // args.feature_clips)
+    feats = [load_clip(p) for p in all_clips[::every][: args.feature_clips]]
+    results["features"] = feature_rates(feats)
+    results["keyspace_changes"] = keyspace_change_rates(feats)
+    print_results(results)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"written to {args.out}")

@@ -184,6 +184,34 @@ def markdown_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``bench_scale.json`` (``{{bench_scale:NAME}}``): the
+    largest library's against the targets, and the smallest's speed against the cascade."""
+    rows = load("bench_scale")["rows"]
+    big, small = rows[-1], rows[0]
+    return {
+        "big": f"{big['segments']:,}",
+        "big_p50": f"{big['ms']['indexed']['p50']:.2f}",
+        "big_p99": f"{big['ms']['indexed']['p99']:.1f}",
+        "big_recall": f"{big['indexed_recall_top5']:.3f}",
+        "big_top1": f"{big['top1_label_agreement']['indexed']:.3f}",
+        "big_label": f"{big['label_agreement']['indexed']:.3f}",
+        "big_cascade_p50": f"{big['ms']['cascade']['p50']:,.0f}",
+        "big_build": f"{big['index_build_seconds']:.0f}",
+        "big_make": f"{big['make_seconds']:.0f}",
+        "big_index_mb": f"{big['index_bytes'] / 1e6:.0f}",
+        "big_library_mb": f"{big['library_bytes'] / 1e6:.0f}",
+        "big_ready": f"{big['ready']['seconds']:.1f}",
+        "big_rss_gb": f"{big['ready']['rss_bytes'] / 1e9:.1f}",
+        "big_ranked": f"{big['candidates_ranked']}",
+        "small": f"{small['segments']:,}",
+        "small_speedup": f"{small['ms']['cascade']['p50'] / small['ms']['indexed']['p50']:.1f}",
+        "small_top1": f"{small['top1_label_agreement']['indexed']:.3f}",
+        "small_top1_cascade": f"{small['top1_label_agreement']['cascade']:.3f}",
+        "small_recall": f"{small['indexed_recall_top5']:.3f}",
+    }
+
+
 def plot(rows: list[dict], out: Path) -> None:
     import matplotlib
 

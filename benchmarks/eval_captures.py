@@ -164,6 +164,38 @@ def as_keypoints(clip, rng: np.random.Generator | None):
     return parse_bvh(model_bvh(model, clip.body.fps), f"{clip.motion.source} as keypoints")
 
 
+def count_live(cell: dict, clip, as_sent: bool, want: str, content: str) -> None:
+    """A clip's frames pushed into a live session, its last label counted in ``cell``."""
+    session = Session("p", SessionSettings(as_sent=as_sent))
+    for i, frame in enumerate(clip.model_positions):
+        session.push(i / clip.body.fps, i, frame)
+    cell["label"] += session.label == want
+    by = cell.setdefault("right_by_content", {})
+    by[content] = by.get(content, 0) + (session.label == want)
+    if session.label != want:
+        cell["wrong"][session.label] = cell["wrong"].get(session.label, 0) + 1
+    cell["changed"] += bool(session.counts["sides_swapped"] or session.counts["in_place"])
+
+
+def print_table(table: dict, n: int, library_clips: int, each: dict) -> None:
+    print(
+        f"\n{n} other-performer walks, runs and dashes; library of {library_clips} dataset-2 clips"
+    )
+    print(f"{'variant':<20} {'read':<12} {'label right':>12} {'rules right':>12} {'adjusted':>9}")
+    for v in VARIANTS:
+        for read, c in table[v].items():
+            rules = f"{c['rules']:>8} / {n}" if not read.startswith("live") else f"{'':>13}"
+            print(f"{v:<20} {read:<12} {c['label']:>8} / {n} {rules} {c['changed']:>9}")
+    print(
+        "right by content, file by mocaprec (of "
+        + ", ".join(f"{k} {v}" for k, v in each.items())
+        + "):"
+    )
+    for v in VARIANTS:
+        by = table[v]["mocaprec"]["right_by_content"]
+        print(f"  {v:<20} " + ", ".join(f"{k} {by.get(k, 0)}" for k in each))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--top", type=int, default=5)
@@ -220,18 +252,7 @@ def main(argv: list[str] | None = None) -> int:
                 clip = clip_features(m, lib.scheme, as_captured=as_captured)
                 if as_captured:  # the frames as a sender would send them, into a live session
                     for live, as_sent in (("live", False), ("live as sent", True)):
-                        session = Session("p", SessionSettings(as_sent=as_sent))
-                        for i, frame in enumerate(clip.model_positions):
-                            session.push(i / clip.body.fps, i, frame)
-                        cell = table[name][live]
-                        cell["label"] += session.label == want
-                        by = cell.setdefault("right_by_content", {})
-                        by[r["content"]] = by.get(r["content"], 0) + (session.label == want)
-                        if session.label != want:
-                            cell["wrong"][session.label] = cell["wrong"].get(session.label, 0) + 1
-                        cell["changed"] += bool(
-                            session.counts["sides_swapped"] or session.counts["in_place"]
-                        )
+                        count_live(table[name][live], clip, as_sent, want, r["content"])
                 fps, eps = clip.body.fps, clip.keyspaces.min_frames
                 rule = query_rule(clip.codes, fps, eps)
                 res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
@@ -244,21 +265,8 @@ def main(argv: list[str] | None = None) -> int:
                 if res.label != want:
                     cell["wrong"][res.label] = cell["wrong"].get(res.label, 0) + 1
     n = len(queries)
-    print(f"\n{n} other-performer walks, runs and dashes; library of {len(lib)} dataset-2 clips")
-    print(f"{'variant':<20} {'read':<12} {'label right':>12} {'rules right':>12} {'adjusted':>9}")
-    for v in VARIANTS:
-        for read, c in table[v].items():
-            rules = f"{c['rules']:>8} / {n}" if not read.startswith("live") else f"{'':>13}"
-            print(f"{v:<20} {read:<12} {c['label']:>8} / {n} {rules} {c['changed']:>9}")
     each = dict(sorted(Counter(r["content"] for r in queries).items()))
-    print(
-        "right by content, file by mocaprec (of "
-        + ", ".join(f"{k} {v}" for k, v in each.items())
-        + "):"
-    )
-    for v in VARIANTS:
-        by = table[v]["mocaprec"]["right_by_content"]
-        print(f"  {v:<20} " + ", ".join(f"{k} {by.get(k, 0)}" for k in each))
+    print_table(table, n, len(lib), each)
     write_results(
         args.out,
         {"queries": n, "queries_by_content": each, "library_clips": len(lib), "variants": table},

@@ -128,6 +128,37 @@ def train_settings(args) -> TrainSettings:
     return TrainSettings(uniform_mix=args.uniform_mix, **extra)
 
 
+def baseline(
+    lib, queries: list[dict], train_rows: list[dict], clips_cache: dict, args, rng
+) -> dict:
+    """dtaidistance's kNN-DTW on a subset of the queries, the cascade on the same beside it."""
+    base_rows = stratified(queries, args.baseline_queries, rng)
+    lib_series = [body_frame_positions(load_clip(DATA / r["path"])) for r in train_rows]
+    labels = [r["content"] for r in train_rows]
+    b_truth, b_pred, c_pred, b_sec, c_sec = [], [], [], [], []
+    for r in progress(base_rows, label="dtaidistance"):
+        clip = clips_cache[r["path"]]
+        label, sec = baseline_query(lib_series, labels, body_frame_positions(clip), args.top)
+        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
+        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
+        b_truth.append(r["content"])
+        b_pred.append(label)
+        b_sec.append(sec)
+        c_pred.append(res.label)
+        c_sec.append(res.stats.seconds)
+    return {
+        "method": "dtaidistance dtw_ndim kNN (top 5, distance-weighted), root-relative body-frame positions",
+        "queries": len(base_rows),
+        "dtaidistance": precision_recall(b_truth, b_pred),
+        "cascade_same_queries": precision_recall(b_truth, c_pred),
+        "median_ms": {
+            "dtaidistance": 1000 * float(np.median(b_sec)),
+            "cascade": 1000 * float(np.median(c_sec)),
+        },
+        "speedup": float(np.median(b_sec) / np.median(c_sec)),
+    }
+
+
 def direction(train_group: str, query_group: str, args, rng) -> dict:
     train_rows = rows_of(train_group)
     lib = build_library(
@@ -190,32 +221,7 @@ def direction(train_group: str, query_group: str, args, rng) -> dict:
             queries, truth, predicted["cascade"], knn_only, rules_pred, strict=True
         )
     ]
-    # the baseline on a subset, with the cascade on the same subset beside it
-    base_rows = stratified(queries, args.baseline_queries, rng)
-    lib_series = [body_frame_positions(load_clip(DATA / r["path"])) for r in train_rows]
-    labels = [r["content"] for r in train_rows]
-    b_truth, b_pred, c_pred, b_sec, c_sec = [], [], [], [], []
-    for r in progress(base_rows, label="dtaidistance"):
-        clip = clips_cache[r["path"]]
-        label, sec = baseline_query(lib_series, labels, body_frame_positions(clip), args.top)
-        rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
-        res = query(lib, clip_sequences(clip), top=args.top, mode="cascade", rule=rule)
-        b_truth.append(r["content"])
-        b_pred.append(label)
-        b_sec.append(sec)
-        c_pred.append(res.label)
-        c_sec.append(res.stats.seconds)
-    out["baseline"] = {
-        "method": "dtaidistance dtw_ndim kNN (top 5, distance-weighted), root-relative body-frame positions",
-        "queries": len(base_rows),
-        "dtaidistance": precision_recall(b_truth, b_pred),
-        "cascade_same_queries": precision_recall(b_truth, c_pred),
-        "median_ms": {
-            "dtaidistance": 1000 * float(np.median(b_sec)),
-            "cascade": 1000 * float(np.median(c_sec)),
-        },
-        "speedup": float(np.median(b_sec) / np.median(c_sec)),
-    }
+    out["baseline"] = baseline(lib, queries, train_rows, clips_cache, args, rng)
     return out
 
 

@@ -77,28 +77,8 @@ def figures(load) -> dict[str, str]:
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--queries", type=int, default=60, help="session B clips cut into windows")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "eval_windows.json"))
-    args = ap.parse_args()
-    items = [(DATA / r["path"], r["content"]) for r in rows_of("A")[::3]]
-    rng = random.Random(args.seed)
-    picked = rng.sample(rows_of("B"), args.queries)
-    queries = [(load_clip(DATA / r["path"]), r["content"]) for r in picked]
-    args_file = ROOT / "engine" / "samples" / "demo-library.args"
-    demo = [
-        DATA / line.split("bandai-namco/", 1)[1]
-        for line in args_file.read_text().splitlines()
-        if line.endswith(".bvh.gz")
-    ]
-    labels = {DATA / r["path"]: r["content"] for r in rows_of("A")}
-    setups = [
-        ("whole clips", items, None),
-        ("2 s segments", items, 2.0),
-        ("demo's 60 clips, segments", [(p, labels[p]) for p in demo], 2.0),
-    ]
+def library_rows(setups: list, queries: list) -> list[dict]:
+    """Each library setup, learned weights alone and half spread evenly, on the windows."""
     rows = []
     for name, chosen, segment in setups:
         base = build_library(chosen, segment=segment, segment_hop=1.0 if segment else None)
@@ -128,6 +108,11 @@ def main() -> None:
                 f"{row['ms_per_query']} ms/query",
                 flush=True,
             )
+    return rows
+
+
+def held_apart(args: argparse.Namespace) -> list[dict]:
+    """Each session held apart from a library of the other's segments, both ways."""
     held = []
     for lib_group, query_group in (("A", "B"), ("B", "A")):
         chosen = [(DATA / r["path"], r["content"]) for r in rows_of(lib_group)[::3]]
@@ -163,6 +148,33 @@ def main() -> None:
             f"unknown {row['unknown']:.3f}, ECE {row['calibration']['ece']:.3f}",
             flush=True,
         )
+    return held
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--queries", type=int, default=60, help="session B clips cut into windows")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "eval_windows.json"))
+    args = ap.parse_args()
+    items = [(DATA / r["path"], r["content"]) for r in rows_of("A")[::3]]
+    rng = random.Random(args.seed)
+    picked = rng.sample(rows_of("B"), args.queries)
+    queries = [(load_clip(DATA / r["path"]), r["content"]) for r in picked]
+    args_file = ROOT / "engine" / "samples" / "demo-library.args"
+    demo = [
+        DATA / line.split("bandai-namco/", 1)[1]
+        for line in args_file.read_text().splitlines()
+        if line.endswith(".bvh.gz")
+    ]
+    labels = {DATA / r["path"]: r["content"] for r in rows_of("A")}
+    setups = [
+        ("whole clips", items, None),
+        ("2 s segments", items, 2.0),
+        ("demo's 60 clips, segments", [(p, labels[p]) for p in demo], 2.0),
+    ]
+    rows = library_rows(setups, queries)
+    held = held_apart(args)
     write_results(args.out, {"rows": rows, "held_apart": held})
 
 

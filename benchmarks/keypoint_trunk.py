@@ -94,6 +94,29 @@ def figures(load) -> dict[str, str]:
     return out
 
 
+def print_report(report: dict) -> None:
+    print(
+        f"trunk shares over {report['walks']} Bandai walks (median, range; what engine.keypoints uses):"
+    )
+    for name, v in report["shares"].items():
+        print(
+            f"  {name:<6} {v['median']:.3f}  {v['range'][0]:.3f}-{v['range'][1]:.3f}  used {v['used']}"
+        )
+    s = report["still_height"]
+    print(
+        f"root height std, leg lengths (STILL_HEIGHT {STILL_HEIGHT}): {s['in_place_clips']} gaits "
+        f"in place, lowest {s['in_place_lowest']} ({s['in_place_lowest_over_used']}x); "
+        f"{s['centred_keypoint_clips']} as jittered keypoints about the hips, highest "
+        f"{s['centred_highest']} ({s['centred_highest_over_used']}x)"
+    )
+    r = report["runs_about_their_root"]
+    print(
+        f"dataset-2 runs about their root, rule label run: {r['run_with_height_from_feet']} of "
+        f"{r['clips']} with the height from the feet, {r['run_with_travel_alone']} with the "
+        "travel alone"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seed", type=int, default=0)
@@ -159,24 +182,7 @@ def main() -> None:
             "run_with_travel_alone": runs[False],
         },
     }
-    print(f"trunk shares over {len(a)} Bandai walks (median, range; what engine.keypoints uses):")
-    for name, v in report["shares"].items():
-        print(
-            f"  {name:<6} {v['median']:.3f}  {v['range'][0]:.3f}-{v['range'][1]:.3f}  used {v['used']}"
-        )
-    s = report["still_height"]
-    print(
-        f"root height std, leg lengths (STILL_HEIGHT {STILL_HEIGHT}): {s['in_place_clips']} gaits "
-        f"in place, lowest {s['in_place_lowest']} ({s['in_place_lowest_over_used']}x); "
-        f"{s['centred_keypoint_clips']} as jittered keypoints about the hips, highest "
-        f"{s['centred_highest']} ({s['centred_highest_over_used']}x)"
-    )
-    r = report["runs_about_their_root"]
-    print(
-        f"dataset-2 runs about their root, rule label run: {r['run_with_height_from_feet']} of "
-        f"{r['clips']} with the height from the feet, {r['run_with_travel_alone']} with the "
-        "travel alone"
-    )
+    print_report(report)
     write_results(args.out, report)
 
 

@@ -143,8 +143,9 @@ class ClipIndex:
         k = min(k or self.settings.candidates, len(self))
         if k == 0:
             return np.zeros(0, dtype=np.int64)
-        if k > self.graph.ef:
-            self.graph.set_ef(k)
+        ef = max(k, self.settings.candidates)  # the rules' wider search does not stay wide
+        if self.graph.ef != ef:
+            self.graph.set_ef(ef)
         found, _ = self.graph.knn_query(self.project(vector[None]), k=k, num_threads=1)
         return self.labels[found[0].astype(np.int64)]
 
@@ -212,6 +213,7 @@ def attach(library: Library, index: ClipIndex) -> Library:
     if not index.serves(library):
         raise ValueError("the index was built from another library, or before this one changed")
     library.cache["index"] = index
+    library.label_codes()  # the rules' search by label: at a million clips a fair part of a second
     return library
 
 

@@ -177,6 +177,15 @@ class Library:
             self.cache["rule_labels"] = cached
         return cached
 
+    def label_codes(self) -> tuple[np.ndarray, dict[str, int]]:
+        """Each clip's label as a number, and the numbers by label (cached)."""
+        cached = self.cache.get("label_codes")
+        if cached is None:
+            names = {lab: i for i, lab in enumerate(sorted(set(self.labels)))}
+            codes = np.array([names[c.label] for c in self.clips], dtype=np.int64)
+            cached = self.cache["label_codes"] = (codes, names)
+        return cached
+
     def where(self, clip: int) -> dict:
         """Where clip ``clip`` comes from: its ``source`` file and the ``start`` (s) of its
         first frame there (0 for a whole clip; a segment's offset), for a tool to open it."""

@@ -613,14 +613,7 @@ def _indexed_of(library: Library, dist: _Distances, top: int, allowed: set[str])
     index: ClipIndex = library.cache["index"]
     k = RULE_CANDIDATES * index.settings.candidates
     clips = index.candidates(_query_vector(library, dist), k)
-    labels = library.cache.get("label_codes")
-    if labels is None:
-        names = {lab: i for i, lab in enumerate(sorted(set(library.labels)))}
-        labels = library.cache["label_codes"] = (
-            np.array([names[c.label] for c in library.clips], dtype=np.int64),
-            names,
-        )
-    codes, names = labels
+    codes, names = library.label_codes()
     wanted = np.array([names[a] for a in allowed if a in names], dtype=np.int64)
     clips = clips[(clips >= 0) & np.isin(codes[np.maximum(clips, 0)], wanted)]
     stats: dict = {}

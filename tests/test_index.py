@@ -74,7 +74,11 @@ def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_l
         # every clip a candidate; those the lower bounds did not pass over ranked
         assert doc["index_candidates"] == len(lib) and 0 < doc["ranked"] <= len(lib)
     # a clip's own sequences find it first, among few candidates
-    attach(lib, build_index(lib, IndexSettings(candidates=5)))
+    index = build_index(lib, IndexSettings(candidates=5))
+    attach(lib, index)
+    index.candidates(library_vectors(lib, np.array([0]))[0], 40)  # the rules' wider search
+    index.candidates(library_vectors(lib, np.array([0]))[0])
+    assert index.graph.ef == 5  # did not stay wide
     for c in (2, 20, 40):
         seqs = [lib.sequence(j, c) for j in range(16)]
         assert query(lib, seqs, mode="indexed").matches[0].clip == c

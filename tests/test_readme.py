@@ -199,6 +199,7 @@ def committed(name: str) -> tuple[dict, str]:
         ("scale.md", "bench_scale"),
         ("results.md", "eval_retrieval"),
         ("speed.md", "bench_replay"),
+        ("scale.md", "index_choice"),
     ],
 )
 def test_result_tables_are_rendered_from_their_json(page, benchmark):
@@ -230,6 +231,8 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
         report["table2"]["N=200 A(40)"]["all"]["ms"] = 123.0
     elif benchmark == "bench_replay":
         report["rows"]["osc"]["frames_per_second"] = 1.0
+    elif benchmark == "index_choice":
+        report["rows"]["hnswlib HNSW M16"]["ms"] = 99.0
     else:
         report["rows"][0]["labels"] = 123456
     assert module.markdown_table(report) not in rendered
