@@ -1,11 +1,21 @@
-"""Writing a benchmark's JSON: its figures, the command that made them, and the machine."""
+"""Writing a benchmark's JSON (its figures, the command that made them, and the machine) and
+the markdown tables the docs render of it."""
 
 from __future__ import annotations
 
 import json
 import platform
 import sys
+from collections.abc import Iterable
 from pathlib import Path
+
+
+def markdown(header: Iterable[str], rows: Iterable[Iterable[object]]) -> str:
+    """A markdown table of ``header`` and ``rows`` (cells already formatted)."""
+    header = list(header)
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+    return "\n".join(lines)
 
 
 def write_results(out: str | Path, figures: dict) -> Path:

@@ -140,6 +140,35 @@ def keyspace_change_rates(feats: list) -> dict:
     }
 
 
+def markdown_table(doc: dict) -> str:
+    """The docs' table of a run (``<!-- table: bench_load -->``)."""
+    same, f, k = doc["same_clips"], doc["features"], doc["keyspace_changes"]
+    lines = [
+        "| what | figure |",
+        "| --- | --- |",
+        f"| BVH to world positions, same {same['clips']} clips: mocaprec / bvhio | "
+        f"{same['ratio']:.1f}x ({same['mocaprec_frames_per_s']:,.0f} vs "
+        f"{same['bvhio_frames_per_s']:,.0f} frames/s) |",
+        "| the same without the hierarchy cache | "
+        f"{same['mocaprec_no_hierarchy_cache_frames_per_s']:,.0f} frames/s |",
+    ]
+    if "dataset2_folder" in doc:
+        d = doc["dataset2_folder"]
+        lines.append(
+            f"| the whole dataset-2 folder ({d['clips']:,} clips, {d['frames']:,} frames) to "
+            f"world positions | {d['seconds']:.1f} s |"
+        )
+    lines += [
+        f"| space codes + keyspaces from positions, batch | {f['batch_frames_per_s']:,.0f} "
+        "frames/s |",
+        f"| online codes + keyspaces, per pushed frame | {f['online_us_per_frame']:.1f} µs |",
+        "| a live session's keyspace changes (`serve --keyspaces`), per frame: compiled / "
+        f"Python run tracker | {k['compiled_us_per_frame']:.2f} / "
+        f"{k['tracker_us_per_frame']:.2f} µs ({k['ratio']:.1f}x) |",
+    ]
+    return "\n".join(lines)
+
+
 def print_results(results: dict) -> None:
     part1 = results["same_clips"]
     print()
@@ -196,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = all_clips[::step][: args.clips]
     load_bvh(chosen[0])  # compile the kernels outside the timings
     results: dict = {"machine": platform.platform(), "python": platform.python_version()}
+    results["command"] = "python benchmarks/bench_load.py " + " ".join(sys.argv[1:])
     results["same_clips"] = same_clips(chosen)
     if not args.no_full:
         t_all, f_all = timed(lambda p: load_bvh(p).n_frames, progress(all_clips, label="dataset-2"))

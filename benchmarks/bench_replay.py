@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _live import Mosquitto  # noqa: E402
+from _results import markdown  # noqa: E402
 
 from engine.samples import sample_path  # noqa: E402
 from replay.player import ReplaySettings, Track, load_clips, replay  # noqa: E402
@@ -125,17 +126,14 @@ NAMES = {
 def markdown_table(doc: dict) -> str:
     """The docs' table of a run (the docs hook renders it from the committed JSON)."""
     offered = doc["stream_benchmark_max_offered"]
-    lines = [
-        f"| sender | frames/s | × the stream benchmark's {offered:,.0f} | runs, low–high |",
-        "| --- | --- | --- | --- |",
-    ]
-    for key, row in doc["rows"].items():
-        rate, runs = row["frames_per_second"], row["trials_frames_per_second"]
-        lines.append(
-            f"| {NAMES[key]} | {rate:,.0f} | {rate / offered:.1f} | "
-            f"{min(runs):,.0f}–{max(runs):,.0f} |"
-        )
-    return "\n".join(lines)
+    rows = [
+        (NAMES[key], f"{row['frames_per_second']:,.0f}",
+         f"{row['frames_per_second'] / offered:.1f}",
+         f"{min(row['trials_frames_per_second']):,.0f}–{max(row['trials_frames_per_second']):,.0f}")
+        for key, row in doc["rows"].items()
+    ]  # fmt: skip
+    header = ("sender", "frames/s", f"× the stream benchmark's {offered:,.0f}", "runs, low–high")
+    return markdown(header, rows)
 
 
 def main() -> None:

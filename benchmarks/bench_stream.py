@@ -300,7 +300,7 @@ HEADER = (
 
 def format_row(r: dict) -> str:
     m, b = r["mocaprec"], r["bare"]
-    dropped = m["dropped_queue"] + m["dropped_kernel"] + max(m["lost"] - m["dropped_kernel"], 0)
+    dropped = _dropped(m)
     return (
         f"{r['transport']:<9} {r['performers']:>10} {r['performers'] * r['fps']:>10.0f} "
         f"{m['frames_per_second']:>12.1f} {dropped:>8}  "
@@ -311,14 +311,80 @@ def format_row(r: dict) -> str:
     )
 
 
+def _dropped(m: dict) -> int:
+    return m["dropped_queue"] + m["dropped_kernel"] + max(m["lost"] - m["dropped_kernel"], 0)
+
+
+def markdown_table(doc: dict) -> str:
+    """The docs' table of a run (``<!-- table: bench_stream -->``), a row per transport and
+    performer count."""
+    lines = [
+        "| transport | performers × 120 fps | frames/s processed | dropped | frame → label p50 / "
+        "p99 ms (p99 after each performer's first second) | window → match p50 / p99 ms | "
+        "work / whole / bare µs per frame | work / bare (each trial) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in doc["rows"]:
+        m, label = r["mocaprec"], r["mocaprec"]["label_ms"]
+        trials = ", ".join(f"{x:.0%}" for x in r["work_over_bare_trials"])
+        lines.append(
+            f"| {r['transport'].upper()} | {r['performers']} | {m['frames_per_second']:,.0f} | "
+            f"{_dropped(m)} | {label['p50']:.2f} / {label['p99']:.2f} "
+            f"({m['label_ms_steady']['p99']:.2f}) | {m['match_ms']['p50']:.1f} / "
+            f"{m['match_ms']['p99']:.1f} | {m['work_us_per_frame']:.1f} / "
+            f"{m['cpu_us_per_frame']:.0f} / {r['bare']['cpu_us_per_frame']:.0f} | "
+            f"{r['work_over_bare']:.1%} ({trials}) |"
+        )
+    return "\n".join(lines)
+
+
+def _share_verdict(share: float, goal: float = 0.25) -> str:
+    if share < goal:
+        return f"goal {goal:.0%}: met"
+    return f"goal {goal:.0%}: missed by {(share - goal) * 100:.1f} points"
+
+
+def frame_figures(report: dict) -> dict[str, str]:
+    """The figures the docs quote of the frame form's run (``bench_stream.json``)."""
+    rows = {r["transport"]: r for r in report["rows"] if r["performers"] == 32}
+    osc = rows["osc"]
+    spans = [max(r["work_over_bare_trials"]) - min(r["work_over_bare_trials"])
+             for r in report["rows"]]  # fmt: skip
+    fed = report["work_us_without_sockets"]
+    out = {
+        "drops": f"{sum(_dropped(r['mocaprec']) for r in rows.values())}",
+        "trials_span": f"{max(spans) * 100:.0f}",
+        "osc_trials": ", ".join(f"{x * 100:.0f}" for x in osc["work_over_bare_trials"]),
+        "decode_us": f"{report['decode_us']['mocaprec']:.2f}",
+        "decode_python_osc_us": f"{report['decode_us']['python-osc']:.2f}",
+        "decode_bundle_us": f"{report['decode_us']['mocaprec, bundle-timed']:.2f}",
+        "fed_us": f"{fed['rules only']:.2f}",
+        "fed_library_us": f"{fed['with the demo library']:.2f}",
+        "fed_single_us": f"{fed['rules only, one frame per call']:.2f}",
+        "fed_paced_us": f"{fed['rules only, paced at 120 ticks a second']:.2f}",
+        "skipped": f"{sum(r['mocaprec']['queries_skipped'] for r in report['rows'])}",
+    }
+    for name, r in rows.items():
+        m = r["mocaprec"]
+        out |= {
+            f"{name}_label_p99": f"{m['label_ms']['p99']:.1f}",
+            f"{name}_match_p50": f"{m['match_ms']['p50']:.1f}",
+            f"{name}_match_p99": f"{m['match_ms']['p99']:.1f}",
+            f"{name}_work_share": f"{r['work_over_bare']:.1%}".replace("%", " %"),
+            f"{name}_work_verdict": _share_verdict(r["work_over_bare"]),
+            f"{name}_work_us": f"{m['work_us_per_frame']:.1f}",
+        }
+    return out
+
+
 def figures(load) -> dict[str, str]:
-    """The figures the docs quote of the keypoints form's run (``bench_stream_keypoints.json``)
-    beside the frame form's decode time (``bench_stream.json``): ``{{bench_stream:NAME}}``."""
+    """The figures the docs quote of the frame form's run (``bench_stream.json``) and of the
+    keypoints form's (``bench_stream_keypoints.json``, ``kp_``): ``{{bench_stream:NAME}}``."""
     report, frame_form = load("bench_stream_keypoints"), load("bench_stream")
     rows = {r["transport"]: r for r in report["rows"] if r["performers"] == 32}
     osc, mqtt = rows["osc"], rows["mqtt"]
     m_osc, m_mqtt = osc["mocaprec"], mqtt["mocaprec"]
-    return {
+    return frame_figures(frame_form) | {
         "kp_decode_us": f"{report['decode_us']['mocaprec']:.1f}",
         "frame_decode_us": f"{frame_form['decode_us']['mocaprec']:.1f}",
         "kp_label_p99_osc": f"{m_osc['label_ms']['p99']:.2f}",

@@ -52,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _results import write_results  # noqa: E402
+from _results import markdown, write_results  # noqa: E402
 from eval_retrieval import DATA, OTHER_PERFORMERS, train_settings  # noqa: E402
 
 from engine.bvh import load_bvh, parse_bvh  # noqa: E402
@@ -175,6 +175,75 @@ def count_live(cell: dict, clip, as_sent: bool, want: str, content: str) -> None
     if session.label != want:
         cell["wrong"][session.label] = cell["wrong"].get(session.label, 0) + 1
     cell["changed"] += bool(session.counts["sides_swapped"] or session.counts["in_place"])
+
+
+#: how the docs' table names each variant
+SHOWN = {
+    "as shipped": "as shipped",
+    "mirrored": "mirrored",
+    "in place": "in place",
+    "mirrored, in place": "mirrored and in place",
+    "Z up": "turned Z up",
+    "120 fps": "at 120 fps",
+    "jittered": "4 cm of jitter",
+    "in place, jittered": "in place, 4 cm of jitter",
+    "keypoints": "as a pose estimator's keypoints",
+    "keypoints, jittered": "the same, 2 cm across and 6 cm in depth of jitter",
+}
+TURNING = ("walk-left", "walk-right")
+PROPER = ("walk", "run", "dash")
+
+
+def markdown_table(doc: dict) -> str:
+    """The docs' table of a run (``<!-- table: eval_captures -->``): labels right per
+    variant and way of reading it."""
+    header = (
+        "the clips",
+        "file, by mocaprec: label (rules alone)",
+        "file as it is: label (rules alone)",
+        "live, by mocaprec",
+        "live as sent",
+    )
+    rows = [
+        (SHOWN.get(name, name), f"{v['mocaprec']['label']} ({v['mocaprec']['rules']})",
+         f"{v['as captured']['label']} ({v['as captured']['rules']})", v["live"]["label"],
+         v["live as sent"]["label"])
+        for name, v in doc["variants"].items()
+    ]  # fmt: skip
+    return f"Labels right of {doc['queries']}:\n\n" + markdown(header, rows)
+
+
+def _right(doc: dict, variant: str, contents: tuple[str, ...], read: str = "mocaprec") -> int:
+    by = doc["variants"][variant][read]["right_by_content"]
+    return sum(by.get(c, 0) for c in contents)
+
+
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``eval_captures.json`` (``{{eval_captures:NAME}}``)."""
+    doc = load("eval_captures")
+    v, each = doc["variants"], doc["queries_by_content"]
+    jittered = v["in place, jittered"]
+    return {
+        "queries": f"{doc['queries']}",
+        "fps_gain": f"{v['120 fps']['mocaprec']['label'] - v['as shipped']['mocaprec']['label']}",
+        "in_place_jitter_found": f"{jittered['mocaprec']['changed']}",
+        "in_place_jitter_found_live": f"{jittered['live']['changed']}",
+        "in_place_jitter_right": f"{jittered['mocaprec']['label']}",
+        "in_place_jitter_not_by_rules": (
+            f"{jittered['mocaprec']['label'] - jittered['mocaprec']['rules']}"
+        ),
+        "turning": f"{sum(each[c] for c in TURNING)}",
+        "turning_shipped": f"{_right(doc, 'as shipped', TURNING)}",
+        "turning_jittered": f"{_right(doc, 'jittered', TURNING)}",
+        "turning_in_place_jittered": f"{_right(doc, 'in place, jittered', TURNING)}",
+        "proper": f"{sum(each[c] for c in PROPER)}",
+        "proper_shipped": f"{_right(doc, 'as shipped', PROPER)}",
+        "proper_jittered": f"{_right(doc, 'jittered', PROPER)}",
+        "proper_in_place_jittered": f"{_right(doc, 'in place, jittered', PROPER)}",
+        "runs": f"{each['run'] + each['dash']}",
+        "runs_keypoints": f"{_right(doc, 'keypoints', ('run', 'dash'))}",
+        "runs_in_place": f"{_right(doc, 'in place', ('run', 'dash'))}",
+    }
 
 
 def print_table(table: dict, n: int, library_clips: int, each: dict) -> None:

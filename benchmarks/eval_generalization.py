@@ -257,9 +257,21 @@ def figures(load) -> dict[str, str]:
     report = load("eval_generalization")
     ece = report["ece_as_captured"]
     worst = max(c["calibration"]["ece"] for c in report["cells"].values() if "calibration" in c)
-    learned = next(c for c in report["open_set"]["curve"] if c["reject_factor"] == 1.0)
-    without = report["open_set"]["without_hand_rise"]
+    open_set = report["open_set"]
+    learned = next(c for c in open_set["curve"] if c["reject_factor"] == 1.0)
+    half = next(c for c in open_set["curve"] if c["reject_factor"] == 0.5)
+    without = open_set["without_hand_rise"]
+    cmu = report["cells"]["CMU takes"]
     return {
+        "distractors": f"{open_set['distractors']}",
+        "distractors_unknown": f"{learned['distractors_unknown']:.3f}",
+        "distractors_unknown_half": f"{half['distractors_unknown']:.3f}",
+        "known_accuracy": f"{learned['known_accuracy']:.3f}",
+        "known_accuracy_half": f"{half['known_accuracy']:.3f}",
+        "cmu_walks": f"{cmu['walks']}",
+        "cmu_walks_right": f"{cmu['walks_right']}",
+        "cmu_playground": f"{cmu['playground']}",
+        "cmu_playground_unknown": f"{cmu['playground_unknown']}",
         "ece_a": f"{ece['dataset-2 active, elderly, exhausted / as captured']:.3f}",
         "ece_b": f"{ece['dataset-2 masculine, normal / as captured']:.3f}",
         "ece_one": f"{ece['dataset-1 performers / as captured']:.3f}",

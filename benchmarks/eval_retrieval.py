@@ -425,6 +425,139 @@ def markdown_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+DIRECTIONS = ("A->B", "B->A")
+
+
+def _pr(cell: dict) -> str:
+    return f"{cell['precision']:.2f} / {cell['recall']:.2f}"
+
+
+def quality_table(doc: dict) -> str:
+    """The docs' table of labels across sessions (``<!-- table: eval_retrieval.quality -->``)."""
+    ds = [doc[key] for key in DIRECTIONS]
+
+    def row(name: str, cell) -> str:
+        return f"| {name} | " + " | ".join(cell(d) for d in ds) + " |"
+
+    def base(d: dict, key: str) -> dict:
+        return d["baseline"][key]
+
+    lines = [
+        "| | " + " | ".join(k.replace("->", " → ") for k in DIRECTIONS) + " |",
+        "| --- | --- | --- |",
+        row("accuracy over the 10 contents, cascade / all", lambda d: (
+            f"{d['table3']['cascade']['_accuracy']:.3f} / {d['table3']['all']['_accuracy']:.3f}")),
+        row("walk precision / recall (cascade)", lambda d: _pr(d["table3"]["cascade"]["walk"])),
+        row("run precision / recall (cascade)", lambda d: _pr(d["table3"]["cascade"]["run"])),
+        row("the same without the rules: accuracy, walk P / R, run P / R", lambda d: (
+            f"{d['cascade_knn_only']['_accuracy']:.3f}, {_pr(d['cascade_knn_only']['walk'])}, "
+            f"{_pr(d['cascade_knn_only']['run'])}")),
+        row("accuracy when the rules may only choose among the top 5 (no second search)",
+            lambda d: f"{d['cascade_rules_within_top_k']['_accuracy']:.3f}"),
+        row("cascade top-1 label = all's", lambda d: f"{d['cascade_top1_label_agreement']:.1%}"),
+        row("exact top-5 = all's", lambda d: f"{d['exact_equals_all_topk']:.0%}"),
+        row(f"dtaidistance kNN-DTW on positions ({ds[0]['baseline']['queries']} queries): "
+            "accuracy, ms per query", lambda d: (
+            f"{base(d, 'dtaidistance')['_accuracy']:.3f}, "
+            f"{base(d, 'median_ms')['dtaidistance']:.0f} ms")),
+        row(f"cascade on the same {ds[0]['baseline']['queries']}: accuracy, ms per query",
+            lambda d: (
+            f"{base(d, 'cascade_same_queries')['_accuracy']:.3f}, "
+            f"{base(d, 'median_ms')['cascade']:.2f} ms ({d['baseline']['speedup']:.0f}x faster)")),
+        row(f"walk precision on those {ds[0]['baseline']['queries']}: dtaidistance / cascade",
+            lambda d: (f"{base(d, 'dtaidistance')['walk']['precision']:.2f} / "
+                       f"{base(d, 'cascade_same_queries')['walk']['precision']:.2f}")),
+        row("semantic rules alone: walk (straight) P / R, run P / R",
+            lambda d: f"{_pr(d['rules']['walk'])}, {_pr(d['rules']['run'])}"),
+    ]  # fmt: skip
+    return "\n".join(lines)
+
+
+def _right(cell: dict, lengths: list[float]) -> str:
+    """Right labels of one content, clean and at each jitter."""
+    return " / ".join(
+        [str(cell["label"])] + [str(cell["jittered"][str(j)]["label"]) for j in lengths]
+    )
+
+
+def other_performers_table(doc: dict) -> str:
+    """The docs' table of dataset-1's performers against dataset-2's library
+    (``<!-- table: eval_retrieval.other_performers -->``)."""
+    other = doc["other_performers"]
+    lengths = other["jitter_leg_lengths"]
+    jitters = " / ".join(f"{j:g}" for j in lengths)
+    lines = [
+        f"| content (as) | queries | by the vote alone | right: clean / jitter {jitters} | "
+        "its wrong labels under jitter | hips-only heading | single-frame heading |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for content, cell in other["contents"].items():
+        wrong: dict[str, int] = {}
+        for j in lengths:
+            for label, n in cell["jittered"][str(j)]["wrong"].items():
+                wrong[label] = wrong.get(label, 0) + n
+        said = ", ".join(f"{label} {n}" for label, n in sorted(wrong.items())) or "none"
+        lines.append(
+            f"| {content} ({cell['as']}) | {cell['queries']} | {cell['vote']} | "
+            f"{_right(cell, lengths)} | {said} | "
+            f"{_right(other['hips_headings'][content], lengths)} | "
+            f"{_right(other['single_frame_headings'][content], lengths)} |"
+        )
+    lines.append(f"\nLibrary: {other['library_clips']:,} clips.")
+    return "\n".join(lines)
+
+
+def _ratios(doc: dict, n: int) -> str:
+    return ", ".join(f"{r['all_over_cascade']:.1f}x" for k, r in doc["table2"].items()
+                     if k.startswith(f"N={n} "))  # fmt: skip
+
+
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``eval_retrieval.json`` (``{{eval_retrieval:NAME}}``):
+    where the cascade's time goes at N = 800, and the run with ``--same-recall 0.8``."""
+    doc = load("eval_retrieval")
+    rows = {k: r for k, r in doc["table2"].items() if k.startswith("N=800 ")}
+    by_length = {k.split("(")[1].rstrip(")"): r for k, r in rows.items()}
+    short, long = by_length[min(by_length, key=int)], by_length[max(by_length, key=int)]
+    small = next(r for k, r in doc["table2"].items() if k.startswith("N=200 ") and k.endswith(
+        f"({max(by_length, key=int)})"))  # fmt: skip
+    admitted = [r["cascade"]["admitted"] for r in rows.values()]
+    per_ranked = [r["cascade"]["ranking_dtws"] / r["cascade"]["ranked"] for r in rows.values()]
+    clips = 800  # the library of those rows (their keys' N)
+    strict = load("eval_retrieval_same_recall_0.8")
+    ratios = [r["all_over_cascade"] for r in rows.values()]
+    return {
+        "n800_ratios": f"{min(ratios):.1f}–{max(ratios):.1f}",
+        "upper_quartiles": ", ".join(
+            f"{r['all_over_cascade_quartiles'][1]:.1f}" for r in rows.values()
+        ),
+        "short_walk_ms": f"{short['cascade']['walk_ms']:.2f}",
+        "short_node_tests": f"{short['cascade']['node_tests']:,.0f}",
+        "short_all_ms": f"{short['all']['ms']:.2f}",
+        "short_all_over_walk": f"{short['all']['ms'] / short['cascade']['walk_ms']:.0f}",
+        "short_admitted": f"{short['cascade']['admitted']:.0f}",
+        "admitted_share": f"{min(admitted) / clips:.0%}–{max(admitted) / clips:.0%}",
+        "admitted_range": f"{min(admitted):.0f} to {max(admitted):.0f}",
+        "ranking_share_150": f"{1 - by_length['150']['cascade_walk_share']:.0%}",
+        "ranking_share_240": f"{1 - long['cascade_walk_share']:.0%}",
+        "dtws_per_ranked": f"{min(per_ranked):.1f} to {max(per_ranked):.1f}",
+        "exact_long_ms": f"{long['exact']['ms']:.2f}",
+        "cascade_long_ms": f"{long['cascade']['ms']:.2f}",
+        "exact_long_small_ms": f"{small['exact']['ms']:.2f}",
+        "cascade_long_small_ms": f"{small['cascade']['ms']:.2f}",
+        "strict_top1": " / ".join(
+            f"{strict[k]['cascade_top1_label_agreement']:.1%}" for k in DIRECTIONS
+        ),
+        "strict_accuracy": " / ".join(
+            f"{strict[k]['table3']['cascade']['_accuracy']:.3f}" for k in DIRECTIONS
+        ),
+        "strict_vote": " / ".join(
+            f"{strict[k]['cascade_knn_only']['_accuracy']:.3f}" for k in DIRECTIONS
+        ),
+        "strict_ratios": _ratios(strict, 800),
+    }
+
+
 def print_report(report: dict) -> None:
     for key in ("A->B", "B->A"):
         d = report[key]

@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _results import write_results  # noqa: E402
+from _results import markdown, write_results  # noqa: E402
 from eval_generalization import calibration  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
@@ -75,6 +75,24 @@ def figures(load) -> dict[str, str]:
         "a_ece": f"{b_lib['calibration']['ece']:.3f}",
         "unknown": f"{max(a_lib['unknown'], b_lib['unknown']):g}",
     }
+
+
+def markdown_table(doc: dict) -> str:
+    """The docs' table of the library setups (``<!-- table: eval_windows -->``)."""
+    header = (
+        "library",
+        "entries",
+        "ranking weight spread evenly",
+        "windows",
+        "accuracy (vote alone)",
+        "ms per query",
+    )
+    rows = [
+        (r["library"], f"{r['entries']:,}", f"{r['uniform_mix']:.0%}", r["windows"],
+         f"{r['accuracy']:.3f} ({r['accuracy_vote_only']:.3f})", f"{r['ms_per_query']:.2f}")
+        for r in doc["rows"]
+    ]  # fmt: skip
+    return markdown(header, rows)
 
 
 def library_rows(setups: list, queries: list) -> list[dict]:

@@ -95,6 +95,31 @@ def walk_directions(rows: list[dict]) -> dict:
     return out
 
 
+def figures(load) -> dict[str, str]:
+    """The figures the docs quote of ``root_bits.json`` (``{{root_bits:NAME}}``): shares of
+    frames with each root bit, by content."""
+    c = load("root_bits")["contents"]
+    others = [v["rising"] for k, v in c.items() if k not in ("run", "dash", "dance-short")]
+
+    def pct(content: str, bit: str) -> str:
+        return f"{c[content][bit]:.0%}".replace("%", " %")
+
+    return {
+        "run_rising": pct("run", "rising"),
+        "run_fast": pct("run", "fast"),
+        "dash_rising": pct("dash", "rising"),
+        "dash_fast": pct("dash", "fast"),
+        "others_rising": f"{max(others):.0%}".replace("%", " %"),
+        "dance_rising": pct("dance-short", "rising"),
+        "turn_left_left": pct("walk-turn-left", "left"),
+        "turn_right_right": pct("walk-turn-right", "high"),
+        "walk_left": pct("walk", "left"),
+        "walk_right": pct("walk", "high"),
+        "raise_left_right": pct("raise-up-left-hand", "high"),
+        "raise_right_left": pct("raise-up-right-hand", "left"),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--clips", type=int, default=400, help="random clips of the manifest")

@@ -3,7 +3,8 @@
 command line's own parser, so that neither can drift from what it describes.
 
 ``<!-- table: NAME -->`` on a line of its own becomes ``markdown_table`` of
-``benchmarks/NAME.py`` applied to that JSON; ``{{NAME:figure}}`` in a sentence becomes
+``benchmarks/NAME.py`` applied to that JSON (``<!-- table: NAME.PART -->``: its
+``PART_table``, for a benchmark whose JSON fills more than one table); ``{{NAME:figure}}`` in a sentence becomes
 the figure of that name of ``figures(load)`` of ``benchmarks/NAME.py`` (``load(json name)``
 gives a committed JSON: a module's figures may quote another benchmark's run beside its
 own); ``<!-- cli-reference -->`` becomes every command's ``--help``.
@@ -20,7 +21,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TABLE = re.compile(r"^<!-- table: ([a-z_]+) -->$", re.M)
+TABLE = re.compile(r"^<!-- table: ([a-z_]+)(?:\.([a-z_]+))? -->$", re.M)
 FIGURE = re.compile(r"\{\{([a-z_]+):([a-z_0-9]+)\}\}")
 CLI = "<!-- cli-reference -->"
 #: the width of the CLI reference's help text (argparse reads it from $COLUMNS)
@@ -49,12 +50,14 @@ def figure(name: str, key: str, load=committed) -> str:
     return figures[key]
 
 
-def table(name: str) -> str:
-    """The markdown table ``benchmarks/NAME.py`` renders of its committed JSON."""
+def table(name: str, part: str | None = None) -> str:
+    """The markdown table ``benchmarks/NAME.py`` renders of its committed JSON (its
+    ``PART_table`` where a part is named)."""
     module = benchmark(name)
     doc = committed(name)
     command = doc.get("command", f"python benchmarks/{name}.py")
-    return f"{module.markdown_table(doc)}\n\n<small>From `{command.strip()}`.</small>"
+    render_table = getattr(module, f"{part}_table") if part else module.markdown_table
+    return f"{render_table(doc)}\n\n<small>From `{command.strip()}`.</small>"
 
 
 def _commands(parser: argparse.ArgumentParser, prefix: str):
@@ -89,7 +92,7 @@ def cli_reference() -> str:
 
 def render(markdown: str) -> str:
     """A page's markdown with its markers replaced."""
-    markdown = TABLE.sub(lambda m: table(m.group(1)), markdown)
+    markdown = TABLE.sub(lambda m: table(m.group(1), m.group(2)), markdown)
     markdown = FIGURE.sub(lambda m: figure(m.group(1), m.group(2)), markdown)
     if CLI in markdown:
         markdown = markdown.replace(CLI, cli_reference())

@@ -200,6 +200,12 @@ def committed(name: str) -> tuple[dict, str]:
         ("results.md", "eval_retrieval"),
         ("speed.md", "bench_replay"),
         ("scale.md", "index_choice"),
+        ("results.md", "eval_retrieval.quality"),
+        ("results.md", "eval_retrieval.other_performers"),
+        ("speed.md", "bench_load"),
+        ("speed.md", "bench_stream"),
+        ("model.md", "eval_captures"),
+        ("wire-format.md", "eval_windows"),
     ],
 )
 def test_result_tables_are_rendered_from_their_json(page, benchmark):
@@ -212,15 +218,17 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
     try:
         from hooks import render
 
-        module = __import__(benchmark)
+        name, _, part = benchmark.partition(".")
+        module = __import__(name)
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
         sys.path.remove(str(ROOT / "docs"))
     marker = f"<!-- table: {benchmark} -->"
     assert marker in PAGES[page]
-    report = json.loads((ROOT / "benchmarks" / "results" / f"{benchmark}.json").read_text())
+    report = json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())
+    markdown_table = getattr(module, f"{part}_table") if part else module.markdown_table
     rendered = render(PAGES[page])
-    assert marker not in rendered and module.markdown_table(report) in rendered
+    assert marker not in rendered and markdown_table(report) in rendered
     assert f"From `{report['command'].strip()}`" in rendered
     # a figure changed in the JSON changes the page
     if benchmark == "eval_generalization":
@@ -229,13 +237,25 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
         report["rows"][0]["segments"] = 123456
     elif benchmark == "eval_retrieval":
         report["table2"]["N=200 A(40)"]["all"]["ms"] = 123.0
+    elif benchmark == "eval_retrieval.quality":
+        report["B->A"]["cascade_knn_only"]["_accuracy"] = 0.1234
+    elif benchmark == "eval_retrieval.other_performers":
+        report["other_performers"]["contents"]["walk"]["jittered"]["0.05"]["label"] = 123
     elif benchmark == "bench_replay":
         report["rows"]["osc"]["frames_per_second"] = 1.0
+    elif benchmark == "eval_captures":
+        report["variants"]["mirrored"]["live"]["label"] = 123
+    elif benchmark == "eval_windows":
+        report["rows"][0]["accuracy_vote_only"] = 0.1234
+    elif benchmark == "bench_load":
+        report["features"]["online_us_per_frame"] = 99.0
+    elif benchmark == "bench_stream":
+        report["rows"][0]["mocaprec"]["match_ms"]["p99"] = 99.0
     elif benchmark == "index_choice":
         report["rows"]["hnswlib HNSW M16"]["ms"] = 99.0
     else:
         report["rows"][0]["labels"] = 123456
-    assert module.markdown_table(report) not in rendered
+    assert markdown_table(report) not in rendered
 
 
 def test_the_cli_reference_is_every_command_s_help():
@@ -280,7 +300,7 @@ def _shifted(doc):
         return [_shifted(v) for v in doc]
     if isinstance(doc, bool) or not isinstance(doc, int | float):
         return doc
-    return doc + 7 if isinstance(doc, int) else doc * 1.37 + 0.111
+    return doc * 3 + 7 if isinstance(doc, int) else doc * 1.37 + 1.111
 
 
 def test_figures_in_the_docs_are_rendered_from_their_json():
