@@ -336,6 +336,16 @@ class Session:
         """The model positions of the features' history ring, oldest first (as adjusted)."""
         return self._online.recent() if self._online is not None else np.empty((0, N_MODEL, 3))
 
+    def window_times(self) -> np.ndarray:
+        """Capture times (s) of the frames in the window's ring, oldest first (fewer than a
+        window's until it fills; none before the features start)."""
+        if self._online is None:
+            return np.empty(0)
+        w, n = self.window_frames, self._n
+        if n < w:
+            return self._times[:n].copy()
+        return np.roll(self._times, -(n % w))
+
     # -- per frame ------------------------------------------------------------------------
 
     def push(self, t: float, index: int, joints: np.ndarray, lost: bool = False) -> list:

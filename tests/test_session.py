@@ -427,6 +427,20 @@ def test_a_short_window_replays_only_the_frames_it_has_times_for():
     w = session.window_frames
     n = session.frames_since_start  # the frames replayed, the window's worth
     assert n == w
-    order = [(k % w) for k in range(n)]
-    times = session._times[order]
-    np.testing.assert_allclose(times, (i - n + 1 + np.arange(n)) / fps)
+    np.testing.assert_allclose(session.window_times(), (i - n + 1 + np.arange(n)) / fps)
+
+
+def test_window_times_are_the_ring_s_frames_oldest_first():
+    clip = load_clip(sample_path("walk"))
+    fps = clip.body.fps
+    session = Session("p", SessionSettings(window=1.0, hop=0.5))
+    assert session.window_times().size == 0  # nothing started
+    frames = clip.model_positions * 0.01
+    for i in range(5):
+        session.push(i / fps, i, frames[i])
+    started = 5 - session.frames_since_start  # frames the start-up probe held back, if any
+    np.testing.assert_allclose(session.window_times(), np.arange(started, 5) / fps)
+    for i in range(5, 5 + 3 * session.window_frames):
+        session.push(i / fps, i, frames[i % len(frames)])
+    w = session.window_frames
+    np.testing.assert_allclose(session.window_times(), np.arange(i + 1 - w, i + 1) / fps)
