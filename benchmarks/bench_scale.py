@@ -4,6 +4,8 @@ Run from the project root::
 
     python benchmarks/bench_scale.py                              # 10k, 100k and 1M segments
     python benchmarks/bench_scale.py --sizes 10000,100000         # quicker
+    python benchmarks/bench_scale.py --sizes 1000000 --save scale_1m.lib   # keep it, for
+    python benchmarks/bench_stream.py --library scale_1m.lib --workers thread --performers 32
 
 Library: 2-s segments every 0.5 s of every dataset-2 take of session A (active, elderly,
 exhausted): 7,914 real segments of 1,251 takes. Larger libraries add **augmented** copies
@@ -243,6 +245,8 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=IndexSettings().candidates,
                     help="clips a query ranks from the index")  # fmt: skip
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--save", metavar="LIB", help="keep the largest library and its index here "
+                    "(for bench_stream.py --library)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_scale.json"))
     ap.add_argument("--ready", metavar="LIB", help=argparse.SUPPRESS)  # the fresh process's part
     args = ap.parse_args()
@@ -281,6 +285,9 @@ def main() -> None:
                 row["library_bytes"] = path.stat().st_size
                 row["index_bytes"] = sum(f.stat().st_size for f in index_files(path))
                 row["ready"] = ready(path)
+            if args.save and size == max(sizes):
+                save_library(lib, args.save)
+                index.save(args.save)
             results.append(row)
             print(row, flush=True)
             del lib, index

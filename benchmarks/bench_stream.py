@@ -30,6 +30,12 @@ JSON lists every trial's ratio.
 world landmarks (the wire's keypoints form, ``replay.player.landmarks``),
 which the service decodes into the 16 joints (decode is in "whole", not in
 "work"); its JSON goes to ``results/bench_stream_keypoints.json``.
+
+``--library LIB`` serves another library instead of the demo's (opened as ``serve`` opens
+it, with its index where it has one, so that a large one is searched ``indexed``), with
+``--workers thread`` to keep a large library out of a worker process's copy; only the rows
+are run then (the decode and in-process figures are the demo's), into
+``results/bench_stream_<LIB's stem>.json``.
 """
 
 from __future__ import annotations
@@ -51,7 +57,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _live import Mosquitto, start_sender  # noqa: E402
 
+from engine.index import open_library  # noqa: E402
 from engine.library import load_library  # noqa: E402
+from engine.retrieval import default_mode  # noqa: E402
 from replay.demo import demo_library_path  # noqa: E402
 from stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches  # noqa: E402
 from stream.service import Service, ServiceSettings  # noqa: E402
@@ -76,9 +84,8 @@ async def wait_sender(proc) -> dict:
 
 
 async def run_mocaprec(
-    transport: str, performers: int, fps: float, seconds: float, broker, workers: str = "process"
+    transport: str, performers: int, fps: float, seconds: float, broker, lib, workers: str
 ) -> dict:
-    lib = load_library(demo_library_path())
     settings = ServiceSettings(
         osc_in=("127.0.0.1", 0) if transport == "osc" else None,
         osc_out=None,
@@ -265,6 +272,7 @@ async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
 
 async def main_async(args) -> dict:
     rows = []
+    lib = open_library(args.library) if args.library else load_library(demo_library_path())
     with Mosquitto() as broker:
         for transport in args.transports.split(","):
             for n in [int(x) for x in args.performers.split(",")]:
@@ -272,7 +280,9 @@ async def main_async(args) -> dict:
                 # within minutes, and one pair of runs can land on either side of a goal
                 trials = []
                 for _ in range(args.trials):
-                    ours = await run_mocaprec(transport, n, args.fps, args.seconds, broker)
+                    ours = await run_mocaprec(
+                        transport, n, args.fps, args.seconds, broker, lib, args.workers
+                    )
                     bare = await run_bare(transport, n, args.fps, args.seconds, broker)
                     ratio = round(ours["work_us_per_frame"] / bare["cpu_us_per_frame"], 3)
                     trials.append((ratio, ours, bare))
@@ -281,6 +291,9 @@ async def main_async(args) -> dict:
                        "work_over_bare": ratio, "work_over_bare_trials": [t[0] for t in trials]}  # fmt: skip
                 rows.append(row)
                 print(format_row(row), flush=True)
+    served = {"clips": len(lib), "mode": default_mode(lib), "workers": args.workers}
+    if args.library:
+        return {"rows": rows, "library": {"path": args.library} | served}
     decode = decode_costs()
     print(
         f"decode one frame message: mocaprec {decode['mocaprec']} us, "
@@ -289,7 +302,8 @@ async def main_async(args) -> dict:
     )
     alone = await in_process_work()
     print(f"per-frame work without sockets (32 performers, us): {alone}")
-    return {"rows": rows, "decode_us": decode, "work_us_without_sockets": alone}
+    return {"rows": rows, "library": {"path": "demo"} | served, "decode_us": decode,
+            "work_us_without_sockets": alone}  # fmt: skip
 
 
 HEADER = (
@@ -377,6 +391,29 @@ def frame_figures(report: dict) -> dict[str, str]:
     return out
 
 
+def library_figures(report: dict) -> dict[str, str]:
+    """The figures the docs quote of a run with another library (``big_``), at 32 performers:
+    against the live targets for a large library (no drops, no query skipped, window → match
+    p99 ≤ 100 ms)."""
+    out = {"big_clips": f"{report['library']['clips']:,}"}
+    for r in report["rows"]:
+        if r["performers"] != 32:
+            continue
+        m, name = r["mocaprec"], f"big_{r['transport']}"
+        out |= {
+            f"{name}_drops": f"{_dropped(m)}",
+            f"{name}_skipped": f"{m['queries_skipped']}",
+            f"{name}_queries": f"{m['queries'] + m['queries_skipped']}",
+            f"{name}_match_p50": f"{m['match_ms']['p50']:.0f}",
+            f"{name}_match_p99": f"{m['match_ms']['p99']:.0f}",
+            f"{name}_label_p99": f"{m['label_ms']['p99']:.1f}",
+            f"{name}_cpu_us": f"{m['cpu_us_per_frame']:.0f}",
+            f"{name}_bare_us": f"{r['bare']['cpu_us_per_frame']:.0f}",
+            f"{name}_cores": f"{m['cpu_us_per_frame'] * m['frames_per_second'] / 1e6:.2f}",
+        }
+    return out
+
+
 def figures(load) -> dict[str, str]:
     """The figures the docs quote of the frame form's run (``bench_stream.json``) and of the
     keypoints form's (``bench_stream_keypoints.json``, ``kp_``): ``{{bench_stream:NAME}}``."""
@@ -384,23 +421,28 @@ def figures(load) -> dict[str, str]:
     rows = {r["transport"]: r for r in report["rows"] if r["performers"] == 32}
     osc, mqtt = rows["osc"], rows["mqtt"]
     m_osc, m_mqtt = osc["mocaprec"], mqtt["mocaprec"]
-    return frame_figures(frame_form) | {
-        "kp_decode_us": f"{report['decode_us']['mocaprec']:.1f}",
-        "frame_decode_us": f"{frame_form['decode_us']['mocaprec']:.1f}",
-        "kp_label_p99_osc": f"{m_osc['label_ms']['p99']:.2f}",
-        "kp_label_p99_mqtt": f"{m_mqtt['label_ms']['p99']:.2f}",
-        "kp_match_p50_osc": f"{m_osc['match_ms']['p50']:.1f}",
-        "kp_match_p50_mqtt": f"{m_mqtt['match_ms']['p50']:.1f}",
-        "kp_cpu_osc": f"{m_osc['cpu_us_per_frame']:.0f}",
-        "kp_cpu_bare_osc": f"{osc['bare']['cpu_us_per_frame']:.0f}",
-        "kp_cpu_mqtt": f"{m_mqtt['cpu_us_per_frame']:.0f}",
-        "kp_cpu_bare_mqtt": f"{mqtt['bare']['cpu_us_per_frame']:.0f}",
-        "kp_work_osc": f"{m_osc['work_us_per_frame']:.1f}",
-        "kp_work_mqtt": f"{m_mqtt['work_us_per_frame']:.1f}",
-        "kp_work_share_osc": f"{osc['work_over_bare']:.0%}".replace("%", " %"),
-        "kp_work_share_mqtt": f"{mqtt['work_over_bare']:.0%}".replace("%", " %"),
-        "kp_drops": f"{sum(r['mocaprec']['dropped_queue'] + r['mocaprec']['dropped_kernel'] for r in rows.values())}",
-    }
+    big = library_figures(load("bench_stream_scale_1m"))
+    return (
+        frame_figures(frame_form)
+        | big
+        | {
+            "kp_decode_us": f"{report['decode_us']['mocaprec']:.1f}",
+            "frame_decode_us": f"{frame_form['decode_us']['mocaprec']:.1f}",
+            "kp_label_p99_osc": f"{m_osc['label_ms']['p99']:.2f}",
+            "kp_label_p99_mqtt": f"{m_mqtt['label_ms']['p99']:.2f}",
+            "kp_match_p50_osc": f"{m_osc['match_ms']['p50']:.1f}",
+            "kp_match_p50_mqtt": f"{m_mqtt['match_ms']['p50']:.1f}",
+            "kp_cpu_osc": f"{m_osc['cpu_us_per_frame']:.0f}",
+            "kp_cpu_bare_osc": f"{osc['bare']['cpu_us_per_frame']:.0f}",
+            "kp_cpu_mqtt": f"{m_mqtt['cpu_us_per_frame']:.0f}",
+            "kp_cpu_bare_mqtt": f"{mqtt['bare']['cpu_us_per_frame']:.0f}",
+            "kp_work_osc": f"{m_osc['work_us_per_frame']:.1f}",
+            "kp_work_mqtt": f"{m_mqtt['work_us_per_frame']:.1f}",
+            "kp_work_share_osc": f"{osc['work_over_bare']:.0%}".replace("%", " %"),
+            "kp_work_share_mqtt": f"{mqtt['work_over_bare']:.0%}".replace("%", " %"),
+            "kp_drops": f"{sum(r['mocaprec']['dropped_queue'] + r['mocaprec']['dropped_kernel'] for r in rows.values())}",
+        }
+    )
 
 
 def main() -> None:
@@ -422,11 +464,17 @@ def main() -> None:
         help="what the sender sends: frames of the 16 joints, or the walk as MediaPipe's 33 "
         "landmarks a message (the keypoints form, decoded into joints by the service)",
     )
+    ap.add_argument("--library", help="serve this library instead of the demo's (rows only)")
+    ap.add_argument("--workers", choices=("process", "thread"), default="process")
     ap.add_argument("--out", default=None, help="default: results/bench_stream[_keypoints].json")
     args = ap.parse_args()
     global FORM
     FORM = args.form
-    if args.out is None:
+    if args.out is None and args.library:
+        args.out = str(
+            ROOT / "benchmarks" / "results" / f"bench_stream_{Path(args.library).stem}.json"
+        )
+    elif args.out is None:
         name = "bench_stream.json" if args.form == "frame" else "bench_stream_keypoints.json"
         args.out = str(ROOT / "benchmarks" / "results" / name)
     print(HEADER)
