@@ -895,7 +895,7 @@ async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, 
     original = Recognizer._process_some
 
     def observed(self):
-        batches.append(sum(len(self._queues[p]) for p in self._ready))
+        batches.append(sum(self.queued(p) for p in self.performers))  # frames waiting
         return original(self)
 
     monkeypatch.setattr(Recognizer, "_process_some", observed)
