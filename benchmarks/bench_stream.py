@@ -315,11 +315,14 @@ HEADER = (
 def format_row(r: dict) -> str:
     m, b = r["mocaprec"], r["bare"]
     dropped = _dropped(m)
+    # a percentile of no events (a run too short for a match, or for a steady label) is None
+    label, steady, match = ({k: "-" if v is None else v for k, v in m[key].items()}
+                            for key in ("label_ms", "label_ms_steady", "match_ms"))  # fmt: skip
     return (
         f"{r['transport']:<9} {r['performers']:>10} {r['performers'] * r['fps']:>10.0f} "
         f"{m['frames_per_second']:>12.1f} {dropped:>8}  "
-        f"{m['label_ms']['p50']:>6}/{m['label_ms']['p99']:<7} ({m['label_ms_steady']['p99']:>6})     "
-        f"{m['match_ms']['p50']:>6}/{m['match_ms']['p99']:<8}  "
+        f"{label['p50']:>6}/{label['p99']:<7} ({steady['p99']:>6})     "
+        f"{match['p50']:>6}/{match['p99']:<8}  "
         f"{m['work_us_per_frame']:>13} {b['cpu_us_per_frame']:>14} {r['work_over_bare']:>10}"
         f"  (trials {', '.join(f'{x:.3f}' for x in r['work_over_bare_trials'])})"
     )
