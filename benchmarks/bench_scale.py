@@ -6,6 +6,7 @@ Run from the project root::
     python benchmarks/bench_scale.py --sizes 10000,100000         # quicker
     python benchmarks/bench_scale.py --sizes 1000000 --save scale_1m.lib   # keep it, for
     python benchmarks/bench_stream.py --library scale_1m.lib --workers thread --performers 32
+    python benchmarks/bench_scale.py --profile-load scale_1m.lib  # where its load's time goes
 
 Library: 2-s segments every 0.5 s of every dataset-2 take of session A (active, elderly,
 exhausted): 7,914 real segments of 1,251 takes. Larger libraries add **augmented** copies
@@ -122,6 +123,20 @@ def _ready(path: str) -> None:
     status = Path("/proc/self/status").read_text().splitlines()
     rss = next(line for line in status if line.startswith("VmRSS")).split()[1]
     print(int(rss) * 1024, "index" in lib.cache)
+
+
+def profile_load(path: str) -> None:
+    """Print the calls that take most of ``open_library(path)``'s time (cumulative)."""
+    import cProfile
+    import pstats
+
+    from engine.index import open_library
+
+    profile = cProfile.Profile()
+    started = time.perf_counter()
+    profile.runcall(open_library, path)
+    print(f"open_library({path}): {time.perf_counter() - started:.2f} s under the profiler")
+    pstats.Stats(profile).sort_stats("cumulative").print_stats(15)
 
 
 def measure(lib: Library, queries: list, slow: int) -> dict:
@@ -249,9 +264,13 @@ def main() -> None:
                     "(for bench_stream.py --library)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_scale.json"))
     ap.add_argument("--ready", metavar="LIB", help=argparse.SUPPRESS)  # the fresh process's part
+    ap.add_argument("--profile-load", metavar="LIB",
+                    help="where loading LIB and its index takes its time (cProfile), then exit")  # fmt: skip
     args = ap.parse_args()
     if args.ready:
         return _ready(args.ready)
+    if args.profile_load:
+        return profile_load(args.profile_load)
     sizes = [int(s) for s in args.sizes.split(",")]
     rows_a = rows_of("A")
     rng = np.random.default_rng(args.seed)
