@@ -98,9 +98,11 @@ class DtwSettings:
 
 
 def element_features(absorbed: np.ndarray, fps: float) -> np.ndarray:
-    """Element vectors ``(k, 5)`` of absorbed keyspaces rows ``(code, start, length)``."""
+    """Element vectors ``(k, 5)`` float32 of absorbed keyspaces rows ``(code, start, length)``:
+    four bits, and the log duration (s) in float32, which a library holds in 4 bytes (its
+    DTW costs are float64: the elements scaled by float64 weights)."""
     absorbed = np.asarray(absorbed, dtype=np.int64).reshape(-1, 3)
-    out = np.empty((absorbed.shape[0], N_FEATURES), dtype=np.float64)
+    out = np.empty((absorbed.shape[0], N_FEATURES), dtype=np.float32)
     codes = absorbed[:, 0]
     for k, shift in enumerate((3, 2, 1, 0)):
         out[:, k] = (codes >> shift) & 1

@@ -1,18 +1,24 @@
 """The clip library: labelled clips as 16 packed index lists of keyspace elements (paper §3.3).
 
-One file, written atomically (temp file + rename), read without pickle::
+One file, written atomically (temp file + rename), read memory-mapped and without pickle:
+an array file (:mod:`engine.arrayfile`) of a JSON header and these arrays::
 
-    header        uint8   JSON (below), UTF-8
-    elements_00   float64 (T_0, 5)   joint 0's element vectors of every clip, clip after clip
-    ...
-    elements_15   float64 (T_15, 5)
-    offsets       int64   (16, n_clips + 1): clip c of joint j is elements_j[offsets[j, c]:offsets[j, c + 1]]
+    offsets       int64   (16, n + 1): clip c of joint j is joint j's elements
+                          offsets[j, c]:offsets[j, c + 1]
+    codes         uint8   (T,)  each element's space code, joint 0's elements first
+    durations     float32 (T,)  each element's log duration (s)
+    clip_frames, clip_start int64 (n,); clip_fps float64 (n,)
+    id_text, id_ends      the clip ids: UTF-8 bytes, and where each ends
+    sources_text/_ends, labels_text/_ends, rules_text/_ends: the distinct sources, labels
+                          and rule labels; clip_sources, clip_labels, clip_rules int32 (n,)
+                          each clip's index into them
 
-Header: ``{"format": "mocaprec-library", "version": 2, "scheme": {...},
-"dtw": {...}, "model": {...} | null, "build": {...} | null, "clips": [{"id", "source",
-"label", "frames", "fps", "start", "rule"}, ...]}``; ``model`` holds the learned per-joint
-thresholds τ, the ID3 tree, the joint weights and the rejection distance; ``build`` how the
-clips were cut and the tree trained (:attr:`Library.build`; absent before it was kept).
+Header: ``{"format": "mocaprec-library", "version": 3, "scheme": {...}, "dtw": {...},
+"model": {...} | null, "build": {...} | null, "clips": n}``; ``model`` holds the learned
+per-joint thresholds τ, the ID3 tree, the joint weights and the rejection distance;
+``build`` how the clips were cut and the tree trained (:attr:`Library.build`; absent
+before it was kept). Version 2 files (an ``.npz``: the clips in the JSON header, float64
+elements) are read too; saving writes version 3.
 """
 
 from __future__ import annotations
@@ -31,8 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.arrayfile import ArrayFileError, is_array_file, read_arrays, write_arrays
 from engine.calibration import Calibration
 from engine.clip import ClipFeatures, load_clip
+from engine.cliptable import ClipInfo, ClipTable
 from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
@@ -46,42 +54,10 @@ from engine.tree import check_tree
 MODEL_CACHE = ("plan", "rule_subsets", "index", "label_codes")
 
 FORMAT = "mocaprec-library"
-#: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule label
-VERSION = 2
-
-
-@dataclass(frozen=True)
-class ClipInfo:
-    """A library clip: ``id`` (file stem), ``source`` (path as given), ``label``, ``frames``, ``fps``.
-
-    A library of segments (``build_library(segment=...)``) holds windows of
-    clips: ``start`` is the window's first frame in its source clip and the
-    id is ``<file stem>@<start seconds>``. ``rule`` is what the semantic rules
-    call the clip or segment, as a query of the same frames gets it
-    (:func:`engine.semantics.query_rule`; "" in libraries built before).
-    """
-
-    id: str
-    source: str
-    label: str
-    frames: int
-    fps: float
-    start: int = 0
-    rule: str = ""
-
-    def __post_init__(self) -> None:
-        # read back from a file's header too: a damaged one says which clip and field
-        for name in ("id", "source", "label", "rule"):
-            if not isinstance(getattr(self, name), str):
-                raise ValueError(f"clip {self.id!r}: {name} must be a str")
-        for name in ("frames", "start"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"clip {self.id!r}: {name} must be a whole number >= 0")
-        if isinstance(self.fps, bool) or not isinstance(self.fps, int | float):
-            raise ValueError(f"clip {self.id!r}: fps must be a number")
-        if not (math.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"clip {self.id!r}: fps must be > 0, got {self.fps}")
+#: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule
+#: label. 3: an array file (:mod:`engine.arrayfile`), clip records in columns, elements as a
+#: code byte and a float32 log duration (version 2 files are read too)
+VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -137,9 +113,14 @@ class TreeModel:
 
 @dataclass(frozen=True, eq=False)
 class Library:
-    """Labelled clips as 16 packed index lists; see the module docstring for the file."""
+    """Labelled clips as 16 packed index lists; see the module docstring for the file.
 
-    clips: tuple[ClipInfo, ...]
+    ``clips`` may be given as any sequence of :class:`ClipInfo`; it is kept as a
+    :class:`~engine.cliptable.ClipTable`. ``elements`` are float32: four bits and a log
+    duration (s), which float32 holds as :func:`engine.dtw.element_features` makes it.
+    """
+
+    clips: ClipTable
     scheme: PartitionScheme
     dtw: DtwSettings
     elements: tuple[np.ndarray, ...]
@@ -151,12 +132,16 @@ class Library:
     build: dict | None = None
     cache: dict = field(default_factory=dict, repr=False, compare=False)  # derived arrays
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.clips, ClipTable):
+            object.__setattr__(self, "clips", ClipTable.of(self.clips))
+
     def __len__(self) -> int:
         return len(self.clips)
 
     @property
     def labels(self) -> list[str]:
-        return [c.label for c in self.clips]
+        return self.clips.column("labels")
 
     @property
     def rule_labels(self) -> dict[str, str]:
@@ -165,13 +150,17 @@ class Library:
         rules call "unknown" not counted: a short segment is often too short for them)."""
         cached = self.cache.get("rule_labels")
         if cached is None:
+            clips = self.clips
+            labels, rules = clips.refs["labels"], clips.refs["rules"]
+            rule_names = clips.names["rules"]
+            pairs, counts = np.unique(np.stack([labels, rules]), axis=1, return_counts=True)
             votes: dict[str, Counter] = {}
-            for c in self.clips:
-                if c.rule not in ("", "unknown"):
-                    votes.setdefault(c.label, Counter())[c.rule] += 1
+            for (lab, rule), k in zip(pairs.T.tolist(), counts.tolist(), strict=True):
+                if rule_names[rule] not in ("", "unknown"):
+                    votes.setdefault(clips.names["labels"][lab], Counter())[rule_names[rule]] += k
             cached = {}
-            for label, counts in votes.items():
-                (rule, k), *rest = counts.most_common(2)
+            for label, tally in votes.items():
+                (rule, k), *rest = tally.most_common(2)
                 if rule in ACTIVITIES and not (rest and rest[0][1] == k):
                     cached[label] = rule
             self.cache["rule_labels"] = cached
@@ -181,16 +170,23 @@ class Library:
         """Each clip's label as a number, and the numbers by label (cached)."""
         cached = self.cache.get("label_codes")
         if cached is None:
-            names = {lab: i for i, lab in enumerate(sorted(set(self.labels)))}
-            codes = np.array([names[c.label] for c in self.clips], dtype=np.int64)
-            cached = self.cache["label_codes"] = (codes, names)
+            index, table = self.clips.refs["labels"], self.clips.names["labels"]
+            used = np.unique(index).tolist()
+            order = sorted(used, key=lambda k: table[k])
+            remap = np.zeros(len(table), dtype=np.int64)
+            remap[order] = np.arange(len(order))
+            names = {table[k]: i for i, k in enumerate(order)}
+            cached = self.cache["label_codes"] = (remap[index], names)
         return cached
 
     def where(self, clip: int) -> dict:
         """Where clip ``clip`` comes from: its ``source`` file and the ``start`` (s) of its
         first frame there (0 for a whole clip; a segment's offset), for a tool to open it."""
-        c = self.clips[clip]
-        return {"source": c.source, "start": c.start / c.fps}
+        clips = self.clips
+        return {
+            "source": clips.text("sources", clip),
+            "start": float(clips.start[clip] / clips.fps[clip]),
+        }
 
     def sequence(self, joint: int, clip: int) -> np.ndarray:
         """Element vectors ``(k, 5)`` of one clip and joint (unscaled)."""
@@ -198,7 +194,7 @@ class Library:
         return self.elements[joint][o[clip] : o[clip + 1]]
 
     def scaled(self, joint: int) -> np.ndarray:
-        """Joint's flat element array scaled by the DTW weights (computed once)."""
+        """Joint's flat element array scaled by the DTW weights, float64 (computed once)."""
         if "scaled" not in self.cache:
             scale = self.dtw.scale()
             self.cache["scaled"] = [np.ascontiguousarray(e * scale) for e in self.elements]
@@ -210,11 +206,9 @@ class Library:
         elements, offsets = [], np.zeros((N_MODEL, len(idx) + 1), dtype=np.int64)
         for j in range(N_MODEL):
             parts = [self.sequence(j, c) for c in idx]
-            elements.append(np.concatenate(parts) if parts else np.zeros((0, N_FEATURES)))
+            elements.append(np.concatenate(parts) if parts else empty_elements())
             offsets[j, 1:] = np.cumsum([len(p) for p in parts])
-        return Library(
-            tuple(self.clips[c] for c in idx), self.scheme, self.dtw, tuple(elements), offsets
-        )
+        return Library(self.clips.take(idx), self.scheme, self.dtw, tuple(elements), offsets)
 
     def with_model(self, model: TreeModel | None) -> Library:
         """The same clips with another model; derived arrays of the clips are shared, those
@@ -223,6 +217,7 @@ class Library:
         return replace(self, model=model, cache=shared)
 
     def header(self) -> dict:
+        """The file's header: all but the arrays (the clips are arrays since version 3)."""
         return {
             "format": FORMAT,
             "version": VERSION,
@@ -230,8 +225,12 @@ class Library:
             "dtw": self.dtw.to_dict(),
             "model": self.model.to_dict() if self.model else None,
             "build": self.build,
-            "clips": [c.__dict__ for c in self.clips],
+            "clips": len(self.clips),
         }
+
+
+def empty_elements() -> np.ndarray:
+    return np.zeros((0, N_FEATURES), dtype=np.float32)
 
 
 # --- from clips to elements ----------------------------------------------------------------
@@ -304,9 +303,7 @@ def pack(sequences: Sequence[Sequence[np.ndarray]]) -> tuple[tuple[np.ndarray, .
     for j in range(N_MODEL):
         parts = [s[j] for s in sequences]
         offsets[j, 1:] = np.cumsum([len(p) for p in parts])
-        elements.append(
-            np.concatenate(parts).astype(np.float64) if parts else np.zeros((0, N_FEATURES))
-        )
+        elements.append(np.concatenate(parts).astype(np.float32) if parts else empty_elements())
     return tuple(elements), offsets
 
 
@@ -425,7 +422,7 @@ def build_library(
     elements, offsets = pack(seqs)
     build = {"segment": segment, "segment_hop": hop, "as_captured": as_captured,
              "no_train": False, "train": None}  # fmt: skip
-    return Library(tuple(infos), scheme, dtw, elements, offsets, build=build)
+    return Library(ClipTable.of(infos), scheme, dtw, elements, offsets, build=build)
 
 
 def merged(first: Library, more: Library) -> Library:
@@ -433,8 +430,8 @@ def merged(first: Library, more: Library) -> Library:
     build). Both must share the scheme and DTW settings, and no clip id."""
     if first.scheme != more.scheme or first.dtw != more.dtw:
         raise ValueError("libraries of different schemes or DTW settings cannot be merged")
-    ids = {c.id for c in first.clips}
-    again = [c.id for c in more.clips if c.id in ids]
+    ids = set(first.clips.ids())
+    again = [c for c in more.clips.ids() if c in ids]
     if again:
         raise LibraryError(f"clips already in the library: {', '.join(again[:5])}")
     elements = tuple(
@@ -536,24 +533,90 @@ def label_from_name(path: Path, pattern: str = NAME_PATTERN) -> str:
 
 def save_library(library: Library, path: str | Path) -> Path:
     """Write atomically: a temp file in the same folder, flushed, then renamed over ``path``."""
-    header = np.frombuffer(json.dumps(library.header()).encode("utf-8"), dtype=np.uint8)
-    arrays = {"header": header, "offsets": library.offsets}
-    for j, e in enumerate(library.elements):
-        arrays[f"elements_{j:02d}"] = e
+    arrays = {"offsets": np.asarray(library.offsets, dtype=np.int64), **packed_elements(library)}
+    arrays.update(library.clips.columns())
     return write_atomically(
-        path,
-        lambda fh: np.savez_compressed(fh, **arrays),  # type: ignore[arg-type]  # numpy's stubs
-        "the library",
-        LibraryError,
+        path, lambda fh: write_arrays(fh, library.header(), arrays), "the library", LibraryError
     )
 
 
-def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    """The library file's arrays, read without pickle."""
+def packed_elements(library: Library) -> dict[str, np.ndarray]:
+    """Every joint's elements, joint after joint, as the file keeps them: the space code in a
+    byte and the log duration in float32 (5 bytes an element instead of 40)."""
+    every = (
+        np.concatenate(library.elements) if len(library.elements) else empty_elements()
+    ).reshape(-1, N_FEATURES)
+    bits = np.rint(every[:, :4]).astype(np.uint8)
+    codes = (bits[:, 0] << 3) | (bits[:, 1] << 2) | (bits[:, 2] << 1) | bits[:, 3]
+    return {"codes": codes, "durations": every[:, 4].astype(np.float32)}
+
+
+#: the four bits of each space code, as elements hold them
+_BITS = np.array([[(c >> s) & 1 for s in (3, 2, 1, 0)] for c in range(16)], dtype=np.float32)
+
+
+def unpacked_elements(
+    codes: np.ndarray, durations: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """The 16 joints' element arrays ``(T_j, 5)`` float32 of :func:`packed_elements`' arrays
+    (views of one array); ``ValueError`` unless they are elements the offsets cover."""
+    if codes.dtype != np.uint8 or durations.dtype != np.float32 or codes.shape != durations.shape:
+        raise ValueError(
+            f"elements: codes {codes.dtype} {codes.shape} and durations {durations.dtype} "
+            f"{durations.shape}, expected uint8 and float32 of one length"
+        )
+    _check_offsets(offsets, offsets.shape[1] - 1 if offsets.ndim == 2 else 0)
+    rows = offsets[:, -1]
+    if int(rows.sum()) != codes.shape[0]:
+        raise ValueError(f"offsets say {int(rows.sum())} elements, the file holds {codes.shape[0]}")
+    if codes.size and int(codes.max()) > 15:
+        raise ValueError("elements hold a space code beyond 0..15")
+    if not np.isfinite(durations).all():
+        raise ValueError("elements hold a log duration that is not a finite number")
+    every = np.empty((codes.shape[0], N_FEATURES), dtype=np.float32)
+    every[:, :4] = _BITS[codes]
+    every[:, 4] = durations
+    ends = np.cumsum(rows).tolist()
+    return tuple(every[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True))
+
+
+def _check_offsets(offsets: np.ndarray, n: int) -> None:
+    if offsets.shape != (N_MODEL, n + 1) or offsets.dtype.kind not in "iu":
+        raise ValueError(
+            f"offsets are {offsets.dtype} of shape {offsets.shape}, expected integers of "
+            f"shape ({N_MODEL}, {n + 1})"
+        )
+    for j in range(N_MODEL):
+        if offsets[j, 0] != 0 or np.any(np.diff(offsets[j]) < 0):
+            raise ValueError(f"offsets of joint {j} do not rise from 0")
+
+
+def _read_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The library file's header and arrays: version 3 mapped, version 2 (an .npz) read."""
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+        if is_array_file(head) or head[:2] != b"PK":
+            try:
+                return read_arrays(path)
+            except ArrayFileError as exc:
+                if not is_array_file(head):
+                    raise LibraryError(
+                        f"{path}: not a mocaprec library (a library is a mocaprec array file "
+                        "or, before version 3, an .npz archive; this file is neither)"
+                    ) from None
+                raise LibraryError(f"{path}: the library file is {exc}") from None
+            except RecursionError:
+                raise LibraryError(f"{path}: corrupt library header: nested too deeply") from None
+        arrays = _read_npz(path)
     except OSError as exc:
         raise LibraryError(f"{path}: cannot read the library: {exc.strerror or exc}") from exc
+    return _npz_header(path, arrays), arrays
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """A version 2 library's arrays, read without pickle."""
+    raw = path.read_bytes()
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             return {k: npz[k] for k in npz.files}
@@ -565,15 +628,10 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
         ValueError,
         NotImplementedError,
     ) as exc:
-        if raw[:2] != b"PK":  # numpy's own message would talk of pickles
-            raise LibraryError(
-                f"{path}: not a mocaprec library (a library is an .npz archive, this file is not)"
-            ) from exc
         raise LibraryError(f"{path}: the library file is truncated or corrupt: {exc}") from exc
 
 
-def _read_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
-    """The header, checked to be a library of the version this mocaprec reads."""
+def _npz_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
     if "header" not in arrays:
         raise LibraryError(f"{path}: corrupt library: no header")
     try:
@@ -586,6 +644,11 @@ def _read_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
         raise LibraryError(
             f"{path}: corrupt library header: a JSON {type(header).__name__}, not an object"
         )
+    return header
+
+
+def _check_version(path: Path, header: dict) -> int:
+    """The header's version, checked to be one this mocaprec reads (2 or 3)."""
     if header.get("format") != FORMAT:
         raise LibraryError(f"{path}: not a mocaprec library (format {header.get('format')!r})")
     version = header.get("version")
@@ -594,30 +657,27 @@ def _read_header(path: Path, arrays: dict[str, np.ndarray]) -> dict:
             f"{path}: library format version {version} is newer than this mocaprec reads ({VERSION}); "
             "upgrade mocaprec or rebuild the library"
         )
-    if version < VERSION:
+    if version < 2:
         raise LibraryError(
             f"{path}: library format version {version} was written by an older mocaprec, whose root "
             f"codes differ (no right turns); rebuild it with `mocaprec library build` (version {VERSION})"
         )
-    return header
+    return version
 
 
-def _check_elements(offsets: np.ndarray, elements: tuple[np.ndarray, ...], n: int) -> None:
-    """``ValueError`` unless every index list is keyspace elements its offsets cover exactly:
-    the compiled kernels index with these without bounds checks, so a bad entry would read
-    past an array."""
-    if offsets.shape != (N_MODEL, n + 1) or offsets.dtype.kind not in "iu":
-        raise ValueError(
-            f"offsets are {offsets.dtype} of shape {offsets.shape}, expected integers of "
-            f"shape ({N_MODEL}, {n + 1})"
-        )
-    for j, e in enumerate(elements):
+def _v2_contents(arrays: dict[str, np.ndarray], header: dict) -> tuple:
+    """Clips, elements and offsets of a version 2 file (an .npz of float64 elements and the
+    clips in its JSON): as version 3 holds them, the durations rounded to float32."""
+    clips = ClipTable.of(ClipInfo(**c) for c in header["clips"])
+    offsets = arrays["offsets"]
+    _check_offsets(offsets, len(clips))
+    elements = []
+    for j in range(N_MODEL):
+        e = arrays[f"elements_{j:02d}"]
         if e.ndim != 2 or e.shape[1] != N_FEATURES or offsets[j, -1] != e.shape[0]:
             raise ValueError(
                 f"elements_{j:02d} has shape {e.shape}, offsets say {offsets[j, -1]} rows"
             )
-        if offsets[j, 0] != 0 or np.any(np.diff(offsets[j]) < 0):
-            raise ValueError(f"offsets of joint {j} do not rise from 0")
         bits = e[:, :4]
         if e.dtype != np.float64 or not (
             ((bits == 0.0) | (bits == 1.0)).all() and np.isfinite(e[:, 4]).all()
@@ -626,18 +686,29 @@ def _check_elements(offsets: np.ndarray, elements: tuple[np.ndarray, ...], n: in
                 f"elements_{j:02d} holds values that are not keyspace elements "
                 "(float64: four bits of 0 or 1, a finite log duration)"
             )
+        elements.append(e.astype(np.float32))
+    return clips, tuple(elements), offsets
 
 
 def load_library(path: str | Path) -> Library:
-    """Read a library; :class:`LibraryError` says whether it is missing, truncated, corrupt or newer."""
+    """Read a library; :class:`LibraryError` says whether it is missing, truncated, corrupt or newer.
+
+    A version 3 file's clip columns stay mapped from the file (pages read as they are used);
+    its elements are unpacked into memory, where the kernels read them."""
     path = Path(path)
-    arrays = _read_arrays(path)
-    header = _read_header(path, arrays)
+    header, arrays = _read_file(path)
+    version = _check_version(path, header)
     try:
-        clips = tuple(ClipInfo(**c) for c in header["clips"])
-        offsets = arrays["offsets"]
-        elements = tuple(arrays[f"elements_{j:02d}"] for j in range(N_MODEL))
-        _check_elements(offsets, elements, len(clips))
+        if version == 2:
+            clips, elements, offsets = _v2_contents(arrays, header)
+        else:
+            n = header["clips"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+                raise ValueError(f"clips is {n!r}, not a count")
+            offsets = arrays["offsets"]
+            _check_offsets(offsets, n)
+            elements = unpacked_elements(arrays["codes"], arrays["durations"], offsets)
+            clips = ClipTable.from_columns(arrays, n)
         scheme = PartitionScheme.from_dict(header["scheme"])
         dtw = DtwSettings.from_dict(header["dtw"])
         model = TreeModel.from_dict(header["model"]) if header.get("model") else None
@@ -648,7 +719,8 @@ def load_library(path: str | Path) -> Library:
         raise LibraryError(f"{path}: corrupt library: {exc}") from exc
     except RecursionError:
         raise LibraryError(f"{path}: corrupt library: its tree is nested too deeply") from None
-    return Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build)
+    offsets = np.array(offsets, dtype=np.int64)  # a copy: the kernels take it writable or not
+    return Library(clips, scheme, dtw, elements, offsets, model, build)
 
 
 # --- diagnostics: what a library's user should know of it ---------------------------------
@@ -676,8 +748,8 @@ def heading_hint(scheme: PartitionScheme | dict) -> str | None:
 def window_hint(library: Library, window: float) -> str | None:
     """A note when the library's clips are too long for the live windows to match: the
     DTW's steps let a sequence span at most about twice its own length of the other."""
-    seconds = sorted(c.frames / c.fps for c in library.clips)
-    median = seconds[len(seconds) // 2]
+    seconds = np.sort(library.clips.seconds)
+    median = float(seconds[len(seconds) // 2])
     if median <= 2 * window:
         return None
     return (

@@ -340,7 +340,9 @@ def _rule_subset(library: Library, allowed: set[str]) -> tuple[Library, np.ndarr
     subsets = library.cache.setdefault("rule_subsets", {})
     key = frozenset(allowed)
     if key not in subsets:
-        idx = np.array([k for k, c in enumerate(library.clips) if c.label in allowed], np.int64)
+        clips = library.clips
+        wanted = [k for k, name in enumerate(clips.names["labels"]) if name in allowed]
+        idx = np.flatnonzero(np.isin(clips.refs["labels"], wanted)).astype(np.int64)
         subsets[key] = (library.subset(idx.tolist()).with_model(library.model), idx)
     return subsets[key]
 
@@ -439,8 +441,8 @@ def nearest(
     return [
         Match(
             c,
-            library.clips[c].id,
-            library.clips[c].label,
+            library.clips.id(c),
+            library.clips.text("labels", c),
             d,
             {MODEL_JOINTS[j]: v for j, v in enumerate(row) if not math.isnan(v)},
         )
@@ -586,7 +588,7 @@ def _rank_candidates(
         c = int(clips[local])
         row = d[local].tolist()
         joints = {MODEL_JOINTS[j]: v for j, v in enumerate(row) if not math.isnan(v)}
-        out.append(Match(c, library.clips[c].id, library.clips[c].label, total, joints))
+        out.append(Match(c, library.clips.id(c), library.clips.text("labels", c), total, joints))
     return out
 
 

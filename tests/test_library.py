@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import re
-import zipfile
+import struct
+import zlib
 
 import numpy as np
 import pytest
 
 from engine import LibraryError, load_clip
+from engine.arrayfile import read_arrays, write_arrays
 from engine.features import PartitionScheme
 from engine.library import (
     VERSION,
@@ -37,8 +39,33 @@ def test_round_trip_keeps_everything(small_library, tmp_path):
     np.testing.assert_array_equal(again.offsets, lib.offsets)
     for a, b in zip(again.elements, lib.elements, strict=True):
         np.testing.assert_array_equal(a, b)
-    with np.load(path, allow_pickle=False) as npz:  # plain arrays, no pickle needed
-        assert set(npz.files) == {"header", "offsets", *(f"elements_{j:02d}" for j in range(16))}
+    header, arrays = read_arrays(path)  # plain arrays, no pickle
+    assert header["version"] == VERSION == 3 and header["clips"] == len(lib)
+    assert {"offsets", "codes", "durations", "id_text", "clip_labels"} <= set(arrays)
+    assert arrays["codes"].dtype == np.uint8 and arrays["durations"].dtype == np.float32
+    assert all(e.dtype == np.float32 for e in again.elements)
+
+
+def write_version_2(lib, path):
+    """``lib`` as mocaprec wrote libraries before version 3: an .npz, the clips in the header."""
+    header = {**lib.header(), "version": 2, "clips": [c.__dict__ for c in lib.clips]}
+    arrays = {"header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+              "offsets": lib.offsets}  # fmt: skip
+    for j, e in enumerate(lib.elements):
+        arrays[f"elements_{j:02d}"] = e.astype(np.float64)
+    with open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+
+
+def test_a_version_2_library_reads_as_the_same_library(small_library, tmp_path):
+    _path, lib = small_library
+    old = tmp_path / "v2.lib"
+    write_version_2(lib, old)
+    again = load_library(old)
+    assert again.clips == lib.clips and again.header() == lib.header()
+    for a, b in zip(again.elements, lib.elements, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert load_library(save_library(again, tmp_path / "v3.lib")).clips == lib.clips
 
 
 def test_index_lists_hold_each_clips_absorbed_keyspaces(small_library, data_dir):
@@ -142,35 +169,24 @@ def test_write_is_atomic(small_library, tmp_path, monkeypatch):
     def explode(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(np, "savez_compressed", explode)
+    monkeypatch.setattr("engine.library.write_arrays", explode)
     with pytest.raises(OSError, match="disk full"):
         save_library(lib, target)
     assert target.read_bytes() == before  # the old library is intact
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lib.npz"]  # no temp file left
 
 
-def rewrite_header(src, dst, change):
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename == "header.npy":
-                with np.load(src, allow_pickle=False) as npz:
-                    header = json.loads(npz["header"].tobytes())
-                change(header)
-                buf = __import__("io").BytesIO()
-                np.save(buf, np.frombuffer(json.dumps(header).encode(), dtype=np.uint8))
-                data = buf.getvalue()
-            zout.writestr(item, data)
-
-
 def rewrite_arrays(src, dst, change):
-    with np.load(src, allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    header = json.loads(arrays["header"].tobytes())
+    """``src`` with ``change(header, arrays)`` made to its header and (writable) arrays."""
+    header, arrays = read_arrays(src)
+    arrays = {k: v.copy() for k, v in arrays.items()}
     header = change(header, arrays) or header
-    arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
     with open(dst, "wb") as fh:
-        np.savez(fh, **arrays)
+        write_arrays(fh, header, arrays)
+
+
+def rewrite_header(src, dst, change):
+    rewrite_arrays(src, dst, lambda h, a: change(h))
 
 
 def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, tmp_path):
@@ -179,13 +195,21 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
     refused at load, saying where."""
     path, _ = small_library
 
-    def bit(h, a):
-        a["elements_12"] = a["elements_12"].copy()
-        a["elements_12"][3, 1] = 7.0
+    def code(h, a):
+        a["codes"][3] = 16
+
+    def duration(h, a):
+        a["durations"][5] = np.nan
 
     def offsets(h, a):
-        a["offsets"] = a["offsets"].copy()
         a["offsets"][0, 0] = -1  # a negative start, the rest as it was
+
+    def no_durations(h, a):
+        del a["durations"]
+
+    def cut(h, a):  # an id's end inside a character
+        a["id_text"][:2] = np.frombuffer("é".encode(), np.uint8)
+        a["id_ends"][0] = 1
 
     def float_offsets(h, a):
         a["offsets"] = a["offsets"].astype(np.float64)
@@ -209,8 +233,9 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
         h["dtw"]["threshold"] = "2"
 
     cases = {
-        "header": (lambda h, a: [h], "a JSON list, not an object"),
-        "bit": (bit, "elements_12 holds values that are not keyspace elements"),
+        "code": (code, "a space code beyond 0..15"),
+        "duration": (duration, "a log duration that is not a finite number"),
+        "elements": (no_durations, "corrupt library: 'durations'"),
         "offsets": (offsets, "offsets of joint 0 do not rise from 0"),
         "float offsets": (float_offsets, "offsets are float64"),
         "joint": (joint, "tree: 'l_toe' is not a model joint"),
@@ -218,8 +243,11 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
         "leaf": (leaf, "leaf 'maybe' is neither"),
         "tau": (tau, "model taus must be finite numbers >= 0"),
         "dtw": (dtw, "threshold must be a number"),
-        "clip fps": (lambda h, a: h["clips"][1].update(fps="30"), "fps must be a number"),
-        "clip label": (lambda h, a: h["clips"][0].update(label=None), "label must be a str"),
+        "clip fps": (lambda h, a: a["clip_fps"].__setitem__(1, -30.0), "fps must be > 0"),
+        "clip frames": (lambda h, a: a.update(clip_frames=a["clip_fps"]), "clip frames: float64"),
+        "clip label": (lambda h, a: a["clip_labels"].__setitem__(0, 99), "index past the"),
+        "clip id": (cut, "clip ids: an end cuts a character in two"),
+        "clip count": (lambda h, a: h.update(clips="60"), "clips is '60', not a count"),
         "build": (lambda h, a: h.update(build=[2.0]), "build is a JSON list, not an object"),
     }
     for name, (change, words) in cases.items():
@@ -235,11 +263,23 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
 def test_bad_library_files_say_which(small_library, tmp_path):
     path, _ = small_library
     raw = path.read_bytes()
+    deep = b"[" * 10**5 + b"]" * 10**5
     cases = {
         "truncated": (raw[: len(raw) // 2], "truncated"),
-        "corrupt": (b"not a library at all" * 10, r"not a mocaprec library \(a library is an"),
+        "corrupt": (
+            b"not a library at all" * 10,
+            r"not a mocaprec library \(a library is a mocaprec array file",
+        ),
         "empty": (b"", "not a mocaprec library"),
-        "damaged": (raw[:200] + bytes(200) + raw[400:], "truncated or corrupt"),
+        "damaged": (raw[:200] + bytes(200) + raw[400:], "the library file is corrupt"),
+        "list": (
+            b"MOCAPARR" + struct.pack("<QI", 3, zlib.crc32(b"[1]")) + b"[1]",
+            "its header is a JSON list",
+        ),
+        "deep": (
+            b"MOCAPARR" + struct.pack("<QI", 2 * 10**5, zlib.crc32(deep)) + deep,
+            "nested too deeply",
+        ),
     }
     for name, (data, words) in cases.items():
         p = tmp_path / f"{name}.lib"
@@ -263,13 +303,13 @@ def test_bad_library_files_say_which(small_library, tmp_path):
     with pytest.raises(LibraryError, match=r"heading\.lib: corrupt library: root_heading must"):
         load_library(heading)
     shrunk = tmp_path / "shrunk.lib"
-    rewrite_header(path, shrunk, lambda h: h["clips"].pop())
+    rewrite_header(path, shrunk, lambda h: h.update(clips=h["clips"] - 1))
     with pytest.raises(LibraryError, match="offsets are int64 of shape"):
         load_library(shrunk)
     with pytest.raises(LibraryError, match="cannot read"):
         load_library(tmp_path / "missing.lib")
     # damage anywhere: a LibraryError, never another error; or, where the bytes hit were
-    # not checked ones (a timestamp of the archive), the same library (the data has CRCs)
+    # not checked ones (the padding between the arrays), the same library (CRCs on the rest)
     rng = np.random.default_rng(8)
     original = load_library(path)
     refused = 0

@@ -219,7 +219,7 @@ def _cmd_add(args: argparse.Namespace) -> int:
     output = args.output or args.library
     _writable(output)
     items = labelled_files(args)
-    known = {clip_id(c.source) for c in lib.clips}
+    known = {clip_id(s) for s in lib.clips.names["sources"]}
     fresh = [(p, label) for p, label in items if clip_id(p) not in known]
     if not fresh:
         raise LibraryError(f"every one of the {len(items)} files is in {args.library} already")
@@ -251,14 +251,15 @@ def _cmd_remove(args: argparse.Namespace) -> int:
     labels = set(args.label or [])
     if not takes and not labels:
         raise ValueError("name the takes to remove (file names, paths or clip ids) or --label")
-    found = {clip_id(c.source) for c in lib.clips} | {c.id for c in lib.clips}
+    ids, sources = lib.clips.ids(), [clip_id(s) for s in lib.clips.column("sources")]
+    found = set(sources) | set(ids)
     missing = sorted(takes - found) + sorted(labels - set(lib.labels))
     if missing:
         raise LibraryError(f"{args.library}: no such take or label: {', '.join(missing[:5])}")
     keep = [
         k
-        for k, c in enumerate(lib.clips)
-        if clip_id(c.source) not in takes and c.id not in takes and c.label not in labels
+        for k, (ident, source, label) in enumerate(zip(ids, sources, lib.labels, strict=True))
+        if source not in takes and ident not in takes and label not in labels
     ]
     if not keep:
         raise LibraryError(f"{args.library}: that would remove every clip")
