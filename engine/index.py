@@ -43,13 +43,14 @@ import numpy as np
 from engine.embedding import DIM, embed
 from engine.errors import LibraryError
 from engine.files import replace_atomically, write_atomically
-from engine.library import Library, load_library
+from engine.library import Library, load_library, ranking_weights
 from engine.skeleton import N_MODEL
 
 log = logging.getLogger("mocaprec.index")
 
 FORMAT = "mocaprec-index"
-VERSION = 1
+#: 2: the joints' weights in the vectors are the file's (version 1: alike, still read)
+VERSION = 2
 #: vectors added in one call while building (a progress step)
 CHUNK = 20000
 
@@ -83,10 +84,7 @@ class IndexSettings:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
 
 
-#: the joints weigh alike in the vectors: the index does not change when the tree is learned
-#: again (``library add``/``remove`` retrain it), and the candidates are as good as with the
-#: learned weights (top-5 recall at 200 candidates 0.974 against 0.977, scratch check on a
-#: library of 7,914 segments)
+#: the joints' weights in the vectors of an index file that names none (version 1: alike)
 WEIGHTS = np.full(N_MODEL, 1.0 / N_MODEL)
 
 
@@ -98,8 +96,12 @@ def library_fingerprint(library: Library) -> dict:
     }
 
 
-def library_vectors(library: Library, clips: np.ndarray | None = None) -> np.ndarray:
-    """``(n, 288)`` embedding vectors of the library's clips (all, or ``clips``)."""
+def library_vectors(
+    library: Library, clips: np.ndarray | None = None, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """``(n, 288)`` embedding vectors of the library's clips (all, or ``clips``), the joints
+    weighted by ``weights`` (default: the library's ranking weights)."""
+    weights = ranking_weights(library) if weights is None else weights
     parts = library.elements
     shift = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
     flat = np.concatenate(parts) if shift[-1] else np.zeros((0, 5))
@@ -107,7 +109,7 @@ def library_vectors(library: Library, clips: np.ndarray | None = None) -> np.nda
     starts, ends = offsets[:, :-1], offsets[:, 1:]
     if clips is not None:
         starts, ends = starts[:, clips], ends[:, clips]
-    return embed(flat, starts, ends, WEIGHTS, library.dtw.duration_weight)
+    return embed(flat, starts, ends, weights, library.dtw.duration_weight)
 
 
 class ClipIndex:
@@ -121,6 +123,7 @@ class ClipIndex:
         labels: np.ndarray,
         settings: IndexSettings,
         fingerprint: dict,
+        weights: np.ndarray = WEIGHTS,
     ) -> None:
         self.graph = graph
         self.mean = np.ascontiguousarray(mean, dtype=np.float32)
@@ -129,6 +132,9 @@ class ClipIndex:
         self.labels = np.ascontiguousarray(labels, dtype=np.int64)
         self.settings = settings
         self.fingerprint = fingerprint
+        #: the joints' weights in the vectors: the library's ranking weights when it was
+        #: built, kept when ``library add``/``remove`` learn them again (the vectors stay alike)
+        self.weights = np.ascontiguousarray(weights, dtype=np.float64)
         self.graph.set_ef(max(settings.candidates, 10))
 
     def __len__(self) -> int:
@@ -163,7 +169,7 @@ class ClipIndex:
             start = len(self.labels)
             if start + new.size > self.graph.get_max_elements():
                 self.graph.resize_index(start + new.size)
-            vectors = self.project(library_vectors(library, new))
+            vectors = self.project(library_vectors(library, new, self.weights))
             self.graph.add_items(vectors, np.arange(start, start + new.size), num_threads=1)
             self.labels = np.concatenate([self.labels, new])
         self.fingerprint = library_fingerprint(library)
@@ -192,7 +198,7 @@ class ClipIndex:
         size, crc = _save_graph(self.graph, graph_path)
         header = {"format": FORMAT, "version": VERSION, "settings": asdict(self.settings),
                   "library": self.fingerprint, "graph": {"bytes": size, "crc32": crc},
-                  "vectors": len(self.labels)}  # fmt: skip
+                  "vectors": len(self.labels), "weights": self.weights.tolist()}  # fmt: skip
         arrays = {
             "header": np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
             "mean": self.mean,
@@ -255,7 +261,8 @@ def build_index(
     n = len(library)
     if n == 0:
         raise LibraryError("an empty library has nothing to index")
-    vectors = library_vectors(library)
+    weights = ranking_weights(library)
+    vectors = library_vectors(library, weights=weights)
     mean = vectors.mean(axis=0, dtype=np.float64)
     # principal axes from a sample: at a million clips the whole covariance is no better
     sample = vectors[:: max(1, n // 200000)].astype(np.float64) - mean
@@ -265,7 +272,8 @@ def build_index(
     graph = hnswlib.Index(space="l2", dim=dim)
     graph.init_index(max_elements=n, ef_construction=settings.ef_construction, M=settings.m)
     threads = settings.threads or os.cpu_count() or 1
-    index = ClipIndex(graph, mean, projection, np.arange(n), settings, library_fingerprint(library))
+    index = ClipIndex(graph, mean, projection, np.arange(n), settings,
+                      library_fingerprint(library), weights)  # fmt: skip
     for start in wrap(range(0, n, CHUNK)):
         stop = min(n, start + CHUNK)
         graph.add_items(index.project(vectors[start:stop]), np.arange(start, stop), threads)
@@ -286,7 +294,7 @@ def load_index(library_path: str | Path, library: Library) -> ClipIndex:
         header = json.loads(arrays["header"].tobytes().decode("utf-8"))
         if not isinstance(header, dict) or header.get("format") != FORMAT:
             raise ValueError("not a mocaprec index")
-        if header.get("version") != VERSION:
+        if header.get("version") not in (1, VERSION):
             raise ValueError(
                 f"index format version {header.get('version')}, this mocaprec reads {VERSION}: "
                 "rebuild it with `mocaprec library index`"
@@ -297,6 +305,9 @@ def load_index(library_path: str | Path, library: Library) -> ClipIndex:
             raise ValueError(f"projection of shape {projection.shape}, expected ({DIM}, dim)")
         if labels.ndim != 1 or labels.dtype.kind != "i" or len(labels) != header["vectors"]:
             raise ValueError("labels are not one clip index per vector")
+        weights = np.asarray(header.get("weights", WEIGHTS), dtype=np.float64)
+        if weights.shape != (N_MODEL,) or not (np.isfinite(weights) & (weights >= 0)).all():
+            raise ValueError(f"weights are not {N_MODEL} numbers >= 0")
     except FileNotFoundError:
         raise LibraryError(
             f"{path}: no index beside the library (make it with `mocaprec library index`)"
@@ -319,7 +330,7 @@ def load_index(library_path: str | Path, library: Library) -> ClipIndex:
         raise LibraryError(f"{graph_path}: the index graph is truncated or corrupt (CRC-32)")
     graph = hnswlib.Index(space="l2", dim=projection.shape[1])
     graph.load_index(str(graph_path), max_elements=len(labels))
-    return ClipIndex(graph, mean, projection, labels, settings, fingerprint)
+    return ClipIndex(graph, mean, projection, labels, settings, fingerprint, weights)
 
 
 def open_library(path: str | Path) -> Library:

@@ -83,7 +83,6 @@ from engine.dtw import (
     lower_bounds,
 )
 from engine.embedding import embed
-from engine.index import WEIGHTS as INDEX_WEIGHTS
 from engine.index import ClipIndex
 from engine.library import Library, ranking_weights
 from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
@@ -594,7 +593,8 @@ def _rank_candidates(
 
 def _query_vector(library: Library, dist: _Distances) -> np.ndarray:
     o = dist.offsets
-    return embed(dist.every, o[:-1, None], o[1:, None], INDEX_WEIGHTS,
+    index: ClipIndex = library.cache["index"]
+    return embed(dist.every, o[:-1, None], o[1:, None], index.weights,
                  library.dtw.duration_weight)[0]  # fmt: skip
 
 

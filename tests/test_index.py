@@ -95,6 +95,10 @@ def test_the_index_is_written_beside_the_library_and_checked_on_load(
     main_file, graph = index_files(mine)
     assert main_file.exists() and graph.exists()
     loaded = load_index(mine, lib)
+    # the vectors weigh the joints as the ranking does, and the file keeps those weights
+    np.testing.assert_array_equal(index.weights, lib.model.weights)
+    np.testing.assert_array_equal(loaded.weights, index.weights)
+    assert not np.allclose(index.weights, WEIGHTS)
     vector = library_vectors(lib, np.array([9]))[0]
     np.testing.assert_array_equal(loaded.candidates(vector, 10), index.candidates(vector, 10))
     assert json.loads(np.load(main_file)["header"].tobytes())["format"] == "mocaprec-index"
@@ -134,14 +138,17 @@ def test_clips_added_and_removed_keep_the_index_current(small_library):
     assert index.serves(both) and len(index) == len(lib)
     for c in (5, 45, 59):
         seqs = [both.sequence(j, c) for j in range(16)]
-        assert index.candidates(embed_sequences(seqs, WEIGHTS, lib.dtw.duration_weight), 1)[0] == c
+        assert (
+            index.candidates(embed_sequences(seqs, index.weights, lib.dtw.duration_weight), 1)[0]
+            == c
+        )
     keep = [k for k in range(len(lib)) if k % 3]
     rest = lib.subset(keep)
     index.removed(rest, keep)
     assert index.serves(rest) and len(index) == len(keep)
     for new, old in ((0, keep[0]), (17, keep[17]), (len(keep) - 1, keep[-1])):
         seqs = [lib.sequence(j, old) for j in range(16)]
-        vector = embed_sequences(seqs, WEIGHTS, lib.dtw.duration_weight)
+        vector = embed_sequences(seqs, index.weights, lib.dtw.duration_weight)
         assert index.candidates(vector, 1)[0] == new
         assert (index.candidates(vector, len(keep)) < len(keep)).all()
 
