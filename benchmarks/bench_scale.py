@@ -37,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -107,22 +108,28 @@ def library_of(entries_: list, trained: Library | None = None) -> Library:
 
 def ready(path: Path) -> dict:
     """Load time and resident memory of ``open_library`` in a fresh process (this program
-    with ``--ready``), from the interpreter's start."""
+    with ``--ready``), from the interpreter's start; and of that, the seconds reading the
+    library and reading its index."""
     started = time.perf_counter()
     cmd = [sys.executable, __file__, "--ready", str(path)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-    rss, indexed = out.stdout.split()
-    assert indexed == "True", out.stderr
-    return {"seconds": time.perf_counter() - started, "rss_bytes": int(rss)}
+    rss, library_s, index_s = out.stdout.split()
+    return {"seconds": time.perf_counter() - started, "rss_bytes": int(rss),
+            "library_seconds": float(library_s), "index_seconds": float(index_s)}  # fmt: skip
 
 
 def _ready(path: str) -> None:
-    from engine.index import open_library
+    from engine.index import attach, load_index
+    from engine.library import load_library
 
-    lib = open_library(path)
+    started = time.perf_counter()
+    lib = load_library(path)  # what open_library does, timed in its two parts
+    loaded = time.perf_counter()
+    attach(lib, load_index(path, lib))
+    done = time.perf_counter()
     status = Path("/proc/self/status").read_text().splitlines()
     rss = next(line for line in status if line.startswith("VmRSS")).split()[1]
-    print(int(rss) * 1024, "index" in lib.cache)
+    print(int(rss) * 1024, loaded - started, done - loaded)
 
 
 def profile_load(path: str) -> None:
@@ -144,7 +151,7 @@ def measure(lib: Library, queries: list, slow: int) -> dict:
     ms: dict[str, list[float]] = {m: [] for m in MODES}
     recall, top1, labels = [], {"indexed": 0, "cascade": 0}, {"indexed": 0, "cascade": 0}
     counted = {"indexed": 0, "cascade": 0}
-    ranked = []
+    ranked, exacts = [], []
     for q, (seqs, rule, rises) in enumerate(progress(queries, label="queries")):
         res = {}
         for m in MODES:
@@ -154,6 +161,7 @@ def measure(lib: Library, queries: list, slow: int) -> dict:
             ms[m].append(1000 * res[m].stats.seconds)
         exact = res["exact"]
         want = [x.clip for x in exact.matches]
+        exacts.append(exact)
         got = [x.clip for x in res["indexed"].matches]
         recall.append(len(set(want) & set(got)) / len(want) if want else 1.0)
         ranked.append(res["indexed"].stats.search["ranked"])
@@ -173,7 +181,31 @@ def measure(lib: Library, queries: list, slow: int) -> dict:
         "top1_label_agreement": {m: top1[m] / counted[m] for m in top1},
         "label_agreement": {m: labels[m] / counted[m] for m in labels},
         "candidates_ranked": int(np.median(ranked)),
-    }
+    }, exacts
+
+
+def curve(lib: Library, queries: list, exacts: list, counts: list[int]) -> list[dict]:
+    """The indexed search with each number of candidates: ms per query, top-5 recall against
+    exact's top 5 and the top clip's label against exact's (``exacts``, as ``measure`` ran)."""
+    index = lib.cache["index"]
+    kept = index.settings
+    out = []
+    for k in counts:
+        index.settings = replace(kept, candidates=k)
+        ms, recall, top1 = [], [], 0
+        for (seqs, rule, rises), exact in zip(progress(queries, label=f"k={k:<5}"), exacts,
+                                              strict=True):  # fmt: skip
+            res = query(lib, seqs, top=TOP, mode="indexed", rule=rule, hand_rises=rises)
+            ms.append(1000 * res.stats.seconds)
+            want = {x.clip for x in exact.matches}
+            recall.append(len(want & {x.clip for x in res.matches}) / len(want) if want else 1.0)
+            first = res.matches[0].label if res.matches else None
+            top1 += first == (exact.matches[0].label if exact.matches else None)
+        out.append({"candidates": k, "p50": float(np.median(ms)),
+                    "p99": float(np.percentile(ms, 99)), "recall_top5": float(np.mean(recall)),
+                    "top1_label_agreement": top1 / len(queries)})  # fmt: skip
+    index.settings = kept
+    return out
 
 
 def markdown_table(doc: dict) -> str:
@@ -259,6 +291,8 @@ def main() -> None:
                     help="queries of cascade and all at 1M segments and above")  # fmt: skip
     ap.add_argument("--candidates", type=int, default=IndexSettings().candidates,
                     help="clips a query ranks from the index")  # fmt: skip
+    ap.add_argument("--curve", default="200,400,800,1600,3200",
+                    help="candidates to time the largest library's indexed search with ('' none)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--save", metavar="LIB", help="keep the largest library and its index here "
                     "(for bench_stream.py --library)")  # fmt: skip
@@ -293,8 +327,11 @@ def main() -> None:
             build_s = time.perf_counter() - started
             attach(lib, index)
             slow = args.slow_queries if size >= 1_000_000 else len(queries)
+            measured, exacts = measure(lib, queries, slow)
             row = {"segments": len(lib), "real_segments": len(real), "make_seconds": made_s,
-                   "index_build_seconds": build_s} | measure(lib, queries, slow)  # fmt: skip
+                   "index_build_seconds": build_s} | measured  # fmt: skip
+            if size == max(sizes) and args.curve:
+                row["curve"] = curve(lib, queries, exacts, [int(k) for k in args.curve.split(",")])
             with tempfile.TemporaryDirectory() as tmp:
                 path = Path(tmp) / "scale.lib"
                 started = time.perf_counter()

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine._numba import kernel
 from engine.arrayfile import ArrayFileError, is_array_file, read_arrays, write_arrays
 from engine.calibration import Calibration
 from engine.clip import ClipFeatures, load_clip
@@ -574,10 +575,17 @@ def unpacked_elements(
     if not np.isfinite(durations).all():
         raise ValueError("elements hold a log duration that is not a finite number")
     every = np.empty((codes.shape[0], N_FEATURES), dtype=np.float32)
-    every[:, :4] = _BITS[codes]
-    every[:, 4] = durations
+    _unpack(codes, durations, _BITS, every)  # numpy's every[:, :4] = _BITS[codes] took 2.6 s a 1M
     ends = np.cumsum(rows).tolist()
     return tuple(every[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True))
+
+
+@kernel
+def _unpack(codes, durations, bits, out):  # pragma: no cover
+    for r in range(codes.shape[0]):
+        for f in range(4):
+            out[r, f] = bits[codes[r], f]
+        out[r, 4] = durations[r]
 
 
 def _check_offsets(offsets: np.ndarray, n: int) -> None:
@@ -598,7 +606,8 @@ def _read_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             head = fh.read(8)
         if is_array_file(head) or head[:2] != b"PK":
             try:
-                return read_arrays(path)
+                # the packed elements are read once, into the arrays the kernels read
+                return read_arrays(path, copied=("codes", "durations"))
             except ArrayFileError as exc:
                 if not is_array_file(head):
                     raise LibraryError(
@@ -719,7 +728,7 @@ def load_library(path: str | Path) -> Library:
         raise LibraryError(f"{path}: corrupt library: {exc}") from exc
     except RecursionError:
         raise LibraryError(f"{path}: corrupt library: its tree is nested too deeply") from None
-    offsets = np.array(offsets, dtype=np.int64)  # a copy: the kernels take it writable or not
+    offsets = offsets.astype(np.int64, copy=False)  # version 3's: mapped, read-only
     return Library(clips, scheme, dtw, elements, offsets, model, build)
 
 
