@@ -22,7 +22,6 @@ import math
 import mmap
 import struct
 import zlib
-from collections.abc import Collection
 from pathlib import Path
 from typing import BinaryIO
 
@@ -74,23 +73,19 @@ def is_array_file(head: bytes) -> bool:
     return head.startswith(MAGIC)
 
 
-def read_arrays(path: Path, copied: Collection[str] = ()) -> tuple[dict, dict[str, np.ndarray]]:
-    """The header and the arrays of ``path``, mapped read-only; those named in ``copied``
-    read into memory of their own instead (an array read once and let go: its pages would
-    stay with the mapping). ``OSError`` if it cannot be read; :class:`ArrayFileError` if it
-    is not an array file, or truncated or damaged; ``RecursionError`` from a header nested
-    too deeply."""
+def read_arrays(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The header and the arrays of ``path``, mapped read-only. ``OSError`` if it cannot be
+    read; :class:`ArrayFileError` if it is not an array file, or truncated or damaged;
+    ``RecursionError`` from a header nested too deeply."""
     with open(path, "rb") as fh:
         size = fh.seek(0, 2)
         if size < len(MAGIC) + _SIZE.size:
             raise ArrayFileError("truncated (shorter than its magic and header size)")
         mapped = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
-        return _arrays(mapped, size, fh, copied)
+    return _arrays(mapped, size)
 
 
-def _arrays(
-    mapped: mmap.mmap, size: int, fh: BinaryIO, copied: Collection[str]
-) -> tuple[dict, dict[str, np.ndarray]]:
+def _arrays(mapped: mmap.mmap, size: int) -> tuple[dict, dict[str, np.ndarray]]:
     if mapped[: len(MAGIC)] != MAGIC:
         raise ArrayFileError("not an array file (no magic)")
     n, crc = _SIZE.unpack_from(mapped, len(MAGIC))
@@ -121,13 +116,7 @@ def _arrays(
             nbytes = dtype.itemsize * math.prod(shape)  # Python ints: no overflow
             if base + offset + nbytes > size:
                 raise ArrayFileError(f"truncated (array {name} ends past the file's end)")
-            if name in copied:
-                fh.seek(base + offset)
-                raw = memoryview(bytearray(nbytes))
-                if fh.readinto(raw) != nbytes:
-                    raise ArrayFileError(f"truncated (array {name} ends past the file's end)")
-            else:
-                raw = buffer[base + offset : base + offset + nbytes]
+            raw = buffer[base + offset : base + offset + nbytes]
             if zlib.crc32(raw) != spec["crc32"]:
                 raise ArrayFileError(f"corrupt (array {name} fails its CRC-32)")
             arrays[name] = np.frombuffer(raw, dtype=dtype).reshape(shape)

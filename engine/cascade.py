@@ -336,29 +336,43 @@ def _insert(best_d, best_c, count, top, total, clip):  # pragma: no cover
 
 
 @kernel
-def _gather_joint(  # the indexed search's candidates (engine.retrieval)
-    elements, offsets, clips, scale, flat, base, off_row, codes, masks_row
+def _gather_packed(  # the indexed search's candidates (engine.retrieval)
+    codes, durations, starts, counts, clips, scale, bits, flat, offsets, flat_codes, masks
 ):  # pragma: no cover
-    """One joint's rows of ``clips`` into ``flat`` from row ``base`` on, scaled, with their
-    codes, each clip's start in ``off_row`` and its set of codes in ``masks_row``; returns
-    the next free row."""
-    at = base
-    for k in range(clips.shape[0]):
-        c = clips[k]
-        off_row[k] = at
-        mask = 0
-        for r in range(offsets[c], offsets[c + 1]):
-            code = 0
-            for f in range(4):
-                flat[at, f] = elements[r, f] * scale[f]
-                code = 2 * code + int(elements[r, f] + 0.5)
-            flat[at, 4] = elements[r, 4] * scale[4]
-            codes[at] = code
-            mask |= 1 << code
-            at += 1
-        masks_row[k] = mask
-    off_row[clips.shape[0]] = at
-    return at
+    """The rows of ``clips`` from a library's elements packed clip by clip
+    (:class:`engine.packed.Packed`) into ``flat``, joint after joint, scaled, with their
+    codes, each clip's start in ``offsets`` (16, k + 1) and its set of codes in ``masks``
+    (16, k); returns the rows written."""
+    n_joints = counts.shape[1]
+    k = clips.shape[0]
+    at = np.zeros(n_joints, dtype=np.int64)
+    for i in range(k):  # each joint's rows, to know where the next joint's start
+        for j in range(n_joints):
+            at[j] += counts[clips[i], j]
+    total = 0
+    for j in range(n_joints):
+        rows = at[j]
+        at[j] = total
+        total += rows
+    for i in range(k):
+        c = clips[i]
+        r = starts[c]
+        for j in range(n_joints):
+            offsets[j, i] = at[j]
+            mask = 0
+            for _ in range(counts[c, j]):
+                code = codes[r]
+                for f in range(4):
+                    flat[at[j], f] = bits[code, f] * scale[f]
+                flat[at[j], 4] = durations[r] * scale[4]
+                flat_codes[at[j]] = code
+                mask |= 1 << code
+                at[j] += 1
+                r += 1
+            masks[j, i] = mask
+    for j in range(n_joints):
+        offsets[j, k] = at[j]
+    return total
 
 
 def flat_library(library) -> tuple[np.ndarray, np.ndarray]:

@@ -3,10 +3,11 @@
 One file, written atomically (temp file + rename), read memory-mapped and without pickle:
 an array file (:mod:`engine.arrayfile`) of a JSON header and these arrays::
 
-    offsets       int64   (16, n + 1): clip c of joint j is joint j's elements
-                          offsets[j, c]:offsets[j, c + 1]
-    codes         uint8   (T,)  each element's space code, joint 0's elements first
-    durations     float32 (T,)  each element's log duration (s)
+    codes         uint8   (T,)  each element's space code, clip after clip, a clip's
+                          joint 0 first (engine.packed)
+    durations     float32 (T,)  each element's log duration (s), alike
+    element_starts int64  (n + 1,) clip c's elements are rows starts[c]:starts[c + 1]
+    element_counts int32  (n, 16)  of them, how many are each joint's
     clip_frames, clip_start int64 (n,); clip_fps float64 (n,)
     id_text, id_ends      the clip ids: UTF-8 bytes, and where each ends
     sources_text/_ends, labels_text/_ends, rules_text/_ends: the distinct sources, labels
@@ -27,6 +28,7 @@ import csv
 import io
 import json
 import math
+import os
 import re
 import zipfile
 import zlib
@@ -37,7 +39,6 @@ from pathlib import Path
 
 import numpy as np
 
-from engine._numba import kernel
 from engine.arrayfile import ArrayFileError, is_array_file, read_arrays, write_arrays
 from engine.calibration import Calibration
 from engine.clip import ClipFeatures, load_clip
@@ -47,18 +48,42 @@ from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.files import write_atomically
 from engine.keyspaces import absorbed_packed
+from engine.packed import Packed, Unpacked
 from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 from engine.tree import check_tree
 
 #: cache entries derived from the model or the whole library, not shared with a subset
-MODEL_CACHE = ("plan", "rule_subsets", "index", "label_codes")
+MODEL_CACHE = ("plan", "rule_subsets", "index", "label_codes", "file")
 
 FORMAT = "mocaprec-library"
 #: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule
 #: label. 3: an array file (:mod:`engine.arrayfile`), clip records in columns, elements as a
 #: code byte and a float32 log duration (version 2 files are read too)
 VERSION = 3
+
+
+@dataclass(frozen=True)
+class LibraryFile:
+    """The file a library was read from, with its size and modification time then: another
+    process opens it there (its mapped pages shared) instead of receiving a copy, while
+    the file is still the one read (:meth:`current`)."""
+
+    path: str
+    size: int
+    mtime_ns: int
+
+    @classmethod
+    def stamp(cls, path: str | Path) -> LibraryFile:
+        st = os.stat(path)
+        return cls(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+
+    def current(self) -> bool:
+        """Whether the file is still the one read (not rewritten since, not gone)."""
+        try:
+            return LibraryFile.stamp(self.path) == self
+        except OSError:
+            return False
 
 
 @dataclass(frozen=True)
@@ -118,13 +143,14 @@ class Library:
 
     ``clips`` may be given as any sequence of :class:`ClipInfo`; it is kept as a
     :class:`~engine.cliptable.ClipTable`. ``elements`` are float32: four bits and a log
-    duration (s), which float32 holds as :func:`engine.dtw.element_features` makes it.
+    duration (s), which float32 holds as :func:`engine.dtw.element_features` makes it;
+    a loaded library's are unpacked from :meth:`packed` when first used.
     """
 
     clips: ClipTable
     scheme: PartitionScheme
     dtw: DtwSettings
-    elements: tuple[np.ndarray, ...]
+    elements: Sequence[np.ndarray]
     offsets: np.ndarray
     model: TreeModel | None = None
     #: how it was built, for ``library add`` to build more clips alike: {"segment",
@@ -191,8 +217,17 @@ class Library:
 
     def sequence(self, joint: int, clip: int) -> np.ndarray:
         """Element vectors ``(k, 5)`` of one clip and joint (unscaled)."""
+        if isinstance(self.elements, Unpacked) and not self.elements.ready:
+            return self.packed().sequence(joint, clip)  # not worth unpacking them all
         o = self.offsets[joint]
         return self.elements[joint][o[clip] : o[clip + 1]]
+
+    def packed(self) -> Packed:
+        """The elements packed clip by clip (:mod:`engine.packed`; made once, or the file's)."""
+        cached = self.cache.get("packed")
+        if cached is None:
+            cached = self.cache["packed"] = Packed.of(self.elements, self.offsets)
+        return cached
 
     def scaled(self, joint: int) -> np.ndarray:
         """Joint's flat element array scaled by the DTW weights, float64 (computed once)."""
@@ -534,58 +569,10 @@ def label_from_name(path: Path, pattern: str = NAME_PATTERN) -> str:
 
 def save_library(library: Library, path: str | Path) -> Path:
     """Write atomically: a temp file in the same folder, flushed, then renamed over ``path``."""
-    arrays = {"offsets": np.asarray(library.offsets, dtype=np.int64), **packed_elements(library)}
-    arrays.update(library.clips.columns())
+    arrays = {**library.packed().arrays(), **library.clips.columns()}
     return write_atomically(
         path, lambda fh: write_arrays(fh, library.header(), arrays), "the library", LibraryError
     )
-
-
-def packed_elements(library: Library) -> dict[str, np.ndarray]:
-    """Every joint's elements, joint after joint, as the file keeps them: the space code in a
-    byte and the log duration in float32 (5 bytes an element instead of 40)."""
-    every = (
-        np.concatenate(library.elements) if len(library.elements) else empty_elements()
-    ).reshape(-1, N_FEATURES)
-    bits = np.rint(every[:, :4]).astype(np.uint8)
-    codes = (bits[:, 0] << 3) | (bits[:, 1] << 2) | (bits[:, 2] << 1) | bits[:, 3]
-    return {"codes": codes, "durations": every[:, 4].astype(np.float32)}
-
-
-#: the four bits of each space code, as elements hold them
-_BITS = np.array([[(c >> s) & 1 for s in (3, 2, 1, 0)] for c in range(16)], dtype=np.float32)
-
-
-def unpacked_elements(
-    codes: np.ndarray, durations: np.ndarray, offsets: np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """The 16 joints' element arrays ``(T_j, 5)`` float32 of :func:`packed_elements`' arrays
-    (views of one array); ``ValueError`` unless they are elements the offsets cover."""
-    if codes.dtype != np.uint8 or durations.dtype != np.float32 or codes.shape != durations.shape:
-        raise ValueError(
-            f"elements: codes {codes.dtype} {codes.shape} and durations {durations.dtype} "
-            f"{durations.shape}, expected uint8 and float32 of one length"
-        )
-    _check_offsets(offsets, offsets.shape[1] - 1 if offsets.ndim == 2 else 0)
-    rows = offsets[:, -1]
-    if int(rows.sum()) != codes.shape[0]:
-        raise ValueError(f"offsets say {int(rows.sum())} elements, the file holds {codes.shape[0]}")
-    if codes.size and int(codes.max()) > 15:
-        raise ValueError("elements hold a space code beyond 0..15")
-    if not np.isfinite(durations).all():
-        raise ValueError("elements hold a log duration that is not a finite number")
-    every = np.empty((codes.shape[0], N_FEATURES), dtype=np.float32)
-    _unpack(codes, durations, _BITS, every)  # numpy's every[:, :4] = _BITS[codes] took 2.6 s a 1M
-    ends = np.cumsum(rows).tolist()
-    return tuple(every[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True))
-
-
-@kernel
-def _unpack(codes, durations, bits, out):  # pragma: no cover
-    for r in range(codes.shape[0]):
-        for f in range(4):
-            out[r, f] = bits[codes[r], f]
-        out[r, 4] = durations[r]
 
 
 def _check_offsets(offsets: np.ndarray, n: int) -> None:
@@ -606,8 +593,7 @@ def _read_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             head = fh.read(8)
         if is_array_file(head) or head[:2] != b"PK":
             try:
-                # the packed elements are read once, into the arrays the kernels read
-                return read_arrays(path, copied=("codes", "durations"))
+                return read_arrays(path)
             except ArrayFileError as exc:
                 if not is_array_file(head):
                     raise LibraryError(
@@ -702,11 +688,17 @@ def _v2_contents(arrays: dict[str, np.ndarray], header: dict) -> tuple:
 def load_library(path: str | Path) -> Library:
     """Read a library; :class:`LibraryError` says whether it is missing, truncated, corrupt or newer.
 
-    A version 3 file's clip columns stay mapped from the file (pages read as they are used);
-    its elements are unpacked into memory, where the kernels read them."""
+    A version 3 file's clip columns and packed elements stay mapped from the file (the
+    indexed search reads its candidates' there); the joint-major elements are unpacked the
+    first time another search needs them (:class:`engine.packed.Unpacked`)."""
     path = Path(path)
+    try:
+        before = LibraryFile.stamp(path)
+    except OSError:
+        before = None  # _read_file says why
     header, arrays = _read_file(path)
     version = _check_version(path, header)
+    elements: Sequence[np.ndarray]
     try:
         if version == 2:
             clips, elements, offsets = _v2_contents(arrays, header)
@@ -714,9 +706,9 @@ def load_library(path: str | Path) -> Library:
             n = header["clips"]
             if isinstance(n, bool) or not isinstance(n, int) or n < 0:
                 raise ValueError(f"clips is {n!r}, not a count")
-            offsets = arrays["offsets"]
-            _check_offsets(offsets, n)
-            elements = unpacked_elements(arrays["codes"], arrays["durations"], offsets)
+            packed = Packed.checked(arrays, n)
+            offsets = packed.offsets()
+            elements = Unpacked(packed, offsets)
             clips = ClipTable.from_columns(arrays, n)
         scheme = PartitionScheme.from_dict(header["scheme"])
         dtw = DtwSettings.from_dict(header["dtw"])
@@ -728,8 +720,12 @@ def load_library(path: str | Path) -> Library:
         raise LibraryError(f"{path}: corrupt library: {exc}") from exc
     except RecursionError:
         raise LibraryError(f"{path}: corrupt library: its tree is nested too deeply") from None
-    offsets = offsets.astype(np.int64, copy=False)  # version 3's: mapped, read-only
-    return Library(clips, scheme, dtw, elements, offsets, model, build)
+    library = Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build)
+    if version == 3:
+        library.cache["packed"] = packed  # mapped from the file: the indexed search reads it
+        if before is not None and before.current():  # not rewritten while it was read
+            library.cache["file"] = before
+    return library
 
 
 # --- diagnostics: what a library's user should know of it ---------------------------------

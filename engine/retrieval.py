@@ -70,7 +70,7 @@ from engine.cascade import (
     WALK_CELLS,
     _cascade_kernel,
     _exact_kernel,
-    _gather_joint,
+    _gather_packed,
     flat_library,
     tree_arrays,
 )
@@ -85,6 +85,7 @@ from engine.dtw import (
 from engine.embedding import embed
 from engine.index import ClipIndex
 from engine.library import Library, ranking_weights
+from engine.packed import BITS
 from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
@@ -531,19 +532,17 @@ def _gathered(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """What the exact search's kernels take of a library, for ``clips`` alone: their scaled
     elements one joint after another, the ``(16, k + 1)`` offsets, the elements' codes and
-    each sequence's ``(16, k)`` code set."""
+    each sequence's ``(16, k)`` code set (from the elements packed clip by clip: a
+    candidate is one run of memory there)."""
+    packed = library.packed()
     k = len(clips)
-    rows = sum(int((library.offsets[j][clips + 1] - library.offsets[j][clips]).sum())
-               for j in range(N_MODEL))  # fmt: skip
+    rows = int(packed.counts[clips].sum())
     flat = np.empty((rows, N_FEATURES))
     codes = np.empty(rows, dtype=np.int64)
     offsets = np.empty((N_MODEL, k + 1), dtype=np.int64)
     masks = np.empty((N_MODEL, k), dtype=np.int64)
-    scale = _scale(library)
-    base = 0
-    for j in range(N_MODEL):
-        base = _gather_joint(library.elements[j], library.offsets[j], clips, scale, flat, base,
-                             offsets[j], codes, masks[j])  # fmt: skip
+    _gather_packed(packed.codes, packed.durations, packed.starts, packed.counts, clips,
+                   _scale(library), BITS, flat, offsets, codes, masks)  # fmt: skip
     return flat, offsets, codes, masks
 
 

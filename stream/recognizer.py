@@ -48,9 +48,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from engine.bvh import parse_hierarchy
-from engine.errors import MocapError, SkeletonError
+from engine.errors import LibraryError, MocapError, SkeletonError
 from engine.features import PartitionScheme
-from engine.library import Library
+from engine.index import open_library
+from engine.library import Library, LibraryFile
 from engine.online import ChannelPositions
 from engine.retrieval import default_mode, query
 from engine.root_motion import RootTravel
@@ -216,7 +217,12 @@ def _process_context() -> multiprocessing.context.BaseContext:
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
-def _worker_init(library: Library, settings: SessionSettings) -> None:
+def _worker_init(library: Library | LibraryFile, settings: SessionSettings) -> None:
+    if isinstance(library, LibraryFile):  # the service's library file, opened here
+        opened = open_library(library.path)
+        if opened.cache.get("file") != library:
+            raise LibraryError(f"{library.path}: the library changed since the service read it")
+        library = opened
     _WORKER["library"] = library
     _WORKER["settings"] = settings
     parent = multiprocessing.parent_process()
@@ -377,11 +383,15 @@ class Recognizer:
     async def _start_worker(self) -> ThreadPoolExecutor | ProcessPoolExecutor:
         assert self.library is not None  # a worker only for a library's queries
         if self.workers == "process":
+            # a library as read from its file is opened there by the worker (its mapped pages
+            # shared; a million segments took seconds to pickle, and twice the memory)
+            source = self.library.cache.get("file")
+            payload = source if source is not None and source.current() else self.library
             executor: ThreadPoolExecutor | ProcessPoolExecutor = ProcessPoolExecutor(
                 max_workers=1,
                 mp_context=_process_context(),
                 initializer=_worker_init,
-                initargs=(self.library, self.settings),
+                initargs=(payload, self.settings),
             )
         else:
             executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocaprec-query")

@@ -41,7 +41,7 @@ def test_round_trip_keeps_everything(small_library, tmp_path):
         np.testing.assert_array_equal(a, b)
     header, arrays = read_arrays(path)  # plain arrays, no pickle
     assert header["version"] == VERSION == 3 and header["clips"] == len(lib)
-    assert {"offsets", "codes", "durations", "id_text", "clip_labels"} <= set(arrays)
+    assert {"element_starts", "codes", "durations", "id_text", "clip_labels"} <= set(arrays)
     assert arrays["codes"].dtype == np.uint8 and arrays["durations"].dtype == np.float32
     assert all(e.dtype == np.float32 for e in again.elements)
 
@@ -201,8 +201,12 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
     def duration(h, a):
         a["durations"][5] = np.nan
 
-    def offsets(h, a):
-        a["offsets"][0, 0] = -1  # a negative start, the rest as it was
+    def counts(h, a):
+        a["element_counts"][0, 0] = -1
+        a["element_counts"][0, 1] += 1  # the clip's count as it was
+
+    def starts(h, a):
+        a["element_starts"][3] += 1
 
     def no_durations(h, a):
         del a["durations"]
@@ -211,8 +215,8 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
         a["id_text"][:2] = np.frombuffer("é".encode(), np.uint8)
         a["id_ends"][0] = 1
 
-    def float_offsets(h, a):
-        a["offsets"] = a["offsets"].astype(np.float64)
+    def float_counts(h, a):
+        a["element_counts"] = a["element_counts"].astype(np.float64)
 
     def joint(h, a):
         h["model"]["tree"]["joint"] = "l_toe"
@@ -236,8 +240,9 @@ def test_a_library_whose_content_is_not_what_it_says_is_refused(small_library, t
         "code": (code, "a space code beyond 0..15"),
         "duration": (duration, "a log duration that is not a finite number"),
         "elements": (no_durations, "corrupt library: 'durations'"),
-        "offsets": (offsets, "offsets of joint 0 do not rise from 0"),
-        "float offsets": (float_offsets, "offsets are float64"),
+        "counts": (counts, "a clip's joint has a negative count"),
+        "starts": (starts, "element starts do not rise from 0 by each clip's count"),
+        "float counts": (float_counts, r"element counts are float64 \(60, 16\)"),
         "joint": (joint, "tree: 'l_toe' is not a model joint"),
         "branch": (branch, "tree: a test needs the branches similar and different"),
         "leaf": (leaf, "leaf 'maybe' is neither"),
@@ -304,7 +309,7 @@ def test_bad_library_files_say_which(small_library, tmp_path):
         load_library(heading)
     shrunk = tmp_path / "shrunk.lib"
     rewrite_header(path, shrunk, lambda h: h.update(clips=h["clips"] - 1))
-    with pytest.raises(LibraryError, match="offsets are int64 of shape"):
+    with pytest.raises(LibraryError, match=r"element counts are int32 \(60, 16\), expected"):
         load_library(shrunk)
     with pytest.raises(LibraryError, match="cannot read"):
         load_library(tmp_path / "missing.lib")

@@ -1,0 +1,98 @@
+"""Elements packed clip by clip: the compiled packing, unpacking and gathering against
+plain Python, and a loaded library searched from its mapped file."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.cascade import _gather_packed
+from engine.index import attach, build_index
+from engine.library import load_library, save_library
+from engine.packed import BITS, Packed, Unpacked
+from engine.retrieval import query
+from engine.skeleton import N_MODEL
+
+
+def naive_packed(elements, offsets):
+    """Clip after clip, a clip's joints in order: (code, duration) rows and the counts."""
+    n = offsets.shape[1] - 1
+    rows, counts = [], np.zeros((n, N_MODEL), dtype=np.int32)
+    for c in range(n):
+        for j in range(N_MODEL):
+            for e in elements[j][offsets[j, c] : offsets[j, c + 1]]:
+                rows.append((int(8 * e[0] + 4 * e[1] + 2 * e[2] + e[3]), e[4]))
+                counts[c, j] += 1
+    return rows, counts
+
+
+def test_packing_and_unpacking_are_plain_pythons(small_library):
+    _, lib = small_library
+    packed = Packed.of(lib.elements, lib.offsets)
+    rows, counts = naive_packed(lib.elements, lib.offsets)
+    assert packed.codes.tolist() == [code for code, _ in rows]
+    np.testing.assert_array_equal(packed.durations, np.float32([d for _, d in rows]))
+    np.testing.assert_array_equal(packed.counts, counts)
+    assert packed.starts[-1] == len(rows) and (np.diff(packed.starts) == counts.sum(1)).all()
+    np.testing.assert_array_equal(packed.offsets(), lib.offsets)
+    for a, b in zip(packed.unpacked(lib.offsets), lib.elements, strict=True):
+        np.testing.assert_array_equal(a, b)
+    for j, c in ((0, 0), (7, 13), (15, len(lib) - 1)):
+        np.testing.assert_array_equal(packed.sequence(j, c), lib.sequence(j, c))
+
+
+def test_gathering_candidates_is_plain_pythons(small_library):
+    _, lib = small_library
+    packed = lib.packed()
+    clips = np.array([17, 3, 44, 3, 0], dtype=np.int64)
+    scale = lib.dtw.scale()
+    rows = int(packed.counts[clips].sum())
+    flat, codes = np.empty((rows, 5)), np.empty(rows, dtype=np.int64)
+    offsets = np.empty((N_MODEL, len(clips) + 1), dtype=np.int64)
+    masks = np.empty((N_MODEL, len(clips)), dtype=np.int64)
+    n = _gather_packed(packed.codes, packed.durations, packed.starts, packed.counts, clips,
+                       scale, BITS, flat, offsets, codes, masks)  # fmt: skip
+    assert n == rows
+    at = 0
+    for j in range(N_MODEL):  # joint after joint, each candidate's rows in turn
+        for i, c in enumerate(clips):
+            seq = lib.sequence(j, c)
+            assert offsets[j, i] == at
+            np.testing.assert_array_equal(flat[at : at + len(seq)], seq * scale)
+            want = (8 * seq[:, 0] + 4 * seq[:, 1] + 2 * seq[:, 2] + seq[:, 3]).astype(int)
+            assert codes[at : at + len(seq)].tolist() == want.tolist()
+            assert masks[j, i] == np.bitwise_or.reduce(1 << want, initial=0)
+            at += len(seq)
+        assert offsets[j, len(clips)] == at
+
+
+def test_a_loaded_library_is_searched_from_its_file_and_unpacked_when_needed(
+    small_library, tmp_path
+):
+    _, lib = small_library
+    path = save_library(lib, tmp_path / "lib.lib")
+    loaded = load_library(path)
+    assert isinstance(loaded.elements, Unpacked) and not loaded.elements.ready
+    seqs = [lib.sequence(j, 21) for j in range(N_MODEL)]
+    attach(loaded, build_index(loaded))  # the vectors read the elements: unpacked now
+    assert loaded.elements.ready
+    again = load_library(path)
+    again.cache["index"] = loaded.cache["index"]
+    by_index = query(again, seqs, mode="indexed")
+    assert not again.elements.ready  # the indexed search read the packed, mapped elements
+    assert by_index.matches == query(lib.with_model(lib.model), seqs, mode="exact").matches
+    assert query(again, seqs, mode="cascade").matches == query(lib, seqs, mode="cascade").matches
+    assert again.elements.ready
+
+
+def test_a_loaded_library_knows_its_file_while_it_is_the_one_read(small_library, tmp_path):
+    """What a worker process opens instead of receiving a copy (stream.recognizer)."""
+    _, lib = small_library
+    path = save_library(lib, tmp_path / "a.lib")
+    loaded = load_library(path)
+    stamp = loaded.cache["file"]
+    assert stamp.current() and stamp.path == str(path.resolve())
+    assert "file" not in loaded.with_model(None).cache  # another model: not the file's
+    assert "file" not in lib.cache  # built, not read
+    save_library(lib.subset(range(10)), path)  # rewritten
+    assert not stamp.current()
+    assert load_library(path).cache["file"].current()
