@@ -119,17 +119,27 @@ def ready(path: Path) -> dict:
 
 
 def _ready(path: str) -> None:
-    from engine.index import attach, load_index
-    from engine.library import load_library
+    from engine import index, library
 
-    started = time.perf_counter()
-    lib = load_library(path)  # what open_library does, timed in its two parts
-    loaded = time.perf_counter()
-    attach(lib, load_index(path, lib))
-    done = time.perf_counter()
+    timed = {}
+
+    def timing(f):
+        def run(*args):
+            started = time.perf_counter()
+            out = f(*args)
+            timed[f.__name__] = time.perf_counter() - started
+            return out
+
+        return run
+
+    # open_library, timed in its two parts (the index's graph CRC runs beside the first)
+    index.load_library = timing(library.load_library)
+    index.load_index = timing(index.load_index)
+    lib = index.open_library(path)  # kept while its memory is measured
+    assert "index" in lib.cache
     status = Path("/proc/self/status").read_text().splitlines()
     rss = next(line for line in status if line.startswith("VmRSS")).split()[1]
-    print(int(rss) * 1024, loaded - started, done - loaded)
+    print(int(rss) * 1024, timed["load_library"], timed["load_index"])
 
 
 def profile_load(path: str) -> None:

@@ -35,6 +35,7 @@ import os
 import zipfile
 import zlib
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -218,6 +219,7 @@ def attach(library: Library, index: ClipIndex) -> Library:
     was built from this library as it is, or kept current with it)."""
     if not index.serves(library):
         raise ValueError("the index was built from another library, or before this one changed")
+    library.cache.pop("file", None)  # reopening the file would not give this index
     library.cache["index"] = index
     library.label_codes()  # the rules' search by label: at a million clips a fair part of a second
     return library
@@ -280,9 +282,12 @@ def build_index(
     return index
 
 
-def load_index(library_path: str | Path, library: Library) -> ClipIndex:
+def load_index(
+    library_path: str | Path, library: Library, graph_crc: Future | None = None
+) -> ClipIndex:
     """The index beside ``library_path``, checked against its file and ``library``;
-    :class:`LibraryError` says what is wrong (missing, damaged, another library's)."""
+    :class:`LibraryError` says what is wrong (missing, damaged, another library's).
+    ``graph_crc``: the graph file's size and CRC-32 being read already (:func:`open_library`)."""
     import hnswlib
 
     path = index_path(library_path)
@@ -323,7 +328,7 @@ def load_index(library_path: str | Path, library: Library) -> ClipIndex:
     if labels.max(initial=-1) >= len(library):  # the kernels index the library with these
         raise LibraryError(f"{path}: corrupt index: labels name clips past the library's end")
     try:
-        size, crc = _crc_of(graph_path)
+        size, crc = graph_crc.result() if graph_crc else _crc_of(graph_path)
     except OSError as exc:
         raise LibraryError(f"{graph_path}: cannot read the index: {exc.strerror or exc}") from exc
     if (size, crc) != (header["graph"]["bytes"], header["graph"]["crc32"]):
@@ -337,10 +342,17 @@ def open_library(path: str | Path) -> Library:
     """The library at ``path`` with its index attached where one lies beside it
     (``LIB.index``) and serves it; an index that does not (damaged, another library's) is
     said in one warning and left out: the library's other searches still work."""
-    library = load_library(path)
-    if index_path(path).exists():
+    if not index_path(path).exists():
+        return load_library(path)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # the graph's CRC-32 (a third of a second at a million clips) while the library loads
+        graph_crc = pool.submit(_crc_of, index_files(path)[1])
+        library = load_library(path)
+        source = library.cache.get("file")
         try:
-            attach(library, load_index(path, library))
+            attach(library, load_index(path, library, graph_crc))
         except LibraryError as exc:
             log.warning("%s (searching without it)", exc)
+        if source is not None:  # the index is the one beside it: opening the file gives both
+            library.cache["file"] = source
     return library

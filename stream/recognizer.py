@@ -217,12 +217,12 @@ def _process_context() -> multiprocessing.context.BaseContext:
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
-def _worker_init(library: Library | LibraryFile, settings: SessionSettings) -> None:
-    if isinstance(library, LibraryFile):  # the service's library file, opened here
-        opened = open_library(library.path)
-        if opened.cache.get("file") != library:
-            raise LibraryError(f"{library.path}: the library changed since the service read it")
-        library = opened
+def _worker_init(library: Library | tuple[LibraryFile, bool], settings: SessionSettings) -> None:
+    if isinstance(library, tuple):  # the service's library file (and its index), opened here
+        source, indexed = library
+        library = open_library(source.path)
+        if library.cache.get("file") != source or ("index" in library.cache) != indexed:
+            raise LibraryError(f"{source.path}: the library changed since the service read it")
     _WORKER["library"] = library
     _WORKER["settings"] = settings
     parent = multiprocessing.parent_process()
@@ -386,7 +386,11 @@ class Recognizer:
             # a library as read from its file is opened there by the worker (its mapped pages
             # shared; a million segments took seconds to pickle, and twice the memory)
             source = self.library.cache.get("file")
-            payload = source if source is not None and source.current() else self.library
+            payload: Library | tuple[LibraryFile, bool] = (
+                (source, "index" in self.library.cache)
+                if source is not None and source.current()
+                else self.library
+            )
             executor: ThreadPoolExecutor | ProcessPoolExecutor = ProcessPoolExecutor(
                 max_workers=1,
                 mp_context=_process_context(),

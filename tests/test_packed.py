@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.cascade import _gather_packed
-from engine.index import attach, build_index
+from engine.index import attach, build_index, open_library
 from engine.library import load_library, save_library
 from engine.packed import BITS, Packed, Unpacked
 from engine.retrieval import query
@@ -95,4 +95,11 @@ def test_a_loaded_library_knows_its_file_while_it_is_the_one_read(small_library,
     assert "file" not in lib.cache  # built, not read
     save_library(lib.subset(range(10)), path)  # rewritten
     assert not stamp.current()
-    assert load_library(path).cache["file"].current()
+    loaded = load_library(path)
+    assert loaded.cache["file"].current()
+    # an index attached in memory is not the file's: a worker opening the file would lack it
+    attach(loaded, build_index(loaded))
+    assert "file" not in loaded.cache
+    loaded.cache["index"].save(path)
+    opened = open_library(path)
+    assert "index" in opened.cache and opened.cache["file"].current()
