@@ -178,13 +178,16 @@ class Library:
         cached = self.cache.get("rule_labels")
         if cached is None:
             clips = self.clips
-            labels, rules = clips.refs["labels"], clips.refs["rules"]
-            rule_names = clips.names["rules"]
-            pairs, counts = np.unique(np.stack([labels, rules]), axis=1, return_counts=True)
+            label_names, rule_names = clips.names["labels"], clips.names["rules"]
+            # clips of each (label, rule) pair, counted in one pass (np.unique of the
+            # pairs took 1.5 s of a million clips, on a live service's first window)
+            pair = clips.refs["labels"].astype(np.int64) * len(rule_names) + clips.refs["rules"]
+            tally = np.bincount(pair, minlength=len(label_names) * len(rule_names))
             votes: dict[str, Counter] = {}
-            for (lab, rule), k in zip(pairs.T.tolist(), counts.tolist(), strict=True):
+            for lab, rule in zip(*np.nonzero(tally.reshape(len(label_names), -1)), strict=True):
                 if rule_names[rule] not in ("", "unknown"):
-                    votes.setdefault(clips.names["labels"][lab], Counter())[rule_names[rule]] += k
+                    k = int(tally[lab * len(rule_names) + rule])
+                    votes.setdefault(label_names[lab], Counter())[rule_names[rule]] += k
             cached = {}
             for label, tally in votes.items():
                 (rule, k), *rest = tally.most_common(2)

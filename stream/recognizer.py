@@ -241,6 +241,7 @@ def _exit_with(sentinel: int) -> None:
 
 def _worker_warm() -> None:
     lib, s = _WORKER["library"], _WORKER["settings"]
+    lib.rule_labels  # noqa: B018  # made once, here rather than on the first window
     if len(lib):
         seqs = [lib.sequence(j, 0) for j in range(N_MODEL)]
         query(lib, seqs, top=s.top, mode=s.mode)
