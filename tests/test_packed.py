@@ -103,3 +103,15 @@ def test_a_loaded_library_knows_its_file_while_it_is_the_one_read(small_library,
     loaded.cache["index"].save(path)
     opened = open_library(path)
     assert "index" in opened.cache and opened.cache["file"].current()
+
+
+def test_serve_says_when_it_reads_a_large_library(small_library, tmp_path, capsys):
+    from mocaprec.cli.live import read_for_serving
+
+    path, lib = small_library
+    assert len(read_for_serving(path)) == len(lib)
+    assert capsys.readouterr().err == ""  # a small one: nothing to wait for
+    read_for_serving(path, large=1)
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith(f"mocaprec serve: reading {path} (")
+    assert err[1].startswith(f"mocaprec serve: read {len(lib)} clips (no index beside it) in ")

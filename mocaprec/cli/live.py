@@ -19,6 +19,8 @@ import contextlib
 import logging
 import signal
 import sys
+import time
+from pathlib import Path
 
 import aiomqtt
 
@@ -193,8 +195,28 @@ def _printing(svc: Service, args: argparse.Namespace) -> tuple[asyncio.Task | No
     return printer, ticker
 
 
+#: a library file this large (bytes) gets a line on stderr before and after ``serve`` reads it
+LARGE_LIBRARY = 64 << 20
+
+
+def read_for_serving(path: Path, large: int = LARGE_LIBRARY) -> Library:
+    """The library at ``path`` with its index; a large one is said on stderr as it is read
+    (a million segments take a second or two, and the query worker's start as long)."""
+    size = path.stat().st_size if path.exists() else 0
+    if size >= large:
+        print(f"mocaprec serve: reading {path} ({size / 1e6:,.0f} MB)", file=sys.stderr, flush=True)
+    started = time.perf_counter()
+    library = open_library(path)
+    if size >= large:
+        index = " and its index" if "index" in library.cache else " (no index beside it)"
+        print(f"mocaprec serve: read {len(library):,} clips{index} in "
+              f"{time.perf_counter() - started:.1f} s; starting the query worker",
+              file=sys.stderr, flush=True)  # fmt: skip
+    return library
+
+
 async def _serve(args: argparse.Namespace) -> int:
-    library = open_library(resolve(args.library, "library")) if args.library else None
+    library = read_for_serving(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
         osc_out=None if args.osc_out == "none" else parse_address(args.osc_out, 9001),
