@@ -5,8 +5,9 @@ Run from the project root::
     python benchmarks/bench_scale.py                              # 10k, 100k and 1M segments
     python benchmarks/bench_scale.py --sizes 10000,100000         # quicker
     python benchmarks/bench_scale.py --sizes 1000000 --save scale_1m.lib   # keep it, for
-    python benchmarks/bench_stream.py --library scale_1m.lib --workers thread --performers 32
+    python benchmarks/bench_stream.py --library scale_1m.lib --performers 32
     python benchmarks/bench_scale.py --profile-load scale_1m.lib  # where its load's time goes
+    python benchmarks/bench_scale.py --profile-query scale_1m.lib # and a query's
 
 Library: 2-s segments every 0.5 s of every dataset-2 take of session A (active, elderly,
 exhausted): 7,914 real segments of 1,251 takes. Larger libraries add **augmented** copies
@@ -24,14 +25,20 @@ sizes' linear cost); the indexed search's top-5 recall against ``exact``'s top 5
 clip's label against exact's, its published label against exact's; the cascade's
 agreement alike; the index's build time (2 threads), its files' size; and in a fresh
 process, the time to load the library and its index (``open_library``, what ``serve``
-does before it listens) and the resident memory after. Writes
-``benchmarks/results/bench_scale.json`` and ``bench_scale.png`` (ms per query against
-library size, log-log).
+does before it listens; the library's and the index's part of it apart) and the resident
+memory after (the median of three such processes, started once the builder let go of
+its copies). At the largest size, the indexed search again with each of ``--curve``
+candidates: its time, recall and top-1 label against exact's. Writes
+``benchmarks/results/bench_scale.json``, ``bench_scale.png`` (ms per query against
+library size, log-log) and ``bench_scale_curve.png`` (the largest library's candidates
+against agreement and time).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
+import json
 import multiprocessing
 import subprocess
 import sys
@@ -61,6 +68,9 @@ from engine.shifts import augmented, mirrored_label  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
 
 SEGMENT, HOP = 2.0, 0.5
+#: fresh processes timed loading each library (the median is reported: a start-up's
+#: time moves by a fair part of a second from one to the next)
+READY_RUNS = 3
 MODES = ("indexed", "cascade", "exact", "all")
 TOP = 5
 
@@ -106,40 +116,55 @@ def library_of(entries_: list, trained: Library | None = None) -> Library:
     return lib if trained is None else lib.with_model(trained.model)
 
 
-def ready(path: Path) -> dict:
+def ready(path: Path, queries: int, seed: int) -> dict:
     """Load time and resident memory of ``open_library`` in a fresh process (this program
-    with ``--ready``), from the interpreter's start; and of that, the seconds reading the
-    library and reading its index."""
+    with ``--ready``), from the interpreter's start to its ready line; of that, the seconds
+    reading the library and reading its index; then, as ``serve`` would search it, the
+    ms of the indexed search of the query windows one after another in that process."""
     started = time.perf_counter()
-    cmd = [sys.executable, __file__, "--ready", str(path)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-    rss, library_s, index_s = out.stdout.split()
-    return {"seconds": time.perf_counter() - started, "rss_bytes": int(rss),
-            "library_seconds": float(library_s), "index_seconds": float(index_s)}  # fmt: skip
+    cmd = [sys.executable, __file__, "--ready", str(path), "--queries", str(queries),
+           "--seed", str(seed)]  # fmt: skip
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) as proc:
+        assert proc.stdout is not None
+        doc = json.loads(proc.stdout.readline())
+        doc["seconds"] = time.perf_counter() - started
+        doc["served_ms"] = json.loads(proc.stdout.readline())
+    assert proc.returncode == 0, proc.returncode
+    return doc
 
 
-def _ready(path: str) -> None:
+def _timed(spent: dict[str, float], name: str, f):
+    """``f``, adding the seconds of each call to ``spent[name]``."""
+
+    def run(*args, **kwargs):
+        started = time.perf_counter()
+        out = f(*args, **kwargs)
+        spent[name] = spent.get(name, 0.0) + time.perf_counter() - started
+        return out
+
+    return run
+
+
+def _ready(path: str, make_queries) -> None:
     from engine import index, library
 
-    timed = {}
-
-    def timing(f):
-        def run(*args):
-            started = time.perf_counter()
-            out = f(*args)
-            timed[f.__name__] = time.perf_counter() - started
-            return out
-
-        return run
-
+    timed: dict[str, float] = {}
     # open_library, timed in its two parts (the index's graph CRC runs beside the first)
-    index.load_library = timing(library.load_library)
-    index.load_index = timing(index.load_index)
+    index.load_library = _timed(timed, "load_library", library.load_library)
+    index.load_index = _timed(timed, "load_index", index.load_index)
     lib = index.open_library(path)  # kept while its memory is measured
     assert "index" in lib.cache
     status = Path("/proc/self/status").read_text().splitlines()
-    rss = next(line for line in status if line.startswith("VmRSS")).split()[1]
-    print(int(rss) * 1024, timed["load_library"], timed["load_index"])
+    rss = int(next(line for line in status if line.startswith("VmRSS")).split()[1]) * 1024
+    print(json.dumps({"rss_bytes": rss, "library_seconds": timed["load_library"],
+                      "index_seconds": timed["load_index"]}), flush=True)  # fmt: skip
+    lib.rule_labels  # noqa: B018  # as serve makes them before it listens
+    queries = make_queries()
+    for seqs, rule, rises in queries[:10]:  # the kernels loaded, as serve's warm-up does
+        query(lib, seqs, top=TOP, mode="indexed", rule=rule, hand_rises=rises)
+    ms = [1000 * query(lib, seqs, top=TOP, mode="indexed", rule=rule, hand_rises=rises).stats.seconds
+          for seqs, rule, rises in queries]  # fmt: skip
+    print(json.dumps({"p50": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}))
 
 
 def profile_load(path: str) -> None:
@@ -154,6 +179,32 @@ def profile_load(path: str) -> None:
     profile.runcall(open_library, path)
     print(f"open_library({path}): {time.perf_counter() - started:.2f} s under the profiler")
     pstats.Stats(profile).sort_stats("cumulative").print_stats(15)
+
+
+def profile_query(path: str, queries: list) -> None:
+    """Print where ``path``'s indexed query takes its time: the graph search, gathering the
+    candidates' keyspaces, their lower bounds and the ranking (ms per query)."""
+    from engine import retrieval
+    from engine.index import open_library
+
+    lib = open_library(path)
+    lib.rule_labels  # noqa: B018  # made once, as serve does before it listens
+    spent: dict[str, float] = {}
+    index = lib.cache["index"]
+    index.candidates = _timed(spent, "graph search", index.candidates)
+    for name in ("_gathered", "joint_lower_bounds", "_exact_kernel"):
+        setattr(retrieval, name, _timed(spent, name, getattr(retrieval, name)))
+    for seqs, rule, rises in queries[:10]:  # the kernels loaded
+        query(lib, seqs, top=TOP, mode="indexed", rule=rule, hand_rises=rises)
+    spent.clear()
+    ms = []
+    for seqs, rule, rises in queries:
+        res = query(lib, seqs, top=TOP, mode="indexed", rule=rule, hand_rises=rises)
+        ms.append(1000 * res.stats.seconds)
+    print(f"{len(queries)} queries of {path}: indexed p50 {np.median(ms):.2f} ms, "
+          f"mean {np.mean(ms):.2f} ms; of the mean:")  # fmt: skip
+    for name, seconds in spent.items():
+        print(f"  {name.strip('_'):<20} {1000 * seconds / len(queries):.2f} ms")
 
 
 def measure(lib: Library, queries: list, slow: int) -> dict:
@@ -243,6 +294,20 @@ def markdown_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def curve_table(doc: dict) -> str:
+    """The docs' table of the largest library's indexed search at each candidate count."""
+    big = doc["rows"][-1]
+    lines = [
+        f"| candidates ({big['segments']:,} segments) | ms p50 / p99 | top-5 recall | "
+        "top-1 label = exact's |",
+        "| --- | --- | --- | --- |",
+    ]
+    for r in big["curve"]:
+        lines.append(f"| {r['candidates']:,} | {r['p50']:.2f} / {r['p99']:.1f} | "
+                     f"{r['recall_top5']:.3f} | {r['top1_label_agreement']:.3f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def figures(load) -> dict[str, str]:
     """The figures the docs quote of ``bench_scale.json`` (``{{bench_scale:NAME}}``): the
     largest library's against the targets, and the smallest's speed against the cascade."""
@@ -261,6 +326,11 @@ def figures(load) -> dict[str, str]:
         "big_index_mb": f"{big['index_bytes'] / 1e6:.0f}",
         "big_library_mb": f"{big['library_bytes'] / 1e6:.0f}",
         "big_ready": f"{big['ready']['seconds']:.1f}",
+        "big_served_p50": f"{big['ready']['served_ms']['p50']:.2f}",
+        "big_served_p99": f"{big['ready']['served_ms']['p99']:.1f}",
+        "big_ready_library": f"{big['ready']['library_seconds']:.2f}",
+        "big_ready_index": f"{big['ready']['index_seconds']:.2f}",
+        "big_ready_rest": f"{big['ready']['seconds'] - big['ready']['library_seconds'] - big['ready']['index_seconds']:.1f}",
         "big_rss_gb": f"{big['ready']['rss_bytes'] / 1e9:.1f}",
         "big_ranked": f"{big['candidates_ranked']}",
         "small": f"{small['segments']:,}",
@@ -268,7 +338,23 @@ def figures(load) -> dict[str, str]:
         "small_top1": f"{small['top1_label_agreement']['indexed']:.3f}",
         "small_top1_cascade": f"{small['top1_label_agreement']['cascade']:.3f}",
         "small_recall": f"{small['indexed_recall_top5']:.3f}",
+        "small_p50": f"{small['ms']['indexed']['p50']:.2f}",
+        **curve_figures(big),
     }
+
+
+def curve_figures(big: dict) -> dict[str, str]:
+    """The curve's figures: its widest row's, and the default candidates' p99."""
+    curve = big.get("curve") or []
+    if not curve:
+        return {}
+    widest = curve[-1]
+    out = {"curve_widest": f"{widest['candidates']:,}",
+           "curve_best_recall": f"{widest['recall_top5']:.3f}",
+           "curve_best_p50": f"{widest['p50']:.1f}"}  # fmt: skip
+    for r in curve:
+        out[f"curve_{r['candidates']}_p99"] = f"{r['p99']:.1f}"
+    return out
 
 
 def plot(rows: list[dict], out: Path) -> None:
@@ -277,6 +363,8 @@ def plot(rows: list[dict], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if "curve" in rows[-1]:
+        plot_curve(rows[-1], out.with_name(out.stem + "_curve.png"), plt)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for m in MODES:
         sizes = [r["segments"] for r in rows]
@@ -291,6 +379,35 @@ def plot(rows: list[dict], out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     print(f"written to {out}")
+
+
+def plot_curve(row: dict, out: Path, plt) -> None:
+    """Top-5 recall and ms per query against the candidates, at the largest library."""
+    k = [r["candidates"] for r in row["curve"]]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.plot(k, [r["recall_top5"] for r in row["curve"]], marker="o", label="top-5 recall")
+    ax.plot(k, [r["top1_label_agreement"] for r in row["curve"]], marker="s",
+            label="top-1 label = exact's")  # fmt: skip
+    ax.axhline(0.95, color="grey", lw=0.8, ls=":")
+    ax.set_xscale("log")
+    ax.set_xlabel(f"candidates ranked ({row['segments']:,} segments)")
+    ax.set_ylabel("agreement with exact")
+    ms = ax.twinx()
+    ms.plot(k, [r["p50"] for r in row["curve"]], color="black", ls="--", marker=".",
+            label="ms p50 (right)")  # fmt: skip
+    ms.set_ylabel("ms per window query (median)")
+    fig.legend(loc="lower right")
+    ax.set_title("The indexed search: candidates against agreement and time")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(f"written to {out}")
+
+
+def query_windows(takes: int, seed: int) -> list:
+    """The 2-s windows, one a second, of ``takes`` session B takes picked by ``seed``."""
+    rng = np.random.default_rng(seed)
+    picked = [rows_of("B")[i] for i in sorted(rng.choice(len(rows_of("B")), takes, False))]
+    return [w for r in picked for w in windows(load_clip(DATA / r["path"]))]
 
 
 def main() -> None:
@@ -310,16 +427,18 @@ def main() -> None:
     ap.add_argument("--ready", metavar="LIB", help=argparse.SUPPRESS)  # the fresh process's part
     ap.add_argument("--profile-load", metavar="LIB",
                     help="where loading LIB and its index takes its time (cProfile), then exit")  # fmt: skip
+    ap.add_argument("--profile-query", metavar="LIB",
+                    help="where LIB's indexed query takes its time (the --queries windows), then exit")  # fmt: skip
     args = ap.parse_args()
-    if args.ready:
-        return _ready(args.ready)
     if args.profile_load:
         return profile_load(args.profile_load)
-    sizes = [int(s) for s in args.sizes.split(",")]
+    sizes = sorted(int(s) for s in args.sizes.split(","))
     rows_a = rows_of("A")
-    rng = np.random.default_rng(args.seed)
-    picked = [rows_of("B")[i] for i in sorted(rng.choice(len(rows_of("B")), args.queries, False))]
-    queries = [w for r in picked for w in windows(load_clip(DATA / r["path"]))]
+    if args.ready:
+        return _ready(args.ready, lambda: query_windows(args.queries, args.seed))
+    queries = query_windows(args.queries, args.seed)
+    if args.profile_query:
+        return profile_query(args.profile_query, queries)
     made: list = []
     results = []
     with multiprocessing.get_context("fork").Pool(2, _init, (rows_a,)) as pool:
@@ -350,13 +469,18 @@ def main() -> None:
                 index.save(path)
                 row["library_bytes"] = path.stat().st_size
                 row["index_bytes"] = sum(f.stat().st_size for f in index_files(path))
-                row["ready"] = ready(path)
-            if args.save and size == max(sizes):
-                save_library(lib, args.save)
-                index.save(args.save)
+                if args.save and size == max(sizes):
+                    save_library(lib, args.save)
+                    index.save(args.save)
+                del lib, index, exacts
+                if size == max(sizes):
+                    made.clear()  # the builder's gigabytes, not the fresh process's to share
+                gc.collect()
+                runs = sorted((ready(path, args.queries, args.seed) for _ in range(READY_RUNS)),
+                              key=lambda r: r["seconds"])  # fmt: skip
+                row["ready"] = runs[len(runs) // 2] | {"runs": [r["seconds"] for r in runs]}
             results.append(row)
             print(row, flush=True)
-            del lib, index
     out = Path(args.out)
     write_results(out, {"queries": len(queries), "query_takes": args.queries, "top": TOP,
                         "candidates": args.candidates,

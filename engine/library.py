@@ -182,11 +182,11 @@ class Library:
             # clips of each (label, rule) pair, counted in one pass (np.unique of the
             # pairs took 1.5 s of a million clips, on a live service's first window)
             pair = clips.refs["labels"].astype(np.int64) * len(rule_names) + clips.refs["rules"]
-            tally = np.bincount(pair, minlength=len(label_names) * len(rule_names))
+            counts = np.bincount(pair, minlength=len(label_names) * len(rule_names))
             votes: dict[str, Counter] = {}
-            for lab, rule in zip(*np.nonzero(tally.reshape(len(label_names), -1)), strict=True):
+            for lab, rule in zip(*np.nonzero(counts.reshape(len(label_names), -1)), strict=True):
                 if rule_names[rule] not in ("", "unknown"):
-                    k = int(tally[lab * len(rule_names) + rule])
+                    k = int(counts[lab * len(rule_names) + rule])
                     votes.setdefault(label_names[lab], Counter())[rule_names[rule]] += k
             cached = {}
             for label, tally in votes.items():

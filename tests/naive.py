@@ -412,3 +412,15 @@ def embedding(sequences, weights, duration_weight, bins=4, count_weight=0.5) -> 
         part[4 * bins + 1] = duration_weight * sum(e[4] for e in seq) / len(seq) * scale
         out += part
     return np.array(out)
+
+
+def packed_clips(elements, offsets):
+    """Clip after clip, a clip's joints in order: (code, duration) rows and the counts."""
+    n = offsets.shape[1] - 1
+    rows, counts = [], np.zeros((n, 16), dtype=np.int32)
+    for c in range(n):
+        for j in range(16):
+            for e in elements[j][offsets[j, c] : offsets[j, c + 1]]:
+                rows.append((int(8 * e[0] + 4 * e[1] + 2 * e[2] + e[3]), e[4]))
+                counts[c, j] += 1
+    return rows, counts

@@ -12,23 +12,13 @@ from engine.packed import BITS, Packed, Unpacked
 from engine.retrieval import query
 from engine.skeleton import N_MODEL
 
-
-def naive_packed(elements, offsets):
-    """Clip after clip, a clip's joints in order: (code, duration) rows and the counts."""
-    n = offsets.shape[1] - 1
-    rows, counts = [], np.zeros((n, N_MODEL), dtype=np.int32)
-    for c in range(n):
-        for j in range(N_MODEL):
-            for e in elements[j][offsets[j, c] : offsets[j, c + 1]]:
-                rows.append((int(8 * e[0] + 4 * e[1] + 2 * e[2] + e[3]), e[4]))
-                counts[c, j] += 1
-    return rows, counts
+from naive import packed_clips
 
 
 def test_packing_and_unpacking_are_plain_pythons(small_library):
     _, lib = small_library
     packed = Packed.of(lib.elements, lib.offsets)
-    rows, counts = naive_packed(lib.elements, lib.offsets)
+    rows, counts = packed_clips(lib.elements, lib.offsets)
     assert packed.codes.tolist() == [code for code, _ in rows]
     np.testing.assert_array_equal(packed.durations, np.float32([d for _, d in rows]))
     np.testing.assert_array_equal(packed.counts, counts)

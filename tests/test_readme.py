@@ -197,6 +197,7 @@ def committed(name: str) -> tuple[dict, str]:
         ("results.md", "eval_generalization"),
         ("limits.md", "bench_hostile"),
         ("scale.md", "bench_scale"),
+        ("scale.md", "bench_scale.curve"),
         ("results.md", "eval_retrieval"),
         ("speed.md", "bench_replay"),
         ("scale.md", "index_choice"),
@@ -235,6 +236,8 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
         next(iter(report["cells"].values()))["combined"]["accuracy"] = 0.1234
     elif benchmark == "bench_scale":
         report["rows"][0]["segments"] = 123456
+    elif benchmark == "bench_scale.curve":
+        report["rows"][-1]["curve"][0]["p50"] = 99.0
     elif benchmark == "eval_retrieval":
         report["table2"]["N=200 A(40)"]["all"]["ms"] = 123.0
     elif benchmark == "eval_retrieval.quality":
