@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine._numba import kernel
+from engine.dtw import N_FEATURES
 from engine.skeleton import N_MODEL
 
-N_FEATURES = 5  # engine.dtw's: four bits and a log duration
 #: the four bits of each space code, as elements hold them
 BITS = np.array([[(c >> s) & 1 for s in (3, 2, 1, 0)] for c in range(16)], dtype=np.float32)
 
