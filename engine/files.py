@@ -35,7 +35,7 @@ def replace_atomically(
     what: str = "the file",
     error: type[MocapError] = MocapError,
 ) -> Path:
-    """:func:`write_atomically` for a writer that takes a path (hnswlib's ``save_index``):
+    """:func:`write_atomically` for a writer that takes a path (faiss's ``write_index``):
     ``produce`` writes the temp file by its name."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")

@@ -2,28 +2,33 @@
 
 Every query of the ``cascade``, ``exact`` and ``all`` searches looks at every clip of the
 library (:mod:`engine.retrieval`), so its cost grows with the library. The index finds
-the clips whose vectors (:mod:`engine.embedding`) are nearest the query's in time that
-grows with the logarithm of the library (an HNSW graph, hnswlib's), and the indexed
-search ranks only those by the per-joint DTW. Its answer is the exact search's where the
-exact top clips are among the candidates (``benchmarks/bench_scale.py`` measures how often).
+the clips whose vectors (:mod:`engine.embedding`) are nearest the query's among a small
+part of the library: faiss' inverted file (``IndexIVFFlat``) sorts the vectors into
+:attr:`IndexSettings.lists` clusters (k-means, about 4·√n of them), and a query scans the
+vectors of the :attr:`IndexSettings.probes` clusters nearest it, exactly. The indexed
+search ranks the nearest of those by the per-joint DTW; its answer is the exact search's
+where the exact top clips are among the candidates (``benchmarks/bench_scale.py``
+measures how often). An HNSW graph (hnswlib's, this index before format 3) searched as
+fast missed more of them on windows of performers the library does not hold
+(``benchmarks/index_choice.py``).
 
 The vectors are projected onto their :data:`IndexSettings.dim` principal axes (learned
 from the library's own vectors when the index is built, kept with it): 64 of the 288
-numbers hold 98 % of their variance and the same candidates, in a quarter of the memory.
+numbers, in a quarter of the memory and of the scan.
 
 Files, beside the library file ``LIB``::
 
     LIB.index        npz, no pickle: header (JSON), mean and projection (float32),
                      labels (int64: the clip each vector stands for, -1 when removed)
-    LIB.index.hnsw   hnswlib's own binary format
+    LIB.index.faiss  faiss' own binary format
 
-Each is written atomically (temp file + rename), the graph first; the header holds the
-graph file's size and CRC-32, checked before hnswlib reads it (a damaged graph would
+Each is written atomically (temp file + rename), the vectors first; the header holds the
+vector file's size and CRC-32, checked before faiss reads it (a damaged file could
 crash the reader, not raise), and what the index was built from: the library's clip
 count and its offsets' CRC-32, so an index left from another library, or from before
 the library changed, is refused by name. ``library add`` and ``library remove`` keep the
-index current (:meth:`ClipIndex.added`, :meth:`ClipIndex.removed`): new clips are linked
-into the graph, removed ones marked deleted, none of the rest touched.
+index current (:meth:`ClipIndex.added`, :meth:`ClipIndex.removed`): new clips are added
+to their nearest clusters, removed ones taken out, none of the rest touched.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import math
 import os
 import zipfile
 import zlib
@@ -41,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.embedding import DIM, embed
+from engine.embedding import DIM, EMBEDDING, Embedding, embed
 from engine.errors import LibraryError
 from engine.files import replace_atomically, write_atomically
 from engine.library import Library, load_library, ranking_weights
@@ -50,10 +56,13 @@ from engine.skeleton import N_MODEL
 log = logging.getLogger("mocaprec.index")
 
 FORMAT = "mocaprec-index"
-#: 2: the joints' weights in the vectors are the file's (version 1: alike, still read)
-VERSION = 2
+#: 3: faiss' inverted file, and the vectors' :class:`~engine.embedding.Embedding` in the
+#: header (1 and 2 were hnswlib graphs of other vectors: rebuilt, not read)
+VERSION = 3
 #: vectors added in one call while building (a progress step)
 CHUNK = 20000
+#: vectors a cluster is learned from at most (faiss' own cap: more only take longer)
+TRAIN_PER_LIST = 256
 
 
 @dataclass(frozen=True)
@@ -62,30 +71,36 @@ class IndexSettings:
 
     Attributes:
         dim: principal axes the vectors are projected onto (at most the embedding's 288).
-        m: the HNSW graph's links per vector (hnswlib's ``M``).
-        ef_construction: candidates kept while linking a new vector.
-        candidates: clips a query's DTW ranking takes from the index (the search's ``ef``
-            is at least this).
-        threads: threads building the graph (0: one per core).
+        lists: clusters the vectors are sorted into (0: :func:`lists_for` the library).
+        probes: clusters a query scans, nearest first (at most ``lists``).
+        candidates: clips a query's DTW ranking takes from the index.
+        threads: threads building the index (0: one per core).
     """
 
     dim: int = 64
-    m: int = 16
-    ef_construction: int = 200
+    lists: int = 0
+    probes: int = 64
     candidates: int = 800
     threads: int = 0
 
     def __post_init__(self) -> None:
         if not 1 <= self.dim <= DIM:
             raise ValueError(f"dim must be 1 to {DIM}, got {self.dim}")
-        for name in ("m", "ef_construction", "candidates"):
+        for name in ("probes", "candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.threads < 0:
-            raise ValueError(f"threads must be >= 0, got {self.threads}")
+        for name in ("lists", "threads"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
-#: the joints' weights in the vectors of an index file that names none (version 1: alike)
+def lists_for(n: int) -> int:
+    """Clusters of an index of ``n`` vectors: about 4·√n (faiss' rule of thumb), at least
+    one and at most one per 39 vectors (k-means needs that many to learn a cluster)."""
+    return max(1, min(round(4 * math.sqrt(n)), n // 39))
+
+
+#: the joints' weights alike (the vectors' before an index learned them)
 WEIGHTS = np.full(N_MODEL, 1.0 / N_MODEL)
 
 
@@ -98,7 +113,10 @@ def library_fingerprint(library: Library) -> dict:
 
 
 def library_vectors(
-    library: Library, clips: np.ndarray | None = None, weights: np.ndarray | None = None
+    library: Library,
+    clips: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+    embedding: Embedding = EMBEDDING,
 ) -> np.ndarray:
     """``(n, 288)`` embedding vectors of the library's clips (all, or ``clips``), the joints
     weighted by ``weights`` (default: the library's ranking weights)."""
@@ -110,33 +128,51 @@ def library_vectors(
     starts, ends = offsets[:, :-1], offsets[:, 1:]
     if clips is not None:
         starts, ends = starts[:, clips], ends[:, clips]
-    return embed(flat, starts, ends, weights, library.dtw.duration_weight)
+    return embed(flat, starts, ends, weights, library.dtw.duration_weight, embedding)
 
 
 class ClipIndex:
-    """The HNSW graph of a library's projected clip vectors; :func:`build_index` makes one."""
+    """The inverted file of a library's projected clip vectors; :func:`build_index` makes one."""
 
     def __init__(
         self,
-        graph,
+        ivf,
         mean: np.ndarray,
         projection: np.ndarray,
         labels: np.ndarray,
         settings: IndexSettings,
         fingerprint: dict,
         weights: np.ndarray = WEIGHTS,
+        embedding: Embedding = EMBEDDING,
     ) -> None:
-        self.graph = graph
+        #: faiss' ``IndexIVFFlat`` of the projected vectors, ids the positions in ``labels``
+        self.ivf = ivf
         self.mean = np.ascontiguousarray(mean, dtype=np.float32)
         self.projection = np.ascontiguousarray(projection, dtype=np.float32)
-        #: the clip each graph label stands for (-1: removed from the library)
+        #: the clip each vector id stands for (-1: removed from the library)
         self.labels = np.ascontiguousarray(labels, dtype=np.int64)
         self.settings = settings
         self.fingerprint = fingerprint
         #: the joints' weights in the vectors: the library's ranking weights when it was
         #: built, kept when ``library add``/``remove`` learn them again (the vectors stay alike)
         self.weights = np.ascontiguousarray(weights, dtype=np.float64)
-        self.graph.set_ef(max(settings.candidates, 10))
+        #: how the vectors were made (a query's is made alike)
+        self.embedding = embedding
+        ivf.nprobe = min(settings.probes, ivf.nlist)
+
+    def __getstate__(self) -> dict:
+        """Picklable (a worker process's copy): faiss' index as its own bytes."""
+        import faiss
+
+        state = self.__dict__.copy()
+        state["ivf"] = faiss.serialize_index(self.ivf)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        import faiss
+
+        state["ivf"] = faiss.deserialize_index(state["ivf"])
+        self.__dict__.update(state)
 
     def __len__(self) -> int:
         return int(np.count_nonzero(self.labels >= 0))
@@ -150,11 +186,9 @@ class ClipIndex:
         k = min(k or self.settings.candidates, len(self))
         if k == 0:
             return np.zeros(0, dtype=np.int64)
-        ef = max(k, self.settings.candidates)  # the rules' wider search does not stay wide
-        if self.graph.ef != ef:
-            self.graph.set_ef(ef)
-        found, _ = self.graph.knn_query(self.project(vector[None]), k=k, num_threads=1)
-        return self.labels[found[0].astype(np.int64)]
+        _, found = self.ivf.search(self.project(vector[None]), k)
+        found = found[0]
+        return self.labels[found[found >= 0]]  # -1: fewer than k in the clusters scanned
 
     def serves(self, library: Library) -> bool:
         """Whether this index was built from (or kept current with) ``library``."""
@@ -164,28 +198,29 @@ class ClipIndex:
 
     def added(self, library: Library, first: int) -> ClipIndex:
         """The index of ``library``, whose clips from ``first`` on were added to the one
-        this index serves: their vectors linked into the graph (the projection kept)."""
+        this index serves: their vectors added to their clusters (projection and clusters kept)."""
         new = np.arange(first, len(library), dtype=np.int64)
         if new.size:
             start = len(self.labels)
-            if start + new.size > self.graph.get_max_elements():
-                self.graph.resize_index(start + new.size)
-            vectors = self.project(library_vectors(library, new, self.weights))
-            self.graph.add_items(vectors, np.arange(start, start + new.size), num_threads=1)
+            vectors = self.project(library_vectors(library, new, self.weights, self.embedding))
+            self.ivf.add_with_ids(vectors, np.arange(start, start + new.size, dtype=np.int64))
             self.labels = np.concatenate([self.labels, new])
         self.fingerprint = library_fingerprint(library)
         return self
 
     def removed(self, library: Library, kept: Sequence[int] | np.ndarray) -> ClipIndex:
         """The index of ``library``, made of the clips ``kept`` (old indices, in order) of
-        the one this index serves: the others' vectors deleted from the graph."""
+        the one this index serves: the others' vectors taken out of the index."""
         renumber = np.full(int(self.labels.max(initial=-1)) + 1, -1, dtype=np.int64)
         renumber[np.asarray(kept, dtype=np.int64)] = np.arange(len(kept))
         live = self.labels >= 0
         new = np.full_like(self.labels, -1)
         new[live] = renumber[self.labels[live]]
-        for label in np.flatnonzero(live & (new < 0)):
-            self.graph.mark_deleted(int(label))
+        gone = np.flatnonzero(live & (new < 0)).astype(np.int64)
+        if gone.size:
+            import faiss
+
+            self.ivf.remove_ids(faiss.IDSelectorBatch(gone))
         self.labels = new
         self.fingerprint = library_fingerprint(library)
         return self
@@ -193,13 +228,13 @@ class ClipIndex:
     # -- files ---------------------------------------------------------------------------
 
     def save(self, library_path: str | Path) -> Path:
-        """Write ``LIB.index`` and ``LIB.index.hnsw`` beside the library file, atomically."""
-        path = index_path(library_path)
-        graph_path = Path(str(path) + ".hnsw")
-        size, crc = _save_graph(self.graph, graph_path)
+        """Write ``LIB.index`` and ``LIB.index.faiss`` beside the library file, atomically."""
+        path, ivf_path = index_files(library_path)
+        size, crc = _save_ivf(self.ivf, ivf_path)
         header = {"format": FORMAT, "version": VERSION, "settings": asdict(self.settings),
-                  "library": self.fingerprint, "graph": {"bytes": size, "crc32": crc},
-                  "vectors": len(self.labels), "weights": self.weights.tolist()}  # fmt: skip
+                  "library": self.fingerprint, "ivf": {"bytes": size, "crc32": crc},
+                  "vectors": len(self.labels), "weights": self.weights.tolist(),
+                  "embedding": asdict(self.embedding)}  # fmt: skip
         arrays = {
             "header": np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
             "mean": self.mean,
@@ -230,14 +265,17 @@ def index_path(library_path: str | Path) -> Path:
 
 
 def index_files(library_path: str | Path) -> tuple[Path, Path]:
-    """The index's two files beside a library: ``LIB.index`` and ``LIB.index.hnsw``."""
+    """The index's two files beside a library: ``LIB.index`` and ``LIB.index.faiss``."""
     path = index_path(library_path)
-    return path, Path(str(path) + ".hnsw")
+    return path, Path(str(path) + ".faiss")
 
 
-def _save_graph(graph, path: Path) -> tuple[int, int]:
-    """The graph written atomically (hnswlib writes to a path); its size and CRC-32."""
-    replace_atomically(path, lambda tmp: graph.save_index(str(tmp)), "the index", LibraryError)
+def _save_ivf(ivf, path: Path) -> tuple[int, int]:
+    """The inverted file written atomically (faiss writes to a path); its size and CRC-32."""
+    import faiss
+
+    replace_atomically(path, lambda tmp: faiss.write_index(ivf, str(tmp)), "the index",
+                       LibraryError)  # fmt: skip
     return _crc_of(path)
 
 
@@ -255,43 +293,53 @@ def build_index(
     settings: IndexSettings | None = None,
     *,
     wrap: Callable[[Iterable], Iterable] = lambda xs: xs,
+    embedding: Embedding = EMBEDDING,
 ) -> ClipIndex:
-    """The index of a library's clips (``wrap`` may draw progress over its steps)."""
-    import hnswlib
+    """The index of a library's clips (``wrap`` may draw progress over its steps), its
+    vectors made as ``embedding`` says."""
+    import faiss
 
     settings = settings or IndexSettings()
     n = len(library)
     if n == 0:
         raise LibraryError("an empty library has nothing to index")
     weights = ranking_weights(library)
-    vectors = library_vectors(library, weights=weights)
+    vectors = library_vectors(library, weights=weights, embedding=embedding)
     mean = vectors.mean(axis=0, dtype=np.float64)
     # principal axes from a sample: at a million clips the whole covariance is no better
     sample = vectors[:: max(1, n // 200000)].astype(np.float64) - mean
     _, _, axes = np.linalg.svd(sample, full_matrices=False)
     dim = min(settings.dim, axes.shape[0])
     projection = axes[:dim].T
-    graph = hnswlib.Index(space="l2", dim=dim)
-    graph.init_index(max_elements=n, ef_construction=settings.ef_construction, M=settings.m)
-    threads = settings.threads or os.cpu_count() or 1
-    index = ClipIndex(graph, mean, projection, np.arange(n), settings,
-                      library_fingerprint(library), weights)  # fmt: skip
-    for start in wrap(range(0, n, CHUNK)):
-        stop = min(n, start + CHUNK)
-        graph.add_items(index.project(vectors[start:stop]), np.arange(start, stop), threads)
+    lists = min(settings.lists or lists_for(n), n)
+    ivf = faiss.IndexIVFFlat(faiss.IndexFlatL2(dim), dim, lists)
+    ivf.cp.seed = 1  # the same library gives the same index
+    index = ClipIndex(ivf, mean, projection, np.arange(n), settings,
+                      library_fingerprint(library), weights, embedding)  # fmt: skip
+    train = vectors[:: max(1, n // (TRAIN_PER_LIST * lists))]
+    before = faiss.omp_get_max_threads()  # faiss' threads are the process's: given back
+    faiss.omp_set_num_threads(settings.threads or os.cpu_count() or 1)
+    try:
+        ivf.train(index.project(train))
+        for start in wrap(range(0, n, CHUNK)):
+            stop = min(n, start + CHUNK)
+            ids = np.arange(start, stop, dtype=np.int64)
+            ivf.add_with_ids(index.project(vectors[start:stop]), ids)
+    finally:
+        faiss.omp_set_num_threads(before)
+    ivf.nprobe = min(settings.probes, lists)
     return index
 
 
 def load_index(
-    library_path: str | Path, library: Library, graph_crc: Future | None = None
+    library_path: str | Path, library: Library, ivf_crc: Future | None = None
 ) -> ClipIndex:
     """The index beside ``library_path``, checked against its file and ``library``;
     :class:`LibraryError` says what is wrong (missing, damaged, another library's).
-    ``graph_crc``: the graph file's size and CRC-32 being read already (:func:`open_library`)."""
-    import hnswlib
+    ``ivf_crc``: the vector file's size and CRC-32 being read already (:func:`open_library`)."""
+    import faiss
 
-    path = index_path(library_path)
-    graph_path = Path(str(path) + ".hnsw")
+    path, ivf_path = index_files(library_path)
     try:
         raw = path.read_bytes()
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
@@ -299,7 +347,7 @@ def load_index(
         header = json.loads(arrays["header"].tobytes().decode("utf-8"))
         if not isinstance(header, dict) or header.get("format") != FORMAT:
             raise ValueError("not a mocaprec index")
-        if header.get("version") not in (1, VERSION):
+        if header.get("version") != VERSION:
             raise ValueError(
                 f"index format version {header.get('version')}, this mocaprec reads {VERSION}: "
                 "rebuild it with `mocaprec library index`"
@@ -310,16 +358,20 @@ def load_index(
             raise ValueError(f"projection of shape {projection.shape}, expected ({DIM}, dim)")
         if labels.ndim != 1 or labels.dtype.kind != "i" or len(labels) != header["vectors"]:
             raise ValueError("labels are not one clip index per vector")
-        weights = np.asarray(header.get("weights", WEIGHTS), dtype=np.float64)
+        weights = np.asarray(header["weights"], dtype=np.float64)
         if weights.shape != (N_MODEL,) or not (np.isfinite(weights) & (weights >= 0)).all():
             raise ValueError(f"weights are not {N_MODEL} numbers >= 0")
+        if not isinstance(header["embedding"], dict):
+            raise ValueError("no embedding settings")
+        embedding = Embedding(**header["embedding"])
+        fingerprint = dict(header["library"])
+        expected = (int(header["ivf"]["bytes"]), int(header["ivf"]["crc32"]))
     except FileNotFoundError:
         raise LibraryError(
             f"{path}: no index beside the library (make it with `mocaprec library index`)"
         ) from None
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
         raise LibraryError(f"{path}: corrupt index: {exc}") from exc
-    fingerprint = header["library"]
     if fingerprint != library_fingerprint(library):
         raise LibraryError(
             f"{path}: the index is of another library, or of this one before it changed: "
@@ -328,14 +380,18 @@ def load_index(
     if labels.max(initial=-1) >= len(library):  # the kernels index the library with these
         raise LibraryError(f"{path}: corrupt index: labels name clips past the library's end")
     try:
-        size, crc = graph_crc.result() if graph_crc else _crc_of(graph_path)
+        size, crc = ivf_crc.result() if ivf_crc else _crc_of(ivf_path)
     except OSError as exc:
-        raise LibraryError(f"{graph_path}: cannot read the index: {exc.strerror or exc}") from exc
-    if (size, crc) != (header["graph"]["bytes"], header["graph"]["crc32"]):
-        raise LibraryError(f"{graph_path}: the index graph is truncated or corrupt (CRC-32)")
-    graph = hnswlib.Index(space="l2", dim=projection.shape[1])
-    graph.load_index(str(graph_path), max_elements=len(labels))
-    return ClipIndex(graph, mean, projection, labels, settings, fingerprint, weights)
+        raise LibraryError(f"{ivf_path}: cannot read the index: {exc.strerror or exc}") from exc
+    if (size, crc) != expected:
+        raise LibraryError(f"{ivf_path}: the index's vectors are truncated or corrupt (CRC-32)")
+    try:
+        ivf = faiss.read_index(str(ivf_path))
+    except RuntimeError as exc:  # faiss' own checks (the file is the one the header names)
+        raise LibraryError(f"{ivf_path}: corrupt index: {exc}") from exc
+    if not isinstance(ivf, faiss.IndexIVFFlat) or ivf.d != projection.shape[1]:
+        raise LibraryError(f"{ivf_path}: corrupt index: not an inverted file of the projection")
+    return ClipIndex(ivf, mean, projection, labels, settings, fingerprint, weights, embedding)
 
 
 def open_library(path: str | Path) -> Library:
@@ -345,12 +401,12 @@ def open_library(path: str | Path) -> Library:
     if not index_path(path).exists():
         return load_library(path)
     with ThreadPoolExecutor(max_workers=1) as pool:
-        # the graph's CRC-32 (a third of a second at a million clips) while the library loads
-        graph_crc = pool.submit(_crc_of, index_files(path)[1])
+        # the vectors' CRC-32 (a fair part of a second at a million clips) while the library loads
+        ivf_crc = pool.submit(_crc_of, index_files(path)[1])
         library = load_library(path)
         source = library.cache.get("file")
         try:
-            attach(library, load_index(path, library, graph_crc))
+            attach(library, load_index(path, library, ivf_crc))
         except LibraryError as exc:
             log.warning("%s (searching without it)", exc)
         if source is not None:  # the index is the one beside it: opening the file gives both

@@ -594,7 +594,7 @@ def _query_vector(library: Library, dist: _Distances) -> np.ndarray:
     o = dist.offsets
     index: ClipIndex = library.cache["index"]
     return embed(dist.every, o[:-1, None], o[1:, None], index.weights,
-                 library.dtw.duration_weight)[0]  # fmt: skip
+                 library.dtw.duration_weight, index.embedding)[0]  # fmt: skip
 
 
 def _indexed(
@@ -603,7 +603,9 @@ def _indexed(
     """The index's candidates (:mod:`engine.index`), ranked by the DTW."""
     index: ClipIndex = library.cache["index"]
     clips = index.candidates(_query_vector(library, dist))
-    clips = clips[clips >= 0]
+    # in the library's order, as exact meets them: clips at the same distance (copies of a
+    # still pose) are then exact's, the first of the library
+    clips = np.sort(clips[clips >= 0])
     stats["index_candidates"] = len(clips)
     return _rank_candidates(library, dist, clips, w, cap, top, stats)
 
@@ -616,7 +618,7 @@ def _indexed_of(library: Library, dist: _Distances, top: int, allowed: set[str])
     clips = index.candidates(_query_vector(library, dist), k)
     codes, names = library.label_codes()
     wanted = np.array([names[a] for a in allowed if a in names], dtype=np.int64)
-    clips = clips[(clips >= 0) & np.isin(codes[np.maximum(clips, 0)], wanted)]
+    clips = np.sort(clips[(clips >= 0) & np.isin(codes[np.maximum(clips, 0)], wanted)])
     stats: dict = {}
     return _rank_candidates(library, dist, clips, weights_of(library), library.dtw.cap, top, stats)
 

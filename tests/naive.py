@@ -387,9 +387,12 @@ def id3(rows, classes, attributes):
     return node
 
 
-def embedding(sequences, weights, duration_weight, bins=4, count_weight=0.5) -> np.ndarray:
+def embedding(
+    sequences, weights, duration_weight, bins=4, count_weight=1.0, along="elements"
+) -> np.ndarray:
     """engine.embedding's vector, joint by joint: each bit's share of each of ``bins``
-    equal parts of the sequence's time, the log2 count, the mean log duration."""
+    equal parts of the sequence (of its elements, or of its time), the log2 count, the
+    mean log duration."""
     out = []
     for seq, w in zip(sequences, weights, strict=True):
         scale = math.sqrt(w)
@@ -398,7 +401,7 @@ def embedding(sequences, weights, duration_weight, bins=4, count_weight=0.5) -> 
             part[4 * bins] = -count_weight * scale
             out += part
             continue
-        durations = [math.exp(e[4]) for e in seq]
+        durations = [math.exp(e[4]) if along == "time" else 1.0 for e in seq]
         width = sum(durations) / bins
         t = 0.0
         for e, s in zip(seq, durations, strict=True):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from engine.clip import load_clip
-from engine.embedding import DIM, embed, embed_sequences
+from engine.embedding import DIM, Embedding, embed, embed_sequences
 from engine.errors import LibraryError
 from engine.index import (
     WEIGHTS,
@@ -40,6 +40,10 @@ def test_vectors_equal_the_plain_python_reference(small_library):
         got = embed_sequences(seqs, w, lib.dtw.duration_weight)
         want = naive.embedding(seqs, w, lib.dtw.duration_weight)
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        # parts of equal time (the index's vectors before format 3)
+        got = embed_sequences(seqs, w, lib.dtw.duration_weight, Embedding("time", 0.5))
+        want = naive.embedding(seqs, w, lib.dtw.duration_weight, count_weight=0.5, along="time")
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     # a joint with no keyspace, and one of a single keyspace
     seqs = [np.zeros((0, 5))] * 8 + [np.array([[1.0, 0, 1, 0, np.log(0.4)]])] * 8
     np.testing.assert_allclose(
@@ -51,6 +55,39 @@ def test_vectors_equal_the_plain_python_reference(small_library):
     np.testing.assert_array_equal(library_vectors(lib, some), vectors[some])
     with pytest.raises(ValueError, match="within the elements"):
         embed(np.zeros((3, 5)), np.zeros((16, 1), int), np.full((16, 1), 4), WEIGHTS, 0.25)
+    for bad in ({"along": "frames"}, {"count_weight": -1}, {"count_weight": float("nan")}):
+        with pytest.raises(ValueError, match=r"along|count_weight"):
+            Embedding(**bad)  # type: ignore[arg-type]
+
+
+def test_clips_at_the_same_distance_are_the_exact_search_s(small_library):
+    """Every clip twice: each query's nearest clips come in pairs at one distance, and the
+    indexed search answers with exact's of each pair (the first in the library), not with
+    whichever the index happened to give first."""
+    _, lib = small_library
+    n = len(lib)
+    twice = lib.subset([*range(n), *range(n)]).with_model(lib.model)
+    index = build_index(twice, IndexSettings(candidates=2 * n))
+    attach(twice, index)
+    nearest_first = index.candidates
+    # an index that gives the later of two clips at one distance first
+    index.candidates = lambda v, k=None: nearest_first(v, k)[::-1]  # type: ignore[method-assign]
+    for c in (1, 12, 33, 50):
+        seqs = [lib.sequence(j, c) for j in range(16)]
+        ex, ix = query(twice, seqs, mode="exact"), query(twice, seqs, mode="indexed")
+        assert [m.clip for m in ex.matches][:2] == [c, c + n]
+        assert [(m.clip, m.distance) for m in ix.matches] == [
+            (m.clip, pytest.approx(m.distance)) for m in ex.matches
+        ]
+
+
+def test_the_clusters_grow_as_the_root_of_the_library():
+    from engine.index import lists_for
+
+    assert [lists_for(n) for n in (1, 38, 390, 10_000, 1_000_000)] == [1, 1, 10, 256, 4000]
+    for bad in ({"probes": 0}, {"lists": -1}, {"candidates": 0}, {"dim": 0}):
+        with pytest.raises(ValueError):
+            IndexSettings(**bad)
 
 
 def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_library):
@@ -76,9 +113,8 @@ def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_l
     # a clip's own sequences find it first, among few candidates
     index = build_index(lib, IndexSettings(candidates=5))
     attach(lib, index)
-    index.candidates(library_vectors(lib, np.array([0]))[0], 40)  # the rules' wider search
-    index.candidates(library_vectors(lib, np.array([0]))[0])
-    assert index.graph.ef == 5  # did not stay wide
+    assert len(index.candidates(library_vectors(lib, np.array([0]))[0], 40)) == 40
+    assert len(index.candidates(library_vectors(lib, np.array([0]))[0])) == 5
     for c in (2, 20, 40):
         seqs = [lib.sequence(j, c) for j in range(16)]
         assert query(lib, seqs, mode="indexed").matches[0].clip == c
@@ -102,7 +138,16 @@ def test_the_index_is_written_beside_the_library_and_checked_on_load(
     vector = library_vectors(lib, np.array([9]))[0]
     np.testing.assert_array_equal(loaded.candidates(vector, 10), index.candidates(vector, 10))
     assert json.loads(np.load(main_file)["header"].tobytes())["format"] == "mocaprec-index"
-    # a flipped byte in the graph: refused before hnswlib reads it
+    assert loaded.embedding == index.embedding == Embedding()
+    # an index of format 2 (an HNSW graph of other vectors): rebuilt, not read
+    _rewrite_header(main_file, version=2, embedding=None)
+    with pytest.raises(LibraryError, match="version 2, this mocaprec reads 3: rebuild it"):
+        load_index(mine, lib)
+    _rewrite_header(main_file, version=3, embedding={"along": "frames"})
+    with pytest.raises(LibraryError, match="corrupt index: along"):
+        load_index(mine, lib)
+    index.save(mine)
+    # a flipped byte in the vectors' file: refused before faiss reads it
     raw = bytearray(graph.read_bytes())
     raw[len(raw) // 2] ^= 0xFF
     graph.write_bytes(bytes(raw))
@@ -125,6 +170,16 @@ def test_the_index_is_written_beside_the_library_and_checked_on_load(
     assert open_library(mine).cache["index"].serves(lib)
     with pytest.raises(LibraryError, match="no index beside"):
         load_index(tmp_path / "other.npz", lib)
+
+
+def _rewrite_header(path, **changes) -> None:
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(arrays["header"].tobytes()) | changes
+    header = {k: v for k, v in header.items() if v is not None}
+    arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 def test_clips_added_and_removed_keep_the_index_current(small_library):

@@ -186,7 +186,7 @@ def _as_built(library: str):
 def _cmd_index(args: argparse.Namespace) -> int:
     path = resolve(args.library, "library")
     lib = load_library(path)
-    settings = IndexSettings(dim=args.dim, m=args.m, ef_construction=args.ef_construction,
+    settings = IndexSettings(dim=args.dim, lists=args.lists, probes=args.probes,
                              candidates=args.candidates)  # fmt: skip
     started = time.perf_counter()
     index = build_index(lib, settings, wrap=lambda xs: progress(xs, label="vectors"))
@@ -194,7 +194,7 @@ def _cmd_index(args: argparse.Namespace) -> int:
     seconds = time.perf_counter() - started
     size = sum(f.stat().st_size for f in index_files(path))
     print(f"indexed {len(index):,} clips of {args.library} in {seconds:.1f} s: "
-          f"{index_path(path)} (+ .hnsw), {size / 1e6:.1f} MB")  # fmt: skip
+          f"{index_path(path)} (+ .faiss), {size / 1e6:.1f} MB")  # fmt: skip
     if len(lib) < INDEXED_FROM:
         print(f"(queries take it with --mode indexed; by default from {INDEXED_FROM:,} clips)")
     return 0
@@ -449,9 +449,11 @@ def add_commands(sub) -> None:
     p.add_argument("--candidates", type=int, default=d.candidates, metavar="K",
                    help=f"clips a query ranks by DTW (default {d.candidates})")  # fmt: skip
     p.add_argument("--dim", type=int, default=d.dim, help=f"projected dimensions (default {d.dim})")
-    p.add_argument("--m", type=int, default=d.m, help=f"graph links per clip (default {d.m})")
-    p.add_argument("--ef-construction", type=int, default=d.ef_construction,
-                   help=f"candidates while linking (default {d.ef_construction})")  # fmt: skip
+    p.add_argument("--lists", type=int, default=d.lists,
+                   help="clusters the clips are sorted into (default about 4 x the square root "
+                   "of the clips)")  # fmt: skip
+    p.add_argument("--probes", type=int, default=d.probes,
+                   help=f"clusters a query scans, nearest first (default {d.probes})")  # fmt: skip
     p.set_defaults(func=_cmd_index)
 
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
