@@ -116,6 +116,15 @@ def library_of(entries_: list, trained: Library | None = None) -> Library:
     return lib if trained is None else lib.with_model(trained.model)
 
 
+def scale_library(size: int) -> Library:
+    """A library of ``size`` segments as the table's rows make it (for the other programs
+    that choose the index by it)."""
+    with multiprocessing.get_context("fork").Pool(2, _init, (rows_of("A"),)) as pool:
+        made = [pool.apply(_copy, (0,))]
+        trained = train(library_of(made[0]), TrainSettings(uniform_mix=0.5))
+        return library_of(entries(size, made, pool), trained)
+
+
 def ready(path: Path, queries: int, seed: int) -> dict:
     """Load time and resident memory of ``open_library`` in a fresh process (this program
     with ``--ready``), from the interpreter's start to its ready line; of that, the seconds
@@ -149,7 +158,7 @@ def _ready(path: str, make_queries) -> None:
     from engine import index, library
 
     timed: dict[str, float] = {}
-    # open_library, timed in its two parts (the index's graph CRC runs beside the first)
+    # open_library, timed in its two parts (the index file's CRC runs beside the first)
     index.load_library = _timed(timed, "load_library", library.load_library)
     index.load_index = _timed(timed, "load_index", index.load_index)
     lib = index.open_library(path)  # kept while its memory is measured
@@ -182,7 +191,7 @@ def profile_load(path: str) -> None:
 
 
 def profile_query(path: str, queries: list) -> None:
-    """Print where ``path``'s indexed query takes its time: the graph search, gathering the
+    """Print where ``path``'s indexed query takes its time: the index search, gathering the
     candidates' keyspaces, their lower bounds and the ranking (ms per query)."""
     from engine import retrieval
     from engine.index import open_library
@@ -191,7 +200,7 @@ def profile_query(path: str, queries: list) -> None:
     lib.rule_labels  # noqa: B018  # made once, as serve does before it listens
     spent: dict[str, float] = {}
     index = lib.cache["index"]
-    index.candidates = _timed(spent, "graph search", index.candidates)
+    index.candidates = _timed(spent, "index search", index.candidates)
     for name in ("_gathered", "joint_lower_bounds", "_exact_kernel"):
         setattr(retrieval, name, _timed(spent, name, getattr(retrieval, name)))
     for seqs, rule, rises in queries[:10]:  # the kernels loaded
@@ -207,10 +216,29 @@ def profile_query(path: str, queries: list) -> None:
         print(f"  {name.strip('_'):<20} {1000 * seconds / len(queries):.2f} ms")
 
 
+#: distances this close are a tie (the kernels sum float64 joint distances alike)
+TIE = 1e-9
+
+
+def recall_of(exact, got) -> tuple[float, float]:
+    """``got``'s top-5 recall against ``exact``'s: the share of exact's top 5 that ``got``
+    matched by a clip as near (the augmented copies of a still pose are at the same
+    distance: which of them is the 5th is the order of the library, not of nearness, as
+    ann-benchmarks counts); and the share of exact's very clips."""
+    want = exact.matches
+    if not want:
+        return 1.0, 1.0
+    worst = want[-1].distance + TIE
+    near = min(len(want), sum(m.distance <= worst for m in got.matches))
+    same = len({m.clip for m in want} & {m.clip for m in got.matches})
+    return near / len(want), same / len(want)
+
+
 def measure(lib: Library, queries: list, slow: int) -> dict:
     """Per mode: ms per query, and the indexed search's and cascade's agreement with exact."""
     ms: dict[str, list[float]] = {m: [] for m in MODES}
-    recall, top1, labels = [], {"indexed": 0, "cascade": 0}, {"indexed": 0, "cascade": 0}
+    recall, same = [], []
+    top1, labels = {"indexed": 0, "cascade": 0}, {"indexed": 0, "cascade": 0}
     counted = {"indexed": 0, "cascade": 0}
     ranked, exacts = [], []
     for q, (seqs, rule, rises) in enumerate(progress(queries, label="queries")):
@@ -221,10 +249,10 @@ def measure(lib: Library, queries: list, slow: int) -> dict:
             res[m] = query(lib, seqs, top=TOP, mode=m, rule=rule, hand_rises=rises)
             ms[m].append(1000 * res[m].stats.seconds)
         exact = res["exact"]
-        want = [x.clip for x in exact.matches]
         exacts.append(exact)
-        got = [x.clip for x in res["indexed"].matches]
-        recall.append(len(set(want) & set(got)) / len(want) if want else 1.0)
+        near, ids = recall_of(exact, res["indexed"])
+        recall.append(near)
+        same.append(ids)
         ranked.append(res["indexed"].stats.search["ranked"])
         for m in ("indexed", "cascade"):
             if m in res:
@@ -239,6 +267,7 @@ def measure(lib: Library, queries: list, slow: int) -> dict:
             for m, v in ms.items()
         },
         "indexed_recall_top5": float(np.mean(recall)),
+        "indexed_recall_top5_same_clips": float(np.mean(same)),
         "top1_label_agreement": {m: top1[m] / counted[m] for m in top1},
         "label_agreement": {m: labels[m] / counted[m] for m in labels},
         "candidates_ranked": int(np.median(ranked)),
@@ -253,17 +282,19 @@ def curve(lib: Library, queries: list, exacts: list, counts: list[int]) -> list[
     out = []
     for k in counts:
         index.settings = replace(kept, candidates=k)
-        ms, recall, top1 = [], [], 0
+        ms, recall, same, top1 = [], [], [], 0
         for (seqs, rule, rises), exact in zip(progress(queries, label=f"k={k:<5}"), exacts,
                                               strict=True):  # fmt: skip
             res = query(lib, seqs, top=TOP, mode="indexed", rule=rule, hand_rises=rises)
             ms.append(1000 * res.stats.seconds)
-            want = {x.clip for x in exact.matches}
-            recall.append(len(want & {x.clip for x in res.matches}) / len(want) if want else 1.0)
+            near, ids = recall_of(exact, res)
+            recall.append(near)
+            same.append(ids)
             first = res.matches[0].label if res.matches else None
             top1 += first == (exact.matches[0].label if exact.matches else None)
         out.append({"candidates": k, "p50": float(np.median(ms)),
                     "p99": float(np.percentile(ms, 99)), "recall_top5": float(np.mean(recall)),
+                    "recall_top5_same_clips": float(np.mean(same)),
                     "top1_label_agreement": top1 / len(queries)})  # fmt: skip
     index.settings = kept
     return out
@@ -312,12 +343,15 @@ def figures(load) -> dict[str, str]:
     """The figures the docs quote of ``bench_scale.json`` (``{{bench_scale:NAME}}``): the
     largest library's against the targets, and the smallest's speed against the cascade."""
     rows = load("bench_scale")["rows"]
-    big, small = rows[-1], rows[0]
+    big, small, mid = rows[-1], rows[0], rows[len(rows) // 2]
     return {
+        "mid": f"{mid['segments']:,}",
+        "mid_recall": f"{mid['indexed_recall_top5']:.3f}",
         "big": f"{big['segments']:,}",
         "big_p50": f"{big['ms']['indexed']['p50']:.2f}",
         "big_p99": f"{big['ms']['indexed']['p99']:.1f}",
         "big_recall": f"{big['indexed_recall_top5']:.3f}",
+        "big_recall_same": f"{big['indexed_recall_top5_same_clips']:.3f}",
         "big_top1": f"{big['top1_label_agreement']['indexed']:.3f}",
         "big_label": f"{big['label_agreement']['indexed']:.3f}",
         "big_cascade_p50": f"{big['ms']['cascade']['p50']:,.0f}",
@@ -340,6 +374,20 @@ def figures(load) -> dict[str, str]:
         "small_recall": f"{small['indexed_recall_top5']:.3f}",
         "small_p50": f"{small['ms']['indexed']['p50']:.2f}",
         **curve_figures(big),
+        **alone_figures(load),
+    }
+
+
+def alone_figures(load) -> dict[str, str]:
+    """The smallest library's speed-up in a run of its own (``--sizes 10000 --curve ''
+    --out benchmarks/results/bench_scale_10k.json``), nothing else on the machine: the
+    committed full run's 10k row ran beside a test."""
+    row = load("bench_scale_10k")["rows"][0]
+    return {
+        "alone_speedup": f"{row['ms']['cascade']['p50'] / row['ms']['indexed']['p50']:.1f}",
+        "alone_p50": f"{row['ms']['indexed']['p50']:.2f}",
+        "alone_cascade_p50": f"{row['ms']['cascade']['p50']:.1f}",
+        "alone_recall": f"{row['indexed_recall_top5']:.3f}",
     }
 
 

@@ -1,14 +1,15 @@
-"""Which vector index the indexed search uses: hnswlib, faiss and usearch on the same vectors.
+"""Which vector index the indexed search uses: faiss, hnswlib and usearch on the same vectors.
 
-Run from the project root (``pip install -e '.[index-choice]'`` for faiss-cpu and usearch)::
+Run from the project root (``pip install -e '.[index-choice]'`` for hnswlib and usearch)::
 
     python benchmarks/index_choice.py       # table, and benchmarks/results/index_choice.json
 
-Vectors: the projected clip vectors (:mod:`engine.index`) of the 7,914 real 2-s segments
-of session A (as ``bench_scale.py`` cuts them), then noisy copies of them (Gaussian, 0.05
-a number) up to ``--size``; queries: ``--queries`` real vectors with noise of 0.1. For
-each index: build time on two threads, search time on one (median ms per query, the
-``--k`` nearest), recall of the brute-force ``k`` nearest, and whether the built index
+Vectors: the projected clip vectors (:mod:`engine.index`) of a ``--size``-segment library
+made as ``bench_scale.py`` makes it (session A's real 2-s segments, then augmented
+copies). Queries: the vectors of the 2-s windows of every dataset-1 take, performers no
+library holds (as ``embedding_choice.py``). For each index: build time on two threads,
+search time on one (median ms per query, the ``--k`` nearest, as the indexed search asks
+for its candidates), recall of the brute-force ``k`` nearest, and whether the built index
 can delete vectors (``library remove`` keeps the index current by deleting).
 """
 
@@ -26,28 +27,27 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import write_results  # noqa: E402
-from bench_scale import HOP, SEGMENT  # noqa: E402
-from eval_retrieval import DATA, rows_of  # noqa: E402
+from bench_scale import scale_library  # noqa: E402
+from embedding_choice import dataset_1_windows  # noqa: E402
 
-from engine.index import build_index, library_vectors  # noqa: E402
-from engine.library import build_library  # noqa: E402
+from engine.embedding import embed_sequences  # noqa: E402
+from engine.index import IndexSettings, build_index, library_vectors, lists_for  # noqa: E402
+
+PROBES = (16, 32, 64, 128)
 
 
-def vectors(size: int, queries: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    items = [(DATA / r["path"], r["content"]) for r in rows_of("A")]
-    lib = build_library(items, segment=SEGMENT, segment_hop=HOP)
+def vectors(size: int) -> tuple[np.ndarray, np.ndarray]:
+    lib = scale_library(size)
     index = build_index(lib)
-    real = index.project(library_vectors(lib))
-    copies = -(-size // len(real))
-    noisy = [real] + [real + rng.normal(0, 0.05, real.shape) for _ in range(copies - 1)]
-    base = np.ascontiguousarray(np.concatenate(noisy)[:size], dtype=np.float32)
-    picked = real[rng.choice(len(real), queries)]
-    return base, np.ascontiguousarray(picked + rng.normal(0, 0.1, picked.shape), np.float32)
+    base = index.project(library_vectors(lib, weights=index.weights))
+    dw = lib.dtw.duration_weight
+    queries = [embed_sequences(seqs, index.weights, dw) for seqs, _, _ in dataset_1_windows()]
+    return base, index.project(np.stack(queries))
 
 
 def brute(base: np.ndarray, queries: np.ndarray, k: int) -> np.ndarray:
-    d = (queries**2).sum(1)[:, None] - 2 * queries @ base.T + (base**2).sum(1)[None]
-    return np.argsort(d, axis=1)[:, :k]
+    norms = (base**2).sum(1)
+    return np.stack([np.argpartition(norms - 2 * base @ q, k)[:k] for q in queries])
 
 
 def timed(build, search, queries: np.ndarray, truth: np.ndarray, k: int) -> dict:
@@ -63,28 +63,35 @@ def timed(build, search, queries: np.ndarray, truth: np.ndarray, k: int) -> dict
     return {"build_seconds": built, "ms": float(np.median(ms)), "recall": float(recall)}
 
 
-def candidates(base: np.ndarray, k: int, ef: int) -> dict:
+def candidates(base: np.ndarray, k: int) -> dict:
     """name: (build, search, deletes) of each index, as the indexed search would set it up."""
     import faiss
     import hnswlib
     from usearch.index import Index
 
-    def hnsw():
-        p = hnswlib.Index(space="l2", dim=base.shape[1])
-        p.init_index(len(base), ef_construction=200, M=16)
-        p.add_items(base, np.arange(len(base)), num_threads=2)
-        p.set_ef(ef)
-        return p
+    def hnsw(ef):
+        def build():
+            p = hnswlib.Index(space="l2", dim=base.shape[1])
+            p.init_index(len(base), ef_construction=200, M=16)
+            p.add_items(base, np.arange(len(base)), num_threads=2)
+            p.set_ef(ef)
+            return p
 
-    def faiss_index(spec):
+        return build
+
+    def faiss_index(spec, probes=0):
         def build():
             faiss.omp_set_num_threads(2)
             idx = faiss.index_factory(base.shape[1], spec)
             if not idx.is_trained:
                 idx.train(base)
-            idx.hnsw.efConstruction = 200
+            if probes:
+                idx.nprobe = probes
+            else:
+                idx.hnsw.efConstruction = 200
             idx.add(base)
-            idx.hnsw.efSearch = ef
+            if not probes:
+                idx.hnsw.efSearch = k
             faiss.omp_set_num_threads(1)
             return idx
 
@@ -93,20 +100,36 @@ def candidates(base: np.ndarray, k: int, ef: int) -> dict:
     def usearch_index(dtype):
         def build():
             u = Index(ndim=base.shape[1], metric="l2sq", dtype=dtype, connectivity=16,
-                      expansion_add=200, expansion_search=ef)  # fmt: skip
+                      expansion_add=200, expansion_search=k)  # fmt: skip
             u.add(np.arange(len(base)), base, threads=2)
             return u
 
         return build
 
-    return {
-        "hnswlib HNSW M16": (hnsw, lambda p, q: p.knn_query(q, k=k, num_threads=1)[0][0], True),
-        "faiss HNSW32": (faiss_index("HNSW32"), lambda i, q: i.search(q[None], k)[1][0], False),
-        "faiss HNSW32,SQ8": (
-            faiss_index("HNSW32,SQ8"),
-            lambda i, q: i.search(q[None], k)[1][0],
-            False,
+    def faiss_search(i, q):
+        return i.search(q[None], k)[1][0]
+
+    lists = lists_for(len(base))
+    ivf = {
+        f"faiss IVF{lists},Flat probes {p}": (
+            faiss_index(f"IVF{lists},Flat", p),
+            faiss_search,
+            True,
+        )
+        for p in PROBES
+    }
+    return ivf | {
+        "hnswlib HNSW M16, ef = k": (
+            hnsw(k),
+            lambda p, q: p.knn_query(q, k=k, num_threads=1)[0][0],
+            True,
         ),
+        "hnswlib HNSW M16, ef = 2k": (
+            hnsw(2 * k),
+            lambda p, q: p.knn_query(q, k=k, num_threads=1)[0][0],
+            True,
+        ),
+        "faiss HNSW32": (faiss_index("HNSW32"), faiss_search, False),
         "usearch f32": (usearch_index("f32"), lambda u, q: u.search(q, k, threads=1).keys, True),
         "usearch i8": (usearch_index("i8"), lambda u, q: u.search(q, k, threads=1).keys, True),
     }
@@ -126,18 +149,32 @@ def markdown_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def figures(load) -> dict[str, str]:
+    doc = load("index_choice")
+    probes = IndexSettings().probes
+    ivf = next(r for name, r in doc["rows"].items() if name.endswith(f"probes {probes}"))
+    hnsw = doc["rows"]["hnswlib HNSW M16, ef = k"]
+    return {
+        "vectors": f"{doc['vectors']:,}",
+        "queries": f"{doc['queries']}",
+        "ivf_recall": f"{ivf['recall']:.3f}",
+        "ivf_ms": f"{ivf['ms']:.2f}",
+        "hnsw_recall": f"{hnsw['recall']:.3f}",
+        "hnsw_ms": f"{hnsw['ms']:.2f}",
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--size", type=int, default=100_000)
-    ap.add_argument("--queries", type=int, default=200)
-    ap.add_argument("--k", type=int, default=800, help="nearest asked for (the candidates)")
+    ap.add_argument("--k", type=int, default=IndexSettings().candidates,
+                    help="nearest asked for (the candidates)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "index_choice.json"))
     args = ap.parse_args()
-    rng = np.random.default_rng(0)
-    base, queries = vectors(args.size, args.queries, rng)
+    base, queries = vectors(args.size)
     truth = brute(base, queries, args.k)
     rows = {}
-    for name, (build, search, deletes) in candidates(base, args.k, args.k).items():
+    for name, (build, search, deletes) in candidates(base, args.k).items():
         rows[name] = timed(build, search, queries, truth, args.k) | {"deletes": deletes}
         print(name, rows[name], flush=True)
     doc = {"vectors": len(base), "dim": base.shape[1], "queries": len(queries), "k": args.k,

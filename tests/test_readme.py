@@ -201,6 +201,7 @@ def committed(name: str) -> tuple[dict, str]:
         ("results.md", "eval_retrieval"),
         ("speed.md", "bench_replay"),
         ("scale.md", "index_choice"),
+        ("scale.md", "embedding_choice"),
         ("results.md", "eval_retrieval.quality"),
         ("results.md", "eval_retrieval.other_performers"),
         ("speed.md", "bench_load"),
@@ -255,7 +256,9 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
     elif benchmark == "bench_stream":
         report["rows"][0]["mocaprec"]["match_ms"]["p99"] = 99.0
     elif benchmark == "index_choice":
-        report["rows"]["hnswlib HNSW M16"]["ms"] = 99.0
+        report["rows"]["hnswlib HNSW M16, ef = k"]["ms"] = 99.0
+    elif benchmark == "embedding_choice":
+        report["rows"][0]["recall_top5"] = 0.1234
     else:
         report["rows"][0]["labels"] = 123456
     assert markdown_table(report) not in rendered
@@ -292,7 +295,7 @@ def test_the_readme_is_a_front_door_and_the_docs_are_all_in_the_site():
 
 
 #: figures that choose which row is quoted, not quoted themselves: kept as they are
-SELECTORS = {"reject_factor", "performers"}
+SELECTORS = {"reject_factor", "performers", "count_weight"}
 
 
 def _shifted(doc):
