@@ -33,7 +33,8 @@ import numpy as np
 from engine._numba import kernel
 from engine.skeleton import N_MODEL
 
-#: equal parts of a sequence's duration in which each bit's share of the time is measured
+#: equal parts of a sequence (of its elements, or of its time) in which each bit's share
+#: is measured
 BINS = 4
 #: numbers per joint: bits along the sequence, the count, the mean log duration
 PER_JOINT = 4 * BINS + 2
@@ -51,7 +52,7 @@ class Embedding:
             keyspaces; ``"time"``: equal durations (the index before format 3).
         count_weight: weight of a joint's log2 keyspace count: at 1, a count twice
             another's is as far as one bit set for all of a part (chosen on dataset-1's
-            windows from 0.25, 0.5, 1, 1.5 and 2; 0.5 before version 3).
+            windows from 0.25, 0.5, 1, 1.5 and 2; 0.5 before index format 3).
     """
 
     along: str = "elements"
