@@ -3,9 +3,10 @@
 Every query of the ``cascade``, ``exact`` and ``all`` searches looks at every clip of the
 library (:mod:`engine.retrieval`), so its cost grows with the library. The index finds
 the clips whose vectors (:mod:`engine.embedding`) are nearest the query's among a small
-part of the library: faiss' inverted file (``IndexIVFFlat``) sorts the vectors into
+part of the library: faiss' inverted file sorts the vectors into
 :attr:`IndexSettings.lists` clusters (k-means, about 4·√n of them), and a query scans the
-vectors of the :attr:`IndexSettings.probes` clusters nearest it, exactly. The indexed
+vectors of the :attr:`IndexSettings.probes` clusters nearest it (``IndexIVFScalarQuantizer``:
+each number kept in one byte, :attr:`IndexSettings.codec`). The indexed
 search ranks the nearest of those by the per-joint DTW; its answer is the exact search's
 where the exact top clips are among the candidates (``benchmarks/bench_scale.py``
 measures how often). An HNSW graph (hnswlib's, this index before format 3) searched as
@@ -13,8 +14,11 @@ fast missed more of them on windows of performers the library does not hold
 (``benchmarks/index_choice.py``).
 
 The vectors are projected onto their :data:`IndexSettings.dim` principal axes (learned
-from the library's own vectors when the index is built, kept with it): 64 of the 288
-numbers, in a quarter of the memory and of the scan.
+from the library's own vectors when the index is built, kept with it): 128 of the 288
+numbers. The axes past the 64th hold 3 % of the vectors' variance, but cut off (the index
+before format 4) they lose some of the exact search's nearest clips, more in a denser
+library; a byte a number instead of a float finds as many, and 128 bytes are scanned in
+about the time of 64 floats (``benchmarks/embedding_choice.py``, ``bench_scale.py``).
 
 Files, beside the library file ``LIB``::
 
@@ -56,13 +60,16 @@ from engine.skeleton import N_MODEL
 log = logging.getLogger("mocaprec.index")
 
 FORMAT = "mocaprec-index"
-#: 3: faiss' inverted file, and the vectors' :class:`~engine.embedding.Embedding` in the
-#: header (1 and 2 were hnswlib graphs of other vectors: rebuilt, not read)
-VERSION = 3
+#: 4: the codec and 128 projected axes (3: the same inverted file of 64 floats; 1 and 2
+#: were hnswlib graphs of other vectors: all rebuilt, not read)
+VERSION = 4
 #: vectors added in one call while building (a progress step)
 CHUNK = 20000
 #: vectors a cluster is learned from at most (faiss' own cap: more only take longer)
 TRAIN_PER_LIST = 256
+#: how the vectors are kept in their clusters: a float32 each, or a byte each (faiss'
+#: scalar quantizer, from each axis' range in the vectors it was trained on)
+CODECS = ("sq8", "flat")
 
 
 @dataclass(frozen=True)
@@ -71,21 +78,25 @@ class IndexSettings:
 
     Attributes:
         dim: principal axes the vectors are projected onto (at most the embedding's 288).
+        codec: how the projected vectors are kept (:data:`CODECS`).
         lists: clusters the vectors are sorted into (0: :func:`lists_for` the library).
         probes: clusters a query scans, nearest first (at most ``lists``).
         candidates: clips a query's DTW ranking takes from the index.
         threads: threads building the index (0: one per core).
     """
 
-    dim: int = 64
+    dim: int = 128
+    codec: str = "sq8"
     lists: int = 0
     probes: int = 64
-    candidates: int = 800
+    candidates: int = 1000
     threads: int = 0
 
     def __post_init__(self) -> None:
         if not 1 <= self.dim <= DIM:
             raise ValueError(f"dim must be 1 to {DIM}, got {self.dim}")
+        if self.codec not in CODECS:
+            raise ValueError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
         for name in ("probes", "candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -145,7 +156,8 @@ class ClipIndex:
         weights: np.ndarray = WEIGHTS,
         embedding: Embedding = EMBEDDING,
     ) -> None:
-        #: faiss' ``IndexIVFFlat`` of the projected vectors, ids the positions in ``labels``
+        #: faiss' inverted file of the projected vectors (:func:`faiss_index`), ids the
+        #: positions in ``labels``
         self.ivf = ivf
         self.mean = np.ascontiguousarray(mean, dtype=np.float32)
         self.projection = np.ascontiguousarray(projection, dtype=np.float32)
@@ -175,7 +187,9 @@ class ClipIndex:
         self.__dict__.update(state)
 
     def __len__(self) -> int:
-        return int(np.count_nonzero(self.labels >= 0))
+        # the vectors in faiss' index are the clips' (removed ones taken out): counting the
+        # labels of a million clips took a millisecond a query
+        return int(self.ivf.ntotal)
 
     def project(self, vectors: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray((np.asarray(vectors, np.float32) - self.mean) @ self.projection)
@@ -288,6 +302,29 @@ def _crc_of(path: Path) -> tuple[int, int]:
     return size, crc
 
 
+def faiss_index(codec: str, dim: int, lists: int):
+    """An untrained inverted file of ``lists`` clusters of ``dim``-number vectors kept as
+    ``codec`` says (:data:`CODECS`)."""
+    import faiss
+
+    quantizer = faiss.IndexFlatL2(dim)
+    if codec == "flat":
+        return faiss.IndexIVFFlat(quantizer, dim, lists)
+    return faiss.IndexIVFScalarQuantizer(quantizer, dim, lists, faiss.ScalarQuantizer.QT_8bit)
+
+
+def _is_codec(ivf, codec: str) -> bool:
+    """Whether faiss' index ``ivf`` (as read from a file) is an inverted file of ``codec``."""
+    import faiss
+
+    if codec == "flat":
+        return isinstance(ivf, faiss.IndexIVFFlat)
+    return (
+        isinstance(ivf, faiss.IndexIVFScalarQuantizer)
+        and ivf.sq.qtype == faiss.ScalarQuantizer.QT_8bit
+    )
+
+
 def build_index(
     library: Library,
     settings: IndexSettings | None = None,
@@ -312,7 +349,7 @@ def build_index(
     dim = min(settings.dim, axes.shape[0])
     projection = axes[:dim].T
     lists = min(settings.lists or lists_for(n), n)
-    ivf = faiss.IndexIVFFlat(faiss.IndexFlatL2(dim), dim, lists)
+    ivf = faiss_index(settings.codec, dim, lists)
     ivf.cp.seed = 1  # the same library gives the same index
     index = ClipIndex(ivf, mean, projection, np.arange(n), settings,
                       library_fingerprint(library), weights, embedding)  # fmt: skip
@@ -389,8 +426,10 @@ def load_index(
         ivf = faiss.read_index(str(ivf_path))
     except RuntimeError as exc:  # faiss' own checks (the file is the one the header names)
         raise LibraryError(f"{ivf_path}: corrupt index: {exc}") from exc
-    if not isinstance(ivf, faiss.IndexIVFFlat) or ivf.d != projection.shape[1]:
-        raise LibraryError(f"{ivf_path}: corrupt index: not an inverted file of the projection")
+    if not _is_codec(ivf, settings.codec) or ivf.d != projection.shape[1]:
+        raise LibraryError(
+            f"{ivf_path}: corrupt index: not an inverted file of the projection ({settings.codec})"
+        )
     return ClipIndex(ivf, mean, projection, labels, settings, fingerprint, weights, embedding)
 
 

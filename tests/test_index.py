@@ -13,6 +13,7 @@ from engine.clip import load_clip
 from engine.embedding import DIM, Embedding, embed, embed_sequences
 from engine.errors import LibraryError
 from engine.index import (
+    CODECS,
     WEIGHTS,
     IndexSettings,
     attach,
@@ -85,7 +86,7 @@ def test_the_clusters_grow_as_the_root_of_the_library():
     from engine.index import lists_for
 
     assert [lists_for(n) for n in (1, 38, 390, 10_000, 1_000_000)] == [1, 1, 10, 256, 4000]
-    for bad in ({"probes": 0}, {"lists": -1}, {"candidates": 0}, {"dim": 0}):
+    for bad in ({"probes": 0}, {"lists": -1}, {"candidates": 0}, {"dim": 0}, {"codec": "pq"}):
         with pytest.raises(ValueError):
             IndexSettings(**bad)
 
@@ -110,14 +111,15 @@ def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_l
         doc = ix.stats.to_dict()
         # every clip a candidate; those the lower bounds did not pass over ranked
         assert doc["index_candidates"] == len(lib) and 0 < doc["ranked"] <= len(lib)
-    # a clip's own sequences find it first, among few candidates
-    index = build_index(lib, IndexSettings(candidates=5))
-    attach(lib, index)
-    assert len(index.candidates(library_vectors(lib, np.array([0]))[0], 40)) == 40
-    assert len(index.candidates(library_vectors(lib, np.array([0]))[0])) == 5
-    for c in (2, 20, 40):
-        seqs = [lib.sequence(j, c) for j in range(16)]
-        assert query(lib, seqs, mode="indexed").matches[0].clip == c
+    # a clip's own sequences find it first, among few candidates, its vector kept either way
+    for codec in CODECS:
+        index = build_index(lib, IndexSettings(candidates=5, codec=codec))
+        attach(lib, index)
+        assert len(index.candidates(library_vectors(lib, np.array([0]))[0], 40)) == 40
+        assert len(index.candidates(library_vectors(lib, np.array([0]))[0])) == 5
+        for c in (2, 20, 40):
+            seqs = [lib.sequence(j, c) for j in range(16)]
+            assert query(lib, seqs, mode="indexed").matches[0].clip == c
 
 
 def test_the_index_is_written_beside_the_library_and_checked_on_load(
@@ -139,12 +141,22 @@ def test_the_index_is_written_beside_the_library_and_checked_on_load(
     np.testing.assert_array_equal(loaded.candidates(vector, 10), index.candidates(vector, 10))
     assert json.loads(np.load(main_file)["header"].tobytes())["format"] == "mocaprec-index"
     assert loaded.embedding == index.embedding == Embedding()
-    # an index of format 2 (an HNSW graph of other vectors): rebuilt, not read
+    # an index of format 2 (an HNSW graph of other vectors) or 3 (64 floats): rebuilt, not read
     _rewrite_header(main_file, version=2, embedding=None)
-    with pytest.raises(LibraryError, match="version 2, this mocaprec reads 3: rebuild it"):
+    with pytest.raises(LibraryError, match="version 2, this mocaprec reads 4: rebuild it"):
         load_index(mine, lib)
-    _rewrite_header(main_file, version=3, embedding={"along": "frames"})
+    _rewrite_header(main_file, version=3)
+    with pytest.raises(LibraryError, match="version 3, this mocaprec reads 4: rebuild it"):
+        load_index(mine, lib)
+    _rewrite_header(main_file, version=4, embedding={"along": "frames"})
     with pytest.raises(LibraryError, match="corrupt index: along"):
+        load_index(mine, lib)
+    index.save(mine)
+    # a header whose codec is not the vector file's: refused by name, not searched wrongly
+    settings = json.loads(np.load(main_file)["header"].tobytes())["settings"]
+    assert settings["codec"] == "sq8"
+    _rewrite_header(main_file, settings=settings | {"codec": "flat"})
+    with pytest.raises(LibraryError, match=r"not an inverted file of the projection \(flat\)"):
         load_index(mine, lib)
     index.save(mine)
     # a flipped byte in the vectors' file: refused before faiss reads it

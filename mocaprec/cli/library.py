@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 from engine.errors import LibraryError
 from engine.index import (
+    CODECS,
     ClipIndex,
     IndexSettings,
     build_index,
@@ -186,8 +187,8 @@ def _as_built(library: str):
 def _cmd_index(args: argparse.Namespace) -> int:
     path = resolve(args.library, "library")
     lib = load_library(path)
-    settings = IndexSettings(dim=args.dim, lists=args.lists, probes=args.probes,
-                             candidates=args.candidates)  # fmt: skip
+    settings = IndexSettings(dim=args.dim, codec=args.codec, lists=args.lists,
+                             probes=args.probes, candidates=args.candidates)  # fmt: skip
     started = time.perf_counter()
     index = build_index(lib, settings, wrap=lambda xs: progress(xs, label="vectors"))
     index.save(path)
@@ -449,6 +450,8 @@ def add_commands(sub) -> None:
     p.add_argument("--candidates", type=int, default=d.candidates, metavar="K",
                    help=f"clips a query ranks by DTW (default {d.candidates})")  # fmt: skip
     p.add_argument("--dim", type=int, default=d.dim, help=f"projected dimensions (default {d.dim})")
+    p.add_argument("--codec", choices=CODECS, default=d.codec,
+                   help=f"each number kept in a byte (sq8) or a float (flat) (default {d.codec})")  # fmt: skip
     p.add_argument("--lists", type=int, default=d.lists,
                    help="clusters the clips are sorted into (default about 4 x the square root "
                    "of the clips)")  # fmt: skip
