@@ -342,9 +342,11 @@ def curve_table(doc: dict) -> str:
 def figures(load) -> dict[str, str]:
     """The figures the docs quote of ``bench_scale.json`` (``{{bench_scale:NAME}}``): the
     largest library's against the targets, and the smallest's speed against the cascade."""
-    rows = load("bench_scale")["rows"]
+    doc = load("bench_scale")
+    rows = doc["rows"]
     big, small, mid = rows[-1], rows[0], rows[len(rows) // 2]
     return {
+        "candidates": f"{doc['candidates']:,}",
         "mid": f"{mid['segments']:,}",
         "mid_recall": f"{mid['indexed_recall_top5']:.3f}",
         "big": f"{big['segments']:,}",
@@ -373,35 +375,40 @@ def figures(load) -> dict[str, str]:
         "small_top1_cascade": f"{small['top1_label_agreement']['cascade']:.3f}",
         "small_recall": f"{small['indexed_recall_top5']:.3f}",
         "small_p50": f"{small['ms']['indexed']['p50']:.2f}",
+        "small_cascade_p50": f"{small['ms']['cascade']['p50']:.1f}",
         **curve_figures(big),
         **alone_figures(load),
     }
 
 
 def alone_figures(load) -> dict[str, str]:
-    """The smallest library's speed-up in a run of its own (``--sizes 10000 --curve ''
-    --out benchmarks/results/bench_scale_10k.json``), nothing else on the machine: the
-    committed full run's 10k row ran beside a test."""
+    """The smallest library's speed-up in a run of its own (``--sizes 10000 --curve
+    100,200,400 --out benchmarks/results/bench_scale_10k.json``), nothing else on the
+    machine, at the default candidates and at each of the curve's."""
     row = load("bench_scale_10k")["rows"][0]
-    return {
-        "alone_speedup": f"{row['ms']['cascade']['p50'] / row['ms']['indexed']['p50']:.1f}",
+    cascade = row["ms"]["cascade"]["p50"]
+    out = {
+        "alone_speedup": f"{cascade / row['ms']['indexed']['p50']:.1f}",
         "alone_p50": f"{row['ms']['indexed']['p50']:.2f}",
-        "alone_cascade_p50": f"{row['ms']['cascade']['p50']:.1f}",
+        "alone_cascade_p50": f"{cascade:.1f}",
         "alone_recall": f"{row['indexed_recall_top5']:.3f}",
+        "alone_top1_cascade": f"{row['top1_label_agreement']['cascade']:.3f}",
     }
+    for r in row.get("curve") or []:  # fewer candidates (--curve of that run)
+        k = r["candidates"]
+        out[f"alone_{k}_speedup"] = f"{cascade / r['p50']:.1f}"
+        out[f"alone_{k}_recall"] = f"{r['recall_top5']:.3f}"
+        out[f"alone_{k}_top1"] = f"{r['top1_label_agreement']:.3f}"
+    return out
 
 
 def curve_figures(big: dict) -> dict[str, str]:
-    """The curve's figures: its widest row's, and the default candidates' p99."""
-    curve = big.get("curve") or []
-    if not curve:
-        return {}
-    widest = curve[-1]
-    out = {"curve_widest": f"{widest['candidates']:,}",
-           "curve_best_recall": f"{widest['recall_top5']:.3f}",
-           "curve_best_p50": f"{widest['p50']:.1f}"}  # fmt: skip
-    for r in curve:
+    """The curve's figures, by its candidates."""
+    out = {}
+    for r in big.get("curve") or []:
+        out[f"curve_{r['candidates']}_p50"] = f"{r['p50']:.1f}"
         out[f"curve_{r['candidates']}_p99"] = f"{r['p99']:.1f}"
+        out[f"curve_{r['candidates']}_recall"] = f"{r['recall_top5']:.3f}"
     return out
 
 
@@ -466,7 +473,7 @@ def main() -> None:
                     help="queries of cascade and all at 1M segments and above")  # fmt: skip
     ap.add_argument("--candidates", type=int, default=IndexSettings().candidates,
                     help="clips a query ranks from the index")  # fmt: skip
-    ap.add_argument("--curve", default="200,400,800,1600,3200",
+    ap.add_argument("--curve", default="200,400,800,1000,1200,1600,3200",
                     help="candidates to time the largest library's indexed search with ('' none)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--save", metavar="LIB", help="keep the largest library and its index here "

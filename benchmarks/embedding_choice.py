@@ -1,5 +1,6 @@
-"""How the index's vectors are made: parts of equal time or of equal element count, and
-the weight of the keyspace count, by the exact search's nearest clips they find.
+"""How the index's vectors are made: parts of equal time or of equal element count, the
+weight of the keyspace count, and the axes and codec they are kept in, by the exact
+search's nearest clips they find.
 
 Run from the project root::
 
@@ -13,7 +14,9 @@ either session of dataset 2, so that the choice is not made on the session B win
 :class:`engine.embedding.Embedding` of the grid, the index is built as ``library index``
 builds it and each window's ``--candidates`` candidates are taken from it: the share of
 ``exact``'s top 5 among them (the indexed search's top-5 recall: it ranks them as exact
-does).
+does). Then, for the chosen embedding, each of :data:`DIMS` principal axes kept as each
+of :data:`engine.index.CODECS`: the same share, and the ms of the index's search
+alone (one thread).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -37,11 +41,13 @@ from eval_windows import windows  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
 from engine.embedding import ALONG, Embedding, embed_sequences  # noqa: E402
-from engine.index import IndexSettings, build_index  # noqa: E402
+from engine.index import CODECS, IndexSettings, build_index  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import query  # noqa: E402
 
 COUNT_WEIGHTS = (0.25, 0.5, 1.0, 1.5, 2.0)
+#: principal axes the vectors are projected onto, of the embedding's 288
+DIMS = (64, 96, 128, 192)
 
 
 def dataset_1_windows() -> list:
@@ -63,16 +69,57 @@ def markdown_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def projections_table(doc: dict) -> str:
+    """Recall and search time by the axes kept (rows) and how each number is kept."""
+    lines = [
+        f"| axes | {' | '.join(f'{c}: recall, search ms' for c in CODECS)} |",
+        "| --- |" + " --- |" * len(CODECS),
+    ]
+    for dim in sorted({r["dim"] for r in doc["projections"]}):
+        got = {r["codec"]: r for r in doc["projections"] if r["dim"] == dim}
+        cells = [f"{got[c]['recall_top5']:.3f}, {got[c]['search_ms']:.2f}" for c in CODECS]
+        lines.append(f"| {dim} | {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
 def figures(load) -> dict[str, str]:
     doc = load("embedding_choice")
     chosen = asdict(Embedding())
     got = {(r["along"], r["count_weight"]): r["recall_top5"] for r in doc["rows"]}
+    projected = {(r["dim"], r["codec"]): r for r in doc["projections"]}
+    default = IndexSettings()
     return {
         "segments": f"{doc['segments']:,}",
         "windows": f"{doc['queries']}",
+        "candidates": f"{doc['candidates']:,}",
         "chosen": f"{got[chosen['along'], chosen['count_weight']]:.3f}",
         "before": f"{got['time', 0.5]:.3f}",
+        "sq8_128": f"{projected[default.dim, default.codec]['recall_top5']:.3f}",
+        "sq8_128_ms": f"{projected[default.dim, default.codec]['search_ms']:.2f}",
+        "flat_64": f"{projected[64, 'flat']['recall_top5']:.3f}",
+        "flat_64_ms": f"{projected[64, 'flat']['search_ms']:.2f}",
+        "flat_128": f"{projected[128, 'flat']['recall_top5']:.3f}",
     }
+
+
+def recall(lib, index, queries: list, exact: list, embedding: Embedding) -> tuple[float, float]:
+    """The share of ``exact``'s top 5 among ``index``'s candidates of each query, and the ms
+    of its search alone."""
+    import faiss
+
+    shares, seconds = [], 0.0
+    before = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        for (seqs, _, _), want in zip(queries, exact, strict=True):
+            vector = embed_sequences(seqs, index.weights, lib.dtw.duration_weight, embedding)
+            started = time.perf_counter()
+            got = set(index.candidates(vector).tolist())
+            seconds += time.perf_counter() - started
+            shares.append(len(want & got) / len(want) if want else 1.0)
+    finally:
+        faiss.omp_set_num_threads(before)
+    return float(np.mean(shares)), 1000 * seconds / len(queries)
 
 
 def main() -> None:
@@ -96,17 +143,23 @@ def main() -> None:
         for count_weight in COUNT_WEIGHTS:
             embedding = Embedding(along, count_weight)
             index = build_index(lib, settings, embedding=embedding)
-            recall = []
-            for (seqs, _, _), want in zip(queries, exact, strict=True):
-                vector = embed_sequences(seqs, index.weights, lib.dtw.duration_weight, embedding)
-                got = set(index.candidates(vector).tolist())
-                recall.append(len(want & got) / len(want) if want else 1.0)
-            rows.append(asdict(embedding) | {"recall_top5": float(np.mean(recall))})
+            share, _ = recall(lib, index, queries, exact, embedding)
+            rows.append(asdict(embedding) | {"recall_top5": share})
             print(rows[-1], flush=True)
+    projections = []
+    for dim in DIMS:
+        for codec in CODECS:
+            index = build_index(
+                lib, IndexSettings(dim=dim, codec=codec, candidates=args.candidates)
+            )
+            share, ms = recall(lib, index, queries, exact, Embedding())
+            projections.append({"dim": dim, "codec": codec, "recall_top5": share, "search_ms": ms})
+            print(projections[-1], flush=True)
     doc = {"segments": len(lib), "queries": len(queries), "candidates": args.candidates,
-           "top": TOP, "rows": rows}  # fmt: skip
+           "top": TOP, "rows": rows, "projections": projections}  # fmt: skip
     write_results(Path(args.out), doc)
     print(markdown_table(doc))
+    print(projections_table(doc))
 
 
 if __name__ == "__main__":

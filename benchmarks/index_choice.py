@@ -111,11 +111,12 @@ def candidates(base: np.ndarray, k: int) -> dict:
 
     lists = lists_for(len(base))
     ivf = {
-        f"faiss IVF{lists},Flat probes {p}": (
-            faiss_index(f"IVF{lists},Flat", p),
+        f"faiss IVF{lists},{codec} probes {p}": (
+            faiss_index(f"IVF{lists},{codec}", p),
             faiss_search,
             True,
         )
+        for codec in ("Flat", "SQ8")
         for p in PROBES
     }
     return ivf | {
@@ -151,12 +152,15 @@ def markdown_table(doc: dict) -> str:
 
 def figures(load) -> dict[str, str]:
     doc = load("index_choice")
-    probes = IndexSettings().probes
-    ivf = next(r for name, r in doc["rows"].items() if name.endswith(f"probes {probes}"))
+    default = IndexSettings()
+    codec = {"flat": "Flat", "sq8": "SQ8"}[default.codec]
+    ivf = next(r for name, r in doc["rows"].items()
+               if name.endswith(f",{codec} probes {default.probes}"))  # fmt: skip
     hnsw = doc["rows"]["hnswlib HNSW M16, ef = k"]
     return {
         "vectors": f"{doc['vectors']:,}",
         "queries": f"{doc['queries']}",
+        "k": f"{doc['k']:,}",
         "ivf_recall": f"{ivf['recall']:.3f}",
         "ivf_ms": f"{ivf['ms']:.2f}",
         "hnsw_recall": f"{hnsw['recall']:.3f}",

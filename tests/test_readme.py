@@ -202,6 +202,7 @@ def committed(name: str) -> tuple[dict, str]:
         ("speed.md", "bench_replay"),
         ("scale.md", "index_choice"),
         ("scale.md", "embedding_choice"),
+        ("scale.md", "embedding_choice.projections"),
         ("results.md", "eval_retrieval.quality"),
         ("results.md", "eval_retrieval.other_performers"),
         ("speed.md", "bench_load"),
@@ -259,6 +260,8 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
         report["rows"]["hnswlib HNSW M16, ef = k"]["ms"] = 99.0
     elif benchmark == "embedding_choice":
         report["rows"][0]["recall_top5"] = 0.1234
+    elif benchmark == "embedding_choice.projections":
+        report["projections"][0]["search_ms"] = 99.0
     else:
         report["rows"][0]["labels"] = 123456
     assert markdown_table(report) not in rendered
@@ -295,15 +298,20 @@ def test_the_readme_is_a_front_door_and_the_docs_are_all_in_the_site():
 
 
 #: figures that choose which row is quoted, not quoted themselves: kept as they are
-SELECTORS = {"reject_factor", "performers", "count_weight"}
+SELECTORS = {"reject_factor", "performers", "count_weight", "dim"}
 
 
-def _shifted(doc):
+#: figures that choose a row of a list (the curves' candidates), kept there only
+ROW_SELECTORS = {"candidates"}
+
+
+def _shifted(doc, in_list: bool = False):
     """Every figure of a JSON document moved (booleans and row selectors kept)."""
     if isinstance(doc, dict):
-        return {k: v if k in SELECTORS else _shifted(v) for k, v in doc.items()}
+        kept = SELECTORS | (ROW_SELECTORS if in_list else set())
+        return {k: v if k in kept else _shifted(v) for k, v in doc.items()}
     if isinstance(doc, list):
-        return [_shifted(v) for v in doc]
+        return [_shifted(v, in_list=True) for v in doc]
     if isinstance(doc, bool) or not isinstance(doc, int | float):
         return doc
     return doc * 3 + 7 if isinstance(doc, int) else doc * 1.37 + 1.111
