@@ -203,6 +203,7 @@ def committed(name: str) -> tuple[dict, str]:
         ("scale.md", "index_choice"),
         ("scale.md", "embedding_choice"),
         ("scale.md", "embedding_choice.projections"),
+        ("scale.md", "index_shifts"),
         ("results.md", "eval_retrieval.quality"),
         ("results.md", "eval_retrieval.other_performers"),
         ("speed.md", "bench_load"),
@@ -262,6 +263,8 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
         report["rows"][0]["recall_top5"] = 0.1234
     elif benchmark == "embedding_choice.projections":
         report["projections"][0]["search_ms"] = 99.0
+    elif benchmark == "index_shifts":
+        next(iter(report["shifts"].values()))["windows"] = 12345
     else:
         report["rows"][0]["labels"] = 123456
     assert markdown_table(report) not in rendered
