@@ -445,13 +445,15 @@ def plot_curve(row: dict, out: Path, plt) -> None:
             label="top-1 label = exact's")  # fmt: skip
     ax.axhline(0.95, color="grey", lw=0.8, ls=":")
     ax.set_xscale("log")
+    ax.set_xticks(k, [f"{v:,}" for v in k], rotation=45)  # the counts run, not powers of 10
+    ax.minorticks_off()
     ax.set_xlabel(f"candidates ranked ({row['segments']:,} segments)")
     ax.set_ylabel("agreement with exact")
     ms = ax.twinx()
     ms.plot(k, [r["p50"] for r in row["curve"]], color="black", ls="--", marker=".",
             label="ms p50 (right)")  # fmt: skip
     ms.set_ylabel("ms per window query (median)")
-    fig.legend(loc="lower right")
+    fig.legend(loc="center left", bbox_to_anchor=(0.13, 0.6))  # where the lines are not
     ax.set_title("The indexed search: candidates against agreement and time")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
