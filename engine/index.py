@@ -15,7 +15,7 @@ fast missed more of them on windows of performers the library does not hold
 
 The vectors are projected onto their :data:`IndexSettings.dim` principal axes (learned
 from the library's own vectors when the index is built, kept with it): 128 of the 288
-numbers. The axes past the 64th hold 3 % of the vectors' variance, but cut off (the index
+numbers. The axes past the 64th hold little of the vectors' variance, but cut off (the index
 before format 4) they lose some of the exact search's nearest clips, more in a denser
 library; a byte a number instead of a float finds as many, and 128 bytes are scanned in
 about the time of 64 floats (``benchmarks/embedding_choice.py``, ``bench_scale.py``).
@@ -212,7 +212,8 @@ class ClipIndex:
 
     def added(self, library: Library, first: int) -> ClipIndex:
         """The index of ``library``, whose clips from ``first`` on were added to the one
-        this index serves: their vectors added to their clusters (projection and clusters kept)."""
+        this index serves: their vectors added to their clusters (projection, clusters and
+        the scalar quantizer's ranges kept: a number past its axis' range is kept at its end)."""
         new = np.arange(first, len(library), dtype=np.int64)
         if new.size:
             start = len(self.labels)
