@@ -81,7 +81,8 @@ class IndexSettings:
         codec: how the projected vectors are kept (:data:`CODECS`).
         lists: clusters the vectors are sorted into (0: :func:`lists_for` the library).
         probes: clusters a query scans, nearest first (at most ``lists``).
-        candidates: clips a query's DTW ranking takes from the index.
+        candidates: clips a query's DTW ranking takes from the index (0:
+            :func:`candidates_for` the library's size, as it is when searched).
         threads: threads building the index (0: one per core).
     """
 
@@ -89,20 +90,43 @@ class IndexSettings:
     codec: str = "sq8"
     lists: int = 0
     probes: int = 64
-    candidates: int = 1000
+    candidates: int = 0
     threads: int = 0
 
     def __post_init__(self) -> None:
+        for name in ("dim", "lists", "probes", "candidates", "threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be a whole number, got {value!r}")
         if not 1 <= self.dim <= DIM:
             raise ValueError(f"dim must be 1 to {DIM}, got {self.dim}")
         if self.codec not in CODECS:
             raise ValueError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
-        for name in ("probes", "candidates"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("lists", "threads"):
+        if self.probes < 1:
+            raise ValueError(f"probes must be >= 1, got {self.probes}")
+        for name in ("lists", "candidates", "threads"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+#: the most candidates a query ranks by default: at a million segments, 1,000 hold 0.95 of
+#: exact's top 5 on windows of performers the library does not hold (``bench_scale.py``)
+MOST_CANDIDATES = 1000
+#: the fewest by default (or the whole library, if smaller)
+FEWEST_CANDIDATES = 100
+#: below the most, a library's default candidates are this share of it (1 in 25): a
+#: smaller library's nearest clips are found among fewer, and at 10,000 segments 400 rank
+#: 7 to 8 times as fast as the cascade, 1,000 only 4 times, their recall against exact
+#: still above what 1,000 find at 100,000 (``benchmarks/candidates_choice.py``, on
+#: dataset-1's windows)
+CANDIDATE_SHARE = 25
+
+
+def candidates_for(n: int) -> int:
+    """The candidates a query of an index of ``n`` vectors ranks by default: a
+    :data:`CANDIDATE_SHARE`-th of them, between :data:`FEWEST_CANDIDATES` and
+    :data:`MOST_CANDIDATES` (and no more than ``n``)."""
+    return min(n, max(FEWEST_CANDIDATES, min(MOST_CANDIDATES, n // CANDIDATE_SHARE)))
 
 
 def lists_for(n: int) -> int:
@@ -194,10 +218,16 @@ class ClipIndex:
     def project(self, vectors: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray((np.asarray(vectors, np.float32) - self.mean) @ self.projection)
 
+    @property
+    def count(self) -> int:
+        """The candidates a query ranks: :attr:`IndexSettings.candidates`, or where that
+        is 0, :func:`candidates_for` the vectors the index holds now."""
+        return self.settings.candidates or candidates_for(len(self))
+
     def candidates(self, vector: np.ndarray, k: int | None = None) -> np.ndarray:
-        """Clip indices of the ``k`` (default :attr:`IndexSettings.candidates`) vectors
-        nearest ``vector`` (a query's 288 numbers), nearest first."""
-        k = min(k or self.settings.candidates, len(self))
+        """Clip indices of the ``k`` (default :attr:`count`) vectors nearest ``vector``
+        (a query's 288 numbers), nearest first."""
+        k = min(k or self.count, len(self))
         if k == 0:
             return np.zeros(0, dtype=np.int64)
         _, found = self.ivf.search(self.project(vector[None]), k)

@@ -90,8 +90,9 @@ from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all", "indexed")
-#: a library of this many clips or more, with its index, is searched ``indexed`` by default
-#: (below it the cascade is as fast: ``benchmarks/bench_scale.py``)
+#: a library of this many clips or more, with its index, is searched ``indexed`` by default;
+#: below it the cascade, the paper's search, stays the default (about 15 ms a window at
+#: 10,000 segments, fast enough for a live session: ``benchmarks/bench_scale.py``)
 INDEXED_FROM = 20000
 ONE_HAND = ("raise-left-hand", "raise-right-hand")
 BOTH_HANDS = "raise-both-hands"
@@ -614,7 +615,7 @@ def _indexed_of(library: Library, dist: _Distances, top: int, allowed: set[str])
     """The nearest clips of the labels ``allowed`` among :data:`RULE_CANDIDATES` times the
     index's candidates (none where none of those is of them)."""
     index: ClipIndex = library.cache["index"]
-    k = RULE_CANDIDATES * index.settings.candidates
+    k = RULE_CANDIDATES * index.count
     clips = index.candidates(_query_vector(library, dist), k)
     codes, names = library.label_codes()
     wanted = np.array([names[a] for a in allowed if a in names], dtype=np.int64)

@@ -86,9 +86,22 @@ def test_the_clusters_grow_as_the_root_of_the_library():
     from engine.index import lists_for
 
     assert [lists_for(n) for n in (1, 38, 390, 10_000, 1_000_000)] == [1, 1, 10, 256, 4000]
-    for bad in ({"probes": 0}, {"lists": -1}, {"candidates": 0}, {"dim": 0}, {"codec": "pq"}):
+    for bad in ({"probes": 0}, {"lists": -1}, {"candidates": -1}, {"dim": 0}, {"codec": "pq"},
+                {"probes": 64.5}, {"candidates": "9"}, {"lists": True}):  # fmt: skip
         with pytest.raises(ValueError):
             IndexSettings(**bad)
+
+
+def test_the_default_candidates_are_a_share_of_the_library_between_bounds(small_library):
+    """A 25th of the library's vectors, at least 100 (or all of a smaller library) and at
+    most 1,000; an index built with its own count keeps it whatever the library's size."""
+    from engine.index import candidates_for
+
+    sizes = (1, 99, 100, 2_500, 10_000, 25_000, 26_000, 1_000_000)
+    assert [candidates_for(n) for n in sizes] == [1, 99, 100, 100, 400, 1000, 1000, 1000]
+    _, lib = small_library
+    assert build_index(lib).count == min(len(lib), 100)
+    assert build_index(lib, IndexSettings(candidates=7)).count == 7
 
 
 def test_with_every_clip_a_candidate_the_indexed_search_is_the_exact_one(small_library):

@@ -25,7 +25,10 @@ from typing import NamedTuple
 
 from engine.errors import LibraryError
 from engine.index import (
+    CANDIDATE_SHARE,
     CODECS,
+    FEWEST_CANDIDATES,
+    MOST_CANDIDATES,
     ClipIndex,
     IndexSettings,
     build_index,
@@ -448,7 +451,8 @@ def add_commands(sub) -> None:
     p.add_argument("library", metavar="LIB")
     d = IndexSettings()
     p.add_argument("--candidates", type=int, default=d.candidates, metavar="K",
-                   help=f"clips a query ranks by DTW (default {d.candidates})")  # fmt: skip
+                   help=f"clips a query ranks by DTW (default 0: a {CANDIDATE_SHARE}th of the library, "
+                        f"{FEWEST_CANDIDATES} to {MOST_CANDIDATES:,})")  # fmt: skip
     p.add_argument("--dim", type=int, default=d.dim, help=f"projected dimensions (default {d.dim})")
     p.add_argument("--codec", choices=CODECS, default=d.codec,
                    help=f"each number kept in a byte (sq8) or a float (flat) (default {d.codec})")  # fmt: skip
