@@ -204,6 +204,7 @@ def committed(name: str) -> tuple[dict, str]:
         ("scale.md", "embedding_choice"),
         ("scale.md", "embedding_choice.projections"),
         ("scale.md", "index_shifts"),
+        ("scale.md", "candidates_choice"),
         ("results.md", "eval_retrieval.quality"),
         ("results.md", "eval_retrieval.other_performers"),
         ("speed.md", "bench_load"),
@@ -265,6 +266,8 @@ def test_result_tables_are_rendered_from_their_json(page, benchmark):
         report["projections"][0]["search_ms"] = 99.0
     elif benchmark == "index_shifts":
         next(iter(report["shifts"].values()))["windows"] = 12345
+    elif benchmark == "candidates_choice":
+        report["rows"][0]["counts"][0]["speedup"] = 99.0
     else:
         report["rows"][0]["labels"] = 123456
     assert markdown_table(report) not in rendered
