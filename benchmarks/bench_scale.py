@@ -346,7 +346,8 @@ def figures(load) -> dict[str, str]:
     rows = doc["rows"]
     big, small, mid = rows[-1], rows[0], rows[len(rows) // 2]
     return {
-        "candidates": f"{doc['candidates']:,}",
+        "candidates": f"{big['index_candidates']:,}",
+        "small_candidates": f"{small['index_candidates']:,}",
         "mid": f"{mid['segments']:,}",
         "mid_recall": f"{mid['indexed_recall_top5']:.3f}",
         "big": f"{big['segments']:,}",
@@ -388,10 +389,12 @@ def alone_figures(load) -> dict[str, str]:
     row = load("bench_scale_10k")["rows"][0]
     cascade = row["ms"]["cascade"]["p50"]
     out = {
+        "alone_candidates": f"{row['index_candidates']:,}",
         "alone_speedup": f"{cascade / row['ms']['indexed']['p50']:.1f}",
         "alone_p50": f"{row['ms']['indexed']['p50']:.2f}",
         "alone_cascade_p50": f"{cascade:.1f}",
         "alone_recall": f"{row['indexed_recall_top5']:.3f}",
+        "alone_top1": f"{row['top1_label_agreement']['indexed']:.3f}",
         "alone_top1_cascade": f"{row['top1_label_agreement']['cascade']:.3f}",
     }
     for r in row.get("curve") or []:  # fewer candidates (--curve of that run)
@@ -474,7 +477,7 @@ def main() -> None:
     ap.add_argument("--slow-queries", type=int, default=30,
                     help="queries of cascade and all at 1M segments and above")  # fmt: skip
     ap.add_argument("--candidates", type=int, default=IndexSettings().candidates,
-                    help="clips a query ranks from the index")  # fmt: skip
+                    help="clips a query ranks from the index (0: by the library's size)")  # fmt: skip
     ap.add_argument("--curve", default="200,400,800,1000,1200,1600,3200",
                     help="candidates to time the largest library's indexed search with ('' none)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=1)
@@ -515,7 +518,7 @@ def main() -> None:
             slow = args.slow_queries if size >= 1_000_000 else len(queries)
             measured, exacts = measure(lib, queries, slow)
             row = {"segments": len(lib), "real_segments": len(real), "make_seconds": made_s,
-                   "index_build_seconds": build_s} | measured  # fmt: skip
+                   "index_build_seconds": build_s, "index_candidates": index.count} | measured  # fmt: skip
             if size == max(sizes) and args.curve:
                 row["curve"] = curve(lib, queries, exacts, [int(k) for k in args.curve.split(",")])
             with tempfile.TemporaryDirectory() as tmp:
