@@ -78,6 +78,17 @@ def check_texts(text: np.ndarray, ends: np.ndarray, what: str) -> None:
         raise ValueError(f"{what}: an end cuts a character in two")
 
 
+def runs(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The indices of the runs ``starts[k] : starts[k] + lengths[k]``, one after another
+    (what a subset of clips takes of an array laid out clip by clip, without a Python
+    loop over a million clips)."""
+    starts = np.asarray(starts, dtype=np.int64)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    ends = np.cumsum(lengths)
+    total = int(ends[-1]) if len(ends) else 0
+    return np.repeat(starts - (ends - lengths), lengths) + np.arange(total, dtype=np.int64)
+
+
 def decode_texts(text: np.ndarray, ends: np.ndarray) -> list[str]:
     raw = text.tobytes()
     starts = [0, *ends[:-1].tolist()]
@@ -225,15 +236,35 @@ class ClipTable(Sequence[ClipInfo]):
         return f"ClipTable({len(self)} clips)"
 
     def __add__(self, other: ClipTable | Sequence[ClipInfo]) -> ClipTable:
-        return ClipTable.of([*self, *ClipTable.of(other)])
+        """These records, then ``other``'s, column by column (a million-clip table's
+        records are not made one by one)."""
+        other = ClipTable.of(other)
+        names, refs = {}, {}
+        for column, _ in TEXTS:
+            table = sorted(set(self.names[column]) | set(other.names[column]))
+            where = {s: k for k, s in enumerate(table)}
+            names[column] = table
+            refs[column] = np.concatenate([
+                np.array([where[s] for s in part.names[column]], dtype=np.int32)[part.refs[column]]
+                for part in (self, other)
+            ]).astype(np.int32)  # fmt: skip
+        return ClipTable(
+            np.concatenate([self.frames, other.frames]),
+            np.concatenate([self.fps, other.fps]),
+            np.concatenate([self.start, other.start]),
+            np.concatenate([self.id_text, other.id_text]).astype(np.uint8),
+            np.concatenate([self.id_ends, other.id_ends + (self.id_ends[-1] if len(self) else 0)]),
+            names,
+            refs,
+        )
 
     def take(self, indices: Sequence[int] | np.ndarray) -> ClipTable:
         """The records of ``indices``, in that order."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         starts = np.concatenate([[0], self.id_ends[:-1]]) if len(self) else self.id_ends
-        pieces = [self.id_text[starts[k] : self.id_ends[k]] for k in idx.tolist()]
-        id_text = np.concatenate(pieces) if pieces else np.zeros(0, np.uint8)
-        id_ends = np.cumsum(self.id_ends[idx] - starts[idx], dtype=np.int64)
+        lengths = self.id_ends[idx] - starts[idx]
+        id_text = self.id_text[runs(starts[idx], lengths)]
+        id_ends = np.cumsum(lengths, dtype=np.int64)
         return ClipTable(
             self.frames[idx],
             self.fps[idx],

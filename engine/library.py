@@ -42,7 +42,7 @@ import numpy as np
 from engine.arrayfile import ArrayFileError, is_array_file, read_arrays, write_arrays
 from engine.calibration import Calibration
 from engine.clip import ClipFeatures, load_clip
-from engine.cliptable import ClipInfo, ClipTable
+from engine.cliptable import ClipInfo, ClipTable, runs
 from engine.dtw import N_FEATURES, DtwSettings, element_features
 from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
@@ -239,15 +239,24 @@ class Library:
             self.cache["scaled"] = [np.ascontiguousarray(e * scale) for e in self.elements]
         return self.cache["scaled"][joint]
 
-    def subset(self, indices: Sequence[int]) -> Library:
-        """A library of some of the clips (same scheme and settings, no model)."""
-        idx = list(indices)
+    def subset(self, indices: Sequence[int] | np.ndarray) -> Library:
+        """A library of some of the clips, in that order (same scheme and settings, no
+        model). A loaded library's subset takes its packed elements, not unpacking them."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        clips = self.clips.take(idx)
+        if isinstance(self.elements, Unpacked) and not self.elements.ready:
+            packed = self.packed().take(idx)
+            offsets = packed.offsets()
+            out = Library(clips, self.scheme, self.dtw, Unpacked(packed, offsets), offsets)
+            out.cache["packed"] = packed
+            return out
         elements, offsets = [], np.zeros((N_MODEL, len(idx) + 1), dtype=np.int64)
         for j in range(N_MODEL):
-            parts = [self.sequence(j, c) for c in idx]
-            elements.append(np.concatenate(parts) if parts else empty_elements())
-            offsets[j, 1:] = np.cumsum([len(p) for p in parts])
-        return Library(self.clips.take(idx), self.scheme, self.dtw, tuple(elements), offsets)
+            o = self.offsets[j]
+            lengths = o[idx + 1] - o[idx]
+            np.cumsum(lengths, out=offsets[j, 1:])
+            elements.append(np.asarray(self.elements[j][runs(o[idx], lengths)]))
+        return Library(clips, self.scheme, self.dtw, tuple(elements), offsets)
 
     def with_model(self, model: TreeModel | None) -> Library:
         """The same clips with another model; derived arrays of the clips are shared, those

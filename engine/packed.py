@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine._numba import kernel
+from engine.cliptable import runs
 from engine.dtw import N_FEATURES
 from engine.skeleton import N_MODEL
 
@@ -122,6 +123,16 @@ class Packed:
         if not np.isfinite(durations).all():
             raise ValueError("elements hold a log duration that is not a finite number")
         return cls(codes, durations, starts, counts)
+
+    def take(self, clips: np.ndarray) -> Packed:
+        """The packed elements of ``clips``, in that order."""
+        clips = np.asarray(clips, dtype=np.int64).reshape(-1)
+        lengths = np.diff(self.starts)[clips]
+        starts = np.zeros(len(clips) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=starts[1:])
+        rows = runs(self.starts[clips], lengths)
+        return Packed(self.codes[rows], self.durations[rows], starts,
+                      np.ascontiguousarray(self.counts[clips]))  # fmt: skip
 
     def offsets(self) -> np.ndarray:
         """The joint-major ``(16, n + 1)`` offsets (:attr:`engine.library.Library.offsets`)."""

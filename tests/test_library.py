@@ -412,3 +412,32 @@ def test_merged_is_the_library_built_of_both(data_dir):
     other = build_library(items[:1], PartitionScheme(noise_seconds=0.2))
     with pytest.raises(ValueError, match="different schemes"):
         merged(whole, other)
+
+
+def test_a_subset_holds_each_clip_it_names_in_order_loaded_or_not(small_library, tmp_path):
+    """Clips picked out of order and twice: each clip's record and elements as the whole
+    library's (plain Python reads them clip by clip); a loaded library's subset takes its
+    packed elements without unpacking the library's."""
+    from engine.cliptable import runs
+    from engine.packed import Unpacked
+
+    assert runs([5, 0, 9], [2, 0, 3]).tolist() == [5, 6, 9, 10, 11]
+    assert runs([], []).tolist() == []
+    _, lib = small_library
+    pick = [17, 3, 44, 3, 0, len(lib) - 1]
+    loaded = load_library(save_library(lib, tmp_path / "lib.lib"))
+    for source in (lib, loaded):
+        part = source.subset(pick)
+        assert list(part.clips) == [lib.clips[c] for c in pick] and part.model is None
+        for j in range(N_MODEL):
+            for k, c in enumerate(pick):
+                np.testing.assert_array_equal(part.sequence(j, k), lib.sequence(j, c))
+                np.testing.assert_array_equal(
+                    part.elements[j][part.offsets[j, k] : part.offsets[j, k + 1]],
+                    lib.sequence(j, c),
+                )
+    assert isinstance(loaded.elements, Unpacked) and not loaded.elements.ready
+    halves = lib.clips.take(pick[:2]) + loaded.clips.take(pick[2:])  # column by column
+    assert list(halves) == [lib.clips[c] for c in pick] and list(halves + []) == list(halves)
+    empty = lib.subset([])
+    assert len(empty) == 0 and empty.offsets.shape == (N_MODEL, 1)
