@@ -537,7 +537,7 @@ def test_library_add_refuses_what_it_cannot_repeat(capsys, tmp_path, small_libra
     code, _, err = run(capsys, "library", "add", old, *files, "--labels", DATA / "manifest.csv")
     assert code == 1 and "does not say how it was built" in err
     code, out, _ = run(capsys, "library", "info", old)
-    assert "built before libraries kept how" in out
+    assert "built before libraries kept how, or saved from Python" in out
     odd = tmp_path / "odd.lib"
     save_library(replace(lib, build={"segment": None}), odd)
     code, _, err = run(capsys, "library", "add", odd, DATA / manifest_path_of("walk", "elderly"),

@@ -168,7 +168,8 @@ def _as_built(library: str):
     if lib.build is None:
         raise LibraryError(
             f"{library}: it does not say how it was built (written before libraries kept "
-            "that): build it again with `mocaprec library build`, which keeps it"
+            "that, or saved from Python without it): build it again with `mocaprec library "
+            "build`, which keeps it"
         )
     b = lib.build
     try:
@@ -299,7 +300,10 @@ def info_document(path: str) -> dict:
 def build_line(build: dict | None) -> str:
     """How a library was built, in words (what `library add` repeats)."""
     if build is None:
-        return "built before libraries kept how (`library add` needs it: build it again)"
+        return (
+            "built before libraries kept how, or saved from Python without it (`library add`"
+            " needs it: build it again)"
+        )
     cut = (
         f"{build['segment']:g}-s segments every {build['segment_hop']:g} s"
         if build.get("segment")
