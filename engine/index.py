@@ -115,8 +115,8 @@ MOST_CANDIDATES = 1000
 #: the fewest by default (or the whole library, if smaller)
 FEWEST_CANDIDATES = 100
 #: below the most, a library's default candidates are this share of it (1 in 25): a
-#: smaller library's nearest clips are found among fewer, and at 10,000 segments 400 rank
-#: 7 to 8 times as fast as the cascade, 1,000 only 4 times, their recall against exact
+#: smaller library's nearest clips are found among fewer; at 10,000 segments 400 rank
+#: 8.3 times as fast as the cascade, 1,000 only 3.9 times, their recall against exact
 #: still above what 1,000 find at 100,000 (``benchmarks/candidates_choice.py``, on
 #: dataset-1's windows)
 CANDIDATE_SHARE = 25
