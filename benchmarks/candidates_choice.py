@@ -15,11 +15,15 @@ indexed search with each of ``--counts`` candidates: its ms, its speed-up over t
 cascade (medians of the same windows, one after another in this process), its top-5
 recall against exact's (``bench_scale.recall_of``) and its top clip's label against
 exact's. The row of the default (:func:`engine.index.candidates_for`) is marked.
+``--shift NAME`` scores it on session B's windows under a synthetic shift instead
+(``--sizes 10000 --shift jittered --out ...``: the default chosen above, on another
+performer group and a shift).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -33,13 +37,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown, write_results  # noqa: E402
 from bench_scale import TOP, recall_of, scale_library  # noqa: E402
 from embedding_choice import dataset_1_windows  # noqa: E402
+from index_shifts import shifted_windows  # noqa: E402
 
 from engine.index import attach, build_index, candidates_for  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import query  # noqa: E402
+from engine.shifts import SHIFTS  # noqa: E402
 
 SIZES = (10000, 30000, 100000)
 COUNTS = (100, 200, 400, 700, 1000, 1500)
+#: the shifts the docs quote a run of at 10,000 segments (``--sizes 10000 --shift NAME --out
+#: benchmarks/results/candidates_choice_NAME.json``)
+SHIFTED = ("jittered", "tempo-1.4", "gestures-0.6")
 
 
 def _ms(res) -> float:
@@ -121,6 +130,15 @@ def figures(load) -> dict[str, str]:
             out[f"{key}_speedup"] = f"{c['speedup']:.1f}"
             out[f"{key}_recall"] = f"{c['recall_top5']:.3f}"
             out[f"{key}_top1"] = f"{c['top1_label_agreement']:.3f}"
+    for shift in SHIFTED:  # the 10k runs of --shift: the default on session B, shifted
+        row = load(f"candidates_choice_{shift}")["rows"][0]
+        name = re.sub(r"\W", "_", shift)  # tempo-1.4: tempo_1_4
+        out[f"{name}_cascade_top1"] = f"{row['cascade_top1_label_agreement']:.3f}"
+        for c in row["counts"]:
+            key = f"{name}_{c['candidates']}"
+            out[f"{key}_speedup"] = f"{c['speedup']:.1f}"
+            out[f"{key}_recall"] = f"{c['recall_top5']:.3f}"
+            out[f"{key}_top1"] = f"{c['top1_label_agreement']:.3f}"
     return out
 
 
@@ -128,17 +146,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)), help="library segments")
     ap.add_argument("--counts", default=",".join(map(str, COUNTS)), help="candidates to try")
+    ap.add_argument("--shift", choices=SHIFTS, help="instead of dataset-1's windows, those of "
+                    "session B's takes under this synthetic shift (as index_shifts.py makes them)")  # fmt: skip
     ap.add_argument(
         "--out", default=str(ROOT / "benchmarks" / "results" / "candidates_choice.json")
     )
     args = ap.parse_args()
-    windows = dataset_1_windows()
+    windows = shifted_windows(20, 1)[args.shift] if args.shift else dataset_1_windows()
     counts = sorted({int(c) for c in args.counts.split(",")})
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
         # the default's own count beside the grid's, so that its row is measured too
         rows.append(size_row(size, windows, sorted({*counts, candidates_for(size)})))
-    doc = {"queries": len(windows), "top": TOP, "rows": rows}
+    doc = {"queries": len(windows), "shift": args.shift, "top": TOP, "rows": rows}
     write_results(Path(args.out), doc)
     print(markdown_table(doc))
 
