@@ -114,6 +114,17 @@ def markdown_table(doc: dict) -> str:
     return markdown(header, out)
 
 
+def _count_figures(name: str, counts: list[dict]) -> dict[str, str]:
+    """Speed-up, recall and top-1 label of each count, as ``NAME_COUNT_...``."""
+    out = {}
+    for c in counts:
+        key = f"{name}_{c['candidates']}"
+        out[f"{key}_speedup"] = f"{c['speedup']:.1f}"
+        out[f"{key}_recall"] = f"{c['recall_top5']:.3f}"
+        out[f"{key}_top1"] = f"{c['top1_label_agreement']:.3f}"
+    return out
+
+
 def figures(load) -> dict[str, str]:
     """The figures the docs quote (``{{candidates_choice:NAME}}``): of the smallest, middle
     and largest libraries (``small``, ``mid``, ``big``), by the candidates ranked."""
@@ -125,20 +136,12 @@ def figures(load) -> dict[str, str]:
         out[f"{name}_cascade"] = f"{r['cascade_ms_p50']:.1f}"
         out[f"{name}_cascade_top1"] = f"{r['cascade_top1_label_agreement']:.3f}"
         out[f"{name}_default"] = f"{r['default_candidates']:,}"
-        for c in r["counts"]:
-            key = f"{name}_{c['candidates']}"
-            out[f"{key}_speedup"] = f"{c['speedup']:.1f}"
-            out[f"{key}_recall"] = f"{c['recall_top5']:.3f}"
-            out[f"{key}_top1"] = f"{c['top1_label_agreement']:.3f}"
+        out |= _count_figures(name, r["counts"])
     for shift in SHIFTED:  # the 10k runs of --shift: the default on session B, shifted
         row = load(f"candidates_choice_{shift}")["rows"][0]
         name = re.sub(r"\W", "_", shift)  # tempo-1.4: tempo_1_4
         out[f"{name}_cascade_top1"] = f"{row['cascade_top1_label_agreement']:.3f}"
-        for c in row["counts"]:
-            key = f"{name}_{c['candidates']}"
-            out[f"{key}_speedup"] = f"{c['speedup']:.1f}"
-            out[f"{key}_recall"] = f"{c['recall_top5']:.3f}"
-            out[f"{key}_top1"] = f"{c['top1_label_agreement']:.3f}"
+        out |= _count_figures(name, row["counts"])
     return out
 
 
