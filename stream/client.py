@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -23,8 +22,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from engine.errors import TransportError
+from engine.printable import printable
 from stream import wire
-from stream.documents import osc_documents
+from stream.documents import MAX_EVENT_PAYLOAD, mqtt_document, osc_documents
 
 if TYPE_CHECKING:
     from stream.mqtt import BrokerAddress
@@ -215,8 +215,9 @@ class OscEvents:
             async for doc in events:
                 print(doc["performer"], doc["kind"])
 
-    A datagram that is not the wire's is counted (``bad``), reported through ``report``
-    and skipped; at most :data:`LISTEN_QUEUE` documents wait (the oldest dropped, counted
+    A datagram that is not the wire's, or whose documents are not of their shapes
+    (:func:`stream.documents.checked_document`), is counted (``bad``), reported through
+    ``report`` (its sender's address escaped) and skipped; at most :data:`LISTEN_QUEUE` documents wait (the oldest dropped, counted
     in ``dropped``). ``address`` is where it listens once open (port 0 takes a free one).
     """
 
@@ -260,9 +261,12 @@ class OscEvents:
         try:
             docs = osc_documents(data, self.prefix)
         except wire.WireError as exc:
-            self.bad += 1
-            if self.report is not None:
-                self.report(f"ignored a datagram from {addr[0]}:{addr[1]}: {exc}")
+            self._bad(
+                f"ignored a datagram from {printable(addr[0])}:{addr[1]}: {printable(exc, 200)}"
+            )
+            return
+        except Exception as exc:  # a decoder bug: this datagram lost, counted; the next read
+            self._bad(f"ignored a datagram from {printable(addr[0])}:{addr[1]}: {exc!r:.200}")
             return
         for doc in docs:
             if len(self._docs) >= LISTEN_QUEUE:
@@ -270,6 +274,11 @@ class OscEvents:
                 self.dropped += 1
             self._docs.append(doc)
         self._ready.set()
+
+    def _bad(self, line: str) -> None:
+        self.bad += 1
+        if self.report is not None:
+            self.report(line)
 
     def __aiter__(self) -> OscEvents:
         return self
@@ -289,15 +298,27 @@ class MqttEvents:
             async for doc in events:
                 ...
 
-    A payload that is not JSON is skipped; the broker's errors are aiomqtt's ``MqttError``.
+    A message that is not an event of the wire (not UTF-8, not JSON, of another shape:
+    :func:`stream.documents.mqtt_document`) is counted (``bad``), reported through ``report``
+    and skipped; an empty one (a retained message cleared) is skipped. Over MQTT 5 the
+    client tells the broker the largest packet it takes (:data:`MAX_EVENT_PAYLOAD` and a
+    topic's room), so that a larger one is never sent to it; over 3.1.1 the broker's own
+    ``max_packet_size`` is the only bound before a message is read (docs: Trust). The
+    broker's errors are aiomqtt's ``MqttError``.
     """
 
     def __init__(
-        self, address: BrokerAddress, prefix: str = wire.MQTT_OUT, performer: str = "+"
+        self,
+        address: BrokerAddress,
+        prefix: str = wire.MQTT_OUT,
+        performer: str = "+",
+        report: Callable[[str], None] | None = None,
     ) -> None:
         self.address = address
         self.prefix = wire.check_prefix(prefix)
         self.performer = performer
+        self.report = report
+        self.bad = 0
         self._stack: contextlib.AsyncExitStack | None = None
         self._messages: Any = None
 
@@ -306,7 +327,9 @@ class MqttEvents:
 
         stack = contextlib.AsyncExitStack()
         try:
-            c = await stack.enter_async_context(client(self.address))
+            c = await stack.enter_async_context(
+                client(self.address, max_packet=MAX_EVENT_PAYLOAD + 4096)
+            )
             for kind in ("label", "match", "state", "keyspace"):
                 await c.subscribe(wire.mqtt_topic(kind, self.performer, self.prefix), qos=1)
         except BaseException:
@@ -326,14 +349,20 @@ class MqttEvents:
     async def __anext__(self) -> dict:
         while True:
             m = await self._messages.__anext__()
-            parts = str(m.topic).split("/")
-            performer, kind = parts[-2], parts[-1]
-            payload = bytes(m.payload)
-            if kind == "state":
-                return {"performer": performer, "kind": "state", "state": payload.decode()}
+            topic = str(m.topic)
+            payload = m.payload if isinstance(m.payload, bytes | bytearray) else b""
             try:
-                doc = json.loads(payload)
-            except ValueError:
+                doc = mqtt_document(topic, bytes(payload), self.prefix)
+            except wire.WireError as exc:
+                self._bad(f"ignored a message on {printable(topic, 200)}: {printable(exc, 200)}")
                 continue
-            if isinstance(doc, dict):
-                return {"performer": performer, "kind": kind, **doc}
+            except Exception as exc:  # a decoder bug: this message lost, counted
+                self._bad(f"ignored a message on {printable(topic, 200)}: {exc!r:.200}")
+                continue
+            if doc is not None:
+                return doc
+
+    def _bad(self, line: str) -> None:
+        self.bad += 1
+        if self.report is not None:
+            self.report(line)

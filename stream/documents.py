@@ -10,9 +10,18 @@ Shapes (stable; keys may be added, never renamed or removed)::
 
 Over OSC a label carries no time (``"t": null``) and a match only what its bundle's
 messages carry (:func:`stream.wire.osc_match`).
+
+A listener takes what arrives as untrusted input: :func:`checked_document` holds every
+document to these shapes (types, finite numbers, a wire performer name, at most
+:data:`MAX_MATCHES` matches and :data:`MAX_TEXT` characters of text) and raises
+:class:`stream.wire.WireError` for one that is not, so that one bad message is counted and
+skipped and the next good one is read.
 """
 
 from __future__ import annotations
+
+import json
+import math
 
 from stream import wire
 from stream.recognizer import Event, LabelEvent, MatchEvent
@@ -39,11 +48,18 @@ def event_document(event: Event) -> dict:
 
 
 def osc_documents(data: bytes, prefix: str = wire.MQTT_OUT) -> list[dict]:
-    """Documents of the recognizer messages in one datagram (a query's bundle is one ``match``)."""
+    """Documents of the recognizer messages in one datagram (a query's bundle is one
+    ``match``), each checked (:func:`checked_document`): ``WireError`` for any that is not
+    the wire's."""
+    return [checked_document(doc) for doc in _osc_documents(data, prefix)]
+
+
+def _osc_documents(data: bytes, prefix: str) -> list[dict]:
     docs: list[dict] = []
     match: dict | None = None
     for performer, kind, args in wire.decode_output(data, prefix):
         if kind == "label":
+            _osc_arguments(performer, kind, args, (str, float))
             docs.append(
                 {
                     "performer": performer,
@@ -54,19 +70,16 @@ def osc_documents(data: bytes, prefix: str = wire.MQTT_OUT) -> list[dict]:
                 }
             )
         elif kind == "state":
+            _osc_arguments(performer, kind, args, (str,))
             docs.append({"performer": performer, "kind": "state", "state": args[0]})
         elif kind == "keyspace":
-            types = [type(a) for a in args]
-            if types != [str, int, float, int]:  # ,sidi
-                names = ", ".join(t.__name__ for t in types)
-                raise wire.WireError(
-                    "arguments", f"{performer}/keyspace: expected ,sidi, got {names}"
-                )
+            _osc_arguments(performer, kind, args, (str, int, float, int))  # ,sidi
             keys = ("joint", "code", "t", "frame")
             docs.append(
                 {"performer": performer, "kind": "keyspace", **dict(zip(keys, args, strict=True))}
             )
         elif kind == "knn":
+            _osc_arguments(performer, kind, args, (str, float))
             match = {
                 "performer": performer,
                 "kind": "match",
@@ -75,10 +88,139 @@ def osc_documents(data: bytes, prefix: str = wire.MQTT_OUT) -> list[dict]:
             }
             docs.append(match)
         elif kind == "match" and match is not None:
+            _osc_arguments(performer, kind, args, (int, str, float, str))
+            if len(match["matches"]) >= MAX_MATCHES:
+                raise wire.WireError("size", f"{performer}: more than {MAX_MATCHES} matches")
             match["matches"].append({"clip": args[1], "label": args[3], "distance": args[2]})
         elif kind == "stats" and match is not None:
+            _osc_arguments(performer, kind, args, (int, int, int, int, float, float))
             fields = ("candidates", "joint_distances", "dtw_cells", "frames", "seconds", "t")
             stats = dict(zip(fields, args, strict=False))
             match["t"] = stats.pop("t", None)
             match["stats"] = stats
     return docs
+
+
+#: the most matches a listener takes in one document, and the most characters of one text
+#: field (a label, a clip name, a state); a service sends ``--top`` (10 at most) clips, and
+#: names of 64 characters
+MAX_MATCHES = 100
+MAX_TEXT = 1024
+#: bytes of the largest event payload a listener reads: a match of :data:`MAX_MATCHES` clips
+#: with long paths fits many times over
+MAX_EVENT_PAYLOAD = 256 * 1024
+
+
+def _osc_arguments(performer: str, kind: str, args: list, types: tuple[type, ...]) -> None:
+    """``WireError`` unless ``args`` are of ``types`` (an ``f`` or ``d`` is a float, an ``i``
+    or ``h`` an int)."""
+    if len(args) != len(types) or not all(type(a) is t for a, t in zip(args, types, strict=False)):
+        want = ", ".join(t.__name__ for t in types)
+        got = ", ".join(type(a).__name__ for a in args)
+        raise wire.WireError(
+            "arguments", f"{performer}/{kind}: expected {want}, got {got or 'none'}"
+        )
+
+
+def _text(doc: dict, key: str, where: str) -> str:
+    value = doc.get(key)
+    if not isinstance(value, str):
+        raise wire.WireError("arguments", f"{where}: {key} is not a string")
+    if len(value) > MAX_TEXT:
+        raise wire.WireError("size", f"{where}: {key} is {len(value)} characters long")
+    return value
+
+
+def _number(doc: dict, key: str, where: str, *, optional: bool = False) -> None:
+    value = doc.get(key)
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise wire.WireError("arguments", f"{where}: {key} is not a number")
+    if not math.isfinite(value):
+        raise wire.WireError("nan", f"{where}: {key} is {value}")
+
+
+def _whole(doc: dict, key: str, where: str) -> None:
+    value = doc.get(key)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise wire.WireError("arguments", f"{where}: {key} is not a whole number")
+
+
+def checked_document(doc: object) -> dict:
+    """``doc`` if it has the shape of its kind (the module docstring), else ``WireError``
+    with a reason (``arguments``, ``performer``, ``size``, ``nan``, ``kind``). Keys beyond the
+    shape are kept: a newer service may add them."""
+    if not isinstance(doc, dict):
+        raise wire.WireError("arguments", "an event is not a JSON object")
+    performer = doc.get("performer")
+    if not isinstance(performer, str):
+        raise wire.WireError("performer", "an event names no performer")
+    wire.check_performer(performer)
+    kind = doc.get("kind")
+    where = f"{performer}/{kind}"
+    if kind == "label":
+        _text(doc, "label", where)
+        _number(doc, "confidence", where)
+        _number(doc, "t", where, optional=True)
+    elif kind == "state":
+        _text(doc, "state", where)
+    elif kind == "keyspace":
+        _text(doc, "joint", where)
+        _whole(doc, "code", where)
+        _number(doc, "t", where, optional=True)
+        _whole(doc, "frame", where)
+    elif kind == "match":
+        knn = doc.get("knn")
+        if not isinstance(knn, dict):
+            raise wire.WireError("arguments", f"{where}: knn is not an object")
+        _text(knn, "label", where + " knn")
+        _number(knn, "confidence", where + " knn")
+        matches = doc.get("matches")
+        if not isinstance(matches, list):
+            raise wire.WireError("arguments", f"{where}: matches is not a list")
+        if len(matches) > MAX_MATCHES:
+            raise wire.WireError("size", f"{where}: {len(matches)} matches")
+        for m in matches:
+            if not isinstance(m, dict):
+                raise wire.WireError("arguments", f"{where}: a match is not an object")
+            _text(m, "clip", where + " match")
+            _text(m, "label", where + " match")
+            _number(m, "distance", where + " match")
+        _number(doc, "t", where, optional=True)
+        if "stats" in doc and not isinstance(doc["stats"], dict):
+            raise wire.WireError("arguments", f"{where}: stats is not an object")
+    else:
+        raise wire.WireError("kind", f"{performer}: an event of unknown kind")
+    return doc
+
+
+def mqtt_document(topic: str, payload: bytes, prefix: str = wire.MQTT_OUT) -> dict | None:
+    """The document of one message on ``<prefix>/<performer>/<kind>``, checked
+    (:func:`checked_document`); None for an empty payload (a retained message cleared).
+    ``WireError`` for a payload over :data:`MAX_EVENT_PAYLOAD`, not UTF-8, not JSON, or of
+    another shape."""
+    head, _, rest = topic.rpartition("/")
+    performer, kind = head.rpartition("/")[2], rest
+    if not topic.startswith(prefix + "/"):
+        raise wire.WireError("address", f"{topic!r}: not under {prefix}/")
+    if len(payload) > MAX_EVENT_PAYLOAD:
+        raise wire.WireError(
+            "size",
+            f"{performer}/{kind}: a payload of {len(payload)} bytes (at most {MAX_EVENT_PAYLOAD})",
+        )
+    if not payload:
+        return None
+    try:
+        text = payload.decode()
+    except UnicodeDecodeError:
+        raise wire.WireError("utf8", f"{performer}/{kind}: the payload is not UTF-8") from None
+    if kind == "state":
+        return checked_document({"performer": performer, "kind": "state", "state": text})
+    try:
+        body = json.loads(text)
+    except (ValueError, RecursionError):
+        raise wire.WireError("json", f"{performer}/{kind}: the payload is not JSON") from None
+    if not isinstance(body, dict):
+        raise wire.WireError("arguments", f"{performer}/{kind}: the payload is not a JSON object")
+    return checked_document({**body, "performer": performer, "kind": kind})

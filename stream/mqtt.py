@@ -18,8 +18,11 @@ while the broker is away the oldest are dropped and counted
 retained ``recog/v1/$stats`` says how the service is doing (JSON: performers
 live and refused, malformed packets by reason, the query worker's restarts).
 
-Incoming payloads larger than :data:`stream.wire.MAX_PAYLOAD` are refused before
-they are read (``size``); at most :data:`INBOX` messages wait to be read, the
+Incoming packets larger than :data:`MAX_PACKET` are refused before they are held: over
+MQTT 5 the broker is told not to send them (the CONNECT's Maximum Packet Size); over
+3.1.1 the connection is dropped as such a packet's length arrives, and made again
+(:func:`client`). A payload over :data:`stream.wire.MAX_PAYLOAD` is counted (``size``) and
+skipped. At most :data:`INBOX` messages wait to be read, the
 oldest dropped past it (``inbox_dropped``).
 
 ``mqtts://`` connects over TLS (the system's CAs, or ``ca``), with a client
@@ -57,6 +60,8 @@ from pathlib import Path
 from urllib.parse import unquote, urlparse
 
 import aiomqtt
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
 
 from engine.errors import TransportError
 from stream import wire
@@ -69,6 +74,9 @@ IN_FLIGHT = 8
 NODELAY = [(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
 #: incoming messages waiting to be read at most; past it the oldest are dropped, counted
 INBOX = 8192
+#: bytes of the largest packet the service takes from the broker: a payload of
+#: :data:`stream.wire.MAX_PAYLOAD` and room for its topic and properties
+MAX_PACKET = wire.MAX_PAYLOAD + 1024
 #: seconds a lost performer's retained state and label stay before they are cleared
 FORGET_AFTER = 60.0
 #: seconds between two retained ``$stats`` documents
@@ -171,14 +179,25 @@ def _without_password(url: str) -> str:
     return f"{head}{sep}{login.split(':', 1)[0]}:***@{where}"
 
 
-def client(address: BrokerAddress, **kwargs) -> aiomqtt.Client:
+def client(address: BrokerAddress, *, max_packet: int | None = None, **kwargs) -> aiomqtt.Client:
     """An aiomqtt client with TCP_NODELAY on its socket, logged in and over TLS as the
-    address says."""
+    address says.
+
+    ``max_packet``: bytes of the largest packet it takes. Over MQTT 5 the client announces it
+    in its CONNECT (Maximum Packet Size), and the broker never sends a larger one; over 3.1.1,
+    which has no such field, a larger packet is refused as its length arrives, before its
+    bytes are read (:func:`_refuse_large_packets`): the connection is dropped and made again,
+    as MQTT 5 has a receiver do with a packet too large.
+    """
     try:
         tls = address.tls_context()
     except (OSError, ssl.SSLError) as exc:
         raise TransportError(f"cannot use the TLS files for {address}: {exc}") from exc
-    return aiomqtt.Client(
+    properties = None
+    if max_packet is not None and address.version == 5:
+        properties = Properties(PacketTypes.CONNECT)
+        properties.MaximumPacketSize = max_packet
+    c = aiomqtt.Client(
         address.host,
         address.port,
         username=address.username,
@@ -186,8 +205,47 @@ def client(address: BrokerAddress, **kwargs) -> aiomqtt.Client:
         tls_context=tls,
         protocol=aiomqtt.ProtocolVersion.V5 if address.version == 5 else None,
         socket_options=NODELAY,
+        properties=properties,
         **kwargs,
     )
+    if max_packet is not None:
+        _refuse_large_packets(c, max_packet)
+    return c
+
+
+#: bytes read from the socket at most at once while a packet arrives (paho asks for all of
+#: what is left of a packet in one call)
+RECV_CHUNK = 1 << 16
+
+
+class PacketTooLarge(OSError):
+    """A broker sent a packet larger than the client takes (over MQTT 3.1.1)."""
+
+
+def _refuse_large_packets(c: aiomqtt.Client, max_packet: int) -> None:
+    """Make ``c`` refuse an incoming packet longer than ``max_packet`` bytes before reading
+    it, and read a packet at most :data:`RECV_CHUNK` bytes at a time.
+
+    paho reads a packet's remaining length, then all its bytes, with no bound of its own.
+    Its socket reads go through ``_sock_recv``; the one that would start the body of a
+    packet too long raises :class:`PacketTooLarge`, an ``OSError``, which paho takes as a
+    lost connection: aiomqtt raises ``MqttError``, and the caller connects again. (paho
+    2.x's internals: ``_in_packet``; checked by the tests against the installed paho.)
+    """
+    paho = c._client
+    recv = paho._sock_recv
+
+    def bounded_recv(bufsize: int) -> bytes:
+        packet = paho._in_packet
+        if packet["have_remaining"] and packet["remaining_length"] > max_packet:
+            size = packet["remaining_length"]
+            log.warning(
+                "the broker sent a packet of %d bytes, more than the %d taken", size, max_packet
+            )
+            raise PacketTooLarge(f"a packet of {size} bytes, more than the {max_packet} taken")
+        return recv(min(bufsize, RECV_CHUNK))
+
+    paho._sock_recv = bounded_recv
 
 
 class _Inbox(asyncio.Queue):
@@ -320,7 +378,11 @@ class MqttLink:
                 self._inbox = None  # this connection's, once aiomqtt has made it
                 inbox = functools.partial(_Inbox, self)  # aiomqtt makes it, with its maxsize
                 async with client(
-                    self.address, will=will, identifier=self.identifier, queue_type=inbox
+                    self.address,
+                    will=will,
+                    identifier=self.identifier,
+                    queue_type=inbox,
+                    max_packet=MAX_PACKET,
                 ) as c:
                     self._client = c
                     self.connects += 1

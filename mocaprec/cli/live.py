@@ -28,6 +28,7 @@ from engine.errors import TransportError
 from engine.features import code_letters
 from engine.index import open_library
 from engine.library import Library, heading_hint, window_hint
+from engine.printable import printable
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from mocaprec.cli.options import broker_address, json_line, mode_option, mqtt_options, top_option
@@ -69,11 +70,11 @@ def format_event(event) -> str:
     if isinstance(event, KeyspaceChange):
         return _keyspace_line(event.performer, event.joint, event.code, event.start)
     if isinstance(event, LabelEvent):
-        return f"{event.t:8.2f} s  {event.performer:<12} label  {event.label:<18} {event.confidence:.2f}"
+        return f"{event.t:8.2f} s  {event.performer:<12} label  {printable(event.label):<18} {event.confidence:.2f}"
     if isinstance(event, MatchEvent):
-        near = ", ".join(f"{m.clip} ({m.distance:.2f})" for m in event.nearest[:3])
+        near = ", ".join(f"{printable(m.clip)} ({m.distance:.2f})" for m in event.nearest[:3])
         return (
-            f"{event.t:8.2f} s  {event.performer:<12} knn    {event.label:<18} "
+            f"{event.t:8.2f} s  {event.performer:<12} knn    {printable(event.label):<18} "
             f"{event.confidence:.2f}  nearest: {near}"
         )
     return f"{'':>10}  {event.performer:<12} {event.state}"
@@ -270,24 +271,30 @@ async def _serve(args: argparse.Namespace) -> int:
 
 
 def format_document(doc: dict) -> str:
+    """One line of ``listen``'s output; every name and label escaped (:func:`printable`)."""
+    who = f"{printable(doc['performer']):<12}"
     if doc["kind"] == "keyspace":
-        return _keyspace_line(doc["performer"], doc["joint"], doc["code"], doc.get("t"))
+        return _keyspace_line(who, printable(doc["joint"]), doc["code"], doc.get("t"))
     if doc["kind"] == "label":
         t = f"{doc['t']:8.2f} s" if doc.get("t") is not None else " " * 10
-        return f"{t}  {doc['performer']:<12} label  {doc['label']:<18} {doc['confidence']:.2f}"
+        return f"{t}  {who} label  {printable(doc['label']):<18} {doc['confidence']:.2f}"
     if doc["kind"] == "match":
-        near = ", ".join(f"{m['clip']} ({m['distance']:.2f})" for m in doc["matches"][:3])
+        near = ", ".join(
+            f"{printable(m['clip'])} ({m['distance']:.2f})" for m in doc["matches"][:3]
+        )
         return (
-            f"{'':>10}  {doc['performer']:<12} knn    {doc['knn']['label']:<18} "
+            f"{'':>10}  {who} knn    {printable(doc['knn']['label']):<18} "
             f"{doc['knn']['confidence']:.2f}  nearest: {near}"
         )
-    return f"{'':>10}  {doc['performer']:<12} {doc['state']}"
+    return f"{'':>10}  {who} {printable(doc['state'])}"
 
 
 class _Printer:
-    def __init__(self, args: argparse.Namespace) -> None:
+    def __init__(self, args: argparse.Namespace, report) -> None:
         self.args = args
+        self.report = report
         self.count = 0
+        self.bad = 0
         self.done = asyncio.Event()
 
     def show(self, doc: dict) -> None:
@@ -295,7 +302,13 @@ class _Printer:
             return
         if self.args.performer and doc["performer"] != self.args.performer:
             return
-        print(json_line(doc) if self.args.json else format_document(doc), flush=True)
+        try:
+            line = json_line(doc) if self.args.json else format_document(doc)
+        except Exception as exc:  # a shape the checks let through: this one lost, counted
+            self.bad += 1
+            self.report(f"ignored an event of {printable(doc.get('performer'))}: {exc!r:.200}")
+            return
+        print(line, flush=True)
         self.count += 1
         if self.args.count and self.count >= self.args.count:
             self.done.set()
@@ -303,29 +316,44 @@ class _Printer:
 
 async def _listen(args: argparse.Namespace) -> int:
     wire.check_prefix(args.prefix)
-    printer = _Printer(args)
+
+    def report(line: str) -> None:
+        print(f"mocaprec listen: {line}", file=sys.stderr, flush=True)
+
+    printer = _Printer(args, report)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, printer.done.set)
 
     async def show_until_done(events: OscEvents | MqttEvents) -> None:
+        """Print until done (``--count``, ``--seconds``, a signal); a reader that dies
+        raises what killed it, so the process ends with an error, never hangs silent."""
+
         async def read() -> None:
             async for doc in events:
                 printer.show(doc)
 
         reader = asyncio.create_task(read())
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(printer.done.wait(), args.seconds)
-        reader.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await reader
+        waiter = asyncio.create_task(printer.done.wait())
+        try:
+            await asyncio.wait(
+                {reader, waiter}, timeout=args.seconds, return_when=asyncio.FIRST_COMPLETED
+            )
+        finally:
+            waiter.cancel()
+            if not reader.done():
+                reader.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await waiter
+            with contextlib.suppress(asyncio.CancelledError):
+                await reader  # what killed the reader, raised here
 
     if args.mqtt:
         address = broker_address(args)
         who = args.performer or "+"
         try:
-            async with MqttEvents(address, args.prefix, who) as events:
+            async with MqttEvents(address, args.prefix, who, report) as events:
                 print(
                     f"mocaprec listen: subscribed to {args.prefix}/{who}/# on {address}",
                     file=sys.stderr,
@@ -333,17 +361,10 @@ async def _listen(args: argparse.Namespace) -> int:
                 )
                 await show_until_done(events)
         except (aiomqtt.MqttError, OSError) as exc:
-            print(
-                f"mocaprec: error: cannot reach the MQTT broker at {address}: {exc}",
-                file=sys.stderr,
-            )
+            print(f"mocaprec: error: the MQTT broker at {address}: {exc}", file=sys.stderr)
             return 1
         return 0
     host, port = parse_address(args.osc, 9001)
-
-    def report(line: str) -> None:
-        print(f"mocaprec listen: {line}", file=sys.stderr)
-
     try:
         async with OscEvents(host, port, args.prefix, report) as osc:
             bound = osc.address
@@ -355,6 +376,15 @@ async def _listen(args: argparse.Namespace) -> int:
     return 0
 
 
+async def _listen_or_fail(args: argparse.Namespace) -> int:
+    """``listen``, and a reader that died of a bug as one error line and exit status 1."""
+    try:
+        return await _listen(args)
+    except Exception as exc:
+        print(f"mocaprec: error: listen stopped: {exc!r:.300}", file=sys.stderr)
+        return 1
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="mocaprec: %(message)s"
@@ -364,7 +394,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _cmd_listen(args: argparse.Namespace) -> int:
-    return asyncio.run(_listen(args))
+    return asyncio.run(_listen_or_fail(args))
 
 
 def add_commands(sub) -> None:

@@ -1,0 +1,208 @@
+"""Hostile input, third round: listeners that never freeze, bounded memory where input
+enters, no terminal injection, the index checked against its library, one writer at a
+time, bounded CLI numbers, no cheap lockout.
+
+Each test was checked to fail (or hang, bounded by its timeout) on the commit before its fix.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import subprocess
+import time
+import uuid
+
+import aiomqtt
+import pytest
+from test_cli_stream import ready_line, start
+
+from engine.printable import printable
+from stream import wire
+from stream.documents import checked_document, mqtt_document, osc_documents
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def osc_message(address: str, tags: str, *args) -> bytes:
+    """An OSC message built by hand, so that its type tags can be any."""
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    b = OscMessageBuilder(address)
+    for tag, arg in zip(tags, args, strict=True):
+        b.add_arg(arg, tag)
+    return b.build().dgram
+
+
+def good_label(performer: str, k: int, prefix: str = "recog/v1") -> bytes:
+    return osc_message(f"/{prefix}/{performer}/label", "sf", f"walk{k}", 0.5)
+
+
+# --- the documents a listener takes ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "doc",
+    [
+        {"performer": "a", "kind": "label"},
+        {"performer": "a", "kind": "label", "label": "walk", "confidence": "high"},
+        {"performer": "a", "kind": "label", "label": "walk", "confidence": float("nan")},
+        {"performer": "a", "kind": "label", "label": 5, "confidence": 0.5},
+        {"performer": "a", "kind": "label", "label": "w" * 5000, "confidence": 0.5},
+        {"performer": "a\x1b[2J", "kind": "label", "label": "walk", "confidence": 0.5},
+        {"performer": "a", "kind": "match", "knn": {"label": "x", "confidence": 1}, "matches": 5},
+        {"performer": "a", "kind": "match", "knn": [], "matches": []},
+        {"performer": "a", "kind": "match", "knn": {"label": "x", "confidence": 1},
+         "matches": [{"clip": "c", "label": "l"}]},  # fmt: skip
+        {"performer": "a", "kind": "keyspace", "joint": "head", "t": 0.0, "frame": 1},
+        {"performer": "a", "kind": "keyspace", "joint": "head", "code": True, "frame": 1},
+        {"performer": "a", "kind": "state", "state": None},
+        {"performer": "a", "kind": "what"},
+        [1, 2],
+    ],
+)
+def test_documents_of_another_shape_are_refused(doc):
+    with pytest.raises(wire.WireError):
+        checked_document(doc)
+
+
+def test_a_good_document_of_each_kind_passes_with_keys_added():
+    docs = [
+        {"performer": "a", "kind": "label", "label": "walk", "confidence": 1, "t": None},
+        {"performer": "a", "kind": "state", "state": "active", "new": [1]},
+        {"performer": "a", "kind": "keyspace", "joint": "head", "code": 3, "t": 1.5, "frame": 2},
+        {"performer": "a", "kind": "match", "knn": {"label": "x", "confidence": 0.5},
+         "matches": [{"clip": "c", "label": "l", "distance": 0.1, "source": "f"}], "t": 2.0,
+         "stats": {}},  # fmt: skip
+    ]
+    for doc in docs:
+        assert checked_document(doc) is doc
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"\xff\xfe", b"{}", b"[1]", b"{" * 100_000, b'{"label": "x", "confidence": "0.9"}'],
+)
+def test_mqtt_payloads_that_are_not_events_are_wire_errors(payload):
+    with pytest.raises(wire.WireError):
+        mqtt_document("recog/v1/x/label", payload)
+    with pytest.raises(wire.WireError):
+        mqtt_document("recog/v1/x/state", b"\xff\xfe")
+
+
+def test_osc_labels_of_other_type_tags_are_wire_errors():
+    for tags, args in (("ss", ("walk", "high")), ("i", (3,)), ("s", ("walk",))):
+        with pytest.raises(wire.WireError):
+            osc_documents(osc_message("/recog/v1/x/label", tags, *args))
+    (doc,) = osc_documents(good_label("x", 1))
+    assert doc["label"] == "walk1"
+
+
+def test_printable_escapes_controls_and_cuts_long_text():
+    assert printable("bob\x1b]0;owned\x07\r\n") == "bob\\x1b]0;owned\\x07\\x0d\\x0a"
+    assert printable("a\u202eb") == "a\\u202eb"
+    assert printable("x\\x1b") == "x\\\\x1b"  # an escape cannot be faked
+    assert printable("n" * 20_000) == "n" * 64 + "… (20000 chars)"
+    assert printable("walk-turn-left") == "walk-turn-left"
+
+
+# --- listen: one bad message never silences it ------------------------------------------------
+
+
+def send_udp(port: int, datagrams: list[bytes]) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for d in datagrams:
+            tx.sendto(d, ("127.0.0.1", port))
+
+
+def listen_osc(*args: str) -> tuple[subprocess.Popen, int]:
+    proc = start("listen", "--osc", "127.0.0.1:0", *args)
+    line = ready_line(proc, "stderr")
+    return proc, int(line.rsplit(":", 1)[1])
+
+
+@pytest.mark.parametrize("json_mode", [False, True])
+def test_listen_over_osc_skips_bad_datagrams_and_prints_the_next_good_ones(json_mode):
+    """One `,ss` label datagram killed the reader (nothing printed after it, the error only
+    at SIGTERM); a `,i` label printed a traceback per datagram; ESC and BEL reached the
+    terminal raw."""
+    proc, port = listen_osc("--count", "10", "--seconds", "30", *(["--json"] * json_mode))
+    bad = [
+        osc_message("/recog/v1/evil/label", "ss", "walk", "high"),
+        osc_message("/recog/v1/evil/label", "i", 3),
+        osc_message("/recog/v1/evil/knn", "ss", "walk", "x"),
+        osc_message("/recog/v1/evil/state", "i", 1),
+        b"\xff\xfe garbage",
+    ]
+    send_udp(port, bad)
+    time.sleep(0.2)
+    title = osc_message("/recog/v1/good/label", "sf", "walk\x1b]0;owned\x07\x1b[2J", 0.5)
+    send_udp(port, [title] + [good_label("good", k) for k in range(9)])
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    lines = out.splitlines()
+    assert len(lines) == 10, (out, err)
+    assert "\x1b" not in out and "\x07" not in out and "\x1b" not in err
+    assert "Traceback" not in err
+    assert err.count("ignored a datagram") == len(bad), err
+    if json_mode:
+        assert json.loads(lines[0])["label"] == "walk\x1b]0;owned\x07\x1b[2J"  # JSON escapes it
+        assert [json.loads(x)["label"] for x in lines[1:]] == [f"walk{k}" for k in range(9)]
+    else:
+        assert "walk\\x1b]0;owned\\x07\\x1b[2J" in lines[0]
+        assert all(f"walk{k}" in lines[k + 1] for k in range(9))
+
+
+@pytest.mark.parametrize("json_mode", [False, True])
+def test_listen_over_mqtt_skips_bad_retained_messages_and_prints_the_next_good_ones(
+    mqtt_broker, json_mode
+):
+    """A retained non-UTF-8 state (or `{}` on a label topic, a string confidence, `matches:
+    5`, a keyspace without a code): before, the reader died and 0 of 10 later labels were
+    printed."""
+    prefix = f"hostile{uuid.uuid4().hex[:8]}"
+
+    async def plant() -> None:
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as c:
+            for topic, payload in (
+                ("x/state", b"\xff\xfe"),
+                ("y/label", b"{}"),
+                ("z/label", b'{"label": "walk", "confidence": "0.9", "t": 1.0}'),
+                ("w/match", b'{"knn": {"label": "walk", "confidence": 1}, "matches": 5}'),
+                ("v/keyspace", b'{"joint": "head", "t": 0.0, "frame": 1}'),
+                ("u/label", b"[" * 50_000),
+            ):
+                await c.publish(f"{prefix}/{topic}", payload, qos=1, retain=True)
+
+    async def good() -> None:
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as c:
+            for k in range(10):
+                doc = {"label": f"walk{k}\x1b[2J", "confidence": 0.5, "t": float(k)}
+                await c.publish(f"{prefix}/good/label", json.dumps(doc).encode(), qos=1)
+
+    async def clear() -> None:
+        async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as c:
+            for who in "xyzwvu":
+                for kind in ("state", "label", "match", "keyspace"):
+                    await c.publish(f"{prefix}/{who}/{kind}", b"", qos=1, retain=True)
+
+    asyncio.run(plant())
+    try:
+        args = ["--mqtt", mqtt_broker.url, "--prefix", prefix, "--count", "10"]
+        proc = start("listen", *args, "--seconds", "30", *(["--json"] * json_mode))
+        ready_line(proc, "stderr")
+        time.sleep(0.5)  # the retained ones read
+        asyncio.run(good())
+        out, err = proc.communicate(timeout=40)
+    finally:
+        asyncio.run(clear())
+    assert proc.returncode == 0, err
+    lines = out.splitlines()
+    assert len(lines) == 10, (out, err)
+    assert "\x1b" not in out and "Traceback" not in err
+    assert err.count("ignored a message") == 6, err
+    if json_mode:
+        assert [json.loads(x)["label"] for x in lines] == [f"walk{k}\x1b[2J" for k in range(10)]
+    else:
+        assert all(f"walk{k}\\x1b[2J" in lines[k] for k in range(10))
