@@ -20,7 +20,6 @@ line ends read as newlines. Joint names are UTF-8, or else Shift-JIS (Japanese t
 
 from __future__ import annotations
 
-import gzip
 import io
 import logging
 import zlib
@@ -514,19 +513,100 @@ def _locate_bad_row(lines: list[bytes], first: int, n_frames: int, width: int, s
     raise BvhError(source, None, "expected a motion section numpy can read")  # pragma: no cover
 
 
+#: bytes of the largest BVH text read, plain or inflated from gzip: an hour of a 31-joint
+#: skeleton at 30 fps, or 15 minutes at 120 fps, is about half of it. A gzip file is inflated
+#: a chunk at a time and refused as it passes this, so that a "bomb" (a gigabyte of zeros
+#: in a megabyte) never takes more memory than a file of this size
+MAX_BVH_BYTES = 128 << 20
+#: bytes of a gzip file read (and at most inflated) at a time
+GZIP_CHUNK = 1 << 20
+#: bytes of inflated text a gzip file may state and be inflated into memory at once; one that
+#: states more is inflated twice, first only counted, so that a bomb costs time, not memory
+GZIP_DIRECT = 16 << 20
+
+
+def _too_large(path: Path, what: str) -> BvhError:
+    return BvhError(
+        str(path), None, f"{what} more than {MAX_BVH_BYTES >> 20} MiB of BVH text, the most read"
+    )
+
+
+class _OverLimit(Exception):
+    pass
+
+
+def _inflated(f, limit: int, keep: bool) -> tuple[int, list[bytes]]:
+    """Inflate the gzip file ``f`` from its start, every member: the byte count and (``keep``)
+    the chunks, at most :data:`GZIP_CHUNK` bytes each; :class:`_OverLimit` past ``limit``."""
+    f.seek(0)
+    chunks: list[bytes] = []
+    total = members = 0
+    d = zlib.decompressobj(wbits=31)
+    pending, started = b"", False  # started: the member being inflated has had bytes
+    while True:
+        if not pending:
+            pending = f.read(GZIP_CHUNK)
+            if not pending:
+                if started or members == 0:
+                    raise EOFError("the file ends before the end of its compressed data")
+                return total, chunks
+        started = True
+        piece = d.decompress(pending, min(limit + 1 - total, GZIP_CHUNK))
+        total += len(piece)
+        if total > limit:
+            raise _OverLimit
+        if keep and piece:
+            chunks.append(piece)
+        pending = d.unconsumed_tail
+        if d.eof:  # a member ends: another may follow (gzip's concatenated members)
+            members += 1
+            pending, started = d.unused_data + pending, False
+            d = zlib.decompressobj(wbits=31)
+            if pending.startswith(b"\x00"):  # zero padding after the last member
+                return total, chunks
+
+
+def _inflate(path: Path, f) -> bytes:
+    """The gzip file ``f`` inflated, refused past :data:`MAX_BVH_BYTES` with no more memory
+    than its own inflated size. A member's last four bytes say its size (zlib checks them),
+    so a file of one member that says at most :data:`GZIP_DIRECT` is inflated at most to
+    what it says; one that says more, or has several members, is inflated twice, its bytes
+    counted first."""
+    f.seek(0, 2)
+    if f.tell() < 18:  # a gzip header and trailer
+        raise EOFError("too short for a gzip file")
+    f.seek(-4, 2)
+    stated = int.from_bytes(f.read(4), "little")  # the last member's size, mod 2**32
+    try:
+        if stated > GZIP_DIRECT:  # large, or a truncated file's last bytes: counted first
+            raise _OverLimit
+        _, chunks = _inflated(f, stated, keep=True)
+    except _OverLimit:  # several members (or a trailer that lies: zlib says so at its end)
+        try:
+            total, _ = _inflated(f, MAX_BVH_BYTES, keep=False)
+        except _OverLimit:
+            raise _too_large(path, "inflates to") from None
+        _, chunks = _inflated(f, total, keep=True)
+    return b"".join(chunks)
+
+
 def read_bvh_bytes(path: str | Path) -> bytes:
-    """The bytes of a ``.bvh`` file, decompressed when it is gzip (by magic, not by name)."""
+    """The bytes of a ``.bvh`` file, inflated when it is gzip (by magic, not by name), at
+    most :data:`MAX_BVH_BYTES` of them: ``BvhError`` for a file that would give more."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        with path.open("rb") as f:
+            if f.read(2) == b"\x1f\x8b":
+                try:
+                    return _inflate(path, f)
+                except (OSError, EOFError, zlib.error) as exc:
+                    raise BvhError(str(path), None, f"expected a valid gzip file: {exc}") from exc
+            if path.stat().st_size > MAX_BVH_BYTES:
+                raise _too_large(path, "holds")
+            f.seek(0)
+            return f.read()
     except OSError as exc:
         raise BvhError(str(path), None, f"cannot read the file: {exc.strerror or exc}") from exc
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            return gzip.decompress(raw)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise BvhError(str(path), None, f"expected a valid gzip file: {exc}") from exc
-    return raw
 
 
 def load_bvh(path: str | Path) -> Motion:

@@ -206,3 +206,58 @@ def test_listen_over_mqtt_skips_bad_retained_messages_and_prints_the_next_good_o
         assert [json.loads(x)["label"] for x in lines] == [f"walk{k}\x1b[2J" for k in range(10)]
     else:
         assert all(f"walk{k}\\x1b[2J" in lines[k] for k in range(10))
+
+
+# --- files: a gzip bomb costs time, not memory -------------------------------------------------
+
+
+def gzip_bomb(path, mebibytes: int, members: int = 1) -> None:
+    """``mebibytes`` of zeros in each of ``members`` gzip members (1 GiB: about 1 MB)."""
+    import zlib
+
+    zeros = bytes(1 << 20)
+    with open(path, "wb") as f:
+        for _ in range(members):
+            c = zlib.compressobj(9, zlib.DEFLATED, 31)
+            for _ in range(mebibytes):
+                f.write(c.compress(zeros))
+            f.write(c.flush())
+
+
+PEAK = (
+    "import resource, sys; from mocaprec.cli import main; code = main(sys.argv[1:]);"
+    "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(code)"
+)
+
+
+@pytest.mark.timeout(300)
+def test_a_gzip_bomb_is_refused_before_it_is_inflated_whole(tmp_path):
+    """1 GiB of zeros in a 1 MB .bvh.gz: one clear error, after a 2.2 GB peak, in inspect,
+    label and a library build of its folder alike."""
+    import sys
+
+    from engine.bvh import MAX_BVH_BYTES
+    from engine.samples import sample_path
+
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    gzip_bomb(folder / "bomb.bvh.gz", 1024)
+    gzip_bomb(folder / "bombs.bvh.gz", 100, members=3)  # each member under the cap
+    (folder / "walk.bvh.gz").write_bytes(sample_path("walk").read_bytes())
+    assert (folder / "bomb.bvh.gz").stat().st_size < 2 << 20
+    cap = f"more than {MAX_BVH_BYTES >> 20} MiB"
+    for bomb in ("bomb.bvh.gz", "bombs.bvh.gz"):
+        for cmd in (["inspect"], ["label"]):
+            r = subprocess.run([sys.executable, "-c", PEAK, *cmd, str(folder / bomb)],
+                               capture_output=True, text=True, timeout=120)  # fmt: skip
+            assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+            errors = [x for x in r.stderr.splitlines() if x.startswith("mocaprec: error:")]
+            assert len(errors) == 1 and bomb in errors[0] and cap in errors[0], r.stderr
+            peak_mb = int(r.stderr.strip().splitlines()[-1]) / 1024
+            assert peak_mb < 300, (cmd, bomb, peak_mb)  # the interpreter and numba: about 150
+    build = ["library", "build", str(folder), "-o", str(tmp_path / "x.lib"), "--no-train"]
+    r = subprocess.run([sys.executable, "-c", PEAK, *build], capture_output=True, text=True,
+                       timeout=200)  # fmt: skip
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "bomb.bvh.gz" in r.stdout + r.stderr and cap in r.stdout + r.stderr
+    assert int(r.stderr.strip().splitlines()[-1]) / 1024 < 300
