@@ -49,6 +49,7 @@ from engine.features import PartitionScheme
 from engine.files import write_atomically
 from engine.keyspaces import absorbed_packed
 from engine.packed import Packed, Unpacked
+from engine.printable import printable
 from engine.semantics import ACTIVITIES, query_rule
 from engine.skeleton import MODEL_JOINTS, N_MODEL
 from engine.tree import check_tree
@@ -413,6 +414,24 @@ def clip_entries(
         yield info, element_sequences(part, fps, min_frames)
 
 
+#: a clip label: 1 to :data:`MAX_LABEL` letters (of any script), digits, ``_``, ``-``, ``.``
+#: and ``+``, with single spaces between words; no control characters, which would reach
+#: terminals and logs with it
+LABEL = re.compile(r"[\w.+\-]+(?: [\w.+\-]+)*")
+MAX_LABEL = 64
+
+
+def check_label(label: str, where: str) -> str:
+    """``label`` if it is a valid clip label (:data:`LABEL`), else ``LibraryError`` naming
+    ``where`` (a file, or a CSV's file and line) and the label, escaped."""
+    if not isinstance(label, str) or len(label) > MAX_LABEL or not LABEL.fullmatch(label):
+        raise LibraryError(
+            f"{where}: the label {printable(label)!s} must be 1-{MAX_LABEL} letters, digits, "
+            "'_', '-', '.' or '+', words parted by single spaces"
+        )
+    return label
+
+
 def build_library(
     items: Iterable[tuple[Path, str]],
     scheme: PartitionScheme | None = None,
@@ -444,6 +463,8 @@ def build_library(
     if hop is not None and not hop > 0:
         raise ValueError(f"segment_hop must be > 0 seconds, got {hop}")
     items = list(items)
+    for path, label in items:  # before any clip is read: a bad label is the user's to fix
+        check_label(label, str(path))
     infos, seqs = [], []
     for path, label in wrap(items):
         try:
@@ -526,7 +547,10 @@ def labels_from_csv(csv_path: str | Path, column: str) -> dict[Path, str]:
                 where = f"{csv_path}:{reader.line_num}"
                 path, label = (row["path"] or "").strip(), (row[column] or "").strip()
                 if not path or not label:
-                    raise LibraryError(f"{where}: expected a path and a {column!r}, found {row}")
+                    raise LibraryError(
+                        f"{where}: expected a path and a {column!r}, found {printable(row, 200)}"
+                    )
+                check_label(label, where)
                 key = (csv_path.parent / path).resolve()
                 if out.get(key, label) != label:
                     raise LibraryError(

@@ -53,6 +53,7 @@ from engine.features import PartitionScheme
 from engine.index import open_library
 from engine.library import Library, LibraryFile
 from engine.online import ChannelPositions
+from engine.printable import printable
 from engine.retrieval import default_mode, query
 from engine.root_motion import RootTravel
 from engine.semantics import RuleSettings, query_rule
@@ -60,6 +61,9 @@ from engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
 from stream import wire
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
+
+#: characters of a sender's text at most in one log line (the rest cut, its length said)
+LOG_TEXT = 300
 
 log = logging.getLogger("mocaprec.recognizer")
 
@@ -523,13 +527,18 @@ class Recognizer:
             )  # fmt: skip
 
     def bad_packet(self, reason: str, message: str) -> None:
-        """Count a malformed packet by reason; log it at most once a second per reason."""
+        """Count a malformed packet by reason; log it at most once a second per reason, the
+        sender's text in it escaped and cut (:func:`engine.printable.printable`): an address
+        holding a newline cannot forge a log line, nor a 20 KB name make a 20 KB one."""
         self.malformed[reason] += 1
         now = self._clock()
         if now - self._log_times.get(reason, -1e9) >= 1.0:
             self._log_times[reason] = now
             log.warning(
-                "malformed packet (%s, %d so far): %s", reason, self.malformed[reason], message
+                "malformed packet (%s, %d so far): %s",
+                printable(reason),
+                self.malformed[reason],
+                printable(message, LOG_TEXT),
             )
 
     def _room_for_hierarchy(self) -> bool:

@@ -53,8 +53,12 @@ def good_label(performer: str, k: int, prefix: str = "recog/v1") -> bytes:
         {"performer": "a\x1b[2J", "kind": "label", "label": "walk", "confidence": 0.5},
         {"performer": "a", "kind": "match", "knn": {"label": "x", "confidence": 1}, "matches": 5},
         {"performer": "a", "kind": "match", "knn": [], "matches": []},
-        {"performer": "a", "kind": "match", "knn": {"label": "x", "confidence": 1},
-         "matches": [{"clip": "c", "label": "l"}]},  # fmt: skip
+        {
+            "performer": "a",
+            "kind": "match",
+            "knn": {"label": "x", "confidence": 1},
+            "matches": [{"clip": "c", "label": "l"}],
+        },
         {"performer": "a", "kind": "keyspace", "joint": "head", "t": 0.0, "frame": 1},
         {"performer": "a", "kind": "keyspace", "joint": "head", "code": True, "frame": 1},
         {"performer": "a", "kind": "state", "state": None},
@@ -72,9 +76,14 @@ def test_a_good_document_of_each_kind_passes_with_keys_added():
         {"performer": "a", "kind": "label", "label": "walk", "confidence": 1, "t": None},
         {"performer": "a", "kind": "state", "state": "active", "new": [1]},
         {"performer": "a", "kind": "keyspace", "joint": "head", "code": 3, "t": 1.5, "frame": 2},
-        {"performer": "a", "kind": "match", "knn": {"label": "x", "confidence": 0.5},
-         "matches": [{"clip": "c", "label": "l", "distance": 0.1, "source": "f"}], "t": 2.0,
-         "stats": {}},  # fmt: skip
+        {
+            "performer": "a",
+            "kind": "match",
+            "knn": {"label": "x", "confidence": 0.5},
+            "matches": [{"clip": "c", "label": "l", "distance": 0.1, "source": "f"}],
+            "t": 2.0,
+            "stats": {},
+        },
     ]
     for doc in docs:
         assert checked_document(doc) is doc
@@ -261,3 +270,53 @@ def test_a_gzip_bomb_is_refused_before_it_is_inflated_whole(tmp_path):
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert "bomb.bvh.gz" in r.stdout + r.stderr and cap in r.stdout + r.stderr
     assert int(r.stderr.strip().splitlines()[-1]) / 1024 < 300
+
+
+# --- names reach terminals and logs escaped ---------------------------------------------------
+
+
+async def test_a_forged_log_line_or_a_huge_name_is_escaped_and_cut(caplog):
+    """serve's malformed-packet warning printed the sender's address raw: an embedded
+    newline forged a log line of its own, and a 20 KB name made a 20 KB line."""
+    import logging
+
+    from test_hostile import GOOD_FRAMES, assert_cadence, beside, looped
+    from test_hostile import walk as walk_fixture
+
+    frames = looped(walk_fixture.__wrapped__(), GOOD_FRAMES)
+    forged = "/evil\nmocaprec: FORGED LINE"  # not under the prefix: said as it came
+    huge = "/mocap/v1/" + "n" * 20_000 + "/frame"
+
+    async def attack(svc) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for address in (forged, huge):
+                tx.sendto(osc_message(address, "di", 0.0, 0), ("127.0.0.1", svc.osc_port))
+                await asyncio.sleep(1.1)  # one log line a second per reason
+
+    with caplog.at_level(logging.WARNING, logger="mocaprec"):
+        run = await beside(attack, frames)
+    lines = [r.getMessage() for r in caplog.records if "malformed" in r.getMessage()]
+    assert len(lines) >= 2, lines
+    assert all("\n" not in x and len(x) < 600 for x in lines), [x[:100] for x in lines]
+    assert any("evil\\x0amocaprec: FORGED" in x for x in lines), lines
+    assert any("(20" in x and "chars)" in x for x in lines), [x[-60:] for x in lines]
+    assert_cadence(run, frames)
+
+
+def test_library_build_refuses_labels_with_control_characters(tmp_path):
+    """Labels with escape sequences were stored, and `library info` printed them raw."""
+    import gzip
+
+    from engine.samples import sample_path
+    from test_hostile import run_cli
+
+    take = tmp_path / "walk.bvh"
+    take.write_bytes(gzip.decompress(sample_path("walk").read_bytes()))
+    for label in ("walk\x1b[2J", "w" * 65, "two  spaces", ""):
+        csv = tmp_path / "labels.csv"
+        csv.write_text(f"path,content\nwalk.bvh,{label}\n")
+        r = run_cli("library", "build", str(take), "--labels", str(csv), "-o", str(tmp_path / "x.lib"))
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert "\x1b" not in line and f"{csv}:2" in line, line
+    assert not (tmp_path / "x.lib").exists()

@@ -16,8 +16,12 @@ import sys
 from collections.abc import Sequence
 
 from engine.errors import MocapError
+from engine.printable import printable
 from mocaprec import __version__
 from mocaprec.cli import clips, evaluate, library, live, play, query
+
+#: characters of an error line at most (paths can be long; a name of 20 KB is cut)
+ERROR_TEXT = 2000
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,17 +46,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         status = args.func(args)
         sys.stdout.flush()  # a reader that went away shows here, not in the exit's flush
         return status
-    except (MocapError, FileNotFoundError, ValueError, ImportError) as exc:
-        print(f"mocaprec: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
-        print("mocaprec: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:
         # `mocaprec query ... --json | head -1`: the reader has what it wanted; stop quietly,
         # with stdout on devnull so that Python's own flush at exit does not raise again
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+    except (MocapError, OSError, ValueError, ImportError) as exc:
+        # one line, whatever a file's name or a sender's text holds (escaped, not cut short)
+        print(f"mocaprec: error: {printable(exc, ERROR_TEXT)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
+        print("mocaprec: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

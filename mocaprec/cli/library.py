@@ -49,6 +49,7 @@ from engine.library import (
     merged,
     save_library,
 )
+from engine.printable import printable
 from engine.progress import progress
 from engine.retrieval import INDEXED_FROM
 from engine.samples import resolve
@@ -149,7 +150,7 @@ def _built_summary(output: str, lib, reason: str | None, skipped: list, adjusted
         print(f"skipped: {line}")
     for what, key in (("read with left and right exchanged (knees bent backwards)", "knees"),
                       ("captured in place (given the root motion of their feet)", "in place")):  # fmt: skip
-        files = [Path(str(r.args[0])).name for r in adjusted if key in r.getMessage()]
+        files = [printable(Path(str(r.args[0])).name) for r in adjusted if key in r.getMessage()]
         if files:
             more = f" and {len(files) - 3} more" if len(files) > 3 else ""
             print(
@@ -328,7 +329,8 @@ def format_info(doc: dict) -> str:
     lines.append(f"  {build_line(doc['build'])}")
     for label, n in doc["labels"].items():
         rule = doc["rule_labels"].get(label)
-        lines.append(f"  {label:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))
+        shown = printable(label)  # a library written elsewhere may hold any text
+        lines.append(f"  {shown:<24} {n:>5}" + (f"   the rules: {rule}" if rule else ""))
     m = doc["model"]
     if m is None:
         lines.append(
