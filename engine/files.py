@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
@@ -52,7 +54,37 @@ def replace_atomically(
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk, a file made immutable: one line naming it
+        Path(tmp).unlink(missing_ok=True)
+        raise error(f"{path}: cannot write {what}: {exc.strerror or exc}") from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+@contextlib.contextmanager
+def one_writer(
+    path: str | Path,
+    waiting: Callable[[str], None],
+    error: type[MocapError] = MocapError,
+) -> Iterator[None]:
+    """Hold the write lock of ``path`` (an advisory ``flock`` on ``.<name>.lock`` beside it)
+    while the block runs: a second writer of the same file waits, said once through
+    ``waiting``, and then reads what the first wrote, so neither's change is lost. The lock
+    goes with the process, however it ends (``kill -9`` included)."""
+    path = Path(path)
+    lock = path.with_name(f".{path.name}.lock")
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise error(f"{path}: cannot take its write lock {lock}: {exc.strerror or exc}") from exc
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            waiting(f"{path} is being written by another mocaprec: waiting for it")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # and with it the lock

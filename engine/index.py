@@ -72,6 +72,13 @@ TRAIN_PER_LIST = 256
 CODECS = ("sq8", "flat")
 
 
+#: the most clusters an index is sorted into (and so scanned): a thousand million vectors'
+#: 4·√n is 126,000
+MOST_LISTS = 1 << 17
+#: the most candidates a query ranks by the DTW: the exact search's work at 100,000 clips
+MOST_RANKED = 100_000
+
+
 @dataclass(frozen=True)
 class IndexSettings:
     """How the index is built and searched.
@@ -102,11 +109,11 @@ class IndexSettings:
             raise ValueError(f"dim must be 1 to {DIM}, got {self.dim}")
         if self.codec not in CODECS:
             raise ValueError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
-        if self.probes < 1:
-            raise ValueError(f"probes must be >= 1, got {self.probes}")
-        for name in ("lists", "candidates", "threads"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 1 <= self.probes <= MOST_LISTS:
+            raise ValueError(f"probes must be 1 to {MOST_LISTS:,}, got {self.probes}")
+        for name, most in (("lists", MOST_LISTS), ("candidates", MOST_RANKED), ("threads", 1024)):
+            if not 0 <= getattr(self, name) <= most:
+                raise ValueError(f"{name} must be 0 to {most:,}, got {getattr(self, name)}")
 
 
 #: the most candidates a query ranks by default: at a million segments, 1,000 hold 0.95 of
@@ -232,7 +239,11 @@ class ClipIndex:
             return np.zeros(0, dtype=np.int64)
         _, found = self.ivf.search(self.project(vector[None]), k)
         found = found[0]
-        return self.labels[found[found >= 0]]  # -1: fewer than k in the clusters scanned
+        # -1: fewer than k in the clusters scanned; past the labels only in a crafted file
+        # (load_index checks the counts): never an IndexError in a served query
+        found = found[(found >= 0) & (found < len(self.labels))]
+        clips = self.labels[found]
+        return clips[clips >= 0]
 
     def serves(self, library: Library) -> bool:
         """Whether this index was built from (or kept current with) ``library``."""
@@ -460,6 +471,11 @@ def load_index(
     if not _is_codec(ivf, settings.codec) or ivf.d != projection.shape[1]:
         raise LibraryError(
             f"{ivf_path}: corrupt index: not an inverted file of the projection ({settings.codec})"
+        )
+    kept = int(np.count_nonzero(labels >= 0))
+    if ivf.ntotal != kept or labels.min(initial=0) < -1 or (kept == 0 and len(library)):
+        raise LibraryError(
+            f"{ivf_path}: corrupt index: {ivf.ntotal:,} vectors for {kept:,} clips' labels"
         )
     return ClipIndex(ivf, mean, projection, labels, settings, fingerprint, weights, embedding)
 

@@ -315,8 +315,134 @@ def test_library_build_refuses_labels_with_control_characters(tmp_path):
     for label in ("walk\x1b[2J", "w" * 65, "two  spaces", ""):
         csv = tmp_path / "labels.csv"
         csv.write_text(f"path,content\nwalk.bvh,{label}\n")
-        r = run_cli("library", "build", str(take), "--labels", str(csv), "-o", str(tmp_path / "x.lib"))
+        r = run_cli(
+            "library", "build", str(take), "--labels", str(csv), "-o", str(tmp_path / "x.lib")
+        )
         assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
         (line,) = r.stderr.strip().splitlines()
         assert "\x1b" not in line and f"{csv}:2" in line, line
     assert not (tmp_path / "x.lib").exists()
+
+
+# --- the index checked against its library ---------------------------------------------------
+
+
+def _rewrite_index(path, labels=None, **changes) -> None:
+    import numpy as np
+
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(arrays["header"].tobytes()) | changes
+    if labels is not None:
+        arrays["labels"] = labels
+    arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def test_an_index_that_does_not_match_its_library_is_left_out_in_one_line(
+    small_library, tmp_path, caplog
+):
+    """An index with fewer labels than faiss vectors (its header's count edited to match)
+    crashed `serve --mode indexed` in the query worker's warm-up with an IndexError; labels
+    all negative, or candidates or probes of 1e15, gave empty or degenerate candidates
+    without a word."""
+    import logging
+    import shutil
+
+    import numpy as np
+
+    from engine.index import build_index, index_files, open_library
+    from engine.retrieval import query
+
+    path, lib = small_library
+    mine = tmp_path / "lib.npz"
+    shutil.copy(path, mine)
+    index = build_index(lib)
+    main_file, _ = index_files(mine)
+    n = len(index.labels)
+    settings = json.loads(np.load(main_file := index.save(mine))["header"].tobytes())["settings"]
+    crafted = [
+        {"labels": index.labels[: n // 2].copy(), "vectors": n // 2},
+        {"labels": np.full(n, -1, dtype=np.int64)},
+        {"labels": np.full(n, -7, dtype=np.int64)},
+        {"settings": settings | {"candidates": 10**15}},
+        {"settings": settings | {"probes": 10**15}},
+    ]
+    doc = [lib.sequence(j, 3) for j in range(16)]
+    for change in crafted:
+        index.save(mine)
+        _rewrite_index(main_file, **change)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="mocaprec.index"):
+            opened = open_library(mine)
+        assert "index" not in opened.cache, change.keys()
+        (line,) = [r.getMessage() for r in caplog.records]
+        assert "corrupt index" in line and "searching without it" in line, line
+        assert query(opened, doc).matches  # the library's other searches work
+
+
+# --- one writer of a library at a time ---------------------------------------------------------
+
+
+@pytest.mark.timeout(300)
+def test_two_library_adds_at_once_keep_both_writers_takes(tmp_path, data_dir):
+    """Two `library add` at once each exited 0, and one writer's takes were lost (the index
+    left was the other's)."""
+    import sys
+
+    from conftest import clips
+    from engine.library import clip_id, load_library
+
+    walks, runs, idles = clips("walk", n=4), clips("run", n=4), clips("raise-left-hand", n=2)
+    lib = tmp_path / "x.lib"
+    cli = [sys.executable, "-m", "mocaprec", "library"]
+    built = subprocess.run([*cli, "build", *map(str, walks[:2] + idles), "-o", str(lib),
+                            "--label-from", "json", "--no-train"],
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    assert (
+        subprocess.run([*cli, "index", str(lib)], capture_output=True, timeout=120).returncode == 0
+    )
+    adds = [
+        subprocess.Popen(
+            [*cli, "add", str(lib), *map(str, more), "--label-from", "json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for more in (walks[2:], runs)
+    ]
+    results = [p.communicate(timeout=200) for p in adds]
+    assert [p.returncode for p in adds] == [0, 0], results
+    assert sum("being written by another mocaprec: waiting" in err for _, err in results) <= 1
+    got = load_library(lib)
+    sources = {clip_id(s) for s in got.clips.names["sources"]}
+    assert sources == {clip_id(p) for p in walks + runs + idles}, sources
+    from engine.index import load_index
+
+    assert len(load_index(lib, got).labels) == len(got)  # the index is the last writer's: all
+
+
+def test_a_library_that_cannot_be_written_is_one_line(tmp_path, data_dir):
+    """`library add` onto an immutable file printed a PermissionError traceback."""
+    import shutil
+
+    from conftest import clips
+    from test_hostile import one_error_line, run_cli
+
+    lib = tmp_path / "x.lib"
+    r = run_cli("library", "build", *map(str, clips("walk", n=2)), "-o", str(lib),
+                "--label-from", "json", "--no-train")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(lib)]).returncode:
+        pytest.skip("no chattr +i on this file system")
+    try:
+        r = run_cli(
+            "library", "add", str(lib), *map(str, clips("run", n=1)), "--label-from", "json"
+        )
+    finally:
+        subprocess.run(["chattr", "-i", str(lib)])
+    assert r.returncode == 1
+    line = one_error_line(r)
+    assert line.startswith(f"mocaprec: error: {lib}: cannot write"), line

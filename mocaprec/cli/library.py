@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import logging
 import os
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from engine.errors import LibraryError
+from engine.files import one_writer
 from engine.index import (
     CANDIDATE_SHARE,
     CODECS,
@@ -190,6 +192,11 @@ def _as_built(library: str):
 
 
 def _cmd_index(args: argparse.Namespace) -> int:
+    with _one_writer(args.library, args.library):
+        return _index(args)
+
+
+def _index(args: argparse.Namespace) -> int:
     path = resolve(args.library, "library")
     lib = load_library(path)
     settings = IndexSettings(dim=args.dim, codec=args.codec, lists=args.lists,
@@ -220,7 +227,26 @@ def _index_kept(source: str | Path, output: str | Path, change: _Change) -> None
     print(f"index kept current: {index_path(output)} ({len(index):,} clips)")
 
 
+def _one_writer(library: str, output: str):
+    """The write lock of ``output`` (the library itself, by default): a second `library add`
+    or `remove` of it waits, then reads the first's result."""
+    target = resolve(output, "library") if output == library else Path(output)
+    return one_writer(
+        target, lambda line: print(f"mocaprec: {line}", file=sys.stderr, flush=True), LibraryError
+    )
+
+
 def _cmd_add(args: argparse.Namespace) -> int:
+    with _one_writer(args.library, args.output or args.library):
+        return _add(args)
+
+
+def _cmd_remove(args: argparse.Namespace) -> int:
+    with _one_writer(args.library, args.output or args.library):
+        return _remove(args)
+
+
+def _add(args: argparse.Namespace) -> int:
     lib, settings, cut = _as_built(args.library)
     output = args.output or args.library
     _writable(output)
@@ -249,7 +275,7 @@ def _cmd_add(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_remove(args: argparse.Namespace) -> int:
+def _remove(args: argparse.Namespace) -> int:
     lib, settings, _ = _as_built(args.library)
     output = args.output or args.library
     _writable(output)
