@@ -103,16 +103,24 @@ log = logging.getLogger("mocaprec.session")
 _MIRROR = np.asarray(MIRROR, dtype=np.int64)
 
 
+#: metres per unit taken at most and at least: a kilometre, a micrometre
+UNIT_RANGE = (1e-6, 1e3)
+
+
 def metres_per_unit(text: str) -> float:
-    """``m``, ``cm``, ``mm``, ``in`` or a number of metres per unit; ``ValueError`` says which."""
+    """``m``, ``cm``, ``mm``, ``in`` or a number of metres per unit (within
+    :data:`UNIT_RANGE`); ``ValueError`` says which."""
     if text in UNITS:
         return UNITS[text]
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"units must be m, cm, mm, in or metres per unit (> 0), got {text!r}")
+    low, high = UNIT_RANGE
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ValueError(
+            f"units must be m, cm, mm, in or metres per unit ({low:g} to {high:g}), got {text!r}"
+        )
     return value
 
 

@@ -99,7 +99,6 @@ def test_samples_lists_shipped_clips(capsys):
         (["inspect", "/no/such/file.bvh"], "cannot read the file"),
         (["features", "sample:nope"], "no sample clip 'nope'"),
         (["inspect", "sample:walk", "--up", "sideways"], "expected an axis"),
-        (["features", "sample:walk", "--noise", "-1"], "noise_seconds"),
     ],
 )
 def test_errors_are_one_clear_line(capsys, args, words):

@@ -151,7 +151,6 @@ def test_eval_relabels_and_draws(capsys, small_library, tmp_path):
         (["--relabel", "dash"], "--relabel takes OLD=NEW"),
         (["--relabel", "=run"], "--relabel takes OLD=NEW"),
         (["--hop", "1"], "--hop goes with --windows"),
-        (["--windows", "0"], "--windows must be > 0 seconds"),
         (["--group-column", "mood"], "expected columns 'path' and 'mood'"),
     ],
 )
@@ -202,7 +201,7 @@ def test_eval_of_the_library_itself_says_why_not(capsys, small_library):
 def test_top_is_checked_as_it_is_read(capsys, command):
     args = [command] + ([] if command == "serve" else ["sample:demo", "sample:walk"])
     for bad, words in (
-        ("0", "expected at least 1, got 0"),
+        ("0", "expected a whole number from 1 to 100, got 0"),
         ("x", "expected a whole number, got 'x'"),
     ):
         with pytest.raises(SystemExit) as exc:

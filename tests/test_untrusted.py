@@ -307,8 +307,9 @@ def test_library_build_refuses_labels_with_control_characters(tmp_path):
     """Labels with escape sequences were stored, and `library info` printed them raw."""
     import gzip
 
-    from engine.samples import sample_path
     from test_hostile import run_cli
+
+    from engine.samples import sample_path
 
     take = tmp_path / "walk.bvh"
     take.write_bytes(gzip.decompress(sample_path("walk").read_bytes()))
@@ -391,8 +392,9 @@ def test_two_library_adds_at_once_keep_both_writers_takes(tmp_path, data_dir):
     left was the other's)."""
     import sys
 
-    from conftest import clips
     from engine.library import clip_id, load_library
+
+    from conftest import clips
 
     walks, runs, idles = clips("walk", n=4), clips("run", n=4), clips("raise-left-hand", n=2)
     lib = tmp_path / "x.lib"
@@ -410,7 +412,7 @@ def test_two_library_adds_at_once_keep_both_writers_takes(tmp_path, data_dir):
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-        )  # fmt: skip
+        )
         for more in (walks[2:], runs)
     ]
     results = [p.communicate(timeout=200) for p in adds]
@@ -428,8 +430,9 @@ def test_a_library_that_cannot_be_written_is_one_line(tmp_path, data_dir):
     """`library add` onto an immutable file printed a PermissionError traceback."""
     import shutil
 
-    from conftest import clips
     from test_hostile import one_error_line, run_cli
+
+    from conftest import clips
 
     lib = tmp_path / "x.lib"
     r = run_cli("library", "build", *map(str, clips("walk", n=2)), "-o", str(lib),
@@ -446,3 +449,57 @@ def test_a_library_that_cannot_be_written_is_one_line(tmp_path, data_dir):
     assert r.returncode == 1
     line = one_error_line(r)
     assert line.startswith(f"mocaprec: error: {lib}: cannot write"), line
+
+
+# --- every numeric option bounded by one validator --------------------------------------------
+
+
+def _subparsers(parser):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield name, sub
+                for deeper, subsub in _subparsers(sub):
+                    yield f"{name} {deeper}", subsub
+
+
+def test_every_numeric_option_is_bounded_and_says_its_range(capsys):
+    """`serve --window 1e308`, `--fps 1e308`, `replay --fps inf`, `library build --segment
+    inf` were tracebacks; `serve --stats -1` printed 51k lines in 3 s, `--duration 0` ran
+    for ever, `listen --seconds -1` exited at once with status 0."""
+    from mocaprec.cli import build_parser
+    from mocaprec.cli.options import Number
+
+    numeric = 0
+    for name, sub in _subparsers(build_parser()):
+        for action in sub._actions:
+            if action.type in (float, int) and not action.choices:
+                pytest.fail(f"{name} {action.option_strings}: a number with no bounds")
+            if not isinstance(action.type, Number):
+                continue
+            numeric += 1
+            assert f"(from {action.type.range})" in action.help, (name, action.help)
+            for bad in ("inf", "-inf", "nan", "1e308", "-1e308", str(action.type.high * 2 + 1)):
+                with pytest.raises(SystemExit) as exit_:
+                    sub.parse_args([*_required(sub), f"{action.option_strings[0]}={bad}"])
+                assert exit_.value.code == 2
+                err = capsys.readouterr().err
+                assert "expected a" in err and "Traceback" not in err, (name, bad, err)
+    assert numeric >= 30
+
+
+def _required(parser) -> list[str]:
+    """Values for a subcommand's positional and required arguments, so it parses."""
+    out: list[str] = []
+    for action in parser._actions:
+        if (
+            not action.option_strings
+            and action.nargs not in (0, "?", "*")
+            and action.dest != "help"
+        ):
+            out.append("x")
+        elif action.required:
+            out += [action.option_strings[0], next(iter(action.choices or ["1"]))]
+    return out

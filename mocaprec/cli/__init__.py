@@ -19,6 +19,7 @@ from engine.errors import MocapError
 from engine.printable import printable
 from mocaprec import __version__
 from mocaprec.cli import clips, evaluate, library, live, play, query
+from mocaprec.cli.options import ranges_in_help
 
 #: characters of an error line at most (paths can be long; a name of 20 KB is cut)
 ERROR_TEXT = 2000
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for group in (clips, library, query, evaluate, live, play):
         group.add_commands(sub)
+    ranges_in_help(parser)
     return parser
 
 

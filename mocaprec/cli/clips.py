@@ -37,9 +37,9 @@ from engine.features import PartitionScheme, code_letters
 from engine.keypoints import LAYOUTS, keypoints_file_to_bvh
 from engine.samples import resolve, sample_names, sample_path
 from engine.skeleton import MODEL_JOINTS
-from mocaprec.cli.options import FILE_HELP, as_captured, json_line
+from mocaprec.cli.options import FILE_HELP, Number, as_captured, json_line, seconds
 from replay.plots import plot_keyspaces
-from stream.session import SessionSettings
+from stream.session import MAX_FPS, SessionSettings
 
 
 def _features_of(args: argparse.Namespace) -> ClipFeatures:
@@ -198,7 +198,10 @@ def add_commands(sub) -> None:
             "--up", metavar="AXIS", help="up axis (+y, -z, x, ...) instead of detecting it"
         )
         p.add_argument(
-            "--noise", type=float, metavar="SECONDS", help="space noise threshold ε in seconds"
+            "--noise",
+            type=seconds(0, 10),
+            metavar="SECONDS",
+            help="space noise threshold ε in seconds",
         )
         as_captured(p)
 
@@ -221,11 +224,11 @@ def add_commands(sub) -> None:
         help="(frames, K, 3) keypoints, or (frames, K, 4) with a confidence, by numpy.save",
     )
     p.add_argument("--layout", required=True, choices=list(LAYOUTS), help="the keypoints' order")
-    p.add_argument("--fps", type=float, required=True, help="frames per second")
+    p.add_argument("--fps", type=Number(1, MAX_FPS), required=True, help="frames per second")
     p.add_argument("-o", "--out", metavar="OUT.bvh", help="default: FILE with .bvh")
     p.add_argument(
         "--hold",
-        type=float,
+        type=seconds(0, 60),
         default=SessionSettings().hold,
         metavar="SECONDS",
         help="a lost (NaN) keypoint keeps its last place this long, as a live session holds "
@@ -233,7 +236,7 @@ def add_commands(sub) -> None:
     )
     p.add_argument(
         "--min-confidence",
-        type=float,
+        type=Number(0, 1),
         default=0.5,
         metavar="C",
         help="with a fourth column, points below C are lost (default 0.5)",

@@ -24,6 +24,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import NamedTuple
 
+from engine.embedding import DIM
 from engine.errors import LibraryError
 from engine.files import one_writer
 from engine.index import (
@@ -31,6 +32,8 @@ from engine.index import (
     CODECS,
     FEWEST_CANDIDATES,
     MOST_CANDIDATES,
+    MOST_LISTS,
+    MOST_RANKED,
     ClipIndex,
     IndexSettings,
     build_index,
@@ -58,7 +61,7 @@ from engine.samples import resolve
 from engine.skeleton import MODEL_JOINTS
 from engine.training import TrainSettings, learning_curve, train, untrainable
 from engine.tree import depth_order, format_tree, tree_size
-from mocaprec.cli.options import as_captured, json_line
+from mocaprec.cli.options import Number, as_captured, count, json_line, seconds
 from replay.plots import plot_learning_curve, plot_tree
 
 
@@ -444,15 +447,17 @@ def add_commands(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
     as_captured(p)
     label_options(p)
-    p.add_argument("--pairs", type=int, default=4000, help="training pairs for the tree")
+    p.add_argument(
+        "--pairs", type=count(1, 10_000_000), default=4000, help="training pairs for the tree"
+    )
     p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3,
                    help="tree levels, or 'none' for the paper's full ID3")  # fmt: skip
     p.add_argument("--no-train", action="store_true", help="do not learn a tree")
-    p.add_argument("--segment", type=float, metavar="S",
+    p.add_argument("--segment", type=seconds(0.1, 600), metavar="S",
                    help="store windows of S seconds instead of whole clips (for live queries of that window)")  # fmt: skip
-    p.add_argument("--uniform-mix", type=float, metavar="F",
+    p.add_argument("--uniform-mix", type=Number(0, 1), metavar="F",
                    help="share of ranking weight spread evenly over the joints (default 0; 0.5 with --segment)")  # fmt: skip
-    p.add_argument("--segment-hop", type=float, metavar="S",
+    p.add_argument("--segment-hop", type=seconds(0.01, 600), metavar="S",
                    help="seconds between segment starts (default: half a segment)")  # fmt: skip
     p.set_defaults(func=_cmd_build)
 
@@ -482,16 +487,18 @@ def add_commands(sub) -> None:
     p = lsub.add_parser("index", help="index a library for the indexed search (large libraries)")
     p.add_argument("library", metavar="LIB")
     d = IndexSettings()
-    p.add_argument("--candidates", type=int, default=d.candidates, metavar="K",
+    p.add_argument("--candidates", type=count(0, MOST_RANKED), default=d.candidates, metavar="K",
                    help=f"clips a query ranks by DTW (default 0: a {CANDIDATE_SHARE}th of the library, "
                         f"{FEWEST_CANDIDATES} to {MOST_CANDIDATES:,})")  # fmt: skip
-    p.add_argument("--dim", type=int, default=d.dim, help=f"projected dimensions (default {d.dim})")
+    p.add_argument(
+        "--dim", type=count(1, DIM), default=d.dim, help=f"projected dimensions (default {d.dim})"
+    )
     p.add_argument("--codec", choices=CODECS, default=d.codec,
                    help=f"each number kept in a byte (sq8) or a float (flat) (default {d.codec})")  # fmt: skip
-    p.add_argument("--lists", type=int, default=d.lists,
+    p.add_argument("--lists", type=count(0, MOST_LISTS), default=d.lists,
                    help="clusters the clips are sorted into (default about 4 x the square root "
                    "of the clips)")  # fmt: skip
-    p.add_argument("--probes", type=int, default=d.probes,
+    p.add_argument("--probes", type=count(1, MOST_LISTS), default=d.probes,
                    help=f"clusters a query scans, nearest first (default {d.probes})")  # fmt: skip
     p.set_defaults(func=_cmd_index)
 
@@ -506,7 +513,9 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--sizes", default="10,20,40,70,100,200,400,1000", help="training-set sizes (pairs)"
     )
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument(
+        "--repeats", type=count(1, 1000), default=5, help="times each query is timed (default 5)"
+    )
     p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3)
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="OUT.png")

@@ -31,7 +31,16 @@ from engine.library import Library, heading_hint, window_hint
 from engine.printable import printable
 from engine.retrieval import default_mode
 from engine.samples import resolve
-from mocaprec.cli.options import broker_address, json_line, mode_option, mqtt_options, top_option
+from mocaprec.cli.options import (
+    Number,
+    broker_address,
+    count,
+    json_line,
+    mode_option,
+    mqtt_options,
+    seconds,
+    top_option,
+)
 from stream import wire
 from stream.client import MqttEvents, OscEvents
 from stream.documents import event_document
@@ -39,7 +48,7 @@ from stream.mqtt import BrokerAddress, check_broker
 from stream.osc import parse_address
 from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
-from stream.session import KeyspaceChange, SessionSettings, metres_per_unit
+from stream.session import MAX_FPS, KeyspaceChange, SessionSettings, metres_per_unit
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
@@ -428,14 +437,23 @@ def add_commands(sub) -> None:
     ):  # fmt: skip
         p.add_argument(flag, default=default, metavar="PREFIX", help=what)
     p.add_argument(
-        "--window", type=float, default=2.0, metavar="S", help="seconds per nearest-clip query"
+        "--window",
+        type=seconds(0.25, 60),
+        default=2.0,
+        metavar="S",
+        help="seconds per nearest-clip query",
     )
-    p.add_argument("--hop", type=float, default=0.5, metavar="S",
+    p.add_argument("--hop", type=seconds(0.01, 60), default=0.5, metavar="S",
                    help="seconds between a performer's queries (performers in turn: each its own "
                    "phase within the hop)")  # fmt: skip
     top_option(p)
     mode_option(p)
-    p.add_argument("--fps", type=float, metavar="N", help="senders' frame rate (default: measured)")
+    p.add_argument(
+        "--fps",
+        type=Number(1, MAX_FPS),
+        metavar="N",
+        help="senders' frame rate (default: measured)",
+    )
     p.add_argument(
         "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"
     )
@@ -444,19 +462,27 @@ def add_commands(sub) -> None:
     p.add_argument("--up", default=None, metavar="AXIS",
                    help="up axis of incoming positions (default: found from the first frames; the wire format's is +y)")  # fmt: skip
     p.add_argument(
-        "--timeout", type=float, default=3.0, metavar="S", help="silence before a performer is lost"
+        "--timeout",
+        type=seconds(0.1, 3600),
+        default=3.0,
+        metavar="S",
+        help="silence before a performer is lost",
     )
     p.add_argument(
         "--hold",
-        type=float,
+        type=seconds(0, 60),
         default=SessionSettings.hold,
         metavar="S",
         help="seconds a joint the sender lost (NaN) keeps its last position",
     )
     p.add_argument(
-        "--queue", type=int, default=1024, metavar="N", help="frames queued per performer"
+        "--queue",
+        type=count(1, 1_000_000),
+        default=1024,
+        metavar="N",
+        help="frames queued per performer",
     )
-    p.add_argument("--max-performers", type=int, default=MAX_PERFORMERS, metavar="N",
+    p.add_argument("--max-performers", type=count(1, 100_000), default=MAX_PERFORMERS, metavar="N",
                    help=f"performers live at once; frames of more names are refused, counted (default {MAX_PERFORMERS})")  # fmt: skip
     p.add_argument(
         "--vmc-performer", default="vmc", metavar="NAME", help="performer name of VMC frames"
@@ -469,7 +495,7 @@ def add_commands(sub) -> None:
     )
     p.add_argument(
         "--stats",
-        type=float,
+        type=seconds(0.1, 3600),
         nargs="?",
         const=5.0,
         metavar="S",
@@ -480,7 +506,7 @@ def add_commands(sub) -> None:
         action="store_true",
         help="also publish each joint's keyspace changes (many messages)",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=seconds(0.01), metavar="S", help="stop after S seconds")
     p.add_argument("--json", action="store_true", help="print events as JSON lines")
     p.add_argument("--quiet", action="store_true", help="do not print events")
     p.add_argument(
@@ -502,6 +528,6 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--performer", metavar="NAME", help="only this performer")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
-    p.add_argument("--count", type=int, metavar="N", help="stop after N events")
-    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--count", type=count(), metavar="N", help="stop after N events")
+    p.add_argument("--seconds", type=seconds(0.01), metavar="S", help="stop after S seconds")
     p.set_defaults(func=_cmd_listen)

@@ -76,17 +76,58 @@ def mode_option(p: argparse.ArgumentParser) -> None:
                         "index (library index), else cascade, or exact for a library without a tree")  # fmt: skip
 
 
+class Number:
+    """An option's type: a finite number (``whole``: a whole one) from ``low`` to ``high``,
+    checked as it is read, so that ``--window 1e308``, ``--fps inf`` or ``--seconds -1``
+    is one usage line, not a traceback or a process that never ends. Every numeric option
+    of the command line takes one; the help of each says its range (:func:`ranges_in_help`).
+    """
+
+    def __init__(self, low: float, high: float, *, whole: bool = False) -> None:
+        self.low, self.high, self.whole = low, high, whole
+        self.__name__ = "whole number" if whole else "number"  # argparse's word for it
+
+    def __call__(self, text: str) -> float | int:
+        try:
+            value: float | int = int(text) if self.whole else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a {self.__name__}, got {text!r}") from None
+        if not (math.isfinite(value) and self.low <= value <= self.high):
+            raise argparse.ArgumentTypeError(
+                f"expected a {self.__name__} from {self.range}, got {text}"
+            )
+        return value
+
+    @property
+    def range(self) -> str:
+        def shown(x: float) -> str:
+            return f"{int(x):,}" if float(x).is_integer() else f"{x:g}"
+
+        return f"{shown(self.low)} to {shown(self.high)}"
+
+
+def seconds(low: float = 0.0, high: float = 1e6) -> Number:
+    """Seconds, by default from 0 to a million (eleven days)."""
+    return Number(low, high)
+
+
+def count(low: int = 1, high: int = 10**9) -> Number:
+    """A whole number, by default from 1 to a thousand million."""
+    return Number(low, high, whole=True)
+
+
+def ranges_in_help(parser: argparse.ArgumentParser) -> None:
+    """Say the range of every :class:`Number` option in its help (``--help`` and the docs'
+    generated CLI reference), in every subcommand."""
+    for action in parser._actions:  # argparse keeps no public list of them
+        if isinstance(action.type, Number) and action.help and "(from " not in action.help:
+            action.help += f" (from {action.type.range})"
+        for sub in getattr(action, "choices", None) or {}:
+            if isinstance(action.choices, dict):
+                ranges_in_help(action.choices[sub])
+
+
 def top_option(p: argparse.ArgumentParser) -> None:
-    """``--top K``, the nearest clips per query: checked as it is read (a whole number >= 1)."""
-    p.add_argument("--top", type=_at_least_one, default=5, metavar="K",
+    """``--top K``, the nearest clips per query: checked as it is read."""
+    p.add_argument("--top", type=count(1, 100), default=5, metavar="K",
                    help="nearest clips per query (default 5)")  # fmt: skip
-
-
-def _at_least_one(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
-    return value

@@ -13,7 +13,7 @@ from pathlib import Path
 from engine.errors import TransportError
 from engine.library import clip_id
 from engine.samples import resolve
-from mocaprec.cli.options import as_captured, broker_address, mqtt_options
+from mocaprec.cli.options import Number, as_captured, broker_address, count, mqtt_options, seconds
 from replay.demo import main_demo
 from replay.player import (
     FORMS,
@@ -26,7 +26,7 @@ from replay.player import (
 from stream import wire
 from stream.client import MqttSender, OscSender
 from stream.osc import parse_address
-from stream.session import metres_per_unit
+from stream.session import MAX_FPS, metres_per_unit
 
 
 def performer_name(path: str) -> str:
@@ -133,11 +133,13 @@ def add_commands(sub) -> None:
     p.add_argument("--performer", metavar="NAME",
                    help="one performer playing the files in sequence (default: one per file)")  # fmt: skip
     p.add_argument(
-        "--speed", type=float, default=1.0, help="1 = real time; 0 = as fast as possible"
+        "--speed", type=Number(0, 1000), default=1.0, help="1 = real time; 0 = as fast as possible"
     )
     p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
     as_captured(p)
-    p.add_argument("--fps", type=float, metavar="N", help="resample to N frames per second")
+    p.add_argument(
+        "--fps", type=Number(1, MAX_FPS), metavar="N", help="resample to N frames per second"
+    )
     p.add_argument(
         "--form",
         choices=FORMS,
@@ -146,8 +148,8 @@ def add_commands(sub) -> None:
         "one message in a bundle whose time tag is the capture time (OSC only), "
         "a BVH channel row, or a camera app's MediaPipe landmarks about the hips (keypoints)",
     )
-    p.add_argument("--start", type=float, metavar="S", help="play each file from S seconds")
-    p.add_argument("--end", type=float, metavar="S", help="play each file up to S seconds")
+    p.add_argument("--start", type=seconds(), metavar="S", help="play each file from S seconds")
+    p.add_argument("--end", type=seconds(), metavar="S", help="play each file up to S seconds")
     p.add_argument(
         "--units",
         metavar="U",
@@ -156,7 +158,7 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--payload", choices=("json", "binary"), default="json", help="MQTT frame payload"
     )
-    p.add_argument("--retries", type=int, default=5, help="MQTT connection attempts")
+    p.add_argument("--retries", type=count(1, 1000), default=5, help="MQTT connection attempts")
     p.add_argument(
         "--prefix",
         default=wire.MQTT_IN,
@@ -168,5 +170,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser(
         "demo", help="replay shipped clips into an in-process service and print live labels"
     )
-    p.add_argument("--speed", type=float, default=1.0, help="playback rate (2 = twice as fast)")
+    p.add_argument(
+        "--speed", type=Number(0.01, 1000), default=1.0, help="playback rate (2 = twice as fast)"
+    )
     p.set_defaults(func=_cmd_demo)

@@ -47,19 +47,20 @@ from engine.library import WINDOW_HOP, WINDOW_SECONDS, window_hint
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from engine.semantics import RuleSettings, clip_label, label_timeline
-from mocaprec.cli.options import as_captured, json_line, mode_option, top_option
+from mocaprec.cli.options import as_captured, json_line, mode_option, seconds, top_option
 from replay.plots import plot_timeline, plot_windows
 
 
 def window_seconds(text: str) -> float:
     """--windows's optional value; a file name there gets a hint (it takes the next word)."""
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected seconds, got {text!r}: put --windows after the files, or give its "
             f"seconds (--windows {WINDOW_SECONDS:g})"
         ) from None
+    return seconds(0.25, 60)(str(value))
 
 
 def format_query(doc: dict) -> str:
@@ -195,7 +196,7 @@ def window_options(p: argparse.ArgumentParser, what: str) -> None:
     """--windows [S] and --hop S (:func:`window_hop` reads them)."""
     p.add_argument("--windows", type=window_seconds, nargs="?", const=WINDOW_SECONDS, metavar="S",
                    help=f"query windows of S seconds (default {WINDOW_SECONDS:g}) as `serve` does, {what}")  # fmt: skip
-    p.add_argument("--hop", type=float, metavar="S",
+    p.add_argument("--hop", type=seconds(0.01, 60), metavar="S",
                    help=f"with --windows: seconds between windows (default {WINDOW_HOP:g})")  # fmt: skip
 
 
@@ -217,8 +218,8 @@ def add_commands(sub) -> None:
     p.add_argument("files", nargs="+", metavar="FILES", help="BVH files or sample:NAME")
     top_option(p)
     mode_option(p)
-    p.add_argument("--start", type=float, metavar="S", help="window start, seconds")
-    p.add_argument("--end", type=float, metavar="S", help="window end, seconds")
+    p.add_argument("--start", type=seconds(), metavar="S", help="window start, seconds")
+    p.add_argument("--end", type=seconds(), metavar="S", help="window end, seconds")
     window_options(p, "a line each (within --start/--end)")
     p.add_argument("--plot", metavar="OUT.png",
                    help="with --windows and one file: draw the windows' and the rules' labels over time")  # fmt: skip
@@ -230,7 +231,11 @@ def add_commands(sub) -> None:
     p = sub.add_parser("label", help="semantic rule labels (walk, run, idle, raise-…) over time")
     p.add_argument("file", metavar="FILE")
     p.add_argument(
-        "--window", type=float, default=2.0, metavar="S", help="seconds the rules look back"
+        "--window",
+        type=seconds(0.25, 60),
+        default=2.0,
+        metavar="S",
+        help="seconds the rules look back",
     )
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="OUT.png", help="draw the labels over time")
