@@ -302,9 +302,9 @@ class MqttEvents:
     :func:`stream.documents.mqtt_document`) is counted (``bad``), reported through ``report``
     and skipped; an empty one (a retained message cleared) is skipped. Over MQTT 5 the
     client tells the broker the largest packet it takes (:data:`MAX_EVENT_PAYLOAD` and a
-    topic's room), so that a larger one is never sent to it; over 3.1.1 the broker's own
-    ``max_packet_size`` is the only bound before a message is read (docs: Trust). The
-    broker's errors are aiomqtt's ``MqttError``.
+    topic's room), so that a larger one is never sent to it; over 3.1.1 a larger one is read
+    past a chunk at a time, never held, and counted. The broker's errors are aiomqtt's
+    ``MqttError``.
     """
 
     def __init__(
@@ -328,7 +328,7 @@ class MqttEvents:
         stack = contextlib.AsyncExitStack()
         try:
             c = await stack.enter_async_context(
-                client(self.address, max_packet=MAX_EVENT_PAYLOAD + 4096)
+                client(self.address, max_packet=MAX_EVENT_PAYLOAD + 4096, on_skip=self._too_large)
             )
             for kind in ("label", "match", "state", "keyspace"):
                 await c.subscribe(wire.mqtt_topic(kind, self.performer, self.prefix), qos=1)
@@ -366,3 +366,6 @@ class MqttEvents:
         self.bad += 1
         if self.report is not None:
             self.report(line)
+
+    def _too_large(self, size: int) -> None:
+        self._bad(f"ignored a packet of {size} bytes (at most {MAX_EVENT_PAYLOAD + 4096})")

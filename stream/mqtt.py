@@ -9,9 +9,12 @@ republishes the state and latest label of every performer, so a subscriber that 
 after an outage sees the present. A subscriber that sees ``$state`` ``offline`` must
 take every performer's state as stale: a service killed outright cannot say
 ``lost`` for them; the next one to start on the same prefix does (it reads the
-retained states and marks those it does not serve ``lost``). A performer lost
-for :data:`FORGET_AFTER` seconds has its retained state and label cleared (an
-empty retained payload), so that ever new names leave nothing behind.
+retained states, on a connection of its own, and marks those it does not serve ``lost``).
+A performer lost for :data:`FORGET_AFTER` seconds has its retained state and label cleared
+(an empty retained payload), so that ever new names leave nothing behind. That
+housekeeping waits in a lane of its own, published only while no live event waits and at
+most :data:`CHORE_RATE` a second, so that thousands of retained states never hold up a
+live performer's events.
 Outgoing messages wait in a bounded queue:
 while the broker is away the oldest are dropped and counted
 (``publish_dropped``), never silently. Every :data:`STATS_PERIOD` seconds the
@@ -20,8 +23,8 @@ live and refused, malformed packets by reason, the query worker's restarts).
 
 Incoming packets larger than :data:`MAX_PACKET` are refused before they are held: over
 MQTT 5 the broker is told not to send them (the CONNECT's Maximum Packet Size); over
-3.1.1 the connection is dropped as such a packet's length arrives, and made again
-(:func:`client`). A payload over :data:`stream.wire.MAX_PAYLOAD` is counted (``size``) and
+3.1.1 such a packet is read past as it arrives, a chunk at a time, and counted (``size``;
+:func:`client`). A payload over :data:`stream.wire.MAX_PAYLOAD` is counted (``size``) and
 skipped. At most :data:`INBOX` messages wait to be read, the
 oldest dropped past it (``inbox_dropped``).
 
@@ -54,7 +57,7 @@ import socket
 import ssl
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlparse
@@ -79,6 +82,14 @@ INBOX = 8192
 MAX_PACKET = wire.MAX_PAYLOAD + 1024
 #: seconds a lost performer's retained state and label stay before they are cleared
 FORGET_AFTER = 60.0
+#: retained states of performers a service before this one left, read at most at start
+#: (:meth:`MqttLink.read_stale`), and the seconds their reading takes at most
+STALE_MAX = 8192
+STALE_SECONDS = 5.0
+#: housekeeping publishes (old states said ``lost``, retained topics cleared) per second at
+#: most, and only while no live event waits: 20,000 retained ghosts held the first live event
+#: back 45 s when they shared the events' queue
+CHORE_RATE = 200.0
 #: seconds between two retained ``$stats`` documents
 STATS_PERIOD = 5.0
 #: environment variables read for the broker's username and password when the URL has none
@@ -179,15 +190,20 @@ def _without_password(url: str) -> str:
     return f"{head}{sep}{login.split(':', 1)[0]}:***@{where}"
 
 
-def client(address: BrokerAddress, *, max_packet: int | None = None, **kwargs) -> aiomqtt.Client:
+def client(
+    address: BrokerAddress,
+    *,
+    max_packet: int | None = None,
+    on_skip: Callable[[int], None] | None = None,
+    **kwargs,
+) -> aiomqtt.Client:
     """An aiomqtt client with TCP_NODELAY on its socket, logged in and over TLS as the
     address says.
 
     ``max_packet``: bytes of the largest packet it takes. Over MQTT 5 the client announces it
     in its CONNECT (Maximum Packet Size), and the broker never sends a larger one; over 3.1.1,
-    which has no such field, a larger packet is refused as its length arrives, before its
-    bytes are read (:func:`_refuse_large_packets`): the connection is dropped and made again,
-    as MQTT 5 has a receiver do with a packet too large.
+    which has no such field, a larger packet is read past, never held
+    (:func:`_skip_large_packets`), and ``on_skip`` is told its size.
     """
     try:
         tls = address.tls_context()
@@ -209,43 +225,79 @@ def client(address: BrokerAddress, *, max_packet: int | None = None, **kwargs) -
         **kwargs,
     )
     if max_packet is not None:
-        _refuse_large_packets(c, max_packet)
+        _skip_large_packets(c, max_packet, on_skip or (lambda size: None))
     return c
 
 
 #: bytes read from the socket at most at once while a packet arrives (paho asks for all of
 #: what is left of a packet in one call)
 RECV_CHUNK = 1 << 16
+_PUBLISH, _PINGRESP = 0x30, 0xD0
 
 
-class PacketTooLarge(OSError):
-    """A broker sent a packet larger than the client takes (over MQTT 3.1.1)."""
+class _Skipping:
+    """What :func:`_skip_large_packets` knows of the packet it reads past."""
+
+    def __init__(self, packet: dict) -> None:
+        self.packet = packet  # paho's dict of the packet being read (a new one per packet)
+        command = packet["command"]
+        self.qos = (command >> 1) & 3 if command & 0xF0 == _PUBLISH else 0
+        self.head = bytearray()  # a PUBLISH's topic and packet id, to acknowledge it
 
 
-def _refuse_large_packets(c: aiomqtt.Client, max_packet: int) -> None:
-    """Make ``c`` refuse an incoming packet longer than ``max_packet`` bytes before reading
-    it, and read a packet at most :data:`RECV_CHUNK` bytes at a time.
+def _skip_large_packets(c: aiomqtt.Client, max_packet: int, on_skip: Callable[[int], None]) -> None:
+    """Make ``c`` read past an incoming packet longer than ``max_packet`` bytes without
+    holding it, and read every packet at most :data:`RECV_CHUNK` bytes at a time.
 
-    paho reads a packet's remaining length, then all its bytes, with no bound of its own.
-    Its socket reads go through ``_sock_recv``; the one that would start the body of a
-    packet too long raises :class:`PacketTooLarge`, an ``OSError``, which paho takes as a
-    lost connection: aiomqtt raises ``MqttError``, and the caller connects again. (paho
-    2.x's internals: ``_in_packet``; checked by the tests against the installed paho.)
+    paho reads a packet's remaining length, then all its bytes into one buffer, with no
+    bound of its own, through ``_sock_recv``. Once the length of a packet too long is
+    known, each read of its bytes is handed to paho as one byte (the rest counted off what
+    it waits for), and at its end paho is given an empty PINGRESP to handle; a QoS 1 or 2
+    PUBLISH is acknowledged (its packet id read from its first bytes), so that the broker
+    does not hold it in flight. (paho 2.x's internals: ``_in_packet``; the tests run this
+    against the installed paho.)
     """
     paho = c._client
     recv = paho._sock_recv
+    skipping: list[_Skipping] = []  # the one packet being read past, if any
 
     def bounded_recv(bufsize: int) -> bytes:
         packet = paho._in_packet
-        if packet["have_remaining"] and packet["remaining_length"] > max_packet:
-            size = packet["remaining_length"]
-            log.warning(
-                "the broker sent a packet of %d bytes, more than the %d taken", size, max_packet
-            )
-            raise PacketTooLarge(f"a packet of {size} bytes, more than the {max_packet} taken")
-        return recv(min(bufsize, RECV_CHUNK))
+        if not packet["have_remaining"] or packet["remaining_length"] <= max_packet:
+            return recv(min(bufsize, RECV_CHUNK))
+        if not skipping or skipping[0].packet is not packet:
+            skipping[:] = [_Skipping(packet)]
+            on_skip(packet["remaining_length"])
+        skip = skipping[0]
+        data = recv(min(bufsize, RECV_CHUNK))
+        if not data:
+            return data  # the connection is gone: paho says so
+        if skip.qos and len(skip.head) < 65539:
+            skip.head += data[: 65539 - len(skip.head)]
+        packet["packet"] = bytearray()  # what paho kept of earlier reads: nothing but bytes
+        packet["to_process"] -= len(data) - 1  # paho takes off the one byte it is given
+        if packet["to_process"] == 1:  # the packet's last bytes: paho handles a PINGRESP
+            packet["command"], packet["remaining_length"] = _PINGRESP, 0
+            skipping.clear()
+            _acknowledge(paho, skip)
+        return data[-1:]
 
     paho._sock_recv = bounded_recv
+
+
+def _acknowledge(paho, skip: _Skipping) -> None:
+    """PUBACK (QoS 1) or PUBREC (QoS 2) a PUBLISH read past, from its topic and packet id."""
+    head = bytes(skip.head)
+    if not skip.qos or len(head) < 2:
+        return
+    topic = int.from_bytes(head[:2], "big")
+    if len(head) < 2 + topic + 2:
+        return
+    mid = int.from_bytes(head[2 + topic : 4 + topic], "big")
+    if skip.qos == 1:
+        paho._send_puback(mid)
+    else:
+        paho._send_pubrec(mid)
 
 
 class _Inbox(asyncio.Queue):
@@ -290,6 +342,10 @@ class MqttLink:
         self.received = 0
         self.inbox_dropped = 0
         self._out: deque = deque(maxlen=queue)
+        # housekeeping, after live events and paced (CHORE_RATE): bounded, the oldest dropped
+        self._chores: deque = deque(maxlen=4 * STALE_MAX)
+        self.chores_published = 0
+        self.stale_read = 0
         self._sending = 0  # messages taken from the queue whose publish has not returned
         self._wake = asyncio.Event()
         self._labels: dict[str, bytes] = {}
@@ -297,14 +353,16 @@ class MqttLink:
         self._forget: dict[str, float] = {}  # lost performers: when their retained topics go
         self._stopping = False
         self._client: aiomqtt.Client | None = None
+        self._stale_task: asyncio.Task | None = None
         self._inbox: asyncio.Queue | None = None  # the client's, set as aiomqtt makes it
 
     # -- events → queue -------------------------------------------------------------------
 
-    def _put(self, topic: str, payload: bytes, qos: int, retain: bool) -> None:
-        if len(self._out) == self._out.maxlen:
+    def _put(self, topic: str, payload: bytes, qos: int, retain: bool, chore: bool = False) -> None:
+        lane = self._chores if chore else self._out
+        if len(lane) == lane.maxlen:
             self.publish_dropped += 1
-        self._out.append((topic, payload, qos, retain))
+        lane.append((topic, payload, qos, retain))
         self._wake.set()
 
     def publish(self, event) -> None:
@@ -342,7 +400,8 @@ class MqttLink:
             self._states.pop(performer, None)
             self._labels.pop(performer, None)
             for kind in ("state", "label"):
-                self._put(wire.mqtt_topic(kind, performer, self.out_prefix), b"", 1, True)
+                topic = wire.mqtt_topic(kind, performer, self.out_prefix)
+                self._put(topic, b"", 1, True, chore=True)
         return len(gone)
 
     def _stats_document(self) -> bytes:
@@ -383,6 +442,7 @@ class MqttLink:
                     identifier=self.identifier,
                     queue_type=inbox,
                     max_packet=MAX_PACKET,
+                    on_skip=self._skipped,
                 ) as c:
                     self._client = c
                     self.connects += 1
@@ -410,7 +470,7 @@ class MqttLink:
                             retain=True,
                         )
                     if self.connects == 1:  # what a service killed before us left retained
-                        await c.subscribe(wire.mqtt_topic("state", "+", self.out_prefix), qos=0)
+                        self._stale_task = asyncio.create_task(self.read_stale())
                     for kind in ("frame", "channels", "hierarchy", "keypoints/+"):
                         await c.subscribe(wire.mqtt_topic(kind, "+", self.in_prefix), qos=0)
                     self.connected.set()
@@ -454,16 +514,16 @@ class MqttLink:
             while inbox is not None and not inbox.empty():  # the rest of that read, first
                 self._take(inbox.get_nowait())
 
+    def _skipped(self, size: int) -> None:
+        self.rec.bad_packet(
+            "size", f"mqtt: a packet of {size} bytes, more than {MAX_PACKET}: read past"
+        )
+
     def _take(self, message: aiomqtt.Message) -> None:
         self.received += 1
         try:
             packet = wire.decode_mqtt(str(message.topic), message.payload, self.in_prefix)
         except wire.WireError as exc:
-            # not a frame: one of our performers' states (looked at here, off the frames' path)
-            if message.topic.matches(wire.mqtt_topic("state", "+", self.out_prefix)):
-                if message.retain:  # our own states come back too, not retained: nothing to do
-                    self._stale_state(message)
-                return
             self.rec.bad_packet(exc.reason, f"mqtt {message.topic}: {exc}")
             return
         except Exception as exc:  # a decoder bug: one packet lost, counted; not a reconnect
@@ -471,36 +531,80 @@ class MqttLink:
             return
         self.rec.feed(packet)
 
+    async def read_stale(self) -> None:
+        """Read the retained performer states a service before this one left (killed, its
+        last will covering only ``$state``) on a connection of their own, so that they never
+        queue with the frames: at most :data:`STALE_MAX` of them, for at most
+        :data:`STALE_SECONDS`. Each that this service does not serve is said ``lost``, then
+        forgotten in time like any lost performer, on the housekeeping lane."""
+        topic = wire.mqtt_topic("state", "+", self.out_prefix)
+        try:
+            async with client(self.address, max_packet=MAX_PACKET) as c:
+                await c.subscribe(topic, qos=0)
+                async with asyncio.timeout(STALE_SECONDS):
+                    async for message in c.messages:
+                        if not message.retain:  # live traffic: the retained ones came first
+                            break
+                        self.stale_read += 1
+                        self._stale_state(message)
+                        if self.stale_read >= STALE_MAX:
+                            break
+        except TimeoutError:
+            pass
+        except (aiomqtt.MqttError, TransportError, OSError) as exc:
+            log.warning("could not read the retained states under %s: %s", topic, exc)
+        log.info("read %d retained performer states", self.stale_read)
+
     def _stale_state(self, message: aiomqtt.Message) -> None:
-        """A retained performer state found on connecting: one this service does not serve is
-        what a service before it left (killed, its last will covering only ``$state``), and
-        is said ``lost``, then forgotten in time like any lost performer."""
-        performer = str(message.topic).split("/")[-2]
+        parts = str(message.topic).split("/")
+        performer = parts[-2]
         if message.payload in (b"", b"lost") or performer in self._states:
             return
-        if len(self._forget) >= INBOX:  # bounded, as everything a broker can send us
-            return
+        if not wire.PERFORMER.fullmatch(performer) or len(self._forget) >= STALE_MAX:
+            return  # not a name of ours; or more than we keep: bounded, as all a broker sends
         self._states[performer] = "lost"
         self._forget[performer] = time.monotonic() + FORGET_AFTER
-        self._put(wire.mqtt_topic("state", performer, self.out_prefix), b"lost", 1, True)
+        self._put(
+            wire.mqtt_topic("state", performer, self.out_prefix), b"lost", 1, True, chore=True
+        )
 
     async def _write(self, c: aiomqtt.Client) -> None:
+        """Publish live events first, a few at a time; housekeeping only while none waits,
+        at most :data:`CHORE_RATE` a second."""
+        loop = asyncio.get_running_loop()
+        allowance, last = float(IN_FLIGHT), loop.time()
         while True:
-            if not self._out:
+            if not self._out and not self._chores:
                 self._wake.clear()
                 await self._wake.wait()
+            lane = self._out
+            if not self._out:
+                now = loop.time()
+                allowance = min(float(IN_FLIGHT), allowance + (now - last) * CHORE_RATE)
+                last = now
+                if allowance < 1:
+                    self._wake.clear()  # a live event wakes us sooner
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(self._wake.wait(), (1 - allowance) / CHORE_RATE)
+                    continue
+                lane = self._chores
+            most = IN_FLIGHT if lane is self._out else int(allowance)
             batch: list = []
-            while self._out and len(batch) < IN_FLIGHT:
-                batch.append(self._out.popleft())
+            while lane and len(batch) < most:
+                batch.append(lane.popleft())
+            if lane is self._chores:
+                allowance -= len(batch)
             self._sending = len(batch)
             try:
                 await asyncio.gather(*(c.publish(t, p, qos=q, retain=r) for t, p, q, r in batch))
             except aiomqtt.MqttError:
-                self._out.extendleft(reversed(batch))  # resent after the reconnect
+                lane.extendleft(reversed(batch))  # resent after the reconnect
                 raise
             finally:
                 self._sending = 0
             self.published += len(batch)
+            if lane is self._chores:
+                self.chores_published += len(batch)
 
     async def flush(self, timeout: float = 2.0) -> None:
         """Wait (bounded) until every queued message is published while connected: the
@@ -511,7 +615,12 @@ class MqttLink:
             await asyncio.sleep(0.01)
 
     async def stop(self) -> None:
-        """Publish ``offline`` and disconnect (the will is not sent on a clean disconnect)."""
+        """Publish ``offline`` and disconnect (the will is not sent on a clean disconnect).
+        Housekeeping not done yet is left: the next service does it."""
+        if self._stale_task is not None:
+            self._stale_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._stale_task
         await self.flush()
         self._stopping = True
         c = self._client

@@ -503,3 +503,104 @@ def _required(parser) -> list[str]:
         elif action.required:
             out += [action.option_strings[0], next(iter(action.choices or ["1"]))]
     return out
+
+
+# --- MQTT packets too large are never held ------------------------------------------------------
+
+
+def _listen_peak(broker, prefix: str, version: int, big: int) -> tuple[list[str], str, float]:
+    """`listen` at ``broker`` (MQTT ``version``) sent a QoS-1 label of ``big`` bytes, then 5
+    good ones: its lines, its stderr, and its peak memory in MB."""
+    import sys
+
+    args = ["listen", "--mqtt", broker.url, "--mqtt-version", str(version), "--prefix", prefix,
+            "--count", "5", "--seconds", "60"]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", PEAK, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    ready_line(proc, "stderr")
+
+    async def publish() -> None:
+        async with aiomqtt.Client(broker.host, broker.port, timeout=60) as c:
+            if big:
+                await c.publish(f"{prefix}/evil/label", b"x" * big, qos=1, timeout=60)
+            for k in range(5):
+                doc = {"label": f"walk{k}", "confidence": 0.5, "t": float(k)}
+                await c.publish(f"{prefix}/good/label", json.dumps(doc).encode(), qos=1)
+
+    asyncio.run(publish())
+    out, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err
+    return out.splitlines(), err, int(err.strip().splitlines()[-1]) / 1024
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("version", [4, 5])
+def test_a_huge_mqtt_message_never_grows_a_listener(mqtt_broker, version):
+    """One 200 MB message took `listen` from 105 to 696 MB: paho read every packet whole.
+    Over MQTT 5 the broker is told the largest packet the listener takes; over 3.1.1 the
+    listener reads past it a chunk at a time."""
+    if mqtt_broker.kind != "mosquitto" and version == 5:
+        pytest.skip("the in-process broker speaks MQTT 3.1.1 only")
+    prefix = f"big{uuid.uuid4().hex[:8]}"
+    _, _, clean = _listen_peak(mqtt_broker, prefix, version, 0)
+    lines, err, peak = _listen_peak(mqtt_broker, prefix, version, 100 << 20)
+    assert [x.split()[4] for x in lines] == [f"walk{k}" for k in range(5)], (lines, err)
+    assert peak - clean < 20, (peak, clean)
+    if version == 4:
+        assert "ignored a packet of 1048576" in err, err
+
+
+# --- retained ghosts never crowd out live events -----------------------------------------------
+
+
+@pytest.mark.timeout(300)
+async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
+    """20,000 retained `<prefix>/ghostN/state = active` before `serve` started: its answers
+    (a retained `lost` for up to 8,192, their clearing 60 s later) queued ahead of the real
+    events, and the good performer's first MQTT event came 48.6 s after the start."""
+    from test_hostile import GOOD, GOOD_FRAMES, looped, send_good
+    from test_hostile import walk as walk_fixture
+    from test_service import TIMEOUT
+
+    from stream import mqtt as mqtt_module
+    from stream.service import Service, ServiceSettings
+
+    prefix = f"ghosts{uuid.uuid4().hex[:8]}"
+    ghosts = 20_000
+    async with aiomqtt.Client(
+        mqtt_broker.host, mqtt_broker.port, max_queued_outgoing_messages=None
+    ) as c:
+        for k in range(ghosts):
+            await c.publish(f"{prefix}/ghost{k}/state", b"active", qos=0, retain=True)
+            if k % 500 == 0:
+                await asyncio.sleep(0)
+        await c.publish(f"{prefix}/ghost-last/state", b"active", qos=1, retain=True)
+    frames = looped(walk_fixture.__wrapped__(), GOOD_FRAMES)
+    first: list[float] = []
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None, mqtt=mqtt_broker.url,
+                               mqtt_out=prefix)  # fmt: skip
+    loop = asyncio.get_running_loop()
+    async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as sub:
+        await sub.subscribe(f"{prefix}/{GOOD}/#", qos=1)
+
+        async def watch() -> None:
+            async for m in sub.messages:
+                if not m.retain and not first:
+                    first.append(loop.time())
+
+        watcher = asyncio.create_task(watch())
+        started = loop.time()
+        try:
+            async with Service(None, settings) as svc:
+                await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+                await send_good(svc.osc_port, frames)
+                await asyncio.sleep(2.0)
+                link = svc.mqtt
+                snap = svc.snapshot()
+        finally:
+            watcher.cancel()
+    assert first and first[0] - started < 5.0, first
+    assert 1000 < link.stale_read <= mqtt_module.STALE_MAX  # bounded in count and time
+    assert link.chores_published > 0  # ghosts said lost, paced, after the live events
+    assert snap["mqtt"]["inbox_dropped"] == 0 and snap["mqtt"]["publish_dropped"] == 0, snap["mqtt"]
+    assert snap["performers"][GOOD]["frames_in"] == GOOD_FRAMES
