@@ -20,9 +20,10 @@ one tick every hop, queued behind each other in the worker. Every event stream
 (:meth:`events`) has its own bounded queue; a consumer that falls behind loses
 its oldest events, counted. A performer silent past the timeout is lost; the
 snapshot keeps the totals of the last :data:`MAX_LOST` lost ones. At most
-``max_performers`` (:data:`MAX_PERFORMERS`) are live at once: the frames of any
-other name are refused and counted (``refused``), so that a sender of ever new
-names cannot grow the service. A query worker process that dies (killed, out of
+``max_performers`` (:data:`MAX_PERFORMERS`) are live at once, so that a sender of ever
+new names cannot grow the service: a new name then takes the place of the performer
+seen least recently, if that one has been silent for :data:`EVICT_SILENCE` s (counted
+``evicted``), else its frames are refused and counted (``refused``). A query worker process that dies (killed, out of
 memory) is started again after a backoff (:data:`RESTART_BACKOFF`), counted in
 the snapshot's ``worker``; the worker ends itself when this process dies.
 """
@@ -108,6 +109,10 @@ PERCENTILES = (50, 90, 99)
 MAX_LOST = 1000
 #: performers live at once by default (``--max-performers``): past it new names are refused
 MAX_PERFORMERS = 256
+#: seconds of silence after which a live performer gives its place to a new one when the
+#: service holds ``max_performers`` (the least recently seen first); a capture stream sends
+#: every 8 to 33 ms
+EVICT_SILENCE = 0.5
 #: seconds before a dead query worker is started again, doubling to the second after each
 #: restart that did not answer a query (a worker that dies as it starts is not a busy loop)
 RESTART_BACKOFF = (0.5, 30.0)
@@ -326,6 +331,8 @@ class Recognizer:
         self.workers = workers
         self.max_performers = max_performers
         self._clock = clock
+        #: performers put out for a new one, the service being full (:meth:`_evict_quietest`)
+        self.evicted = 0
         #: frames of performers refused past ``max_performers``
         self.refused = 0
         self.worker_restarts = 0
@@ -499,7 +506,11 @@ class Recognizer:
                 self.bad_packet(exc.reason, str(exc))
                 return
         p = packet.performer
-        if p not in self._last_seen and len(self._last_seen) >= self.max_performers:
+        if (
+            p not in self._last_seen
+            and len(self._last_seen) >= self.max_performers
+            and not self._evict_quietest(now)
+        ):
             self._refuse(p)
             return
         q = self._queues.get(p)
@@ -513,8 +524,28 @@ class Recognizer:
         elif len(q) == q.maxlen:
             st.dropped_queue += 1
         q.append((packet, now))
-        self._last_seen[p] = now
+        seen = self._last_seen
+        if p in seen:  # most recent last: the least recent is the first (_evict_quietest)
+            del seen[p]
+        seen[p] = now
         self._wake.set()
+
+    def _evict_quietest(self, now: float) -> bool:
+        """Make room for a new performer, the service being full: the live performer seen
+        least recently goes (said ``lost``, its queued frames dropped, counted ``evicted``)
+        if it has been silent for :data:`EVICT_SILENCE` s. So names that send a frame a
+        second cannot hold the cap against a performer who streams; none that streams is
+        put out."""
+        quietest = next(iter(self._last_seen))
+        if now - self._last_seen[quietest] < EVICT_SILENCE:
+            return False
+        q = self._queues.get(quietest)
+        if q:
+            self.stats[quietest].dropped_queue += len(q)
+            q.clear()
+        self.evicted += 1
+        self._close_session(quietest)
+        return True
 
     def _refuse(self, p: str) -> None:
         self.refused += 1
@@ -762,6 +793,7 @@ class Recognizer:
         out: dict = {"performers": {}, "malformed": dict(self.malformed)}
         out["events_dropped"] = sum(s.dropped for s in self._subscribers)
         out["refused"] = self.refused
+        out["evicted"] = self.evicted
         out["max_performers"] = self.max_performers
         out["worker"] = {
             "kind": self.workers if self.library is not None else None,

@@ -10,7 +10,8 @@ by frame and reused by any transport. Per frame, in capture time:
    the sender's clock (dropped, counted in ``glitch`` ahead or ``out_of_order``
    behind); once :data:`REANCHOR` such frames go on from each other, the
    sender's clock has moved (a pause, a restarted sender) and the features start
-   afresh on them (a *reset*). A joint the sender lost (NaN) keeps its last
+   afresh on them (a *reset*); each reset doubles the frames the next needs, up to
+   :data:`REANCHOR_MOST`, so that a sender spoofing the name cannot reset it at will. A joint the sender lost (NaN) keeps its last
    position for up to ``hold`` seconds. A frame whose joints are all in one
    place (an uncalibrated suit's zeros) or whose legs are shorter than
    :data:`SHORTEST_LEG` of the measured leg length is ``degenerate``, dropped;
@@ -94,6 +95,12 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
 #: frames held apart by a jump of the sender's clock that, going on from each other, move the
 #: session to the new time (fewer are a glitch, dropped)
 REANCHOR = 3
+#: after each move to a new time, the next needs twice as many frames, up to this many; every
+#: :data:`REANCHOR_DECAY` frames on one time halve it again. A sender that spoofs a live
+#: performer's name with bursts of frames on another clock moves the session once or twice,
+#: then its bursts are glitches (it reset a session 38 times in 30 s with every burst)
+REANCHOR_MOST = 48
+REANCHOR_DECAY = 1800
 #: frames per second above which a sender's rate is refused: rings are sized by the rate
 MAX_FPS = 1000.0
 #: a frame whose longer leg is shorter than this share of the measured leg length is degenerate
@@ -298,6 +305,8 @@ class Session:
         self._last_t = -math.inf
         self._gap = self.settings.gap
         self._apart: list[tuple[float, int, np.ndarray]] = []  # frames after a jump (REANCHOR)
+        self._reanchor = REANCHOR  # frames that move the session to a new time, now
+        self._steady = 0  # frames on one time since the last move (while _reanchor is raised)
         # a frame's longer leg below this is degenerate: all joints in one place until measured
         self._least_leg = 0.0
         self._repeat = self.settings.label_repeat - 1e-9
@@ -375,6 +384,8 @@ class Session:
                 return []
             self._last_t = t
             self.counts["frames"] += 1
+            if self._reanchor > REANCHOR:
+                self._calm()
             out: list = []
             self._frame(t, index, joints, out)
             return out
@@ -445,7 +456,7 @@ class Session:
                 self.counts["glitch" if pt > self._last_t else "out_of_order"] += 1
             apart.clear()
         apart.append((t, index, np.array(joints, dtype=np.float64)))
-        if len(apart) < REANCHOR:
+        if len(apart) < self._reanchor:
             return []
         self._apart = []
         self._restart()
@@ -454,11 +465,22 @@ class Session:
             out.extend(Session.push(self, pt, pi, pj))  # already adjusted as the looks found
         return out
 
+    def _calm(self) -> None:
+        """One more frame on the session's time: every :data:`REANCHOR_DECAY` of them halve
+        the frames a move to a new time needs, down to :data:`REANCHOR`."""
+        self._steady += 1
+        if self._steady >= REANCHOR_DECAY:
+            self._steady = 0
+            self._reanchor = max(REANCHOR, self._reanchor // 2)
+
     def _restart(self) -> None:
-        """Start afresh at the next frame: the features (a reset), or the probe before them."""
+        """Start afresh at the next frame: the features (a reset), or the probe before them.
+        A reset doubles the frames the next one needs (:data:`REANCHOR_MOST`)."""
         self._last_t = -math.inf
         if self.body is not None:
             self.counts["resets"] += 1
+            self._reanchor = min(REANCHOR_MOST, 2 * self._reanchor)
+            self._steady = 0
             self._start()
         else:
             self._probe = []

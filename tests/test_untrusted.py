@@ -604,3 +604,95 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
     assert link.chores_published > 0  # ghosts said lost, paced, after the live events
     assert snap["mqtt"]["inbox_dropped"] == 0 and snap["mqtt"]["publish_dropped"] == 0, snap["mqtt"]
     assert snap["performers"][GOOD]["frames_in"] == GOOD_FRAMES
+
+
+# --- no cheap lockout, no cheap resets ----------------------------------------------------------
+
+
+async def test_names_sending_a_frame_a_second_do_not_lock_a_newcomer_out():
+    """255 names at a frame a second each held the 256-performer cap, and a new real performer
+    was refused for as long as they went on (40 s measured)."""
+    from test_hostile import GOOD_FRAMES, assert_cadence, beside, looped
+    from test_hostile import walk as walk_fixture
+
+    walk = walk_fixture.__wrapped__()
+    frames = looped(walk, GOOD_FRAMES)
+    cap = 32
+
+    async def attack(svc) -> None:
+        loop = asyncio.get_running_loop()
+        newcomer = None
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            started = loop.time()
+            k = 0
+            while loop.time() - started < 2.4:
+                for n in range(cap - 1):  # the cap, with the good performer
+                    tx.sendto(
+                        wire.encode_frame(f"idle{n}", k, k, walk[0]), ("127.0.0.1", svc.osc_port)
+                    )
+                k += 1
+                if newcomer is None and loop.time() - started > 0.3:
+                    newcomer = asyncio.create_task(_stream(svc.osc_port, "newcomer", walk, 40))
+                await asyncio.sleep(1.0 - (loop.time() - started) % 1.0)
+        await newcomer
+
+    run = await beside(attack, frames, max_performers=cap)
+    came = run.snap["performers"]["newcomer"]
+    assert came["frames_in"] >= 20, came  # of 40 (1.3 s): in once the quietest is 0.5 s silent
+    assert run.snap["evicted"] >= 1
+    assert_cadence(run, frames)
+
+
+async def _stream(port: int, name: str, walk, n: int, fps: float = 30.0) -> None:
+    loop = asyncio.get_running_loop()
+    transport, _ = await loop.create_datagram_endpoint(
+        asyncio.DatagramProtocol, remote_addr=("127.0.0.1", port)
+    )
+    try:
+        for i in range(n):
+            transport.sendto(wire.encode_frame(name, i / fps, i, walk[i % len(walk)]))
+            await asyncio.sleep(1 / fps)
+    finally:
+        transport.close()
+
+
+def test_a_spoofed_clock_burst_resets_a_session_at_most_twice():
+    """A sender spoofing a live performer's name with a clock 10^6 s ahead every 1.5 s reset
+    its features 38 times in 30 s (its events -25 %)."""
+    from test_hostile import expected, kinds, looped
+    from test_hostile import walk as walk_fixture
+
+    from stream.session import Session, SessionSettings
+
+    frames = looped(walk_fixture.__wrapped__(), 900)  # 30 s at 30 fps
+    s = Session("good", SessionSettings())
+    out = []
+    for i, joints in enumerate(frames):
+        out += s.push(i / 30, i, joints)
+        if i % 45 == 44:  # every 1.5 s, a burst of 3 frames going on from each other
+            for k in range(3):
+                out += s.push(1e6 + i / 30 + k / 30, i, joints)
+    labels, windows = kinds(out)
+    clean_labels, clean_windows = expected(frames)
+    assert s.counts["resets"] <= 2, s.counts
+    assert len(windows) >= 0.9 * clean_windows, (len(windows), clean_windows)
+    assert len(labels) >= 0.9 * clean_labels
+
+
+def test_a_clock_that_moves_twice_is_still_followed():
+    """A sender restarted twice (its clock from 0 each time) is followed each time."""
+    from test_hostile import looped
+    from test_hostile import walk as walk_fixture
+
+    from stream.session import REANCHOR, Session, SessionSettings
+
+    frames = looped(walk_fixture.__wrapped__(), 300)
+    s = Session("good", SessionSettings())
+    t = 0.0
+    for restart in range(3):
+        for i, joints in enumerate(frames):
+            s.push(5000.0 * restart + i / 30, i, joints)
+        t = s.counts["frames"]
+    assert s.counts["resets"] == 2
+    assert s.counts["glitch"] <= REANCHOR * 2 + 2 * REANCHOR  # the frames before each move
+    assert t >= 3 * 300 - 20
