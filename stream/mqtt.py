@@ -213,6 +213,7 @@ def client(
     if max_packet is not None and address.version == 5:
         properties = Properties(PacketTypes.CONNECT)
         properties.MaximumPacketSize = max_packet
+    said = _Said()
     c = aiomqtt.Client(
         address.host,
         address.port,
@@ -222,11 +223,62 @@ def client(
         protocol=aiomqtt.ProtocolVersion.V5 if address.version == 5 else None,
         socket_options=NODELAY,
         properties=properties,
+        logger=said.logger,
         **kwargs,
     )
+    _fail_fast(c, said, address)
     if max_packet is not None:
         _skip_large_packets(c, max_packet, on_skip or (lambda size: None))
     return c
+
+
+class _Said(logging.Handler):
+    """paho's log of one client, kept off the terminal (paho prints a socket error raw,
+    before aiomqtt's own "timed out"): the last error it said, for :func:`_fail_fast`, and
+    the rest at debug level on :data:`log`."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.last: str | None = None
+        self.logger = logging.Logger("mocaprec.mqtt.paho")  # not registered: this client's
+        self.logger.addHandler(self)
+        self.logger.propagate = False
+
+    def emit(self, record: logging.LogRecord) -> None:
+        message = record.getMessage()
+        if record.levelno >= logging.ERROR:
+            self.last = message
+        log.debug("paho: %s", message)
+
+
+def connection_cause(said: str, address: BrokerAddress) -> str:
+    """What a user can do about the socket error paho said while connecting."""
+    if "CERTIFICATE_REQUIRED" in said:
+        return f"the broker asks for a client certificate (--mqtt-cert and --mqtt-key): {said}"
+    if not address.tls and ("reset by peer" in said or "EOF" in said or "closed" in said):
+        return (
+            f"the broker closed the connection before answering; is {address.port} a TLS port "
+            f"(then mqtts://)? ({said})"
+        )
+    return said
+
+
+def _fail_fast(c: aiomqtt.Client, said: _Said, address: BrokerAddress) -> None:
+    """A connection lost before the broker's CONNACK ends ``async with client`` at once
+    with its cause, where aiomqtt waits out its timeout and says "Operation timed out"
+    (6 to 22 s after a TLS alert). (aiomqtt 2.x's ``_connected`` future and paho's
+    ``on_disconnect``.)"""
+    paho = c._client
+    original = paho.on_disconnect
+
+    def on_disconnect(*args, **kwargs) -> None:
+        connected = getattr(c, "_connected", None)
+        if connected is not None and not connected.done() and said.last is not None:
+            connected.set_exception(aiomqtt.MqttError(connection_cause(said.last, address)))
+        if original is not None:
+            original(*args, **kwargs)
+
+    paho.on_disconnect = on_disconnect
 
 
 #: bytes read from the socket at most at once while a packet arrives (paho asks for all of

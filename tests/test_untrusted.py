@@ -696,3 +696,63 @@ def test_a_clock_that_moves_twice_is_still_followed():
     assert s.counts["resets"] == 2
     assert s.counts["glitch"] <= REANCHOR * 2 + 2 * REANCHOR  # the frames before each move
     assert t >= 3 * 300 - 20
+
+
+# --- broker mistakes said as what they are -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def certificate_broker(tmp_path_factory):
+    """mosquitto on a TLS listener that asks every client for a certificate."""
+    import getpass
+    import os
+
+    from test_hostile import make_certificates
+
+    from conftest import _wait_for_port, find_mosquitto, free_port
+
+    exe = find_mosquitto()
+    if exe is None:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("CI=true but mosquitto is not installed")
+        pytest.skip("needs mosquitto")
+    folder = tmp_path_factory.mktemp("certificate-broker")
+    ca, cert, key = make_certificates(folder)
+    port = free_port()
+    conf = folder / "mosquitto.conf"
+    conf.write_text(
+        f"user {getpass.getuser()}\nper_listener_settings false\nallow_anonymous true\n"
+        f"persistence false\nlistener {port} 127.0.0.1\n"
+        f"cafile {ca}\ncertfile {cert}\nkeyfile {key}\nrequire_certificate true\n"
+    )
+    proc = subprocess.Popen([exe, "-c", str(conf)], stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_port(port)
+        yield port, ca
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+
+
+@pytest.mark.timeout(120)
+def test_a_missing_client_certificate_or_a_plain_url_to_a_tls_port_is_said_at_once(
+    certificate_broker,
+):
+    """A client certificate asked for and not given: the real cause printed raw, then an
+    asyncio traceback and "Operation timed out" 6 to 22 s later; mqtt:// to a TLS port:
+    "timed out"."""
+    from test_hostile import run_cli
+
+    port, ca = certificate_broker
+    tls, plain = f"mqtts://127.0.0.1:{port}", f"mqtt://127.0.0.1:{port}"
+    for cmd, words in (
+        (["listen", "--mqtt", tls, "--mqtt-ca", str(ca), "--seconds", "30"], "client certificate"),
+        (["serve", "--mqtt", tls, "--mqtt-ca", str(ca), "--osc-in", "none"], "client certificate"),
+        (["listen", "--mqtt", plain, "--seconds", "30"], "a TLS port"),
+        (["serve", "--mqtt", plain, "--osc-in", "none"], "a TLS port"),
+    ):
+        r = run_cli(*cmd, timeout=60)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        assert "timed out" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith("mocaprec: error:") and words in line, line
