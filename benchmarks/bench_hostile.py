@@ -7,11 +7,18 @@ Run from the project root (needs mosquitto)::
 Each row starts ``mocaprec serve`` (the demo library, its query worker in a
 process, OSC in and out, MQTT through a local mosquitto), lets one good
 performer stream a walk at 120 fps over OSC for ``--seconds`` while the
-attack runs, then sends SIGTERM. It reports the good performer's label and
-match events against the clean row (the target: within 10 %), its frames
-taken and dropped (from ``--stats``), the service's resident memory before
-the attack and at its end (target: growth under 50 MB), and how long
-SIGTERM took (target: under 2 s).
+attack runs, then sends SIGTERM. Beside it, ``mocaprec listen --mqtt`` prints the good
+performer's events as a user would read them. It reports the good performer's label and
+match events against the clean row (the target: within 10 %), the lines the listener
+printed of them (the same target), the seconds from the service's start to the good
+performer's first MQTT event (target: under 5 s), its frames taken and dropped (from
+``--stats``), the service's and the listener's resident memory before the attack and at
+its end (target: growth under 50 MB; 20 MB for the 100 MB MQTT messages), and how long
+SIGTERM took (target: under 2 s). Each row has a broker of its own.
+
+``--soak S`` runs the garbage attack for S seconds instead (600: ten minutes) and samples
+the service's memory every 10 s: the target is growth under 50 MB after the first minute.
+``--files`` reads gzip bombs with ``mocaprec inspect`` (target: peak under 300 MB).
 """
 
 from __future__ import annotations
@@ -90,6 +97,30 @@ class Listener(threading.Thread):
                 if performer == GOOD:
                     self.labels += kind == "label"
                     self.matches += kind == "knn"
+
+
+class MqttWatch(threading.Thread):
+    """When the good performer's first event came over MQTT (not a retained one)."""
+
+    def __init__(self, broker: int) -> None:
+        import paho.mqtt.client as mqtt
+
+        super().__init__(daemon=True)
+        self.first: float | None = None
+        self.c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+        self.c.on_message = self._message
+        self.c.connect("127.0.0.1", broker)
+        self.c.subscribe(f"recog/v1/{GOOD}/#", qos=0)
+
+    def _message(self, client, userdata, message) -> None:
+        if not message.retain and self.first is None:
+            self.first = time.monotonic()
+
+    def run(self) -> None:
+        self.c.loop_forever()
+
+    def stop(self) -> None:
+        self.c.disconnect()
 
 
 def paced(seconds: float, rate: float, send: Callable[[int], None], stop: threading.Event) -> int:
@@ -205,6 +236,119 @@ def attack_zeros(ctx, stop):
     return paced(ctx.seconds, FPS, send, stop)
 
 
+def attack_forged_log(ctx, stop):
+    """Addresses holding a newline (a forged log line) and names of 20 KB."""
+    forged = _osc("/evil\nmocaprec: FORGED LINE", "di", 0.0, 0)
+    huge = _osc("/mocap/v1/" + "n" * 20_000 + "/frame", "di", 0.0, 0)
+    return paced(
+        ctx.seconds, 500, lambda i: ctx.tx.sendto(forged if i % 2 else huge, ctx.osc), stop
+    )
+
+
+def _osc(address: str, tags: str, *args) -> bytes:
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    b = OscMessageBuilder(address)
+    for tag, arg in zip(tags, args, strict=True):
+        b.add_arg(arg, tag)
+    return b.build().dgram
+
+
+def attack_mqtt_100mb(ctx, stop):
+    """16 messages of 100 MB on a frame topic and on an event topic (the listener's)."""
+    import paho.mqtt.client as mqtt
+
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+    c.connect("127.0.0.1", ctx.broker)
+    c.loop_start()
+    big = b"0" * (100 << 20)
+    sent = 0
+    try:
+        for i in range(16):
+            if stop.is_set():
+                break
+            topic = "mocap/v1/big/frame" if i % 2 == 0 else "recog/v1/big/label"
+            c.publish(topic, big, qos=1).wait_for_publish(30)
+            sent += 1
+            time.sleep(ctx.seconds / 20)
+    finally:
+        c.loop_stop()
+        c.disconnect()
+    return sent
+
+
+def attack_poisoned_events(ctx, stop):
+    """Events a listener cannot print: not UTF-8, not JSON, of another shape, retained, and
+    OSC label datagrams of other type tags to the listener's port."""
+    import paho.mqtt.client as mqtt
+
+    bad = [(b"\xff\xfe", "x/state"), (b"{}", "y/label"), (b'{"label": "w", "confidence": "1"}', "z/label"),
+           (b'{"knn": {"label": "w", "confidence": 1}, "matches": 5}', "w/match"), (b"[" * 50_000, "u/label")]  # fmt: skip
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+    c.connect("127.0.0.1", ctx.broker)
+    c.loop_start()
+    label = _osc("/recog/v1/evil/label", "ss", "walk", "high")
+
+    def send(i):
+        payload, topic = bad[i % len(bad)]
+        c.publish(f"recog/v1/{topic}", payload, qos=0, retain=i < len(bad))
+        ctx.tx.sendto(label, ctx.events)
+
+    try:
+        return paced(ctx.seconds, 100, send, stop)
+    finally:
+        c.loop_stop()
+        c.disconnect()
+
+
+def setup_ghosts(broker: int) -> None:
+    """20,000 retained `recog/v1/ghostN/state = active`, before the service starts."""
+    import paho.mqtt.client as mqtt
+
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+    c.max_queued_messages_set(0)
+    c.connect("127.0.0.1", broker)
+    c.loop_start()
+    for k in range(20_000):
+        c.publish(f"recog/v1/ghost{k}/state", b"active", qos=0, retain=True)
+    c.publish("recog/v1/ghost-last/state", b"active", qos=1, retain=True).wait_for_publish(30)
+    c.loop_stop()
+    c.disconnect()
+
+
+def attack_lockout(ctx, stop):
+    """255 names at a frame a second hold the cap of 256 with the good performer; a new
+    performer starts streaming 2 s in (its frames taken: the row's ``newcomer``)."""
+
+    def names(i):
+        for n in range(255):
+            ctx.tx.sendto(wire.encode_frame(f"idle{n}", float(i), i, ctx.frames[0]), ctx.osc)
+
+    ticker = threading.Thread(target=paced, args=(ctx.seconds, 1.0, names, stop), daemon=True)
+    ticker.start()
+    time.sleep(2.0)
+
+    def newcomer(i):
+        joints = ctx.frames[i % len(ctx.frames)]
+        ctx.tx.sendto(wire.encode_frame("newcomer", i / FPS, i, joints), ctx.osc)
+
+    sent = paced(ctx.seconds - 2.0, FPS, newcomer, stop)
+    ticker.join()
+    ctx.newcomer_sent = sent
+    return sent
+
+
+def attack_clock_spoof(ctx, stop):
+    """The good performer's name, with a clock 10^6 s ahead: 3 frames every 1.5 s."""
+
+    def send(i):
+        for k in range(3):
+            t = 1e6 + i * 1.5 + k / FPS
+            ctx.tx.sendto(wire.encode_frame(GOOD, t, i, ctx.frames[k]), ctx.osc)
+
+    return paced(ctx.seconds, 1 / 1.5, send, stop)
+
+
 def attack_worker_kill(ctx, stop):
     """The query worker killed once, a second in (the service starts another)."""
     time.sleep(1.0)
@@ -226,7 +370,14 @@ ATTACKS = {
     "glitched_clock": attack_glitch,
     "zero_frames": attack_zeros,
     "worker_killed": attack_worker_kill,
+    "forged_log_lines": attack_forged_log,
+    "mqtt_100MB_messages": attack_mqtt_100mb,
+    "poisoned_events": attack_poisoned_events,
+    "retained_ghosts": None,  # setup_ghosts, before the service starts
+    "lockout_1fps_names": attack_lockout,
+    "clock_spoof": attack_clock_spoof,
 }
+SETUP = {"retained_ghosts": setup_ghosts}
 
 
 class Context:
@@ -234,22 +385,52 @@ class Context:
         self.__dict__.update(kw)
 
 
-def good_row(stats: str) -> dict:
+def good_row(stats: str, who: str = GOOD) -> dict:
     """The good performer's row in the last ``--stats`` table that has it (at shutdown every
     performer is lost, and the good one may be summed with the older lost ones)."""
-    rows = [line.split() for line in stats.splitlines() if line.startswith(GOOD + " ")]
+    rows = [line.split() for line in stats.splitlines() if line.startswith(who + " ")]
     if not rows:  # refused
         return {"frames_in": 0, "dropped": None, "order": None}
     cols = rows[-1]
     return {"frames_in": int(cols[1]), "dropped": int(cols[2]), "order": int(cols[3])}
 
 
+class ListenProcess:
+    """``mocaprec listen --mqtt`` (and its OSC twin's port) beside the service: the good
+    performer's lines it prints, and its memory."""
+
+    def __init__(self, broker: int) -> None:
+        cmd = [sys.executable, "-m", "mocaprec", "listen", "--mqtt", f"mqtt://127.0.0.1:{broker}",
+               "--performer", GOOD]  # fmt: skip
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc.stderr.readline()  # subscribed
+        self.lines: list[str] = []
+        self.errors: list[str] = []
+        threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True).start()
+        threading.Thread(target=lambda: self.errors.extend(self.proc.stderr), daemon=True).start()
+
+    def stop(self) -> dict:
+        rss = rss_mb(self.proc.pid)
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(10)
+        return {"listen_lines": len(self.lines), "listen_rss_mb_after": round(rss, 1),
+                "listen_bad": sum("ignored" in e for e in self.errors),
+                "listen_alive": self.proc.returncode == 0}  # fmt: skip
+
+
 def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
+    if name in SETUP:
+        SETUP[name](broker)
     listener = Listener()
     listener.start()
+    listen = ListenProcess(broker)
+    listen_before = rss_mb(listen.proc.pid)
+    watch = MqttWatch(broker)
+    watch.start()
     cmd = [sys.executable, "-m", "mocaprec", "serve", "--library", str(demo_library_path()),
            "--osc-in", "127.0.0.1:0", "--osc-out", f"127.0.0.1:{listener.port}",
            "--mqtt", f"mqtt://127.0.0.1:{broker}", "--quiet", "--stats", "1"]  # fmt: skip
+    started = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     port = int(re.search(r"OSC on 127\.0\.0\.1:(\d+)", line).group(1))
@@ -262,7 +443,8 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
     tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
     osc = ("127.0.0.1", port)
     ctx = Context(tx=socket.socket(socket.AF_INET, socket.SOCK_DGRAM), osc=osc, frames=frames,
-                  seconds=seconds, broker=broker, pid=proc.pid)  # fmt: skip
+                  seconds=seconds, broker=broker, pid=proc.pid,
+                  events=("127.0.0.1", listener.port))  # fmt: skip
     stop = threading.Event()
     sent = {}
     attacker = None
@@ -295,6 +477,8 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
     out = "".join(printed)
     listener.running = False
     listener.join()
+    watch.stop()
+    listened = listen.stop()
     row = {
         "attack": name,
         "attack_sent": sent.get("attack", 0),
@@ -304,8 +488,16 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
         "rss_mb_before": round(before, 1),
         "rss_mb_after": round(after, 1),
         "sigterm_s": None if answered is None else round(answered, 2),
+        "first_mqtt_event_s": None if watch.first is None else round(watch.first - started, 2),
+        "listen_rss_mb_before": round(listen_before, 1),
+        **listened,
         **good_row(out),
     }
+    if hasattr(ctx, "newcomer_sent"):
+        row["newcomer_sent"] = ctx.newcomer_sent
+        row["newcomer_frames_in"] = good_row(out, "newcomer")["frames_in"]
+    evicted = re.findall(r"(\d+) evicted", out)
+    row["evicted"] = int(evicted[-1]) if evicted else 0
     malformed = re.findall(r"^malformed: (.*)$", out, re.M)
     row["malformed"] = malformed[-1] if malformed else ""
     service = [x for x in out.splitlines() if "refused" in x or "query worker" in x]
@@ -316,14 +508,19 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
 def markdown_table(doc: dict) -> str:
     """The docs' table of a run (the docs hook renders it from the committed JSON)."""
     lines = [
-        "| attack | labels (vs clean) | matches (vs clean) | good frames taken | RSS MB before → after | SIGTERM s |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| attack | labels (vs clean) | matches (vs clean) | listen lines (vs clean) | first MQTT event s | good frames taken | serve RSS MB | listen RSS MB | SIGTERM s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in doc["rows"]:
+        extra = ""
+        if "newcomer_sent" in r:
+            extra = f"; newcomer {r['newcomer_frames_in']} of {r['newcomer_sent']}"
         lines.append(
             f"| {r['attack']} | {r['labels']} ({r['label_ratio']:.2f}) | {r['matches']} "
-            f"({r['match_ratio']:.2f}) | {r['frames_in']} of {r['good_sent']} | "
-            f"{r['rss_mb_before']:.0f} → {r['rss_mb_after']:.0f} | {r['sigterm_s']} |"
+            f"({r['match_ratio']:.2f}) | {r['listen_lines']} ({r['listen_ratio']:.2f}) | "
+            f"{r['first_mqtt_event_s']} | {r['frames_in']} of {r['good_sent']}{extra} | "
+            f"{r['rss_mb_before']:.0f} → {r['rss_mb_after']:.0f} | "
+            f"{r['listen_rss_mb_before']:.0f} → {r['listen_rss_mb_after']:.0f} | {r['sigterm_s']} |"
         )
     return "\n".join(lines)
 
@@ -333,22 +530,42 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="of streaming per attack (10)")
     ap.add_argument("--only", nargs="*", choices=list(ATTACKS), help="these attacks (and clean)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/bench_hostile.json"))
+    ap.add_argument("--soak", type=float, metavar="S", help="the garbage attack for S seconds")
+    ap.add_argument("--files", action="store_true", help="gzip bombs read by inspect")
     args = ap.parse_args()
     frames = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=FPS)).frames
     names = ["clean", *(a for a in ATTACKS if a != "clean" and (not args.only or a in args.only))]
+    if args.soak:
+        soak(args.soak, frames, args.out.replace(".json", "_soak.json"))
+        return
+    if args.files:
+        files(args.out.replace(".json", "_files.json"))
+        return
     rows = []
-    with Mosquitto() as broker:
-        for name in names:
+    for name in names:
+        with Mosquitto() as broker:
             row = run(name, args.seconds, broker.port, frames)
+        if True:
             clean = rows[0] if rows else row
             row["label_ratio"] = round(row["labels"] / max(clean["labels"], 1), 3)
             row["match_ratio"] = round(row["matches"] / max(clean["matches"], 1), 3)
+            row["listen_ratio"] = round(row["listen_lines"] / max(clean["listen_lines"], 1), 3)
             row["rss_growth_mb"] = round(row["rss_mb_after"] - row["rss_mb_before"], 1)
+            row["listen_rss_growth_mb"] = round(
+                row["listen_rss_mb_after"] - row["listen_rss_mb_before"], 1
+            )
+            most = 20 if name == "mqtt_100MB_messages" else 50
             row["survived"] = bool(
                 row["sigterm_s"] is not None
                 and row["sigterm_s"] < 2.0
                 and row["label_ratio"] >= 0.9
-                and row["rss_growth_mb"] < 50
+                and row["listen_ratio"] >= 0.9
+                and row["listen_alive"]
+                and row["first_mqtt_event_s"] is not None
+                and row["first_mqtt_event_s"] < 5.0
+                and row["rss_growth_mb"] < most
+                and row["listen_rss_growth_mb"] < most
+                and row.get("newcomer_frames_in", 1) >= 0.9 * row.get("newcomer_sent", 1)
             )
             rows.append(row)
             print(
@@ -364,11 +581,88 @@ def main() -> None:
         {
             "seconds": args.seconds,
             "fps": FPS,
-            "targets": {"label_ratio_min": 0.9, "rss_growth_mb_max": 50, "sigterm_s_max": 2.0},
+            "targets": {
+                "label_ratio_min": 0.9,
+                "listen_ratio_min": 0.9,
+                "first_mqtt_event_s_max": 5.0,
+                "rss_growth_mb_max": 50,
+                "rss_growth_mb_max_100MB_messages": 20,
+                "sigterm_s_max": 2.0,
+                "newcomer_share_min": 0.9,
+            },
             "rows": rows,
             "all_survived": all(r["survived"] for r in rows),
         },
     )
+
+
+def soak(seconds: float, frames: np.ndarray, out: str) -> None:
+    """The garbage attack beside the good performer for ``seconds``; the service's memory
+    every 10 s."""
+    with Mosquitto() as broker:
+        cmd = [sys.executable, "-m", "mocaprec", "serve", "--library", str(demo_library_path()),
+               "--osc-in", "127.0.0.1:0", "--osc-out", "none", "--mqtt",
+               f"mqtt://127.0.0.1:{broker.port}", "--quiet"]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        port = int(re.search(r"OSC on 127\.0\.0\.1:(\d+)", proc.stdout.readline()).group(1))
+        osc = ("127.0.0.1", port)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        ctx = Context(tx=tx, osc=osc, frames=frames, seconds=seconds, broker=broker.port,
+                      pid=proc.pid)  # fmt: skip
+        stop = threading.Event()
+        threads = [
+            threading.Thread(target=attack_garbage, args=(ctx, stop), daemon=True),
+            threading.Thread(target=attack_names, args=(ctx, stop), daemon=True),
+            threading.Thread(target=paced, daemon=True, args=(seconds, FPS, lambda i: tx.sendto(
+                wire.encode_frame(GOOD, i / FPS, i, frames[i % len(frames)]), osc), stop)),
+        ]  # fmt: skip
+        for t in threads:
+            t.start()
+        samples = []
+        started = time.monotonic()
+        while time.monotonic() - started < seconds:
+            time.sleep(10)
+            samples.append((round(time.monotonic() - started), round(rss_mb(proc.pid), 1)))
+            print(f"{samples[-1][0]:>5} s  RSS {samples[-1][1]:.1f} MB", flush=True)
+        stop.set()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+    after_minute = [r for t, r in samples if t >= 60]
+    growth = round(after_minute[-1] - after_minute[0], 1) if len(after_minute) > 1 else None
+    print(f"growth after the first minute: {growth} MB (target < 50)")
+    write_results(out, {"seconds": seconds, "samples": samples, "growth_after_minute_mb": growth,
+                        "target_mb": 50, "met": growth is not None and growth < 50})  # fmt: skip
+
+
+def files(out: str) -> None:
+    """gzip bombs (zeros: 1 GiB in one member, 3 × 100 MiB in three) read by ``inspect``."""
+    import tempfile
+    import zlib
+
+    rows = []
+    peak = ("import resource, sys; from mocaprec.cli import main; code = main(sys.argv[1:]);"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)")  # fmt: skip
+    with tempfile.TemporaryDirectory() as folder:
+        for name, mib, members in (("bomb-1GiB", 1024, 1), ("bomb-4GiB", 4096, 1),
+                                   ("bomb-3x100MiB", 100, 3)):  # fmt: skip
+            path = Path(folder) / f"{name}.bvh.gz"
+            zeros = bytes(1 << 20)
+            with open(path, "wb") as f:
+                for _ in range(members):
+                    c = zlib.compressobj(9, zlib.DEFLATED, 31)
+                    for _ in range(mib):
+                        f.write(c.compress(zeros))
+                    f.write(c.flush())
+            t0 = time.monotonic()
+            r = subprocess.run([sys.executable, "-c", peak, "inspect", str(path)],
+                               capture_output=True, text=True)  # fmt: skip
+            lines = r.stderr.strip().splitlines()
+            rows.append({"file": name, "bytes": path.stat().st_size,
+                         "peak_rss_mb": round(int(lines[-1]) / 1024, 1),
+                         "seconds": round(time.monotonic() - t0, 2), "error": lines[0]})  # fmt: skip
+            print(rows[-1], flush=True)
+    write_results(out, {"rows": rows, "target_peak_mb": 300,
+                        "met": all(r["peak_rss_mb"] < 300 for r in rows)})  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ Each test was checked to fail (or hang, bounded by its timeout) on the commit be
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import subprocess
@@ -756,3 +757,106 @@ def test_a_missing_client_certificate_or_a_plain_url_to_a_tls_port_is_said_at_on
         assert "timed out" not in r.stderr, r.stderr
         (line,) = r.stderr.strip().splitlines()
         assert line.startswith("mocaprec: error:") and words in line, line
+
+
+# --- the trust page's ACL file, in a real mosquitto ----------------------------------------------
+
+
+def _docs_block(page: str, marker: str) -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / page).read_text()
+    after = text.split(f"<!-- {marker} -->", 1)[1]
+    return after.split("```text\n", 1)[1].split("```", 1)[0]
+
+
+@pytest.mark.timeout(180)
+async def test_the_trust_page_s_acl_keeps_others_off_the_service_s_topics(tmp_path, walk_frames):
+    """No page said who can publish what: a retained fake `recog/v1/good/label` from anyone,
+    frames under a live performer's name from anyone. With the docs' ACL file: neither."""
+    import getpass
+    import os
+    import shutil
+
+    from test_service import TIMEOUT
+
+    from stream.client import MqttSender
+    from stream.mqtt import BrokerAddress
+    from stream.service import Service, ServiceSettings
+
+    from conftest import _wait_for_port, find_mosquitto, free_port
+
+    exe, passwd = find_mosquitto(), shutil.which("mosquitto_passwd")
+    if exe is None or passwd is None:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("CI=true but mosquitto (and mosquitto_passwd) is not installed")
+        pytest.skip("needs mosquitto and mosquitto_passwd")
+    users = {"mocaprec": "svc-pw", "viewer": "view-pw", "alice": "alice-pw", "mallory": "m-pw"}
+    for k, (user, password) in enumerate(users.items()):
+        subprocess.run([passwd, "-b", *(["-c"] if k == 0 else []), str(tmp_path / "passwords"),
+                        user, password], check=True)  # fmt: skip
+    (tmp_path / "acl").write_text(_docs_block("trust.md", "acl-file"))
+    port = free_port()
+    (tmp_path / "mosquitto.conf").write_text(
+        f"user {getpass.getuser()}\nper_listener_settings false\nallow_anonymous false\n"
+        f"password_file {tmp_path / 'passwords'}\nacl_file {tmp_path / 'acl'}\n"
+        f"persistence false\nlistener {port} 127.0.0.1\n"
+    )
+    broker = subprocess.Popen(
+        [exe, "-c", str(tmp_path / "mosquitto.conf")], stderr=subprocess.DEVNULL
+    )
+
+    def url(user: str) -> BrokerAddress:
+        return BrokerAddress.parse(f"mqtt://{user}:{users[user]}@127.0.0.1:{port}")
+
+    try:
+        _wait_for_port(port)
+        settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=url("mocaprec"))
+        async with Service(None, settings) as svc:
+            await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
+            alice = await MqttSender(url("alice"), pytest.fail).open()
+            mallory = await MqttSender(url("mallory"), pytest.fail).open()
+            for i, joints in enumerate(walk_frames[:200]):
+                await alice.frame("alice", i / 30, i, joints)
+                await mallory.frame("alice", 1000 + i / 30, i, joints)  # under her name
+                await mallory.frame("mallory-as-bob", i / 30, i, joints)  # not his own name
+                await asyncio.sleep(0.002)
+            await alice.close()
+            await mallory.close()
+            async with aiomqtt.Client("127.0.0.1", port, username="viewer",
+                                      password=users["viewer"]) as viewer:  # fmt: skip
+                fake = json.dumps({"label": "FAKE", "confidence": 1.0, "t": 0.0}).encode()
+                await viewer.publish("recog/v1/alice/label", fake, qos=1, retain=True)
+                await viewer.publish("recog/v1/ghost/state", b"active", qos=1, retain=True)
+            for _ in range(100):
+                snap = svc.snapshot()
+                if snap["performers"].get("alice", {}).get("frames_in") == 200:
+                    break
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(0.5)
+            snap = svc.snapshot()
+            got: dict[str, bytes] = {}
+            async with aiomqtt.Client("127.0.0.1", port, username="viewer",
+                                      password=users["viewer"]) as viewer:  # fmt: skip
+                await viewer.subscribe("recog/v1/#", qos=1)
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(1.0):
+                        async for m in viewer.messages:
+                            if m.retain:
+                                got[str(m.topic)] = bytes(m.payload)
+    finally:
+        broker.terminate()
+        broker.communicate(timeout=10)
+    assert snap["performers"]["alice"]["frames_in"] == 200  # mallory's under her name: none
+    assert set(snap["performers"]) == {"alice"}
+    assert json.loads(got["recog/v1/alice/label"])["label"] != "FAKE"
+    assert "recog/v1/ghost/state" not in got
+    assert got["recog/v1/alice/state"] == b"active"
+
+
+@pytest.fixture(scope="module")
+def walk_frames():
+    from engine.clip import load_clip
+    from engine.samples import sample_path
+
+    return load_clip(sample_path("walk")).model_positions * 0.01

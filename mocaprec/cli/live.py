@@ -125,6 +125,8 @@ def format_stats(snapshot: dict) -> str:
             f"{snapshot['refused']} frames of new performers refused "
             f"(--max-performers {snapshot['max_performers']})"
         )
+    if snapshot.get("evicted"):
+        service.append(f"{snapshot['evicted']} evicted (silent longest) for new performers")
     worker = snapshot.get("worker") or {}
     if worker.get("kind"):
         service.append(
