@@ -596,6 +596,18 @@ def main() -> None:
     )
 
 
+def figures(load) -> dict:
+    """The figures the docs quote of the soak and the gzip bombs (their committed JSON)."""
+    soak_run, bombs = load("bench_hostile_soak"), load("bench_hostile_files")
+    return {
+        "soak_minutes": f"{soak_run['seconds'] / 60:g}",
+        "soak_growth_mb": f"{soak_run['growth_after_minute_mb']:.1f}",
+        "soak_rss_mb": f"{soak_run['samples'][-1][1]:.0f}",
+        "bomb_peak_mb": f"{max(r['peak_rss_mb'] for r in bombs['rows']):.0f}",
+        "bomb_seconds": f"{max(r['seconds'] for r in bombs['rows']):.1f}",
+    }
+
+
 def soak(seconds: float, frames: np.ndarray, out: str) -> None:
     """The garbage attack beside the good performer for ``seconds``; the service's memory
     every 10 s."""
@@ -640,8 +652,11 @@ def files(out: str) -> None:
     import zlib
 
     rows = []
-    peak = ("import resource, sys; from mocaprec.cli import main; code = main(sys.argv[1:]);"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)")  # fmt: skip
+    peak = (
+        "import sys; from mocaprec.cli import main; code = main(sys.argv[1:]);"
+        "hwm = [x for x in open('/proc/self/status') if x.startswith('VmHWM')][0].split()[1];"
+        "print(hwm, file=sys.stderr)"
+    )  # fmt: skip (VmHWM: since the exec, not the fork)
     with tempfile.TemporaryDirectory() as folder:
         for name, mib, members in (("bomb-1GiB", 1024, 1), ("bomb-4GiB", 4096, 1),
                                    ("bomb-3x100MiB", 100, 3)):  # fmt: skip
@@ -659,7 +674,8 @@ def files(out: str) -> None:
             lines = r.stderr.strip().splitlines()
             rows.append({"file": name, "bytes": path.stat().st_size,
                          "peak_rss_mb": round(int(lines[-1]) / 1024, 1),
-                         "seconds": round(time.monotonic() - t0, 2), "error": lines[0]})  # fmt: skip
+                         "seconds": round(time.monotonic() - t0, 2),
+                         "error": lines[0].replace(folder + "/", "")})  # fmt: skip
             print(rows[-1], flush=True)
     write_results(out, {"rows": rows, "target_peak_mb": 300,
                         "met": all(r["peak_rss_mb"] < 300 for r in rows)})  # fmt: skip

@@ -14,6 +14,12 @@ leave ``online.py``'s cached kernel running the old codes (it did: a live
 window's distances differed from the offline query of the same frames). So
 every kernel is cached under a directory named for a digest of all kernel
 modules' sources: any change to any of them compiles afresh.
+
+That directory is in the user's cache folder (``$XDG_CACHE_HOME/mocaprec``, else
+``~/.cache/mocaprec``), or under ``$NUMBA_CACHE_DIR/mocaprec``, never inside the
+installed package: a cache folder left in ``site-packages/engine/`` by one install made
+``import engine`` find it, an empty namespace package, after the next (editable) one.
+The :data:`KEPT` most recently used digests stay; older ones are removed.
 """
 
 from __future__ import annotations
@@ -59,23 +65,27 @@ def _user_cache() -> Path | None:
         return None
 
 
+#: digests of the kernels' sources whose caches stay in the cache folder (checkouts and
+#: versions side by side); a few MB each
+KEPT = 8
+
+
 def _cache_dir() -> str:
-    """``<base>/numba-<digest>``: in the package's ``__pycache__`` (old digests there are
-    removed), or under ``$NUMBA_CACHE_DIR/mocaprec`` when that is set, or in the user's
-    cache folder when the package is read-only; "" leaves it to numba."""
+    """``<base>/numba-<digest>`` under ``$NUMBA_CACHE_DIR/mocaprec`` when that is set, else
+    in the user's cache folder, else in a temporary folder; "" leaves it to numba. The
+    oldest digests past :data:`KEPT` are removed."""
     name = f"numba-{sources_digest()}"
     user = os.environ.get("NUMBA_CACHE_DIR")
-    for base in [Path(user) / "mocaprec"] if user else [_HERE / "__pycache__", _user_cache()]:
-        if base is None:
+    bases = [Path(user) / "mocaprec"] if user else [_user_cache()]
+    bases.append(Path(tempfile.gettempdir()) / f"mocaprec-{getattr(os, 'getuid', int)()}")
+    for base in bases:
+        if base is None or not _writable(base / name):
             continue
-        if _writable(base / name):
-            if base == _HERE / "__pycache__":  # one version of the sources lives here
-                for old in base.glob("numba-*"):
-                    if old.name != name:
-                        shutil.rmtree(old, ignore_errors=True)
-                for old in base.glob("*.nb[ic]"):  # numba's own place, before this scheme
-                    old.unlink(missing_ok=True)
-            return str(base / name)
+        os.utime(base / name)  # used now: the oldest go first
+        digests = sorted(base.glob("numba-*"), key=lambda d: d.stat().st_mtime, reverse=True)
+        for old in digests[KEPT:]:
+            shutil.rmtree(old, ignore_errors=True)
+        return str(base / name)
     return ""
 
 

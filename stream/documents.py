@@ -59,7 +59,7 @@ def _osc_documents(data: bytes, prefix: str) -> list[dict]:
     match: dict | None = None
     for performer, kind, args in wire.decode_output(data, prefix):
         if kind == "label":
-            _osc_arguments(performer, kind, args, (str, float))
+            _osc_arguments(performer, kind, args, "sf")
             docs.append(
                 {
                     "performer": performer,
@@ -70,16 +70,16 @@ def _osc_documents(data: bytes, prefix: str) -> list[dict]:
                 }
             )
         elif kind == "state":
-            _osc_arguments(performer, kind, args, (str,))
+            _osc_arguments(performer, kind, args, "s")
             docs.append({"performer": performer, "kind": "state", "state": args[0]})
         elif kind == "keyspace":
-            _osc_arguments(performer, kind, args, (str, int, float, int))  # ,sidi
+            _osc_arguments(performer, kind, args, "sidi")
             keys = ("joint", "code", "t", "frame")
             docs.append(
                 {"performer": performer, "kind": "keyspace", **dict(zip(keys, args, strict=True))}
             )
         elif kind == "knn":
-            _osc_arguments(performer, kind, args, (str, float))
+            _osc_arguments(performer, kind, args, "sf")
             match = {
                 "performer": performer,
                 "kind": "match",
@@ -88,12 +88,12 @@ def _osc_documents(data: bytes, prefix: str) -> list[dict]:
             }
             docs.append(match)
         elif kind == "match" and match is not None:
-            _osc_arguments(performer, kind, args, (int, str, float, str))
+            _osc_arguments(performer, kind, args, "isfs")
             if len(match["matches"]) >= MAX_MATCHES:
                 raise wire.WireError("size", f"{performer}: more than {MAX_MATCHES} matches")
             match["matches"].append({"clip": args[1], "label": args[3], "distance": args[2]})
         elif kind == "stats" and match is not None:
-            _osc_arguments(performer, kind, args, (int, int, int, int, float, float))
+            _osc_arguments(performer, kind, args, "iiiifd")
             fields = ("candidates", "joint_distances", "dtw_cells", "frames", "seconds", "t")
             stats = dict(zip(fields, args, strict=False))
             match["t"] = stats.pop("t", None)
@@ -111,14 +111,17 @@ MAX_TEXT = 1024
 MAX_EVENT_PAYLOAD = 256 * 1024
 
 
-def _osc_arguments(performer: str, kind: str, args: list, types: tuple[type, ...]) -> None:
-    """``WireError`` unless ``args`` are of ``types`` (an ``f`` or ``d`` is a float, an ``i``
-    or ``h`` an int)."""
+_TAG_TYPES = {"s": str, "i": int, "f": float, "d": float}
+
+
+def _osc_arguments(performer: str, kind: str, args: list, tags: str) -> None:
+    """``WireError`` unless ``args`` are of the OSC type ``tags`` (``sf``: a string and a
+    float; an ``f`` or ``d`` reads as a float, an ``i`` or ``h`` as an int)."""
+    types = [_TAG_TYPES[t] for t in tags]
     if len(args) != len(types) or not all(type(a) is t for a, t in zip(args, types, strict=False)):
-        want = ", ".join(t.__name__ for t in types)
         got = ", ".join(type(a).__name__ for a in args)
         raise wire.WireError(
-            "arguments", f"{performer}/{kind}: expected {want}, got {got or 'none'}"
+            "arguments", f"{performer}/{kind}: expected ,{tags}, got {got or 'no arguments'}"
         )
 
 

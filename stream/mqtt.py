@@ -432,6 +432,8 @@ class MqttLink:
             self._states[event.performer] = event.state
             if event.state == "lost":
                 self._forget[event.performer] = time.monotonic() + FORGET_AFTER
+                if len(self._forget) > STALE_MAX:  # bounded: the longest lost cleared now
+                    self._clear(next(iter(self._forget)))
             else:
                 self._forget.pop(event.performer, None)
             self._put(wire.mqtt_topic("state", event.performer, p), event.state.encode(), 1, True)
@@ -448,13 +450,17 @@ class MqttLink:
         now = time.monotonic() if now is None else now
         gone = [p for p, when in self._forget.items() if when <= now]
         for performer in gone:
-            del self._forget[performer]
-            self._states.pop(performer, None)
-            self._labels.pop(performer, None)
-            for kind in ("state", "label"):
-                topic = wire.mqtt_topic(kind, performer, self.out_prefix)
-                self._put(topic, b"", 1, True, chore=True)
+            self._clear(performer)
         return len(gone)
+
+    def _clear(self, performer: str) -> None:
+        """Forget a lost performer: its retained state and label cleared (housekeeping)."""
+        del self._forget[performer]
+        self._states.pop(performer, None)
+        self._labels.pop(performer, None)
+        for kind in ("state", "label"):
+            topic = wire.mqtt_topic(kind, performer, self.out_prefix)
+            self._put(topic, b"", 1, True, chore=True)
 
     def _stats_document(self) -> bytes:
         snap = self.rec.snapshot()

@@ -23,7 +23,8 @@ snapshot keeps the totals of the last :data:`MAX_LOST` lost ones. At most
 ``max_performers`` (:data:`MAX_PERFORMERS`) are live at once, so that a sender of ever
 new names cannot grow the service: a new name then takes the place of the performer
 seen least recently, if that one has been silent for :data:`EVICT_SILENCE` s (counted
-``evicted``), else its frames are refused and counted (``refused``). A query worker process that dies (killed, out of
+``evicted``, :data:`EVICT_RATE` a second at most), else its frames are refused and
+counted (``refused``). A query worker process that dies (killed, out of
 memory) is started again after a backoff (:data:`RESTART_BACKOFF`), counted in
 the snapshot's ``worker``; the worker ends itself when this process dies.
 """
@@ -32,6 +33,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
+import functools
 import logging
 import multiprocessing
 import multiprocessing.connection
@@ -62,6 +65,29 @@ from engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
 from stream import wire
 from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
 from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
+
+#: sessions closed, and seconds at least, between two returns of freed memory to the system
+#: (:func:`release_freed_memory`)
+TRIM_AFTER = 64
+TRIM_PERIOD = 10.0
+
+
+def release_freed_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; nothing
+    elsewhere). A flood of short-lived names leaves its sessions' arrays freed but held by
+    the allocator: 10,000 names of 10 frames each kept about 50 MB, which this returns."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+@functools.cache
+def _malloc_trim():
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
 
 #: characters of a sender's text at most in one log line (the rest cut, its length said)
 LOG_TEXT = 300
@@ -113,6 +139,9 @@ MAX_PERFORMERS = 256
 #: service holds ``max_performers`` (the least recently seen first); a capture stream sends
 #: every 8 to 33 ms
 EVICT_SILENCE = 0.5
+#: performers put out for new ones per second at most (and as many at once): names that
+#: send a few frames each and go cannot turn sessions over faster than this
+EVICT_RATE = 10.0
 #: seconds before a dead query worker is started again, doubling to the second after each
 #: restart that did not answer a query (a worker that dies as it starts is not a busy loop)
 RESTART_BACKOFF = (0.5, 30.0)
@@ -333,6 +362,8 @@ class Recognizer:
         self._clock = clock
         #: performers put out for a new one, the service being full (:meth:`_evict_quietest`)
         self.evicted = 0
+        self._evictions, self._evicted_at = EVICT_RATE, 0.0  # a bucket of EVICT_RATE a second
+        self._ended, self._trimmed_at = 0, 0.0  # sessions closed since the heap was trimmed
         #: frames of performers refused past ``max_performers``
         self.refused = 0
         self.worker_restarts = 0
@@ -533,12 +564,18 @@ class Recognizer:
     def _evict_quietest(self, now: float) -> bool:
         """Make room for a new performer, the service being full: the live performer seen
         least recently goes (said ``lost``, its queued frames dropped, counted ``evicted``)
-        if it has been silent for :data:`EVICT_SILENCE` s. So names that send a frame a
-        second cannot hold the cap against a performer who streams; none that streams is
-        put out."""
+        if it has been silent for :data:`EVICT_SILENCE` s, at most :data:`EVICT_RATE` a
+        second. So names that send a frame a second cannot hold the cap against a performer
+        who streams, none that streams is put out, and names that come and go cannot turn
+        sessions over faster than the rate."""
         quietest = next(iter(self._last_seen))
         if now - self._last_seen[quietest] < EVICT_SILENCE:
             return False
+        self._evictions = min(EVICT_RATE, self._evictions + (now - self._evicted_at) * EVICT_RATE)
+        self._evicted_at = now
+        if self._evictions < 1:
+            return False
+        self._evictions -= 1
         q = self._queues.get(quietest)
         if q:
             self.stats[quietest].dropped_queue += len(q)
@@ -749,14 +786,18 @@ class Recognizer:
             for p, seen in list(self._last_seen.items()):
                 if now - seen > self.settings.timeout and not self._queues[p]:
                     self._close_session(p)
+            if self._ended >= TRIM_AFTER and now - self._trimmed_at >= TRIM_PERIOD:
+                self._ended, self._trimmed_at = 0, now
+                release_freed_memory()
 
     def _close_session(self, p: str) -> None:
         self._last_seen.pop(p, None)
         session = self.sessions.pop(p, None)
         if session is not None:
+            self._ended += 1
             st = self.stats.get(p)
             if st is not None:  # its totals stay; what sized them goes
-                st.counts = _added(st.counts, session.counts)
+                st.counts = _added(st.counts, _counts(session))
                 st.query_ms = _percentiles(st.query_seconds)
                 st.query_seconds = deque(maxlen=st.query_seconds.maxlen)
             self._emit(StateEvent(p, "lost"))
@@ -807,7 +848,7 @@ class Recognizer:
         for p in order:
             st = self.stats[p]
             session = self.sessions.get(p)
-            counts = _added(st.counts, session.counts) if session else dict(st.counts)
+            counts = _added(st.counts, _counts(session)) if session else dict(st.counts)
             out["performers"][p] = {
                 "frames_in": st.frames_in,
                 "dropped_queue": st.dropped_queue,
@@ -834,6 +875,12 @@ def _percentiles(seconds: deque) -> dict:
     if not qs.size:
         return {}
     return {f"p{q}": round(float(np.percentile(qs, q)) * 1e3, 3) for q in PERCENTILES}
+
+
+def _counts(session: Session) -> dict[str, int]:
+    """A session's counters, with the frames it holds apart (``apart``): every frame in is
+    ``dropped_queue``, queued, taken (``frames``), held ``apart`` or dropped by a reason."""
+    return {**session.counts, "apart": session.apart}
 
 
 class _EventStream:

@@ -153,8 +153,12 @@ class Service:
             else None
         )
         if publisher is not None:
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await asyncio.wait_for(publisher, 5)
+            except TimeoutError:  # the last events are lost, said; the shutdown goes on
+                log.warning("the last events were not all published within 5 s")
+            except asyncio.CancelledError:
+                pass
         if self.mqtt is not None:
             await self.mqtt.stop()
         for t in self._tasks:

@@ -465,6 +465,12 @@ class Session:
             out.extend(Session.push(self, pt, pi, pj))  # already adjusted as the looks found
         return out
 
+    @property
+    def apart(self) -> int:
+        """Frames held apart after a jump of the sender's clock, neither taken nor dropped
+        yet: a frame in is taken, dropped and counted, or one of these."""
+        return len(self._apart)
+
     def _calm(self) -> None:
         """One more frame on the session's time: every :data:`REANCHOR_DECAY` of them halve
         the frames a move to a new time needs, down to :data:`REANCHOR`."""

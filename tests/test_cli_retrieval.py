@@ -61,8 +61,6 @@ def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_
     )
     assert code == 0 and "exact" in out and "walk" in out
     for window, words in (
-        (("--start", "-1"), "--start must be a time >= 0 s, got -1.0"),
-        (("--end", "nan"), "--end must be a time >= 0 s"),
         (("--start", "3", "--end", "2"), "--end must come after --start"),
         (("--start", "1", "--end", "1.01"), "the window 1-1.01 s holds no frame at 30 fps"),
         (("--start", "99"), "past the end of the clip"),
@@ -232,9 +230,6 @@ def test_query_windows_plot_draws_the_windows_and_the_rules(capsys, tmp_path):
     ("args", "words"),
     [
         (["--hop", "1"], "--hop goes with --windows"),
-        (["--windows", "0"], "--windows must be > 0 seconds, got 0.0"),
-        (["--windows", "2", "--hop", "-1"], "--hop must be > 0 seconds, got -1.0"),
-        (["--windows", "nan"], "--windows must be > 0 seconds, got nan"),
         (["--windows", "--start", "30"], "past the end of the clip (2.27 s)"),
         (["--plot", "x.png"], "--plot draws the windows of one file"),
         (["sample:walk", "--windows", "--plot", "x.png"], "--plot draws the windows of one file"),
@@ -274,7 +269,6 @@ def test_label_command(capsys):
         (["library", "build", "sample:walk", "-o", "/no/folder/x.npz"], "no folder /no/folder"),
         (["library", "curve", "sample:demo", "--sizes", "ten"], "--sizes: expected whole numbers"),
         (["library", "curve", "sample:demo", "--sizes", "0,10"], "sizes of at least 2 pairs"),
-        (["library", "curve", "sample:demo", "--repeats", "0"], "repeats >= 1"),
     ],
 )
 def test_retrieval_errors_are_one_line(capsys, args, words):

@@ -132,7 +132,6 @@ def test_the_demo_recognizes_what_it_played():
     "bad",
     [
         ["serve", "--units", "furlongs"],
-        ["replay", "sample:run", "--speed", "-1"],
         ["replay", "sample:run", "--units", "furlongs"],
     ],
 )

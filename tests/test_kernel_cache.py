@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -55,3 +56,22 @@ def test_a_user_numba_cache_dir_is_respected(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     path = Path(_numba._cache_dir())
     assert path.parent == tmp_path / "mocaprec" and path.name.startswith("numba-")
+
+
+def test_the_cache_is_never_inside_the_installed_package(tmp_path, monkeypatch):
+    """The cache in `site-packages/engine/__pycache__/numba-...` outlived an install: after
+    `pip install -e .` in the same venv, `import engine` found that folder (a namespace
+    package with nothing in it) and the docs build failed."""
+    package = Path(_numba.__file__).resolve().parent
+    assert not Path(_numba.CACHE_DIR).resolve().is_relative_to(package)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    path = Path(_numba._cache_dir())
+    assert path.parent == tmp_path / "mocaprec"
+    for k in range(_numba.KEPT + 3):  # other checkouts' and versions' caches
+        old = tmp_path / "mocaprec" / f"numba-old{k}"
+        old.mkdir()
+        os.utime(old, (k, k))
+    assert Path(_numba._cache_dir()) == path
+    kept = sorted(p.name for p in (tmp_path / "mocaprec").iterdir())
+    assert len(kept) == _numba.KEPT and path.name in kept and "numba-old0" not in kept

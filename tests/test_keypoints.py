@@ -283,8 +283,9 @@ def test_a_confidence_column_loses_the_points_below_it(tmp_path, capsys, data_di
     np.save(tmp_path / "vis.npy", np.concatenate([points, seen], axis=2))
     assert main(args) == 1
     assert "l_hand is lost in frames 0-59" in capsys.readouterr().err
-    assert main([*args, "--min-confidence", "2"]) == 1
-    assert "min_confidence must be in [0, 1]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a usage error: the option's range is 0 to 1
+        main([*args, "--min-confidence", "2"])
+    assert "expected a number from 0 to 1, got 2" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -170,7 +170,7 @@ def test_write_is_atomic(small_library, tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr("engine.library.write_arrays", explode)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(LibraryError, match="cannot write the library: disk full"):
         save_library(lib, target)
     assert target.read_bytes() == before  # the old library is intact
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lib.npz"]  # no temp file left

@@ -470,10 +470,9 @@ async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(dem
     assert f["dropped_queue"] > 0  # the flood overflowed our queue, not (only) the kernel's
     kernel = snap["osc"]["kernel_drops"] or 0
     assert f["frames_in"] + kernel <= sent
-    assert (
-        f["frames_in"]
-        == f["dropped_queue"] + f["frames"] + f["queued"] + f["duplicate"] + f["out_of_order"]
-    )
+    dropped = ("duplicate", "out_of_order", "glitch", "lost_joint", "degenerate", "rate")
+    held = f["queued"] + f["apart"]  # every frame in: taken, queued, held apart or counted
+    assert f["frames_in"] == f["dropped_queue"] + f["frames"] + held + sum(f[k] for k in dropped)
     assert snap["performers"]["calm"]["frames"] == clip.motion.n_frames  # the service lived on
 
 

@@ -234,9 +234,12 @@ def gzip_bomb(path, mebibytes: int, members: int = 1) -> None:
             f.write(c.flush())
 
 
+#: a command's peak memory in kB, printed last on stderr: VmHWM, this process's own since its
+#: exec (ru_maxrss also counts the pages of the forked parent, pytest's, before the exec)
 PEAK = (
-    "import resource, sys; from mocaprec.cli import main; code = main(sys.argv[1:]);"
-    "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(code)"
+    "import sys; from mocaprec.cli import main; code = main(sys.argv[1:]);"
+    "hwm = [x for x in open('/proc/self/status') if x.startswith('VmHWM')][0].split()[1];"
+    "print(hwm, file=sys.stderr); sys.exit(code)"
 )
 
 
@@ -582,11 +585,16 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
                                mqtt_out=prefix)  # fmt: skip
     loop = asyncio.get_running_loop()
     async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as sub:
-        await sub.subscribe(f"{prefix}/{GOOD}/#", qos=1)
+        await sub.subscribe(f"{prefix}/#", qos=1)
+        ghosts_said: list[int] = [0]  # ghosts said lost before the good performer's first event
 
         async def watch() -> None:
             async for m in sub.messages:
-                if not m.retain and not first:
+                if m.retain:
+                    continue
+                if str(m.topic).startswith(f"{prefix}/ghost") and m.payload == b"lost":
+                    ghosts_said[0] += not first
+                elif str(m.topic).startswith(f"{prefix}/{GOOD}/") and not first:
                     first.append(loop.time())
 
         watcher = asyncio.create_task(watch())
@@ -600,7 +608,8 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
                 snap = svc.snapshot()
         finally:
             watcher.cancel()
-    assert first and first[0] - started < 5.0, first
+    # the good performer's events first: the ghosts' answers go while none waits, paced
+    assert first and ghosts_said[0] < 1000, (ghosts_said, first[0] - started)
     assert 1000 < link.stale_read <= mqtt_module.STALE_MAX  # bounded in count and time
     assert link.chores_published > 0  # ghosts said lost, paced, after the live events
     assert snap["mqtt"]["inbox_dropped"] == 0 and snap["mqtt"]["publish_dropped"] == 0, snap["mqtt"]
