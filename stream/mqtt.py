@@ -60,6 +60,7 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 from urllib.parse import unquote, urlparse
 
 import aiomqtt
@@ -309,7 +310,7 @@ def _skip_large_packets(c: aiomqtt.Client, max_packet: int, on_skip: Callable[[i
     does not hold it in flight. (paho 2.x's internals: ``_in_packet``; the tests run this
     against the installed paho.)
     """
-    paho = c._client
+    paho: Any = c._client  # its private reader is what is bounded here
     recv = paho._sock_recv
     skipping: list[_Skipping] = []  # the one packet being read past, if any
 
