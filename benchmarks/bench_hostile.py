@@ -13,7 +13,7 @@ match events against the clean row (the target: within 10 %), the lines the list
 printed of them (the same target), the seconds from the service's start to the good
 performer's first MQTT event (target: under 5 s), its frames taken and dropped (from
 ``--stats``), the service's and the listener's resident memory before the attack and at
-its end (target: growth under 50 MB; 20 MB for the 100 MB MQTT messages), and how long
+its end (target: growth under 50 MB; 20 MB for the 200 MB MQTT messages), and how long
 SIGTERM took (target: under 2 s). Each row has a broker of its own.
 
 ``--soak S`` runs the garbage attack for S seconds instead (600: ten minutes) and samples
@@ -254,23 +254,23 @@ def _osc(address: str, tags: str, *args) -> bytes:
     return b.build().dgram
 
 
-def attack_mqtt_100mb(ctx, stop):
-    """16 messages of 100 MB on a frame topic and on an event topic (the listener's)."""
+def attack_mqtt_200mb(ctx, stop):
+    """8 messages of 200 MB on a frame topic and on an event topic (the listener's)."""
     import paho.mqtt.client as mqtt
 
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
     c.connect("127.0.0.1", ctx.broker)
     c.loop_start()
-    big = b"0" * (100 << 20)
+    big = b"0" * (200 << 20)
     sent = 0
     try:
-        for i in range(16):
+        for i in range(8):
             if stop.is_set():
                 break
             topic = "mocap/v1/big/frame" if i % 2 == 0 else "recog/v1/big/label"
             c.publish(topic, big, qos=1).wait_for_publish(30)
             sent += 1
-            time.sleep(ctx.seconds / 20)
+            time.sleep(ctx.seconds / 12)
     finally:
         c.loop_stop()
         c.disconnect()
@@ -371,7 +371,7 @@ ATTACKS = {
     "zero_frames": attack_zeros,
     "worker_killed": attack_worker_kill,
     "forged_log_lines": attack_forged_log,
-    "mqtt_100MB_messages": attack_mqtt_100mb,
+    "mqtt_200MB_messages": attack_mqtt_200mb,
     "poisoned_events": attack_poisoned_events,
     "retained_ghosts": None,  # setup_ghosts, before the service starts
     "lockout_1fps_names": attack_lockout,
@@ -554,7 +554,7 @@ def main() -> None:
             row["listen_rss_growth_mb"] = round(
                 row["listen_rss_mb_after"] - row["listen_rss_mb_before"], 1
             )
-            most = 20 if name == "mqtt_100MB_messages" else 50
+            most = 20 if name == "mqtt_200MB_messages" else 50
             row["survived"] = bool(
                 row["sigterm_s"] is not None
                 and row["sigterm_s"] < 2.0
@@ -586,7 +586,7 @@ def main() -> None:
                 "listen_ratio_min": 0.9,
                 "first_mqtt_event_s_max": 5.0,
                 "rss_growth_mb_max": 50,
-                "rss_growth_mb_max_100MB_messages": 20,
+                "rss_growth_mb_max_200MB_messages": 20,
                 "sigterm_s_max": 2.0,
                 "newcomer_share_min": 0.9,
             },

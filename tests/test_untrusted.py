@@ -585,22 +585,21 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
                                mqtt_out=prefix)  # fmt: skip
     loop = asyncio.get_running_loop()
     async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as sub:
-        await sub.subscribe(f"{prefix}/#", qos=1)
-        ghosts_said: list[int] = [0]  # ghosts said lost before the good performer's first event
+        await sub.subscribe(f"{prefix}/{GOOD}/#", qos=1)
+        links: list = []  # the service's MQTT link, once it runs
+        ghosts_said: list[int] = []  # ghosts' answers published before the good one's first event
 
         async def watch() -> None:
             async for m in sub.messages:
-                if m.retain:
-                    continue
-                if str(m.topic).startswith(f"{prefix}/ghost") and m.payload == b"lost":
-                    ghosts_said[0] += not first
-                elif str(m.topic).startswith(f"{prefix}/{GOOD}/") and not first:
+                if not m.retain and not first:
                     first.append(loop.time())
+                    ghosts_said.append(links[0].chores_published if links else -1)
 
         watcher = asyncio.create_task(watch())
         started = loop.time()
         try:
             async with Service(None, settings) as svc:
+                links.append(svc.mqtt)
                 await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
                 await send_good(svc.osc_port, frames)
                 await asyncio.sleep(2.0)
@@ -609,7 +608,7 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
         finally:
             watcher.cancel()
     # the good performer's events first: the ghosts' answers go while none waits, paced
-    assert first and ghosts_said[0] < 1000, (ghosts_said, first[0] - started)
+    assert first and 0 <= ghosts_said[0] < 1000, (ghosts_said, first[0] - started)
     assert 1000 < link.stale_read <= mqtt_module.STALE_MAX  # bounded in count and time
     assert link.chores_published > 0  # ghosts said lost, paced, after the live events
     assert snap["mqtt"]["inbox_dropped"] == 0 and snap["mqtt"]["publish_dropped"] == 0, snap["mqtt"]
