@@ -397,7 +397,7 @@ def good_row(stats: str, who: str = GOOD) -> dict:
 
 class ListenProcess:
     """``mocaprec listen --mqtt`` (and its OSC twin's port) beside the service: the good
-    performer's lines it prints, and its memory."""
+    performer's label lines it prints, and its memory."""
 
     def __init__(self, broker: int) -> None:
         cmd = [sys.executable, "-m", "mocaprec", "listen", "--mqtt", f"mqtt://127.0.0.1:{broker}",
@@ -413,7 +413,8 @@ class ListenProcess:
         rss = rss_mb(self.proc.pid)
         self.proc.send_signal(signal.SIGTERM)
         self.proc.wait(10)
-        return {"listen_lines": len(self.lines), "listen_rss_mb_after": round(rss, 1),
+        labels = [x for x in self.lines if " label " in x]  # matches dip with a killed worker
+        return {"listen_lines": len(labels), "listen_rss_mb_after": round(rss, 1),
                 "listen_bad": sum("ignored" in e for e in self.errors),
                 "listen_alive": self.proc.returncode == 0}  # fmt: skip
 
@@ -508,7 +509,7 @@ def run(name: str, seconds: float, broker: int, frames: np.ndarray) -> dict:
 def markdown_table(doc: dict) -> str:
     """The docs' table of a run (the docs hook renders it from the committed JSON)."""
     lines = [
-        "| attack | labels (vs clean) | matches (vs clean) | listen lines (vs clean) | first MQTT event s | good frames taken | serve RSS MB | listen RSS MB | SIGTERM s |",
+        "| attack | labels (vs clean) | matches (vs clean) | labels listen printed (vs clean) | first MQTT event s | good frames taken | serve RSS MB | listen RSS MB | SIGTERM s |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in doc["rows"]:
