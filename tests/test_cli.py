@@ -159,3 +159,27 @@ def test_the_facade_names_what_it_exports_and_its_example_runs():
     assert not missing
     result = doctest.testmod(mocaprec)
     assert result.attempted >= 4 and result.failed == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "usage", "hint"),
+    [
+        (["query", "sample:demo", "sample:walk", "--tpo", "3"], "usage: mocaprec query", "--top"),
+        (
+            ["library", "build", "x", "-o", "x.lib", "--segmnt", "2"],
+            "usage: mocaprec library build",
+            "--segment",
+        ),
+        (["serve", "--bogus"], "usage: mocaprec serve", None),
+    ],
+)
+def test_a_mistyped_option_gets_its_command_s_usage_and_a_suggestion(capsys, args, usage, hint):
+    """`query --tpo 3` showed the top-level usage (`mocaprec [-h] [--version] COMMAND`),
+    which says nothing of query's options, and no suggestion."""
+    with pytest.raises(SystemExit) as exit_:
+        main(args)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.startswith(usage), err
+    last = err.strip().splitlines()[-1]
+    assert "unrecognized arguments" in last
+    assert (f"(did you mean {hint}?)" in last) if hint else "did you mean" not in last

@@ -11,6 +11,7 @@ command group is a module with its ``add_commands`` (:mod:`~mocaprec.cli.clips`,
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import sys
 from collections.abc import Sequence
@@ -25,6 +26,23 @@ from mocaprec.cli.options import ranges_in_help
 ERROR_TEXT = 2000
 
 
+class CommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: an argument it does not know is its own usage error, with the
+    nearest option it has ("did you mean --top?"), where argparse leaves it to the top
+    level, whose usage says nothing of the subcommand's options."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        if extras:
+            flag = next((x for x in extras if x.startswith("-")), None)
+            near = flag and difflib.get_close_matches(
+                flag.split("=", 1)[0], list(self._option_string_actions), n=1, cutoff=0.7
+            )
+            hint = f" (did you mean {near[0]}?)" if near else ""
+            self.error(f"unrecognized arguments: {' '.join(extras)}{hint}")
+        return namespace, extras
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The whole command line's parser (the docs' CLI reference is made from it)."""
     parser = argparse.ArgumentParser(
@@ -33,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
         fromfile_prefix_chars="@",  # mocaprec @ARGS reads arguments from a file, one per line
     )
     parser.add_argument("--version", action="version", version=f"mocaprec {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=CommandParser
+    )
     for group in (clips, library, query, evaluate, live, play):
         group.add_commands(sub)
     ranges_in_help(parser)
