@@ -786,11 +786,22 @@ def heading_hint(scheme: PartitionScheme | dict) -> str | None:
     return None
 
 
-def window_hint(library: Library, window: float) -> str | None:
-    """A note when the library's clips are too long for the live windows to match: the
-    DTW's steps let a sequence span at most about twice its own length of the other."""
+def window_hint(library: Library, window: float, *, longer: bool = True) -> str | None:
+    """A note when the library's clips are too long, or too short, for windows of ``window``
+    seconds to match: the DTW's steps let a sequence span at most about twice its own
+    length of the other. Both sides are named; ``longer=False`` leaves out windows longer
+    than the clips (``query`` notes that beside each result already)."""
     seconds = np.sort(library.clips.seconds)
     median = float(seconds[len(seconds) // 2])
+    if longer and window > 2 * median:
+        cut = (library.build or {}).get("segment")
+        built = f"{cut:g}-s segments" if cut else f"clips of {median:.1f} s (median)"
+        return (
+            f"its {built} are less than half as long as the {window:g} s windows, which "
+            f"seldom match them (a sequence spans at most about twice its own length of the "
+            f"other): query windows of about {median:.1f} s (serve --window, query --windows), "
+            f"or build the library of {window:g}-s segments"
+        )
     if median <= 2 * window:
         return None
     return (

@@ -403,8 +403,13 @@ def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(sma
     _, whole = small_library  # whole Bandai clips, several seconds each
     hint = window_hint(whole, 2.0)
     assert hint is not None and "--segment 2" in hint
-    assert window_hint(whole, 30.0) is None
+    assert window_hint(whole, 8.0) is None  # clips of 4.5 s: within twice either way
+    assert "less than half as long as the 30 s windows" in window_hint(whole, 30.0)
     assert window_hint(load_library(demo_library_path()), 2.0) is None  # 2 s segments
+    # windows far longer than the segments (serve --window 8 against 2-s segments): said
+    short = window_hint(load_library(demo_library_path()), 8.0)
+    assert short is not None and "2-s segments" in short and "8 s windows" in short
+    assert window_hint(load_library(demo_library_path()), 4.0) is None
 
 
 def strict(line: str):

@@ -127,7 +127,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
     mode = args.mode or default_mode(lib)
     if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
-    if args.windows is not None and (hint := window_hint(lib, args.windows)):
+    if args.windows is not None and (hint := window_hint(lib, args.windows, longer=False)):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     failed = 0
     for f in args.files:
