@@ -75,7 +75,8 @@ TRIM_PERIOD = 10.0
 def release_freed_memory() -> None:
     """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; nothing
     elsewhere). A flood of short-lived names leaves its sessions' arrays freed but held by
-    the allocator: 10,000 names of 10 frames each kept about 50 MB, which this returns."""
+    the allocator, so that the process's memory stays at its high-water mark; the soak of
+    ``benchmarks/bench_hostile.py --soak`` measures what is held over time."""
     trim = _malloc_trim()
     if trim is not None:
         trim(0)
