@@ -31,7 +31,7 @@ MAGIC = b"MOCAPARR"
 ALIGN = 64
 _SIZE = struct.Struct("<QI")  # the header's size and CRC-32
 #: the dtypes an array may have (no object arrays: nothing is unpickled)
-DTYPES = ("|u1", "<i4", "<i8", "<f4", "<f8")
+DTYPES = ("|u1", "|i1", "<i4", "<i8", "<f4", "<f8")
 #: a header larger than this is not one this program wrote (a million clips take ~10 KB)
 MAX_HEADER = 64 << 20
 

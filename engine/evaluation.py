@@ -17,8 +17,8 @@ from pathlib import Path
 
 from engine.clip import ClipFeatures, clip_features, load_clip
 from engine.errors import LibraryError, MocapError
-from engine.library import WINDOW_HOP, clip_id, clip_sequences, window_ranges
-from engine.retrieval import UNKNOWN, default_mode, query
+from engine.library import WINDOW_HOP, Library, clip_id, clip_motion, clip_sequences, window_ranges
+from engine.retrieval import UNKNOWN, QueryResult, default_mode, query
 from engine.samples import resolve
 from engine.scores import confusion, precision_recall
 from engine.semantics import hand_rises, query_rule
@@ -55,16 +55,32 @@ def _query_clip(
     return clip, first, last
 
 
+def query_frames(
+    lib: Library,
+    clip: ClipFeatures,
+    start: int = 0,
+    end: int | None = None,
+    *,
+    top: int = 5,
+    mode: str | None = None,
+) -> QueryResult:
+    """The nearest clips of frames ``start..end`` of a clip and their label, as the live
+    service queries a window of the same frames: the codes' search, the motion stage, the
+    rules' label over the vote (:func:`engine.retrieval.query` given all it takes)."""
+    fps = clip.body.fps
+    rule = query_rule(clip.codes[start:end], fps, clip.keyspaces.min_frames)
+    rise = hand_rises(clip.model_positions[start:end], clip.body.up, clip.body.scale)
+    return query(lib, clip_sequences(clip, start, end), top=top, mode=mode or default_mode(lib),
+                 rule=rule, hand_rises=rise, motion=clip_motion(clip, start, end))  # fmt: skip
+
+
 def _frames_document(
     lib, clip, file: str, first: int, last: int | None, top: int, mode: str, window: bool
 ) -> dict:
     """The query document of frames ``first..last`` of a clip (``window``: say which)."""
     fps = clip.body.fps
-    rule = query_rule(clip.codes[first:last], fps, clip.keyspaces.min_frames)
-    rise = hand_rises(clip.model_positions[first:last], clip.body.up, clip.body.scale)
-    result = query(
-        lib, clip_sequences(clip, first, last), top=top, mode=mode, rule=rule, hand_rises=rise
-    )
+    result = query_frames(lib, clip, first, last, top=top, mode=mode)
+    rule = result.stats.rule
     end = min(last or clip.motion.n_frames, clip.motion.n_frames)
     doc = {
         "query": str(file),
@@ -76,6 +92,7 @@ def _frames_document(
         "window": [first / fps, end / fps] if window else None,
         "matches": [
             {"clip": m.id, "label": m.label, "distance": m.distance}
+            | ({"code_distance": m.code_distance} if m.code_distance is not None else {})
             | lib.where(m.clip)
             | {"joints": m.joints}
             for m in result.matches

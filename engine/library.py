@@ -13,13 +13,19 @@ an array file (:mod:`engine.arrayfile`) of a JSON header and these arrays::
     sources_text/_ends, labels_text/_ends, rules_text/_ends: the distinct sources, labels
                           and rule labels; clip_sources, clip_labels, clip_rules int32 (n,)
                           each clip's index into them
+    motion        int8    (R, 51) each entry's motion features, entry after entry
+                          (engine.motion: 10 frames a second, 16 joints' body-frame
+                          positions in 1/64 leg lengths, the root's travel and turn)
+    motion_starts int64   (n + 1,) entry c's rows are motion_starts[c]:motion_starts[c + 1]
 
-Header: ``{"format": "mocaprec-library", "version": 3, "scheme": {...}, "dtw": {...},
-"model": {...} | null, "build": {...} | null, "clips": n}``; ``model`` holds the learned
+Header: ``{"format": "mocaprec-library", "version": 4, "scheme": {...}, "dtw": {...},
+"model": {...} | null, "build": {...} | null, "motion": {...} | null, "clips": n}``;
+``motion`` the settings the features were made with (:data:`engine.motion.MOTION_HEADER`); ``model`` holds the learned
 per-joint thresholds τ, the ID3 tree, the joint weights and the rejection distance;
 ``build`` how the clips were cut and the tree trained (:attr:`Library.build`; absent
 before it was kept). Version 2 files (an ``.npz``: the clips in the JSON header, float64
-elements) are read too; saving writes version 3.
+elements) and version 3 files (no motion features: :func:`motion_hint`) are read too;
+saving writes version 4.
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ from engine.errors import LibraryError, MocapError
 from engine.features import PartitionScheme
 from engine.files import write_atomically
 from engine.keyspaces import absorbed_packed
+from engine.motion import MOTION_HEADER, MotionTable, stored_motion
 from engine.packed import Packed, Unpacked
 from engine.printable import printable
 from engine.semantics import ACTIVITIES, query_rule
@@ -60,8 +67,10 @@ MODEL_CACHE = ("plan", "rule_subsets", "index", "label_codes", "file")
 FORMAT = "mocaprec-library"
 #: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule
 #: label. 3: an array file (:mod:`engine.arrayfile`), clip records in columns, elements as a
-#: code byte and a float32 log duration (version 2 files are read too)
-VERSION = 3
+#: code byte and a float32 log duration (version 2 files are read too). 4: each entry's
+#: motion features (:mod:`engine.motion`), arrays ``motion`` and ``motion_starts`` (version 3
+#: files are read too, without them)
+VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -158,6 +167,9 @@ class Library:
     #: "segment_hop" (s or null), "as_captured", "no_train", "train" (TrainSettings or null)};
     #: None in libraries written before it was kept, and in subsets
     build: dict | None = None
+    #: every entry's continuous features (:mod:`engine.motion`), which re-rank the clips the
+    #: codes propose; None in libraries written before version 4
+    motion: MotionTable | None = None
     cache: dict = field(default_factory=dict, repr=False, compare=False)  # derived arrays
 
     def __post_init__(self) -> None:
@@ -248,7 +260,9 @@ class Library:
         if isinstance(self.elements, Unpacked) and not self.elements.ready:
             packed = self.packed().take(idx)
             offsets = packed.offsets()
-            out = Library(clips, self.scheme, self.dtw, Unpacked(packed, offsets), offsets)
+            motion = self.motion.take(idx) if self.motion is not None else None
+            out = Library(clips, self.scheme, self.dtw, Unpacked(packed, offsets), offsets,
+                          motion=motion)  # fmt: skip
             out.cache["packed"] = packed
             return out
         elements, offsets = [], np.zeros((N_MODEL, len(idx) + 1), dtype=np.int64)
@@ -257,7 +271,8 @@ class Library:
             lengths = o[idx + 1] - o[idx]
             np.cumsum(lengths, out=offsets[j, 1:])
             elements.append(np.asarray(self.elements[j][runs(o[idx], lengths)]))
-        return Library(clips, self.scheme, self.dtw, tuple(elements), offsets)
+        motion = self.motion.take(idx) if self.motion is not None else None
+        return Library(clips, self.scheme, self.dtw, tuple(elements), offsets, motion=motion)
 
     def with_model(self, model: TreeModel | None) -> Library:
         """The same clips with another model; derived arrays of the clips are shared, those
@@ -274,6 +289,7 @@ class Library:
             "dtw": self.dtw.to_dict(),
             "model": self.model.to_dict() if self.model else None,
             "build": self.build,
+            "motion": MOTION_HEADER if self.motion is not None else None,
             "clips": len(self.clips),
         }
 
@@ -291,6 +307,13 @@ def element_sequences(codes: np.ndarray, fps: float, min_frames: int) -> list[np
     elements = element_features(absorbed, fps)
     o = offsets.tolist()
     return [elements[o[j] : o[j + 1]] for j in range(N_MODEL)]
+
+
+def clip_motion(clip: ClipFeatures, start: int = 0, end: int | None = None) -> np.ndarray:
+    """The motion features of frames ``start..end`` of a clip (:func:`engine.motion.stored_motion`):
+    what a query gives beside its sequences for the library's motion stage."""
+    body = clip.body
+    return stored_motion(clip.model_positions[start:end], body.up, body.scale, body.fps)
 
 
 def clip_sequences(clip: ClipFeatures, start: int = 0, end: int | None = None) -> list[np.ndarray]:
@@ -465,7 +488,7 @@ def build_library(
     items = list(items)
     for path, label in items:  # before any clip is read: a bad label is the user's to fix
         check_label(label, str(path))
-    infos, seqs = [], []
+    infos, seqs, moves = [], [], []
     for path, label in wrap(items):
         try:
             clip = load_clip(path, scheme, as_captured=as_captured)
@@ -479,6 +502,7 @@ def build_library(
         ):
             infos.append(info)
             seqs.append(sequences)
+            moves.append(clip_motion(clip, info.start, info.start + info.frames))
     if not infos:
         raise LibraryError("no clip could be loaded: the library would be empty")
     ids = Counter(c.id for c in infos)
@@ -491,7 +515,8 @@ def build_library(
     elements, offsets = pack(seqs)
     build = {"segment": segment, "segment_hop": hop, "as_captured": as_captured,
              "no_train": False, "train": None}  # fmt: skip
-    return Library(ClipTable.of(infos), scheme, dtw, elements, offsets, build=build)
+    return Library(ClipTable.of(infos), scheme, dtw, elements, offsets, build=build,
+                   motion=MotionTable.of(moves))  # fmt: skip
 
 
 def merged(first: Library, more: Library) -> Library:
@@ -507,9 +532,10 @@ def merged(first: Library, more: Library) -> Library:
         np.concatenate([a, b]) for a, b in zip(first.elements, more.elements, strict=True)
     )
     offsets = np.concatenate([first.offsets, more.offsets[:, 1:] + first.offsets[:, -1:]], axis=1)
-    return Library(
-        first.clips + more.clips, first.scheme, first.dtw, elements, offsets, build=first.build
-    )
+    both = first.motion is not None and more.motion is not None
+    motion = first.motion + more.motion if both else None  # type: ignore[operator]
+    return Library(first.clips + more.clips, first.scheme, first.dtw, elements, offsets,
+                   build=first.build, motion=motion)  # fmt: skip
 
 
 # --- labels ---------------------------------------------------------------------------------
@@ -606,6 +632,8 @@ def label_from_name(path: Path, pattern: str = NAME_PATTERN) -> str:
 def save_library(library: Library, path: str | Path) -> Path:
     """Write atomically: a temp file in the same folder, flushed, then renamed over ``path``."""
     arrays = {**library.packed().arrays(), **library.clips.columns()}
+    if library.motion is not None:
+        arrays |= library.motion.arrays()
     return write_atomically(
         path, lambda fh: write_arrays(fh, library.header(), arrays), "the library", LibraryError
     )
@@ -756,15 +784,44 @@ def load_library(path: str | Path) -> Library:
         raise LibraryError(f"{path}: corrupt library: {exc}") from exc
     except RecursionError:
         raise LibraryError(f"{path}: corrupt library: its tree is nested too deeply") from None
-    library = Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build)
-    if version == 3:
+    library = Library(clips, scheme, dtw, elements, offsets.astype(np.int64), model, build,
+                      _motion_of(path, header, arrays, len(clips)) if version >= 4 else None)  # fmt: skip
+    if version >= 3:
         library.cache["packed"] = packed  # mapped from the file: the indexed search reads it
         if before is not None and before.current():  # not rewritten while it was read
             library.cache["file"] = before
     return library
 
 
+def _motion_of(
+    path: Path, header: dict, arrays: dict[str, np.ndarray], n: int
+) -> MotionTable | None:
+    """The file's motion features, checked (:meth:`MotionTable.checked`); None where the
+    file has none (before version 4) or has them made otherwise than this mocaprec makes
+    them (its queries' would not compare): :func:`motion_hint` says to rebuild."""
+    said = header.get("motion")
+    if said is None or said != MOTION_HEADER:
+        return None
+    try:
+        return MotionTable.checked(arrays, n)
+    except (KeyError, ValueError) as exc:
+        raise LibraryError(f"{path}: corrupt library: {exc}") from None
+
+
 # --- diagnostics: what a library's user should know of it ---------------------------------
+
+
+MOTION_MISSING = (
+    "this library has no motion features (written before library format 4): its nearest "
+    "clips are the space codes' alone, coarser on new performers; rebuild it with "
+    "`mocaprec library build` to have them re-ranked by the joints' trajectories"
+)
+
+
+def motion_hint(library: Library) -> str | None:
+    """Where a library has no motion features (written before version 4, or with other
+    settings of them), that its nearest clips are the codes' alone and how to fix it."""
+    return MOTION_MISSING if library.motion is None else None
 
 
 def heading_hint(scheme: PartitionScheme | dict) -> str | None:

@@ -14,7 +14,9 @@ without a model). Three ways to find the nearest:
   top-K as ``all`` (ties broken by clip order in both).
 
 The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
-the nearest distance is beyond the library's learned rejection distance. A
+the nearest distance is beyond the library's learned rejection distance (where the
+codes rank alone: with motion features, :mod:`engine.rerank` ranks and the codes'
+distance does not reject). A
 query with no keyspace in any joint (shorter than the noise threshold ε) has
 no nearest clips: no matches, "unknown", ``stats.no_keyspaces``.
 
@@ -85,7 +87,9 @@ from engine.dtw import (
 from engine.embedding import embed
 from engine.index import ClipIndex
 from engine.library import Library, ranking_weights
+from engine.motion import N_DIMS
 from engine.packed import BITS
+from engine.rerank import CODE_SHORTLIST, nearest_motion, shortlist
 from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
@@ -127,6 +131,9 @@ class Match:
     label: str
     distance: float
     joints: dict[str, float]
+    #: the codes' ranked distance, where the codes' search computed it; ``distance`` is the
+    #: motion distance where the library has motion features (:mod:`engine.rerank`)
+    code_distance: float | None = None
 
 
 @dataclass
@@ -300,9 +307,14 @@ def votes(matches: list[Match]) -> Counter[str]:
     return out
 
 
-def knn_label(matches: list[Match], reject: float | None) -> tuple[str, float]:
-    """Distance-weighted vote of the matches; 'unknown' beyond the rejection distance."""
-    if not matches or (reject is not None and matches[0].distance > reject):
+def knn_label(
+    matches: list[Match], reject: float | None, nearest: float | None = None
+) -> tuple[str, float]:
+    """Distance-weighted vote of the matches; 'unknown' where the nearest code distance
+    (``nearest``, else the first match's) is beyond the rejection distance."""
+    if nearest is None and matches:
+        nearest = matches[0].distance
+    if not matches or (reject is not None and nearest is not None and nearest > reject):
         return UNKNOWN, 0.0
     tally = votes(matches)
     label, score = tally.most_common(1)[0]
@@ -367,9 +379,18 @@ def query(
     fused: bool = True,
     rule: str | None = None,
     hand_rises: tuple[float, float] | None = None,
+    motion: np.ndarray | None = None,
+    stage: str | None = None,
 ) -> QueryResult:
     """The ``top`` nearest clips to a query given as 16 element sequences (unscaled:
     bits 0 or 1 and log seconds, as :func:`engine.dtw.element_features` makes them).
+
+    ``motion``: the query's motion features (:func:`engine.motion.stored_motion` of its
+    frames); where the library has them too, the codes' search proposes and the motion
+    distance ranks (:mod:`engine.rerank`); the matches' ``distance`` is then the motion
+    distance and ``code_distance`` the codes'. ``stage``: the mode whose shortlist the
+    motion stage ranks (default ``mode``; the rules' own exact search of a cascade's
+    query ranks a cascade's shortlist, not every clip).
 
     ``rule``: the query's semantic rule label (:func:`engine.semantics.query_rule`
     of its codes); an activity there overrules a kNN label of another activity.
@@ -407,15 +428,57 @@ def query(
         return QueryResult([], UNKNOWN, 0.0, empty)
     dist = _Distances(library, sequences)
     stats = QueryStats(mode, len(library))
-    matches = nearest(library, dist, top, mode, fused, stats.search)
+    moving = _checked_motion(motion) if library.motion is not None else None
+    stage = stage or mode
+    wide = top if moving is None or stage in ("exact", "all") else max(top, CODE_SHORTLIST)
+    matches = nearest(library, dist, wide, mode, fused, stats.search)
+    code_nearest = matches[0].distance if matches else None
+    if moving is not None:
+        matches = reranked(library, matches, moving, top, stage, stats.search)
     label, confidence, cells = decide(
-        library, matches, dist, sequences, top, mode, rule, hand_rises, stats
-    )
+        library, matches, dist, sequences, top, mode, rule, hand_rises, stats,
+        motion=moving, code_nearest=code_nearest,
+    )  # fmt: skip
     stats.dtw_cells = dist.cells + cells
     stats.joint_distances = dist.computed()
     stats.kernel_calls = dist.calls
     stats.seconds = time.perf_counter() - started
     return QueryResult(matches, label, confidence, stats)
+
+
+def _checked_motion(motion: np.ndarray | None) -> np.ndarray | None:
+    """The query's motion features as the stage takes them, or a ValueError saying why not."""
+    if motion is None:
+        return None
+    m = np.asarray(motion)
+    if m.dtype != np.int8 or m.ndim != 2 or m.shape[1] != N_DIMS:
+        raise ValueError(
+            f"query motion must be int8 rows of {N_DIMS} (engine.motion.stored_motion), "
+            f"got {m.dtype} {m.shape}"
+        )
+    return m
+
+
+def reranked(
+    library: Library, matches: list[Match], motion: np.ndarray, top: int, mode: str, stats: dict
+) -> list[Match]:
+    """The ``top`` nearest entries by motion among the stage's shortlist (:mod:`engine.rerank`)
+    of the codes' ``matches``; each keeps its code distances where the codes computed them."""
+    table = library.motion
+    assert table is not None
+    codes = {m.clip: m for m in matches}
+    candidates = shortlist(table, motion, np.array(list(codes), dtype=np.int64), mode)
+    clips, d, dtws = nearest_motion(table, motion, candidates, top, exact=mode == "exact")
+    stats["reranked"] = len(candidates)
+    stats["motion_dtws"] = dtws
+    out = []
+    for c, v in zip(clips.tolist(), d.tolist(), strict=True):
+        code = codes.get(c)
+        out.append(
+            Match(c, library.clips.id(c), library.clips.text("labels", c), v,
+                  code.joints if code else {}, code.distance if code else None)
+        )  # fmt: skip
+    return out
 
 
 def nearest(
@@ -461,12 +524,19 @@ def decide(
     rule: str | None,
     hand_rises: tuple[float, float] | None,
     stats: QueryStats,
+    *,
+    motion: np.ndarray | None = None,
+    code_nearest: float | None = None,
 ) -> tuple[str, float, int]:
     """The label of a query's nearest clips (the vote, the rules over it, what a label of
     an activity needs: module docstring), its confidence (calibrated where the library
     is), and the DTW cells of the rules' own search, if it ran; its reasons in ``stats``."""
-    reject = library.model.reject if library.model else None
-    label, confidence = knn_label(matches, reject)
+    # the codes' rejection distance only where the codes rank: a sensor's noise flickers
+    # codes and pushes their distance past it where the motion's nearest clips are right
+    # (jittered held-apart takes: a quarter of them "unknown"), and on whole takes of other
+    # contents it said "unknown" of none more (benchmarks/eval_generalization.py's curve)
+    reject = library.model.reject if library.model and motion is None else None
+    label, confidence = knn_label(matches, reject, code_nearest)
     cells = 0
     kind = "vote"
     if rule is not None:
@@ -487,7 +557,8 @@ def decide(
             else:
                 sub, idx = _rule_subset(library, allowed)
                 # exact, not the cascade: its tree skipped them once already
-                inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact")
+                inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact",
+                              motion=motion, stage=mode)  # fmt: skip
                 cells += inner.stats.dtw_cells
                 ruled = [replace(m, clip=int(idx[m.clip])) for m in inner.matches]
             stats.rule_matches = [

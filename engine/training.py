@@ -240,7 +240,8 @@ def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generato
         for k in asked:
             seqs = [library.sequence(j, k) for j in range(N_MODEL)]
             clip = library.clips[k]
-            got = query(others, seqs, mode=mode, rule=clip.rule or None)
+            motion = library.motion.entry(k) if library.motion is not None else None
+            got = query(others, seqs, mode=mode, rule=clip.rule or None, motion=motion)
             if got.label == "unknown":
                 continue  # keeps confidence 0
             kinds.append((got.stats.confidence or {}).get("kind", "vote"))

@@ -10,17 +10,18 @@ live streams). The command line is :mod:`mocaprec.cli`.
 >>> import mocaprec
 >>> lib = mocaprec.load_library(mocaprec.library_path("demo"))
 >>> clip = mocaprec.load_clip(mocaprec.sample_path("run-2"), lib.scheme)
->>> mocaprec.query(lib, mocaprec.clip_sequences(clip)).label
+>>> mocaprec.query_frames(lib, clip, 0, 60).label
 'run'
 """
 
 from engine.bvh import Motion, load_bvh
 from engine.clip import ClipFeatures, clip_features, load_clip
 from engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
-from engine.evaluation import Evaluation, evaluate
+from engine.evaluation import Evaluation, evaluate, query_frames
 from engine.library import (
     Library,
     build_library,
+    clip_motion,
     clip_sequences,
     load_library,
     save_library,
@@ -63,6 +64,7 @@ __all__ = [
     "__version__",
     "build_library",
     "clip_features",
+    "clip_motion",
     "clip_sequences",
     "evaluate",
     "hand_rises",
@@ -72,6 +74,7 @@ __all__ = [
     "load_clip",
     "load_library",
     "query",
+    "query_frames",
     "query_rule",
     "replay",
     "sample_path",

@@ -283,9 +283,11 @@ def _worker_warm() -> None:
     lib.rule_labels  # noqa: B018  # made once, here rather than on the first window
     if len(lib):
         seqs = [lib.sequence(j, 0) for j in range(N_MODEL)]
-        query(lib, seqs, top=s.top, mode=s.mode)
+        # the motion stage's kernel and summaries made here too, not on the first window
+        motion = lib.motion.entry(0) if lib.motion is not None else None
+        query(lib, seqs, top=s.top, mode=s.mode, motion=motion)
         if s.mode == "cascade":  # the rules' second search is exact (engine.retrieval)
-            query(lib, seqs, top=s.top, mode="exact")
+            query(lib, seqs, top=s.top, mode="exact", motion=motion)
 
 
 def _worker_query(wq: WindowQuery) -> dict:
@@ -306,6 +308,7 @@ def window_document(library: Library, settings: SessionSettings, wq: WindowQuery
         mode=settings.mode or default_mode(library),
         rule=rule,
         hand_rises=wq.hand_rises(),
+        motion=wq.motion(),
     )
     return {
         "t": wq.t,

@@ -60,6 +60,7 @@ import numpy as np
 from engine.errors import MocapError
 from engine.features import BodyParams, PartitionScheme
 from engine.library import WINDOW_HOP, WINDOW_SECONDS, element_sequences
+from engine.motion import stored_motion
 from engine.online import KeyspaceChanges, OnlineCodes
 from engine.retrieval import MODES
 from engine.root_motion import RootTravel, looks_in_place, root_still
@@ -227,6 +228,17 @@ class WindowQuery:
     #: and the leg length: what :meth:`hand_rises` measures
     arm_heights: np.ndarray | None = None
     scale: float = 1.0
+    #: the window's model positions ``(frames, 16, 3)`` and the up axis: what :meth:`motion`
+    #: makes the motion features of
+    positions: np.ndarray | None = None
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+    def motion(self) -> np.ndarray | None:
+        """The window's motion features (:func:`engine.motion.stored_motion`), made in the query
+        worker as the sequences are."""
+        if self.positions is None:
+            return None
+        return stored_motion(self.positions, self.up, self.scale, self.fps)
 
     def hand_rises(self) -> tuple[float, float] | None:
         """The window's :func:`engine.semantics.hand_rises` (what a raise label needs), made in
@@ -742,4 +754,6 @@ class Session:
             self._codes[order],
             arm_heights(self._positions, body.up)[order],
             body.scale,
+            self._positions[order],
+            body.up,
         )

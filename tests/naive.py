@@ -427,3 +427,30 @@ def packed_clips(elements, offsets):
                 rows.append((int(8 * e[0] + 4 * e[1] + 2 * e[2] + e[3]), e[4]))
                 counts[c, j] += 1
     return rows, counts
+
+
+def motion_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """engine.motion's distance of two entries' stored features ``(frames, 51)``, as its
+    docstring says it: each made posture-free (the 48 position columns at 1/64 leg lengths
+    less their mean) with the travel at 1/16 a step times 0.2; a DTW of squared Euclidean
+    frame costs in a band of a fifth of the longer (at least the length difference); the
+    root of the path's sum over n + m."""
+
+    def made(x):
+        rows = [[v / 64.0 for v in r[:48]] for r in x.tolist()]
+        mean = [sum(col) / len(rows) for col in zip(*rows, strict=True)]
+        return [
+            [v - m for v, m in zip(r, mean, strict=True)] + [v / 16.0 * 0.2 for v in t[48:]]
+            for r, t in zip(rows, x.tolist(), strict=True)
+        ]
+
+    p, q = made(a), made(b)
+    n, m = len(p), len(q)
+    band = max(abs(n - m), math.ceil(0.2 * max(n, m)))
+    big = [[math.inf] * (m + 1) for _ in range(n + 1)]
+    big[0][0] = 0.0
+    for i in range(1, n + 1):
+        for j in range(max(1, i - band), min(m, i + band) + 1):
+            cost = sum((x - y) ** 2 for x, y in zip(p[i - 1], q[j - 1], strict=True))
+            big[i][j] = cost + min(big[i - 1][j - 1], big[i - 1][j], big[i][j - 1])
+    return math.sqrt(big[n][m] / (n + m))

@@ -23,7 +23,7 @@ from engine.index import (
     load_index,
     open_library,
 )
-from engine.library import clip_sequences, load_library, window_ranges
+from engine.library import clip_motion, clip_sequences, load_library, window_ranges
 from engine.retrieval import default_mode, query
 from engine.samples import sample_path
 from mocaprec.cli import main
@@ -287,6 +287,7 @@ async def test_a_live_session_queries_the_index(workers):
             match = e if isinstance(e, MatchEvent) else None
     assert match.doc["stats"]["index_candidates"] == 20
     w = match.doc["window"]
-    offline = query(lib, clip_sequences(walk, w["first_frame"], w["last_frame"] + 1),
-                    top=3, mode="indexed")  # fmt: skip
+    first, last = w["first_frame"], w["last_frame"] + 1
+    offline = query(lib, clip_sequences(walk, first, last), top=3, mode="indexed",
+                    motion=clip_motion(walk, first, last))  # fmt: skip
     assert [m.clip for m in match.nearest] == [m.id for m in offline.matches]

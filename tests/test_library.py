@@ -40,10 +40,12 @@ def test_round_trip_keeps_everything(small_library, tmp_path):
     for a, b in zip(again.elements, lib.elements, strict=True):
         np.testing.assert_array_equal(a, b)
     header, arrays = read_arrays(path)  # plain arrays, no pickle
-    assert header["version"] == VERSION == 3 and header["clips"] == len(lib)
+    assert header["version"] == VERSION == 4 and header["clips"] == len(lib)
     assert {"element_starts", "codes", "durations", "id_text", "clip_labels"} <= set(arrays)
     assert arrays["codes"].dtype == np.uint8 and arrays["durations"].dtype == np.float32
     assert all(e.dtype == np.float32 for e in again.elements)
+    np.testing.assert_array_equal(again.motion.frames, lib.motion.frames)
+    np.testing.assert_array_equal(again.motion.starts, lib.motion.starts)
 
 
 def write_version_2(lib, path):
@@ -62,10 +64,12 @@ def test_a_version_2_library_reads_as_the_same_library(small_library, tmp_path):
     old = tmp_path / "v2.lib"
     write_version_2(lib, old)
     again = load_library(old)
-    assert again.clips == lib.clips and again.header() == lib.header()
+    # the same library, less the motion features version 2 never held
+    assert again.clips == lib.clips and again.header() == lib.header() | {"motion": None}
+    assert again.motion is None and lib.motion is not None
     for a, b in zip(again.elements, lib.elements, strict=True):
         np.testing.assert_array_equal(a, b)
-    assert load_library(save_library(again, tmp_path / "v3.lib")).clips == lib.clips
+    assert load_library(save_library(again, tmp_path / "v4.lib")).clips == lib.clips
 
 
 def test_index_lists_hold_each_clips_absorbed_keyspaces(small_library, data_dir):

@@ -7,7 +7,9 @@ JSON (stable; keys may be added, never renamed or removed):
     {"file", "clips", "labels": {label: count}, "rule_labels": {label: rule activity},
      "elements": {joint: count}, "bytes", "build": {"segment", "segment_hop", "as_captured",
      "no_train", "train": {TrainSettings}} | null (how it was built: what ``library add`` repeats),
-     "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null}
+     "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null,
+     "motion": {the settings of its motion features (engine.motion.MOTION_HEADER), "frames"} | null
+     (null: a library written before format 4, whose nearest clips are the codes' alone)}
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from engine.index import (
     load_index,
 )
 from engine.library import (
+    MOTION_MISSING,
     Library,
     build_library,
     clip_id,
@@ -54,6 +57,7 @@ from engine.library import (
     merged,
     save_library,
 )
+from engine.motion import MOTION_HEADER
 from engine.printable import printable
 from engine.progress import progress
 from engine.retrieval import INDEXED_FROM
@@ -324,7 +328,9 @@ def info_document(path: str) -> dict:
         "dtw": lib.dtw.to_dict(),
         "model": model,
         "build": lib.build,
-    }
+        "motion": None if lib.motion is None else {
+            **MOTION_HEADER, "frames": len(lib.motion.frames)},
+    }  # fmt: skip
 
 
 def build_line(build: dict | None) -> str:
@@ -355,6 +361,8 @@ def format_info(doc: dict) -> str:
     lines = [f"{doc['file']}: {doc['clips']} clips, {doc['bytes'] / 1024:.0f} KiB"]
     if hint := heading_hint(doc["scheme"]):
         lines.append(f"  {hint}")
+    if doc["motion"] is None:
+        lines.append(f"  {MOTION_MISSING}")
     lines.append(f"  {build_line(doc['build'])}")
     for label, n in doc["labels"].items():
         rule = doc["rule_labels"].get(label)

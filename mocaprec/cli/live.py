@@ -27,7 +27,7 @@ import aiomqtt
 from engine.errors import TransportError
 from engine.features import code_letters
 from engine.index import open_library
-from engine.library import Library, heading_hint, window_hint
+from engine.library import Library, heading_hint, motion_hint, window_hint
 from engine.printable import printable
 from engine.retrieval import default_mode
 from engine.samples import resolve
@@ -165,6 +165,8 @@ def _library_hints(library: Library, args: argparse.Namespace) -> None:
     if hint := window_hint(library, args.window):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     if hint := heading_hint(library.scheme):
+        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
+    if hint := motion_hint(library):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
 
 

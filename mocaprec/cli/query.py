@@ -9,14 +9,18 @@ time order, each the object ``--start``/``--end`` of that window gives)::
      "knn_label": str (the nearest clips' vote), "rule": str (the semantic rules'
      label of the same frames; an activity there overrules knn_label to give label),
      "window": [start s, end s] | null,
-     "matches": [{"clip", "label", "distance", "source", "start" (s: where the clip or
-                  segment starts in its source), "joints": {joint: D}}]
-     (D null where it is ∞: no alignment within the boundary threshold),
+     "matches": [{"clip", "label", "distance", "code_distance", "source", "start" (s: where
+                  the clip or segment starts in its source), "joints": {joint: D}}]
+     (distance: the motion distance where the library has motion features, else the codes'
+     ranked distance; code_distance: the codes' ranked distance where their search computed
+     it, absent otherwise; D null where it is ∞: no alignment within the boundary threshold),
      "stats": {"candidates", "dtw_cells", "seconds", "joint_distances", "kernel_calls",
                "admitted" / "skipped_at_level" / "walk_cells" / "node_tests" /
                "node_tests_by_bound" (cascade; walk_cells: the dtw_cells of its tree's
                node tests and of the upper bounds of the clips it admits; by_bound: the
                tests decided without a DTW), "pruned_by_lower_bound" (exact),
+               "reranked" / "motion_dtws" (the motion stage: entries it ranked, DTWs run
+               to the end; engine.rerank),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule),
                "lacks": "raised hand" | "forward motion" (what the nearest clips' activity
@@ -43,7 +47,7 @@ from engine.clip import load_clip
 from engine.errors import MocapError
 from engine.evaluation import positive_seconds, query_documents
 from engine.index import open_library
-from engine.library import WINDOW_HOP, WINDOW_SECONDS, window_hint
+from engine.library import WINDOW_HOP, WINDOW_SECONDS, motion_hint, window_hint
 from engine.retrieval import default_mode
 from engine.samples import resolve
 from engine.semantics import RuleSettings, clip_label, label_timeline
@@ -128,6 +132,8 @@ def _cmd_query(args: argparse.Namespace) -> int:
     if args.mode is None and mode != "cascade":
         print(f"mocaprec: {args.library} has no learned tree: {mode} search", file=sys.stderr)
     if args.windows is not None and (hint := window_hint(lib, args.windows, longer=False)):
+        print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
+    if hint := motion_hint(lib):
         print(f"mocaprec: {args.library}: {hint}", file=sys.stderr)
     failed = 0
     for f in args.files:
