@@ -48,7 +48,7 @@ from _results import write_results  # noqa: E402
 from engine import shifts  # noqa: E402
 from engine.bvh import load_bvh  # noqa: E402
 from engine.clip import clip_features  # noqa: E402
-from engine.library import build_library, clip_sequences  # noqa: E402
+from engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
 from engine.progress import progress  # noqa: E402
 from engine.retrieval import UNKNOWN, query  # noqa: E402
 from engine.scores import precision_recall  # noqa: E402
@@ -145,7 +145,8 @@ def run_cell(lib, queries, shift: str, top: int, use_rise: bool = True) -> list:
         truth = shifts.shifted_label(label, shift)
         rule = query_rule(q.codes, q.body.fps, q.keyspaces.min_frames)
         rise = hand_rises(q.model_positions, q.body.up, q.body.scale) if use_rise else None
-        res = query(lib, clip_sequences(q), top=top, rule=rule, hand_rises=rise)
+        res = query(lib, clip_sequences(q), top=top, rule=rule, hand_rises=rise,
+                    motion=clip_motion(q))  # fmt: skip
         activity = lib.rule_labels.get(truth)
         rules = truth if rule == activity and activity is not None else rule
         out.append((truth, res.label, res.stats.knn_label or res.label, rules, q, res.confidence))
@@ -186,6 +187,7 @@ def _prepared(clip, lib) -> tuple:
         clip_sequences(clip),
         rule,
         hand_rises(clip.model_positions, clip.body.up, clip.body.scale),
+        clip_motion(clip),
     )
 
 
@@ -207,8 +209,8 @@ def open_set(rows, lib, known_queries, top: int) -> dict:
         test = lib.with_model(model)
 
         def said(q, test=test):
-            (seqs, rule, rises) = q
-            return query(test, seqs, top=top, rule=rule, hand_rises=rises).label
+            (seqs, rule, rises, motion) = q
+            return query(test, seqs, top=top, rule=rule, hand_rises=rises, motion=motion).label
 
         right = [said(q) == t for q, t in known]
         distractor = [said(q) for q, c in prepared if c not in GOODBYES]
@@ -228,8 +230,8 @@ def open_set(rows, lib, known_queries, top: int) -> dict:
     # its shoulder, as before HAND_RISE): the goodbyes are other performers' real waves that
     # no threshold was chosen on
     def plain(q):
-        (seqs, rule, _) = q
-        return query(lib, seqs, top=top, rule=rule).label
+        (seqs, rule, _, motion) = q
+        return query(lib, seqs, top=top, rule=rule, motion=motion).label
 
     without = {
         "known_accuracy": round(float(np.mean([plain(q) == t for q, t in known])), 4),
@@ -431,7 +433,8 @@ def cmu_cell(rows, libraries, top: int) -> dict:
         clip = clip_features(load_bvh(CMU / t["path"]), lib.scheme)
         rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
         rise = hand_rises(clip.model_positions, clip.body.up, clip.body.scale)
-        res = query(lib, clip_sequences(clip), top=top, rule=rule, hand_rises=rise)
+        res = query(lib, clip_sequences(clip), top=top, rule=rule, hand_rises=rise,
+                    motion=clip_motion(clip))  # fmt: skip
         if t["content"] == "walk":
             walks.append(res.label == "walk")
         said[(t["content"], res.label)] += 1

@@ -41,7 +41,7 @@ from eval_generalization import calibration  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
 from engine.clip import load_clip  # noqa: E402
-from engine.library import build_library, clip_sequences, window_ranges  # noqa: E402
+from engine.library import build_library, clip_motion, clip_sequences, window_ranges  # noqa: E402
 from engine.retrieval import query  # noqa: E402
 from engine.semantics import hand_rises, query_rule  # noqa: E402
 from engine.training import TrainSettings, train  # noqa: E402
@@ -58,6 +58,13 @@ def windows(clip, seconds: float = 2.0):
         rule = query_rule(clip.codes[start:end], fps, clip.keyspaces.min_frames)
         rises = hand_rises(clip.model_positions[start:end], clip.body.up, clip.body.scale)
         yield clip_sequences(clip, start, end), rule, rises
+
+
+def motion_windows(clip, seconds: float = 2.0):
+    """:func:`windows` with each window's motion features (:func:`engine.library.clip_motion`)."""
+    ranges = window_ranges(clip.motion.n_frames, clip.body.fps, seconds, 1.0)
+    for (seqs, rule, rises), (start, end) in zip(windows(clip, seconds), ranges, strict=True):
+        yield seqs, rule, rises, clip_motion(clip, start, end)
 
 
 def figures(load) -> dict[str, str]:
@@ -105,8 +112,9 @@ def library_rows(setups: list, queries: list) -> list[dict]:
             ok = ok_vote = n = 0
             started = time.perf_counter()
             for clip, label in queries:
-                for seqs, rule, rises in windows(clip):
-                    result = query(lib, seqs, top=3, mode="cascade", rule=rule, hand_rises=rises)
+                for seqs, rule, rises, motion in motion_windows(clip):
+                    result = query(lib, seqs, top=3, mode="cascade", rule=rule, hand_rises=rises,
+                                   motion=motion)  # fmt: skip
                     ok += result.label == label
                     ok_vote += result.stats.knn_label == label
                     n += 1
@@ -141,8 +149,9 @@ def held_apart(args: argparse.Namespace) -> list[dict]:
         right, confidence = [], []
         for r in picked:
             clip = load_clip(DATA / r["path"])
-            for seqs, rule, rises in windows(clip):
-                result = query(lib, seqs, top=TOP, mode="cascade", rule=rule, hand_rises=rises)
+            for seqs, rule, rises, motion in motion_windows(clip):
+                result = query(lib, seqs, top=TOP, mode="cascade", rule=rule, hand_rises=rises,
+                               motion=motion)  # fmt: skip
                 ok += result.label == r["content"]
                 ok_vote += result.stats.knn_label == r["content"]
                 unknown += result.label == "unknown"
