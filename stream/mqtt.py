@@ -50,6 +50,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import errno
 import json
 import logging
 import os
@@ -231,6 +232,33 @@ def client(
     if max_packet is not None:
         _skip_large_packets(c, max_packet, on_skip or (lambda size: None))
     return c
+
+
+def quiet_closed_sockets(loop: asyncio.AbstractEventLoop) -> None:
+    """Keep aiomqtt's race with a closing socket off the terminal: it schedules
+    ``loop.add_writer(fd)`` from paho's thread, and where the connection is lost first (a
+    broker's TLS alert) the fd is closed when the loop runs it, and the loop prints
+    "Exception in callback ... add_writer()" with a traceback. That one is logged at debug
+    level; every other error goes to the handler there was. For programs (the CLI): a
+    library does not set its caller's loop's handler."""
+    before = loop.get_exception_handler()
+
+    def handler(loop: asyncio.AbstractEventLoop, context: dict) -> None:
+        exc = context.get("exception")
+        message = str(context.get("message", ""))
+        if (
+            isinstance(exc, OSError)
+            and exc.errno == errno.EBADF
+            and ("add_writer" in message or "add_reader" in message)
+        ):
+            log.debug("a socket closed before the loop watched it: %s", message)
+            return
+        if before is not None:
+            before(loop, context)
+        else:
+            loop.default_exception_handler(context)
+
+    loop.set_exception_handler(handler)
 
 
 class _Said(logging.Handler):

@@ -957,12 +957,16 @@ def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir
     proc = subprocess.Popen(
         [*MOCAPREC, "library", "build", str(data_dir), "-o", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # Ctrl-C as a terminal sends it, even where this suite runs in the background (a
+        # shell's `&` ignores SIGINT, and a child that starts so never sees it)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     time.sleep(5)  # into the 2,247 clips (about 15 s of them)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
-    assert "Traceback" not in err and err.strip().splitlines()[-1] == "mocaprec: interrupted"
+    # the last line the message (after what the progress bar drew on it)
+    assert "Traceback" not in err and err.strip().splitlines()[-1].endswith("mocaprec: interrupted")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -44,7 +44,7 @@ from mocaprec.cli.options import (
 from stream import wire
 from stream.client import MqttEvents, OscEvents
 from stream.documents import event_document
-from stream.mqtt import BrokerAddress, check_broker
+from stream.mqtt import BrokerAddress, check_broker, quiet_closed_sockets
 from stream.osc import parse_address
 from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from stream.service import Service, ServiceSettings
@@ -230,6 +230,7 @@ def read_for_serving(path: Path, large: int = LARGE_LIBRARY) -> Library:
 
 
 async def _serve(args: argparse.Namespace) -> int:
+    quiet_closed_sockets(asyncio.get_running_loop())
     library = read_for_serving(resolve(args.library, "library")) if args.library else None
     settings = ServiceSettings(
         osc_in=None if args.osc_in == "none" else parse_address(args.osc_in, 9000),
@@ -391,6 +392,7 @@ async def _listen(args: argparse.Namespace) -> int:
 
 async def _listen_or_fail(args: argparse.Namespace) -> int:
     """``listen``, and a reader that died of a bug as one error line and exit status 1."""
+    quiet_closed_sockets(asyncio.get_running_loop())
     try:
         return await _listen(args)
     except Exception as exc:

@@ -25,6 +25,7 @@ from replay.player import (
 )
 from stream import wire
 from stream.client import MqttSender, OscSender
+from stream.mqtt import quiet_closed_sockets
 from stream.osc import parse_address
 from stream.session import MAX_FPS, metres_per_unit
 
@@ -40,6 +41,7 @@ def _report(line: str) -> None:
 
 
 async def _replay(args: argparse.Namespace) -> int:
+    quiet_closed_sockets(asyncio.get_running_loop())
     if args.mqtt and args.form in OSC_ONLY:
         _report(
             f"mocaprec: error: --form {args.form} is an OSC form; "
