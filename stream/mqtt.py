@@ -49,8 +49,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 import errno
+import functools
 import json
 import logging
 import os
