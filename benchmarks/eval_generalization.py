@@ -168,7 +168,21 @@ def calibration(right: list[bool], confidence: list[float], bins: int = 10) -> d
         ece += mask.mean() * abs(mean_c - acc)
         rows.append({"bin": [float(edges[b]), float(edges[b + 1])], "queries": int(mask.sum()),
                      "confidence": round(mean_c, 4), "accuracy": round(acc, 4)})  # fmt: skip
-    return {"ece": round(float(ece), 4), "bins": rows}
+    wrong = hit == 0
+    # of the wrong labels, how many were said at 0.9 or more (the issue: at most 10 %)
+    sure = float(np.mean(conf[wrong] >= 0.9)) if wrong.any() else 0.0
+    return {"ece": round(float(ece), 4), "auroc": auroc(hit == 1, conf),
+            "wrong_at_0_9": round(sure, 4), "bins": rows}  # fmt: skip
+
+
+def auroc(right: np.ndarray, score: np.ndarray) -> float | None:
+    """The area under the ROC curve of ``score`` telling right from wrong: the chance that a
+    right answer's score is above a wrong one's (ties half); None without both kinds."""
+    pos, neg = score[right], score[~right]
+    if not len(pos) or not len(neg):
+        return None
+    above = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return round(float(above / (len(pos) * len(neg))), 4)
 
 
 #: dataset-1 contents no dataset-2 library has: right only as ``unknown``
@@ -404,8 +418,9 @@ def markdown_table(doc: dict) -> str:
     """The docs' table of a run: accuracy of the label, the vote, the rules and the
     baseline, the label's unknown rate and its confidence's expected calibration error, a row per cell (the docs hook renders it from the committed JSON)."""
     lines = [
-        "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown | ECE |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown | ECE | AUROC "
+        "| wrong at ≥ 0.9 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for cell in doc["cells"].values():
         if "combined" not in cell:
@@ -415,9 +430,15 @@ def markdown_table(doc: dict) -> str:
         lines.append(
             f"| {cell['group']} | {cell['shift']} | {c['queries']} | {c['accuracy']:.3f} | "
             f"{v['accuracy']:.3f} | {r['accuracy']:.3f} | {'' if b is None else f'{b:.3f}'} | "
-            f"{c['unknown']:.3f} | {cell['calibration']['ece']:.3f} |"
+            f"{c['unknown']:.3f} | {cell['calibration']['ece']:.3f} | "
+            f"{_or_dash(cell['calibration'].get('auroc'))} | "
+            f"{_or_dash(cell['calibration'].get('wrong_at_0_9'))} |"
         )
     return "\n".join(lines)
+
+
+def _or_dash(value: float | None) -> str:
+    return "–" if value is None else f"{value:.3f}"
 
 
 def cmu_cell(rows, libraries, top: int) -> dict:

@@ -80,6 +80,8 @@ def figures(load) -> dict[str, str]:
         "a_windows": f"{b_lib['windows']}",
         "b_ece": f"{a_lib['calibration']['ece']:.3f}",
         "a_ece": f"{b_lib['calibration']['ece']:.3f}",
+        "b_auroc": f"{a_lib['calibration']['auroc']:.3f}",
+        "a_auroc": f"{b_lib['calibration']['auroc']:.3f}",
         "unknown": f"{max(a_lib['unknown'], b_lib['unknown']):g}",
     }
 
@@ -172,7 +174,8 @@ def held_apart(args: argparse.Namespace) -> list[dict]:
         print(
             f"held apart: {row['library']} <- windows of {row['queries']}: {n} windows, "
             f"accuracy {row['accuracy']:.3f} (vote only {row['accuracy_vote_only']:.3f}), "
-            f"unknown {row['unknown']:.3f}, ECE {row['calibration']['ece']:.3f}",
+            f"unknown {row['unknown']:.3f}, ECE {row['calibration']['ece']:.3f}, "
+            f"AUROC {row['calibration']['auroc']}",
             flush=True,
         )
     return held
