@@ -200,11 +200,6 @@ def compared(stored: np.ndarray) -> np.ndarray:
     return np.concatenate([pose - mean + POSE_WEIGHT * mean, moving], axis=1)
 
 
-def band_of(n: int, m: int) -> int:
-    """The band's half width for sequences of ``n`` and ``m`` frames."""
-    return max(abs(n - m), math.ceil(BAND * max(n, m)))
-
-
 def weights() -> np.ndarray:
     """Per stored dimension, what a step of it counts in the compared features."""
     w = np.full(N_DIMS, STEP)
