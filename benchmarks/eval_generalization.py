@@ -1,6 +1,6 @@
 """Leave one performer group out, and synthetic shifts of the group held apart, in one run.
 
-Run from the project root (``pip install -e '.[bench]'`` for the dtaidistance baseline)::
+Run from the project root (``pip install -e '.[peers]'`` for the peers)::
 
     python benchmarks/eval_generalization.py   # table, results/eval_generalization.json and .png
 
@@ -21,9 +21,13 @@ whole dataset-2 library.
 
 Each cell reports, for the label ``mocaprec query`` gives (rules over vote),
 the nearest clips' vote alone and the semantic rules alone: accuracy over the
-contents, per-content precision and recall, and the unknown rate; beside them
-the accuracy of a plain kNN-DTW (dtaidistance, 1-NN, on body-frame joint
-positions at 10 fps) on the same queries where it runs (the unshifted cells).
+contents, per-content precision and recall, and the unknown rate; beside them,
+on the same queries of every cell, the peers a user would pick instead
+(``pip install -e '.[peers]'``; each skipped when its package is missing): a
+plain 1-NN DTW (dtaidistance, on body-frame joint positions at 10 fps, the
+whole library) and aeon's MiniRocket and MultiRocket (ridge on their features,
+seed 0; the same joint positions resampled to ``PEER_FRAMES`` frames a clip,
+since they need one length).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import importlib.util
 import logging
 import sys
 import time
@@ -69,6 +74,8 @@ GROUPS = {
 SHARED = {"walk": "walk", "walk-left": "walk", "walk-right": "walk", "run": "run", "dash": "run"}
 ARMS = ("raise", "wave")  # contents whose gestures the gesture shifts make smaller
 SHIFTS = ("as captured", *shifts.SHIFTS)
+#: the peers' keys in a cell, as the docs' table names them
+PEERS = {"dtw": "1-NN DTW", "minirocket": "MiniRocket", "multirocket": "MultiRocket"}
 
 
 def rows_of() -> list[dict]:
@@ -96,6 +103,58 @@ def body_frame(clip, fps: float = 10.0) -> np.ndarray:
     frame = np.stack([across, np.broadcast_to(up, across.shape), forward], axis=1)  # rows: axes
     local = np.einsum("fjc,fac->fja", rel, frame) / clip.body.scale
     return np.ascontiguousarray(local.reshape(len(local), -1), dtype=np.float64)
+
+
+#: frames a clip is resampled to for the rocket peers (whole clips: ~4 s at 10 fps)
+PEER_FRAMES = 40
+
+
+def peer_series(clip) -> np.ndarray:
+    """The rocket peers' input: :func:`body_frame` resampled to ``PEER_FRAMES`` frames,
+    channels first (48, PEER_FRAMES)."""
+    f = body_frame(clip)
+    at = np.linspace(0.0, len(f) - 1, PEER_FRAMES)
+    lo = np.floor(at).astype(int)
+    hi = np.minimum(lo + 1, len(f) - 1)
+    w = (at - lo)[:, None]
+    return np.ascontiguousarray((f[lo] * (1 - w) + f[hi] * w).T)
+
+
+class Peers:
+    """The peers fitted once on a library's clips (those whose package is installed)."""
+
+    def __init__(self, clips, labels: list[str]) -> None:
+        self.feats = [body_frame(c) for c in clips]
+        self.labels = labels
+        self.rockets: dict = {}
+        self.dtw = importlib.util.find_spec("dtaidistance") is not None
+        if not self.dtw:
+            print("dtaidistance is not installed (pip install -e '.[peers]'): no 1-NN DTW peer")
+        try:
+            from aeon.classification.convolution_based import (
+                MiniRocketClassifier,
+                MultiRocketClassifier,
+            )
+        except ImportError:
+            print("aeon is not installed (pip install -e '.[peers]'): no rocket peers")
+            return
+        x = np.stack([peer_series(c) for c in clips])
+        for name, kind in (("minirocket", MiniRocketClassifier),
+                           ("multirocket", MultiRocketClassifier)):  # fmt: skip
+            started = time.perf_counter()
+            self.rockets[name] = kind(random_state=0, n_jobs=2).fit(x, np.array(labels))
+            print(f"{name}: fitted on {len(x)} clips in {time.perf_counter() - started:.1f} s")
+
+    def said(self, queries) -> dict[str, list[str]]:
+        """Each peer's labels for the query clips."""
+        out: dict[str, list[str]] = {}
+        if self.dtw:
+            out["dtw"] = baseline(self.feats, self.labels, [body_frame(q) for q in queries])
+        if self.rockets:
+            x = np.stack([peer_series(q) for q in queries])
+            for name, model in self.rockets.items():
+                out[name] = [str(v) for v in model.predict(x)]
+        return out
 
 
 def baseline(library_feats, library_labels, query_feats) -> list[str]:
@@ -303,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=3, help="query every N-th clip of a group (3)")
     ap.add_argument("--top", type=int, default=5)
     ap.add_argument("--shifts", nargs="*", default=list(SHIFTS), choices=SHIFTS)
-    ap.add_argument("--no-baseline", action="store_true", help="skip the dtaidistance baseline")
+    ap.add_argument("--no-peers", action="store_true", help="skip the peers (DTW, rockets)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/eval_generalization.json"))
     args = ap.parse_args(argv)
     logging.getLogger("mocaprec.clip").setLevel(logging.ERROR)
@@ -320,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
             train_rows = [r for r in rows if r["dataset"] == "dataset-2"]
         key = tuple(r["path"] for r in train_rows)
         if key not in libraries:
-            items = [(DATA / r["path"], r["content"]) for r in train_rows]
+            # each clip's style its group: the confidence is calibrated across them
+            items = [(DATA / r["path"], r["content"], r["style"]) for r in train_rows]
             lib = build_library(items, wrap=lambda xs: progress(xs, label="library"))
             libraries[key] = (train(lib, TrainSettings()), items)
         lib, items = libraries[key]
@@ -328,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
         held = [r for r in rows if in_group(r, group)][::every]
         queries = [(DATA / r["path"], SHARED.get(r["content"], r["content"])) for r in held]
         known = set(lib.labels)
-        lib_feats = None
+        peers = None
         for shift in args.shifts:
             got = run_cell(lib, progress(queries, label=f"{shift[:12]:<12}"), shift, args.top)
             truth = [g[0] for g in got]
@@ -342,24 +402,22 @@ def main(argv: list[str] | None = None) -> int:
                 "vote": scores(truth, [g[2] for g in got], known),
                 "rules": scores(truth, [g[3] for g in got], known),
             }
-            if shift == "as captured" and not args.no_baseline:
-                if lib_feats is None:
-                    lib_clips = [clip_features(load_bvh(p), lib.scheme) for p, _ in items[::2]]
-                    lib_feats = [body_frame(c) for c in lib_clips]
-                    lib_labels = [label for _, label in items[::2]]
-                said = baseline(lib_feats, lib_labels, [body_frame(g[4]) for g in got])
-                cell["baseline"] = scores(truth, said, known)
-                cell["baseline"]["library_clips"] = len(lib_feats)
+            if not args.no_peers:
+                if peers is None:
+                    clips = [clip_features(load_bvh(p), lib.scheme) for p, *_ in items]
+                    peers = Peers(clips, [label for _, label, _ in items])
+                for name, said in peers.said([g[4] for g in got]).items():
+                    cell[name] = scores(truth, said, known)
             cell["calibration"] = calibration([g[0] == g[1] for g in got], [g[5] for g in got])
             cells[f"{group} / {shift}"] = cell
             if shift == "as captured" and group == OPEN_SET_GROUP:
                 open_doc = open_set(rows, lib, queries, args.top)
             c, v = cell["combined"], cell["vote"]
-            b = cell.get("baseline", {}).get("accuracy")
+            peer = "".join(f" {p} {cell[p]['accuracy']:.3f}" for p in PEERS if p in cell)
             print(
                 f"{group[:30]:<30} {shift:<20} n {c['queries']:>4}  label {c['accuracy']:.3f} "
                 f"vote {v['accuracy']:.3f} rules {cell['rules']['accuracy']:.3f} "
-                f"unknown {c['unknown']:.3f}" + (f" baseline {b:.3f}" if b is not None else ""),
+                f"unknown {c['unknown']:.3f}{peer}",
                 flush=True,
             )
     cells["CMU takes"] = cmu_cell(rows, libraries, args.top)
@@ -415,21 +473,26 @@ def pictures(doc: dict, path: Path) -> None:
 
 
 def markdown_table(doc: dict) -> str:
-    """The docs' table of a run: accuracy of the label, the vote, the rules and the
-    baseline, the label's unknown rate and its confidence's expected calibration error, a row per cell (the docs hook renders it from the committed JSON)."""
+    """The docs' table of a run, a row per cell: accuracy of the label, the vote, the rules
+    and each peer, the label's unknown rate, and its confidence's expected calibration
+    error, AUROC and share of wrong labels at 0.9 or more (the docs hook renders it from
+    the committed JSON)."""
     lines = [
-        "| held apart | shift | queries | label | vote | rules | kNN-DTW | unknown | ECE | AUROC "
-        "| wrong at ≥ 0.9 |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| held apart | shift | queries | label | vote | rules | "
+        + " | ".join(PEERS.values())
+        + " | unknown | ECE | AUROC | wrong at ≥ 0.9 |",
+        "| --- | --- | --- | --- | --- | --- | "
+        + "--- | " * len(PEERS)
+        + "--- | --- | --- | --- |",
     ]
     for cell in doc["cells"].values():
         if "combined" not in cell:
             continue
         c, v, r = cell["combined"], cell["vote"], cell["rules"]
-        b = cell.get("baseline", {}).get("accuracy")
+        peers = " | ".join(_or_dash(cell.get(p, {}).get("accuracy")) for p in PEERS)
         lines.append(
             f"| {cell['group']} | {cell['shift']} | {c['queries']} | {c['accuracy']:.3f} | "
-            f"{v['accuracy']:.3f} | {r['accuracy']:.3f} | {'' if b is None else f'{b:.3f}'} | "
+            f"{v['accuracy']:.3f} | {r['accuracy']:.3f} | {peers} | "
             f"{c['unknown']:.3f} | {cell['calibration']['ece']:.3f} | "
             f"{_or_dash(cell['calibration'].get('auroc'))} | "
             f"{_or_dash(cell['calibration'].get('wrong_at_0_9'))} |"
@@ -473,21 +536,21 @@ def cmu_cell(rows, libraries, top: int) -> dict:
 
 
 def heat_map(cells: dict, path: Path) -> None:
-    """Accuracy of the label, the vote, the rules and the baseline per cell, as a picture."""
+    """Accuracy of the label, the vote, the rules and the peers per cell, as a picture."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names = [k for k in cells if "combined" in cells[k]]
-    cols = ("combined", "vote", "rules", "baseline")
+    cols = ("combined", "vote", "rules", *PEERS)
     grid = np.full((len(names), len(cols)), np.nan)
     for i, k in enumerate(names):
         for j, c in enumerate(cols):
             grid[i, j] = cells[k].get(c, {}).get("accuracy", np.nan)
-    fig, ax = plt.subplots(figsize=(7, 0.32 * len(names) + 1.5))
+    fig, ax = plt.subplots(figsize=(8.5, 0.32 * len(names) + 1.5))
     im = ax.imshow(grid, cmap="RdYlGn", vmin=0.5, vmax=1.0, aspect="auto")
-    ax.set_xticks(range(len(cols)), ["label", "vote", "rules", "kNN-DTW"])
+    ax.set_xticks(range(len(cols)), ["label", "vote", "rules", *PEERS.values()], fontsize=7)
     ax.set_yticks(range(len(names)), names, fontsize=7)
     for i in range(len(names)):
         for j in range(len(cols)):

@@ -143,7 +143,8 @@ def held_apart(args: argparse.Namespace) -> list[dict]:
     """Each session held apart from a library of the other's segments, both ways."""
     held = []
     for lib_group, query_group in (("A", "B"), ("B", "A")):
-        chosen = [(DATA / r["path"], r["content"]) for r in rows_of(lib_group)[::3]]
+        # each clip's style its group: the confidence is calibrated across them
+        chosen = [(DATA / r["path"], r["content"], r["style"]) for r in rows_of(lib_group)[::3]]
         base = build_library(chosen, segment=2.0, segment_hop=1.0)
         lib = train(base, TrainSettings(pairs=2000, uniform_mix=0.5))
         picked = random.Random(args.seed).sample(rows_of(query_group), args.queries)

@@ -1,7 +1,11 @@
 """A query's confidence as a probability: the share of such answers that were right.
 
-The raw confidence of a label is its share of the nearest clips' votes. Whether
-the label is right depends on more than that share: where the semantic rules see
+The raw confidence of a label is its *separation* where the library has motion
+features (:func:`engine.retrieval.separation`: how much nearer the label's own nearest
+entry is than the nearest of any other label), else its share of the nearest clips'
+votes (:attr:`Calibration.score` says which a map was fitted on; libraries built
+before the separation keep the share). Whether the label is right depends on more
+than that: where the semantic rules see
 the activity the vote names, the label is nearly always right even at a small
 share; where they overrule the vote, less often. So each *kind* of decision
 (:data:`KINDS`) has its own monotone map from the raw share to the share of
@@ -20,6 +24,8 @@ import numpy as np
 #: the kinds of label decision: the rules see the vote's activity ("agreed"), the rules
 #: overruled the vote ("overruled"), the rules see no activity, the vote alone ("vote")
 KINDS = ("agreed", "overruled", "vote")
+#: the raw confidences a map can be fitted on
+SCORES = ("separation", "vote_share")
 #: fewer fitting queries than this in a kind: it takes the map of all kinds pooled
 MIN_QUERIES = 20
 
@@ -66,15 +72,17 @@ class Calibration:
         pooled: the map fitted on every kind's queries together.
         queries: how many library queries it was fitted on.
         accuracy: their share of right labels.
+        score: the raw confidence it maps (:data:`SCORES`).
     """
 
     steps: dict[str, tuple[tuple[float, ...], tuple[float, ...]]]
     pooled: tuple[tuple[float, ...], tuple[float, ...]]
     queries: int
     accuracy: float
+    score: str = "vote_share"
 
     def probability(self, kind: str, raw: float) -> float:
-        """The calibrated confidence of a label of ``kind`` with raw vote share ``raw``."""
+        """The calibrated confidence of a label of ``kind`` with raw confidence ``raw``."""
         ends, values = self.steps.get(kind, self.pooled)
         if not values:
             return raw
@@ -82,8 +90,11 @@ class Calibration:
         return float(values[min(i, len(values) - 1)])
 
     @classmethod
-    def fit(cls, kinds: list[str], raw: list[float], right: list[bool]) -> Calibration:
-        """The maps from fitting queries: their kinds, raw confidences and rightness."""
+    def fit(
+        cls, kinds: list[str], raw: list[float], right: list[bool], score: str = "vote_share"
+    ) -> Calibration:
+        """The maps from fitting queries: their kinds, raw confidences (``score``) and
+        rightness."""
         k, x, y = np.array(kinds), np.array(raw, float), np.array(right, float)
         steps = {
             kind: isotonic(x[k == kind], y[k == kind])
@@ -91,7 +102,7 @@ class Calibration:
             if np.count_nonzero(k == kind) >= MIN_QUERIES
         }
         accuracy = float(y.mean()) if len(y) else 0.0
-        return cls(steps, isotonic(x, y), len(y), accuracy)
+        return cls(steps, isotonic(x, y), len(y), accuracy, score)
 
     def to_dict(self) -> dict:
         def step(s: tuple[tuple[float, ...], tuple[float, ...]]) -> dict:
@@ -102,6 +113,7 @@ class Calibration:
             "pooled": step(self.pooled),
             "queries": self.queries,
             "accuracy": self.accuracy,
+            "score": self.score,
         }
 
     @classmethod
@@ -124,4 +136,8 @@ class Calibration:
             if kind not in KINDS:
                 raise ValueError(f"calibration: unknown kind {kind!r}")
             steps[kind] = step(d)
-        return cls(steps, step(data["pooled"]), int(data["queries"]), float(data["accuracy"]))
+        score = data.get("score", "vote_share")  # maps stored before the separation
+        if score not in SCORES:
+            raise ValueError(f"calibration: unknown score {score!r}")
+        return cls(steps, step(data["pooled"]), int(data["queries"]), float(data["accuracy"]),
+                   score)  # fmt: skip

@@ -18,7 +18,9 @@ from typing import overload
 import numpy as np
 
 #: the string columns: (name in the file, ClipInfo field)
-TEXTS = (("sources", "source"), ("labels", "label"), ("rules", "rule"))
+TEXTS = (("sources", "source"), ("labels", "label"), ("rules", "rule"), ("groups", "group"))
+#: string columns a file written before them may lack (every clip's is then "")
+OPTIONAL_TEXTS = ("groups",)
 
 
 @dataclass(frozen=True)
@@ -29,7 +31,10 @@ class ClipInfo:
     clips: ``start`` is the window's first frame in its source clip and the
     id is ``<file stem>@<start seconds>``. ``rule`` is what the semantic rules
     call the clip or segment, as a query of the same frames gets it
-    (:func:`engine.semantics.query_rule`; "" in libraries built before).
+    (:func:`engine.semantics.query_rule`; "" in libraries built before). ``group`` is
+    who or what the clip was captured of, where the library was told (a performer, a
+    session: ``library build --group-column``): the calibration is then fitted on
+    queries of one group against the others (:func:`engine.training.calibrate`).
     """
 
     id: str
@@ -39,9 +44,10 @@ class ClipInfo:
     fps: float
     start: int = 0
     rule: str = ""
+    group: str = ""
 
     def __post_init__(self) -> None:
-        for name in ("id", "source", "label", "rule"):
+        for name in ("id", "source", "label", "rule", "group"):
             if not isinstance(getattr(self, name), str):
                 raise ValueError(f"clip {self.id!r}: {name} must be a str")
         for name in ("frames", "start"):
@@ -99,7 +105,7 @@ class ClipTable(Sequence[ClipInfo]):
     """The clip records of a library, in columns; indexing makes a :class:`ClipInfo`.
 
     Columns: ``frames``, ``start`` (int64), ``fps`` (float64); the ids as ``id_text``
-    (UTF-8) cut at ``id_ends``; per string field (source, label, rule) the distinct
+    (UTF-8) cut at ``id_ends``; per string field (source, label, rule, group) the distinct
     ``names`` and each clip's index into them in ``refs`` (int32).
     """
 
@@ -174,6 +180,9 @@ class ClipTable(Sequence[ClipInfo]):
         check_texts(id_text, id_ends, "clip ids")
         names, index = {}, {}
         for column, _ in TEXTS:
+            if column in OPTIONAL_TEXTS and f"{column}_text" not in arrays:
+                names[column], index[column] = [""], np.zeros(n, dtype=np.int32)
+                continue
             text, ends, idx = (
                 arrays[f"{column}_text"],
                 arrays[f"{column}_ends"],
@@ -198,7 +207,8 @@ class ClipTable(Sequence[ClipInfo]):
         return self.id_text[a : int(self.id_ends[k])].tobytes().decode("utf-8")
 
     def text(self, column: str, k: int) -> str:
-        """Clip ``k``'s source, label or rule (``column`` "sources", "labels", "rules")."""
+        """Clip ``k``'s source, label, rule or group (``column`` "sources", "labels", "rules",
+        "groups")."""
         return self.names[column][int(self.refs[column][k])]
 
     @overload
@@ -220,6 +230,7 @@ class ClipTable(Sequence[ClipInfo]):
             float(self.fps[k]),
             int(self.start[k]),
             self.text("rules", k),
+            self.text("groups", k),
         )
 
     def __iter__(self) -> Iterator[ClipInfo]:
@@ -280,7 +291,8 @@ class ClipTable(Sequence[ClipInfo]):
         return decode_texts(self.id_text, self.id_ends)
 
     def column(self, column: str) -> list[str]:
-        """Every clip's source, label or rule (``column`` "sources", "labels", "rules")."""
+        """Every clip's source, label, rule or group (``column`` "sources", "labels", "rules",
+        "groups")."""
         table = self.names[column]
         return [table[k] for k in self.refs[column].tolist()]
 

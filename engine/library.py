@@ -456,7 +456,7 @@ def check_label(label: str, where: str) -> str:
 
 
 def build_library(
-    items: Iterable[tuple[Path, str]],
+    items: Iterable[tuple[Path, str] | tuple[Path, str, str]],
     scheme: PartitionScheme | None = None,
     dtw: DtwSettings | None = None,
     *,
@@ -466,7 +466,9 @@ def build_library(
     segment_hop: float | None = None,
     as_captured: bool = False,
 ) -> Library:
-    """A library (without a model) of ``(path, label)`` items. ``wrap`` may draw progress.
+    """A library (without a model) of ``(path, label)`` or ``(path, label, group)`` items
+    (a group: who or what the clip was captured of, :class:`ClipInfo`). ``wrap`` may draw
+    progress.
 
     A clip that does not load is reported to ``on_error`` and left out; without
     ``on_error`` the error is raised.
@@ -485,11 +487,16 @@ def build_library(
     hop = segment_hop or (segment / 2 if segment else None)
     if hop is not None and not hop > 0:
         raise ValueError(f"segment_hop must be > 0 seconds, got {hop}")
-    items = list(items)
-    for path, label in items:  # before any clip is read: a bad label is the user's to fix
+    items = [(item[0], item[1], item[2] if len(item) > 2 else "") for item in items]
+    for path, label, group in items:  # before any clip is read: the user's to fix
         check_label(label, str(path))
+        if not isinstance(group, str) or len(group) > MAX_LABEL or not group.isprintable():
+            raise LibraryError(
+                f"{path}: the group {printable(group)!s} must be printable text of at most "
+                f"{MAX_LABEL} characters"
+            )
     infos, seqs, moves = [], [], []
-    for path, label in wrap(items):
+    for path, label, group in wrap(items):
         try:
             clip = load_clip(path, scheme, as_captured=as_captured)
         except MocapError as exc:
@@ -500,7 +507,7 @@ def build_library(
         for info, sequences in clip_entries(
             clip.codes, clip.body.fps, clip_id(path), str(path), label, segment, hop, clip.scheme
         ):
-            infos.append(info)
+            infos.append(replace(info, group=group) if group else info)
             seqs.append(sequences)
             moves.append(clip_motion(clip, info.start, info.start + info.frames))
     if not infos:

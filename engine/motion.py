@@ -380,14 +380,20 @@ class MotionTable:
             self.cache["summaries"] = cached
         return cached
 
-    def nearest_summaries(self, query: np.ndarray, k: int) -> np.ndarray:
-        """The ``k`` entries whose summaries are nearest the query's (stored features)."""
+    def nearest_summaries(
+        self, query: np.ndarray, k: int, among: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The ``k`` entries whose summaries are nearest the query's (stored features), of
+        those where ``among`` (a mask over the entries) is true if it is given."""
         s = self.summaries()
         norms = self.cache.get("norms")
         if norms is None:
             norms = self.cache["norms"] = np.einsum("ij,ij->i", s, s)
         q = summary(query)
         d = norms - 2.0 * (s @ q)  # |s - q|² less |q|², the same order: one product, no copy
+        if among is not None:
+            d = np.where(among, d, np.inf)
+            k = min(k, int(np.count_nonzero(among)))
         k = min(k, len(d))
         if k <= 0:
             return np.zeros(0, dtype=np.int64)

@@ -17,9 +17,18 @@ hand's code. So the nearest clips a query is given are its nearest by
 The shortlists' sizes were chosen in ``benchmarks/rerank_choice.py``: the codes' first
 30 alone cap the stage near 0.8 on a held-apart performer group, where the summaries'
 first 50 beside them come within 0.01 of every entry.
+
+A label's confidence asks one more thing of the stage (:meth:`Ranked.rival`): the
+nearest entry of any *other* label. The ratio of the label's own nearest distance to
+that one tells right from wrong labels on performers the library has never seen far
+better than the nearest clips' vote does (``benchmarks/eval_generalization.py``: AUROC
+0.86-0.97 against about 0.5), since a new performer's wrong label is one whose nearest
+clips agree but lie about as far as another label's.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,6 +40,9 @@ CODE_SHORTLIST = 30
 SUMMARY_SHORTLIST = 50
 #: entries a batch of the exact stage: its bound tightens between batches
 BATCH = 64
+#: entries of other labels, by their summaries' distance, the rival search adds to those
+#: the shortlist already measured (none in ``indexed`` mode: no summaries there)
+RIVAL_SHORTLIST = 20
 
 
 def shortlist(table: MotionTable, query: np.ndarray, codes: np.ndarray, mode: str) -> np.ndarray:
@@ -44,12 +56,41 @@ def shortlist(table: MotionTable, query: np.ndarray, codes: np.ndarray, mode: st
     return np.unique(picked)
 
 
+@dataclass
+class Ranked:
+    """What the stage measured of one query: the shortlisted ``entries`` and their motion
+    ``distances`` (∞ where an exact DTW was abandoned), for the rival search after them.
+    ``summaries``: whether the rival search may add entries by their summaries."""
+
+    table: MotionTable
+    query: np.ndarray
+    entries: np.ndarray
+    distances: np.ndarray
+    summaries: bool
+
+    def rival(self, others: np.ndarray) -> float:
+        """The nearest motion distance among the entries where ``others`` (a mask over the
+        table) is true: the measured ones, and the :data:`RIVAL_SHORTLIST` of them whose
+        summaries are nearest; ∞ if there are none."""
+        done = np.isfinite(self.distances) & others[self.entries]
+        best = float(self.distances[done].min()) if done.any() else np.inf
+        if not self.summaries:
+            return best
+        extra = self.table.nearest_summaries(self.query, RIVAL_SHORTLIST, others)
+        extra = extra[~np.isin(extra, self.entries[done])]
+        if len(extra):
+            d = motion_distances(self.query, self.table, extra, np.full(len(extra), best))
+            best = min(best, float(d.min()))
+        return best
+
+
 def nearest_motion(
     table: MotionTable, query: np.ndarray, candidates: np.ndarray, top: int, exact: bool
-) -> tuple[np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """The ``top`` of ``candidates`` nearest the query by motion, nearest first (ties: the
-    first entry), their distances and how many DTWs ran to the end. ``exact`` abandons
-    DTWs past the k-th best (the same result, fewer cells)."""
+    first entry), their distances, how many DTWs ran to the end, and every candidate's
+    distance (∞ where abandoned). ``exact`` abandons DTWs past the k-th best (the same
+    result, fewer cells)."""
     candidates = np.asarray(candidates, dtype=np.int64)
     if not exact or len(candidates) <= BATCH:
         d = motion_distances(query, table, candidates)
@@ -67,4 +108,4 @@ def nearest_motion(
             d[part] = motion_distances(query, table, candidates[part], np.full(len(part), bound))
     order = np.lexsort((candidates, d))[:top]
     order = order[np.isfinite(d[order])]
-    return candidates[order], d[order], int(np.count_nonzero(np.isfinite(d)))
+    return candidates[order], d[order], int(np.count_nonzero(np.isfinite(d))), d

@@ -89,7 +89,7 @@ from engine.index import ClipIndex
 from engine.library import Library, ranking_weights
 from engine.motion import N_DIMS
 from engine.packed import BITS
-from engine.rerank import CODE_SHORTLIST, nearest_motion, shortlist
+from engine.rerank import CODE_SHORTLIST, Ranked, nearest_motion, shortlist
 from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
 from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
@@ -433,11 +433,12 @@ def query(
     wide = top if moving is None or stage in ("exact", "all") else max(top, CODE_SHORTLIST)
     matches = nearest(library, dist, wide, mode, fused, stats.search)
     code_nearest = matches[0].distance if matches else None
+    ranked = None
     if moving is not None:
-        matches = reranked(library, matches, moving, top, stage, stats.search)
+        matches, ranked = reranked(library, matches, moving, top, stage, stats.search)
     label, confidence, cells = decide(
         library, matches, dist, sequences, top, mode, rule, hand_rises, stats,
-        motion=moving, code_nearest=code_nearest,
+        motion=moving, code_nearest=code_nearest, ranked=ranked,
     )  # fmt: skip
     stats.dtw_cells = dist.cells + cells
     stats.joint_distances = dist.computed()
@@ -461,14 +462,16 @@ def _checked_motion(motion: np.ndarray | None) -> np.ndarray | None:
 
 def reranked(
     library: Library, matches: list[Match], motion: np.ndarray, top: int, mode: str, stats: dict
-) -> list[Match]:
+) -> tuple[list[Match], Ranked]:
     """The ``top`` nearest entries by motion among the stage's shortlist (:mod:`engine.rerank`)
-    of the codes' ``matches``; each keeps its code distances where the codes computed them."""
+    of the codes' ``matches``, each keeping its code distances where the codes computed
+    them, and what the stage measured (for the label's rival)."""
     table = library.motion
     assert table is not None
     codes = {m.clip: m for m in matches}
     candidates = shortlist(table, motion, np.array(list(codes), dtype=np.int64), mode)
-    clips, d, dtws = nearest_motion(table, motion, candidates, top, exact=mode == "exact")
+    clips, d, dtws, every = nearest_motion(table, motion, candidates, top, exact=mode == "exact")
+    ranked = Ranked(table, motion, candidates, every, summaries=mode != "indexed")
     stats["reranked"] = len(candidates)
     stats["motion_dtws"] = dtws
     out = []
@@ -478,7 +481,23 @@ def reranked(
             Match(c, library.clips.id(c), library.clips.text("labels", c), v,
                   code.joints if code else {}, code.distance if code else None)
         )  # fmt: skip
-    return out
+    return out, ranked
+
+
+def separation(
+    library: Library, matches: list[Match], label: str, ranked: Ranked
+) -> tuple[float, float]:
+    """How far apart ``label``'s nearest entry and the nearest of any other label lie:
+    ``1 - own / rival`` of their motion distances (0 where the label has no match, or the
+    rival is nearer), and the rival's distance. The raw confidence where motion ranks."""
+    own = min((m.distance for m in matches if m.label == label), default=np.inf)
+    codes, names = library.label_codes()
+    rival = ranked.rival(codes != names[label]) if label in names else np.inf
+    if not np.isfinite(own):
+        return 0.0, rival
+    if not np.isfinite(rival):
+        return 1.0, rival
+    return float(max(0.0, 1.0 - own / max(rival, 1e-12))), rival
 
 
 def nearest(
@@ -527,6 +546,7 @@ def decide(
     *,
     motion: np.ndarray | None = None,
     code_nearest: float | None = None,
+    ranked: Ranked | None = None,
 ) -> tuple[str, float, int]:
     """The label of a query's nearest clips (the vote, the rules over it, what a label of
     an activity needs: module docstring), its confidence (calibrated where the library
@@ -539,6 +559,7 @@ def decide(
     label, confidence = knn_label(matches, reject, code_nearest)
     cells = 0
     kind = "vote"
+    pool = matches  # the matches the label's own nearest distance is taken from
     if rule is not None:
         stats.knn_label = label
         stats.rule = rule
@@ -566,11 +587,9 @@ def decide(
             ]
             # its confidence: its vote's share of both searches' votes, low where the
             # nearest clips of all are much nearer than those of the rules' activity
-            matches_and_ruled = matches + ruled
-        else:
-            matches_and_ruled = matches
+            pool = matches + ruled
         voted = label
-        label, confidence = with_rule(library, matches_and_ruled, label, confidence, rule)
+        label, confidence = with_rule(library, pool, label, confidence, rule)
         kind = "vote" if rule not in ACTIVITIES else "agreed" if label == voted else "overruled"
         need = NEEDS.get(library.rule_labels.get(label, ""))
         risen = need is not None and need.kinds is RAISES and max(rises) >= HAND_RISE
@@ -583,9 +602,20 @@ def decide(
             stats.lacks = need.what  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
     stats.confidence = {"kind": kind, "vote_share": confidence}
+    raw = confidence
+    if ranked is not None and label != UNKNOWN:
+        # the vote's share says nothing of a new performer whose nearest clips agree on the
+        # wrong label; how much nearer the label's clips are than any other label's does
+        apart, rival = separation(library, pool, label, ranked)
+        stats.confidence |= {"separation": apart,
+                             "rival_distance": rival if np.isfinite(rival) else None}  # fmt: skip
+        raw = apart
     calibration = library.model.calibration if library.model else None
     if calibration is not None and label != UNKNOWN:
-        confidence = calibration.probability(kind, confidence)
+        if calibration.score == "separation" and ranked is not None:
+            confidence = calibration.probability(kind, raw)
+        elif calibration.score == "vote_share":
+            confidence = calibration.probability(kind, confidence)
     return label, confidence, cells
 
 

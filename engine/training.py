@@ -58,8 +58,8 @@ class TrainSettings:
         calibration_queries: library clips queried (against the library without their
             source file's clips) to fit the map from vote share to probability
             (:mod:`engine.calibration`); 0 keeps the vote share as the confidence.
-        calibration_folds: the library's source files are split into this many folds,
-            each queried against the others.
+        calibration_folds: the library's groups, or without them its source files, are
+            split into this many folds, each queried against the others.
         seed: random seed of the pair sampling and of the calibration's folds.
     """
 
@@ -220,17 +220,17 @@ def train(library: Library, settings: TrainSettings | None = None) -> Library:
 
 
 def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generator) -> Calibration:
-    """The map from vote share to probability, fitted on library clips each queried as
-    a query is (cascade, top 5, the clip's rule label) against the library without the
-    clips of its source file's fold: right where the label is the clip's own."""
-    sources = sorted({c.source for c in library.clips})
-    fold_of = dict(
-        zip(sources, rng.permutation(len(sources)) % settings.calibration_folds, strict=True)
-    )
-    folds = np.array([fold_of[c.source] for c in library.clips])
+    """The map from raw confidence (the separation where the library has motion features,
+    else the vote share: :mod:`engine.calibration`) to probability, fitted on library clips
+    each queried as a query is (cascade, top 5, the clip's rule label) against the library
+    without the clips of its fold (:func:`calibration_folds`: of its group, where the
+    library names groups, else of its source file): right where the label is the clip's
+    own."""
+    folds, count = calibration_folds(library, settings.calibration_folds, rng)
     picked = rng.permutation(len(library))[: settings.calibration_queries]
     kinds, raw, right = [], [], []
-    for f in range(settings.calibration_folds):
+    score = "separation" if library.motion is not None else "vote_share"
+    for f in range(count):
         asked = [int(k) for k in picked if folds[k] == f]
         rest = np.flatnonzero(folds != f)
         if not asked or len(rest) == 0:
@@ -244,10 +244,30 @@ def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generato
             got = query(others, seqs, mode=mode, rule=clip.rule or None, motion=motion)
             if got.label == "unknown":
                 continue  # keeps confidence 0
-            kinds.append((got.stats.confidence or {}).get("kind", "vote"))
-            raw.append(got.confidence)
+            share = got.stats.confidence or {}
+            kinds.append(share.get("kind", "vote"))
+            raw.append(share.get(score, got.confidence))
             right.append(got.label == clip.label)
-    return Calibration.fit(kinds, raw, right)
+    return Calibration.fit(kinds, raw, right, score)
+
+
+def calibration_folds(
+    library: Library, folds: int, rng: np.random.Generator
+) -> tuple[np.ndarray, int]:
+    """Each clip's calibration fold and how many there are: by group where two or more
+    groups are named (each group a fold, up to ``folds`` groups to a fold), so that the map
+    is fitted on performers its library has not seen, as a new performer is queried; else
+    by source file, the files dealt into ``folds`` at random."""
+    groups = library.clips.column("groups")
+    keys = sorted(set(groups))
+    if len([g for g in keys if g]) >= 2:
+        count = min(folds, len(keys))
+        fold_of = dict(zip(keys, rng.permutation(len(keys)) % count, strict=True))
+        return np.array([fold_of[g] for g in groups]), count
+    sources = library.clips.column("sources")
+    keys = sorted(set(sources))
+    fold_of = dict(zip(keys, rng.permutation(len(keys)) % folds, strict=True))
+    return np.array([fold_of[s] for s in sources]), folds
 
 
 def learning_curve(

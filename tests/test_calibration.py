@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -10,10 +11,11 @@ from test_retrieval import held_apart
 
 from engine import load_clip
 from engine.calibration import KINDS, MIN_QUERIES, Calibration, isotonic, pool_adjacent_violators
-from engine.library import TreeModel, clip_sequences
+from engine.cliptable import ClipTable
+from engine.library import TreeModel, clip_motion, clip_sequences
 from engine.retrieval import query
 from engine.semantics import query_rule
-from engine.training import TrainSettings, train
+from engine.training import TrainSettings, calibration_folds, train
 
 from conftest import DATA
 
@@ -102,23 +104,56 @@ def test_a_calibration_is_stored_and_read_back_and_a_damaged_one_is_refused():
             Calibration.from_dict(doc)
 
 
-def test_a_trained_library_s_confidence_is_its_calibrated_vote_share(small_library):
-    """The confidence of a query is the library's map at the query's kind and vote share; the
-    map was fitted on the library's clips queried without their source file."""
+def test_a_trained_library_s_confidence_is_its_calibrated_separation(small_library):
+    """The confidence of a query is the library's map at the query's kind and separation
+    (how much nearer its label's nearest clip is than another label's); the map was fitted
+    on the library's clips queried without their source file. Asked without its motion, a
+    query's confidence is its vote share, which that map was not fitted on."""
     _, lib = small_library
     cal = lib.model.calibration
     assert cal is not None and 0 < cal.queries <= len(lib) and set(cal.steps) <= set(KINDS)
+    assert cal.score == "separation"
     kinds = set()
     for r in held_apart():
         clip = load_clip(DATA / r["path"], lib.scheme)
         rule = query_rule(clip.codes, clip.body.fps, clip.keyspaces.min_frames)
-        res = query(lib, clip_sequences(clip), rule=rule)
+        res = query(lib, clip_sequences(clip), rule=rule, motion=clip_motion(clip))
         share = res.stats.confidence
         kinds.add(share["kind"])
         if res.label == "unknown":
             assert res.confidence == 0.0
-        else:
-            assert res.confidence == cal.probability(share["kind"], share["vote_share"])
+            continue
+        assert 0.0 <= share["separation"] <= 1.0
+        assert res.confidence == cal.probability(share["kind"], share["separation"])
+        ruled = [m["distance"] for m in res.stats.rule_matches or [] if m["label"] == res.label]
+        own = min([m.distance for m in res.matches if m.label == res.label] + ruled)
+        rival = share["rival_distance"]
+        assert rival is None or share["separation"] == pytest.approx(max(0, 1 - own / rival))
+        bare = query(lib, clip_sequences(clip), rule=rule)
+        if bare.label != "unknown":
+            assert bare.confidence == bare.stats.confidence["vote_share"]
     assert "agreed" in kinds
     plain = train(lib.subset(range(len(lib))), TrainSettings(pairs=600, calibration_queries=0))
     assert plain.model.calibration is None
+
+
+def test_the_calibration_folds_are_the_library_s_groups_where_it_names_them(small_library):
+    """A library that names its clips' groups (performers) is calibrated on each group's
+    clips queried against the other groups', as a new performer is queried; one that
+    names none, on folds of its source files."""
+    _, lib = small_library
+    groups = np.array(lib.clips.column("groups"))
+    assert set(groups) == {"active", "normal"}  # conftest's styles
+    folds, count = calibration_folds(lib, 5, np.random.default_rng(0))
+    assert count == 2
+    for g in ("active", "normal"):
+        assert len(set(folds[groups == g])) == 1  # a group is never split
+    assert len(set(folds)) == 2
+    ungrouped = dataclasses.replace(
+        lib, clips=ClipTable.of([dataclasses.replace(c, group="") for c in lib.clips])
+    )
+    folds, count = calibration_folds(ungrouped, 5, np.random.default_rng(0))
+    sources = np.array(ungrouped.clips.column("sources"))
+    assert count == 5 and len(set(folds)) == 5
+    for s in set(sources):
+        assert len(set(folds[sources == s])) == 1

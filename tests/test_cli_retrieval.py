@@ -24,6 +24,29 @@ def run(capsys, *argv):
     return code, out, err
 
 
+def test_a_library_built_with_groups_is_calibrated_across_them(capsys, tmp_path, data_dir):
+    """--group-column names each clip's performer (here the manifest's style): the library
+    keeps it, `library add` too, and its confidence is fitted on one group against the
+    others, which `library info` says; a group column the CSV lacks is one line."""
+    rows = small_rows(per=4)
+    lib = tmp_path / "lib.npz"
+    code, out, err = run(capsys, "library", "build", *[DATA / r["path"] for r in rows[:-1]],
+                         "-o", lib, "--labels", DATA / "manifest.csv", "--group-column", "style",
+                         "--pairs", "300")  # fmt: skip
+    assert code == 0, err
+    code, out, _ = run(capsys, "library", "info", lib, "--json")
+    assert json.loads(out)["groups"] == {"active": 20, "normal": 19}
+    code, out, _ = run(capsys, "library", "add", lib, DATA / rows[-1]["path"], "--labels",
+                       DATA / "manifest.csv", "--group-column", "style")  # fmt: skip
+    assert code == 0
+    code, out, _ = run(capsys, "library", "info", lib)
+    assert "calibrated on" in out and "without the other groups' (2 groups)" in out
+    code, out, err = run(capsys, "library", "build", DATA / rows[0]["path"], "-o", lib,
+                         "--labels", DATA / "manifest.csv", "--group-column", "performer")  # fmt: skip
+    assert code != 0 and "expected columns 'path' and 'performer'" in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_dir):
     files = [DATA / r["path"] for r in small_rows(per=4)]
     lib = tmp_path / "lib.npz"
@@ -36,6 +59,7 @@ def test_build_with_csv_labels_then_info_query_and_curve(capsys, tmp_path, data_
     code, out, _ = run(capsys, "library", "info", lib, "--json")
     doc = json.loads(out)
     assert doc["clips"] == 40 and doc["labels"]["walk"] == 8
+    assert doc["groups"] == {}  # none named: calibrated across source files
     assert doc["rule_labels"]["walk"] == "walk" and doc["rule_labels"]["run"] == "run"
     assert doc["model"]["depth"] <= 3 and doc["model"]["order"][0] == doc["model"]["tree"]["joint"]
     assert set(doc["model"]["taus"]) == set(doc["elements"])

@@ -48,6 +48,25 @@ def test_round_trip_keeps_everything(small_library, tmp_path):
     np.testing.assert_array_equal(again.motion.starts, lib.motion.starts)
 
 
+def test_groups_are_kept_and_a_file_without_them_reads_as_none(small_library, tmp_path):
+    """Each clip's group survives a round trip and a subset; a format-4 file written before
+    groups (no group columns) reads with every clip's group "" (calibrated as before)."""
+    path, lib = small_library
+    again = load_library(path)
+    assert [c.group for c in again.clips] == [r["style"] for r in small_rows()]
+    assert again.subset([0, len(lib) - 1]).clips.column("groups") == ["active", "normal"]
+    header, arrays = read_arrays(path)
+    older = {k: v for k, v in arrays.items() if "groups" not in k}
+    assert len(older) == len(arrays) - 3
+    old_path = tmp_path / "older.lib"
+    with open(old_path, "wb") as fh:
+        write_arrays(fh, header, older)
+    old = load_library(old_path)
+    assert set(old.clips.column("groups")) == {""} and old.labels == lib.labels
+    with pytest.raises(LibraryError, match="group"):
+        build_library([(DATA / small_rows()[0]["path"], "walk", "bad\x1bname")])
+
+
 def write_version_2(lib, path):
     """``lib`` as mocaprec wrote libraries before version 3: an .npz, the clips in the header."""
     header = {**lib.header(), "version": 2, "clips": [c.__dict__ for c in lib.clips]}

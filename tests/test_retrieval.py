@@ -338,9 +338,9 @@ def test_the_rules_search_the_clips_of_their_activity_when_no_match_is_one(small
         share = ruled.stats.confidence
         assert share["kind"] == "overruled"
         assert share["vote_share"] == pytest.approx(best[0] / sum(both.values()))
-        assert ruled.confidence == lib.model.calibration.probability(
-            "overruled", share["vote_share"]
-        )
+        # asked without motion: the vote share itself (the library's map is of separations)
+        assert lib.model.calibration.score == "separation"
+        assert ruled.confidence == share["vote_share"]
         assert share["vote_share"] < 0.5  # the runs were much nearer
         assert ruled.stats.dtw_cells > plain.stats.dtw_cells
     # where a match is of the rules' activity, no second search

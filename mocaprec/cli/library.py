@@ -9,7 +9,8 @@ JSON (stable; keys may be added, never renamed or removed):
      "no_train", "train": {TrainSettings}} | null (how it was built: what ``library add`` repeats),
      "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null,
      "motion": {the settings of its motion features (engine.motion.MOTION_HEADER), "frames"} | null
-     (null: a library written before format 4, whose nearest clips are the codes' alone)}
+     (null: a library written before format 4, whose nearest clips are the codes' alone),
+     "groups": {group: clips} (``--group-column``; {} without)}
 """
 
 from __future__ import annotations
@@ -81,6 +82,28 @@ def labelled_files(args: argparse.Namespace) -> list[tuple[Path, str]]:
     files = find_clips(resolve(p) for p in args.paths)
     if not files:
         raise LibraryError(f"no .bvh or .bvh.gz files in {', '.join(args.paths)}")
+    return _labelled(files, args)
+
+
+def grouped_files(args: argparse.Namespace) -> list[tuple[Path, str, str]]:
+    """:func:`labelled_files` with each file's group from ``--group-column`` ("" without)."""
+    items = labelled_files(args)
+    if not args.group_column:
+        return [(f, label, "") for f, label in items]
+    if not args.labels:
+        raise LibraryError("--group-column reads the --labels CSV: give one")
+    groups = labels_from_csv(args.labels, args.group_column)
+    return [(f, label, groups[f.resolve()]) for f, label in items]
+
+
+def group_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--group-column", metavar="COL",
+                   help="column of the --labels CSV naming who or what each clip was captured "
+                        "of (a performer, a session): the confidence is then calibrated on "
+                        "queries of one group against the others")  # fmt: skip
+
+
+def _labelled(files: list[Path], args: argparse.Namespace) -> list[tuple[Path, str]]:
     if args.labels:
         table = labels_from_csv(args.labels, args.label_column)
         out = []
@@ -125,7 +148,7 @@ def _writable(output: str | Path) -> None:
 
 def _cmd_build(args: argparse.Namespace) -> int:
     _writable(args.output)
-    items = labelled_files(args)
+    items = grouped_files(args)
     skipped: list[str] = []
     with _gathered(logging.getLogger("mocaprec.clip")) as adjusted:
         lib = build_library(
@@ -257,9 +280,9 @@ def _add(args: argparse.Namespace) -> int:
     lib, settings, cut = _as_built(args.library)
     output = args.output or args.library
     _writable(output)
-    items = labelled_files(args)
+    items = grouped_files(args)
     known = {clip_id(s) for s in lib.clips.names["sources"]}
-    fresh = [(p, label) for p, label in items if clip_id(p) not in known]
+    fresh = [item for item in items if clip_id(item[0]) not in known]
     if not fresh:
         raise LibraryError(f"every one of the {len(items)} files is in {args.library} already")
     skipped: list[str] = []
@@ -321,6 +344,7 @@ def info_document(path: str) -> dict:
         "file": str(path),
         "clips": len(lib),
         "labels": dict(sorted(Counter(lib.labels).items())),
+        "groups": dict(sorted(Counter(g for g in lib.clips.column("groups") if g).items())),
         "rule_labels": dict(sorted(lib.rule_labels.items())),
         "elements": {j: int(lib.offsets[k, -1]) for k, j in enumerate(MODEL_JOINTS)},
         "bytes": resolve(path, "library").stat().st_size,
@@ -383,12 +407,21 @@ def format_info(doc: dict) -> str:
         f"{j} {m['taus'][j]:.2f}/{m['weights'][j]:.2f}" for j in MODEL_JOINTS if m["weights"][j] > 0
     ))  # fmt: skip
     cal = m.get("calibration")
-    lines.append(
-        f"  confidence: calibrated on {cal['queries']} of its clips queried without their "
-        f"source file's fold ({cal['accuracy']:.0%} right)"
-        if cal
-        else "  confidence: the vote share (built before calibration: rebuild it to calibrate)"
-    )
+    if cal:
+        apart = (
+            f"the other groups' ({len(doc['groups'])} groups)"
+            if len(doc["groups"]) >= 2
+            else "their source file's fold"
+        )
+        raw = "separation" if cal.get("score") == "separation" else "vote share"
+        lines.append(
+            f"  confidence: its {raw}, calibrated on {cal['queries']} of its clips queried "
+            f"without {apart} ({cal['accuracy']:.0%} right)"
+        )
+    else:
+        lines.append(
+            "  confidence: the vote share (built before calibration: rebuild it to calibrate)"
+        )
     lines.append(format_tree(m["tree"], "  "))
     return "\n".join(lines)
 
@@ -455,6 +488,7 @@ def add_commands(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="LIB", help="library file to write")
     as_captured(p)
     label_options(p)
+    group_option(p)
     p.add_argument(
         "--pairs", type=count(1, 10_000_000), default=4000, help="training pairs for the tree"
     )
@@ -478,6 +512,7 @@ def add_commands(sub) -> None:
         "-o", "--output", metavar="OUT", help="write here (default: over LIB, atomically)"
     )
     label_options(p)
+    group_option(p)
     p.set_defaults(func=_cmd_add)
 
     p = lsub.add_parser("remove", help="remove takes or labels from a library, trained again alike")
