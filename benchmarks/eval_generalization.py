@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import importlib.util
 import logging
 import sys
@@ -171,6 +170,24 @@ def baseline(library_feats, library_labels, query_feats) -> list[str]:
     return [library_labels[int(k)] for k in np.nanargmin(d, axis=0)]
 
 
+def wrong_hand(truth: list[str], said: list[str]) -> dict:
+    """Of the one-hand raises and waves, the share labelled with the other hand or both
+    hands (the issue's "which hand": at most 2 %)."""
+    one = [
+        (t, s)
+        for t, s in zip(truth, said, strict=True)
+        if t.endswith(("-left-hand", "-right-hand"))
+    ]
+    if not one:
+        return {"queries": 0}
+
+    def other(t: str, s: str) -> bool:
+        side = "left" if t.endswith("-left-hand") else "right"
+        return s.endswith(("-both-hands", "-left-hand" if side == "right" else "-right-hand"))
+
+    return {"queries": len(one), "share": round(sum(other(t, s) for t, s in one) / len(one), 4)}
+
+
 def scores(truth: list[str], said: list[str], known: set[str]) -> dict:
     known_q = [(t, s) for t, s in zip(truth, said, strict=True) if t in known]
     if not known_q:
@@ -250,8 +267,8 @@ DISTRACTORS = ("bow", "guide", "walk-back", "slash", "kick", "punch", "dance-sho
 #: dataset-1's goodbyes: a one-hand wave (either hand) and a both-hands one
 GOODBYES = {"bye": ("wave-left-hand", "wave-right-hand", "raise-up-left-hand", "raise-up-right-hand"),
             "byebye": ("wave-both-hands", "raise-up-both-hands")}  # fmt: skip
-#: the rejection distances tried, as multiples of the one the library learned
-REJECT_FACTORS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5, None)
+#: the confidence floors tried: a label said below one is ``unknown`` (None: no floor)
+FLOORS = (None, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95)
 
 
 def _prepared(clip, lib) -> tuple:
@@ -266,7 +283,7 @@ def _prepared(clip, lib) -> tuple:
 
 def open_set(rows, lib, known_queries, top: int) -> dict:
     """Known accuracy against the unknown rate on motions the library has nothing for, over
-    the rejection distance (``REJECT_FACTORS`` × the learned one; None: no rejection)."""
+    a floor on the label's calibrated confidence (``FLOORS``: below it, ``unknown``)."""
     known = [(_prepared(clip_features(load_bvh(p), lib.scheme), lib), t) for p, t in known_queries]
     others = [(DATA / r["path"], r["content"]) for r in rows
               if r["dataset"] == "dataset-1" and r["content"] in (*DISTRACTORS, *GOODBYES)]  # fmt: skip
@@ -275,44 +292,46 @@ def open_set(rows, lib, known_queries, top: int) -> dict:
                    if t["content"] == "playground"]  # fmt: skip
     prepared = [(_prepared(clip_features(load_bvh(p), lib.scheme), lib), c) for p, c in
                 progress(others, label="open set")]  # fmt: skip
-    learned = lib.model.reject
+
+    def said(q, rises=True) -> tuple[str, float]:
+        (seqs, rule, hand_rises, motion) = q
+        got = query(lib, seqs, top=top, rule=rule, hand_rises=hand_rises if rises else None,
+                    motion=motion)  # fmt: skip
+        return got.label, got.confidence
+
+    known_said = [(said(q), t) for q, t in known]
+    other_said = [(said(q), c) for q, c in prepared]
     curve = []
-    for factor in REJECT_FACTORS:
-        model = dataclasses.replace(lib.model, reject=None if factor is None else learned * factor)
-        test = lib.with_model(model)
+    for floor in FLOORS:
 
-        def said(q, test=test):
-            (seqs, rule, rises, motion) = q
-            return query(test, seqs, top=top, rule=rule, hand_rises=rises, motion=motion).label
+        def label(got: tuple[str, float], floor=floor) -> str:
+            return UNKNOWN if floor is not None and got[1] < floor else got[0]
 
-        right = [said(q) == t for q, t in known]
-        distractor = [said(q) for q, c in prepared if c not in GOODBYES]
-        bye = [said(q) in GOODBYES[c] for q, c in prepared if c in GOODBYES]
+        distractor = [label(g) for g, c in other_said if c not in GOODBYES]
         curve.append({
-            "reject_factor": factor,
-            "reject": None if factor is None else round(learned * factor, 4),
-            "known_accuracy": round(float(np.mean(right)), 4),
+            "floor": floor,
+            "known_accuracy": round(float(np.mean([label(g) == t for g, t in known_said])), 4),
+            "known_unknown": round(float(np.mean([label(g) == UNKNOWN for g, _ in known_said])), 4),
             "distractors_unknown": round(float(np.mean([d == UNKNOWN for d in distractor])), 4),
-            "goodbyes_right": round(float(np.mean(bye)), 4),
+            "goodbyes_right": round(float(np.mean(
+                [label(g) in GOODBYES[c] for g, c in other_said if c in GOODBYES])), 4),
         })  # fmt: skip
         c = curve[-1]
-        print(f"open set: reject x {factor}: known {c['known_accuracy']:.3f}, distractors unknown "
-              f"{c['distractors_unknown']:.3f}, goodbyes right {c['goodbyes_right']:.3f}")  # fmt: skip
+        print(f"open set: floor {floor}: known {c['known_accuracy']:.3f} (unknown "
+              f"{c['known_unknown']:.3f}), distractors unknown {c['distractors_unknown']:.3f}, "
+              f"goodbyes right {c['goodbyes_right']:.3f}")  # fmt: skip
 
-    # the same at the learned distance without the hands' rise (a raise needing a hand above
-    # its shoulder, as before HAND_RISE): the goodbyes are other performers' real waves that
-    # no threshold was chosen on
-    def plain(q):
-        (seqs, rule, _, motion) = q
-        return query(lib, seqs, top=top, rule=rule, motion=motion).label
-
+    # without the hands' rise (a raise needing a hand above its shoulder, as before
+    # HAND_RISE): the goodbyes are other performers' real waves no threshold was chosen on
+    plain_known = [said(q, rises=False)[0] == t for q, t in known]
+    plain = [(said(q, rises=False)[0], c) for q, c in prepared]
     without = {
-        "known_accuracy": round(float(np.mean([plain(q) == t for q, t in known])), 4),
+        "known_accuracy": round(float(np.mean(plain_known)), 4),
         "distractors_unknown": round(
-            float(np.mean([plain(q) == UNKNOWN for q, c in prepared if c not in GOODBYES])), 4
+            float(np.mean([s == UNKNOWN for s, c in plain if c not in GOODBYES])), 4
         ),
         "goodbyes_right": round(
-            float(np.mean([plain(q) in GOODBYES[c] for q, c in prepared if c in GOODBYES])), 4
+            float(np.mean([s in GOODBYES[c] for s, c in plain if c in GOODBYES])), 4
         ),
     }
     print(f"open set without the hands' rise: {without}")
@@ -320,7 +339,6 @@ def open_set(rows, lib, known_queries, top: int) -> dict:
         "known_queries": len(known),
         "distractors": sum(1 for _, c in prepared if c not in GOODBYES),
         "goodbyes": sum(1 for _, c in prepared if c in GOODBYES),
-        "learned_reject": learned,
         "curve": curve,
         "without_hand_rise": without,
     }
@@ -333,16 +351,25 @@ def figures(load) -> dict[str, str]:
     ece = report["ece_as_captured"]
     worst = max(c["calibration"]["ece"] for c in report["cells"].values() if "calibration" in c)
     open_set = report["open_set"]
-    learned = next(c for c in open_set["curve"] if c["reject_factor"] == 1.0)
-    half = next(c for c in open_set["curve"] if c["reject_factor"] == 0.5)
+    learned = next(c for c in open_set["curve"] if c["floor"] is None)
+    half = next(c for c in open_set["curve"] if c["floor"] == 0.9)  # the docs' example floor
     without = open_set["without_hand_rise"]
     cmu = report["cells"]["CMU takes"]
+
+    def cal(group: str) -> dict:
+        return report["cells"][f"{group} / as captured"]["calibration"]
+
+    dataset2 = [c for c in report["cells"].values() if c.get("group", "").startswith("dataset-2")]
+    aurocs = [c["calibration"]["auroc"] for c in dataset2 if c["calibration"]["auroc"] is not None]
+    gestures = [c for c in dataset2 if c["shift"].startswith("gestures")]
+    hands = [c["combined"]["wrong_hand"].get("share", 0.0) for c in gestures]
     return {
         "distractors": f"{open_set['distractors']}",
         "distractors_unknown": f"{learned['distractors_unknown']:.3f}",
-        "distractors_unknown_half": f"{half['distractors_unknown']:.3f}",
+        "distractors_unknown_floor": f"{half['distractors_unknown']:.3f}",
         "known_accuracy": f"{learned['known_accuracy']:.3f}",
-        "known_accuracy_half": f"{half['known_accuracy']:.3f}",
+        "known_accuracy_floor": f"{half['known_accuracy']:.3f}",
+        "known_unknown_floor": f"{half['known_unknown']:.3f}",
         "cmu_walks": f"{cmu['walks']}",
         "cmu_walks_right": f"{cmu['walks_right']}",
         "cmu_playground": f"{cmu['playground']}",
@@ -351,7 +378,18 @@ def figures(load) -> dict[str, str]:
         "ece_b": f"{ece['dataset-2 masculine, normal / as captured']:.3f}",
         "ece_one": f"{ece['dataset-1 performers / as captured']:.3f}",
         "ece_worst": f"{worst:.3f}",
+        "known_unknown": f"{learned['known_unknown']:.3f}",
         "goodbyes_right": f"{learned['goodbyes_right']:.3f}",
+        "goodbyes_right_floor": f"{half['goodbyes_right']:.3f}",
+        "auroc_a": f"{cal('dataset-2 active, elderly, exhausted')['auroc']:.2f}",
+        "auroc_b": f"{cal('dataset-2 masculine, normal')['auroc']:.2f}",
+        "auroc_one": f"{cal('dataset-1 performers')['auroc']:.2f}",
+        "wrong_sure_a": f"{cal('dataset-2 active, elderly, exhausted')['wrong_at_0_9']:.2f}",
+        "wrong_sure_b": f"{cal('dataset-2 masculine, normal')['wrong_at_0_9']:.2f}",
+        "auroc_low": f"{min(aurocs):.2f}",
+        "auroc_high": f"{max(aurocs):.2f}",
+        "wrong_hand": f"{max(hands):.3f}",
+        "wrong_hand_queries": f"{sum(c['combined']['wrong_hand']['queries'] for c in gestures)}",
         "goodbyes_right_without_rise": f"{without['goodbyes_right']:.3f}",
         "distractors_unknown_without_rise": f"{without['distractors_unknown']:.3f}",
     }
@@ -402,12 +440,15 @@ def main(argv: list[str] | None = None) -> int:
                 "vote": scores(truth, [g[2] for g in got], known),
                 "rules": scores(truth, [g[3] for g in got], known),
             }
+            for name, k in (("combined", 1), ("vote", 2)):
+                cell[name]["wrong_hand"] = wrong_hand(truth, [g[k] for g in got])
             if not args.no_peers:
                 if peers is None:
                     clips = [clip_features(load_bvh(p), lib.scheme) for p, *_ in items]
                     peers = Peers(clips, [label for _, label, _ in items])
                 for name, said in peers.said([g[4] for g in got]).items():
                     cell[name] = scores(truth, said, known)
+                    cell[name]["wrong_hand"] = wrong_hand(truth, said)
             cell["calibration"] = calibration([g[0] == g[1] for g in got], [g[5] for g in got])
             cells[f"{group} / {shift}"] = cell
             if shift == "as captured" and group == OPEN_SET_GROUP:
@@ -462,10 +503,10 @@ def pictures(doc: dict, path: Path) -> None:
         ys = [c["known_accuracy"] for c in curve]
         right.plot(xs, ys, marker="o")
         for c, x, y in zip(curve, xs, ys, strict=True):
-            tag = "none" if c["reject_factor"] is None else f"x{c['reject_factor']:g}"
+            tag = "none" if c["floor"] is None else f"{c['floor']:g}"
             right.annotate(tag, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
         right.set(xlabel="distractors said unknown", ylabel="known accuracy",
-                  title="Open set over the rejection distance")  # fmt: skip
+                  title="Open set over a floor on the confidence")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

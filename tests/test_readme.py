@@ -304,7 +304,7 @@ def test_the_readme_is_a_front_door_and_the_docs_are_all_in_the_site():
 
 
 #: figures that choose which row is quoted, not quoted themselves: kept as they are
-SELECTORS = {"reject_factor", "performers", "count_weight", "dim"}
+SELECTORS = {"floor", "performers", "count_weight", "dim"}
 
 
 #: figures that choose a row of a list (the curves' candidates), kept there only

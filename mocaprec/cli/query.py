@@ -26,6 +26,11 @@ time order, each the object ``--start``/``--end`` of that window gives)::
                "lacks": "raised hand" | "forward motion" (what the nearest clips' activity
                needs and the query has not: no hand above its shoulder, the root never
                moving forward; label "unknown"),
+               "confidence": {"kind": "vote" | "agreed" | "overruled", "vote_share",
+                              "separation", "rival_distance"} (the raw confidence before
+               calibration: separation 1 - own / rival of the label's nearest motion
+               distance and the nearest of any other label, rival_distance null if none;
+               both absent where no motion ranked),
                "no_keyspaces": true (a window shorter than ε: no matches)},
      "sides_swapped": bool, "in_place": bool (how the file was read: see ``inspect``),
      "note": str (only for a query more than twice as long as the library's longest
