@@ -55,15 +55,15 @@ SENDER = r"""
 import json, socket, sys, time
 sys.path.insert(0, {root!r})
 import numpy as np
-from engine.bvh import load_bvh
-from engine.samples import sample_path
-from replay.player import ReplaySettings, prepare
-from stream import wire
+from mocaprec.engine.bvh import load_bvh
+from mocaprec.engine.samples import sample_path
+from mocaprec.replay.player import ReplaySettings, prepare
+from mocaprec.stream import wire
 
 transport, target, performers, fps, seconds, form = {args!r}
 frames = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=fps)).frames
 if form == "keypoints":  # as a camera app sends MediaPipe's landmarks
-    from replay.player import KEYPOINT_LAYOUT, landmarks
+    from mocaprec.replay.player import KEYPOINT_LAYOUT, landmarks
     frames = landmarks(frames)
 names = ["p%02d" % k for k in range(performers)]
 n = int(seconds * fps)

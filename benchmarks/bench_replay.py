@@ -34,9 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _live import Mosquitto  # noqa: E402
 from _results import markdown  # noqa: E402
 
-from engine.samples import sample_path  # noqa: E402
-from replay.player import ReplaySettings, Track, load_clips, replay  # noqa: E402
-from stream.client import MqttSender, OscSender  # noqa: E402
+from mocaprec.engine.samples import sample_path  # noqa: E402
+from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay  # noqa: E402
+from mocaprec.stream.client import MqttSender, OscSender  # noqa: E402
 
 PERFORMERS = 8
 STREAM_MAX = 32 * 120

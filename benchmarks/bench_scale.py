@@ -11,7 +11,7 @@ Run from the project root::
 
 Library: 2-s segments every 0.5 s of every dataset-2 take of session A (active, elderly,
 exhausted): 7,914 real segments of 1,251 takes. Larger libraries add **augmented** copies
-of those takes (:func:`engine.shifts.augmented`: another tempo, arm and leg lengths, arm
+of those takes (:func:`mocaprec.engine.shifts.augmented`: another tempo, arm and leg lengths, arm
 amplitude, jitter, half of them mirrored with their labels' sides swapped), cut alike,
 until the size is reached: the copies are label-preserving but not new performers, and
 the figures of quality are on real queries. The tree and weights are learned from the
@@ -57,15 +57,15 @@ from _results import write_results  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 from eval_windows import windows  # noqa: E402
 
-from engine.clip import load_clip  # noqa: E402
-from engine.dtw import DtwSettings  # noqa: E402
-from engine.features import BodyParams, PartitionScheme, space_codes  # noqa: E402
-from engine.index import IndexSettings, attach, build_index, index_files  # noqa: E402
-from engine.library import Library, clip_entries, pack, save_library  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import query  # noqa: E402
-from engine.shifts import augmented, mirrored_label  # noqa: E402
-from engine.training import TrainSettings, train  # noqa: E402
+from mocaprec.engine.clip import load_clip  # noqa: E402
+from mocaprec.engine.dtw import DtwSettings  # noqa: E402
+from mocaprec.engine.features import BodyParams, PartitionScheme, space_codes  # noqa: E402
+from mocaprec.engine.index import IndexSettings, attach, build_index, index_files  # noqa: E402
+from mocaprec.engine.library import Library, clip_entries, pack, save_library  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import query  # noqa: E402
+from mocaprec.engine.shifts import augmented, mirrored_label  # noqa: E402
+from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 
 SEGMENT, HOP = 2.0, 0.5
 #: fresh processes timed loading each library (the median is reported: a start-up's
@@ -155,7 +155,7 @@ def _timed(spent: dict[str, float], name: str, f):
 
 
 def _ready(path: str, make_queries) -> None:
-    from engine import index, library
+    from mocaprec.engine import index, library
 
     timed: dict[str, float] = {}
     # open_library, timed in its two parts (the index file's CRC runs beside the first)
@@ -181,7 +181,7 @@ def profile_load(path: str) -> None:
     import cProfile
     import pstats
 
-    from engine.index import open_library
+    from mocaprec.engine.index import open_library
 
     profile = cProfile.Profile()
     started = time.perf_counter()
@@ -193,8 +193,8 @@ def profile_load(path: str) -> None:
 def profile_query(path: str, queries: list) -> None:
     """Print where ``path``'s indexed query takes its time: the index search, gathering the
     candidates' keyspaces, their lower bounds and the ranking (ms per query)."""
-    from engine import retrieval
-    from engine.index import open_library
+    from mocaprec.engine import retrieval
+    from mocaprec.engine.index import open_library
 
     lib = open_library(path)
     lib.rule_labels  # noqa: B018  # made once, as serve does before it listens

@@ -27,7 +27,7 @@ bare receiver in turn; the row shown is the trial of the median ratio, and the
 JSON lists every trial's ratio.
 
 ``--form keypoints`` sends the walk as a camera app would send MediaPipe's 33
-world landmarks (the wire's keypoints form, ``replay.player.landmarks``),
+world landmarks (the wire's keypoints form, ``mocaprec.replay.player.landmarks``),
 which the service decodes into the 16 joints (decode is in "whole", not in
 "work"); its JSON goes to ``results/bench_stream_keypoints.json``.
 
@@ -57,12 +57,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _live import Mosquitto, start_sender  # noqa: E402
 
-from engine.index import open_library  # noqa: E402
-from engine.library import load_library  # noqa: E402
-from engine.retrieval import default_mode  # noqa: E402
-from replay.demo import demo_library_path  # noqa: E402
-from stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches  # noqa: E402
-from stream.service import Service, ServiceSettings  # noqa: E402
+from mocaprec.engine.index import open_library  # noqa: E402
+from mocaprec.engine.library import load_library  # noqa: E402
+from mocaprec.engine.retrieval import default_mode  # noqa: E402
+from mocaprec.replay.demo import demo_library_path  # noqa: E402
+from mocaprec.stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches  # noqa: E402
+from mocaprec.stream.service import Service, ServiceSettings  # noqa: E402
 
 #: what the sender sends (``--form``): "frame" or "keypoints"
 FORM = "frame"
@@ -172,7 +172,7 @@ async def run_bare(transport: str, performers: int, fps: float, seconds: float, 
     else:
         import aiomqtt
 
-        from stream.mqtt import BrokerAddress, client
+        from mocaprec.stream.mqtt import BrokerAddress, client
 
         async with client(BrokerAddress.parse(broker.url)) as c:
             kind = "keypoints/+" if FORM == "keypoints" else "frame"
@@ -206,10 +206,10 @@ def decode_costs(n: int = 20000) -> dict:
     and our bundle-timed frame (split from its bundle, then decoded)."""
     from pythonosc.osc_message import OscMessage
 
-    from engine.bvh import load_bvh
-    from engine.samples import sample_path
-    from replay.player import ReplaySettings, prepare
-    from stream import wire
+    from mocaprec.engine.bvh import load_bvh
+    from mocaprec.engine.samples import sample_path
+    from mocaprec.replay.player import ReplaySettings, prepare
+    from mocaprec.stream import wire
 
     frame = prepare(load_bvh(sample_path("walk")), ReplaySettings()).frames[10]
     data = wire.encode_frame("p00", 1.0, 10, frame)
@@ -241,11 +241,11 @@ async def in_process_work(performers: int = 32, frames: int = 600) -> dict:
     a frame of every performer per processing call, or (as datagrams arrive live) one;
     and the first again at the stream's pace, a tick of frames every 1/120 s with the
     process idle in between, as it is live."""
-    from engine.bvh import load_bvh
-    from engine.samples import sample_path
-    from replay.player import ReplaySettings, prepare
-    from stream.recognizer import Recognizer
-    from stream.wire import Frame
+    from mocaprec.engine.bvh import load_bvh
+    from mocaprec.engine.samples import sample_path
+    from mocaprec.replay.player import ReplaySettings, prepare
+    from mocaprec.stream.recognizer import Recognizer
+    from mocaprec.stream.wire import Frame
 
     walk = prepare(load_bvh(sample_path("walk")), ReplaySettings(fps=120)).frames
     out = {}

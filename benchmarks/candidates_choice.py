@@ -14,7 +14,7 @@ either session of dataset 2, so that the default is not chosen on the session B 
 indexed search with each of ``--counts`` candidates: its ms, its speed-up over the
 cascade (medians of the same windows, one after another in this process), its top-5
 recall against exact's (``bench_scale.recall_of``) and its top clip's label against
-exact's. The row of the default (:func:`engine.index.candidates_for`) is marked.
+exact's. The row of the default (:func:`mocaprec.engine.index.candidates_for`) is marked.
 ``--shift NAME`` scores it on session B's windows under a synthetic shift instead
 (``--sizes 10000 --shift jittered --out ...``: the default chosen above, on another
 performer group and a shift).
@@ -39,10 +39,10 @@ from bench_scale import TOP, recall_of, scale_library  # noqa: E402
 from embedding_choice import dataset_1_windows  # noqa: E402
 from index_shifts import shifted_windows  # noqa: E402
 
-from engine.index import attach, build_index, candidates_for  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import query  # noqa: E402
-from engine.shifts import SHIFTS  # noqa: E402
+from mocaprec.engine.index import attach, build_index, candidates_for  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import query  # noqa: E402
+from mocaprec.engine.shifts import SHIFTS  # noqa: E402
 
 SIZES = (10000, 30000, 100000)
 COUNTS = (100, 200, 400, 700, 1000, 1500)

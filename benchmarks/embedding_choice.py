@@ -11,11 +11,11 @@ segments, then augmented copies; its tree and weights learned from the real ones
 Queries: the 2-s windows, one a second, of every dataset-1 take: other performers than
 either session of dataset 2, so that the choice is not made on the session B windows
 ``bench_scale.py`` reports (nor on the library's own performers). For each
-:class:`engine.embedding.Embedding` of the grid, the index is built as ``library index``
+:class:`mocaprec.engine.embedding.Embedding` of the grid, the index is built as ``library index``
 builds it and each window's ``--candidates`` candidates are taken from it: the share of
 ``exact``'s top 5 among them (the indexed search's top-5 recall: it ranks them as exact
 does). Then, for the chosen embedding, each of :data:`DIMS` principal axes kept as each
-of :data:`engine.index.CODECS`: the same share, and the ms of the index's search
+of :data:`mocaprec.engine.index.CODECS`: the same share, and the ms of the index's search
 alone (one thread).
 """
 
@@ -39,11 +39,11 @@ from bench_scale import TOP, scale_library  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 from eval_windows import windows  # noqa: E402
 
-from engine.clip import load_clip  # noqa: E402
-from engine.embedding import ALONG, Embedding, embed_sequences  # noqa: E402
-from engine.index import CODECS, IndexSettings, build_index  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import query  # noqa: E402
+from mocaprec.engine.clip import load_clip  # noqa: E402
+from mocaprec.engine.embedding import ALONG, Embedding, embed_sequences  # noqa: E402
+from mocaprec.engine.index import CODECS, IndexSettings, build_index  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import query  # noqa: E402
 
 COUNT_WEIGHTS = (0.25, 0.5, 1.0, 1.5, 2.0)
 #: principal axes the vectors are projected onto, of the embedding's 288

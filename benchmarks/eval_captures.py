@@ -19,18 +19,18 @@ performers, 13 other styles; a dash counts as a run) against a library of every 
 * jittered: ``JITTER`` leg lengths of Gaussian noise on every coordinate of
   every joint in every frame (camera-based capture), as captured and in place;
 * keypoints: as a markerless pose estimator's world landmarks (MediaPipe's 33,
-  made of the clip's joints by ``engine.keypoints.keypoints_of``): about the
+  made of the clip's joints by ``mocaprec.engine.keypoints.keypoints_of``): about the
   hips' centre (in place), turned so that y points down, read through
-  ``engine.keypoints`` and written as ``mocaprec keypoints`` writes a BVH file;
+  ``mocaprec.engine.keypoints`` and written as ``mocaprec keypoints`` writes a BVH file;
   and with ``KEYPOINT_JITTER`` (more along the camera's axis, depth, than across).
 
-Each is labelled by ``engine.clip.clip_features`` as it reads files (mirrored
+Each is labelled by ``mocaprec.engine.clip.clip_features`` as it reads files (mirrored
 captures read with their sides exchanged, captures in place given the root
 motion of their feet) and with ``as_captured=True`` (the frames as they are),
 side by side in one run: the label (the library's cascade, the rules
 overruling as in ``mocaprec query``) and the rule label alone. Also live: the
 model joints' positions, frame by frame at the clip's rate, into a
-``stream.session.Session`` (no sockets) as ``serve`` takes them and with
+``mocaprec.stream.session.Session`` (no sockets) as ``serve`` takes them and with
 ``as_sent=True``: its rule label at the last frame (the looks decide after
 the first window, and the features then start afresh, so a short clip has
 little time left to say it).
@@ -55,15 +55,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown, write_results  # noqa: E402
 from eval_retrieval import DATA, OTHER_PERFORMERS, train_settings  # noqa: E402
 
-from engine.bvh import load_bvh, parse_bvh  # noqa: E402
-from engine.clip import clip_features  # noqa: E402
-from engine.keypoints import about_hips, keypoints_of, model_bvh, model_positions  # noqa: E402
-from engine.library import build_library, clip_sequences  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import query  # noqa: E402
-from engine.semantics import clip_label, query_rule  # noqa: E402
-from engine.training import train  # noqa: E402
-from stream.session import Session, SessionSettings  # noqa: E402
+from mocaprec.engine.bvh import load_bvh, parse_bvh  # noqa: E402
+from mocaprec.engine.clip import clip_features  # noqa: E402
+from mocaprec.engine.keypoints import about_hips, keypoints_of, model_bvh, model_positions  # noqa: E402
+from mocaprec.engine.library import build_library, clip_sequences  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import query  # noqa: E402
+from mocaprec.engine.semantics import clip_label, query_rule  # noqa: E402
+from mocaprec.engine.training import train  # noqa: E402
+from mocaprec.stream.session import Session, SessionSettings  # noqa: E402
 
 
 def mirrored(positions: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -107,7 +107,7 @@ def resampled(motion, fps: float):
     """The motion at ``fps``: positions interpolated linearly in time over the same span (the
     last frame's time kept as the last sample's bound). The channels are resampled alike
     only so that the frame count agrees: Euler angles do not interpolate across their
-    wrap, and :func:`engine.clip.clip_features` reads the positions."""
+    wrap, and :func:`mocaprec.engine.clip.clip_features` reads the positions."""
     n = motion.n_frames
     t_old = np.arange(n) * motion.frame_time
     t_new = np.arange(0.0, t_old[-1] + 1e-9, 1.0 / fps)
@@ -149,7 +149,7 @@ KEYPOINT_JITTER = (0.025, 0.075)
 
 def as_keypoints(clip, rng: np.random.Generator | None):
     """The clip as a pose estimator's world landmarks would give it, made a BVH file as
-    ``mocaprec keypoints`` makes one: MediaPipe's 33 points (:func:`engine.keypoints.keypoints_of`),
+    ``mocaprec keypoints`` makes one: MediaPipe's 33 points (:func:`mocaprec.engine.keypoints.keypoints_of`),
     with ``KEYPOINT_JITTER`` if ``rng`` is given, about their hips' centre (an estimator
     centres on the hips it finds), the camera's y down and z away from it (a turn, not a
     mirror image)."""

@@ -10,11 +10,11 @@ they share with dataset-2 (walk, walk-left and walk-right as walk, run, dash as
 run). Each group is held apart: the library is every clip of the other
 dataset-2 group (for dataset-1: of both), and every ``--every``-th clip of
 the group held apart is a whole-clip query, as ``mocaprec query`` queries a
-file. Each query is also shifted (:mod:`engine.shifts`): arm gestures at 0.8
+file. Each query is also shifted (:mod:`mocaprec.engine.shifts`): arm gestures at 0.8
 and 0.6 of their amplitude (raises and waves only), tempo ×0.7 and ×1.4, body
 proportions ±15 % (arms one way, legs the other), mirrored (left and right
-labels swapped), jittered (``engine.shifts.JITTER`` leg lengths), and at 120 fps with
-CMU's joint names (``engine.shifts.SHIFTS``; ``mocaprec eval --shift NAME`` runs a cell). The real CMU takes (``../shared/data/cmu-sample``: walks on
+labels swapped), jittered (``mocaprec.engine.shifts.JITTER`` leg lengths), and at 120 fps with
+CMU's joint names (``mocaprec.engine.shifts.SHIFTS``; ``mocaprec eval --shift NAME`` runs a cell). The real CMU takes (``../shared/data/cmu-sample``: walks on
 uneven terrain, queried as walks; playground motions, which the library has
 nothing for, where ``unknown`` is right) are a cell of their own against the
 whole dataset-2 library.
@@ -49,16 +49,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import write_results  # noqa: E402
 
-from engine import shifts  # noqa: E402
-from engine.bvh import load_bvh  # noqa: E402
-from engine.clip import clip_features  # noqa: E402
-from engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import UNKNOWN, query  # noqa: E402
-from engine.scores import precision_recall  # noqa: E402
-from engine.semantics import hand_rises, query_rule  # noqa: E402
-from engine.skeleton import MODEL_INDEX  # noqa: E402
-from engine.training import TrainSettings, train  # noqa: E402
+from mocaprec.engine import shifts  # noqa: E402
+from mocaprec.engine.bvh import load_bvh  # noqa: E402
+from mocaprec.engine.clip import clip_features  # noqa: E402
+from mocaprec.engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import UNKNOWN, query  # noqa: E402
+from mocaprec.engine.scores import precision_recall  # noqa: E402
+from mocaprec.engine.semantics import hand_rises, query_rule  # noqa: E402
+from mocaprec.engine.skeleton import MODEL_INDEX  # noqa: E402
+from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "bandai-namco"
 CMU = ROOT.parent / "shared" / "data" / "cmu-sample"

@@ -32,12 +32,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown, write_results  # noqa: E402
 from eval_generalization import DATA, GROUPS, _prepared, in_group, rows_of  # noqa: E402
 
-from engine.bvh import load_bvh  # noqa: E402
-from engine.clip import clip_features  # noqa: E402
-from engine.library import build_library  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import UNKNOWN, query  # noqa: E402
-from engine.training import TrainSettings, train  # noqa: E402
+from mocaprec.engine.bvh import load_bvh  # noqa: E402
+from mocaprec.engine.clip import clip_features  # noqa: E402
+from mocaprec.engine.library import build_library  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import UNKNOWN, query  # noqa: E402
+from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 
 #: the floors on the calibrated confidence scored (None: none, the default)
 FLOORS = (None, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)

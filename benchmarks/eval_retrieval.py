@@ -22,7 +22,7 @@ clips of the other, in both directions.
   every second dataset-2 clip, as captured and with camera-like jitter
   (``JITTERS`` leg lengths of Gaussian noise on every coordinate). Every mode is given the
   query's rule label (an activity the rules see overrules a kNN label of another
-  activity, :func:`engine.retrieval.with_rule`); ``cascade_knn_only`` is the
+  activity, :func:`mocaprec.engine.retrieval.with_rule`); ``cascade_knn_only`` is the
   cascade's label without it, ``cascade_rules_within_top_k`` the label when
   the rules may only choose among the top K (no second search over the
   clips of their activity).
@@ -58,16 +58,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from engine import load_clip  # noqa: E402
-from engine.features import PartitionScheme, space_codes  # noqa: E402
-from engine.library import build_library, clip_sequences, element_sequences  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
-from engine.scores import precision_recall  # noqa: E402
-from engine.semantics import clip_label, query_rule  # noqa: E402
-from engine.skeleton import MODEL_INDEX  # noqa: E402
-from engine.training import TrainSettings, train  # noqa: E402
-from engine.tree import depth_order  # noqa: E402
+from mocaprec.engine import load_clip  # noqa: E402
+from mocaprec.engine.features import PartitionScheme, space_codes  # noqa: E402
+from mocaprec.engine.library import build_library, clip_sequences, element_sequences  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
+from mocaprec.engine.scores import precision_recall  # noqa: E402
+from mocaprec.engine.semantics import clip_label, query_rule  # noqa: E402
+from mocaprec.engine.skeleton import MODEL_INDEX  # noqa: E402
+from mocaprec.engine.training import TrainSettings, train  # noqa: E402
+from mocaprec.engine.tree import depth_order  # noqa: E402
 
 DATA = Path(os.environ.get("MOCAPREC_DATA", ROOT.parent / "shared" / "data" / "bandai-namco"))
 GROUPS = {"A": ("active", "elderly", "exhausted"), "B": ("masculine", "normal")}
@@ -685,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
     print(f"\nwritten to {args.out}")
-    from replay.plots import plot_precision_recall, plot_query_times
+    from mocaprec.replay.plots import plot_precision_recall, plot_query_times
 
     print(f"drawn to {plot_precision_recall(report, args.plot)}")
     print(f"drawn to {plot_query_times(report, args.time_plot)}")

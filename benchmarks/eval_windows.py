@@ -40,11 +40,11 @@ from _results import markdown, write_results  # noqa: E402
 from eval_generalization import calibration  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
-from engine.clip import load_clip  # noqa: E402
-from engine.library import build_library, clip_motion, clip_sequences, window_ranges  # noqa: E402
-from engine.retrieval import query  # noqa: E402
-from engine.semantics import hand_rises, query_rule  # noqa: E402
-from engine.training import TrainSettings, train  # noqa: E402
+from mocaprec.engine.clip import load_clip  # noqa: E402
+from mocaprec.engine.library import build_library, clip_motion, clip_sequences, window_ranges  # noqa: E402
+from mocaprec.engine.retrieval import query  # noqa: E402
+from mocaprec.engine.semantics import hand_rises, query_rule  # noqa: E402
+from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 
 #: nearest clips per held-apart window query: the service's default (``SessionSettings.top``)
 TOP = 5
@@ -61,7 +61,7 @@ def windows(clip, seconds: float = 2.0):
 
 
 def motion_windows(clip, seconds: float = 2.0):
-    """:func:`windows` with each window's motion features (:func:`engine.library.clip_motion`)."""
+    """:func:`windows` with each window's motion features (:func:`mocaprec.engine.library.clip_motion`)."""
     ranges = window_ranges(clip.motion.n_frames, clip.body.fps, seconds, 1.0)
     for (seqs, rule, rises), (start, end) in zip(windows(clip, seconds), ranges, strict=True):
         yield seqs, rule, rises, clip_motion(clip, start, end)

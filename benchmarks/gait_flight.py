@@ -4,7 +4,7 @@ Run from the project root::
 
     python benchmarks/gait_flight.py        # table, and benchmarks/results/gait_flight.json
 
-A walk sped up (tempo ×1.4 in ``engine.shifts``) steps at a run's cadence and
+A walk sped up (tempo ×1.4 in ``mocaprec.engine.shifts``) steps at a run's cadence and
 moves at a run's speed, which is how the rules tell a run; what it keeps is its
 gait: a walk always has a foot on the ground, a run has moments with neither
 (flight), whatever the tempo. Per group and gait of the Bandai clips, and for the
@@ -29,10 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import write_results  # noqa: E402
 
-from engine import load_bvh  # noqa: E402
-from engine.clip import clip_features  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.skeleton import MODEL_INDEX  # noqa: E402
+from mocaprec.engine import load_bvh  # noqa: E402
+from mocaprec.engine.clip import clip_features  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.skeleton import MODEL_INDEX  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "bandai-namco"
 CMU = ROOT.parent / "shared" / "data" / "cmu-sample"

@@ -4,7 +4,7 @@ Run from the project root (``pip install -e '.[index-choice]'`` for hnswlib and 
 
     python benchmarks/index_choice.py       # table, and benchmarks/results/index_choice.json
 
-Vectors: the projected clip vectors (:mod:`engine.index`) of a ``--size``-segment library
+Vectors: the projected clip vectors (:mod:`mocaprec.engine.index`) of a ``--size``-segment library
 made as ``bench_scale.py`` makes it (session A's real 2-s segments, then augmented
 copies). Queries: the vectors of the 2-s windows of every dataset-1 take, performers no
 library holds (as ``embedding_choice.py``). For each index: build time on two threads,
@@ -30,8 +30,8 @@ from _results import write_results  # noqa: E402
 from bench_scale import scale_library  # noqa: E402
 from embedding_choice import dataset_1_windows  # noqa: E402
 
-from engine.embedding import embed_sequences  # noqa: E402
-from engine.index import IndexSettings, build_index, library_vectors, lists_for  # noqa: E402
+from mocaprec.engine.embedding import embed_sequences  # noqa: E402
+from mocaprec.engine.index import IndexSettings, build_index, library_vectors, lists_for  # noqa: E402
 
 PROBES = (16, 32, 64, 128)
 

@@ -8,7 +8,7 @@ Run from the project root::
 Library: ``--size`` segments as ``bench_scale.py`` makes them (session A's real 2-s
 segments, then augmented copies). Queries: the 2-s windows, one a second, of ``--takes``
 session B takes (``bench_scale.py``'s, by ``--seed``), as captured and under each of
-:data:`engine.shifts.SHIFTS` (each take's jitter its own draw). The vectors and the
+:data:`mocaprec.engine.shifts.SHIFTS` (each take's jitter its own draw). The vectors and the
 index were chosen on dataset-1's windows as captured (``embedding_choice.py``); here they
 are scored on motion they were not chosen on. For each index setup (the default, and
 format 3's 64 floats beside it): the share of exact's top 5 the indexed search matched
@@ -35,11 +35,11 @@ from bench_scale import TOP, recall_of, scale_library  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 from eval_windows import windows  # noqa: E402
 
-from engine.clip import clip_features, load_clip  # noqa: E402
-from engine.index import IndexSettings, attach, build_index  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import query  # noqa: E402
-from engine.shifts import SHIFTS, shift_clip  # noqa: E402
+from mocaprec.engine.clip import clip_features, load_clip  # noqa: E402
+from mocaprec.engine.index import IndexSettings, attach, build_index  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import query  # noqa: E402
+from mocaprec.engine.shifts import SHIFTS, shift_clip  # noqa: E402
 
 AS_CAPTURED = "as captured"
 #: the index setups scored: the default, and the one before it (format 3)

@@ -1,19 +1,19 @@
-"""Where engine.keypoints puts the trunk, and where engine.root_motion tells frames centred on the root.
+"""Where mocaprec.engine.keypoints puts the trunk, and where mocaprec.engine.root_motion tells frames centred on the root.
 
 Run from the project root::
 
     python benchmarks/keypoint_trunk.py     # table, and benchmarks/results/keypoint_trunk.json
 
-* The shares ``engine.keypoints`` places the root, the spine (chest) and the
+* The shares ``mocaprec.engine.keypoints`` places the root, the spine (chest) and the
   neck at, measured on the Bandai skeletons' walks (every clip of content
   walk): the root's and the spine's height above the hips' centre as a share of
   the shoulders' centre's, and the neck's height above the shoulders' centre as
   a share of the head joint's (medians of the frames, then over the clips).
-* ``engine.root_motion.STILL_HEIGHT``: the standard deviation of the root's
+* ``mocaprec.engine.root_motion.STILL_HEIGHT``: the standard deviation of the root's
   height (leg lengths) of every Bandai walk, run and dash with its horizontal
   travel taken out (a capture in place keeps its rise and fall), against the
   same clips made MediaPipe keypoints about their hips' centre
-  (``engine.keypoints.keypoints_of``, ``about_hips``) with 2 cm across and 6 cm in
+  (``mocaprec.engine.keypoints.keypoints_of``, ``about_hips``) with 2 cm across and 6 cm in
   depth of jitter (every fifth clip), read back as model joints.
 * What that height is for: every dataset-2 run about its root (the root's
   position taken out of every joint, as a 3D lifter's poses come), moved by the
@@ -38,9 +38,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
-from engine.clip import load_clip  # noqa: E402
-from engine.features import space_codes  # noqa: E402
-from engine.keypoints import (  # noqa: E402
+from mocaprec.engine.clip import load_clip  # noqa: E402
+from mocaprec.engine.features import space_codes  # noqa: E402
+from mocaprec.engine.keypoints import (  # noqa: E402
     NECK_SHARE,
     ROOT_SHARE,
     SPINE_SHARE,
@@ -48,10 +48,10 @@ from engine.keypoints import (  # noqa: E402
     keypoints_of,
     model_positions,
 )
-from engine.progress import progress  # noqa: E402
-from engine.root_motion import STILL_HEIGHT, with_root_motion  # noqa: E402
-from engine.semantics import clip_label  # noqa: E402
-from engine.skeleton import MODEL_INDEX as I  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.root_motion import STILL_HEIGHT, with_root_motion  # noqa: E402
+from mocaprec.engine.semantics import clip_label  # noqa: E402
+from mocaprec.engine.skeleton import MODEL_INDEX as I  # noqa: E402
 
 GAITS = ("walk", "walk-turn-left", "walk-turn-right", "run", "dash", "walk-back", "walk-left",
          "walk-right")  # fmt: skip
@@ -96,7 +96,7 @@ def figures(load) -> dict[str, str]:
 
 def print_report(report: dict) -> None:
     print(
-        f"trunk shares over {report['walks']} Bandai walks (median, range; what engine.keypoints uses):"
+        f"trunk shares over {report['walks']} Bandai walks (median, range; what mocaprec.engine.keypoints uses):"
     )
     for name, v in report["shares"].items():
         print(

@@ -6,16 +6,16 @@ Run from the project root::
 
 For each held-apart dataset-2 group (the library: every whole clip of the other group; the
 queries: every ``--every``-th clip of the group, as captured and under ``--shifts``), the
-label of the nearest library clip by the motion distance (:mod:`engine.motion`), among
+label of the nearest library clip by the motion distance (:mod:`mocaprec.engine.motion`), among
 
 - ``codes 30``: the exact code search's first 30 (the space codes alone as the filter);
 - ``summaries 50``: the 50 entries of nearest motion summaries;
 - ``codes 30 + summaries 50``: both, the shortlist the cascade's stage ranks
-  (:mod:`engine.rerank`);
+  (:mod:`mocaprec.engine.rerank`);
 - ``all``: every entry (``exact``).
 
 with the root's travel weighed at each of ``TRAVEL_WEIGHTS`` (0: the joints about the root
-alone; :data:`engine.motion.TRAVEL_WEIGHT` is the default). ``code vote`` is the code
+alone; :data:`mocaprec.engine.motion.TRAVEL_WEIGHT` is the default). ``code vote`` is the code
 search's own vote, no rules, from the same search. ``5-vote`` is the distance-weighted
 vote of the 5 nearest of all (what a query of top 5 labels by).
 """
@@ -37,14 +37,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown, write_results  # noqa: E402
 from eval_generalization import DATA, in_group, rows_of  # noqa: E402
 
-import engine.motion as motion  # noqa: E402
-from engine import shifts  # noqa: E402
-from engine.bvh import load_bvh  # noqa: E402
-from engine.clip import clip_features  # noqa: E402
-from engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.retrieval import query, votes  # noqa: E402
-from engine.training import TrainSettings, train  # noqa: E402
+import mocaprec.engine.motion as motion  # noqa: E402
+from mocaprec.engine import shifts  # noqa: E402
+from mocaprec.engine.bvh import load_bvh  # noqa: E402
+from mocaprec.engine.clip import clip_features  # noqa: E402
+from mocaprec.engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.retrieval import query, votes  # noqa: E402
+from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 
 GROUPS = ("dataset-2 active, elderly, exhausted", "dataset-2 masculine, normal")
 TRAVEL_WEIGHTS = (0.0, 0.2, 0.4)
@@ -116,7 +116,7 @@ def scored(prep: dict, held: str, weight: float) -> list[dict]:
 
 
 class _Near:
-    """What :func:`engine.retrieval.votes` reads of a match."""
+    """What :func:`mocaprec.engine.retrieval.votes` reads of a match."""
 
     def __init__(self, label: str, distance: float) -> None:
         self.label, self.distance = label, distance
@@ -142,7 +142,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=3, help="every N-th clip of a group a query (3)")
     ap.add_argument("--shifts", nargs="*",
                     default=["gestures-0.6", "mirrored", "tempo-0.7", "body-15", "jittered"],
-                    help="synthetic shifts beside 'as captured' (engine.shifts.SHIFTS)")  # fmt: skip
+                    help="synthetic shifts beside 'as captured' (mocaprec.engine.shifts.SHIFTS)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/rerank_choice.json"))
     args = ap.parse_args()
     rows = rows_of()

@@ -35,8 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
-from engine.clip import load_clip  # noqa: E402
-from engine.progress import progress  # noqa: E402
+from mocaprec.engine.clip import load_clip  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
 
 BITS = {"front": 3, "left": 2, "high": 1, "far": 0}
 
@@ -60,7 +60,7 @@ def speeds(clip) -> tuple[np.ndarray, np.ndarray]:
 
 def heading(clip) -> np.ndarray:
     """The clip's mean horizontal hip line (left hip minus right hip), a unit vector."""
-    from engine.skeleton import MODEL_INDEX
+    from mocaprec.engine.skeleton import MODEL_INDEX
 
     pos = clip.model_positions
     left = (pos[:, MODEL_INDEX["l_hip"]] - pos[:, MODEL_INDEX["r_hip"]]).mean(axis=0)

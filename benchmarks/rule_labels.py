@@ -4,7 +4,7 @@ Run from the project root::
 
     python benchmarks/rule_labels.py      # table, and benchmarks/results/rule_labels.json
 
-Per content, how often ``engine.semantics.clip_label`` (the online labeler
+Per content, how often ``mocaprec.engine.semantics.clip_label`` (the online labeler
 run over the clip, the label held longest) says each rule label, and, where
 the rules have a label for the content (walks, turning walks and runs; a
 dash is a run, dataset-1's walks heading left or right are walks; a wave is
@@ -37,9 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
-from engine.clip import load_clip  # noqa: E402
-from engine.progress import progress  # noqa: E402
-from engine.semantics import (  # noqa: E402
+from mocaprec.engine.clip import load_clip  # noqa: E402
+from mocaprec.engine.progress import progress  # noqa: E402
+from mocaprec.engine.semantics import (  # noqa: E402
     LOCOMOTION,
     RuleSettings,
     _bit,
@@ -47,7 +47,7 @@ from engine.semantics import (  # noqa: E402
     clip_label,
     window_measures,
 )
-from engine.semantics import rule_label as window_label  # noqa: E402
+from mocaprec.engine.semantics import rule_label as window_label  # noqa: E402
 
 #: the rule label a content should get, where the rules have one for it
 EXPECTED = {

@@ -8,14 +8,14 @@ generation of decision tree for motion retrieval with temporal-spatial
 features" (§3).
 """
 
-from engine.bvh import Hierarchy, Motion, load_bvh, parse_bvh, parse_hierarchy
-from engine.clip import ClipFeatures, clip_features, load_clip
-from engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
-from engine.features import BodyParams, PartitionScheme, code_bits, space_codes
-from engine.keyspaces import JointKeyspaces, Keyspaces, keyspaces
-from engine.kinematics import forward_kinematics
-from engine.online import ChannelPositions, KeyspaceEvent, OnlineChannels, OnlineKeyspaces
-from engine.skeleton import (
+from mocaprec.engine.bvh import Hierarchy, Motion, load_bvh, parse_bvh, parse_hierarchy
+from mocaprec.engine.clip import ClipFeatures, clip_features, load_clip
+from mocaprec.engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
+from mocaprec.engine.features import BodyParams, PartitionScheme, code_bits, space_codes
+from mocaprec.engine.keyspaces import JointKeyspaces, Keyspaces, keyspaces
+from mocaprec.engine.kinematics import forward_kinematics
+from mocaprec.engine.online import ChannelPositions, KeyspaceEvent, OnlineChannels, OnlineKeyspaces
+from mocaprec.engine.skeleton import (
     MODEL_JOINTS,
     SkeletonMap,
     detect_up_axis,

@@ -36,7 +36,7 @@ from numba import config, njit
 NJIT_OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
 _HERE = Path(__file__).resolve().parent
-_MARK = b"from engine._numba import"
+_MARK = b"from mocaprec.engine._numba import"
 
 
 def sources_digest(folder: Path = _HERE) -> str:

@@ -12,7 +12,7 @@ Bandai Namco, CMU's converters)::
 
 Any number of channels per joint (each of X/Y/Z position and X/Y/Z rotation at
 most once, in any order) and several ROOTs are accepted; names may contain
-spaces ("Bip01 L Thigh"). Every problem is a :class:`~engine.errors.BvhError`
+spaces ("Bip01 L Thigh"). Every problem is a :class:`~mocaprec.engine.errors.BvhError`
 naming the file, the line and what was expected there. More rows than ``<n>``
 are all read, with a warning (Rokoko's exports write one more); CRLF and lone-CR
 line ends read as newlines. Joint names are UTF-8, or else Shift-JIS (Japanese tools).
@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.errors import BvhError
-from engine.hierarchy import CHANNEL_KINDS, Hierarchy
-from engine.kinematics import forward_kinematics
+from mocaprec.engine.errors import BvhError
+from mocaprec.engine.hierarchy import CHANNEL_KINDS, Hierarchy
+from mocaprec.engine.kinematics import forward_kinematics
 
 log = logging.getLogger("mocaprec.bvh")
 
@@ -104,7 +104,7 @@ MAX_HIERARCHY_LINE = 65536
 #: bytes a motion row may take per value (17 digits, sign, exponent and spaces: about 25)
 MAX_VALUE_BYTES = 64
 #: the shortest Frame Time read, in seconds (1000 fps: what a live session takes,
-#: :data:`stream.session.MAX_FPS`), and the longest (a frame every 10 s)
+#: :data:`mocaprec.stream.session.MAX_FPS`), and the longest (a frame every 10 s)
 FRAME_TIMES = (1e-3, 10.0)
 
 

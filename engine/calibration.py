@@ -1,7 +1,7 @@
 """A query's confidence as a probability: the share of such answers that were right.
 
 The raw confidence of a label is its *separation* where the library has motion
-features (:func:`engine.retrieval.separation`: how much nearer the label's own nearest
+features (:func:`mocaprec.engine.retrieval.separation`: how much nearer the label's own nearest
 entry is than the nearest of any other label), else its share of the nearest clips'
 votes (:attr:`Calibration.score` says which a map was fitted on; libraries built
 before the separation keep the share). Whether the label is right depends on more
@@ -11,7 +11,7 @@ share; where they overrule the vote, less often. So each *kind* of decision
 (:data:`KINDS`) has its own monotone map from the raw share to the share of
 right answers, fitted by isotonic regression (pool-adjacent-violators) on the
 library's own clips, each queried against a library without its source file
-(:func:`engine.training.calibrate`). "unknown" keeps confidence 0.
+(:func:`mocaprec.engine.training.calibrate`). "unknown" keeps confidence 0.
 """
 
 from __future__ import annotations

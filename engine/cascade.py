@@ -1,15 +1,15 @@
 """The tree cascade and the exact top-K as single numba kernels (one call per query).
 
-The Python versions in :mod:`engine.retrieval` call a kernel per tree node or
+The Python versions in :mod:`mocaprec.engine.retrieval` call a kernel per tree node or
 per joint and block of clips; with ~1,000 short sequences per joint the calls
 cost more than the DTW cells. Here every clip walks the tree inside one
 kernel and admitted clips are ranked against the running k-th best with
-abandoning, exactly as :func:`engine.retrieval.ranked` ranks them (the same
+abandoning, exactly as :func:`mocaprec.engine.retrieval.ranked` ranks them (the same
 capped, weighted sum in joint order).
 
 A node test only asks "D_j ≤ τ_j?", and it takes the same branch as the
 Python cascade's full DTW, decided as cheaply as it can be
-(:func:`engine.dtw._bounds`, then a DTW if need be): a missing or unreachable
+(:func:`mocaprec.engine.dtw._bounds`, then a DTW if need be): a missing or unreachable
 boundary makes D_j exactly ∞; the cost of the straight warping paths bounds
 D_j from above and says "similar" in O(N + M) when it is within τ_j (the cost
 of the boundary cells bounds it from below and says "different" past τ_j,
@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.dtw import N_FEATURES, _bounds, _symmetric
-from engine.skeleton import MODEL_JOINTS, N_MODEL
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.dtw import N_FEATURES, _bounds, _symmetric
+from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
 
 #: the slots of the ``stats`` counters the kernels fill (an int64 array the caller reads):
 #: DTW cells in all; joint DTWs the ranking ran (abandoned ones too); clips admitted to the
@@ -336,11 +336,11 @@ def _insert(best_d, best_c, count, top, total, clip):  # pragma: no cover
 
 
 @kernel
-def _gather_packed(  # the indexed search's candidates (engine.retrieval)
+def _gather_packed(  # the indexed search's candidates (mocaprec.engine.retrieval)
     codes, durations, starts, counts, clips, scale, bits, flat, offsets, flat_codes, masks
 ):  # pragma: no cover
     """The rows of ``clips`` from a library's elements packed clip by clip
-    (:class:`engine.packed.Packed`) into ``flat``, joint after joint, scaled, with their
+    (:class:`mocaprec.engine.packed.Packed`) into ``flat``, joint after joint, scaled, with their
     codes, each clip's start in ``offsets`` (16, k + 1) and its set of codes in ``masks``
     (16, k); returns the rows written."""
     n_joints = counts.shape[1]

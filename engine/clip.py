@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from engine.bvh import Motion, load_bvh
-from engine.errors import SkeletonError
-from engine.features import BodyParams, PartitionScheme, space_codes
-from engine.keyspaces import Keyspaces, keyspaces
-from engine.root_motion import captured_in_place, root_still, with_root_motion
-from engine.skeleton import (
+from mocaprec.engine.bvh import Motion, load_bvh
+from mocaprec.engine.errors import SkeletonError
+from mocaprec.engine.features import BodyParams, PartitionScheme, space_codes
+from mocaprec.engine.keyspaces import Keyspaces, keyspaces
+from mocaprec.engine.root_motion import captured_in_place, root_still, with_root_motion
+from mocaprec.engine.skeleton import (
     SkeletonMap,
     axis_vector,
     detect_up_axis,
@@ -40,9 +40,9 @@ class ClipFeatures:
     ``+y``; ``body`` the up vector, leg length (file units) and fps; ``codes``
     ``(n_frames, 16)`` uint8; ``keyspaces`` per model joint; ``sides_swapped``
     whether the named sides were exchanged because the knees bent backwards
-    (:func:`engine.skeleton.knees_bend_backwards`); ``in_place`` whether the clip
+    (:func:`mocaprec.engine.skeleton.knees_bend_backwards`); ``in_place`` whether the clip
     was captured in place and ``model_positions`` travel as its feet step
-    (:mod:`engine.root_motion`).
+    (:mod:`mocaprec.engine.root_motion`).
     """
 
     motion: Motion

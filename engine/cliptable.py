@@ -31,10 +31,10 @@ class ClipInfo:
     clips: ``start`` is the window's first frame in its source clip and the
     id is ``<file stem>@<start seconds>``. ``rule`` is what the semantic rules
     call the clip or segment, as a query of the same frames gets it
-    (:func:`engine.semantics.query_rule`; "" in libraries built before). ``group`` is
+    (:func:`mocaprec.engine.semantics.query_rule`; "" in libraries built before). ``group`` is
     who or what the clip was captured of, where the library was told (a performer, a
     session: ``library build --group-column``): the calibration is then fitted on
-    queries of one group against the others (:func:`engine.training.calibrate`).
+    queries of one group against the others (:func:`mocaprec.engine.training.calibrate`).
     """
 
     id: str

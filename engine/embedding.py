@@ -1,9 +1,9 @@
 """A fixed-length vector of a clip's 16 keyspace sequences, for finding candidates fast.
 
-The per-joint DTW (:mod:`engine.dtw`) compares element sequences: four rule bits and a
+The per-joint DTW (:mod:`mocaprec.engine.dtw`) compares element sequences: four rule bits and a
 log duration per keyspace, aligned in order. A vector index cannot run a DTW, but it can
 find the clips whose sequences *look alike* in a few hundred numbers; the nearest of
-those by the index are then ranked by the DTW itself (:mod:`engine.index`). Per joint:
+those by the index are then ranked by the DTW itself (:mod:`mocaprec.engine.index`). Per joint:
 
 * its **bits along the sequence**: the sequence cut into :data:`BINS` equal parts, and in
   each the share of it each bit is set (``4 · BINS`` numbers in [0, 1]); the DTW aligns
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.skeleton import N_MODEL
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.skeleton import N_MODEL
 
 #: equal parts of a sequence (of its elements, or of its time) in which each bit's share
 #: is measured

@@ -3,7 +3,7 @@
 described at the top of :mod:`mocaprec.cli.query` and :mod:`mocaprec.cli.evaluate`).
 
 :func:`query_documents` queries a file whole, or window by window as the live service
-would (:func:`engine.library.window_ranges`); :func:`evaluate` scores the labels
+would (:func:`mocaprec.engine.library.window_ranges`); :func:`evaluate` scores the labels
 of many files against their true labels (an :class:`Evaluation`).
 """
 
@@ -15,14 +15,21 @@ import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from engine.clip import ClipFeatures, clip_features, load_clip
-from engine.errors import LibraryError, MocapError
-from engine.library import WINDOW_HOP, Library, clip_id, clip_motion, clip_sequences, window_ranges
-from engine.retrieval import UNKNOWN, QueryResult, default_mode, query
-from engine.samples import resolve
-from engine.scores import confusion, precision_recall
-from engine.semantics import hand_rises, query_rule
-from engine.shifts import shift_clip, shifted_label
+from mocaprec.engine.clip import ClipFeatures, clip_features, load_clip
+from mocaprec.engine.errors import LibraryError, MocapError
+from mocaprec.engine.library import (
+    WINDOW_HOP,
+    Library,
+    clip_id,
+    clip_motion,
+    clip_sequences,
+    window_ranges,
+)
+from mocaprec.engine.retrieval import UNKNOWN, QueryResult, default_mode, query
+from mocaprec.engine.samples import resolve
+from mocaprec.engine.scores import confusion, precision_recall
+from mocaprec.engine.semantics import hand_rises, query_rule
+from mocaprec.engine.shifts import shift_clip, shifted_label
 
 
 def _query_clip(
@@ -66,7 +73,7 @@ def query_frames(
 ) -> QueryResult:
     """The nearest clips of frames ``start..end`` of a clip and their label, as the live
     service queries a window of the same frames: the codes' search, the motion stage, the
-    rules' label over the vote (:func:`engine.retrieval.query` given all it takes)."""
+    rules' label over the vote (:func:`mocaprec.engine.retrieval.query` given all it takes)."""
     fps = clip.body.fps
     rule = query_rule(clip.codes[start:end], fps, clip.keyspaces.min_frames)
     rise = hand_rises(clip.model_positions[start:end], clip.body.up, clip.body.scale)
@@ -104,7 +111,7 @@ def _frames_document(
     seconds = (end - first) / fps
     longest = max((c.frames / c.fps for c in lib.clips), default=0.0)
     if longest and seconds > LONGER * longest:
-        # a sequence spans at most 2n − 1 elements of the other (engine.dtw): no clip is near
+        # a sequence spans at most 2n − 1 elements of the other (mocaprec.engine.dtw): no clip is near
         doc["note"] = (
             f"the query is {seconds:.1f} s, the library's clips at most {longest:.1f} s: the DTW "
             f"does not match sequences much longer than each other, so the nearest clips say "
@@ -135,7 +142,7 @@ def query_documents(
     """The clip, and its query documents: one of frames ``start..end`` (the whole clip
     without them), or with ``windows`` one per window of that many seconds every ``hop``
     seconds of those frames, the windows the live service would query (:func:`window_ranges`).
-    ``shift``: the clip under a synthetic shift first (:func:`engine.shifts.shift_clip`)."""
+    ``shift``: the clip under a synthetic shift first (:func:`mocaprec.engine.shifts.shift_clip`)."""
     if windows is not None:
         positive_seconds("--windows", windows)
         positive_seconds("--hop", hop)
@@ -299,7 +306,7 @@ def evaluate(
     wrap=iter,
 ) -> Evaluation:
     """Query ``items`` (path, true label) against ``lib`` and score the labels (see the module);
-    ``shift``: each query under that synthetic shift (:mod:`engine.shifts`), its label with it.
+    ``shift``: each query under that synthetic shift (:mod:`mocaprec.engine.shifts`), its label with it.
     A take that cannot be read is listed in ``unreadable`` and the rest go on."""
     mode = mode or default_mode(lib)
     relabel = relabel or {}

@@ -62,8 +62,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL, _flat
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL, _flat
 
 FRONT, LEFT, HIGH, FAR = 8, 4, 2, 1
 #: what ``PartitionScheme.root_heading`` may name (index = the kernels' ``shoulders`` flag)

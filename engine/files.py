@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-from engine.errors import MocapError
+from mocaprec.engine.errors import MocapError
 
 
 def write_atomically(

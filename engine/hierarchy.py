@@ -1,5 +1,5 @@
-"""A BVH skeleton as data: nodes, parents, offsets and channels (:func:`engine.bvh.parse_hierarchy`
-reads one; :func:`engine.kinematics.forward_kinematics` poses it)."""
+"""A BVH skeleton as data: nodes, parents, offsets and channels (:func:`mocaprec.engine.bvh.parse_hierarchy`
+reads one; :func:`mocaprec.engine.kinematics.forward_kinematics` poses it)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """A vector index of a library's clips: the candidates of the ``indexed`` search.
 
 Every query of the ``cascade``, ``exact`` and ``all`` searches looks at every clip of the
-library (:mod:`engine.retrieval`), so its cost grows with the library. The index finds
-the clips whose vectors (:mod:`engine.embedding`) are nearest the query's among a small
+library (:mod:`mocaprec.engine.retrieval`), so its cost grows with the library. The index finds
+the clips whose vectors (:mod:`mocaprec.engine.embedding`) are nearest the query's among a small
 part of the library: faiss' inverted file sorts the vectors into
 :attr:`IndexSettings.lists` clusters (k-means, about 4·√n of them), and a query scans the
 vectors of the :attr:`IndexSettings.probes` clusters nearest it (``IndexIVFScalarQuantizer``:
@@ -51,11 +51,11 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.embedding import DIM, EMBEDDING, Embedding, embed
-from engine.errors import LibraryError
-from engine.files import replace_atomically, write_atomically
-from engine.library import Library, load_library, ranking_weights
-from engine.skeleton import N_MODEL
+from mocaprec.engine.embedding import DIM, EMBEDDING, Embedding, embed
+from mocaprec.engine.errors import LibraryError
+from mocaprec.engine.files import replace_atomically, write_atomically
+from mocaprec.engine.library import Library, load_library, ranking_weights
+from mocaprec.engine.skeleton import N_MODEL
 
 log = logging.getLogger("mocaprec.index")
 

@@ -4,7 +4,7 @@ A pose estimator on video gives keypoints, not a skeleton: shoulders, elbows,
 wrists, hips, knees, ankles and a few points of the face, in a fixed order
 per layout, and no spine, neck or root joint. :func:`model_positions` turns
 such frames into the model joints, which a live session takes as they are
-(``stream.wire.Frame``, the wire's frame message); :func:`fill_lost` and
+(``mocaprec.stream.wire.Frame``, the wire's frame message); :func:`fill_lost` and
 :func:`model_bvh` make a recording of them a BVH file that every command
 reads (``mocaprec keypoints``). Layouts (``LAYOUTS``):
 
@@ -49,8 +49,8 @@ from typing import BinaryIO
 
 import numpy as np
 
-from engine.files import write_atomically
-from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
+from mocaprec.engine.files import write_atomically
+from mocaprec.engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 _COCO = (
     "nose", "left_eye", "right_eye", "left_ear", "right_ear",
@@ -308,7 +308,7 @@ def keypoints_file_to_bvh(
     """Read ``(frames, K, 3)`` keypoints saved by ``numpy.save``, or ``(frames, K, 4)`` with a
     confidence (MediaPipe's visibility, a detector's score) in the fourth column, a point
     below ``min_confidence`` taken as lost; write their model joints as a BVH
-    (:func:`engine.keypoints.model_bvh`) beside them or at ``out``; returns the BVH's path,
+    (:func:`mocaprec.engine.keypoints.model_bvh`) beside them or at ``out``; returns the BVH's path,
     the frames and the joint positions of lost keypoints held. Errors name the file."""
     try:
         points = np.load(path, allow_pickle=False)

@@ -16,7 +16,7 @@ For the code sequence of one joint:
   still grow into a keyspace, so it is neither noise nor a keyspace yet; it
   counts as noise once the clip is complete (``final=True``).
 
-The online form (``engine.online``) keeps the same state frame by frame;
+The online form (``mocaprec.engine.online``) keeps the same state frame by frame;
 after every frame it equals :func:`joint_keyspaces` on the prefix.
 """
 
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.skeleton import MODEL_JOINTS, N_MODEL
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
 
 
 def runs(codes: np.ndarray) -> np.ndarray:

@@ -1,10 +1,10 @@
 """The clip library: labelled clips as 16 packed index lists of keyspace elements (paper §3.3).
 
 One file, written atomically (temp file + rename), read memory-mapped and without pickle:
-an array file (:mod:`engine.arrayfile`) of a JSON header and these arrays::
+an array file (:mod:`mocaprec.engine.arrayfile`) of a JSON header and these arrays::
 
     codes         uint8   (T,)  each element's space code, clip after clip, a clip's
-                          joint 0 first (engine.packed)
+                          joint 0 first (mocaprec.engine.packed)
     durations     float32 (T,)  each element's log duration (s), alike
     element_starts int64  (n + 1,) clip c's elements are rows starts[c]:starts[c + 1]
     element_counts int32  (n, 16)  of them, how many are each joint's
@@ -14,13 +14,13 @@ an array file (:mod:`engine.arrayfile`) of a JSON header and these arrays::
                           and rule labels; clip_sources, clip_labels, clip_rules int32 (n,)
                           each clip's index into them
     motion        int8    (R, 51) each entry's motion features, entry after entry
-                          (engine.motion: 10 frames a second, 16 joints' body-frame
+                          (mocaprec.engine.motion: 10 frames a second, 16 joints' body-frame
                           positions in 1/64 leg lengths, the root's travel and turn)
     motion_starts int64   (n + 1,) entry c's rows are motion_starts[c]:motion_starts[c + 1]
 
 Header: ``{"format": "mocaprec-library", "version": 4, "scheme": {...}, "dtw": {...},
 "model": {...} | null, "build": {...} | null, "motion": {...} | null, "clips": n}``;
-``motion`` the settings the features were made with (:data:`engine.motion.MOTION_HEADER`); ``model`` holds the learned
+``motion`` the settings the features were made with (:data:`mocaprec.engine.motion.MOTION_HEADER`); ``model`` holds the learned
 per-joint thresholds τ, the ID3 tree, the joint weights and the rejection distance;
 ``build`` how the clips were cut and the tree trained (:attr:`Library.build`; absent
 before it was kept). Version 2 files (an ``.npz``: the clips in the JSON header, float64
@@ -45,30 +45,30 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.arrayfile import ArrayFileError, is_array_file, read_arrays, write_arrays
-from engine.calibration import Calibration
-from engine.clip import ClipFeatures, load_clip
-from engine.cliptable import ClipInfo, ClipTable, runs
-from engine.dtw import N_FEATURES, DtwSettings, element_features
-from engine.errors import LibraryError, MocapError
-from engine.features import PartitionScheme
-from engine.files import write_atomically
-from engine.keyspaces import absorbed_packed
-from engine.motion import MOTION_HEADER, MotionTable, stored_motion
-from engine.packed import Packed, Unpacked
-from engine.printable import printable
-from engine.semantics import ACTIVITIES, query_rule
-from engine.skeleton import MODEL_JOINTS, N_MODEL
-from engine.tree import check_tree
+from mocaprec.engine.arrayfile import ArrayFileError, is_array_file, read_arrays, write_arrays
+from mocaprec.engine.calibration import Calibration
+from mocaprec.engine.clip import ClipFeatures, load_clip
+from mocaprec.engine.cliptable import ClipInfo, ClipTable, runs
+from mocaprec.engine.dtw import N_FEATURES, DtwSettings, element_features
+from mocaprec.engine.errors import LibraryError, MocapError
+from mocaprec.engine.features import PartitionScheme
+from mocaprec.engine.files import write_atomically
+from mocaprec.engine.keyspaces import absorbed_packed
+from mocaprec.engine.motion import MOTION_HEADER, MotionTable, stored_motion
+from mocaprec.engine.packed import Packed, Unpacked
+from mocaprec.engine.printable import printable
+from mocaprec.engine.semantics import ACTIVITIES, query_rule
+from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
+from mocaprec.engine.tree import check_tree
 
 #: cache entries derived from the model or the whole library, not shared with a subset
 MODEL_CACHE = ("plan", "rule_subsets", "index", "label_codes", "file")
 
 FORMAT = "mocaprec-library"
 #: 2: the root's high bit is "turning right" and rising joined far; clips carry their rule
-#: label. 3: an array file (:mod:`engine.arrayfile`), clip records in columns, elements as a
+#: label. 3: an array file (:mod:`mocaprec.engine.arrayfile`), clip records in columns, elements as a
 #: code byte and a float32 log duration (version 2 files are read too). 4: each entry's
-#: motion features (:mod:`engine.motion`), arrays ``motion`` and ``motion_starts`` (version 3
+#: motion features (:mod:`mocaprec.engine.motion`), arrays ``motion`` and ``motion_starts`` (version 3
 #: files are read too, without them)
 VERSION = 4
 
@@ -102,7 +102,7 @@ class TreeModel:
 
     ``weights`` rank admitted clips by Σ_j w_j · min(D_j, cap); ``reject`` is
     the ranked distance beyond which a nearest clip says "unknown"; ``calibration``
-    maps a label's vote share to a probability (:mod:`engine.calibration`; None in
+    maps a label's vote share to a probability (:mod:`mocaprec.engine.calibration`; None in
     libraries built before it, whose confidence is the vote share).
     """
 
@@ -152,8 +152,8 @@ class Library:
     """Labelled clips as 16 packed index lists; see the module docstring for the file.
 
     ``clips`` may be given as any sequence of :class:`ClipInfo`; it is kept as a
-    :class:`~engine.cliptable.ClipTable`. ``elements`` are float32: four bits and a log
-    duration (s), which float32 holds as :func:`engine.dtw.element_features` makes it;
+    :class:`~mocaprec.engine.cliptable.ClipTable`. ``elements`` are float32: four bits and a log
+    duration (s), which float32 holds as :func:`mocaprec.engine.dtw.element_features` makes it;
     a loaded library's are unpacked from :meth:`packed` when first used.
     """
 
@@ -167,7 +167,7 @@ class Library:
     #: "segment_hop" (s or null), "as_captured", "no_train", "train" (TrainSettings or null)};
     #: None in libraries written before it was kept, and in subsets
     build: dict | None = None
-    #: every entry's continuous features (:mod:`engine.motion`), which re-rank the clips the
+    #: every entry's continuous features (:mod:`mocaprec.engine.motion`), which re-rank the clips the
     #: codes propose; None in libraries written before version 4
     motion: MotionTable | None = None
     cache: dict = field(default_factory=dict, repr=False, compare=False)  # derived arrays
@@ -239,7 +239,7 @@ class Library:
         return self.elements[joint][o[clip] : o[clip + 1]]
 
     def packed(self) -> Packed:
-        """The elements packed clip by clip (:mod:`engine.packed`; made once, or the file's)."""
+        """The elements packed clip by clip (:mod:`mocaprec.engine.packed`; made once, or the file's)."""
         cached = self.cache.get("packed")
         if cached is None:
             cached = self.cache["packed"] = Packed.of(self.elements, self.offsets)
@@ -310,7 +310,7 @@ def element_sequences(codes: np.ndarray, fps: float, min_frames: int) -> list[np
 
 
 def clip_motion(clip: ClipFeatures, start: int = 0, end: int | None = None) -> np.ndarray:
-    """The motion features of frames ``start..end`` of a clip (:func:`engine.motion.stored_motion`):
+    """The motion features of frames ``start..end`` of a clip (:func:`mocaprec.engine.motion.stored_motion`):
     what a query gives beside its sequences for the library's motion stage."""
     body = clip.body
     return stored_motion(clip.model_positions[start:end], body.up, body.scale, body.fps)
@@ -338,7 +338,7 @@ def window_ranges(
     """Frame ranges ``[start, end)`` of the windows the live service would query in a stream
     of these frames: ``seconds`` of frames (at least 2) once that many are there (and
     ``phase`` seconds more, a live session's phase), then the last ``seconds`` at the first
-    frame ``hop`` seconds of capture time after the previous query (``stream.session``; the
+    frame ``hop`` seconds of capture time after the previous query (``mocaprec.stream.session``; the
     same float steps, so the same frames). Frames shorter than one window give one range,
     all of them (the service would not query them at all).
     """
@@ -478,7 +478,7 @@ def build_library(
     live queries are windows of a stream, and a window is nearer to a window
     of the same motion than to a whole clip with its start and end. A clip
     shorter than a segment stays whole. ``as_captured`` reads the clips' frames as they
-    are (:func:`engine.clip.clip_features`).
+    are (:func:`mocaprec.engine.clip.clip_features`).
     """
     scheme = scheme or PartitionScheme()
     dtw = dtw or DtwSettings()
@@ -761,7 +761,7 @@ def load_library(path: str | Path) -> Library:
 
     A version 3 file's clip columns and packed elements stay mapped from the file (the
     indexed search reads its candidates' there); the joint-major elements are unpacked the
-    first time another search needs them (:class:`engine.packed.Unpacked`)."""
+    first time another search needs them (:class:`mocaprec.engine.packed.Unpacked`)."""
     path = Path(path)
     try:
         before = LibraryFile.stamp(path)

@@ -1,5 +1,5 @@
 """Continuous motion features and their elastic distance: the stage that decides among
-the clips the space codes propose (:mod:`engine.rerank`).
+the clips the space codes propose (:mod:`mocaprec.engine.rerank`).
 
 A space code says on which side of four planes a joint is; a hand raised to just below
 its shoulder, or by half as much as the library's performers raise it, barely changes
@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.skeleton import MODEL_INDEX, N_MODEL
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.skeleton import MODEL_INDEX, N_MODEL
 
 #: frames a second of the features: a 2-s window is 20 frames (the DTW's cost grows with
 #: the square of it)
@@ -61,7 +61,7 @@ N_POSE = N_MODEL * 3
 N_DIMS = N_POSE + 3
 
 #: what a library file's header says of its motion features: a file whose features were
-#: made otherwise is read without them (:func:`engine.library.motion_hint`)
+#: made otherwise is read without them (:func:`mocaprec.engine.library.motion_hint`)
 MOTION_HEADER = {"version": 1, "fps": MOTION_FPS, "dims": N_DIMS, "step": STEP,
                  "travel_step": TRAVEL_STEP, "travel_span": TRAVEL_SPAN}  # fmt: skip
 

@@ -1,10 +1,10 @@
 """Online temporal-spatial features: push one frame, get that frame's keyspace events.
 
 After every pushed frame, :meth:`OnlineKeyspaces.state` equals the batch
-:func:`engine.keyspaces.keyspaces` of the prefix (``final=False``), and
-:attr:`OnlineKeyspaces.codes` equals :func:`engine.features.space_codes` of the
+:func:`mocaprec.engine.keyspaces.keyspaces` of the prefix (``final=False``), and
+:attr:`OnlineKeyspaces.codes` equals :func:`mocaprec.engine.features.space_codes` of the
 prefix: the same kernel computes the codes, and the run bookkeeping below is
-the incremental form of :func:`engine.keyspaces.absorb`.
+the incremental form of :func:`mocaprec.engine.keyspaces.absorb`.
 
 Events of a frame, per joint:
 
@@ -26,12 +26,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.bvh import LARGEST, Hierarchy
-from engine.features import BodyParams, CodeComputer, PartitionScheme, _codes_kernel, _heading_left
-from engine.keyspaces import JointKeyspaces, Keyspaces
-from engine.kinematics import forward_kinematics, layout_of
-from engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.bvh import LARGEST, Hierarchy
+from mocaprec.engine.features import (
+    BodyParams,
+    CodeComputer,
+    PartitionScheme,
+    _codes_kernel,
+    _heading_left,
+)
+from mocaprec.engine.keyspaces import JointKeyspaces, Keyspaces
+from mocaprec.engine.kinematics import forward_kinematics, layout_of
+from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
 
 
 @dataclass(frozen=True)
@@ -52,7 +58,7 @@ class KeyspaceEvent:
 
 
 class RunTracker:
-    """The run bookkeeping of :func:`engine.keyspaces.keyspaces`, one frame of codes at a time.
+    """The run bookkeeping of :func:`mocaprec.engine.keyspaces.keyspaces`, one frame of codes at a time.
 
     ``min_frames`` is ε in frames; ``fps`` only converts frames to seconds in events.
     """
@@ -346,7 +352,7 @@ class ChannelPositions:
     16 model joints' positions: forward kinematics of only the nodes the model takes.
 
     ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model
-    (:func:`engine.skeleton.map_hierarchy`). The live service runs this for every
+    (:func:`mocaprec.engine.skeleton.map_hierarchy`). The live service runs this for every
     channel frame; :class:`OnlineChannels` (whose online-equals-batch test covers it)
     runs it too.
     """
@@ -359,7 +365,7 @@ class ChannelPositions:
 
     def positions(self, row: np.ndarray) -> np.ndarray:
         """The model joints ``(16, 3)`` of one row; ``ValueError`` for a row of another
-        length, or values that put a joint beyond ±:data:`engine.bvh.LARGEST`."""
+        length, or values that put a joint beyond ±:data:`mocaprec.engine.bvh.LARGEST`."""
         row = np.asarray(row, dtype=np.float64).reshape(1, -1)
         if row.shape[1] != self.layout.n_channels:
             raise ValueError(
@@ -380,7 +386,7 @@ class OnlineChannels:
     """Online features from BVH channel rows: :class:`ChannelPositions`, then keyspaces.
 
     ``hierarchy`` is the announced skeleton and ``smap`` its mapping onto the model
-    (:func:`engine.skeleton.map_hierarchy`).
+    (:func:`mocaprec.engine.skeleton.map_hierarchy`).
     """
 
     def __init__(

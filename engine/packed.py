@@ -1,7 +1,7 @@
 """A library's elements packed clip by clip: what the indexed search reads of its candidates.
 
 The cascade's and the exact search's kernels read one joint's elements of every clip in
-one array (:attr:`engine.library.Library.elements`, joint after joint). The indexed search
+one array (:attr:`mocaprec.engine.library.Library.elements`, joint after joint). The indexed search
 reads the elements of a few hundred clips scattered over the library, and laid out joint
 after joint each clip costs 16 cache misses for its offsets and 16 for its rows: 3.9 ms of
 a 9.7 ms query at a million segments. Packed clip by clip — a code byte and a float32 log
@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine._numba import kernel
-from engine.cliptable import runs
-from engine.dtw import N_FEATURES
-from engine.skeleton import N_MODEL
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.cliptable import runs
+from mocaprec.engine.dtw import N_FEATURES
+from mocaprec.engine.skeleton import N_MODEL
 
 #: the four bits of each space code, as elements hold them
 BITS = np.array([[(c >> s) & 1 for s in (3, 2, 1, 0)] for c in range(16)], dtype=np.float32)
@@ -135,7 +135,7 @@ class Packed:
                       np.ascontiguousarray(self.counts[clips]))  # fmt: skip
 
     def offsets(self) -> np.ndarray:
-        """The joint-major ``(16, n + 1)`` offsets (:attr:`engine.library.Library.offsets`)."""
+        """The joint-major ``(16, n + 1)`` offsets (:attr:`mocaprec.engine.library.Library.offsets`)."""
         out = np.zeros((N_MODEL, len(self) + 1), dtype=np.int64)
         np.cumsum(self.counts.T, axis=1, out=out[:, 1:])
         return out

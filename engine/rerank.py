@@ -3,10 +3,10 @@
 The codes' search (the cascade, the index, or exact) is the filter: cheap, and it drops
 most of a library early, but a raise that stops below the shoulder barely changes a
 hand's code. So the nearest clips a query is given are its nearest by
-:func:`engine.motion.motion_distances` among a shortlist:
+:func:`mocaprec.engine.motion.motion_distances` among a shortlist:
 
 - ``cascade``: the codes' :data:`CODE_SHORTLIST` nearest, and the :data:`SUMMARY_SHORTLIST`
-  entries whose motion summaries are nearest (:meth:`engine.motion.MotionTable.nearest_summaries`:
+  entries whose motion summaries are nearest (:meth:`mocaprec.engine.motion.MotionTable.nearest_summaries`:
   a plain Euclidean distance over every entry, which proposes what the codes miss);
 - ``indexed``: the codes' :data:`CODE_SHORTLIST` nearest of the index's candidates (a
   summary of every entry of a million would not fit the memory the index saves);
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.motion import MotionTable, motion_distances, summary
+from mocaprec.engine.motion import MotionTable, motion_distances, summary
 
 #: the codes' nearest entries the stage takes
 CODE_SHORTLIST = 30

@@ -15,7 +15,7 @@ without a model). Three ways to find the nearest:
 
 The kNN label is the distance-weighted vote of the top-K; it is "unknown" when
 the nearest distance is beyond the library's learned rejection distance (where the
-codes rank alone: with motion features, :mod:`engine.rerank` ranks and the codes'
+codes rank alone: with motion features, :mod:`mocaprec.engine.rerank` ranks and the codes'
 distance does not reject). A
 query with no keyspace in any joint (shorter than the noise threshold ε) has
 no nearest clips: no matches, "unknown", ``stats.no_keyspaces``.
@@ -29,11 +29,11 @@ library's clips of those labels — the cascade's tree would skip them again;
 they are in ``stats.rule_matches``, the matches stay the nearest of
 all). Which labels are which activity the library learned from what the
 rules call its own clips
-(:attr:`engine.library.Library.rule_labels`): a library's "wave-left-hand"
+(:attr:`mocaprec.engine.library.Library.rule_labels`): a library's "wave-left-hand"
 is a raised left hand to the rules. A label of an activity needs what makes
 it one (:data:`NEEDS`): a raised hand a hand above its shoulder in some keyspace of
 the query, or (where the query's positions are known: ``hand_rises``) a hand risen
-:data:`engine.semantics.HAND_RISE` leg lengths above its own lowest point, relative
+:data:`mocaprec.engine.semantics.HAND_RISE` leg lengths above its own lowest point, relative
 to its shoulder (a performer who raises a hand by 40 cm but stops below the shoulder;
 so too, rules that see one hand above its shoulder do not overrule nearest clips that
 raise both where both rose);
@@ -60,7 +60,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from engine.cascade import (
+from mocaprec.engine.cascade import (
     ADMITTED,
     BY_BOUND,
     CASCADE_STATS,
@@ -76,7 +76,7 @@ from engine.cascade import (
     flat_library,
     tree_arrays,
 )
-from engine.dtw import (
+from mocaprec.engine.dtw import (
     N_FEATURES,
     dtw_batch,
     element_codes,
@@ -84,14 +84,14 @@ from engine.dtw import (
     joint_lower_bounds,
     lower_bounds,
 )
-from engine.embedding import embed
-from engine.index import ClipIndex
-from engine.library import Library, ranking_weights
-from engine.motion import N_DIMS
-from engine.packed import BITS
-from engine.rerank import CODE_SHORTLIST, Ranked, nearest_motion, shortlist
-from engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
-from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
+from mocaprec.engine.embedding import embed
+from mocaprec.engine.index import ClipIndex
+from mocaprec.engine.library import Library, ranking_weights
+from mocaprec.engine.motion import N_DIMS
+from mocaprec.engine.packed import BITS
+from mocaprec.engine.rerank import CODE_SHORTLIST, Ranked, nearest_motion, shortlist
+from mocaprec.engine.semantics import ACTIVITIES, HAND_RISE, LOCOMOTION, RAISES
+from mocaprec.engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 MODES = ("cascade", "exact", "all", "indexed")
 #: a library of this many clips or more, with its index, is searched ``indexed`` by default;
@@ -132,7 +132,7 @@ class Match:
     distance: float
     joints: dict[str, float]
     #: the codes' ranked distance, where the codes' search computed it; ``distance`` is the
-    #: motion distance where the library has motion features (:mod:`engine.rerank`)
+    #: motion distance where the library has motion features (:mod:`mocaprec.engine.rerank`)
     code_distance: float | None = None
 
 
@@ -148,7 +148,7 @@ class QueryStats:
     kernel_calls: int = 0
     seconds: float = 0.0
     #: the search's own counters: the cascade's admitted, walk_cells, node_tests…, the
-    #: exact search's pruned_by_lower_bound, ranking_dtws… (engine.cascade)
+    #: exact search's pruned_by_lower_bound, ranking_dtws… (mocaprec.engine.cascade)
     search: dict = field(default_factory=dict)
     no_keyspaces: bool = False  #: the query had no keyspace at all: nothing compared
     knn_label: str | None = None  #: the vote's label, before the rules (given a rule)
@@ -362,7 +362,7 @@ def _rule_subset(library: Library, allowed: set[str]) -> tuple[Library, np.ndarr
 
 def default_mode(library: Library) -> str:
     """The mode a query takes when none is asked for: ``indexed`` for a library of
-    :data:`INDEXED_FROM` clips or more that has its index (:func:`engine.index.attach`), else the
+    :data:`INDEXED_FROM` clips or more that has its index (:func:`mocaprec.engine.index.attach`), else the
     cascade where the library has a learned tree, else exact (a library of one label, or
     of unlabelled clips, has none)."""
     if len(library) >= INDEXED_FROM and library.cache.get("index") is not None:
@@ -383,22 +383,22 @@ def query(
     stage: str | None = None,
 ) -> QueryResult:
     """The ``top`` nearest clips to a query given as 16 element sequences (unscaled:
-    bits 0 or 1 and log seconds, as :func:`engine.dtw.element_features` makes them).
+    bits 0 or 1 and log seconds, as :func:`mocaprec.engine.dtw.element_features` makes them).
 
-    ``motion``: the query's motion features (:func:`engine.motion.stored_motion` of its
+    ``motion``: the query's motion features (:func:`mocaprec.engine.motion.stored_motion` of its
     frames); where the library has them too, the codes' search proposes and the motion
-    distance ranks (:mod:`engine.rerank`); the matches' ``distance`` is then the motion
+    distance ranks (:mod:`mocaprec.engine.rerank`); the matches' ``distance`` is then the motion
     distance and ``code_distance`` the codes'. ``stage``: the mode whose shortlist the
     motion stage ranks (default ``mode``; the rules' own exact search of a cascade's
     query ranks a cascade's shortlist, not every clip).
 
-    ``rule``: the query's semantic rule label (:func:`engine.semantics.query_rule`
+    ``rule``: the query's semantic rule label (:func:`mocaprec.engine.semantics.query_rule`
     of its codes); an activity there overrules a kNN label of another activity.
-    ``hand_rises``: :func:`engine.semantics.hand_rises` of the query's frames, where known:
+    ``hand_rises``: :func:`mocaprec.engine.semantics.hand_rises` of the query's frames, where known:
     a raise label then needs a hand above its shoulder or risen that far (module docstring).
 
     ``fused`` runs the cascade and the exact mode as one kernel call per query
-    (:mod:`engine.cascade`); ``fused=False`` runs them node by node / joint by
+    (:mod:`mocaprec.engine.cascade`); ``fused=False`` runs them node by node / joint by
     joint in Python, the slower reference the tests compare with.
     """
     if mode not in MODES:
@@ -410,7 +410,7 @@ def query(
     if mode == "indexed" and library.cache.get("index") is None:
         raise ValueError(
             "the indexed search needs the library's index: make it with `mocaprec library "
-            "index LIB` (or engine.index.build_index) and load it with the library"
+            "index LIB` (or mocaprec.engine.index.build_index) and load it with the library"
         )
     if mode == "cascade" and library.model is None:
         raise ValueError(
@@ -454,7 +454,7 @@ def _checked_motion(motion: np.ndarray | None) -> np.ndarray | None:
     m = np.asarray(motion)
     if m.dtype != np.int8 or m.ndim != 2 or m.shape[1] != N_DIMS:
         raise ValueError(
-            f"query motion must be int8 rows of {N_DIMS} (engine.motion.stored_motion), "
+            f"query motion must be int8 rows of {N_DIMS} (mocaprec.engine.motion.stored_motion), "
             f"got {m.dtype} {m.shape}"
         )
     return m
@@ -463,7 +463,7 @@ def _checked_motion(motion: np.ndarray | None) -> np.ndarray | None:
 def reranked(
     library: Library, matches: list[Match], motion: np.ndarray, top: int, mode: str, stats: dict
 ) -> tuple[list[Match], Ranked]:
-    """The ``top`` nearest entries by motion among the stage's shortlist (:mod:`engine.rerank`)
+    """The ``top`` nearest entries by motion among the stage's shortlist (:mod:`mocaprec.engine.rerank`)
     of the codes' ``matches``, each keeping its code distances where the codes computed
     them, and what the stage measured (for the label's rival)."""
     table = library.motion
@@ -702,7 +702,7 @@ def _query_vector(library: Library, dist: _Distances) -> np.ndarray:
 def _indexed(
     library: Library, dist: _Distances, w: np.ndarray, cap: float, top: int, stats: dict
 ) -> list[Match]:
-    """The index's candidates (:mod:`engine.index`), ranked by the DTW."""
+    """The index's candidates (:mod:`mocaprec.engine.index`), ranked by the DTW."""
     index: ClipIndex = library.cache["index"]
     clips = index.candidates(_query_vector(library, dist))
     # in the library's order, as exact meets them: clips at the same distance (copies of a
@@ -739,7 +739,7 @@ class _Plan:
 
     order: np.ndarray  #: the weighted joints, heaviest first
     n_bounded: int  #: how many of them get an upper bound before the cascade ranks
-    tree: tuple | None  #: :func:`engine.cascade.tree_arrays`, None without a model
+    tree: tuple | None  #: :func:`mocaprec.engine.cascade.tree_arrays`, None without a model
     taus: np.ndarray | None  #: τ_j per joint, None without a model
     depth: int  #: the tree's deepest level (0 without a model)
 
@@ -963,7 +963,7 @@ def _code_index(library: Library) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 def _flat_codes(library: Library) -> tuple[np.ndarray, np.ndarray]:
-    """The codes of :func:`engine.cascade.flat_library`'s rows, and the ``(16, n)`` code sets."""
+    """The codes of :func:`mocaprec.engine.cascade.flat_library`'s rows, and the ``(16, n)`` code sets."""
     cached = library.cache.get("flat_codes")
     if cached is None:
         codes, masks = _code_index(library)

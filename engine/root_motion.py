@@ -29,8 +29,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from engine._numba import kernel
-from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL, _flat
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL, _flat
 
 #: the supporting foot's median speed over the ground above which the feet slide (leg
 #: lengths/s; the root's forward-speed threshold: slower is standing about)
@@ -57,7 +57,7 @@ SIGNIFICANCE = 3.0
 #: hips, a 3D lifter's root-relative poses): it has lost its rise and fall as well as its
 #: travel, and the supporting foot gives the body its height too. A capture's root rises
 #: and falls with every step: each Bandai walk's, run's and dash's in place varies by more,
-#: the same clips as keypoints centred on the hips (engine.keypoints), with jitter, by
+#: the same clips as keypoints centred on the hips (mocaprec.engine.keypoints), with jitter, by
 #: less (``benchmarks/keypoint_trunk.py`` measures both; a test holds every clip to its side).
 STILL_HEIGHT = 0.004
 #: E|n(t1) − n(t0)| over the two horizontal coordinates, for white jitter of σ = 1 on each

@@ -38,8 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from engine._numba import kernel
-from engine.skeleton import MODEL_INDEX
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.skeleton import MODEL_INDEX
 
 LOCOMOTION = ("walk", "walk-turn-left", "walk-turn-right", "run")
 TURNS = ("walk-turn-left", "walk-turn-right")
@@ -438,7 +438,7 @@ def query_rule(
 
 #: leg lengths a hand must rise above its own lowest point (both along up, relative to its
 #: shoulder) to count as raised where it never goes above the shoulder. The dataset-2 raises
-#: and waves made 0.6 as wide (``engine.shifts.smaller_gestures``) rise 0.31 or more (tenth
+#: and waves made 0.6 as wide (``mocaprec.engine.shifts.smaller_gestures``) rise 0.31 or more (tenth
 #: percentiles 0.36 to 0.44), their walks at most 0.57 (median 0.2), dataset-1's bows a median
 #: of 0.22 and its guiding gestures 0.5. Each dataset-2 group held apart from a library of the
 #: other, its raises and waves made 0.6 as wide keep their labels (active, elderly, exhausted:

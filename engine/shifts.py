@@ -3,7 +3,7 @@ would give it, for measuring what generalises (``benchmarks/eval_generalization.
 
 Each takes a clip's model positions ``(n, 16, 3)`` (file units, its up vector and leg
 length known) and returns new model positions, and :func:`as_motion` makes a
-:class:`engine.bvh.Motion` of them that every reader takes (the 16 model joints in
+:class:`mocaprec.engine.bvh.Motion` of them that every reader takes (the 16 model joints in
 position channels, as ``mocaprec keypoints`` writes a file). The label is kept, except
 by :func:`mirrored`, whose labels swap sides (:func:`mirrored_label`).
 
@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.bvh import Motion, parse_bvh
-from engine.keypoints import MODEL_PARENTS, model_bvh
-from engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL
+from mocaprec.engine.bvh import Motion, parse_bvh
+from mocaprec.engine.keypoints import MODEL_PARENTS, model_bvh
+from mocaprec.engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL
 
 __all__ = [
     "ARM_BONES",
@@ -167,7 +167,7 @@ CMU = {
 
 
 def cmu_named(text: str) -> str:
-    """A model BVH text (:func:`engine.keypoints.model_bvh`) with CMU's joint names."""
+    """A model BVH text (:func:`mocaprec.engine.keypoints.model_bvh`) with CMU's joint names."""
     lines = []
     for line in text.split("\n"):
         words = line.split()
@@ -200,7 +200,7 @@ JITTER = 0.05
 
 
 def shift_clip(clip, name: str, seed: int = 0) -> Motion:
-    """The Motion of a clip's frames (:class:`engine.clip.ClipFeatures`) under the shift
+    """The Motion of a clip's frames (:class:`mocaprec.engine.clip.ClipFeatures`) under the shift
     ``name`` of :data:`SHIFTS`: ``gestures-A`` (arms at A of their amplitude), ``tempo-F``
     (F times as fast), ``body+15``/``body-15`` (arms 15 % longer and legs 15 % shorter, or
     the other way), ``mirrored`` (labels: :func:`mirrored_label`), ``jittered``

@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from engine._numba import kernel
-from engine.errors import SkeletonError
+from mocaprec.engine._numba import kernel
+from mocaprec.engine.errors import SkeletonError
 
 MODEL_JOINTS: tuple[str, ...] = (
     "root",
@@ -460,7 +460,7 @@ def map_hierarchy(
     mapping: Mapping[str, str] | None = None,
 ) -> SkeletonMap:
     """:func:`map_skeleton` of a hierarchy's joints (``names``, ``parents`` and
-    ``is_end_site`` per node, End Sites included, as :class:`engine.bvh.Hierarchy` has them).
+    ``is_end_site`` per node, End Sites included, as :class:`mocaprec.engine.bvh.Hierarchy` has them).
 
     Where that finds no joint for the spine because the head and both arms hang from one
     trunk joint with no joint below it but the root's (no chest or neck joint, as in
@@ -694,7 +694,7 @@ def leg_length_from_offsets(offsets: np.ndarray, parents: np.ndarray, smap: Skel
 
 
 def leg_length_of(hierarchy, smap: SkeletonMap) -> float:
-    """:func:`leg_length_from_offsets` of an :class:`engine.bvh.Hierarchy` mapped by ``smap``:
+    """:func:`leg_length_from_offsets` of an :class:`mocaprec.engine.bvh.Hierarchy` mapped by ``smap``:
     over its joints, or over every node where ``smap.nodes`` (the head at an End Site)."""
     if smap.nodes:
         return leg_length_from_offsets(hierarchy.offsets, hierarchy.parents, smap)

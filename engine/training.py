@@ -7,12 +7,12 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from engine.calibration import Calibration
-from engine.dtw import dtw_batch
-from engine.library import Library, TreeModel
-from engine.retrieval import default_mode, query
-from engine.skeleton import MODEL_JOINTS, N_MODEL
-from engine.tree import classify, gain, id3, joint_weights, learn_thresholds, simplify
+from mocaprec.engine.calibration import Calibration
+from mocaprec.engine.dtw import dtw_batch
+from mocaprec.engine.library import Library, TreeModel
+from mocaprec.engine.retrieval import default_mode, query
+from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
+from mocaprec.engine.tree import classify, gain, id3, joint_weights, learn_thresholds, simplify
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class TrainSettings:
             ``library build --segment`` uses 0.5.
         calibration_queries: library clips queried (against the library without their
             source file's clips) to fit the map from vote share to probability
-            (:mod:`engine.calibration`); 0 keeps the vote share as the confidence.
+            (:mod:`mocaprec.engine.calibration`); 0 keeps the vote share as the confidence.
         calibration_folds: the library's groups, or without them its source files, are
             split into this many folds, each queried against the others.
         seed: random seed of the pair sampling and of the calibration's folds.
@@ -221,7 +221,7 @@ def train(library: Library, settings: TrainSettings | None = None) -> Library:
 
 def calibrate(library: Library, settings: TrainSettings, rng: np.random.Generator) -> Calibration:
     """The map from raw confidence (the separation where the library has motion features,
-    else the vote share: :mod:`engine.calibration`) to probability, fitted on library clips
+    else the vote share: :mod:`mocaprec.engine.calibration`) to probability, fitted on library clips
     each queried as a query is (cascade, top 5, the clip's rule label) against the library
     without the clips of its fold (:func:`calibration_folds`: of its group, where the
     library names groups, else of its source file): right where the label is the clip's

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from engine.skeleton import MODEL_JOINTS
+from mocaprec.engine.skeleton import MODEL_JOINTS
 
 VALUES = ("similar", "different")
 

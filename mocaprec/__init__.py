@@ -14,11 +14,11 @@ live streams). The command line is :mod:`mocaprec.cli`.
 'run'
 """
 
-from engine.bvh import Motion, load_bvh
-from engine.clip import ClipFeatures, clip_features, load_clip
-from engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
-from engine.evaluation import Evaluation, evaluate, query_frames
-from engine.library import (
+from mocaprec.engine.bvh import Motion, load_bvh
+from mocaprec.engine.clip import ClipFeatures, clip_features, load_clip
+from mocaprec.engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
+from mocaprec.engine.evaluation import Evaluation, evaluate, query_frames
+from mocaprec.engine.library import (
     Library,
     build_library,
     clip_motion,
@@ -27,14 +27,14 @@ from engine.library import (
     save_library,
     window_ranges,
 )
-from engine.retrieval import Match, QueryResult, QueryStats, query
-from engine.samples import library_path, sample_path
-from engine.semantics import hand_rises, label_timeline, query_rule
-from engine.training import TrainSettings, train
-from replay.player import ReplaySettings, replay
-from stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
-from stream.service import Service, ServiceSettings
-from stream.session import SessionSettings
+from mocaprec.engine.retrieval import Match, QueryResult, QueryStats, query
+from mocaprec.engine.samples import library_path, sample_path
+from mocaprec.engine.semantics import hand_rises, label_timeline, query_rule
+from mocaprec.engine.training import TrainSettings, train
+from mocaprec.replay.player import ReplaySettings, replay
+from mocaprec.stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
+from mocaprec.stream.service import Service, ServiceSettings
+from mocaprec.stream.session import SessionSettings
 
 __version__ = "0.2.0"
 

@@ -17,14 +17,14 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from engine.bvh import load_bvh
-from engine.library import load_library
-from engine.samples import library_path, sample_path
-from replay.player import ReplaySettings, Track, prepare, replay
-from stream.client import OscSender
-from stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches
-from stream.service import Service, ServiceSettings
-from stream.session import SessionSettings
+from mocaprec.engine.bvh import load_bvh
+from mocaprec.engine.library import load_library
+from mocaprec.engine.samples import library_path, sample_path
+from mocaprec.replay.player import ReplaySettings, Track, prepare, replay
+from mocaprec.stream.client import OscSender
+from mocaprec.stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches
+from mocaprec.stream.service import Service, ServiceSettings
+from mocaprec.stream.session import SessionSettings
 
 PLAYLIST = ("walk", "run", "run-2", "wave-both-hands")
 EXPECTED = {"walk": "walk", "run": "run", "run-2": "run", "wave-both-hands": "wave-both-hands"}

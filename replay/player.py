@@ -27,14 +27,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from engine.bvh import Motion, load_bvh
-from engine.clip import clip_features
-from engine.errors import MocapError
-from engine.keypoints import about_hips, keypoints_of
-from engine.skeleton import axis_vector
-from stream import wire
-from stream.client import KEYPOINT_LAYOUT, OscSender
-from stream.session import UNITS
+from mocaprec.engine.bvh import Motion, load_bvh
+from mocaprec.engine.clip import clip_features
+from mocaprec.engine.errors import MocapError
+from mocaprec.engine.keypoints import about_hips, keypoints_of
+from mocaprec.engine.skeleton import axis_vector
+from mocaprec.stream import wire
+from mocaprec.stream.client import KEYPOINT_LAYOUT, OscSender
+from mocaprec.stream.session import UNITS
 
 if TYPE_CHECKING:
     pass
@@ -63,7 +63,7 @@ def rotation_to_y_up(up: np.ndarray) -> np.ndarray:
 
 #: what a frame is sent as (:class:`ReplaySettings`)
 FORMS = ("positions", "joints", "timed", "channels", "keypoints")
-#: the leg length (metres) of the keypoints form (its layout: :data:`stream.client.KEYPOINT_LAYOUT`):
+#: the leg length (metres) of the keypoints form (its layout: :data:`mocaprec.stream.client.KEYPOINT_LAYOUT`):
 #: what a camera app running MediaPipe would send (the ears, whose centre is the head, this
 #: apart by its share)
 KEYPOINT_LEG = 0.8
@@ -74,7 +74,7 @@ _CAMERA = np.diag([1.0, -1.0, -1.0])
 def landmarks(joints: np.ndarray) -> np.ndarray:
     """Frames of model joints ``(n, 16, 3)`` (or one, ``(16, 3)``; metres, Y up) as a pose
     estimator's world landmarks would give them: :data:`KEYPOINT_LAYOUT`'s points
-    (:func:`engine.keypoints.keypoints_of`) about the hips' centre, y down."""
+    (:func:`mocaprec.engine.keypoints.keypoints_of`) about the hips' centre, y down."""
     joints = np.asarray(joints, dtype=np.float64)
     many = joints.reshape((-1, *joints.shape[-2:]))
     points = keypoints_of(many, KEYPOINT_LAYOUT, np.array([0.0, 1.0, 0.0]), KEYPOINT_LEG)

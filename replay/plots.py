@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from engine.clip import ClipFeatures
-from engine.errors import MocapError
-from engine.features import code_letters
-from engine.skeleton import MODEL_JOINTS
+from mocaprec.engine.clip import ClipFeatures
+from mocaprec.engine.errors import MocapError
+from mocaprec.engine.features import code_letters
+from mocaprec.engine.skeleton import MODEL_JOINTS
 
 
 def _pyplot():
@@ -244,8 +244,8 @@ def plot_timeline(
 def plot_windows(docs: list[dict], rules: list[tuple[float, str, float]], seconds: float,
                  out: str | Path) -> Path:  # fmt: skip
     """What was said when over one file: the semantic rules' label changes (``rules``:
-    ``(s, label, confidence)``, :func:`engine.semantics.label_timeline`) and each window's
-    label (:func:`engine.evaluation.query_documents`) from its end to the next window's,
+    ``(s, label, confidence)``, :func:`mocaprec.engine.semantics.label_timeline`) and each window's
+    label (:func:`mocaprec.engine.evaluation.query_documents`) from its end to the next window's,
     as the live service publishes them. ``seconds``: the file's length."""
     windows = [(d["window"][1], d["label"], d["confidence"]) for d in docs]
     title = f"{docs[0]['query']}: labels over time ({docs[0]['mode']})"

@@ -1,5 +1,5 @@
 """Clients of a service: frame senders, which stream frames to ``mocaprec serve`` over OSC
-or MQTT in every form of the wire (:mod:`stream.wire`), and event listeners, which read
+or MQTT in every form of the wire (:mod:`mocaprec.stream.wire`), and event listeners, which read
 what it publishes as documents (:class:`OscEvents`, :class:`MqttEvents`). ``mocaprec
 replay``, ``listen`` and the demo use them; so can a program of yours::
 
@@ -8,7 +8,7 @@ replay``, ``listen`` and the demo use them; so can a program of yours::
 
 Each reports once through ``report`` when nobody listens (OSC: the port refuses) and
 keeps sending; MQTT retries a broker that refuses, then raises
-:class:`engine.errors.TransportError`.
+:class:`mocaprec.engine.errors.TransportError`.
 """
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from engine.errors import TransportError
-from engine.printable import printable
-from stream import wire
-from stream.documents import MAX_EVENT_PAYLOAD, mqtt_document, osc_documents
+from mocaprec.engine.errors import TransportError
+from mocaprec.engine.printable import printable
+from mocaprec.stream import wire
+from mocaprec.stream.documents import MAX_EVENT_PAYLOAD, mqtt_document, osc_documents
 
 if TYPE_CHECKING:
-    from stream.mqtt import BrokerAddress
+    from mocaprec.stream.mqtt import BrokerAddress
 
 #: the keypoints form's layout: what a camera app running MediaPipe would send
 KEYPOINT_LAYOUT = "mediapipe33"
@@ -118,7 +118,7 @@ class MqttSender:
         retries: int = 5,
         prefix: str = wire.MQTT_IN,
     ) -> None:
-        from stream.mqtt import BrokerAddress  # aiomqtt only for the MQTT sink
+        from mocaprec.stream.mqtt import BrokerAddress  # aiomqtt only for the MQTT sink
 
         self.address = url if isinstance(url, BrokerAddress) else BrokerAddress.parse(url)
         self.prefix = wire.check_prefix(prefix)
@@ -139,7 +139,7 @@ class MqttSender:
     async def open(self) -> MqttSender:
         import aiomqtt
 
-        from stream.mqtt import client
+        from mocaprec.stream.mqtt import client
 
         delay = 0.5
         for attempt in range(1, self.retries + 1):
@@ -208,7 +208,7 @@ LISTEN_QUEUE = 10_000
 
 
 class OscEvents:
-    """The events a service sends over OSC, as documents (:mod:`stream.documents`), in the
+    """The events a service sends over OSC, as documents (:mod:`mocaprec.stream.documents`), in the
     order they arrive::
 
         async with OscEvents("127.0.0.1", 9001) as events:
@@ -216,7 +216,7 @@ class OscEvents:
                 print(doc["performer"], doc["kind"])
 
     A datagram that is not the wire's, or whose documents are not of their shapes
-    (:func:`stream.documents.checked_document`), is counted (``bad``), reported through
+    (:func:`mocaprec.stream.documents.checked_document`), is counted (``bad``), reported through
     ``report`` (its sender's address escaped) and skipped; at most :data:`LISTEN_QUEUE` documents wait (the oldest dropped, counted
     in ``dropped``). ``address`` is where it listens once open (port 0 takes a free one).
     """
@@ -299,7 +299,7 @@ class MqttEvents:
                 ...
 
     A message that is not an event of the wire (not UTF-8, not JSON, of another shape:
-    :func:`stream.documents.mqtt_document`) is counted (``bad``), reported through ``report``
+    :func:`mocaprec.stream.documents.mqtt_document`) is counted (``bad``), reported through ``report``
     and skipped; an empty one (a retained message cleared) is skipped. Over MQTT 5 the
     client tells the broker the largest packet it takes (:data:`MAX_EVENT_PAYLOAD` and a
     topic's room), so that a larger one is never sent to it; over 3.1.1 a larger one is read
@@ -323,7 +323,7 @@ class MqttEvents:
         self._messages: Any = None
 
     async def __aenter__(self) -> MqttEvents:
-        from stream.mqtt import client  # aiomqtt only for MQTT
+        from mocaprec.stream.mqtt import client  # aiomqtt only for MQTT
 
         stack = contextlib.AsyncExitStack()
         try:

@@ -9,12 +9,12 @@ Shapes (stable; keys may be added, never renamed or removed)::
     {"performer", "kind": "keyspace", "joint", "code", "t", "frame"}
 
 Over OSC a label carries no time (``"t": null``) and a match only what its bundle's
-messages carry (:func:`stream.wire.osc_match`).
+messages carry (:func:`mocaprec.stream.wire.osc_match`).
 
 A listener takes what arrives as untrusted input: :func:`checked_document` holds every
 document to these shapes (types, finite numbers, a wire performer name, at most
 :data:`MAX_MATCHES` matches and :data:`MAX_TEXT` characters of text) and raises
-:class:`stream.wire.WireError` for one that is not, so that one bad message is counted and
+:class:`mocaprec.stream.wire.WireError` for one that is not, so that one bad message is counted and
 skipped and the next good one is read.
 """
 
@@ -23,9 +23,9 @@ from __future__ import annotations
 import json
 import math
 
-from stream import wire
-from stream.recognizer import Event, LabelEvent, MatchEvent
-from stream.session import KeyspaceChange
+from mocaprec.stream import wire
+from mocaprec.stream.recognizer import Event, LabelEvent, MatchEvent
+from mocaprec.stream.session import KeyspaceChange
 
 
 def event_document(event: Event) -> dict:

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine.skeleton import MODEL_JOINTS, N_MODEL
-from stream.wire import Frame, JointPosition
+from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
+from mocaprec.stream.wire import Frame, JointPosition
 
 #: frames of one performer that may wait for their missing joints at once
 PENDING = 4

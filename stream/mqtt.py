@@ -24,7 +24,7 @@ live and refused, malformed packets by reason, the query worker's restarts).
 Incoming packets larger than :data:`MAX_PACKET` are refused before they are held: over
 MQTT 5 the broker is told not to send them (the CONNECT's Maximum Packet Size); over
 3.1.1 such a packet is read past as it arrives, a chunk at a time, and counted (``size``;
-:func:`client`). A payload over :data:`stream.wire.MAX_PAYLOAD` is counted (``size``) and
+:func:`client`). A payload over :data:`mocaprec.stream.wire.MAX_PAYLOAD` is counted (``size``) and
 skipped. At most :data:`INBOX` messages wait to be read, the
 oldest dropped past it (``inbox_dropped``).
 
@@ -68,10 +68,10 @@ import aiomqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
-from engine.errors import TransportError
-from stream import wire
-from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
-from stream.session import KeyspaceChange
+from mocaprec.engine.errors import TransportError
+from mocaprec.stream import wire
+from mocaprec.stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from mocaprec.stream.session import KeyspaceChange
 
 log = logging.getLogger("mocaprec.mqtt")
 
@@ -80,7 +80,7 @@ NODELAY = [(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
 #: incoming messages waiting to be read at most; past it the oldest are dropped, counted
 INBOX = 8192
 #: bytes of the largest packet the service takes from the broker: a payload of
-#: :data:`stream.wire.MAX_PAYLOAD` and room for its topic and properties
+#: :data:`mocaprec.stream.wire.MAX_PAYLOAD` and room for its topic and properties
 MAX_PACKET = wire.MAX_PAYLOAD + 1024
 #: seconds a lost performer's retained state and label stay before they are cleared
 FORGET_AFTER = 60.0

@@ -13,12 +13,12 @@ import os
 import socket
 import time
 
-from engine.errors import TransportError
-from stream import wire
-from stream.joint_frames import JointFrames
-from stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
-from stream.session import KeyspaceChange
-from stream.vmc import VmcAssembler
+from mocaprec.engine.errors import TransportError
+from mocaprec.stream import wire
+from mocaprec.stream.joint_frames import JointFrames
+from mocaprec.stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from mocaprec.stream.session import KeyspaceChange
+from mocaprec.stream.vmc import VmcAssembler
 
 RCVBUF = 4 << 20  # bytes: room for a burst while the loop is busy with other work
 READ_BATCH = 256  # datagrams read per readiness callback

@@ -51,20 +51,26 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from engine.bvh import parse_hierarchy
-from engine.errors import LibraryError, MocapError, SkeletonError
-from engine.features import PartitionScheme
-from engine.index import open_library
-from engine.library import Library, LibraryFile
-from engine.online import ChannelPositions
-from engine.printable import printable
-from engine.retrieval import default_mode, query
-from engine.root_motion import RootTravel
-from engine.semantics import RuleSettings, query_rule
-from engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
-from stream import wire
-from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
-from stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
+from mocaprec.engine.bvh import parse_hierarchy
+from mocaprec.engine.errors import LibraryError, MocapError, SkeletonError
+from mocaprec.engine.features import PartitionScheme
+from mocaprec.engine.index import open_library
+from mocaprec.engine.library import Library, LibraryFile
+from mocaprec.engine.online import ChannelPositions
+from mocaprec.engine.printable import printable
+from mocaprec.engine.retrieval import default_mode, query
+from mocaprec.engine.root_motion import RootTravel
+from mocaprec.engine.semantics import RuleSettings, query_rule
+from mocaprec.engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
+from mocaprec.stream import wire
+from mocaprec.stream.session import (
+    KeyspaceChange,
+    LabelChange,
+    Session,
+    SessionSettings,
+    WindowQuery,
+)
+from mocaprec.stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
 #: sessions closed, and seconds at least, between two returns of freed memory to the system
 #: (:func:`release_freed_memory`)
@@ -286,7 +292,7 @@ def _worker_warm() -> None:
         # the motion stage's kernel and summaries made here too, not on the first window
         motion = lib.motion.entry(0) if lib.motion is not None else None
         query(lib, seqs, top=s.top, mode=s.mode, motion=motion)
-        if s.mode == "cascade":  # the rules' second search is exact (engine.retrieval)
+        if s.mode == "cascade":  # the rules' second search is exact (mocaprec.engine.retrieval)
             query(lib, seqs, top=s.top, mode="exact", motion=motion)
 
 
@@ -600,7 +606,7 @@ class Recognizer:
 
     def bad_packet(self, reason: str, message: str) -> None:
         """Count a malformed packet by reason; log it at most once a second per reason, the
-        sender's text in it escaped and cut (:func:`engine.printable.printable`): an address
+        sender's text in it escaped and cut (:func:`mocaprec.engine.printable.printable`): an address
         holding a newline cannot forge a log line, nor a 20 KB name make a 20 KB one."""
         self.malformed[reason] += 1
         now = self._clock()

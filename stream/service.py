@@ -18,12 +18,12 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
 
-from engine.library import Library
-from stream import wire
-from stream.mqtt import BrokerAddress, MqttLink
-from stream.osc import OscInput, OscOutput, open_input
-from stream.recognizer import Event, Recognizer
-from stream.session import SessionSettings
+from mocaprec.engine.library import Library
+from mocaprec.stream import wire
+from mocaprec.stream.mqtt import BrokerAddress, MqttLink
+from mocaprec.stream.osc import OscInput, OscOutput, open_input
+from mocaprec.stream.recognizer import Event, Recognizer
+from mocaprec.stream.session import SessionSettings
 
 log = logging.getLogger("mocaprec.service")
 
@@ -35,7 +35,7 @@ class ServiceSettings:
     Attributes:
         osc_in: (host, port) for OSC frames; port 0 takes a free one; None: no OSC input.
         osc_out: (host, port) that receives OSC events; None: no OSC output.
-        mqtt: the broker: a :class:`stream.mqtt.BrokerAddress`, or a URL (``mqtt://host:port``,
+        mqtt: the broker: a :class:`mocaprec.stream.mqtt.BrokerAddress`, or a URL (``mqtt://host:port``,
             ``mqtts://user@host``: :meth:`BrokerAddress.parse`); None: no MQTT.
         mqtt_in: topic prefix of frames (``mocap/v1``).
         mqtt_out: topic prefix of events (``recog/v1``).

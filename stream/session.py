@@ -20,18 +20,18 @@ by frame and reused by any transport. Per frame, in capture time:
    leg length confirm them (or, after a frame lost among the first two,
    start the features afresh on the right rate); frames faster than
    :data:`MAX_FPS` are refused (``rate``), so that no sender's clock sizes a ring;
-3. codes (:class:`engine.online.OnlineCodes`, identical to the batch path),
+3. codes (:class:`mocaprec.engine.online.OnlineCodes`, identical to the batch path),
    rule labels with hysteresis
-   (:class:`engine.semantics.SemanticLabeler`): a label is emitted on change
+   (:class:`mocaprec.engine.semantics.SemanticLabeler`): a label is emitted on change
    and repeated every ``label_repeat`` seconds;
 4. every ``hop`` seconds, once ``window`` seconds of frames are there (and
    ``phase`` seconds more: the recognizer gives sessions that start together
    different phases, so that their queries do not all fall due in one tick),
    the codes of the last ``window`` seconds become a :class:`WindowQuery`
    (the next one due computed from the first, never stepped to in a loop),
-   the same sequences :func:`engine.library.clip_sequences` cuts offline from
+   the same sequences :func:`mocaprec.engine.library.clip_sequences` cuts offline from
    a clip (``mocaprec query --start --end``; the windows are
-   :func:`engine.library.window_ranges` of the same phase);
+   :func:`mocaprec.engine.library.window_ranges` of the same phase);
 5. with ``keyspaces`` on, each joint's new keyspace, once it has lasted ε, is
    a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
    by one: the first starts at the session's first frame);
@@ -39,9 +39,9 @@ by frame and reused by any transport. Per frame, in capture time:
    look are looked at with a window query, a history ring apart: knees bending
    backwards mean left and right are exchanged (a left-handed sender, say
    Unity's coordinates, or sides named from the viewer's side;
-   :func:`engine.skeleton.knees_bend_backwards`), feet sliding under a still
+   :func:`mocaprec.engine.skeleton.knees_bend_backwards`), feet sliding under a still
    root a capture in place (a treadmill, an animation without root motion;
-   :mod:`engine.root_motion`: frame to frame, or under jitter over the support
+   :mod:`mocaprec.engine.root_motion`: frame to frame, or under jitter over the support
    phases of every look so far, their sums kept). The session then takes every frame so adjusted,
    as files are read, its features started afresh on the history ring's frames
    adjusted; counted in ``sides_swapped`` and ``in_place``.
@@ -57,15 +57,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.errors import MocapError
-from engine.features import BodyParams, PartitionScheme
-from engine.library import WINDOW_HOP, WINDOW_SECONDS, element_sequences
-from engine.motion import stored_motion
-from engine.online import KeyspaceChanges, OnlineCodes
-from engine.retrieval import MODES
-from engine.root_motion import RootTravel, looks_in_place, root_still
-from engine.semantics import RuleSettings, SemanticLabeler, arm_heights, rises_of
-from engine.skeleton import (
+from mocaprec.engine.errors import MocapError
+from mocaprec.engine.features import BodyParams, PartitionScheme
+from mocaprec.engine.library import WINDOW_HOP, WINDOW_SECONDS, element_sequences
+from mocaprec.engine.motion import stored_motion
+from mocaprec.engine.online import KeyspaceChanges, OnlineCodes
+from mocaprec.engine.retrieval import MODES
+from mocaprec.engine.root_motion import RootTravel, looks_in_place, root_still
+from mocaprec.engine.semantics import RuleSettings, SemanticLabeler, arm_heights, rises_of
+from mocaprec.engine.skeleton import (
     MIRROR,
     MODEL_JOINTS,
     N_MODEL,
@@ -141,9 +141,9 @@ class SessionSettings:
         hop: seconds of capture time between two queries (a session's first comes its
             ``phase`` after its first full window).
         top: nearest clips reported per query.
-        mode: ``cascade`` (the paper's), ``exact`` or ``all`` (engine.retrieval);
+        mode: ``cascade`` (the paper's), ``exact`` or ``all`` (mocaprec.engine.retrieval);
             None: the cascade, or exact for a library with no learned tree
-            (:func:`engine.retrieval.default_mode`, resolved by the recognizer).
+            (:func:`mocaprec.engine.retrieval.default_mode`, resolved by the recognizer).
         gap: a jump of more than this many seconds in capture time resets the
             session's features and window (a dropped frame or two does not).
         timeout: seconds without any frame (wall clock) after which a
@@ -224,7 +224,7 @@ class WindowQuery:
     fps: float
     min_frames: int
     codes: np.ndarray
-    #: each hand's height over its shoulder, a row a frame (:func:`engine.semantics.arm_heights`),
+    #: each hand's height over its shoulder, a row a frame (:func:`mocaprec.engine.semantics.arm_heights`),
     #: and the leg length: what :meth:`hand_rises` measures
     arm_heights: np.ndarray | None = None
     scale: float = 1.0
@@ -234,21 +234,21 @@ class WindowQuery:
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
 
     def motion(self) -> np.ndarray | None:
-        """The window's motion features (:func:`engine.motion.stored_motion`), made in the query
+        """The window's motion features (:func:`mocaprec.engine.motion.stored_motion`), made in the query
         worker as the sequences are."""
         if self.positions is None:
             return None
         return stored_motion(self.positions, self.up, self.scale, self.fps)
 
     def hand_rises(self) -> tuple[float, float] | None:
-        """The window's :func:`engine.semantics.hand_rises` (what a raise label needs), made in
+        """The window's :func:`mocaprec.engine.semantics.hand_rises` (what a raise label needs), made in
         the query worker as the sequences are, not on the frame path."""
         if self.arm_heights is None:
             return None
         return rises_of(self.arm_heights, self.scale)
 
     def sequences(self) -> list[np.ndarray]:
-        """The window's 16 element sequences (as :func:`engine.library.clip_sequences` cuts them)."""
+        """The window's 16 element sequences (as :func:`mocaprec.engine.library.clip_sequences` cuts them)."""
         return element_sequences(self.codes, self.fps, self.min_frames)
 
 

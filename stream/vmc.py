@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.bvh import LARGEST
-from engine.skeleton import MODEL_JOINTS
-from stream.wire import Frame, VmcBone, VmcTime
+from mocaprec.engine.bvh import LARGEST
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.stream.wire import Frame, VmcBone, VmcTime
 
 # Unity humanoid bones and their parents (the ones the model needs, and those between).
 PARENTS: dict[str, str] = {

@@ -13,7 +13,7 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
 
 * OSC ``/mocap/v1/<performer>/frame`` type tags ``,di`` + 48 ``f``: capture
   time (s, float64), frame index (int32), then x, y, z of the 16 model joints
-  in :data:`engine.skeleton.MODEL_JOINTS` order, metres, Y up. Bundles (also
+  in :data:`mocaprec.engine.skeleton.MODEL_JOINTS` order, metres, Y up. Bundles (also
   nested) of such messages are read element by element. DESIGN's form is read
   too: ``,i`` + 48 numbers (no time) in a bundle whose time tag is the capture
   time (:func:`split_timed`; the service takes a frame's arrival time where the
@@ -24,15 +24,15 @@ In (performer names: letters, digits, ``-``, ``_``, ``.``; no ``/``):
 * OSC ``/mocap/v1/<performer>/joint/<joint> ,difff`` (or ``,ifff``, timed as
   above): the per-joint form, for senders that send a message per joint:
   capture time, frame index, x, y, z of
-  one model joint (its :data:`engine.skeleton.MODEL_JOINTS` name). A frame is
+  one model joint (its :data:`mocaprec.engine.skeleton.MODEL_JOINTS` name). A frame is
   whole once all 16 joints of one frame index have come, in any order, in one
-  bundle or in several datagrams (:class:`stream.joint_frames.JointFrames`).
+  bundle or in several datagrams (:class:`mocaprec.stream.joint_frames.JointFrames`).
 * OSC ``/mocap/v1/<performer>/keypoints/<layout> ,di`` + 3K ``f`` (or ``,i`` +
   3K, timed as above): a camera pose estimator's K keypoints of one frame in a
-  layout of :data:`engine.keypoints.LAYOUTS` (``coco17``, ``body25``,
+  layout of :data:`mocaprec.engine.keypoints.LAYOUTS` (``coco17``, ``body25``,
   ``mediapipe33``, ``h36m17``), NaN (or exactly 0, 0, 0, as OpenPose writes it) where
   lost; read as the frame of model joints
-  :func:`engine.keypoints.model_positions` makes of them.
+  :func:`mocaprec.engine.keypoints.model_positions` makes of them.
 * OSC ``/mocap/v1/<performer>/hierarchy ,s`` (BVH HIERARCHY text) and
   ``/mocap/v1/<performer>/channels ,di`` + n ``f`` (one BVH MOTION row).
 * OSC VMC ``/VMC/Ext/Bone/Pos ,sfffffff`` (bone, local position, local
@@ -77,9 +77,9 @@ from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from engine.errors import TransportError
-from engine.keypoints import LAYOUTS, model_positions
-from engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
+from mocaprec.engine.errors import TransportError
+from mocaprec.engine.keypoints import LAYOUTS, model_positions
+from mocaprec.engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL
 
 VERSION = 1
 N_FLOATS = 3 * N_MODEL
@@ -126,7 +126,7 @@ class Frame:
     recognizer validates any other frame (the Python API's) itself. ``lost``:
     some joint has a NaN coordinate, a joint the sender lost (occluded, out of
     view); the session holds that joint's last position for a while
-    (:attr:`stream.session.SessionSettings.hold`).
+    (:attr:`mocaprec.stream.session.SessionSettings.hold`).
     """
 
     performer: str
@@ -151,7 +151,7 @@ class Channels:
 @dataclass(frozen=True)
 class JointPosition:
     """One model joint of one frame (the per-joint form): ``joint`` indexes
-    :data:`engine.skeleton.MODEL_JOINTS`; ``position`` x, y, z in metres, Y up."""
+    :data:`mocaprec.engine.skeleton.MODEL_JOINTS`; ``position`` x, y, z in metres, Y up."""
 
     performer: str
     t: float
@@ -184,7 +184,7 @@ class VmcTime:
     t: float
 
 
-#: what a recognizer is fed (:meth:`stream.recognizer.Recognizer.feed`)
+#: what a recognizer is fed (:meth:`mocaprec.stream.recognizer.Recognizer.feed`)
 Packet = Frame | Channels | Hierarchy
 #: what :func:`decode_osc_message` gives
 OscPacket = Frame | JointPosition | Channels | Hierarchy | VmcBone | VmcTime
@@ -522,7 +522,7 @@ def encode_keypoints(
     performer: str, t: float, index: int, points: np.ndarray, layout: str, prefix: str = MQTT_IN
 ) -> bytes:
     """OSC ``/mocap/v1/<performer>/keypoints/<layout> ,di`` + 3K ``f``: a pose estimator's K
-    keypoints of one frame (:data:`engine.keypoints.LAYOUTS` order), NaN where lost."""
+    keypoints of one frame (:data:`mocaprec.engine.keypoints.LAYOUTS` order), NaN where lost."""
     vals = np.asarray(points, dtype=np.float64).reshape(-1).tolist()
     address = f"{osc_head(prefix)}{performer}/keypoints/{layout}"
     form = _KEYPOINT_FORMS.get(layout)
@@ -603,7 +603,7 @@ _KEYPOINT_FORMS = {layout: _keypoint_form(names) for layout, names in LAYOUTS.it
 
 
 def _keypoint_frame(where: str, performer: str, layout: str, t: float, index: int, values) -> Frame:
-    """The model-joint frame of one frame of keypoints (:func:`engine.keypoints.model_positions`);
+    """The model-joint frame of one frame of keypoints (:func:`mocaprec.engine.keypoints.model_positions`);
     ``WireError`` for an unknown layout, a wrong count, a capture time that is not finite or
     an infinite value. A NaN keypoint, or one at exactly (0, 0, 0), is lost, and so are the
     model joints made from it."""
@@ -960,7 +960,7 @@ def json_keyspace(joint: str, code: int, start: float, frame: int) -> bytes:
 
 
 def json_match(doc: dict) -> bytes:
-    """A window query's match document (:func:`stream.recognizer.window_document`) as sent."""
+    """A window query's match document (:func:`mocaprec.stream.recognizer.window_document`) as sent."""
     return json.dumps(doc).encode()
 
 

@@ -232,8 +232,8 @@ def small_rows(styles: tuple[str, ...] = ("active", "normal"), per: int = 6) -> 
 def small_library(tmp_path_factory):
     """(library file, Library) of 60 real clips with a learned tree, each clip's style its
     group (two groups: the confidence calibrated on each against the other)."""
-    from engine.library import build_library, save_library
-    from engine.training import TrainSettings, train
+    from mocaprec.engine.library import build_library, save_library
+    from mocaprec.engine.training import TrainSettings, train
 
     lib = build_library([(DATA / r["path"], r["content"], r["style"]) for r in small_rows()])
     lib = train(lib, TrainSettings(pairs=600))

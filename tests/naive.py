@@ -77,7 +77,7 @@ def horizontal(v, up):
 
 def space_codes(pos, up, scale, fps, scheme) -> np.ndarray:
     """The four rules of DESIGN.md per joint per frame, in plain Python."""
-    from engine.skeleton import MODEL_INDEX as I
+    from mocaprec.engine.skeleton import MODEL_INDEX as I
 
     pos = [[list(map(float, p)) for p in frame] for frame in pos]
     up = list(map(float, up))
@@ -166,7 +166,7 @@ def up_axis(pos) -> str:
 def knee_bends(pos, up, limit) -> tuple[int, int]:
     """Knees (per frame and leg) more than ``limit`` in front of / behind the hip–ankle line,
     forward being (l_hip − r_hip, horizontal) × up."""
-    from engine.skeleton import MODEL_INDEX as I
+    from mocaprec.engine.skeleton import MODEL_INDEX as I
 
     forward = backward = 0
     up = list(up)
@@ -191,7 +191,7 @@ def support_steps(pos, up, margin, vertical=False) -> np.ndarray:
     """Per frame t ≥ 1, the horizontal step (the whole step if ``vertical``) from t − 1 to t
     of the supporting foot: the lower foot, the support changing only when the other is
     lower by more than ``margin``."""
-    from engine.skeleton import MODEL_INDEX as I
+    from mocaprec.engine.skeleton import MODEL_INDEX as I
 
     feet = (I["l_foot"], I["r_foot"])
     up = list(up)
@@ -215,7 +215,7 @@ def phase_sums(pos, up, margin, min_frames) -> list[float]:
     foot's and the root's horizontal displacement from the phase's first frame to its
     last, the steps, the phases; then the root's squared horizontal second differences
     and their count."""
-    from engine.skeleton import MODEL_INDEX as I
+    from mocaprec.engine.skeleton import MODEL_INDEX as I
 
     feet = (I["l_foot"], I["r_foot"])
     up = list(up)
@@ -390,7 +390,7 @@ def id3(rows, classes, attributes):
 def embedding(
     sequences, weights, duration_weight, bins=4, count_weight=1.0, along="elements"
 ) -> np.ndarray:
-    """engine.embedding's vector, joint by joint: each bit's share of each of ``bins``
+    """mocaprec.engine.embedding's vector, joint by joint: each bit's share of each of ``bins``
     equal parts of the sequence (of its elements, or of its time), the log2 count, the
     mean log duration."""
     out = []
@@ -430,7 +430,7 @@ def packed_clips(elements, offsets):
 
 
 def motion_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """engine.motion's distance of two entries' stored features ``(frames, 51)``, as its
+    """mocaprec.engine.motion's distance of two entries' stored features ``(frames, 51)``, as its
     docstring says it: each made posture-free (the 48 position columns at 1/64 leg lengths
     less their mean) with the travel at 1/16 a step times 0.2; a DTW of squared Euclidean
     frame costs in a band of a fifth of the longer (at least the length difference); the

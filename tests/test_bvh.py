@@ -8,8 +8,8 @@ import logging
 import numpy as np
 import pytest
 
-from engine import BvhError, MocapError, load_bvh, parse_bvh, parse_hierarchy
-from engine.bvh import fps_from_frame_time
+from mocaprec.engine import BvhError, MocapError, load_bvh, parse_bvh, parse_hierarchy
+from mocaprec.engine.bvh import fps_from_frame_time
 
 from conftest import DATA, clips
 

@@ -9,13 +9,19 @@ import numpy as np
 import pytest
 from test_retrieval import held_apart
 
-from engine import load_clip
-from engine.calibration import KINDS, MIN_QUERIES, Calibration, isotonic, pool_adjacent_violators
-from engine.cliptable import ClipTable
-from engine.library import TreeModel, clip_motion, clip_sequences
-from engine.retrieval import query
-from engine.semantics import query_rule
-from engine.training import TrainSettings, calibration_folds, train
+from mocaprec.engine import load_clip
+from mocaprec.engine.calibration import (
+    KINDS,
+    MIN_QUERIES,
+    Calibration,
+    isotonic,
+    pool_adjacent_violators,
+)
+from mocaprec.engine.cliptable import ClipTable
+from mocaprec.engine.library import TreeModel, clip_motion, clip_sequences
+from mocaprec.engine.retrieval import query
+from mocaprec.engine.semantics import query_rule
+from mocaprec.engine.training import TrainSettings, calibration_folds, train
 
 from conftest import DATA
 

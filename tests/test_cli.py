@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine import MODEL_JOINTS, load_clip
 from mocaprec.cli import main
+from mocaprec.engine import MODEL_JOINTS, load_clip
 
 from conftest import DATA
 

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 
-from engine.clip import load_clip
-from engine.library import clip_sequences, window_ranges
-from engine.retrieval import query
-from engine.scores import confusion, precision_recall
-from engine.semantics import LABELS, query_rule
 from mocaprec.cli import main
 from mocaprec.cli.evaluate import SHOWN_WRONG
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.library import clip_sequences, window_ranges
+from mocaprec.engine.retrieval import query
+from mocaprec.engine.scores import confusion, precision_recall
+from mocaprec.engine.semantics import LABELS, query_rule
 
 from conftest import DATA, manifest, small_rows
 
@@ -248,9 +248,9 @@ def test_eval_names_each_query_it_got_wrong(capsys, small_library):
 
 
 def test_the_evaluation_s_windows_are_the_live_service_s():
-    """One definition of the windows (engine.library's), which SessionSettings and the
+    """One definition of the windows (mocaprec.engine.library's), which SessionSettings and the
     evaluation both take, so that `query --windows` and `eval --windows` cut as serve."""
-    from engine.library import WINDOW_HOP, WINDOW_SECONDS
-    from stream.session import SessionSettings
+    from mocaprec.engine.library import WINDOW_HOP, WINDOW_SECONDS
+    from mocaprec.stream.session import SessionSettings
 
     assert (SessionSettings.window, SessionSettings.hop) == (WINDOW_SECONDS, WINDOW_HOP)

@@ -8,12 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from engine.clip import load_clip
-from engine.features import PartitionScheme
-from engine.library import load_library, save_library, window_ranges
-from engine.samples import sample_path
 from mocaprec.cli import main
-from replay.demo import demo_library_path
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.features import PartitionScheme
+from mocaprec.engine.library import load_library, save_library, window_ranges
+from mocaprec.engine.samples import sample_path
+from mocaprec.replay.demo import demo_library_path
 
 from conftest import DATA, small_rows
 
@@ -168,7 +168,7 @@ def test_a_query_much_longer_than_the_library_clips_says_so(capsys):
 
 
 def test_query_windows_are_the_live_windows_each_as_its_own_query(capsys):
-    """--windows cuts the windows the service queries (engine.library.window_ranges); each
+    """--windows cuts the windows the service queries (mocaprec.engine.library.window_ranges); each
     line is what `query --start --end` says for that window."""
     code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "--json")
     docs = [json.loads(line) for line in out.splitlines()]
@@ -362,12 +362,12 @@ def test_a_library_without_a_tree_is_queried_exactly_unless_the_cascade_is_asked
 async def test_the_recognizer_takes_the_same_default_mode(small_library):
     """serve, and the Python API, without a mode: the cascade where the library has a tree,
     else exact; a mode asked for is kept (and the cascade without a tree refused)."""
-    from engine.library import build_library
-    from engine.samples import sample_path
     from mocaprec.cli import build_parser
     from mocaprec.cli.live import session_settings
-    from stream.recognizer import Recognizer
-    from stream.session import SessionSettings
+    from mocaprec.engine.library import build_library
+    from mocaprec.engine.samples import sample_path
+    from mocaprec.stream.recognizer import Recognizer
+    from mocaprec.stream.session import SessionSettings
 
     _, tree_lib = small_library
     no_tree = build_library([(sample_path("walk"), "walk"), (sample_path("run"), "walk")])
@@ -386,8 +386,8 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
     find the nearest takes by exact search."""
     import shutil
 
-    from engine.library import build_library
-    from engine.training import train, untrainable
+    from mocaprec.engine.library import build_library
+    from mocaprec.engine.training import train, untrainable
 
     rows = [r for r in small_rows(per=2) if r["content"] in ("walk", "run")]
     for k, r in enumerate(rows):
@@ -407,7 +407,7 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
     assert code == 1 and "no tree can be learned: no label has clips of two files" in err
     code, out, err = run(capsys, "library", "info", lib)
     assert "no tree learned" in out and "queries search exactly" in out
-    from engine.training import learning_curve
+    from mocaprec.engine.training import learning_curve
 
     four = build_library(
         [(tmp_path / f"take{k:02d}.bvh.gz", rows[k]["content"]) for k in (0, 1, 4, 5)]
@@ -418,11 +418,11 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
 
 
 def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(small_library):
-    from engine.library import (
+    from mocaprec.engine.library import (
         load_library,
         window_hint,  # what serve says too
     )
-    from replay.demo import demo_library_path
+    from mocaprec.replay.demo import demo_library_path
 
     _, whole = small_library  # whole Bandai clips, several seconds each
     hint = window_hint(whole, 2.0)
@@ -465,7 +465,7 @@ def test_info_says_when_a_library_was_built_with_single_frame_headings(capsys, t
     save_library(replace(lib, scheme=PartitionScheme(root_turn_smooth=0.0)), old)
     code, out, _ = run(capsys, "library", "info", old)
     assert code == 0 and "built with single-frame headings" in out
-    from engine.library import heading_hint  # what serve says of it too
+    from mocaprec.engine.library import heading_hint  # what serve says of it too
 
     assert "rebuild it" in heading_hint(load_library(old).scheme)
     assert heading_hint(lib.scheme) is None
@@ -480,7 +480,7 @@ def test_build_sums_up_the_clips_it_read_adjusted(capsys, tmp_path):
     import gzip
     import re
 
-    from engine.samples import sample_path
+    from mocaprec.engine.samples import sample_path
 
     text = gzip.decompress(sample_path("walk").read_bytes()).decode()
     viewer = re.sub(r"^(\s*(?:JOINT|ROOT) \S+_)([LR])$", lambda m: m[1] + "RL"[m[2] == "R"], text,

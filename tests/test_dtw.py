@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from engine import load_clip
-from engine.dtw import (
+from mocaprec.engine import load_clip
+from mocaprec.engine.dtw import (
     DtwSettings,
     _bounds,
     _nearest_bits,

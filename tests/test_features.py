@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from engine import BodyParams, PartitionScheme, code_bits, load_clip, space_codes
-from engine.keyspaces import runs
-from engine.skeleton import MODEL_INDEX as I
+from mocaprec.engine import BodyParams, PartitionScheme, code_bits, load_clip, space_codes
+from mocaprec.engine.keyspaces import runs
+from mocaprec.engine.skeleton import MODEL_INDEX as I
 
 import naive
 from conftest import DATA, manifest

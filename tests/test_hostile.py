@@ -31,12 +31,12 @@ import pytest
 from test_cli_stream import MOCAPREC, ready_line, start
 from test_service import TIMEOUT, Inbox, inbox, processed
 
-from engine.clip import load_clip
-from engine.library import load_library
-from engine.samples import sample_path
-from stream import wire
-from stream.service import Service, ServiceSettings
-from stream.session import (
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.library import load_library
+from mocaprec.engine.samples import sample_path
+from mocaprec.stream import wire
+from mocaprec.stream.service import Service, ServiceSettings
+from mocaprec.stream.session import (
     MAX_FPS,
     REANCHOR,
     LabelChange,
@@ -369,7 +369,7 @@ async def test_a_flood_of_names_is_capped_and_freed(walk):
 
 def serve(*args: str) -> tuple[subprocess.Popen, int]:
     """``mocaprec serve`` with the demo library on a free OSC port; (process, port)."""
-    from replay.demo import demo_library_path
+    from mocaprec.replay.demo import demo_library_path
 
     proc = start("serve", "--library", str(demo_library_path()), "--osc-in", "127.0.0.1:0",
                  "--quiet", *args)  # fmt: skip
@@ -456,8 +456,8 @@ def test_a_killed_serve_leaves_no_worker_behind():
 
 async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
     """Before: one log line, every later query skipped for good."""
-    from replay.demo import demo_library_path
-    from stream import recognizer
+    from mocaprec.replay.demo import demo_library_path
+    from mocaprec.stream import recognizer
 
     monkeypatch.setattr(recognizer, "RESTART_BACKOFF", (0.2, 1.0))
     frames = looped(walk, 2 * GOOD_FRAMES)
@@ -520,7 +520,7 @@ async def retained(broker, topic: str = "recog/v1/#", seconds: float = 1.0) -> d
 async def test_the_retained_topics_of_performers_gone_are_cleared(walk, mqtt_broker, monkeypatch):
     """Every name left a retained state for ever (1,824 after a soak), and a QoS-1 subscriber
     to recog/v1/# then missed the real performer's retained label."""
-    from stream import mqtt
+    from mocaprec.stream import mqtt
 
     monkeypatch.setattr(mqtt, "FORGET_AFTER", 0.5)
     monkeypatch.setattr(mqtt, "STATS_PERIOD", 0.2)
@@ -606,7 +606,7 @@ async def test_performer_states_are_published_again_after_a_broker_restart(
 
 async def test_a_lost_performer_keeps_its_totals_and_old_ones_share_a_line(walk):
     from mocaprec.cli.live import LOST_ROWS, format_stats
-    from stream.recognizer import Recognizer
+    from mocaprec.stream.recognizer import Recognizer
 
     async with Recognizer(None, SessionSettings(timeout=0.3)) as rec:
         for i in [*range(40), 39, 20, *range(40, 60)]:  # one duplicate, one out of order
@@ -830,7 +830,7 @@ def test_logins_and_tls_against_a_real_broker(secure_broker, walk):
 
 
 def test_broker_addresses_read_logins_and_never_show_the_password(tmp_path):
-    from stream.mqtt import BrokerAddress
+    from mocaprec.stream.mqtt import BrokerAddress
 
     a = BrokerAddress.parse("mqtts://ann:p%40ss@broker.example:9999")
     assert (a.host, a.port, a.tls, a.username, a.password) == (
@@ -972,9 +972,9 @@ def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir
 
 async def test_mqtt_5_end_to_end(mqtt_broker, walk):
     """The service, a sender and a subscriber all on MQTT 5 (mosquitto speaks it)."""
-    from replay.player import ReplaySettings, Track, load_clips, replay
-    from stream.client import MqttSender
-    from stream.mqtt import BrokerAddress
+    from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay
+    from mocaprec.stream.client import MqttSender
+    from mocaprec.stream.mqtt import BrokerAddress
 
     address = BrokerAddress.parse(mqtt_broker.url, version=5)
     settings = ServiceSettings(osc_in=None, osc_out=None, mqtt=address)

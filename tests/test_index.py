@@ -9,10 +9,11 @@ import shutil
 import numpy as np
 import pytest
 
-from engine.clip import load_clip
-from engine.embedding import DIM, Embedding, embed, embed_sequences
-from engine.errors import LibraryError
-from engine.index import (
+from mocaprec.cli import main
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.embedding import DIM, Embedding, embed, embed_sequences
+from mocaprec.engine.errors import LibraryError
+from mocaprec.engine.index import (
     CODECS,
     WEIGHTS,
     IndexSettings,
@@ -23,10 +24,9 @@ from engine.index import (
     load_index,
     open_library,
 )
-from engine.library import clip_motion, clip_sequences, load_library, window_ranges
-from engine.retrieval import default_mode, query
-from engine.samples import sample_path
-from mocaprec.cli import main
+from mocaprec.engine.library import clip_motion, clip_sequences, load_library, window_ranges
+from mocaprec.engine.retrieval import default_mode, query
+from mocaprec.engine.samples import sample_path
 
 import naive
 from conftest import DATA
@@ -83,7 +83,7 @@ def test_clips_at_the_same_distance_are_the_exact_search_s(small_library):
 
 
 def test_the_clusters_grow_as_the_root_of_the_library():
-    from engine.index import lists_for
+    from mocaprec.engine.index import lists_for
 
     assert [lists_for(n) for n in (1, 38, 390, 10_000, 1_000_000)] == [1, 1, 10, 256, 4000]
     for bad in ({"probes": 0}, {"lists": -1}, {"candidates": -1}, {"dim": 0}, {"codec": "pq"},
@@ -95,7 +95,7 @@ def test_the_clusters_grow_as_the_root_of_the_library():
 def test_the_default_candidates_are_a_share_of_the_library_between_bounds(small_library):
     """A 25th of the library's vectors, at least 100 (or all of a smaller library) and at
     most 1,000; an index built with its own count keeps it whatever the library's size."""
-    from engine.index import candidates_for
+    from mocaprec.engine.index import candidates_for
 
     sizes = (1, 99, 100, 2_500, 10_000, 25_000, 26_000, 1_000_000)
     assert [candidates_for(n) for n in sizes] == [1, 99, 100, 100, 400, 1000, 1000, 1000]
@@ -266,10 +266,10 @@ async def test_a_live_session_queries_the_index(workers):
     nearest clips are what the same window's offline indexed query finds."""
     import asyncio
 
-    from engine.samples import library_path
-    from stream import wire
-    from stream.recognizer import MatchEvent, Recognizer
-    from stream.session import SessionSettings
+    from mocaprec.engine.samples import library_path
+    from mocaprec.stream import wire
+    from mocaprec.stream.recognizer import MatchEvent, Recognizer
+    from mocaprec.stream.session import SessionSettings
 
     lib = load_library(library_path("demo"))
     attach(lib, build_index(lib, IndexSettings(candidates=20)))

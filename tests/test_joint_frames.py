@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.skeleton import MODEL_JOINTS
-from stream import wire
-from stream.joint_frames import JointFrames
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.stream import wire
+from mocaprec.stream.joint_frames import JointFrames
 
 
 def positions(index: int) -> np.ndarray:

@@ -6,21 +6,21 @@ import os
 import shutil
 from pathlib import Path
 
-import engine
-import engine.cascade
-import engine.dtw
-import engine.features
-import engine.kinematics
-import engine.online
-import engine.semantics
-from engine import _numba
+import mocaprec.engine
+import mocaprec.engine.cascade
+import mocaprec.engine.dtw
+import mocaprec.engine.features
+import mocaprec.engine.kinematics
+import mocaprec.engine.online
+import mocaprec.engine.semantics
+from mocaprec.engine import _numba
 
-ENGINE = Path(engine.__file__).parent
+ENGINE = Path(mocaprec.engine.__file__).parent
 
 
 def dispatchers():
-    for module in (engine.cascade, engine.dtw, engine.features, engine.kinematics, engine.online,
-                   engine.semantics):  # fmt: skip
+    for module in (mocaprec.engine.cascade, mocaprec.engine.dtw, mocaprec.engine.features, mocaprec.engine.kinematics, mocaprec.engine.online,
+                   mocaprec.engine.semantics):  # fmt: skip
         for name, obj in vars(module).items():
             if hasattr(obj, "py_func") and getattr(obj, "__module__", "") == module.__name__:
                 yield f"{module.__name__}.{name}", obj

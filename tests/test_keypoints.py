@@ -13,11 +13,12 @@ import logging
 import numpy as np
 import pytest
 
-from engine import load_clip
-from engine.bvh import parse_bvh
-from engine.clip import clip_features
-from engine.features import BodyParams, space_codes
-from engine.keypoints import (
+from mocaprec.cli import main
+from mocaprec.engine import load_clip
+from mocaprec.engine.bvh import parse_bvh
+from mocaprec.engine.clip import clip_features
+from mocaprec.engine.features import BodyParams, space_codes
+from mocaprec.engine.keypoints import (
     LAYOUTS,
     MODEL_PARENTS,
     NECK_SHARE,
@@ -29,9 +30,9 @@ from engine.keypoints import (
     model_positions,
     weights,
 )
-from engine.keypoints import keypoints_of as make_keypoints
-from engine.semantics import clip_label
-from engine.skeleton import (
+from mocaprec.engine.keypoints import keypoints_of as make_keypoints
+from mocaprec.engine.semantics import clip_label
+from mocaprec.engine.skeleton import (
     MODEL_INDEX,
     MODEL_JOINTS,
     axis_vector,
@@ -39,8 +40,7 @@ from engine.skeleton import (
     leg_length_from_positions,
     map_skeleton,
 )
-from mocaprec.cli import main
-from stream.session import Session, SessionSettings
+from mocaprec.stream.session import Session, SessionSettings
 
 from conftest import DATA
 

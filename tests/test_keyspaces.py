@@ -6,9 +6,16 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.keyspaces import absorb, absorbed_packed, joint_keyspaces, keyspaces, noise, runs
-from engine.online import RunTracker
-from engine.skeleton import MODEL_JOINTS
+from mocaprec.engine.keyspaces import (
+    absorb,
+    absorbed_packed,
+    joint_keyspaces,
+    keyspaces,
+    noise,
+    runs,
+)
+from mocaprec.engine.online import RunTracker
+from mocaprec.engine.skeleton import MODEL_JOINTS
 
 import naive
 
@@ -73,8 +80,8 @@ def test_the_compiled_absorption_of_all_joints_equals_plain_python(frames, m):
 
 
 def test_the_compiled_absorption_of_a_real_clip_is_the_library_packing():
-    from engine.clip import load_clip
-    from engine.samples import sample_path
+    from mocaprec.engine.clip import load_clip
+    from mocaprec.engine.samples import sample_path
 
     clip = load_clip(sample_path("walk"))
     m = clip.keyspaces.min_frames

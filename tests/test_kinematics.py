@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from engine import forward_kinematics, load_bvh, parse_bvh
+from mocaprec.engine import forward_kinematics, load_bvh, parse_bvh
 
 import naive
 from conftest import DATA, manifest

@@ -10,10 +10,10 @@ import zlib
 import numpy as np
 import pytest
 
-from engine import LibraryError, load_clip
-from engine.arrayfile import read_arrays, write_arrays
-from engine.features import PartitionScheme
-from engine.library import (
+from mocaprec.engine import LibraryError, load_clip
+from mocaprec.engine.arrayfile import read_arrays, write_arrays
+from mocaprec.engine.features import PartitionScheme
+from mocaprec.engine.library import (
     VERSION,
     build_library,
     clip_sequences,
@@ -24,7 +24,7 @@ from engine.library import (
     load_library,
     save_library,
 )
-from engine.skeleton import N_MODEL
+from mocaprec.engine.skeleton import N_MODEL
 
 from conftest import DATA, small_rows
 
@@ -192,7 +192,7 @@ def test_write_is_atomic(small_library, tmp_path, monkeypatch):
     def explode(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr("engine.library.write_arrays", explode)
+    monkeypatch.setattr("mocaprec.engine.library.write_arrays", explode)
     with pytest.raises(LibraryError, match="cannot write the library: disk full"):
         save_library(lib, target)
     assert target.read_bytes() == before  # the old library is intact
@@ -402,8 +402,8 @@ def test_the_shipped_demo_library_is_what_its_command_builds(
 ):
     from pathlib import Path
 
-    from engine.samples import library_path
     from mocaprec.cli import main
+    from mocaprec.engine.samples import library_path
 
     root = Path(__file__).resolve().parents[1]
     if DATA.resolve() != (root.parent / "shared" / "data" / "bandai-namco").resolve():
@@ -420,7 +420,7 @@ def test_the_shipped_demo_library_is_what_its_command_builds(
 
 
 def test_merged_is_the_library_built_of_both(data_dir):
-    from engine.library import merged
+    from mocaprec.engine.library import merged
 
     rows = small_rows(per=2)
     items = [(DATA / r["path"], r["content"]) for r in rows]
@@ -441,8 +441,8 @@ def test_a_subset_holds_each_clip_it_names_in_order_loaded_or_not(small_library,
     """Clips picked out of order and twice: each clip's record and elements as the whole
     library's (plain Python reads them clip by clip); a loaded library's subset takes its
     packed elements without unpacking the library's."""
-    from engine.cliptable import runs
-    from engine.packed import Unpacked
+    from mocaprec.engine.cliptable import runs
+    from mocaprec.engine.packed import Unpacked
 
     assert runs([5, 0, 9], [2, 0, 3]).tolist() == [5, 6, 9, 10, 11]
     assert runs([], []).tolist() == []

@@ -8,27 +8,27 @@ import math
 import numpy as np
 import pytest
 
-from engine import shifts
-from engine.arrayfile import read_arrays, write_arrays
-from engine.clip import clip_features, load_clip
-from engine.errors import LibraryError
-from engine.library import (
+from mocaprec.engine import shifts
+from mocaprec.engine.arrayfile import read_arrays, write_arrays
+from mocaprec.engine.clip import clip_features, load_clip
+from mocaprec.engine.errors import LibraryError
+from mocaprec.engine.library import (
     clip_motion,
     clip_sequences,
     load_library,
     motion_hint,
     save_library,
 )
-from engine.motion import (
+from mocaprec.engine.motion import (
     N_DIMS,
     MotionTable,
     motion_distance,
     motion_distances,
     stored_motion,
 )
-from engine.retrieval import query
-from engine.samples import sample_path
-from replay.demo import demo_library_path
+from mocaprec.engine.retrieval import query
+from mocaprec.engine.samples import sample_path
+from mocaprec.replay.demo import demo_library_path
 
 import naive
 

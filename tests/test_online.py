@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine import BodyParams, OnlineChannels, OnlineKeyspaces, keyspaces, load_clip, space_codes
-from engine.skeleton import MODEL_JOINTS
+from mocaprec.engine import (
+    BodyParams,
+    OnlineChannels,
+    OnlineKeyspaces,
+    keyspaces,
+    load_clip,
+    space_codes,
+)
+from mocaprec.engine.skeleton import MODEL_JOINTS
 
 from conftest import DATA
 
@@ -168,7 +175,7 @@ def test_a_live_session_forgets_old_runs_but_gives_the_same_events(data_dir):
 
 
 def test_the_live_one_call_push_writes_the_same_codes_to_both_rings(data_dir):
-    from engine.online import OnlineCodes
+    from mocaprec.engine.online import OnlineCodes
 
     clip = load_clip(DATA / CLIPS[1])
     plain, fused = OnlineCodes(clip.scheme, clip.body), OnlineCodes(clip.scheme, clip.body)
@@ -186,7 +193,7 @@ def test_the_live_one_call_push_writes_the_same_codes_to_both_rings(data_dir):
 def test_the_compiled_keyspace_changes_are_the_trackers_keyspace_events(path, data_dir):
     """:class:`KeyspaceChanges` against :class:`RunTracker`, the plain-Python reference, frame by
     frame; and over a whole clip the changes are the batch absorbed keyspaces."""
-    from engine.online import KeyspaceChanges, RunTracker
+    from mocaprec.engine.online import KeyspaceChanges, RunTracker
 
     clip = load_clip(DATA / path)
     for m in (clip.scheme.noise_frames(clip.body.fps), 12, 1):  # 12: ε at 120 fps
@@ -221,7 +228,7 @@ def test_the_ring_is_never_read_before_it_is_written(poison, data_dir):
     """The ring and its running sums are not zeroed at the start (``np.empty``): filled with
     garbage first, every frame's codes are still the batch codes, at 30 and at 120 fps, and
     what :meth:`recent` hands the looks holds only frames pushed."""
-    from engine.online import OnlineCodes
+    from mocaprec.engine.online import OnlineCodes
 
     clip = load_clip(DATA / CLIPS[0])
     for positions, fps in ((clip.model_positions, clip.body.fps),
@@ -242,7 +249,7 @@ def test_the_ring_is_never_read_before_it_is_written(poison, data_dir):
 def test_channel_rows_become_the_model_positions_the_clip_has(data_dir):
     """ChannelPositions, which the live service runs for every channel frame and
     OnlineChannels runs above, gives each row's model joints as the batch reading does."""
-    from engine import ChannelPositions
+    from mocaprec.engine import ChannelPositions
 
     clip = load_clip(DATA / CLIPS[1])
     rows = ChannelPositions(clip.motion.hierarchy, clip.smap)

@@ -14,14 +14,15 @@ import numpy as np
 import pytest
 from test_kinematics import rewrite
 
-from engine import load_bvh, load_clip
-from engine.bvh import parse_bvh, parse_hierarchy
-from engine.clip import clip_features
-from engine.errors import SkeletonError
-from engine.features import PartitionScheme, space_codes
-from engine.library import clip_sequences
-from engine.retrieval import query
-from engine.root_motion import (
+from mocaprec.cli import main
+from mocaprec.engine import load_bvh, load_clip
+from mocaprec.engine.bvh import parse_bvh, parse_hierarchy
+from mocaprec.engine.clip import clip_features
+from mocaprec.engine.errors import SkeletonError
+from mocaprec.engine.features import PartitionScheme, space_codes
+from mocaprec.engine.library import clip_sequences
+from mocaprec.engine.retrieval import query
+from mocaprec.engine.root_motion import (
     MARGIN,
     PHASE_SECONDS,
     RootTravel,
@@ -32,9 +33,8 @@ from engine.root_motion import (
     root_still,
     with_root_motion,
 )
-from engine.semantics import clip_label
-from engine.skeleton import KNEE_BENT, MODEL_INDEX, knee_bends, knees_bend_backwards
-from mocaprec.cli import main
+from mocaprec.engine.semantics import clip_label
+from mocaprec.engine.skeleton import KNEE_BENT, MODEL_INDEX, knee_bends, knees_bend_backwards
 
 import naive
 from conftest import DATA, manifest
@@ -258,8 +258,8 @@ def test_a_skeleton_of_one_trunk_joint_is_read_and_recognised(
     """Head and arms hung from one trunk joint, the head joint ending in an End Site: that
     joint is the spine, the head joint the neck, the head read at its End Site; in a file
     and live, from the channel rows of the announced hierarchy."""
-    from engine.online import ChannelPositions
-    from engine.skeleton import map_hierarchy
+    from mocaprec.engine.online import ChannelPositions
+    from mocaprec.engine.skeleton import map_hierarchy
 
     src = DATA / "dataset-2" / f"dataset-2_{name}.bvh.gz"
     text = one_trunk_joint(src)
@@ -294,7 +294,7 @@ def test_a_skeleton_of_one_trunk_joint_is_read_and_recognised(
 def test_one_trunk_joint_needs_the_head_to_end_in_an_end_site():
     """Without the head's End Site (a joint beyond it) or with a mapping that names the
     spine, the one-trunk-joint reading does not apply, and the error is the joints' own."""
-    from engine.skeleton import map_hierarchy
+    from mocaprec.engine.skeleton import map_hierarchy
 
     h, _ = parse_hierarchy(one_trunk_joint(DATA / "dataset-2" / "dataset-2_walk_normal_001.bvh.gz"))
     smap = map_hierarchy(h.names, h.parents, h.is_end_site)
@@ -621,7 +621,7 @@ def test_frames_centred_on_the_root_get_its_height_from_the_feet(data_dir, caplo
     rules see of it. Such frames (here the runs' own joints about their root) read as
     captured in place and moved by the supporting foot's whole step: most runs say run
     again, where with the travel over the ground alone about half did."""
-    from engine import keypoints, root_motion
+    from mocaprec.engine import keypoints, root_motion
 
     rows = [r for r in manifest() if r["dataset"] == "dataset-2" and r["content"] == "run"][::6]
     said = {}
@@ -650,8 +650,8 @@ def test_a_capture_in_place_keeps_its_own_rise_and_fall(data_dir):
     it, and the feet give it travel only. Every Bandai walk, run and dash (787) in place varies
     its root's height by more than 1.4 times ``STILL_HEIGHT``; the same clips as keypoints
     about their hips' centre, with 2 cm across and 6 cm in depth of jitter, by under half."""
-    from engine.keypoints import about_hips, keypoints_of, model_positions
-    from engine.root_motion import STILL_HEIGHT
+    from mocaprec.engine.keypoints import about_hips, keypoints_of, model_positions
+    from mocaprec.engine.root_motion import STILL_HEIGHT
 
     rows = [r for r in manifest() if r["content"] in LOCOMOTION]
     assert len(rows) == 787

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.cascade import _gather_packed
-from engine.index import attach, build_index, open_library
-from engine.library import load_library, save_library
-from engine.packed import BITS, Packed, Unpacked
-from engine.retrieval import query
-from engine.skeleton import N_MODEL
+from mocaprec.engine.cascade import _gather_packed
+from mocaprec.engine.index import attach, build_index, open_library
+from mocaprec.engine.library import load_library, save_library
+from mocaprec.engine.packed import BITS, Packed, Unpacked
+from mocaprec.engine.retrieval import query
+from mocaprec.engine.skeleton import N_MODEL
 
 from naive import packed_clips
 
@@ -75,7 +75,7 @@ def test_a_loaded_library_is_searched_from_its_file_and_unpacked_when_needed(
 
 
 def test_a_loaded_library_knows_its_file_while_it_is_the_one_read(small_library, tmp_path):
-    """What a worker process opens instead of receiving a copy (stream.recognizer)."""
+    """What a worker process opens instead of receiving a copy (mocaprec.stream.recognizer)."""
     _, lib = small_library
     path = save_library(lib, tmp_path / "a.lib")
     loaded = load_library(path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from replay.plots import plot_precision_recall, plot_query_times
+from mocaprec.replay.plots import plot_precision_recall, plot_query_times
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "eval_retrieval.json"
 
@@ -30,7 +30,7 @@ def test_a_picture_that_cannot_be_written_is_one_clear_error(tmp_path):
     import matplotlib.pyplot as plt
     import pytest
 
-    from engine.errors import MocapError
+    from mocaprec.engine.errors import MocapError
 
     before = len(plt.get_fignums())
     with pytest.raises(MocapError, match=r"no-folder/t2\.png: cannot write the picture"):

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from pythonosc.osc_bundle import OscBundle
 
-from engine.bvh import load_bvh
-from engine.clip import load_clip
-from engine.samples import sample_path
 from mocaprec.cli import main
-from replay.player import (
+from mocaprec.engine.bvh import load_bvh
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.samples import sample_path
+from mocaprec.replay.player import (
     Clock,
     ReplaySettings,
     Track,
@@ -27,8 +27,8 @@ from replay.player import (
     replay,
     rotation_to_y_up,
 )
-from stream import wire
-from stream.client import MqttSender, OscSender
+from mocaprec.stream import wire
+from mocaprec.stream.client import MqttSender, OscSender
 
 from conftest import free_port
 
@@ -248,9 +248,9 @@ async def test_the_keypoints_form_sends_each_frames_landmarks_and_decodes_to_its
     """A stitched playlist in the keypoints form: every frame arrives, each message the
     landmarks of that frame's joints (made a file at a time, as a frame at a time would
     make them; about the hips, so the stitch moves none), decoded by the wire into the
-    joints engine.keypoints makes of them."""
-    from engine.keypoints import model_positions
-    from replay.player import KEYPOINT_LAYOUT, landmarks
+    joints mocaprec.engine.keypoints makes of them."""
+    from mocaprec.engine.keypoints import model_positions
+    from mocaprec.replay.player import KEYPOINT_LAYOUT, landmarks
 
     settings = ReplaySettings(speed=0, form="keypoints")
     proto, track = await capture(["walk", "run"], settings, "cam")
@@ -390,7 +390,7 @@ async def test_a_sender_is_an_async_context_manager_and_sends_the_wire_s_frames(
     datagram the wire decodes back."""
     import socket
 
-    from stream import wire
+    from mocaprec.stream import wire
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))

@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from engine import load_clip
-from engine.library import clip_sequences
-from engine.retrieval import UNKNOWN, Match, knn_label, query, with_rule
-from engine.semantics import query_rule
-from engine.training import TrainSettings, train
+from mocaprec.engine import load_clip
+from mocaprec.engine.library import clip_sequences
+from mocaprec.engine.retrieval import UNKNOWN, Match, knn_label, query, with_rule
+from mocaprec.engine.semantics import query_rule
+from mocaprec.engine.training import TrainSettings, train
 
 from conftest import DATA, manifest
 
@@ -76,7 +76,7 @@ def test_a_clip_finds_itself_first(small_library, data_dir):
 
 
 def test_knn_label_and_rejection():
-    from engine.retrieval import Match
+    from mocaprec.engine.retrieval import Match
 
     ms = [
         Match(0, "a", "walk", 0.1, {}),
@@ -292,8 +292,8 @@ def test_a_label_needs_what_makes_its_activity(
     """A raise (a wave is one to the rules) needs a hand above its shoulder, a gait the root
     moving forward: the same query with those bits cleared, whose nearest clips are still
     of its activity, says unknown unless the rules see the activity; as captured, its label."""
-    from engine.retrieval import NEEDS
-    from engine.skeleton import MODEL_INDEX
+    from mocaprec.engine.retrieval import NEEDS
+    from mocaprec.engine.skeleton import MODEL_INDEX
 
     _, lib = small_library
     r = next(r for r in held_apart() if r["content"] == content)
@@ -375,7 +375,7 @@ def test_two_models_of_one_library_do_not_share_the_cascade_tree(small_library, 
 def test_a_query_is_its_nearest_clips_then_the_label_decided_over_them(small_library):
     """query() in two named steps: the search (nearest) and the label (decide), each
     callable alone with the same answer."""
-    from engine.retrieval import QueryStats, _Distances, decide, nearest
+    from mocaprec.engine.retrieval import QueryStats, _Distances, decide, nearest
 
     _, lib = small_library
     for r in held_apart():

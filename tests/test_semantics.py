@@ -7,9 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from engine import load_clip
-from engine.samples import sample_path
-from engine.semantics import (
+from mocaprec.engine import load_clip
+from mocaprec.engine.samples import sample_path
+from mocaprec.engine.semantics import (
     RuleSettings,
     SemanticLabeler,
     clip_label,
@@ -88,7 +88,7 @@ def test_hysteresis_holds_a_label_for_the_dwell():
 
 
 def test_timeline_of_a_sample():
-    from engine.samples import sample_path
+    from mocaprec.engine.samples import sample_path
 
     c = load_clip(sample_path("walk"))
     timeline = label_timeline(c.codes, 30.0, 3)
@@ -104,7 +104,7 @@ def test_no_frames_is_unknown():
 
 def test_compiled_ring_measures_equal_the_numpy_measures():
     """The labeler's one-pass kernel over its ring against the plain numpy form."""
-    from engine.semantics import _COLUMNS, _ring_measures, window_measures
+    from mocaprec.engine.semantics import _COLUMNS, _ring_measures, window_measures
 
     rng = np.random.default_rng(4)
     walk = load_clip(sample_path("walk")).codes

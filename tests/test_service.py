@@ -20,18 +20,18 @@ from pythonosc import osc_bundle_builder
 from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.udp_client import SimpleUDPClient
 
-from engine.clip import load_clip
-from engine.keyspaces import keyspaces
-from engine.library import load_library, window_ranges
-from engine.samples import sample_path
-from engine.skeleton import MODEL_JOINTS
 from mocaprec.cli import main
-from replay.demo import demo_library_path
-from replay.player import ReplaySettings, Track, load_clips, replay
-from stream import wire
-from stream.client import MqttSender, OscSender
-from stream.service import Service, ServiceSettings
-from stream.session import SessionSettings
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.keyspaces import keyspaces
+from mocaprec.engine.library import load_library, window_ranges
+from mocaprec.engine.samples import sample_path
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.replay.demo import demo_library_path
+from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay
+from mocaprec.stream import wire
+from mocaprec.stream.client import MqttSender, OscSender
+from mocaprec.stream.service import Service, ServiceSettings
+from mocaprec.stream.session import SessionSettings
 
 TIMEOUT = 30  # seconds any single test may wait on the network
 
@@ -534,7 +534,7 @@ async def test_vmc_frames_are_recognized(demo_lib):
 
 
 async def test_a_silent_performer_is_lost_and_comes_back_active():
-    from stream.recognizer import Recognizer, StateEvent
+    from mocaprec.stream.recognizer import Recognizer, StateEvent
 
     clip = load_clip(sample_path("run"))
     frames = clip.model_positions * 0.01
@@ -559,7 +559,7 @@ async def test_the_timeout_is_kept_on_the_recognizers_clock():
     """With a clock of its own (a test's, a simulation's) a performer is lost when that
     clock says it has been silent for the timeout (3 s here), however little real time
     passed; and not before."""
-    from stream.recognizer import Recognizer
+    from mocaprec.stream.recognizer import Recognizer
 
     now = [100.0]
     frames = load_clip(sample_path("run")).model_positions * 0.01
@@ -581,7 +581,7 @@ async def test_the_timeout_is_kept_on_the_recognizers_clock():
 async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypatch):
     """A service that sees ever new performer names keeps the counters of the last MAX_LOST
     lost ones only; one forgotten that comes back starts afresh, one kept goes on counting."""
-    from stream import recognizer
+    from mocaprec.stream import recognizer
 
     monkeypatch.setattr(recognizer, "MAX_LOST", 3)
     frames = load_clip(sample_path("run")).model_positions * 0.01
@@ -657,7 +657,7 @@ async def test_another_capture_system_at_120_fps_is_recognized(form, tmp_path, d
 async def test_channel_rows_that_put_a_joint_out_of_range_are_counted(caplog):
     """Finite channel values can still put a joint a light year away: that row is bad
     ("arguments"), the performer's other rows go on."""
-    from stream.recognizer import Recognizer
+    from mocaprec.stream.recognizer import Recognizer
 
     clip = load_clip(sample_path("walk"))
     rows = clip.motion.channels[:40]
@@ -679,7 +679,7 @@ async def test_channel_rows_that_put_a_joint_out_of_range_are_counted(caplog):
 
 
 async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_on():
-    from stream.recognizer import LabelEvent, Recognizer
+    from mocaprec.stream.recognizer import LabelEvent, Recognizer
 
     clip = load_clip(sample_path("run-2"))
     frames = clip.model_positions * 0.01
@@ -715,7 +715,7 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     """With keyspaces on, each joint's keyspaces of the replayed clip arrive over both
     transports, and they are the offline keyspaces; listen's OSC reader reads them."""
     from mocaprec.cli.live import format_document
-    from stream.documents import osc_documents
+    from mocaprec.stream.documents import osc_documents
 
     got: list = []
     ready = asyncio.Event()
@@ -757,8 +757,8 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     with pytest.raises(wire.WireError, match="expected ,sidi, got str, float, float, int"):
         osc_documents(bad)  # listen says so in one line and reads on
     from mocaprec.cli.live import format_event
-    from stream.documents import event_document
-    from stream.session import KeyspaceChange
+    from mocaprec.stream.documents import event_document
+    from mocaprec.stream.session import KeyspaceChange
 
     change = KeyspaceChange("ks", 1.6, "l_foot", 9, 1.5, 45)
     assert event_document(change) == doc  # serve --json prints what listen --json prints
@@ -832,7 +832,7 @@ async def test_a_camera_that_loses_a_hand_is_still_recognized(demo_lib):
 
 
 async def test_a_joint_lost_too_long_drops_frames_with_one_log_line_and_the_session_goes_on(caplog):
-    from stream.recognizer import LabelEvent, Recognizer
+    from mocaprec.stream.recognizer import LabelEvent, Recognizer
 
     clip = load_clip(sample_path("walk"))
     fps = clip.motion.fps
@@ -860,7 +860,7 @@ async def test_a_joint_lost_too_long_drops_frames_with_one_log_line_and_the_sess
 async def test_a_z_up_hierarchy_over_the_channels_form_is_read_upright():
     """The channels form's up axis comes from the session's probe as for positions: a
     hierarchy turned Z up (a parent joint rotating the whole body +90° about X) is read +z."""
-    from stream.recognizer import Recognizer
+    from mocaprec.stream.recognizer import Recognizer
 
     clip = load_clip(sample_path("walk"))
     text = (
@@ -888,7 +888,7 @@ async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, 
     """aiomqtt's iterator yields to the loop after every message; the link takes what else a
     socket read queued before it yields, so a tick of many performers' frames is processed
     together (before, one frame a wake-up), in order, none lost, a bad one counted."""
-    from stream.recognizer import Recognizer
+    from mocaprec.stream.recognizer import Recognizer
 
     batches: list[int] = []
     original = Recognizer._process_some
@@ -930,7 +930,7 @@ async def test_performers_that_start_together_query_in_turn(demo_lib):
     """Eight performers whose frames come in the same ticks (one capture system's actors)
     get window phases spread over the hop: their queries come due in different ticks, each
     performer's still every hop, each window the one `window_ranges` cuts at its phase."""
-    from stream.recognizer import PHASE_STEP, MatchEvent, Recognizer
+    from mocaprec.stream.recognizer import PHASE_STEP, MatchEvent, Recognizer
 
     walk = load_clip(sample_path("walk"))
     fps, n, hop = walk.body.fps, walk.motion.n_frames, 0.5
@@ -973,8 +973,8 @@ async def test_performers_that_start_together_query_in_turn(demo_lib):
 async def test_offline_is_published_after_every_event_in_flight(mqtt_broker):
     """``stop`` waits for the batch the writer has taken from the queue, not only for the
     queue: a batch in flight when the service stops used to arrive after its ``offline``."""
-    from stream.mqtt import IN_FLIGHT, BrokerAddress, MqttLink
-    from stream.recognizer import Recognizer, StateEvent
+    from mocaprec.stream.mqtt import IN_FLIGHT, BrokerAddress, MqttLink
+    from mocaprec.stream.recognizer import Recognizer, StateEvent
 
     out = "flight/recog/v1"  # the broker is shared: other tests' retained messages stay out
     got: list = []
@@ -1011,7 +1011,7 @@ async def test_a_pose_estimators_keypoints_over_osc_and_mqtt_are_recognized(mqtt
     """A camera app sending MediaPipe's 33 landmarks a frame, as it gets them: over OSC as
     ``keypoints/mediapipe33`` messages, over MQTT as JSON; the sample walk as keypoints,
     about the hips' centre (world landmarks), recognized as a walk either way."""
-    from engine.keypoints import about_hips, keypoints_of
+    from mocaprec.engine.keypoints import about_hips, keypoints_of
 
     clip = load_clip(sample_path("walk"))
     m = clip.model_positions * 0.01
@@ -1055,7 +1055,7 @@ async def test_a_pose_estimators_keypoints_over_osc_and_mqtt_are_recognized(mqtt
 async def test_a_bad_keypoint_message_is_counted_and_the_camera_goes_on(demo_lib, caplog):
     """An unknown layout and a short message are counted by reason, logged once, and the
     good keypoint frames around them are taken."""
-    from engine.keypoints import keypoints_of
+    from mocaprec.engine.keypoints import keypoints_of
 
     clip = load_clip(sample_path("walk"))
     m = clip.model_positions[:40] * 0.01
@@ -1092,7 +1092,7 @@ def test_a_recognizer_leaves_the_switch_interval_to_the_program():
     program's (serve and the demo take quick_thread_switches), and restored after it."""
     import sys
 
-    from stream.recognizer import SWITCH_INTERVAL, Recognizer, quick_thread_switches
+    from mocaprec.stream.recognizer import SWITCH_INTERVAL, Recognizer, quick_thread_switches
 
     before = sys.getswitchinterval()
 
@@ -1110,11 +1110,11 @@ def test_a_recognizer_leaves_the_switch_interval_to_the_program():
 
 
 async def test_osc_events_gives_a_service_s_messages_as_documents_and_counts_garbage():
-    """stream.client.OscEvents, what `listen` reads with: each message a document, a
+    """mocaprec.stream.client.OscEvents, what `listen` reads with: each message a document, a
     datagram that is not the wire's counted and reported, the stream going on."""
     import socket
 
-    from stream.client import OscEvents
+    from mocaprec.stream.client import OscEvents
 
     reports: list[str] = []
     async with OscEvents("127.0.0.1", 0, report=reports.append) as events:

@@ -10,14 +10,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.clip import load_clip
-from engine.features import BodyParams, space_codes
-from engine.keyspaces import keyspaces
-from engine.library import clip_sequences, window_ranges
-from engine.samples import sample_path
-from engine.semantics import label_timeline
-from engine.skeleton import MIRROR, MODEL_JOINTS
-from stream.session import KeyspaceChange, LabelChange, Session, SessionSettings, WindowQuery
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.features import BodyParams, space_codes
+from mocaprec.engine.keyspaces import keyspaces
+from mocaprec.engine.library import clip_sequences, window_ranges
+from mocaprec.engine.samples import sample_path
+from mocaprec.engine.semantics import label_timeline
+from mocaprec.engine.skeleton import MIRROR, MODEL_JOINTS
+from mocaprec.stream.session import (
+    KeyspaceChange,
+    LabelChange,
+    Session,
+    SessionSettings,
+    WindowQuery,
+)
 
 from conftest import DATA
 
@@ -362,7 +368,7 @@ def test_sides_found_a_look_after_in_place_adjust_the_frames_once(monkeypatch):
     already carry the travel, so that restart must mirror them, not travel them again, and
     the travel must follow the feet to their new names. The features end as those of a
     session that found both at once."""
-    import stream.session as session_module
+    import mocaprec.stream.session as session_module
 
     clip = load_clip(sample_path("walk"))
     up = np.asarray(clip.body.up)

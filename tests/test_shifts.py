@@ -1,4 +1,4 @@
-"""The synthetic shifts of engine.shifts, and the raise that stops below the shoulder."""
+"""The synthetic shifts of mocaprec.engine.shifts, and the raise that stops below the shoulder."""
 
 from __future__ import annotations
 
@@ -7,15 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from engine import shifts
-from engine.clip import clip_features, load_clip
-from engine.keypoints import MODEL_PARENTS, model_bvh
-from engine.library import build_library, clip_sequences
-from engine.retrieval import query
-from engine.samples import sample_path
-from engine.semantics import HAND_RISE, clip_label, hand_rises, query_rule
-from engine.skeleton import MODEL_INDEX
-from engine.training import TrainSettings, train
+from mocaprec.engine import shifts
+from mocaprec.engine.clip import clip_features, load_clip
+from mocaprec.engine.keypoints import MODEL_PARENTS, model_bvh
+from mocaprec.engine.library import build_library, clip_sequences
+from mocaprec.engine.retrieval import query
+from mocaprec.engine.samples import sample_path
+from mocaprec.engine.semantics import HAND_RISE, clip_label, hand_rises, query_rule
+from mocaprec.engine.skeleton import MODEL_INDEX
+from mocaprec.engine.training import TrainSettings, train
 
 from conftest import DATA, clips, manifest
 
@@ -152,7 +152,7 @@ def test_one_hand_above_its_shoulder_does_not_overrule_both_risen():
 def test_a_live_window_rises_as_its_frames_do_offline():
     """The hands' rise a window query carries (made in the worker) is that of the same frames
     read from the file."""
-    from stream.session import Session, WindowQuery
+    from mocaprec.stream.session import Session, WindowQuery
 
     rows = [r for r in manifest() if r["content"].startswith("wave") and int(r["frames"]) > 150]
     clip = load_clip(DATA / rows[0]["path"])
@@ -174,8 +174,8 @@ def test_augmented_copies_keep_the_motion_and_say_when_they_are_mirrored(raise_c
     """The scale data's copies: each draws its own tempo, bone lengths, amplitude and jitter
     within :data:`shifts.AUGMENT`, the same for the same seed; a mirrored copy raises the
     other hand, and the rules read each copy's raise as the raise its label says."""
-    from engine.features import BodyParams, space_codes
-    from engine.shifts import AUGMENT, augmented, mirrored_label
+    from mocaprec.engine.features import BodyParams, space_codes
+    from mocaprec.engine.shifts import AUGMENT, augmented, mirrored_label
 
     fps, scale = raise_clip.body.fps, raise_clip.body.scale
     seen = set()

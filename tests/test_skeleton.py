@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from engine import (
+from mocaprec.engine import (
     MODEL_JOINTS,
     SkeletonError,
     clip_features,
@@ -15,7 +15,7 @@ from engine import (
     load_bvh,
     map_skeleton,
 )
-from engine.skeleton import leg_length_from_positions
+from mocaprec.engine.skeleton import leg_length_from_positions
 
 import naive
 from conftest import DATA
@@ -470,7 +470,7 @@ def _passes_tree(legs, arms):
 
 
 def test_each_mapping_pass_fills_only_what_it_is_for():
-    from engine.skeleton import (
+    from mocaprec.engine.skeleton import (
         _leg_as_thigh,
         _limbs_by_name,
         _Names,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from engine.skeleton import MODEL_JOINTS
-from engine.tree import (
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.engine.tree import (
     classify,
     depth_order,
     entropy,
@@ -99,7 +99,7 @@ def test_thresholds_separate_same_from_different():
 
 
 def test_simplify_keeps_every_decision_and_drops_idle_tests():
-    from engine.tree import simplify
+    from mocaprec.engine.tree import simplify
 
     rng = np.random.default_rng(4)
     n = 300
@@ -125,7 +125,7 @@ def test_simplify_keeps_every_decision_and_drops_idle_tests():
 
 
 def test_pairs_never_join_two_segments_of_one_take():
-    from engine.training import sample_pairs
+    from mocaprec.engine.training import sample_pairs
 
     labels = ["walk"] * 6 + ["run"] * 6
     sources = [f"take{i // 3}" for i in range(12)]  # three segments per take
@@ -137,7 +137,7 @@ def test_pairs_never_join_two_segments_of_one_take():
 
 
 def test_uniform_mix_spreads_part_of_the_weight_evenly(small_library):
-    from engine.training import TrainSettings, train
+    from mocaprec.engine.training import TrainSettings, train
 
     _, lib = small_library
     plain = np.array(train(lib, TrainSettings(pairs=300)).model.weights)
@@ -154,7 +154,7 @@ def test_a_joint_no_pair_matched_at_gets_a_finite_tau(small_library):
     that training and queries both call it different; no NaN, no warning."""
     import warnings
 
-    from engine.training import TrainSettings, fit
+    from mocaprec.engine.training import TrainSettings, fit
 
     _, lib = small_library
     rng = np.random.default_rng(4)

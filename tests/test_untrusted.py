@@ -19,9 +19,9 @@ import aiomqtt
 import pytest
 from test_cli_stream import ready_line, start
 
-from engine.printable import printable
-from stream import wire
-from stream.documents import checked_document, mqtt_document, osc_documents
+from mocaprec.engine.printable import printable
+from mocaprec.stream import wire
+from mocaprec.stream.documents import checked_document, mqtt_document, osc_documents
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -249,8 +249,8 @@ def test_a_gzip_bomb_is_refused_before_it_is_inflated_whole(tmp_path):
     label and a library build of its folder alike."""
     import sys
 
-    from engine.bvh import MAX_BVH_BYTES
-    from engine.samples import sample_path
+    from mocaprec.engine.bvh import MAX_BVH_BYTES
+    from mocaprec.engine.samples import sample_path
 
     folder = tmp_path / "clips"
     folder.mkdir()
@@ -313,7 +313,7 @@ def test_library_build_refuses_labels_with_control_characters(tmp_path):
 
     from test_hostile import run_cli
 
-    from engine.samples import sample_path
+    from mocaprec.engine.samples import sample_path
 
     take = tmp_path / "walk.bvh"
     take.write_bytes(gzip.decompress(sample_path("walk").read_bytes()))
@@ -357,8 +357,8 @@ def test_an_index_that_does_not_match_its_library_is_left_out_in_one_line(
 
     import numpy as np
 
-    from engine.index import build_index, index_files, open_library
-    from engine.retrieval import query
+    from mocaprec.engine.index import build_index, index_files, open_library
+    from mocaprec.engine.retrieval import query
 
     path, lib = small_library
     mine = tmp_path / "lib.npz"
@@ -396,7 +396,7 @@ def test_two_library_adds_at_once_keep_both_writers_takes(tmp_path, data_dir):
     left was the other's)."""
     import sys
 
-    from engine.library import clip_id, load_library
+    from mocaprec.engine.library import clip_id, load_library
 
     from conftest import clips
 
@@ -425,7 +425,7 @@ def test_two_library_adds_at_once_keep_both_writers_takes(tmp_path, data_dir):
     got = load_library(lib)
     sources = {clip_id(s) for s in got.clips.names["sources"]}
     assert sources == {clip_id(p) for p in walks + runs + idles}, sources
-    from engine.index import load_index
+    from mocaprec.engine.index import load_index
 
     assert len(load_index(lib, got).labels) == len(got)  # the index is the last writer's: all
 
@@ -566,8 +566,8 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
     from test_hostile import walk as walk_fixture
     from test_service import TIMEOUT
 
-    from stream import mqtt as mqtt_module
-    from stream.service import Service, ServiceSettings
+    from mocaprec.stream import mqtt as mqtt_module
+    from mocaprec.stream.service import Service, ServiceSettings
 
     prefix = f"ghosts{uuid.uuid4().hex[:8]}"
     ghosts = 20_000
@@ -671,7 +671,7 @@ def test_a_spoofed_clock_burst_resets_a_session_at_most_twice():
     from test_hostile import expected, kinds, looped
     from test_hostile import walk as walk_fixture
 
-    from stream.session import Session, SessionSettings
+    from mocaprec.stream.session import Session, SessionSettings
 
     frames = looped(walk_fixture.__wrapped__(), 900)  # 30 s at 30 fps
     s = Session("good", SessionSettings())
@@ -693,7 +693,7 @@ def test_a_clock_that_moves_twice_is_still_followed():
     from test_hostile import looped
     from test_hostile import walk as walk_fixture
 
-    from stream.session import REANCHOR, Session, SessionSettings
+    from mocaprec.stream.session import REANCHOR, Session, SessionSettings
 
     frames = looped(walk_fixture.__wrapped__(), 300)
     s = Session("good", SessionSettings())
@@ -788,9 +788,9 @@ async def test_the_trust_page_s_acl_keeps_others_off_the_service_s_topics(tmp_pa
 
     from test_service import TIMEOUT
 
-    from stream.client import MqttSender
-    from stream.mqtt import BrokerAddress
-    from stream.service import Service, ServiceSettings
+    from mocaprec.stream.client import MqttSender
+    from mocaprec.stream.mqtt import BrokerAddress
+    from mocaprec.stream.service import Service, ServiceSettings
 
     from conftest import _wait_for_port, find_mosquitto, free_port
 
@@ -864,7 +864,7 @@ async def test_the_trust_page_s_acl_keeps_others_off_the_service_s_topics(tmp_pa
 
 @pytest.fixture(scope="module")
 def walk_frames():
-    from engine.clip import load_clip
-    from engine.samples import sample_path
+    from mocaprec.engine.clip import load_clip
+    from mocaprec.engine.samples import sample_path
 
     return load_clip(sample_path("walk")).model_positions * 0.01

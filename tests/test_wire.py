@@ -17,12 +17,12 @@ from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from engine.clip import load_clip
-from engine.samples import sample_path
-from engine.skeleton import MODEL_JOINTS
-from stream import wire
-from stream.joint_frames import JointFrames
-from stream.vmc import PARENTS, VmcAssembler, multiply, rotate
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.samples import sample_path
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.stream import wire
+from mocaprec.stream.joint_frames import JointFrames
+from mocaprec.stream.vmc import PARENTS, VmcAssembler, multiply, rotate
 
 
 @pytest.fixture(scope="module")
@@ -415,7 +415,7 @@ def conjugate(q):
 
 def vmc_bundle(joints: np.ndarray, rng, t: float) -> bytes:
     """A VMC sender's bundle for model positions (metres, right-handed): random local rotations."""
-    from engine.skeleton import MODEL_JOINTS
+    from mocaprec.engine.skeleton import MODEL_JOINTS
 
     unity = joints.copy()
     unity[:, 2] *= -1  # right-handed → Unity's left-handed
@@ -561,8 +561,8 @@ def test_a_lost_joint_is_nan_in_every_frame_form_and_the_frame_comes_marked():
 @pytest.mark.parametrize("layout", ["coco17", "body25", "mediapipe33", "h36m17"])
 def test_keypoints_arrive_as_the_model_joints_they_make_in_every_form(layout, walk):
     """A camera pose estimator's keypoints, sent as they come (OSC, timed by the message or
-    its bundle, MQTT JSON or binary): the frame of model joints engine.keypoints makes."""
-    from engine.keypoints import LAYOUTS, keypoints_of, model_positions
+    its bundle, MQTT JSON or binary): the frame of model joints mocaprec.engine.keypoints makes."""
+    from mocaprec.engine.keypoints import LAYOUTS, keypoints_of, model_positions
 
     points = keypoints_of(walk.model_positions[40:41], layout, np.asarray(walk.body.up), 1.0)[0]
     want = model_positions(points, layout)

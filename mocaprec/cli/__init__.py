@@ -16,11 +16,11 @@ import os
 import sys
 from collections.abc import Sequence
 
-from engine.errors import MocapError
-from engine.printable import printable
 from mocaprec import __version__
 from mocaprec.cli import clips, evaluate, library, live, play, query
 from mocaprec.cli.options import ranges_in_help
+from mocaprec.engine.errors import MocapError
+from mocaprec.engine.printable import printable
 
 #: characters of an error line at most (paths can be long; a name of 20 KB is cut)
 ERROR_TEXT = 2000

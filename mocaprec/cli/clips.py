@@ -31,15 +31,15 @@ from __future__ import annotations
 
 import argparse
 
-from engine.bvh import load_bvh
-from engine.clip import ClipFeatures, clip_features
-from engine.features import PartitionScheme, code_letters
-from engine.keypoints import LAYOUTS, keypoints_file_to_bvh
-from engine.samples import resolve, sample_names, sample_path
-from engine.skeleton import MODEL_JOINTS
 from mocaprec.cli.options import FILE_HELP, Number, as_captured, json_line, seconds
-from replay.plots import plot_keyspaces
-from stream.session import MAX_FPS, SessionSettings
+from mocaprec.engine.bvh import load_bvh
+from mocaprec.engine.clip import ClipFeatures, clip_features
+from mocaprec.engine.features import PartitionScheme, code_letters
+from mocaprec.engine.keypoints import LAYOUTS, keypoints_file_to_bvh
+from mocaprec.engine.samples import resolve, sample_names, sample_path
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.replay.plots import plot_keyspaces
+from mocaprec.stream.session import MAX_FPS, SessionSettings
 
 
 def _features_of(args: argparse.Namespace) -> ClipFeatures:

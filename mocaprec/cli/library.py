@@ -8,7 +8,7 @@ JSON (stable; keys may be added, never renamed or removed):
      "elements": {joint: count}, "bytes", "build": {"segment", "segment_hop", "as_captured",
      "no_train", "train": {TrainSettings}} | null (how it was built: what ``library add`` repeats),
      "scheme", "dtw", "model": {"taus", "weights", "reject", "pairs", "tree", "order", "nodes", "depth"} | null,
-     "motion": {the settings of its motion features (engine.motion.MOTION_HEADER), "frames"} | null
+     "motion": {the settings of its motion features (mocaprec.engine.motion.MOTION_HEADER), "frames"} | null
      (null: a library written before format 4, whose nearest clips are the codes' alone),
      "groups": {group: clips} (``--group-column``; {} without)}
 """
@@ -27,10 +27,11 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import NamedTuple
 
-from engine.embedding import DIM
-from engine.errors import LibraryError
-from engine.files import one_writer
-from engine.index import (
+from mocaprec.cli.options import Number, as_captured, count, json_line, seconds
+from mocaprec.engine.embedding import DIM
+from mocaprec.engine.errors import LibraryError
+from mocaprec.engine.files import one_writer
+from mocaprec.engine.index import (
     CANDIDATE_SHARE,
     CODECS,
     FEWEST_CANDIDATES,
@@ -44,7 +45,7 @@ from engine.index import (
     index_path,
     load_index,
 )
-from engine.library import (
+from mocaprec.engine.library import (
     MOTION_MISSING,
     Library,
     build_library,
@@ -58,16 +59,15 @@ from engine.library import (
     merged,
     save_library,
 )
-from engine.motion import MOTION_HEADER
-from engine.printable import printable
-from engine.progress import progress
-from engine.retrieval import INDEXED_FROM
-from engine.samples import resolve
-from engine.skeleton import MODEL_JOINTS
-from engine.training import TrainSettings, learning_curve, train, untrainable
-from engine.tree import depth_order, format_tree, tree_size
-from mocaprec.cli.options import Number, as_captured, count, json_line, seconds
-from replay.plots import plot_learning_curve, plot_tree
+from mocaprec.engine.motion import MOTION_HEADER
+from mocaprec.engine.printable import printable
+from mocaprec.engine.progress import progress
+from mocaprec.engine.retrieval import INDEXED_FROM
+from mocaprec.engine.samples import resolve
+from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.engine.training import TrainSettings, learning_curve, train, untrainable
+from mocaprec.engine.tree import depth_order, format_tree, tree_size
+from mocaprec.replay.plots import plot_learning_curve, plot_tree
 
 
 class _Change(NamedTuple):

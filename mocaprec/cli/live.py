@@ -24,13 +24,6 @@ from pathlib import Path
 
 import aiomqtt
 
-from engine.errors import TransportError
-from engine.features import code_letters
-from engine.index import open_library
-from engine.library import Library, heading_hint, motion_hint, window_hint
-from engine.printable import printable
-from engine.retrieval import default_mode
-from engine.samples import resolve
 from mocaprec.cli.options import (
     Number,
     broker_address,
@@ -41,14 +34,21 @@ from mocaprec.cli.options import (
     seconds,
     top_option,
 )
-from stream import wire
-from stream.client import MqttEvents, OscEvents
-from stream.documents import event_document
-from stream.mqtt import BrokerAddress, check_broker, quiet_closed_sockets
-from stream.osc import parse_address
-from stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
-from stream.service import Service, ServiceSettings
-from stream.session import MAX_FPS, KeyspaceChange, SessionSettings, metres_per_unit
+from mocaprec.engine.errors import TransportError
+from mocaprec.engine.features import code_letters
+from mocaprec.engine.index import open_library
+from mocaprec.engine.library import Library, heading_hint, motion_hint, window_hint
+from mocaprec.engine.printable import printable
+from mocaprec.engine.retrieval import default_mode
+from mocaprec.engine.samples import resolve
+from mocaprec.stream import wire
+from mocaprec.stream.client import MqttEvents, OscEvents
+from mocaprec.stream.documents import event_document
+from mocaprec.stream.mqtt import BrokerAddress, check_broker, quiet_closed_sockets
+from mocaprec.stream.osc import parse_address
+from mocaprec.stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
+from mocaprec.stream.service import Service, ServiceSettings
+from mocaprec.stream.session import MAX_FPS, KeyspaceChange, SessionSettings, metres_per_unit
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:

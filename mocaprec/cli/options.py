@@ -7,8 +7,8 @@ import argparse
 import json
 import math
 
-from engine.retrieval import INDEXED_FROM, MODES
-from stream.mqtt import BrokerAddress
+from mocaprec.engine.retrieval import INDEXED_FROM, MODES
+from mocaprec.stream.mqtt import BrokerAddress
 
 FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
 
@@ -58,7 +58,7 @@ def mqtt_options(p: argparse.ArgumentParser) -> None:
 
 
 def broker_address(args: argparse.Namespace) -> BrokerAddress:
-    """The :class:`stream.mqtt.BrokerAddress` of ``--mqtt`` and :func:`mqtt_options`."""
+    """The :class:`mocaprec.stream.mqtt.BrokerAddress` of ``--mqtt`` and :func:`mqtt_options`."""
     return BrokerAddress.parse(
         args.mqtt,
         ca=args.mqtt_ca,
@@ -70,7 +70,7 @@ def broker_address(args: argparse.Namespace) -> BrokerAddress:
 
 
 def mode_option(p: argparse.ArgumentParser) -> None:
-    """``--mode``, the search: its default is the library's (:func:`engine.retrieval.default_mode`)."""
+    """``--mode``, the search: its default is the library's (:func:`mocaprec.engine.retrieval.default_mode`)."""
     p.add_argument("--mode", choices=MODES,
                    help=f"default: indexed for a library of {INDEXED_FROM:,} clips or more with its "
                         "index (library index), else cascade, or exact for a library without a tree")  # fmt: skip

@@ -10,12 +10,12 @@ import signal
 import sys
 from pathlib import Path
 
-from engine.errors import TransportError
-from engine.library import clip_id
-from engine.samples import resolve
 from mocaprec.cli.options import Number, as_captured, broker_address, count, mqtt_options, seconds
-from replay.demo import main_demo
-from replay.player import (
+from mocaprec.engine.errors import TransportError
+from mocaprec.engine.library import clip_id
+from mocaprec.engine.samples import resolve
+from mocaprec.replay.demo import main_demo
+from mocaprec.replay.player import (
     FORMS,
     OSC_ONLY,
     ReplaySettings,
@@ -23,11 +23,11 @@ from replay.player import (
     load_clips,
     replay,
 )
-from stream import wire
-from stream.client import MqttSender, OscSender
-from stream.mqtt import quiet_closed_sockets
-from stream.osc import parse_address
-from stream.session import MAX_FPS, metres_per_unit
+from mocaprec.stream import wire
+from mocaprec.stream.client import MqttSender, OscSender
+from mocaprec.stream.mqtt import quiet_closed_sockets
+from mocaprec.stream.osc import parse_address
+from mocaprec.stream.session import MAX_FPS, metres_per_unit
 
 
 def performer_name(path: str) -> str:

@@ -20,7 +20,7 @@ time order, each the object ``--start``/``--end`` of that window gives)::
                node tests and of the upper bounds of the clips it admits; by_bound: the
                tests decided without a DTW), "pruned_by_lower_bound" (exact),
                "reranked" / "motion_dtws" (the motion stage: entries it ranked, DTWs run
-               to the end; engine.rerank),
+               to the end; mocaprec.engine.rerank),
                "rule_matches": [{"clip", "label", "distance"}] (the nearest clips of the rules'
                activity, when none of the matches is one and the rules overrule),
                "lacks": "raised hand" | "forward motion" (what the nearest clips' activity
@@ -48,16 +48,16 @@ import argparse
 import sys
 from collections import Counter
 
-from engine.clip import load_clip
-from engine.errors import MocapError
-from engine.evaluation import positive_seconds, query_documents
-from engine.index import open_library
-from engine.library import WINDOW_HOP, WINDOW_SECONDS, motion_hint, window_hint
-from engine.retrieval import default_mode
-from engine.samples import resolve
-from engine.semantics import RuleSettings, clip_label, label_timeline
 from mocaprec.cli.options import as_captured, json_line, mode_option, seconds, top_option
-from replay.plots import plot_timeline, plot_windows
+from mocaprec.engine.clip import load_clip
+from mocaprec.engine.errors import MocapError
+from mocaprec.engine.evaluation import positive_seconds, query_documents
+from mocaprec.engine.index import open_library
+from mocaprec.engine.library import WINDOW_HOP, WINDOW_SECONDS, motion_hint, window_hint
+from mocaprec.engine.retrieval import default_mode
+from mocaprec.engine.samples import resolve
+from mocaprec.engine.semantics import RuleSettings, clip_label, label_timeline
+from mocaprec.replay.plots import plot_timeline, plot_windows
 
 
 def window_seconds(text: str) -> float:

@@ -1,0 +1,33 @@
+"""What the wheel installs: one import name, ``mocaprec``, with the sample clips in it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_the_wheel_installs_one_top_level_name(tmp_path):
+    """engine/, stream/ and replay/ ship as mocaprec.engine, mocaprec.stream and
+    mocaprec.replay (PyPI has distributions named stream and replay; engine is a common
+    name): nothing else lands at the top of site-packages."""
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("mocaprec-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"mocaprec"}
+    for module in ("engine/motion.py", "stream/service.py", "replay/player.py", "cli/live.py"):
+        assert f"mocaprec/{module}" in names
+    assert "mocaprec/engine/samples/demo.lib" in names
+    assert "mocaprec/engine/samples/LICENSE" in names
+    assert not [n for n in names if "__pycache__" in n or n.endswith(".nbi")]
