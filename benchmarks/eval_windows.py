@@ -41,10 +41,11 @@ from eval_generalization import calibration  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 
 from mocaprec.engine.clip import load_clip  # noqa: E402
-from mocaprec.engine.library import build_library, clip_motion, clip_sequences, window_ranges  # noqa: E402
+from mocaprec.engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.semantics import hand_rises, query_rule  # noqa: E402
 from mocaprec.engine.training import TrainSettings, train  # noqa: E402
+from mocaprec.engine.windows import window_ranges  # noqa: E402
 
 #: nearest clips per held-apart window query: the service's default (``SessionSettings.top``)
 TOP = 5

@@ -3,7 +3,7 @@
 described at the top of :mod:`mocaprec.cli.query` and :mod:`mocaprec.cli.evaluate`).
 
 :func:`query_documents` queries a file whole, or window by window as the live service
-would (:func:`mocaprec.engine.library.window_ranges`); :func:`evaluate` scores the labels
+would (:func:`mocaprec.engine.windows.window_ranges`); :func:`evaluate` scores the labels
 of many files against their true labels (an :class:`Evaluation`).
 """
 
@@ -17,19 +17,13 @@ from pathlib import Path
 
 from mocaprec.engine.clip import ClipFeatures, clip_features, load_clip
 from mocaprec.engine.errors import LibraryError, MocapError
-from mocaprec.engine.library import (
-    WINDOW_HOP,
-    Library,
-    clip_id,
-    clip_motion,
-    clip_sequences,
-    window_ranges,
-)
+from mocaprec.engine.library import Library, clip_id, clip_motion, clip_sequences
 from mocaprec.engine.retrieval import UNKNOWN, QueryResult, default_mode, query
 from mocaprec.engine.samples import resolve
 from mocaprec.engine.scores import confusion, precision_recall
 from mocaprec.engine.semantics import hand_rises, query_rule
 from mocaprec.engine.shifts import shift_clip, shifted_label
+from mocaprec.engine.windows import WINDOW_HOP, window_ranges
 
 
 def _query_clip(

@@ -1,11 +1,11 @@
 """mocaprec: streaming real-time motion recognition with temporal-spatial keyspaces.
 
 The public API in one place; it is built on three packages, imported one way
-(``mocaprec -> replay -> stream -> engine``): :mod:`engine` (pure computation on
-motion: BVH, the 16-joint model, space codes, keyspaces, DTW, the tree, the
-rules), :mod:`stream` (the wire format, OSC and MQTT, per-performer sessions,
-the :class:`Recognizer` and the service) and :mod:`replay` (BVH files played as
-live streams). The command line is :mod:`mocaprec.cli`.
+(``mocaprec.replay -> mocaprec.stream -> mocaprec.engine``): :mod:`mocaprec.engine`
+(pure computation on motion: BVH, the 16-joint model, space codes, keyspaces, DTW, the
+tree, the rules), :mod:`mocaprec.stream` (the wire format, OSC and MQTT, per-performer
+sessions, the :class:`Recognizer` and the service) and :mod:`mocaprec.replay` (BVH files
+played as live streams). The command line is :mod:`mocaprec.cli`.
 
 >>> import mocaprec
 >>> lib = mocaprec.load_library(mocaprec.library_path("demo"))
@@ -14,34 +14,99 @@ live streams). The command line is :mod:`mocaprec.cli`.
 'run'
 """
 
-from mocaprec.engine.bvh import Motion, load_bvh
-from mocaprec.engine.clip import ClipFeatures, clip_features, load_clip
-from mocaprec.engine.errors import BvhError, LibraryError, MocapError, SkeletonError, TransportError
-from mocaprec.engine.evaluation import Evaluation, evaluate, query_frames
-from mocaprec.engine.library import (
-    Library,
-    build_library,
-    clip_motion,
-    clip_sequences,
-    load_library,
-    save_library,
-    window_ranges,
-)
-from mocaprec.engine.retrieval import Match, QueryResult, QueryStats, query
-from mocaprec.engine.samples import library_path, sample_path
-from mocaprec.engine.semantics import hand_rises, label_timeline, query_rule
-from mocaprec.engine.training import TrainSettings, train
-from mocaprec.replay.player import ReplaySettings, replay
-from mocaprec.stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
-from mocaprec.stream.service import Service, ServiceSettings
-from mocaprec.stream.session import SessionSettings
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
+    from mocaprec.engine.bvh import Motion, load_bvh
+    from mocaprec.engine.clip import ClipFeatures, clip_features, load_clip
+    from mocaprec.engine.errors import (
+        BvhError,
+        LibraryError,
+        MocapError,
+        SkeletonError,
+        TransportError,
+    )
+    from mocaprec.engine.evaluation import Evaluation, evaluate, query_frames
+    from mocaprec.engine.library import (
+        Library,
+        build_library,
+        clip_motion,
+        clip_sequences,
+        load_library,
+        save_library,
+    )
+    from mocaprec.engine.retrieval import Match, QueryResult, QueryStats, query
+    from mocaprec.engine.samples import library_path, sample_path
+    from mocaprec.engine.semantics import hand_rises, label_timeline, query_rule
+    from mocaprec.engine.training import TrainSettings, train
+    from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS, window_ranges
+    from mocaprec.replay.player import ReplaySettings
+    from mocaprec.stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
+    from mocaprec.stream.service import Service, ServiceSettings
+    from mocaprec.stream.session import SessionSettings
+    from mocaprec.stream.wire import Frame
 
 __version__ = "0.2.0"
 
+#: each public name and the module it is defined in: imported when first used, so that
+#: ``import mocaprec`` (and the CLI's start) does not load numba, faiss or aiomqtt for a
+#: command that needs none of them
+_EXPORTS = {
+    "Motion": "mocaprec.engine.bvh",
+    "load_bvh": "mocaprec.engine.bvh",
+    "ClipFeatures": "mocaprec.engine.clip",
+    "clip_features": "mocaprec.engine.clip",
+    "load_clip": "mocaprec.engine.clip",
+    "BvhError": "mocaprec.engine.errors",
+    "LibraryError": "mocaprec.engine.errors",
+    "MocapError": "mocaprec.engine.errors",
+    "SkeletonError": "mocaprec.engine.errors",
+    "TransportError": "mocaprec.engine.errors",
+    "Evaluation": "mocaprec.engine.evaluation",
+    "evaluate": "mocaprec.engine.evaluation",
+    "query_frames": "mocaprec.engine.evaluation",
+    "Library": "mocaprec.engine.library",
+    "build_library": "mocaprec.engine.library",
+    "clip_motion": "mocaprec.engine.library",
+    "clip_sequences": "mocaprec.engine.library",
+    "load_library": "mocaprec.engine.library",
+    "save_library": "mocaprec.engine.library",
+    "Match": "mocaprec.engine.retrieval",
+    "QueryResult": "mocaprec.engine.retrieval",
+    "QueryStats": "mocaprec.engine.retrieval",
+    "query": "mocaprec.engine.retrieval",
+    "library_path": "mocaprec.engine.samples",
+    "sample_path": "mocaprec.engine.samples",
+    "hand_rises": "mocaprec.engine.semantics",
+    "label_timeline": "mocaprec.engine.semantics",
+    "query_rule": "mocaprec.engine.semantics",
+    "TrainSettings": "mocaprec.engine.training",
+    "train": "mocaprec.engine.training",
+    "WINDOW_HOP": "mocaprec.engine.windows",
+    "WINDOW_SECONDS": "mocaprec.engine.windows",
+    "window_ranges": "mocaprec.engine.windows",
+    "ReplaySettings": "mocaprec.replay.player",
+    "LabelEvent": "mocaprec.stream.recognizer",
+    "MatchEvent": "mocaprec.stream.recognizer",
+    "NearClip": "mocaprec.stream.recognizer",
+    "Recognizer": "mocaprec.stream.recognizer",
+    "StateEvent": "mocaprec.stream.recognizer",
+    "Service": "mocaprec.stream.service",
+    "ServiceSettings": "mocaprec.stream.service",
+    "SessionSettings": "mocaprec.stream.session",
+    "Frame": "mocaprec.stream.wire",
+}
+
 __all__ = [
+    "WINDOW_HOP",
+    "WINDOW_SECONDS",
     "BvhError",
     "ClipFeatures",
     "Evaluation",
+    "Frame",
     "LabelEvent",
     "Library",
     "LibraryError",
@@ -76,9 +141,21 @@ __all__ = [
     "query",
     "query_frames",
     "query_rule",
-    "replay",
     "sample_path",
     "save_library",
     "train",
     "window_ranges",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mocaprec' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # the next use is a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})

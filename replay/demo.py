@@ -29,6 +29,8 @@ from mocaprec.stream.session import SessionSettings
 PLAYLIST = ("walk", "run", "run-2", "wave-both-hands")
 EXPECTED = {"walk": "walk", "run": "run", "run-2": "run", "wave-both-hands": "wave-both-hands"}
 PERFORMER = "demo"
+#: the demo's session: the live windows' defaults (mocaprec.engine.windows), top 3 clips
+DEMO_SESSION = SessionSettings(top=3)
 
 
 def demo_library_path() -> Path:
@@ -130,7 +132,7 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
     service = Service(
         library,
         ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None),
-        SessionSettings(window=2.0, hop=0.5, top=3),
+        DEMO_SESSION,
     )
     async with service as svc:
         events = svc.recognizer.events()

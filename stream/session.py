@@ -31,7 +31,7 @@ by frame and reused by any transport. Per frame, in capture time:
    (the next one due computed from the first, never stepped to in a loop),
    the same sequences :func:`mocaprec.engine.library.clip_sequences` cuts offline from
    a clip (``mocaprec query --start --end``; the windows are
-   :func:`mocaprec.engine.library.window_ranges` of the same phase);
+   :func:`mocaprec.engine.windows.window_ranges` of the same phase);
 5. with ``keyspaces`` on, each joint's new keyspace, once it has lasted ε, is
    a :class:`KeyspaceChange` (the absorbed keyspaces of the batch path, one
    by one: the first starts at the session's first frame);
@@ -59,7 +59,7 @@ import numpy as np
 
 from mocaprec.engine.errors import MocapError
 from mocaprec.engine.features import BodyParams, PartitionScheme
-from mocaprec.engine.library import WINDOW_HOP, WINDOW_SECONDS, element_sequences
+from mocaprec.engine.library import element_sequences
 from mocaprec.engine.motion import stored_motion
 from mocaprec.engine.online import KeyspaceChanges, OnlineCodes
 from mocaprec.engine.retrieval import MODES
@@ -76,6 +76,7 @@ from mocaprec.engine.skeleton import (
     leg_length_from_positions,
     sides_exchanged,
 )
+from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
 
 __all__ = [
     "MAX_FPS",

@@ -161,6 +161,48 @@ def test_the_facade_names_what_it_exports_and_its_example_runs():
     assert result.attempted >= 4 and result.failed == 0
 
 
+#: the facade's names, exactly: one added or removed is a change of the public API
+EXPORTED = {
+    "BvhError", "ClipFeatures", "Evaluation", "Frame", "LabelEvent", "Library", "LibraryError",
+    "Match", "MatchEvent", "MocapError", "Motion", "NearClip", "QueryResult", "QueryStats",
+    "Recognizer", "ReplaySettings", "Service", "ServiceSettings", "SessionSettings",
+    "SkeletonError", "StateEvent", "TrainSettings", "TransportError", "WINDOW_HOP",
+    "WINDOW_SECONDS", "__version__", "build_library", "clip_features", "clip_motion",
+    "clip_sequences", "evaluate", "hand_rises", "label_timeline", "library_path", "load_bvh",
+    "load_clip", "load_library", "query", "query_frames", "query_rule",
+    "sample_path", "save_library", "train", "window_ranges",
+}  # fmt: skip
+
+
+def test_exported_members():
+    """What ``mocaprec`` exports is this list, each name defined where the facade says (its
+    ``__module__`` under mocaprec) and listed for type checkers too."""
+    import ast
+
+    import mocaprec
+
+    assert set(mocaprec.__all__) == EXPORTED
+    assert set(dir(mocaprec)) >= EXPORTED
+    for name in EXPORTED - {"__version__", "WINDOW_HOP", "WINDOW_SECONDS"}:
+        member = getattr(mocaprec, name)
+        assert member.__module__.startswith("mocaprec."), name
+    tree = ast.parse(Path(mocaprec.__file__).read_text())
+    typed = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+             for a in node.names} - {"annotations", "TYPE_CHECKING", "Any"}  # fmt: skip
+    assert typed | {"__version__"} == EXPORTED
+    with pytest.raises(AttributeError, match="no attribute 'nearest'"):
+        mocaprec.nearest  # noqa: B018
+
+
+def test_import_mocaprec_loads_no_heavy_module():
+    """``import mocaprec`` is quick: numba, faiss, numpy's work and aiomqtt load when a name
+    that needs them is first used (the CLI's --version and --help need none)."""
+    code = "import sys, mocaprec; print(sorted({'numba', 'faiss', 'aiomqtt', 'numpy'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    assert out.strip() == "[]"
+
+
 @pytest.mark.parametrize(
     ("args", "usage", "hint"),
     [

@@ -11,10 +11,11 @@ import pytest
 from mocaprec.cli import main
 from mocaprec.cli.evaluate import SHOWN_WRONG
 from mocaprec.engine.clip import load_clip
-from mocaprec.engine.library import clip_sequences, window_ranges
+from mocaprec.engine.library import clip_sequences
 from mocaprec.engine.retrieval import query
 from mocaprec.engine.scores import confusion, precision_recall
 from mocaprec.engine.semantics import LABELS, query_rule
+from mocaprec.engine.windows import window_ranges
 
 from conftest import DATA, manifest, small_rows
 
@@ -250,7 +251,7 @@ def test_eval_names_each_query_it_got_wrong(capsys, small_library):
 def test_the_evaluation_s_windows_are_the_live_service_s():
     """One definition of the windows (mocaprec.engine.library's), which SessionSettings and the
     evaluation both take, so that `query --windows` and `eval --windows` cut as serve."""
-    from mocaprec.engine.library import WINDOW_HOP, WINDOW_SECONDS
+    from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
     from mocaprec.stream.session import SessionSettings
 
     assert (SessionSettings.window, SessionSettings.hop) == (WINDOW_SECONDS, WINDOW_HOP)

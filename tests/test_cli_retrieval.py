@@ -11,8 +11,9 @@ import pytest
 from mocaprec.cli import main
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.features import PartitionScheme
-from mocaprec.engine.library import load_library, save_library, window_ranges
+from mocaprec.engine.library import load_library, save_library
 from mocaprec.engine.samples import sample_path
+from mocaprec.engine.windows import window_ranges
 from mocaprec.replay.demo import demo_library_path
 
 from conftest import DATA, small_rows
@@ -168,7 +169,7 @@ def test_a_query_much_longer_than_the_library_clips_says_so(capsys):
 
 
 def test_query_windows_are_the_live_windows_each_as_its_own_query(capsys):
-    """--windows cuts the windows the service queries (mocaprec.engine.library.window_ranges); each
+    """--windows cuts the windows the service queries (mocaprec.engine.windows.window_ranges); each
     line is what `query --start --end` says for that window."""
     code, out, _ = run(capsys, "query", "sample:demo", "sample:walk", "--windows", "--json")
     docs = [json.loads(line) for line in out.splitlines()]

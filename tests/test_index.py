@@ -24,9 +24,10 @@ from mocaprec.engine.index import (
     load_index,
     open_library,
 )
-from mocaprec.engine.library import clip_motion, clip_sequences, load_library, window_ranges
+from mocaprec.engine.library import clip_motion, clip_sequences, load_library
 from mocaprec.engine.retrieval import default_mode, query
 from mocaprec.engine.samples import sample_path
+from mocaprec.engine.windows import window_ranges
 
 import naive
 from conftest import DATA

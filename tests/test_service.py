@@ -23,9 +23,10 @@ from pythonosc.udp_client import SimpleUDPClient
 from mocaprec.cli import main
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.keyspaces import keyspaces
-from mocaprec.engine.library import load_library, window_ranges
+from mocaprec.engine.library import load_library
 from mocaprec.engine.samples import sample_path
 from mocaprec.engine.skeleton import MODEL_JOINTS
+from mocaprec.engine.windows import window_ranges
 from mocaprec.replay.demo import demo_library_path
 from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay
 from mocaprec.stream import wire

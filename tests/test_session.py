@@ -13,10 +13,11 @@ from hypothesis import strategies as st
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.features import BodyParams, space_codes
 from mocaprec.engine.keyspaces import keyspaces
-from mocaprec.engine.library import clip_sequences, window_ranges
+from mocaprec.engine.library import clip_sequences
 from mocaprec.engine.samples import sample_path
 from mocaprec.engine.semantics import label_timeline
 from mocaprec.engine.skeleton import MIRROR, MODEL_JOINTS
+from mocaprec.engine.windows import window_ranges
 from mocaprec.stream.session import (
     KeyspaceChange,
     LabelChange,

@@ -41,6 +41,7 @@ from mocaprec.engine.library import Library, heading_hint, motion_hint, window_h
 from mocaprec.engine.printable import printable
 from mocaprec.engine.retrieval import default_mode
 from mocaprec.engine.samples import resolve
+from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
 from mocaprec.stream import wire
 from mocaprec.stream.client import MqttEvents, OscEvents
 from mocaprec.stream.documents import event_document
@@ -445,13 +446,13 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--window",
         type=seconds(0.25, 60),
-        default=2.0,
+        default=WINDOW_SECONDS,
         metavar="S",
-        help="seconds per nearest-clip query",
+        help=f"seconds per nearest-clip query (default {WINDOW_SECONDS:g})",
     )
-    p.add_argument("--hop", type=seconds(0.01, 60), default=0.5, metavar="S",
-                   help="seconds between a performer's queries (performers in turn: each its own "
-                   "phase within the hop)")  # fmt: skip
+    p.add_argument("--hop", type=seconds(0.01, 60), default=WINDOW_HOP, metavar="S",
+                   help=f"seconds between a performer's queries (default {WINDOW_HOP:g}; performers "
+                   "in turn: each its own phase within the hop)")  # fmt: skip
     top_option(p)
     mode_option(p)
     p.add_argument(

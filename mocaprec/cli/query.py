@@ -53,10 +53,11 @@ from mocaprec.engine.clip import load_clip
 from mocaprec.engine.errors import MocapError
 from mocaprec.engine.evaluation import positive_seconds, query_documents
 from mocaprec.engine.index import open_library
-from mocaprec.engine.library import WINDOW_HOP, WINDOW_SECONDS, motion_hint, window_hint
+from mocaprec.engine.library import motion_hint, window_hint
 from mocaprec.engine.retrieval import default_mode
 from mocaprec.engine.samples import resolve
 from mocaprec.engine.semantics import RuleSettings, clip_label, label_timeline
+from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
 from mocaprec.replay.plots import plot_timeline, plot_windows
 
 
@@ -244,9 +245,9 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--window",
         type=seconds(0.25, 60),
-        default=2.0,
+        default=WINDOW_SECONDS,
         metavar="S",
-        help="seconds the rules look back",
+        help=f"seconds the rules look back (default {WINDOW_SECONDS:g}, as serve's windows)",
     )
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="OUT.png", help="draw the labels over time")
