@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -16,13 +17,19 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_wheel_installs_one_top_level_name(tmp_path):
     """engine/, stream/ and replay/ ship as mocaprec.engine, mocaprec.stream and
     mocaprec.replay (PyPI has distributions named stream and replay; engine is a common
-    name): nothing else lands at the top of site-packages."""
+    name): nothing else lands at the top of site-packages. Built from a copy of the
+    checkout, links kept, so that the build leaves nothing in it."""
+    source = tmp_path / "source"
+    kept_out = shutil.ignore_patterns(".venv", ".git", "build", "site", "*.egg-info", "__pycache__",
+                                      ".*_cache", ".hypothesis")  # fmt: skip
+    shutil.copytree(ROOT, source, symlinks=True, ignore=kept_out)
+    out = tmp_path / "wheel"
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(out), str(source)],
         check=True,
         capture_output=True,
     )
-    (wheel,) = tmp_path.glob("mocaprec-*.whl")
+    (wheel,) = out.glob("mocaprec-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names}
     assert {t for t in tops if not t.endswith(".dist-info")} == {"mocaprec"}
