@@ -30,7 +30,7 @@ motion of their feet) and with ``as_captured=True`` (the frames as they are),
 side by side in one run: the label (the library's cascade, the rules
 overruling as in ``mocaprec query``) and the rule label alone. Also live: the
 model joints' positions, frame by frame at the clip's rate, into a
-``mocaprec.stream.session.Session`` (no sockets) as ``serve`` takes them and with
+``mocaprec.engine.session.Session`` (no sockets) as ``serve`` takes them and with
 ``as_sent=True``: its rule label at the last frame (the looks decide after
 the first window, and the features then start afresh, so a short clip has
 little time left to say it).
@@ -62,8 +62,8 @@ from mocaprec.engine.library import build_library, clip_sequences  # noqa: E402
 from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.semantics import clip_label, query_rule  # noqa: E402
+from mocaprec.engine.session import Session, SessionSettings  # noqa: E402
 from mocaprec.engine.training import train  # noqa: E402
-from mocaprec.stream.session import Session, SessionSettings  # noqa: E402
 
 
 def mirrored(positions: np.ndarray, up: np.ndarray) -> np.ndarray:

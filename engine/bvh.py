@@ -104,7 +104,7 @@ MAX_HIERARCHY_LINE = 65536
 #: bytes a motion row may take per value (17 digits, sign, exponent and spaces: about 25)
 MAX_VALUE_BYTES = 64
 #: the shortest Frame Time read, in seconds (1000 fps: what a live session takes,
-#: :data:`mocaprec.stream.session.MAX_FPS`), and the longest (a frame every 10 s)
+#: :data:`mocaprec.engine.session.MAX_FPS`), and the longest (a frame every 10 s)
 FRAME_TIMES = (1e-3, 10.0)
 
 

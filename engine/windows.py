@@ -26,7 +26,7 @@ def window_ranges(
     """Frame ranges ``[start, end)`` of the windows the live service would query in a stream
     of these frames: ``seconds`` of frames (at least 2) once that many are there (and
     ``phase`` seconds more, a live session's phase), then the last ``seconds`` at the first
-    frame ``hop`` seconds of capture time after the previous query (``mocaprec.stream.session``; the
+    frame ``hop`` seconds of capture time after the previous query (``mocaprec.engine.session``; the
     same float steps, so the same frames). Frames shorter than one window give one range,
     all of them (the service would not query them at all).
     """

@@ -41,12 +41,12 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from mocaprec.engine.retrieval import Match, QueryResult, QueryStats, query
     from mocaprec.engine.samples import library_path, sample_path
     from mocaprec.engine.semantics import hand_rises, label_timeline, query_rule
+    from mocaprec.engine.session import SessionSettings
     from mocaprec.engine.training import TrainSettings, train
     from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS, window_ranges
     from mocaprec.replay.player import ReplaySettings
     from mocaprec.stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
     from mocaprec.stream.service import Service, ServiceSettings
-    from mocaprec.stream.session import SessionSettings
     from mocaprec.stream.wire import Frame
 
 __version__ = "0.2.0"
@@ -96,7 +96,7 @@ _EXPORTS = {
     "StateEvent": "mocaprec.stream.recognizer",
     "Service": "mocaprec.stream.service",
     "ServiceSettings": "mocaprec.stream.service",
-    "SessionSettings": "mocaprec.stream.session",
+    "SessionSettings": "mocaprec.engine.session",
     "Frame": "mocaprec.stream.wire",
 }
 

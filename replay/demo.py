@@ -20,11 +20,11 @@ from pathlib import Path
 from mocaprec.engine.bvh import load_bvh
 from mocaprec.engine.library import load_library
 from mocaprec.engine.samples import library_path, sample_path
+from mocaprec.engine.session import SessionSettings
 from mocaprec.replay.player import ReplaySettings, Track, prepare, replay
 from mocaprec.stream.client import OscSender
 from mocaprec.stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches
 from mocaprec.stream.service import Service, ServiceSettings
-from mocaprec.stream.session import SessionSettings
 
 PLAYLIST = ("walk", "run", "run-2", "wave-both-hands")
 EXPECTED = {"walk": "walk", "run": "run", "run-2": "run", "wave-both-hands": "wave-both-hands"}

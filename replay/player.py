@@ -31,10 +31,10 @@ from mocaprec.engine.bvh import Motion, load_bvh
 from mocaprec.engine.clip import clip_features
 from mocaprec.engine.errors import MocapError
 from mocaprec.engine.keypoints import about_hips, keypoints_of
+from mocaprec.engine.session import UNITS
 from mocaprec.engine.skeleton import axis_vector
 from mocaprec.stream import wire
 from mocaprec.stream.client import KEYPOINT_LAYOUT, OscSender
-from mocaprec.stream.session import UNITS
 
 if TYPE_CHECKING:
     pass

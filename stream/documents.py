@@ -23,9 +23,9 @@ from __future__ import annotations
 import json
 import math
 
+from mocaprec.engine.session import KeyspaceChange
 from mocaprec.stream import wire
 from mocaprec.stream.recognizer import Event, LabelEvent, MatchEvent
-from mocaprec.stream.session import KeyspaceChange
 
 
 def event_document(event: Event) -> dict:

@@ -69,9 +69,9 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
 from mocaprec.engine.errors import TransportError
+from mocaprec.engine.session import KeyspaceChange
 from mocaprec.stream import wire
 from mocaprec.stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
-from mocaprec.stream.session import KeyspaceChange
 
 log = logging.getLogger("mocaprec.mqtt")
 

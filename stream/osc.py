@@ -14,10 +14,10 @@ import socket
 import time
 
 from mocaprec.engine.errors import TransportError
+from mocaprec.engine.session import KeyspaceChange
 from mocaprec.stream import wire
 from mocaprec.stream.joint_frames import JointFrames
 from mocaprec.stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
-from mocaprec.stream.session import KeyspaceChange
 from mocaprec.stream.vmc import VmcAssembler
 
 RCVBUF = 4 << 20  # bytes: room for a burst while the loop is busy with other work

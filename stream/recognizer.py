@@ -60,16 +60,17 @@ from mocaprec.engine.online import ChannelPositions
 from mocaprec.engine.printable import printable
 from mocaprec.engine.retrieval import default_mode, query
 from mocaprec.engine.root_motion import RootTravel
-from mocaprec.engine.semantics import RuleSettings, query_rule
-from mocaprec.engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
-from mocaprec.stream import wire
-from mocaprec.stream.session import (
+from mocaprec.engine.semantics import RuleSettings
+from mocaprec.engine.session import (
     KeyspaceChange,
     LabelChange,
     Session,
     SessionSettings,
     WindowQuery,
+    window_document,
 )
+from mocaprec.engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
+from mocaprec.stream import wire
 from mocaprec.stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
 #: sessions closed, and seconds at least, between two returns of freed memory to the system
@@ -298,46 +299,6 @@ def _worker_warm() -> None:
 
 def _worker_query(wq: WindowQuery) -> dict:
     return window_document(_WORKER["library"], _WORKER["settings"], wq)
-
-
-def window_document(library: Library, settings: SessionSettings, wq: WindowQuery) -> dict:
-    """Query the library with a window; the match document published for it.
-
-    The window's rule label uses the default rules, whatever rules the live labels
-    use: the library's clip rule labels were made with them, so the two compare.
-    """
-    rule = query_rule(wq.codes, wq.fps, wq.min_frames)
-    result = query(
-        library,
-        wq.sequences(),
-        top=settings.top,
-        mode=settings.mode or default_mode(library),
-        rule=rule,
-        hand_rises=wq.hand_rises(),
-        motion=wq.motion(),
-    )
-    return {
-        "t": wq.t,
-        "window": {
-            "start": wq.start,
-            "end": wq.t,
-            "frames": wq.frames,
-            "first_frame": wq.first_frame,
-            "last_frame": wq.last_frame,
-            "session_frame": wq.session_frame,
-            "fps": wq.fps,
-        },
-        "knn": {"label": result.label, "confidence": round(result.confidence, 6)},
-        "matches": [
-            {"clip": m.id, "label": m.label, "distance": m.distance} | library.where(m.clip)
-            for m in result.matches
-        ],
-        "stats": {
-            k: v
-            for k, v in result.stats.to_dict().items()
-            if isinstance(v, int | float | str | list) and k != "mode"
-        },
-    }
 
 
 class Recognizer:

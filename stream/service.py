@@ -19,11 +19,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from mocaprec.engine.library import Library
+from mocaprec.engine.session import SessionSettings
 from mocaprec.stream import wire
 from mocaprec.stream.mqtt import BrokerAddress, MqttLink
 from mocaprec.stream.osc import OscInput, OscOutput, open_input
 from mocaprec.stream.recognizer import Event, Recognizer
-from mocaprec.stream.session import SessionSettings
 
 log = logging.getLogger("mocaprec.service")
 

@@ -126,7 +126,7 @@ class Frame:
     recognizer validates any other frame (the Python API's) itself. ``lost``:
     some joint has a NaN coordinate, a joint the sender lost (occluded, out of
     view); the session holds that joint's last position for a while
-    (:attr:`mocaprec.stream.session.SessionSettings.hold`).
+    (:attr:`mocaprec.engine.session.SessionSettings.hold`).
     """
 
     performer: str
@@ -960,7 +960,7 @@ def json_keyspace(joint: str, code: int, start: float, frame: int) -> bytes:
 
 
 def json_match(doc: dict) -> bytes:
-    """A window query's match document (:func:`mocaprec.stream.recognizer.window_document`) as sent."""
+    """A window query's match document (:func:`mocaprec.engine.session.window_document`) as sent."""
     return json.dumps(doc).encode()
 
 

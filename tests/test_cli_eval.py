@@ -251,7 +251,7 @@ def test_eval_names_each_query_it_got_wrong(capsys, small_library):
 def test_the_evaluation_s_windows_are_the_live_service_s():
     """One definition of the windows (mocaprec.engine.library's), which SessionSettings and the
     evaluation both take, so that `query --windows` and `eval --windows` cut as serve."""
+    from mocaprec.engine.session import SessionSettings
     from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
-    from mocaprec.stream.session import SessionSettings
 
     assert (SessionSettings.window, SessionSettings.hop) == (WINDOW_SECONDS, WINDOW_HOP)

@@ -367,8 +367,8 @@ async def test_the_recognizer_takes_the_same_default_mode(small_library):
     from mocaprec.cli.live import session_settings
     from mocaprec.engine.library import build_library
     from mocaprec.engine.samples import sample_path
+    from mocaprec.engine.session import SessionSettings
     from mocaprec.stream.recognizer import Recognizer
-    from mocaprec.stream.session import SessionSettings
 
     _, tree_lib = small_library
     no_tree = build_library([(sample_path("walk"), "walk"), (sample_path("run"), "walk")])

@@ -34,9 +34,7 @@ from test_service import TIMEOUT, Inbox, inbox, processed
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.library import load_library
 from mocaprec.engine.samples import sample_path
-from mocaprec.stream import wire
-from mocaprec.stream.service import Service, ServiceSettings
-from mocaprec.stream.session import (
+from mocaprec.engine.session import (
     MAX_FPS,
     REANCHOR,
     LabelChange,
@@ -44,6 +42,8 @@ from mocaprec.stream.session import (
     SessionSettings,
     WindowQuery,
 )
+from mocaprec.stream import wire
+from mocaprec.stream.service import Service, ServiceSettings
 
 from conftest import _wait_for_port as wait_for_port
 from conftest import find_mosquitto, free_port

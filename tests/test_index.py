@@ -268,9 +268,9 @@ async def test_a_live_session_queries_the_index(workers):
     import asyncio
 
     from mocaprec.engine.samples import library_path
+    from mocaprec.engine.session import SessionSettings
     from mocaprec.stream import wire
     from mocaprec.stream.recognizer import MatchEvent, Recognizer
-    from mocaprec.stream.session import SessionSettings
 
     lib = load_library(library_path("demo"))
     attach(lib, build_index(lib, IndexSettings(candidates=20)))

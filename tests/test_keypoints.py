@@ -32,6 +32,7 @@ from mocaprec.engine.keypoints import (
 )
 from mocaprec.engine.keypoints import keypoints_of as make_keypoints
 from mocaprec.engine.semantics import clip_label
+from mocaprec.engine.session import Session, SessionSettings
 from mocaprec.engine.skeleton import (
     MODEL_INDEX,
     MODEL_JOINTS,
@@ -40,7 +41,6 @@ from mocaprec.engine.skeleton import (
     leg_length_from_positions,
     map_skeleton,
 )
-from mocaprec.stream.session import Session, SessionSettings
 
 from conftest import DATA
 

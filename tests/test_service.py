@@ -25,6 +25,7 @@ from mocaprec.engine.clip import load_clip
 from mocaprec.engine.keyspaces import keyspaces
 from mocaprec.engine.library import load_library
 from mocaprec.engine.samples import sample_path
+from mocaprec.engine.session import SessionSettings
 from mocaprec.engine.skeleton import MODEL_JOINTS
 from mocaprec.engine.windows import window_ranges
 from mocaprec.replay.demo import demo_library_path
@@ -32,7 +33,6 @@ from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay
 from mocaprec.stream import wire
 from mocaprec.stream.client import MqttSender, OscSender
 from mocaprec.stream.service import Service, ServiceSettings
-from mocaprec.stream.session import SessionSettings
 
 TIMEOUT = 30  # seconds any single test may wait on the network
 
@@ -758,8 +758,8 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
     with pytest.raises(wire.WireError, match="expected ,sidi, got str, float, float, int"):
         osc_documents(bad)  # listen says so in one line and reads on
     from mocaprec.cli.live import format_event
+    from mocaprec.engine.session import KeyspaceChange
     from mocaprec.stream.documents import event_document
-    from mocaprec.stream.session import KeyspaceChange
 
     change = KeyspaceChange("ks", 1.6, "l_foot", 9, 1.5, 45)
     assert event_document(change) == doc  # serve --json prints what listen --json prints

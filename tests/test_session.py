@@ -16,15 +16,15 @@ from mocaprec.engine.keyspaces import keyspaces
 from mocaprec.engine.library import clip_sequences
 from mocaprec.engine.samples import sample_path
 from mocaprec.engine.semantics import label_timeline
-from mocaprec.engine.skeleton import MIRROR, MODEL_JOINTS
-from mocaprec.engine.windows import window_ranges
-from mocaprec.stream.session import (
+from mocaprec.engine.session import (
     KeyspaceChange,
     LabelChange,
     Session,
     SessionSettings,
     WindowQuery,
 )
+from mocaprec.engine.skeleton import MIRROR, MODEL_JOINTS
+from mocaprec.engine.windows import window_ranges
 
 from conftest import DATA
 
@@ -369,7 +369,7 @@ def test_sides_found_a_look_after_in_place_adjust_the_frames_once(monkeypatch):
     already carry the travel, so that restart must mirror them, not travel them again, and
     the travel must follow the feet to their new names. The features end as those of a
     session that found both at once."""
-    import mocaprec.stream.session as session_module
+    import mocaprec.engine.session as session_module
 
     clip = load_clip(sample_path("walk"))
     up = np.asarray(clip.body.up)

@@ -152,7 +152,7 @@ def test_one_hand_above_its_shoulder_does_not_overrule_both_risen():
 def test_a_live_window_rises_as_its_frames_do_offline():
     """The hands' rise a window query carries (made in the worker) is that of the same frames
     read from the file."""
-    from mocaprec.stream.session import Session, WindowQuery
+    from mocaprec.engine.session import Session, WindowQuery
 
     rows = [r for r in manifest() if r["content"].startswith("wave") and int(r["frames"]) > 150]
     clip = load_clip(DATA / rows[0]["path"])

@@ -671,7 +671,7 @@ def test_a_spoofed_clock_burst_resets_a_session_at_most_twice():
     from test_hostile import expected, kinds, looped
     from test_hostile import walk as walk_fixture
 
-    from mocaprec.stream.session import Session, SessionSettings
+    from mocaprec.engine.session import Session, SessionSettings
 
     frames = looped(walk_fixture.__wrapped__(), 900)  # 30 s at 30 fps
     s = Session("good", SessionSettings())
@@ -693,7 +693,7 @@ def test_a_clock_that_moves_twice_is_still_followed():
     from test_hostile import looped
     from test_hostile import walk as walk_fixture
 
-    from mocaprec.stream.session import REANCHOR, Session, SessionSettings
+    from mocaprec.engine.session import REANCHOR, Session, SessionSettings
 
     frames = looped(walk_fixture.__wrapped__(), 300)
     s = Session("good", SessionSettings())

@@ -17,7 +17,7 @@ w.WINDOW_SECONDS, w.WINDOW_HOP = 3.25, 0.75
 from mocaprec.cli import build_parser
 from mocaprec.engine import evaluation
 from mocaprec.replay.demo import DEMO_SESSION
-from mocaprec.stream.session import SessionSettings
+from mocaprec.engine.session import SessionSettings
 import inspect
 parser = build_parser()
 def default(argv, name):
@@ -42,7 +42,7 @@ def test_no_window_default_is_typed_as_a_literal():
     """The CLI, the demo and the session name the windows' defaults, never a number."""
     checked = 0
     for path in [*sorted((ROOT / "mocaprec" / "cli").glob("*.py")), ROOT / "replay" / "demo.py",
-                 ROOT / "stream" / "session.py"]:  # fmt: skip
+                 ROOT / "engine" / "session.py"]:  # fmt: skip
         for node in ast.walk(ast.parse(path.read_text())):
             if not isinstance(node, ast.Call):
                 continue

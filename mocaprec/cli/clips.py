@@ -37,9 +37,9 @@ from mocaprec.engine.clip import ClipFeatures, clip_features
 from mocaprec.engine.features import PartitionScheme, code_letters
 from mocaprec.engine.keypoints import LAYOUTS, keypoints_file_to_bvh
 from mocaprec.engine.samples import resolve, sample_names, sample_path
+from mocaprec.engine.session import MAX_FPS, SessionSettings
 from mocaprec.engine.skeleton import MODEL_JOINTS
 from mocaprec.replay.plots import plot_keyspaces
-from mocaprec.stream.session import MAX_FPS, SessionSettings
 
 
 def _features_of(args: argparse.Namespace) -> ClipFeatures:

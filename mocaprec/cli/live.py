@@ -41,6 +41,7 @@ from mocaprec.engine.library import Library, heading_hint, motion_hint, window_h
 from mocaprec.engine.printable import printable
 from mocaprec.engine.retrieval import default_mode
 from mocaprec.engine.samples import resolve
+from mocaprec.engine.session import MAX_FPS, KeyspaceChange, SessionSettings, metres_per_unit
 from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
 from mocaprec.stream import wire
 from mocaprec.stream.client import MqttEvents, OscEvents
@@ -49,7 +50,6 @@ from mocaprec.stream.mqtt import BrokerAddress, check_broker, quiet_closed_socke
 from mocaprec.stream.osc import parse_address
 from mocaprec.stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from mocaprec.stream.service import Service, ServiceSettings
-from mocaprec.stream.session import MAX_FPS, KeyspaceChange, SessionSettings, metres_per_unit
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:

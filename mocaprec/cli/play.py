@@ -14,6 +14,7 @@ from mocaprec.cli.options import Number, as_captured, broker_address, count, mqt
 from mocaprec.engine.errors import TransportError
 from mocaprec.engine.library import clip_id
 from mocaprec.engine.samples import resolve
+from mocaprec.engine.session import MAX_FPS, metres_per_unit
 from mocaprec.replay.demo import main_demo
 from mocaprec.replay.player import (
     FORMS,
@@ -27,7 +28,6 @@ from mocaprec.stream import wire
 from mocaprec.stream.client import MqttSender, OscSender
 from mocaprec.stream.mqtt import quiet_closed_sockets
 from mocaprec.stream.osc import parse_address
-from mocaprec.stream.session import MAX_FPS, metres_per_unit
 
 
 def performer_name(path: str) -> str:

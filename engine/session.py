@@ -1,4 +1,5 @@
-"""One performer's online session: frames in, labels and window queries out.
+"""One performer's online session: frames in, labels and window queries out, and the
+match document of a window's query (:func:`window_document`).
 
 Pure and synchronous (no sockets, no asyncio), so that it can be tested frame
 by frame and reused by any transport. Per frame, in capture time:
@@ -59,12 +60,18 @@ import numpy as np
 
 from mocaprec.engine.errors import MocapError
 from mocaprec.engine.features import BodyParams, PartitionScheme
-from mocaprec.engine.library import element_sequences
+from mocaprec.engine.library import Library, element_sequences
 from mocaprec.engine.motion import stored_motion
 from mocaprec.engine.online import KeyspaceChanges, OnlineCodes
-from mocaprec.engine.retrieval import MODES
+from mocaprec.engine.retrieval import MODES, default_mode, query
 from mocaprec.engine.root_motion import RootTravel, looks_in_place, root_still
-from mocaprec.engine.semantics import RuleSettings, SemanticLabeler, arm_heights, rises_of
+from mocaprec.engine.semantics import (
+    RuleSettings,
+    SemanticLabeler,
+    arm_heights,
+    query_rule,
+    rises_of,
+)
 from mocaprec.engine.skeleton import (
     MIRROR,
     MODEL_JOINTS,
@@ -90,6 +97,7 @@ __all__ = [
     "SessionSettings",
     "WindowQuery",
     "metres_per_unit",
+    "window_document",
 ]
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
@@ -758,3 +766,43 @@ class Session:
             self._positions[order],
             body.up,
         )
+
+
+def window_document(library: Library, settings: SessionSettings, wq: WindowQuery) -> dict:
+    """Query the library with a window; the match document published for it.
+
+    The window's rule label uses the default rules, whatever rules the live labels
+    use: the library's clip rule labels were made with them, so the two compare.
+    """
+    rule = query_rule(wq.codes, wq.fps, wq.min_frames)
+    result = query(
+        library,
+        wq.sequences(),
+        top=settings.top,
+        mode=settings.mode or default_mode(library),
+        rule=rule,
+        hand_rises=wq.hand_rises(),
+        motion=wq.motion(),
+    )
+    return {
+        "t": wq.t,
+        "window": {
+            "start": wq.start,
+            "end": wq.t,
+            "frames": wq.frames,
+            "first_frame": wq.first_frame,
+            "last_frame": wq.last_frame,
+            "session_frame": wq.session_frame,
+            "fps": wq.fps,
+        },
+        "knn": {"label": result.label, "confidence": round(result.confidence, 6)},
+        "matches": [
+            {"clip": m.id, "label": m.label, "distance": m.distance} | library.where(m.clip)
+            for m in result.matches
+        ],
+        "stats": {
+            k: v
+            for k, v in result.stats.to_dict().items()
+            if isinstance(v, int | float | str | list) and k != "mode"
+        },
+    }
