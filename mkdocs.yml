@@ -44,7 +44,7 @@ plugins:
         python:
           paths: [.]
           options:
-            docstring_style: null
+            docstring_style: google
             show_source: false
             show_root_heading: true
             members_order: source

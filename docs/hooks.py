@@ -23,6 +23,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = re.compile(r"^<!-- table: ([a-z_]+)(?:\.([a-z_]+))? -->$", re.M)
 FIGURE = re.compile(r"\{\{([a-z_]+):([a-z_0-9]+)\}\}")
+#: a Sphinx role before a code span, as the API reference renders a docstring's
+#: :func:`name`: the docstrings keep the roles (they say what a name is), the page the name
+ROLE = re.compile(r":(?:func|class|mod|meth|attr|data|exc|obj|const):(?=<code>)")
 CLI = "<!-- cli-reference -->"
 #: the width of the CLI reference's help text (argparse reads it from $COLUMNS)
 HELP_COLUMNS = 100
@@ -101,3 +104,8 @@ def render(markdown: str) -> str:
 
 def on_page_markdown(markdown: str, page, config, files) -> str:  # mkdocs' hook
     return render(markdown)
+
+
+def on_page_content(html: str, page, config, files) -> str:  # mkdocs' hook
+    """The API reference's docstrings without their Sphinx roles' prefixes."""
+    return ROLE.sub("", html)

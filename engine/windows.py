@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 
-#: seconds of frames in a nearest-clip query of the live service
 WINDOW_SECONDS = 2.0
-#: seconds of capture time between a performer's two queries
+"""Seconds of frames in a nearest-clip query of the live service."""
 WINDOW_HOP = 0.5
+"""Seconds of capture time between a performer's two queries."""
 
 
 def window_ranges(

@@ -30,6 +30,8 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
         TransportError,
     )
     from mocaprec.engine.evaluation import Evaluation, evaluate, query_frames
+    from mocaprec.engine.keypoints import LAYOUTS as KEYPOINT_LAYOUTS
+    from mocaprec.engine.keypoints import model_positions as keypoint_positions
     from mocaprec.engine.library import (
         Library,
         build_library,
@@ -38,23 +40,32 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
         load_library,
         save_library,
     )
+    from mocaprec.engine.online import OnlineKeyspaces
     from mocaprec.engine.retrieval import Match, QueryResult, QueryStats, query
     from mocaprec.engine.samples import library_path, sample_path
     from mocaprec.engine.semantics import hand_rises, label_timeline, query_rule
-    from mocaprec.engine.session import SessionSettings
+    from mocaprec.engine.session import KeyspaceChange, Session, SessionSettings
+    from mocaprec.engine.skeleton import MODEL_JOINTS
     from mocaprec.engine.training import TrainSettings, train
     from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS, window_ranges
     from mocaprec.replay.player import ReplaySettings
     from mocaprec.stream.recognizer import LabelEvent, MatchEvent, NearClip, Recognizer, StateEvent
     from mocaprec.stream.service import Service, ServiceSettings
-    from mocaprec.stream.wire import Frame
+    from mocaprec.stream.wire import Frame, decode_osc_message
 
 __version__ = "0.2.0"
 
-#: each public name and the module it is defined in: imported when first used, so that
-#: ``import mocaprec`` (and the CLI's start) does not load numba, faiss or aiomqtt for a
-#: command that needs none of them
+#: each public name and the module it is defined in (``module:name`` where the facade
+#: names it otherwise): imported when first used, so that ``import mocaprec`` (and the
+#: CLI's start) does not load numba, faiss or aiomqtt for a command that needs none of them
 _EXPORTS = {
+    "KEYPOINT_LAYOUTS": "mocaprec.engine.keypoints:LAYOUTS",
+    "keypoint_positions": "mocaprec.engine.keypoints:model_positions",
+    "OnlineKeyspaces": "mocaprec.engine.online",
+    "KeyspaceChange": "mocaprec.engine.session",
+    "Session": "mocaprec.engine.session",
+    "MODEL_JOINTS": "mocaprec.engine.skeleton",
+    "decode_osc_message": "mocaprec.stream.wire",
     "Motion": "mocaprec.engine.bvh",
     "load_bvh": "mocaprec.engine.bvh",
     "ClipFeatures": "mocaprec.engine.clip",
@@ -101,12 +112,15 @@ _EXPORTS = {
 }
 
 __all__ = [
+    "KEYPOINT_LAYOUTS",
+    "MODEL_JOINTS",
     "WINDOW_HOP",
     "WINDOW_SECONDS",
     "BvhError",
     "ClipFeatures",
     "Evaluation",
     "Frame",
+    "KeyspaceChange",
     "LabelEvent",
     "Library",
     "LibraryError",
@@ -115,12 +129,14 @@ __all__ = [
     "MocapError",
     "Motion",
     "NearClip",
+    "OnlineKeyspaces",
     "QueryResult",
     "QueryStats",
     "Recognizer",
     "ReplaySettings",
     "Service",
     "ServiceSettings",
+    "Session",
     "SessionSettings",
     "SkeletonError",
     "StateEvent",
@@ -131,8 +147,10 @@ __all__ = [
     "clip_features",
     "clip_motion",
     "clip_sequences",
+    "decode_osc_message",
     "evaluate",
     "hand_rises",
+    "keypoint_positions",
     "label_timeline",
     "library_path",
     "load_bvh",
@@ -152,7 +170,8 @@ def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'mocaprec' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    module, _, attribute = module.partition(":")
+    value = getattr(importlib.import_module(module), attribute or name)
     globals()[name] = value  # the next use is a plain attribute
     return value
 

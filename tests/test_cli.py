@@ -163,6 +163,8 @@ def test_the_facade_names_what_it_exports_and_its_example_runs():
 
 #: the facade's names, exactly: one added or removed is a change of the public API
 EXPORTED = {
+    "KEYPOINT_LAYOUTS", "MODEL_JOINTS", "KeyspaceChange", "OnlineKeyspaces", "Session",
+    "decode_osc_message", "keypoint_positions",
     "BvhError", "ClipFeatures", "Evaluation", "Frame", "LabelEvent", "Library", "LibraryError",
     "Match", "MatchEvent", "MocapError", "Motion", "NearClip", "QueryResult", "QueryStats",
     "Recognizer", "ReplaySettings", "Service", "ServiceSettings", "SessionSettings",
@@ -183,7 +185,8 @@ def test_exported_members():
 
     assert set(mocaprec.__all__) == EXPORTED
     assert set(dir(mocaprec)) >= EXPORTED
-    for name in EXPORTED - {"__version__", "WINDOW_HOP", "WINDOW_SECONDS"}:
+    for name in EXPORTED - {"__version__", "WINDOW_HOP", "WINDOW_SECONDS", "KEYPOINT_LAYOUTS",
+                            "MODEL_JOINTS"}:  # fmt: skip
         member = getattr(mocaprec, name)
         assert member.__module__.startswith("mocaprec."), name
     tree = ast.parse(Path(mocaprec.__file__).read_text())

@@ -3,6 +3,7 @@ its benchmark's JSON, and CI runs the README's test command."""
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 import subprocess
@@ -181,6 +182,17 @@ def test_readme_python_runs(capsys):
     assert " 2.00 s run (" in out and "nearest dataset-2_run_" in out  # the windows example
     assert "camera keypoints: walk" in out
     assert "serve reads cam frame 0: 16 joints" in out  # the python-osc sender
+    assert re.search(r"\[\(\d+\.\d, 'run'\)(, \(\d+\.\d, '\w[\w-]*'\))*\]", out)  # asyncio
+
+
+def test_the_asyncio_embedding_example_is_short_and_uses_only_the_facade():
+    """The docs' asyncio program (the recognizer in someone else's event loop) is at most 12
+    lines of code, and every example names only what ``import mocaprec`` gives."""
+    (embedded,) = [b for b in blocks("python") if "async def main" in b]
+    lines = [line for line in embedded.splitlines() if line.strip()]
+    assert len(lines) <= 12, len(lines)
+    for block in blocks("python"):
+        assert not re.search(r"mocaprec\.(engine|stream|replay)\b", block), block[:80]
 
 
 def committed(name: str) -> tuple[dict, str]:
@@ -341,3 +353,20 @@ def test_figures_in_the_docs_are_rendered_from_their_json():
         quoted = hooks.figure(name, key)
         moved = hooks.figure(name, key, load=lambda n: _shifted(hooks.committed(n)))
         assert moved != quoted, (name, key)
+
+
+@pytest.mark.slow
+def test_the_api_reference_renders_every_name_of_the_facade(tmp_path):
+    """Every name ``mocaprec`` exports has an entry on the API page, its docstring rendered
+    (Google style: an ``Attributes`` section is a table, no Sphinx role printed as text)."""
+    import mocaprec
+
+    site = tmp_path / "site"
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "-d",
+                    str(site)], cwd=ROOT, check=True, capture_output=True, env=env)  # fmt: skip
+    page = (site / "api" / "index.html").read_text()
+    rendered = set(re.findall(r'id="mocaprec\.([A-Za-z_]+)"', page))
+    assert set(mocaprec.__all__) - {"__version__"} <= rendered
+    assert not re.search(r":(?:func|class|mod|meth|attr|data|exc):<code>", page)
+    assert page.count("Attributes") >= 5
