@@ -45,9 +45,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _live import Mosquitto  # noqa: E402
 from _results import write_results  # noqa: E402
 
+from mocaprec.cli.demo import demo_library_path  # noqa: E402
 from mocaprec.engine.bvh import load_bvh  # noqa: E402
 from mocaprec.engine.samples import sample_path  # noqa: E402
-from mocaprec.replay.demo import demo_library_path  # noqa: E402
 from mocaprec.replay.player import ReplaySettings, prepare  # noqa: E402
 from mocaprec.stream import wire  # noqa: E402
 

@@ -32,10 +32,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine import OnlineKeyspaces, keyspaces, load_bvh, load_clip, space_codes  # noqa: E402
 from mocaprec.engine import bvh as bvh_module  # noqa: E402
 from mocaprec.engine.online import KeyspaceChanges, RunTracker  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 
 from naive import bvhio_positions  # noqa: E402  (the tests' reference reader)
 

@@ -34,9 +34,9 @@ from _results import markdown, write_results  # noqa: E402
 from eval_generalization import DATA, rows_of  # noqa: E402
 from eval_windows import motion_windows  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.clip import load_clip  # noqa: E402
 from mocaprec.engine.library import build_library  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 

@@ -57,12 +57,12 @@ from _results import write_results  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 from eval_windows import windows  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.clip import load_clip  # noqa: E402
 from mocaprec.engine.dtw import DtwSettings  # noqa: E402
 from mocaprec.engine.features import BodyParams, PartitionScheme, space_codes  # noqa: E402
 from mocaprec.engine.index import IndexSettings, attach, build_index, index_files  # noqa: E402
 from mocaprec.engine.library import Library, clip_entries, pack, save_library  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.shifts import augmented, mirrored_label  # noqa: E402
 from mocaprec.engine.training import TrainSettings, train  # noqa: E402

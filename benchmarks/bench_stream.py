@@ -57,10 +57,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _live import Mosquitto, start_sender  # noqa: E402
 
+from mocaprec.cli.demo import demo_library_path  # noqa: E402
 from mocaprec.engine.index import open_library  # noqa: E402
 from mocaprec.engine.library import load_library  # noqa: E402
 from mocaprec.engine.retrieval import default_mode  # noqa: E402
-from mocaprec.replay.demo import demo_library_path  # noqa: E402
 from mocaprec.stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches  # noqa: E402
 from mocaprec.stream.service import Service, ServiceSettings  # noqa: E402
 

@@ -39,8 +39,8 @@ from bench_scale import TOP, recall_of, scale_library  # noqa: E402
 from embedding_choice import dataset_1_windows  # noqa: E402
 from index_shifts import shifted_windows  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.index import attach, build_index, candidates_for  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.shifts import SHIFTS  # noqa: E402
 

@@ -39,10 +39,10 @@ from bench_scale import TOP, scale_library  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 from eval_windows import windows  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.clip import load_clip  # noqa: E402
 from mocaprec.engine.embedding import ALONG, Embedding, embed_sequences  # noqa: E402
 from mocaprec.engine.index import CODECS, IndexSettings, build_index  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 
 COUNT_WEIGHTS = (0.25, 0.5, 1.0, 1.5, 2.0)

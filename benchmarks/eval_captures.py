@@ -55,11 +55,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown, write_results  # noqa: E402
 from eval_retrieval import DATA, OTHER_PERFORMERS, train_settings  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.bvh import load_bvh, parse_bvh  # noqa: E402
 from mocaprec.engine.clip import clip_features  # noqa: E402
 from mocaprec.engine.keypoints import about_hips, keypoints_of, model_bvh, model_positions  # noqa: E402
 from mocaprec.engine.library import build_library, clip_sequences  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.semantics import clip_label, query_rule  # noqa: E402
 from mocaprec.engine.session import Session, SessionSettings  # noqa: E402

@@ -49,11 +49,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import write_results  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine import shifts  # noqa: E402
 from mocaprec.engine.bvh import load_bvh  # noqa: E402
 from mocaprec.engine.clip import clip_features  # noqa: E402
 from mocaprec.engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import UNKNOWN, query  # noqa: E402
 from mocaprec.engine.scores import precision_recall  # noqa: E402
 from mocaprec.engine.semantics import hand_rises, query_rule  # noqa: E402

@@ -32,10 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown, write_results  # noqa: E402
 from eval_generalization import DATA, GROUPS, _prepared, in_group, rows_of  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.bvh import load_bvh  # noqa: E402
 from mocaprec.engine.clip import clip_features  # noqa: E402
 from mocaprec.engine.library import build_library  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import UNKNOWN, query  # noqa: E402
 from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 

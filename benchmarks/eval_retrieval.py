@@ -58,10 +58,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine import load_clip  # noqa: E402
 from mocaprec.engine.features import PartitionScheme, space_codes  # noqa: E402
 from mocaprec.engine.library import build_library, clip_sequences, element_sequences  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import Match, knn_label, query, with_rule  # noqa: E402
 from mocaprec.engine.scores import precision_recall  # noqa: E402
 from mocaprec.engine.semantics import clip_label, query_rule  # noqa: E402
@@ -685,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
     print(f"\nwritten to {args.out}")
-    from mocaprec.replay.plots import plot_precision_recall, plot_query_times
+    from mocaprec.cli.plots import plot_precision_recall, plot_query_times
 
     print(f"drawn to {plot_precision_recall(report, args.plot)}")
     print(f"drawn to {plot_query_times(report, args.time_plot)}")

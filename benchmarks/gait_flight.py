@@ -29,9 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _results import write_results  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine import load_bvh  # noqa: E402
 from mocaprec.engine.clip import clip_features  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.skeleton import MODEL_INDEX  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "bandai-namco"

@@ -35,9 +35,9 @@ from bench_scale import TOP, recall_of, scale_library  # noqa: E402
 from eval_retrieval import DATA, rows_of  # noqa: E402
 from eval_windows import windows  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.clip import clip_features, load_clip  # noqa: E402
 from mocaprec.engine.index import IndexSettings, attach, build_index  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query  # noqa: E402
 from mocaprec.engine.shifts import SHIFTS, shift_clip  # noqa: E402
 

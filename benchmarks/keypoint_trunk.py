@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.clip import load_clip  # noqa: E402
 from mocaprec.engine.features import space_codes  # noqa: E402
 from mocaprec.engine.keypoints import (  # noqa: E402
@@ -48,7 +49,6 @@ from mocaprec.engine.keypoints import (  # noqa: E402
     keypoints_of,
     model_positions,
 )
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.root_motion import STILL_HEIGHT, with_root_motion  # noqa: E402
 from mocaprec.engine.semantics import clip_label  # noqa: E402
 from mocaprec.engine.skeleton import MODEL_INDEX as I  # noqa: E402

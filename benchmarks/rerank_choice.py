@@ -38,11 +38,11 @@ from _results import markdown, write_results  # noqa: E402
 from eval_generalization import DATA, in_group, rows_of  # noqa: E402
 
 import mocaprec.engine.motion as motion  # noqa: E402
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine import shifts  # noqa: E402
 from mocaprec.engine.bvh import load_bvh  # noqa: E402
 from mocaprec.engine.clip import clip_features  # noqa: E402
 from mocaprec.engine.library import build_library, clip_motion, clip_sequences  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 from mocaprec.engine.retrieval import query, votes  # noqa: E402
 from mocaprec.engine.training import TrainSettings, train  # noqa: E402
 

@@ -35,8 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results  # noqa: E402
 from eval_retrieval import DATA  # noqa: E402
 
+from mocaprec.cli.progress import progress  # noqa: E402
 from mocaprec.engine.clip import load_clip  # noqa: E402
-from mocaprec.engine.progress import progress  # noqa: E402
 
 BITS = {"front": 3, "left": 2, "high": 1, "far": 0}
 

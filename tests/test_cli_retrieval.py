@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from mocaprec.cli import main
+from mocaprec.cli.demo import demo_library_path
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.features import PartitionScheme
 from mocaprec.engine.library import load_library, save_library
 from mocaprec.engine.samples import sample_path
 from mocaprec.engine.windows import window_ranges
-from mocaprec.replay.demo import demo_library_path
 
 from conftest import DATA, small_rows
 
@@ -419,11 +419,11 @@ def test_a_library_of_one_clip_per_label_learns_no_tree(capsys, tmp_path, data_d
 
 
 def test_serve_hints_at_segments_when_the_clips_are_too_long_for_its_windows(small_library):
+    from mocaprec.cli.demo import demo_library_path
     from mocaprec.engine.library import (
         load_library,
         window_hint,  # what serve says too
     )
-    from mocaprec.replay.demo import demo_library_path
 
     _, whole = small_library  # whole Bandai clips, several seconds each
     hint = window_hint(whole, 2.0)

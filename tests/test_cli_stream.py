@@ -12,8 +12,8 @@ import time
 import pytest
 
 from mocaprec.cli import main
+from mocaprec.cli.demo import run_demo
 from mocaprec.cli.live import format_stats
-from mocaprec.replay.demo import run_demo
 
 from conftest import free_port
 
@@ -86,7 +86,7 @@ def test_serve_and_listen_over_osc_then_sigterm(capsys):
 
 
 def test_serve_over_mqtt_listen_over_mqtt(mqtt_broker):
-    from mocaprec.replay.demo import demo_library_path
+    from mocaprec.cli.demo import demo_library_path
 
     line, _, docs = live_session(
         ["--mqtt", mqtt_broker.url, "--performer", "run-2", "--seconds", "60"],

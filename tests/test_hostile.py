@@ -369,7 +369,7 @@ async def test_a_flood_of_names_is_capped_and_freed(walk):
 
 def serve(*args: str) -> tuple[subprocess.Popen, int]:
     """``mocaprec serve`` with the demo library on a free OSC port; (process, port)."""
-    from mocaprec.replay.demo import demo_library_path
+    from mocaprec.cli.demo import demo_library_path
 
     proc = start("serve", "--library", str(demo_library_path()), "--osc-in", "127.0.0.1:0",
                  "--quiet", *args)  # fmt: skip
@@ -456,7 +456,7 @@ def test_a_killed_serve_leaves_no_worker_behind():
 
 async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
     """Before: one log line, every later query skipped for good."""
-    from mocaprec.replay.demo import demo_library_path
+    from mocaprec.cli.demo import demo_library_path
     from mocaprec.stream import recognizer
 
     monkeypatch.setattr(recognizer, "RESTART_BACKOFF", (0.2, 1.0))

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from mocaprec.cli.demo import demo_library_path
 from mocaprec.engine import shifts
 from mocaprec.engine.arrayfile import read_arrays, write_arrays
 from mocaprec.engine.clip import clip_features, load_clip
@@ -28,7 +29,6 @@ from mocaprec.engine.motion import (
 )
 from mocaprec.engine.retrieval import query
 from mocaprec.engine.samples import sample_path
-from mocaprec.replay.demo import demo_library_path
 
 import naive
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from mocaprec.replay.plots import plot_precision_recall, plot_query_times
+from mocaprec.cli.plots import plot_precision_recall, plot_query_times
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "eval_retrieval.json"
 

@@ -21,6 +21,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.udp_client import SimpleUDPClient
 
 from mocaprec.cli import main
+from mocaprec.cli.demo import demo_library_path
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.keyspaces import keyspaces
 from mocaprec.engine.library import load_library
@@ -28,7 +29,6 @@ from mocaprec.engine.samples import sample_path
 from mocaprec.engine.session import SessionSettings
 from mocaprec.engine.skeleton import MODEL_JOINTS
 from mocaprec.engine.windows import window_ranges
-from mocaprec.replay.demo import demo_library_path
 from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay
 from mocaprec.stream import wire
 from mocaprec.stream.client import MqttSender, OscSender

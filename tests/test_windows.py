@@ -16,7 +16,7 @@ import mocaprec.engine.windows as w
 w.WINDOW_SECONDS, w.WINDOW_HOP = 3.25, 0.75
 from mocaprec.cli import build_parser
 from mocaprec.engine import evaluation
-from mocaprec.replay.demo import DEMO_SESSION
+from mocaprec.cli.demo import DEMO_SESSION
 from mocaprec.engine.session import SessionSettings
 import inspect
 parser = build_parser()
@@ -41,7 +41,7 @@ def test_changing_the_window_once_changes_every_default():
 def test_no_window_default_is_typed_as_a_literal():
     """The CLI, the demo and the session name the windows' defaults, never a number."""
     checked = 0
-    for path in [*sorted((ROOT / "mocaprec" / "cli").glob("*.py")), ROOT / "replay" / "demo.py",
+    for path in [*sorted((ROOT / "mocaprec" / "cli").glob("*.py")),
                  ROOT / "engine" / "session.py"]:  # fmt: skip
         for node in ast.walk(ast.parse(path.read_text())):
             if not isinstance(node, ast.Call):

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 
 from mocaprec.cli.options import FILE_HELP, Number, as_captured, json_line, seconds
+from mocaprec.cli.plots import plot_keyspaces
 from mocaprec.engine.bvh import load_bvh
 from mocaprec.engine.clip import ClipFeatures, clip_features
 from mocaprec.engine.features import PartitionScheme, code_letters
@@ -39,7 +40,6 @@ from mocaprec.engine.keypoints import LAYOUTS, keypoints_file_to_bvh
 from mocaprec.engine.samples import resolve, sample_names, sample_path
 from mocaprec.engine.session import MAX_FPS, SessionSettings
 from mocaprec.engine.skeleton import MODEL_JOINTS
-from mocaprec.replay.plots import plot_keyspaces
 
 
 def _features_of(args: argparse.Namespace) -> ClipFeatures:

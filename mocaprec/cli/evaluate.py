@@ -36,14 +36,14 @@ from pathlib import Path
 
 from mocaprec.cli.library import label_options, labelled_files
 from mocaprec.cli.options import as_captured, json_line, mode_option, top_option
+from mocaprec.cli.plots import plot_eval
+from mocaprec.cli.progress import progress
 from mocaprec.cli.query import window_hop, window_options
 from mocaprec.engine.evaluation import evaluate
 from mocaprec.engine.index import open_library
 from mocaprec.engine.library import labels_from_csv
-from mocaprec.engine.progress import progress
 from mocaprec.engine.samples import resolve
 from mocaprec.engine.shifts import SHIFTS
-from mocaprec.replay.plots import plot_eval
 
 
 def relabelling(pairs: list[str] | None) -> dict[str, str]:

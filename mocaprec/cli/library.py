@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 from mocaprec.cli.options import Number, as_captured, count, json_line, seconds
+from mocaprec.cli.plots import plot_learning_curve, plot_tree
+from mocaprec.cli.progress import progress
 from mocaprec.engine.embedding import DIM
 from mocaprec.engine.errors import LibraryError
 from mocaprec.engine.files import one_writer
@@ -61,13 +63,11 @@ from mocaprec.engine.library import (
 )
 from mocaprec.engine.motion import MOTION_HEADER
 from mocaprec.engine.printable import printable
-from mocaprec.engine.progress import progress
 from mocaprec.engine.retrieval import INDEXED_FROM
 from mocaprec.engine.samples import resolve
 from mocaprec.engine.skeleton import MODEL_JOINTS
 from mocaprec.engine.training import TrainSettings, learning_curve, train, untrainable
 from mocaprec.engine.tree import depth_order, format_tree, tree_size
-from mocaprec.replay.plots import plot_learning_curve, plot_tree
 
 
 class _Change(NamedTuple):

@@ -10,12 +10,12 @@ import signal
 import sys
 from pathlib import Path
 
+from mocaprec.cli.demo import main_demo
 from mocaprec.cli.options import Number, as_captured, broker_address, count, mqtt_options, seconds
 from mocaprec.engine.errors import TransportError
 from mocaprec.engine.library import clip_id
 from mocaprec.engine.samples import resolve
 from mocaprec.engine.session import MAX_FPS, metres_per_unit
-from mocaprec.replay.demo import main_demo
 from mocaprec.replay.player import (
     FORMS,
     OSC_ONLY,

@@ -49,6 +49,7 @@ import sys
 from collections import Counter
 
 from mocaprec.cli.options import as_captured, json_line, mode_option, seconds, top_option
+from mocaprec.cli.plots import plot_timeline, plot_windows
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.errors import MocapError
 from mocaprec.engine.evaluation import positive_seconds, query_documents
@@ -58,7 +59,6 @@ from mocaprec.engine.retrieval import default_mode
 from mocaprec.engine.samples import resolve
 from mocaprec.engine.semantics import RuleSettings, clip_label, label_timeline
 from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
-from mocaprec.replay.plots import plot_timeline, plot_windows
 
 
 def window_seconds(text: str) -> float:
