@@ -285,7 +285,8 @@ def _exit_with(sentinel: int) -> None:
     os._exit(0)
 
 
-def _worker_warm() -> None:
+def _worker_warm() -> int:
+    """The worker's first query, made before any window's; its process id."""
     lib, s = _WORKER["library"], _WORKER["settings"]
     lib.rule_labels  # noqa: B018  # made once, here rather than on the first window
     if len(lib):
@@ -295,6 +296,7 @@ def _worker_warm() -> None:
         query(lib, seqs, top=s.top, mode=s.mode, motion=motion)
         if s.mode == "cascade":  # the rules' second search is exact (mocaprec.engine.retrieval)
             query(lib, seqs, top=s.top, mode="exact", motion=motion)
+    return os.getpid()
 
 
 def _worker_query(wq: WindowQuery) -> dict:
@@ -367,6 +369,9 @@ class Recognizer:
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._executor: ThreadPoolExecutor | ProcessPoolExecutor | None = None
+        #: the query worker's process id while one is up (``workers="process"``), for an
+        #: operator's tools: a restarted worker has a new one
+        self.worker_pid: int | None = None
         self._log_times: dict[str, float] = {}
         self._closed = False
         #: CPU seconds spent turning queued frames into labels and queries (benchmarks read it)
@@ -416,7 +421,8 @@ class Recognizer:
             _worker_init(self.library, self.settings)
         # The first query loads (or compiles) the numba kernels: seconds, not
         # milliseconds. Pay it here rather than on a performer's first window.
-        await self._loop.run_in_executor(executor, _worker_warm)
+        pid = await self._loop.run_in_executor(executor, _worker_warm)
+        self.worker_pid = pid if self.workers == "process" else None
         return executor
 
     def _worker_died(self) -> None:
@@ -424,6 +430,7 @@ class Recognizer:
         if self._restarting or self._closed:
             return
         self._restarting = True
+        self.worker_pid = None
         broken, self._executor = self._executor, None
         if broken is not None:
             broken.shutdown(wait=False, cancel_futures=True)

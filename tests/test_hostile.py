@@ -455,29 +455,39 @@ def test_a_killed_serve_leaves_no_worker_behind():
 
 
 async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
-    """Before: one log line, every later query skipped for good."""
+    """Before: one log line, every later query skipped for good. Now the worker is started
+    again and answers again, however long a busy machine takes to load its kernels (the
+    attack waits for the answers, up to the stream's end, instead of counting them)."""
     from mocaprec.cli.demo import demo_library_path
     from mocaprec.stream import recognizer
 
     monkeypatch.setattr(recognizer, "RESTART_BACKOFF", (0.2, 1.0))
-    frames = looped(walk, 2 * GOOD_FRAMES)
-    killed = []
+    frames = looped(walk, 4 * GOOD_FRAMES)  # 10 s of wall clock: time for a slow restart
+    seen: dict = {}
 
     async def attack(svc: Service) -> None:
-        await asyncio.sleep(1.0)  # a few matches first
-        pool = svc.recognizer._executor
-        (worker,) = pool._processes.values()  # the one worker process, as the test sees it
-        worker.kill()
-        killed.append(svc.recognizer.stats[GOOD].queries)
+        rec = svc.recognizer
+
+        def answered() -> int:
+            return rec.stats[GOOD].queries if GOOD in rec.stats else 0
+
+        async def until(count: int) -> None:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(30):
+                    while answered() < count:
+                        await asyncio.sleep(0.05)
+
+        await until(2)  # a few matches first
+        seen["pid"], seen["before"] = rec.worker_pid, answered()
+        os.kill(seen["pid"], signal.SIGKILL)
+        await until(seen["before"] + 3)
+        seen["after"], seen["new_pid"] = answered(), rec.worker_pid
 
     run = await beside(attack, frames, library=load_library(demo_library_path()), workers="process")
     assert run.snap["worker"] == {"kind": "process", "up": True, "restarts": 1}
-    p = run.snap["performers"][GOOD]
-    windows = expected(frames)[1]
-    assert killed[0] >= 2  # it answered before
-    # and answers again after the restart (a new worker loads its kernels for a second or two)
-    assert p["queries"] - killed[0] >= 0.25 * windows
-    assert p["queries_skipped"] >= 1  # while it was down: counted
+    assert seen["new_pid"] not in (None, seen["pid"])  # another process
+    assert seen["after"] >= seen["before"] + 3  # and it answers again
+    assert run.snap["performers"][GOOD]["queries_skipped"] >= 1  # while it was down: counted
     assert_cadence(run, frames)
 
 
