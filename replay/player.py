@@ -34,7 +34,7 @@ from mocaprec.engine.keypoints import about_hips, keypoints_of
 from mocaprec.engine.session import UNITS
 from mocaprec.engine.skeleton import axis_vector
 from mocaprec.stream import wire
-from mocaprec.stream.client import KEYPOINT_LAYOUT, OscSender
+from mocaprec.stream.client import KEYPOINT_LAYOUT
 
 if TYPE_CHECKING:
     pass
@@ -342,7 +342,9 @@ async def play(
             await sink.hierarchy(track.performer, track.clips[0].hierarchy)
             # MQTT keeps it (retained); over UDP one announcement may be lost
             next_announce = (
-                clock.now() + ANNOUNCE_EVERY if isinstance(sink, OscSender) else math.inf
+                math.inf
+                if getattr(sink, "retains_hierarchy", False)
+                else clock.now() + ANNOUNCE_EVERY
             )
         if period:
             due = start + progress.frames * period

@@ -36,6 +36,9 @@ KEYPOINT_LAYOUT = "mediapipe33"
 class OscSender:
     """Sends frames over UDP; reports once when nobody listens (and keeps sending)."""
 
+    #: a hierarchy sent over UDP may be lost: the player announces it again now and then
+    retains_hierarchy = False
+
     def __init__(
         self, host: str, port: int, report: Callable[[str], None], prefix: str = wire.MQTT_IN
     ) -> None:
@@ -108,6 +111,9 @@ class OscSender:
 
 class MqttSender:
     """Publishes frames at QoS 0 (JSON or the binary payload); the hierarchy retained at QoS 1."""
+
+    #: the broker keeps the hierarchy (retained): announced once
+    retains_hierarchy = True
 
     def __init__(
         self,

@@ -446,6 +446,11 @@ class MqttLink:
         lane.append((topic, payload, qos, retain))
         self._wake.set()
 
+    @property
+    def waiting(self) -> int:
+        """Events queued for the broker, not yet published."""
+        return len(self._out)
+
     def publish(self, event) -> None:
         """Queue one recognizer event for the broker."""
         p = self.out_prefix
@@ -731,3 +736,44 @@ async def check_broker(address: BrokerAddress, timeout: float = 5.0) -> None:
             pass
     except aiomqtt.MqttError as exc:
         raise TransportError(f"cannot reach the MQTT broker at {address}: {exc}") from exc
+
+
+class MqttTransport:
+    """The broker link as a :class:`mocaprec.stream.transport.Transport`: frames in and
+    events out over one connection, kept up by :meth:`MqttLink.run` as a task."""
+
+    name = "mqtt"
+
+    def __init__(self, address: BrokerAddress, *, in_prefix: str = wire.MQTT_IN,
+                 out_prefix: str = wire.MQTT_OUT) -> None:  # fmt: skip
+        self.address, self.in_prefix, self.out_prefix = address, in_prefix, out_prefix
+        self.link: MqttLink | None = None
+        self._task: asyncio.Task | None = None
+
+    async def open(self, recognizer: Recognizer) -> None:
+        self.link = MqttLink(recognizer, self.address, in_prefix=self.in_prefix,
+                             out_prefix=self.out_prefix)  # fmt: skip
+        self._task = asyncio.create_task(self.link.run(), name="mocaprec-mqtt")
+
+    def publish(self, event) -> None:
+        if self.link is not None:
+            self.link.publish(event)
+
+    def stats(self) -> dict | None:
+        m = self.link
+        if m is None:
+            return None
+        return {"connected": m.connected.is_set(), "connects": m.connects, "received": m.received,
+                "published": m.published, "publish_dropped": m.publish_dropped,
+                "inbox_dropped": m.inbox_dropped, "waiting": m.waiting}  # fmt: skip
+
+    def stop_taking(self) -> None:
+        pass  # frames keep arriving until the link stops: the recognizer refuses them closed
+
+    async def close(self) -> None:
+        if self.link is not None:
+            await self.link.stop()
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task

@@ -215,3 +215,64 @@ class OscOutput:
             self.send(
                 wire.osc_keyspace(e.performer, e.joint, e.code, e.start, e.frame, self.prefix)
             )
+
+
+class OscIn:
+    """The OSC input as a :class:`mocaprec.stream.transport.Transport` (frames, VMC and the
+    per-joint form on one UDP port; ``port`` 0 takes a free one, read it from :attr:`port`)."""
+
+    name = "osc"
+
+    def __init__(self, host: str, port: int, *, vmc_performer: str = "vmc",
+                 prefix: str = wire.MQTT_IN) -> None:  # fmt: skip
+        self.host, self.requested = host, port
+        self.vmc_performer, self.prefix = vmc_performer, prefix
+        self.input: OscInput | None = None
+
+    @property
+    def port(self) -> int | None:
+        return self.input.port if self.input is not None else None
+
+    async def open(self, recognizer: Recognizer) -> None:
+        self.input = await open_input(recognizer, self.host, self.requested,
+                                      vmc_performer=self.vmc_performer, prefix=self.prefix)  # fmt: skip
+
+    def publish(self, event) -> None:
+        pass  # an input only
+
+    def stats(self) -> dict | None:
+        if self.input is None:
+            return None
+        return {"datagrams": self.input.datagrams, "kernel_drops": self.input.kernel_drops()}
+
+    def stop_taking(self) -> None:
+        if self.input is not None:
+            self.input.close()  # no new frames; the queued ones are still processed
+
+    async def close(self) -> None:
+        self.stop_taking()
+
+
+class OscOut:
+    """The OSC output as a :class:`mocaprec.stream.transport.Transport`: every event to one
+    UDP address."""
+
+    name = "osc_out"
+
+    def __init__(self, host: str, port: int, *, prefix: str = wire.MQTT_OUT) -> None:
+        self.output = OscOutput(host, port, prefix=prefix)
+
+    async def open(self, recognizer: Recognizer) -> None:
+        await self.output.open()
+
+    def publish(self, event) -> None:
+        self.output.publish(event)
+
+    def stats(self) -> dict | None:
+        return None  # what it sent is the recognizer's events, counted there
+
+    def stop_taking(self) -> None:
+        pass  # an output only
+
+    async def close(self) -> None:
+        self.output.close()

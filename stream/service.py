@@ -21,9 +21,10 @@ from typing import Any
 from mocaprec.engine.library import Library
 from mocaprec.engine.session import SessionSettings
 from mocaprec.stream import wire
-from mocaprec.stream.mqtt import BrokerAddress, MqttLink
-from mocaprec.stream.osc import OscInput, OscOutput, open_input
+from mocaprec.stream.mqtt import BrokerAddress, MqttLink, MqttTransport
+from mocaprec.stream.osc import OscIn, OscOut
 from mocaprec.stream.recognizer import Event, Recognizer
+from mocaprec.stream.transport import Transport
 
 log = logging.getLogger("mocaprec.service")
 
@@ -67,42 +68,59 @@ class ServiceSettings:
         wire.check_performer(self.vmc_performer)
 
 
+def transports_of(settings: ServiceSettings) -> list[Transport]:
+    """The transports ``settings`` name, outputs first (the registration of a transport:
+    one line here, :mod:`mocaprec.stream.transport`)."""
+    s = settings
+    out: list[Transport] = []
+    if s.osc_out is not None:
+        out.append(OscOut(*s.osc_out, prefix=s.osc_out_prefix))
+    if s.mqtt is not None:
+        assert isinstance(s.mqtt, BrokerAddress)
+        out.append(MqttTransport(s.mqtt, in_prefix=s.mqtt_in, out_prefix=s.mqtt_out))
+    if s.osc_in is not None:
+        out.append(OscIn(*s.osc_in, vmc_performer=s.vmc_performer, prefix=s.osc_in_prefix))
+    return out
+
+
 class Service:
-    """Recognizer + OSC in/out + MQTT link, as an async context manager."""
+    """A recognizer and the transports around it, as an async context manager: those
+    ``settings`` name (:func:`transports_of`), or ``transports`` given instead."""
 
     def __init__(
         self,
         library: Library | None,
         settings: ServiceSettings | None = None,
         session: SessionSettings | None = None,
+        *,
+        transports: list[Transport] | None = None,
         **recognizer_kwargs: Any,
     ) -> None:
         self.settings = settings or ServiceSettings()
         self.recognizer = Recognizer(library, session, **recognizer_kwargs)
+        self.transports = transports_of(self.settings) if transports is None else list(transports)
         self.stopped = asyncio.Event()
-        self.osc_port: int | None = None
-        self.osc_out: OscOutput | None = None
-        self.mqtt: MqttLink | None = None
-        self._input: OscInput | None = None
+        self._opened: list[Transport] = []
         self._tasks: list[asyncio.Task] = []
 
+    @property
+    def osc_port(self) -> int | None:
+        """The OSC input's port (the one taken, where the settings asked for 0)."""
+        return next((t.port for t in self.transports if isinstance(t, OscIn)), None)
+
+    @property
+    def mqtt(self) -> MqttLink | None:
+        """The broker link, where there is one."""
+        return next((t.link for t in self.transports if isinstance(t, MqttTransport)), None)
+
     async def __aenter__(self) -> Service:
-        s = self.settings
         rec = self.recognizer
         await rec.__aenter__()
         try:
             events = rec.events()
-            if s.osc_out is not None:
-                self.osc_out = await OscOutput(*s.osc_out, prefix=s.osc_out_prefix).open()
-            if s.mqtt is not None:
-                assert isinstance(s.mqtt, BrokerAddress)
-                self.mqtt = MqttLink(rec, s.mqtt, in_prefix=s.mqtt_in, out_prefix=s.mqtt_out)
-                self._tasks.append(asyncio.create_task(self.mqtt.run(), name="mocaprec-mqtt"))
-            if s.osc_in is not None:
-                self._input = await open_input(
-                    rec, *s.osc_in, vmc_performer=s.vmc_performer, prefix=s.osc_in_prefix
-                )
-                self.osc_port = self._input.port
+            for t in self.transports:
+                await t.open(rec)
+                self._opened.append(t)
             self._tasks.append(asyncio.create_task(self._publish(events), name="mocaprec-out"))
         except BaseException:
             await self._shutdown()
@@ -118,34 +136,20 @@ class Service:
     def snapshot(self) -> dict:
         """The recognizer's counters plus the transports' (the ``serve --stats`` document)."""
         snap = self.recognizer.snapshot()
-        if self._input is not None:
-            snap["osc"] = {
-                "datagrams": self._input.datagrams,
-                "kernel_drops": self._input.kernel_drops(),
-            }
-        if self.mqtt is not None:
-            m = self.mqtt
-            snap["mqtt"] = {
-                "connected": m.connected.is_set(),
-                "connects": m.connects,
-                "received": m.received,
-                "published": m.published,
-                "publish_dropped": m.publish_dropped,
-                "inbox_dropped": m.inbox_dropped,
-                "waiting": len(m._out),
-            }
+        for t in self._opened:
+            counters = t.stats()
+            if counters is not None:
+                snap[t.name] = counters
         return snap
 
     async def _publish(self, events: AsyncIterator[Event]) -> None:
         async for event in events:
-            if self.osc_out is not None:
-                self.osc_out.publish(event)
-            if self.mqtt is not None:
-                self.mqtt.publish(event)
+            for t in self._opened:
+                t.publish(event)
 
     async def _shutdown(self) -> None:
-        if self._input is not None:
-            self._input.close()  # no new frames; the queued ones are still processed
+        for transport in self._opened:
+            transport.stop_taking()  # no new frames; the queued ones are still processed
         await self.recognizer.close()  # closes sessions: "lost" events, then the event stream ends
         publisher = (
             self._tasks[-1]
@@ -159,13 +163,11 @@ class Service:
                 log.warning("the last events were not all published within 5 s")
             except asyncio.CancelledError:
                 pass
-        if self.mqtt is not None:
-            await self.mqtt.stop()
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
-        if self.osc_out is not None:
-            self.osc_out.close()
+        for transport in self._opened:
+            await transport.close()
         self.stopped.set()
