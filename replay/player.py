@@ -35,6 +35,7 @@ from mocaprec.engine.session import UNITS
 from mocaprec.engine.skeleton import axis_vector
 from mocaprec.stream import wire
 from mocaprec.stream.client import KEYPOINT_LAYOUT
+from mocaprec.stream.clock import REAL_TIME, Clock
 
 if TYPE_CHECKING:
     pass
@@ -281,20 +282,6 @@ class Track:
         if clip.root_channels is None:
             return np.zeros(3)
         return np.asarray(row[list(clip.root_channels)], dtype=np.float64)
-
-
-class Clock:
-    """The time a replay keeps, in seconds: the machine's monotonic clock and asyncio's
-    sleep. A test or a simulation gives one of its own (:func:`play`'s ``clock``)."""
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    async def sleep(self, seconds: float) -> None:
-        await asyncio.sleep(seconds)
-
-
-REAL_TIME = Clock()
 
 
 @dataclass

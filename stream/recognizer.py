@@ -71,6 +71,7 @@ from mocaprec.engine.session import (
 )
 from mocaprec.engine.skeleton import N_MODEL, leg_length_of, map_hierarchy
 from mocaprec.stream import wire
+from mocaprec.stream.clock import REAL_TIME, Clock
 from mocaprec.stream.wire import Channels, Frame, Hierarchy, WireError, check_performer, validated
 
 #: sessions closed, and seconds at least, between two returns of freed memory to the system
@@ -310,8 +311,10 @@ class Recognizer:
     window queries run in a ``thread`` (the default) or a separate
     ``process``: no GIL shared with frame intake, and a second core does the
     DTW (``mocaprec serve`` uses it; a script that asks for it needs the usual
-    ``if __name__ == "__main__":`` guard of multiprocessing). ``clock`` (seconds) times
-    arrivals (the events' ``arrived``), the performers' timeouts and the log rate limits.
+    ``if __name__ == "__main__":`` guard of multiprocessing). ``clock``
+    (:class:`mocaprec.stream.clock.Clock`) times arrivals (the events' ``arrived``), the
+    performers' timeouts, the log rate limits, and sleeps the watcher's looks and a dead
+    worker's back-off: a test steps a :class:`~mocaprec.stream.clock.SteppedClock`.
     """
 
     def __init__(
@@ -324,7 +327,7 @@ class Recognizer:
         event_queue: int = 4096,
         workers: str = "thread",
         max_performers: int = MAX_PERFORMERS,
-        clock: Callable[[], float] = time.perf_counter,
+        clock: Clock = REAL_TIME,
     ) -> None:
         if workers not in ("process", "thread"):
             raise ValueError(f"workers must be process or thread, got {workers!r}")
@@ -440,7 +443,7 @@ class Recognizer:
         self._tasks.append(asyncio.create_task(self._restart(delay), name="mocaprec-restart"))
 
     async def _restart(self, delay: float) -> None:
-        await asyncio.sleep(delay)
+        await self._clock.sleep(delay)
         while not self._closed:
             try:
                 executor = await self._start_worker()
@@ -448,7 +451,7 @@ class Recognizer:
                 delay = self._backoff
                 self._backoff = min(delay * 2, RESTART_BACKOFF[1])
                 log.error("the query worker did not start (%s): again in %.1f s", exc, delay)
-                await asyncio.sleep(delay)
+                await self._clock.sleep(delay)
                 continue
             if self._closed:
                 executor.shutdown(wait=False, cancel_futures=True)
@@ -482,7 +485,7 @@ class Recognizer:
 
     def feed(self, packet: wire.Packet) -> None:
         """Take one decoded packet (:class:`Frame`, :class:`Channels`, :class:`Hierarchy`)."""
-        now = self._clock()
+        now = self._clock.now()
         if isinstance(packet, Hierarchy):
             if not (isinstance(packet.performer, str) and isinstance(packet.text, str)):
                 self.bad_packet(
@@ -564,7 +567,7 @@ class Recognizer:
 
     def _refuse(self, p: str) -> None:
         self.refused += 1
-        now = self._clock()
+        now = self._clock.now()
         if now - self._log_times.get("refused", -1e9) >= REFUSED_LOG_PERIOD:
             self._log_times["refused"] = now
             log.warning(
@@ -577,7 +580,7 @@ class Recognizer:
         sender's text in it escaped and cut (:func:`mocaprec.engine.printable.printable`): an address
         holding a newline cannot forge a log line, nor a 20 KB name make a 20 KB one."""
         self.malformed[reason] += 1
-        now = self._clock()
+        now = self._clock.now()
         if now - self._log_times.get(reason, -1e9) >= 1.0:
             self._log_times[reason] = now
             log.warning(
@@ -702,7 +705,7 @@ class Recognizer:
         before = session.counts["lost_joint"]
         self._deliver(packet.performer, session.push(packet.t, packet.index, joints, True), arrived)
         if session.counts["lost_joint"] > before:
-            now = self._clock()
+            now = self._clock.now()
             key = f"lost_joint {packet.performer}"
             if now - self._log_times.get(key, -1e9) >= 1.0:
                 self._log_times[key] = now
@@ -759,8 +762,8 @@ class Recognizer:
     async def _watch(self) -> None:
         period = min(0.25, self.settings.timeout / 4)
         while True:
-            await asyncio.sleep(period)
-            now = self._clock()
+            await self._clock.sleep(period)
+            now = self._clock.now()
             for p, seen in list(self._last_seen.items()):
                 if now - seen > self.settings.timeout and not self._queues[p]:
                     self._close_session(p)

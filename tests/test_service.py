@@ -559,22 +559,20 @@ async def test_a_silent_performer_is_lost_and_comes_back_active():
 async def test_the_timeout_is_kept_on_the_recognizers_clock():
     """With a clock of its own (a test's, a simulation's) a performer is lost when that
     clock says it has been silent for the timeout (3 s here), however little real time
-    passed; and not before."""
+    passed, and not before: the clock drives the watcher's looks too, so the test steps
+    it and never sleeps."""
+    from mocaprec.stream.clock import SteppedClock
     from mocaprec.stream.recognizer import Recognizer
 
-    now = [100.0]
+    clock = SteppedClock(100.0)
     frames = load_clip(sample_path("run")).model_positions * 0.01
-    async with Recognizer(None, clock=lambda: now[0]) as rec:
+    async with Recognizer(None, clock=clock) as rec:
         for i in range(30):
             rec.feed(wire.Frame("quiet", i / 30, i, frames[i]))
-        now[0] += rec.settings.timeout - 0.1
-        await asyncio.sleep(0.6)  # two of its watch's looks
+        await clock.step(0)  # the frames taken
+        await clock.step(rec.settings.timeout - 0.1)  # every look of the watcher on the way
         assert "quiet" in rec.sessions
-        now[0] += 0.2
-        for _ in range(40):
-            await asyncio.sleep(0.05)
-            if "quiet" not in rec.sessions:
-                break
+        await clock.step(0.5)  # past the timeout, and the next look
         assert "quiet" not in rec.sessions
         assert rec.snapshot()["performers"]["quiet"]["label"] == "lost"
 
