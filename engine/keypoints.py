@@ -78,13 +78,13 @@ _H36M = (
     "left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow", "right_wrist",
 )  # fmt: skip
 
-#: keypoint names in each layout's order
 LAYOUTS: dict[str, tuple[str, ...]] = {
     "coco17": _COCO,
     "body25": _BODY25,
     "mediapipe33": _MEDIAPIPE,
     "h36m17": _H36M,
 }
+"""Keypoint names in each layout's order: ``coco17``, ``body25``, ``mediapipe33``, ``h36m17``."""
 
 #: the root above the hips' centre, as a share of the hips-to-shoulders line
 ROOT_SHARE = 0.05

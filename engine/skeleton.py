@@ -58,6 +58,7 @@ MODEL_JOINTS: tuple[str, ...] = (
     "r_knee",
     "r_foot",
 )
+"""The 16 joints of the model every skeleton is mapped to, in the order of every array."""
 MODEL_INDEX: dict[str, int] = {name: i for i, name in enumerate(MODEL_JOINTS)}
 N_MODEL = len(MODEL_JOINTS)
 #: model joint k's other side (itself for root, spine, neck and head)
