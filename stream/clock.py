@@ -52,7 +52,11 @@ class SteppedClock(Clock):
         await woken
 
     async def step(self, seconds: float) -> None:
-        """Move the clock ``seconds`` on, waking the sleepers due on the way, in order."""
+        """Move the clock ``seconds`` on, waking the sleepers due on the way, in order
+        (the tasks ready to run first run up to their next ``await``: a task just made
+        sleeps from now, not from the end of the step)."""
+        for _ in range(3):
+            await asyncio.sleep(0)
         end = self.t + seconds
         while self._sleepers and self._sleepers[0][0] <= end:
             due, _, woken = heapq.heappop(self._sleepers)

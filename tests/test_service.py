@@ -535,19 +535,21 @@ async def test_vmc_frames_are_recognized(demo_lib):
 
 
 async def test_a_silent_performer_is_lost_and_comes_back_active():
+    from mocaprec.stream.clock import SteppedClock
     from mocaprec.stream.recognizer import Recognizer, StateEvent
 
+    clock = SteppedClock()
     clip = load_clip(sample_path("run"))
     frames = clip.model_positions * 0.01
-    async with Recognizer(None, SessionSettings(timeout=0.3)) as rec:
+    async with Recognizer(None, SessionSettings(timeout=0.3), clock=clock) as rec:
         events = rec.events()
         for i in range(30):
             rec.feed(wire.Frame("quiet", i / 30, i, frames[i]))
-        await asyncio.sleep(1.0)  # silent for longer than the timeout
+        await clock.step(1.0)  # silent for longer than the timeout
         assert "quiet" not in rec.sessions
         for i in range(30, 40):
             rec.feed(wire.Frame("quiet", i / 30 + 5.0, i, frames[i]))
-        await asyncio.sleep(0.1)
+        await clock.step(0)
         assert "quiet" in rec.sessions
     states = []
     async for e in events:
@@ -579,20 +581,21 @@ async def test_the_timeout_is_kept_on_the_recognizers_clock():
 
 async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypatch):
     """A service that sees ever new performer names keeps the counters of the last MAX_LOST
-    lost ones only; one forgotten that comes back starts afresh, one kept goes on counting."""
+    lost ones only; one forgotten that comes back starts afresh, one kept goes on counting.
+    On a stepped clock: the timeouts pass when the test says, never on the wall clock."""
     from mocaprec.stream import recognizer
+    from mocaprec.stream.clock import SteppedClock
 
     monkeypatch.setattr(recognizer, "MAX_LOST", 3)
+    clock = SteppedClock()
     frames = load_clip(sample_path("run")).model_positions * 0.01
-    async with recognizer.Recognizer(None, SessionSettings(timeout=0.5)) as rec:
+    async with recognizer.Recognizer(None, SessionSettings(timeout=0.5), clock=clock) as rec:
         for k in range(6):  # lost in this order: p0 first
             for i in range(5):
                 rec.feed(wire.Frame(f"p{k}", i / 30, i, frames[i]))
-            await asyncio.sleep(0.02)
-        for _ in range(200):
-            await asyncio.sleep(0.05)
-            if not rec.sessions:
-                break
+            await clock.step(0.02)
+        await clock.step(1.0)  # every one silent past the timeout
+        assert not rec.sessions
         snap = rec.snapshot()["performers"]
         assert sorted(snap) == ["p3", "p4", "p5"]
         assert {v["label"] for v in snap.values()} == {"lost"}
@@ -600,22 +603,21 @@ async def test_the_longest_lost_performers_past_max_lost_are_forgotten(monkeypat
         for name in ("p0", "p5"):
             for i in range(5, 10):
                 rec.feed(wire.Frame(name, i / 30 + 5.0, i, frames[i]))
-        await asyncio.sleep(0.1)
+        await clock.step(0)
         snap = rec.snapshot()["performers"]
         assert snap["p0"]["frames_in"] == 5 and snap["p5"]["frames_in"] == 10
         assert sorted(snap) == ["p0", "p3", "p4", "p5"]  # p0 active again, not lost
         for k in (6, 7, 8):  # three more lost while p0 and p5 go on: the active are not forgotten
             rec.feed(wire.Frame(f"p{k}", 0.0, 0, frames[0]))
-        for _ in range(100):
-            await asyncio.sleep(0.01)
-            if {"p6", "p7", "p8"} <= set(rec.sessions):
-                break
+        await clock.step(0)
+        assert {"p6", "p7", "p8"} <= set(rec.sessions)
         i = 10
-        while {"p6", "p7", "p8"} & set(rec.sessions) and i < 300:
+        for _ in range(20):  # 1 s of the clock: p0 and p5 a frame every 0.05 s
             for name in ("p0", "p5"):
                 rec.feed(wire.Frame(name, i / 30 + 5.0, i, frames[i % len(frames)]))
             i += 1
-            await asyncio.sleep(0.05)  # far within the timeout: p0 and p5 stay active
+            await clock.step(0.05)  # far within the timeout: p0 and p5 stay active
+        assert not {"p6", "p7", "p8"} & set(rec.sessions)
         snap = rec.snapshot()["performers"]
         assert sorted(snap) == ["p0", "p5", "p6", "p7", "p8"]
         assert snap["p0"]["frames_in"] == i - 5 and snap["p5"]["frames_in"] == i
