@@ -49,7 +49,11 @@ def live_commands() -> list[str]:
 
 
 LIVE = live_commands()
-MOCAPREC = [c for c in shell_commands() if c.startswith("mocaprec ") and c not in LIVE]
+#: each distinct command once, in order (the README and the getting-started page both show
+#: `mocaprec demo`, 23 s of real time each)
+MOCAPREC = list(
+    dict.fromkeys(c for c in shell_commands() if c.startswith("mocaprec ") and c not in LIVE)
+)
 
 
 def test_readme_has_the_two_front_door_commands():
