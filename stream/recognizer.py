@@ -800,6 +800,13 @@ class Recognizer:
 
     # -- reporting ------------------------------------------------------------------------
 
+    async def settled(self) -> None:
+        """Return once every frame fed so far is taken and no window query is in flight:
+        what an embedder or a test awaits instead of sleeping for a while."""
+        while any(self._queues.values()) or self._inflight:
+            await asyncio.sleep(0.001)  # frames are taken a batch a loop turn
+        await asyncio.sleep(0)  # the last query's events delivered
+
     def queued(self, performer: str) -> int:
         """Frames of ``performer`` received and not yet processed (at most ``settings.queue``)."""
         q = self._queues.get(performer)

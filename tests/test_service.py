@@ -671,7 +671,7 @@ async def test_channel_rows_that_put_a_joint_out_of_range_are_counted(caplog):
                 far[0] = 1e300  # the root's x position
                 rec.feed(wire.Channels("ch", i / 30 + 0.01, i, far))
             await asyncio.sleep(0)
-        await asyncio.sleep(0.1)
+        await rec.settled()
         snap = rec.snapshot()
     assert snap["malformed"] == {"arguments": 1}
     assert snap["performers"]["ch"]["frames"] == len(rows)
@@ -702,7 +702,7 @@ async def test_bad_frames_from_the_python_api_are_counted_and_the_session_goes_o
                 rec.feed(wire.Hierarchy("api", None))  # no text
                 rec.feed(wire.Hierarchy("a/b", "HIERARCHY"))  # not a wire name
             await asyncio.sleep(0)
-        await asyncio.sleep(0.1)
+        await rec.settled()
         snap = rec.snapshot()
     assert snap["malformed"] == {
         "arguments": 4, "nan": 1, "performer": 3, "no_hierarchy": 1, "hierarchy": 1
@@ -848,7 +848,7 @@ async def test_a_joint_lost_too_long_drops_frames_with_one_log_line_and_the_sess
                     joints[hand] = np.nan
                 rec.feed(wire.Frame("cam", i / fps, i, joints))  # validated() sees the NaN
                 await asyncio.sleep(0)
-            await asyncio.sleep(0.1)
+            await rec.settled()
             snap = rec.snapshot()
     counts = snap["performers"]["cam"]
     assert counts["held"] == 31 and counts["lost_joint"] == 59 and snap["malformed"] == {}
@@ -878,7 +878,7 @@ async def test_a_z_up_hierarchy_over_the_channels_form_is_read_upright():
         for i, row in enumerate(rows):
             rec.feed(wire.Channels("z", i / 30, i, row))
             await asyncio.sleep(0)
-        await asyncio.sleep(0.1)
+        await rec.settled()
         session = rec.sessions["z"]
         snap = rec.snapshot()
     assert snap["malformed"] == {} and snap["performers"]["z"]["frames"] == len(rows)
