@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -228,3 +229,19 @@ def test_a_mistyped_option_gets_its_command_s_usage_and_a_suggestion(capsys, arg
     last = err.strip().splitlines()[-1]
     assert "unrecognized arguments" in last
     assert (f"(did you mean {hint}?)" in last) if hint else "did you mean" not in last
+
+
+def test_serve_s_session_options_show_their_defaults(capsys):
+    """--window, --hop, --timeout, --hold and --queue each say their default, read from the
+    settings (a newcomer tuning a session sees where it starts)."""
+    from mocaprec.engine.session import SessionSettings
+
+    with pytest.raises(SystemExit):
+        main(["serve", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    s = SessionSettings()
+    for flag, value in (("--window", f"{s.window:g}"), ("--hop", f"{s.hop:g}"),
+                        ("--timeout", f"{s.timeout:g}"), ("--hold", f"{s.hold:g}"),
+                        ("--queue", f"{s.queue:,}")):  # fmt: skip
+        said = re.search(rf"{flag} [A-Z]+ .{{0,120}}?\(default {re.escape(value)}[;)]", text)
+        assert said, flag

@@ -471,23 +471,25 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--timeout",
         type=seconds(0.1, 3600),
-        default=3.0,
+        default=SessionSettings.timeout,
         metavar="S",
-        help="silence before a performer is lost",
+        help=f"silence before a performer is lost (default {SessionSettings.timeout:g})",
     )
     p.add_argument(
         "--hold",
         type=seconds(0, 60),
         default=SessionSettings.hold,
         metavar="S",
-        help="seconds a joint the sender lost (NaN) keeps its last position",
+        help=f"seconds a joint the sender lost (NaN) keeps its last position (default "
+        f"{SessionSettings.hold:g})",
     )
     p.add_argument(
         "--queue",
         type=count(1, 1_000_000),
-        default=1024,
+        default=SessionSettings.queue,
         metavar="N",
-        help="frames queued per performer",
+        help=f"frames queued per performer (default {SessionSettings.queue:,}; past it the "
+        "oldest are dropped, counted)",
     )
     p.add_argument("--max-performers", type=count(1, 100_000), default=MAX_PERFORMERS, metavar="N",
                    help=f"performers live at once; frames of more names are refused, counted (default {MAX_PERFORMERS})")  # fmt: skip
