@@ -572,21 +572,13 @@ def decide(
             rule = BOTH_HANDS  # one hand above its shoulder, both risen: the clips' both hands
         allowed = overruling(library, label, rule)
         if allowed and not any(m.label in allowed for m in matches):
-            # none of the nearest clips is of the activity the rules see: the nearest of those
-            if mode == "indexed":  # among more of the index's candidates: no linear search
-                ruled = _indexed_of(library, dist, top, allowed)
-            else:
-                sub, idx = _rule_subset(library, allowed)
-                # exact, not the cascade: its tree skipped them once already
-                inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact",
-                              motion=motion, stage=mode)  # fmt: skip
-                cells += inner.stats.dtw_cells
-                ruled = [replace(m, clip=int(idx[m.clip])) for m in inner.matches]
+            # none of the nearest clips is of the activity the rules see: the nearest of
+            # those; the confidence is then the vote's share of both searches' votes, low
+            # where the nearest clips of all are much nearer than those of that activity
+            ruled, cells = _nearest_of(library, dist, sequences, top, mode, allowed, motion)
             stats.rule_matches = [
                 {"clip": m.id, "label": m.label, "distance": m.distance} for m in ruled
             ]
-            # its confidence: its vote's share of both searches' votes, low where the
-            # nearest clips of all are much nearer than those of the rules' activity
             pool = matches + ruled
         voted = label
         label, confidence = with_rule(library, pool, label, confidence, rule)
@@ -601,8 +593,42 @@ def decide(
         ):
             stats.lacks = need.what  # the nearest clips raise a hand (walk); the query never
             label, confidence = UNKNOWN, 0.0
-    stats.confidence = {"kind": kind, "vote_share": confidence}
-    raw = confidence
+    return label, _confidence(library, label, confidence, kind, pool, ranked, stats), cells
+
+
+def _nearest_of(
+    library: Library,
+    dist: _Distances,
+    sequences: list[np.ndarray],
+    top: int,
+    mode: str,
+    allowed: set[str],
+    motion: np.ndarray | None,
+) -> tuple[list[Match], int]:
+    """The ``top`` nearest clips of the ``allowed`` labels, and the DTW cells it cost."""
+    if mode == "indexed":  # among more of the index's candidates: no linear search
+        return _indexed_of(library, dist, top, allowed), 0
+    sub, idx = _rule_subset(library, allowed)
+    # exact, not the cascade: its tree skipped them once already
+    inner = query(sub, sequences, top=top, mode="all" if mode == "all" else "exact",
+                  motion=motion, stage=mode)  # fmt: skip
+    return [replace(m, clip=int(idx[m.clip])) for m in inner.matches], inner.stats.dtw_cells
+
+
+def _confidence(
+    library: Library,
+    label: str,
+    share: float,
+    kind: str,
+    pool: list[Match],
+    ranked: Ranked | None,
+    stats: QueryStats,
+) -> float:
+    """The label's confidence: its raw one (the separation where motion ranked, else the
+    vote ``share``) through the library's calibration of that raw confidence; the raw ones
+    in ``stats.confidence``."""
+    stats.confidence = {"kind": kind, "vote_share": share}
+    raw = share
     if ranked is not None and label != UNKNOWN:
         # the vote's share says nothing of a new performer whose nearest clips agree on the
         # wrong label; how much nearer the label's clips are than any other label's does
@@ -611,12 +637,11 @@ def decide(
                              "rival_distance": rival if np.isfinite(rival) else None}  # fmt: skip
         raw = apart
     calibration = library.model.calibration if library.model else None
-    if calibration is not None and label != UNKNOWN:
-        if calibration.score == "separation" and ranked is not None:
-            confidence = calibration.probability(kind, raw)
-        elif calibration.score == "vote_share":
-            confidence = calibration.probability(kind, confidence)
-    return label, confidence, cells
+    if calibration is None or label == UNKNOWN:
+        return share
+    if calibration.score == "separation":
+        return calibration.probability(kind, raw) if ranked is not None else share
+    return calibration.probability(kind, share)
 
 
 #: candidates the rules' search takes from the index, times the search's own, to find the
