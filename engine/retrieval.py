@@ -401,22 +401,7 @@ def query(
     (:mod:`mocaprec.engine.cascade`); ``fused=False`` runs them node by node / joint by
     joint in Python, the slower reference the tests compare with.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if len(sequences) != N_MODEL:
-        raise ValueError(f"a query needs {N_MODEL} element sequences, got {len(sequences)}")
-    if top < 1:
-        raise ValueError(f"top must be >= 1, got {top}")
-    if mode == "indexed" and library.cache.get("index") is None:
-        raise ValueError(
-            "the indexed search needs the library's index: make it with `mocaprec library "
-            "index LIB` (or mocaprec.engine.index.build_index) and load it with the library"
-        )
-    if mode == "cascade" and library.model is None:
-        raise ValueError(
-            "the cascade needs a library with a learned tree, and this one has none (one label, "
-            "or built without training): use mode exact or all, or rebuild it with two labels"
-        )
+    _check_query(library, sequences, top, mode)
     started = time.perf_counter()
     if not any(len(seq) for seq in sequences):
         # shorter than ε: no keyspace, nothing to compare (D is ∞ against any clip that
@@ -445,6 +430,26 @@ def query(
     stats.kernel_calls = dist.calls
     stats.seconds = time.perf_counter() - started
     return QueryResult(matches, label, confidence, stats)
+
+
+def _check_query(library: Library, sequences: list[np.ndarray], top: int, mode: str) -> None:
+    """``ValueError`` saying what a query asks that its library cannot do."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if len(sequences) != N_MODEL:
+        raise ValueError(f"a query needs {N_MODEL} element sequences, got {len(sequences)}")
+    if top < 1:
+        raise ValueError(f"top must be >= 1, got {top}")
+    if mode == "indexed" and library.cache.get("index") is None:
+        raise ValueError(
+            "the indexed search needs the library's index: make it with `mocaprec library "
+            "index LIB` (or mocaprec.engine.index.build_index) and load it with the library"
+        )
+    if mode == "cascade" and library.model is None:
+        raise ValueError(
+            "the cascade needs a library with a learned tree, and this one has none (one label, "
+            "or built without training): use mode exact or all, or rebuild it with two labels"
+        )
 
 
 def _checked_motion(motion: np.ndarray | None) -> np.ndarray | None:
