@@ -417,110 +417,10 @@ def add_commands(sub) -> None:
     p = sub.add_parser(
         "serve", help="recognize OSC/MQTT streams live and publish labels and nearest clips"
     )
-    p.add_argument(
-        "--library",
-        metavar="LIB",
-        help="clip library for nearest clips (without: rule labels only)",
-    )
-    p.add_argument(
-        "--osc-in",
-        default="127.0.0.1:9000",
-        metavar="HOST:PORT",
-        help="OSC frames in ('none': off; port 0: any)",
-    )
-    p.add_argument(
-        "--osc-out",
-        default="127.0.0.1:9001",
-        metavar="HOST:PORT",
-        help="OSC events out ('none': off)",
-    )
-    p.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
+    _transport_options(p.add_argument_group("transports: where frames come in and events go out"))
     mqtt_options(p)
-    for flag, default, what in (
-        ("--mqtt-in", wire.MQTT_IN, f"topic prefix of frames ({wire.MQTT_IN}/<performer>/frame)"),
-        ("--mqtt-out", wire.MQTT_OUT, f"topic prefix of events ({wire.MQTT_OUT}/<performer>/label ...)"),
-        ("--osc-in-prefix", wire.MQTT_IN, f"OSC address prefix of frames (/{wire.MQTT_IN}/<performer>/frame)"),
-        ("--osc-out-prefix", wire.MQTT_OUT, f"OSC address prefix of events (/{wire.MQTT_OUT}/...)"),
-    ):  # fmt: skip
-        p.add_argument(flag, default=default, metavar="PREFIX", help=what)
-    p.add_argument(
-        "--window",
-        type=seconds(0.25, 60),
-        default=WINDOW_SECONDS,
-        metavar="S",
-        help=f"seconds per nearest-clip query (default {WINDOW_SECONDS:g})",
-    )
-    p.add_argument("--hop", type=seconds(0.01, 60), default=WINDOW_HOP, metavar="S",
-                   help=f"seconds between a performer's queries (default {WINDOW_HOP:g}; performers "
-                   "in turn: each its own phase within the hop)")  # fmt: skip
-    top_option(p)
-    mode_option(p)
-    p.add_argument(
-        "--fps",
-        type=Number(1, MAX_FPS),
-        metavar="N",
-        help="senders' frame rate (default: measured)",
-    )
-    p.add_argument(
-        "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"
-    )
-    p.add_argument("--as-sent", action="store_true",
-                   help="take frames as sent: no side exchange for knees bending backwards, no root motion for a capture in place")  # fmt: skip
-    p.add_argument("--up", default=None, metavar="AXIS",
-                   help="up axis of incoming positions (default: found from the first frames; the wire format's is +y)")  # fmt: skip
-    p.add_argument(
-        "--timeout",
-        type=seconds(0.1, 3600),
-        default=SessionSettings.timeout,
-        metavar="S",
-        help=f"silence before a performer is lost (default {SessionSettings.timeout:g})",
-    )
-    p.add_argument(
-        "--hold",
-        type=seconds(0, 60),
-        default=SessionSettings.hold,
-        metavar="S",
-        help=f"seconds a joint the sender lost (NaN) keeps its last position (default "
-        f"{SessionSettings.hold:g})",
-    )
-    p.add_argument(
-        "--queue",
-        type=count(1, 1_000_000),
-        default=SessionSettings.queue,
-        metavar="N",
-        help=f"frames queued per performer (default {SessionSettings.queue:,}; past it the "
-        "oldest are dropped, counted)",
-    )
-    p.add_argument("--max-performers", type=count(1, 100_000), default=MAX_PERFORMERS, metavar="N",
-                   help=f"performers live at once; frames of more names are refused, counted (default {MAX_PERFORMERS})")  # fmt: skip
-    p.add_argument(
-        "--vmc-performer", default="vmc", metavar="NAME", help="performer name of VMC frames"
-    )
-    p.add_argument(
-        "--workers",
-        choices=("process", "thread"),
-        default="process",
-        help="where window queries run (a process keeps them off the frame path)",
-    )
-    p.add_argument(
-        "--stats",
-        type=seconds(0.1, 3600),
-        nargs="?",
-        const=5.0,
-        metavar="S",
-        help="print statistics every S seconds (5)",
-    )
-    p.add_argument(
-        "--keyspaces",
-        action="store_true",
-        help="also publish each joint's keyspace changes (many messages)",
-    )
-    p.add_argument("--duration", type=seconds(0.01), metavar="S", help="stop after S seconds")
-    p.add_argument("--json", action="store_true", help="print events as JSON lines")
-    p.add_argument("--quiet", action="store_true", help="do not print events")
-    p.add_argument(
-        "-v", "--verbose", action="store_true", help="log connections and malformed packets"
-    )
+    _session_options(p.add_argument_group("sessions: each performer's windows and frames"))
+    _service_options(p.add_argument_group("the service"))
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("listen", help="print the labels and nearest clips a service publishes")
@@ -540,3 +440,115 @@ def add_commands(sub) -> None:
     p.add_argument("--count", type=count(), metavar="N", help="stop after N events")
     p.add_argument("--seconds", type=seconds(0.01), metavar="S", help="stop after S seconds")
     p.set_defaults(func=_cmd_listen)
+
+
+def _transport_options(g) -> None:
+    g.add_argument(
+        "--osc-in",
+        default="127.0.0.1:9000",
+        metavar="HOST:PORT",
+        help="OSC frames in ('none': off; port 0: any)",
+    )
+    g.add_argument(
+        "--osc-out",
+        default="127.0.0.1:9001",
+        metavar="HOST:PORT",
+        help="OSC events out ('none': off)",
+    )
+    g.add_argument("--mqtt", metavar="URL", help="MQTT broker, e.g. mqtt://127.0.0.1:1883")
+    for flag, default, what in (
+        ("--mqtt-in", wire.MQTT_IN, f"topic prefix of frames ({wire.MQTT_IN}/<performer>/frame)"),
+        ("--mqtt-out", wire.MQTT_OUT, f"topic prefix of events ({wire.MQTT_OUT}/<performer>/label ...)"),
+        ("--osc-in-prefix", wire.MQTT_IN, f"OSC address prefix of frames (/{wire.MQTT_IN}/<performer>/frame)"),
+        ("--osc-out-prefix", wire.MQTT_OUT, f"OSC address prefix of events (/{wire.MQTT_OUT}/...)"),
+    ):  # fmt: skip
+        g.add_argument(flag, default=default, metavar="PREFIX", help=what)
+
+
+def _session_options(g) -> None:
+    g.add_argument(
+        "--window",
+        type=seconds(0.25, 60),
+        default=WINDOW_SECONDS,
+        metavar="S",
+        help=f"seconds per nearest-clip query (default {WINDOW_SECONDS:g})",
+    )
+    g.add_argument("--hop", type=seconds(0.01, 60), default=WINDOW_HOP, metavar="S",
+                   help=f"seconds between a performer's queries (default {WINDOW_HOP:g}; performers "
+                   "in turn: each its own phase within the hop)")  # fmt: skip
+    top_option(g)
+    mode_option(g)
+    g.add_argument(
+        "--fps",
+        type=Number(1, MAX_FPS),
+        metavar="N",
+        help="senders' frame rate (default: measured)",
+    )
+    g.add_argument(
+        "--units", default="m", help="units of incoming positions: m, cm, mm or metres per unit"
+    )
+    g.add_argument("--as-sent", action="store_true",
+                   help="take frames as sent: no side exchange for knees bending backwards, no root motion for a capture in place")  # fmt: skip
+    g.add_argument("--up", default=None, metavar="AXIS",
+                   help="up axis of incoming positions (default: found from the first frames; the wire format's is +y)")  # fmt: skip
+    g.add_argument(
+        "--timeout",
+        type=seconds(0.1, 3600),
+        default=SessionSettings.timeout,
+        metavar="S",
+        help=f"silence before a performer is lost (default {SessionSettings.timeout:g})",
+    )
+    g.add_argument(
+        "--hold",
+        type=seconds(0, 60),
+        default=SessionSettings.hold,
+        metavar="S",
+        help=f"seconds a joint the sender lost (NaN) keeps its last position (default "
+        f"{SessionSettings.hold:g})",
+    )
+    g.add_argument(
+        "--queue",
+        type=count(1, 1_000_000),
+        default=SessionSettings.queue,
+        metavar="N",
+        help=f"frames queued per performer (default {SessionSettings.queue:,}; past it the "
+        "oldest are dropped, counted)",
+    )
+
+
+def _service_options(g) -> None:
+    g.add_argument(
+        "--library",
+        metavar="LIB",
+        help="clip library for nearest clips (without: rule labels only)",
+    )
+    g.add_argument("--max-performers", type=count(1, 100_000), default=MAX_PERFORMERS, metavar="N",
+                   help=f"performers live at once; frames of more names are refused, counted (default {MAX_PERFORMERS})")  # fmt: skip
+    g.add_argument(
+        "--vmc-performer", default="vmc", metavar="NAME", help="performer name of VMC frames"
+    )
+    g.add_argument(
+        "--workers",
+        choices=("process", "thread"),
+        default="process",
+        help="where window queries run (a process keeps them off the frame path)",
+    )
+    g.add_argument(
+        "--stats",
+        type=seconds(0.1, 3600),
+        nargs="?",
+        const=5.0,
+        metavar="S",
+        help="print statistics every S seconds (5)",
+    )
+    g.add_argument(
+        "--keyspaces",
+        action="store_true",
+        help="also publish each joint's keyspace changes (many messages)",
+    )
+    g.add_argument("--duration", type=seconds(0.01), metavar="S", help="stop after S seconds")
+    g.add_argument("--json", action="store_true", help="print events as JSON lines")
+    g.add_argument("--quiet", action="store_true", help="do not print events")
+    g.add_argument(
+        "-v", "--verbose", action="store_true", help="log connections and malformed packets"
+    )
