@@ -480,7 +480,15 @@ def add_commands(sub) -> None:
         "library", help="build, grow, trim and describe clip libraries; the tree's learning curve"
     )
     lsub = lib.add_subparsers(dest="library_command", required=True, metavar="SUBCOMMAND")
+    _build_parser(lsub)
+    _add_parser(lsub)
+    _remove_parser(lsub)
+    _index_parser(lsub)
+    _info_parser(lsub)
+    _curve_parser(lsub)
 
+
+def _build_parser(lsub) -> None:
     p = lsub.add_parser("build", help="build a library of labelled clips (and learn its tree)")
     p.add_argument(
         "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
@@ -503,6 +511,8 @@ def add_commands(sub) -> None:
                    help="seconds between segment starts (default: half a segment)")  # fmt: skip
     p.set_defaults(func=_cmd_build)
 
+
+def _add_parser(lsub) -> None:
     p = lsub.add_parser("add", help="add clips to a library, cut and trained as it was built")
     p.add_argument("library", metavar="LIB")
     p.add_argument(
@@ -515,6 +525,8 @@ def add_commands(sub) -> None:
     group_option(p)
     p.set_defaults(func=_cmd_add)
 
+
+def _remove_parser(lsub) -> None:
     p = lsub.add_parser("remove", help="remove takes or labels from a library, trained again alike")
     p.add_argument("library", metavar="LIB")
     p.add_argument("takes", nargs="*", metavar="TAKES",
@@ -527,6 +539,8 @@ def add_commands(sub) -> None:
     )
     p.set_defaults(func=_cmd_remove)
 
+
+def _index_parser(lsub) -> None:
     p = lsub.add_parser("index", help="index a library for the indexed search (large libraries)")
     p.add_argument("library", metavar="LIB")
     d = IndexSettings()
@@ -545,12 +559,16 @@ def add_commands(sub) -> None:
                    help=f"clusters a query scans, nearest first (default {d.probes})")  # fmt: skip
     p.set_defaults(func=_cmd_index)
 
+
+def _info_parser(lsub) -> None:
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
     p.add_argument("library", metavar="LIB")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="OUT.png", help="draw the tree")
     p.set_defaults(func=_cmd_info)
 
+
+def _curve_parser(lsub) -> None:
     p = lsub.add_parser("curve", help="the tree's learning curve (paper fig. 4)")
     p.add_argument("library", metavar="LIB")
     p.add_argument(
