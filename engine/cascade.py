@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
 from mocaprec.engine.dtw import N_FEATURES, _bounds, _symmetric
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
 
 #: the slots of the ``stats`` counters the kernels fill (an int64 array the caller reads):

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 
 N_FEATURES = 5  # front, left, high, far, log seconds
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import N_MODEL
 
 #: equal parts of a sequence (of its elements, or of its time) in which each bit's share

@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import MODEL_INDEX, MODEL_JOINTS, N_MODEL, _flat
 
 FRONT, LEFT, HIGH, FAR = 8, 4, 2, 1

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL
 
 

@@ -22,8 +22,8 @@ import weakref
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
 from mocaprec.engine.hierarchy import CHANNEL_KINDS, Hierarchy
+from mocaprec.engine.kernels import kernel
 
 
 @kernel

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import MODEL_INDEX, N_MODEL
 
 #: frames a second of the features: a 2-s window is 20 frames (the DTW's cost grows with

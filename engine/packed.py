@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
 from mocaprec.engine.cliptable import runs
 from mocaprec.engine.dtw import N_FEATURES
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import N_MODEL
 
 #: the four bits of each space code, as elements hold them

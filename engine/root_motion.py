@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import MIRROR, MODEL_INDEX, N_MODEL, _flat
 
 #: the supporting foot's median speed over the ground above which the feet slide (leg

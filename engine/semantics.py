@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mocaprec.engine._numba import kernel
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.skeleton import MODEL_INDEX
 
 LOCOMOTION = ("walk", "walk-turn-left", "walk-turn-right", "run")

@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mocaprec.engine._numba import kernel
 from mocaprec.engine.errors import SkeletonError
+from mocaprec.engine.kernels import kernel
 
 MODEL_JOINTS: tuple[str, ...] = (
     "root",

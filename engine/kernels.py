@@ -36,7 +36,7 @@ from numba import config, njit
 NJIT_OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
 _HERE = Path(__file__).resolve().parent
-_MARK = b"from mocaprec.engine._numba import"
+_MARK = b"from mocaprec.engine.kernels import"
 
 
 def sources_digest(folder: Path = _HERE) -> str:
@@ -44,7 +44,7 @@ def sources_digest(folder: Path = _HERE) -> str:
     h = hashlib.sha256()
     for path in sorted(folder.glob("*.py")):
         text = path.read_bytes()
-        if path.name == "_numba.py" or _MARK in text:
+        if path.name == "kernels.py" or _MARK in text:
             h.update(path.name.encode() + b"\0" + text + b"\0")
     return h.hexdigest()[:16]
 
@@ -70,7 +70,7 @@ def _user_cache() -> Path | None:
 KEPT = 8
 
 
-def _cache_dir() -> str:
+def cache_dir() -> str:
     """``<base>/numba-<digest>`` under ``$NUMBA_CACHE_DIR/mocaprec`` when that is set, else
     in the user's cache folder, else in a temporary folder; "" leaves it to numba. The
     oldest digests past :data:`KEPT` are removed."""
@@ -89,7 +89,7 @@ def _cache_dir() -> str:
     return ""
 
 
-CACHE_DIR = _cache_dir()
+CACHE_DIR = cache_dir()
 
 
 def kernel(func=None, *, inline: bool = False):
