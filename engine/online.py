@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocaprec.engine._numba import kernel
 from mocaprec.engine.bvh import LARGEST, Hierarchy
 from mocaprec.engine.features import (
     BodyParams,
@@ -35,6 +34,7 @@ from mocaprec.engine.features import (
     _codes_kernel,
     _heading_left,
 )
+from mocaprec.engine.kernels import kernel
 from mocaprec.engine.keyspaces import JointKeyspaces, Keyspaces
 from mocaprec.engine.kinematics import forward_kinematics, layout_of
 from mocaprec.engine.skeleton import MODEL_JOINTS, N_MODEL, SkeletonMap
@@ -108,6 +108,11 @@ class RunTracker:
                     kept.append([c, run[1]])
                     events.append(KeyspaceEvent("keyspace", name, c, run[1], m, run[1] / fps))
         return events
+
+    @property
+    def runs_held(self) -> int:
+        """The most runs held for one joint (1 after :meth:`forget`: memory stays flat)."""
+        return max((len(r) for r in self._raw), default=0)
 
     def forget(self) -> None:
         """Drop all but the latest run and keyspace of each joint (all :meth:`advance` reads)."""
@@ -317,6 +322,16 @@ class OnlineKeyspaces:
     @property
     def n_frames(self) -> int:
         return self._runs.n_frames
+
+    @property
+    def history(self) -> int:
+        """Frames a frame's codes depend on, itself included (the features' ring)."""
+        return self._online_codes.history
+
+    @property
+    def runs_held(self) -> int:
+        """The most runs held for one joint (1 with ``keep_runs=False``)."""
+        return self._runs.runs_held
 
     @property
     def codes(self) -> np.ndarray:

@@ -169,7 +169,7 @@ def test_a_live_session_forgets_old_runs_but_gives_the_same_events(data_dir):
     for t, frame in enumerate(clip.model_positions):
         assert lean.push(frame) == full.push(frame), f"frame {t}"
         np.testing.assert_array_equal(lean.last_codes, clip.codes[t])
-    assert max(len(r) for r in lean._runs._raw) == 1  # memory stays flat
+    assert lean.runs_held == 1 < full.runs_held  # memory stays flat
     with pytest.raises(RuntimeError, match="keep_runs"):
         lean.state()
 
@@ -219,24 +219,32 @@ def test_online_equals_batch_at_120_fps_past_the_ring(data_dir):
     online = OnlineKeyspaces(clip.scheme, body)
     for frame in fast:
         online.push(frame)
-    assert online._online_codes.history == 181 < len(fast) // 3
+    assert online.history == 181 < len(fast) // 3
     np.testing.assert_array_equal(online.codes, space_codes(fast, body, clip.scheme))
 
 
 @pytest.mark.parametrize("poison", [np.nan, 1e9])
-def test_the_ring_is_never_read_before_it_is_written(poison, data_dir):
+def test_the_ring_is_never_read_before_it_is_written(poison, data_dir, monkeypatch):
     """The ring and its running sums are not zeroed at the start (``np.empty``): filled with
     garbage first, every frame's codes are still the batch codes, at 30 and at 120 fps, and
     what :meth:`recent` hands the looks holds only frames pushed."""
     from mocaprec.engine.online import OnlineCodes
 
+    empty = np.empty
+
+    def poisoned(*args, **kwargs):  # what np.empty may hand out: garbage
+        a = empty(*args, **kwargs)
+        if a.dtype.kind == "f":
+            a.fill(poison)
+        return a
+
     clip = load_clip(DATA / CLIPS[0])
     for positions, fps in ((clip.model_positions, clip.body.fps),
                            (upsample(clip.model_positions, 4)[:400], 120.0)):  # fmt: skip
         body = BodyParams(clip.body.up, clip.body.scale, fps)
-        online = OnlineCodes(clip.scheme, body)
-        online._ring[:] = poison
-        online._lefts[:] = poison
+        with monkeypatch.context() as m:
+            m.setattr(np, "empty", poisoned)
+            online = OnlineCodes(clip.scheme, body)
         want = space_codes(positions, body, clip.scheme)
         for t, frame in enumerate(positions):
             np.testing.assert_array_equal(online.push(frame), want[t], err_msg=f"frame {t}")
