@@ -85,17 +85,7 @@ def clip_features(
     if up is None:
         up = detect_up_axis(model) if motion.n_frames else "+y"
     up_vec = axis_vector(up)
-    try:
-        scale = leg_length_of(h, smap)
-    except SkeletonError as exc:
-        # OFFSETs of zero, the bones in position channels (some exporters write every joint
-        # with six channels): the posed frames have the legs
-        try:
-            scale = leg_length_from_positions(model)
-        except SkeletonError:
-            raise SkeletonError(
-                f"{motion.source}: {exc}, and no frame has legs to measure either"
-            ) from None
+    scale = _leg_length(motion, smap, model)
     swapped = not (mapping or as_captured) and knees_bend_backwards(model, up_vec, scale)
     if swapped:
         log.warning(
@@ -124,6 +114,20 @@ def clip_features(
         motion, smap, up if len(up) == 2 else "+" + up, body, scheme, model, codes, ks, swapped,
         in_place,
     )  # fmt: skip
+
+
+def _leg_length(motion: Motion, smap: SkeletonMap, model: np.ndarray) -> float:
+    """The leg length from the hierarchy's offsets; from the posed frames where the offsets
+    are zero (the bones in position channels: some exporters write every joint with six)."""
+    try:
+        return leg_length_of(motion.hierarchy, smap)
+    except SkeletonError as exc:
+        try:
+            return leg_length_from_positions(model)
+        except SkeletonError:
+            raise SkeletonError(
+                f"{motion.source}: {exc}, and no frame has legs to measure either"
+            ) from None
 
 
 def load_clip(

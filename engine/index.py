@@ -419,6 +419,42 @@ def load_index(
     import faiss
 
     path, ivf_path = index_files(library_path)
+    settings, mean, projection, labels, weights, embedding, fingerprint, expected = (
+        _read_index_file(path)
+    )
+    if fingerprint != library_fingerprint(library):
+        raise LibraryError(
+            f"{path}: the index is of another library, or of this one before it changed: "
+            "rebuild it with `mocaprec library index`"
+        )
+    if labels.max(initial=-1) >= len(library):  # the kernels index the library with these
+        raise LibraryError(f"{path}: corrupt index: labels name clips past the library's end")
+    try:
+        size, crc = ivf_crc.result() if ivf_crc else _crc_of(ivf_path)
+    except OSError as exc:
+        raise LibraryError(f"{ivf_path}: cannot read the index: {exc.strerror or exc}") from exc
+    if (size, crc) != expected:
+        raise LibraryError(f"{ivf_path}: the index's vectors are truncated or corrupt (CRC-32)")
+    try:
+        ivf = faiss.read_index(str(ivf_path))
+    except RuntimeError as exc:  # faiss' own checks (the file is the one the header names)
+        raise LibraryError(f"{ivf_path}: corrupt index: {exc}") from exc
+    if not _is_codec(ivf, settings.codec) or ivf.d != projection.shape[1]:
+        raise LibraryError(
+            f"{ivf_path}: corrupt index: not an inverted file of the projection ({settings.codec})"
+        )
+    kept = int(np.count_nonzero(labels >= 0))
+    if ivf.ntotal != kept or labels.min(initial=0) < -1 or (kept == 0 and len(library)):
+        raise LibraryError(
+            f"{ivf_path}: corrupt index: {ivf.ntotal:,} vectors for {kept:,} clips' labels"
+        )
+    return ClipIndex(ivf, mean, projection, labels, settings, fingerprint, weights, embedding)
+
+
+def _read_index_file(path: Path) -> tuple:
+    """The index file's settings, mean, projection, labels, weights, embedding, library
+    fingerprint and the vector file's (bytes, CRC-32), each checked for its shape;
+    :class:`LibraryError` says what is wrong."""
     try:
         raw = path.read_bytes()
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
@@ -451,33 +487,7 @@ def load_index(
         ) from None
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
         raise LibraryError(f"{path}: corrupt index: {exc}") from exc
-    if fingerprint != library_fingerprint(library):
-        raise LibraryError(
-            f"{path}: the index is of another library, or of this one before it changed: "
-            "rebuild it with `mocaprec library index`"
-        )
-    if labels.max(initial=-1) >= len(library):  # the kernels index the library with these
-        raise LibraryError(f"{path}: corrupt index: labels name clips past the library's end")
-    try:
-        size, crc = ivf_crc.result() if ivf_crc else _crc_of(ivf_path)
-    except OSError as exc:
-        raise LibraryError(f"{ivf_path}: cannot read the index: {exc.strerror or exc}") from exc
-    if (size, crc) != expected:
-        raise LibraryError(f"{ivf_path}: the index's vectors are truncated or corrupt (CRC-32)")
-    try:
-        ivf = faiss.read_index(str(ivf_path))
-    except RuntimeError as exc:  # faiss' own checks (the file is the one the header names)
-        raise LibraryError(f"{ivf_path}: corrupt index: {exc}") from exc
-    if not _is_codec(ivf, settings.codec) or ivf.d != projection.shape[1]:
-        raise LibraryError(
-            f"{ivf_path}: corrupt index: not an inverted file of the projection ({settings.codec})"
-        )
-    kept = int(np.count_nonzero(labels >= 0))
-    if ivf.ntotal != kept or labels.min(initial=0) < -1 or (kept == 0 and len(library)):
-        raise LibraryError(
-            f"{ivf_path}: corrupt index: {ivf.ntotal:,} vectors for {kept:,} clips' labels"
-        )
-    return ClipIndex(ivf, mean, projection, labels, settings, fingerprint, weights, embedding)
+    return settings, mean, projection, labels, weights, embedding, fingerprint, expected
 
 
 def open_library(path: str | Path) -> Library:

@@ -442,14 +442,7 @@ def build_library(
     hop = segment_hop or (segment / 2 if segment else None)
     if hop is not None and not hop > 0:
         raise ValueError(f"segment_hop must be > 0 seconds, got {hop}")
-    items = [(item[0], item[1], item[2] if len(item) > 2 else "") for item in items]
-    for path, label, group in items:  # before any clip is read: the user's to fix
-        check_label(label, str(path))
-        if not isinstance(group, str) or len(group) > MAX_LABEL or not group.isprintable():
-            raise LibraryError(
-                f"{path}: the group {printable(group)!s} must be printable text of at most "
-                f"{MAX_LABEL} characters"
-            )
+    items = _checked_items(items)
     infos, seqs, moves = [], [], []
     for path, label, group in wrap(items):
         try:
@@ -467,18 +460,35 @@ def build_library(
             moves.append(clip_motion(clip, info.start, info.start + info.frames))
     if not infos:
         raise LibraryError("no clip could be loaded: the library would be empty")
-    ids = Counter(c.id for c in infos)
-    if max(ids.values()) > 1:
-        # the same file name in two folders: make ids unique by the folder
-        infos = [
-            replace(c, id=f"{Path(c.source).parent.name}/{c.id}") if ids[c.id] > 1 else c
-            for c in infos
-        ]
     elements, offsets = pack(seqs)
     build = {"segment": segment, "segment_hop": hop, "as_captured": as_captured,
              "no_train": False, "train": None}  # fmt: skip
-    return Library(ClipTable.of(infos), scheme, dtw, elements, offsets, build=build,
-                   motion=MotionTable.of(moves))  # fmt: skip
+    return Library(ClipTable.of(_unique_ids(infos)), scheme, dtw, elements, offsets,
+                   build=build, motion=MotionTable.of(moves))  # fmt: skip
+
+
+def _checked_items(items: Iterable[tuple]) -> list[tuple[Path, str, str]]:
+    """``(path, label, group)`` of each item, its label and group checked before any clip is
+    read: the user's to fix."""
+    items = [(item[0], item[1], item[2] if len(item) > 2 else "") for item in items]
+    for path, label, group in items:
+        check_label(label, str(path))
+        if not isinstance(group, str) or len(group) > MAX_LABEL or not group.isprintable():
+            raise LibraryError(
+                f"{path}: the group {printable(group)!s} must be printable text of at most "
+                f"{MAX_LABEL} characters"
+            )
+    return items
+
+
+def _unique_ids(infos: list[ClipInfo]) -> list[ClipInfo]:
+    """The same file name in two folders: those clips' ids made unique by the folder."""
+    ids = Counter(c.id for c in infos)
+    if max(ids.values()) == 1:
+        return infos
+    return [
+        replace(c, id=f"{Path(c.source).parent.name}/{c.id}") if ids[c.id] > 1 else c for c in infos
+    ]
 
 
 def merged(first: Library, more: Library) -> Library:

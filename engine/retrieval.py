@@ -909,26 +909,7 @@ def _top_k(
     against the current k-th best."""
     n = len(clips)
     used = [int(j) for j in np.argsort(-w) if w[j] > 0]
-    codes, masks = _code_index(library)
-    lb = np.zeros((len(library), N_MODEL))
-    for j in used:
-        known = dist.d[clips, j]
-        fresh = np.isnan(known)
-        bound = np.where(fresh, 0.0, np.minimum(known, cap))
-        if fresh.any():
-            bound[fresh] = np.minimum(
-                lower_bounds(
-                    dist.query[j],
-                    library.scaled(j),
-                    codes[j],
-                    library.offsets[j],
-                    masks[j],
-                    clips[fresh],
-                    library.dtw,
-                ),
-                cap,
-            )
-        lb[clips, j] = bound
+    lb = _joint_bounds(library, dist, used, cap, clips)
     lb_total = np.zeros(len(library))
     lb_total[clips] = (lb[np.ix_(clips, np.asarray(used))] * w[used]).sum(axis=1)
     order = clips[np.lexsort((clips, lb_total[clips]))]
@@ -968,6 +949,25 @@ def _top_k(
     stats["ranked"] = entered  # not passed over by their lower bounds
     stats["ranking_dtws"] = dtws  # joint DTWs run here (abandoned ones too)
     return [(c, t) for t, c in best]
+
+
+def _joint_bounds(
+    library: Library, dist: _Distances, used: list[int], cap: float, clips: np.ndarray
+) -> np.ndarray:
+    """``(len(library), 16)``: each of ``clips``' joint distances where known, else its lower
+    bound, capped (the other rows 0)."""
+    codes, masks = _code_index(library)
+    lb = np.zeros((len(library), N_MODEL))
+    for j in used:
+        known = dist.d[clips, j]
+        fresh = np.isnan(known)
+        bound = np.where(fresh, 0.0, np.minimum(known, cap))
+        if fresh.any():
+            found = lower_bounds(dist.query[j], library.scaled(j), codes[j], library.offsets[j],
+                                 masks[j], clips[fresh], library.dtw)  # fmt: skip
+            bound[fresh] = np.minimum(found, cap)
+        lb[clips, j] = bound
+    return lb
 
 
 def _code_index(library: Library) -> tuple[list[np.ndarray], list[np.ndarray]]:

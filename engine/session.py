@@ -360,6 +360,12 @@ class Session:
         return self._in_place
 
     @property
+    def last_t(self) -> float:
+        """The capture time of the last frame taken, seconds (``-inf`` before any, and after a
+        reset)."""
+        return self._last_t
+
+    @property
     def frames_since_start(self) -> int:
         """Frames the features have taken since they last started (afresh after a reset, a
         jump, or frames adjusted once the sides or the in-place capture are found)."""
@@ -412,19 +418,30 @@ class Session:
             return out
         if abs(t - last) > self._gap and last != -math.inf:
             return self._jumped(t, index, joints)
+        if not self._admitted(t, last, joints):
+            return []
+        self._last_t = t
+        self.counts["frames"] += 1
+        return self._probed(t, index, joints)
+
+    def _admitted(self, t: float, last: float, joints: np.ndarray) -> bool:
+        """Whether a frame off the steady path is taken; what it is not, counted."""
         if self._apart:  # the frames after a jump were a glitch: the clock goes on from before
             for pt, _, _ in self._apart:
                 self.counts["glitch" if pt > last else "out_of_order"] += 1
             self._apart = []
         if t <= last:
             self.counts["duplicate" if t == last else "out_of_order"] += 1
-            return []
+            return False
         if not frame_leg_length(joints) > self._least_leg:
             self.counts["degenerate"] += 1
-            return []
-        out = []
-        self._last_t = t
-        self.counts["frames"] += 1
+            return False
+        return True
+
+    def _probed(self, t: float, index: int, joints: np.ndarray) -> list:
+        """A taken frame while the body may still be measured: the first frames start the
+        features, the first ``probe_frames`` confirm the rate and the leg length."""
+        out: list = []
         probing = self._probe
         if probing is not None:
             row = self._probe_pos[len(probing)]
@@ -447,23 +464,30 @@ class Session:
             return out
         self._frame(t, index, joints, out)
         if probing is not None and len(probing) >= self.settings.probe_frames:
-            probe, self._probe = probing, None
-            body = self._measure_or_restart(probe)
-            if body is None:
-                return out
-            if not self._same_body(self.body, body):  # e.g. a frame lost between the first two
-                self.counts["resets"] += 1
-                self.body = body
-                self._start()
-                replayed: list = []
-                for pt, pi, pj in probe:
-                    self._frame(pt, pi, pj, replayed)
-                sent = self._probe_changes  # not twice what the first start found already
-                for o in replayed:
-                    if not (isinstance(o, KeyspaceChange) and (o.joint, o.code, o.frame) in sent):
-                        out.append(o)
-            self._probe_changes = set()
+            self._probe = None
+            self._confirm(probing, out)
         return out
+
+    def _confirm(self, probe: list, out: list) -> None:
+        """The probe's frames measured again: a body other than the one the session started
+        on (e.g. a frame lost between the first two) starts it afresh on the probe's frames,
+        their outputs added to ``out`` but for the keyspace changes already said."""
+        body = self._measure_or_restart(probe)
+        if body is None:
+            return
+        assert self.body is not None  # started on the probe's second frame
+        if not self._same_body(self.body, body):
+            self.counts["resets"] += 1
+            self.body = body
+            self._start()
+            replayed: list = []
+            for pt, pi, pj in probe:
+                self._frame(pt, pi, pj, replayed)
+            sent = self._probe_changes  # not twice what the first start found already
+            for o in replayed:
+                if not (isinstance(o, KeyspaceChange) and (o.joint, o.code, o.frame) in sent):
+                    out.append(o)
+        self._probe_changes = set()
 
     def _jumped(self, t: float, index: int, joints: np.ndarray) -> list:
         """A frame more than ``gap`` from the last one: held apart until :data:`REANCHOR` frames

@@ -139,33 +139,12 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
         say(
             f"  service listening on 127.0.0.1:{svc.osc_port} (OSC); replaying as performer '{PERFORMER}'"
         )
-        last_knn = None
-
-        async def show() -> None:
-            nonlocal last_knn
-            async for e in events:
-                if isinstance(e, LabelEvent) and not e.repeat:
-                    timeline.append((e.t, e.label))
-                    say(f"  {e.t:6.2f} s  rules   {e.label:<18} ({e.confidence:.2f})")
-                elif isinstance(e, MatchEvent):
-                    knn = e.label
-                    mid = e.t - 1.0  # the window's middle
-                    for s in segments:
-                        if s.start <= mid < s.end:
-                            s.knn[knn] += 1
-                    nearest = e.nearest[0] if e.nearest else None
-                    key = (knn, nearest.clip if nearest else None)
-                    if key != last_knn:
-                        last_knn = key
-                        near = f"nearest {nearest.clip} ({nearest.distance:.2f})" if nearest else ""
-                        say(f"  {e.t:6.2f} s  library {knn:<18} ({e.confidence:.2f})  {near}")
-
-        printer = asyncio.create_task(show())
+        printer = asyncio.create_task(_show(events, segments, timeline, say))
         assert svc.osc_port is not None  # the demo opens an OSC input
         sink = await OscSender("127.0.0.1", svc.osc_port, lambda m: say(m)).open()
         try:
             await replay([track], sink, show_progress=False)
-            await asyncio.sleep(0.3)  # the last window's query
+            await svc.recognizer.settled()  # the last window's query answered
         finally:
             await sink.close()
     with contextlib.suppress(TimeoutError):
@@ -174,6 +153,28 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
     for line in summary(segments):
         say(line)
     return DemoResult(segments, lines)
+
+
+async def _show(events, segments: list[Segment], timeline: list, say) -> None:
+    """Say each rule label that changed and each library label or nearest clip that changed;
+    count the library's labels by the clip played at each window's middle."""
+    last_knn = None
+    async for e in events:
+        if isinstance(e, LabelEvent) and not e.repeat:
+            timeline.append((e.t, e.label))
+            say(f"  {e.t:6.2f} s  rules   {e.label:<18} ({e.confidence:.2f})")
+        elif isinstance(e, MatchEvent):
+            knn = e.label
+            mid = e.t - DEMO_SESSION.window / 2  # the window's middle
+            for s in segments:
+                if s.start <= mid < s.end:
+                    s.knn[knn] += 1
+            nearest = e.nearest[0] if e.nearest else None
+            key = (knn, nearest.clip if nearest else None)
+            if key != last_knn:
+                last_knn = key
+                near = f"nearest {nearest.clip} ({nearest.distance:.2f})" if nearest else ""
+                say(f"  {e.t:6.2f} s  library {knn:<18} ({e.confidence:.2f})  {near}")
 
 
 def main_demo(speed: float = 1.0) -> int:

@@ -64,32 +64,8 @@ async def _replay(args: argparse.Namespace) -> int:
     if not clips:
         _report("mocaprec: error: none of the files could be played")
         return 1
-    if args.performer:
-        tracks = [Track(args.performer, clips, settings)]  # one performer: a playlist
-    else:
-        names: dict[str, int] = {}
-        tracks = []
-        for clip in clips:
-            name = performer_name(Path(clip.path).name)
-            names[name] = names.get(name, 0) + 1
-            if names[name] > 1:
-                name = f"{name}-{names[name]}"
-            tracks.append(Track(name, [clip], settings))
-    sink: MqttSender | OscSender
-    if args.mqtt:
-        address = broker_address(args)
-        sink = MqttSender(
-            address,
-            _report,
-            binary=args.payload == "binary",
-            retries=args.retries,
-            prefix=args.prefix,
-        )
-        where = str(address)  # never the password
-    else:
-        host, port = parse_address(args.osc, 9000)
-        sink = OscSender(host, port, _report, prefix=args.prefix)
-        where = f"{host}:{port}"
+    tracks = _tracks(args.performer, clips, settings)
+    sink, where = _sink(args)
     try:
         await sink.open()
     except TransportError as exc:
@@ -110,6 +86,34 @@ async def _replay(args: argparse.Namespace) -> int:
     late = sum(p.late for p in progresses)
     _report(f"mocaprec replay: sent {frames} frames, {late} late")
     return 0
+
+
+def _tracks(performer: str | None, clips: list, settings: ReplaySettings) -> list[Track]:
+    """One performer's playlist when ``performer`` is named; else a performer a file, named
+    for it (``-2``, ``-3`` for a name that comes again)."""
+    if performer:
+        return [Track(performer, clips, settings)]
+    names: dict[str, int] = {}
+    tracks = []
+    for clip in clips:
+        name = performer_name(Path(clip.path).name)
+        names[name] = names.get(name, 0) + 1
+        if names[name] > 1:
+            name = f"{name}-{names[name]}"
+        tracks.append(Track(name, [clip], settings))
+    return tracks
+
+
+def _sink(args: argparse.Namespace) -> tuple[MqttSender | OscSender, str]:
+    """The sender the options ask for, and where it sends (never the password)."""
+    if args.mqtt:
+        address = broker_address(args)
+        binary = args.payload == "binary"
+        sink = MqttSender(address, _report, binary=binary, retries=args.retries,
+                          prefix=args.prefix)  # fmt: skip
+        return sink, str(address)
+    host, port = parse_address(args.osc, 9000)
+    return OscSender(host, port, _report, prefix=args.prefix), f"{host}:{port}"
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
