@@ -56,7 +56,6 @@ import logging
 import os
 import socket
 import ssl
-import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -448,8 +447,9 @@ class MqttLink:
 
     @property
     def waiting(self) -> int:
-        """Events queued for the broker, not yet published."""
-        return len(self._out)
+        """Messages for the broker not yet published: events and housekeeping queued, and
+        the batch whose publish is under way."""
+        return len(self._out) + len(self._chores) + self._sending
 
     def publish(self, event) -> None:
         """Queue one recognizer event for the broker."""
@@ -465,7 +465,7 @@ class MqttLink:
         elif isinstance(event, StateEvent):
             self._states[event.performer] = event.state
             if event.state == "lost":
-                self._forget[event.performer] = time.monotonic() + FORGET_AFTER
+                self._forget[event.performer] = self.rec.clock.now() + FORGET_AFTER
                 if len(self._forget) > STALE_MAX:  # bounded: the longest lost cleared now
                     self._clear(next(iter(self._forget)))
             else:
@@ -481,7 +481,7 @@ class MqttLink:
     def forget_gone(self, now: float | None = None) -> int:
         """Clear the retained state and label of every performer lost for
         :data:`FORGET_AFTER` s (an empty retained payload deletes a retained message)."""
-        now = time.monotonic() if now is None else now
+        now = self.rec.clock.now() if now is None else now
         gone = [p for p, when in self._forget.items() if when <= now]
         for performer in gone:
             self._clear(performer)
@@ -513,9 +513,10 @@ class MqttLink:
         ).encode()
 
     async def _tick(self) -> None:
-        """Now and then: forget the long lost, say how the service is doing."""
+        """Now and then (on the recognizer's clock, as its performers are lost): forget the
+        long lost, say how the service is doing."""
         while True:
-            await asyncio.sleep(min(STATS_PERIOD, FORGET_AFTER))
+            await self.rec.clock.sleep(min(STATS_PERIOD, FORGET_AFTER))
             self.forget_gone()
             self._put(wire.service_topic("stats", self.out_prefix), self._stats_document(), 0, True)
 
@@ -655,7 +656,7 @@ class MqttLink:
         if not wire.PERFORMER.fullmatch(performer) or len(self._forget) >= STALE_MAX:
             return  # not a name of ours; or more than we keep: bounded, as all a broker sends
         self._states[performer] = "lost"
-        self._forget[performer] = time.monotonic() + FORGET_AFTER
+        self._forget[performer] = self.rec.clock.now() + FORGET_AFTER
         self._put(
             wire.mqtt_topic("state", performer, self.out_prefix), b"lost", 1, True, chore=True
         )

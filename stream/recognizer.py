@@ -379,6 +379,8 @@ class Recognizer:
         self._closed = False
         #: CPU seconds spent turning queued frames into labels and queries (benchmarks read it)
         self.work_seconds = 0.0
+        #: turns of the frame path that took frames (a burst is taken in few, not one a frame)
+        self.batches = 0
 
     # -- lifecycle ------------------------------------------------------------------------
 
@@ -632,6 +634,7 @@ class Recognizer:
         if not ready:
             return False
         started = time.thread_time()  # CPU time: a preempted process is not slower code
+        self.batches += 1
         for _ in range(len(ready)):  # each performer with frames waiting, once, round robin
             p = ready.popleft()
             q = self._queues[p]
@@ -806,6 +809,11 @@ class Recognizer:
         while any(self._queues.values()) or self._inflight:
             await asyncio.sleep(0.001)  # frames are taken a batch a loop turn
         await asyncio.sleep(0)  # the last query's events delivered
+
+    @property
+    def clock(self) -> Clock:
+        """The clock the recognizer keeps (the transports' housekeeping keeps it too)."""
+        return self._clock
 
     def queued(self, performer: str) -> int:
         """Frames of ``performer`` received and not yet processed (at most ``settings.queue``)."""
