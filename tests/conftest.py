@@ -8,6 +8,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -44,6 +45,68 @@ def data_dir() -> Path:
     if not (DATA / "manifest.csv").is_file():
         pytest.fail(f"the Bandai Namco clips are expected at {DATA} (or set MOCAPREC_DATA)")
     return DATA
+
+
+# --- tests off the wall clock ------------------------------------------------------
+
+SLEEP_BUDGET = 0.5  # seconds a test not marked slow may sleep, all its sleeps together
+TESTS = str(Path(__file__).parent)
+_async_sleep, _time_sleep = asyncio.sleep, time.sleep
+
+
+@pytest.fixture(autouse=True)
+def sleep_budget(request, monkeypatch):
+    """Count the seconds a test's own code asks to sleep (not the code under test's, not
+    ``until``'s polls) and fail a test over ``SLEEP_BUDGET`` that is not marked slow (the few
+    end-to-end runs on real time): a fixed sleep is a guess at how fast a machine is."""
+    slept = [0.0]
+
+    def by_a_test() -> bool:
+        name = sys._getframe(2).f_code.co_filename
+        return name.startswith(TESTS) and not name.endswith("conftest.py")
+
+    def async_sleep(delay, result=None):
+        if by_a_test():
+            slept[0] += delay
+        return _async_sleep(delay, result)
+
+    def time_sleep(delay):
+        if by_a_test():
+            slept[0] += delay
+        _time_sleep(delay)
+
+    monkeypatch.setattr(asyncio, "sleep", async_sleep)
+    monkeypatch.setattr(time, "sleep", time_sleep)
+    yield slept
+    if slept[0] > SLEEP_BUDGET and not request.node.get_closest_marker("slow"):
+        report = os.environ.get("MOCAPREC_SLEEP_REPORT")
+        if report:
+            with open(report, "a") as fh:
+                fh.write(f"{slept[0]:.2f} {request.node.nodeid}\n")
+            return
+        pytest.fail(
+            f"the test slept {slept[0]:.2f} s (budget {SLEEP_BUDGET} s): wait for what it waits for"
+        )
+
+
+async def until(predicate, timeout: float = 30.0, what: str = "the condition") -> None:
+    """Wait until ``predicate()`` holds (polled each 5 ms), failing after ``timeout``
+    seconds: a wait for what a test waits for, however busy the machine is."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while not predicate():
+        if loop.time() > deadline:
+            pytest.fail(f"{what} did not hold within {timeout} s")
+        await _async_sleep(0.005)
+
+
+def until_sync(predicate, timeout: float = 30.0, what: str = "the condition") -> None:
+    """``until`` for a test outside the event loop (a process watched from outside)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what} did not hold within {timeout} s")
+        _time_sleep(0.005)
 
 
 # --- a real MQTT broker --------------------------------------------------------------

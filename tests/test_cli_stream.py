@@ -7,6 +7,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -15,7 +16,7 @@ from mocaprec.cli import main
 from mocaprec.cli.demo import run_demo
 from mocaprec.cli.live import format_stats
 
-from conftest import free_port
+from conftest import free_port, until_sync
 
 MOCAPREC = [sys.executable, "-m", "mocaprec"]
 
@@ -47,26 +48,45 @@ def stop(proc: subprocess.Popen) -> tuple[str, str]:
 
 
 def live_session(
-    listen_args: list[str], serve_args: list[str], ready: str
+    listen_args: list[str], serve_args: list[str], ready: str, *, matches: bool = False
 ) -> tuple[str, str, list[dict]]:
     """listen, then serve, then replay a run into serve over OSC; SIGTERM both.
 
+    serve is stopped once listen has printed the run's ``run`` label (and a match, with
+    ``matches``), listen once it has printed the ``lost`` that serve's shutdown says.
     Returns serve's first line, serve's output and listen's JSON documents.
     """
     listen = start("listen", *listen_args, "--json")
     assert ready in ready_line(listen, "stderr")
+    docs: list[dict] = []
+    reader = threading.Thread(
+        target=lambda: docs.extend(json.loads(x) for x in iter(listen.stdout.readline, ""))
+    )
+    reader.start()
+
+    def heard(kind: str, key: str, value: str) -> bool:
+        return any(d["kind"] == kind and d.get(key) == value for d in list(docs))
+
+    def answered() -> bool:
+        return heard("label", "label", "run") and (not matches or heard("match", "kind", "match"))
+
     serve = start("serve", "--osc-in", "127.0.0.1:0", *serve_args)
     try:
         line = ready_line(serve)
         port_in = int(line.split("OSC on 127.0.0.1:")[1].split()[0].rstrip(","))
         to = f"127.0.0.1:{port_in}"
         assert main(["replay", "sample:run-2", "--osc", to, "--speed", "4", "--quiet"]) == 0
-        time.sleep(1.5)
+        until_sync(answered, 60, "listen printing the run's label")
     finally:
         out, _ = stop(serve)
-    time.sleep(0.5)
-    lines, _ = stop(listen)
-    return line, out, [json.loads(x) for x in lines.splitlines()]
+    try:
+        until_sync(lambda: heard("state", "state", "lost"), 30, "listen printing the lost")
+    finally:
+        listen.send_signal(signal.SIGTERM)
+        reader.join(30)
+        _, err = listen.communicate(timeout=30)  # the pipes read to their end and closed
+        assert listen.returncode == 0, err
+    return line, out, docs
 
 
 def test_serve_and_listen_over_osc_then_sigterm(capsys):
@@ -92,6 +112,7 @@ def test_serve_over_mqtt_listen_over_mqtt(mqtt_broker):
         ["--mqtt", mqtt_broker.url, "--performer", "run-2", "--seconds", "60"],
         ["--library", str(demo_library_path()), "--mqtt", mqtt_broker.url, "--osc-out", "none"],
         "subscribed",
+        matches=True,
     )
     assert "304 clips" in line
     assert {d["performer"] for d in docs} == {"run-2"}

@@ -29,7 +29,7 @@ import aiomqtt
 import numpy as np
 import pytest
 from test_cli_stream import MOCAPREC, ready_line, start
-from test_service import TIMEOUT, Inbox, inbox, processed
+from test_service import TIMEOUT, Inbox, frames_in, inbox, processed
 
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.library import load_library
@@ -43,10 +43,11 @@ from mocaprec.engine.session import (
     WindowQuery,
 )
 from mocaprec.stream import wire
+from mocaprec.stream.clock import SteppedClock
 from mocaprec.stream.service import Service, ServiceSettings
 
 from conftest import _wait_for_port as wait_for_port
-from conftest import find_mosquitto, free_port
+from conftest import find_mosquitto, free_port, until, until_sync
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -202,7 +203,7 @@ def test_degenerate_frames_among_good_ones_are_counted(walk):
 
 GOOD = "good"
 GOOD_FRAMES = 300  # 10 s of capture at 30 fps
-SPEED = 4.0  # times real time: 2.5 s of wall clock
+SPEED = 4.0  # times capture time: 2.5 s of the service's clock
 
 
 def expected(frames: np.ndarray, **settings) -> tuple[int, int]:
@@ -213,9 +214,13 @@ def expected(frames: np.ndarray, **settings) -> tuple[int, int]:
     return len(labels), len(windows)
 
 
-async def send_good(port: int, frames: np.ndarray, glitch: int | None = None) -> None:
-    """The good performer over OSC, paced at SPEED times its 30 fps (frame ``glitch`` sent
-    with the time 1005 s, if given)."""
+async def send_good(
+    port: int, frames: np.ndarray, clock: SteppedClock | None, glitch: int | None = None
+) -> None:
+    """The good performer over OSC at SPEED times its 30 fps (frame ``glitch`` sent with the
+    time 1005 s, if given): on the service's stepped clock, which it steps a frame's time on
+    after each frame (the attacker runs in the loop turns of each step); or, with no clock,
+    paced on the wall clock."""
     loop = asyncio.get_running_loop()
     transport, _ = await loop.create_datagram_endpoint(
         asyncio.DatagramProtocol, remote_addr=("127.0.0.1", port)
@@ -225,7 +230,10 @@ async def send_good(port: int, frames: np.ndarray, glitch: int | None = None) ->
         for i, joints in enumerate(frames):
             t = 1005.0 if i == glitch else i / 30
             transport.sendto(wire.encode_frame(GOOD, t, i, joints))
-            await asyncio.sleep(max(0.0, start + (i + 1) / (30 * SPEED) - loop.time()))
+            if clock is not None:
+                await clock.step(1 / (30 * SPEED))
+            else:
+                await asyncio.sleep(max(0.0, start + (i + 1) / (30 * SPEED) - loop.time()))
     finally:
         transport.close()
 
@@ -240,29 +248,33 @@ class Run:
 
 
 async def beside(
-    attack: Callable[[Service], Awaitable[None]] | None,
+    attack: Callable[[Service, SteppedClock | None], Awaitable[None]] | None,
     frames: np.ndarray,
     *,
     library=None,
     mqtt: str | None = None,
     glitch: int | None = None,
     session: SessionSettings | None = None,
+    real_time: bool = False,
     **recognizer,
 ) -> Run:
-    """The good performer streaming into a Service while ``attack(service)`` runs."""
+    """The good performer streaming into a Service while ``attack(service, clock)`` runs: on
+    a stepped clock that the good performer moves (the service's timeouts, back-offs and
+    housekeeping keep it), or with ``real_time`` on the wall clock (a test marked slow)."""
     transport, box, port = await inbox()
     settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=("127.0.0.1", port), mqtt=mqtt)
+    clock = None if real_time else SteppedClock()
+    if clock is not None:
+        recognizer["clock"] = clock
     try:
         async with Service(library, settings, session, **recognizer) as svc:
             if mqtt is not None:
                 await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
-            good = asyncio.create_task(send_good(svc.osc_port, frames, glitch))
+            good = asyncio.create_task(send_good(svc.osc_port, frames, clock, glitch))
             if attack is not None:
-                await attack(svc)
+                await attack(svc, clock)
             await good
-            snap = await processed(svc)
-            await asyncio.sleep(0.3)  # the last window's query
-            snap = await processed(svc)
+            snap = await processed(svc, frames_in(GOOD, len(frames)))
     finally:
         transport.close()
     return Run(box, snap)
@@ -289,13 +301,13 @@ async def test_nested_bundles_are_counted_and_the_good_performer_goes_on(walk):
     assert len(deep) > 20_000
     sent = 0
 
-    async def attack(svc: Service) -> None:
+    async def attack(svc: Service, clock) -> None:
         nonlocal sent
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            for _ in range(400):  # 160 a second for the good performer's 2.5 s
+            for _ in range(400):  # one a loop turn, among the good performer's frames
                 tx.sendto(deep, ("127.0.0.1", svc.osc_port))
                 sent += 1
-                await asyncio.sleep(1 / 160)
+                await asyncio.sleep(0)
 
     run = await beside(attack, frames)
     assert run.snap["malformed"] == {"depth": sent}
@@ -317,12 +329,12 @@ async def test_an_uncalibrated_suit_beside_the_good_performer(walk):
     """Ten all-zero frames first, then the suit's real frames: it calibrates from those."""
     frames = looped(walk, GOOD_FRAMES)
 
-    async def attack(svc: Service) -> None:
+    async def attack(svc: Service, clock) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for i in range(GOOD_FRAMES):
                 joints = np.zeros((16, 3)) if i < 10 else frames[i]
                 tx.sendto(wire.encode_frame("suit", i / 30, i, joints), ("127.0.0.1", svc.osc_port))
-                await asyncio.sleep(1 / (30 * SPEED))
+                await asyncio.sleep(0)
 
     run = await beside(attack, frames)
     suit = run.snap["performers"]["suit"]
@@ -339,8 +351,8 @@ async def test_a_flood_of_names_is_capped_and_freed(walk):
     frames = looped(walk, GOOD_FRAMES)
     names = 10_000
 
-    async def attack(svc: Service) -> None:
-        await asyncio.sleep(0.2)  # the good performer is live first
+    async def attack(svc: Service, clock) -> None:
+        await until(lambda: GOOD in svc.recognizer.sessions)  # the good performer live first
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for k in range(names):
                 for i in range(3):
@@ -348,7 +360,7 @@ async def test_a_flood_of_names_is_capped_and_freed(walk):
                         wire.encode_frame(f"n{k}", i / 30, i, walk[i]), ("127.0.0.1", svc.osc_port)
                     )
                 if k % 50 == 0:
-                    await asyncio.sleep(0.01)
+                    await asyncio.sleep(0)
                     assert len(svc.recognizer.sessions) <= 64
 
     run = await beside(attack, frames, session=SessionSettings(timeout=0.5), max_performers=64)
@@ -441,10 +453,7 @@ def test_a_killed_serve_leaves_no_worker_behind():
         assert children  # the forkserver and the worker
         proc.kill()
         proc.communicate(timeout=10)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and any(alive(c) for c in children):
-            time.sleep(0.1)
-        assert not [c for c in children if alive(c)]
+        until_sync(lambda: not any(alive(c) for c in children), 30, "the workers gone")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -454,6 +463,7 @@ def test_a_killed_serve_leaves_no_worker_behind():
 # --- 7. the query worker killed ---------------------------------------------------------------
 
 
+@pytest.mark.slow  # end to end: a real process killed and started again
 async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
     """Before: one log line, every later query skipped for good. Now the worker is started
     again and answers again, however long a busy machine takes to load its kernels (the
@@ -465,7 +475,7 @@ async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
     frames = looped(walk, 4 * GOOD_FRAMES)  # 10 s of wall clock: time for a slow restart
     seen: dict = {}
 
-    async def attack(svc: Service) -> None:
+    async def attack(svc: Service, clock) -> None:
         rec = svc.recognizer
 
         def answered() -> int:
@@ -483,7 +493,13 @@ async def test_a_killed_query_worker_is_started_again(walk, monkeypatch):
         await until(seen["before"] + 3)
         seen["after"], seen["new_pid"] = answered(), rec.worker_pid
 
-    run = await beside(attack, frames, library=load_library(demo_library_path()), workers="process")
+    run = await beside(
+        attack,
+        frames,
+        library=load_library(demo_library_path()),
+        workers="process",
+        real_time=True,  # a process started again, its kernels loaded: real seconds
+    )
     assert run.snap["worker"] == {"kind": "process", "up": True, "restarts": 1}
     assert seen["new_pid"] not in (None, seen["pid"])  # another process
     assert seen["after"] >= seen["before"] + 3  # and it answers again
@@ -501,11 +517,11 @@ async def test_oversized_mqtt_payloads_are_refused_unread(walk, mqtt_broker):
     big = b'{"t": 0.0, "frame": 0, "joints": [' + b"0.0, " * 200_000 + b"0.0]}"
     assert len(big) > 1_000_000
 
-    async def attack(svc: Service) -> None:
+    async def attack(svc: Service, clock) -> None:
         async with aiomqtt.Client(mqtt_broker.host, mqtt_broker.port) as c:
             for _ in range(300):
                 await c.publish("mocap/v1/big/frame", big, qos=0)
-                await asyncio.sleep(0.005)
+                await asyncio.sleep(0)
 
     run = await beside(attack, frames, mqtt=mqtt_broker.url)
     assert set(run.snap["malformed"]) == {"size"} and run.snap["malformed"]["size"] >= 1
@@ -536,7 +552,7 @@ async def test_the_retained_topics_of_performers_gone_are_cleared(walk, mqtt_bro
     monkeypatch.setattr(mqtt, "STATS_PERIOD", 0.2)
     frames = looped(walk, GOOD_FRAMES)
 
-    async def attack(svc: Service) -> None:
+    async def attack(svc: Service, clock) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for k in range(50):
                 for i in range(40):
@@ -544,7 +560,11 @@ async def test_the_retained_topics_of_performers_gone_are_cleared(walk, mqtt_bro
                         wire.encode_frame(f"gone{k}", i / 30, i, walk[i]),
                         ("127.0.0.1", svc.osc_port),
                     )
-            await asyncio.sleep(2.0)  # lost after 0.5 s, forgotten 0.5 s later
+        # lost after 0.5 s of the service's clock, forgotten 0.5 s later
+        await until(
+            lambda: clock.now() >= 2.0 and not svc.mqtt.waiting,
+            what="2 s of the good performer's stream, every clearing published",
+        )
         left = await retained(mqtt_broker)
         assert not [t for t in left if "/gone" in t], sorted(left)[:5]
         assert left[f"recog/v1/{GOOD}/state"] == b"active"
@@ -595,14 +615,11 @@ async def test_performer_states_are_published_again_after_a_broker_restart(
     broker = restartable_broker.broker
     frames = looped(walk, GOOD_FRAMES)
 
-    async def attack(svc: Service) -> None:
-        await asyncio.sleep(1.0)
+    async def attack(svc: Service, clock) -> None:
+        await until(lambda: clock.now() >= 1.0, what="1 s of the good performer's stream")
         restartable_broker.stop()
         restartable_broker.start()
-        for _ in range(200):
-            if svc.mqtt.connects == 2 and svc.mqtt.connected.is_set():
-                break
-            await asyncio.sleep(0.05)
+        await until(lambda: svc.mqtt.connects == 2 and svc.mqtt.connected.is_set(), TIMEOUT)
         left = await retained(broker)
         assert left[f"recog/v1/{GOOD}/state"] == b"active"
         assert left["recog/v1/$state"] == b"online"
@@ -618,16 +635,15 @@ async def test_a_lost_performer_keeps_its_totals_and_old_ones_share_a_line(walk)
     from mocaprec.cli.live import LOST_ROWS, format_stats
     from mocaprec.stream.recognizer import Recognizer
 
-    async with Recognizer(None, SessionSettings(timeout=0.3)) as rec:
+    clock = SteppedClock()
+    async with Recognizer(None, SessionSettings(timeout=0.3), clock=clock) as rec:
         for i in [*range(40), 39, 20, *range(40, 60)]:  # one duplicate, one out of order
             rec.feed(wire.Frame("gone", i / 30, i, walk[i]))
         for k in range(30):
             rec.feed(wire.Frame(f"p{k}", 0.0, 0, walk[0]))
-        await asyncio.sleep(0.1)
-        for _ in range(100):
-            await asyncio.sleep(0.05)
-            if not rec.sessions:
-                break
+        await clock.step(0)  # the frames taken
+        await clock.step(1.0)  # every one silent past the timeout
+        assert not rec.sessions
         snap = rec.snapshot()
     gone = snap["performers"]["gone"]
     assert gone["state"] == "lost" and gone["label"] == "lost"
@@ -971,7 +987,18 @@ def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir
         # shell's `&` ignores SIGINT, and a child that starts so never sees it)
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
-    time.sleep(5)  # into the 2,247 clips (about 15 s of them)
+    reading = str(data_dir)
+
+    def reads_a_clip() -> bool:  # a clip file open in the build or one of its workers
+        for pid in {proc.pid} | descendants(proc.pid):
+            with contextlib.suppress(OSError):
+                for fd in Path(f"/proc/{pid}/fd").iterdir():
+                    with contextlib.suppress(OSError):
+                        if os.readlink(fd).startswith(reading):
+                            return True
+        return False
+
+    until_sync(reads_a_clip, 60, "the build reading the clips")  # into the 2,247 clips
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
@@ -994,11 +1021,7 @@ async def test_mqtt_5_end_to_end(mqtt_broker, walk):
         clips = load_clips([sample_path("walk")], ReplaySettings(speed=0), pytest.fail)
         await replay([Track("v5", clips, ReplaySettings(speed=0))], sink, show_progress=False)
         await sink.close()
-        snap = await processed(svc)
-        for _ in range(100):
-            if (snap := await processed(svc))["performers"].get("v5", {}).get("frames") == 273:
-                break
-            await asyncio.sleep(0.05)
+        snap = await processed(svc, frames_in("v5", 273))
         left = await retained(mqtt_broker, "recog/v1/v5/label")
     assert snap["performers"]["v5"]["frames"] == 273
     assert json.loads(left["recog/v1/v5/label"])["label"] == "walk"

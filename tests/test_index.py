@@ -281,7 +281,7 @@ async def test_a_live_session_queries_the_index(workers):
         events = rec.events()
         for i, frame in enumerate(walk.model_positions[: round(3 * fps)]):
             rec.feed(wire.Frame("walker", i / fps, i, frame * 0.01))
-            await asyncio.sleep(0.5 / fps)
+            await rec.settled()  # each frame's query answered: none skipped as late
         match = None
         while match is None:
             e = await asyncio.wait_for(events.__anext__(), 60)

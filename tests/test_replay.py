@@ -30,18 +30,20 @@ from mocaprec.replay.player import (
 from mocaprec.stream import wire
 from mocaprec.stream.client import MqttSender, OscSender
 
-from conftest import free_port
+from conftest import free_port, until
 
 
 class Catch(asyncio.DatagramProtocol):
     def __init__(self) -> None:
         self.packets: list[tuple[float, object]] = []
+        self.frames = 0  # datagrams of a frame (every one but a hierarchy's)
 
     def datagram_received(self, data, addr) -> None:
         now = time.monotonic()
         messages, _ = wire.split_timed(data)
         for m, timetag in messages:
             self.packets.append((now, wire.decode_osc_message(m, timetag=timetag)))
+        self.frames += not isinstance(self.packets[-1][1], wire.Hierarchy)
 
 
 async def catcher():
@@ -67,21 +69,15 @@ async def capture(
     track = Track(performer, clips, settings)
     sink = await OscSender("127.0.0.1", port, pytest.fail).open()
     await replay([track], sink, show_progress=False)
-    await settled(proto)
+    await settled(proto, sink)
     await sink.close()
     transport.close()
     return proto, track
 
 
-async def settled(proto: Catch, quiet: float = 0.2, most: float = 10.0) -> None:
-    """Until nothing has arrived for ``quiet`` seconds (at most ``most``): an unpaced clip's
-    datagrams may still be in the socket when the sender is done, longer on a loaded host."""
-    deadline = time.monotonic() + most
-    while time.monotonic() < deadline:
-        seen = len(proto.packets)
-        await asyncio.sleep(quiet)
-        if len(proto.packets) == seen:
-            return
+async def settled(proto: Catch, sink: OscSender) -> None:
+    """Until every frame the sender sent has arrived, however long a loaded host takes."""
+    await until(lambda: proto.frames >= sink.sent, 30, "every frame sent arriving")
 
 
 async def test_positions_arrive_bit_exact_after_encoding():
@@ -163,10 +159,7 @@ async def test_mqtt_frames_equal_the_file(mqtt_broker):
     sink = await MqttSender(mqtt_broker.url, pytest.fail).open()
     await replay([track], sink, show_progress=False)
     await sink.close()
-    for _ in range(100):
-        if len(got) >= clip.motion.n_frames:
-            break
-        await asyncio.sleep(0.02)
+    await until(lambda: len(got) >= clip.motion.n_frames, 30, "every frame published arriving")
     task.cancel()
     assert [f.index for f in got] == list(range(clip.motion.n_frames))
     np.testing.assert_array_equal(

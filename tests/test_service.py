@@ -34,18 +34,24 @@ from mocaprec.stream import wire
 from mocaprec.stream.client import MqttSender, OscSender
 from mocaprec.stream.service import Service, ServiceSettings
 
+from conftest import until
+
 TIMEOUT = 30  # seconds any single test may wait on the network
 
 
-async def processed(svc) -> dict:
-    """The snapshot once the recognizer has taken every frame that arrived: it takes one a
-    loop turn after the datagram, and the test may look first (every run on Python 3.13)."""
-    for _ in range(int(TIMEOUT / 0.01)):
-        snap = svc.snapshot()
-        if not any(p["queued"] for p in snap["performers"].values()):
-            return snap
-        await asyncio.sleep(0.01)
-    pytest.fail(f"frames still queued after {TIMEOUT} s: {snap['performers']}")
+async def processed(svc, arrived=None) -> dict:
+    """The snapshot once ``arrived(snapshot)`` holds (every frame sent has been read, say)
+    and the recognizer has taken every frame that arrived and answered every window due: it
+    takes one a loop turn after the datagram, and the test may look first."""
+    if arrived is not None:
+        await until(lambda: arrived(svc.snapshot()), TIMEOUT, "the frames' arrival")
+    await svc.recognizer.settled()
+    return svc.snapshot()
+
+
+def frames_in(performer: str, n: int):
+    """``processed``'s test that ``n`` frames of ``performer`` were read off the wire."""
+    return lambda snap: snap["performers"].get(performer, {}).get("frames_in", 0) >= n
 
 
 @pytest.fixture(scope="module")
@@ -147,11 +153,8 @@ async def test_mqtt_in_labels_and_matches_out_equal_offline_queries(mqtt_broker,
             tracks({"mq-walker": "walk"}, ReplaySettings(speed=4)), sink, show_progress=False
         )
         await sink.close()
-        for _ in range(200):
-            if sum(t.endswith("/match") for t, _, _ in got) >= 10:
-                break
-            await asyncio.sleep(0.05)
-    await asyncio.sleep(0.3)
+        await until(lambda: sum(t.endswith("/match") for t, _, _ in got) >= 10, TIMEOUT)
+    await until(lambda: got[-1][:2] == ("recog/v1/$state", b"offline"), TIMEOUT)
     collector.cancel()
     labels = [json.loads(p)["label"] for t, p, _ in got if t == "recog/v1/mq-walker/label"]
     assert labels and labels[-1] == "walk"
@@ -235,8 +238,14 @@ async def test_the_per_joint_form_over_osc_is_recognized_as_the_frame_form(demo_
         await osc.close()
         for who in ("per-joint", "whole"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
-        await asyncio.sleep(0.2)
-        snap = await processed(svc)
+        snap = await processed(
+            svc,
+            lambda snap: (
+                frames_in("per-joint", n + 1)(snap)
+                and frames_in("whole", n)(snap)
+                and snap["malformed"].get("incomplete") == 1
+            ),
+        )
     transport.close()
     assert rule_labels(box, "per-joint") == rule_labels(box, "whole")
     assert snap["performers"]["per-joint"]["frames"] == n + 1
@@ -279,9 +288,8 @@ async def test_a_python_osc_sender_of_design_bundles_is_recognized(demo_lib):
         await osc.close()
         for who in ("design", "ours"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
-        await asyncio.sleep(0.2)
-        snap = await processed(svc)
-        arrival = svc.recognizer.sessions["arrival"]._last_t
+        snap = await processed(svc, frames_in("design", clip.motion.n_frames))
+        arrival = svc.recognizer.sessions["arrival"].last_t
     transport.close()
     assert rule_labels(box, "design") == rule_labels(box, "ours")
     assert snap["performers"]["design"]["frames"] == clip.motion.n_frames
@@ -315,8 +323,7 @@ async def test_osc_addresses_take_the_configured_prefixes(demo_lib):
         )
         tx.close()
         await box.wait_for(lambda: rule_labels(box, "walker")[-1:] == ["walk"])
-        await asyncio.sleep(0.2)
-        snap = await processed(svc)
+        snap = await processed(svc, lambda snap: snap["malformed"].get("address") == 1)
     transport.close()
     assert snap["performers"]["walker"]["frames"] == load_clip(sample_path("walk")).motion.n_frames
     assert snap["malformed"] == {"address": 1}
@@ -345,14 +352,12 @@ async def test_garbage_and_truncated_bundles_do_not_cost_good_frames(demo_lib):
                 )  # truncated: frame 0 again (dropped), cut
             if i % 25 == 9:
                 tx.sendto(wire.osc_message("/mocap/v1/mixed/frame", "di", 0.0, 1), to)
-            await asyncio.sleep(0.001)
+            await asyncio.sleep(0)  # the service reads the socket between datagrams
         tx.close()
         await box.wait_for(lambda: rule_labels(box, "mixed")[-1:] == ["run"])
-        for _ in range(100):
-            snap = await processed(svc)
-            if snap["performers"]["mixed"]["frames"] == len(frames):
-                break
-            await asyncio.sleep(0.02)
+        snap = await processed(
+            svc, lambda snap: snap["performers"]["mixed"]["frames"] == len(frames)
+        )
     transport.close()
     p = snap["performers"]["mixed"]
     assert p["frames"] == len(frames)  # every good frame processed
@@ -388,16 +393,12 @@ async def test_python_osc_s_float_times_are_counted_and_the_performer_goes_on(de
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for i, f in enumerate(clip.model_positions[:20]):
                 tx.sendto(built(start + i / 30, None, i, f * 0.01), to)
-                await asyncio.sleep(0.001)
+                await asyncio.sleep(0)  # the service reads the socket between datagrams
             for i, f in enumerate(clip.model_positions):
                 tx.sendto(built(start + i / 30, "d", i, f * 0.01), to)
-                await asyncio.sleep(0.001)
+                await asyncio.sleep(0)
         await box.wait_for(lambda: rule_labels(box, "cam")[-1:] == ["run"])
-        for _ in range(100):
-            snap = await processed(svc)
-            if snap["performers"]["cam"]["frames"] == len(clip.model_positions):
-                break
-            await asyncio.sleep(0.02)
+        snap = await processed(svc, frames_in("cam", len(clip.model_positions)))
     transport.close()
     assert snap["malformed"] == {"time": 20}
     assert snap["performers"]["cam"]["frames"] == len(clip.model_positions)
@@ -424,11 +425,7 @@ async def test_a_decoder_bug_costs_one_message_not_its_bundle(demo_lib, monkeypa
             ]
             tx.sendto(wire.osc_bundle(bundle), ("127.0.0.1", svc.osc_port))
         tx.close()
-        for _ in range(200):
-            snap = await processed(svc)
-            if snap["performers"].get("fine", {}).get("frames") == 3:
-                break
-            await asyncio.sleep(0.01)
+        snap = await processed(svc, frames_in("fine", 3))
     assert snap["performers"]["fine"]["frames"] == 3 and "buggy" not in snap["performers"]
     assert snap["malformed"] == {"internal": 3}
 
@@ -453,18 +450,17 @@ async def test_a_flood_drops_the_oldest_frames_counted_and_the_service_lives(dem
 
         thread = threading.Thread(target=flood)
         thread.start()
+        flooded = asyncio.get_running_loop().run_in_executor(None, thread.join)
         peak = 0
-        while thread.is_alive():
+        while not flooded.done():  # the queue looked at every millisecond of the flood
             peak = max(peak, svc.recognizer.queued("flood"))
-            await asyncio.sleep(0.001)
-        thread.join()
-        await asyncio.sleep(0.5)
+            await asyncio.wait({flooded}, timeout=0.001)
+        await svc.recognizer.settled()  # the flood's queue taken: the calm walk comes after
         sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await replay(tracks({"calm": "walk"}, ReplaySettings(speed=8)), sink, show_progress=False)
         await sink.close()
         await box.wait_for(lambda: rule_labels(box, "calm")[-1:] == ["walk"])
-        await asyncio.sleep(0.2)
-        snap = await processed(svc)
+        snap = await processed(svc, frames_in("calm", clip.motion.n_frames))
     transport.close()
     f = snap["performers"]["flood"]
     assert peak <= 64  # memory bounded by the queue
@@ -483,15 +479,13 @@ async def test_broker_stopped_and_restarted_mid_stream(restartable_broker, demo_
     async with Service(demo_lib, settings) as svc:
         await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
         restartable_broker.stop()
-        for _ in range(200):
-            if not svc.mqtt.connected.is_set():
-                break
-            await asyncio.sleep(0.05)
+        await until(lambda: not svc.mqtt.connected.is_set(), TIMEOUT, "the link down")
         assert not svc.mqtt.connected.is_set()
         sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
         await replay(tracks({"outage": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
         await sink.close()
-        await asyncio.sleep(0.3)
+        n = load_clip(sample_path("walk")).motion.n_frames
+        await processed(svc, frames_in("outage", n))
         waiting = svc.snapshot()["mqtt"]["waiting"]
         assert waiting > 0  # events held for the broker, counted, not lost silently
         restartable_broker.start()
@@ -501,11 +495,8 @@ async def test_broker_stopped_and_restarted_mid_stream(restartable_broker, demo_
         ready = asyncio.Event()
         collector = asyncio.create_task(mqtt_collect(broker, ["recog/v1/#"], got, ready))
         await asyncio.wait_for(ready.wait(), TIMEOUT)
-        for _ in range(100):
-            if any(t == "recog/v1/outage/label" for t, _, _ in got) and (
-                "recog/v1/$state", b"online", True) in got:  # fmt: skip
-                break
-            await asyncio.sleep(0.05)
+        await until(lambda: any(t == "recog/v1/outage/label" for t, _, _ in got) and (
+            "recog/v1/$state", b"online", True) in got, TIMEOUT)  # fmt: skip
         collector.cancel()
         snap = await processed(svc)
     labels = [json.loads(p)["label"] for t, p, r in got if t == "recog/v1/outage/label" and r]
@@ -528,7 +519,7 @@ async def test_vmc_frames_are_recognized(demo_lib):
         for i, f in enumerate(clip.model_positions):
             tx.sendto(vmc_bundle(f * 0.01, rng, i / 30), ("127.0.0.1", svc.osc_port))
             if i % 20 == 0:
-                await asyncio.sleep(0.005)
+                await asyncio.sleep(0)  # the service reads the socket
         tx.close()
         await box.wait_for(lambda: rule_labels(box, "vtuber")[-1:] == ["walk"])
     transport.close()
@@ -739,10 +730,7 @@ async def test_keyspace_changes_out_over_osc_and_mqtt(mqtt_broker, demo_lib):
         await replay(tracks({"ks": "walk"}, ReplaySettings(speed=4)), sink, show_progress=False)
         await sink.close()
         await box.wait_for(lambda: len(box.of("ks", "keyspace")) >= len(want))
-        for _ in range(100):
-            if len(got) >= len(want):
-                break
-            await asyncio.sleep(0.05)
+        await until(lambda: len(got) >= len(want), TIMEOUT)
     collector.cancel()
     transport.close()
     osc = box.of("ks", "keyspace")
@@ -783,12 +771,9 @@ async def test_two_services_on_one_broker_own_their_topic_prefixes(mqtt_broker):
         sink = await MqttSender(mqtt_broker.url, pytest.fail, prefix="site-a/mocap/v1").open()
         await replay(tracks({"ann": "walk"}, ReplaySettings(speed=0)), sink, show_progress=False)
         await sink.close()
-        for _ in range(100):
-            if a.snapshot()["performers"].get("ann", {}).get("frames") == 273:
-                break
-            await asyncio.sleep(0.05)
+        await processed(a, frames_in("ann", 273))
         seen_a, seen_b = a.snapshot()["performers"], b.snapshot()["performers"]
-    await asyncio.sleep(0.2)
+        await until(lambda: "site-a/recog/v1/ann/label" in {t for t, _, _ in got}, TIMEOUT)
     collector.cancel()
     assert seen_a["ann"]["frames"] == 273 and "ann" not in seen_b
     topics = {t for t, _, _ in got}
@@ -823,8 +808,10 @@ async def test_a_camera_that_loses_a_hand_is_still_recognized(demo_lib):
         sock.close()
         for who in ("whole", "camera"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
-        await asyncio.sleep(0.2)
-        snap = await processed(svc)
+        n = clip.motion.n_frames
+        snap = await processed(
+            svc, lambda snap: frames_in("whole", n)(snap) and frames_in("camera", n)(snap)
+        )
     transport.close()
     camera = snap["performers"]["camera"]
     assert camera["frames"] == clip.motion.n_frames and camera["held"] == len(lost)
@@ -885,20 +872,10 @@ async def test_a_z_up_hierarchy_over_the_channels_form_is_read_upright():
     assert session.body.up == (0.0, 0.0, 1.0)
 
 
-async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, monkeypatch):
+async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker):
     """aiomqtt's iterator yields to the loop after every message; the link takes what else a
     socket read queued before it yields, so a tick of many performers' frames is processed
     together (before, one frame a wake-up), in order, none lost, a bad one counted."""
-    from mocaprec.stream.recognizer import Recognizer
-
-    batches: list[int] = []
-    original = Recognizer._process_some
-
-    def observed(self):
-        batches.append(sum(self.queued(p) for p in self.performers))  # frames waiting
-        return original(self)
-
-    monkeypatch.setattr(Recognizer, "_process_some", observed)
     walk = load_clip(sample_path("walk")).model_positions
     performers, ticks = 16, 30
     prefix = "burst/mocap/v1"  # the broker is shared: other tests' retained messages stay out
@@ -914,17 +891,13 @@ async def test_a_burst_over_mqtt_reaches_the_recognizer_in_batches(mqtt_broker, 
                 if i == ticks // 2:
                     await pub.publish(wire.mqtt_topic("frame", "b0", prefix), b"\x00garbage")
                 await asyncio.sleep(0)  # a tick's frames in one burst
-        for _ in range(200):
-            if svc.mqtt.received == performers * ticks + 1:
-                break
-            await asyncio.sleep(0.05)
-        await asyncio.sleep(0.2)
+        await until(lambda: svc.mqtt.received == performers * ticks + 1, TIMEOUT)
         snap = await processed(svc)
+        batches = svc.recognizer.batches
     frames = {p: s["frames"] for p, s in snap["performers"].items()}
     assert frames == {f"b{k}": ticks for k in range(performers)}
     assert sum(snap["malformed"].values()) == 1
-    assert sum(batches) == performers * ticks
-    assert max(batches) > 1 and len([b for b in batches if b]) < performers * ticks
+    assert 1 <= batches < performers * ticks  # fewer turns than frames: several a turn
 
 
 async def test_performers_that_start_together_query_in_turn(demo_lib):
@@ -942,8 +915,7 @@ async def test_performers_that_start_together_query_in_turn(demo_lib):
         for i, frame in enumerate(walk.model_positions):
             for p in names:
                 rec.feed(wire.Frame(p, i / fps, i, frame * 0.01))
-            await asyncio.sleep(0.5 / fps)  # twice real time: the query thread keeps up
-        await asyncio.sleep(0.1)
+            await rec.settled()  # each tick's queries answered: none is skipped as late
         assert not any(s.queries_skipped for s in rec.stats.values())
         expected = sum(len(window_ranges(n, fps, 2.0, hop, (k * PHASE_STEP) % 1.0 * hop))
                        for k in range(len(names)))  # fmt: skip
@@ -995,11 +967,7 @@ async def test_offline_is_published_after_every_event_in_flight(mqtt_broker):
         runner.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await runner
-    for _ in range(100):
-        if any(t == f"{out}/$state" and p == b"offline" for t, p, _ in got):
-            break
-        await asyncio.sleep(0.05)
-    await asyncio.sleep(0.2)
+    await until(lambda: any(t == f"{out}/$state" and p == b"offline" for t, p, _ in got), TIMEOUT)
     collector.cancel()
     # only ours (amqtt's wildcards also hand out other prefixes' retained state)
     ours = [(t, p) for t, p, _ in got if t.startswith(f"{out}/")]
@@ -1034,18 +1002,13 @@ async def test_a_pose_estimators_keypoints_over_osc_and_mqtt_are_recognized(mqtt
                     wire.mqtt_topic("keypoints/mediapipe33", "cam-mqtt"),
                     wire.encode_json_keypoints(t, i, frame),
                 )
-                if i % 30 == 0:
-                    await asyncio.sleep(0.01)  # let the service read the socket
+                await asyncio.sleep(0)  # let the service read the socket
         tx.close()
         for who in ("cam-osc", "cam-mqtt"):
             await box.wait_for(lambda who=who: rule_labels(box, who)[-1:] == ["walk"])
-        for _ in range(int(TIMEOUT / 0.01)):  # the last datagrams and publishes, all in
-            snap = await processed(svc)
-            if all(
-                snap["performers"][w]["frames_in"] == len(points) for w in ("cam-osc", "cam-mqtt")
-            ):
-                break
-            await asyncio.sleep(0.01)
+        snap = await processed(  # the last datagrams and publishes, all in
+            svc, lambda snap: all(frames_in(w, len(points))(snap) for w in ("cam-osc", "cam-mqtt"))
+        )
     transport.close()
     for who in ("cam-osc", "cam-mqtt"):
         p = snap["performers"][who]
@@ -1078,11 +1041,7 @@ async def test_a_bad_keypoint_message_is_counted_and_the_camera_goes_on(demo_lib
                     ("127.0.0.1", svc.osc_port),
                 )
         tx.close()
-        for _ in range(int(TIMEOUT / 0.01)):
-            snap = await processed(svc)
-            if snap["performers"].get("cam", {}).get("frames_in") == len(points):
-                break
-            await asyncio.sleep(0.01)
+        snap = await processed(svc, frames_in("cam", len(points)))
     assert snap["performers"]["cam"]["frames"] == len(points)
     assert snap["malformed"] == {"layout": 1, "arguments": 1}
     assert "unknown keypoint layout 'coco18'" in caplog.text

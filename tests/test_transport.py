@@ -13,6 +13,8 @@ from mocaprec.stream.osc import OscIn, OscOut
 from mocaprec.stream.service import ServiceSettings, transports_of
 from mocaprec.stream.transport import Transport
 
+from conftest import until
+
 
 class Loopback:
     """A transport of this test's own: frames handed in by the test, events kept."""
@@ -62,9 +64,7 @@ async def test_a_transport_of_ones_own_feeds_frames_and_gets_every_event():
             loop.recognizer.feed(mocaprec.Frame("alice", i / clip.body.fps, i, joints))
             if i % 8 == 0:
                 await asyncio.sleep(0)  # the recognizer takes them as they come
-        async with asyncio.timeout(30):
-            while not any(isinstance(e, mocaprec.MatchEvent) for e in loop.events):
-                await asyncio.sleep(0.01)
+        await until(lambda: any(isinstance(e, mocaprec.MatchEvent) for e in loop.events))
         snap = svc.snapshot()
     assert snap["loopback"]["events"] >= 1 and snap["performers"]["alice"]["frames"] > 0
     labels = [e.label for e in loop.events if isinstance(e, mocaprec.LabelEvent)]

@@ -12,7 +12,6 @@ import contextlib
 import json
 import socket
 import subprocess
-import time
 import uuid
 
 import aiomqtt
@@ -22,6 +21,8 @@ from test_cli_stream import ready_line, start
 from mocaprec.engine.printable import printable
 from mocaprec.stream import wire
 from mocaprec.stream.documents import checked_document, mqtt_document, osc_documents
+
+from conftest import until
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -132,6 +133,18 @@ def listen_osc(*args: str) -> tuple[subprocess.Popen, int]:
     return proc, int(line.rsplit(":", 1)[1])
 
 
+def said_lines(proc, text: str, count: int) -> str:
+    """What ``proc`` writes to stderr up to its ``count``-th line holding ``text`` (read as
+    it comes: the test goes on once the process has said it, however busy the machine)."""
+    lines: list[str] = []
+    while sum(text in line for line in lines) < count:
+        line = proc.stderr.readline()
+        if not line:
+            pytest.fail(f"{count} lines of {text!r} expected, the process ended: {lines}")
+        lines.append(line)
+    return "".join(lines)
+
+
 @pytest.mark.parametrize("json_mode", [False, True])
 def test_listen_over_osc_skips_bad_datagrams_and_prints_the_next_good_ones(json_mode):
     """One `,ss` label datagram killed the reader (nothing printed after it, the error only
@@ -146,10 +159,11 @@ def test_listen_over_osc_skips_bad_datagrams_and_prints_the_next_good_ones(json_
         b"\xff\xfe garbage",
     ]
     send_udp(port, bad)
-    time.sleep(0.2)
+    said = said_lines(proc, "ignored a datagram", len(bad))  # the bad ones read first
     title = osc_message("/recog/v1/good/label", "sf", "walk\x1b]0;owned\x07\x1b[2J", 0.5)
     send_udp(port, [title] + [good_label("good", k) for k in range(9)])
     out, err = proc.communicate(timeout=30)
+    err = said + err
     assert proc.returncode == 0, err
     lines = out.splitlines()
     assert len(lines) == 10, (out, err)
@@ -202,9 +216,10 @@ def test_listen_over_mqtt_skips_bad_retained_messages_and_prints_the_next_good_o
         args = ["--mqtt", mqtt_broker.url, "--prefix", prefix, "--count", "10"]
         proc = start("listen", *args, "--seconds", "30", *(["--json"] * json_mode))
         ready_line(proc, "stderr")
-        time.sleep(0.5)  # the retained ones read
+        said = said_lines(proc, "ignored a message", 6)  # the retained ones read
         asyncio.run(good())
         out, err = proc.communicate(timeout=40)
+        err = said + err
     finally:
         asyncio.run(clear())
     assert proc.returncode == 0, err
@@ -291,11 +306,12 @@ async def test_a_forged_log_line_or_a_huge_name_is_escaped_and_cut(caplog):
     forged = "/evil\nmocaprec: FORGED LINE"  # not under the prefix: said as it came
     huge = "/mocap/v1/" + "n" * 20_000 + "/frame"
 
-    async def attack(svc) -> None:
+    async def attack(svc, clock) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for address in (forged, huge):
                 tx.sendto(osc_message(address, "di", 0.0, 0), ("127.0.0.1", svc.osc_port))
-                await asyncio.sleep(1.1)  # one log line a second per reason
+                then = clock.now() + 1.1  # one log line a second per reason
+                await until(lambda then=then: clock.now() >= then, what="1.1 s of the stream")
 
     with caplog.at_level(logging.WARNING, logger="mocaprec"):
         run = await beside(attack, frames)
@@ -557,6 +573,7 @@ def test_a_huge_mqtt_message_never_grows_a_listener(mqtt_broker, version):
 # --- retained ghosts never crowd out live events -----------------------------------------------
 
 
+@pytest.mark.slow  # end to end on the wall clock: the answers are paced in real time
 @pytest.mark.timeout(300)
 async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
     """20,000 retained `<prefix>/ghostN/state = active` before `serve` started: its answers
@@ -601,7 +618,7 @@ async def test_retained_ghosts_do_not_hold_up_the_live_performer(mqtt_broker):
             async with Service(None, settings) as svc:
                 links.append(svc.mqtt)
                 await asyncio.wait_for(svc.mqtt.connected.wait(), TIMEOUT)
-                await send_good(svc.osc_port, frames)
+                await send_good(svc.osc_port, frames, None)  # paced on the wall clock
                 await asyncio.sleep(2.0)
                 link = svc.mqtt
                 snap = svc.snapshot()
@@ -628,21 +645,21 @@ async def test_names_sending_a_frame_a_second_do_not_lock_a_newcomer_out():
     frames = looped(walk, GOOD_FRAMES)
     cap = 32
 
-    async def attack(svc) -> None:
-        loop = asyncio.get_running_loop()
+    async def attack(svc, clock) -> None:
         newcomer = None
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            started = loop.time()
-            k = 0
-            while loop.time() - started < 2.4:
+            for k in range(3):  # a frame a second of the service's clock, each name
                 for n in range(cap - 1):  # the cap, with the good performer
                     tx.sendto(
                         wire.encode_frame(f"idle{n}", k, k, walk[0]), ("127.0.0.1", svc.osc_port)
                     )
-                k += 1
-                if newcomer is None and loop.time() - started > 0.3:
-                    newcomer = asyncio.create_task(_stream(svc.osc_port, "newcomer", walk, 40))
-                await asyncio.sleep(1.0 - (loop.time() - started) % 1.0)
+                if newcomer is None:
+                    await until(lambda: clock.now() >= 0.3, what="0.3 s of the stream")
+                    newcomer = asyncio.create_task(
+                        _stream(svc.osc_port, "newcomer", walk, 40, clock)
+                    )
+                if k < 2:
+                    await until(lambda k=k: clock.now() >= k + 1, what=f"{k + 1} s of the stream")
         await newcomer
 
     run = await beside(attack, frames, max_performers=cap)
@@ -652,15 +669,18 @@ async def test_names_sending_a_frame_a_second_do_not_lock_a_newcomer_out():
     assert_cadence(run, frames)
 
 
-async def _stream(port: int, name: str, walk, n: int, fps: float = 30.0) -> None:
+async def _stream(port: int, name: str, walk, n: int, clock, fps: float = 30.0) -> None:
+    """``n`` frames of ``name`` at ``fps`` on ``clock`` (stepped by the good performer)."""
     loop = asyncio.get_running_loop()
     transport, _ = await loop.create_datagram_endpoint(
         asyncio.DatagramProtocol, remote_addr=("127.0.0.1", port)
     )
+    start = clock.now()
     try:
         for i in range(n):
             transport.sendto(wire.encode_frame(name, i / fps, i, walk[i % len(walk)]))
-            await asyncio.sleep(1 / fps)
+            then = start + (i + 1) / fps
+            await until(lambda then=then: clock.now() >= then, what=f"{name}'s frame {i}")
     finally:
         transport.close()
 
@@ -828,7 +848,7 @@ async def test_the_trust_page_s_acl_keeps_others_off_the_service_s_topics(tmp_pa
                 await alice.frame("alice", i / 30, i, joints)
                 await mallory.frame("alice", 1000 + i / 30, i, joints)  # under her name
                 await mallory.frame("mallory-as-bob", i / 30, i, joints)  # not his own name
-                await asyncio.sleep(0.002)
+                await asyncio.sleep(0)
             await alice.close()
             await mallory.close()
             async with aiomqtt.Client("127.0.0.1", port, username="viewer",
@@ -836,12 +856,11 @@ async def test_the_trust_page_s_acl_keeps_others_off_the_service_s_topics(tmp_pa
                 fake = json.dumps({"label": "FAKE", "confidence": 1.0, "t": 0.0}).encode()
                 await viewer.publish("recog/v1/alice/label", fake, qos=1, retain=True)
                 await viewer.publish("recog/v1/ghost/state", b"active", qos=1, retain=True)
-            for _ in range(100):
-                snap = svc.snapshot()
-                if snap["performers"].get("alice", {}).get("frames_in") == 200:
-                    break
-                await asyncio.sleep(0.05)
-            await asyncio.sleep(0.5)
+            await until(
+                lambda: svc.snapshot()["performers"].get("alice", {}).get("frames_in") == 200
+            )
+            await svc.recognizer.settled()
+            await until(lambda: not svc.mqtt.waiting, what="alice's events published")
             snap = svc.snapshot()
             got: dict[str, bytes] = {}
             async with aiomqtt.Client("127.0.0.1", port, username="viewer",
