@@ -45,7 +45,9 @@ by frame and reused by any transport. Per frame, in capture time:
    :mod:`mocaprec.engine.root_motion`: frame to frame, or under jitter over the support
    phases of every look so far, their sums kept). The session then takes every frame so adjusted,
    as files are read, its features started afresh on the history ring's frames
-   adjusted; counted in ``sides_swapped`` and ``in_place``.
+   adjusted; counted in ``sides_swapped`` and ``in_place``;
+7. with ``poses`` on, the pose in the figure's frame at most that many times a second of
+   capture time (a :class:`PoseChange`, for a live view such as the board).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ from mocaprec.engine.features import BodyParams, PartitionScheme
 from mocaprec.engine.library import Library, element_sequences
 from mocaprec.engine.motion import stored_motion
 from mocaprec.engine.online import KeyspaceChanges, OnlineCodes
+from mocaprec.engine.pose import pose_view
 from mocaprec.engine.retrieval import MODES, default_mode, query
 from mocaprec.engine.root_motion import RootTravel, looks_in_place, root_still
 from mocaprec.engine.semantics import (
@@ -113,6 +116,8 @@ REANCHOR_MOST = 48
 REANCHOR_DECAY = 1800
 #: frames per second above which a sender's rate is refused: rings are sized by the rate
 MAX_FPS = 1000.0
+#: poses a second at most (a figure drawn at a screen's rate needs no more)
+MAX_POSES = 60.0
 #: a frame whose longer leg is shorter than this share of the measured leg length is degenerate
 SHORTEST_LEG = 0.25
 
@@ -176,6 +181,9 @@ class SessionSettings:
         keyspaces: report each joint's keyspace changes (:class:`KeyspaceChange`);
             off by default: 16 joints change a few times a second each, which
             is many more messages than labels.
+        poses: the performer's pose (:class:`PoseChange`, for a live view such as the
+            board) this many times a second of capture time at most, whatever the frame
+            rate in; 0 (the default) none. At most :data:`MAX_POSES`.
     """
 
     window: float = WINDOW_SECONDS
@@ -193,6 +201,7 @@ class SessionSettings:
     keyspaces: bool = False
     hold: float = 1.0
     as_sent: bool = False
+    poses: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("window", "hop", "gap", "timeout", "units", "label_repeat", "hold"):
@@ -208,6 +217,8 @@ class SessionSettings:
                 raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)}")
         if self.up is not None:
             axis_vector(self.up)
+        if not (math.isfinite(self.poses) and 0 <= self.poses <= MAX_POSES):
+            raise ValueError(f"poses must be 0 to {MAX_POSES} a second, got {self.poses}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,6 +286,18 @@ class KeyspaceChange:
     frame: int
 
 
+@dataclass(frozen=True, eq=False)
+class PoseChange:
+    """The performer's pose at capture time ``t`` (the sender's frame ``frame``): the 16
+    joints in the figure's frame (:func:`mocaprec.engine.pose.pose_view`: about the root,
+    ``y`` up, heading-aligned, in leg lengths), ``(16, 3)`` float32."""
+
+    performer: str
+    t: float
+    frame: int
+    joints: np.ndarray
+
+
 @dataclass(frozen=True)
 class LabelChange:
     """A rule label at capture time ``t``; ``repeat`` when it did not change."""
@@ -324,6 +347,8 @@ class Session:
         self.label = "unknown"
         self.confidence = 0.0
         self._last_t = -math.inf
+        self._pose_period = 1.0 / self.settings.poses if self.settings.poses else 0.0
+        self._next_pose = -math.inf
         self._gap = self.settings.gap
         self._apart: list[tuple[float, int, np.ndarray]] = []  # frames after a jump (REANCHOR)
         self._reanchor = REANCHOR  # frames that move the session to a new time, now
@@ -661,6 +686,12 @@ class Session:
             self.confidence = self._labeler.confidence
             self._label_sent = t
             out.append(LabelChange(self.performer, t, self.label, self.confidence, True))
+        if self._pose_period and t >= self._next_pose - 1e-6:  # a frame time's rounding
+            due = self._next_pose + self._pose_period  # on the poses' own grid of times
+            self._next_pose = due if due > t else t + self._pose_period
+            body = self.body
+            assert body is not None  # frames are taken once the body is known
+            out.append(PoseChange(self.performer, t, index, pose_view(joints, body.up, body.scale)))
         if self._n < self.window_frames:
             return
         if self._queries == 0 and math.isnan(self._first_query):  # the first full window:

@@ -24,7 +24,7 @@ import numpy as np
 from mocaprec.engine.errors import TransportError
 from mocaprec.engine.printable import printable
 from mocaprec.stream import wire
-from mocaprec.stream.documents import MAX_EVENT_PAYLOAD, mqtt_document, osc_documents
+from mocaprec.stream.documents import KINDS, MAX_EVENT_PAYLOAD, mqtt_document, osc_documents
 
 if TYPE_CHECKING:
     from mocaprec.stream.mqtt import BrokerAddress
@@ -225,6 +225,8 @@ class OscEvents:
     (:func:`mocaprec.stream.documents.checked_document`), is counted (``bad``), reported through
     ``report`` (its sender's address escaped) and skipped; at most :data:`LISTEN_QUEUE` documents wait (the oldest dropped, counted
     in ``dropped``). ``address`` is where it listens once open (port 0 takes a free one).
+    ``kinds``: the kinds of document taken (the others skipped; a live view adds
+    :data:`mocaprec.stream.documents.VIEW_KINDS`).
     """
 
     def __init__(
@@ -233,10 +235,12 @@ class OscEvents:
         port: int = 9001,
         prefix: str = wire.MQTT_OUT,
         report: Callable[[str], None] | None = None,
+        kinds: tuple[str, ...] = KINDS,
     ) -> None:
         self.address = (host, port)
         self.prefix = wire.check_prefix(prefix)
         self.report = report
+        self.kinds = kinds
         self.bad = 0
         self.dropped = 0
         self._docs: deque[dict] = deque()
@@ -275,6 +279,8 @@ class OscEvents:
             self._bad(f"ignored a datagram from {printable(addr[0])}:{addr[1]}: {exc!r:.200}")
             return
         for doc in docs:
+            if doc["kind"] not in self.kinds:
+                continue
             if len(self._docs) >= LISTEN_QUEUE:
                 self._docs.popleft()
                 self.dropped += 1
@@ -319,11 +325,13 @@ class MqttEvents:
         prefix: str = wire.MQTT_OUT,
         performer: str = "+",
         report: Callable[[str], None] | None = None,
+        kinds: tuple[str, ...] = KINDS,
     ) -> None:
         self.address = address
         self.prefix = wire.check_prefix(prefix)
         self.performer = performer
         self.report = report
+        self.kinds = kinds
         self.bad = 0
         self._stack: contextlib.AsyncExitStack | None = None
         self._messages: Any = None
@@ -336,7 +344,7 @@ class MqttEvents:
             c = await stack.enter_async_context(
                 client(self.address, max_packet=MAX_EVENT_PAYLOAD + 4096, on_skip=self._too_large)
             )
-            for kind in ("label", "match", "state", "keyspace"):
+            for kind in self.kinds:
                 await c.subscribe(wire.mqtt_topic(kind, self.performer, self.prefix), qos=1)
         except BaseException:
             await stack.aclose()

@@ -7,6 +7,12 @@ Shapes (stable; keys may be added, never renamed or removed)::
     {"performer", "kind": "match", "t", "knn": {"label", "confidence"}, "matches", "stats", ...}
     {"performer", "kind": "state", "state"}
     {"performer", "kind": "keyspace", "joint", "code", "t", "frame"}
+    {"performer", "kind": "pose", "t", "frame", "joints"}      (16 [x, y, z], leg lengths)
+    {"performer", "kind": "health", "fps", "frames_in", "frames", "dropped", "queued",
+     "refused", "worker"}
+
+Poses and health are sent only for a live view (``serve --poses``, the board): a
+listener that did not ask for them (``listen``) skips them.
 
 Over OSC a label carries no time (``"t": null``) and a match only what its bundle's
 messages carry (:func:`mocaprec.stream.wire.osc_match`).
@@ -23,9 +29,15 @@ from __future__ import annotations
 import json
 import math
 
-from mocaprec.engine.session import KeyspaceChange
+from mocaprec.engine.session import KeyspaceChange, PoseChange
+from mocaprec.engine.skeleton import N_MODEL
 from mocaprec.stream import wire
-from mocaprec.stream.recognizer import Event, LabelEvent, MatchEvent
+from mocaprec.stream.recognizer import Event, HealthEvent, LabelEvent, MatchEvent
+
+#: the kinds of event a listener takes unless it asks for the live view's too
+KINDS = ("label", "match", "state", "keyspace")
+#: what a live view (the board) takes besides: a pose a frame or so, health once a second
+VIEW_KINDS = ("pose", "health")
 
 
 def event_document(event: Event) -> dict:
@@ -44,6 +56,15 @@ def event_document(event: Event) -> dict:
         e = event
         return {"performer": e.performer, "kind": "keyspace", "joint": e.joint, "code": e.code,
                 "t": e.start, "frame": e.frame}  # fmt: skip
+    if isinstance(event, PoseChange):
+        pose = event
+        return {"performer": pose.performer, "kind": "pose", "t": pose.t, "frame": pose.frame,
+                "joints": pose.joints.astype(float).round(3).tolist()}  # fmt: skip
+    if isinstance(event, HealthEvent):
+        h = event
+        return {"performer": h.performer, "kind": "health", "fps": h.fps,
+                "frames_in": h.frames_in, "frames": h.frames, "dropped": h.dropped,
+                "queued": h.queued, "refused": h.refused, "worker": h.worker}  # fmt: skip
     return {"performer": event.performer, "kind": "state", "state": event.state}
 
 
@@ -92,6 +113,17 @@ def _osc_documents(data: bytes, prefix: str) -> list[dict]:
             if len(match["matches"]) >= MAX_MATCHES:
                 raise wire.WireError("size", f"{performer}: more than {MAX_MATCHES} matches")
             match["matches"].append({"clip": args[1], "label": args[3], "distance": args[2]})
+        elif kind == "pose":
+            _osc_arguments(performer, kind, args, wire.POSE_TAGS)
+            joints = [args[k : k + 3] for k in range(2, 50, 3)]
+            docs.append({"performer": performer, "kind": "pose", "t": args[0], "frame": args[1],
+                         "joints": joints})  # fmt: skip
+        elif kind == "health":
+            _osc_arguments(performer, kind, args, wire.HEALTH_TAGS)
+            names = ("fps", "frames_in", "frames", "dropped", "queued", "refused", "worker")
+            docs.append(
+                {"performer": performer, "kind": "health", **dict(zip(names, args, strict=True))}
+            )
         elif kind == "stats" and match is not None:
             _osc_arguments(performer, kind, args, "iiiifd")
             fields = ("candidates", "joint_distances", "dtw_cells", "frames", "seconds", "t")
@@ -193,6 +225,22 @@ def checked_document(doc: object) -> dict:
         _number(doc, "t", where, optional=True)
         if "stats" in doc and not isinstance(doc["stats"], dict):
             raise wire.WireError("arguments", f"{where}: stats is not an object")
+    elif kind == "pose":
+        _number(doc, "t", where)
+        _whole(doc, "frame", where)
+        joints = doc.get("joints")
+        if not (isinstance(joints, list) and len(joints) == N_MODEL):
+            raise wire.WireError("arguments", f"{where}: joints are not {N_MODEL} points")
+        for point in joints:
+            if not (isinstance(point, list) and len(point) == 3):
+                raise wire.WireError("arguments", f"{where}: a joint is not [x, y, z]")
+            for k in range(3):
+                _number({"x": point[k]}, "x", where + " joint")
+    elif kind == "health":
+        _number(doc, "fps", where)
+        for key in ("frames_in", "frames", "dropped", "queued", "refused"):
+            _whole(doc, key, where)
+        _text(doc, "worker", where)
     else:
         raise wire.WireError("kind", f"{performer}: an event of unknown kind")
     return doc

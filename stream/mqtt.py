@@ -68,9 +68,15 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
 from mocaprec.engine.errors import TransportError
-from mocaprec.engine.session import KeyspaceChange
+from mocaprec.engine.session import KeyspaceChange, PoseChange
 from mocaprec.stream import wire
-from mocaprec.stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from mocaprec.stream.recognizer import (
+    HealthEvent,
+    LabelEvent,
+    MatchEvent,
+    Recognizer,
+    StateEvent,
+)
 
 log = logging.getLogger("mocaprec.mqtt")
 
@@ -475,6 +481,12 @@ class MqttLink:
             e = event
             payload = wire.json_keyspace(e.joint, e.code, e.start, e.frame)
             self._put(wire.mqtt_topic("keyspace", e.performer, p), payload, 0, False)
+        elif isinstance(event, PoseChange):
+            payload = wire.json_pose(event.t, event.frame, event.joints)
+            self._put(wire.mqtt_topic("pose", event.performer, p), payload, 0, False)
+        elif isinstance(event, HealthEvent):
+            payload = wire.json_health(event)
+            self._put(wire.mqtt_topic("health", event.performer, p), payload, 0, False)
 
     # -- the connection -------------------------------------------------------------------
 

@@ -14,10 +14,16 @@ import socket
 import time
 
 from mocaprec.engine.errors import TransportError
-from mocaprec.engine.session import KeyspaceChange
+from mocaprec.engine.session import KeyspaceChange, PoseChange
 from mocaprec.stream import wire
 from mocaprec.stream.joint_frames import JointFrames
-from mocaprec.stream.recognizer import LabelEvent, MatchEvent, Recognizer, StateEvent
+from mocaprec.stream.recognizer import (
+    HealthEvent,
+    LabelEvent,
+    MatchEvent,
+    Recognizer,
+    StateEvent,
+)
 from mocaprec.stream.vmc import VmcAssembler
 
 RCVBUF = 4 << 20  # bytes: room for a burst while the loop is busy with other work
@@ -215,6 +221,11 @@ class OscOutput:
             self.send(
                 wire.osc_keyspace(e.performer, e.joint, e.code, e.start, e.frame, self.prefix)
             )
+        elif isinstance(event, PoseChange):
+            pose = event
+            self.send(wire.osc_pose(pose.performer, pose.t, pose.frame, pose.joints, self.prefix))
+        elif isinstance(event, HealthEvent):
+            self.send(wire.osc_health(event.performer, event, self.prefix))
 
 
 class OscIn:

@@ -64,6 +64,7 @@ from mocaprec.engine.semantics import RuleSettings
 from mocaprec.engine.session import (
     KeyspaceChange,
     LabelChange,
+    PoseChange,
     Session,
     SessionSettings,
     WindowQuery,
@@ -156,6 +157,8 @@ EVICT_RATE = 10.0
 RESTART_BACKOFF = (0.5, 30.0)
 #: seconds between two log lines of refused performers (counted every time)
 REFUSED_LOG_PERIOD = 10.0
+#: a session's counters of frames it did not take, by reason (a health event's ``dropped``)
+DROPPED = ("duplicate", "out_of_order", "glitch", "lost_joint", "degenerate", "rate")
 
 
 @dataclass(frozen=True)
@@ -220,7 +223,25 @@ class StateEvent:
 
 
 #: what :meth:`Recognizer.events` yields
-Event = LabelEvent | MatchEvent | StateEvent | KeyspaceChange
+@dataclass(frozen=True)
+class HealthEvent:
+    """How one active performer's stream is doing, once a second of the recognizer's clock
+    while poses are on (a live view: ``SessionSettings.poses``): ``fps`` frames in over
+    the last second, its totals (``frames_in``, ``frames`` taken, ``dropped``: not taken,
+    by any reason, ``queued``), and the service's: ``refused`` performers, the query
+    ``worker`` (``up``, ``down``, or ``none`` without a library)."""
+
+    performer: str
+    fps: float
+    frames_in: int
+    frames: int
+    dropped: int
+    queued: int
+    refused: int
+    worker: str
+
+
+Event = LabelEvent | MatchEvent | StateEvent | KeyspaceChange | PoseChange | HealthEvent
 
 
 @dataclass
@@ -379,6 +400,8 @@ class Recognizer:
         self._closed = False
         #: CPU seconds spent turning queued frames into labels and queries (benchmarks read it)
         self.work_seconds = 0.0
+        self._health_at = clock.now()
+        self._health_frames: dict[str, int] = {}  # frames in at the last health event
         #: turns of the frame path that took frames (a burst is taken in few, not one a frame)
         self.batches = 0
 
@@ -724,7 +747,7 @@ class Recognizer:
                 self._emit(LabelEvent(p, out.t, out.label, out.confidence, out.repeat, arrived))
             elif isinstance(out, WindowQuery) and self.library is not None:
                 self._submit(out, arrived)
-            elif isinstance(out, KeyspaceChange):
+            elif isinstance(out, KeyspaceChange | PoseChange):
                 self._emit(out)
 
     def _submit(self, wq: WindowQuery, arrived: float) -> None:
@@ -770,9 +793,27 @@ class Recognizer:
             for p, seen in list(self._last_seen.items()):
                 if now - seen > self.settings.timeout and not self._queues[p]:
                     self._close_session(p)
+            if self.settings.poses and now - self._health_at >= 1.0:
+                self._health(now - self._health_at)
+                self._health_at = now
             if self._ended >= TRIM_AFTER and now - self._trimmed_at >= TRIM_PERIOD:
                 self._ended, self._trimmed_at = 0, now
                 release_freed_memory()
+
+    def _health(self, seconds: float) -> None:
+        """A :class:`HealthEvent` of every active performer: its rate over ``seconds``."""
+        worker = "none" if self.library is None else "up" if self._executor else "down"
+        for p in self.sessions:
+            st = self.stats[p]
+            counts = _counts(self.sessions[p])
+            taken = counts["frames"]
+            dropped = st.dropped_queue + sum(counts.get(k, 0) for k in DROPPED)
+            fps = (st.frames_in - self._health_frames.get(p, st.frames_in)) / max(seconds, 1e-9)
+            self._health_frames[p] = st.frames_in
+            self._emit(HealthEvent(p, round(fps, 2), st.frames_in, taken, dropped,
+                                   len(self._queues.get(p, ())), self.refused, worker))  # fmt: skip
+        for p in [p for p in self._health_frames if p not in self.sessions]:
+            del self._health_frames[p]
 
     def _close_session(self, p: str) -> None:
         self._last_seen.pop(p, None)

@@ -937,6 +937,41 @@ def osc_match(performer: str, doc: dict, prefix: str = MQTT_OUT) -> bytes:
     return bundle.build().dgram
 
 
+#: a pose message's type tags: capture time, frame, the 16 joints' x, y, z
+POSE_TAGS = "di" + "f" * 48
+#: a health message's: fps, frames in, taken, dropped, queued, refused, the worker's state
+HEALTH_TAGS = "fiiiiis"
+
+
+def osc_pose(performer: str, t: float, frame: int, joints, prefix: str = MQTT_OUT) -> bytes:
+    """A performer's pose for a live view (:class:`mocaprec.engine.session.PoseChange`: the
+    16 joints in the figure's frame, in leg lengths), 48 floats: the frame path's
+    own encoder, not python-osc's builder (up to 60 a second a performer)."""
+    address = f"{osc_head(prefix)}{performer}/pose"
+    return osc_message(address, POSE_TAGS, float(t), int(frame), *np.asarray(joints).ravel())
+
+
+def osc_health(performer: str, health, prefix: str = MQTT_OUT) -> bytes:
+    """A performer's :class:`mocaprec.stream.recognizer.HealthEvent` (once a second)."""
+    h = health
+    return _out_message(f"{osc_head(prefix)}{performer}/health", HEALTH_TAGS, float(h.fps),
+                        h.frames_in, h.frames, h.dropped, h.queued, h.refused,
+                        h.worker).dgram  # fmt: skip
+
+
+def json_pose(t: float, frame: int, joints) -> bytes:
+    """A pose as MQTT sends it: joints to the millimetre of a 1-m leg."""
+    points = np.round(np.asarray(joints, dtype=np.float64), 3).tolist()
+    return json.dumps({"t": t, "frame": int(frame), "joints": points}).encode()
+
+
+def json_health(health) -> bytes:
+    h = health
+    return json.dumps({"fps": h.fps, "frames_in": h.frames_in, "frames": h.frames,
+                       "dropped": h.dropped, "queued": h.queued, "refused": h.refused,
+                       "worker": h.worker}).encode()  # fmt: skip
+
+
 def decode_output(data: bytes, prefix: str = MQTT_OUT) -> list[tuple[str, str, list]]:
     """The ``(performer, kind, args)`` of the recognizer messages in a datagram (for listeners).
 

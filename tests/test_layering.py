@@ -1,4 +1,4 @@
-"""Imports run one way: the facade (mocaprec) -> cli -> replay -> stream -> engine, all
+"""Imports run one way: the facade (mocaprec) -> cli -> board -> replay -> stream -> engine, all
 under the one import name ``mocaprec``."""
 
 from __future__ import annotations
@@ -10,12 +10,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 #: each layer's folder in the repository and the layers it must not import
 FORBIDDEN = {
-    "engine": {"stream", "replay", "cli", "mocaprec"},
-    "stream": {"replay", "cli", "mocaprec"},
-    "replay": {"cli", "mocaprec"},
+    "engine": {"stream", "replay", "board", "cli", "mocaprec"},
+    "stream": {"replay", "board", "cli", "mocaprec"},
+    "replay": {"board", "cli", "mocaprec"},
+    "mocaprec/board": {"cli", "mocaprec"},
     "mocaprec/cli": {"mocaprec"},
 }
-LAYERS = ("engine", "stream", "replay", "cli")
+LAYERS = ("engine", "stream", "replay", "board", "cli")
 
 
 def imported_packages(path: Path) -> set[str]:

@@ -17,7 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from mocaprec import __version__
-from mocaprec.cli import clips, evaluate, library, live, play, query
+from mocaprec.cli import board, clips, evaluate, library, live, play, query
 from mocaprec.cli.options import ranges_in_help
 from mocaprec.engine.errors import MocapError
 from mocaprec.engine.printable import printable
@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=CommandParser
     )
-    for group in (clips, library, query, evaluate, live, play):
+    for group in (clips, library, query, evaluate, live, board, play):
         group.add_commands(sub)
     ranges_in_help(parser)
     return parser

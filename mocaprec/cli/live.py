@@ -24,6 +24,7 @@ from pathlib import Path
 
 import aiomqtt
 
+from mocaprec.cli.board import board_options, open_board
 from mocaprec.cli.options import (
     Number,
     broker_address,
@@ -41,7 +42,13 @@ from mocaprec.engine.library import Library, heading_hint, motion_hint, window_h
 from mocaprec.engine.printable import printable
 from mocaprec.engine.retrieval import default_mode
 from mocaprec.engine.samples import resolve
-from mocaprec.engine.session import MAX_FPS, KeyspaceChange, SessionSettings, metres_per_unit
+from mocaprec.engine.session import (
+    MAX_FPS,
+    MAX_POSES,
+    KeyspaceChange,
+    SessionSettings,
+    metres_per_unit,
+)
 from mocaprec.engine.windows import WINDOW_HOP, WINDOW_SECONDS
 from mocaprec.stream import wire
 from mocaprec.stream.client import MqttEvents, OscEvents
@@ -50,6 +57,9 @@ from mocaprec.stream.mqtt import BrokerAddress, check_broker, quiet_closed_socke
 from mocaprec.stream.osc import parse_address
 from mocaprec.stream.recognizer import MAX_PERFORMERS, LabelEvent, MatchEvent, quick_thread_switches
 from mocaprec.stream.service import Service, ServiceSettings
+
+#: poses a second a service with a board publishes unless ``--poses`` says
+POSES = 30.0
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
@@ -67,6 +77,7 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
         keyspaces=args.keyspaces,
         hold=args.hold,
         as_sent=args.as_sent,
+        poses=args.poses if args.poses is not None else (POSES if args.board else 0.0),
     )
 
 
@@ -261,15 +272,16 @@ async def _serve(args: argparse.Namespace) -> int:
                 loop.add_signal_handler(sig, svc.stop)
         print(_listening(svc, settings, args, library), flush=True)
         printer, ticker = _printing(svc, args)
-        try:
-            if args.duration:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(svc.stopped.wait(), args.duration)
-            else:
-                await svc.stopped.wait()
-        finally:
-            if ticker:
-                ticker.cancel()
+        async with await _board_of(svc, args, library):
+            try:
+                if args.duration:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(svc.stopped.wait(), args.duration)
+                else:
+                    await svc.stopped.wait()
+            finally:
+                if ticker:
+                    ticker.cancel()
     if printer:
         with contextlib.suppress(asyncio.CancelledError, TimeoutError):
             await asyncio.wait_for(printer, 2)
@@ -280,6 +292,23 @@ async def _serve(args: argparse.Namespace) -> int:
         f"mocaprec serve: stopped ({sum(p['frames_in'] for p in snap['performers'].values())} frames)"
     )
     return 0
+
+
+async def _board_of(svc: Service, args: argparse.Namespace, library: Library | None):
+    """``--board``'s board fed by the service's own events (an empty context without it)."""
+    if not args.board:
+        return contextlib.nullcontext()
+    events = (event_document(e) async for e in svc.recognizer.events())
+
+    def link() -> str:
+        if svc.mqtt is not None:
+            return "in serve; broker " + ("connected" if svc.mqtt.connected.is_set() else "down")
+        return "in serve"
+
+    def say(line: str) -> None:
+        print(f"mocaprec serve: {line}", flush=True)
+
+    return await open_board(args, events, library, args.library, link, say)
 
 
 # --- listen ----------------------------------------------------------------------------------
@@ -546,6 +575,10 @@ def _service_options(g) -> None:
         action="store_true",
         help="also publish each joint's keyspace changes (many messages)",
     )
+    g.add_argument("--poses", type=Number(0, MAX_POSES), metavar="FPS",
+                   help=f"also publish each performer's pose this many times a second, and its "
+                   f"health once a second, for a board elsewhere (default 0; {POSES:g} with --board)")  # fmt: skip
+    board_options(g)
     g.add_argument("--duration", type=seconds(0.01), metavar="S", help="stop after S seconds")
     g.add_argument("--json", action="store_true", help="print events as JSON lines")
     g.add_argument("--quiet", action="store_true", help="do not print events")
