@@ -15,6 +15,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# no deadline on any example: a test asserts what code computes, never how fast a busy
+# machine computed it (hypothesis' 200 ms default failed on a loaded machine)
+settings.register_profile("mocaprec", deadline=None)
+settings.load_profile("mocaprec")
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("MOCAPREC_DATA", ROOT.parent / "shared" / "data" / "bandai-namco"))

@@ -315,3 +315,55 @@ async def test_hostile_text_on_the_wire_is_shown_as_text(browser):
         assert await page.evaluate("() => window.pwned") is None
         assert await page.locator("img").count() == 0 and await card.locator("script").count() == 0
         await page.close()
+
+
+async def test_a_board_beside_a_service_hears_it_over_mqtt(mqtt_broker):
+    """``mocaprec board --mqtt`` as a client of the wire: a service elsewhere publishes its
+    events with poses and health (``--poses``), the board's page is sent them."""
+    import uuid
+
+    from mocaprec.engine.library import load_library
+    from mocaprec.replay.player import ReplaySettings, Track, load_clips, replay
+    from mocaprec.stream.client import OscSender
+    from mocaprec.stream.service import Service, ServiceSettings
+
+    prefix = f"board{uuid.uuid4().hex[:8]}/recog/v1"
+    settings = ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None, mqtt=mqtt_broker.url,
+                               mqtt_out=prefix)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mocaprec", "board", "--mqtt", mqtt_broker.url, "--prefix", prefix,
+         "--library", str(demo_library_path()), "--board", "127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        lines = [proc.stderr.readline() for _ in range(2)]
+        assert "hearing the service's events: MQTT" in lines[0] and "the board: " in lines[1], lines
+        url = lines[1].split("the board: ")[1].strip()
+        lib = load_library(demo_library_path())
+        async with (
+            Service(lib, settings, SessionSettings(poses=30)) as svc,
+            aiohttp.ClientSession() as http,
+        ):
+            await asyncio.wait_for(svc.mqtt.connected.wait(), 30)
+            async with http.ws_connect(url + "ws") as ws:
+                replay_settings = ReplaySettings(speed=4)
+                clips = load_clips([sample_path("walk")], replay_settings, pytest.fail)
+                sink = await OscSender("127.0.0.1", svc.osc_port, pytest.fail).open()
+                await replay([Track("bob", clips, replay_settings)], sink, show_progress=False)
+                await sink.close()
+                seen: dict = {"rule": None, "pose": False, "health": None, "nearest": 0}
+                while not (
+                    seen["rule"] == "walk" and seen["pose"] and seen["health"] and seen["nearest"]
+                ):
+                    update = json.loads((await ws.receive(timeout=30)).data)
+                    for card in update.get("cards", []):
+                        seen.update(
+                            rule=card["rule"], health=card["health"], nearest=len(card["nearest"])
+                        )
+                    seen["pose"] |= "bob" in update.get("poses", {})
+                assert update.get("link", "").startswith("MQTT") or "link" not in update
+                assert seen["health"]["worker"] == "up" and seen["nearest"] == 5
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err

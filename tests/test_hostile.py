@@ -987,7 +987,7 @@ def test_ctrl_c_during_a_build_is_one_line_and_leaves_no_file(tmp_path, data_dir
         # shell's `&` ignores SIGINT, and a child that starts so never sees it)
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
-    reading = str(data_dir)
+    reading = os.path.realpath(data_dir)  # what /proc names: the links resolved
 
     def reads_a_clip() -> bool:  # a clip file open in the build or one of its workers
         for pid in {proc.pid} | descendants(proc.pid):

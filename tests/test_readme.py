@@ -74,6 +74,7 @@ def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "<!-- test-command -->" in ci and 'eval "$test_command"' in ci
     assert "ruff check" in ci and "ruff format --check" in ci and "mosquitto" in ci
+    assert "chromium" in ci  # the board's page test
     assert "lint-imports" in ci and "mkdocs build --strict" in ci and "\nmypy" in ci
 
 

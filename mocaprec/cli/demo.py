@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import signal
 import sys
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from mocaprec.engine.bvh import load_bvh
@@ -31,6 +32,8 @@ EXPECTED = {"walk": "walk", "run": "run", "run-2": "run", "wave-both-hands": "wa
 PERFORMER = "demo"
 #: the demo's session: the live windows' defaults (mocaprec.engine.windows), top 3 clips
 DEMO_SESSION = SessionSettings(top=3)
+#: poses a second the demo's service sends its board
+POSES = 30.0
 
 
 def demo_library_path() -> Path:
@@ -106,8 +109,9 @@ def summary(segments: list[Segment]) -> list[str]:
     return lines
 
 
-async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
-    """Play :data:`PLAYLIST` into an in-process service; print events as they change; summarise."""
+async def run_demo(speed: float = 1.0, out=None, board=None) -> DemoResult:
+    """Play :data:`PLAYLIST` into an in-process service; print events as they change; summarise.
+    ``board``: the options of ``--board`` (the board served beside it, until Ctrl-C)."""
     write = out or (lambda line: print(line, flush=True))
     library = load_library(demo_library_path())
     settings = ReplaySettings(speed=speed)
@@ -129,12 +133,9 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
         f"mocaprec demo: {len(library)} library segments; playing {', then '.join(PLAYLIST)} ({t:.1f} s)"
     )
     timeline: list[tuple[float, str]] = []
-    service = Service(
-        library,
-        ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None),
-        DEMO_SESSION,
-    )
-    async with service as svc:
+    session = replace(DEMO_SESSION, poses=POSES) if board else DEMO_SESSION
+    service = Service(library, ServiceSettings(osc_in=("127.0.0.1", 0), osc_out=None), session)
+    async with service as svc, await _board(svc, board, library, say):
         events = svc.recognizer.events()
         say(
             f"  service listening on 127.0.0.1:{svc.osc_port} (OSC); replaying as performer '{PERFORMER}'"
@@ -145,6 +146,8 @@ async def run_demo(speed: float = 1.0, out=None) -> DemoResult:
         try:
             await replay([track], sink, show_progress=False)
             await svc.recognizer.settled()  # the last window's query answered
+            if board:
+                await _until_interrupted(say)
         finally:
             await sink.close()
     with contextlib.suppress(TimeoutError):
@@ -177,10 +180,32 @@ async def _show(events, segments: list[Segment], timeline: list, say) -> None:
                 say(f"  {e.t:6.2f} s  library {knn:<18} ({e.confidence:.2f})  {near}")
 
 
-def main_demo(speed: float = 1.0) -> int:
+async def _board(svc: Service, board, library, say):
+    """The board of ``demo --board``, fed by the demo's service (an empty context without)."""
+    if not board:
+        return contextlib.nullcontext()
+    from mocaprec.cli.board import open_board
+    from mocaprec.stream.documents import event_document
+
+    docs = (event_document(e) async for e in svc.recognizer.events())
+    return await open_board(board, docs, library, demo_library_path(), lambda: "in the demo", say)
+
+
+async def _until_interrupted(say) -> None:
+    """The board stays up after the playlist (its nearest clips still play) until Ctrl-C."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    say("  played; the board stays up until Ctrl-C")
+    await stop.wait()
+
+
+def main_demo(speed: float = 1.0, board=None) -> int:
     try:
         with quick_thread_switches():  # as `mocaprec serve` does
-            asyncio.run(run_demo(speed))
+            asyncio.run(run_demo(speed, board=board))
     except KeyboardInterrupt:  # pragma: no cover
         print("", file=sys.stderr)
         return 130

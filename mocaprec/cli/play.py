@@ -10,6 +10,7 @@ import signal
 import sys
 from pathlib import Path
 
+from mocaprec.cli.board import board_options
 from mocaprec.cli.demo import main_demo
 from mocaprec.cli.options import Number, as_captured, broker_address, count, mqtt_options, seconds
 from mocaprec.engine.errors import TransportError
@@ -121,8 +122,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-
-    return main_demo(args.speed)
+    return main_demo(args.speed, args if args.board else None)
 
 
 def add_commands(sub) -> None:
@@ -179,4 +179,5 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--speed", type=Number(0.01, 1000), default=1.0, help="playback rate (2 = twice as fast)"
     )
+    board_options(p)
     p.set_defaults(func=_cmd_demo)
