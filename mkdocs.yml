@@ -16,6 +16,7 @@ nav:
       - Commands: commands.md
       - CLI reference: cli.md
       - Live service: live.md
+      - The board: board.md
       - Trust: trust.md
       - Python: python.md
   - Reference:

@@ -367,3 +367,28 @@ async def test_a_board_beside_a_service_hears_it_over_mqtt(mqtt_broker):
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
+
+
+def test_the_demo_with_its_board_stays_up_until_ctrl_c():
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mocaprec", "demo", "--speed", "8", "--board", "127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        lines = []
+        while not (lines and "stays up until Ctrl-C" in lines[-1]):
+            line = proc.stdout.readline()
+            assert line, (lines, proc.stderr.read())
+            lines.append(line)
+        url = next(x for x in lines if "the board: " in x).split("the board: ")[1].strip()
+
+        async def page() -> str:
+            async with aiohttp.ClientSession() as http, http.get(url) as r:
+                return await r.text()
+
+        assert "<title>mocaprec board</title>" in asyncio.run(page())
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "library said" in out  # the demo's table after the board closed
