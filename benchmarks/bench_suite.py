@@ -9,7 +9,7 @@ Run from the project root::
 Each commit is checked out in a folder of its own (``git worktree``, beside a link to
 ``../shared``) and its suite runs with this environment's interpreter, the checkout first on
 ``PYTHONPATH``: the README's test command (``python -m pytest -W error``) with
-``--durations=20``. ``--busy N`` runs N processes of a busy loop beside it (a CPU hog on
+``--durations=20`` (and ``--pytest-args``). ``--busy N`` runs N processes of a busy loop beside it (a CPU hog on
 each of N cores). Written per run: the wall time, what pytest counted (passed, failed,
 errors) and the 20 slowest; per commit, the ``assert`` statements of its tests (the
 suite's assertions, counted in the source).
@@ -73,7 +73,7 @@ def summary(out: str) -> dict:
     return {**counts, "failures": failed, "slowest": slowest[:20]}
 
 
-def run_suite(main: Path, busy: int) -> dict:
+def run_suite(main: Path, busy: int, extra: list[str]) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "MOCAPREC_DATA"}  # ../shared's clips
     env["PYTHONPATH"] = str(main)
     hogs = [multiprocessing.Process(target=busy_loop, daemon=True) for _ in range(busy)]
@@ -81,7 +81,7 @@ def run_suite(main: Path, busy: int) -> dict:
         h.start()
     started = time.perf_counter()
     try:
-        done = subprocess.run([*COMMAND, "--durations=20"], cwd=main, env=env,
+        done = subprocess.run([*COMMAND, "--durations=20", *extra], cwd=main, env=env,
                               capture_output=True, text=True)  # fmt: skip
     finally:
         for h in hogs:
@@ -98,6 +98,8 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=1, help="runs of each (default: 1)")
     parser.add_argument("--busy", type=int, default=0,
                         help="busy loops beside the suite, one a core (default: 0)")  # fmt: skip
+    parser.add_argument("--pytest-args", default="",
+                        help="more arguments to pytest, e.g. '-n 0': one process")  # fmt: skip
     parser.add_argument("--out", default="bench_suite",
                         help="benchmarks/results/OUT.json (default: %(default)s)")  # fmt: skip
     args = parser.parse_args()
@@ -114,7 +116,7 @@ def main() -> None:
         for k in range(args.runs):
             for commit, main in mains.items():  # alternated: the machine's drift shared
                 print(f"run {k + 1} of {args.runs}: {commit} ({commits[commit]['commit']})")
-                commits[commit]["runs"].append(run_suite(main, args.busy))
+                commits[commit]["runs"].append(run_suite(main, args.busy, args.pytest_args.split()))
     finally:
         for main in mains.values():
             subprocess.run(["git", "worktree", "remove", "--force", str(main)], cwd=ROOT,

@@ -308,10 +308,10 @@ async def test_a_forged_log_line_or_a_huge_name_is_escaped_and_cut(caplog):
 
     async def attack(svc, clock) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            for address in (forged, huge):
-                tx.sendto(osc_message(address, "di", 0.0, 0), ("127.0.0.1", svc.osc_port))
-                then = clock.now() + 1.1  # one log line a second per reason
-                await until(lambda then=then: clock.now() >= then, what="1.1 s of the stream")
+            tx.sendto(osc_message(forged, "di", 0.0, 0), ("127.0.0.1", svc.osc_port))
+            then = clock.now() + 1.1  # one log line a second per reason: the next a second on
+            await until(lambda: clock.now() >= then, what="1.1 s of the stream")
+            tx.sendto(osc_message(huge, "di", 0.0, 0), ("127.0.0.1", svc.osc_port))
 
     with caplog.at_level(logging.WARNING, logger="mocaprec"):
         run = await beside(attack, frames)
