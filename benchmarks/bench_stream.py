@@ -31,6 +31,11 @@ world landmarks (the wire's keypoints form, ``mocaprec.replay.player.landmarks``
 which the service decodes into the 16 joints (decode is in "whole", not in
 "work"); its JSON goes to ``results/bench_stream_keypoints.json``.
 
+``--boards N`` turns poses on (30 a second a performer, as ``serve --board``) and opens
+a board fed by the service with N pages reading it (WebSocket clients that read every
+update): the rows then say what the board costs the service (``cpu_us_per_frame`` against a
+run without) and whether a frame is dropped; into ``results/bench_stream_boards.json``.
+
 ``--library LIB`` serves another library instead of the demo's (opened as ``serve`` opens
 it, with its index where it has one, so that a large one is searched ``indexed``), with
 ``--workers thread`` to keep a large library out of a worker process's copy; only the rows
@@ -42,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import platform
 import resource
@@ -61,11 +67,14 @@ from mocaprec.cli.demo import demo_library_path  # noqa: E402
 from mocaprec.engine.index import open_library  # noqa: E402
 from mocaprec.engine.library import load_library  # noqa: E402
 from mocaprec.engine.retrieval import default_mode  # noqa: E402
+from mocaprec.engine.session import SessionSettings  # noqa: E402
 from mocaprec.stream.recognizer import LabelEvent, MatchEvent, quick_thread_switches  # noqa: E402
 from mocaprec.stream.service import Service, ServiceSettings  # noqa: E402
 
 #: what the sender sends (``--form``): "frame" or "keypoints"
 FORM = "frame"
+#: poses a second a performer with ``--boards`` (as ``serve --board`` publishes them)
+BOARD_POSES = 30.0
 
 
 def cpu() -> float:
@@ -83,9 +92,24 @@ async def wait_sender(proc) -> dict:
     return json.loads(proc.stdout.read())
 
 
+async def pages(url: str, n: int, counts: list[int]) -> None:
+    """``n`` board pages as WebSocket clients that read every update (counted in ``counts``)."""
+    import aiohttp
+
+    async with aiohttp.ClientSession() as http:
+
+        async def page(k: int) -> None:
+            async with http.ws_connect(url + "ws", max_msg_size=0) as ws:
+                async for _ in ws:
+                    counts[k] += 1
+
+        await asyncio.gather(*(page(k) for k in range(n)))
+
+
 async def run_mocaprec(
-    transport: str, performers: int, fps: float, seconds: float, broker, lib, workers: str
-) -> dict:
+    transport: str, performers: int, fps: float, seconds: float, broker, lib, workers: str,
+    boards: int = 0,
+) -> dict:  # fmt: skip
     settings = ServiceSettings(
         osc_in=("127.0.0.1", 0) if transport == "osc" else None,
         osc_out=None,
@@ -94,7 +118,8 @@ async def run_mocaprec(
     label_lat: list[float] = []
     steady_lat: list[float] = []  # after each performer's first second (sessions starting up)
     match_lat: list[float] = []
-    async with Service(lib, settings, workers=workers) as svc:
+    session = SessionSettings(poses=BOARD_POSES) if boards else None
+    async with Service(lib, settings, session, workers=workers) as svc, _board(svc, boards) as seen:
         if svc.mqtt is not None:
             await asyncio.wait_for(svc.mqtt.connected.wait(), 10)
         events = svc.recognizer.events(maxsize=100000)
@@ -145,7 +170,35 @@ async def run_mocaprec(
         "queries_skipped": skipped,
         "cpu_us_per_frame": round((c1 - c0) / max(processed, 1) * 1e6, 2),
         "work_us_per_frame": round((w1 - w0) / max(processed, 1) * 1e6, 2),
+        **({"boards": boards, "board_updates_read": seen} if boards else {}),
+        "events_dropped": snap["events_dropped"],
     }
+
+
+@contextlib.asynccontextmanager
+async def _board(svc, boards: int):
+    """With ``boards``: a board fed by the service as ``serve --board`` feeds it, and that
+    many pages reading it (yields the updates each page read); else nothing."""
+    if not boards:
+        yield None
+        return
+    from mocaprec.board import feed
+    from mocaprec.board.server import Board
+    from mocaprec.board.state import BoardState
+    from mocaprec.stream.documents import event_document
+
+    state = BoardState()
+    docs = (event_document(e) async for e in svc.recognizer.events(maxsize=100000))
+    counts = [0] * boards
+    async with Board(state, port=0) as board:
+        feeder = asyncio.create_task(feed(state, docs))
+        readers = asyncio.create_task(pages(board.url, boards, counts))
+        try:
+            yield counts
+        finally:
+            readers.cancel()
+            feeder.cancel()
+            await asyncio.gather(readers, feeder, return_exceptions=True)
 
 
 async def run_bare(transport: str, performers: int, fps: float, seconds: float, broker) -> dict:
@@ -281,8 +334,9 @@ async def main_async(args) -> dict:
                 trials = []
                 for _ in range(args.trials):
                     ours = await run_mocaprec(
-                        transport, n, args.fps, args.seconds, broker, lib, args.workers
-                    )
+                        transport, n, args.fps, args.seconds, broker, lib, args.workers,
+                        args.boards,
+                    )  # fmt: skip
                     bare = await run_bare(transport, n, args.fps, args.seconds, broker)
                     ratio = round(ours["work_us_per_frame"] / bare["cpu_us_per_frame"], 3)
                     trials.append((ratio, ours, bare))
@@ -469,6 +523,9 @@ def main() -> None:
     )
     ap.add_argument("--library", help="serve this library instead of the demo's (rows only)")
     ap.add_argument("--workers", choices=("process", "thread"), default="process")
+    ap.add_argument("--boards", type=int, default=0,
+                    help="board pages open (poses on): the board's cost; into "
+                    "results/bench_stream_boards.json")  # fmt: skip
     ap.add_argument("--out", default=None, help="default: results/bench_stream[_keypoints].json")
     args = ap.parse_args()
     global FORM
@@ -477,6 +534,8 @@ def main() -> None:
         args.out = str(
             ROOT / "benchmarks" / "results" / f"bench_stream_{Path(args.library).stem}.json"
         )
+    elif args.out is None and args.boards:
+        args.out = str(ROOT / "benchmarks" / "results" / "bench_stream_boards.json")
     elif args.out is None:
         name = "bench_stream.json" if args.form == "frame" else "bench_stream_keypoints.json"
         args.out = str(ROOT / "benchmarks" / "results" / name)
