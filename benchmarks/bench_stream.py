@@ -338,11 +338,21 @@ async def main_async(args) -> dict:
                         args.boards,
                     )  # fmt: skip
                     bare = await run_bare(transport, n, args.fps, args.seconds, broker)
+                    plain = None
+                    if args.boards:  # the same service without poses nor a board, in turn
+                        plain = await run_mocaprec(
+                            transport, n, args.fps, args.seconds, broker, lib, args.workers
+                        )
                     ratio = round(ours["work_us_per_frame"] / bare["cpu_us_per_frame"], 3)
-                    trials.append((ratio, ours, bare))
-                ratio, ours, bare = sorted(trials, key=lambda x: x[0])[len(trials) // 2]
+                    trials.append((ratio, ours, bare, plain))
+                ratio, ours, bare, plain = sorted(trials, key=lambda x: x[0])[len(trials) // 2]
                 row = {"transport": transport, "performers": n, "fps": args.fps, "mocaprec": ours, "bare": bare,
                        "work_over_bare": ratio, "work_over_bare_trials": [t[0] for t in trials]}  # fmt: skip
+                if plain is not None:
+                    row["without_boards"] = plain
+                    extra = ours["cpu_us_per_frame"] - plain["cpu_us_per_frame"]
+                    # the boards' share of a core: their CPU a frame times the frames a second
+                    row["boards_core_share"] = round(extra * 1e-6 * ours["frames_per_second"], 4)
                 rows.append(row)
                 print(format_row(row), flush=True)
     served = {"clips": len(lib), "mode": default_mode(lib), "workers": args.workers}
@@ -471,6 +481,21 @@ def library_figures(report: dict) -> dict[str, str]:
     return out
 
 
+def board_figures(one: dict, three: dict) -> dict[str, str]:
+    """The board's cost (``board_``): one board at 32 performers, three at 100."""
+    r1, r3 = one["rows"][0], three["rows"][0]
+    return {
+        "board_performers": str(r1["performers"]),
+        "board_core_share": f"{r1['boards_core_share']:.1%}".replace("%", " %"),
+        "board_cpu_us": f"{r1['mocaprec']['cpu_us_per_frame']:.0f}",
+        "board_cpu_us_without": f"{r1['without_boards']['cpu_us_per_frame']:.0f}",
+        "boards3_performers": str(r3["performers"]),
+        "boards3_frames": f"{r3['mocaprec']['processed']:,.0f}",
+        "boards3_dropped": str(_dropped(r3["mocaprec"])),
+        "boards3_core_share": f"{r3['boards_core_share']:.1%}".replace("%", " %"),
+    }
+
+
 def figures(load) -> dict[str, str]:
     """The figures the docs quote of the frame form's run (``bench_stream.json``) and of the
     keypoints form's (``bench_stream_keypoints.json``, ``kp_``): ``{{bench_stream:NAME}}``."""
@@ -482,6 +507,7 @@ def figures(load) -> dict[str, str]:
     return (
         frame_figures(frame_form)
         | big
+        | board_figures(load("bench_stream_board1"), load("bench_stream_boards"))
         | {
             "kp_decode_us": f"{report['decode_us']['mocaprec']:.1f}",
             "frame_decode_us": f"{frame_form['decode_us']['mocaprec']:.1f}",

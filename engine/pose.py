@@ -9,6 +9,8 @@ one leg length as the unit, so that every body and capture system draws at one s
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mocaprec.engine.skeleton import MODEL_INDEX
@@ -33,6 +35,8 @@ def pose_view(positions: np.ndarray, up: tuple[float, float, float], scale: floa
     ``y`` up, ``x`` from the right hip to the left, ``z`` the way the body faces, in leg
     lengths. A frame whose hips lie one above the other keeps the capture's axes."""
     p = np.asarray(positions, dtype=np.float64)
+    if p.ndim == 2:
+        return _one_view(p, up, scale)
     u = np.asarray(up, dtype=np.float64)
     u = u / np.linalg.norm(u)
     rel = p - p[..., _ROOT : _ROOT + 1, :]
@@ -46,3 +50,26 @@ def pose_view(positions: np.ndarray, up: tuple[float, float, float], scale: floa
     axes = np.stack([x, np.broadcast_to(u, x.shape), z], axis=-2)  # (..., 3, 3)
     view = np.einsum("...jc,...kc->...jk", rel, axes) / float(scale)
     return view.astype(np.float32)
+
+
+def _one_view(p: np.ndarray, up: tuple[float, float, float], scale: float) -> np.ndarray:
+    """:func:`pose_view` of one frame ``(16, 3)``: the axes in plain floats (a live pose a
+    performer 30 times a second: numpy's broadcasting costs more than the arithmetic)."""
+    ux, uy, uz = (float(c) for c in up)
+    n = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / n, uy / n, uz / n
+    rel = p - p[_ROOT]
+    ax, ay, az = (float(c) for c in rel[_L_HIP] - rel[_R_HIP])
+    d = ax * ux + ay * uy + az * uz
+    ax, ay, az = ax - d * ux, ay - d * uy, az - d * uz  # on the floor
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    if n > 1e-9:
+        ax, ay, az = ax / n, ay / n, az / n
+    else:  # hips one above the other: a floor axis keeps the figure drawn
+        fx, fy, fz = (0.0, 0.0, 1.0) if abs(uz) < 0.9 else (1.0, 0.0, 0.0)
+        ax, ay, az = uy * fz - uz * fy, uz * fx - ux * fz, ux * fy - uy * fx
+        n = math.sqrt(ax * ax + ay * ay + az * az)
+        ax, ay, az = ax / n, ay / n, az / n
+    zx, zy, zz = ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux  # x cross up
+    axes = np.array([[ax, ux, zx], [ay, uy, zy], [az, uz, zz]]) / float(scale)
+    return (rel @ axes).astype(np.float32)

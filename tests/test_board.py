@@ -53,6 +53,13 @@ def test_a_pose_is_about_the_root_upright_facing_the_viewer_in_leg_lengths():
     assert (hips[:, 0] > 0).all() and np.abs(hips[:, 2]).max() < 1e-5  # left hip on +x
     knees = view[:, [MODEL_INDEX["l_knee"], MODEL_INDEX["r_knee"]], 2]
     assert knees.mean() > 0  # knees bend forward: the body faces +z, the viewer
+    one = np.stack([pose_view(f, clip.body.up, clip.body.scale) for f in clip.model_positions])
+    np.testing.assert_allclose(one, view, atol=1e-6)  # a live frame's own path, the same figure
+    upright = np.zeros((16, 3))
+    upright[:, 1] = np.arange(16)  # hips one above the other: still drawn, the same both ways
+    np.testing.assert_array_equal(
+        pose_view(upright, (0, 1, 0), 1.0), pose_view(upright[None], (0, 1, 0), 1.0)[0]
+    )
     turned = clip.model_positions @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]]).T  # 90° about y
     np.testing.assert_allclose(pose_view(turned, clip.body.up, clip.body.scale), view, atol=1e-5)
     assert len(BONES) == 15 and {j for b in BONES for j in b} == set(range(16))

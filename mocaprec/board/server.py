@@ -267,7 +267,7 @@ class Board:
                 update["now"] = round(self.state.now(), 3)
             if update["poses"] or cards:
                 try:
-                    await asyncio.wait_for(ws.send_str(json.dumps(update)), SEND_TIMEOUT)
+                    await asyncio.wait_for(ws.send_str(self._message(update)), SEND_TIMEOUT)
                 except (TimeoutError, ConnectionError):
                     self.closed_slow += 1
                     with contextlib.suppress(TimeoutError, ConnectionError):
@@ -292,8 +292,16 @@ class Board:
                 out["cards"].append(self.state.card(p))
             if c.pose is not None and poses.get(p) != c.pose_version:
                 poses[p] = c.pose_version
-                out["poses"][p] = c.pose
+                out["poses"][p] = self.state.pose_json(p)
         return out
+
+    @staticmethod
+    def _message(update: dict) -> str:
+        """The update as JSON, its poses' JSON (made once for every page) spliced in."""
+        poses = update.pop("poses")
+        head = json.dumps(update, separators=(",", ":"))
+        inner = ",".join(f"{json.dumps(p)}:{pose}" for p, pose in poses.items())
+        return f'{head[:-1]},"poses":{{{inner}}}}}'
 
 
 def _read(name: str) -> str:

@@ -10,6 +10,7 @@ pace and nothing queues for it.
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from collections.abc import Callable
@@ -40,6 +41,8 @@ class Card:
     #: (time, strip, label) of each change: strip "rules" or "library"
     timeline: deque = field(default_factory=lambda: deque(maxlen=TIMELINE_MOST))
     pose: list | None = None
+    #: the pose as JSON, made once for every page that is sent it (None: not yet)
+    pose_json: str | None = None
     heard: float = 0.0
     version: int = 0
     pose_version: int = 0
@@ -72,7 +75,7 @@ class BoardState:
         card.heard = now
         kind = doc["kind"]
         if kind == "pose":
-            card.pose = doc["joints"]
+            card.pose, card.pose_json = doc["joints"], None
             card.pose_version += 1
             return
         if kind == "label":
@@ -117,6 +120,13 @@ class BoardState:
 
     def pose(self, performer: str) -> list | None:
         return self.cards[performer].pose
+
+    def pose_json(self, performer: str) -> str:
+        """The performer's latest pose as JSON (encoded once, whatever the pages)."""
+        c = self.cards[performer]
+        if c.pose_json is None:
+            c.pose_json = json.dumps(c.pose, separators=(",", ":"))
+        return c.pose_json
 
 
 def _near(m: dict) -> dict:
