@@ -36,6 +36,7 @@ from mocaprec.engine.skeleton import axis_vector
 from mocaprec.stream import wire
 from mocaprec.stream.client import KEYPOINT_LAYOUT
 from mocaprec.stream.clock import REAL_TIME, Clock
+from mocaprec.stream.transport import FrameSink
 
 if TYPE_CHECKING:
     pass
@@ -300,7 +301,7 @@ ANNOUNCE_EVERY = 1.0  # seconds between hierarchy announcements over OSC (UDP ma
 
 async def play(
     track: Track,
-    sink,
+    sink: FrameSink,
     progress: Progress | None = None,
     stop: asyncio.Event | None = None,
     clock: Clock = REAL_TIME,
@@ -344,12 +345,11 @@ async def play(
             await asyncio.sleep(0)
         if channels:
             await sink.channels(track.performer, t, index, row)
-        elif s.form == "joints":
-            await sink.joints(track.performer, t, index, row)
-        elif s.form == "timed":
-            await sink.timed(track.performer, epoch + t, index, row)
         elif s.form == "keypoints":
             await sink.keypoints(track.performer, t, index, row)  # the clip's landmarks
+        elif s.form in OSC_ONLY:  # a form of the sink's own (checked above): by its name
+            when = epoch + t if s.form == "timed" else t
+            await getattr(sink, s.form)(track.performer, when, index, row)
         else:
             await sink.frame(track.performer, t, index, row)
         progress.frames += 1
@@ -367,7 +367,7 @@ def progress_line(tracks: list[Track], progresses: list[Progress], now: float) -
 
 async def replay(
     tracks: list[Track],
-    sink,
+    sink: FrameSink,
     *,
     show_progress: bool = True,
     stop: asyncio.Event | None = None,

@@ -12,6 +12,10 @@ its settings name (:func:`mocaprec.stream.service.transports_of`).
 
 A new transport is one module with such a class, and one line in ``transports_of`` (with
 the settings field and the CLI flag that name it): the layout page walks through it.
+
+The other way, a :class:`FrameSink` takes frames to send (the replay's OSC and MQTT
+senders, :mod:`mocaprec.stream.client`): the player asks only that of it, so a new way to
+send frames is one class with these methods.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from mocaprec.stream.recognizer import Event, Recognizer
 
 
@@ -47,4 +53,38 @@ class Transport(Protocol):
 
     async def close(self) -> None:
         """Release everything, after the last event was given to :meth:`publish`."""
+        ...
+
+
+@runtime_checkable
+class FrameSink(Protocol):
+    """A way out for frames (the replay's senders). Forms only some links carry (OSC's
+    ``joints`` and ``timed``) are methods of those names where they are."""
+
+    #: whether the link keeps a skeleton's hierarchy for late subscribers (MQTT, retained),
+    #: so the player announces it once; else again every second (OSC: UDP may lose one)
+    retains_hierarchy: bool
+
+    async def open(self) -> FrameSink:
+        """Connect (``TransportError`` if it cannot); returns itself."""
+        ...
+
+    async def hierarchy(self, performer: str, text: str) -> None:
+        """Announce a performer's BVH hierarchy (before its channel rows)."""
+        ...
+
+    async def frame(self, performer: str, t: float, index: int, joints: np.ndarray) -> None:
+        """Send one frame of the 16 model joints (metres) at capture time ``t``."""
+        ...
+
+    async def channels(self, performer: str, t: float, index: int, values: np.ndarray) -> None:
+        """Send one row of the announced hierarchy's channel values."""
+        ...
+
+    async def keypoints(self, performer: str, t: float, index: int, points: np.ndarray) -> None:
+        """Send one frame of a pose estimator's landmarks (the wire's keypoints form)."""
+        ...
+
+    async def close(self) -> None:
+        """Release the link once the last frame was sent."""
         ...

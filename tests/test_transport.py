@@ -11,7 +11,7 @@ from mocaprec.engine.library import load_library
 from mocaprec.stream.mqtt import MqttTransport
 from mocaprec.stream.osc import OscIn, OscOut
 from mocaprec.stream.service import ServiceSettings, transports_of
-from mocaprec.stream.transport import Transport
+from mocaprec.stream.transport import FrameSink, Transport
 
 from conftest import until
 
@@ -84,3 +84,11 @@ async def test_a_transport_that_cannot_open_leaves_nothing_open():
                                     transports=[first, Broken()]):  # fmt: skip
             pass
     assert first.closed and not first.taking
+
+
+def test_the_replay_s_senders_are_frame_sinks():
+    from mocaprec.stream.client import MqttSender, OscSender
+
+    assert isinstance(OscSender("127.0.0.1", 9000, print), FrameSink)
+    assert isinstance(MqttSender("mqtt://127.0.0.1:1883", print), FrameSink)
+    assert not isinstance(object(), FrameSink)
