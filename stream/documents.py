@@ -225,25 +225,31 @@ def checked_document(doc: object) -> dict:
         _number(doc, "t", where, optional=True)
         if "stats" in doc and not isinstance(doc["stats"], dict):
             raise wire.WireError("arguments", f"{where}: stats is not an object")
-    elif kind == "pose":
-        _number(doc, "t", where)
-        _whole(doc, "frame", where)
-        joints = doc.get("joints")
-        if not (isinstance(joints, list) and len(joints) == N_MODEL):
-            raise wire.WireError("arguments", f"{where}: joints are not {N_MODEL} points")
-        for point in joints:
-            if not (isinstance(point, list) and len(point) == 3):
-                raise wire.WireError("arguments", f"{where}: a joint is not [x, y, z]")
-            for k in range(3):
-                _number({"x": point[k]}, "x", where + " joint")
-    elif kind == "health":
+    elif kind in VIEW_KINDS:
+        _check_view(doc, kind, where)
+    else:
+        raise wire.WireError("kind", f"{performer}: an event of unknown kind")
+    return doc
+
+
+def _check_view(doc: dict, kind: str, where: str) -> None:
+    """A live view's ``pose`` (16 finite [x, y, z]) or ``health`` document, to its shape."""
+    if kind == "health":
         _number(doc, "fps", where)
         for key in ("frames_in", "frames", "dropped", "queued", "refused"):
             _whole(doc, key, where)
         _text(doc, "worker", where)
-    else:
-        raise wire.WireError("kind", f"{performer}: an event of unknown kind")
-    return doc
+        return
+    _number(doc, "t", where)
+    _whole(doc, "frame", where)
+    joints = doc.get("joints")
+    if not (isinstance(joints, list) and len(joints) == N_MODEL):
+        raise wire.WireError("arguments", f"{where}: joints are not {N_MODEL} points")
+    for point in joints:
+        if not (isinstance(point, list) and len(point) == 3):
+            raise wire.WireError("arguments", f"{where}: a joint is not [x, y, z]")
+        for k in range(3):
+            _number({"x": point[k]}, "x", where + " joint")
 
 
 def mqtt_document(topic: str, payload: bytes, prefix: str = wire.MQTT_OUT) -> dict | None:
