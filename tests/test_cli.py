@@ -245,3 +245,32 @@ def test_serve_s_session_options_show_their_defaults(capsys):
                         ("--queue", f"{s.queue:,}")):  # fmt: skip
         said = re.search(rf"{flag} [A-Z]+ .{{0,120}}?\(default {re.escape(value)}[;)]", text)
         assert said, flag
+
+
+def test_every_argument_of_every_command_has_help_that_says_its_default():
+    import argparse
+
+    from mocaprec.cli import build_parser
+    from mocaprec.cli.options import shows_no_default
+
+    def commands(parser, name):
+        yield name, parser
+        for action in parser._actions:  # argparse keeps subparsers only here
+            if isinstance(action, argparse._SubParsersAction):
+                for sub, p in action.choices.items():
+                    yield from commands(p, f"{name} {sub}")
+
+    checked = 0
+    for name, parser in commands(build_parser(), "mocaprec"):
+        text = parser.format_help()
+        for action in parser._actions:
+            if isinstance(
+                action, argparse._HelpAction | argparse._VersionAction | argparse._SubParsersAction
+            ):
+                continue
+            what = f"{name} {action.option_strings or action.dest}"
+            assert action.help, f"{what} has no help"
+            assert not shows_no_default(action), f"{what} does not say its default"
+            checked += 1
+        assert "%(default)" not in text  # every default rendered
+    assert checked >= 150

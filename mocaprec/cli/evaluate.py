@@ -35,7 +35,7 @@ from collections import Counter
 from pathlib import Path
 
 from mocaprec.cli.library import label_options, labelled_files
-from mocaprec.cli.options import as_captured, json_line, mode_option, top_option
+from mocaprec.cli.options import LIB_HELP, as_captured, json_line, mode_option, top_option
 from mocaprec.cli.plots import plot_eval
 from mocaprec.cli.progress import progress
 from mocaprec.cli.query import window_hop, window_options
@@ -184,7 +184,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser(
         "eval", help="precision and recall of a library's labels on labelled takes it has not seen"
     )
-    p.add_argument("library", metavar="LIB")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
     p.add_argument(
         "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
     )

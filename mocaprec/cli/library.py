@@ -27,7 +27,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import NamedTuple
 
-from mocaprec.cli.options import Number, as_captured, count, json_line, seconds
+from mocaprec.cli.options import LIB_HELP, Number, as_captured, count, json_line, seconds
 from mocaprec.cli.plots import plot_learning_curve, plot_tree
 from mocaprec.cli.progress import progress
 from mocaprec.engine.embedding import DIM
@@ -514,7 +514,7 @@ def _build_parser(lsub) -> None:
 
 def _add_parser(lsub) -> None:
     p = lsub.add_parser("add", help="add clips to a library, cut and trained as it was built")
-    p.add_argument("library", metavar="LIB")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
     p.add_argument(
         "paths", nargs="+", metavar="PATHS", help="BVH files or folders (searched recursively)"
     )
@@ -528,7 +528,7 @@ def _add_parser(lsub) -> None:
 
 def _remove_parser(lsub) -> None:
     p = lsub.add_parser("remove", help="remove takes or labels from a library, trained again alike")
-    p.add_argument("library", metavar="LIB")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
     p.add_argument("takes", nargs="*", metavar="TAKES",
                    help="file names, paths or clip ids (every segment of a take goes with it)")  # fmt: skip
     p.add_argument(
@@ -542,7 +542,7 @@ def _remove_parser(lsub) -> None:
 
 def _index_parser(lsub) -> None:
     p = lsub.add_parser("index", help="index a library for the indexed search (large libraries)")
-    p.add_argument("library", metavar="LIB")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
     d = IndexSettings()
     p.add_argument("--candidates", type=count(0, MOST_RANKED), default=d.candidates, metavar="K",
                    help=f"clips a query ranks by DTW (default 0: a {CANDIDATE_SHARE}th of the library, "
@@ -562,22 +562,23 @@ def _index_parser(lsub) -> None:
 
 def _info_parser(lsub) -> None:
     p = lsub.add_parser("info", help="clips per label, sizes, the learned tree")
-    p.add_argument("library", metavar="LIB")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
+    p.add_argument("--json", action="store_true", help="print one JSON document")
     p.add_argument("--plot", metavar="OUT.png", help="draw the tree")
     p.set_defaults(func=_cmd_info)
 
 
 def _curve_parser(lsub) -> None:
     p = lsub.add_parser("curve", help="the tree's learning curve (paper fig. 4)")
-    p.add_argument("library", metavar="LIB")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
     p.add_argument(
         "--sizes", default="10,20,40,70,100,200,400,1000", help="training-set sizes (pairs)"
     )
     p.add_argument(
         "--repeats", type=count(1, 1000), default=5, help="times each query is timed (default 5)"
     )
-    p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--plot", metavar="OUT.png")
+    p.add_argument("--max-depth", type=lambda v: None if v == "none" else int(v), default=3,
+                   help="the trees' depth at most ('none': unbounded)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the curve")
     p.set_defaults(func=_cmd_curve)

@@ -11,6 +11,7 @@ from mocaprec.engine.retrieval import INDEXED_FROM, MODES
 from mocaprec.stream.mqtt import BrokerAddress
 
 FILE_HELP = "a .bvh or .bvh.gz file, or sample:NAME for a clip shipped with mocaprec"
+LIB_HELP = "a library file (made by `mocaprec library build`), or sample:demo"
 
 
 def json_line(doc) -> str:
@@ -118,13 +119,25 @@ def count(low: int = 1, high: int = 10**9) -> Number:
 
 def ranges_in_help(parser: argparse.ArgumentParser) -> None:
     """Say the range of every :class:`Number` option in its help (``--help`` and the docs'
-    generated CLI reference), in every subcommand."""
+    generated CLI reference), and its default where the help does not, in every
+    subcommand."""
     for action in parser._actions:  # argparse keeps no public list of them
         if isinstance(action.type, Number) and action.help and "(from " not in action.help:
             action.help += f" (from {action.type.range})"
+        if action.help and shows_no_default(action):
+            action.help += " (default %(default)s)"
         for sub in getattr(action, "choices", None) or {}:
             if isinstance(action.choices, dict):
                 ranges_in_help(action.choices[sub])
+
+
+def shows_no_default(action: argparse.Action) -> bool:
+    """Whether an option has a default its help does not say."""
+    if action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+        return False
+    if isinstance(action, argparse._HelpAction | argparse._VersionAction):
+        return False
+    return "default" not in (action.help or "")
 
 
 def top_option(p: argparse.ArgumentParser) -> None:

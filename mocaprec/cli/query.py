@@ -48,7 +48,15 @@ import argparse
 import sys
 from collections import Counter
 
-from mocaprec.cli.options import as_captured, json_line, mode_option, seconds, top_option
+from mocaprec.cli.options import (
+    FILE_HELP,
+    LIB_HELP,
+    as_captured,
+    json_line,
+    mode_option,
+    seconds,
+    top_option,
+)
 from mocaprec.cli.plots import plot_timeline, plot_windows
 from mocaprec.engine.clip import load_clip
 from mocaprec.engine.errors import MocapError
@@ -226,7 +234,7 @@ def window_hop(args: argparse.Namespace) -> float:
 def add_commands(sub) -> None:
     """query and label."""
     p = sub.add_parser("query", help="nearest library clips of each query file")
-    p.add_argument("library", metavar="LIB")
+    p.add_argument("library", metavar="LIB", help=LIB_HELP)
     p.add_argument("files", nargs="+", metavar="FILES", help="BVH files or sample:NAME")
     top_option(p)
     mode_option(p)
@@ -241,7 +249,7 @@ def add_commands(sub) -> None:
     p.set_defaults(func=_cmd_query)
 
     p = sub.add_parser("label", help="semantic rule labels (walk, run, idle, raise-…) over time")
-    p.add_argument("file", metavar="FILE")
+    p.add_argument("file", metavar="FILE", help=FILE_HELP)
     p.add_argument(
         "--window",
         type=seconds(0.25, 60),
@@ -249,7 +257,7 @@ def add_commands(sub) -> None:
         metavar="S",
         help=f"seconds the rules look back (default {WINDOW_SECONDS:g}, as serve's windows)",
     )
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
     p.add_argument("--plot", metavar="OUT.png", help="draw the labels over time")
     as_captured(p)
     p.set_defaults(func=_cmd_label)
