@@ -485,12 +485,10 @@ def board_figures(one: dict, three: dict) -> dict[str, str]:
     """The board's cost (``board_``): one board at 32 performers, three at 100."""
     r1, r3 = one["rows"][0], three["rows"][0]
     return {
-        "board_performers": str(r1["performers"]),
         "board_core_share": f"{r1['boards_core_share']:.1%}".replace("%", " %"),
         "board_cpu_us": f"{r1['mocaprec']['cpu_us_per_frame']:.0f}",
         "board_cpu_us_without": f"{r1['without_boards']['cpu_us_per_frame']:.0f}",
         "board_work_us": f"{r1['mocaprec']['work_us_per_frame'] - r1['without_boards']['work_us_per_frame']:.0f}",
-        "boards3_performers": str(r3["performers"]),
         "boards3_frames": f"{r3['mocaprec']['processed']:,.0f}",
         "boards3_dropped": str(_dropped(r3["mocaprec"])),
         "boards3_core_share": f"{r3['boards_core_share']:.1%}".replace("%", " %"),

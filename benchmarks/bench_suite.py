@@ -147,8 +147,6 @@ def figures(load) -> dict[str, str]:
     return {
         "before": f"{before:.0f} s",
         "after": f"{after:.0f} s",
-        "faster": f"{1 - after / before:.0%}",
-        "busy_runs": str(len(loaded)),
         "busy_failed": str(sum(r.get("failed", 0) + r["errors"] for r in loaded)),
         "busy_seconds": ", ".join(f"{r['seconds']:.0f}" for r in loaded),
     }
