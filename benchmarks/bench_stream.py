@@ -182,13 +182,12 @@ async def _board(svc, boards: int):
     if not boards:
         yield None
         return
-    from mocaprec.board import feed
+    from mocaprec.board import board_document, feed
     from mocaprec.board.server import Board
     from mocaprec.board.state import BoardState
-    from mocaprec.stream.documents import event_document
 
     state = BoardState()
-    docs = (event_document(e) async for e in svc.recognizer.events(maxsize=100000))
+    docs = (board_document(e) async for e in svc.recognizer.events(maxsize=100000))
     counts = [0] * boards
     async with Board(state, port=0) as board:
         feeder = asyncio.create_task(feed(state, docs))

@@ -14,6 +14,9 @@ from __future__ import annotations
 from collections.abc import AsyncIterable
 
 from mocaprec.board.state import BoardState
+from mocaprec.engine.session import PoseChange
+from mocaprec.stream.documents import event_document
+from mocaprec.stream.recognizer import Event
 
 NEEDS = "the board needs aiohttp: pip install 'mocaprec[board]'"
 
@@ -22,3 +25,13 @@ async def feed(state: BoardState, docs: AsyncIterable[dict]) -> None:
     """Give the board every document ``docs`` yields, until it ends."""
     async for doc in docs:
         state.take(doc)
+
+
+def board_document(event: Event) -> dict:
+    """An event of a service in this process as the board takes it: its document
+    (:func:`~mocaprec.stream.documents.event_document`), a pose's joints kept as the array
+    they are (no list made for the board to make an array of again)."""
+    if isinstance(event, PoseChange):
+        return {"performer": event.performer, "kind": "pose", "t": event.t,
+                "frame": event.frame, "joints": event.joints}  # fmt: skip
+    return event_document(event)

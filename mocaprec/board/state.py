@@ -10,11 +10,13 @@ pace and nothing queues for it.
 
 from __future__ import annotations
 
-import json
+import base64
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
+import numpy as np
 
 #: seconds of labels the timeline keeps
 TIMELINE_SECONDS = 60.0
@@ -40,8 +42,10 @@ class Card:
     health: dict | None = None
     #: (time, strip, label) of each change: strip "rules" or "library"
     timeline: deque = field(default_factory=lambda: deque(maxlen=TIMELINE_MOST))
-    pose: list | None = None
-    #: the pose as JSON, made once for every page that is sent it (None: not yet)
+    #: the latest pose, ``(16, 3)`` float32 in the figure's frame
+    pose: np.ndarray | None = None
+    #: the pose as the page is sent it (a JSON string of its float32 bytes in base64), made
+    #: once for every page that is sent it (None: not yet)
     pose_json: str | None = None
     heard: float = 0.0
     version: int = 0
@@ -75,7 +79,7 @@ class BoardState:
         card.heard = now
         kind = doc["kind"]
         if kind == "pose":
-            card.pose, card.pose_json = doc["joints"], None
+            card.pose, card.pose_json = np.asarray(doc["joints"], dtype=np.float32), None
             card.pose_version += 1
             return
         if kind == "label":
@@ -118,14 +122,17 @@ class BoardState:
             "now": round(now, 2),
         }
 
-    def pose(self, performer: str) -> list | None:
+    def pose(self, performer: str) -> np.ndarray | None:
         return self.cards[performer].pose
 
     def pose_json(self, performer: str) -> str:
-        """The performer's latest pose as JSON (encoded once, whatever the pages)."""
+        """The performer's latest pose as the page reads it: its 48 little-endian float32 in
+        base64, a JSON string (made once, whatever the pages; a tenth of the time a list of
+        numbers takes to write)."""
         c = self.cards[performer]
         if c.pose_json is None:
-            c.pose_json = json.dumps(c.pose, separators=(",", ":"))
+            assert c.pose is not None
+            c.pose_json = '"' + base64.b64encode(c.pose.astype("<f4").tobytes()).decode() + '"'
         return c.pose_json
 
 

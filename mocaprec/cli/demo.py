@@ -184,10 +184,10 @@ async def _board(svc: Service, board, library, say):
     """The board of ``demo --board``, fed by the demo's service (an empty context without)."""
     if not board:
         return contextlib.nullcontext()
+    from mocaprec.board import board_document
     from mocaprec.cli.board import open_board
-    from mocaprec.stream.documents import event_document
 
-    docs = (event_document(e) async for e in svc.recognizer.events())
+    docs = (board_document(e) async for e in svc.recognizer.events())
     return await open_board(board, docs, library, demo_library_path(), lambda: "in the demo", say)
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import aiomqtt
 
+from mocaprec.board import board_document
 from mocaprec.cli.board import board_options, open_board
 from mocaprec.cli.options import (
     Number,
@@ -298,7 +299,7 @@ async def _board_of(svc: Service, args: argparse.Namespace, library: Library | N
     """``--board``'s board fed by the service's own events (an empty context without it)."""
     if not args.board:
         return contextlib.nullcontext()
-    events = (event_document(e) async for e in svc.recognizer.events())
+    events = (board_document(e) async for e in svc.recognizer.events())
 
     def link() -> str:
         if svc.mqtt is not None:

@@ -129,6 +129,13 @@ function drawTimeline(card) {
   canvas.dataset.changes = String(changes);
 }
 
+// a pose as the board sends it: its 48 float32 (x, y, z of the 16 joints) in base64
+function decodePose(text) {
+  const bytes = Uint8Array.from(atob(text), (c) => c.charCodeAt(0));
+  const f = new Float32Array(bytes.buffer);
+  return Array.from({ length: f.length / 3 }, (_, i) => [f[3 * i], f[3 * i + 1], f[3 * i + 2]]);
+}
+
 function drawFigure(canvas, joints, highlight) {
   const g = canvas.getContext("2d");
   const { width, height } = canvas;
@@ -194,7 +201,7 @@ function connect() {
     for (const data of update.cards ?? []) showCard(data);
     for (const [performer, joints] of Object.entries(update.poses ?? {})) {
       const card = cards.get(performer);
-      if (card) card.pose = joints;
+      if (card) card.pose = decodePose(joints);
     }
     for (const performer of update.gone ?? []) {
       cards.get(performer)?.el.remove();
