@@ -155,6 +155,14 @@ async def test_the_board_serves_its_page_clips_and_sources_and_guards_them(tmp_p
                 assert r.status == 404
         with pytest.raises(aiohttp.WSServerHandshakeError):  # a page of another origin
             await http.ws_connect(board.url + "ws", headers={"Origin": "http://evil.example"})
+        rebound = {
+            "Host": f"evil.example:{board.port}",
+            "Origin": f"http://evil.example:{board.port}",
+        }
+        async with http.get(board.url, headers=rebound) as r:  # a name made to point here
+            assert r.status == 403
+        with pytest.raises(aiohttp.WSServerHandshakeError):
+            await http.ws_connect(board.url + "ws", headers=rebound)
         async with http.ws_connect(board.url + "ws") as ws:
             hello = json.loads((await ws.receive(timeout=10)).data)
             assert hello["type"] == "hello" and len(hello["joints"]) == 16

@@ -200,6 +200,10 @@ class Board:
             return web.Response(
                 status=403, text="this board asks for its token (the URL it printed)"
             )
+        if not self.token and not is_loopback(_host_name(request.host)):
+            # a board without a token answers only to its loopback names: a page elsewhere
+            # whose name was made to point at 127.0.0.1 (DNS rebinding) is refused
+            return web.Response(status=403, text="this board answers on its loopback address")
         return await handler(request)
 
     async def _page(self, request: web.Request) -> web.Response:
@@ -302,6 +306,13 @@ class Board:
         head = json.dumps(update, separators=(",", ":"))
         inner = ",".join(f"{json.dumps(p)}:{pose}" for p, pose in poses.items())
         return f'{head[:-1]},"poses":{{{inner}}}}}'
+
+
+def _host_name(host: str) -> str:
+    """The name in a Host header (``127.0.0.1:8765``, ``[::1]:8765``, ``localhost``)."""
+    if host.startswith("["):
+        return host[1:].split("]", 1)[0]
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
 def _read(name: str) -> str:
