@@ -485,6 +485,8 @@ def board_figures(one: dict, three: dict) -> dict[str, str]:
     r1, r3 = one["rows"][0], three["rows"][0]
     return {
         "board_core_share": f"{r1['boards_core_share']:.1%}".replace("%", " %"),
+        "board_dropped": str(_dropped(r1["mocaprec"])),
+        "board_frames": f"{r1['mocaprec']['processed']:,.0f}",
         "board_cpu_us": f"{r1['mocaprec']['cpu_us_per_frame']:.0f}",
         "board_cpu_us_without": f"{r1['without_boards']['cpu_us_per_frame']:.0f}",
         "board_work_us": f"{r1['mocaprec']['work_us_per_frame'] - r1['without_boards']['work_us_per_frame']:.0f}",
